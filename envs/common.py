@@ -1,0 +1,52 @@
+"""Pieces the two shoulder environments share: action checking, the patient state, the session clock."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from envs.patients import PatientProfile
+
+
+class ActionError(ValueError):
+    """An action is NaN, infinite or of the wrong shape; finite out-of-range values are clipped instead."""
+
+
+def scalar_action(action: object, name: str, low: float, high: float) -> tuple[float, bool]:
+    """The action as a float clipped to ``[low, high]`` and whether it was clipped.
+
+    NaN, inf and wrong shapes raise :class:`ActionError` naming the value: a controller that emits them is
+    broken, and silently replacing its output would hide that from the person running it.
+    """
+    arr = np.asarray(action, dtype=np.float64)
+    if arr.size != 1:
+        raise ActionError(f"{name} must be a single value (shape (1,)), got shape {arr.shape}: {action!r}")
+    value = float(arr.reshape(-1)[0])
+    if not math.isfinite(value):
+        raise ActionError(f"{name} = {value!r} is not finite; the policy or controller produced an invalid output")
+    if value < low:
+        return low, True
+    if value > high:
+        return high, True
+    return value, False
+
+
+class PatientState:
+    """A patient profile plus what it needs at run time: this repetition's effort scale and session clock."""
+
+    __slots__ = ("profile", "scale", "session_s")
+
+    def __init__(self, profile: PatientProfile) -> None:
+        self.profile = profile
+        self.scale = 1.0
+        self.session_s = 0.0
+
+    def start_repetition(self, rng: np.random.Generator, new_session: bool, elapsed_s: float) -> None:
+        """Draw this repetition's effort scale; carry the session clock on by the last repetition's time."""
+        j = self.profile.jitter
+        self.scale = float(rng.uniform(1.0 - j, 1.0 + j)) if j > 0 else 1.0
+        self.session_s = 0.0 if new_session else self.session_s + elapsed_s
+
+    def torque(self, t: float, theta: float, omega: float) -> float:
+        return self.profile.torque(t, self.session_s + t, theta, omega, self.scale)

@@ -1,0 +1,122 @@
+"""Reference controllers for KENV and DENV: the baselines a trained policy must beat.
+
+Each is a callable ``controller(obs) -> action`` with ``reset()`` between episodes, and reads only the
+observation — what a policy sees — so its returns are a fair yardstick.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from envs.dynamic import DynamicEnv
+from envs.kinematic import KinematicEnv, minimum_jerk_position
+
+
+class ConstantController:
+    """Always the middle of the action range."""
+
+    def __init__(self, env) -> None:
+        space = env.action_space
+        self.action = ((space.low + space.high) / 2).astype(np.float32)
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.action
+
+
+class RandomController:
+    """Uniformly random actions from a seeded generator."""
+
+    def __init__(self, env, seed: int = 0) -> None:
+        self.low, self.high = env.action_space.low, env.action_space.high
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.rng.uniform(self.low, self.high).astype(np.float32)
+
+
+class KinematicTrackingController:
+    """Follows KENV's minimum-jerk target profile: the delay the profile asks for at the observed progress."""
+
+    def __init__(self, env: KinematicEnv) -> None:
+        base = env.unwrapped
+        self.targets = base._targets
+        self.steps = base.steps
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        k = min(int(round(float(obs[2]) * self.steps)), self.steps - 1)
+        return np.array([self.targets[k]], dtype=np.float32)
+
+
+class DynamicTrackingController:
+    """Gravity compensation plus a PD loop on a minimum-jerk reference angle, from observations only.
+
+    τ_s = m·g·l·sin θ − τ̂_p + K_p·(θ_ref(t) − θ) − K_d·θ̇̂, with θ̇̂ from successive observed angles.
+    """
+
+    def __init__(self, env: DynamicEnv, duration_s: float = 3.0, kp: float = 60.0, kd: float = 15.0) -> None:
+        base = env.unwrapped
+        cfg = base.cfg
+        self.cfg = cfg
+        self.tau_ref = cfg.arm.mass_kg * cfg.arm.gravity * cfg.arm.length_m
+        self.duration_s, self.kp, self.kd = duration_s, kp, kd
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = 0.0
+        self.theta_prev: float | None = None
+        self.theta0 = 0.0
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        theta = float(obs[2]) * cfg.target_angle_rad
+        if self.theta_prev is None:
+            self.theta_prev, self.theta0 = theta, theta
+        omega = (theta - self.theta_prev) / cfg.dt_s
+        self.theta_prev = theta
+        self.t += cfg.dt_s
+        ref = self.theta0 + (cfg.target_angle_rad - self.theta0) * minimum_jerk_position(self.t / self.duration_s)
+        tau_p = float(obs[3]) * self.tau_ref
+        tau = self.tau_ref * math.sin(theta) - tau_p + self.kp * (ref - theta) - self.kd * omega
+        return np.array([min(max(tau, 0.0), cfg.torque_max_nm)], dtype=np.float32)
+
+
+def make_controller(name: str, env, seed: int = 0):
+    """``constant``, ``random`` or ``tracking`` for the env's kind."""
+    base = env.unwrapped
+    if name == "constant":
+        return ConstantController(env)
+    if name == "random":
+        return RandomController(env, seed)
+    if name == "tracking":
+        if isinstance(base, KinematicEnv):
+            return KinematicTrackingController(env)
+        if isinstance(base, DynamicEnv):
+            return DynamicTrackingController(env)
+        raise ValueError(f"no tracking controller for {type(base).__name__}")
+    raise ValueError(f"unknown controller {name!r}; choose constant, random or tracking")
+
+
+def rollout(env, controller, seed: int, record: bool = False) -> tuple[float, int, list[dict]]:
+    """One episode: (return, length, infos if ``record``)."""
+    obs, _ = env.reset(seed=seed)
+    controller.reset()
+    total, n, infos = 0.0, 0, []
+    while True:
+        obs, r, term, trunc, info = env.step(controller(obs))
+        total += r
+        n += 1
+        if record:
+            infos.append(info)
+        if term or trunc:
+            return total, n, infos

@@ -1,0 +1,244 @@
+"""DENV — the dynamic shoulder environment: a torque-driven pendulum carrying the patient's arm.
+
+## Description
+The device link and the patient's arm — two uniform rods of mass m and length l — rotate about the
+shoulder. The policy sets the system torque τ_s; gravity, friction and the patient act too (paper,
+"Dynamic Environment")::
+
+    τ_g = −½·m·g·l·sin θ,  τ_pg = −½·m·g·l·sin θ,  τ_f = −b·θ̇,  τ_p = patient profile
+    τ_net = τ_s + τ_g + τ_p + τ_pg + τ_f
+    θ̈ = 3·τ_net/(2·m·l²);  θ̇_{t+1} = θ̇_t + Δt·θ̈;  θ_{t+1} = θ_t + Δt·θ̇_{t+1}
+
+In parallel the hand-only motion θ_h is integrated one step from the same state under the patient's
+torque and the arm's gravity alone (:func:`envs.physics.hand_only_step`); the strain is
+Δθ = θ_{t+1} − θ_h, the per-step gap between where the device takes the arm and where the patient would.
+
+## Action space
+``Box(0, τ_max, shape=(1,), float32)``: the system torque τ_s in **N·m** (default τ_max = 30 N·m; the arm
+needs m·g·l = 22.3 N·m to be held horizontal). Finite values outside are clipped
+(``info["action_clipped"]``); NaN, inf or a wrong shape raise :class:`envs.common.ActionError`.
+
+## Observation space
+``Box(float32, shape=(5,))``, the paper's ``[sin θ, cos θ, θ, τ_p, τ_s,prev]`` built by
+:func:`envs.observation.dynamic_observation` from the device's readings: θ from the stepper's step counter
+(quantised to 0.12°), τ_p reconstructed from the cuff forces (τ_p = r·F_net − τ_pg), the last command:
+
+| idx | value | bounds |
+|---|---|---|
+| 0, 1 | sin θ, cos θ | [-1, 1] |
+| 2 | θ / θ* | [-2, 2] |
+| 3 | τ_p / τ_ref (τ_ref = m·g·l) | [-5, 5] |
+| 4 | τ_s,prev / τ_max | [0, 1] |
+
+## Rewards
+The paper's five penalties, with torques normalised by τ_max so the weights are comparable::
+
+    R_t = −( w_θ·|θ_t − θ*| + w_v·θ̇_t² + w_τ·(τ_s/τ_max)² + w_h·|Δθ| + w_Δτ·|τ_s − τ_s,prev|/τ_max )
+
+(the paper writes w_h·Δθ; we penalise |Δθ| so that the device neither drags the hand ahead nor holds it
+back). On termination a cost ``w_term·|θ̇|`` — the paper's termination cost equal to the velocity — is
+added, so the arm should arrive slowly; on falling below 0 the remaining steps are charged at
+``w_θ·θ*`` each (ours: without it, dropping the arm at once would end the episode and its penalties early).
+
+## Starting state
+θ ~ U(θ0_low, θ0_high) (default 0.02–0.1 rad), θ̇ = 0, τ_s,prev = 0; the patient's effort scale is drawn from
+U(1 − jitter, 1 + jitter). Sessions work as in KENV (``options={"new_session": False}`` keeps the clock).
+
+## Episode end
+``terminated`` when θ leaves the safe range [0, θ*] (θ* = π/2 by default: reaching it completes the
+exercise); ``truncated`` at ``max_steps`` (default 400 steps of Δt = 50 ms).
+
+## Arguments
+``gymnasium.make("NeuRehab/Dynamic-v0", config=None, patient=None, render_mode=None)`` as for KENV.
+
+## Info
+Every reward term and the physics: θ, ω, θ_h, strain, τ_s, τ_g, τ_pg, τ_p, τ_f, τ_net, both forces.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from envs.common import PatientState, scalar_action
+from envs.config import ConfigError, load_config, param
+from envs.observation import DYNAMIC_OBS_HIGH, DYNAMIC_OBS_LOW, dynamic_observation, reference_force
+from envs.patients import PatientProfile, load_patient
+from envs.physics import ArmConfig, StepperConfig, cuff_forces, dynamic_gravity_torque, dynamic_step, hand_only_step
+from envs.render import ArmScene, HumanWindow, draw
+
+
+@dataclass(frozen=True)
+class DynamicRewardWeights:
+    """Weights of DENV's reward terms (see :mod:`envs.dynamic`)."""
+
+    angle: float = param(1.0, "w_θ: distance-to-target penalty per rad", low=0.0, high=1e3)
+    velocity: float = param(5.0, "w_v: squared-velocity penalty", low=0.0, high=1e3)
+    torque: float = param(0.5, "w_τ: squared normalised torque penalty", low=0.0, high=1e3)
+    strain: float = param(20.0, "w_h: strain penalty per rad of |Δθ|", low=0.0, high=1e4)
+    torque_change: float = param(2.0, "w_Δτ: normalised torque-change penalty", low=0.0, high=1e3)
+    termination: float = param(50.0, "w_term: termination cost per rad/s of arrival speed", low=0.0, high=1e4)
+
+
+@dataclass(frozen=True)
+class DynamicConfig:
+    """Every constant of DENV; load from YAML with :func:`envs.config.load_config`."""
+
+    arm: ArmConfig = param(ArmConfig(), "arm anthropometry and cuff")
+    stepper: StepperConfig = param(StepperConfig(), "stepper whose step counter measures θ")
+    patient: str = param("constant", "patient profile: a shipped name or a YAML path")
+    dt_s: float = param(0.05, "Δt: integration and control period", unit="s", low=1e-4, high=1.0)
+    max_steps: int = param(400, "steps before truncation", low=1, high=1_000_000)
+    torque_max_nm: float = param(30.0, "τ_max: largest system torque", unit="N·m", low=0.1, high=500.0)
+    friction: float = param(0.5, "b: viscous friction at the joint", unit="N·m·s/rad", low=0.0, high=100.0)
+    target_angle_rad: float = param(math.pi / 2, "θ*: target angle and top of the safe range", unit="rad", low=0.05, high=math.pi)
+    initial_angle_low_rad: float = param(0.02, "lower bound of the random initial angle", unit="rad", low=0.0, high=math.pi)
+    initial_angle_high_rad: float = param(0.10, "upper bound of the random initial angle", unit="rad", low=0.0, high=math.pi)
+    force_noise_n: float = param(0.2, "standard deviation of the cuff force sensors' noise", unit="N", low=0.0, high=50.0)
+    weights: DynamicRewardWeights = param(DynamicRewardWeights(), "reward weights")
+
+    def __post_init__(self) -> None:
+        if not self.initial_angle_low_rad <= self.initial_angle_high_rad < self.target_angle_rad:
+            raise ConfigError(
+                "config keys 'initial_angle_low_rad' ≤ 'initial_angle_high_rad' < 'target_angle_rad' must hold, got "
+                f"{self.initial_angle_low_rad!r}, {self.initial_angle_high_rad!r}, {self.target_angle_rad!r}"
+            )
+
+
+class DynamicEnv(gym.Env):
+    __doc__ = __doc__
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
+
+    def __init__(
+        self,
+        config: DynamicConfig | dict | str | Path | None = None,
+        patient: PatientProfile | str | Path | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
+        self.cfg = load_config(DynamicConfig, config)
+        self.patient = PatientState(load_patient(patient if patient is not None else self.cfg.patient))
+        self.render_mode = render_mode
+        cfg = self.cfg
+        self.action_space = gym.spaces.Box(np.float32(0.0), np.float32(cfg.torque_max_nm), shape=(1,), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(DYNAMIC_OBS_LOW, DYNAMIC_OBS_HIGH, dtype=np.float32)
+        self.step_rad = cfg.stepper.step_rad
+        self._obs_kw = dict(arm=cfg.arm, stepper=cfg.stepper, target_angle_rad=cfg.target_angle_rad, torque_max_nm=cfg.torque_max_nm)
+        self._window: HumanWindow | None = None
+        self._reset_state(0.0)
+
+    def _reset_state(self, theta: float) -> None:
+        self.theta = theta
+        self.omega = 0.0
+        self.t = 0.0
+        self.steps_taken = 0
+        self.tau_prev = 0.0
+        self.force_top = 0.0
+        self.force_bottom = 0.0
+        self.theta_h = theta
+
+    def _observe(self) -> np.ndarray:
+        step_count = int(round(self.theta / self.step_rad))
+        return dynamic_observation(self.force_top, self.force_bottom, step_count, self.tau_prev, **self._obs_kw)
+
+    def _sense(self, tau_p: float, theta: float) -> tuple[float, float]:
+        # The arm presses on the cuff with its own net torque τ_p + τ_pg: the device-on-arm torque is its negative.
+        f_top, f_bottom = cuff_forces(self.cfg.arm, -(tau_p + dynamic_gravity_torque(self.cfg.arm, theta)))
+        if self.cfg.force_noise_n > 0.0:
+            noise = self.np_random.normal(0.0, self.cfg.force_noise_n, size=2)
+            f_top = max(0.0, f_top + float(noise[0]))
+            f_bottom = max(0.0, f_bottom + float(noise[1]))
+        return f_top, f_bottom
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        new_session = bool(options.get("new_session", seed is not None))
+        elapsed = self.t
+        cfg = self.cfg
+        theta0 = float(self.np_random.uniform(cfg.initial_angle_low_rad, cfg.initial_angle_high_rad))
+        self._reset_state(theta0)
+        self.patient.start_repetition(self.np_random, new_session, elapsed)
+        tau_p = self.patient.torque(0.0, theta0, 0.0)
+        self.force_top, self.force_bottom = self._sense(tau_p, theta0)
+        if self.render_mode == "human":
+            self.render()
+        return self._observe(), {"theta": theta0, "omega": 0.0, "tau_p": tau_p}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        cfg, w, arm = self.cfg, self.cfg.weights, self.cfg.arm
+        tau_s, clipped = scalar_action(action, "DENV action (torque in N·m)", 0.0, cfg.torque_max_nm)
+        theta, omega = self.theta, self.omega
+        tau_g = dynamic_gravity_torque(arm, theta)
+        tau_pg = tau_g
+        tau_p = self.patient.torque(self.t, theta, omega)
+        tau_f = -cfg.friction * omega
+        tau_net = tau_s + tau_g + tau_p + tau_pg + tau_f
+        theta_next, omega_next, alpha = dynamic_step(arm, theta, omega, tau_net, cfg.dt_s)
+        theta_h = hand_only_step(arm, theta, omega, tau_p, cfg.dt_s)
+        strain = theta_next - theta_h
+
+        # Penalties are evaluated on the state reached by this action, θ_{t+1} and θ̇_{t+1}.
+        e_theta = abs(theta_next - cfg.target_angle_rad)
+        e_v = omega_next * omega_next
+        e_tau = (tau_s / cfg.torque_max_nm) ** 2
+        e_h = abs(strain)
+        e_dtau = abs(tau_s - self.tau_prev) / cfg.torque_max_nm
+        r_theta, r_v, r_tau = -w.angle * e_theta, -w.velocity * e_v, -w.torque * e_tau
+        r_h, r_dtau = -w.strain * e_h, -w.torque_change * e_dtau
+
+        self.steps_taken += 1
+        self.t += cfg.dt_s
+        fell = theta_next < 0.0
+        arrived = theta_next >= cfg.target_angle_rad
+        terminated = fell or arrived
+        truncated = not terminated and self.steps_taken >= cfg.max_steps
+        r_term = -w.termination * abs(omega_next) if terminated else 0.0
+        r_fall = -w.angle * cfg.target_angle_rad * (cfg.max_steps - self.steps_taken) if fell else 0.0
+        reward = r_theta + r_v + r_tau + r_h + r_dtau + r_term + r_fall
+
+        self.theta, self.omega, self.theta_h, self.tau_prev = theta_next, omega_next, theta_h, tau_s
+        tau_p_next = self.patient.torque(self.t, theta_next, omega_next)
+        self.force_top, self.force_bottom = self._sense(tau_p_next, theta_next)
+        info = {
+            "theta": theta_next, "omega": omega_next, "alpha": alpha, "theta_h": theta_h, "strain": strain, "t": self.t,
+            "tau_s": tau_s, "tau_g": tau_g, "tau_pg": tau_pg, "tau_p": tau_p, "tau_f": tau_f, "tau_net": tau_net,
+            "force_top": self.force_top, "force_bottom": self.force_bottom, "action_clipped": clipped,
+            "E_theta": e_theta, "E_v": e_v, "E_tau": e_tau, "E_h": e_h, "E_dtau": e_dtau,
+            "r_theta": r_theta, "r_v": r_v, "r_tau": r_tau, "r_h": r_h, "r_dtau": r_dtau, "r_term": r_term, "r_fall": r_fall,
+            "arrived": arrived, "fell": fell,
+        }
+        if self.render_mode == "human":
+            self.render()
+        return self._observe(), float(reward), terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        scene = ArmScene(
+            theta=self.theta,
+            target_theta=self.cfg.target_angle_rad,
+            force_top_n=self.force_top,
+            force_bottom_n=self.force_bottom,
+            force_full_scale_n=1.5 * reference_force(self.cfg.arm),
+            progress=min(1.0, max(0.0, self.theta / self.cfg.target_angle_rad)),
+        )
+        frame = draw(scene)
+        if self.render_mode == "human":
+            if self._window is None:
+                self._window = HumanWindow("NeuRehab DENV", self.metadata["render_fps"])
+            self._window.show(frame)
+            return None
+        return frame
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None

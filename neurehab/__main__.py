@@ -1,0 +1,3 @@
+from neurehab.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,358 @@
+"""The spiking actor the coprocessor runs: its description and a dense numpy reference of its forward pass.
+
+The actor (paper, "Spiking Networks", eqs. 1-5, Algorithm 2; appendix: 512-512-384 hidden, T = 16, zero
+reset, β = 1.0 and V_th = 2.0 at initialisation, direct encoding, OWS decoders) is described by a frozen
+:class:`SpikingActorSpec`. Its torch twin lives in ``dock``; parity tests hold the two together, so the
+equations below are the contract between them.
+
+Forward pass of one RL step (snnTorch 1.0 ``Leaky`` with ``reset_mechanism="zero"``, ``reset_delay=True``)::
+
+    x'        = (obs - obs_offset) * obs_scale                      observation normalisation (float32)
+    s_0[t]    = x'                                   for every t    direct encoding
+    I_l[t]    = W_l s_{l-1}[t] + b_l                                synaptic current of hidden layer l
+    R_l[t]    = 1[H_l[t-1] > V_th,l]                                reset from the STORED membrane
+    H_l[t]    = clamp(β_l, 0, 1) · (1 - R_l[t]) · H_l[t-1] + I_l[t]  zero reset, leak, integrate
+    s_l[t]    = 1[H_l[t] > V_th,l]                                  strict '>' (snnTorch's Heaviside)
+    mean[t]   = W_μ s_L[t] + b_μ                                    OWS decoder (eq. 5)
+    action    = tanh(mean[K]) · action_scale + action_bias           deterministic action
+    log_std   = -5 + 3.5 · (tanh(W_σ s_L[K] + b_σ) + 1)             carried in the image, unused on the device
+
+for t = 1..K. The number of time steps of an RL step is ``K = T`` on the first RL step after a reset and
+``K = tau`` on later ones (``tau = T`` by default, so a plain Leaky actor always runs T). Membranes:
+
+* ``NeuronKind.LEAKY``: ``H_l[0] = 0`` before every RL step.
+* ``NeuronKind.SLEAKY`` (Sequent Leaky, Algorithm 2): ``H_l[0] = 0`` only at episode reset; after each RL
+  step the membranes are carried with negatives cleared, ``H ← max(H, 0)`` (the ``continue`` call).
+
+Numbers: every array is float32 (as trained); β and V_th are Python floats (float32 values) per layer.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from neuromorphic_coproc.errors import ObservationError, SpecError
+
+FloatArray = npt.NDArray[np.floating[Any]]
+
+LOG_STD_MIN: float = -5.0
+"""Lower bound of the squashed log standard deviation (CleanRL SAC)."""
+LOG_STD_MAX: float = 2.0
+"""Upper bound of the squashed log standard deviation (CleanRL SAC)."""
+
+PAPER_HIDDEN: tuple[int, ...] = (512, 512, 384)
+"""The paper's hidden sizes (appendix, actor network)."""
+PAPER_T: int = 16
+"""The paper's trained number of time steps."""
+
+
+class NeuronKind(enum.Enum):
+    """Hidden-neuron model: snnTorch Leaky with zero reset, or the paper's Sequent Leaky (state carried)."""
+
+    LEAKY = "leaky"
+    SLEAKY = "sleaky"
+
+
+def _frozen_array(value: Any, name: str, ndim: int) -> npt.NDArray[np.float32]:
+    arr = np.array(value, dtype=np.float32, copy=True)
+    if arr.ndim != ndim:
+        raise SpecError(f"{name} must have {ndim} dimension(s), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise SpecError(f"{name} has NaN or infinite entries")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class HiddenLayer:
+    """One spiking hidden layer: ``weight`` float32 (out, in), ``bias`` float32 (out,), scalar β and V_th.
+
+    β is stored as trained; it is clamped to [0, 1] where it is used (as snnTorch does).
+    """
+
+    weight: npt.NDArray[np.float32]
+    bias: npt.NDArray[np.float32]
+    beta: float
+    threshold: float
+
+    def __post_init__(self) -> None:
+        w = _frozen_array(self.weight, "weight", 2)
+        b = _frozen_array(self.bias, "bias", 1)
+        if b.shape[0] != w.shape[0]:
+            raise SpecError(f"bias has {b.shape[0]} entries for a weight with {w.shape[0]} outputs")
+        for name in ("beta", "threshold"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                raise SpecError(f"{name} must be finite, got {v}")
+            object.__setattr__(self, name, float(np.float32(v)))
+        object.__setattr__(self, "weight", w)
+        object.__setattr__(self, "bias", b)
+
+    @property
+    def out_features(self) -> int:
+        return int(self.weight.shape[0])
+
+    @property
+    def in_features(self) -> int:
+        return int(self.weight.shape[1])
+
+    @property
+    def beta_clamped(self) -> float:
+        """clamp(β, 0, 1), as used in the membrane update."""
+        return min(max(self.beta, 0.0), 1.0)
+
+
+@dataclass(frozen=True, eq=False)
+class SpikingActorSpec:
+    """Everything the device needs to run a spiking SAC actor (see the module docstring for the equations).
+
+    Fields: ``obs_dim``, ``act_dim``, ``hidden`` (sizes, paper 512-512-384), ``neuron`` kind, ``T`` (trained
+    time steps), ``tau`` (SPTTQ cut-off, 1 ≤ tau ≤ T), ``layers`` (one :class:`HiddenLayer` each), OWS
+    decoders ``mean_weight`` (act, hidden[-1]) / ``mean_bias`` (act,) and ``log_std_weight`` /
+    ``log_std_bias``, ``action_scale`` / ``action_bias`` (act,), and observation normalisation
+    ``obs_offset`` / ``obs_scale`` (obs,) with ``x' = (obs - obs_offset) * obs_scale``.
+    Construction validates every shape and value and raises :class:`SpecError` on any inconsistency.
+    Arrays are copied to read-only float32.
+    """
+
+    obs_dim: int
+    act_dim: int
+    hidden: tuple[int, ...]
+    neuron: NeuronKind
+    T: int
+    tau: int
+    layers: tuple[HiddenLayer, ...]
+    mean_weight: npt.NDArray[np.float32]
+    mean_bias: npt.NDArray[np.float32]
+    log_std_weight: npt.NDArray[np.float32]
+    log_std_bias: npt.NDArray[np.float32]
+    action_scale: npt.NDArray[np.float32]
+    action_bias: npt.NDArray[np.float32]
+    obs_offset: npt.NDArray[np.float32]
+    obs_scale: npt.NDArray[np.float32]
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.neuron, NeuronKind):
+            raise SpecError(f"neuron must be a NeuronKind, got {self.neuron!r}")
+        for name in ("obs_dim", "act_dim", "T", "tau"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < 1:
+                raise SpecError(f"{name} must be a positive integer, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        if self.tau > self.T:
+            raise SpecError(f"tau ({self.tau}) must not exceed T ({self.T})")
+        hidden = tuple(int(h) for h in self.hidden)
+        if not hidden or any(h < 1 for h in hidden):
+            raise SpecError(f"hidden sizes must be positive, got {hidden}")
+        object.__setattr__(self, "hidden", hidden)
+        layers = tuple(self.layers)
+        if len(layers) != len(hidden):
+            raise SpecError(f"{len(layers)} layers given for hidden sizes {hidden}")
+        fan_in = self.obs_dim
+        for i, (layer, size) in enumerate(zip(layers, hidden)):
+            if not isinstance(layer, HiddenLayer):
+                raise SpecError(f"layer {i} must be a HiddenLayer")
+            if layer.weight.shape != (size, fan_in):
+                raise SpecError(f"layer {i} weight has shape {layer.weight.shape}, expected {(size, fan_in)}")
+            fan_in = size
+        object.__setattr__(self, "layers", layers)
+        shapes = {
+            "mean_weight": (self.act_dim, hidden[-1]),
+            "mean_bias": (self.act_dim,),
+            "log_std_weight": (self.act_dim, hidden[-1]),
+            "log_std_bias": (self.act_dim,),
+            "action_scale": (self.act_dim,),
+            "action_bias": (self.act_dim,),
+            "obs_offset": (self.obs_dim,),
+            "obs_scale": (self.obs_dim,),
+        }
+        for name, shape in shapes.items():
+            arr = _frozen_array(getattr(self, name), name, len(shape))
+            if arr.shape != shape:
+                raise SpecError(f"{name} has shape {arr.shape}, expected {shape}")
+            object.__setattr__(self, name, arr)
+        meta = dict(self.metadata)
+        for k, v in meta.items():
+            if not isinstance(k, str) or not isinstance(v, str):
+                raise SpecError("metadata must map str to str")
+        object.__setattr__(self, "metadata", meta)
+
+    # ------------------------------------------------------------------ helpers
+    def time_steps(self, first_step: bool) -> int:
+        """K of an RL step: T on the first RL step after a reset, tau afterwards."""
+        return self.T if first_step else self.tau
+
+    def replace(self, **changes: Any) -> SpikingActorSpec:
+        """A copy with some fields changed (e.g. ``neuron=NeuronKind.SLEAKY, tau=6``), validated again."""
+        values = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        values.update(changes)
+        return SpikingActorSpec(**values)
+
+    @property
+    def n_parameters(self) -> int:
+        n = sum(layer.weight.size + layer.bias.size for layer in self.layers)
+        return int(n + self.mean_weight.size + self.mean_bias.size + self.log_std_weight.size + self.log_std_bias.size)
+
+    @classmethod
+    def random(
+        cls,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int] = PAPER_HIDDEN,
+        seed: int = 0,
+        *,
+        neuron: NeuronKind = NeuronKind.LEAKY,
+        T: int = PAPER_T,
+        tau: int | None = None,
+        gain: float = 3.0,
+        beta: float = 1.0,
+        threshold: float = 2.0,
+        action_scale: Sequence[float] | float = 1.0,
+        action_bias: Sequence[float] | float = 0.0,
+    ) -> SpikingActorSpec:
+        """An untrained actor whose every layer spikes: weights and biases ~ U(±gain/√fan_in).
+
+        ``gain = 1`` is PyTorch's default ``nn.Linear`` initialisation, which leaves the third layer of a
+        512-512-384 actor nearly silent at V_th = 2 (ARCHITECTURE.md); ``gain = 3`` (default) makes all
+        layers fire. Decoders use PyTorch's default (gain 1). β = 1.0 and V_th = 2.0 as in the paper.
+        """
+        rng = np.random.default_rng(seed)
+        layers = []
+        fan_in = obs_dim
+        for size in hidden:
+            bound = gain / math.sqrt(fan_in)
+            layers.append(
+                HiddenLayer(
+                    weight=rng.uniform(-bound, bound, size=(size, fan_in)).astype(np.float32),
+                    bias=rng.uniform(-bound, bound, size=(size,)).astype(np.float32),
+                    beta=beta,
+                    threshold=threshold,
+                )
+            )
+            fan_in = size
+        bound = 1.0 / math.sqrt(fan_in)
+
+        def dec() -> tuple[np.ndarray, np.ndarray]:
+            return (
+                rng.uniform(-bound, bound, size=(act_dim, fan_in)).astype(np.float32),
+                rng.uniform(-bound, bound, size=(act_dim,)).astype(np.float32),
+            )
+
+        mw, mb = dec()
+        lw, lb = dec()
+        return cls(
+            obs_dim=obs_dim,
+            act_dim=act_dim,
+            hidden=tuple(hidden),
+            neuron=neuron,
+            T=T,
+            tau=T if tau is None else tau,
+            layers=tuple(layers),
+            mean_weight=mw,
+            mean_bias=mb,
+            log_std_weight=lw,
+            log_std_bias=lb,
+            action_scale=np.broadcast_to(np.asarray(action_scale, np.float32), (act_dim,)),
+            action_bias=np.broadcast_to(np.asarray(action_bias, np.float32), (act_dim,)),
+            obs_offset=np.zeros(obs_dim, np.float32),
+            obs_scale=np.ones(obs_dim, np.float32),
+        )
+
+
+def squash_log_std(raw: FloatArray) -> FloatArray:
+    """``log_std = LOG_STD_MIN + 0.5·(LOG_STD_MAX − LOG_STD_MIN)·(tanh(raw) + 1)`` (CleanRL SAC)."""
+    t = np.tanh(raw)
+    return LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (t + 1)
+
+
+def check_observation(obs: Any, obs_dim: int) -> npt.NDArray[np.float32]:
+    """Validate an observation: shape (obs_dim,) (or (1, obs_dim)), real numeric, all finite.
+
+    Returns a float32 copy. Raises :class:`ObservationError` without side effects otherwise.
+    """
+    try:
+        arr = np.asarray(obs)
+    except Exception as exc:  # noqa: BLE001 - anything un-array-like is a bad observation
+        raise ObservationError(f"observation is not array-like: {exc}") from None
+    if arr.dtype.kind not in "fiub":
+        raise ObservationError(f"observation dtype {arr.dtype} is not real numeric")
+    if arr.shape == (1, obs_dim):
+        arr = arr[0]
+    if arr.shape != (obs_dim,):
+        raise ObservationError(f"observation has shape {arr.shape}, expected ({obs_dim},)")
+    out = arr.astype(np.float32)
+    if not np.all(np.isfinite(out)):
+        bad = np.flatnonzero(~np.isfinite(out)).tolist()
+        raise ObservationError(f"observation has NaN or infinite entries at indices {bad}")
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceOutput:
+    """One RL step of :class:`ReferenceActor`: action, decoded mean / log-std, spike counts (K, L)."""
+
+    action: FloatArray
+    mean: FloatArray
+    log_std: FloatArray
+    spikes: npt.NDArray[np.int64]
+    min_threshold_distance: float
+
+
+class ReferenceActor:
+    """Dense, plain-numpy reference of the module-docstring equations, for tests (not for speed).
+
+    ``dtype=np.float32`` follows the torch twin's float32 operation order element by element
+    (``(1 − R)·H``, then ``clamp(β)·…``, then ``+ I``); ``np.float64`` gives a higher-precision reference.
+    """
+
+    def __init__(self, spec: SpikingActorSpec, dtype: type[np.floating[Any]] = np.float64) -> None:
+        self.spec = spec
+        self.dtype = np.dtype(dtype)
+        self._first = True
+        self._mem = [np.zeros(h, self.dtype) for h in spec.hidden]
+
+    def reset(self) -> None:
+        """Episode reset: membranes to zero; the next RL step runs T time steps."""
+        self._first = True
+        for m in self._mem:
+            m[...] = 0
+
+    def step(self, obs: Any) -> ReferenceOutput:
+        spec, dt = self.spec, self.dtype
+        x = check_observation(obs, spec.obs_dim)
+        x = ((x - spec.obs_offset) * spec.obs_scale).astype(dt)
+        k = spec.time_steps(self._first)
+        if spec.neuron is NeuronKind.LEAKY:
+            mem = [np.zeros(h, dt) for h in spec.hidden]
+        else:
+            mem = [m.copy() for m in self._mem]
+        weights = [(layer.weight.astype(dt), layer.bias.astype(dt)) for layer in spec.layers]
+        betas = [dt.type(layer.beta_clamped) for layer in spec.layers]
+        thresholds = [dt.type(layer.threshold) for layer in spec.layers]
+        counts = np.zeros((k, len(spec.layers)), np.int64)
+        min_dist = math.inf
+        s = x
+        for t in range(k):
+            s = x
+            for i, ((w, b), beta, thr) in enumerate(zip(weights, betas, thresholds)):
+                cur = w @ s + b
+                reset = (mem[i] > thr).astype(dt)
+                mem[i] = beta * ((1 - reset) * mem[i]) + cur
+                s = (mem[i] > thr).astype(dt)
+                counts[t, i] = int(s.sum())
+                min_dist = min(min_dist, float(np.min(np.abs(mem[i] - thr))))
+        mean = spec.mean_weight.astype(dt) @ s + spec.mean_bias.astype(dt)
+        raw_ls = spec.log_std_weight.astype(dt) @ s + spec.log_std_bias.astype(dt)
+        action = np.tanh(mean) * spec.action_scale.astype(dt) + spec.action_bias.astype(dt)
+        if spec.neuron is NeuronKind.SLEAKY:
+            self._mem = [np.maximum(m, 0) for m in mem]
+        self._first = False
+        return ReferenceOutput(action, mean, squash_log_std(raw_ls), counts, min_dist)
