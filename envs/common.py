@@ -50,3 +50,18 @@ class PatientState:
 
     def torque(self, t: float, theta: float, omega: float) -> float:
         return self.profile.torque(t, self.session_s + t, theta, omega, self.scale)
+
+
+class SessionMixin:
+    """Cross-episode state of a shoulder env (the patient's session clock), for exact training resumes.
+
+    Everything else an episode needs is drawn from ``np_random`` at ``reset``, so restoring the RNG, this
+    session state and replaying the episode's actions reproduces the env exactly.
+    """
+
+    def session_state(self) -> dict[str, float]:
+        return {"session_s": float(self.patient.session_s), "t": float(self.t)}
+
+    def restore_session(self, state: dict[str, float]) -> None:
+        self.patient.session_s = float(state["session_s"])
+        self.t = float(state["t"])

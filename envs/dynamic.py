@@ -65,7 +65,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.common import PatientState, scalar_action
+from envs.common import PatientState, SessionMixin, scalar_action
 from envs.config import ConfigError, load_config, param
 from envs.observation import DYNAMIC_OBS_HIGH, DYNAMIC_OBS_LOW, dynamic_observation, reference_force
 from envs.patients import PatientProfile, load_patient
@@ -110,7 +110,7 @@ class DynamicConfig:
             )
 
 
-class DynamicEnv(gym.Env):
+class DynamicEnv(SessionMixin, gym.Env):
     __doc__ = __doc__
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
 

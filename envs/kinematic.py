@@ -76,7 +76,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.common import PatientState, scalar_action
+from envs.common import PatientState, SessionMixin, scalar_action
 from envs.config import ConfigError, load_config, param
 from envs.observation import (
     KINEMATIC_OBS_HIGH,
@@ -157,7 +157,7 @@ def target_delays_ms(steps: int, step_rad: float, range_rad: float, duration_s: 
     return tuple(float(x) for x in d)
 
 
-class KinematicEnv(gym.Env):
+class KinematicEnv(SessionMixin, gym.Env):
     __doc__ = __doc__
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}
 

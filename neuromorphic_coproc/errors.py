@@ -19,6 +19,7 @@ Every refusal names the check that failed and why. The hierarchy is small on pur
     │   └── ProfileLimitExceeded            the network does not fit the chip profile
     ├── ProfileError (also ValueError)      a chip profile YAML that is malformed
     ├── ObservationError (also ValueError)  an observation with the wrong shape or non-finite values
+    ├── KeyFormatError (also ValueError)    a key file that is not an Ed25519 key in the documented formats
     └── CommandError                        a command-interface call made in the wrong device state
 
 Authenticated-before-parsed: :func:`neuromorphic_coproc.image.load_image` runs the checks in the order
@@ -122,6 +123,10 @@ class ProfileError(CoprocError, ValueError):
 
 class ObservationError(CoprocError, ValueError):
     """An observation with the wrong shape or dtype, or with NaN / infinite entries. State is untouched."""
+
+
+class KeyFormatError(CoprocError, ValueError):
+    """A key file or key bytes that cannot be read as an Ed25519 key in the documented formats."""
 
 
 class CommandError(CoprocError):

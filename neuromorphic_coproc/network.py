@@ -17,8 +17,9 @@ Forward pass of one RL step (snnTorch 1.0 ``Leaky`` with ``reset_mechanism="zero
     action    = tanh(mean[K]) · action_scale + action_bias           deterministic action
     log_std   = -5 + 3.5 · (tanh(W_σ s_L[K] + b_σ) + 1)             carried in the image, unused on the device
 
-for t = 1..K. The number of time steps of an RL step is ``K = T`` on the first RL step after a reset and
-``K = tau`` on later ones (``tau = T`` by default, so a plain Leaky actor always runs T). Membranes:
+for t = 1..K. The number of time steps of an RL step (as ``dock.networks.SpikingActor.act`` runs it):
+SLeaky runs ``K = T`` on the first RL step after a reset and ``K = tau`` on later ones; Leaky runs
+``K = tau`` on every RL step (``tau = T`` by default, so a plain Leaky actor always runs T). Membranes:
 
 * ``NeuronKind.LEAKY``: ``H_l[0] = 0`` before every RL step.
 * ``NeuronKind.SLEAKY`` (Sequent Leaky, Algorithm 2): ``H_l[0] = 0`` only at episode reset; after each RL
@@ -187,8 +188,8 @@ class SpikingActorSpec:
 
     # ------------------------------------------------------------------ helpers
     def time_steps(self, first_step: bool) -> int:
-        """K of an RL step: T on the first RL step after a reset, tau afterwards."""
-        return self.T if first_step else self.tau
+        """K of an RL step: SLeaky runs T on the first RL step after a reset and tau afterwards; Leaky tau."""
+        return time_steps(self.neuron, self.T, self.tau, first_step)
 
     def replace(self, **changes: Any) -> SpikingActorSpec:
         """A copy with some fields changed (e.g. ``neuron=NeuronKind.SLEAKY, tau=6``), validated again."""
@@ -267,6 +268,11 @@ class SpikingActorSpec:
         )
 
 
+def time_steps(neuron: NeuronKind, T: int, tau: int, first_step: bool) -> int:
+    """K of an RL step: T for SLeaky's first RL step of an episode (charge-up), tau otherwise."""
+    return T if (first_step and neuron is NeuronKind.SLEAKY) else tau
+
+
 def squash_log_std(raw: FloatArray) -> FloatArray:
     """``log_std = LOG_STD_MIN + 0.5·(LOG_STD_MAX − LOG_STD_MIN)·(tanh(raw) + 1)`` (CleanRL SAC)."""
     t = np.tanh(raw)
@@ -320,7 +326,7 @@ class ReferenceActor:
         self._mem = [np.zeros(h, self.dtype) for h in spec.hidden]
 
     def reset(self) -> None:
-        """Episode reset: membranes to zero; the next RL step runs T time steps."""
+        """Episode reset: membranes to zero; the next RL step is an episode's first."""
         self._first = True
         for m in self._mem:
             m[...] = 0

@@ -41,7 +41,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from neuromorphic_coproc.errors import ProfileError, ProfileLimitExceeded
@@ -172,43 +171,76 @@ class ChipProfile:
             raise ProfileLimitExceeded(f"network needs {total} cores; profile {name!r} has {lim.cores}")
 
     # ------------------------------------------------------------------ cost model
-    def cost(
-        self,
-        shape: NetworkShape,
-        spikes: np.ndarray,
-        active: np.ndarray,
-    ) -> CostEstimate:
-        """Latency and energy of one RL step from its (K, L) spike and active-update counts."""
-        spikes = np.asarray(spikes, np.int64)
-        active = np.asarray(active, np.int64)
-        k, n_layers = spikes.shape
-        sizes = np.asarray(shape.hidden, np.int64)
-        inactive = sizes[None, :] - active
+    def cost_model(self, shape: NetworkShape) -> CostModel:
+        """The model of the module docstring, precomputed for one network (it is linear in the counts)."""
         layer_cores, dec_cores = self.mapping(shape)
-        cores = np.asarray(layer_cores, np.float64)
-        # synaptic ops into layer l at t: spikes of layer l-1 times n_l (layer 1 gets the held input)
-        syn_in = np.zeros((k, n_layers), np.int64)
-        syn_in[:, 1:] = spikes[:, :-1] * sizes[None, 1:]
-        dec_synops = int(spikes[-1, -1]) * shape.act_dim
-        synops = int(syn_in.sum()) + dec_synops
-        input_ops = shape.obs_dim * int(sizes[0])
         te, tt = self.energy_pj, self.time_ns
-        step_work = (syn_in * tt.synaptic_op + active * tt.neuron_update_active + inactive * tt.neuron_update_inactive) / cores
-        latency_ns = (
-            input_ops * tt.input_op / cores[0]
-            + float(step_work.sum())
-            + k * tt.time_step_sync
-            + dec_synops * tt.synaptic_op / dec_cores
+        sizes = shape.hidden
+        # coefficient of Σ_t S[t,l] (spikes of layer l feed layer l+1; the last layer feeds the decoder only at K)
+        spike_time = tuple(
+            sizes[i + 1] * tt.synaptic_op / layer_cores[i + 1] if i + 1 < len(sizes) else 0.0 for i in range(len(sizes))
         )
-        energy_pj = (
-            synops * te.synaptic_op
-            + input_ops * te.input_op
-            + float(active.sum()) * te.neuron_update_active
-            + float(inactive.sum()) * te.neuron_update_inactive
-            + k * te.time_step_sync
-            + self.static_power_mw * latency_ns  # mW · ns = pJ
+        spike_energy = tuple(sizes[i + 1] * te.synaptic_op if i + 1 < len(sizes) else 0.0 for i in range(len(sizes)))
+        active_time = tuple((tt.neuron_update_active - tt.neuron_update_inactive) / c for c in layer_cores)
+        per_step_time = sum(n * tt.neuron_update_inactive / c for n, c in zip(sizes, layer_cores)) + tt.time_step_sync
+        per_step_energy = sum(sizes) * te.neuron_update_inactive + te.time_step_sync
+        input_ops = shape.obs_dim * sizes[0]
+        return CostModel(
+            spike_time_ns=spike_time,
+            spike_energy_pj=spike_energy,
+            active_time_ns=active_time,
+            active_energy_pj=te.neuron_update_active - te.neuron_update_inactive,
+            step_time_ns=per_step_time,
+            step_energy_pj=per_step_energy,
+            input_ops=input_ops,
+            input_time_ns=input_ops * tt.input_op / layer_cores[0],
+            input_energy_pj=input_ops * te.input_op,
+            decoder_fan_out=shape.act_dim,
+            decoder_time_ns=shape.act_dim * tt.synaptic_op / dec_cores,
+            decoder_energy_pj=shape.act_dim * te.synaptic_op,
+            fan_out=tuple(sizes[1:]) + (0,),
+            static_power_mw=self.static_power_mw,
         )
-        return CostEstimate(latency_us=latency_ns * 1e-3, energy_uj=energy_pj * 1e-6, synops=synops, input_ops=input_ops)
+
+
+@dataclass(frozen=True)
+class CostModel:
+    """Latency and energy of an RL step as a linear function of its counts (see the module docstring)."""
+
+    spike_time_ns: tuple[float, ...]
+    spike_energy_pj: tuple[float, ...]
+    active_time_ns: tuple[float, ...]
+    active_energy_pj: float
+    step_time_ns: float
+    step_energy_pj: float
+    input_ops: int
+    input_time_ns: float
+    input_energy_pj: float
+    decoder_fan_out: int
+    decoder_time_ns: float
+    decoder_energy_pj: float
+    fan_out: tuple[int, ...]
+    static_power_mw: float
+
+    def estimate(
+        self,
+        spikes_per_layer: Sequence[int],
+        active_per_layer: Sequence[int],
+        time_steps: int,
+        last_step_output_spikes: int,
+    ) -> CostEstimate:
+        """Cost of one RL step from per-layer totals over its time steps, K, and S[K, L]."""
+        lat = self.input_time_ns + time_steps * self.step_time_ns + last_step_output_spikes * self.decoder_time_ns
+        en = self.input_energy_pj + time_steps * self.step_energy_pj + last_step_output_spikes * self.decoder_energy_pj
+        synops = last_step_output_spikes * self.decoder_fan_out
+        for s, a, st, se, at, fo in zip(
+            spikes_per_layer, active_per_layer, self.spike_time_ns, self.spike_energy_pj, self.active_time_ns, self.fan_out
+        ):
+            lat += s * st + a * at
+            en += s * se + a * self.active_energy_pj
+            synops += s * fo
+        en += self.static_power_mw * lat  # mW · ns = pJ
+        return CostEstimate(latency_us=lat * 1e-3, energy_uj=en * 1e-6, synops=synops, input_ops=self.input_ops)
 
 
 # ---------------------------------------------------------------------------------------------- loading

@@ -69,7 +69,7 @@ import numpy as np
 import numpy.typing as npt
 
 from neuromorphic_coproc.errors import QuantisationError, SpecError
-from neuromorphic_coproc.network import NeuronKind, SpikingActorSpec, check_observation, squash_log_std
+from neuromorphic_coproc.network import NeuronKind, SpikingActorSpec, check_observation, squash_log_std, time_steps
 
 WEIGHT_BITS: int = 8
 WEIGHT_QMAX: int = 127
@@ -216,8 +216,8 @@ class QuantisedNetwork:
             object.__setattr__(self, name, _ro(arr))
 
     def time_steps(self, first_step: bool) -> int:
-        """K of an RL step: T on the first RL step after a reset, tau afterwards."""
-        return self.T if first_step else self.tau
+        """K of an RL step: SLeaky runs T on the first RL step after a reset and tau afterwards; Leaky tau."""
+        return time_steps(self.neuron, self.T, self.tau, first_step)
 
     @property
     def input_range(self) -> float:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -148,7 +149,9 @@ class KernelStats:
     """Kernel-wide statistics plus one :class:`TaskStats` per task, in spawn order.
 
     ``elapsed_us`` is kernel time since the kernel was created; ``busy_us`` the modelled CPU time charged by
-    all tasks within it and ``idle_us`` the rest, so ``utilisation = busy_us / elapsed_us``. ``wall_s`` is
+    all tasks within it and ``idle_us`` the rest, so ``utilisation = busy_us / elapsed_us``. ``switches``
+    counts the scheduler's dispatches of tasks, ``timer_events`` the timer callbacks (hardware-model events)
+    that ran, ``watchdog_resets`` and ``faults`` the records of those kinds. ``wall_s`` is
     real time spent inside ``Kernel.run`` and ``real_time_factor`` kernel time run per real second (how much
     faster than real time a virtual clock went; about 1 for a wall clock).
     """
@@ -176,7 +179,8 @@ class KernelStats:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict (enums as their values)."""
-        return _jsonable(dataclasses.asdict(self))
+        result: dict[str, Any] = _jsonable(dataclasses.asdict(self))
+        return result
 
     def table(self) -> str:
         """The statistics as a fixed-width text table followed by a kernel summary line."""
@@ -217,7 +221,7 @@ def _us(value: int | None) -> str:
     return "-" if value is None else str(value)
 
 
-def format_table(headers: tuple[str, ...], rows: list[tuple[str, ...]]) -> str:
+def format_table(headers: tuple[str, ...], rows: Sequence[tuple[str, ...]]) -> str:
     """Right-align every column but the first; all cells are already strings."""
     widths = [len(h) for h in headers]
     for row in rows:
@@ -226,7 +230,7 @@ def format_table(headers: tuple[str, ...], rows: list[tuple[str, ...]]) -> str:
 
     def line(cells: tuple[str, ...]) -> str:
         out = [cells[0].ljust(widths[0])]
-        out += [c.rjust(w) for c, w in zip(cells[1:], widths[1:])]
+        out += [c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True)]
         return "  ".join(out).rstrip()
 
     sep = "  ".join("-" * w for w in widths)

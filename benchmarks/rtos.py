@@ -1,0 +1,193 @@
+"""Benchmark of the ``rtos`` kernel: task-switch rate against asyncio, and the real-time factor of a
+firmware-like task set.
+
+1. **Switch rate.** ``--tasks`` tasks of one priority each yield ``YIELD`` in a loop on a virtual clock; the
+   rate is the kernel's dispatch count over wall time. The reference, measured in the same process and
+   interleaved with our runs, is asyncio's event loop with the same number of tasks each doing
+   ``await asyncio.sleep(0)`` (one task step per switch). Target: ours >= 0.5x asyncio's.
+2. **Real-time factor.** A 1 kHz ADC interrupt (timer callback) feeding a queue, a 1 kHz sensor task that
+   filters the sample and forwards it, a 100 Hz control task draining those samples and kicking a watchdog,
+   and a 10 Hz telemetry task, with modelled execution times; RTF = simulated seconds / wall seconds.
+   Target: >= 50x.
+
+Usage: ``python benchmarks/rtos.py [--seconds S] [--switches N] [--tasks N] [--repeats R] [--json]``.
+Each figure is the median of ``--repeats`` runs (all runs are printed too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import gc
+import json
+import math
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+# Run as a script, this file's own folder comes first on sys.path, where this very file would shadow the
+# ``rtos`` package; putting the repository root in front makes ``import rtos`` find the package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rtos import YIELD, Kernel, KernelConfig, QueueEmpty, QueueFull, VirtualClock  # noqa: E402
+
+
+def rtos_switch_rate(n_tasks: int, per_task: int) -> tuple[float, int]:
+    """Dispatches per wall second for ``n_tasks`` tasks yielding ``per_task`` times each."""
+    kernel = Kernel(VirtualClock(), KernelConfig(livelock_limit=None))  # pure switching never advances time
+
+    def spinner(n: int) -> Iterator[Any]:
+        for _ in range(n):
+            yield YIELD
+
+    for i in range(n_tasks):
+        kernel.spawn(f"t{i}", 1, spinner, per_task)
+    t0 = time.perf_counter()
+    kernel.run()
+    dt = time.perf_counter() - t0
+    switches = kernel.stats().switches
+    return switches / dt, switches
+
+
+def asyncio_switch_rate(n_tasks: int, per_task: int) -> tuple[float, int]:
+    """Task steps per wall second for ``n_tasks`` asyncio tasks each awaiting ``sleep(0)`` ``per_task`` times."""
+
+    async def spinner(n: int) -> None:
+        for _ in range(n):
+            await asyncio.sleep(0)
+
+    async def main() -> float:
+        t0 = time.perf_counter()
+        await asyncio.gather(*(spinner(per_task) for _ in range(n_tasks)))
+        return time.perf_counter() - t0
+
+    dt = asyncio.run(main())  # timed inside the loop so loop creation and teardown are not counted
+    switches = n_tasks * per_task
+    return switches / dt, switches
+
+
+def firmware_rtf(seconds: float) -> dict[str, Any]:
+    """Run the firmware-like task set for ``seconds`` of virtual time; return RTF and counters."""
+    kernel = Kernel(VirtualClock())
+    adc = kernel.queue(4, name="adc")
+    samples = kernel.queue(32, name="samples")
+    frames = kernel.queue(16, name="frames")
+    wd = kernel.watchdog(50_000, name="iwdg")
+    state = {"filtered": 0.0, "command": 0.0, "sent": 0}
+
+    def adc_isr() -> None:
+        try:
+            adc.put_nowait(2047 + round(1500 * math.sin(kernel.now * 3.1416e-4)))
+        except QueueFull:
+            pass
+
+    def sensor() -> None:
+        try:
+            raw = adc.get_nowait()
+        except QueueEmpty:
+            return
+        state["filtered"] += 0.2 * (raw - state["filtered"])
+        try:
+            samples.put_nowait(state["filtered"])
+        except QueueFull:
+            pass
+
+    def control() -> None:
+        total, n = 0.0, 0
+        while not samples.empty():
+            total += samples.get_nowait()
+            n += 1
+        if n:
+            state["command"] = 0.01 * (2047 - total / n)
+        wd.kick()
+        try:
+            frames.put_nowait((kernel.now, state["command"]))
+        except QueueFull:
+            pass
+
+    def telemetry() -> None:
+        while not frames.empty():
+            frames.get_nowait()
+            state["sent"] += 1
+
+    kernel.call_every(1_000, adc_isr, name="adc")
+    kernel.spawn_periodic("sensor", 1_000, 5, sensor, cost_us=100, offset_us=50)
+    kernel.spawn_periodic("control", 10_000, 4, control, cost_us=700)
+    kernel.spawn_periodic("telemetry", 100_000, 3, telemetry, cost_us=600)
+    report = kernel.run(for_us=round(seconds * 1e6))
+    stats = kernel.stats()
+    assert report.ok, report
+    return {
+        "sim_s": seconds,
+        "wall_s": report.wall_s,
+        "rtf": report.real_time_factor,
+        "jobs": sum(t.jobs for t in stats.tasks),
+        "switches": stats.switches,
+        "timer_events": stats.timer_events,
+        "utilisation": stats.utilisation,
+        "misses": sum(t.deadline_misses for t in stats.tasks),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="virtual seconds of the firmware set (60)")
+    parser.add_argument("--switches", type=int, default=1_000_000, help="switches per switch-rate run (1e6)")
+    parser.add_argument("--tasks", type=int, default=10, help="tasks in the switch-rate runs (10)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is reported (3)")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of text")
+    ns = parser.parse_args(argv)
+    per_task = max(1, ns.switches // ns.tasks)
+
+    ours, ref, rtf_runs = [], [], []
+    for _ in range(ns.repeats):
+        # Interleave so that drifting machine load affects both sides alike; collect garbage between runs.
+        gc.collect()
+        ours.append(rtos_switch_rate(ns.tasks, per_task)[0])
+        gc.collect()
+        ref.append(asyncio_switch_rate(ns.tasks, per_task)[0])
+        gc.collect()
+        rtf_runs.append(firmware_rtf(ns.seconds))
+
+    ours_med = statistics.median(ours)
+    ref_med = statistics.median(ref)
+    rtf_med = statistics.median(r["rtf"] for r in rtf_runs)
+    result = {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "tasks": ns.tasks,
+        "switches_per_run": per_task * ns.tasks,
+        "rtos_switches_per_s": ours_med,
+        "asyncio_switches_per_s": ref_med,
+        "ratio": ours_med / ref_med,
+        "rtos_runs": ours,
+        "asyncio_runs": ref,
+        "firmware": {"median_rtf": rtf_med, "runs": rtf_runs},
+        "targets": {"ratio >= 0.5": ours_med / ref_med >= 0.5, "rtf >= 50": rtf_med >= 50},
+    }
+    if ns.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"python {result['python']} on {result['machine']}; {ns.tasks} tasks, "
+              f"{result['switches_per_run']} switches per run, median of {ns.repeats}")
+        print(f"rtos task switches/s (virtual clock): {ours_med:,.0f}   runs: "
+              + ", ".join(f"{x:,.0f}" for x in ours))
+        print(f"asyncio sleep(0) switches/s:         {ref_med:,.0f}   runs: "
+              + ", ".join(f"{x:,.0f}" for x in ref))
+        print(f"ratio rtos/asyncio: {ours_med / ref_med:.2f}x (target >= 0.5x)")
+        r0 = rtf_runs[0]
+        print(f"firmware-like set (ADC ISR 1 kHz, sensor 1 kHz, control 100 Hz, telemetry 10 Hz), "
+              f"{ns.seconds:g} s simulated: {r0['jobs']} jobs, {r0['switches']} switches, "
+              f"{r0['timer_events']} timer events, utilisation {100 * r0['utilisation']:.1f} %, "
+              f"{r0['misses']} misses")
+        print(f"real-time factor: {rtf_med:,.0f}x (target >= 50x)   runs: "
+              + ", ".join(f"{r['rtf']:,.0f}x" for r in rtf_runs))
+    return 0 if all(result["targets"].values()) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

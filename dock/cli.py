@@ -1,0 +1,72 @@
+"""Command-line entry points of the dock: ``neurehab train``, ``evaluate``, ``keygen``, ``export``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def train_main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="neurehab train", description="Train SAC with an ANN or spiking actor.")
+    ap.add_argument("--env", default="kenv", help="kenv, denv or any Gymnasium id with a bounded Box action space")
+    ap.add_argument("--algo", default="hsac", choices=["asac", "hsac", "ssac"])
+    ap.add_argument("--config", default="cpu", help="shipped config name (paper, cpu, smoke) or a YAML path")
+    ap.add_argument("--steps", type=int, default=None, help="total environment steps (overrides the config)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    ap.add_argument("--out", type=Path, default=None, help="run directory (default runs/ENV-ALGO-sSEED)")
+    ap.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue a stopped run")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+
+    from dock.config import Algo, load_train_config
+    from dock.sac import EnvSpaceError, Trainer
+    from envs.config import ConfigError
+
+    try:
+        if args.resume is not None:
+            trainer = Trainer.resume(args.resume, device=args.device, total_steps=args.steps)
+        else:
+            overrides = {} if args.steps is None else {"total_steps": args.steps}
+            cfg = load_train_config(args.config, **overrides)
+            out = args.out or Path("runs") / f"{args.env.replace('/', '_')}-{args.algo}-s{args.seed}"
+            trainer = Trainer.create(out, args.env, Algo(args.algo), cfg, args.seed, args.device)
+    except (ConfigError, EnvSpaceError, FileExistsError, RuntimeError) as exc:
+        print(f"neurehab train: error: {exc}", file=sys.stderr)
+        return 2
+    result = trainer.train(progress=not args.no_progress)
+    print(json.dumps({"run_dir": str(trainer.run_dir), **result}))
+    return 0
+
+
+def evaluate_main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="neurehab evaluate", description="Evaluate a run's deterministic policy.")
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--neuron", choices=["leaky", "sleaky"], default=None, help="spiking actors: the neuron to run")
+    ap.add_argument("--timesteps", type=int, default=None, help="spiking actors: SPTTQ cut-off τ (default T)")
+    ap.add_argument("--seed", type=int, default=10_000, help="first evaluation episode's seed")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+
+    from dock.checkpoint import CheckpointError
+    from dock.sac import evaluate, load_actor
+    from envs.config import ConfigError
+
+    try:
+        actor, meta, env = load_actor(args.run_dir)
+        result = evaluate(actor, env, args.episodes, args.seed, args.neuron, args.timesteps)
+    except (ConfigError, CheckpointError, ValueError) as exc:
+        print(f"neurehab evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "returns"}))
+    else:
+        extra = ""
+        if result["spikes_per_step"] is not None:
+            extra = f", {result['spikes_per_step']:.0f} spikes and {result['timesteps_per_step']:.2f} time steps per RL step"
+        print(f"{meta['algo']} on {meta['env']}: return {result['mean_return']:.1f} ± {result['std_return']:.1f} "
+              f"over {args.episodes} episodes, length {result['mean_length']:.0f}{extra}")
+    return 0

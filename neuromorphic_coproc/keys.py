@@ -1,0 +1,156 @@
+"""Ed25519 keys of a docking station, in the one on-disk format the dock and the firmware share.
+
+On disk, a key pair named ``KEY`` is two files:
+
+* ``KEY``      the private key, PKCS#8 PEM, unencrypted, created with mode 0600;
+* ``KEY.pub``  the public key, SubjectPublicKeyInfo PEM (``openssl pkey -pubin -in KEY.pub`` reads it).
+
+In memory a public key is its 32 raw bytes (RFC 8032). :func:`load_public_key` also accepts a file holding
+the 32 raw bytes or their 64 hex digits. A key's id is the SHA-256 of its raw bytes; ``key_id_hex`` shows
+the first 8 bytes of it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from cryptography.exceptions import UnsupportedAlgorithm
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+from neuromorphic_coproc.errors import KeyFormatError
+
+PUBLIC_KEY_SIZE: int = 32
+SIGNATURE_SIZE: int = 64
+
+
+def generate_keypair() -> tuple[bytes, bytes]:
+    """A fresh Ed25519 key pair: (private key as PKCS#8 PEM, public key as 32 raw bytes)."""
+    key = Ed25519PrivateKey.generate()
+    pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    return pem, raw_public_key(key.public_key())
+
+
+def raw_public_key(key: Ed25519PublicKey) -> bytes:
+    """The 32 raw bytes of a public key."""
+    return key.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+
+
+def private_key_from_pem(pem: bytes) -> Ed25519PrivateKey:
+    """Parse a PKCS#8 PEM private key; refuse anything but unencrypted Ed25519."""
+    try:
+        key = serialization.load_pem_private_key(pem, password=None)
+    except (ValueError, TypeError, UnsupportedAlgorithm) as exc:
+        raise KeyFormatError(f"not an unencrypted PEM private key: {exc}") from None
+    if not isinstance(key, Ed25519PrivateKey):
+        raise KeyFormatError(f"private key is {type(key).__name__}, not Ed25519")
+    return key
+
+
+def public_key_from_private_pem(pem: bytes) -> bytes:
+    """The raw public key belonging to a PEM private key."""
+    return raw_public_key(private_key_from_pem(pem).public_key())
+
+
+def public_key_pem(public_key: bytes) -> bytes:
+    """SubjectPublicKeyInfo PEM of a raw public key."""
+    key = Ed25519PublicKey.from_public_bytes(_check_raw(public_key))
+    return key.public_bytes(serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo)
+
+
+def _check_raw(public_key: bytes) -> bytes:
+    if not isinstance(public_key, (bytes, bytearray)) or len(public_key) != PUBLIC_KEY_SIZE:
+        raise KeyFormatError(f"an Ed25519 public key is {PUBLIC_KEY_SIZE} raw bytes")
+    return bytes(public_key)
+
+
+def key_id(public_key: bytes) -> bytes:
+    """SHA-256 of the raw public key."""
+    return hashlib.sha256(_check_raw(public_key)).digest()
+
+
+def key_id_hex(public_key: bytes) -> str:
+    """First 8 bytes of :func:`key_id`, as 16 hex digits (for messages and reports)."""
+    return key_id(public_key)[:8].hex()
+
+
+def parse_public_key(data: bytes) -> bytes:
+    """Raw public key from PEM, 32 raw bytes, or 64 hex digits (with optional whitespace)."""
+    if len(data) == PUBLIC_KEY_SIZE and not data.strip().startswith(b"-----"):
+        return bytes(data)
+    text = data.strip()
+    if text.startswith(b"-----BEGIN"):
+        try:
+            key = serialization.load_pem_public_key(text)
+        except (ValueError, UnsupportedAlgorithm) as exc:
+            raise KeyFormatError(f"not a PEM public key: {exc}") from None
+        if not isinstance(key, Ed25519PublicKey):
+            raise KeyFormatError(f"public key is {type(key).__name__}, not Ed25519")
+        return raw_public_key(key)
+    try:
+        raw = bytes.fromhex(text.decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        raise KeyFormatError("public key file is neither PEM, 32 raw bytes, nor 64 hex digits") from None
+    return _check_raw(raw)
+
+
+def load_public_key(path: str | Path) -> bytes:
+    """Read a public-key file (``KEY.pub``) into its 32 raw bytes."""
+    return parse_public_key(Path(path).read_bytes())
+
+
+def load_private_key_pem(path: str | Path) -> bytes:
+    """Read and validate a private-key file (``KEY``); returns the PEM bytes."""
+    pem = Path(path).read_bytes()
+    private_key_from_pem(pem)
+    return pem
+
+
+def save_keypair(path: str | Path, private_pem: bytes, *, overwrite: bool = False) -> tuple[Path, Path]:
+    """Write ``path`` (private PEM, mode 0600) and ``path.pub`` (public PEM). Refuses to overwrite
+    existing files unless ``overwrite``. Returns both paths."""
+    priv = Path(path)
+    pub = priv.with_name(priv.name + ".pub")
+    public_raw = public_key_from_private_pem(private_pem)
+    if not overwrite:
+        for p in (priv, pub):
+            if p.exists():
+                raise FileExistsError(f"{p} exists; refusing to overwrite a key")
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
+    fd = os.open(priv, flags, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(private_pem)
+    os.chmod(priv, 0o600)
+    pub.write_bytes(public_key_pem(public_raw))
+    return priv, pub
+
+
+@dataclass(frozen=True)
+class SigningKey:
+    """What :func:`~neuromorphic_coproc.image.build_image` signs with: a raw public key and a function
+    that returns the 64-byte Ed25519 signature of a message. The function may live in an HSM; the image
+    builder verifies every signature it gets against ``public_key``."""
+
+    public_key: bytes
+    sign: Callable[[bytes], bytes]
+
+    @classmethod
+    def from_private_key(cls, key: Ed25519PrivateKey) -> SigningKey:
+        return cls(public_key=raw_public_key(key.public_key()), sign=key.sign)
+
+    @classmethod
+    def from_pem(cls, pem: bytes) -> SigningKey:
+        return cls.from_private_key(private_key_from_pem(pem))
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> SigningKey:
+        """Load ``KEY`` (the private PEM written by :func:`save_keypair`)."""
+        return cls.from_pem(Path(path).read_bytes())
+
+    @classmethod
+    def generate(cls) -> SigningKey:
+        return cls.from_private_key(Ed25519PrivateKey.generate())

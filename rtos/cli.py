@@ -1,0 +1,58 @@
+"""``neurehab rtos``: run the demo task set and print its statistics and schedulability analysis."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from rtos.clock import Clock, VirtualClock, WallClock
+from rtos.demo import run_demo
+from rtos.stats import ClockKind
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="neurehab rtos", description="Cooperative real-time kernel tools.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser(
+        "demo",
+        help="run a sample task set (with one overloaded task); print statistics and analysis",
+        description="Run the sample firmware task set (ADC interrupt, sensor 1 kHz, control 100 Hz, telemetry "
+        "10 Hz, an overloaded logger) and print per-task statistics and the response-time analysis.",
+    )
+    demo.add_argument("--clock", choices=[k.value for k in ClockKind], default=ClockKind.VIRTUAL.value,
+                      help="virtual: jump from event to event (default); wall: pace to real time")
+    demo.add_argument("--seconds", type=float, default=2.0, help="kernel time to run, in seconds (default 2)")
+    demo.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    return parser
+
+
+def main(argv: list[str]) -> int:
+    """Entry point; returns 0 when the run reached its end time, 1 when it stopped otherwise."""
+    ns = _parser().parse_args(argv)
+    if ns.seconds <= 0:
+        _parser().error("--seconds must be > 0")
+    clock: Clock = WallClock() if ns.clock == ClockKind.WALL.value else VirtualClock()
+    result = run_demo(clock, ns.seconds)
+    if ns.json:
+        print(json.dumps({
+            "clock": ns.clock,
+            "seconds": ns.seconds,
+            "run": {"reason": result.run.reason.value, "message": result.run.message,
+                    "start_us": result.run.start_us, "end_us": result.run.end_us, "wall_s": result.run.wall_s,
+                    "real_time_factor": result.run.real_time_factor},
+            "stats": result.stats.to_dict(),
+            "analysis": result.report.to_dict(),
+        }, indent=2))
+    else:
+        print(f"rtos demo: {ns.seconds:g} s of kernel time on a {ns.clock} clock; stop reason "
+              f"{result.run.reason.value}")
+        print()
+        print(result.stats.table())
+        print()
+        print(result.report.table())
+        if ns.clock == ClockKind.WALL.value:
+            print()
+            print("(wall clock: observed times include the host's lateness, which the analysis does not model)")
+    return 0 if result.run.ok else 1

@@ -1,0 +1,67 @@
+"""The ``neurehab rtos`` command line and the README example."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from rtos.cli import main
+
+README_SECTION = Path(__file__).resolve().parents[1] / "docs" / "rtos_readme_section.md"
+
+
+def test_demo_virtual_prints_statistics_and_analysis(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo"]) == 0
+    out = capsys.readouterr().out
+    for word in ("sensor", "control", "telemetry", "logger", "WCRT", "predicted WCRT", "real-time factor"):
+        assert word in out
+
+
+def test_demo_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--json", "--seconds", "0.5"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["clock"] == "virtual" and data["run"]["reason"] == "until"
+    assert data["stats"]["elapsed_us"] == 500_000
+    names = [t["name"] for t in data["stats"]["tasks"]]
+    assert names == ["sensor", "control", "telemetry", "logger"]
+    logger = data["stats"]["tasks"][3]
+    assert logger["deadline_misses"] > 0
+    rows = {r["name"]: r for r in data["analysis"]["rows"]}
+    assert rows["logger"]["predicted_wcrt_us"] is None and rows["sensor"]["bound_holds"] is True
+
+
+def test_demo_wall_clock(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--clock", "wall", "--seconds", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "wall-clock lateness" in out
+
+
+def test_demo_via_neurehab_dispatcher(capsys: pytest.CaptureFixture[str]) -> None:
+    neurehab_cli = pytest.importorskip("neurehab.cli")
+    assert neurehab_cli.main(["rtos", "demo", "--seconds", "0.1"]) == 0
+    assert "logger" in capsys.readouterr().out
+
+
+def test_bad_arguments_exit_with_usage() -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["demo", "--clock", "sundial"])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit):
+        main([])
+
+
+def test_readme_example_runs() -> None:
+    text = README_SECTION.read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert len(blocks) == 1
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(blocks[0], str(README_SECTION), "exec"), {"__name__": "readme_example"})
+    printed = out.getvalue()
+    assert printed.startswith("StopReason.UNTIL")
+    assert "sensor" in printed and "control" in printed and "VIOLATED" not in printed
