@@ -62,7 +62,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown command {ns.command!r}; choose one of: {', '.join(SUBCOMMANDS)}")
     module = importlib.import_module(sub.module)
     entry = getattr(module, sub.function)
-    return int(entry(list(ns.args)) or 0)
+    try:
+        return int(entry(list(ns.args)) or 0)
+    except BrokenPipeError:
+        # `neurehab ... | head` closed our stdout: not an error of ours; keep Python from reporting it at exit.
+        sys.stdout = None  # type: ignore[assignment]
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

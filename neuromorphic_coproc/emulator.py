@@ -127,19 +127,21 @@ class InferenceResult:
 
 @dataclass
 class _Layer:
-    """Host-side copy of one layer, prepared for speed."""
+    """Host-side copy of one layer, prepared for speed (buffers sized for T time steps)."""
 
     n: int
-    w: npt.NDArray[np.float32]  # (out, in) dense; int8 images: integer values · 2^F when exact
-    wt: npt.NDArray[np.float32]  # (in, out) transposed copy for row gathering
+    w: np.ndarray  # (out, in): layer 1's matrix-vector product (float32; float64 integers for int8)
+    wt: npt.NDArray[np.float32]  # (in, out) transposed: spike GEMM / row gathering; int8: integers · 2^F
     bias: np.ndarray  # float32 (float images) / float64 integer-valued (int8 images)
-    thr: Any  # np.float32 scalar / float64 vector
-    beta: float  # float images: clamp(β) as float32 value; int8 images: βq / 4096
+    thr: Any  # np.float32 scalar / float64 integer vector
+    beta: Any  # float images: np.float32(clamp(β)); int8 images: βq / 4096 (exact dyadic)
     beta_q: int
-    post_scale: float  # int8 images: 2^F when it could not be folded into w, else 1.0
+    post_scale: float  # int8 images: 2^F when it could not be folded into wt exactly, else 1.0
     clip: bool  # int8 layer marked may_saturate
-    mem: np.ndarray
-    reset: npt.NDArray[np.bool_]
+    mem: np.ndarray  # the carried membrane (n,)
+    hbuf: np.ndarray  # (T+1, n) membrane history of one RL step; hbuf[0] = stored membrane
+    keep: np.ndarray  # (T+1, n) 1 − R as 0/1 in the membrane dtype: keep[t] = [hbuf[t] <= V_th]
+    spikes: npt.NDArray[np.float32]  # (T, n) spikes of one RL step
 
 
 class Emulator:
@@ -149,6 +151,11 @@ class Emulator:
     ``profile`` prices each inference (default: :func:`~neuromorphic_coproc.profiles.default_profile`);
     the network must fit it. ``near_threshold_eps`` (float32 images) counts membranes with
     ``|H − V_th| < eps``, the ones whose spike may differ from the torch twin's by float rounding.
+
+    Host evaluation order: layer by layer, each over all K time steps of the RL step (a feed-forward
+    network's layer l at step t needs only layer l−1 at step t), so the Python work per time step is
+    three or four vector operations and each layer's spike-driven currents for the K steps are formed in
+    one call. This is the order the dock's torch actor uses too; the numbers are those of the equations.
     """
 
     def __init__(
@@ -167,7 +174,6 @@ class Emulator:
         self.cost_model: CostModel = self.profile.cost_model(self.shape)
         self.accumulation = accumulation
         self.near_threshold_eps = near_threshold_eps if self.quant is Quantisation.FLOAT32 else None
-        self._crossover = [max(1, int(math.ceil(EVENT_CROSSOVER * n))) for n in (network.obs_dim,) + tuple(network.hidden)]
         self._layers: list[_Layer] = []
         self._first = True
         self._last_spikes = np.zeros(network.hidden[-1], np.float32)
@@ -176,12 +182,22 @@ class Emulator:
         else:
             self._prepare_float(network)
         self._updates_per_step = int(sum(network.hidden))
+        self._sizes = np.asarray(network.hidden, np.int64)
 
     @classmethod
     def from_image(cls, image: LoadedImage, profile: ChipProfile | None = None, **kwargs: Any) -> Emulator:
         return cls(image.network, profile, **kwargs)
 
     # ------------------------------------------------------------------ preparation
+    def _buffers(self, n: int, dtype: type[np.floating[Any]]) -> dict[str, np.ndarray]:
+        t = self.network.T
+        return {
+            "mem": np.zeros(n, dtype),
+            "hbuf": np.zeros((t + 1, n), dtype),
+            "keep": np.zeros((t + 1, n), dtype),
+            "spikes": np.zeros((t, n), np.float32),
+        }
+
     def _prepare_float(self, spec: SpikingActorSpec) -> None:
         for layer in spec.layers:
             w = np.ascontiguousarray(layer.weight, np.float32)
@@ -192,12 +208,11 @@ class Emulator:
                     wt=np.ascontiguousarray(w.T),
                     bias=np.asarray(layer.bias, np.float32),
                     thr=np.float32(layer.threshold),
-                    beta=float(np.float32(layer.beta_clamped)),
+                    beta=np.float32(layer.beta_clamped),
                     beta_q=0,
                     post_scale=1.0,
                     clip=False,
-                    mem=np.zeros(layer.out_features, np.float32),
-                    reset=np.zeros(layer.out_features, np.bool_),
+                    **self._buffers(layer.out_features, np.float32),
                 )
             )
         self._mean_w = np.ascontiguousarray(spec.mean_weight, np.float32)
@@ -225,8 +240,7 @@ class Emulator:
                     beta_q=q.beta_q,
                     post_scale=post,
                     clip=q.may_saturate,
-                    mem=np.zeros(q.weight_q.shape[0], np.float64),
-                    reset=np.zeros(q.weight_q.shape[0], np.bool_),
+                    **self._buffers(q.weight_q.shape[0], np.float64),
                 )
             )
         self._mean_w = net.mean.weight_q.astype(np.float32)
@@ -268,143 +282,135 @@ class Emulator:
         x = (x - net.obs_offset) * net.obs_scale
         first = self._first
         k = net.time_steps(first)
-        layers = self._layers
+        int_mode = self.quant is Quantisation.INT8
+        sat_in = sat_mem = 0
+        if int_mode:
+            cur, sat_in, sat_mem = self._layer1_int(x)
+        else:
+            l0 = self._layers[0]
+            cur = l0.w @ x + l0.bias  # the same at every time step (direct encoding)
+        const = True
+        eps = self.near_threshold_eps
+        near = 0
         leaky = net.neuron is NeuronKind.LEAKY
-        for layer in layers:
+        spike_rows, active_rows = [], []
+        n_layers = len(self._layers)
+        spikes = self._layers[0].spikes[:k]
+        for li, layer in enumerate(self._layers):
             if leaky:
                 layer.mem[...] = 0
-            np.greater(layer.mem, layer.thr, out=layer.reset)  # R from the stored membrane
-        if self.quant is Quantisation.INT8:
-            spikes, active, sat_in, sat_mem, s_last = self._run_int(x, k)
-            near = None
+            spikes, n_spikes, n_active, sat = self._recur(layer, cur, const, k, int_mode)
+            sat_mem += sat
+            spike_rows.append(n_spikes)
+            active_rows.append(n_active)
+            if eps is not None:
+                near += int(np.count_nonzero(np.abs(layer.hbuf[1 : k + 1] - layer.thr) < eps))
+            if li + 1 < n_layers:
+                cur, sat = self._currents(self._layers[li + 1], spikes, int(n_spikes.sum()), k, int_mode)
+                sat_mem += sat
+                const = False
+        s_last = spikes[k - 1].copy()
+        if int_mode:
             mean = (self._mean_scale * (self._mean_w @ s_last) + self._mean_b).astype(np.float32)
         else:
-            spikes, active, near, s_last = self._run_float(x, k)
-            sat_in = sat_mem = 0
             mean = self._mean_w @ s_last + self._mean_b
         action = (np.tanh(mean) * net.action_scale + net.action_bias).astype(np.float32)
         if not leaky:
-            for layer in layers:
+            for layer in self._layers:
                 np.maximum(layer.mem, 0, out=layer.mem)  # SLeaky continue: clear negatives, carry
         self._first = False
         self._last_spikes = s_last
-        per_layer = [sum(col) for col in zip(*spikes)]
-        act_per_layer = [sum(col) for col in zip(*active)]
-        est = self.cost_model.estimate(per_layer, act_per_layer, k, spikes[-1][-1])
+        spike_mat = np.stack(spike_rows, axis=1).astype(np.int64)  # (K, L)
+        active_mat = np.stack(active_rows, axis=1).astype(np.int64)
+        per_layer = spike_mat.sum(axis=0).tolist()
+        est = self.cost_model.estimate(per_layer, active_mat.sum(axis=0).tolist(), k, int(spike_mat[-1, -1]))
         counters = InferenceCounters(
             time_steps=k,
-            spikes=tuple(tuple(r) for r in spikes),
-            active_updates=tuple(tuple(r) for r in active),
+            spikes=tuple(map(tuple, spike_mat.tolist())),
+            active_updates=tuple(map(tuple, active_mat.tolist())),
             synops=est.synops,
             input_ops=est.input_ops,
             neuron_updates=k * self._updates_per_step,
             input_saturations=sat_in,
             membrane_saturations=sat_mem,
-            near_threshold=near,
+            near_threshold=near if eps is not None else None,
         )
         return InferenceResult(action, mean, counters, est.latency_us, est.energy_uj, first)
 
-    def _accumulate(self, layer: _Layer, s: np.ndarray, n_spk: int, limit: int) -> np.ndarray:
-        mode = self.accumulation
-        if mode is Accumulation.DENSE or (mode is Accumulation.AUTO and n_spk >= limit):
-            return layer.w @ s.astype(np.float32)
-        idx = np.flatnonzero(s)
-        if idx.size == 0:
-            return np.zeros(layer.n, np.float32)
-        return np.ones(idx.size, np.float32) @ layer.wt[idx]
-
-    def _run_float(self, x: np.ndarray, k: int) -> tuple[list[list[int]], list[list[int]], int | None, np.ndarray]:
-        layers = self._layers
-        l0 = layers[0]
-        i1 = l0.w @ x + l0.bias  # same at every time step (direct encoding)
-        eps = self.near_threshold_eps
-        near = 0
-        spikes: list[list[int]] = []
-        active: list[list[int]] = []
-        crossover = self._crossover
-        s = l0.reset
-        for _ in range(k):
-            cur = i1
-            row_s: list[int] = []
-            row_a: list[int] = []
-            for li, layer in enumerate(layers):
-                h = layer.mem
-                np.copyto(h, 0, where=layer.reset)  # (1 − R) · H
-                if layer.beta != 1.0:
-                    np.multiply(h, np.float32(layer.beta), out=h)
-                np.add(h, cur, out=h)
-                s = layer.reset
-                np.greater(h, layer.thr, out=s)
-                n_spk = int(np.count_nonzero(s))
-                row_s.append(n_spk)
-                row_a.append(int(np.count_nonzero(h)))
-                if eps is not None:
-                    near += int(np.count_nonzero(np.abs(h - layer.thr) < eps))
-                if li + 1 < len(layers):
-                    nxt = layers[li + 1]
-                    cur = self._accumulate(nxt, s, n_spk, crossover[li + 1])
-                    cur += nxt.bias
-            spikes.append(row_s)
-            active.append(row_a)
-        return spikes, active, (near if eps is not None else None), s.astype(np.float32)
-
-    def _run_int(self, x: np.ndarray, k: int) -> tuple[list[list[int]], list[list[int]], int, int, np.ndarray]:
-        layers = self._layers
-        l0 = layers[0]
+    def _layer1_int(self, x: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """Layer 1's held current in membrane units: int16 input, exact integer product, rounding shift."""
+        l0 = self._layers[0]
         xs = np.rint(x.astype(np.float64) * self._input_scale)
         sat_in = int(np.count_nonzero(np.abs(xs) > INPUT_QMAX))
         if sat_in:
             np.clip(xs, -INPUT_QMAX, INPUT_QMAX, out=xs)
         acc1 = l0.w @ xs  # exact integers in float64
         shift = self._l1_shift
-        if shift >= 1.0:
-            i1 = acc1 * shift
-        else:
-            i1 = np.floor(acc1 * shift + 0.5)  # (acc + 2^(k-1)) >> k
+        i1 = acc1 * shift if shift >= 1.0 else np.floor(acc1 * shift + 0.5)  # (acc + 2^(k-1)) >> k
         i1 += l0.bias
-        sat_mem = int(np.count_nonzero(np.abs(i1) > MEMBRANE_MAX))
-        if sat_mem:
+        sat = 0
+        if l0.clip:
+            sat = int(np.count_nonzero(np.abs(i1) > MEMBRANE_MAX))
             np.clip(i1, -MEMBRANE_MAX, MEMBRANE_MAX, out=i1)
-        spikes: list[list[int]] = []
-        active: list[list[int]] = []
-        crossover = self._crossover
-        s = l0.reset
-        for _ in range(k):
-            cur = i1
-            row_s: list[int] = []
-            row_a: list[int] = []
-            for li, layer in enumerate(layers):
-                h = layer.mem
-                np.copyto(h, 0, where=layer.reset)
-                bq = layer.beta_q
-                if bq != BETA_ONE:
-                    if bq == 0:
-                        h[...] = 0
-                    else:  # (βq·H + 2048) >> 12 == floor(H·βq/4096 + 1/2), exact in float64
-                        np.multiply(h, layer.beta, out=h)
-                        np.add(h, 0.5, out=h)
-                        np.floor(h, out=h)
-                np.add(h, cur, out=h)
-                if layer.clip:
-                    sat_mem += int(np.count_nonzero(np.abs(h) > MEMBRANE_MAX))
-                    np.clip(h, -MEMBRANE_MAX, MEMBRANE_MAX, out=h)
-                s = layer.reset
-                np.greater(h, layer.thr, out=s)
-                n_spk = int(np.count_nonzero(s))
-                row_s.append(n_spk)
-                row_a.append(int(np.count_nonzero(h)))
-                if li + 1 < len(layers):
-                    nxt = layers[li + 1]
-                    acc = self._accumulate(nxt, s, n_spk, crossover[li + 1])
-                    if nxt.post_scale != 1.0:
-                        acc = acc * np.float32(nxt.post_scale)
-                    cur = acc + nxt.bias  # float64, exact integers
-                    if nxt.clip:
-                        sat_mem += int(np.count_nonzero(np.abs(cur) > MEMBRANE_MAX))
-                        np.clip(cur, -MEMBRANE_MAX, MEMBRANE_MAX, out=cur)
-            spikes.append(row_s)
-            active.append(row_a)
-        return spikes, active, sat_in, sat_mem, s.astype(np.float32)
+        return i1, sat_in, sat
+
+    @staticmethod
+    def _recur(layer: _Layer, cur: np.ndarray, const: bool, k: int, int_mode: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """K time steps of one layer: H[t] = β·(1 − R[t])·H[t−1] + I[t], R[t] = [H[t−1] > V_th].
+
+        Returns the spikes (K, n) float32, spike and active-update counts per time step (K,), and the
+        number of saturated membranes (int8 layers marked may_saturate).
+        """
+        h, keep, thr = layer.hbuf, layer.keep, layer.thr
+        h[0] = layer.mem
+        np.less_equal(h[0], thr, out=keep[0])  # 1 − R from the stored membrane
+        beta, bq = layer.beta, layer.beta_q
+        decay = (bq != BETA_ONE) if int_mode else (beta != 1.0)
+        clip = layer.clip
+        sat = 0
+        for t in range(k):
+            ht = h[t + 1]
+            np.multiply(h[t], keep[t], out=ht)  # zero reset: (1 − R)·H
+            if decay:
+                np.multiply(ht, beta, out=ht)  # float: clamp(β)·…; int8: H·βq/4096 (exact) …
+                if int_mode:
+                    np.add(ht, 0.5, out=ht)  # … + 1/2, floor  ==  (βq·H + 2048) >> 12
+                    np.floor(ht, out=ht)
+            np.add(ht, cur if const else cur[t], out=ht)
+            if clip:
+                sat += int(np.count_nonzero(np.abs(ht) > MEMBRANE_MAX))
+                np.clip(ht, -MEMBRANE_MAX, MEMBRANE_MAX, out=ht)
+            np.less_equal(ht, thr, out=keep[t + 1])
+        layer.mem[...] = h[k]
+        kept = keep[1 : k + 1]
+        spikes = layer.spikes[:k]
+        np.subtract(1, kept, out=spikes, casting="same_kind")
+        n_spikes = layer.n - kept.sum(axis=1)
+        n_active = np.count_nonzero(h[1 : k + 1], axis=1)
+        return spikes, n_spikes, n_active, sat
+
+    def _currents(self, nxt: _Layer, spikes: np.ndarray, total: int, k: int, int_mode: bool) -> tuple[np.ndarray, int]:
+        """Input currents (K, n) of the next layer: the sums of the weight columns of the spiking neurons."""
+        mode = self.accumulation
+        if mode is Accumulation.DENSE or (mode is Accumulation.AUTO and total >= EVENT_CROSSOVER * spikes.size):
+            acc = spikes @ nxt.wt
+        else:
+            acc = np.zeros((k, nxt.n), np.float32)
+            for t in range(k):
+                idx = np.flatnonzero(spikes[t])
+                if idx.size:
+                    np.matmul(np.ones(idx.size, np.float32), nxt.wt[idx], out=acc[t])
+        if not int_mode:
+            acc += nxt.bias
+            return acc, 0
+        if nxt.post_scale != 1.0:
+            acc *= np.float32(nxt.post_scale)  # a power of two: exact
+        cur = acc + nxt.bias  # float64, exact integers
+        sat = 0
+        if nxt.clip:
+            sat = int(np.count_nonzero(np.abs(cur) > MEMBRANE_MAX))
+            np.clip(cur, -MEMBRANE_MAX, MEMBRANE_MAX, out=cur)
+        return cur, sat
 
 
 def run_steps(emulator: Emulator, observations: Sequence[Any]) -> list[InferenceResult]:

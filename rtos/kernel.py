@@ -604,9 +604,9 @@ class Kernel:
             raise ConfigError("body must be callable")
         info = _Periodic(period, deadline, cost, wcet, min(section, wcet) if wcet else section,
                          self._now + offset, body, overrun is OverrunPolicy.SKIP)
-        task = Task(name, self._check_priority(priority), _periodic_main, (self,), fault_policy or
+        task = Task(name, self._check_priority(priority), _periodic_main, (), fault_policy or
                     self._config.fault_policy, info)
-        task._args = (self, task)
+        task._args = (self, task)  # the wrapper needs its own handle, which exists only now
         return self._add_task(task)
 
     def _start_task(self, task: Task) -> None:

@@ -51,9 +51,8 @@ class Queue(Generic[T]):
     """
 
     def __init__(self, kernel: Kernel, capacity: int, name: str = "queue") -> None:
-        capacity = _check_us("capacity", capacity)
-        if capacity < 1:
-            raise ConfigError("capacity must be >= 1")
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise ConfigError(f"capacity must be an int >= 1, got {capacity!r}")
         self.kernel = kernel
         self.name = name
         self.capacity = capacity
@@ -162,7 +161,8 @@ class Semaphore:
     """A counting semaphore holding ``0..max_count`` tokens; ``max_count=1`` is a binary semaphore."""
 
     def __init__(self, kernel: Kernel, initial: int = 0, max_count: int = 1, name: str = "semaphore") -> None:
-        if max_count < 1 or not 0 <= initial <= max_count:
+        if not (isinstance(max_count, int) and isinstance(initial, int)) or max_count < 1 \
+                or not 0 <= initial <= max_count:
             raise ConfigError("need max_count >= 1 and 0 <= initial <= max_count")
         self.kernel = kernel
         self.name = name

@@ -424,6 +424,23 @@ def test_restarted_periodic_task_keeps_its_phase() -> None:
     assert s.jobs == 5 and s.activations == 6
 
 
+def test_restart_of_a_charging_task_gives_the_cpu_back() -> None:
+    k = make_kernel()
+    starts: list[int] = []
+
+    def long_job() -> Iterator[Any]:
+        starts.append(k.now)
+        yield Charge(1_000)
+        yield Delay(10_000)
+
+    task = k.spawn("long", 1, long_job)
+    k.call_at(300, lambda: k.restart(task))  # e.g. a reset handler; 700 us of the first charge never happen
+    k.run(until_us=1_000)
+    s = k.stats()
+    assert starts == [0, 300] and task.restarts == 1
+    assert s.busy_us == 300 + 700 and s.task("long").run_time_us == 1_000 and s.idle_us == 0
+
+
 def test_kill_task_policy_keeps_others_running() -> None:
     k = make_kernel()
     k.spawn("bad", 2, _raiser, fault_policy=FaultPolicy.KILL_TASK)

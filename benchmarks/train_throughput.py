@@ -1,0 +1,133 @@
+"""Learning-phase throughput (env-steps/s) of our SAC beside Stable-Baselines3's, in one run.
+
+    python benchmarks/train_throughput.py [--env kenv] [--steps 150] [--snn-steps 40] [--json]
+
+Three measurements at the paper's sizes (512-512-384, batch 256, buffer 50k, γ 0.99, τ 0.005, target
+update every 3 steps, automatic entropy tuning), each after ``--warmup`` random-action steps so the
+buffer holds a batch:
+
+* ``ours_asac`` — ``dock.sac.Trainer`` with ANN actor and critics;
+* ``sb3_sac`` — ``stable_baselines3.SAC`` with the same network sizes and hyperparameters
+  (``train_freq=1, gradient_steps=1``; SB3 updates the actor every step, ours twice every second step —
+  the same number of actor updates);
+* ``ours_hsac`` — the spiking actor at T = 16 (bf16 spike matmuls as in ``spike_matmul_bf16``) and ANN critics.
+
+Targets: ours_asac ≥ 1.5× sb3_sac; ours_hsac ≥ 0.2× ours_asac. The FLOP floor printed beside the HSAC
+ratio counts multiply-accumulates per update for both modes when compute-bound.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+import envs
+
+HIDDEN = (512, 512, 384)
+
+
+def ours(env: str, algo: str, warmup: int, steps: int, bf16: bool) -> float:
+    from dock.config import Algo, load_train_config
+    from dock.sac import Trainer
+
+    cfg = load_train_config("paper", total_steps=warmup + steps, learning_starts=warmup, checkpoint_every=10**9,
+                            spike_matmul_bf16=bf16)
+    tmp = Path(tempfile.mkdtemp())
+    try:
+        trainer = Trainer.create(tmp / "run", env, Algo(algo), cfg, 0, "cpu")
+        trainer.train(progress=False, stop_at=warmup + 1)  # the first update allocates optimiser state
+        t0 = time.perf_counter()
+        n0 = trainer.global_step
+        # time the loop itself, not the end-of-run checkpoint
+        trainer.save_state = lambda: None  # type: ignore[method-assign]
+        trainer.save_actor = lambda: None  # type: ignore[method-assign]
+        trainer.train(progress=False)
+        return (trainer.global_step - n0) / (time.perf_counter() - t0)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def sb3(env_name: str, warmup: int, steps: int) -> float:
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Clock(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.t0 = None
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps == warmup + 1:
+                self.t0 = time.perf_counter()
+            return True
+
+    env = gym.make(envs.resolve_env_id(env_name))
+    model = SAC(
+        "MlpPolicy", env, learning_rate=3e-4, buffer_size=50_000, learning_starts=warmup, batch_size=256, tau=0.005,
+        gamma=0.99, train_freq=1, gradient_steps=1, target_update_interval=3, ent_coef="auto_0.2",
+        policy_kwargs={"net_arch": list(HIDDEN)}, device="cpu", seed=0, verbose=0,
+    )
+    clock = Clock()
+    model.learn(total_timesteps=warmup + steps, callback=clock, progress_bar=False)
+    return (steps - 1) / (time.perf_counter() - clock.t0)
+
+
+def flop_floor(obs_dim: int, act_dim: int, t: int) -> dict[str, float]:
+    """MACs per sample of one SAC update (critic step + one actor step) for ASAC and HSAC."""
+    h = HIDDEN
+    ann_actor = obs_dim * h[0] + h[0] * h[1] + h[1] * h[2] + 2 * h[2] * act_dim
+    snn_actor = obs_dim * h[0] + t * (h[0] * h[1] + h[1] * h[2] + 2 * h[2] * act_dim)
+    critic = 2 * ((obs_dim + act_dim) * h[0] + h[0] * h[1] + h[1] * h[2] + h[2])
+
+    def update(actor: float) -> float:
+        target = actor + critic  # a' ~ π(s') and Q'(s', a')
+        critic_step = 3 * critic  # forward + backward (inputs and weights)
+        actor_step = 3 * actor + 2 * critic  # actor fwd+bwd; critic fwd + input-gradient only
+        return target + critic_step + actor_step
+
+    asac, hsac = update(ann_actor), update(snn_actor)
+    return {"asac_macs": asac, "hsac_macs": hsac, "hsac_over_asac_speed_floor": asac / hsac}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="kenv")
+    ap.add_argument("--warmup", type=int, default=500)
+    ap.add_argument("--steps", type=int, default=150, help="learning steps timed for asac and SB3")
+    ap.add_argument("--snn-steps", type=int, default=40, help="learning steps timed for hsac")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    res = {
+        "torch_threads": torch.get_num_threads(),
+        "ours_asac": ours(args.env, "asac", args.warmup, args.steps, False),
+        "sb3_sac": sb3(args.env, args.warmup, args.steps),
+        "ours_hsac": ours(args.env, "hsac", args.warmup, args.snn_steps, True),
+        "ours_hsac_fp32": ours(args.env, "hsac", args.warmup, args.snn_steps, False),
+    }
+    res["asac_over_sb3"] = res["ours_asac"] / res["sb3_sac"]
+    res["hsac_over_asac"] = res["ours_hsac"] / res["ours_asac"]
+    res["hsac_fp32_over_asac"] = res["ours_hsac_fp32"] / res["ours_asac"]
+    import gymnasium as gym
+
+    env = gym.make(envs.resolve_env_id(args.env))
+    res.update(flop_floor(env.observation_space.shape[0], env.action_space.shape[0], 16))
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return
+    print(f"env {args.env}, 512-512-384, batch 256, torch threads {res['torch_threads']}")
+    print(f"  ours asac      {res['ours_asac']:8.1f} env-steps/s")
+    print(f"  SB3 SAC        {res['sb3_sac']:8.1f} env-steps/s   ours/SB3 = {res['asac_over_sb3']:.2f}×  (target ≥ 1.5×)")
+    print(f"  ours hsac T=16 {res['ours_hsac']:8.1f} env-steps/s   hsac/asac = {res['hsac_over_asac']:.3f}×  (target ≥ 0.2×)")
+    print(f"  ours hsac fp32 {res['ours_hsac_fp32']:8.1f} env-steps/s   hsac/asac = {res['hsac_fp32_over_asac']:.3f}× (no bf16 lever)")
+    print(f"  FLOP floor: HSAC/ASAC speed ≤ {res['hsac_over_asac_speed_floor']:.3f}× when both are compute-bound at equal FLOP/s")
+
+
+if __name__ == "__main__":
+    main()
