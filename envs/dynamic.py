@@ -37,8 +37,10 @@ The paper's five penalties, with torques normalised by τ_max so the weights are
 
 (the paper writes w_h·Δθ; we penalise |Δθ| so that the device neither drags the hand ahead nor holds it
 back). On termination a cost ``w_term·|θ̇|`` — the paper's termination cost equal to the velocity — is
-added, so the arm should arrive slowly; on falling below 0 the remaining steps are charged at
-``w_θ·θ*`` each (ours: without it, dropping the arm at once would end the episode and its penalties early).
+added, so the arm should arrive slowly. Reaching θ* earns the final progress term ``w_arr`` (the paper
+combines shaped terms with final progress terms; without it SAC settles into hovering below θ*). On
+falling below 0 the remaining steps are charged at ``w_θ·θ*`` each (ours: without it, dropping the arm at
+once would end the episode and its penalties early).
 
 ## Starting state
 θ ~ U(θ0_low, θ0_high) (default 0.02–0.1 rad), θ̇ = 0, τ_s,prev = 0; the patient's effort scale is drawn from
@@ -78,11 +80,12 @@ class DynamicRewardWeights:
     """Weights of DENV's reward terms (see :mod:`envs.dynamic`)."""
 
     angle: float = param(1.0, "w_θ: distance-to-target penalty per rad", low=0.0, high=1e3)
-    velocity: float = param(5.0, "w_v: squared-velocity penalty", low=0.0, high=1e3)
+    velocity: float = param(2.0, "w_v: squared-velocity penalty", low=0.0, high=1e3)
     torque: float = param(0.5, "w_τ: squared normalised torque penalty", low=0.0, high=1e3)
     strain: float = param(20.0, "w_h: strain penalty per rad of |Δθ|", low=0.0, high=1e4)
     torque_change: float = param(2.0, "w_Δτ: normalised torque-change penalty", low=0.0, high=1e3)
-    termination: float = param(50.0, "w_term: termination cost per rad/s of arrival speed", low=0.0, high=1e4)
+    termination: float = param(20.0, "w_term: termination cost per rad/s of arrival speed", low=0.0, high=1e4)
+    arrival: float = param(100.0, "w_arr: final progress reward for reaching θ*", low=0.0, high=1e5)
 
 
 @dataclass(frozen=True)
@@ -201,7 +204,8 @@ class DynamicEnv(SessionMixin, gym.Env):
         truncated = not terminated and self.steps_taken >= cfg.max_steps
         r_term = -w.termination * abs(omega_next) if terminated else 0.0
         r_fall = -w.angle * cfg.target_angle_rad * (cfg.max_steps - self.steps_taken) if fell else 0.0
-        reward = r_theta + r_v + r_tau + r_h + r_dtau + r_term + r_fall
+        r_arrival = w.arrival if arrived else 0.0
+        reward = r_theta + r_v + r_tau + r_h + r_dtau + r_term + r_fall + r_arrival
 
         self.theta, self.omega, self.theta_h, self.tau_prev = theta_next, omega_next, theta_h, tau_s
         tau_p_next = self.patient.torque(self.t, theta_next, omega_next)
@@ -211,7 +215,7 @@ class DynamicEnv(SessionMixin, gym.Env):
             "tau_s": tau_s, "tau_g": tau_g, "tau_pg": tau_pg, "tau_p": tau_p, "tau_f": tau_f, "tau_net": tau_net,
             "force_top": self.force_top, "force_bottom": self.force_bottom, "action_clipped": clipped,
             "E_theta": e_theta, "E_v": e_v, "E_tau": e_tau, "E_h": e_h, "E_dtau": e_dtau,
-            "r_theta": r_theta, "r_v": r_v, "r_tau": r_tau, "r_h": r_h, "r_dtau": r_dtau, "r_term": r_term, "r_fall": r_fall,
+            "r_theta": r_theta, "r_v": r_v, "r_tau": r_tau, "r_h": r_h, "r_dtau": r_dtau, "r_term": r_term, "r_fall": r_fall, "r_arrival": r_arrival,
             "arrived": arrived, "fell": fell,
         }
         if self.render_mode == "human":
