@@ -13,11 +13,14 @@
    differ, and membranes within 1e-5 of the threshold (where float rounding may flip a spike).
 3. **int8 against float32 returns** on KENV and DENV over ``--episodes`` episodes (seeds 0..N-1): the
    return of each image closed-loop, and the action error of int8 shadowing the float32 trajectory.
-   Actors are untrained (``SpikingActorSpec.random``, gain 3) unless ``--image-kenv`` / ``--image-denv``
-   give float32 images (their int8 twins are quantised here with on-policy calibration).
+   Actors are untrained (``SpikingActorSpec.random``, gain 3) unless ``--run-kenv`` / ``--run-denv`` name
+   trained dock runs (converted with :func:`spec_from_dock_actor`) or ``--image-kenv`` / ``--image-denv``
+   give float32 images. Every network goes through ``build_image`` / ``load_image``; int8 images are
+   quantised with on-policy calibration observations. Rows: Leaky at T = 16 and SLeaky at τ = 6.
 
 Usage: ``python benchmarks/coproc.py [--steps N] [--repeats R] [--episodes E] [--threads 1] [--skip-returns]
-[--image-kenv F --image-denv F --trusted-key K.pub] [--out benchmarks/results/coproc.md] [--json]``.
+[--run-kenv DIR --run-denv DIR | --image-kenv F --image-denv F --trusted-key K.pub] [--accumulation]
+[--out benchmarks/results/coproc.md] [--json]``.
 The torch import lives only here, never in ``neuromorphic_coproc``.
 """
 
@@ -59,7 +62,9 @@ from neuromorphic_coproc import (  # noqa: E402
     Emulator,
     NeuronKind,
     Quantisation,
+    SigningKey,
     SpikingActorSpec,
+    build_image,
     load_image,
     load_profile,
     load_public_key,
@@ -113,10 +118,6 @@ def kenv_observations(n: int, seed: int = 0) -> np.ndarray:
     return np.asarray(out, np.float32)
 
 
-def best_of(repeats: int, fn: Any) -> float:
-    return min(fn() for _ in range(repeats))
-
-
 # ------------------------------------------------------------------------------------------ torch side
 def torch_available() -> bool:
     try:
@@ -150,6 +151,37 @@ def dock_actor(spec: SpikingActorSpec, env: Any) -> Any:
     actor.eval()
     actor.set_neuron(DockNeuron(spec.neuron.value), spec.tau)
     return actor
+
+
+def spec_from_dock_actor(actor: Any, T: int | None = None) -> SpikingActorSpec:
+    """The numpy description of a trained ``dock.networks.SpikingActor`` (what ``neurehab export`` packs)."""
+    from neuromorphic_coproc import HiddenLayer
+
+    def a(t: Any) -> np.ndarray:
+        return t.detach().cpu().float().numpy().copy()
+
+    layers = tuple(
+        HiddenLayer(a(fc.weight), a(fc.bias), float(lif.beta.detach()), float(lif.threshold.detach()))
+        for fc, lif in zip(actor.snn.fcs, actor.snn.lifs)
+    )
+    t = actor.params.time_steps if T is None else T
+    return SpikingActorSpec(
+        obs_dim=layers[0].in_features,
+        act_dim=actor.dec_mean.out_features,
+        hidden=tuple(layer.out_features for layer in layers),
+        neuron=NeuronKind.LEAKY,
+        T=t,
+        tau=t,
+        layers=layers,
+        mean_weight=a(actor.dec_mean.weight),
+        mean_bias=a(actor.dec_mean.bias),
+        log_std_weight=a(actor.dec_logstd.weight),
+        log_std_bias=a(actor.dec_logstd.bias),
+        action_scale=a(actor.action_scale),
+        action_bias=a(actor.action_bias),
+        obs_offset=a(actor.obs_offset),
+        obs_scale=a(actor.obs_scale),
+    )
 
 
 class HandTorchActor:
@@ -232,37 +264,22 @@ class SpeedRow:
     config: str
     us_per_step: float
     spikes_per_step: float | None = None
+    median_us: float | None = None
 
 
-def time_emulator(em: Emulator, obs: np.ndarray, repeats: int) -> tuple[float, float]:
-    def once() -> float:
-        em.reset()
-        em.step(obs[0])  # the episode's first RL step (T under SLeaky) is not timed
-        t0 = time.perf_counter()
-        for o in obs[1:]:
-            em.step(o)
-        return (time.perf_counter() - t0) / (len(obs) - 1)
-
-    t = best_of(repeats, once)
-    em.reset()
-    em.step(obs[0])
-    spikes = np.mean([em.step(o).counters.total_spikes for o in obs[1:50]])
-    return t, float(spikes)
-
-
-def time_torch(step: Any, reset: Any, obs: np.ndarray, repeats: int) -> float:
-    def once() -> float:
-        reset()
-        step(obs[0])
-        t0 = time.perf_counter()
-        for o in obs[1:]:
-            step(o)
-        return (time.perf_counter() - t0) / (len(obs) - 1)
-
-    return best_of(repeats, once)
+def time_once(step: Any, reset: Any, obs: np.ndarray) -> float:
+    """Seconds per RL step over ``obs[1:]`` after a reset and an untimed first RL step."""
+    reset()
+    step(obs[0])  # the episode's first RL step (T under SLeaky) is not timed
+    t0 = time.perf_counter()
+    for o in obs[1:]:
+        step(o)
+    return (time.perf_counter() - t0) / (len(obs) - 1)
 
 
 def speed(args: argparse.Namespace, obs: np.ndarray, report: dict[str, Any]) -> list[SpeedRow]:
+    """Round-robin timing: every implementation of a configuration runs once per repeat, in turn, so a
+    change in machine load affects them alike; each figure is the best of the repeats."""
     rows: list[SpeedRow] = []
     configs = [(NeuronKind.LEAKY, 16), (NeuronKind.SLEAKY, 6)]
     have_torch = torch_available()
@@ -274,38 +291,42 @@ def speed(args: argparse.Namespace, obs: np.ndarray, report: dict[str, Any]) -> 
     for neuron, tau in configs:
         cfg = f"{neuron.value} T=16 τ={tau}"
         spec = actor_for_env(env, neuron, tau, seed=1)
+        impls: dict[str, tuple[Any, Any, float | None]] = {}
         for quant in Quantisation:
             net = spec if quant is Quantisation.FLOAT32 else quantise(spec, calibration=obs)
             modes = [Accumulation.AUTO] + ([Accumulation.EVENT, Accumulation.DENSE] if args.accumulation else [])
             for mode in modes:
                 em = Emulator(net, F32 if quant is Quantisation.FLOAT32 else LOIHI, accumulation=mode)
-                t, spikes = time_emulator(em, obs, args.repeats)
-                rows.append(SpeedRow(f"emulator {quant.value} ({mode.value})", cfg, t * 1e6, spikes))
-                print(f"  {rows[-1].what:<32} {cfg:<20} {t * 1e6:8.1f} µs/RL step  ({spikes:.0f} spikes/step)", flush=True)
-        if not have_torch:
-            continue
-        try:
-            actor = dock_actor(spec, env)
+                em.reset()
+                em.step(obs[0])
+                spikes = float(np.mean([em.step(o).counters.total_spikes for o in obs[1:50]]))
+                impls[f"emulator {quant.value} ({mode.value})"] = (em.step, em.reset, spikes)
+        if have_torch:
+            try:
+                actor = dock_actor(spec, env)
 
-            def dock_step(o: np.ndarray) -> None:
-                actor.act(torch.from_numpy(o).unsqueeze(0))
+                def dock_step(o: np.ndarray, actor: Any = actor) -> None:
+                    actor.act(torch.from_numpy(o).unsqueeze(0))
 
-            t = time_torch(dock_step, actor.reset_mem, obs, args.repeats)
-            rows.append(SpeedRow("torch dock SpikingActor.act", cfg, t * 1e6))
-            print(f"  {rows[-1].what:<32} {cfg:<20} {t * 1e6:8.1f} µs/RL step", flush=True)
-        except ImportError as exc:
-            report.setdefault("notes", []).append(f"dock actor unavailable: {exc}")
-        hand = HandTorchActor(spec)
-        t = time_torch(hand.act, hand.reset, obs, args.repeats)
-        rows.append(SpeedRow("torch hand-written LIF loop", cfg, t * 1e6))
-        print(f"  {rows[-1].what:<32} {cfg:<20} {t * 1e6:8.1f} µs/RL step", flush=True)
-        try:
-            snt = SnnTorchActor(spec)
-            t = time_torch(snt.act, snt.reset, obs, max(1, args.repeats - 1))
-            rows.append(SpeedRow("torch snnTorch Leaky", cfg, t * 1e6))
-            print(f"  {rows[-1].what:<32} {cfg:<20} {t * 1e6:8.1f} µs/RL step", flush=True)
-        except ImportError:
-            pass
+                impls["torch dock SpikingActor.act"] = (dock_step, actor.reset_mem, None)
+            except ImportError as exc:
+                report.setdefault("notes", []).append(f"dock actor unavailable: {exc}")
+            hand = HandTorchActor(spec)
+            impls["torch hand-written LIF loop"] = (hand.act, hand.reset, None)
+            try:
+                snt = SnnTorchActor(spec)
+                impls["torch snnTorch Leaky"] = (snt.act, snt.reset, None)
+            except ImportError:
+                pass
+        times: dict[str, list[float]] = {name: [] for name in impls}
+        for _ in range(args.repeats):
+            for name, (step, reset, _s) in impls.items():
+                times[name].append(time_once(step, reset, obs))
+        for name, (_st, _r, spikes) in impls.items():
+            best = min(times[name]) * 1e6
+            rows.append(SpeedRow(name, cfg, best, spikes, float(np.median(times[name])) * 1e6))
+            extra = f"  ({spikes:.0f} spikes/step)" if spikes is not None else ""
+            print(f"  {name:<32} {cfg:<20} {best:8.1f} µs/RL step (median {rows[-1].median_us:.1f}){extra}", flush=True)
     env.close()
     return rows
 
@@ -316,21 +337,35 @@ def parity(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, A
 
     from dock.snn import NeuronKind as _  # noqa: F401  (ImportError → skipped)
 
-    env = make_env("kenv")
+    cases: list[tuple[str, str, SpikingActorSpec]] = []
+    kenv = make_env("kenv")
+    for neuron, tau in ((NeuronKind.LEAKY, 16), (NeuronKind.SLEAKY, 6)):
+        cases.append(("untrained 512-512-384", "kenv", actor_for_env(kenv, neuron, tau, seed=1)))
+    kenv.close()
+    for env_name, run_dir in (("kenv", args.run_kenv), ("denv", args.run_denv)):
+        if run_dir is not None:
+            from dock.sac import load_actor
+
+            actor, meta, _ = load_actor(Path(run_dir))
+            trained = spec_from_dock_actor(actor)
+            label = f"trained {meta['algo']} {'-'.join(map(str, trained.hidden))}"
+            cases += [(label, env_name, trained), (label, env_name, trained.replace(neuron=NeuronKind.SLEAKY, tau=6))]
     results = []
     rng = np.random.default_rng(123)
-    low, high = env.observation_space.low, env.observation_space.high
-    for neuron, tau in ((NeuronKind.LEAKY, 16), (NeuronKind.SLEAKY, 6)):
-        spec = actor_for_env(env, neuron, tau, seed=1)
+    for label, env_name, spec in cases:
+        env = make_env(env_name)
         actor = dock_actor(spec, env)
+        low, high = env.observation_space.low, env.observation_space.high
         for source in ("random", "on-policy"):
             em = Emulator(spec, F32, near_threshold_eps=1e-5)
             worst, steps, differ, differ_near, near_total = 0.0, 0, 0, 0, 0
             if source == "random":
-                episodes = [rng.uniform(low, high, size=(100, len(low))).astype(np.float32) for _ in range(10)]
+                episodes: list[Any] = [rng.uniform(low, high, size=(100, len(low))).astype(np.float32) for _ in range(10)]
             else:
-                episodes = [None, None]  # two KENV episodes of 750 steps → capped at 1000 RL steps
+                episodes = [None] * 200  # on-policy episodes until 1000 RL steps
             for ep_i, seq in enumerate(episodes):
+                if steps >= 1000:
+                    break
                 em.reset()
                 actor.reset_mem()
                 obs = seq[0] if seq is not None else env.reset(seed=ep_i)[0]
@@ -357,17 +392,20 @@ def parity(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, A
                             break
             results.append(
                 {
-                    "config": f"{neuron.value} τ={tau}",
+                    "actor": label,
+                    "env": env_name,
+                    "config": f"{spec.neuron.value} τ={spec.tau}",
                     "observations": source,
                     "rl_steps": steps,
                     "max_abs_action_diff": worst,
+                    "action_range": float(2 * np.max(spec.action_scale)),
                     "steps_with_spike_count_diff": differ,
                     "of_which_near_threshold": differ_near,
                     "near_threshold_membranes": near_total,
                 }
             )
             print(f"  parity {results[-1]}", flush=True)
-    env.close()
+        env.close()
     return results
 
 
@@ -428,9 +466,16 @@ def calibration_obs(spec: SpikingActorSpec, env: Any, n: int = 2000) -> np.ndarr
 def returns(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     keys = [load_public_key(p) for p in args.trusted_key]
-    for env_name, image_path in (("kenv", args.image_kenv), ("denv", args.image_denv)):
+    for env_name, image_path, run_dir in (("kenv", args.image_kenv, args.run_kenv), ("denv", args.image_denv, args.run_denv)):
         env = make_env(env_name)
-        if image_path is not None:
+        if run_dir is not None:
+            from dock.sac import load_actor
+
+            actor, meta, _ = load_actor(Path(run_dir))
+            trained = spec_from_dock_actor(actor)
+            origin = f"trained {meta['algo']} ({Path(run_dir).name})"
+            specs = [(origin, trained), (origin, trained.replace(neuron=NeuronKind.SLEAKY, tau=6))]
+        elif image_path is not None:
             img = load_image(Path(image_path).read_bytes(), keys or None, None)
             if not isinstance(img.network, SpikingActorSpec):
                 raise SystemExit(f"{image_path}: give a float32 image (its int8 twin is made here)")
@@ -442,11 +487,15 @@ def returns(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, 
             ]
         for origin, spec in specs:
             cal = calibration_obs(spec, env)
-            nets = {
-                "float32": spec,
-                "int8 per-layer": quantise(spec, calibration=cal),
-                "int8 per-channel": quantise(spec, calibration=cal, per_channel=True),
+            # every network goes through the signed image format, as it would to the wheelchair
+            key = SigningKey.generate()
+            images = {
+                "float32": build_image(spec, Quantisation.FLOAT32, key),
+                "int8 per-layer": build_image(spec, Quantisation.INT8, key, calibration=cal),
+                "int8 per-channel": build_image(spec, Quantisation.INT8, key, calibration=cal, per_channel=True),
             }
+            nets = {name: load_image(data, [key.public_key], F32 if name == "float32" else LOIHI).network for name, data in images.items()}
+            spec = nets["float32"]
             profile = {k: (F32 if k == "float32" else LOIHI) for k in nets}
             t0 = time.perf_counter()
             base = closed_loop(
@@ -484,15 +533,16 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         "## Speed per RL step (batch 1, paper sizes 5-512-512-384-1)",
         "",
-        "µs per RL step: mean over an observation sequence recorded from KENV, best of the repeats; the",
-        "episode's first RL step (T = 16 under SLeaky) is excluded, so τ = 6 rows are steady-state RL steps.",
+        "µs per RL step: mean over an observation sequence recorded from KENV; implementations run in turn,",
+        "once per repeat (so load changes hit them alike); best and median of the repeats. The",
+        "episode's first RL step (T = 16 under SLeaky) is excluded: τ = 6 rows are steady-state RL steps.",
         "",
-        "| implementation | neuron, T, τ | µs per RL step | spikes per RL step |",
-        "|---|---|---:|---:|",
+        "| implementation | neuron, T, τ | µs per RL step (best) | median | spikes per RL step |",
+        "|---|---|---:|---:|---:|",
     ]
     for r in report["speed"]:
         sp = f"{r['spikes_per_step']:.0f}" if r["spikes_per_step"] is not None else ""
-        lines.append(f"| {r['what']} | {r['config']} | {r['us_per_step']:.0f} | {sp} |")
+        lines.append(f"| {r['what']} | {r['config']} | {r['us_per_step']:.0f} | {r['median_us']:.0f} | {sp} |")
     if report.get("targets"):
         lines += ["", "Targets (int8 at τ = 6): " + "; ".join(report["targets"])]
     if report.get("parity"):
@@ -500,12 +550,13 @@ def markdown(report: dict[str, Any]) -> str:
             "",
             "## float32 image against the dock's torch actor (same weights, lockstep)",
             "",
-            "| neuron, τ | observations | RL steps | max abs action diff | steps with spike-count diff | of which near threshold | membranes within 1e-5 of V_th |",
-            "|---|---|---:|---:|---:|---:|---:|",
+            "| actor | env | neuron, τ | observations | RL steps | max abs action diff (action range) | steps with spike-count diff | of which near threshold | membranes within 1e-5 of V_th |",
+            "|---|---|---|---|---:|---:|---:|---:|---:|",
         ]
         for p in report["parity"]:
             lines.append(
-                f"| {p['config']} | {p['observations']} | {p['rl_steps']} | {p['max_abs_action_diff']:.2e} | "
+                f"| {p['actor']} | {p['env']} | {p['config']} | {p['observations']} | {p['rl_steps']} | "
+                f"{p['max_abs_action_diff']:.2e} ({p['action_range']:.0f}) | "
                 f"{p['steps_with_spike_count_diff']} | {p['of_which_near_threshold']} | {p['near_threshold_membranes']} |"
             )
     if report.get("returns"):
@@ -540,6 +591,8 @@ def main() -> int:
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-parity", action="store_true")
     ap.add_argument("--skip-returns", action="store_true")
+    ap.add_argument("--run-kenv", default=None, help="a trained spiking run directory (dock) for KENV")
+    ap.add_argument("--run-denv", default=None, help="a trained spiking run directory (dock) for DENV")
     ap.add_argument("--image-kenv", default=None)
     ap.add_argument("--image-denv", default=None)
     ap.add_argument("--trusted-key", action="append", default=[])

@@ -70,3 +70,45 @@ def evaluate_main(argv: list[str]) -> int:
         print(f"{meta['algo']} on {meta['env']}: return {result['mean_return']:.1f} ± {result['std_return']:.1f} "
               f"over {args.episodes} episodes, length {result['mean_length']:.0f}{extra}")
     return 0
+
+
+def keygen_main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="neurehab keygen", description="Make an Ed25519 key pair for a docking station.")
+    ap.add_argument("--out", type=Path, required=True, help="KEY: the private key file; the public key goes to KEY.pub")
+    ap.add_argument("--force", action="store_true", help="overwrite an existing key pair")
+    args = ap.parse_args(argv)
+    from neuromorphic_coproc.keys import generate_keypair, key_id_hex, public_key_from_private_pem, save_keypair
+
+    pem, _ = generate_keypair()
+    try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        priv, pub = save_keypair(args.out, pem, overwrite=args.force)
+    except FileExistsError as exc:
+        print(f"neurehab keygen: error: {exc} (pass --force to replace it)", file=sys.stderr)
+        return 2
+    print(json.dumps({"private_key": str(priv), "public_key": str(pub), "key_id": key_id_hex(public_key_from_private_pem(pem))}))
+    return 0
+
+
+def export_main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="neurehab export", description="Export a run's spiking actor as a signed coprocessor image.")
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--out", type=Path, required=True, help="image file to write")
+    ap.add_argument("--key", type=Path, required=True, help="the dock's private key (from 'neurehab keygen')")
+    ap.add_argument("--quant", choices=["int8", "float32"], default="int8")
+    ap.add_argument("--neuron", choices=["leaky", "sleaky"], default=None, help="neuron the device runs (default: Leaky)")
+    ap.add_argument("--tau", type=int, default=None, help="SPTTQ cut-off τ ≤ T (default: the trained T)")
+    args = ap.parse_args(argv)
+    from dock.checkpoint import CheckpointError
+    from dock.export import ExportError, export_run
+    from envs.config import ConfigError
+    from neuromorphic_coproc.errors import CoprocError
+    from neuromorphic_coproc.quant import Quantisation
+
+    try:
+        summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), args.neuron, args.tau)
+    except (ExportError, ConfigError, CheckpointError, CoprocError, OSError) as exc:
+        print(f"neurehab export: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary))
+    return 0

@@ -79,10 +79,10 @@ from envs.render import ArmScene, HumanWindow, draw
 class DynamicRewardWeights:
     """Weights of DENV's reward terms (see :mod:`envs.dynamic`)."""
 
-    angle: float = param(1.0, "w_θ: distance-to-target penalty per rad", low=0.0, high=1e3)
+    angle: float = param(2.0, "w_θ: distance-to-target penalty per rad", low=0.0, high=1e3)
     velocity: float = param(2.0, "w_v: squared-velocity penalty", low=0.0, high=1e3)
     torque: float = param(0.5, "w_τ: squared normalised torque penalty", low=0.0, high=1e3)
-    strain: float = param(20.0, "w_h: strain penalty per rad of |Δθ|", low=0.0, high=1e4)
+    strain: float = param(5.0, "w_h: strain penalty per rad of |Δθ|", low=0.0, high=1e4)
     torque_change: float = param(2.0, "w_Δτ: normalised torque-change penalty", low=0.0, high=1e3)
     termination: float = param(20.0, "w_term: termination cost per rad/s of arrival speed", low=0.0, high=1e4)
     arrival: float = param(100.0, "w_arr: final progress reward for reaching θ*", low=0.0, high=1e5)

@@ -8,15 +8,24 @@ bit-exact integer arithmetic carried in float arrays; tested against
 
 Event-driven accumulation. A hidden layer's input current at a time step is the sum of the weight columns
 of the presynaptic neurons that spiked, ``I = Σ_{j: s_j = 1} W[:, j] + b``; its modelled cost is
-spikes × fan-out synaptic operations. On the host the same sum can be formed two ways:
+spikes × fan-out synaptic operations, whatever the host does. The host evaluates layer by layer, each
+over the K time steps of the RL step (layer l at step t needs only layer l−1 at step t), and forms a
+layer's K input currents in one of two ways:
 
-* ``Accumulation.EVENT``: gather the rows of a transposed weight copy for the spiking neurons and add them
-  (``1ᵀ · Wᵀ[idx]``), so host time follows spikes;
-* ``Accumulation.DENSE``: ``W · s`` with s the 0/1 spike vector (one BLAS matrix-vector product);
-* ``Accumulation.AUTO`` (default): EVENT when fewer than :data:`EVENT_CROSSOVER` of the presynaptic
-  neurons spiked, else DENSE. Measured here (2-core Xeon, OpenBLAS, 512×512 float32, one thread):
-  DENSE 12.7 µs regardless of rate; EVENT 7.1 µs at 10 % spikes, 16.0 µs at 30 %, 25.5 µs at 50 %
-  (``benchmarks/coproc.py --accumulation`` re-measures it).
+* ``Accumulation.EVENT``: per time step, gather the rows of a transposed weight copy for the spiking
+  neurons and add them (``1ᵀ · Wᵀ[idx]``), so host time follows spikes;
+* ``Accumulation.DENSE``: ``W · s[t]`` per time step (BLAS matrix-vector products), or for K ≥
+  :data:`GEMM_MIN_STEPS` one matrix product ``S · Wᵀ`` of the (K, n) 0/1 spike matrix;
+* ``Accumulation.AUTO`` (default): per time step EVENT when fewer than :data:`EVENT_CROSSOVER` (10 %) of
+  the presynaptic neurons spiked, else the matrix-vector product; for K ≥ 10 the one matrix product
+  unless the layer's spikes are that sparse overall.
+
+Measured on the 2-core development Xeon (OpenBLAS, one thread, other jobs running, 512 → 512 float32):
+a matrix-vector product ≈ 11-13 µs whatever the rate; the row gather ≈ 7 µs at 10 % spikes, 16 µs at
+30 %, 26 µs at 50 %; OpenBLAS's small-M matrix product ≈ 77 µs for K = 6 (it repacks the weights on
+every call, so six matrix-vector products win inside the emulator) and ≈ 143 µs for K = 16 (where it
+wins). Inside a full paper-size RL step (τ = 6, int8) the accumulation is ≈ 70 % of the time.
+``benchmarks/coproc.py --accumulation`` times the three modes.
 
 For int8 images both give identical, exact integer sums (|Σ| < 2^24 in float32); for float32 images
 they differ only in float rounding of the sum (as torch's own matrix product does).
@@ -28,7 +37,6 @@ encoding) and is computed once per RL step. The decoder is evaluated only at the
 from __future__ import annotations
 
 import enum
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -49,8 +57,10 @@ from neuromorphic_coproc.quant import (
     Quantisation,
 )
 
-EVENT_CROSSOVER: float = 0.15
+EVENT_CROSSOVER: float = 0.10
 """Fraction of spiking presynaptic neurons below which AUTO gathers rows instead of a dense product."""
+GEMM_MIN_STEPS: int = 10
+"""From this many time steps on, DENSE / AUTO form the K currents with one matrix product (else per step)."""
 
 
 class Accumulation(enum.Enum):
@@ -65,7 +75,8 @@ class Accumulation(enum.Enum):
 class InferenceCounters:
     """What the chip did in one RL step.
 
-    ``spikes[t][l]`` and ``active_updates[t][l]`` per time step t and hidden layer l; ``synops`` =
+    ``spikes[t][l]`` per time step t and hidden layer l; ``active_updates[l]`` per layer, summed over the
+    time steps (updates that left a non-zero membrane; the rest are inactive updates); ``synops`` =
     Σ spikes × fan-out (the decoder counted at the last step only); ``input_ops`` = obs_dim × n_1 graded
     input operations; ``neuron_updates`` = K × Σ n_l. ``input_saturations``: observation entries clipped
     to the int16 input range (int8 images). ``membrane_saturations``: membrane or current values clipped
@@ -76,7 +87,7 @@ class InferenceCounters:
 
     time_steps: int
     spikes: tuple[tuple[int, ...], ...]
-    active_updates: tuple[tuple[int, ...], ...]
+    active_updates: tuple[int, ...]
     synops: int
     input_ops: int
     neuron_updates: int
@@ -103,7 +114,7 @@ class InferenceCounters:
             "spikes": [list(r) for r in self.spikes],
             "spikes_per_layer": list(self.spikes_per_layer),
             "total_spikes": self.total_spikes,
-            "active_updates": [list(r) for r in self.active_updates],
+            "active_updates": list(self.active_updates),
             "synops": self.synops,
             "input_ops": self.input_ops,
             "neuron_updates": self.neuron_updates,
@@ -132,13 +143,13 @@ class _Layer:
     n: int
     w: np.ndarray  # (out, in): layer 1's matrix-vector product (float32; float64 integers for int8)
     wt: npt.NDArray[np.float32]  # (in, out) transposed: spike GEMM / row gathering; int8: integers · 2^F
-    bias: np.ndarray  # float32 (float images) / float64 integer-valued (int8 images)
-    thr: Any  # np.float32 scalar / float64 integer vector
+    bias: np.ndarray  # float32 (float images) / integer-valued float32 or float64 (int8 images)
+    thr: Any  # np.float32 scalar / integer-valued vector in the membrane dtype
     beta: Any  # float images: np.float32(clamp(β)); int8 images: βq / 4096 (exact dyadic)
     beta_q: int
     post_scale: float  # int8 images: 2^F when it could not be folded into wt exactly, else 1.0
     clip: bool  # int8 layer marked may_saturate
-    mem: np.ndarray  # the carried membrane (n,)
+    mem: np.ndarray  # the carried membrane (n,): a view of hbuf[0]
     hbuf: np.ndarray  # (T+1, n) membrane history of one RL step; hbuf[0] = stored membrane
     keep: np.ndarray  # (T+1, n) 1 − R as 0/1 in the membrane dtype: keep[t] = [hbuf[t] <= V_th]
     spikes: npt.NDArray[np.float32]  # (T, n) spikes of one RL step
@@ -182,6 +193,7 @@ class Emulator:
         else:
             self._prepare_float(network)
         self._updates_per_step = int(sum(network.hidden))
+        self._ones = np.ones(max(network.hidden), np.float32)
         self._sizes = np.asarray(network.hidden, np.int64)
 
     @classmethod
@@ -191,9 +203,10 @@ class Emulator:
     # ------------------------------------------------------------------ preparation
     def _buffers(self, n: int, dtype: type[np.floating[Any]]) -> dict[str, np.ndarray]:
         t = self.network.T
+        hbuf = np.zeros((t + 1, n), dtype)
         return {
-            "mem": np.zeros(n, dtype),
-            "hbuf": np.zeros((t + 1, n), dtype),
+            "mem": hbuf[0],  # a view: the stored membrane is the history's first row
+            "hbuf": hbuf,
             "keep": np.zeros((t + 1, n), dtype),
             "spikes": np.zeros((t, n), np.float32),
         }
@@ -229,18 +242,21 @@ class Emulator:
                     w = w * np.float32(2**q.frac_bits)  # exact: integers below 2^24
                 else:
                     post = float(2**q.frac_bits)
+            # Membrane dtype: float32 carries every 24-bit integer exactly, and with βq = 4096 (no decay)
+            # and no possible saturation every sum stays below 2^23; decay products need float64.
+            dtype = np.float32 if (q.beta_q == BETA_ONE and not q.may_saturate) else np.float64
             self._layers.append(
                 _Layer(
                     n=q.weight_q.shape[0],
                     w=w if i > 0 else q.weight_q.astype(np.float64),
                     wt=np.ascontiguousarray(w.T),
-                    bias=q.bias_q.astype(np.float64),
-                    thr=q.threshold_q.astype(np.float64),
+                    bias=q.bias_q.astype(dtype),
+                    thr=q.threshold_q.astype(dtype),
                     beta=q.beta_q / BETA_ONE,
                     beta_q=q.beta_q,
                     post_scale=post,
                     clip=q.may_saturate,
-                    **self._buffers(q.weight_q.shape[0], np.float64),
+                    **self._buffers(q.weight_q.shape[0], dtype),
                 )
             )
         self._mean_w = net.mean.weight_q.astype(np.float32)
@@ -262,7 +278,7 @@ class Emulator:
         return self._first
 
     def membranes(self) -> tuple[np.ndarray, ...]:
-        """Copies of the carried membranes (float32 values, or integer-valued float64 for int8 images)."""
+        """Copies of the carried membranes (float32 values; for int8 images integer-valued float arrays)."""
         return tuple(layer.mem.copy() for layer in self._layers)
 
     def last_log_std(self) -> npt.NDArray[np.float32]:
@@ -295,18 +311,18 @@ class Emulator:
         leaky = net.neuron is NeuronKind.LEAKY
         spike_rows, active_rows = [], []
         n_layers = len(self._layers)
-        spikes = self._layers[0].spikes[:k]
+        spikes = self._layers[0].spikes
         for li, layer in enumerate(self._layers):
             if leaky:
                 layer.mem[...] = 0
-            spikes, n_spikes, n_active, sat = self._recur(layer, cur, const, k, int_mode)
+            spikes, n_spikes, n_active, sat = self._recur(layer, cur, const, k, int_mode, not leaky)
             sat_mem += sat
             spike_rows.append(n_spikes)
             active_rows.append(n_active)
             if eps is not None:
                 near += int(np.count_nonzero(np.abs(layer.hbuf[1 : k + 1] - layer.thr) < eps))
             if li + 1 < n_layers:
-                cur, sat = self._currents(self._layers[li + 1], spikes, int(n_spikes.sum()), k, int_mode)
+                cur, sat = self._currents(self._layers[li + 1], spikes, n_spikes, k, int_mode)
                 sat_mem += sat
                 const = False
         s_last = spikes[k - 1].copy()
@@ -315,19 +331,15 @@ class Emulator:
         else:
             mean = self._mean_w @ s_last + self._mean_b
         action = (np.tanh(mean) * net.action_scale + net.action_bias).astype(np.float32)
-        if not leaky:
-            for layer in self._layers:
-                np.maximum(layer.mem, 0, out=layer.mem)  # SLeaky continue: clear negatives, carry
         self._first = False
         self._last_spikes = s_last
         spike_mat = np.stack(spike_rows, axis=1).astype(np.int64)  # (K, L)
-        active_mat = np.stack(active_rows, axis=1).astype(np.int64)
         per_layer = spike_mat.sum(axis=0).tolist()
-        est = self.cost_model.estimate(per_layer, active_mat.sum(axis=0).tolist(), k, int(spike_mat[-1, -1]))
+        est = self.cost_model.estimate(per_layer, active_rows, k, int(spike_mat[-1, -1]))
         counters = InferenceCounters(
             time_steps=k,
             spikes=tuple(map(tuple, spike_mat.tolist())),
-            active_updates=tuple(map(tuple, active_mat.tolist())),
+            active_updates=tuple(active_rows),
             synops=est.synops,
             input_ops=est.input_ops,
             neuron_updates=k * self._updates_per_step,
@@ -352,17 +364,16 @@ class Emulator:
         if l0.clip:
             sat = int(np.count_nonzero(np.abs(i1) > MEMBRANE_MAX))
             np.clip(i1, -MEMBRANE_MAX, MEMBRANE_MAX, out=i1)
-        return i1, sat_in, sat
+        return i1.astype(l0.mem.dtype), sat_in, sat
 
     @staticmethod
-    def _recur(layer: _Layer, cur: np.ndarray, const: bool, k: int, int_mode: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    def _recur(layer: _Layer, cur: np.ndarray, const: bool, k: int, int_mode: bool, carry: bool) -> tuple[np.ndarray, np.ndarray, int, int]:
         """K time steps of one layer: H[t] = β·(1 − R[t])·H[t−1] + I[t], R[t] = [H[t−1] > V_th].
 
-        Returns the spikes (K, n) float32, spike and active-update counts per time step (K,), and the
-        number of saturated membranes (int8 layers marked may_saturate).
+        Returns the spikes (K, n) float32, the spike counts per time step (K,), the active updates over
+        the K steps, and the number of saturated membranes (int8 layers marked may_saturate).
         """
-        h, keep, thr = layer.hbuf, layer.keep, layer.thr
-        h[0] = layer.mem
+        h, keep, thr = layer.hbuf, layer.keep, layer.thr  # h[0] is the stored membrane
         np.less_equal(h[0], thr, out=keep[0])  # 1 − R from the stored membrane
         beta, bq = layer.beta, layer.beta_q
         decay = (bq != BETA_ONE) if int_mode else (beta != 1.0)
@@ -381,31 +392,42 @@ class Emulator:
                 sat += int(np.count_nonzero(np.abs(ht) > MEMBRANE_MAX))
                 np.clip(ht, -MEMBRANE_MAX, MEMBRANE_MAX, out=ht)
             np.less_equal(ht, thr, out=keep[t + 1])
-        layer.mem[...] = h[k]
         kept = keep[1 : k + 1]
         spikes = layer.spikes[:k]
         np.subtract(1, kept, out=spikes, casting="same_kind")
         n_spikes = layer.n - kept.sum(axis=1)
-        n_active = np.count_nonzero(h[1 : k + 1], axis=1)
+        n_active = int(np.count_nonzero(h[1 : k + 1]))
+        if carry:
+            np.maximum(h[k], 0, out=h[0])  # SLeaky continue: clear negatives, carry to the next RL step
+        else:
+            h[0] = h[k]  # Leaky: kept only for inspection; zeroed before the next RL step
         return spikes, n_spikes, n_active, sat
 
-    def _currents(self, nxt: _Layer, spikes: np.ndarray, total: int, k: int, int_mode: bool) -> tuple[np.ndarray, int]:
+    def _currents(self, nxt: _Layer, spikes: np.ndarray, per_step: np.ndarray, k: int, int_mode: bool) -> tuple[np.ndarray, int]:
         """Input currents (K, n) of the next layer: the sums of the weight columns of the spiking neurons."""
         mode = self.accumulation
-        if mode is Accumulation.DENSE or (mode is Accumulation.AUTO and total >= EVENT_CROSSOVER * spikes.size):
-            acc = spikes @ nxt.wt
+        n_in = spikes.shape[1]
+        limit = EVENT_CROSSOVER * n_in
+        if mode is not Accumulation.EVENT and k >= GEMM_MIN_STEPS and (mode is Accumulation.DENSE or per_step.sum() >= limit * k):
+            acc = spikes @ nxt.wt  # one matrix product for the K steps
         else:
-            acc = np.zeros((k, nxt.n), np.float32)
+            acc = np.empty((k, nxt.n), np.float32)
+            ones = self._ones
             for t in range(k):
+                if mode is Accumulation.DENSE or (mode is Accumulation.AUTO and per_step[t] >= limit):
+                    np.matmul(nxt.w, spikes[t], out=acc[t])  # W · s (matrix-vector, no packing)
+                    continue
                 idx = np.flatnonzero(spikes[t])
                 if idx.size:
-                    np.matmul(np.ones(idx.size, np.float32), nxt.wt[idx], out=acc[t])
+                    np.matmul(ones[: idx.size], nxt.wt[idx], out=acc[t])  # Σ of the spiking rows of Wᵀ
+                else:
+                    acc[t] = 0
         if not int_mode:
             acc += nxt.bias
             return acc, 0
         if nxt.post_scale != 1.0:
             acc *= np.float32(nxt.post_scale)  # a power of two: exact
-        cur = acc + nxt.bias  # float64, exact integers
+        cur = acc + nxt.bias  # exact integers (float32 only where no sum can reach 2^23)
         sat = 0
         if nxt.clip:
             sat = int(np.count_nonzero(np.abs(cur) > MEMBRANE_MAX))

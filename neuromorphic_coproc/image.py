@@ -496,7 +496,7 @@ def parse_payload(payload: bytes, header: ImageHeader) -> tuple[dict[str, Any], 
         raise MalformedPayload("padding after the description is missing or not zero")
     try:
         quant = Quantisation(desc["quant"])
-        neuron = NeuronKind(desc["neuron"])
+        NeuronKind(desc["neuron"])
     except (ValueError, TypeError):
         raise MalformedPayload(f"quant {desc.get('quant')!r} or neuron {desc.get('neuron')!r} unknown") from None
     if quant is not header.quant:

@@ -18,7 +18,7 @@ decoder is mapped the same way. The network must fit in ``cores``.
 Cost model of one RL step (K time steps, hidden layers l = 1..L, counts from the emulator)::
 
     spikes S[t,l]; active updates A[t,l] (neurons whose membrane is non-zero after the update);
-    inactive updates n_l − A[t,l]
+    inactive updates n_l − A[t,l] (the model is linear in A, so only A_l = Σ_t A[t,l] is needed)
     synops      = Σ_t Σ_{l<L} S[t,l] · n_{l+1}  +  S[K,L] · act_dim      (spikes × fan-out; the decoder
                                                                           reads only the last step, eq. 5)
     input ops   = obs_dim · n_1                                          (graded input, once per RL step)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -311,10 +312,8 @@ def test_fuzz_well_signed_garbage_descriptions(data: st.DataObject) -> None:
         img = pack_image(desc, _arrays_of(SPEC), KEY, flags=0)
     except (TypeError, ValueError):
         return  # not even JSON-serialisable
-    try:
+    with contextlib.suppress(ImageError):
         load_image(img, [KEY.public_key], None)
-    except ImageError:
-        pass
 
 
 def test_flags_reflect_quantisation() -> None:

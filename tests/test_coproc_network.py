@@ -127,7 +127,7 @@ def test_counters_are_consistent() -> None:
     assert c.synops == int((spikes.sum(0) * fan_out).sum() + spikes[-1, -1] * 2)
     assert c.neuron_updates == 4 * sum(SMALL)
     assert c.input_ops == 3 * SMALL[0]
-    assert np.all(np.asarray(c.active_updates) <= np.asarray(SMALL))
+    assert np.all(np.asarray(c.active_updates) <= 4 * np.asarray(SMALL))
 
 
 def test_bad_observation_refused_without_touching_state() -> None:

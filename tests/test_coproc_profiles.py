@@ -69,8 +69,9 @@ def test_mapping_by_neurons_and_synaptic_memory() -> None:
     p.check(shape)
 
 
-def _brute_force(p, shape, spikes, active):  # the module docstring's formula, time step by time step
+def _brute_force(p, shape, spikes, active_total):  # the module docstring's formula, time step by time step
     k, n_layers = spikes.shape
+    active = np.asarray(active_total, np.float64)[None, :].repeat(k, 0) / k  # linear in A: spread Σ_t A
     cores, dec = p.mapping(shape)
     tt, te = p.time_ns, p.energy_pj
     n = shape.hidden
@@ -101,8 +102,7 @@ def test_cost_model_matches_formula(static_mw: float) -> None:
     for o in obs:
         r = em.step(o)
         spikes = np.asarray(r.counters.spikes)
-        active = np.asarray(r.counters.active_updates)
-        lat, en = _brute_force(p, em.shape, spikes, active)
+        lat, en = _brute_force(p, em.shape, spikes, r.counters.active_updates)
         assert math.isclose(r.latency_us, lat, rel_tol=1e-9)
         assert math.isclose(r.energy_uj, en, rel_tol=1e-9)
         assert r.latency_us > 0 and r.energy_uj > 0

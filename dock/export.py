@@ -1,0 +1,90 @@
+"""From a trained spiking actor (torch) to a signed coprocessor image — the dock side of the image format.
+
+The format itself (header, payload, TLV trailer with SHA-256 and Ed25519 signature) and int8 quantisation
+live once, in :mod:`neuromorphic_coproc.image` and :mod:`neuromorphic_coproc.quant`; here we only turn the
+torch actor into the device's :class:`~neuromorphic_coproc.network.SpikingActorSpec` and call the builder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dock.networks import SpikingActor
+from dock.snn import NeuronKind as TorchNeuronKind
+from neuromorphic_coproc.image import build_image
+from neuromorphic_coproc.keys import SigningKey
+from neuromorphic_coproc.network import HiddenLayer, NeuronKind, SpikingActorSpec
+from neuromorphic_coproc.quant import Quantisation
+
+
+class ExportError(ValueError):
+    """The run cannot be exported (an ANN actor, an invalid cut-off)."""
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().to(torch.float32).numpy()
+
+
+def actor_to_spec(actor: SpikingActor, neuron: NeuronKind | None = None, tau: int | None = None,
+                  metadata: dict[str, str] | None = None) -> SpikingActorSpec:
+    """The device description of a torch spiking actor; ``neuron``/``tau`` default to the actor's own."""
+    if not getattr(actor, "spiking", False):
+        raise ExportError("only spiking actors (hsac, ssac runs) run on the neuromorphic coprocessor; this run's actor is an ANN")
+    T = actor.params.time_steps
+    kind = neuron if neuron is not None else NeuronKind(actor.neuron.value)
+    cut = tau if tau is not None else actor.tau
+    if not 1 <= cut <= T:
+        raise ExportError(f"--tau {cut} is outside [1, T = {T}]")
+    layers = tuple(
+        HiddenLayer(weight=_np(fc.weight), bias=_np(fc.bias), beta=float(lif.beta.detach()), threshold=float(lif.threshold.detach()))
+        for fc, lif in zip(actor.snn.fcs, actor.snn.lifs)
+    )
+    return SpikingActorSpec(
+        obs_dim=actor.snn.fcs[0].in_features, act_dim=actor.dec_mean.out_features,
+        hidden=tuple(fc.out_features for fc in actor.snn.fcs), neuron=kind, T=T, tau=cut, layers=layers,
+        mean_weight=_np(actor.dec_mean.weight), mean_bias=_np(actor.dec_mean.bias),
+        log_std_weight=_np(actor.dec_logstd.weight), log_std_bias=_np(actor.dec_logstd.bias),
+        action_scale=_np(actor.action_scale), action_bias=_np(actor.action_bias),
+        obs_offset=_np(actor.obs_offset), obs_scale=_np(actor.obs_scale), metadata=dict(metadata or {}),
+    )
+
+
+def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quantisation.INT8,
+               neuron: str | None = None, tau: int | None = None, calibration_episodes: int = 2) -> dict:
+    """Export a run's actor as a signed image at ``out``; returns a summary (sizes, neuron, τ, key id)."""
+    from dock.sac import load_actor
+    from neuromorphic_coproc.keys import key_id_hex
+
+    actor, meta, env = load_actor(run_dir)
+    kind = NeuronKind(neuron) if neuron is not None else None
+    spec = actor_to_spec(actor, kind, tau, {"env": str(meta.get("env_id", meta["env"])), "algo": str(meta["algo"]),
+                                            "run": Path(run_dir).name})
+    calibration = None
+    if quant is Quantisation.INT8:
+        calibration = _calibration_observations(actor, env, calibration_episodes)
+    signing_key = SigningKey.from_file(key)
+    data = build_image(spec, quant, signing_key, calibration=calibration)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(data)
+    return {"image": str(out), "bytes": len(data), "quant": quant.value, "neuron": spec.neuron.value, "T": spec.T,
+            "tau": spec.tau, "hidden": list(spec.hidden), "key_id": key_id_hex(signing_key.public_key)}
+
+
+def _calibration_observations(actor: SpikingActor, env, episodes: int) -> np.ndarray:
+    """On-policy observations from a few deterministic episodes: the input range int8 quantisation covers."""
+    actor.set_neuron(TorchNeuronKind.LEAKY)
+    obs_all = []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=50_000 + ep)
+        for _ in range(2000):
+            obs_all.append(np.asarray(obs, np.float32))
+            with torch.no_grad():
+                a = actor.deterministic(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
+            obs, _, term, trunc, _ = env.step(a[0].numpy())
+            if term or trunc:
+                break
+    return np.stack(obs_all)

@@ -1,0 +1,116 @@
+"""Dock → coprocessor: keygen, export, and parity between the torch actor and the numpy emulator."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import envs
+from dock.cli import export_main, keygen_main, train_main
+from dock.export import ExportError, actor_to_spec
+from dock.networks import AnnActor, SpikingActor
+from dock.snn import NeuronKind as TorchNeuron
+from dock.snn import SpikingParams
+from neuromorphic_coproc.emulator import Emulator
+from neuromorphic_coproc.errors import UntrustedKey
+from neuromorphic_coproc.image import load_image
+from neuromorphic_coproc.keys import load_public_key
+from neuromorphic_coproc.network import NeuronKind
+
+
+def _actor(env_id: str, hidden=(64, 48), T: int = 16, seed: int = 0) -> tuple[SpikingActor, gym.Env]:
+    torch.manual_seed(seed)
+    env = gym.make(env_id)
+    actor = SpikingActor(env.observation_space, env.action_space, hidden, SpikingParams(time_steps=T))
+    with torch.no_grad():  # a trained actor's β and V_th have moved off their initial values
+        for i, lif in enumerate(actor.snn.lifs):
+            lif.beta.fill_(0.95 - 0.05 * i)
+            lif.threshold.fill_(1.8 + 0.1 * i)
+    return actor.eval(), env
+
+
+def _observations(env: gym.Env, actor: SpikingActor, n_random: int, n_policy: int) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    space = env.observation_space
+    rand = rng.uniform(space.low, space.high, size=(n_random, space.shape[0])).astype(np.float32)
+    obs, _ = env.reset(seed=1)
+    on_policy = []
+    while len(on_policy) < n_policy:
+        on_policy.append(obs)
+        with torch.no_grad():
+            a = actor.deterministic(torch.as_tensor(obs).unsqueeze(0))
+        obs, _, term, trunc, _ = env.step(a[0].numpy())
+        if term or trunc:
+            obs, _ = env.reset()
+    return np.concatenate([rand, np.asarray(on_policy, np.float32)])
+
+
+@pytest.mark.parametrize("env_id", [envs.KINEMATIC_ID, envs.DYNAMIC_ID])
+def test_float32_emulator_matches_torch_actions_and_spikes(env_id):
+    actor, env = _actor(env_id)
+    obs = _observations(env, actor, 600, 400)
+    emu = Emulator(actor_to_spec(actor, NeuronKind.LEAKY), near_threshold_eps=1e-4)
+    with torch.no_grad():
+        torch_actions = actor.deterministic(torch.as_tensor(obs)).numpy()
+        _, record = actor.decoded_per_step(torch.as_tensor(obs))
+    max_err, spike_mismatch, near = 0.0, 0, 0
+    for i, o in enumerate(obs):
+        emu.reset()
+        res = emu.step(o)
+        max_err = max(max_err, float(np.abs(res.action - torch_actions[i]).max()))
+        near += res.counters.near_threshold or 0
+        with torch.no_grad():
+            _, rec_i = actor.decoded_per_step(torch.as_tensor(o).unsqueeze(0))
+        if list(res.counters.spikes_per_layer) != [int(c.sum()) for c in rec_i.counts]:
+            spike_mismatch += 1
+    assert max_err <= 1e-5, max_err
+    # a spike can differ only where a membrane lies within float rounding of the threshold
+    assert spike_mismatch <= near, (spike_mismatch, near)
+
+
+def test_sleaky_carry_matches_between_torch_and_emulator():
+    actor, env = _actor(envs.KINEMATIC_ID, seed=3)
+    actor.set_neuron(TorchNeuron.SLEAKY, tau=6)
+    emu = Emulator(actor_to_spec(actor), near_threshold_eps=1e-4)
+    assert emu.network.neuron is NeuronKind.SLEAKY and emu.network.tau == 6
+    obs, _ = env.reset(seed=2)
+    actor.reset_mem()
+    emu.reset()
+    for _ in range(120):
+        a_torch, rec, k = actor.act(torch.as_tensor(obs).unsqueeze(0), record=True)
+        res = emu.step(obs)
+        assert res.counters.time_steps == k
+        np.testing.assert_allclose(res.action, a_torch[0].numpy(), atol=1e-5)
+        obs, *_ = env.step(a_torch[0].numpy())
+
+
+def test_keygen_export_and_verified_load_from_a_trained_run(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert train_main(["--env", "kenv", "--algo", "hsac", "--config", "smoke", "--steps", "150", "--out", str(run), "--no-progress"]) == 0
+    key = tmp_path / "keys" / "dock.key"
+    assert keygen_main(["--out", str(key)]) == 0
+    assert keygen_main(["--out", str(key)]) == 2  # never overwritten silently
+    capsys.readouterr()
+    for quant in ("int8", "float32"):
+        img = tmp_path / f"actor-{quant}.img"
+        assert export_main([str(run), "--out", str(img), "--key", str(key), "--quant", quant, "--neuron", "sleaky", "--tau", "2"]) == 0
+        summary = json.loads(capsys.readouterr().out)
+        assert summary["quant"] == quant and summary["neuron"] == "sleaky" and summary["tau"] == 2 and summary["T"] == 4
+        loaded = load_image(img.read_bytes(), [load_public_key(str(key) + ".pub")])
+        assert loaded.network.tau == 2
+    other = tmp_path / "other.key"
+    keygen_main(["--out", str(other)])
+    with pytest.raises(UntrustedKey):
+        load_image((tmp_path / "actor-int8.img").read_bytes(), [load_public_key(str(other) + ".pub")])
+    assert export_main([str(run), "--out", str(tmp_path / "x.img"), "--key", str(key), "--tau", "9"]) == 2
+    assert "outside [1, T = 4]" in capsys.readouterr().err
+
+
+def test_ann_actors_cannot_be_exported():
+    env = gym.make(envs.KINEMATIC_ID)
+    with pytest.raises(ExportError, match="ANN"):
+        actor_to_spec(AnnActor(env.observation_space, env.action_space, (8,)))
