@@ -1,0 +1,47 @@
+"""The dock's part of ``neurehab demo``: shipped actors → signed int8 images → the emulated coprocessor.
+
+For each spiking actor shipped in ``dock/artifacts`` (trained with the ``cpu`` config; each folder's
+``COMMAND.txt`` says how), the demo evaluates the torch actor, makes a throw-away dock key, exports the
+actor as a signed int8 image and runs that image closed-loop on the coprocessor emulator, which reports
+return, spikes, latency and energy per inference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+ARTIFACTS = Path(__file__).with_name("artifacts")
+
+
+def shipped_runs() -> list[Path]:
+    """Run folders shipped with the package (each has config.yaml and actor.safetensors)."""
+    return sorted(p for p in ARTIFACTS.iterdir() if (p / "actor.safetensors").is_file()) if ARTIFACTS.is_dir() else []
+
+
+def run(args: argparse.Namespace) -> int:
+    from dock.cli import evaluate_main, export_main, keygen_main
+    from dock.sac import read_run_config
+    from neuromorphic_coproc import cli as coproc_cli
+
+    runs = [r for r in shipped_runs() if read_run_config(r)["algo"] != "asac" and read_run_config(r)["env"] in ("kenv", "denv")]
+    if not runs:
+        print("(no shipped spiking actors in dock/artifacts; train one with 'neurehab train')")
+        return 0
+    with tempfile.TemporaryDirectory() as tmp:
+        key = Path(tmp) / "dock.key"
+        keygen_main(["--out", str(key)])
+        for run_dir in runs:
+            env = read_run_config(run_dir)["env"]
+            print(f"\n== 2. {run_dir.name}: the trained torch actor, {args.episodes} episode(s)")
+            evaluate_main([str(run_dir), "--episodes", str(args.episodes)])
+            image = Path(tmp) / f"{run_dir.name}.img"
+            print(f"== 3. {run_dir.name}: signed int8 image → emulated neuromorphic coprocessor (Loihi profile)")
+            if export_main([str(run_dir), "--out", str(image), "--key", str(key), "--quant", "int8"]) != 0:
+                return 1
+            rc = coproc_cli.main(["run", str(image), "--env", env, "--episodes", str(args.episodes),
+                                  "--trusted-key", str(key) + ".pub"])
+            if rc != 0:
+                return rc
+    return 0
