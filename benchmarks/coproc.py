@@ -626,11 +626,12 @@ def main() -> int:
         by = {(r.what, r.config): r.us_per_step for r in rows}
         cfg = "sleaky T=16 τ=6"
         i8 = by.get(("emulator int8 (auto)", cfg))
-        torch_ref = by.get(("torch dock SpikingActor.act", cfg)) or by.get(("torch hand-written LIF loop", cfg))
         if i8 is not None:
             targets = [f"int8 {i8:.0f} µs {'≤' if i8 <= 500 else '>'} 500 µs"]
-            if torch_ref is not None:
-                targets.append(f"{torch_ref / i8:.1f}× faster than the torch actor ({torch_ref:.0f} µs; target ≥ 3×)")
+            for name in ("torch dock SpikingActor.act", "torch hand-written LIF loop", "torch snnTorch Leaky"):
+                ref = by.get((name, cfg))
+                if ref is not None:
+                    targets.append(f"{ref / i8:.1f}× faster than {name.removeprefix('torch ')} ({ref:.0f} µs; target ≥ 3×)")
             report["targets"] = targets
     else:
         report["speed"] = []

@@ -10,21 +10,24 @@ Event-driven accumulation. A hidden layer's input current at a time step is the 
 of the presynaptic neurons that spiked, ``I = Σ_{j: s_j = 1} W[:, j] + b``; its modelled cost is
 spikes × fan-out synaptic operations, whatever the host does. The host evaluates layer by layer, each
 over the K time steps of the RL step (layer l at step t needs only layer l−1 at step t), and forms a
-layer's K input currents in one of two ways:
+layer's K input currents in one of three ways:
 
 * ``Accumulation.EVENT``: per time step, gather the rows of a transposed weight copy for the spiking
   neurons and add them (``1ᵀ · Wᵀ[idx]``), so host time follows spikes;
 * ``Accumulation.DENSE``: ``W · s[t]`` per time step (BLAS matrix-vector products), or for K ≥
   :data:`GEMM_MIN_STEPS` one matrix product ``S · Wᵀ`` of the (K, n) 0/1 spike matrix;
-* ``Accumulation.AUTO`` (default): per time step EVENT when fewer than :data:`EVENT_CROSSOVER` (10 %) of
-  the presynaptic neurons spiked, else the matrix-vector product; for K ≥ 10 the one matrix product
-  unless the layer's spikes are that sparse overall.
+* ``Accumulation.AUTO`` (default): EVENT for RL steps shorter than :data:`GEMM_MIN_STEPS` (τ-length
+  steps) or sparser than :data:`EVENT_CROSSOVER` (10 %), else the one matrix product. AUTO only ever
+  reads the transposed weight copy, so a layer's weights occupy the cache once.
 
 Measured on the 2-core development Xeon (OpenBLAS, one thread, other jobs running, 512 → 512 float32):
 a matrix-vector product ≈ 11-13 µs whatever the rate; the row gather ≈ 7 µs at 10 % spikes, 16 µs at
 30 %, 26 µs at 50 %; OpenBLAS's small-M matrix product ≈ 77 µs for K = 6 (it repacks the weights on
 every call, so six matrix-vector products win inside the emulator) and ≈ 143 µs for K = 16 (where it
-wins). Inside a full paper-size RL step (τ = 6, int8) the accumulation is ≈ 70 % of the time.
+wins). Inside a full paper-size RL step (τ = 6, int8) the accumulation is ≈ 70 % of the time, and
+EVENT beat six matrix-vector products there (289 against 296 µs, float32; 293 against 313 µs, int8),
+while a per-step choice between them, which touches both weight layouts, was slower than either
+(at the 10-30 % spike rates of these actors; above ~40 % DENSE would be the better choice).
 ``benchmarks/coproc.py --accumulation`` times the three modes.
 
 For int8 images both give identical, exact integer sums (|Σ| < 2^24 in float32); for float32 images
@@ -406,17 +409,19 @@ class Emulator:
     def _currents(self, nxt: _Layer, spikes: np.ndarray, per_step: np.ndarray, k: int, int_mode: bool) -> tuple[np.ndarray, int]:
         """Input currents (K, n) of the next layer: the sums of the weight columns of the spiking neurons."""
         mode = self.accumulation
-        n_in = spikes.shape[1]
-        limit = EVENT_CROSSOVER * n_in
-        if mode is not Accumulation.EVENT and k >= GEMM_MIN_STEPS and (mode is Accumulation.DENSE or per_step.sum() >= limit * k):
-            acc = spikes @ nxt.wt  # one matrix product for the K steps
-        else:
+        if mode is Accumulation.DENSE:
+            if k >= GEMM_MIN_STEPS:
+                acc = spikes @ nxt.wt  # one matrix product for the K steps
+            else:
+                acc = np.empty((k, nxt.n), np.float32)
+                for t in range(k):
+                    np.matmul(nxt.w, spikes[t], out=acc[t])  # W · s (matrix-vector, no packing)
+        elif mode is Accumulation.AUTO and k >= GEMM_MIN_STEPS and per_step.sum() >= EVENT_CROSSOVER * spikes.size:
+            acc = spikes @ nxt.wt
+        else:  # EVENT, and AUTO for short or sparse RL steps: touches only the transposed copy
             acc = np.empty((k, nxt.n), np.float32)
             ones = self._ones
             for t in range(k):
-                if mode is Accumulation.DENSE or (mode is Accumulation.AUTO and per_step[t] >= limit):
-                    np.matmul(nxt.w, spikes[t], out=acc[t])  # W · s (matrix-vector, no packing)
-                    continue
                 idx = np.flatnonzero(spikes[t])
                 if idx.size:
                     np.matmul(ones[: idx.size], nxt.wt[idx], out=acc[t])  # Σ of the spiking rows of Wᵀ

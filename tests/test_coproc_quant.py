@@ -154,3 +154,26 @@ def test_calibration_sets_input_range() -> None:
     cal = np.array([[0.5, -3.0, 1.0], [0.1, 0.2, 0.3]], np.float32)
     net = quantise(spec, calibration=cal)
     assert net.input_range >= 3.0 and net.input_range < 6.0 + 1e-9
+
+
+@pytest.mark.parametrize("neuron", list(NeuronKind))
+def test_trained_like_parameters_negative_threshold_and_beta_above_one(neuron: NeuronKind) -> None:
+    """Training moves V_th (even below zero) and β (even above 1, clamped where used): both paths agree."""
+    from neuromorphic_coproc import HiddenLayer, ReferenceActor
+
+    base = SpikingActorSpec.random(5, 1, (32, 24), seed=4, neuron=neuron, tau=6, action_scale=24.0, action_bias=26.0)
+    l0, l1 = base.layers
+    spec = base.replace(
+        layers=(HiddenLayer(l0.weight, l0.bias, 1.0018, 2.11), HiddenLayer(l1.weight, l1.bias, 1.0018, -0.167))
+    )
+    net = quantise(spec)
+    assert net.layers[0].beta_q == 4096 and net.layers[1].threshold_q[0] < 0
+    em_f, ref_f = Emulator(spec), ReferenceActor(spec, np.float32)
+    em_i, ref_i = Emulator(net), IntegerReference(net)
+    for o in _obs(20, 5, seed=8):
+        r, q = em_f.step(o), ref_f.step(o)
+        np.testing.assert_array_equal(np.asarray(r.counters.spikes), q.spikes)
+        np.testing.assert_allclose(r.action, q.action, atol=1e-5, rtol=0)
+        ri, qi = em_i.step(o), ref_i.step(o)
+        np.testing.assert_array_equal(np.asarray(ri.counters.spikes), qi.spikes)
+        np.testing.assert_array_equal(ri.action, qi.action)
