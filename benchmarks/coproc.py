@@ -644,6 +644,15 @@ def main() -> int:
     if not args.skip_returns:
         print("returns:", flush=True)
         report["returns"] = returns(args, report)
+    report.setdefault("notes", []).append(
+        f"1-minute load average {os.getloadavg()[0]:.1f} at the end of the run on {os.cpu_count()} cores: timings move by"
+        " ±20 % with other jobs; compare rows of one run only."
+    )
+    if any(r["actor"] == "untrained" for r in report.get("returns", [])):
+        report["notes"].append(
+            "Untrained (random, gain 3) actors: DENV returns are bimodal per episode, so their float32/int8 return"
+            " difference says little about the 2 % criterion; pass --run-denv with a trained spiking run."
+        )
     text = markdown(report)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

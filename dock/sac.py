@@ -181,11 +181,12 @@ class Trainer:
                     m.low_precision = cfg.spike_matmul_bf16
         for p in self.qf_target.parameters():
             p.requires_grad_(False)
-        self.q_opt = torch.optim.Adam(self.qf.parameters(), lr=cfg.q_lr)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.policy_lr)
+        # fused Adam: one kernel per step instead of a dozen per parameter (CPU and CUDA)
+        self.q_opt = torch.optim.Adam(self.qf.parameters(), lr=cfg.q_lr, fused=True)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.policy_lr, fused=True)
         self.target_entropy = -float(self.act_dim)
         self.log_alpha = torch.tensor([math.log(cfg.alpha) if cfg.alpha > 0 else -20.0], device=self.device, requires_grad=cfg.autotune)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.q_lr) if cfg.autotune else None
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.q_lr, fused=True) if cfg.autotune else None
         self.alpha = float(self.log_alpha.detach().exp())
         self.rb = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.act_dim)
         # loop state
