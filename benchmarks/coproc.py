@@ -153,35 +153,11 @@ def dock_actor(spec: SpikingActorSpec, env: Any) -> Any:
     return actor
 
 
-def spec_from_dock_actor(actor: Any, T: int | None = None) -> SpikingActorSpec:
-    """The numpy description of a trained ``dock.networks.SpikingActor`` (what ``neurehab export`` packs)."""
-    from neuromorphic_coproc import HiddenLayer
+def spec_from_dock_actor(actor: Any) -> SpikingActorSpec:
+    """The numpy description of a trained dock actor, as ``neurehab export`` packs it (Leaky, τ = T)."""
+    from dock.export import actor_to_spec
 
-    def a(t: Any) -> np.ndarray:
-        return t.detach().cpu().float().numpy().copy()
-
-    layers = tuple(
-        HiddenLayer(a(fc.weight), a(fc.bias), float(lif.beta.detach()), float(lif.threshold.detach()))
-        for fc, lif in zip(actor.snn.fcs, actor.snn.lifs)
-    )
-    t = actor.params.time_steps if T is None else T
-    return SpikingActorSpec(
-        obs_dim=layers[0].in_features,
-        act_dim=actor.dec_mean.out_features,
-        hidden=tuple(layer.out_features for layer in layers),
-        neuron=NeuronKind.LEAKY,
-        T=t,
-        tau=t,
-        layers=layers,
-        mean_weight=a(actor.dec_mean.weight),
-        mean_bias=a(actor.dec_mean.bias),
-        log_std_weight=a(actor.dec_logstd.weight),
-        log_std_bias=a(actor.dec_logstd.bias),
-        action_scale=a(actor.action_scale),
-        action_bias=a(actor.action_bias),
-        obs_offset=a(actor.obs_offset),
-        obs_scale=a(actor.obs_scale),
-    )
+    return actor_to_spec(actor, NeuronKind.LEAKY, actor.params.time_steps)
 
 
 class HandTorchActor:

@@ -100,9 +100,9 @@ class SpikingActor(_PolicyHead):
 
     ``forward(obs, steps=K)`` runs K ≤ T time steps (default T). ``decoded_per_step(obs, steps)`` returns
     the decoded mean at every time step and the spike counts, for SPTTQ and the reports.
-    For deployment-style inference, :meth:`set_neuron` picks Leaky or SLeaky; with SLeaky, call
-    :meth:`reset_mem` at episode start and :meth:`act` carries the membrane and runs T on the first RL step,
-    ``tau`` afterwards.
+    For deployment-style inference, :meth:`set_neuron` picks Leaky or SLeaky and the cut-off τ; call
+    :meth:`reset_mem` at episode start; :meth:`act` runs T time steps on the first RL step and τ afterwards
+    (paper, Table II), and with SLeaky carries the membrane between RL steps.
     """
 
     spiking = True
@@ -119,6 +119,7 @@ class SpikingActor(_PolicyHead):
         ows_fan_in_init(self.dec_logstd)
         self.neuron = NeuronKind.LEAKY
         self.tau = params.time_steps
+        self._episode_start = True
 
     def forward(self, obs: torch.Tensor, steps: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         spikes = self.snn(self.normalise(obs), steps)
@@ -140,15 +141,15 @@ class SpikingActor(_PolicyHead):
         self.snn.set_neuron(neuron)
 
     def reset_mem(self) -> None:
+        """Episode start: clear carried membranes; the next RL step runs all T time steps."""
         self.snn.reset_mem()
+        self._episode_start = True
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, record: bool = False):
-        """One RL step as the device runs it: K = T on an episode's first step (or always, for Leaky), else τ."""
-        first = not self.snn.carrying
-        steps = self.params.time_steps if first else self.tau
-        if self.neuron is NeuronKind.LEAKY:
-            steps = self.tau
+        """One RL step as the device runs it: K = T on an episode's first step, τ afterwards (both neurons)."""
+        steps = self.params.time_steps if self._episode_start else self.tau
+        self._episode_start = False
         spikes, rec = self.snn(self.normalise(obs), steps, record=True)
         if self.neuron is NeuronKind.SLEAKY:
             self.snn.continue_()

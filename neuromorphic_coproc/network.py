@@ -18,8 +18,9 @@ Forward pass of one RL step (snnTorch 1.0 ``Leaky`` with ``reset_mechanism="zero
     log_std   = -5 + 3.5 · (tanh(W_σ s_L[K] + b_σ) + 1)             carried in the image, unused on the device
 
 for t = 1..K. The number of time steps of an RL step (as ``dock.networks.SpikingActor.act`` runs it):
-SLeaky runs ``K = T`` on the first RL step after a reset and ``K = tau`` on later ones; Leaky runs
-``K = tau`` on every RL step (``tau = T`` by default, so a plain Leaky actor always runs T). Membranes:
+both neurons run ``K = T`` on the first RL step after a reset and ``K = tau`` on later ones (the paper's
+Table II: 16 + 749·6 = 4510 time steps per 750-step episode at τ = 6, Leaky or SLeaky; ``tau = T`` by
+default, so a plain actor always runs T). Membranes:
 
 * ``NeuronKind.LEAKY``: ``H_l[0] = 0`` before every RL step.
 * ``NeuronKind.SLEAKY`` (Sequent Leaky, Algorithm 2): ``H_l[0] = 0`` only at episode reset; after each RL
@@ -188,7 +189,7 @@ class SpikingActorSpec:
 
     # ------------------------------------------------------------------ helpers
     def time_steps(self, first_step: bool) -> int:
-        """K of an RL step: SLeaky runs T on the first RL step after a reset and tau afterwards; Leaky tau."""
+        """K of an RL step: T on the first RL step after a reset, tau afterwards (both neurons)."""
         return time_steps(self.neuron, self.T, self.tau, first_step)
 
     def replace(self, **changes: Any) -> SpikingActorSpec:
@@ -269,8 +270,12 @@ class SpikingActorSpec:
 
 
 def time_steps(neuron: NeuronKind, T: int, tau: int, first_step: bool) -> int:
-    """K of an RL step: T for SLeaky's first RL step of an episode (charge-up), tau otherwise."""
-    return T if (first_step and neuron is NeuronKind.SLEAKY) else tau
+    """K of an RL step: T on the first RL step of an episode (charge-up), tau otherwise — for both neurons.
+
+    The paper's Table II counts 16 + 749·6 = 4510 time steps for a 750-step episode at τ = 6 with Leaky
+    and with SLeaky alike ("the first RL step also runs for all T time steps").
+    """
+    return T if first_step else tau
 
 
 def squash_log_std(raw: FloatArray) -> FloatArray:

@@ -215,7 +215,7 @@ class QuantisedNetwork:
             object.__setattr__(self, name, _ro(arr))
 
     def time_steps(self, first_step: bool) -> int:
-        """K of an RL step: SLeaky runs T on the first RL step after a reset and tau afterwards; Leaky tau."""
+        """K of an RL step: T on the first RL step after a reset, tau afterwards (both neurons)."""
         return time_steps(self.neuron, self.T, self.tau, first_step)
 
     @property

@@ -49,8 +49,8 @@ def test_random_actor_spikes_in_every_layer_at_paper_size() -> None:
     assert np.all(rates > 0.01), rates
 
 
-def test_time_steps_sleaky_first_step_T_then_tau_leaky_always_tau() -> None:
-    for neuron, first in ((NeuronKind.SLEAKY, 16), (NeuronKind.LEAKY, 5)):
+def test_time_steps_first_step_T_then_tau_for_both_neurons() -> None:
+    for neuron, first in ((NeuronKind.SLEAKY, 16), (NeuronKind.LEAKY, 16)):
         spec = SpikingActorSpec.random(3, 1, SMALL, seed=1, neuron=neuron, tau=5)
         em = Emulator(spec)
         ks = [em.step(o).counters.time_steps for o in _obs(4, 3)]

@@ -166,6 +166,7 @@ def test_deployment_inference_runs_T_then_tau_with_sleaky():
     actor.reset_mem()
     assert actor.act(obs, record=True)[2] == 16
     actor.set_neuron(NeuronKind.LEAKY, tau=6)
-    assert [actor.act(obs, record=True)[2] for _ in range(2)] == [6, 6]
+    actor.reset_mem()
+    assert [actor.act(obs, record=True)[2] for _ in range(3)] == [16, 6, 6]  # 16 + 749·6 = 4510 per episode
     with pytest.raises(ValueError, match="tau"):
         actor.set_neuron(NeuronKind.SLEAKY, tau=17)
