@@ -69,8 +69,8 @@ class _LIFSequence(torch.autograd.Function):
 
     Inputs: current [K, B, N] (or [B, N], constant over time), β (scalar, unclamped), V_th (scalar),
     H[0] [B, N], slope k. Outputs: spikes S [K, B, N] and the final membrane H[K].
-    Every operation works on one time step's [B, N] slab, which stays in cache; the spike of step t is
-    the reset mask of step t+1, so it is computed once. The backward pass follows the forward graph
+    Every operation works on one time step's [B, N] slab, which stays in cache, and on float32 0/1
+    masks (the spike of step t is 1 minus the keep mask of step t+1). The backward pass follows the forward graph
     exactly (R detached, clamp's gradient zero outside [0, 1]).
     """
 
@@ -78,27 +78,30 @@ class _LIFSequence(torch.autograd.Function):
     def forward(ctx, current, beta, threshold, mem0, slope, constant_input):
         b = beta.clamp(0.0, 1.0)
         k_steps = constant_input if constant_input else current.shape[0]
-        mems = current.new_empty((k_steps + 1,) + mem0.shape)
-        fired = torch.empty((k_steps + 1,) + mem0.shape, dtype=torch.bool, device=current.device)
+        shape = (k_steps + 1,) + mem0.shape
+        mems = current.new_empty(shape)
+        # 1 − R as float32 0/1: float masks take the vectorised paths; bool ones run several times slower
+        keep = current.new_empty(shape)
         mems[0] = mem0
-        torch.gt(mem0, threshold, out=fired[0])  # R for the first step, from the stored membrane
+        torch.le(mem0, threshold, out=keep[0])  # R for the first step, from the stored membrane
+        spikes = current.new_empty((k_steps,) + mem0.shape)
         for t in range(k_steps):
-            cur = current if constant_input else current[t]
             h = mems[t + 1]
-            # H[t] = β·(1 − R)·H[t−1] + I[t]: multiply, then add — snnTorch's two roundings, bit for bit
-            torch.mul(mems[t].masked_fill(fired[t], 0.0), b, out=h)
-            h.add_(cur)
-            torch.gt(h, threshold, out=fired[t + 1])
-        spikes = fired[1:].to(current.dtype)
+            # H[t] = β·((1 − R)·H[t−1]) + I[t]: the same roundings as snnTorch, bit for bit
+            torch.mul(mems[t], keep[t], out=h)
+            h.mul_(b)
+            h.add_(current if constant_input else current[t])
+            torch.le(h, threshold, out=keep[t + 1])
+            torch.sub(1.0, keep[t + 1], out=spikes[t])  # S[t] = Θ(H[t] − V_th)
         if any(ctx.needs_input_grad[:4]):
-            ctx.save_for_backward(mems, fired, beta, threshold)
+            ctx.save_for_backward(mems, keep, beta, threshold)
         ctx.slope = slope
         ctx.constant_input = bool(constant_input)
         return spikes, mems[k_steps].clone()
 
     @staticmethod
     def backward(ctx, grad_spikes, grad_mem_final):
-        mems, fired, beta, threshold = ctx.saved_tensors
+        mems, keep, beta, threshold = ctx.saved_tensors
         k_steps = mems.shape[0] - 1
         b = beta.clamp(0.0, 1.0)
         slope = ctx.slope
@@ -111,16 +114,16 @@ class _LIFSequence(torch.autograd.Function):
             # surrogate: ∂S/∂H = 1/(1 + k·|H − V_th|)²
             torch.sub(mems[t + 1], threshold, out=tmp)
             tmp.abs_().mul_(slope).add_(1.0).square_()
-            sg = grad_spikes[t] / tmp
-            g_th -= sg.sum()
-            g_h += sg
+            torch.div(grad_spikes[t], tmp, out=tmp)
+            g_th -= tmp.sum()
+            g_h.add_(tmp)
             if ctx.constant_input:
-                g_cur += g_h
+                g_cur.add_(g_h)
             else:
-                g_cur[t] = g_h
-            kept = mems[t].masked_fill(fired[t], 0.0)  # (1 − R)·H[t−1]
-            g_b += torch.dot(g_h.reshape(-1), kept.reshape(-1))
-            g_h.masked_fill_(fired[t], 0.0).mul_(b)
+                g_cur[t].copy_(g_h)
+            torch.mul(mems[t], keep[t], out=tmp)  # (1 − R)·H[t−1]
+            g_b += torch.dot(g_h.reshape(-1), tmp.reshape(-1))
+            g_h.mul_(keep[t]).mul_(b)
         in_range = ((beta >= 0.0) & (beta <= 1.0)).to(g_b.dtype)
         return g_cur, g_b * in_range, g_th, g_h, None, None
 
