@@ -2,8 +2,9 @@
 
 For each spiking actor shipped in ``dock/artifacts`` (trained with the ``cpu`` config; each folder's
 ``COMMAND.txt`` says how), the demo evaluates the torch actor, makes a throw-away dock key, exports the
-actor as a signed int8 image and runs that image closed-loop on the coprocessor emulator, which reports
-return, spikes, latency and energy per inference.
+actor as signed int8 images — Leaky running all T time steps, and SLeaky with the paper's cut-off τ = 6 —
+and runs each closed-loop on the coprocessor emulator, which reports return, spikes, latency and energy
+per inference.
 """
 
 from __future__ import annotations
@@ -36,12 +37,13 @@ def run(args: argparse.Namespace) -> int:
             env = read_run_config(run_dir)["env"]
             print(f"\n== 2. {run_dir.name}: the trained torch actor, {args.episodes} episode(s)")
             evaluate_main([str(run_dir), "--episodes", str(args.episodes)])
-            image = Path(tmp) / f"{run_dir.name}.img"
-            print(f"== 3. {run_dir.name}: signed int8 image → emulated neuromorphic coprocessor (Loihi profile)")
-            if export_main([str(run_dir), "--out", str(image), "--key", str(key), "--quant", "int8"]) != 0:
-                return 1
-            rc = coproc_cli.main(["run", str(image), "--env", env, "--episodes", str(args.episodes),
-                                  "--trusted-key", str(key) + ".pub"])
-            if rc != 0:
-                return rc
+            for label, extra in (("Leaky, all T time steps", []), ("SLeaky, cut-off τ = 6", ["--neuron", "sleaky", "--tau", "6"])):
+                image = Path(tmp) / f"{run_dir.name}-{extra[1] if extra else 'leaky'}.img"
+                print(f"== 3. {run_dir.name}: signed int8 image ({label}) → emulated coprocessor (Loihi profile)")
+                if export_main([str(run_dir), "--out", str(image), "--key", str(key), "--quant", "int8", *extra]) != 0:
+                    return 1
+                rc = coproc_cli.main(["run", str(image), "--env", env, "--episodes", str(args.episodes),
+                                      "--trusted-key", str(key) + ".pub"])
+                if rc != 0:
+                    return rc
     return 0
