@@ -42,6 +42,14 @@ combines shaped terms with final progress terms; without it SAC settles into hov
 falling below 0 the remaining steps are charged at ``w_θ·θ*`` each (ours: without it, dropping the arm at
 once would end the episode and its penalties early).
 
+Reference returns over 20 seeds, patient ``constant`` (``python benchmarks/reference_returns.py``)::
+
+    | env | controller | mean return | std | min | max | mean length |
+    |---|---|---:|---:|---:|---:|---:|
+    | denv | constant | -689.6 | 49.7 | -769.2 | -626.4 | 400.0 |
+    | denv | random | -745.0 | 696.4 | -1868.0 | -92.7 | 161.9 |
+    | denv | tracking | -63.6 | 3.0 | -69.6 | -58.4 | 83.1 |
+
 ## Starting state
 θ ~ U(θ0_low, θ0_high) (default 0.02–0.1 rad), θ̇ = 0, τ_s,prev = 0; the patient's effort scale is drawn from
 U(1 − jitter, 1 + jitter). Sessions work as in KENV (``options={"new_session": False}`` keeps the clock).

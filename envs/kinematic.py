@@ -43,9 +43,17 @@ The paper's five terms plus a per-step progress term and a final progress term:
 * E_pi = min(1, max(0, τ_p)/τ_ref) — the patient's own effort; Hill's law makes it fall with speed.
 * E_final = max(0, 1 − |t_end − D|/D) on the last step — the exercise completed in the prescribed time D.
 
-The weights are fields of :class:`KinematicConfig`. Reference returns (20 seeds, patient ``constant``,
-``python benchmarks/reference_returns.py``): see ``benchmarks/RESULTS.md`` — a tracking controller and
-the untrained baselines are far apart, so learning matters.
+The weights are fields of :class:`KinematicConfig`. Reference returns over 20 seeds, patient ``constant``
+(``python benchmarks/reference_returns.py``; controllers in :mod:`envs.controllers`)::
+
+    | env | controller | mean return | std | min | max | mean length |
+    |---|---|---:|---:|---:|---:|---:|
+    | kenv | constant | 2116.7 | 16.7 | 2085.8 | 2140.4 | 750.0 |
+    | kenv | random | 1187.7 | 58.4 | 1072.2 | 1311.6 | 750.0 |
+    | kenv | tracking | 4114.3 | 13.5 | 4089.4 | 4133.3 | 750.0 |
+
+A constant mid-range delay gets about half of what tracking the target profile gets and random delays
+about a quarter less again (the paper's KENV: ~2600 untrained against ~3700 trained).
 
 ## Starting state
 θ = 0 at rest, the previous delay d_max (the stepper idles slowly), the patient's effort scale drawn from
