@@ -8,19 +8,38 @@ import sys
 from pathlib import Path
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer ≥ 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
 def train_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="neurehab train", description="Train SAC with an ANN or spiking actor.")
-    ap.add_argument("--env", default="kenv", help="kenv, denv or any Gymnasium id with a bounded Box action space")
-    ap.add_argument("--algo", default="hsac", choices=["asac", "hsac", "ssac"])
-    ap.add_argument("--config", default="cpu", help="shipped config name (paper, cpu, smoke) or a YAML path")
-    ap.add_argument("--steps", type=int, default=None, help="total environment steps (overrides the config)")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    ap.add_argument("--env", default=None, help="kenv, denv or any Gymnasium id with a bounded Box action space (default kenv)")
+    ap.add_argument("--algo", default=None, choices=["asac", "hsac", "ssac"], help="default hsac")
+    ap.add_argument("--config", default=None, help="shipped config name (paper, cpu, smoke) or a YAML path (default cpu)")
+    ap.add_argument("--steps", type=positive_int, default=None, help="total environment steps (overrides the config)")
+    ap.add_argument("--seed", type=int, default=None, help="default 1")
+    ap.add_argument("--device", default=None, choices=["cpu", "cuda"], help="default cpu (a resumed run: its own)")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default runs/ENV-ALGO-sSEED)")
     ap.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue a stopped run")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
+    if args.resume is not None:
+        fixed = [f"--{k}" for k in ("env", "algo", "config", "seed", "out") if getattr(args, k) is not None]
+        if fixed:
+            ap.error(f"{', '.join(fixed)} cannot change a run being resumed (it keeps its config.yaml); "
+                     "only --steps and --device apply with --resume")
 
+    import gymnasium as gym
+
+    from dock.checkpoint import CheckpointError
     from dock.config import Algo, load_train_config
     from dock.sac import EnvSpaceError, Trainer
     from envs.config import ConfigError
@@ -29,11 +48,16 @@ def train_main(argv: list[str]) -> int:
         if args.resume is not None:
             trainer = Trainer.resume(args.resume, device=args.device, total_steps=args.steps)
         else:
+            env, algo, seed = args.env or "kenv", args.algo or "hsac", 1 if args.seed is None else args.seed
             overrides = {} if args.steps is None else {"total_steps": args.steps}
-            cfg = load_train_config(args.config, **overrides)
-            out = args.out or Path("runs") / f"{args.env.replace('/', '_')}-{args.algo}-s{args.seed}"
-            trainer = Trainer.create(out, args.env, Algo(args.algo), cfg, args.seed, args.device)
-    except (ConfigError, EnvSpaceError, FileExistsError, RuntimeError) as exc:
+            cfg = load_train_config(args.config or "cpu", **overrides)
+            out = args.out or Path("runs") / f"{env.replace('/', '_')}-{algo}-s{seed}"
+            trainer = Trainer.create(out, env, Algo(algo), cfg, seed, args.device or "cpu")
+    except gym.error.Error as exc:
+        print(f"neurehab train: error: cannot make the environment: {exc} "
+              "(kenv, denv, or a registered Gymnasium id; MuJoCo tasks need 'pip install mujoco')", file=sys.stderr)
+        return 2
+    except (ConfigError, EnvSpaceError, FileExistsError, RuntimeError, CheckpointError) as exc:
         print(f"neurehab train: error: {exc}", file=sys.stderr)
         return 2
     result = trainer.train(progress=not args.no_progress)
@@ -44,9 +68,9 @@ def train_main(argv: list[str]) -> int:
 def evaluate_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="neurehab evaluate", description="Evaluate a run's deterministic policy.")
     ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--episodes", type=positive_int, default=10)
     ap.add_argument("--neuron", choices=["leaky", "sleaky"], default=None, help="spiking actors: the neuron to run")
-    ap.add_argument("--timesteps", type=int, default=None, help="spiking actors: SPTTQ cut-off τ (default T)")
+    ap.add_argument("--timesteps", type=positive_int, default=None, help="spiking actors: SPTTQ cut-off τ (default T)")
     ap.add_argument("--seed", type=int, default=10_000, help="first evaluation episode's seed")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -55,10 +79,12 @@ def evaluate_main(argv: list[str]) -> int:
     from dock.sac import evaluate, load_actor
     from envs.config import ConfigError
 
+    import gymnasium as gym
+
     try:
         actor, meta, env = load_actor(args.run_dir)
         result = evaluate(actor, env, args.episodes, args.seed, args.neuron, args.timesteps)
-    except (ConfigError, CheckpointError, ValueError) as exc:
+    except (ConfigError, CheckpointError, ValueError, gym.error.Error) as exc:
         print(f"neurehab evaluate: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
@@ -97,7 +123,7 @@ def export_main(argv: list[str]) -> int:
     ap.add_argument("--key", type=Path, required=True, help="the dock's private key (from 'neurehab keygen')")
     ap.add_argument("--quant", choices=["int8", "float32"], default="int8")
     ap.add_argument("--neuron", choices=["leaky", "sleaky"], default=None, help="neuron the device runs (default: Leaky)")
-    ap.add_argument("--tau", type=int, default=None, help="SPTTQ cut-off τ ≤ T (default: the trained T)")
+    ap.add_argument("--tau", type=positive_int, default=None, help="SPTTQ cut-off τ ≤ T (default: the trained T)")
     args = ap.parse_args(argv)
     from dock.checkpoint import CheckpointError
     from dock.export import ExportError, export_run

@@ -58,6 +58,10 @@ def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quanti
     from dock.sac import load_actor
     from neuromorphic_coproc.keys import key_id_hex
 
+    key = Path(key)
+    if not key.is_file():
+        raise ExportError(f"dock key {str(key)!r} does not exist; make one with 'neurehab keygen --out {key}'")
+    signing_key = SigningKey.from_file(key)  # before any work: a bad key fails at once
     actor, meta, env = load_actor(run_dir)
     kind = NeuronKind(neuron) if neuron is not None else None
     spec = actor_to_spec(actor, kind, tau, {"env": str(meta.get("env_id", meta["env"])), "algo": str(meta["algo"]),
@@ -65,7 +69,6 @@ def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quanti
     calibration = None
     if quant is Quantisation.INT8:
         calibration = _calibration_observations(actor, env, calibration_episodes)
-    signing_key = SigningKey.from_file(key)
     data = build_image(spec, quant, signing_key, calibration=calibration)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

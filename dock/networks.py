@@ -139,6 +139,7 @@ class SpikingActor(_PolicyHead):
         self.neuron = neuron
         self.tau = self.params.time_steps if tau is None else tau
         self.snn.set_neuron(neuron)
+        self.reset_mem()  # a new neuron or cut-off starts a new episode: no stale carried membranes
 
     def reset_mem(self) -> None:
         """Episode start: clear carried membranes; the next RL step runs all T time steps."""

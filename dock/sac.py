@@ -208,8 +208,8 @@ class Trainer:
         run_dir = Path(run_dir)
         if (run_dir / "checkpoint.safetensors").exists():
             raise FileExistsError(f"{str(run_dir)!r} already holds a run; continue it with --resume {run_dir} or choose another --out")
+        trainer = cls(run_dir, env_name, algo, cfg, seed, device)  # builds the env first: a bad id leaves no directory
         run_dir.mkdir(parents=True, exist_ok=True)
-        trainer = cls(run_dir, env_name, algo, cfg, seed, device)
         trainer.write_run_config()
         with (run_dir / "metrics.csv").open("w", newline="") as fh:
             csv.writer(fh).writerow(METRIC_FIELDS)
@@ -266,7 +266,7 @@ class Trainer:
         if self.global_step < self.cfg.learning_starts:
             return self.rng.uniform(self.act_low, self.act_high).astype(np.float32)
         with torch.no_grad():
-            obs_t = torch.as_tensor(self.obs, device=self.device).unsqueeze(0)
+            obs_t = torch.as_tensor(self.obs, dtype=torch.float32, device=self.device).unsqueeze(0)
             action, _, _ = self.actor.get_action(obs_t)
         return action[0].cpu().numpy()
 
@@ -285,6 +285,7 @@ class Trainer:
         self.q_opt.zero_grad(set_to_none=True)
         qf_loss.backward()
         self.q_opt.step()
+        _keep_beta_in_range(self.qf)
         self.losses["qf_loss"] = qf_loss.detach().item()
 
         if self.global_step % cfg.policy_frequency == 0:
@@ -298,6 +299,7 @@ class Trainer:
                 self.actor_opt.zero_grad(set_to_none=True)
                 actor_loss.backward()
                 self.actor_opt.step()
+                _keep_beta_in_range(self.actor)
                 self.losses["actor_loss"] = actor_loss.detach().item()
                 if self.alpha_opt is not None:
                     alpha_loss = (-self.log_alpha.exp() * (logp.detach() + self.target_entropy)).mean()
@@ -324,7 +326,7 @@ class Trainer:
             from tqdm import tqdm
 
             bar = tqdm(total=cfg.total_steps, initial=self.global_step, unit="step", dynamic_ncols=True, mininterval=1.0)
-        writer = _tensorboard(self.run_dir)
+        writer = _tensorboard(self.run_dir, self.global_step)
         t_start = time.perf_counter()
         wall0 = self.wall_s
         steps0 = self.global_step
@@ -423,6 +425,19 @@ class Trainer:
         _truncate_metrics(self.run_dir / "metrics.csv", self.metric_rows)
 
 
+def _keep_beta_in_range(net: nn.Module) -> None:
+    """Project trainable decays back into [0, 1] after an optimiser step.
+
+    The forward pass clamps β anyway (as snnTorch does), but a β that Adam pushed above 1 would sit where the
+    clamp passes no gradient and never train again; β starts at exactly 1.0, the edge.
+    """
+    with torch.no_grad():
+        for m in net.modules():
+            beta = getattr(m, "beta", None)
+            if isinstance(beta, nn.Parameter):
+                beta.clamp_(0.0, 1.0)
+
+
 def _truncate_metrics(path: Path, rows: int) -> None:
     """Drop metric rows logged after the checkpoint: the resumed run logs them again, identically."""
     lines = path.read_text().splitlines(keepends=True) if path.exists() else []
@@ -430,12 +445,13 @@ def _truncate_metrics(path: Path, rows: int) -> None:
     path.write_text("".join(header + lines[1 : 1 + rows]))
 
 
-def _tensorboard(run_dir: Path):
+def _tensorboard(run_dir: Path, step: int):
     try:
         from torch.utils.tensorboard import SummaryWriter
     except Exception:  # tensorboard is optional (the 'tensorboard' extra)
         return None
-    return SummaryWriter(str(run_dir / "tb"))
+    # purge_step drops events logged after the checkpoint we resume from: they are logged again
+    return SummaryWriter(str(run_dir / "tb"), purge_step=step or None)
 
 
 def read_run_config(run_dir: Path) -> dict[str, Any]:

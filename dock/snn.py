@@ -132,6 +132,8 @@ def lif_sequence(
     current: torch.Tensor, beta: torch.Tensor, threshold: torch.Tensor, mem0: torch.Tensor, slope: float, steps: int | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the LIF recurrence: ``current`` is [K, B, N], or [B, N] held for ``steps`` steps (direct encoding)."""
+    if steps is not None and steps < 1:
+        raise ValueError(f"steps must be ≥ 1, got {steps}")
     constant = 0 if steps is None else int(steps)
     return _LIFSequence.apply(current, beta, threshold, mem0, slope, constant)
 
@@ -281,7 +283,7 @@ class SpikingMLP(nn.Module):
                 current = current.reshape(k, b, -1)
                 mem0 = lif.initial(current[0]) if isinstance(lif, SLeaky) else torch.zeros_like(current[0])
                 spikes, mem = lif(current, mem0)
-            mems.append(mem)
+            mems.append(mem.detach())
             if record:
                 counts.append(spikes.detach().sum(dim=(1, 2)))
         self._last_mems = mems

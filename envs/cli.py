@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -21,9 +22,16 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print a JSON object instead of a table")
     args = ap.parse_args(argv)
+    if args.episodes < 1:
+        ap.error(f"--episodes must be at least 1, got {args.episodes}")
     kwargs = {} if args.patient is None else {"patient": args.patient}
-    env = gym.make(envs.resolve_env_id(args.env), **kwargs)
-    results = [rollout(env, make_controller(args.controller, env, seed=args.seed + i), seed=args.seed + i)[:2] for i in range(args.episodes)]
+    try:
+        env = gym.make(envs.resolve_env_id(args.env), **kwargs)
+        results = [rollout(env, make_controller(args.controller, env, seed=args.seed + i), seed=args.seed + i)[:2]
+                   for i in range(args.episodes)]
+    except (envs.ConfigError, ValueError, gym.error.Error) as exc:
+        print(f"neurehab env: error: {exc}", file=sys.stderr)
+        return 2
     rets = np.array([r for r, _ in results])
     out = {"env": env.spec.id, "controller": args.controller, "episodes": args.episodes,
            "mean_return": float(rets.mean()), "std_return": float(rets.std()),

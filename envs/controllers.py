@@ -103,7 +103,7 @@ def make_controller(name: str, env, seed: int = 0):
             return KinematicTrackingController(env)
         if isinstance(base, DynamicEnv):
             return DynamicTrackingController(env)
-        raise ValueError(f"no tracking controller for {type(base).__name__}")
+        raise ValueError(f"there is no tracking controller for {type(base).__name__}; use --controller constant or random")
     raise ValueError(f"unknown controller {name!r}; choose constant, random or tracking")
 
 

@@ -153,6 +153,7 @@ class DynamicEnv(SessionMixin, gym.Env):
         self.force_top = 0.0
         self.force_bottom = 0.0
         self.theta_h = theta
+        self._done = False
 
     def _observe(self) -> np.ndarray:
         step_count = int(round(self.theta / self.step_rad))
@@ -183,6 +184,8 @@ class DynamicEnv(SessionMixin, gym.Env):
         return self._observe(), {"theta": theta0, "omega": 0.0, "tau_p": tau_p}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._done:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
         cfg, w, arm = self.cfg, self.cfg.weights, self.cfg.arm
         tau_s, clipped = scalar_action(action, "DENV action (torque in N·m)", 0.0, cfg.torque_max_nm)
         theta, omega = self.theta, self.omega
@@ -216,6 +219,7 @@ class DynamicEnv(SessionMixin, gym.Env):
         reward = r_theta + r_v + r_tau + r_h + r_dtau + r_term + r_fall + r_arrival
 
         self.theta, self.omega, self.theta_h, self.tau_prev = theta_next, omega_next, theta_h, tau_s
+        self._done = terminated or truncated
         tau_p_next = self.patient.torque(self.t, theta_next, omega_next)
         self.force_top, self.force_bottom = self._sense(tau_p_next, theta_next)
         info = {

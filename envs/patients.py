@@ -4,7 +4,7 @@ A profile gives the patient's torque τ_p (N·m, positive = raising the arm) as 
 time t (s), the session time (s, accumulated over repetitions), the joint angle θ (rad) and velocity ω (rad/s):
 
 * ``constant``:    τ = E
-* ``sinusoidal``:  τ = E + A·sin(2π·f·t + φ)
+* ``sinusoidal``:  τ = E + A·sin(2π·f·t + φ)   (E and A both scaled by the repetition's effort scale)
 * ``fatigue``:     τ = E·(φ_min + (1 − φ_min)·exp(−t_session/τ_f))   (effort fades over the session)
 * ``resistance``:  τ = E − R·w(θ),  w a raised-cosine window over [θ_a, θ_b]  (the patient pushes back)
 

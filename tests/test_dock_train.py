@@ -91,3 +91,28 @@ def test_existing_run_is_not_overwritten(tmp_path, capsys):
     run = _train(tmp_path, "once", "--env", "denv", "--algo", "asac", "--steps", "120")
     assert train_main(["--config", "smoke", "--out", str(run), "--no-progress"]) == 2
     assert "--resume" in capsys.readouterr().err
+
+
+def test_float64_observations_train(tmp_path):
+    import gymnasium as gym
+
+    gym.register("Float64Pendulum-v0", entry_point=lambda: gym.wrappers.TransformObservation(
+        gym.make("Pendulum-v1"), lambda o: o.astype("float64"),
+        gym.spaces.Box(-8.0, 8.0, (3,), dtype="float64")))
+    _train(tmp_path, "f64", "--env", "Float64Pendulum-v0", "--algo", "asac", "--steps", "160")
+
+
+def test_trainable_beta_stays_in_range(tmp_path):
+    run = _train(tmp_path, "beta", "--env", "denv", "--algo", "hsac", "--steps", "200")
+    tensors = load_file(str(run / "actor.safetensors"))
+    betas = [float(v) for k, v in tensors.items() if k.endswith(".beta")]
+    assert betas and all(0.0 <= b <= 1.0 for b in betas)
+
+
+def test_bad_env_id_and_resume_conflicts_are_clear(tmp_path, capsys):
+    assert train_main(["--env", "Nosuch-v0", "--config", "smoke", "--out", str(tmp_path / "n"), "--no-progress"]) == 2
+    assert "cannot make the environment" in capsys.readouterr().err
+    assert not (tmp_path / "n").exists()
+    with pytest.raises(SystemExit):
+        train_main(["--resume", str(tmp_path / "n"), "--algo", "asac"])
+    assert "cannot change a run being resumed" in capsys.readouterr().err

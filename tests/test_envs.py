@@ -384,3 +384,12 @@ def test_tracking_controller_beats_constant_and_random_on_both_envs():
         ret = {name: np.mean([rollout(env, make_controller(name, env, seed=s), seed=s)[0] for s in range(3)])
                for name in ("constant", "random", "tracking")}
         assert ret["tracking"] > ret["constant"] and ret["tracking"] > ret["random"], (env_id, ret)
+
+
+def test_denv_refuses_steps_after_the_episode_ended():
+    env = DynamicEnv(config={**QUIET, "max_steps": 2}, patient=STEADY_PATIENT)
+    env.reset(seed=0)
+    env.step(np.array([10.0], dtype=np.float32))
+    env.step(np.array([10.0], dtype=np.float32))
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.array([10.0], dtype=np.float32))
