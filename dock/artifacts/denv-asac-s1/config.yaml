@@ -4,7 +4,7 @@ algo: asac
 seed: 1
 device: cpu
 train:
-  total_steps: 30000
+  total_steps: 60000
   buffer_size: 30000
   gamma: 0.99
   tau: 0.005
