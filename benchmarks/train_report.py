@@ -36,17 +36,18 @@ def main() -> None:
     from dock.sac import evaluate, load_actor, read_run_config
 
     by_env: dict[str, list[tuple[str, np.ndarray, np.ndarray]]] = defaultdict(list)
-    print("| env | algo | steps | final eval return (mean ± std) | last-10 training return | wall (min) |")
-    print("|---|---|---:|---:|---:|---:|")
+    print("| run | env | algo | actor lr / critic lr | steps | final eval return (mean ± std) | last-10 training return | wall (min) |")
+    print("|---|---|---|---|---:|---:|---:|---:|")
     for run in args.runs:
         meta = read_run_config(run)
         steps, rets, wall = read_metrics(run)
         actor, _, env = load_actor(run)
         res = evaluate(actor, env, args.episodes)
         last = rets[-10:].mean() if len(rets) else float("nan")
-        print(f"| {meta['env']} | {meta['algo']} | {meta['train']['total_steps']} | {res['mean_return']:.1f} ± {res['std_return']:.1f} "
-              f"| {last:.1f} | {wall / 60:.1f} |")
-        by_env[meta["env"]].append((meta["algo"], steps, rets))
+        lrs = f"{meta['train']['policy_lr']:g} / {meta['train']['q_lr']:g}"
+        print(f"| {run.name} | {meta['env']} | {meta['algo']} | {lrs} | {meta['train']['total_steps']} | "
+              f"{res['mean_return']:.1f} ± {res['std_return']:.1f} | {last:.1f} | {wall / 60:.1f} |")
+        by_env[meta["env"]].append((run.name, steps, rets))
     try:
         import matplotlib
 
@@ -63,7 +64,7 @@ def main() -> None:
                 continue
             k = min(10, len(rets))
             smooth = np.convolve(rets, np.ones(k) / k, mode="valid")
-            ax.plot(steps[k - 1 :], smooth, label=algo.upper())
+            ax.plot(steps[k - 1 :], smooth, label=algo)
         ax.set_xlabel("global step")
         ax.set_ylabel("episode return (10-episode mean)")
         ax.set_title(f"{env}: training reward vs global step")

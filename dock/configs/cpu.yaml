@@ -1,5 +1,8 @@
 # A budget that trains on a 2-core CPU: smaller networks and fewer steps than the paper, the paper's
 # SAC hyperparameters and spiking neuron otherwise (T = 16, β 1.0, V_th 2.0, fast sigmoid slope 10).
+# Learning rates as the paper's experiments section uses them (actor 1e-4, critic 3e-4), not its appendix
+# table (3e-4 / 1e-4): at this budget HSAC on DENV settles below the target with the table's rates and
+# reaches it with these (benchmarks/RESULTS.md, training section).
 # One run per core (torch_threads: 1) so two runs train side by side.
 total_steps: 30000
 buffer_size: 30000
@@ -7,8 +10,8 @@ gamma: 0.99
 tau: 0.005
 batch_size: 128
 learning_starts: 2000
-policy_lr: 0.0003
-q_lr: 0.0001
+policy_lr: 0.0001
+q_lr: 0.0003
 policy_frequency: 2
 target_network_frequency: 3
 alpha: 0.2

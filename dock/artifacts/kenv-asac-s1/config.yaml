@@ -10,8 +10,8 @@ train:
   tau: 0.005
   batch_size: 128
   learning_starts: 2000
-  policy_lr: 0.0003
-  q_lr: 0.0001
+  policy_lr: 0.0001
+  q_lr: 0.0003
   policy_frequency: 2
   target_network_frequency: 3
   alpha: 0.2
