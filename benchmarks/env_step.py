@@ -15,7 +15,6 @@ import json
 import time
 
 import gymnasium as gym
-import numpy as np
 
 import envs  # noqa: F401  (registers the NeuRehab ids)
 

@@ -38,7 +38,7 @@ def main() -> None:
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"| env | controller | mean return | std | min | max | mean length |")
+    print("| env | controller | mean return | std | min | max | mean length |")
     print("|---|---|---:|---:|---:|---:|---:|")
     for name, rows in out.items():
         for ctrl, v in rows.items():

@@ -20,7 +20,6 @@ import argparse
 import asyncio
 import gc
 import json
-import math
 import platform
 import statistics
 import sys
@@ -33,7 +32,8 @@ from typing import Any
 # ``rtos`` package; putting the repository root in front makes ``import rtos`` find the package.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rtos import YIELD, Kernel, KernelConfig, QueueEmpty, QueueFull, VirtualClock  # noqa: E402
+from rtos import YIELD, Kernel, KernelConfig, VirtualClock  # noqa: E402
+from rtos.demo import DemoConfig, build_demo  # noqa: E402
 
 
 def rtos_switch_rate(n_tasks: int, per_task: int) -> tuple[float, int]:
@@ -71,53 +71,12 @@ def asyncio_switch_rate(n_tasks: int, per_task: int) -> tuple[float, int]:
 
 
 def firmware_rtf(seconds: float) -> dict[str, Any]:
-    """Run the firmware-like task set for ``seconds`` of virtual time; return RTF and counters."""
-    kernel = Kernel(VirtualClock())
-    adc = kernel.queue(4, name="adc")
-    samples = kernel.queue(32, name="samples")
-    frames = kernel.queue(16, name="frames")
-    wd = kernel.watchdog(50_000, name="iwdg")
-    state = {"filtered": 0.0, "command": 0.0, "sent": 0}
+    """Run the firmware-like task set for ``seconds`` of virtual time; return RTF and counters.
 
-    def adc_isr() -> None:
-        try:
-            adc.put_nowait(2047 + round(1500 * math.sin(kernel.now * 3.1416e-4)))
-        except QueueFull:
-            pass
-
-    def sensor() -> None:
-        try:
-            raw = adc.get_nowait()
-        except QueueEmpty:
-            return
-        state["filtered"] += 0.2 * (raw - state["filtered"])
-        try:
-            samples.put_nowait(state["filtered"])
-        except QueueFull:
-            pass
-
-    def control() -> None:
-        total, n = 0.0, 0
-        while not samples.empty():
-            total += samples.get_nowait()
-            n += 1
-        if n:
-            state["command"] = 0.01 * (2047 - total / n)
-        wd.kick()
-        try:
-            frames.put_nowait((kernel.now, state["command"]))
-        except QueueFull:
-            pass
-
-    def telemetry() -> None:
-        while not frames.empty():
-            frames.get_nowait()
-            state["sent"] += 1
-
-    kernel.call_every(1_000, adc_isr, name="adc")
-    kernel.spawn_periodic("sensor", 1_000, 5, sensor, cost_us=100, offset_us=50)
-    kernel.spawn_periodic("control", 10_000, 4, control, cost_us=700)
-    kernel.spawn_periodic("telemetry", 100_000, 3, telemetry, cost_us=600)
+    The set is the demo's (``rtos.demo``: ADC interrupt 1 kHz, sensor 1 kHz, control 100 Hz with a
+    watchdog, telemetry 10 Hz) without its deliberately overloaded logger.
+    """
+    kernel = build_demo(VirtualClock(), DemoConfig(logger_sections=0))
     report = kernel.run(for_us=round(seconds * 1e6))
     stats = kernel.stats()
     assert report.ok, report

@@ -115,9 +115,10 @@ def build_demo(
                           offset_us=cfg.sensor_offset_us)
     kernel.spawn_periodic("control", cfg.control_period_us, 4, control, cost_us=cfg.control_cost_us)
     kernel.spawn_periodic("telemetry", cfg.telemetry_period_us, 3, telemetry, cost_us=cfg.telemetry_cost_us)
-    kernel.spawn_periodic("logger", cfg.logger_period_us, 1, logger,
-                          wcet_us=cfg.logger_sections * cfg.logger_section_us, section_us=cfg.logger_section_us,
-                          overrun=OverrunPolicy.SKIP)
+    if cfg.logger_sections:  # 0 leaves the overloaded logger out: the plain firmware-like set
+        kernel.spawn_periodic("logger", cfg.logger_period_us, 1, logger,
+                              wcet_us=cfg.logger_sections * cfg.logger_section_us, section_us=cfg.logger_section_us,
+                              overrun=OverrunPolicy.SKIP)
     return kernel
 
 
