@@ -12,7 +12,7 @@ import pytest
 
 from rtos.cli import main
 
-README_SECTION = Path(__file__).resolve().parents[1] / "docs" / "rtos_readme_section.md"
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def test_demo_virtual_prints_statistics_and_analysis(capsys: pytest.CaptureFixture[str]) -> None:
@@ -56,12 +56,14 @@ def test_bad_arguments_exit_with_usage() -> None:
 
 
 def test_readme_example_runs() -> None:
-    text = README_SECTION.read_text(encoding="utf-8")
+    readme = README.read_text(encoding="utf-8")
+    start = readme.index("## rtos")
+    text = readme[start : readme.index("\n## ", start + 1)]  # the README's rtos section
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert len(blocks) == 1
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        exec(compile(blocks[0], str(README_SECTION), "exec"), {"__name__": "readme_example"})
+        exec(compile(blocks[0], str(README), "exec"), {"__name__": "readme_example"})
     printed = out.getvalue()
     assert printed.startswith("StopReason.UNTIL")
     assert "sensor" in printed and "control" in printed and "VIOLATED" not in printed
