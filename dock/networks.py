@@ -169,7 +169,6 @@ class TwinQ(nn.Module):
         for a, b in zip(dims[:-1], dims[1:]):
             w = torch.empty(n, a, b)
             bias = torch.empty(n, 1, b)
-            bound = 1.0 / math.sqrt(a)
             for i in range(n):
                 # nn.Linear's default init, per network
                 lin = nn.Linear(a, b)
@@ -177,7 +176,6 @@ class TwinQ(nn.Module):
                 bias[i, 0] = lin.bias.detach()
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(bias))
-            del bound
         self.n = n
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
