@@ -26,7 +26,8 @@ def run(args: argparse.Namespace) -> int:
     from dock.sac import read_run_config
     from neuromorphic_coproc import cli as coproc_cli
 
-    runs = [r for r in shipped_runs() if read_run_config(r)["algo"] != "asac" and read_run_config(r)["env"] in ("kenv", "denv")]
+    configs = {r: read_run_config(r) for r in shipped_runs()}
+    runs = [r for r, c in configs.items() if c["algo"] != "asac" and c["env"] in ("kenv", "denv")]
     if not runs:
         print("(no shipped spiking actors in dock/artifacts; train one with 'neurehab train')")
         return 0
@@ -34,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
         key = Path(tmp) / "dock.key"
         keygen_main(["--out", str(key)])
         for run_dir in runs:
-            env = read_run_config(run_dir)["env"]
+            env = configs[run_dir]["env"]
             print(f"\n== 2. {run_dir.name}: the trained torch actor, {args.episodes} episode(s)")
             evaluate_main([str(run_dir), "--episodes", str(args.episodes)])
             for label, extra in (("Leaky, all T time steps", []), ("SLeaky, cut-off τ = 6", ["--neuron", "sleaky", "--tau", "6"])):

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from envs.patients import PatientProfile
+from envs.render import HumanWindow, draw
 
 
 class ActionError(ValueError):
@@ -50,6 +51,40 @@ class PatientState:
 
     def torque(self, t: float, theta: float, omega: float) -> float:
         return self.profile.torque(t, self.session_s + t, theta, omega, self.scale)
+
+
+def noisy_forces(rng: np.random.Generator, f_top: float, f_bottom: float, std_n: float) -> tuple[float, float]:
+    """Cuff readings with Gaussian sensor noise (N); a load cell reads no negative force."""
+    if std_n <= 0.0:
+        return f_top, f_bottom
+    noise = rng.normal(0.0, std_n, size=2)
+    return max(0.0, f_top + float(noise[0])), max(0.0, f_bottom + float(noise[1]))
+
+
+class RenderMixin:
+    """``render``/``close`` shared by the shoulder envs; a subclass provides ``_scene()`` and ``_title``."""
+
+    _title = "NeuRehab"
+    _window = None
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            import gymnasium as gym
+
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        frame = draw(self._scene())
+        if self.render_mode == "human":
+            if self._window is None:
+                self._window = HumanWindow(self._title, self.metadata["render_fps"])
+            self._window.show(frame)
+            return None
+        return frame
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
 
 
 class SessionMixin:

@@ -75,12 +75,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.common import PatientState, SessionMixin, scalar_action
+from envs.common import PatientState, RenderMixin, SessionMixin, noisy_forces, scalar_action
 from envs.config import ConfigError, load_config, param
 from envs.observation import DYNAMIC_OBS_HIGH, DYNAMIC_OBS_LOW, dynamic_observation, reference_force
 from envs.patients import PatientProfile, load_patient
 from envs.physics import ArmConfig, StepperConfig, cuff_forces, dynamic_gravity_torque, dynamic_step, hand_only_step
-from envs.render import ArmScene, HumanWindow, draw
+from envs.render import ArmScene
 
 
 @dataclass(frozen=True)
@@ -121,9 +121,10 @@ class DynamicConfig:
             )
 
 
-class DynamicEnv(SessionMixin, gym.Env):
+class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
     __doc__ = __doc__
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
+    _title = "NeuRehab DENV"
 
     def __init__(
         self,
@@ -141,7 +142,6 @@ class DynamicEnv(SessionMixin, gym.Env):
         self.observation_space = gym.spaces.Box(DYNAMIC_OBS_LOW, DYNAMIC_OBS_HIGH, dtype=np.float32)
         self.step_rad = cfg.stepper.step_rad
         self._obs_kw = dict(arm=cfg.arm, stepper=cfg.stepper, target_angle_rad=cfg.target_angle_rad, torque_max_nm=cfg.torque_max_nm)
-        self._window: HumanWindow | None = None
         self._reset_state(0.0)
 
     def _reset_state(self, theta: float) -> None:
@@ -162,11 +162,7 @@ class DynamicEnv(SessionMixin, gym.Env):
     def _sense(self, tau_p: float, theta: float) -> tuple[float, float]:
         # The arm presses on the cuff with its own net torque τ_p + τ_pg: the device-on-arm torque is its negative.
         f_top, f_bottom = cuff_forces(self.cfg.arm, -(tau_p + dynamic_gravity_torque(self.cfg.arm, theta)))
-        if self.cfg.force_noise_n > 0.0:
-            noise = self.np_random.normal(0.0, self.cfg.force_noise_n, size=2)
-            f_top = max(0.0, f_top + float(noise[0]))
-            f_bottom = max(0.0, f_bottom + float(noise[1]))
-        return f_top, f_bottom
+        return noisy_forces(self.np_random, f_top, f_bottom, self.cfg.force_noise_n)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
@@ -234,11 +230,8 @@ class DynamicEnv(SessionMixin, gym.Env):
             self.render()
         return self._observe(), float(reward), terminated, truncated, info
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        scene = ArmScene(
+    def _scene(self) -> ArmScene:
+        return ArmScene(
             theta=self.theta,
             target_theta=self.cfg.target_angle_rad,
             force_top_n=self.force_top,
@@ -246,15 +239,3 @@ class DynamicEnv(SessionMixin, gym.Env):
             force_full_scale_n=1.5 * reference_force(self.cfg.arm),
             progress=min(1.0, max(0.0, self.theta / self.cfg.target_angle_rad)),
         )
-        frame = draw(scene)
-        if self.render_mode == "human":
-            if self._window is None:
-                self._window = HumanWindow("NeuRehab DENV", self.metadata["render_fps"])
-            self._window.show(frame)
-            return None
-        return frame
-
-    def close(self) -> None:
-        if self._window is not None:
-            self._window.close()
-            self._window = None

@@ -84,7 +84,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.common import PatientState, SessionMixin, scalar_action
+from envs.common import PatientState, RenderMixin, SessionMixin, noisy_forces, scalar_action
 from envs.config import ConfigError, load_config, param
 from envs.observation import (
     KINEMATIC_OBS_HIGH,
@@ -95,7 +95,7 @@ from envs.observation import (
 )
 from envs.patients import PatientProfile, load_patient
 from envs.physics import ArmConfig, StepperConfig, assist_as_needed, cuff_forces, kinematic_gravity_torque
-from envs.render import ArmScene, HumanWindow, draw
+from envs.render import ArmScene
 
 
 @dataclass(frozen=True)
@@ -165,9 +165,10 @@ def target_delays_ms(steps: int, step_rad: float, range_rad: float, duration_s: 
     return tuple(float(x) for x in d)
 
 
-class KinematicEnv(SessionMixin, gym.Env):
+class KinematicEnv(SessionMixin, RenderMixin, gym.Env):
     __doc__ = __doc__
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}
+    _title = "NeuRehab KENV"
 
     def __init__(
         self,
@@ -192,7 +193,6 @@ class KinematicEnv(SessionMixin, gym.Env):
         self._omega_peak = min(peak_omega, self.step_rad / (cfg.delay_min_ms / 1000.0))
         self._inertia = cfg.arm.mass_kg * cfg.arm.length_m**2 / 3.0
         self._obs_kw = dict(arm=cfg.arm, stepper=cfg.stepper, delay_min_ms=cfg.delay_min_ms, delay_max_ms=cfg.delay_max_ms)
-        self._window: HumanWindow | None = None
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -239,10 +239,7 @@ class KinematicEnv(SessionMixin, gym.Env):
         tau_p = self.patient.torque(self.t, theta, omega)
         tau_m = assist_as_needed(tau_g, tau_i, tau_p)
         f_top, f_bottom = cuff_forces(cfg.arm, tau_g + tau_i - tau_p)
-        if cfg.force_noise_n > 0.0:
-            noise = self.np_random.normal(0.0, cfg.force_noise_n, size=2)
-            f_top = max(0.0, f_top + float(noise[0]))
-            f_bottom = max(0.0, f_bottom + float(noise[1]))
+        f_top, f_bottom = noisy_forces(self.np_random, f_top, f_bottom, cfg.force_noise_n)
 
         d_star = self._targets[self.step_count - 1]
         e_sp = min(1.0, abs(math.log(d_ms / d_star)) / math.log(cfg.delay_max_ms / cfg.delay_min_ms))
@@ -276,11 +273,8 @@ class KinematicEnv(SessionMixin, gym.Env):
         """Where the minimum-jerk target has the arm at exercise time ``t`` (for rendering and plots)."""
         return self.cfg.stepper.range_rad * minimum_jerk_position(t / self.cfg.exercise_duration_s)
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        scene = ArmScene(
+    def _scene(self) -> ArmScene:
+        return ArmScene(
             theta=self.step_count * self.step_rad,
             target_theta=self.target_theta_at(self.t),
             force_top_n=self.force_top,
@@ -288,15 +282,3 @@ class KinematicEnv(SessionMixin, gym.Env):
             force_full_scale_n=1.5 * self._f_ref,
             progress=self.step_count / self.steps,
         )
-        frame = draw(scene)
-        if self.render_mode == "human":
-            if self._window is None:
-                self._window = HumanWindow("NeuRehab KENV", self.metadata["render_fps"])
-            self._window.show(frame)
-            return None
-        return frame
-
-    def close(self) -> None:
-        if self._window is not None:
-            self._window.close()
-            self._window = None

@@ -32,7 +32,7 @@ import numpy as np
 
 from neuromorphic_coproc.emulator import Accumulation
 from neuromorphic_coproc.errors import CoprocError, ImageError, KeyFormatError, ProfileError
-from neuromorphic_coproc.image import load_image, verify_image
+from neuromorphic_coproc.image import describe, load_image, verify_image
 from neuromorphic_coproc.interface import Coprocessor
 from neuromorphic_coproc.keys import key_id_hex, load_public_key
 from neuromorphic_coproc.profiles import ChipProfile, default_profile, load_profile
@@ -75,14 +75,8 @@ def _profile(arg: str | None) -> ChipProfile | None:
 
 
 def _describe_network(net: Any) -> dict[str, Any]:
-    return {
-        "obs_dim": net.obs_dim,
-        "act_dim": net.act_dim,
-        "hidden": list(net.hidden),
-        "neuron": net.neuron.value,
-        "T": net.T,
-        "tau": net.tau,
-    }
+    desc = describe(net)  # the image's own network description, one place
+    return {k: desc[k] for k in ("obs_dim", "act_dim", "hidden", "neuron", "T", "tau")}
 
 
 def _info(ns: argparse.Namespace) -> int:
