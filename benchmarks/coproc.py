@@ -18,9 +18,16 @@
    give float32 images. Every network goes through ``build_image`` / ``load_image``; int8 images are
    quantised with on-policy calibration observations. Rows: Leaky at T = 16 and SLeaky at τ = 6.
 
-Usage: ``python benchmarks/coproc.py [--steps N] [--repeats R] [--episodes E] [--threads 1] [--skip-returns]
-[--run-kenv DIR --run-denv DIR | --image-kenv F --image-denv F --trusted-key K.pub] [--accumulation]
-[--out benchmarks/results/coproc.md] [--json]``.
+   (Untrained actors' DENV returns are bimodal per episode, so their float32/int8 difference says little
+   about the 2 % criterion: pass ``--run-denv`` with a trained spiking run.)
+
+Usage: ``python benchmarks/coproc.py [--steps N] [--repeats R] [--episodes E] [--threads 1] [--accumulation]
+[--skip-speed] [--skip-parity] [--skip-returns] [--envs kenv,denv] [--run-kenv DIR --run-denv DIR | --image-kenv F --image-denv F
+--trusted-key K.pub] [--results benchmarks/results] [--out REPORT.md] [--json]``.
+Each section that runs is written to ``--results`` as its own JSON file (``coproc_speed.json``,
+``coproc_parity.json``, ``coproc_returns.json``, with the command line), so a run of one section leaves the
+others' files alone; ``benchmarks/results.py`` renders RESULTS.md's tables from them, and ``--out`` writes the
+same tables as a markdown report. Episodes run through :func:`envs.episode.run_episode`.
 The torch import lives only here, never in ``neuromorphic_coproc``.
 """
 
@@ -57,6 +64,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.record import RESULTS_DIR, ROOT, provenance, write_result  # noqa: E402
 from neuromorphic_coproc import (  # noqa: E402
     Accumulation,
     Emulator,
@@ -94,28 +102,61 @@ def actor_for_env(env: Any, neuron: NeuronKind, tau: int, seed: int) -> SpikingA
     return spec.replace(obs_offset=off, obs_scale=sc, action_scale=(high - low) / 2, action_bias=(high + low) / 2)
 
 
+def display_path(path: Path) -> str:
+    """``path`` relative to the repository root when inside it: the name a table row shows."""
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
 def make_env(name: str) -> Any:
+    """``kenv``/``denv`` (or a Gymnasium id) through the one name table, :func:`envs.resolve_env_id`."""
     import gymnasium as gym
 
-    import envs  # noqa: F401
+    import envs
 
-    return gym.make({"kenv": "NeuRehab/Kinematic-v0", "denv": "NeuRehab/Dynamic-v0"}[name])
+    return gym.make(envs.resolve_env_id(name))
+
+
+class EmulatorPolicy:
+    """``act(obs) -> action`` of a bare emulator for :func:`envs.episode.run_episode`; ``reset()`` (called by the
+    runner before each episode) resets its membranes."""
+
+    def __init__(self, em: Emulator) -> None:
+        self.em = em
+
+    def reset(self) -> None:
+        self.em.reset()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.em.step(obs).action
+
+
+def collect_observations(env: Any, act: Any, n: int, first_seed: int, next_seed: Any) -> np.ndarray:
+    """``n`` observations (those each action was chosen on) of ``act`` closed around ``env``, episode after
+    episode; ``next_seed(first_seed, episodes_done, observations_so_far)`` seeds each episode after the first."""
+    from envs.episode import run_episode
+
+    out: list[np.ndarray] = []
+    seed, episodes = first_seed, 0
+    while len(out) < n:
+        run_episode(env, act, seed=seed, on_step=lambda step: out.append(step.obs), max_steps=n - len(out))
+        episodes += 1
+        seed = next_seed(first_seed, episodes, len(out))
+    return np.asarray(out, np.float32)
 
 
 def kenv_observations(n: int, seed: int = 0) -> np.ndarray:
-    """Observations of KENV under uniformly random actions (raw, un-normalised)."""
+    """Observations of KENV under uniformly random actions (raw, un-normalised); episode k > 0 starts from
+    ``seed + observations so far``."""
     env = make_env("kenv")
     rng = np.random.default_rng(seed)
-    out = []
-    obs, _ = env.reset(seed=seed)
-    while len(out) < n:
-        out.append(obs)
-        a = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
-        obs, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            obs, _ = env.reset(seed=seed + len(out))
+    low, high = env.action_space.low, env.action_space.high
+    out = collect_observations(env, lambda _obs: rng.uniform(low, high).astype(np.float32), n, seed,
+                               lambda first, _eps, so_far: first + so_far)
     env.close()
-    return np.asarray(out, np.float32)
+    return out
 
 
 # ------------------------------------------------------------------------------------------ torch side
@@ -308,10 +349,44 @@ def speed(args: argparse.Namespace, obs: np.ndarray, report: dict[str, Any]) -> 
 
 
 # ------------------------------------------------------------------------------------------ 2. parity
-def parity(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, Any]]:
-    import torch
+#: RL steps compared per (actor, observation source)
+PARITY_STEPS = 1000
+
+
+class Lockstep:
+    """The float32 emulator and the dock's torch actor on the same observations; ``__call__`` returns the
+    emulator's action (applied on-policy) and tallies max |Δaction|, RL steps whose spike counts differ (and of
+    those, steps with a membrane near threshold), and near-threshold membranes."""
+
+    def __init__(self, em: Emulator, actor: Any) -> None:
+        self.em, self.actor = em, actor
+        self.worst, self.steps, self.differ, self.differ_near, self.near_total = 0.0, 0, 0, 0, 0
+
+    def reset(self) -> None:
+        self.em.reset()
+        self.actor.reset_mem()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        import torch
+
+        r = self.em.step(obs)
+        a_t, rec, _k = self.actor.act(torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(0), record=True)
+        self.worst = max(self.worst, float(np.max(np.abs(r.action - a_t[0].numpy()))))
+        torch_spikes = np.stack([c.numpy() for c in rec.counts], axis=1).astype(np.int64)
+        ours = np.asarray(r.counters.spikes)
+        self.near_total += r.counters.near_threshold or 0
+        if torch_spikes.shape != ours.shape or not np.array_equal(torch_spikes, ours):
+            self.differ += 1
+            self.differ_near += int(bool(r.counters.near_threshold))
+        self.steps += 1
+        return r.action
+
+
+def parity(args: argparse.Namespace) -> list[dict[str, Any]]:
+    import torch  # noqa: F401  (ImportError → skipped)
 
     from dock.snn import NeuronKind as _  # noqa: F401  (ImportError → skipped)
+    from envs.episode import run_episode
 
     cases: list[tuple[str, str, SpikingActorSpec]] = []
     kenv = make_env("kenv")
@@ -320,7 +395,7 @@ def parity(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, A
     kenv.close()
     for env_name, run_dir in (("kenv", args.run_kenv), ("denv", args.run_denv)):
         if run_dir is not None:
-            from dock.sac import load_actor
+            from dock.runs import load_actor
 
             actor, meta, _ = load_actor(Path(run_dir))
             trained = spec_from_dock_actor(actor)
@@ -333,51 +408,29 @@ def parity(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, A
         actor = dock_actor(spec, env)
         low, high = env.observation_space.low, env.observation_space.high
         for source in ("random", "on-policy"):
-            em = Emulator(spec, F32, near_threshold_eps=1e-5)
-            worst, steps, differ, differ_near, near_total = 0.0, 0, 0, 0, 0
-            if source == "random":
-                episodes: list[Any] = [rng.uniform(low, high, size=(100, len(low))).astype(np.float32) for _ in range(10)]
-            else:
-                episodes = [None] * 200  # on-policy episodes until 1000 RL steps
-            for ep_i, seq in enumerate(episodes):
-                if steps >= 1000:
-                    break
-                em.reset()
-                actor.reset_mem()
-                obs = seq[0] if seq is not None else env.reset(seed=ep_i)[0]
-                i = 0
-                while steps < 1000:
-                    r = em.step(obs)
-                    a_t, rec, k = actor.act(torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(0), record=True)
-                    worst = max(worst, float(np.max(np.abs(r.action - a_t[0].numpy()))))
-                    torch_spikes = np.stack([c.numpy() for c in rec.counts], axis=1).astype(np.int64)
-                    ours = np.asarray(r.counters.spikes)
-                    near_total += r.counters.near_threshold or 0
-                    if torch_spikes.shape != ours.shape or not np.array_equal(torch_spikes, ours):
-                        differ += 1
-                        differ_near += int(bool(r.counters.near_threshold))
-                    steps += 1
-                    i += 1
-                    if seq is not None:
-                        if i >= len(seq):
-                            break
-                        obs = seq[i]
-                    else:
-                        obs, _, term, trunc, _ = env.step(r.action)
-                        if term or trunc:
-                            break
+            lock = Lockstep(Emulator(spec, F32, near_threshold_eps=1e-5), actor)
+            if source == "random":  # 10 sequences of 100 i.i.d. observations, not an episode: no env steps
+                for seq in [rng.uniform(low, high, size=(100, len(low))).astype(np.float32) for _ in range(10)]:
+                    lock.reset()
+                    for obs in seq[: PARITY_STEPS - lock.steps]:
+                        lock(obs)
+            else:  # on-policy episodes (seeds 0, 1, …) until PARITY_STEPS RL steps, the emulator's action applied
+                ep = 0
+                while lock.steps < PARITY_STEPS:
+                    run_episode(env, lock, seed=ep, max_steps=PARITY_STEPS - lock.steps)
+                    ep += 1
             results.append(
                 {
                     "actor": label,
                     "env": env_name,
                     "config": f"{spec.neuron.value} τ={spec.tau}",
                     "observations": source,
-                    "rl_steps": steps,
-                    "max_abs_action_diff": worst,
+                    "rl_steps": lock.steps,
+                    "max_abs_action_diff": lock.worst,
                     "action_range": float(2 * np.max(spec.action_scale)),
-                    "steps_with_spike_count_diff": differ,
-                    "of_which_near_threshold": differ_near,
-                    "near_threshold_membranes": near_total,
+                    "steps_with_spike_count_diff": lock.differ,
+                    "of_which_near_threshold": lock.differ_near,
+                    "near_threshold_membranes": lock.near_total,
                 }
             )
             print(f"  parity {results[-1]}", flush=True)
@@ -386,70 +439,56 @@ def parity(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, A
 
 
 # ----------------------------------------------------------------------------------------- 3. returns
-def closed_loop(em: Emulator, env: Any, episodes: int, shadows: list[Emulator] | None = None) -> dict[str, Any]:
-    returns, lengths, spikes, errs = [], [], [], [[] for _ in (shadows or [])]
-    lat, en = [], []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=ep)
-        em.reset()
-        for s in shadows or []:
-            s.reset()
-        total, n = 0.0, 0
-        while True:
-            r = em.step(obs)
-            for j, s in enumerate(shadows or []):
-                errs[j].append(float(np.max(np.abs(s.step(obs).action - r.action))))
-            spikes.append(r.counters.total_spikes)
-            lat.append(r.latency_us)
-            en.append(r.energy_uj)
-            obs, rew, term, trunc, _ = env.step(r.action)
-            total += float(rew)
-            n += 1
-            if term or trunc:
-                break
-        returns.append(total)
-        lengths.append(n)
+def closed_loop(image: bytes, public_key: bytes, profile: Any, env: Any, episodes: int,
+                shadows: list[Emulator] | None = None) -> dict[str, Any]:
+    """``episodes`` episodes of the signed ``image`` on the emulated coprocessor closed around ``env`` (seeds
+    0..episodes−1, :func:`dock.image_run.run_image_closed_loop`): return, length, and per RL step the mean
+    spikes, modelled latency and energy; with ``shadows`` (emulators fed the same observations, reset at each
+    episode's first step), their mean and max action error max |a_shadow − a| in env units."""
+    from dock.image_run import run_image_closed_loop
+
+    errors: list[list[float]] = [[] for _ in shadows or []]
+
+    def shadow(inf: Any) -> None:
+        for errs, s in zip(errors, shadows or []):
+            if inf.step == 0:
+                s.reset()
+            errs.append(float(np.max(np.abs(s.step(inf.obs).action - inf.result.action))))
+
+    run = run_image_closed_loop(image, env, episodes, seed=0, trusted_keys=[public_key], profile=profile,
+                                on_inference=shadow if shadows else None)
     out: dict[str, Any] = {
-        "mean_return": float(np.mean(returns)),
-        "std_return": float(np.std(returns)),
-        "mean_length": float(np.mean(lengths)),
-        "spikes_per_step": float(np.mean(spikes)),
-        "latency_us": float(np.mean(lat)),
-        "energy_uj": float(np.mean(en)),
+        "mean_return": float(np.mean(run.returns)),
+        "std_return": float(np.std(run.returns)),
+        "mean_length": float(np.mean([e.rl_steps for e in run.episodes])),
+        "spikes_per_step": float(np.mean(run.spikes)),
+        "latency_us": float(np.mean(run.latency_us)),
+        "energy_uj": float(np.mean(run.energy_uj)),
     }
     if shadows:
-        out["shadow_action_err_mean"] = [float(np.mean(e)) for e in errs]
-        out["shadow_action_err_max"] = [float(np.max(e)) for e in errs]
+        out["shadow_action_err_mean"] = [float(np.mean(e)) for e in errors]
+        out["shadow_action_err_max"] = [float(np.max(e)) for e in errors]
     return out
 
 
 def calibration_obs(spec: SpikingActorSpec, env: Any, n: int = 2000) -> np.ndarray:
-    em = Emulator(spec, F32)
-    out: list[np.ndarray] = []
-    ep = 1000
-    while len(out) < n:
-        obs, _ = env.reset(seed=ep)
-        em.reset()
-        while len(out) < n:
-            out.append(obs)
-            obs, _, term, trunc, _ = env.step(em.step(obs).action)
-            if term or trunc:
-                break
-        ep += 1
-    return np.asarray(out, np.float32)
+    """``n`` on-policy observations of the float32 emulator of ``spec``, episodes seeded 1000, 1001, …"""
+    return collect_observations(env, EmulatorPolicy(Emulator(spec, F32)), n, 1000, lambda first, eps, _n: first + eps)
 
 
 def returns(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     keys = [load_public_key(p) for p in args.trusted_key]
     for env_name, image_path, run_dir in (("kenv", args.image_kenv, args.run_kenv), ("denv", args.image_denv, args.run_denv)):
+        if env_name not in args.envs:
+            continue
         env = make_env(env_name)
         if run_dir is not None:
-            from dock.sac import load_actor
+            from dock.runs import load_actor
 
             actor, meta, _ = load_actor(Path(run_dir))
             trained = spec_from_dock_actor(actor)
-            origin = f"trained {meta['algo']} ({Path(run_dir).name})"
+            origin = f"trained {meta['algo']} ({display_path(Path(run_dir))})"
             specs = [(origin, trained), (origin, trained.replace(neuron=NeuronKind.SLEAKY, tau=6))]
         elif image_path is not None:
             img = load_image(Path(image_path).read_bytes(), keys or None, None)
@@ -474,11 +513,10 @@ def returns(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, 
             spec = nets["float32"]
             profile = {k: (F32 if k == "float32" else LOIHI) for k in nets}
             t0 = time.perf_counter()
-            base = closed_loop(
-                Emulator(spec, F32), env, args.episodes, shadows=[Emulator(nets[k], LOIHI) for k in ("int8 per-layer", "int8 per-channel")]
-            )
-            for name, net in nets.items():
-                res = base if name == "float32" else closed_loop(Emulator(net, profile[name]), env, args.episodes)
+            base = closed_loop(images["float32"], key.public_key, F32, env, args.episodes,
+                               shadows=[Emulator(nets[k], LOIHI) for k in ("int8 per-layer", "int8 per-channel")])
+            for name in nets:
+                res = base if name == "float32" else closed_loop(images[name], key.public_key, profile[name], env, args.episodes)
                 row = {"env": env_name, "actor": origin, "config": f"{spec.neuron.value} T={spec.T} τ={spec.tau}", "image": name, **res}
                 if name != "float32":
                     j = 0 if name == "int8 per-layer" else 1
@@ -498,62 +536,22 @@ def returns(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, 
 
 
 # ------------------------------------------------------------------------------------------ reporting
-def markdown(report: dict[str, Any]) -> str:
-    m = report["machine"]
-    lines = [
-        "# Coprocessor emulator benchmark",
-        "",
-        f"Measured with `python benchmarks/coproc.py {' '.join(report['argv'])}` on {m['cpu']} "
-        f"({m['cores']} cores), Python {m['python']}, numpy {m['numpy']}, torch {m.get('torch', '-')}, "
-        f"{report['threads']} BLAS / torch thread(s). Date: {report['date']}.",
-        "",
-        "## Speed per RL step (batch 1, paper sizes 5-512-512-384-1)",
-        "",
-        "µs per RL step: mean over an observation sequence recorded from KENV; implementations run in turn,",
-        "once per repeat (so load changes hit them alike); best and median of the repeats. The",
-        "episode's first RL step (T = 16 under SLeaky) is excluded: τ = 6 rows are steady-state RL steps.",
-        "",
-        "| implementation | neuron, T, τ | µs per RL step (best) | median | spikes per RL step |",
-        "|---|---|---:|---:|---:|",
-    ]
-    for r in report["speed"]:
-        sp = f"{r['spikes_per_step']:.0f}" if r["spikes_per_step"] is not None else ""
-        lines.append(f"| {r['what']} | {r['config']} | {r['us_per_step']:.0f} | {r['median_us']:.0f} | {sp} |")
-    if report.get("targets"):
-        lines += ["", "Targets (int8 at τ = 6): " + "; ".join(report["targets"])]
-    if report.get("parity"):
-        lines += [
-            "",
-            "## float32 image against the dock's torch actor (same weights, lockstep)",
-            "",
-            "| actor | env | neuron, τ | observations | RL steps | max abs action diff (action range) | steps with spike-count diff | of which near threshold | membranes within 1e-5 of V_th |",
-            "|---|---|---|---|---:|---:|---:|---:|---:|",
-        ]
-        for p in report["parity"]:
-            lines.append(
-                f"| {p['actor']} | {p['env']} | {p['config']} | {p['observations']} | {p['rl_steps']} | "
-                f"{p['max_abs_action_diff']:.2e} ({p['action_range']:.0f}) | "
-                f"{p['steps_with_spike_count_diff']} | {p['of_which_near_threshold']} | {p['near_threshold_membranes']} |"
-            )
-    if report.get("returns"):
-        lines += [
-            "",
-            f"## int8 against float32, closed loop ({report['episodes']} episodes, seeds 0..{report['episodes'] - 1})",
-            "",
-            "Action error: int8 emulators shadowing the float32 run on its own observations (env units).",
-            "",
-            "| env | actor | neuron, T, τ | image | mean return ± std | rel. diff to float32 | action err mean / max (range) | spikes / RL step | latency µs | energy µJ |",
-            "|---|---|---|---|---:|---:|---:|---:|---:|---:|",
-        ]
-        for r in report["returns"]:
-            rel = f"{r['return_rel_diff'] * 100:.2f} %" if "return_rel_diff" in r else "—"
-            err = f"{r['action_err_mean']:.3f} / {r['action_err_max']:.3f} ({r['action_range']:.0f})" if "action_err_mean" in r else "—"
-            lines.append(
-                f"| {r['env']} | {r['actor']} | {r['config']} | {r['image']} | {r['mean_return']:.2f} ± {r['std_return']:.2f} | {rel} | "
-                f"{err} | {r['spikes_per_step']:.0f} | {r['latency_us']:.0f} | {r['energy_uj']:.2f} |"
-            )
-    for note in report.get("notes", []):
-        lines += ["", f"Note: {note}"]
+#: section of the report → the JSON file it is written to and the RESULTS.md table that renders it
+SECTIONS = {"speed": "coproc_speed", "parity": "coproc_parity", "returns": "coproc_returns"}
+
+
+def markdown(docs: dict[str, dict[str, Any]], where: str) -> str:
+    """The report as markdown, with the tables of ``benchmarks/results.py`` (one renderer per table)."""
+    from benchmarks.results import render_table
+
+    titles = {
+        "speed": "Speed per RL step (batch 1, paper sizes 5-512-512-384-1)",
+        "parity": "float32 image against the dock's torch actor (same weights, lockstep)",
+        "returns": "int8 against float32, closed loop",
+    }
+    lines = ["# Coprocessor emulator benchmark"]
+    for section, doc in docs.items():
+        lines += ["", f"## {titles[section]}", "", *render_table(SECTIONS[section], [doc], where)]
     return "\n".join(lines) + "\n"
 
 
@@ -572,68 +570,47 @@ def main() -> int:
     ap.add_argument("--image-kenv", default=None)
     ap.add_argument("--image-denv", default=None)
     ap.add_argument("--trusted-key", action="append", default=[])
-    ap.add_argument("--out", type=Path, default=None, help="write the markdown report here")
-    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--envs", default="kenv,denv", type=lambda v: v.split(","),
+                    help="environments of the returns section, comma-separated (default kenv,denv)")
+    ap.add_argument("--out", type=Path, default=None, help="also write the markdown report here")
+    ap.add_argument("--results", default=str(RESULTS_DIR), metavar="DIR",
+                    help="write each section run as JSON here: coproc_speed.json, coproc_parity.json, "
+                         "coproc_returns.json (default benchmarks/results; 'none' writes nothing)")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
-    report: dict[str, Any] = {
-        "argv": sys.argv[1:],
-        "threads": THREADS,
-        "episodes": args.episodes,
-        "date": time.strftime("%Y-%m-%d"),
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__},
-    }
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    report["machine"]["cpu"] = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    if torch_available():
-        import torch
-
-        report["machine"]["torch"] = torch.__version__
+    if min(args.steps, args.repeats, args.episodes, args.threads) < 1 or args.steps < 2:
+        ap.error(f"--steps {args.steps} --repeats {args.repeats} --episodes {args.episodes} --threads {args.threads}:"
+                 " give at least 2 steps and at least 1 of the others")
+    if not args.envs or set(args.envs) - {"kenv", "denv"}:
+        ap.error(f"--envs {','.join(args.envs)}: give kenv, denv or kenv,denv")
+    figures: dict[str, dict[str, Any]] = {}
     obs = kenv_observations(args.steps + 1)
     if not args.skip_speed:
         print("speed:", flush=True)
-        rows = speed(args, obs, report)
-        report["speed"] = [r.__dict__ for r in rows]
-        by = {(r.what, r.config): r.us_per_step for r in rows}
-        cfg = "sleaky T=16 τ=6"
-        i8 = by.get(("emulator int8 (auto)", cfg))
-        if i8 is not None:
-            targets = [f"int8 {i8:.0f} µs {'≤' if i8 <= 500 else '>'} 500 µs"]
-            for name in ("torch dock SpikingActor.act", "torch hand-written LIF loop", "torch snnTorch Leaky"):
-                ref = by.get((name, cfg))
-                if ref is not None:
-                    targets.append(f"{ref / i8:.1f}× faster than {name.removeprefix('torch ')} ({ref:.0f} µs; target ≥ 3×)")
-            report["targets"] = targets
-    else:
-        report["speed"] = []
+        notes: dict[str, Any] = {}
+        rows = speed(args, obs, notes)
+        figures["speed"] = {"steps": args.steps, "repeats": args.repeats, "threads": THREADS,
+                            "accumulation_modes": args.accumulation, "rows": [r.__dict__ for r in rows], **notes}
     if not args.skip_parity:
         print("parity:", flush=True)
         try:
-            report["parity"] = parity(args, report)
+            figures["parity"] = {"rl_steps_per_case": PARITY_STEPS, "rows": parity(args)}
         except ImportError as exc:
-            report.setdefault("notes", []).append(f"parity skipped: {exc}")
+            print(f"parity skipped: {exc}", file=sys.stderr)
     if not args.skip_returns:
         print("returns:", flush=True)
-        report["returns"] = returns(args, report)
-    report.setdefault("notes", []).append(
-        f"1-minute load average {os.getloadavg()[0]:.1f} at the end of the run on {os.cpu_count()} cores: timings move by"
-        " ±20 % with other jobs; compare rows of one run only."
-    )
-    if any(r["actor"] == "untrained" for r in report.get("returns", [])):
-        report["notes"].append(
-            "Untrained (random, gain 3) actors: DENV returns are bimodal per episode, so their float32/int8 return"
-            " difference says little about the 2 % criterion; pass --run-denv with a trained spiking run."
-        )
-    text = markdown(report)
+        timing: dict[str, Any] = {}
+        figures["returns"] = {"episodes": args.episodes, "rows": returns(args, timing), **timing}
+    docs = {}
+    for section, fig in figures.items():
+        docs[section] = {"provenance": provenance("benchmarks/coproc.py"), "figures": fig}
+        if args.results.lower() != "none":
+            write_result(Path(args.results) / f"{SECTIONS[section]}.json", "benchmarks/coproc.py", fig)
+    text = markdown(docs, args.results)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text)
-    print(json.dumps(report, indent=2, default=str) if args.json else text)
+    print(json.dumps(figures, indent=2, default=str) if args.json else text)
     return 0
 
 

@@ -1,22 +1,27 @@
 """Steps per second of KENV and DENV beside Gymnasium's Pendulum-v1, in one run, actions pre-sampled.
 
-    python benchmarks/env_step.py [--steps 20000] [--repeats 5] [--json]
+    python benchmarks/env_step.py [--steps 20000] [--repeats 5] [--json] [--results benchmarks/results/env_step.json]
 
 All three are made with ``gymnasium.make`` (so each carries the same wrappers: order enforcing, the passive
 env checker, and Pendulum's TimeLimit); each env's actions are sampled before timing; episodes are reset
 when they end, inside the timed loop. The best of ``--repeats`` interleaved rounds is reported, and the
-ratio to Pendulum-v1 is the figure the target (≥ 0.7×) is about.
+ratio to Pendulum-v1 is the figure the target (≥ 0.7×) is about. Every round's rate goes to ``--results``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 
-import envs  # noqa: F401  (registers the NeuRehab ids)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import envs  # noqa: E402  (registers the NeuRehab ids)
+from benchmarks.record import add_results_argument, write_result  # noqa: E402
 
 IDS = ("Pendulum-v1", envs.KINEMATIC_ID, envs.DYNAMIC_ID)
 
@@ -42,13 +47,21 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", action="store_true")
+    add_results_argument(ap, "env_step.json")
     args = ap.parse_args()
-    best = {i: 0.0 for i in IDS}
+    if args.steps < 1 or args.repeats < 1:
+        ap.error(f"--steps {args.steps} --repeats {args.repeats}: give at least 1 of each")
+    rounds: dict[str, list[float]] = {i: [] for i in IDS}
     for r in range(args.repeats):
         for env_id in IDS:
-            best[env_id] = max(best[env_id], steps_per_second(env_id, args.steps, seed=r))
+            rounds[env_id].append(steps_per_second(env_id, args.steps, seed=r))
+    best = {i: max(v) for i, v in rounds.items()}
     ref = best["Pendulum-v1"]
     result = {i: {"steps_per_s": round(v), "ratio_to_pendulum": round(v / ref, 3)} for i, v in best.items()}
+    write_result(args.results, "benchmarks/env_step.py", {
+        "steps": args.steps, "repeats": args.repeats, "reference": "Pendulum-v1", "best": result,
+        "rounds_steps_per_s": {i: [round(x) for x in v] for i, v in rounds.items()},
+    })
     if args.json:
         print(json.dumps(result, indent=2))
     else:

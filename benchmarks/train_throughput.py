@@ -1,6 +1,7 @@
 """Learning-phase throughput (env-steps/s) of our SAC beside Stable-Baselines3's, in one run.
 
     python benchmarks/train_throughput.py [--env kenv] [--steps 150] [--snn-steps 40] [--json]
+        [--results benchmarks/results/train_throughput.json]
 
 Three measurements at the paper's sizes (512-512-384, batch 256, buffer 50k, γ 0.99, τ 0.005, target
 update every 3 steps, automatic entropy tuning), each after ``--warmup`` random-action steps so the
@@ -21,13 +22,17 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
-import envs
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import envs  # noqa: E402
+from benchmarks.record import add_results_argument, write_result  # noqa: E402
 
 HIDDEN = (512, 512, 384)
 
@@ -103,7 +108,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=150, help="learning steps timed for asac and SB3")
     ap.add_argument("--snn-steps", type=int, default=40, help="learning steps timed for hsac")
     ap.add_argument("--json", action="store_true")
+    add_results_argument(ap, "train_throughput.json")
     args = ap.parse_args()
+    if min(args.warmup, args.steps, args.snn_steps) < 2:
+        ap.error(f"--warmup {args.warmup} --steps {args.steps} --snn-steps {args.snn_steps}: give at least 2 of each")
     res = {
         "torch_threads": torch.get_num_threads(),
         "ours_asac": ours(args.env, "asac", args.warmup, args.steps, False),
@@ -118,6 +126,10 @@ def main() -> None:
 
     env = gym.make(envs.resolve_env_id(args.env))
     res.update(flop_floor(env.observation_space.shape[0], env.action_space.shape[0], 16))
+    env.close()
+    write_result(args.results, "benchmarks/train_throughput.py", {
+        "env": args.env, "warmup": args.warmup, "steps": args.steps, "snn_steps": args.snn_steps, "hidden": list(HIDDEN), **res,
+    })
     if args.json:
         print(json.dumps(res, indent=2))
         return

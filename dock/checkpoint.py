@@ -77,7 +77,14 @@ def module_tensors(prefix: str, module: torch.nn.Module, tensors: dict[str, torc
 
 def load_module(prefix: str, module: torch.nn.Module, tensors: dict[str, torch.Tensor]) -> None:
     own = {k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
-    missing, unexpected = module.load_state_dict(own, strict=False)
+    try:
+        missing, unexpected = module.load_state_dict(own, strict=False)
+    except RuntimeError as exc:  # torch reports shape mismatches as one multi-line RuntimeError
+        first = next((ln.strip() for ln in str(exc).splitlines() if "size mismatch" in ln), str(exc).splitlines()[0])
+        raise CheckpointError(
+            f"checkpoint does not fit the network '{prefix}' ({first}); was it trained with a different config "
+            "or an earlier version of the environment?"
+        ) from None
     if missing or unexpected:
         raise CheckpointError(
             f"checkpoint does not fit the network '{prefix}': missing {missing[:3]}, unexpected {unexpected[:3]}; "

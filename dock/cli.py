@@ -1,4 +1,8 @@
-"""Command-line entry points of the dock: ``neurehab train``, ``evaluate``, ``keygen``, ``export``."""
+"""Command-line entry points of the dock: ``neurehab train``, ``evaluate``, ``keygen``, ``export``, ``coproc run``.
+
+Every default an option shows comes from :mod:`dock.config` (or the enum it is a value of), so code and help
+never disagree. Bad input gets one line on stderr: exit 2 for a usage error, 1 for a refused image.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,18 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from dock.config import (
+    DEFAULT_ALGO,
+    DEFAULT_CONFIG,
+    DEFAULT_ENV,
+    DEFAULT_SEED,
+    DEVICES,
+    EVAL_EPISODES,
+    EVAL_SEED,
+    Algo,
+    shipped_configs,
+)
 
 
 def positive_int(text: str) -> int:
@@ -19,14 +35,19 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _error(prog: str, exc: object, code: int = 2) -> int:
+    print(f"{prog}: error: {exc}", file=sys.stderr)
+    return code
+
+
 def train_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="neurehab train", description="Train SAC with an ANN or spiking actor.")
-    ap.add_argument("--env", default=None, help="kenv, denv or any Gymnasium id with a bounded Box action space (default kenv)")
-    ap.add_argument("--algo", default=None, choices=["asac", "hsac", "ssac"], help="default hsac")
-    ap.add_argument("--config", default=None, help="shipped config name (paper, cpu, smoke) or a YAML path (default cpu)")
+    ap.add_argument("--env", default=None, help=f"kenv, denv or any Gymnasium id with a bounded Box action space (default {DEFAULT_ENV})")
+    ap.add_argument("--algo", default=None, choices=[a.value for a in Algo], help=f"default {DEFAULT_ALGO.value}")
+    ap.add_argument("--config", default=None, help=f"shipped config name ({', '.join(shipped_configs())}) or a YAML path (default {DEFAULT_CONFIG})")
     ap.add_argument("--steps", type=positive_int, default=None, help="total environment steps (overrides the config)")
-    ap.add_argument("--seed", type=int, default=None, help="default 1")
-    ap.add_argument("--device", default=None, choices=["cpu", "cuda"], help="default cpu (a resumed run: its own)")
+    ap.add_argument("--seed", type=int, default=None, help=f"default {DEFAULT_SEED}")
+    ap.add_argument("--device", default=None, choices=list(DEVICES), help=f"default {DEVICES[0]} (a resumed run: its own)")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default runs/ENV-ALGO-sSEED)")
     ap.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue a stopped run")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -40,7 +61,8 @@ def train_main(argv: list[str]) -> int:
     import gymnasium as gym
 
     from dock.checkpoint import CheckpointError
-    from dock.config import Algo, load_train_config
+    from dock.config import load_train_config
+    from dock.runs import default_run_dir
     from dock.sac import EnvSpaceError, Trainer
     from envs.config import ConfigError
 
@@ -48,45 +70,48 @@ def train_main(argv: list[str]) -> int:
         if args.resume is not None:
             trainer = Trainer.resume(args.resume, device=args.device, total_steps=args.steps)
         else:
-            env, algo, seed = args.env or "kenv", args.algo or "hsac", 1 if args.seed is None else args.seed
+            env = args.env or DEFAULT_ENV
+            algo = Algo(args.algo) if args.algo else DEFAULT_ALGO
+            seed = DEFAULT_SEED if args.seed is None else args.seed
             overrides = {} if args.steps is None else {"total_steps": args.steps}
-            cfg = load_train_config(args.config or "cpu", **overrides)
-            out = args.out or Path("runs") / f"{env.replace('/', '_')}-{algo}-s{seed}"
-            trainer = Trainer.create(out, env, Algo(algo), cfg, seed, args.device or "cpu")
+            cfg = load_train_config(args.config or DEFAULT_CONFIG, **overrides)
+            out = args.out or default_run_dir(env, algo, seed)
+            trainer = Trainer.create(out, env, algo, cfg, seed, args.device or DEVICES[0])
     except gym.error.Error as exc:
-        print(f"neurehab train: error: cannot make the environment: {exc} "
-              "(kenv, denv, or a registered Gymnasium id; MuJoCo tasks need 'pip install mujoco')", file=sys.stderr)
-        return 2
+        return _error("neurehab train", f"cannot make the environment: {exc} "
+                      "(kenv, denv, or a registered Gymnasium id; MuJoCo tasks need 'pip install mujoco')")
     except (ConfigError, EnvSpaceError, FileExistsError, RuntimeError, CheckpointError) as exc:
-        print(f"neurehab train: error: {exc}", file=sys.stderr)
-        return 2
+        return _error("neurehab train", exc)
     result = trainer.train(progress=not args.no_progress)
     print(json.dumps({"run_dir": str(trainer.run_dir), **result}))
     return 0
 
 
 def evaluate_main(argv: list[str]) -> int:
+    from dock.snn import NeuronKind
+
     ap = argparse.ArgumentParser(prog="neurehab evaluate", description="Evaluate a run's deterministic policy.")
     ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--episodes", type=positive_int, default=10)
-    ap.add_argument("--neuron", choices=["leaky", "sleaky"], default=None, help="spiking actors: the neuron to run")
+    ap.add_argument("--episodes", type=positive_int, default=EVAL_EPISODES, help=f"default {EVAL_EPISODES}")
+    ap.add_argument("--neuron", choices=[n.value for n in NeuronKind], default=None,
+                    help=f"spiking actors: the neuron to run (default {NeuronKind.LEAKY.value})")
     ap.add_argument("--timesteps", type=positive_int, default=None, help="spiking actors: SPTTQ cut-off τ (default T)")
-    ap.add_argument("--seed", type=int, default=10_000, help="first evaluation episode's seed")
+    ap.add_argument("--seed", type=int, default=EVAL_SEED, help=f"first evaluation episode's seed (default {EVAL_SEED})")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
-    from dock.checkpoint import CheckpointError
-    from dock.sac import evaluate, load_actor
-    from envs.config import ConfigError
-
     import gymnasium as gym
+
+    from dock.checkpoint import CheckpointError
+    from dock.evaluation import evaluate
+    from dock.runs import load_actor
+    from envs.config import ConfigError
 
     try:
         actor, meta, env = load_actor(args.run_dir)
         result = evaluate(actor, env, args.episodes, args.seed, args.neuron, args.timesteps)
     except (ConfigError, CheckpointError, ValueError, gym.error.Error) as exc:
-        print(f"neurehab evaluate: error: {exc}", file=sys.stderr)
-        return 2
+        return _error("neurehab evaluate", exc)
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "returns"}))
     else:
@@ -110,31 +135,98 @@ def keygen_main(argv: list[str]) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         priv, pub = save_keypair(args.out, pem, overwrite=args.force)
     except FileExistsError as exc:
-        print(f"neurehab keygen: error: {exc} (pass --force to replace it)", file=sys.stderr)
-        return 2
+        return _error("neurehab keygen", f"{exc} (pass --force to replace it)")
     print(json.dumps({"private_key": str(priv), "public_key": str(pub), "key_id": key_id_hex(public_key_from_private_pem(pem))}))
     return 0
 
 
 def export_main(argv: list[str]) -> int:
+    from neuromorphic_coproc.network import NeuronKind
+    from neuromorphic_coproc.quant import Quantisation
+
     ap = argparse.ArgumentParser(prog="neurehab export", description="Export a run's spiking actor as a signed coprocessor image.")
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--out", type=Path, required=True, help="image file to write")
     ap.add_argument("--key", type=Path, required=True, help="the dock's private key (from 'neurehab keygen')")
-    ap.add_argument("--quant", choices=["int8", "float32"], default="int8")
-    ap.add_argument("--neuron", choices=["leaky", "sleaky"], default=None, help="neuron the device runs (default: Leaky)")
+    ap.add_argument("--quant", choices=[q.value for q in Quantisation], default=Quantisation.INT8.value,
+                    help=f"default {Quantisation.INT8.value}")
+    ap.add_argument("--neuron", choices=[n.value for n in NeuronKind], default=None, help="neuron the device runs (default: the actor's, Leaky)")
     ap.add_argument("--tau", type=positive_int, default=None, help="SPTTQ cut-off τ ≤ T (default: the trained T)")
     args = ap.parse_args(argv)
     from dock.checkpoint import CheckpointError
     from dock.export import ExportError, export_run
     from envs.config import ConfigError
     from neuromorphic_coproc.errors import CoprocError
-    from neuromorphic_coproc.quant import Quantisation
 
     try:
         summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), args.neuron, args.tau)
     except (ExportError, ConfigError, CheckpointError, CoprocError, OSError) as exc:
-        print(f"neurehab export: error: {exc}", file=sys.stderr)
-        return 2
+        return _error("neurehab export", exc)
     print(json.dumps(summary))
+    return 0
+
+
+def coproc_run_main(argv: list[str]) -> int:
+    """``neurehab coproc run``: an image closed-loop in an environment on the emulator (:mod:`dock.image_run`).
+
+    Trusted keys: ``--trusted-key`` (repeatable), else ``NEUREHAB_TRUSTED_KEYS``; without either the run is
+    refused unless ``--insecure-trust-embedded-key`` (development only). An image exported for another
+    environment is refused unless ``--force``. Exit codes: 0 ok, 1 image refused, 2 usage error.
+    """
+    from neuromorphic_coproc.emulator import Accumulation
+    from neuromorphic_coproc.keys import TRUSTED_KEYS_ENV
+
+    prog = "neurehab coproc run"
+    ap = argparse.ArgumentParser(prog=prog, description="Run an actor image closed-loop in an environment on the coprocessor emulator.")
+    ap.add_argument("file", type=Path, help="actor image (from neurehab export)")
+    ap.add_argument("--env", required=True, help="kenv, denv, or a Gymnasium id")
+    ap.add_argument("--episodes", type=positive_int, default=1, help="default 1")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the first episode's reset (episode i uses seed + i; default 0)")
+    ap.add_argument("--max-steps", type=positive_int, default=None, help="stop an episode after this many RL steps")
+    ap.add_argument("--accumulation", choices=[a.value for a in Accumulation], default=Accumulation.AUTO.value)
+    ap.add_argument("--profile", default=None, help="chip profile name or YAML path (default: loihi for int8, reference-fp32 for float32)")
+    ap.add_argument("--trusted-key", action="append", default=[], type=Path, metavar="PUBKEY", help="trusted public key file (repeatable)")
+    ap.add_argument("--insecure-trust-embedded-key", action="store_true", help="trust the image's own key (development only)")
+    ap.add_argument("--force", action="store_true", help="run an image exported for another environment anyway")
+    ap.add_argument("--json", action="store_true", help="print JSON")
+    ns = ap.parse_args(argv)
+
+    from dock.image_run import ImageRunError, run_image_closed_loop
+    from neuromorphic_coproc.errors import CoprocError, ImageError
+    from neuromorphic_coproc.image import verify_image
+    from neuromorphic_coproc.keys import key_id_hex, trusted_keys
+    from neuromorphic_coproc.profiles import load_profile
+
+    try:
+        keys = trusted_keys(ns.trusted_key)
+        data = ns.file.read_bytes()
+        if not keys:
+            if not ns.insecure_trust_embedded_key:
+                return _error(prog, f"no trusted keys: pass --trusted-key KEY.pub (the dock's public key), set "
+                              f"{TRUSTED_KEYS_ENV}, or --insecure-trust-embedded-key for development")
+            _, _, pub = verify_image(data, None)
+            keys = [pub]
+            print(f"warning: trusting the image's own key {key_id_hex(pub)} (--insecure-trust-embedded-key)", file=sys.stderr)
+        profile = load_profile(ns.profile) if ns.profile is not None else None
+        run = run_image_closed_loop(data, ns.env, ns.episodes, ns.seed, trusted_keys=keys, profile=profile,
+                                    accumulation=Accumulation(ns.accumulation), max_steps=ns.max_steps, force_env=ns.force)
+    except ImageError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    except (ImageRunError, CoprocError, OSError) as exc:
+        return _error(prog, exc)
+    report = run.to_dict(file=str(ns.file))
+    if ns.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    img = report["image"]
+    print(f"image {img['file']}: {img['quant']} {img['neuron']} T={img['T']} tau={img['tau']} hidden={img['hidden']} "
+          f"key {img['key_id']} profile {img['profile']}")
+    for e in report["episodes"]:
+        print(f"episode {e['episode']}: return {e['return']:.2f} over {e['rl_steps']} RL steps "
+              f"({e['time_steps']} time steps, {e['energy_uj']:.1f} µJ)")
+    r, s = report["return"], report["per_rl_step"]
+    print(f"return: mean {r['mean']:.2f} ± {r['std']:.2f} over {ns.episodes} episode(s) on {report['env']}")
+    print(f"per RL step: {s['spikes']['mean']:.1f} spikes, {s['time_steps']['mean']:.2f} time steps, "
+          f"latency {s['latency_us']['mean']:.1f} µs (max {s['latency_us']['max']:.1f}), energy {s['energy_uj']['mean']:.3f} µJ")
     return 0

@@ -32,6 +32,16 @@ class Algo(enum.Enum):
         return self is Algo.SSAC
 
 
+# Defaults of the dock's commands, named once: ``dock.cli`` reads them for its options and help strings.
+DEFAULT_ENV = "kenv"  #: ``neurehab train --env``
+DEFAULT_ALGO = Algo.HSAC  #: ``--algo``
+DEFAULT_CONFIG = "cpu"  #: ``--config``: a shipped config name (``dock/configs``) or a YAML path
+DEFAULT_SEED = 1  #: ``--seed``
+DEVICES = ("cpu", "cuda")  #: ``--device`` choices; the first is the default
+EVAL_EPISODES = 10  #: ``neurehab evaluate --episodes``
+EVAL_SEED = 10_000  #: seed of the first evaluation episode (episode i uses EVAL_SEED + i), apart from training's
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """SAC and spiking-network hyperparameters (paper, appendix tables)."""
@@ -55,6 +65,7 @@ class TrainConfig:
     surrogate_slope: float = param(10.0, "fast-sigmoid surrogate slope k", low=0.0, high=1000.0, low_open=True)
     init_gain: float = param(3.0, "scale on PyTorch's default weight init so that every spiking layer fires", low=0.0, high=100.0, low_open=True)
     spike_matmul_bf16: bool = param(False, "train with spike × weight products in bfloat16 (CPU AMX/AVX-512 BF16 lever)")
+    ann_matmul_bf16: bool = param(False, "ANN critic/actor hidden-layer products in bfloat16 with float32 master weights, where the CPU has AMX or AVX-512-BF16 (ignored elsewhere)")
     checkpoint_every: int = param(10_000, "steps between checkpoints (plus one at the end)", low=1, high=10**9)
     torch_threads: int = param(0, "torch intra-op threads (0: torch's default)", low=0, high=1024)
 

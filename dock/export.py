@@ -12,10 +12,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dock.image_run import ENV_METADATA_KEY
 from dock.networks import SpikingActor
+from dock.runs import load_actor
 from dock.snn import NeuronKind as TorchNeuronKind
+from envs.episode import run_episode
 from neuromorphic_coproc.image import build_image
-from neuromorphic_coproc.keys import SigningKey
+from neuromorphic_coproc.keys import SigningKey, key_id_hex
 from neuromorphic_coproc.network import HiddenLayer, NeuronKind, SpikingActorSpec
 from neuromorphic_coproc.quant import Quantisation
 
@@ -55,16 +58,13 @@ def actor_to_spec(actor: SpikingActor, neuron: NeuronKind | None = None, tau: in
 def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quantisation.INT8,
                neuron: str | None = None, tau: int | None = None, calibration_episodes: int = 2) -> dict:
     """Export a run's actor as a signed image at ``out``; returns a summary (sizes, neuron, τ, key id)."""
-    from dock.sac import load_actor
-    from neuromorphic_coproc.keys import key_id_hex
-
     key = Path(key)
     if not key.is_file():
         raise ExportError(f"dock key {str(key)!r} does not exist; make one with 'neurehab keygen --out {key}'")
     signing_key = SigningKey.from_file(key)  # before any work: a bad key fails at once
     actor, meta, env = load_actor(run_dir)
     kind = NeuronKind(neuron) if neuron is not None else None
-    spec = actor_to_spec(actor, kind, tau, {"env": str(meta.get("env_id", meta["env"])), "algo": str(meta["algo"]),
+    spec = actor_to_spec(actor, kind, tau, {ENV_METADATA_KEY: str(meta.get("env_id", meta["env"])), "algo": str(meta["algo"]),
                                             "run": Path(run_dir).name})
     calibration = None
     if quant is Quantisation.INT8:
@@ -77,17 +77,17 @@ def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quanti
             "tau": spec.tau, "hidden": list(spec.hidden), "key_id": key_id_hex(signing_key.public_key)}
 
 
-def _calibration_observations(actor: SpikingActor, env, episodes: int) -> np.ndarray:
-    """On-policy observations from a few deterministic episodes: the input range int8 quantisation covers."""
+def _calibration_observations(actor: SpikingActor, env, episodes: int, max_steps: int = 2000) -> np.ndarray:
+    """On-policy observations from a few deterministic Leaky episodes (seeds 50 000, 50 001, …; at most
+    ``max_steps`` each): the input range int8 quantisation covers."""
     actor.set_neuron(TorchNeuronKind.LEAKY)
-    obs_all = []
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return actor.deterministic(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
+
+    obs_all: list[np.ndarray] = []
     for ep in range(episodes):
-        obs, _ = env.reset(seed=50_000 + ep)
-        for _ in range(2000):
-            obs_all.append(np.asarray(obs, np.float32))
-            with torch.no_grad():
-                a = actor.deterministic(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
-            obs, _, term, trunc, _ = env.step(a[0].numpy())
-            if term or trunc:
-                break
+        run_episode(env, act, 50_000 + ep, on_step=lambda step: obs_all.append(np.asarray(step.obs, np.float32)),
+                    max_steps=max_steps)
     return np.stack(obs_all)

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dock.mixed_precision import Bf16Weights
 from dock.snn import NeuronKind, SpikingMLP, SpikingParams, ows_fan_in_init
 
 LOG_STD_MIN = -5.0
@@ -90,8 +91,22 @@ class AnnActor(_PolicyHead):
         self.fc_mean = nn.Linear(dims[-1], act_dim)
         self.fc_logstd = nn.Linear(dims[-1], act_dim)
 
+        self.bf16: Bf16Weights | None = None  # set by use_bf16_matmul: hidden-layer products in bfloat16
+
+    def use_bf16_matmul(self, on: bool) -> None:
+        """Hidden-to-hidden products in bfloat16 (:mod:`dock.mixed_precision`); first layer and heads float32."""
+        self.bf16 = Bf16Weights() if on else None
+
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.body(self.normalise(obs))
+        h = self.normalise(obs)
+        if self.bf16 is None:
+            h = self.body(h)
+        else:
+            for i, layer in enumerate(self.body):
+                if isinstance(layer, nn.Linear) and i > 0:  # the first layer (few inputs) stays float32
+                    h = self.bf16.linear(h, layer.weight, layer.bias)
+                else:
+                    h = layer(h)
         return self.fc_mean(h), self.squash_log_std(self.fc_logstd(h))
 
 
@@ -177,12 +192,22 @@ class TwinQ(nn.Module):
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(bias))
         self.n = n
+        self.bf16: Bf16Weights | None = None  # set by use_bf16_matmul
+
+    def use_bf16_matmul(self, on: bool) -> None:
+        """Hidden-to-hidden products in bfloat16 (:mod:`dock.mixed_precision`). The first layer (observation
+        and action in) and the last (→ Q) stay float32: Q values and TD errors keep float32's resolution (bf16
+        would round a Q of 500 to steps of 2)."""
+        self.bf16 = Bf16Weights() if on else None
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, action], 1).unsqueeze(0).expand(self.n, -1, -1)
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b, x, w)
+            if self.bf16 is not None and 0 < i < last:
+                x = self.bf16.matmul(x, w) + b
+            else:
+                x = torch.baddbmm(b, x, w)
             if i < last:
                 x = torch.relu(x)
         return x

@@ -1,6 +1,8 @@
 """Soft Actor-Critic in three modes — ASAC, HSAC, SSAC — with one training loop (after CleanRL's SAC).
 
-Read top to bottom: :func:`make_agent` builds the networks for a mode, :class:`Trainer` owns the loop.
+Read top to bottom: :func:`make_critic` (and :func:`dock.runs.make_actor`) build the networks for a mode,
+:class:`Trainer` owns the loop; reading a finished run, evaluating and exporting it live in :mod:`dock.runs`,
+:mod:`dock.evaluation` and :mod:`dock.export`.
 Per environment step (CleanRL's ``sac_continuous_action.py``):
 
 1. act: uniform random actions until ``learning_starts``, then a sample of the squashed Gaussian policy;
@@ -22,8 +24,8 @@ the current episode as (RNG state at its reset, actions so far), which is replay
 from __future__ import annotations
 
 import csv
-import json
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,9 +47,11 @@ from dock.checkpoint import (
     unflatten_optimizer,
 )
 from dock.config import Algo, TrainConfig, load_train_config
-from dock.networks import AnnActor, SpikingActor, TwinQ, TwinSpikingQ
-from dock.snn import SpikingParams
-from envs.config import ConfigError, to_dict
+from dock.mixed_precision import native_bf16_matmul, recast_after_step
+from dock.networks import TwinQ, TwinSpikingQ
+from dock.runs import make_actor, read_run_config, spiking_params
+from dock.snn import track_spike_weights
+from envs.config import to_dict
 
 METRIC_FIELDS = [
     "global_step", "episode", "episode_return", "episode_length", "qf_loss", "actor_loss", "alpha", "alpha_loss",
@@ -73,19 +77,6 @@ def check_spaces(env: gym.Env) -> None:
         )
     if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
         raise EnvSpaceError(f"the observation space must be a flat Box, got {obs}; flatten it with gymnasium.wrappers.FlattenObservation")
-
-
-def spiking_params(cfg: TrainConfig) -> SpikingParams:
-    return SpikingParams(
-        time_steps=cfg.time_steps, beta_init=cfg.beta_init, threshold_init=cfg.threshold_init,
-        surrogate_slope=cfg.surrogate_slope, init_gain=cfg.init_gain,
-    )
-
-
-def make_actor(algo: Algo, cfg: TrainConfig, obs_space: gym.spaces.Box, act_space: gym.spaces.Box) -> nn.Module:
-    if algo.spiking_actor:
-        return SpikingActor(obs_space, act_space, cfg.hidden, spiking_params(cfg))
-    return AnnActor(obs_space, act_space, cfg.hidden)
 
 
 def make_critic(algo: Algo, cfg: TrainConfig, obs_dim: int, act_dim: int) -> nn.Module:
@@ -179,6 +170,14 @@ class Trainer:
             for m in net.modules():
                 if hasattr(m, "low_precision"):
                     m.low_precision = cfg.spike_matmul_bf16
+        # ANN products in bfloat16 only where the CPU multiplies bf16 natively; elsewhere float32 (dock.mixed_precision)
+        self.ann_bf16 = cfg.ann_matmul_bf16 and native_bf16_matmul(self.device)
+        if cfg.ann_matmul_bf16 and not self.ann_bf16:
+            print(f"ann_matmul_bf16: this {self.device.type} has no native bfloat16 products (AMX / AVX-512-BF16); "
+                  "ANN products run in float32", file=sys.stderr)
+        for net in (self.actor, self.qf, self.qf_target):
+            if hasattr(net, "use_bf16_matmul"):
+                net.use_bf16_matmul(self.ann_bf16)
         for p in self.qf_target.parameters():
             p.requires_grad_(False)
         # fused Adam: one kernel per step instead of a dozen per parameter (CPU and CUDA)
@@ -188,6 +187,10 @@ class Trainer:
         self.log_alpha = torch.tensor([math.log(cfg.alpha) if cfg.alpha > 0 else -20.0], device=self.device, requires_grad=cfg.autotune)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.q_lr, fused=True) if cfg.autotune else None
         self.alpha = float(self.log_alpha.detach().exp())
+        recast_after_step(self.q_opt, getattr(self.qf, "bf16", None))
+        recast_after_step(self.actor_opt, getattr(self.actor, "bf16", None))
+        track_spike_weights(self.qf, self.q_opt)  # spiking layers' bf16 weight copies: re-cast once per step
+        track_spike_weights(self.actor, self.actor_opt)
         self.rb = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.act_dim)
         # loop state
         self.global_step = 0
@@ -230,7 +233,8 @@ class Trainer:
 
     def write_run_config(self) -> None:
         doc = {"env": self.env_name, "env_id": self.env.spec.id if self.env.spec else self.env_name, "algo": self.algo.value,
-               "seed": self.seed, "device": str(self.device.type), "train": to_dict(self.cfg)}
+               "seed": self.seed, "device": str(self.device.type),
+               "ann_matmul": "bfloat16" if self.ann_bf16 else "float32", "train": to_dict(self.cfg)}
         (self.run_dir / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
     # -- env handling (every reset and step goes through here so an episode can be replayed) ---------
@@ -376,7 +380,7 @@ class Trainer:
         self.save_actor()
         sps = (self.global_step - steps0) / max(1e-9, time.perf_counter() - t_start)
         return {"global_step": self.global_step, "episodes": self.episode, "steps_per_s": sps,
-                "recent_return": float(np.mean(self.recent_returns)) if self.recent_returns else math.nan}
+                "recent_return": float(np.mean(self.recent_returns)) if self.recent_returns else None}
 
     # -- persistence ---------------------------------------------------------------------------
     def save_actor(self) -> None:
@@ -452,68 +456,3 @@ def _tensorboard(run_dir: Path, step: int):
         return None
     # purge_step drops events logged after the checkpoint we resume from: they are logged again
     return SummaryWriter(str(run_dir / "tb"), purge_step=step or None)
-
-
-def read_run_config(run_dir: Path) -> dict[str, Any]:
-    path = Path(run_dir) / "config.yaml"
-    if not path.is_file():
-        raise ConfigError(f"{str(run_dir)!r} is not a training run: it has no config.yaml (train one with 'neurehab train')")
-    return yaml.safe_load(path.read_text())
-
-
-def load_actor(run_dir: Path, device: str = "cpu") -> tuple[nn.Module, dict[str, Any], gym.Env]:
-    """The trained actor of a run (eval mode), its run config, and a fresh env of the run's kind."""
-    meta = read_run_config(run_dir)
-    cfg = load_train_config(meta["train"])
-    env = gym.make(envs.resolve_env_id(meta["env"]))
-    actor = make_actor(Algo(meta["algo"]), cfg, env.observation_space, env.action_space)
-    path = Path(run_dir) / "actor.safetensors"
-    if not path.is_file():
-        path = Path(run_dir) / "checkpoint.safetensors"
-    tensors, _ = load_checkpoint(path)
-    load_module("actor", actor, tensors)
-    actor.eval()
-    return actor.to(device), meta, env
-
-
-def evaluate(actor: nn.Module, env: gym.Env, episodes: int, seed: int = 10_000, neuron=None, timesteps: int | None = None) -> dict[str, Any]:
-    """Deterministic-policy episodes: mean/std return, mean length, spikes per RL step (spiking actors)."""
-    spiking = getattr(actor, "spiking", False)
-    if spiking:
-        from dock.snn import NeuronKind
-
-        actor.set_neuron(NeuronKind(neuron) if neuron is not None else NeuronKind.LEAKY, timesteps)
-    elif neuron is not None or timesteps is not None:
-        raise ValueError("--neuron and --timesteps apply to spiking actors only; this run's actor is an ANN")
-    returns, lengths, spikes, steps_run = [], [], [], []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=seed + ep)
-        if spiking:
-            actor.reset_mem()
-        total, n = 0.0, 0
-        while True:
-            obs_t = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
-            if spiking:
-                action, rec, k = actor.act(obs_t, record=True)
-                spikes.append(sum(rec.per_layer_total))
-                steps_run.append(k)
-            else:
-                with torch.no_grad():
-                    action = actor.deterministic(obs_t)
-            obs, r, term, trunc, _ = env.step(action[0].numpy())
-            total += float(r)
-            n += 1
-            if term or trunc:
-                break
-        returns.append(total)
-        lengths.append(n)
-    return {
-        "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)), "mean_length": float(np.mean(lengths)),
-        "spikes_per_step": float(np.mean(spikes)) if spikes else None,
-        "timesteps_per_step": float(np.mean(steps_run)) if steps_run else None, "episodes": episodes,
-        "returns": [float(r) for r in returns],
-    }
-
-
-def dumps(obj: Any) -> str:
-    return json.dumps(obj, indent=2)

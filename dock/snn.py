@@ -38,8 +38,10 @@ import math
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
+
+from dock import lif_kernel
+from dock.mixed_precision import Bf16Weights, recast_after_step
 
 
 class NeuronKind(enum.Enum):
@@ -67,75 +69,131 @@ class FastSigmoidSpike(torch.autograd.Function):
 class _LIFSequence(torch.autograd.Function):
     """The LIF recurrence over K time steps with a hand-written BPTT backward.
 
-    Inputs: current [K, B, N] (or [B, N], constant over time), β (scalar, unclamped), V_th (scalar),
-    H[0] [B, N], slope k. Outputs: spikes S [K, B, N] and the final membrane H[K].
-    Every operation works on one time step's [B, N] slab, which stays in cache, and on float32 0/1
-    masks (the spike of step t is 1 minus the keep mask of step t+1). The backward pass follows the forward graph
-    exactly (R detached, clamp's gradient zero outside [0, 1]).
+    Inputs: current [K, B, N] (or [B, N] held for ``steps`` > 0 steps), β (scalar, unclamped), V_th (scalar),
+    H[0] [B, N] (None: zeros), bias [N] (with a bfloat16 current only: I = float(current) + bias), slope k,
+    the spikes' dtype and whether to keep what backward needs. Outputs: spikes S [K, B, N] and H[K].
+
+    On CPU tensors the native kernel (:mod:`dock.lif_kernel`) runs both passes with each neuron's state in
+    registers. Elsewhere (CUDA, or no C compiler) the torch path below does the same arithmetic with every
+    operation on one time step's [B, N] slab, on float32 0/1 masks (the spike of step t is 1 minus the keep
+    mask of step t+1). Both follow the forward graph exactly (R detached, clamp's gradient zero outside [0, 1])
+    and give bit-identical spikes and membranes; their reductions (∂β, ∂V_th, ∂bias) differ by rounding only.
     """
 
     @staticmethod
-    def forward(ctx, current, beta, threshold, mem0, slope, constant_input):
-        b = beta.clamp(0.0, 1.0)
-        k_steps = constant_input if constant_input else current.shape[0]
-        shape = (k_steps + 1,) + mem0.shape
-        mems = current.new_empty(shape)
-        # 1 − R as float32 0/1: float masks take the vectorised paths; bool ones run several times slower
-        keep = current.new_empty(shape)
-        mems[0] = mem0
-        torch.le(mem0, threshold, out=keep[0])  # R for the first step, from the stored membrane
-        spikes = current.new_empty((k_steps,) + mem0.shape)
-        for t in range(k_steps):
-            h = mems[t + 1]
-            # H[t] = β·((1 − R)·H[t−1]) + I[t]: the same roundings as snnTorch, bit for bit
-            torch.mul(mems[t], keep[t], out=h)
-            h.mul_(b)
-            h.add_(current if constant_input else current[t])
-            torch.le(h, threshold, out=keep[t + 1])
-            torch.sub(1.0, keep[t + 1], out=spikes[t])  # S[t] = Θ(H[t] − V_th)
-        if any(ctx.needs_input_grad[:4]):
-            ctx.save_for_backward(mems, keep, beta, threshold)
+    def forward(ctx, current, beta, threshold, mem0, bias, slope, steps, spike_dtype, save):
+        constant = steps > 0
+        k_steps = steps if constant else current.shape[0]
+        b = beta.detach().clamp(0.0, 1.0)
+        ctx.native = lif_kernel.applies(current, mem0, bias, beta, threshold)
+        if ctx.native:
+            spikes, mem_final, mems = lif_kernel.forward(current, bias, mem0, float(b), float(threshold.detach()), k_steps,
+                                                         constant, save, spike_dtype)
+            saved = (mems, beta, threshold)
+        else:
+            spikes, mem_final, mems, keep = _forward_torch(current, b, threshold.detach(), mem0, bias, k_steps,
+                                                           constant, spike_dtype)
+            saved = (mems, keep, beta, threshold)
+        if save:
+            ctx.save_for_backward(*saved)
         ctx.slope = slope
-        ctx.constant_input = bool(constant_input)
-        return spikes, mems[k_steps].clone()
+        ctx.constant = constant
+        ctx.current_dtype = current.dtype
+        ctx.set_materialize_grads(False)
+        return spikes, mem_final
 
     @staticmethod
     def backward(ctx, grad_spikes, grad_mem_final):
-        mems, keep, beta, threshold = ctx.saved_tensors
-        k_steps = mems.shape[0] - 1
-        b = beta.clamp(0.0, 1.0)
-        slope = ctx.slope
-        g_h = grad_mem_final.clone() if grad_mem_final is not None else torch.zeros_like(mems[0])
-        g_cur = torch.zeros_like(mems[0]) if ctx.constant_input else torch.empty_like(mems[1:])
-        g_b = mems.new_zeros(())
-        g_th = mems.new_zeros(())
-        tmp = torch.empty_like(mems[0])
-        for t in range(k_steps - 1, -1, -1):
+        needs = ctx.needs_input_grad
+        if ctx.native:
+            mems, beta, threshold = ctx.saved_tensors
+            if grad_spikes is None:
+                grad_spikes = mems.new_zeros(mems[1:].shape)
+            b = float(beta.detach().clamp(0.0, 1.0))
+            g_cur, g_bias, g_mem0, g_b, g_th = lif_kernel.backward(
+                mems, grad_spikes.contiguous(), None if grad_mem_final is None else grad_mem_final.float().contiguous(),
+                b, float(threshold.detach()), ctx.slope, ctx.constant, ctx.current_dtype, needs[4], needs[3])
+            g_b = torch.full_like(beta, g_b if 0.0 <= float(beta.detach()) <= 1.0 else 0.0)
+            g_th = torch.full_like(threshold, g_th)
+        else:
+            mems, keep, beta, threshold = ctx.saved_tensors
+            g_cur, g_bias, g_mem0, g_b, g_th = _backward_torch(mems, keep, beta, threshold, grad_spikes, grad_mem_final,
+                                                               ctx.slope, ctx.constant, ctx.current_dtype, needs[4])
+        return g_cur, g_b, g_th, g_mem0 if needs[3] else None, g_bias if needs[4] else None, None, None, None, None
+
+
+def _forward_torch(current, b, threshold, mem0, bias, k_steps, constant, spike_dtype):
+    """The recurrence in torch operations (see :class:`_LIFSequence`): (spikes, H[K], H[0..K], keep masks)."""
+    if bias is not None:
+        current = current.float() + bias  # a bfloat16 product, widened, then the bias: as F.linear's order would
+    shape = tuple(current.shape) if constant else tuple(current.shape[1:])
+    f32 = dict(dtype=torch.float32, device=current.device)
+    mems = torch.empty((k_steps + 1,) + shape, **f32)
+    # 1 − R as float32 0/1: float masks take the vectorised paths; bool ones run several times slower
+    keep = torch.empty((k_steps + 1,) + shape, **f32)
+    if mem0 is None:
+        mems[0].zero_()
+    else:
+        mems[0] = mem0
+    torch.le(mems[0], threshold, out=keep[0])  # R for the first step, from the stored membrane
+    spikes = torch.empty((k_steps,) + shape, **f32)
+    for t in range(k_steps):
+        h = mems[t + 1]
+        # H[t] = β·((1 − R)·H[t−1]) + I[t]: the same roundings as snnTorch, bit for bit
+        torch.mul(mems[t], keep[t], out=h)
+        h.mul_(b)
+        h.add_(current if constant else current[t])
+        torch.le(h, threshold, out=keep[t + 1])
+        torch.sub(1.0, keep[t + 1], out=spikes[t])  # S[t] = Θ(H[t] − V_th)
+    return spikes.to(spike_dtype), mems[k_steps].clone(), mems, keep
+
+
+def _backward_torch(mems, keep, beta, threshold, grad_spikes, grad_mem_final, slope, constant, current_dtype, want_bias):
+    """BPTT through :func:`_forward_torch`: (∂current, ∂bias or None, ∂H[0], ∂β, ∂V_th)."""
+    k_steps = mems.shape[0] - 1
+    b = beta.clamp(0.0, 1.0)
+    g_h = grad_mem_final.float().clone() if grad_mem_final is not None else torch.zeros_like(mems[0])
+    g_cur = torch.zeros_like(mems[0]) if constant else torch.empty_like(mems[1:])
+    g_b = mems.new_zeros(())
+    g_th = mems.new_zeros(())
+    tmp = torch.empty_like(mems[0])
+    for t in range(k_steps - 1, -1, -1):
+        if grad_spikes is not None:
             # surrogate: ∂S/∂H = 1/(1 + k·|H − V_th|)²
             torch.sub(mems[t + 1], threshold, out=tmp)
             tmp.abs_().mul_(slope).add_(1.0).square_()
-            torch.div(grad_spikes[t], tmp, out=tmp)
+            torch.div(grad_spikes[t].float(), tmp, out=tmp)
             g_th -= tmp.sum()
             g_h.add_(tmp)
-            if ctx.constant_input:
-                g_cur.add_(g_h)
-            else:
-                g_cur[t].copy_(g_h)
-            torch.mul(mems[t], keep[t], out=tmp)  # (1 − R)·H[t−1]
-            g_b += torch.dot(g_h.reshape(-1), tmp.reshape(-1))
-            g_h.mul_(keep[t]).mul_(b)
-        in_range = ((beta >= 0.0) & (beta <= 1.0)).to(g_b.dtype)
-        return g_cur, g_b * in_range, g_th, g_h, None, None
+        if constant:
+            g_cur.add_(g_h)
+        else:
+            g_cur[t].copy_(g_h)
+        torch.mul(mems[t], keep[t], out=tmp)  # (1 − R)·H[t−1]
+        g_b += torch.dot(g_h.reshape(-1), tmp.reshape(-1))
+        g_h.mul_(keep[t]).mul_(b)
+    in_range = ((beta >= 0.0) & (beta <= 1.0)).to(g_b.dtype)
+    g_bias = g_cur.sum(dim=tuple(range(g_cur.dim() - 1))) if want_bias and not constant else None
+    return g_cur.to(current_dtype), g_bias, g_h, (g_b * in_range).reshape(beta.shape), g_th.reshape(threshold.shape)
 
 
 def lif_sequence(
-    current: torch.Tensor, beta: torch.Tensor, threshold: torch.Tensor, mem0: torch.Tensor, slope: float, steps: int | None = None
+    current: torch.Tensor, beta: torch.Tensor, threshold: torch.Tensor, mem0: torch.Tensor | None, slope: float,
+    steps: int | None = None, bias: torch.Tensor | None = None, spike_dtype: torch.dtype = torch.float32,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Run the LIF recurrence: ``current`` is [K, B, N], or [B, N] held for ``steps`` steps (direct encoding)."""
+    """Run the LIF recurrence: ``current`` is [K, B, N], or [B, N] held for ``steps`` steps (direct encoding).
+
+    ``mem0`` None starts from zero. A bfloat16 ``current`` (a spike product) comes with its float32 ``bias``:
+    I = float(current) + bias. Spikes come out in ``spike_dtype`` (0/1 is exact in bfloat16).
+    """
     if steps is not None and steps < 1:
         raise ValueError(f"steps must be ≥ 1, got {steps}")
+    if (bias is not None) != (current.dtype == torch.bfloat16):
+        raise ValueError(f"a bias goes with a bfloat16 current only (current {current.dtype}, bias {bias is not None})")
+    inputs = (current, beta, threshold, mem0, bias)
+    save = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in inputs)
     constant = 0 if steps is None else int(steps)
-    return _LIFSequence.apply(current, beta, threshold, mem0, slope, constant)
+    return _LIFSequence.apply(current, beta, threshold, mem0, bias, slope, constant, spike_dtype, save)
 
 
 def lif_sequence_reference(current, beta, threshold, mem0, slope, steps=None):
@@ -174,9 +232,11 @@ class Leaky(nn.Module):
         self.threshold = nn.Parameter(thr, requires_grad=params.learn_threshold)
         self.slope = params.surrogate_slope
 
-    def forward(self, current: torch.Tensor, mem0: torch.Tensor, steps: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Spikes [K, B, N] and final membrane for ``current`` [K, B, N] (or [B, N] for ``steps`` steps)."""
-        return lif_sequence(current, self.beta, self.threshold, mem0, self.slope, steps)
+    def forward(self, current: torch.Tensor, mem0: torch.Tensor | None, steps: int | None = None,
+                bias: torch.Tensor | None = None, spike_dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+        """Spikes [K, B, N] and final membrane for ``current`` [K, B, N] (or [B, N] for ``steps`` steps);
+        ``mem0`` None starts from zero; ``bias`` and ``spike_dtype`` as in :func:`lif_sequence`."""
+        return lif_sequence(current, self.beta, self.threshold, mem0, self.slope, steps, bias, spike_dtype)
 
 
 class SLeaky(Leaky):
@@ -217,9 +277,35 @@ class SpikeRecord:
     def per_layer_total(self) -> list[float]:
         return [float(c.sum()) for c in self.counts]
 
-    @property
-    def per_step_total(self) -> torch.Tensor:
-        return torch.stack(self.counts).sum(0)
+
+class _SpikeWeights(Bf16Weights):
+    """The bfloat16 copies of a SpikingMLP's hidden weights, in ``nn.Linear``'s [out, in] layout."""
+
+    def low(self, weight: torch.Tensor) -> torch.Tensor:
+        return self._low(weight, transpose=False)
+
+
+class _SpikeProduct(torch.autograd.Function):
+    """c = S·Wᵀ for 0/1 spikes S [M, in] and W [out, in], both in bfloat16; c stays bfloat16 [M, out].
+
+    The layer's LIF kernel widens c and adds the bias, so no float32 copy of the product is made. Backward:
+    ∂L/∂S = g·W in bfloat16 (the spikes' dtype) and ∂L/∂W = gᵀ·S rounded to bfloat16, widened to float32 —
+    the same products and roundings as ``F.linear`` on bfloat16 operands with an autograd cast around it.
+    """
+
+    @staticmethod
+    def forward(ctx, spikes: torch.Tensor, weight: torch.Tensor, weight_lp: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        s = spikes.to(torch.bfloat16)
+        ctx.save_for_backward(s, weight_lp)
+        return torch.mm(s, weight_lp.t())
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
+        s, w = ctx.saved_tensors
+        g = grad.to(torch.bfloat16)
+        grad_s = torch.mm(g, w) if ctx.needs_input_grad[0] else None
+        grad_w = torch.mm(g.t(), s).float() if ctx.needs_input_grad[1] else None
+        return grad_s, grad_w, None
 
 
 class SpikingMLP(nn.Module):
@@ -228,6 +314,12 @@ class SpikingMLP(nn.Module):
     ``forward(x, steps)`` returns the last layer's spikes at every time step [K, B, N_L] and, with
     ``record=True``, a :class:`SpikeRecord`. Membranes start at zero unless the neurons are SLeaky and
     carrying state (then from the carried state; call :meth:`continue_` after the pass to carry it on).
+
+    With ``low_precision`` (training on CPUs with bfloat16 products) the hidden-to-hidden products run in
+    bfloat16: spikes (exact) and weights rounded to bfloat16, the product rounded to bfloat16 and then widened
+    and biased in float32. The hidden layers' spikes are then bfloat16 tensors (the last layer's stay float32).
+    The weights are cast once per optimiser step where :func:`track_spike_weights` registered the optimiser,
+    else once per forward pass.
     """
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...], params: SpikingParams, neuron: NeuronKind = NeuronKind.LEAKY) -> None:
@@ -246,6 +338,8 @@ class SpikingMLP(nn.Module):
         # Spike × weight products in bfloat16 (exact 0/1 inputs, weights and currents rounded to bf16):
         # ~4× faster matmuls on CPUs with AMX/AVX-512 BF16. Training only; evaluation and export run float32.
         self.low_precision = False
+        self._bf16 = _SpikeWeights()
+        self._bf16_tracked = False  # set by track_spike_weights: an optimiser hook clears the copies after each step
 
     @property
     def out_dim(self) -> int:
@@ -265,27 +359,34 @@ class SpikingMLP(nn.Module):
         k_steps = self.params.time_steps if steps is None else steps
         if not 1 <= k_steps:
             raise ValueError(f"steps must be ≥ 1, got {k_steps}")
+        low = self.low_precision
+        if low and not self._bf16_tracked:
+            self._bf16.clear()  # no optimiser hook says when the weights change: cast them afresh each pass
         mems = []
         counts = []
         spikes = None
+        last = len(self.fcs) - 1
         for i, (fc, lif) in enumerate(zip(self.fcs, self.lifs)):
+            # a hidden layer's spikes feed only the next bf16 product: emit them in bf16 (0/1, exact)
+            spike_dtype = torch.bfloat16 if low and i < last else torch.float32
             if i == 0:
                 current = fc(x)  # direct encoding: the same current at every time step
-                mem0 = lif.initial(current) if isinstance(lif, SLeaky) else torch.zeros_like(current)
-                spikes, mem = lif(current, mem0, steps=k_steps)
+                mem0 = lif.initial(current) if isinstance(lif, SLeaky) else None
+                spikes, mem = lif(current, mem0, steps=k_steps, spike_dtype=spike_dtype)
             else:
                 k, b, n = spikes.shape
                 flat = spikes.reshape(k * b, n)
-                if self.low_precision:
-                    current = F.linear(flat.to(torch.bfloat16), fc.weight.to(torch.bfloat16)).float() + fc.bias
+                bias = None
+                if low:
+                    current, bias = _SpikeProduct.apply(flat, fc.weight, self._bf16.low(fc.weight)), fc.bias
                 else:
                     current = fc(flat)
                 current = current.reshape(k, b, -1)
-                mem0 = lif.initial(current[0]) if isinstance(lif, SLeaky) else torch.zeros_like(current[0])
-                spikes, mem = lif(current, mem0)
+                mem0 = lif.initial(current[0].float()) if isinstance(lif, SLeaky) else None
+                spikes, mem = lif(current, mem0, bias=bias, spike_dtype=spike_dtype)
             mems.append(mem.detach())
             if record:
-                counts.append(spikes.detach().sum(dim=(1, 2)))
+                counts.append(spikes.detach().sum(dim=(1, 2), dtype=torch.float32))
         self._last_mems = mems
         if record:
             return spikes, SpikeRecord(counts=counts, last_spikes=spikes.detach())
@@ -305,6 +406,21 @@ class SpikingMLP(nn.Module):
     @property
     def carrying(self) -> bool:
         return any(isinstance(l, SLeaky) and l.carrying for l in self.lifs)
+
+
+def track_spike_weights(net: nn.Module, optimizer: torch.optim.Optimizer) -> None:
+    """Let ``optimizer``'s steps invalidate the bfloat16 weight copies of every :class:`SpikingMLP` in ``net``.
+
+    Without it a low-precision SpikingMLP casts its weights at every forward pass (always right); with it,
+    once per optimiser step, however many passes run in between. Needed because a fused Adam step changes the
+    weights without bumping their version counters; changes that do bump them (``copy_``, Polyak's lerp,
+    ``load_state_dict``) are caught by the cache itself (:class:`dock.mixed_precision.Bf16Weights`).
+    Call it for the optimiser that owns the network's parameters.
+    """
+    for m in net.modules():
+        if isinstance(m, SpikingMLP):
+            recast_after_step(optimizer, m._bf16)
+            m._bf16_tracked = True
 
 
 def ows_fan_in_init(decoder: nn.Linear) -> None:

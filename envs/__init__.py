@@ -3,8 +3,9 @@
 * ``NeuRehab/Kinematic-v0`` (KENV, :class:`envs.kinematic.KinematicEnv`): stepper delays, 750 steps.
 * ``NeuRehab/Dynamic-v0`` (DENV, :class:`envs.dynamic.DynamicEnv`): system torque, pendulum dynamics.
 
-``envs`` imports no other NeuRehab package; the firmware and the dock import it for the physics and for
-the one sensor→observation mapping (:mod:`envs.observation`).
+``envs`` imports no other NeuRehab package; the firmware and the dock import it for the physics, for
+the one sensor→observation mapping (:mod:`envs.observation`) and for the one closed-loop episode runner
+(:func:`envs.episode.run_episode`). The short names ``kenv``/``denv`` live here once (:data:`ALIASES`).
 """
 
 from __future__ import annotations
@@ -14,12 +15,14 @@ import gymnasium as gym
 from envs.config import ConfigError
 from envs.common import ActionError
 from envs.dynamic import DynamicConfig, DynamicEnv
+from envs.episode import EpisodeResult, EpisodeStep, run_episode
 from envs.kinematic import KinematicConfig, KinematicEnv
 from envs.observation import ReadingError, StepperCommand
 from envs.patients import PatientKind, PatientProfile, load_patient, shipped_profiles
 
 KINEMATIC_ID = "NeuRehab/Kinematic-v0"
 DYNAMIC_ID = "NeuRehab/Dynamic-v0"
+#: the short names every command accepts for ``--env``
 ALIASES = {"kenv": KINEMATIC_ID, "denv": DYNAMIC_ID}
 
 
@@ -38,7 +41,7 @@ def _register() -> None:
 _register()
 
 __all__ = [
-    "ALIASES", "ActionError", "ConfigError", "DYNAMIC_ID", "DynamicConfig", "DynamicEnv", "KINEMATIC_ID",
-    "KinematicConfig", "KinematicEnv", "PatientKind", "PatientProfile", "ReadingError", "StepperCommand",
-    "load_patient", "resolve_env_id", "shipped_profiles",
+    "ALIASES", "ActionError", "ConfigError", "DYNAMIC_ID", "DynamicConfig", "DynamicEnv", "EpisodeResult",
+    "EpisodeStep", "KINEMATIC_ID", "KinematicConfig", "KinematicEnv", "PatientKind", "PatientProfile",
+    "ReadingError", "StepperCommand", "load_patient", "resolve_env_id", "run_episode", "shipped_profiles",
 ]

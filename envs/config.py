@@ -174,6 +174,19 @@ def validate(cfg: Any, prefix: str = "") -> None:
             _check_range(prefix + f.name, value, f)
 
 
+def read_yaml(path: str | Path) -> Any:
+    """Parse one YAML file; a syntax error becomes one :class:`ConfigError` naming the file, line and problem."""
+    path = Path(path)
+    try:
+        with path.open(encoding="utf-8") as fh:
+            return yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f", line {mark.line + 1} column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"config file {str(path)!r} is not valid YAML{where}: {problem}") from None
+
+
 def load_config(cls: type[T], source: T | Mapping[str, Any] | str | Path | None = None, **overrides: Any) -> T:
     """Load ``cls`` from an instance, a mapping, a YAML file path, or ``None`` (defaults); apply overrides."""
     if source is None:
@@ -186,8 +199,7 @@ def load_config(cls: type[T], source: T | Mapping[str, Any] | str | Path | None 
         path = Path(source)
         if not path.is_file():
             raise ConfigError(f"config file {str(path)!r} does not exist")
-        with path.open() as fh:
-            loaded = yaml.safe_load(fh)
+        loaded = read_yaml(path)
         data = {} if loaded is None else loaded
         if not isinstance(data, Mapping):
             raise ConfigError(f"config file {str(path)!r} must hold a mapping at the top level")

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from envs.dynamic import DynamicEnv
+from envs.episode import run_episode
 from envs.kinematic import KinematicEnv, minimum_jerk_position
 
 
@@ -64,12 +65,14 @@ class DynamicTrackingController:
     τ_s = m·g·l·sin θ − τ̂_p + K_p·(θ_ref(t) − θ) − K_d·θ̇̂, with θ̇̂ from successive observed angles.
     """
 
-    def __init__(self, env: DynamicEnv, duration_s: float = 3.0, kp: float = 60.0, kd: float = 15.0) -> None:
+    def __init__(self, env: DynamicEnv, duration_s: float | None = None, kp: float = 60.0, kd: float = 15.0) -> None:
         base = env.unwrapped
         cfg = base.cfg
         self.cfg = cfg
         self.tau_ref = cfg.arm.mass_kg * cfg.arm.gravity * cfg.arm.length_m
-        self.duration_s, self.kp, self.kd = duration_s, kp, kd
+        # the env's prescribed duration by default: the controller moves at the pace DENV rewards
+        self.duration_s = cfg.exercise_duration_s if duration_s is None else duration_s
+        self.kp, self.kd = kp, kd
         self.reset()
 
     def reset(self) -> None:
@@ -108,15 +111,7 @@ def make_controller(name: str, env, seed: int = 0):
 
 
 def rollout(env, controller, seed: int, record: bool = False) -> tuple[float, int, list[dict]]:
-    """One episode: (return, length, infos if ``record``)."""
-    obs, _ = env.reset(seed=seed)
-    controller.reset()
-    total, n, infos = 0.0, 0, []
-    while True:
-        obs, r, term, trunc, info = env.step(controller(obs))
-        total += r
-        n += 1
-        if record:
-            infos.append(info)
-        if term or trunc:
-            return total, n, infos
+    """One episode of ``controller`` from ``env.reset(seed=seed)``: (return, length, infos if ``record``)."""
+    infos: list[dict] = []
+    result = run_episode(env, controller, seed, on_step=(lambda step: infos.append(step.info)) if record else None)
+    return result.episode_return, result.length, infos

@@ -18,10 +18,22 @@ torque and the arm's gravity alone (:func:`envs.physics.hand_only_step`); the st
 needs m·g·l = 22.3 N·m to be held horizontal). Finite values outside are clipped
 (``info["action_clipped"]``); NaN, inf or a wrong shape raise :class:`envs.common.ActionError`.
 
+## The prescribed pace
+Like KENV, DENV prescribes the movement a therapist would: a minimum-jerk profile (Flash & Hogan 1985) from
+the start angle θ0 to θ* over ``exercise_duration_s`` D (default 7.5 s, KENV's)::
+
+    θ_ref(t) = θ0 + (θ* − θ0)·x(t/D),  x(s) = 10s³ − 15s⁴ + 6s⁵ (θ_ref = θ* from t = D on)
+
+so the movement takes D and its peak speed is ω_peak = 1.875·(θ* − θ0)/D (≈ 0.38 rad/s ≈ 22 °/s for 90° in
+7.5 s). The firmware's supervisor may enforce ``1.2·ω_peak`` as the speed limit. Without a prescribed pace
+(the paper's reward, and ours until this version) trained policies reached θ* in 25–30 steps (≈ 60 °/s on
+average): the distance-to-target penalty and the arrival bonus both reward rushing.
+
 ## Observation space
-``Box(float32, shape=(5,))``, the paper's ``[sin θ, cos θ, θ, τ_p, τ_s,prev]`` built by
-:func:`envs.observation.dynamic_observation` from the device's readings: θ from the stepper's step counter
-(quantised to 0.12°), τ_p reconstructed from the cuff forces (τ_p = r·F_net − τ_pg), the last command:
+``Box(float32, shape=(7,))``: the paper's ``[sin θ, cos θ, θ, τ_p, τ_s,prev]`` and two of ours that make the
+pace observable, built by :func:`envs.observation.dynamic_observation` from the device's readings: θ from
+the stepper's step counter (quantised to 0.12°), τ_p reconstructed from the cuff forces (τ_p = r·F_net −
+τ_pg), the last command, the reference angle now and the step counter's velocity over the last period:
 
 | idx | value | bounds |
 |---|---|---|
@@ -29,26 +41,34 @@ needs m·g·l = 22.3 N·m to be held horizontal). Finite values outside are clip
 | 2 | θ / θ* | [-2, 2] |
 | 3 | τ_p / τ_ref (τ_ref = m·g·l) | [-5, 5] |
 | 4 | τ_s,prev / τ_max | [0, 1] |
+| 5 | θ_ref(t) / θ* (ours) | [0, 1] |
+| 6 | θ̇̂ / (1.875·θ*/D), θ̇̂ = Δsteps·Δθ_step/Δt (ours) | [-5, 5] |
 
 ## Rewards
-The paper's five penalties, with torques normalised by τ_max so the weights are comparable::
+The paper's five penalties, with torques normalised by τ_max so the weights are comparable, the angle term
+measured against the prescribed reference rather than the target::
 
-    R_t = −( w_θ·|θ_t − θ*| + w_v·θ̇_t² + w_τ·(τ_s/τ_max)² + w_h·|Δθ| + w_Δτ·|τ_s − τ_s,prev|/τ_max )
+    R_t = −( w_θ·|θ_t − θ_ref(t)| + w_v·θ̇_t² + w_τ·(τ_s/τ_max)² + w_h·|Δθ| + w_Δτ·|τ_s − τ_s,prev|/τ_max )
 
-(the paper writes w_h·Δθ; we penalise |Δθ| so that the device neither drags the hand ahead nor holds it
-back). On termination a cost ``w_term·|θ̇|`` — the paper's termination cost equal to the velocity — is
-added, so the arm should arrive slowly. Reaching θ* earns the final progress term ``w_arr`` (the paper
-combines shaped terms with final progress terms; without it SAC settles into hovering below θ*). On
-falling below 0 the remaining steps are charged at ``w_θ·θ*`` each (ours: without it, dropping the arm at
+(the paper writes w_h·Δθ and |θ_t − θ*|; we penalise |Δθ| so that the device neither drags the hand ahead
+nor holds it back, and the gap to the reference so that the pace is the prescribed one — from t = D on it is
+the paper's term). On termination a cost ``w_term·|θ̇|`` — the paper's termination cost equal to the
+velocity — is added, so the arm should arrive slowly. Reaching θ* at time t earns the final progress term
+``w_arr·max(0, 1 − |t − D|/D)`` (KENV's timing factor: the paper combines shaped terms with final progress
+terms; without one SAC settles into hovering below θ*) and is charged, for every remaining step before D,
+the angle term the arm would have paid waiting at θ*, w_θ·(θ* − θ_ref(t_k)): arriving early saves nothing.
+On falling below 0 the remaining steps are charged at ``w_θ·θ*`` each (ours: without it, dropping the arm at
 once would end the episode and its penalties early).
 
 Reference returns over 20 seeds, patient ``constant`` (``python benchmarks/reference_returns.py``)::
 
     | env | controller | mean return | std | min | max | mean length |
     |---|---|---:|---:|---:|---:|---:|
-    | denv | constant | -689.6 | 49.7 | -769.2 | -626.4 | 400.0 |
-    | denv | random | -745.0 | 696.4 | -1868.0 | -92.7 | 161.9 |
-    | denv | tracking | -63.6 | 3.0 | -69.6 | -58.4 | 83.1 |
+    | denv | constant | -680.1 | 36.0 | -749.3 | -631.5 | 400.0 |
+    | denv | random | -893.8 | 581.7 | -1874.8 | -364.4 | 161.9 |
+    | denv | tracking | 13.1 | 7.8 | -2.0 | 28.5 | 164.7 |
+
+(the tracking controller follows θ_ref with gravity compensation and a PD loop and arrives after ≈ 8.2 s).
 
 ## Starting state
 θ ~ U(θ0_low, θ0_high) (default 0.02–0.1 rad), θ̇ = 0, τ_s,prev = 0; the patient's effort scale is drawn from
@@ -77,7 +97,14 @@ import numpy as np
 
 from envs.common import PatientState, RenderMixin, SessionMixin, noisy_forces, scalar_action
 from envs.config import ConfigError, load_config, param
-from envs.observation import DYNAMIC_OBS_HIGH, DYNAMIC_OBS_LOW, dynamic_observation, reference_force
+from envs.observation import (
+    DYNAMIC_OBS_HIGH,
+    DYNAMIC_OBS_LOW,
+    MINIMUM_JERK_PEAK,
+    dynamic_observation,
+    dynamic_reference_angle,
+    reference_force,
+)
 from envs.patients import PatientProfile, load_patient
 from envs.physics import ArmConfig, StepperConfig, cuff_forces, dynamic_gravity_torque, dynamic_step, hand_only_step
 from envs.render import ArmScene
@@ -87,13 +114,13 @@ from envs.render import ArmScene
 class DynamicRewardWeights:
     """Weights of DENV's reward terms (see :mod:`envs.dynamic`)."""
 
-    angle: float = param(2.0, "w_θ: distance-to-target penalty per rad", low=0.0, high=1e3)
+    angle: float = param(2.0, "w_θ: penalty per rad of distance to the prescribed reference θ_ref(t)", low=0.0, high=1e3)
     velocity: float = param(2.0, "w_v: squared-velocity penalty", low=0.0, high=1e3)
     torque: float = param(0.5, "w_τ: squared normalised torque penalty", low=0.0, high=1e3)
     strain: float = param(5.0, "w_h: strain penalty per rad of |Δθ|", low=0.0, high=1e4)
     torque_change: float = param(2.0, "w_Δτ: normalised torque-change penalty", low=0.0, high=1e3)
     termination: float = param(20.0, "w_term: termination cost per rad/s of arrival speed", low=0.0, high=1e4)
-    arrival: float = param(100.0, "w_arr: final progress reward for reaching θ*", low=0.0, high=1e5)
+    arrival: float = param(100.0, "w_arr: final progress reward for reaching θ* at t = D (less the further from D)", low=0.0, high=1e5)
 
 
 @dataclass(frozen=True)
@@ -108,6 +135,7 @@ class DynamicConfig:
     torque_max_nm: float = param(30.0, "τ_max: largest system torque", unit="N·m", low=0.1, high=500.0)
     friction: float = param(0.5, "b: viscous friction at the joint", unit="N·m·s/rad", low=0.0, high=100.0)
     target_angle_rad: float = param(math.pi / 2, "θ*: target angle and top of the safe range", unit="rad", low=0.05, high=math.pi)
+    exercise_duration_s: float = param(7.5, "D: duration of the prescribed minimum-jerk movement θ0 → θ*", unit="s", low=0.1, high=600.0)
     initial_angle_low_rad: float = param(0.02, "lower bound of the random initial angle", unit="rad", low=0.0, high=math.pi)
     initial_angle_high_rad: float = param(0.10, "upper bound of the random initial angle", unit="rad", low=0.0, high=math.pi)
     force_noise_n: float = param(0.2, "standard deviation of the cuff force sensors' noise", unit="N", low=0.0, high=50.0)
@@ -141,7 +169,10 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
         self.action_space = gym.spaces.Box(np.float32(0.0), np.float32(cfg.torque_max_nm), shape=(1,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(DYNAMIC_OBS_LOW, DYNAMIC_OBS_HIGH, dtype=np.float32)
         self.step_rad = cfg.stepper.step_rad
-        self._obs_kw = dict(arm=cfg.arm, stepper=cfg.stepper, target_angle_rad=cfg.target_angle_rad, torque_max_nm=cfg.torque_max_nm)
+        # The observation's speed unit: the reference's peak speed for a movement over the whole range.
+        self.peak_speed_rad_s = MINIMUM_JERK_PEAK * cfg.target_angle_rad / cfg.exercise_duration_s
+        self._obs_kw = dict(arm=cfg.arm, stepper=cfg.stepper, target_angle_rad=cfg.target_angle_rad, torque_max_nm=cfg.torque_max_nm,
+                            dt_s=cfg.dt_s, peak_speed_rad_s=self.peak_speed_rad_s)
         self._reset_state(0.0)
 
     def _reset_state(self, theta: float) -> None:
@@ -153,11 +184,21 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
         self.force_top = 0.0
         self.force_bottom = 0.0
         self.theta_h = theta
+        self.theta0 = theta
+        self.step_count_prev = self._step_count()
         self._done = False
 
+    def _step_count(self) -> int:
+        return int(round(self.theta / self.step_rad))
+
+    def reference_angle(self, t: float) -> float:
+        """θ_ref(t): the prescribed minimum-jerk angle t seconds into this repetition."""
+        return dynamic_reference_angle(t, self.theta0, self.cfg.target_angle_rad, self.cfg.exercise_duration_s)
+
     def _observe(self) -> np.ndarray:
-        step_count = int(round(self.theta / self.step_rad))
-        return dynamic_observation(self.force_top, self.force_bottom, step_count, self.tau_prev, **self._obs_kw)
+        return dynamic_observation(self.force_top, self.force_bottom, self._step_count(), self.tau_prev,
+                                   prev_step_count=self.step_count_prev, reference_angle_rad=self.reference_angle(self.t),
+                                   **self._obs_kw)
 
     def _sense(self, tau_p: float, theta: float) -> tuple[float, float]:
         # The arm presses on the cuff with its own net torque τ_p + τ_pg: the device-on-arm torque is its negative.
@@ -195,7 +236,9 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
         strain = theta_next - theta_h
 
         # Penalties are evaluated on the state reached by this action, θ_{t+1} and θ̇_{t+1}.
-        e_theta = abs(theta_next - cfg.target_angle_rad)
+        t_next = self.t + cfg.dt_s
+        theta_ref = self.reference_angle(t_next)
+        e_theta = abs(theta_next - theta_ref)
         e_v = omega_next * omega_next
         e_tau = (tau_s / cfg.torque_max_nm) ** 2
         e_h = abs(strain)
@@ -211,24 +254,32 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
         truncated = not terminated and self.steps_taken >= cfg.max_steps
         r_term = -w.termination * abs(omega_next) if terminated else 0.0
         r_fall = -w.angle * cfg.target_angle_rad * (cfg.max_steps - self.steps_taken) if fell else 0.0
-        r_arrival = w.arrival if arrived else 0.0
-        reward = r_theta + r_v + r_tau + r_h + r_dtau + r_term + r_fall + r_arrival
+        r_arrival = w.arrival * max(0.0, 1.0 - abs(self.t - cfg.exercise_duration_s) / cfg.exercise_duration_s) if arrived else 0.0
+        r_early = -w.angle * self._gap_until_duration(self.t) if arrived else 0.0
+        reward = r_theta + r_v + r_tau + r_h + r_dtau + r_term + r_fall + r_arrival + r_early
 
+        self.step_count_prev = self._step_count()
         self.theta, self.omega, self.theta_h, self.tau_prev = theta_next, omega_next, theta_h, tau_s
         self._done = terminated or truncated
         tau_p_next = self.patient.torque(self.t, theta_next, omega_next)
         self.force_top, self.force_bottom = self._sense(tau_p_next, theta_next)
         info = {
             "theta": theta_next, "omega": omega_next, "alpha": alpha, "theta_h": theta_h, "strain": strain, "t": self.t,
-            "tau_s": tau_s, "tau_g": tau_g, "tau_pg": tau_pg, "tau_p": tau_p, "tau_f": tau_f, "tau_net": tau_net,
+            "theta_ref": theta_ref, "tau_s": tau_s, "tau_g": tau_g, "tau_pg": tau_pg, "tau_p": tau_p, "tau_f": tau_f, "tau_net": tau_net,
             "force_top": self.force_top, "force_bottom": self.force_bottom, "action_clipped": clipped,
             "E_theta": e_theta, "E_v": e_v, "E_tau": e_tau, "E_h": e_h, "E_dtau": e_dtau,
-            "r_theta": r_theta, "r_v": r_v, "r_tau": r_tau, "r_h": r_h, "r_dtau": r_dtau, "r_term": r_term, "r_fall": r_fall, "r_arrival": r_arrival,
+            "r_theta": r_theta, "r_v": r_v, "r_tau": r_tau, "r_h": r_h, "r_dtau": r_dtau, "r_term": r_term, "r_fall": r_fall, "r_arrival": r_arrival, "r_early": r_early,
             "arrived": arrived, "fell": fell,
         }
         if self.render_mode == "human":
             self.render()
         return self._observe(), float(reward), terminated, truncated, info
+
+    def _gap_until_duration(self, t: float) -> float:
+        """Σ (θ* − θ_ref(t_k)) over the control instants t_k in (t, D]: what waiting at θ* would have cost."""
+        cfg = self.cfg
+        remaining = int(math.floor((cfg.exercise_duration_s - t) / cfg.dt_s + 1e-9))
+        return sum(cfg.target_angle_rad - self.reference_angle(t + k * cfg.dt_s) for k in range(1, remaining + 1))
 
     def _scene(self) -> ArmScene:
         return ArmScene(

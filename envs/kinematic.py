@@ -90,11 +90,19 @@ from envs.observation import (
     KINEMATIC_OBS_HIGH,
     KINEMATIC_OBS_LOW,
     kinematic_observation,
+    minimum_jerk_position,
     reference_force,
     reference_torque,
 )
 from envs.patients import PatientProfile, load_patient
-from envs.physics import ArmConfig, StepperConfig, assist_as_needed, cuff_forces, kinematic_gravity_torque
+from envs.physics import (
+    ArmConfig,
+    StepperConfig,
+    assist_as_needed,
+    cuff_forces,
+    kinematic_gravity_torque,
+    kinematic_inertia_torque,
+)
 from envs.render import ArmScene
 
 
@@ -150,10 +158,6 @@ def minimum_jerk_speed(progress: np.ndarray) -> np.ndarray:
     return 30.0 * s**2 * (1.0 - s) ** 2
 
 
-def minimum_jerk_position(s: float) -> float:
-    """Position progress x(s) = 10s³ − 15s⁴ + 6s⁵ at normalised time s (clipped to [0, 1])."""
-    s = min(max(s, 0.0), 1.0)
-    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
 @functools.lru_cache(maxsize=32)
@@ -191,7 +195,6 @@ class KinematicEnv(SessionMixin, RenderMixin, gym.Env):
         self._f_ref = reference_force(cfg.arm)
         peak_omega = 1.875 * cfg.stepper.range_rad / cfg.exercise_duration_s
         self._omega_peak = min(peak_omega, self.step_rad / (cfg.delay_min_ms / 1000.0))
-        self._inertia = cfg.arm.mass_kg * cfg.arm.length_m**2 / 3.0
         self._obs_kw = dict(arm=cfg.arm, stepper=cfg.stepper, delay_min_ms=cfg.delay_min_ms, delay_max_ms=cfg.delay_max_ms)
         self._reset_state()
 
@@ -235,7 +238,7 @@ class KinematicEnv(SessionMixin, RenderMixin, gym.Env):
         theta = self.step_count * self.step_rad
 
         tau_g = kinematic_gravity_torque(cfg.arm, theta)
-        tau_i = self._inertia * (omega - omega_prev) / dt
+        tau_i = kinematic_inertia_torque(cfg.arm, omega_prev, omega, dt)
         tau_p = self.patient.torque(self.t, theta, omega)
         tau_m = assist_as_needed(tau_g, tau_i, tau_p)
         f_top, f_bottom = cuff_forces(cfg.arm, tau_g + tau_i - tau_p)

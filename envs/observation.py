@@ -23,8 +23,9 @@ from envs.physics import ArmConfig, StepperConfig, dynamic_gravity_torque, dynam
 KINEMATIC_OBS_LOW = np.array([0.0, 0.0, 0.0, -1.0, -5.0], dtype=np.float32)
 KINEMATIC_OBS_HIGH = np.array([10.0, 10.0, 1.0, 1.0, 5.0], dtype=np.float32)
 # DENV: [sin θ, cos θ, θ/θ*, τ_p / τ_ref, τ_s,prev / τ_max]  (the paper's five inputs, normalised)
-DYNAMIC_OBS_LOW = np.array([-1.0, -1.0, -2.0, -5.0, 0.0], dtype=np.float32)
-DYNAMIC_OBS_HIGH = np.array([1.0, 1.0, 2.0, 5.0, 1.0], dtype=np.float32)
+#       + [θ_ref(t)/θ*, θ̇̂ / ω_peak]  (the prescribed pace: where the arm should be now, and how fast it moves)
+DYNAMIC_OBS_LOW = np.array([-1.0, -1.0, -2.0, -5.0, 0.0, 0.0, -5.0], dtype=np.float32)
+DYNAMIC_OBS_HIGH = np.array([1.0, 1.0, 2.0, 5.0, 1.0, 1.0, 5.0], dtype=np.float32)
 
 
 class ReadingError(ValueError):
@@ -90,27 +91,53 @@ def dynamic_observation(
     step_count: int,
     last_torque_nm: float,
     *,
+    prev_step_count: int,
+    reference_angle_rad: float,
     arm: ArmConfig,
     stepper: StepperConfig,
     target_angle_rad: float,
     torque_max_nm: float,
+    dt_s: float,
+    peak_speed_rad_s: float,
 ) -> np.ndarray:
-    """DENV observation from the device's readings (float32, shape (5,)): the paper's five inputs.
+    """DENV observation from the device's readings (float32, shape (7,)): the paper's five inputs and the pace.
 
-    ``[sin θ, cos θ, θ/θ*, τ_p/τ_ref, τ_s,prev/τ_max]`` with θ = step_count·Δθ_step (the stepper's position,
-    so the angle is quantised to 0.12°) and the patient torque reconstructed as in the paper's hardware
-    mapping: τ_p + τ_pg = r·F_net, F_net = F_top − F_bottom, τ_pg = −½·m·g·l·sin θ, so τ_p = r·F_net − τ_pg.
+    ``[sin θ, cos θ, θ/θ*, τ_p/τ_ref, τ_s,prev/τ_max, θ_ref/θ*, θ̇̂/ω_peak]`` with θ = step_count·Δθ_step (the
+    stepper's position, so the angle is quantised to 0.12°) and the patient torque reconstructed as in the
+    paper's hardware mapping: τ_p + τ_pg = r·F_net, F_net = F_top − F_bottom, τ_pg = −½·m·g·l·sin θ, so
+    τ_p = r·F_net − τ_pg. The last two are ours (the prescribed pace, :mod:`envs.dynamic`): θ_ref is the
+    minimum-jerk reference angle now (:func:`dynamic_reference_angle`) and θ̇̂ = (step_count − prev_step_count)·
+    Δθ_step/Δt the velocity the step counter shows over the last control period (resolution 2.4 °/s at 50 ms),
+    normalised by ω_peak, the reference's peak speed. The firmware computes both from the same readings.
     """
     _finite("force_top_n", force_top_n)
     _finite("force_bottom_n", force_bottom_n)
     _finite("last_torque_nm", last_torque_nm)
+    _finite("reference_angle_rad", reference_angle_rad)
     theta = step_count * stepper.step_rad
     tau_p = arm.cuff_lever_m * (force_top_n - force_bottom_n) - dynamic_gravity_torque(arm, theta)
+    omega_est = (step_count - prev_step_count) * stepper.step_rad / dt_s
     return _clip_obs(
-        [math.sin(theta), math.cos(theta), theta / target_angle_rad, tau_p / reference_torque(arm), last_torque_nm / torque_max_nm],
+        [math.sin(theta), math.cos(theta), theta / target_angle_rad, tau_p / reference_torque(arm), last_torque_nm / torque_max_nm,
+         reference_angle_rad / target_angle_rad, omega_est / peak_speed_rad_s],
         DYNAMIC_OBS_LOW,
         DYNAMIC_OBS_HIGH,
     )
+
+
+def minimum_jerk_position(s: float) -> float:
+    """Position progress x(s) = 10s³ − 15s⁴ + 6s⁵ at normalised time s (clipped to [0, 1]) (Flash & Hogan 1985)."""
+    s = min(max(s, 0.0), 1.0)
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+#: Peak speed of a minimum-jerk movement, in units of range/duration (at s = ½: 30·(¼)²).
+MINIMUM_JERK_PEAK = 1.875
+
+
+def dynamic_reference_angle(elapsed_s: float, start_angle_rad: float, target_angle_rad: float, duration_s: float) -> float:
+    """θ_ref(t) = θ0 + (θ* − θ0)·x(t/D): DENV's prescribed minimum-jerk movement, θ* from t = D on."""
+    return start_angle_rad + (target_angle_rad - start_angle_rad) * minimum_jerk_position(elapsed_s / duration_s)
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,9 @@
 
 Every sub-command lives in its own package as ``main(argv: list[str]) -> int``. This module only maps names
 to those entry points and imports them lazily, so ``neurehab rtos demo`` never pays for importing torch.
+A group (``coproc``) maps its own sub-commands the same way, to whichever package owns each: ``coproc info``
+reads an image (the coprocessor package), ``coproc run`` runs one closed-loop in an environment (the dock,
+which knows the task; the chip package imports no environment).
 """
 
 from __future__ import annotations
@@ -29,41 +32,62 @@ SUBCOMMANDS: dict[str, SubCommand] = {
     "train": SubCommand("dock.cli", "train_main", "train SAC (asac | hsac | ssac) on kenv, denv or a Gymnasium id"),
     "evaluate": SubCommand("dock.cli", "evaluate_main", "evaluate a trained run's deterministic policy"),
     "keygen": SubCommand("dock.cli", "keygen_main", "make an Ed25519 key pair for a docking station"),
+    "optimize": SubCommand("dock.optimize_cli", "main", "SPTTQ: sweep cut-offs, Leaky and SLeaky; choose τ and the neuron"),
     "export": SubCommand("dock.cli", "export_main", "export a spiking actor as a signed coprocessor image"),
-    "coproc": SubCommand("neuromorphic_coproc.cli", "main", "inspect or run an actor image on the coprocessor emulator"),
+    "coproc": SubCommand("neurehab.cli", "coproc_main", "actor images on the coprocessor emulator: info (inspect), run (closed loop)"),
     "rtos": SubCommand("rtos.cli", "main", "cooperative real-time kernel: demo task set, statistics, analysis"),
+    "wheelchair": SubCommand("firmware_sim.cli", "main", "run a shoulder exercise on the emulated wheelchair (CAN, firmware, plant)"),
 }
 
 
-def _build_parser() -> argparse.ArgumentParser:
-    lines = [f"  {name:<10} {sub.summary}" for name, sub in SUBCOMMANDS.items()]
+COPROC_SUBCOMMANDS: dict[str, SubCommand] = {
+    "info": SubCommand("neuromorphic_coproc.cli", "info_main", "show an image's header, network, verification and fit"),
+    "run": SubCommand("dock.cli", "coproc_run_main", "run an image closed-loop in an environment on the emulator"),
+}
+
+
+def _build_parser(prog: str, description: str, table: dict[str, SubCommand], top: bool) -> argparse.ArgumentParser:
+    lines = [f"  {name:<10} {sub.summary}" for name, sub in table.items()]
     parser = argparse.ArgumentParser(
-        prog="neurehab",
-        description="NeuRehab: spiking-network control of a shoulder-rehabilitation robot.",
-        epilog="sub-commands:\n" + "\n".join(lines) + "\n\nRun 'neurehab COMMAND --help' for a command's options.",
+        prog=prog,
+        description=description,
+        epilog="sub-commands:\n" + "\n".join(lines) + f"\n\nRun '{prog} COMMAND --help' for a command's options.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--version", action="version", version=f"neurehab {__version__}")
-    parser.add_argument("command", nargs="?", help="one of: " + ", ".join(SUBCOMMANDS))
+    if top:
+        parser.add_argument("--version", action="version", version=f"neurehab {__version__}")
+    parser.add_argument("command", nargs="?", help="one of: " + ", ".join(table))
     parser.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     return parser
+
+
+def _dispatch(prog: str, description: str, table: dict[str, SubCommand], argv: list[str], top: bool = False) -> int:
+    """Parse ``COMMAND ARGS...`` against ``table`` and call that command's ``main(ARGS)``. Without a command the
+    top level prints its help; a group refuses (exit 2) naming its sub-commands."""
+    parser = _build_parser(prog, description, table, top)
+    ns = parser.parse_args(argv)
+    if ns.command is None:
+        if top:
+            parser.print_help()
+            return 0
+        parser.error(f"choose a sub-command: {', '.join(table)}")
+    sub = table.get(ns.command)
+    if sub is None:
+        parser.error(f"unknown command {ns.command!r}; choose one of: {', '.join(table)}")
+    entry = getattr(importlib.import_module(sub.module), sub.function)
+    return int(entry(list(ns.args)) or 0)
+
+
+def coproc_main(argv: list[str]) -> int:
+    """``neurehab coproc info|run ...``."""
+    return _dispatch("neurehab coproc", "Inspect or run an actor image on the coprocessor emulator.", COPROC_SUBCOMMANDS, argv)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``neurehab`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = _build_parser()
-    ns = parser.parse_args(argv)
-    if ns.command is None:
-        parser.print_help()
-        return 0
-    sub = SUBCOMMANDS.get(ns.command)
-    if sub is None:
-        parser.error(f"unknown command {ns.command!r}; choose one of: {', '.join(SUBCOMMANDS)}")
-    module = importlib.import_module(sub.module)
-    entry = getattr(module, sub.function)
     try:
-        return int(entry(list(ns.args)) or 0)
+        return _dispatch("neurehab", "NeuRehab: spiking-network control of a shoulder-rehabilitation robot.", SUBCOMMANDS, argv, top=True)
     except BrokenPipeError:
         # `neurehab ... | head` closed our stdout: not an error of ours; keep Python from reporting it at exit.
         sys.stdout = None  # type: ignore[assignment]

@@ -1,73 +1,74 @@
 """The numpy emulator of the neuromorphic coprocessor: one RL step of an actor image per call.
 
-It runs the equations of :mod:`neuromorphic_coproc.network` (float32 images, in float32, element by
-element in the torch twin's operation order) or of :mod:`neuromorphic_coproc.quant` (int8 images,
+It runs the equations of :mod:`neuromorphic_coproc.network` (float32 images, in float32, in the torch
+twin's operation order within each neuron update) or of :mod:`neuromorphic_coproc.quant` (int8 images,
 bit-exact integer arithmetic carried in float arrays; tested against
 :class:`~neuromorphic_coproc.quant.IntegerReference`), counts what a chip would do, and prices it with a
 :class:`~neuromorphic_coproc.profiles.ChipProfile`.
 
-Event-driven accumulation. A hidden layer's input current at a time step is the sum of the weight columns
-of the presynaptic neurons that spiked, ``I = Σ_{j: s_j = 1} W[:, j] + b``; its modelled cost is
-spikes × fan-out synaptic operations, whatever the host does. The host evaluates layer by layer, each
-over the K time steps of the RL step (layer l at step t needs only layer l−1 at step t), and forms a
-layer's K input currents in one of three ways:
+Host evaluation order. A hidden layer has no recurrent weights: its input currents at the K time steps of
+an RL step depend only on the previous layer's spikes at those steps, ``I_l = S_{l−1} · W_lᵀ + b_l`` with
+``S_{l−1}`` the (K, n_{l−1}) 0/1 spike train. So the emulator runs layer by layer: one layer's LIF
+recurrence over the K steps (elementwise per neuron, three vector operations a step), then the next
+layer's K currents as ONE matrix product, which reads the weight matrix once per RL step instead of once
+per time step. The modelled chip cost is event-driven whatever the host does: spikes × fan-out synaptic
+operations (see :mod:`neuromorphic_coproc.profiles`). The product is formed in one of three ways (the
+results are the same; see below):
 
-* ``Accumulation.EVENT``: per time step, gather the rows of a transposed weight copy for the spiking
-  neurons and add them (``1ᵀ · Wᵀ[idx]``), so host time follows spikes;
-* ``Accumulation.DENSE``: ``W · s[t]`` per time step (BLAS matrix-vector products), or for K ≥
-  :data:`GEMM_MIN_STEPS` one matrix product ``S · Wᵀ`` of the (K, n) 0/1 spike matrix;
-* ``Accumulation.AUTO`` (default): EVENT for RL steps shorter than :data:`GEMM_MIN_STEPS` (τ-length
-  steps) or sparser than :data:`EVENT_CROSSOVER` (10 %), else the one matrix product. AUTO only ever
-  reads the transposed weight copy, so a layer's weights occupy the cache once.
+* ``Accumulation.EVENT``: only the rows of ``Wᵀ`` of the presynaptic neurons that spiked at least once
+  in the RL step are gathered and multiplied, ``S[:, a] · Wᵀ[a]``, so host time follows activity;
+* ``Accumulation.DENSE``: ``S · Wᵀ`` over all rows;
+* ``Accumulation.AUTO`` (default): EVENT when at most :data:`ACTIVE_CROSSOVER` of the presynaptic
+  neurons were active in the RL step, else DENSE (gathering nearly all rows costs a copy and saves
+  nothing).
 
-Measured on the 2-core development Xeon (OpenBLAS, one thread, other jobs running, 512 → 512 float32):
-a matrix-vector product ≈ 11-13 µs whatever the rate; the row gather ≈ 7 µs at 10 % spikes, 16 µs at
-30 %, 26 µs at 50 %; OpenBLAS's small-M matrix product ≈ 77 µs for K = 6 (it repacks the weights on
-every call, so six matrix-vector products win inside the emulator) and ≈ 143 µs for K = 16 (where it
-wins). Inside a full paper-size RL step (τ = 6, int8) the accumulation is ≈ 70 % of the time, and
-EVENT beat six matrix-vector products there (289 against 296 µs, float32; 293 against 313 µs, int8),
-while a per-step choice between them, which touches both weight layouts, was slower than either
-(at the 10-30 % spike rates of these actors; above ~40 % DENSE would be the better choice).
-``benchmarks/coproc.py --accumulation`` times the three modes.
+Only the transposed weight layout ``Wᵀ`` (fan-in, fan-out) is kept (one copy of the weights in the cache).
+The first layer's current ``W_1 x' + b_1`` is the same at every time step of an RL step (direct encoding)
+and is computed once per RL step; the decoder is evaluated only at the last time step (OWS).
 
-For int8 images both give identical, exact integer sums (|Σ| < 2^24 in float32); for float32 images
-they differ only in float rounding of the sum (as torch's own matrix product does).
+Exactness. int8 images: the weights are held as float32 integers (times 2^F where the largest row sum
+``Σ_j |Wq[i, j]| · 2^F < 2^24``, which quantisation guarantees for every layer that cannot saturate; else
+2^F is applied after the product). A product with 0/1 spikes has integer partial sums bounded by that row
+sum, which float32 represents exactly, so the sum is exact in whatever order BLAS adds; layer 1's
+int8 × int16 product is carried in float64 (exact below 2^53). Membranes are float32 where β = 1 and no
+saturation is possible (|H| < 2^23), else float64 (``H · βq / 4096`` is exact in 53 bits). float32 images:
+the products add in another order than torch's, so currents differ from the twin's by float rounding
+(as torch's own CPU kernels do among batch sizes); every neuron update follows the twin's order.
 
-The first layer's current ``W_1 x' + b_1`` is the same at every time step of an RL step (direct
-encoding) and is computed once per RL step. The decoder is evaluated only at the last time step (OWS).
+Measured at paper size (5-512-512-384-1, SLeaky, τ = 6, one BLAS thread, ``benchmarks/coproc.py``):
+see ``benchmarks/RESULTS.md``.
 """
 
 from __future__ import annotations
 
 import enum
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from neuromorphic_coproc.image import LoadedImage, network_shape
-from neuromorphic_coproc.network import NeuronKind, SpikingActorSpec, check_observation, squash_log_std
+from neuromorphic_coproc.image import network_shape
+from neuromorphic_coproc.network import NeuronKind, SpikingActorSpec, check_observation
 from neuromorphic_coproc.profiles import ChipProfile, CostModel, default_profile
 from neuromorphic_coproc.quant import (
     BETA_ONE,
     FLOAT32_EXACT,
     INPUT_QMAX,
     MEMBRANE_MAX,
-    WEIGHT_QMAX,
     QuantisedNetwork,
     Quantisation,
 )
 
-EVENT_CROSSOVER: float = 0.10
-"""Fraction of spiking presynaptic neurons below which AUTO gathers rows instead of a dense product."""
-GEMM_MIN_STEPS: int = 10
-"""From this many time steps on, DENSE / AUTO form the K currents with one matrix product (else per step)."""
+GEMM_PIECE_MNK: int = 1_000_000
+"""Largest K·m·n of one matrix product; longer ones are split (see :meth:`Emulator._product`)."""
+ACTIVE_CROSSOVER: float = 0.5
+"""Fraction of active presynaptic neurons (spiked at least once in the RL step) up to which AUTO gathers
+their weight rows; above it AUTO multiplies the whole matrix."""
 
 
 class Accumulation(enum.Enum):
-    """How the host forms a layer's spike-driven input current (results are the same; see module doc)."""
+    """How the host forms a layer's spike-driven input currents (results are the same; see module doc)."""
 
     EVENT = "event"
     DENSE = "dense"
@@ -139,23 +140,51 @@ class InferenceResult:
     first_step: bool
 
 
-@dataclass
 class _Layer:
-    """Host-side copy of one layer, prepared for speed (buffers sized for T time steps)."""
+    """Host-side copy of one hidden layer, prepared for speed (buffers sized for T time steps).
 
-    n: int
-    w: np.ndarray  # (out, in): layer 1's matrix-vector product (float32; float64 integers for int8)
-    wt: npt.NDArray[np.float32]  # (in, out) transposed: spike GEMM / row gathering; int8: integers · 2^F
-    bias: np.ndarray  # float32 (float images) / integer-valued float32 or float64 (int8 images)
-    thr: Any  # np.float32 scalar / integer-valued vector in the membrane dtype
-    beta: Any  # float images: np.float32(clamp(β)); int8 images: βq / 4096 (exact dyadic)
-    beta_q: int
-    post_scale: float  # int8 images: 2^F when it could not be folded into wt exactly, else 1.0
-    clip: bool  # int8 layer marked may_saturate
-    mem: np.ndarray  # the carried membrane (n,): a view of hbuf[0]
-    hbuf: np.ndarray  # (T+1, n) membrane history of one RL step; hbuf[0] = stored membrane
-    keep: np.ndarray  # (T+1, n) 1 − R as 0/1 in the membrane dtype: keep[t] = [hbuf[t] <= V_th]
-    spikes: npt.NDArray[np.float32]  # (T, n) spikes of one RL step
+    ``h`` (T+1, n): the membranes of one RL step, ``h[0]`` the stored one; ``fired`` (T+1, n) bool,
+    ``fired[t] = h[t] > V_th`` (so ``fired[t]`` is the reset R of step t+1); ``spikes`` (T, n) float32:
+    ``fired[1:]`` as the 0/1 matrix the next layer's product takes. ``wt`` (fan-in, n) float32: the
+    transposed weights (hidden layers after the first; layer 1 keeps ``w`` (n, obs_dim) for its one
+    matrix-vector product per RL step); ``cur`` / ``acc`` (T, n): its input currents and product buffer.
+    """
+
+    def __init__(
+        self,
+        weight: np.ndarray,
+        bias: np.ndarray,
+        thr: Any,
+        beta: float,
+        decay: bool,
+        dtype: type[np.floating[Any]],
+        t_max: int,
+        *,
+        first: bool,
+        integer: bool = False,
+        post_scale: float = 1.0,
+        clip: bool = False,
+    ) -> None:
+        n, fan_in = weight.shape
+        self.n, self.fan_in = n, fan_in
+        self.w = weight if first else None
+        self.wt = None if first else np.ascontiguousarray(weight.T, np.float32)
+        self.bias = bias
+        self.thr = thr
+        self.beta = beta  # float images: np.float32(clamp(β)); int8 images: βq / 4096 (an exact dyadic)
+        self.decay = decay  # False for β = 1: the multiply is the identity and skipped
+        self.integer = integer  # int8 layer: decay rounds, (βq·H + 2048) >> 12 == floor(H·βq/4096 + 1/2)
+        self.post_scale = post_scale  # int8: 2^F when it could not be folded into wt exactly, else 1.0
+        self.clip = clip  # int8 layer marked may_saturate
+        self.h = np.zeros((t_max + 1, n), dtype)
+        self.fired = np.zeros((t_max + 1, n), bool)
+        self.spikes = np.zeros((t_max, n), np.float32)
+        self.ones = np.ones(n, np.float32)  # spike counts per time step: spikes · 1
+        self.cur = np.zeros((t_max, n), dtype) if integer and not first else None  # float32: acc is the current
+        self.acc = None if first else np.zeros((t_max, n), np.float32)
+        # row views made once: the per-time-step loop indexes nothing
+        self.h_rows = list(self.h)
+        self.fired_rows = list(self.fired)
 
 
 class Emulator:
@@ -165,11 +194,7 @@ class Emulator:
     ``profile`` prices each inference (default: :func:`~neuromorphic_coproc.profiles.default_profile`);
     the network must fit it. ``near_threshold_eps`` (float32 images) counts membranes with
     ``|H − V_th| < eps``, the ones whose spike may differ from the torch twin's by float rounding.
-
-    Host evaluation order: layer by layer, each over all K time steps of the RL step (a feed-forward
-    network's layer l at step t needs only layer l−1 at step t), so the Python work per time step is
-    three or four vector operations and each layer's spike-driven currents for the K steps are formed in
-    one call. This is the order the dock's torch actor uses too; the numbers are those of the equations.
+    ``accumulation`` picks how the host forms the spike-driven currents (module docstring).
     """
 
     def __init__(
@@ -188,47 +213,34 @@ class Emulator:
         self.cost_model: CostModel = self.profile.cost_model(self.shape)
         self.accumulation = accumulation
         self.near_threshold_eps = near_threshold_eps if self.quant is Quantisation.FLOAT32 else None
+        self._carry = network.neuron is NeuronKind.SLEAKY
         self._layers: list[_Layer] = []
         self._first = True
-        self._last_spikes = np.zeros(network.hidden[-1], np.float32)
+        self._mem_row = 0  # the row of each layer's h holding the membranes membranes() shows
         if isinstance(network, QuantisedNetwork):
             self._prepare_int(network)
         else:
             self._prepare_float(network)
         self._updates_per_step = int(sum(network.hidden))
-        self._ones = np.ones(max(network.hidden), np.float32)
-        self._sizes = np.asarray(network.hidden, np.int64)
-
-    @classmethod
-    def from_image(cls, image: LoadedImage, profile: ChipProfile | None = None, **kwargs: Any) -> Emulator:
-        return cls(image.network, profile, **kwargs)
+        # one gather buffer for every layer: layer l+1's gathered rows overwrite layer l's, already used
+        sizes = [layer.fan_in * layer.n for layer in self._layers[1:]]
+        self._gather = np.zeros(max(sizes, default=0), np.float32)
 
     # ------------------------------------------------------------------ preparation
-    def _buffers(self, n: int, dtype: type[np.floating[Any]]) -> dict[str, np.ndarray]:
-        t = self.network.T
-        hbuf = np.zeros((t + 1, n), dtype)
-        return {
-            "mem": hbuf[0],  # a view: the stored membrane is the history's first row
-            "hbuf": hbuf,
-            "keep": np.zeros((t + 1, n), dtype),
-            "spikes": np.zeros((t, n), np.float32),
-        }
-
     def _prepare_float(self, spec: SpikingActorSpec) -> None:
-        for layer in spec.layers:
-            w = np.ascontiguousarray(layer.weight, np.float32)
+        t_max = spec.T
+        for i, layer in enumerate(spec.layers):
+            beta = np.float32(layer.beta_clamped)
             self._layers.append(
                 _Layer(
-                    n=layer.out_features,
-                    w=w,
-                    wt=np.ascontiguousarray(w.T),
-                    bias=np.asarray(layer.bias, np.float32),
-                    thr=np.float32(layer.threshold),
-                    beta=np.float32(layer.beta_clamped),
-                    beta_q=0,
-                    post_scale=1.0,
-                    clip=False,
-                    **self._buffers(layer.out_features, np.float32),
+                    np.ascontiguousarray(layer.weight, np.float32),
+                    np.asarray(layer.bias, np.float32),
+                    np.full(layer.out_features, layer.threshold, np.float32),  # a vector compares faster
+                    beta,
+                    bool(beta != 1.0),
+                    np.float32,
+                    t_max,
+                    first=i == 0,
                 )
             )
         self._mean_w = np.ascontiguousarray(spec.mean_weight, np.float32)
@@ -236,30 +248,34 @@ class Emulator:
         self._mean_scale = None
 
     def _prepare_int(self, net: QuantisedNetwork) -> None:
+        t_max = net.T
         for i, q in enumerate(net.layers):
-            fan_in = q.weight_q.shape[1]
-            w = q.weight_q.astype(np.float32)
+            # Membrane dtype: float32 carries every 24-bit integer exactly, and with βq = 4096 (no decay)
+            # and no possible saturation every membrane stays below 2^23; decay products need float64.
+            dtype = np.float32 if (q.beta_q == BETA_ONE and not q.may_saturate) else np.float64
             post = 1.0
-            if i > 0:
-                if WEIGHT_QMAX * fan_in * 2**q.frac_bits < FLOAT32_EXACT:
-                    w = w * np.float32(2**q.frac_bits)  # exact: integers below 2^24
+            if i == 0:
+                w = q.weight_q.astype(np.float64)  # int8 × int16 products, exact in float64
+            else:
+                w = q.weight_q.astype(np.float32)
+                row_sum = int(np.abs(q.weight_q.astype(np.int64)).sum(axis=1).max(initial=0))
+                if row_sum << q.frac_bits < FLOAT32_EXACT:
+                    w = w * np.float32(2**q.frac_bits)  # exact: every partial sum is an integer below 2^24
                 else:
                     post = float(2**q.frac_bits)
-            # Membrane dtype: float32 carries every 24-bit integer exactly, and with βq = 4096 (no decay)
-            # and no possible saturation every sum stays below 2^23; decay products need float64.
-            dtype = np.float32 if (q.beta_q == BETA_ONE and not q.may_saturate) else np.float64
             self._layers.append(
                 _Layer(
-                    n=q.weight_q.shape[0],
-                    w=w if i > 0 else q.weight_q.astype(np.float64),
-                    wt=np.ascontiguousarray(w.T),
-                    bias=q.bias_q.astype(dtype),
-                    thr=q.threshold_q.astype(dtype),
-                    beta=q.beta_q / BETA_ONE,
-                    beta_q=q.beta_q,
+                    w,
+                    q.bias_q.astype(dtype),
+                    q.threshold_q.astype(dtype),
+                    q.beta_q / BETA_ONE,
+                    q.beta_q != BETA_ONE,
+                    dtype,
+                    t_max,
+                    first=i == 0,
+                    integer=True,
                     post_scale=post,
                     clip=q.may_saturate,
-                    **self._buffers(q.weight_q.shape[0], dtype),
                 )
             )
         self._mean_w = net.mean.weight_q.astype(np.float32)
@@ -272,7 +288,8 @@ class Emulator:
     def reset(self) -> None:
         """Episode reset: membranes to 0; the next RL step is an episode's first (SLeaky: T time steps)."""
         for layer in self._layers:
-            layer.mem[...] = 0
+            layer.h[0] = 0
+        self._mem_row = 0
         self._first = True
 
     @property
@@ -281,17 +298,9 @@ class Emulator:
         return self._first
 
     def membranes(self) -> tuple[np.ndarray, ...]:
-        """Copies of the carried membranes (float32 values; for int8 images integer-valued float arrays)."""
-        return tuple(layer.mem.copy() for layer in self._layers)
-
-    def last_log_std(self) -> npt.NDArray[np.float32]:
-        """The log-std decoder on the last RL step's final spikes (the device itself never needs it)."""
-        net = self.network
-        if isinstance(net, QuantisedNetwork):
-            raw = net.log_std.decode(self._last_spikes)
-        else:
-            raw = net.log_std_weight @ self._last_spikes + net.log_std_bias
-        return np.asarray(squash_log_std(raw), np.float32)
+        """Copies of the membranes: SLeaky the carried ones (negatives cleared), Leaky those at the end of
+        the last RL step (they are zeroed before the next). float32 values; int8 images integer-valued."""
+        return tuple(layer.h[self._mem_row].copy() for layer in self._layers)
 
     # ------------------------------------------------------------------ one RL step
     def step(self, obs: Any) -> InferenceResult:
@@ -303,46 +312,40 @@ class Emulator:
         k = net.time_steps(first)
         int_mode = self.quant is Quantisation.INT8
         sat_in = sat_mem = 0
+        l0 = self._layers[0]
         if int_mode:
             cur, sat_in, sat_mem = self._layer1_int(x)
         else:
-            l0 = self._layers[0]
             cur = l0.w @ x + l0.bias  # the same at every time step (direct encoding)
-        const = True
         eps = self.near_threshold_eps
         near = 0
-        leaky = net.neuron is NeuronKind.LEAKY
-        spike_rows, active_rows = [], []
-        n_layers = len(self._layers)
-        spikes = self._layers[0].spikes
+        counts: list[list[int]] = []
+        active: list[int] = []
+        last = len(self._layers) - 1
         for li, layer in enumerate(self._layers):
-            if leaky:
-                layer.mem[...] = 0
-            spikes, n_spikes, n_active, sat = self._recur(layer, cur, const, k, int_mode, not leaky)
+            n_spikes, n_active, sat = self._recur(layer, cur, li == 0, k)
             sat_mem += sat
-            spike_rows.append(n_spikes)
-            active_rows.append(n_active)
+            counts.append(n_spikes)
+            active.append(n_active)
             if eps is not None:
-                near += int(np.count_nonzero(np.abs(layer.hbuf[1 : k + 1] - layer.thr) < eps))
-            if li + 1 < n_layers:
-                cur, sat = self._currents(self._layers[li + 1], spikes, n_spikes, k, int_mode)
+                near += int(np.count_nonzero(np.abs(layer.h[1 : k + 1] - layer.thr) < eps))
+            if li < last:
+                cur, sat = self._currents(self._layers[li + 1], layer, k, int_mode)
                 sat_mem += sat
-                const = False
-        s_last = spikes[k - 1].copy()
+        s_last = self._layers[-1].spikes[k - 1]
         if int_mode:
             mean = (self._mean_scale * (self._mean_w @ s_last) + self._mean_b).astype(np.float32)
         else:
             mean = self._mean_w @ s_last + self._mean_b
         action = (np.tanh(mean) * net.action_scale + net.action_bias).astype(np.float32)
         self._first = False
-        self._last_spikes = s_last
-        spike_mat = np.stack(spike_rows, axis=1).astype(np.int64)  # (K, L)
-        per_layer = spike_mat.sum(axis=0).tolist()
-        est = self.cost_model.estimate(per_layer, active_rows, k, int(spike_mat[-1, -1]))
+        self._mem_row = 0 if self._carry else k
+        per_layer = [sum(c) for c in counts]
+        est = self.cost_model.estimate(per_layer, active, k, counts[-1][-1])
         counters = InferenceCounters(
             time_steps=k,
-            spikes=tuple(map(tuple, spike_mat.tolist())),
-            active_updates=tuple(active_rows),
+            spikes=tuple(zip(*counts)),
+            active_updates=tuple(active),
             synops=est.synops,
             input_ops=est.input_ops,
             neuron_updates=k * self._updates_per_step,
@@ -367,80 +370,98 @@ class Emulator:
         if l0.clip:
             sat = int(np.count_nonzero(np.abs(i1) > MEMBRANE_MAX))
             np.clip(i1, -MEMBRANE_MAX, MEMBRANE_MAX, out=i1)
-        return i1.astype(l0.mem.dtype), sat_in, sat
+        return i1.astype(l0.h.dtype), sat_in, sat
 
-    @staticmethod
-    def _recur(layer: _Layer, cur: np.ndarray, const: bool, k: int, int_mode: bool, carry: bool) -> tuple[np.ndarray, np.ndarray, int, int]:
+    def _recur(self, layer: _Layer, cur: np.ndarray, const: bool, k: int) -> tuple[list[int], int, int]:
         """K time steps of one layer: H[t] = β·(1 − R[t])·H[t−1] + I[t], R[t] = [H[t−1] > V_th].
 
-        Returns the spikes (K, n) float32, the spike counts per time step (K,), the active updates over
-        the K steps, and the number of saturated membranes (int8 layers marked may_saturate).
+        Fills ``layer.h[1:k+1]``, ``layer.fired[1:k+1]`` and ``layer.spikes[:k]``, applies the carry, and
+        returns the spike counts per time step, the active updates over the K steps and the number of
+        saturated membranes (int8 layers marked may_saturate). ``const``: ``cur`` is one (n,) current held
+        over the K steps (layer 1), else (K, n).
+
+        A reset neuron's new membrane is its input current alone: ``β·0 + I = I`` exactly (float32 and
+        integer alike), so the reset is applied by overwriting those entries with I after the update.
         """
-        h, keep, thr = layer.hbuf, layer.keep, layer.thr  # h[0] is the stored membrane
-        np.less_equal(h[0], thr, out=keep[0])  # 1 − R from the stored membrane
-        beta, bq = layer.beta, layer.beta_q
-        decay = (bq != BETA_ONE) if int_mode else (beta != 1.0)
-        clip = layer.clip
+        h, fired, thr, beta = layer.h_rows, layer.fired_rows, layer.thr, layer.beta
+        carry = self._carry
+        if carry:
+            np.greater(h[0], thr, out=fired[0])  # R from the stored membrane
+        # Leaky: h[0] stays 0 (written only by reset), and a zero membrane needs no reset
+        decay, rounding, clip = layer.decay, layer.integer, layer.clip
         sat = 0
         for t in range(k):
             ht = h[t + 1]
-            np.multiply(h[t], keep[t], out=ht)  # zero reset: (1 − R)·H
+            c = cur if const else cur[t]
             if decay:
-                np.multiply(ht, beta, out=ht)  # float: clamp(β)·…; int8: H·βq/4096 (exact) …
-                if int_mode:
+                np.multiply(h[t], beta, out=ht)  # float: clamp(β)·H; int8: H·βq/4096 (exact) …
+                if rounding:
                     np.add(ht, 0.5, out=ht)  # … + 1/2, floor  ==  (βq·H + 2048) >> 12
                     np.floor(ht, out=ht)
-            np.add(ht, cur if const else cur[t], out=ht)
+                np.add(ht, c, out=ht)
+            else:
+                np.add(h[t], c, out=ht)
+            if carry or t:
+                np.putmask(ht, fired[t], c)  # zero reset: (1 − R)·H contributes nothing
             if clip:
                 sat += int(np.count_nonzero(np.abs(ht) > MEMBRANE_MAX))
                 np.clip(ht, -MEMBRANE_MAX, MEMBRANE_MAX, out=ht)
-            np.less_equal(ht, thr, out=keep[t + 1])
-        kept = keep[1 : k + 1]
+            np.greater(ht, thr, out=fired[t + 1])
         spikes = layer.spikes[:k]
-        np.subtract(1, kept, out=spikes, casting="same_kind")
-        n_spikes = layer.n - kept.sum(axis=1)
-        n_active = int(np.count_nonzero(h[1 : k + 1]))
+        np.copyto(spikes, layer.fired[1 : k + 1])  # 0/1 float32: the next layer's product takes it
+        counts = (spikes @ layer.ones).astype(np.int64).tolist()  # exact: integers below 2^24
+        n_active = int(np.count_nonzero(layer.h[1 : k + 1]))
         if carry:
             np.maximum(h[k], 0, out=h[0])  # SLeaky continue: clear negatives, carry to the next RL step
-        else:
-            h[0] = h[k]  # Leaky: kept only for inspection; zeroed before the next RL step
-        return spikes, n_spikes, n_active, sat
+        return counts, n_active, sat
 
-    def _currents(self, nxt: _Layer, spikes: np.ndarray, per_step: np.ndarray, k: int, int_mode: bool) -> tuple[np.ndarray, int]:
-        """Input currents (K, n) of the next layer: the sums of the weight columns of the spiking neurons."""
+    def _currents(self, nxt: _Layer, prev: _Layer, k: int, int_mode: bool) -> tuple[np.ndarray, int]:
+        """The next layer's input currents (K, n) from ``prev``'s spike train (module docstring)."""
+        spikes = prev.spikes[:k]
+        acc = nxt.acc[:k]
+        wt = nxt.wt
+        assert wt is not None
         mode = self.accumulation
-        if mode is Accumulation.DENSE:
-            if k >= GEMM_MIN_STEPS:
-                acc = spikes @ nxt.wt  # one matrix product for the K steps
-            else:
-                acc = np.empty((k, nxt.n), np.float32)
-                for t in range(k):
-                    np.matmul(nxt.w, spikes[t], out=acc[t])  # W · s (matrix-vector, no packing)
-        elif mode is Accumulation.AUTO and k >= GEMM_MIN_STEPS and per_step.sum() >= EVENT_CROSSOVER * spikes.size:
-            acc = spikes @ nxt.wt
-        else:  # EVENT, and AUTO for short or sparse RL steps: touches only the transposed copy
-            acc = np.empty((k, nxt.n), np.float32)
-            ones = self._ones
-            for t in range(k):
-                idx = np.flatnonzero(spikes[t])
-                if idx.size:
-                    np.matmul(ones[: idx.size], nxt.wt[idx], out=acc[t])  # Σ of the spiking rows of Wᵀ
-                else:
-                    acc[t] = 0
+        idx = None
+        if mode is not Accumulation.DENSE:
+            idx = np.flatnonzero(np.logical_or.reduce(prev.fired[1 : k + 1], axis=0))
+            if mode is Accumulation.AUTO and idx.size > ACTIVE_CROSSOVER * prev.n:
+                idx = None
+        if idx is None:
+            self._product(spikes, wt, acc)
+        elif idx.size == 0:
+            acc[...] = 0
+        else:
+            rows = self._gather[: idx.size * nxt.n].reshape(idx.size, nxt.n)
+            np.take(wt, idx, axis=0, out=rows, mode="clip")  # indices are valid; 'clip' skips a buffered copy
+            self._product(np.take(spikes, idx, axis=1), rows, acc)  # Σ over the active rows of Wᵀ
         if not int_mode:
-            acc += nxt.bias
+            np.add(acc, nxt.bias, out=acc)
             return acc, 0
         if nxt.post_scale != 1.0:
             acc *= np.float32(nxt.post_scale)  # a power of two: exact
-        cur = acc + nxt.bias  # exact integers (float32 only where no sum can reach 2^23)
+        assert nxt.cur is not None
+        cur = nxt.cur[:k]
+        np.add(acc, nxt.bias, out=cur)  # exact integers (float32 only where no sum can reach 2^23)
         sat = 0
         if nxt.clip:
             sat = int(np.count_nonzero(np.abs(cur) > MEMBRANE_MAX))
             np.clip(cur, -MEMBRANE_MAX, MEMBRANE_MAX, out=cur)
         return cur, sat
 
+    def _product(self, s: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+        """``out = s · rows`` for (K, m) · (m, n), in pieces of at most :data:`GEMM_PIECE_MNK` K·m·n.
 
-def run_steps(emulator: Emulator, observations: Sequence[Any]) -> list[InferenceResult]:
-    """Reset, then run one RL step per observation (convenience for tests and reports)."""
-    emulator.reset()
-    return [emulator.step(o) for o in observations]
+        OpenBLAS multiplies small matrices (M·N·K ≤ 10^6) with a kernel that skips packing; above that its
+        packing path is about twice as slow per row at K = 6 (measured: 6×320 @ 320×512 27 µs, 6×330 @
+        330×512 56 µs), so a long product is split along m into equal pieces and summed.
+        """
+        k, m = s.shape
+        pieces = -(-(k * m * out.shape[1]) // GEMM_PIECE_MNK)
+        if pieces <= 1:
+            np.matmul(s, rows, out=out)
+            return
+        size = -(-m // pieces)
+        np.matmul(s[:, :size], rows[:size], out=out)
+        for j in range(size, m, size):
+            out += s[:, j : j + size] @ rows[j : j + size]

@@ -86,7 +86,7 @@ from neuromorphic_coproc.errors import (
     UntrustedKey,
 )
 from neuromorphic_coproc.keys import PUBLIC_KEY_SIZE, SIGNATURE_SIZE, SigningKey, key_id_hex
-from neuromorphic_coproc.network import HiddenLayer, NeuronKind, SpikingActorSpec
+from neuromorphic_coproc.network import HEADER_FIELDS, ActorHeader, HiddenLayer, NeuronKind, SpikingActorSpec
 from neuromorphic_coproc.profiles import ChipProfile, NetworkShape
 from neuromorphic_coproc.quant import (
     BETA_ONE,
@@ -253,12 +253,7 @@ def describe(net: SpikingActorSpec | QuantisedNetwork) -> dict[str, Any]:
         layers = [{"beta": layer.beta, "threshold": layer.threshold} for layer in net.layers]
         quant, per_channel, input_exp = Quantisation.FLOAT32, False, None
     return {
-        "obs_dim": net.obs_dim,
-        "act_dim": net.act_dim,
-        "hidden": list(net.hidden),
-        "neuron": net.neuron.value,
-        "T": net.T,
-        "tau": net.tau,
+        **net.header_json(),
         "quant": quant.value,
         "per_channel": per_channel,
         "input_exp": input_exp,
@@ -450,7 +445,7 @@ def _exact(d: Any, keys: set[str], where: str) -> dict[str, Any]:
     return d
 
 
-_DESC_KEYS = {"obs_dim", "act_dim", "hidden", "neuron", "T", "tau", "quant", "per_channel", "input_exp", "layers", "arrays", "metadata"}
+_DESC_KEYS = set(HEADER_FIELDS) | {"quant", "per_channel", "input_exp", "layers", "arrays", "metadata"}
 _LAYER_KEYS_F32 = {"beta", "threshold"}
 _LAYER_KEYS_INT8 = {"beta", "threshold", "beta_q", "frac_bits", "may_saturate"}
 
@@ -578,14 +573,8 @@ def parse_payload(payload: bytes, header: ImageHeader) -> tuple[dict[str, Any], 
 
 def _network_from(desc: dict[str, Any], arrays: dict[str, np.ndarray]) -> SpikingActorSpec | QuantisedNetwork:
     quant = Quantisation(desc["quant"])
-    neuron = NeuronKind(desc["neuron"])
     common = dict(
-        obs_dim=desc["obs_dim"],
-        act_dim=desc["act_dim"],
-        hidden=tuple(desc["hidden"]),
-        neuron=neuron,
-        T=desc["T"],
-        tau=desc["tau"],
+        **ActorHeader.header_from_json(desc),
         action_scale=arrays["action_scale"],
         action_bias=arrays["action_bias"],
         obs_offset=arrays["obs_offset"],

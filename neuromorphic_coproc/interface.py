@@ -39,7 +39,7 @@ import numpy.typing as npt
 from neuromorphic_coproc.emulator import Accumulation, Emulator, InferenceResult
 from neuromorphic_coproc.errors import CommandError
 from neuromorphic_coproc.image import ImageVersion, LoadedImage, load_image
-from neuromorphic_coproc.network import check_observation
+from neuromorphic_coproc.network import ActorHeader, check_observation
 from neuromorphic_coproc.profiles import ChipProfile, default_profile
 from neuromorphic_coproc.quant import Quantisation
 
@@ -54,19 +54,15 @@ class DeviceState(enum.Enum):
     DONE = "done"
 
 
-@dataclass(frozen=True)
-class ImageSummary:
-    """What ``load_image`` reports about the installed image."""
+@dataclass(frozen=True, kw_only=True)
+class ImageSummary(ActorHeader):
+    """What ``load_image`` reports about the installed image: its network header (the
+    :class:`~neuromorphic_coproc.network.ActorHeader` fields), signer key id, version, quantisation,
+    SHA-256 (hex) and the chip profile it runs on."""
 
     key_id: str
     version: ImageVersion
     quant: Quantisation
-    neuron: str
-    T: int
-    tau: int
-    obs_dim: int
-    act_dim: int
-    hidden: tuple[int, ...]
     sha256: str
     profile: str
 
@@ -151,18 +147,12 @@ class Coprocessor:
         image = load_image(data, self._trusted, self._profile)
         profile = self._profile if self._profile is not None else default_profile(image.quant)
         emulator = Emulator(image.network, profile, accumulation=self._accumulation, near_threshold_eps=self._eps)
-        net = image.network
         self._emulator, self._image = emulator, image
         self._summary = ImageSummary(
+            **image.network.header_fields(),
             key_id=image.key_id,
             version=image.header.version,
             quant=image.quant,
-            neuron=net.neuron.value,
-            T=net.T,
-            tau=net.tau,
-            obs_dim=net.obs_dim,
-            act_dim=net.act_dim,
-            hidden=tuple(net.hidden),
             sha256=image.sha256.hex(),
             profile=profile.name,
         )

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +25,8 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey,
 from neuromorphic_coproc.errors import KeyFormatError
 
 PUBLIC_KEY_SIZE: int = 32
+#: environment variable listing trusted public-key files when no ``--trusted-key`` is given
+TRUSTED_KEYS_ENV: str = "NEUREHAB_TRUSTED_KEYS"
 SIGNATURE_SIZE: int = 64
 
 
@@ -103,11 +105,12 @@ def load_public_key(path: str | Path) -> bytes:
     return parse_public_key(Path(path).read_bytes())
 
 
-def load_private_key_pem(path: str | Path) -> bytes:
-    """Read and validate a private-key file (``KEY``); returns the PEM bytes."""
-    pem = Path(path).read_bytes()
-    private_key_from_pem(pem)
-    return pem
+def trusted_keys(paths: Sequence[str | Path], environ: Mapping[str, str] = os.environ) -> list[bytes]:
+    """The raw trusted public keys from ``paths`` (``KEY.pub`` files), or — when ``paths`` is empty — from the
+    files listed in ``environ[TRUSTED_KEYS_ENV]`` (separated by ``os.pathsep``). Empty when neither names one."""
+    if not paths and environ.get(TRUSTED_KEYS_ENV):
+        paths = [p for p in environ[TRUSTED_KEYS_ENV].split(os.pathsep) if p]
+    return [load_public_key(p) for p in paths]
 
 
 def save_keypair(path: str | Path, private_pem: bytes, *, overwrite: bool = False) -> tuple[Path, Path]:

@@ -33,8 +33,8 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -55,8 +55,12 @@ PAPER_T: int = 16
 """The paper's trained number of time steps."""
 
 
-class NeuronKind(enum.Enum):
-    """Hidden-neuron model: snnTorch Leaky with zero reset, or the paper's Sequent Leaky (state carried)."""
+class NeuronKind(enum.StrEnum):
+    """Hidden-neuron model: snnTorch Leaky with zero reset, or the paper's Sequent Leaky (state carried).
+
+    A string enum: a member is its name in the image description (``"leaky"``), so summaries holding it
+    serialise to JSON as that name.
+    """
 
     LEAKY = "leaky"
     SLEAKY = "sleaky"
@@ -111,17 +115,15 @@ class HiddenLayer:
         return min(max(self.beta, 0.0), 1.0)
 
 
-@dataclass(frozen=True, eq=False)
-class SpikingActorSpec:
-    """Everything the device needs to run a spiking SAC actor (see the module docstring for the equations).
+@dataclass(frozen=True, eq=False, kw_only=True)
+class ActorHeader:
+    """The network header: the fields every actor description carries, declared once here.
 
-    Fields: ``obs_dim``, ``act_dim``, ``hidden`` (sizes, paper 512-512-384), ``neuron`` kind, ``T`` (trained
-    time steps), ``tau`` (SPTTQ cut-off, 1 ≤ tau ≤ T), ``layers`` (one :class:`HiddenLayer` each), OWS
-    decoders ``mean_weight`` (act, hidden[-1]) / ``mean_bias`` (act,) and ``log_std_weight`` /
-    ``log_std_bias``, ``action_scale`` / ``action_bias`` (act,), and observation normalisation
-    ``obs_offset`` / ``obs_scale`` (obs,) with ``x' = (obs - obs_offset) * obs_scale``.
-    Construction validates every shape and value and raises :class:`SpecError` on any inconsistency.
-    Arrays are copied to read-only float32.
+    ``obs_dim``, ``act_dim``, ``hidden`` (hidden-layer sizes, paper 512-512-384), ``neuron`` kind, ``T``
+    (trained time steps) and ``tau`` (SPTTQ cut-off, 1 ≤ tau ≤ T). :class:`SpikingActorSpec`, the int8
+    ``QuantisedNetwork`` and the command interface's ``ImageSummary`` extend it; the image description
+    holds it as JSON (:meth:`header_json`, :meth:`header_from_json`). Construction validates it and raises
+    :class:`SpecError` (integers are converted to ``int``, ``hidden`` to a tuple).
     """
 
     obs_dim: int
@@ -130,16 +132,6 @@ class SpikingActorSpec:
     neuron: NeuronKind
     T: int
     tau: int
-    layers: tuple[HiddenLayer, ...]
-    mean_weight: npt.NDArray[np.float32]
-    mean_bias: npt.NDArray[np.float32]
-    log_std_weight: npt.NDArray[np.float32]
-    log_std_bias: npt.NDArray[np.float32]
-    action_scale: npt.NDArray[np.float32]
-    action_bias: npt.NDArray[np.float32]
-    obs_offset: npt.NDArray[np.float32]
-    obs_scale: npt.NDArray[np.float32]
-    metadata: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.neuron, NeuronKind):
@@ -155,6 +147,60 @@ class SpikingActorSpec:
         if not hidden or any(h < 1 for h in hidden):
             raise SpecError(f"hidden sizes must be positive, got {hidden}")
         object.__setattr__(self, "hidden", hidden)
+
+    def time_steps(self, first_step: bool) -> int:
+        """K of an RL step: T on the first RL step after a reset, tau afterwards (both neurons)."""
+        return time_steps(self.neuron, self.T, self.tau, first_step)
+
+    def header_fields(self) -> dict[str, Any]:
+        """The header as keyword arguments, to build another description of the same network from it."""
+        return {name: getattr(self, name) for name in HEADER_FIELDS}
+
+    def header_json(self) -> dict[str, Any]:
+        """The header as the image description's JSON holds it (``neuron`` by name, ``hidden`` a list)."""
+        out = self.header_fields()
+        out.update(neuron=self.neuron.value, hidden=list(self.hidden))
+        return out
+
+    @staticmethod
+    def header_from_json(desc: Mapping[str, Any]) -> dict[str, Any]:
+        """Keyword arguments from a description's header entries (the inverse of :meth:`header_json`;
+        the image parser has checked their types and bounds)."""
+        out = {name: desc[name] for name in HEADER_FIELDS}
+        out.update(neuron=NeuronKind(desc["neuron"]), hidden=tuple(desc["hidden"]))
+        return out
+
+
+HEADER_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(ActorHeader))
+"""The header's field names, in declaration order (the keys the image description holds them under)."""
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class SpikingActorSpec(ActorHeader):
+    """Everything the device needs to run a spiking SAC actor (see the module docstring for the equations).
+
+    Fields: the :class:`ActorHeader` (``obs_dim``, ``act_dim``, ``hidden``, ``neuron``, ``T``, ``tau``),
+    ``layers`` (one :class:`HiddenLayer` each), OWS decoders ``mean_weight`` (act, hidden[-1]) / ``mean_bias`` (act,) and ``log_std_weight`` /
+    ``log_std_bias``, ``action_scale`` / ``action_bias`` (act,), and observation normalisation
+    ``obs_offset`` / ``obs_scale`` (obs,) with ``x' = (obs - obs_offset) * obs_scale``.
+    Construction validates every shape and value and raises :class:`SpecError` on any inconsistency.
+    Arrays are copied to read-only float32.
+    """
+
+    layers: tuple[HiddenLayer, ...]
+    mean_weight: npt.NDArray[np.float32]
+    mean_bias: npt.NDArray[np.float32]
+    log_std_weight: npt.NDArray[np.float32]
+    log_std_bias: npt.NDArray[np.float32]
+    action_scale: npt.NDArray[np.float32]
+    action_bias: npt.NDArray[np.float32]
+    obs_offset: npt.NDArray[np.float32]
+    obs_scale: npt.NDArray[np.float32]
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        hidden = self.hidden
         layers = tuple(self.layers)
         if len(layers) != len(hidden):
             raise SpecError(f"{len(layers)} layers given for hidden sizes {hidden}")
@@ -188,20 +234,11 @@ class SpikingActorSpec:
         object.__setattr__(self, "metadata", meta)
 
     # ------------------------------------------------------------------ helpers
-    def time_steps(self, first_step: bool) -> int:
-        """K of an RL step: T on the first RL step after a reset, tau afterwards (both neurons)."""
-        return time_steps(self.neuron, self.T, self.tau, first_step)
-
     def replace(self, **changes: Any) -> SpikingActorSpec:
         """A copy with some fields changed (e.g. ``neuron=NeuronKind.SLEAKY, tau=6``), validated again."""
         values = {f: getattr(self, f) for f in self.__dataclass_fields__}
         values.update(changes)
         return SpikingActorSpec(**values)
-
-    @property
-    def n_parameters(self) -> int:
-        n = sum(layer.weight.size + layer.bias.size for layer in self.layers)
-        return int(n + self.mean_weight.size + self.mean_bias.size + self.log_std_weight.size + self.log_std_bias.size)
 
     @classmethod
     def random(

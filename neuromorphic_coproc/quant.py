@@ -68,7 +68,7 @@ import numpy as np
 import numpy.typing as npt
 
 from neuromorphic_coproc.errors import QuantisationError, SpecError
-from neuromorphic_coproc.network import NeuronKind, SpikingActorSpec, check_observation, squash_log_std, time_steps
+from neuromorphic_coproc.network import ActorHeader, NeuronKind, SpikingActorSpec, check_observation, squash_log_std
 
 WEIGHT_BITS: int = 8
 WEIGHT_QMAX: int = 127
@@ -164,20 +164,15 @@ class QuantisedDecoder:
         return (self.weight_scale * acc + self.bias).astype(np.float32)
 
 
-@dataclass(frozen=True, eq=False)
-class QuantisedNetwork:
-    """An int8 spiking actor: the integer counterpart of :class:`SpikingActorSpec`.
+@dataclass(frozen=True, eq=False, kw_only=True)
+class QuantisedNetwork(ActorHeader):
+    """An int8 spiking actor: the integer counterpart of :class:`SpikingActorSpec`, with the same
+    :class:`~neuromorphic_coproc.network.ActorHeader`.
 
     ``betas`` and ``thresholds`` keep the float values the integers were derived from (for reports);
     the device uses only the integer fields.
     """
 
-    obs_dim: int
-    act_dim: int
-    hidden: tuple[int, ...]
-    neuron: NeuronKind
-    T: int
-    tau: int
     input_exp: int
     per_channel: bool
     layers: tuple[QuantisedLayer, ...]
@@ -192,10 +187,7 @@ class QuantisedNetwork:
     metadata: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.neuron, NeuronKind):
-            raise SpecError("neuron must be a NeuronKind")
-        if not 1 <= self.tau <= self.T:
-            raise SpecError(f"need 1 <= tau <= T, got tau={self.tau}, T={self.T}")
+        super().__post_init__()
         if not -32 <= self.input_exp <= 32:
             raise SpecError(f"input_exp {self.input_exp} outside [-32, 32]")
         if len(self.layers) != len(self.hidden) or len(self.betas) != len(self.hidden):
@@ -213,10 +205,6 @@ class QuantisedNetwork:
             if arr.shape != (n,) or arr.dtype != np.float32 or not np.all(np.isfinite(arr)):
                 raise SpecError(f"{name} must be finite float32 of shape ({n},)")
             object.__setattr__(self, name, _ro(arr))
-
-    def time_steps(self, first_step: bool) -> int:
-        """K of an RL step: T on the first RL step after a reset, tau afterwards (both neurons)."""
-        return time_steps(self.neuron, self.T, self.tau, first_step)
 
     @property
     def input_range(self) -> float:
@@ -243,12 +231,7 @@ class QuantisedNetwork:
             return (d.weight_q.astype(np.float64) * d.weight_scale[:, None]).astype(np.float32)
 
         return SpikingActorSpec(
-            obs_dim=self.obs_dim,
-            act_dim=self.act_dim,
-            hidden=self.hidden,
-            neuron=self.neuron,
-            T=self.T,
-            tau=self.tau,
+            **self.header_fields(),
             layers=layers,
             mean_weight=dec(self.mean),
             mean_bias=self.mean.bias,
@@ -352,12 +335,7 @@ def quantise(
         return QuantisedDecoder(weight_q=_quantise_weights(w, scale), weight_scale=scale, bias=np.asarray(b, np.float32))
 
     return QuantisedNetwork(
-        obs_dim=spec.obs_dim,
-        act_dim=spec.act_dim,
-        hidden=spec.hidden,
-        neuron=spec.neuron,
-        T=spec.T,
-        tau=spec.tau,
+        **spec.header_fields(),
         input_exp=e,
         per_channel=per_channel,
         layers=tuple(layers),

@@ -19,6 +19,11 @@ The public API, in the order a firmware engineer needs it:
   :class:`FaultRecord`, :class:`WatchdogReset`, :class:`TraceEvent`
 - analysis: :class:`TaskSpec`, :func:`analyse`, :func:`compare` (module :mod:`rtos.analysis`)
 - errors: :class:`RtosError` and its subclasses
+- writing a synchronisation object of your own: the kernel port :class:`KernelPort` and the
+  :class:`WaitList` a task blocks on (modules :mod:`rtos.port`, :mod:`rtos.waitlist`); :mod:`rtos.sync` is
+  written against nothing else
+
+The package imports only the standard library.
 """
 
 from rtos.analysis import Analysis, AnalysisReport, TaskSpec, analyse, compare, liu_layland_bound, utilisation
@@ -41,9 +46,11 @@ from rtos.kernel import (
     Watchdog,
     WatchdogReset,
 )
+from rtos.port import KernelPort
 from rtos.stats import ClockKind, KernelStats, LatenessStats, SampleStats, TaskStats
 from rtos.sync import EventFlags, Mutex, Queue, Semaphore, WaitMode
 from rtos.syscalls import YIELD, Charge, Delay, DelayUntil, Syscall, WaitNotify, Yield
+from rtos.waitlist import WaitList
 
 __all__ = [
     "Analysis",
@@ -59,6 +66,7 @@ __all__ = [
     "FaultRecord",
     "Kernel",
     "KernelConfig",
+    "KernelPort",
     "KernelStats",
     "LatenessStats",
     "Mutex",
@@ -84,6 +92,7 @@ __all__ = [
     "TraceKind",
     "VirtualClock",
     "WaitMode",
+    "WaitList",
     "WaitNotify",
     "WallClock",
     "Watchdog",

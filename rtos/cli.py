@@ -4,12 +4,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from rtos.clock import Clock, VirtualClock, WallClock
 from rtos.demo import run_demo
 from rtos.stats import ClockKind
 
 __all__ = ["main"]
+
+
+def _seconds(text: str) -> float:
+    """``--seconds``: a finite number of seconds > 0 (nan, inf, 0 and negatives are usage errors)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -23,16 +35,18 @@ def _parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--clock", choices=[k.value for k in ClockKind], default=ClockKind.VIRTUAL.value,
                       help="virtual: jump from event to event (default); wall: pace to real time")
-    demo.add_argument("--seconds", type=float, default=2.0, help="kernel time to run, in seconds (default 2)")
+    demo.add_argument("--seconds", type=_seconds, default=2.0, help="kernel time to run, in seconds (default 2)")
     demo.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     return parser
 
 
 def main(argv: list[str]) -> int:
-    """Entry point; returns 0 when the run reached its end time, 1 when it stopped otherwise."""
-    ns = _parser().parse_args(argv)
-    if ns.seconds <= 0:
-        _parser().error("--seconds must be > 0")
+    """Entry point; returns 0 when the run reached its end time, 1 when it stopped otherwise.
+
+    Bad arguments (an unknown clock, ``--seconds`` not a finite number > 0) print the usage and one error line
+    and raise ``SystemExit(2)``, as argparse does.
+    """
+    ns = _parser().parse_args(argv)  # a bad value ends here: usage and one error line, exit code 2
     clock: Clock = WallClock() if ns.clock == ClockKind.WALL.value else VirtualClock()
     result = run_demo(clock, ns.seconds)
     if ns.json:

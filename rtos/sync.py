@@ -17,17 +17,26 @@ Waiting tasks are served highest priority first and FIFO among equal priorities 
 event lists). A timeout of ``None`` waits forever, ``0`` only polls (raising ``Timeout`` at once when the
 operation cannot complete), and a positive timeout raises :class:`~rtos.errors.Timeout` in the task if the
 operation has not completed that many microseconds later.
+
+The objects touch the kernel only through its port, :class:`rtos.port.KernelPort` (block the running task
+on a :class:`~rtos.waitlist.WaitList`, wake a waiter with a value, read ``now`` and ``current``, change and
+restore a task's effective priority, record what a task holds), so this module imports nothing of the
+kernel itself; the kernel imports it to offer ``kernel.queue(...)`` and friends.
 """
 
 from __future__ import annotations
 
 from collections import deque
 from enum import Enum
-from typing import Any, Generic, TypeVar, cast
+from typing import TYPE_CHECKING, Any, Generic, TypeVar, cast
 
 from rtos.errors import ConfigError, MutexError, QueueEmpty, QueueFull, Timeout
-from rtos.kernel import Kernel, Task, _WaitList
-from rtos.syscalls import BLOCKED, Syscall, _check_us
+from rtos.syscalls import Syscall, check_us
+from rtos.waitlist import WaitList
+
+if TYPE_CHECKING:  # pragma: no cover
+    from rtos.port import KernelPort
+    from rtos.task import Task
 
 __all__ = ["Queue", "Semaphore", "Mutex", "EventFlags", "WaitMode"]
 
@@ -37,7 +46,7 @@ T = TypeVar("T")
 def _timeout(value: int | None) -> int | None:
     if value is None:
         return None
-    value = _check_us("timeout_us", value)
+    value = check_us("timeout_us", value)
     if value < 0:
         raise ConfigError("timeout_us must be >= 0 or None")
     return value
@@ -50,7 +59,7 @@ class Queue(Generic[T]):
     full (an interrupt handler losing data is worth knowing about).
     """
 
-    def __init__(self, kernel: Kernel, capacity: int, name: str = "queue") -> None:
+    def __init__(self, kernel: KernelPort, capacity: int, name: str = "queue") -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ConfigError(f"capacity must be an int >= 1, got {capacity!r}")
         self.kernel = kernel
@@ -59,8 +68,8 @@ class Queue(Generic[T]):
         self.high_water = 0
         self.rejected = 0
         self._items: deque[T] = deque()
-        self._getters = _WaitList()
-        self._putters = _WaitList()
+        self._getters = WaitList()
+        self._putters = WaitList()
 
     def __len__(self) -> int:
         return len(self._items)
@@ -94,7 +103,7 @@ class Queue(Generic[T]):
 
     def _offer(self, item: T) -> bool:
         if self._getters:
-            self.kernel._wake(self._getters.pop_best(), item)
+            self.kernel.wake(self._getters, item)
             return True
         items = self._items
         if len(items) < self.capacity:
@@ -110,10 +119,8 @@ class Queue(Generic[T]):
             return False, None
         item = items.popleft()
         if self._putters:
-            putter = self._putters.pop_best()
-            items.append(putter._payload)
-            putter._payload = None
-            self.kernel._wake(putter, None)
+            _, waiting_item = self.kernel.wake(self._putters, None)
+            items.append(waiting_item)
         return True, item
 
     def __repr__(self) -> str:
@@ -127,15 +134,14 @@ class _QueueGet(Syscall):
         self.queue = queue
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: Kernel, task: Task) -> Any:
+    def _apply(self, kernel: KernelPort, task: Task) -> Any:
         q = self.queue
         ok, item = q._take()
         if ok:
             return item
         if self.timeout_us == 0:
             raise Timeout(f"queue {q.name!r} is empty")
-        kernel._block(task, q._getters, self.timeout_us)
-        return BLOCKED
+        return kernel.block(task, q._getters, self.timeout_us)
 
 
 class _QueuePut(Syscall):
@@ -146,21 +152,19 @@ class _QueuePut(Syscall):
         self.item = item
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: Kernel, task: Task) -> Any:
+    def _apply(self, kernel: KernelPort, task: Task) -> Any:
         q = self.queue
         if q._offer(self.item):
             return None
         if self.timeout_us == 0:
             raise Timeout(f"queue {q.name!r} is full")
-        kernel._block(task, q._putters, self.timeout_us)
-        task._payload = self.item
-        return BLOCKED
+        return kernel.block(task, q._putters, self.timeout_us, payload=self.item)
 
 
 class Semaphore:
     """A counting semaphore holding ``0..max_count`` tokens; ``max_count=1`` is a binary semaphore."""
 
-    def __init__(self, kernel: Kernel, initial: int = 0, max_count: int = 1, name: str = "semaphore") -> None:
+    def __init__(self, kernel: KernelPort, initial: int = 0, max_count: int = 1, name: str = "semaphore") -> None:
         if not (isinstance(max_count, int) and isinstance(initial, int)) or max_count < 1 \
                 or not 0 <= initial <= max_count:
             raise ConfigError("need max_count >= 1 and 0 <= initial <= max_count")
@@ -168,7 +172,7 @@ class Semaphore:
         self.name = name
         self.max_count = max_count
         self._count = initial
-        self._waiters = _WaitList()
+        self._waiters = WaitList()
 
     @property
     def count(self) -> int:
@@ -181,7 +185,7 @@ class Semaphore:
     def give(self) -> bool:
         """Return a token (or hand it to the best waiting task). False if the count was already at max."""
         if self._waiters:
-            self.kernel._wake(self._waiters.pop_best(), None)
+            self.kernel.wake(self._waiters, None)
             return True
         if self._count < self.max_count:
             self._count += 1
@@ -196,18 +200,17 @@ class _SemTake(Syscall):
         self.sem = sem
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: Kernel, task: Task) -> Any:
+    def _apply(self, kernel: KernelPort, task: Task) -> Any:
         s = self.sem
         if s._count > 0:
             s._count -= 1
             return None
         if self.timeout_us == 0:
             raise Timeout(f"semaphore {s.name!r} has no token")
-        kernel._block(task, s._waiters, self.timeout_us)
-        return BLOCKED
+        return kernel.block(task, s._waiters, self.timeout_us)
 
 
-class _MutexWaitList(_WaitList):
+class _MutexWaitList(WaitList):
     """The waiters of one mutex; leaving it (timeout, restart) may lower the owner's inherited priority."""
 
     __slots__ = ("mutex",)
@@ -216,18 +219,18 @@ class _MutexWaitList(_WaitList):
         super().__init__()
         self.mutex = mutex
 
-    def remove(self, task: Task) -> None:
-        super().remove(task)
+    def abandoned(self, task: Task) -> None:
         self.mutex._update_owner_priority()
 
 
-def _effective_priority(task: Task) -> int:
+def _effective_priority(port: KernelPort, task: Task) -> int:
     """Base priority raised to the highest priority of any task waiting for a mutex ``task`` holds."""
     p = task.base_priority
-    for m in task._held:
-        for w in m._waiters.tasks:
-            if w.priority > p:
-                p = w.priority
+    for m in port.held(task):
+        if isinstance(m, Mutex):
+            for w in m._waiters:
+                if w.priority > p:
+                    p = w.priority
     return p
 
 
@@ -239,7 +242,7 @@ class Mutex:
     it the waiter, off the CPU. A task that ends or faults while holding a mutex releases it.
     """
 
-    def __init__(self, kernel: Kernel, name: str = "mutex") -> None:
+    def __init__(self, kernel: KernelPort, name: str = "mutex") -> None:
         self.kernel = kernel
         self.name = name
         self.owner: Task | None = None
@@ -251,35 +254,41 @@ class Mutex:
 
     def unlock(self) -> None:
         """Release ownership; only the owning task may call this (else :class:`~rtos.errors.MutexError`)."""
-        task = self.kernel._current
+        task = self.kernel.current
         if self.owner is None or task is not self.owner:
             who = "no task" if task is None else f"task {task.name!r}"
             raise MutexError(f"{who} does not own mutex {self.name!r}")
         self._release(task)
 
+    def reclaim(self, holder: Task) -> None:
+        """Called by the kernel when ``holder`` ends, faults or restarts while owning this mutex: release it."""
+        self._release(holder)
+
     def _release(self, owner: Task) -> None:
-        owner._held.remove(self)
+        port = self.kernel
+        port.drop(owner, self)
         self.owner = None
         if self._waiters:
-            nxt = self._waiters.pop_best()
+            nxt, _ = port.wake(self._waiters, None)
             self.owner = nxt
-            nxt._held.append(self)
-            self.kernel._wake(nxt, None)
-            self.kernel._set_priority(nxt, _effective_priority(nxt))
-        self.kernel._set_priority(owner, _effective_priority(owner))
+            port.hold(nxt, self)
+            port.set_effective_priority(nxt, _effective_priority(port, nxt))
+        port.set_effective_priority(owner, _effective_priority(port, owner))
 
     def _update_owner_priority(self) -> None:
-        # Walk the chain owner -> mutex it waits for -> that mutex's owner ..., bounded by the task count
-        # (a cycle would be a deadlock, which the bound also survives).
+        # Walk the chain owner -> mutex it waits for -> that mutex's owner ... while priorities change. A
+        # task met twice means a cycle, i.e. a deadlock: its tasks cannot run until a timeout or a restart
+        # breaks it (which walks the chain again from there), so the walk stops there.
+        port = self.kernel
         owner = self.owner
-        for _ in range(len(self.kernel._tasks) + 1):
-            if owner is None:
-                return
-            p = _effective_priority(owner)
+        seen: set[Task] = set()
+        while owner is not None and owner not in seen:
+            seen.add(owner)
+            p = _effective_priority(port, owner)
             if p == owner.priority:
                 return
-            self.kernel._set_priority(owner, p)
-            wait = owner._wait
+            port.set_effective_priority(owner, p)
+            wait = port.waiting_on(owner)
             owner = wait.mutex.owner if isinstance(wait, _MutexWaitList) else None
 
 
@@ -290,19 +299,19 @@ class _MutexLock(Syscall):
         self.mutex = mutex
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: Kernel, task: Task) -> Any:
+    def _apply(self, kernel: KernelPort, task: Task) -> Any:
         m = self.mutex
         if m.owner is None:
             m.owner = task
-            task._held.append(m)
+            kernel.hold(task, m)
             return None
         if m.owner is task:
             raise MutexError(f"task {task.name!r} already owns mutex {m.name!r}")
         if self.timeout_us == 0:
             raise Timeout(f"mutex {m.name!r} is owned by {m.owner.name!r}")
-        kernel._block(task, m._waiters, self.timeout_us)
+        blocked = kernel.block(task, m._waiters, self.timeout_us)
         m._update_owner_priority()
-        return BLOCKED
+        return blocked
 
 
 class WaitMode(Enum):
@@ -319,11 +328,11 @@ class EventFlags:
     cleared only after all waiters were examined, so one ``set`` can release several tasks.
     """
 
-    def __init__(self, kernel: Kernel, name: str = "flags") -> None:
+    def __init__(self, kernel: KernelPort, name: str = "flags") -> None:
         self.kernel = kernel
         self.name = name
         self._bits = 0
-        self._waiters = _WaitList()
+        self._waiters = WaitList()
 
     @property
     def bits(self) -> int:
@@ -347,14 +356,12 @@ class EventFlags:
             return
         to_clear = 0
         value = self._bits
-        for task in self._waiters.by_priority():
-            want, mode, clear = task._payload
+        for task in self._waiters.in_service_order():
+            want, mode, clear = self._waiters.payload(task)
             if _satisfied(value, want, mode):
-                self._waiters.tasks.remove(task)
-                task._payload = None
                 if clear:
                     to_clear |= want
-                self.kernel._wake(task, value)
+                self.kernel.wake(self._waiters, value, task)
         self._bits &= ~to_clear
 
     def clear(self, bits: int) -> None:
@@ -376,7 +383,7 @@ class _FlagsWait(Syscall):
         self.clear = clear
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: Kernel, task: Task) -> Any:
+    def _apply(self, kernel: KernelPort, task: Task) -> Any:
         f = self.flags
         value = f._bits
         if _satisfied(value, self.want, self.mode):
@@ -385,6 +392,4 @@ class _FlagsWait(Syscall):
             return value
         if self.timeout_us == 0:
             raise Timeout(f"event flags {f.name!r}: {self.want:#x} not set")
-        kernel._block(task, f._waiters, self.timeout_us)
-        task._payload = (self.want, self.mode, self.clear)
-        return BLOCKED
+        return kernel.block(task, f._waiters, self.timeout_us, payload=(self.want, self.mode, self.clear))

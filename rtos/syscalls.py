@@ -18,14 +18,16 @@ convention objects with ``__slots__``; a task may create one once and yield it r
 from __future__ import annotations
 
 import operator
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from rtos.errors import ConfigError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rtos.kernel import Kernel, Task
+    from rtos.kernel import Kernel
+    from rtos.port import KernelPort
+    from rtos.task import Task
 
-__all__ = ["Syscall", "Yield", "YIELD", "Charge", "Delay", "DelayUntil", "WaitNotify", "BLOCKED"]
+__all__ = ["Syscall", "Yield", "YIELD", "Charge", "Delay", "DelayUntil", "WaitNotify", "BLOCKED", "check_us"]
 
 
 class _Blocked:
@@ -41,15 +43,17 @@ BLOCKED: Any = _Blocked()
 
 
 class Syscall:
-    """Base of every request. Subclasses outside the fast path implement :meth:`_apply`."""
+    """Base of every request. Subclasses outside the kernel's fast path (``Charge``, ``Delay``, ``DelayUntil``,
+    ``YIELD``, which the kernel carries out itself) implement :meth:`_apply`."""
 
     __slots__ = ()
 
-    def _apply(self, kernel: Kernel, task: Task) -> Any:
-        """Carry the request out for ``task`` (the running task).
+    def _apply(self, kernel: KernelPort, task: Task) -> Any:
+        """Carry the request out for ``task`` (the running task) through the kernel's port.
 
-        Return the value to resume the task with straight away, or ``BLOCKED`` after blocking the task
-        through the kernel. Raising an :class:`~rtos.errors.RtosError` throws it into the task.
+        Return the value to resume the task with straight away, or what ``kernel.block(...)`` returned
+        (``BLOCKED``) after blocking the task. Raising an :class:`~rtos.errors.RtosError` throws it into the
+        task. See :class:`rtos.port.KernelPort` for what a request may ask of the kernel.
         """
         raise NotImplementedError(f"{type(self).__name__} is not a system call the kernel knows")
 
@@ -70,7 +74,7 @@ class Yield(Syscall):
 YIELD = Yield()
 
 
-def _check_us(name: str, value: int) -> int:
+def check_us(name: str, value: int) -> int:
     """``value`` as an int; floats and bools are refused (kernel time is integer microseconds, and silently
     truncating 0.5 ms would be a bug), integer-like objects such as numpy integers are accepted."""
     if type(value) is int:
@@ -93,7 +97,7 @@ class Charge(Syscall):
     __slots__ = ("us",)
 
     def __init__(self, us: int) -> None:
-        us = _check_us("Charge", us)
+        us = check_us("Charge", us)
         if us < 0:
             raise ConfigError("Charge needs a non-negative duration")
         self.us = us
@@ -112,7 +116,7 @@ class Delay(Syscall):
     __slots__ = ("us",)
 
     def __init__(self, us: int) -> None:
-        us = _check_us("Delay", us)
+        us = check_us("Delay", us)
         if us < 0:
             raise ConfigError("Delay needs a non-negative duration")
         self.us = us
@@ -134,7 +138,7 @@ class DelayUntil(Syscall):
     __slots__ = ("t",)
 
     def __init__(self, t_us: int) -> None:
-        self.t = _check_us("DelayUntil", t_us)
+        self.t = check_us("DelayUntil", t_us)
 
     def __repr__(self) -> str:
         return f"DelayUntil({self.t})"
@@ -152,13 +156,14 @@ class WaitNotify(Syscall):
 
     def __init__(self, timeout_us: int | None = None) -> None:
         if timeout_us is not None:
-            timeout_us = _check_us("timeout_us", timeout_us)
+            timeout_us = check_us("timeout_us", timeout_us)
             if timeout_us < 0:
                 raise ConfigError("timeout_us must be >= 0 or None")
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: Kernel, task: Task) -> Any:
-        return kernel._wait_notify(task, self.timeout_us)
+    def _apply(self, kernel: KernelPort, task: Task) -> Any:
+        # Notifications live in the task itself, not behind the port: the kernel carries this out itself.
+        return cast("Kernel", kernel)._wait_notify(task, self.timeout_us)
 
     def __repr__(self) -> str:
         return f"WaitNotify({self.timeout_us})"

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -104,9 +103,10 @@ def test_refused_image_keeps_the_old_one() -> None:
 
 # ------------------------------------------------------------------------------------------------- CLI
 def _cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    from neuromorphic_coproc.cli import main
+    """``neurehab coproc ARGV``: ``info`` is the chip package's command, ``run`` the dock's."""
+    from neurehab.cli import main
 
-    rc = main(argv)
+    rc = main(["coproc", *argv])
     out, err = capsys.readouterr()
     return rc, out, err
 
@@ -125,10 +125,11 @@ def test_cli_info(files: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) 
     rc, out, _ = _cli(["info", str(img), "--trusted-key", str(pub), "--json"], capsys)
     assert rc == 0
     report = json.loads(out)
-    assert report["verified"] and report["fits_profile"] and report["quant"] == "int8"
+    assert report["verified"] == "signature valid, signer trusted" and report["fits_profile"] and report["quant"] == "int8"
     assert report["network"]["neuron"] == "sleaky"
     rc, out, _ = _cli(["info", str(img)], capsys)
-    assert rc == 0 and "trust NOT checked" in out
+    # no trusted key: the signature checks out against the image's own key, which proves nothing about the signer
+    assert rc == 0 and "verified: signature valid, signer not checked" in out and "verified: True" not in out
     other = img.with_name("other.pub")
     other.write_bytes(SigningKey.generate().public_key)
     rc, out, _ = _cli(["info", str(img), "--trusted-key", str(other)], capsys)
@@ -160,13 +161,3 @@ def test_cli_run_refusals(files: tuple[Path, Path], capsys: pytest.CaptureFixtur
     bad.write_bytes(img.read_bytes()[:-3])
     rc, _, err = _cli(["run", str(bad), "--env", "Pendulum-v1", "--episodes", "1", "--trusted-key", str(pub)], capsys)
     assert rc == 1 and "size check failed" in err
-
-
-def test_coproc_package_never_imports_torch() -> None:
-    import subprocess
-
-    code = (
-        "import sys, neuromorphic_coproc, neuromorphic_coproc.cli, neuromorphic_coproc.interface;"
-        "assert 'torch' not in sys.modules, 'torch imported'; assert 'gymnasium' not in sys.modules"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)

@@ -102,6 +102,7 @@ def test_keygen_export_and_verified_load_from_a_trained_run(tmp_path, capsys):
         assert summary["quant"] == quant and summary["neuron"] == "sleaky" and summary["tau"] == 2 and summary["T"] == 4
         loaded = load_image(img.read_bytes(), [load_public_key(str(key) + ".pub")])
         assert loaded.network.tau == 2
+        assert loaded.description["metadata"]["env"] == envs.KINEMATIC_ID  # what `coproc run` checks --env against
     other = tmp_path / "other.key"
     keygen_main(["--out", str(other)])
     with pytest.raises(UntrustedKey):

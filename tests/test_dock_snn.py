@@ -19,23 +19,26 @@ from dock.snn import (
     lif_sequence_reference,
 )
 
-snntorch = pytest.importorskip("snntorch")
-from snntorch import surrogate  # noqa: E402
+
+@pytest.fixture
+def snntorch():
+    """snnTorch, for the parity tests only (they skip without it; the rest of this file never needs it)."""
+    return pytest.importorskip("snntorch")
 
 
-def _snntorch_layer(beta: float, threshold: float):
+def _snntorch_layer(snntorch, beta: float, threshold: float):
     return snntorch.Leaky(
         beta=beta, threshold=threshold, learn_beta=True, learn_threshold=True, reset_mechanism="zero",
-        spike_grad=surrogate.fast_sigmoid(slope=10),
+        spike_grad=snntorch.surrogate.fast_sigmoid(slope=10),
     )
 
 
 @pytest.mark.parametrize("beta", [1.0, 0.93, 0.5])
-def test_leaky_matches_snntorch_spikes_membranes_and_gradients(beta):
+def test_leaky_matches_snntorch_spikes_membranes_and_gradients(snntorch, beta):
     torch.manual_seed(0)
     k, b, n = 16, 12, 40
     current = torch.randn(k, b, n) * 1.2 + 0.9
-    ref = _snntorch_layer(beta, 2.0)
+    ref = _snntorch_layer(snntorch, beta, 2.0)
     cur_ref = current.clone().requires_grad_()
     mem = ref.init_leaky()
     spikes, mems = [], []
@@ -58,12 +61,12 @@ def test_leaky_matches_snntorch_spikes_membranes_and_gradients(beta):
     torch.testing.assert_close(ours.beta.grad, ref.beta.grad, rtol=1e-4, atol=1e-4)
 
 
-def test_spiking_mlp_matches_a_snntorch_network_with_the_same_weights():
+def test_spiking_mlp_matches_a_snntorch_network_with_the_same_weights(snntorch):
     torch.manual_seed(1)
     params = SpikingParams(time_steps=16)
     net = SpikingMLP(5, (64, 48), params)
     fcs = net.fcs
-    lifs = [_snntorch_layer(1.0, 2.0) for _ in fcs]
+    lifs = [_snntorch_layer(snntorch, 1.0, 2.0) for _ in fcs]
     x = torch.rand(7, 5) * 2 - 1
     mems = [lif.init_leaky() for lif in lifs]
     last = []

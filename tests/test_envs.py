@@ -210,7 +210,7 @@ def test_denv_step_matches_paper_equations():
     assert info["theta"] == pytest.approx(theta)
     w = env.cfg.weights
     expected = -(
-        w.angle * abs(theta - math.pi / 2) + w.velocity * omega**2 + w.torque * (10 / 30) ** 2
+        w.angle * abs(theta - env.reference_angle(0.05)) + w.velocity * omega**2 + w.torque * (10 / 30) ** 2
         + w.strain * abs(info["strain"]) + w.torque_change * 10 / 30
     )
     assert reward == pytest.approx(expected)
@@ -230,13 +230,17 @@ def test_env_observation_is_the_shared_function_of_its_readings():
     denv = DynamicEnv()
     denv.reset(seed=1)
     for _ in range(10):
+        prev_count = int(round(denv.theta / denv.step_rad))
         obs, _, _, _, info = denv.step(np.array([14.0], dtype=np.float32))
     step_count = int(round(info["theta"] / denv.step_rad))
     expect = dynamic_observation(
-        info["force_top"], info["force_bottom"], step_count, 14.0,
-        arm=denv.cfg.arm, stepper=denv.cfg.stepper, target_angle_rad=math.pi / 2, torque_max_nm=30.0,
+        info["force_top"], info["force_bottom"], step_count, 14.0, prev_step_count=prev_count,
+        reference_angle_rad=info["theta_ref"], arm=denv.cfg.arm, stepper=denv.cfg.stepper,
+        target_angle_rad=math.pi / 2, torque_max_nm=30.0, dt_s=0.05, peak_speed_rad_s=1.875 * (math.pi / 2) / 7.5,
     )
     np.testing.assert_array_equal(obs, expect)
+    assert obs.shape == (7,)
+    assert float(obs[6]) == pytest.approx((step_count - prev_count) * denv.step_rad / 0.05 / (1.875 * (math.pi / 2) / 7.5), rel=1e-6)
 
 
 def test_dynamic_observation_reconstructs_patient_torque():
@@ -244,8 +248,10 @@ def test_dynamic_observation_reconstructs_patient_torque():
     st = StepperConfig()
     theta = 30 * st.step_rad
     top, bottom = cuff_forces(ARM, -(3.0 + dynamic_gravity_torque(ARM, theta)))
-    obs = dynamic_observation(top, bottom, 30, 0.0, arm=ARM, stepper=st, target_angle_rad=math.pi / 2, torque_max_nm=30.0)
-    assert obs.dtype == np.float32 and obs.shape == (5,)
+    obs = dynamic_observation(top, bottom, 30, 0.0, prev_step_count=30, reference_angle_rad=0.5, arm=ARM, stepper=st,
+                              target_angle_rad=math.pi / 2, torque_max_nm=30.0, dt_s=0.05, peak_speed_rad_s=0.4)
+    assert obs.dtype == np.float32 and obs.shape == (7,)
+    assert float(obs[5]) == pytest.approx(0.5 / (math.pi / 2), rel=1e-6) and float(obs[6]) == 0.0
     assert float(obs[3]) == pytest.approx(3.0 / MGL, rel=1e-6)
     assert float(obs[0]) == pytest.approx(math.sin(theta), rel=1e-6)
 
@@ -393,3 +399,24 @@ def test_denv_refuses_steps_after_the_episode_ended():
     env.step(np.array([10.0], dtype=np.float32))
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.array([10.0], dtype=np.float32))
+
+
+def test_denv_prescribes_a_minimum_jerk_pace_and_arriving_early_saves_nothing():
+    env = DynamicEnv()
+    env.reset(seed=0)
+    theta0, cfg = env.theta, env.cfg
+    assert env.reference_angle(0.0) == pytest.approx(theta0)
+    assert env.reference_angle(cfg.exercise_duration_s / 2) == pytest.approx((theta0 + math.pi / 2) / 2)
+    assert env.reference_angle(cfg.exercise_duration_s + 1.0) == pytest.approx(math.pi / 2)
+    # full torque arrives far too early: the arrival bonus shrinks with |t − D| and the remaining gap is charged
+    while True:
+        _, reward, term, trunc, info = env.step(np.array([30.0], dtype=np.float32))
+        if term or trunc:
+            break
+    assert info["arrived"]
+    t = info["t"]
+    assert info["r_arrival"] == pytest.approx(cfg.weights.arrival * (1 - abs(t - 7.5) / 7.5))
+    n_left = int(math.floor((7.5 - t) / 0.05 + 1e-9))
+    gap = sum(math.pi / 2 - env.reference_angle(t + k * 0.05) for k in range(1, n_left + 1))
+    assert n_left > 100 and info["r_early"] == pytest.approx(-cfg.weights.angle * gap)
+

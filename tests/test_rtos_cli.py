@@ -55,6 +55,24 @@ def test_bad_arguments_exit_with_usage() -> None:
         main([])
 
 
+@pytest.mark.parametrize("value", ["nan", "NaN", "inf", "-inf", "-1", "0", "-0.0", "1e400", "two"])
+def test_bad_seconds_exit_2_with_one_error_line(value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["demo", f"--seconds={value}"])
+    assert e.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    errors = [line for line in captured.err.splitlines() if "error:" in line]
+    assert errors == [f"neurehab rtos demo: error: argument --seconds: must be a finite number of seconds > 0, "
+                      f"got {value!r}"]
+    assert "Traceback" not in captured.err
+
+
+def test_small_positive_seconds_still_run(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--json", "--seconds", "1e-3"]) == 0
+    assert json.loads(capsys.readouterr().out)["stats"]["elapsed_us"] == 1_000
+
+
 def test_readme_example_runs() -> None:
     readme = README.read_text(encoding="utf-8")
     start = readme.index("## rtos")

@@ -1,0 +1,385 @@
+"""Regenerate every table of benchmarks/RESULTS.md from the JSON files under benchmarks/results/.
+
+    python benchmarks/results.py            # rewrite the generated blocks of RESULTS.md in place
+    python benchmarks/results.py --check    # exit 1 if RESULTS.md is not what the JSON files give
+    python benchmarks/results.py --list     # registered tables, their JSON sources, whether RESULTS.md shows them
+
+Nothing is rerun: the benchmark scripts write their figures as JSON (``benchmarks/record.py``: the figures
+plus the command line, date, commit, machine and whether background training was paused), and this file only
+formats them. RESULTS.md is prose written by hand around generated blocks; a block is
+
+    <!-- table:NAME -->
+    (generated: the table, then one "Figures:" line per JSON source saying how they were made)
+    <!-- /table:NAME -->
+
+and everything between the two markers is replaced. Every NAME in RESULTS.md must be registered below and
+its JSON files must exist; a registered table may be left out of RESULTS.md (``--list`` shows it).
+
+Adding a table, e.g. for a ``benchmarks/wheelchair.py`` that writes ``benchmarks/results/wheelchair.json``
+(``write_result(args.results, "benchmarks/wheelchair.py", {"cases": [...]})``)::
+
+    @table("wheelchair", "wheelchair.json")
+    def _wheelchair(fig: dict) -> Table:
+        return Table(["case", "latency (ms)"], [[c["name"], f"{c['ms']:.1f}"] for c in fig["cases"]], "lr")
+
+then put ``<!-- table:wheelchair -->`` and ``<!-- /table:wheelchair -->`` on their own lines in RESULTS.md
+and run ``python benchmarks/results.py``. The renderer receives the ``"figures"`` object of each source, in
+the order given to ``@table``; it returns a :class:`Table`, or a list of markdown lines (a table and a
+sentence derived from the same figures). The "Figures:" lines are added for it. Exit codes: 0 up to date or
+rewritten, 1 out of date (``--check``) or a missing / malformed source or unknown marker, 2 usage.
+Standard library only, so the check runs anywhere in a fraction of a second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+RESULTS_MD = HERE / "RESULTS.md"
+RESULTS_DIR = HERE / "results"
+MARKER = re.compile(r"^<!-- (/?)table:([A-Za-z0-9_.-]+) -->[ \t]*$", re.MULTILINE)
+
+
+class ResultsError(Exception):
+    """A broken source or marker: one line naming what and where."""
+
+
+@dataclass(frozen=True)
+class Table:
+    """A markdown table: ``header`` cells, ``rows`` of cells (strings), ``align`` one of ``l``/``r`` per column
+    (default: the first column left, the others right)."""
+
+    header: Sequence[str]
+    rows: Sequence[Sequence[str]]
+    align: str = ""
+
+    def lines(self) -> list[str]:
+        align = self.align or "l" + "r" * (len(self.header) - 1)
+        if len(align) != len(self.header) or any(len(r) != len(self.header) for r in self.rows):
+            raise ResultsError(f"table {self.header!r}: every row and the alignment need {len(self.header)} cells")
+        rule = "|" + "|".join("---:" if a == "r" else "---" for a in align) + "|"
+        return [_row(self.header), rule, *(_row([str(c) for c in r]) for r in self.rows)]
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+
+Renderer = Callable[..., "Table | list[str]"]
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    name: str
+    sources: tuple[str, ...]  # JSON file names under the results folder
+    render: Renderer = field(repr=False)
+
+
+#: The registry: table name → its JSON sources and renderer. Fill it with :func:`table`.
+TABLES: dict[str, TableSpec] = {}
+
+
+def table(name: str, *sources: str) -> Callable[[Renderer], Renderer]:
+    """Register ``fn(figures_of_source_1, ...) -> Table | list[str]`` as the renderer of table ``name``."""
+
+    def register(fn: Renderer) -> Renderer:
+        if name in TABLES:
+            raise ValueError(f"table {name!r} is registered twice")
+        TABLES[name] = TableSpec(name, tuple(sources), fn)
+        return fn
+
+    return register
+
+
+# ------------------------------------------------------------------------------------------ formatting
+def f(x: float | None, digits: int = 1, grouped: bool = False) -> str:
+    """A number with ``digits`` decimals (``grouped``: thousands separated by a space); ``—`` for None."""
+    if x is None:
+        return "—"
+    return f"{x:,.{digits}f}".replace(",", " ") if grouped else f"{x:.{digits}f}"
+
+
+def pm(mean: float, std: float, digits: int = 1) -> str:
+    return f"{f(mean, digits)} ± {f(std, digits)}"
+
+
+def provenance_line(source: str, prov: dict[str, Any], where: str = "benchmarks/results") -> str:
+    """One sentence: command, date, machine, commit and background training of a JSON source."""
+    m = prov.get("machine", {})
+    libs = ", ".join(f"{k} {m[k]}" for k in ("python", "numpy", "torch") if k in m)
+    git = prov.get("git") or {}
+    commit = (git.get("commit") or "unknown")[:7] + (" + uncommitted changes" if git.get("uncommitted_changes") else "")
+    bg = prov.get("background_training")
+    if bg is None:
+        training = "background training unknown"
+    elif bg["running"]:
+        training = f"{bg['running']} background training run(s) running alongside"
+    elif bg["paused"]:
+        training = f"{bg['paused']} background training run(s) paused"
+    else:
+        training = "no background training"
+    load = (prov.get("load_average_1min") or {}).get("end")
+    load_s = f", load {load:.1f}" if load is not None else ""
+    return (f"Figures: `{prov.get('command', '?')}` → `{where}/{source}`; {prov.get('date', '?')}, "
+            f"{m.get('cpu', '?')} ({m.get('cores', '?')} cores), {libs}, commit {commit}; {training}{load_s}.")
+
+
+# ------------------------------------------------------------------------------------------ environments
+@table("reference_returns", "reference_returns.json")
+def _reference_returns(fig: dict) -> Table:
+    rows = [[env, ctrl, f(v["mean"]), f(v["std"]), f(v["min"]), f(v["max"]), f(v["mean_length"])]
+            for env, ctrls in fig["returns"].items() for ctrl, v in ctrls.items()]
+    return Table(["env", "controller", "mean return", "std", "min", "max", "mean length"], rows, "llrrrrr")
+
+
+@table("env_step", "env_step.json")
+def _env_step(fig: dict) -> list[str]:
+    rows = [[env, f(v["steps_per_s"], 0, True), f"{v['ratio_to_pendulum']:.2f}",
+             ", ".join(f(x, 0, True) for x in fig["rounds_steps_per_s"][env])] for env, v in fig["best"].items()]
+    t = Table(["env", "steps/s (best)", f"× {fig['reference']}", "every round (steps/s)"], rows, "lrrl")
+    return [f"{fig['steps']} steps per round, best of {fig['repeats']} interleaved rounds.", "", *t.lines()]
+
+
+# ------------------------------------------------------------------------------------------ coprocessor
+@table("coproc_speed", "coproc_speed.json")
+def _coproc_speed(fig: dict) -> list[str]:
+    rows = [[r["what"], r["config"], f(r["us_per_step"], 0), f(r["median_us"], 0), f(r["spikes_per_step"], 0)
+             if r["spikes_per_step"] is not None else ""] for r in fig["rows"]]
+    t = Table(["implementation", "neuron, T, τ", "µs per RL step (best)", "median", "spikes per RL step"], rows, "llrrr")
+    lines = [f"{fig['steps']} RL steps per timing run, best and median of {fig['repeats']} repeats, "
+             f"{fig['threads']} BLAS / torch thread(s).", "", *t.lines()]
+    by = {(r["what"], r["config"]): r["us_per_step"] for r in fig["rows"]}
+    i8 = by.get(("emulator int8 (auto)", "sleaky T=16 τ=6"))
+    if i8 is not None:
+        parts = [f"int8 {i8:.0f} µs {'≤' if i8 <= 500 else '>'} 500 µs"]
+        for name in ("torch dock SpikingActor.act", "torch hand-written LIF loop", "torch snnTorch Leaky"):
+            ref = by.get((name, "sleaky T=16 τ=6"))
+            if ref is not None:
+                parts.append(f"{ref / i8:.1f}× faster than {name.removeprefix('torch ')} ({ref:.0f} µs; target ≥ 3×)")
+        lines += ["", "Targets (int8 at τ = 6): " + "; ".join(parts) + "."]
+    return lines
+
+
+@table("coproc_parity", "coproc_parity.json")
+def _coproc_parity(fig: dict) -> Table:
+    rows = [[p["actor"], p["env"], p["config"], p["observations"], str(p["rl_steps"]),
+             f"{p['max_abs_action_diff']:.2e} ({p['action_range']:.0f})", str(p["steps_with_spike_count_diff"]),
+             str(p["of_which_near_threshold"]), str(p["near_threshold_membranes"])] for p in fig["rows"]]
+    return Table(["actor", "env", "neuron, τ", "observations", "RL steps", "max abs action diff (action range)",
+                  "steps with spike-count diff", "of which near threshold", "membranes within 1e-5 of V_th"],
+                 rows, "llllrrrrr")
+
+
+@table("coproc_returns", "coproc_returns.json")
+def _coproc_returns(fig: dict) -> list[str]:
+    rows = []
+    for r in fig["rows"]:
+        rel = f"{r['return_rel_diff'] * 100:.2f} %" if "return_rel_diff" in r else "—"
+        err = (f"{r['action_err_mean']:.3f} / {r['action_err_max']:.3f} ({r['action_range']:.0f})"
+               if "action_err_mean" in r else "—")
+        rows.append([r["env"], r["actor"], r["config"], r["image"], pm(r["mean_return"], r["std_return"], 2), rel, err,
+                     f(r["spikes_per_step"], 0), f(r["latency_us"], 0), f(r["energy_uj"], 2)])
+    t = Table(["env", "actor", "neuron, T, τ", "image", "mean return ± std", "rel. diff to float32",
+               "action err mean / max (range)", "spikes / RL step", "latency µs", "energy µJ"], rows, "llllrrrrrr")
+    n = fig["episodes"]
+    return [f"{n} episodes per image, seeds 0..{n - 1}.", "", *t.lines()]
+
+
+# ------------------------------------------------------------------------------------------ rtos
+@table("rtos", "rtos.json")
+def _rtos(fig: dict) -> Table:
+    fw = fig["firmware"]
+    run0 = fw["runs"][0]
+
+    def runs(xs: list[float]) -> str:
+        return ", ".join(f(x, 0, True) for x in xs)
+
+    return Table(["figure", "measured (median)", "every run", "target"], [
+        [f"rtos task switches/s, virtual clock ({fig['tasks']} tasks, `yield YIELD`)",
+         f(fig["rtos_switches_per_s"], 0, True), runs(fig["rtos_runs"]), ""],
+        [f"asyncio switches/s, same run ({fig['tasks']} tasks, `await asyncio.sleep(0)`)",
+         f(fig["asyncio_switches_per_s"], 0, True), runs(fig["asyncio_runs"]), ""],
+        ["ratio rtos / asyncio", f"**{fig['ratio']:.2f}×**", "", "≥ 0.5×"],
+        [f"real-time factor, firmware-like set ({f(run0['jobs'], 0, True)} jobs, {f(run0['timer_events'], 0, True)} timer events "
+         f"in {fig['seconds']:g} s simulated, {run0['misses']} misses)", f"**{fw['median_rtf']:.0f}×**",
+         runs([r["rtf"] for r in fw["runs"]]), "≥ 50×"],
+    ], "lrll")
+
+
+# ------------------------------------------------------------------------------------------ training
+def _lrs(r: dict) -> str:
+    return f"{r['policy_lr']:g} / {r['q_lr']:g}"
+
+
+@table("training", "train_shipped.json")
+def _training(fig: dict) -> Table:
+    rows = [[r["path"], r["env"], r["algo"], _lrs(r), str(r["steps_trained"]), pm(r["eval_mean_return"], r["eval_std_return"]),
+             f(r["last10_train_return"]), f(r["spikes_per_step"], 0), f(r["wall_s"] / 60)] for r in fig["runs"]]
+    return Table(["run", "env", "algo", "actor lr / critic lr", "steps", "final eval return (mean ± std)",
+                  "last-10 training return", "spikes / RL step", "wall (min)"], rows, "llllrrrrr")
+
+
+def rel(x: float, y: float) -> str:
+    """(x − y)/|y| as a signed percentage."""
+    return f"{100 * (x - y) / abs(y):+.1f} %"
+
+
+@table("hsac_vs_asac", "train_shipped.json")
+def _hsac_vs_asac(fig: dict) -> Table:
+    """Per env with both: HSAC against ASAC (same lrs and steps), final eval and last-10 training returns."""
+    by = {(r["env"], r["algo"], r["policy_lr"], r["q_lr"], r["steps_trained"]): r for r in fig["runs"]}
+    rows = []
+    for (env, algo, plr, qlr, steps), h in by.items():
+        a = by.get((env, "asac", plr, qlr, steps))
+        if algo != "hsac" or a is None:
+            continue
+        rows.append([env, f"{a['path']} / {h['path']}", f"{f(a['eval_mean_return'])} / {f(h['eval_mean_return'])}",
+                     rel(h["eval_mean_return"], a["eval_mean_return"]),
+                     f"{f(a['last10_train_return'])} / {f(h['last10_train_return'])}",
+                     rel(h["last10_train_return"], a["last10_train_return"])])
+    return Table(["env", "runs (ASAC / HSAC)", "final eval return, ASAC / HSAC", "HSAC vs ASAC",
+                  "last-10 training return, ASAC / HSAC", "HSAC vs ASAC"], rows, "llrrrr")
+
+
+@table("seeds_runs", "seeds.json")
+def _seeds_runs(fig: dict) -> Table:
+    return _training({"runs": fig["runs"]})
+
+
+@table("seeds", "seeds.json")
+def _seeds(fig: dict) -> Table:
+    rows = [[g["env"], g["algo"], _lrs(g), ", ".join(map(str, g["seeds"])), ", ".join(f(x) for x in g["final_returns"]),
+             pm(g["mean"], g["std"]), f(g["median"]), f(g["last10_train_mean"])] for g in fig["groups"]]
+    return Table(["env", "algo", "actor lr / critic lr", "seeds", "final eval return per seed", "mean ± std over seeds",
+                  "median", "last-10 training return, mean"], rows, "llllrrrr")
+
+
+@table("train_throughput", "train_throughput.json")
+def _train_throughput(fig: dict) -> list[str]:
+    t = Table(["trainer", "env-steps/s", "ratio"], [
+        ["ours `asac`", f(fig["ours_asac"]), f"{fig['asac_over_sb3']:.2f}× SB3 (target ≥ 1.5×)"],
+        ["Stable-Baselines3 `SAC` (same sizes and hyperparameters)", f(fig["sb3_sac"]), "—"],
+        ["ours `hsac`, T = 16, bf16 spike matmuls (`spike_matmul_bf16`)", f(fig["ours_hsac"]),
+         f"{fig['hsac_over_asac']:.3f}× ours `asac` (target ≥ 0.2×)"],
+        ["ours `hsac`, T = 16, float32 throughout", f(fig["ours_hsac_fp32"]), f"{fig['hsac_fp32_over_asac']:.3f}× ours `asac`"],
+    ], "lrl")
+    sizes = "-".join(map(str, fig["hidden"]))
+    return [f"{fig['env']}, {sizes}, {fig['warmup']} warm-up steps, {fig['steps']} timed learning steps "
+            f"({fig['snn_steps']} for hsac), torch {fig['torch_threads']} thread(s).", "", *t.lines(), "",
+            f"FLOP floor: an HSAC update at T = 16 costs {fig['hsac_macs'] / fig['asac_macs']:.1f}× an ASAC update "
+            f"(multiply-accumulates), so HSAC/ASAC ≤ {fig['hsac_over_asac_speed_floor']:.3f}× when both are "
+            "compute-bound at the same FLOP/s."]
+
+
+# ------------------------------------------------------------------------------------------ the generator
+def load_source(results_dir: Path, source: str) -> dict[str, Any]:
+    path = results_dir / source
+    if not path.is_file():
+        raise ResultsError(f"{path} is missing: run the benchmark named beside its table in RESULTS.md")
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ResultsError(f"{path} is not readable JSON ({exc}): rerun the benchmark that writes it") from None
+    if not isinstance(doc, dict) or "figures" not in doc or "provenance" not in doc:
+        raise ResultsError(f"{path} has no 'figures' and 'provenance': write it with benchmarks/record.py's write_result")
+    return doc
+
+
+def render_table(name: str, docs: Sequence[dict[str, Any]], where: str = "benchmarks/results") -> list[str]:
+    """The generated lines of table ``name`` from its sources' JSON documents (``{"provenance", "figures"}``);
+    ``where``: the folder the "Figures:" lines name."""
+    spec = TABLES[name]
+    try:
+        out = spec.render(*(d["figures"] for d in docs))
+    except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
+        raise ResultsError(f"table {name}: its JSON ({', '.join(spec.sources)}) lacks what the renderer reads "
+                           f"({type(exc).__name__}: {exc}); rerun the benchmark") from None
+    lines = out.lines() if isinstance(out, Table) else list(out)
+    return [*lines, "", *(provenance_line(s, d["provenance"], where) for s, d in zip(spec.sources, docs))]
+
+
+def regenerate(text: str, results_dir: Path) -> tuple[str, list[str]]:
+    """``text`` with every generated block refilled, and the names of the blocks whose content changed."""
+    out: list[str] = []
+    changed: list[str] = []
+    pos = 0
+    open_name: str | None = None
+    open_end = 0
+    for m in MARKER.finditer(text):
+        closing, name = m.group(1) == "/", m.group(2)
+        line = text.count("\n", 0, m.start()) + 1
+        if not closing:
+            if open_name is not None:
+                raise ResultsError(f"RESULTS.md line {line}: table:{name} opens inside table:{open_name}; close that first")
+            if name not in TABLES:
+                raise ResultsError(f"RESULTS.md line {line}: table:{name} is not registered in benchmarks/results.py "
+                                   f"(registered: {', '.join(sorted(TABLES))})")
+            out.append(text[pos : m.end()])
+            open_name, open_end = name, m.end()
+        else:
+            if open_name != name:
+                raise ResultsError(f"RESULTS.md line {line}: /table:{name} closes "
+                                   + (f"table:{open_name}" if open_name else "nothing") + "; fix the markers")
+            spec = TABLES[name]
+            body = "\n" + "\n".join(render_table(name, [load_source(results_dir, s) for s in spec.sources])) + "\n"
+            if text[open_end : m.start()] != body:
+                changed.append(name)
+            out.append(body)
+            pos = m.start()
+            open_name = None
+    if open_name is not None:
+        raise ResultsError(f"RESULTS.md: table:{open_name} is never closed; add <!-- /table:{open_name} -->")
+    out.append(text[pos:])
+    return "".join(out), changed
+
+
+def shown_tables(text: str) -> set[str]:
+    return {m.group(2) for m in MARKER.finditer(text) if not m.group(1)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--check", action="store_true", help="exit 1 if RESULTS.md is not up to date; change nothing")
+    mode.add_argument("--list", action="store_true", help="list the registered tables")
+    ap.add_argument("--file", type=Path, default=RESULTS_MD, help="the markdown file (default benchmarks/RESULTS.md)")
+    ap.add_argument("--results-dir", type=Path, default=RESULTS_DIR, help="the JSON folder (default benchmarks/results)")
+    ns = ap.parse_args(argv)
+    try:
+        text = ns.file.read_text()
+    except OSError as exc:
+        print(f"results: cannot read {ns.file} ({exc.strerror}); give --file PATH", file=sys.stderr)
+        return 1
+    if ns.list:
+        shown = shown_tables(text)
+        for spec in TABLES.values():
+            where = "shown" if spec.name in shown else "not in " + ns.file.name
+            print(f"{spec.name:<20} {', '.join(spec.sources):<28} {where}")
+        return 0
+    try:
+        new, changed = regenerate(text, ns.results_dir)
+    except ResultsError as exc:
+        print(f"results: {exc}", file=sys.stderr)
+        return 1
+    if ns.check:
+        if changed:
+            print(f"results: {ns.file} is out of date in table(s) {', '.join(changed)}: run python benchmarks/results.py",
+                  file=sys.stderr)
+            return 1
+        print(f"{ns.file}: {len(shown_tables(text))} generated tables up to date")
+        return 0
+    if new != text:
+        ns.file.write_text(new)
+    print(f"{ns.file}: " + (f"regenerated {', '.join(changed)}" if changed else "already up to date"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

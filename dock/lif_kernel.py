@@ -1,0 +1,336 @@
+"""A native CPU kernel for the LIF recurrence over K time steps, compiled at first use, with its BPTT backward.
+
+:mod:`dock.snn` runs a layer's recurrence (its module docstring has the equations) as ~5 torch operations per
+time step forward and ~13 backward, each a pass over a [B, N] slab, plus dtype conversions around the bfloat16
+spike products. Here each neuron's state stays in registers while the kernel walks its K time steps, so one
+layer costs one pass over the current (read) and the spikes (write), forward, and one pass over the stored
+membranes, the incoming spike gradient and the outgoing current gradient, backward.
+
+Same arithmetic as the torch path, operation for operation, so spikes and membranes are bit-identical:
+
+* forward, per step: ``x = H[t−1]·keep; x = x·β; H[t] = x + I[t]; keep = (H[t] ≤ V_th); S[t] = 1 − keep``,
+  with ``I[t] = float(c[t]) + b`` when the current arrives as a bfloat16 product c plus a float32 bias b;
+* backward, per step from t = K−1 down: ``d = (|H[t] − V_th|·k + 1)²; g = g + ∂L/∂S[t] / d;
+  ∂L/∂I[t] = g; ∂L/∂β += g·(keep[t]·H[t−1]); g = (g·keep[t])·β``.
+
+Each is a separately rounded IEEE float32 operation: the kernel is built with ``-ffp-contract=off`` and no
+fast-math, so the compiler may vectorise but never fuses a multiply and an add into one rounding. Only the
+reductions (∂L/∂β, ∂L/∂V_th, the bias gradient) are summed in another order (in float64 per block), which
+changes them by float rounding only. bfloat16 outputs (spikes, exact 0/1; current gradients) are rounded to
+nearest even, as ``Tensor.to(torch.bfloat16)`` does.
+
+The kernel is plain C (no torch headers) built with the system's C compiler (``$CC`` or ``cc``, ``-O3
+-march=native``) on first use, about 1.5 s of one core, and kept in :func:`cache_dir` under a name hashing
+the source, the flags, the compiler and the CPU's flags, so later processes load it in a millisecond (where
+the cache cannot be written, each process builds its own copy in a temporary directory). Where no compiler
+is found or the build fails, :func:`library` returns None and :mod:`dock.snn` runs its torch implementation
+instead, after one line on stderr saying why. :func:`set_enabled` switches the kernel off (the tests run
+both paths against each other).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import torch
+
+_SOURCE = r"""
+#include <stdint.h>
+#include <string.h>
+#include <math.h>
+
+#define BLK 64  /* neurons per block: their state (membrane, keep mask) stays in registers / L1 */
+
+static inline float bf2f(uint16_t v) { uint32_t u = (uint32_t)v << 16; float f; memcpy(&f, &u, sizeof f); return f; }
+
+/* float32 -> bfloat16, round to nearest even; NaN -> quiet NaN (as c10::BFloat16) */
+static inline uint16_t f2bf(float f) {
+    uint32_t u; memcpy(&u, &f, sizeof u);
+    uint32_t r = (u + 0x7FFFu + ((u >> 16) & 1u)) >> 16;
+    return (u & 0x7FFFFFFFu) > 0x7F800000u ? (uint16_t)0x7FC0u : (uint16_t)r;
+}
+
+/* CUR_BF16: the current is a bf16 product to widen and add the bias to; SAVE: store H[0..K]; SPK_BF16: bf16 spikes.
+   cur_stride: n, or 0 for a current held constant over the K steps. */
+static inline __attribute__((always_inline)) void fwd(
+    const void *cur, long cur_stride, const float *bias, long n_feat, const float *mem0, float beta, float th,
+    int K, long n, float *mems, float *h_final, void *spikes, const int CUR_BF16, const int SAVE, const int SPK_BF16)
+{
+    for (long i0 = 0; i0 < n; i0 += BLK) {
+        const int m = n - i0 < BLK ? (int)(n - i0) : BLK;
+        float h[BLK], keep[BLK], bb[BLK];
+        for (int j = 0; j < m; ++j) {
+            h[j] = mem0 ? mem0[i0 + j] : 0.0f;
+            keep[j] = h[j] <= th ? 1.0f : 0.0f;
+            bb[j] = CUR_BF16 ? bias[(i0 + j) % n_feat] : 0.0f;
+            if (SAVE) mems[i0 + j] = h[j];
+        }
+        for (int t = 0; t < K; ++t) {
+            const long src = t * cur_stride + i0;
+            const long dst = (long)t * n + i0;
+            for (int j = 0; j < m; ++j) {
+                const float in = CUR_BF16 ? bf2f(((const uint16_t *)cur)[src + j]) + bb[j] : ((const float *)cur)[src + j];
+                float x = h[j] * keep[j];
+                x = x * beta;
+                x = x + in;
+                h[j] = x;
+                const float k = x <= th ? 1.0f : 0.0f;
+                keep[j] = k;
+                if (SPK_BF16) ((uint16_t *)spikes)[dst + j] = k != 0.0f ? (uint16_t)0 : (uint16_t)0x3F80u;
+                else ((float *)spikes)[dst + j] = 1.0f - k;
+                if (SAVE) mems[dst + n + j] = x;
+            }
+        }
+        for (int j = 0; j < m; ++j) h_final[i0 + j] = h[j];
+    }
+}
+
+/* flags: 1 current is a bf16 product (+ bias), 2 save membranes, 4 spikes in bf16 */
+void lif_forward(const void *cur, long cur_stride, const float *bias, long n_feat, const float *mem0, float beta,
+                 float th, int K, long n, float *mems, float *h_final, void *spikes, int flags)
+{
+#define FWD(F) case F: fwd(cur, cur_stride, bias, n_feat, mem0, beta, th, K, n, mems, h_final, spikes, \
+                           (F) & 1, ((F) >> 1) & 1, ((F) >> 2) & 1); break;
+    switch (flags & 7) { FWD(0) FWD(1) FWD(2) FWD(3) FWD(4) FWD(5) FWD(6) FWD(7) }
+#undef FWD
+}
+
+/* GSPK_BF16: the spike gradient is bf16; GCUR_BF16: write the current gradient in bf16 (else float32).
+   constant: the current was held over the K steps, so its gradient is summed over them into gcur [n]. */
+static inline __attribute__((always_inline)) void bwd(
+    const float *mems, const void *gspk, const float *gfinal, float beta, float th, float slope, int K, long n,
+    int constant, long n_feat, void *gcur, double *gbias, float *gmem0, double *sums, const int GSPK_BF16,
+    const int GCUR_BF16)
+{
+    double gb_tot = 0.0, gs_tot = 0.0;
+    for (long i0 = 0; i0 < n; i0 += BLK) {
+        const int m = n - i0 < BLK ? (int)(n - i0) : BLK;
+        float g[BLK], acc[BLK], gbl[BLK], gsl[BLK], gbias_l[BLK];
+        for (int j = 0; j < m; ++j) {
+            g[j] = gfinal ? gfinal[i0 + j] : 0.0f;
+            acc[j] = 0.0f; gbl[j] = 0.0f; gsl[j] = 0.0f; gbias_l[j] = 0.0f;
+        }
+        for (int t = K - 1; t >= 0; --t) {
+            const float *hp_row = mems + (long)t * n + i0;
+            const float *ht_row = hp_row + n;
+            const long at = (long)t * n + i0;
+            for (int j = 0; j < m; ++j) {
+                const float hp = hp_row[j];
+                const float k = hp <= th ? 1.0f : 0.0f;
+                float d = ht_row[j] - th;
+                d = fabsf(d);
+                d = d * slope;
+                d = d + 1.0f;
+                d = d * d;
+                const float go = GSPK_BF16 ? bf2f(((const uint16_t *)gspk)[at + j]) : ((const float *)gspk)[at + j];
+                const float gs = go / d;
+                gsl[j] += gs;
+                const float gg = g[j] + gs;
+                acc[j] = acc[j] + gg;
+                if (!constant) {
+                    if (GCUR_BF16) ((uint16_t *)gcur)[at + j] = f2bf(gg);
+                    else ((float *)gcur)[at + j] = gg;
+                }
+                gbl[j] += gg * (hp * k);
+                g[j] = (gg * k) * beta;
+            }
+        }
+        for (int j = 0; j < m; ++j) {
+            if (gmem0) gmem0[i0 + j] = g[j];
+            if (constant) ((float *)gcur)[i0 + j] = acc[j];
+            else if (gbias) gbias[(i0 + j) % n_feat] += acc[j];
+            gb_tot += gbl[j];
+            gs_tot += gsl[j];
+        }
+    }
+    sums[0] = gb_tot;  /* dL/dbeta, before clamp's mask */
+    sums[1] = -gs_tot; /* dL/dV_th */
+}
+
+/* flags: 1 spike gradient in bf16, 2 current gradient in bf16 */
+void lif_backward(const float *mems, const void *gspk, const float *gfinal, float beta, float th, float slope,
+                  int K, long n, int constant, long n_feat, void *gcur, double *gbias, float *gmem0, double *sums,
+                  int flags)
+{
+#define BWD(F) case F: bwd(mems, gspk, gfinal, beta, th, slope, K, n, constant, n_feat, gcur, gbias, gmem0, sums, \
+                           (F) & 1, ((F) >> 1) & 1); break;
+    switch (flags & 3) { BWD(0) BWD(1) BWD(2) BWD(3) }
+#undef BWD
+}
+"""
+
+#: compiler flags: vectorise (-O3, this CPU's instructions) but keep every multiply and add separately rounded
+CFLAGS = ("-O3", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared", "-std=c11")
+
+_lock = threading.Lock()
+_lib: ctypes.CDLL | None = None
+_tried = False
+_enabled = True
+why_unavailable: str | None = None  # set when the build failed: the reason, for reports and tests
+
+
+def _compiler() -> str:
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        raise RuntimeError("no C compiler found ($CC, cc, gcc, clang)")
+    return cc
+
+
+def _cache_key(cc: str) -> str:
+    """Source, flags, compiler and this CPU's flags (the build uses -march=native): any change, a new build."""
+    try:
+        cpu = next((l for l in Path("/proc/cpuinfo").read_text(errors="replace").splitlines() if l.startswith("flags")), "")
+    except OSError:
+        cpu = ""
+    text = "\0".join((_SOURCE, " ".join(CFLAGS), os.path.realpath(cc), str(os.stat(cc).st_mtime_ns), cpu, sys.platform))
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _build(cc: str, out: Path) -> None:
+    """Compile :data:`_SOURCE` to the shared library ``out`` (written under a temporary name, then renamed)."""
+    with tempfile.TemporaryDirectory(prefix="neurehab-lif-") as tmp:
+        src = Path(tmp) / "lif.c"
+        src.write_text(_SOURCE)
+        lib = Path(tmp) / "liblif.so"
+        error = ""
+        for arch in (("-march=native",), ()):  # -march=native is unknown to some compilers and targets
+            proc = subprocess.run([cc, *CFLAGS, *arch, "-o", str(lib), str(src), "-lm"], capture_output=True, text=True,
+                                  timeout=300)
+            if proc.returncode == 0:
+                break
+            error = (proc.stderr.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
+        else:
+            raise RuntimeError(f"{cc} failed: {error}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        staged = out.with_name(f".{out.name}.{os.getpid()}")
+        shutil.copyfile(lib, staged)
+        os.replace(staged, out)  # atomic: a concurrent process sees the old file or the whole new one
+
+
+def _load(path: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(path))
+    vp, f32, i32, i64 = ctypes.c_void_p, ctypes.c_float, ctypes.c_int, ctypes.c_long
+    lib.lif_forward.argtypes = [vp, i64, vp, i64, vp, f32, f32, i32, i64, vp, vp, vp, i32]
+    lib.lif_forward.restype = None
+    lib.lif_backward.argtypes = [vp, vp, vp, f32, f32, f32, i32, i64, i32, i64, vp, vp, vp, vp, i32]
+    lib.lif_backward.restype = None
+    return lib
+
+
+def cache_dir() -> Path:
+    """Where built kernels are kept between processes: ``$NEUREHAB_CACHE`` or ``$XDG_CACHE_HOME/neurehab``."""
+    if os.environ.get("NEUREHAB_CACHE"):
+        return Path(os.environ["NEUREHAB_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "neurehab"
+
+
+def _open() -> ctypes.CDLL:
+    cc = _compiler()
+    cached = cache_dir() / f"liblif-{_cache_key(cc)}.so"
+    if not cached.exists():
+        try:
+            _build(cc, cached)
+        except OSError:  # cache not writable: build into a temporary directory for this process only
+            with tempfile.TemporaryDirectory(prefix="neurehab-lif-") as tmp:
+                _build(cc, Path(tmp) / "liblif.so")
+                return _load(Path(tmp) / "liblif.so")  # stays mapped once its file is gone
+    return _load(cached)
+
+
+def library() -> ctypes.CDLL | None:
+    """The compiled kernel, built on first call; None where it cannot be built or :func:`set_enabled` is off."""
+    global _lib, _tried, why_unavailable
+    if not _enabled:
+        return None
+    if _tried:
+        return _lib
+    with _lock:
+        if not _tried:
+            try:
+                _lib = _open()
+            except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+                why_unavailable = str(exc)
+                print(f"dock.lif_kernel: native LIF kernel unavailable ({why_unavailable}); "
+                      "using the slower torch implementation", file=sys.stderr)
+            finally:
+                _tried = True
+    return _lib
+
+
+def set_enabled(on: bool) -> bool:
+    """Use the native kernel where it applies (default) or always the torch path; returns the previous setting."""
+    global _enabled
+    previous, _enabled = _enabled, bool(on)
+    return previous
+
+
+def applies(current: torch.Tensor, *float32: torch.Tensor | None) -> bool:
+    """Whether the kernel takes these: a contiguous CPU float32 or bfloat16 ``current`` and contiguous CPU
+    float32 others (None allowed), and the kernel is built."""
+    if current.device.type != "cpu" or current.dtype not in (torch.float32, torch.bfloat16) or not current.is_contiguous():
+        return False
+    for t in float32:
+        if t is not None and (t.device.type != "cpu" or t.dtype != torch.float32 or not t.is_contiguous()):
+            return False
+    return library() is not None
+
+
+def _ptr(t: torch.Tensor | None) -> int | None:
+    return None if t is None else t.data_ptr()
+
+
+def forward(current: torch.Tensor, bias: torch.Tensor | None, mem0: torch.Tensor | None, beta: float, threshold: float,
+            steps: int, constant: bool, save: bool, spike_dtype: torch.dtype
+            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """(spikes [K, B, N] in ``spike_dtype``, final membrane [B, N], membranes H[0..K] [K+1, B, N] if ``save``).
+
+    ``current`` is [K, B, N] (or [B, N] held for ``steps`` steps when ``constant``): float32, or a bfloat16
+    product to which ``bias`` [N] (float32) is added after widening. ``mem0`` [B, N] float32, or None for zeros.
+    """
+    lib = library()
+    assert lib is not None
+    shape = tuple(current.shape) if constant else tuple(current.shape[1:])
+    n = math.prod(shape)
+    bf16_product = current.dtype == torch.bfloat16
+    if bf16_product and bias is None:
+        raise ValueError("a bfloat16 current comes with its float32 bias")
+    spikes = torch.empty((steps,) + shape, dtype=spike_dtype)
+    h_final = torch.empty(shape, dtype=torch.float32)
+    mems = torch.empty((steps + 1,) + shape, dtype=torch.float32) if save else None
+    flags = int(bf16_product) | int(save) << 1 | int(spike_dtype == torch.bfloat16) << 2
+    lib.lif_forward(current.data_ptr(), 0 if constant else n, _ptr(bias if bf16_product else None), shape[-1],
+                    _ptr(mem0), beta, threshold, steps, n, _ptr(mems), h_final.data_ptr(), spikes.data_ptr(), flags)
+    return spikes, h_final, mems
+
+
+def backward(mems: torch.Tensor, grad_spikes: torch.Tensor, grad_final: torch.Tensor | None, beta: float,
+             threshold: float, slope: float, constant: bool, current_dtype: torch.dtype, want_bias: bool,
+             want_mem0: bool) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, float, float]:
+    """(∂L/∂current in ``current_dtype``, ∂L/∂bias [N] or None, ∂L/∂H[0] or None, ∂L/∂β, ∂L/∂V_th).
+
+    ``mems`` is what :func:`forward` saved, ``grad_spikes`` [K, B, N] float32 or bfloat16. ∂L/∂β is before
+    clamp(β, 0, 1)'s mask. A constant current's gradient is summed over the K steps ([B, N], float32).
+    """
+    lib = library()
+    assert lib is not None
+    steps = mems.shape[0] - 1
+    shape = tuple(mems.shape[1:])
+    n = math.prod(shape)
+    g_cur = torch.empty(shape if constant else (steps,) + shape, dtype=torch.float32 if constant else current_dtype)
+    g_bias = torch.zeros(shape[-1], dtype=torch.float64) if want_bias and not constant else None
+    g_mem0 = torch.empty(shape, dtype=torch.float32) if want_mem0 else None
+    sums = torch.zeros(2, dtype=torch.float64)
+    flags = int(grad_spikes.dtype == torch.bfloat16) | int(not constant and current_dtype == torch.bfloat16) << 1
+    lib.lif_backward(mems.data_ptr(), grad_spikes.data_ptr(), _ptr(grad_final), beta, threshold, slope, steps, n,
+                     int(constant), shape[-1], g_cur.data_ptr(), _ptr(g_bias), _ptr(g_mem0), sums.data_ptr(), flags)
+    g_bias_f = None if g_bias is None else g_bias.to(torch.float32)
+    return g_cur, g_bias_f, g_mem0, float(sums[0]), float(sums[1])

@@ -1,0 +1,244 @@
+"""``neurehab optimize RUN_DIR``: sweep a trained spiking actor over cut-offs, choose τ and the neuron, write
+``RUN_DIR/spttq/``; and :func:`read_choice`, how ``neurehab export`` picks that choice up.
+
+Files written (``--out`` moves them)::
+
+    sweep.csv       one row per (neuron, cut-off): the figures of :class:`dock.optimize_rules.SweepRow`
+    choice.json     tau, neuron, delta, rule, rows (every sweep row), chosen (the chosen row's figures), T,
+                    baseline_return, threshold, meets_delta, contiguous, per_neuron, notes, and how it was run
+                    (run, backend, episodes, seed, profile, budget)
+    behaviour.json  stable points, output variance V(k), spikes per time step, per-episode returns
+    *.png           the figures of :mod:`dock.optimize_plots` (when matplotlib is installed)
+
+Exit codes: 0 a choice was written; 1 nothing meets the budget (the sweep is written, no choice.json; a stale
+one is removed so that ``export`` cannot pick it up); 2 a usage error (one line naming the bad value).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from dock.optimize_rules import DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_LIMIT, Rule
+
+SPTTQ_DIR = "spttq"
+CHOICE_FILE = "choice.json"
+SWEEP_FILE = "sweep.csv"
+BEHAVIOUR_FILE = "behaviour.json"
+
+
+class ChoiceFileError(ValueError):
+    """A ``choice.json`` that cannot be used (malformed, or for another T)."""
+
+
+def read_choice(run_dir: Path) -> dict[str, Any] | None:
+    """``RUN_DIR/spttq/choice.json`` as ``{"neuron", "tau", "rule", "delta", "path"}``, or None when there is none.
+
+    :class:`ChoiceFileError` (one line naming the file) when it is not valid JSON or lacks a valid neuron/tau.
+    """
+    from dock.snn import NeuronKind
+
+    path = Path(run_dir) / SPTTQ_DIR / CHOICE_FILE
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ChoiceFileError(f"{str(path)!r} is not valid JSON ({exc}); rerun 'neurehab optimize' or delete it") from None
+    neurons = [n.value for n in NeuronKind]
+    if not isinstance(doc, dict) or doc.get("neuron") not in neurons or not isinstance(doc.get("tau"), int) \
+            or isinstance(doc.get("tau"), bool) or doc["tau"] < 1:
+        raise ChoiceFileError(f"{str(path)!r} lacks a valid neuron ({'/'.join(neurons)}) and tau (≥ 1); "
+                              "rerun 'neurehab optimize' or delete it")
+    return {"neuron": doc["neuron"], "tau": doc["tau"], "rule": doc.get("rule"), "delta": doc.get("delta"), "path": str(path)}
+
+
+def _unit_interval(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is outside (0, 1]")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{value} must be a positive finite number")
+    return value
+
+
+def _cutoffs(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from None
+    if not values:
+        raise argparse.ArgumentTypeError("give at least one cut-off")
+    return values
+
+
+def _write_csv(path: Path, rows) -> None:
+    dicts = [r.as_dict() for r in rows]
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(dicts[0]))
+        writer.writeheader()
+        writer.writerows(dicts)
+
+
+def _table(rows, chosen) -> str:
+    head = (f"{'neuron':<7} {'k':>2} {'return':>16} {'length':>7} {'spikes/step':>11} {'ts/episode':>10} "
+            f"{'latency µs':>10} {'energy µJ':>9}")
+    lines = [head]
+    for r in rows:
+        mark = " <" if chosen is not None and r is chosen else ""
+        lines.append(f"{r.neuron.value:<7} {r.cutoff:>2} {r.mean_return:>9.1f} ± {r.std_return:<5.1f}"
+                     f"{r.mean_length:>7.0f} {r.spikes_per_rl_step:>11.0f} {r.time_steps_per_episode:>10.0f} "
+                     f"{r.latency_us:>10.2f} {r.energy_uj:>9.4f}{mark}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    from dock.config import EVAL_SEED
+    from dock.optimize import DEFAULT_EPISODES, DEFAULT_STABLE_EPS, Backend
+
+    prog = "neurehab optimize"
+    ap = argparse.ArgumentParser(
+        prog=prog, description="SPTTQ: evaluate a spiking actor at every cut-off k = T..1 with Leaky and SLeaky "
+        "neurons, choose τ and the neuron, and write RUN_DIR/spttq/ (sweep.csv, choice.json, behaviour.json, PNGs). "
+        "'neurehab export RUN_DIR' then uses the choice.",
+        epilog="Budget file (YAML, version 1; see dock/budget.py): version: 1, optional profile: NAME|PATH, and "
+        "limits spikes_per_rl_step, latency_us, energy_uj (a number bounds the mean; {mean: X, max: Y} either). "
+        "Exit codes: 0 ok, 1 nothing meets the budget, 2 usage error.")
+    ap.add_argument("run_dir", type=Path, help="a training run directory (hsac or ssac)")
+    ap.add_argument("--delta", type=_unit_interval, default=DEFAULT_DELTA,
+                    help=f"return threshold δ: keep ≥ δ × the Leaky full-T return (default {DEFAULT_DELTA})")
+    ap.add_argument("--episodes", type=_positive_int, default=DEFAULT_EPISODES, help=f"episodes per cut-off (default {DEFAULT_EPISODES})")
+    ap.add_argument("--rule", choices=[r.value for r in Rule if r is not Rule.BUDGET], default=None,
+                    help=f"how τ is chosen (default {Rule.SMALLEST.value}); --budget is the fourth way")
+    ap.add_argument("--budget", type=Path, default=None, metavar="FILE.yaml",
+                    help="choose the best return within δ that meets this budget (exit 1 if none does)")
+    ap.add_argument("--on", choices=[b.value for b in Backend], default=Backend.TORCH.value,
+                    help="torch: the actor, batched (default); int8: the exported int8 image on the emulator")
+    ap.add_argument("--json", action="store_true", help="print choice.json instead of the table")
+    ap.add_argument("--seed", type=int, default=EVAL_SEED, help=f"seed of episode 0 (episode i: seed + i; default {EVAL_SEED})")
+    ap.add_argument("--cutoffs", type=_cutoffs, default=None, metavar="K,K,...",
+                    help="evaluate only these cut-offs (T is always added), for quick checks")
+    ap.add_argument("--profile", default=None, help="chip profile pricing latency and energy (default: the budget's, else loihi)")
+    ap.add_argument("--variance-limit", type=_positive_float, default=DEFAULT_VARIANCE_LIMIT,
+                    help=f"variance rule: largest V(k), in (action half-range)² (default {DEFAULT_VARIANCE_LIMIT})")
+    ap.add_argument("--plateau-z", type=_positive_float, default=DEFAULT_PLATEAU_Z,
+                    help=f"plateau rule: a drop counts beyond z standard errors (default {DEFAULT_PLATEAU_Z})")
+    ap.add_argument("--stable-eps", type=_positive_float, default=DEFAULT_STABLE_EPS,
+                    help=f"stable points: tolerance, a fraction of the action half-range (default {DEFAULT_STABLE_EPS})")
+    ap.add_argument("--out", type=Path, default=None, help="output folder (default RUN_DIR/spttq)")
+    ap.add_argument("--no-plots", action="store_true", help="write no PNGs")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    if args.budget is not None and args.rule is not None:
+        ap.error("--rule and --budget are alternatives: a budget chooses the best return within δ that meets it")
+    backend = Backend(args.on)
+    rule = Rule.BUDGET if args.budget is not None else Rule(args.rule or Rule.SMALLEST.value)
+    if rule is Rule.VARIANCE and backend is Backend.INT8:
+        ap.error("--rule variance needs the decoded output at every time step, which the emulator does not "
+                 "report; use --on torch")
+    return _run(prog, args, backend, rule)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:
+    import gymnasium as gym
+    import torch
+
+    from dock.budget import BudgetError, load_budget
+    from dock.checkpoint import CheckpointError
+    from dock.optimize import OptimizeError, run_sweep
+    from dock.optimize_rules import ChoiceError, choice_document, choose
+    from envs.config import ConfigError
+    from neuromorphic_coproc.errors import CoprocError
+    from neuromorphic_coproc.profiles import load_profile
+
+    def fail(msg: object, code: int = 2) -> int:
+        print(f"{prog}: error: {msg}", file=sys.stderr)
+        return code
+
+    # the sweep's products are small: one thread is fastest and leaves the other core to training runs
+    torch.set_num_threads(1)
+    try:
+        budget = load_budget(args.budget) if args.budget is not None else None
+        profile_name = args.profile or (budget.profile if budget is not None else None) or "loihi"
+        profile = load_profile(profile_name)
+        sweep = run_sweep(args.run_dir, backend=backend, episodes=args.episodes, seed=args.seed, cutoffs=args.cutoffs,
+                          profile=profile, stable_eps=args.stable_eps, progress=not args.no_progress)
+    except (BudgetError, ConfigError, CheckpointError, OptimizeError, CoprocError, gym.error.Error, OSError) as exc:
+        return fail(exc)
+    out = args.out or args.run_dir / SPTTQ_DIR
+    out.mkdir(parents=True, exist_ok=True)
+    _write_csv(out / SWEEP_FILE, sweep.rows)
+    (out / BEHAVIOUR_FILE).write_text(json.dumps(_json_safe(sweep.behaviour), allow_nan=False) + "\n", encoding="utf-8")
+    try:
+        choice = choose(sweep.rows, rule, args.delta, plateau_z=args.plateau_z, variance_limit=args.variance_limit,
+                        budget=budget)
+    except ChoiceError as exc:
+        stale = out / CHOICE_FILE
+        if stale.exists():
+            stale.unlink()
+        print(f"{prog}: sweep written to {out / SWEEP_FILE}; no choice.json (a stale one was removed if present)",
+              file=sys.stderr)
+        return fail(exc, 1 if rule is Rule.BUDGET else 2)
+    extra = {"run": str(args.run_dir), "backend": backend.value, "episodes": sweep.episodes, "seed": sweep.seed,
+             "profile": sweep.profile, "budget": budget.as_dict() if budget is not None else None,
+             "variance_limit": args.variance_limit, "plateau_z": args.plateau_z}
+    doc = choice_document(choice, sweep.rows, extra)
+    (out / CHOICE_FILE).write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    plots: list[Path] = []
+    if not args.no_plots:
+        from dock.optimize_plots import PlotsUnavailable, write_plots
+
+        try:
+            plots = write_plots(out, sweep.rows, choice, sweep.behaviour, title=str(args.run_dir.name))
+        except PlotsUnavailable as exc:
+            print(f"{prog}: note: {exc}", file=sys.stderr)
+    for note in choice.notes:
+        print(f"{prog}: note: {note}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(_json_safe(doc), indent=2, allow_nan=False))
+        return 0
+    print(_table(sweep.rows, choice.row))
+    r = choice.row
+    print(f"chosen: {choice.neuron.value} τ = {choice.tau} (rule {choice.rule.value}, δ = {choice.delta}: "
+          f"r_b {choice.baseline_return:.1f} → threshold {choice.threshold:.1f}); return {r.mean_return:.1f}, "
+          f"{r.spikes_per_rl_step:.0f} spikes per RL step, {r.time_steps_per_episode:.0f} time steps per episode, "
+          f"{r.latency_us:.2f} µs and {r.energy_uj:.4f} µJ per inference ({sweep.profile}, {backend.value})")
+    print(f"wrote {out / SWEEP_FILE}, {out / CHOICE_FILE}, {out / BEHAVIOUR_FILE}" + (f" and {len(plots)} PNGs" if plots else ""))
+    return 0
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN and infinities become null (strict JSON has no NaN); containers are walked."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value

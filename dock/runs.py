@@ -1,0 +1,104 @@
+"""A training run on disk: where it lives, reading its ``config.yaml``, making and loading its actor.
+
+A run directory (written by :class:`dock.sac.Trainer`) holds::
+
+    config.yaml              the resolved run config: env, env_id, algo, seed, device, train (a TrainConfig)
+    metrics.csv              one row per finished episode
+    checkpoint.safetensors   everything a resume needs
+    actor.safetensors        the trained actor alone (written at the end of training)
+
+Everything that follows a run after training — ``evaluate``, ``export``, the demo, the reports — enters
+through here, so :mod:`dock.sac` stays the training loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+from torch import nn
+
+import envs
+from dock.checkpoint import load_checkpoint, load_module
+from dock.config import Algo, TrainConfig, load_train_config
+from dock.networks import AnnActor, SpikingActor
+from dock.snn import SpikingParams
+from envs.config import ConfigError, read_yaml
+
+RUN_CONFIG = "config.yaml"
+ACTOR_FILE = "actor.safetensors"
+CHECKPOINT_FILE = "checkpoint.safetensors"
+#: keys every run config has (written by ``Trainer.write_run_config``)
+REQUIRED_KEYS = ("env", "algo", "seed", "train")
+
+
+def default_run_dir(env_name: str, algo: Algo, seed: int) -> Path:
+    """``runs/ENV-ALGO-sSEED`` (a Gymnasium id's ``/`` becomes ``_``): where ``neurehab train`` writes by default."""
+    return Path("runs") / f"{env_name.replace('/', '_')}-{algo.value}-s{seed}"
+
+
+def spiking_params(cfg: TrainConfig) -> SpikingParams:
+    """The spiking networks' parameters of a training config."""
+    return SpikingParams(
+        time_steps=cfg.time_steps, beta_init=cfg.beta_init, threshold_init=cfg.threshold_init,
+        surrogate_slope=cfg.surrogate_slope, init_gain=cfg.init_gain,
+    )
+
+
+def make_actor(algo: Algo, cfg: TrainConfig, obs_space: gym.spaces.Box, act_space: gym.spaces.Box) -> nn.Module:
+    """A freshly initialised actor for ``algo``: spiking (HSAC, SSAC) or ReLU (ASAC), widths ``cfg.hidden``."""
+    if algo.spiking_actor:
+        return SpikingActor(obs_space, act_space, cfg.hidden, spiking_params(cfg))
+    return AnnActor(obs_space, act_space, cfg.hidden)
+
+
+def read_run_config(run_dir: Path) -> dict[str, Any]:
+    """The parsed ``RUN_DIR/config.yaml``; :class:`ConfigError` (one line naming the file) when it is missing,
+    not valid YAML, empty, or lacks a key of :data:`REQUIRED_KEYS`, or names an unknown algorithm."""
+    path = Path(run_dir) / RUN_CONFIG
+    if not path.is_file():
+        raise ConfigError(f"{str(run_dir)!r} is not a training run: it has no {RUN_CONFIG} (train one with 'neurehab train')")
+    doc = read_yaml(path)
+    if not isinstance(doc, Mapping):
+        what = "is empty" if doc is None else f"holds a {type(doc).__name__}, not a mapping"
+        raise ConfigError(f"run config {str(path)!r} {what}; a run's {RUN_CONFIG} is written by 'neurehab train'")
+    missing = [k for k in REQUIRED_KEYS if k not in doc]
+    if missing:
+        raise ConfigError(f"run config {str(path)!r} lacks the key(s) {', '.join(missing)}; "
+                          f"a run's {RUN_CONFIG} is written by 'neurehab train'")
+    try:
+        Algo(doc["algo"])
+    except ValueError:
+        raise ConfigError(f"run config {str(path)!r}: algo {doc['algo']!r} is not one of "
+                          f"{', '.join(a.value for a in Algo)}") from None
+    return dict(doc)
+
+
+def run_train_config(meta: Mapping[str, Any]) -> TrainConfig:
+    """The :class:`TrainConfig` recorded in a run config (as :func:`read_run_config` returns it)."""
+    return load_train_config(meta["train"])
+
+
+def make_run_env(meta: Mapping[str, Any]) -> gym.Env:
+    """A fresh environment of the run's kind (``kenv``/``denv`` or the Gymnasium id it was trained on)."""
+    return gym.make(envs.resolve_env_id(str(meta["env"])))
+
+
+def load_actor(run_dir: Path, device: str = "cpu") -> tuple[nn.Module, dict[str, Any], gym.Env]:
+    """The trained actor of a run (eval mode, on ``device``), its run config, and a fresh env of the run's kind.
+
+    The weights come from ``actor.safetensors``, or from the checkpoint of a run that has not finished.
+    """
+    meta = read_run_config(run_dir)
+    cfg = run_train_config(meta)
+    env = make_run_env(meta)
+    actor = make_actor(Algo(meta["algo"]), cfg, env.observation_space, env.action_space)
+    path = Path(run_dir) / ACTOR_FILE
+    if not path.is_file():
+        path = Path(run_dir) / CHECKPOINT_FILE
+    tensors, _ = load_checkpoint(path)
+    load_module("actor", actor, tensors)
+    actor.eval()
+    return actor.to(device), meta, env

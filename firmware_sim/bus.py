@@ -1,0 +1,547 @@
+"""The wheelchair's CAN bus: a python-can bus plus the frame timing and arbitration python-can does not model.
+
+Two layers:
+
+- **The wire** is a python-can bus opened with ``can.Bus(interface=..., channel=...)``: ``virtual`` (the
+  default, in one process; opened with ``preserve_timestamps=True`` so other handles on the channel see bus
+  time), ``socketcan`` on ``vcan0`` where the kernel has a CAN socket family, ``remote`` (the optional
+  python-can-remote package: a bus served over a websocket so nodes and tools can sit in other processes,
+  channel ``ws://HOST:PORT/``), or any other python-can interface name (opened by
+  :mod:`firmware_sim.bus_config`, re-exported here). Every frame that completes goes out on
+  the wire with ``timestamp`` = bus time in seconds, so ``python -m can.logger``, cantools' ``Tester`` and other
+  processes see the traffic.
+- **The timing model** runs as hardware beside the CPU on the :class:`rtos.Kernel`'s timers. A node queues a
+  frame (:meth:`NodePort.send`, from a task or from a timer callback); when the bus is idle the pending frame
+  with the lowest identifier wins arbitration (frames queued at the same instant all take part; one queued
+  while another is on the wire waits for the intermission after it); the frame occupies the bus for its
+  duration from :mod:`firmware_sim.bus_timing` (exact stuff bits by default, or the worst-case bound); at the
+  end of its EOF it is stamped with the kernel time, written to the wire and the CAN log, decoded once with
+  the DBC, and handed to every receiving node — into its rtos :class:`~rtos.Queue` with ``put_nowait`` (a CAN
+  RX interrupt filling a FIFO) and/or to its ``on_frame`` callback.
+
+On a :class:`~rtos.VirtualClock` all of this is deterministic; on a :class:`~rtos.WallClock` the same timers
+are paced to real time (the frame then also takes its real time on a real bus: the model still adds its own
+duration, which is what a node behind a real controller would see at most).
+
+Frames that arrive *from* the wire (sent by another process, a Tester, a bench tool) are read by polling the
+wire every ``poll_us`` (off by default on ``virtual``, 1 ms otherwise); they are counted in the bus load and
+delivered like local frames at the poll instant, without arbitrating against local frames (they have already
+been on the wire).
+
+Reception never raises into a task: a frame with an unknown identifier, a wrong length, an extended id, or
+the remote/error/FD flag is counted (:class:`BusCounters`) and dropped; a frame whose signals decode outside
+their DBC ranges is counted and delivered with ``RxFrame.error`` set, so the safety supervisor sees it. A full
+RX queue drops the new frame and counts it (``PortCounters.rx_dropped``), as a CAN FIFO overrun does.
+
+Example::
+
+    kernel = Kernel(VirtualClock())
+    with CanBus(kernel) as bus:
+        arm = bus.attach(Node.ARM_CTRL)             # accepts the frames the DBC lists ARM_CTRL as receiver of
+        stepper = bus.attach(Node.STEPPER)
+        arm.send(Frame.STEPPER_COMMAND, {"StepDelay": 2000, "StepCount": 1, "StepDirection": 0,
+                                         "CommandCounter": 1})
+        kernel.run(for_us=1_000)
+        rx = stepper.rx.get_nowait()                # RxFrame(frame=Frame.STEPPER_COMMAND, signals=…, time_us=…)
+        print(bus.load().table())
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import can
+
+from firmware_sim.bus_timing import (
+    INTERMISSION_BITS,
+    UNSTUFFED_TAIL_BITS,
+    FrameBits,
+    Stuffing,
+    bits_to_us,
+    frame_bits,
+)
+from firmware_sim.bus_config import (
+    DEFAULT_SOCKETCAN_CHANNEL,
+    DEFAULT_VIRTUAL_CHANNEL,
+    NO_CAN_SOCKET_REASON,
+    BusConfig,
+    Interface,
+    open_wire,
+    remote_unavailable,
+    socketcan_unavailable,
+)
+from firmware_sim.canlog import open_log
+from firmware_sim.errors import (
+    BusConfigError,
+    FrameFormatError,
+    FrameLengthError,
+    SenderError,
+    SignalRangeError,
+    UnknownFrameError,
+)
+from firmware_sim.frames import Frame, Node, SignalValue, decode, encode, frame_for_id, info
+from rtos import Kernel, Queue, QueueFull, Timer
+
+__all__ = [
+    "Interface",
+    "Stuffing",
+    "BusConfig",
+    "RxFrame",
+    "PortCounters",
+    "BusCounters",
+    "FrameLoad",
+    "BusLoad",
+    "NodePort",
+    "CanBus",
+    "NO_CAN_SOCKET_REASON",
+    "socketcan_unavailable",
+    "remote_unavailable",
+    "open_wire",
+    "message_bits",
+    "DEFAULT_VIRTUAL_CHANNEL",
+    "DEFAULT_SOCKETCAN_CHANNEL",
+]
+
+#: Frames read from the wire per poll at most (a bound, so a flooding sender cannot stall the kernel).
+_POLL_BATCH = 256
+
+
+class RxFrame(NamedTuple):
+    """A frame as a node receives it.
+
+    ``signals`` in physical units (as :func:`firmware_sim.frames.decode` returns them); ``time_us`` the bus
+    time at the end of its EOF (or the poll instant, for a frame from the wire); ``message`` the python-can
+    message; ``error`` is ``None`` for a valid frame and the :class:`SignalRangeError` when a signal lies
+    outside its DBC range (the frame is delivered anyway so that safety can act on it). Every receiver of a
+    frame gets the same ``signals`` dict: read it, do not modify it.
+    """
+
+    frame: Frame
+    signals: dict[str, SignalValue]
+    time_us: int
+    message: can.Message
+    error: SignalRangeError | None = None
+
+    @property
+    def valid(self) -> bool:
+        return self.error is None
+
+
+@dataclass
+class PortCounters:
+    """One node's traffic: frames it queued, sent, had refused (TX backlog full), received, received with
+    out-of-range signals, and lost to a full RX queue."""
+
+    tx_queued: int = 0
+    tx: int = 0
+    tx_dropped: int = 0
+    rx: int = 0
+    rx_invalid: int = 0
+    rx_dropped: int = 0
+
+
+@dataclass
+class BusCounters:
+    """Bus-wide counts. ``frames`` completed on the timing model, ``external`` read from the wire; the rest are
+    frames counted and dropped on reception, by reason, and wire send/receive errors."""
+
+    frames: int = 0
+    external: int = 0
+    unknown_id: int = 0
+    bad_length: int = 0
+    bad_format: int = 0
+    out_of_range: int = 0
+    wire_errors: int = 0
+    last_wire_error: str = ""
+
+    @property
+    def malformed(self) -> int:
+        """Frames dropped because the DBC cannot decode them (unknown id, wrong length, wrong format)."""
+        return self.unknown_id + self.bad_length + self.bad_format
+
+
+@dataclass(frozen=True)
+class FrameLoad:
+    """One identifier's share of the bus: frames, bits (stuffing and intermission included), busy time, and
+    ``load`` = busy time / elapsed time. ``frame`` is ``None`` for an identifier the DBC does not define."""
+
+    frame_id: int
+    frame: Frame | None
+    count: int
+    bits: int
+    busy_us: int
+    load: float
+
+
+@dataclass(frozen=True)
+class BusLoad:
+    """Bus load over ``elapsed_us``: the total and per identifier (lowest identifier first)."""
+
+    elapsed_us: int
+    busy_us: int
+    load: float
+    bitrate: int
+    by_frame: tuple[FrameLoad, ...]
+
+    def table(self) -> str:
+        """A plain-text table, one line per identifier and a total."""
+        lines = [f"{'id':>5}  {'frame':<22} {'frames':>8} {'bits/frame':>10} {'load':>7}"]
+        for f in self.by_frame:
+            name = f.frame.value if f.frame is not None else "(unknown)"
+            per = f.bits / f.count if f.count else 0.0
+            lines.append(f"0x{f.frame_id:03X}  {name:<22} {f.count:>8} {per:>10.1f} {100 * f.load:>6.2f}%")
+        lines.append(f"{'':>5}  {'total':<22} {sum(f.count for f in self.by_frame):>8} {'':>10} {100 * self.load:>6.2f}%"
+                     f"  ({self.bitrate // 1000} kbit/s, {self.elapsed_us / 1e6:.3f} s)")
+        return "\n".join(lines)
+
+
+def message_bits(msg: can.Message, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:
+    """Length on the wire of any classic frame.
+
+    Standard-id data frames: :func:`firmware_sim.bus_timing.frame_bits`. Frames this bus never sends itself
+    but may be handed (extended ids: 54 + 8n stuffable bits; remote frames: no data field) use the worst-case
+    stuffing bound on their own stuffable length, whatever ``stuffing`` says.
+    """
+    n = 0 if msg.is_remote_frame else min(len(msg.data), 8)
+    if not msg.is_extended_id and not msg.is_remote_frame and not msg.is_fd and msg.arbitration_id <= 0x7FF \
+            and len(msg.data) <= 8:
+        return frame_bits(msg.arbitration_id, bytes(msg.data), stuffing)
+    stuffable = (54 if msg.is_extended_id else 34) + 8 * n
+    return FrameBits(stuffable=stuffable, stuff=(stuffable - 1) // 4, tail=UNSTUFFED_TAIL_BITS,
+                     intermission=INTERMISSION_BITS)
+
+
+class NodePort:
+    """One node's CAN controller on the bus (made by :meth:`CanBus.attach`).
+
+    ``rx`` is the node's RX queue (an rtos :class:`~rtos.Queue` of :class:`RxFrame`, filled ``put_nowait`` at
+    each frame's end of EOF), or ``None`` when attached with ``queue=False``; ``on_frame`` callbacks run at the
+    same instant, beside the CPU, like an RX interrupt handler. ``accepts`` is its acceptance filter.
+    """
+
+    def __init__(self, bus: CanBus, node: Node, accepts: frozenset[Frame], rx: Queue[RxFrame] | None,
+                 on_frame: Callable[[RxFrame], None] | None, tx_capacity: int) -> None:
+        self.bus = bus
+        self.node = node
+        self.accepts = accepts
+        self.rx = rx
+        self.on_frame = on_frame
+        self.tx_capacity = tx_capacity
+        self.counters = PortCounters()
+        self.pending = 0
+
+    def send(self, frame: Frame, signals: dict[str, SignalValue]) -> bool:
+        """Queue ``frame`` with ``signals`` for transmission; safe from tasks and from timer callbacks.
+
+        Returns ``False`` (and counts ``tx_dropped``) when the node already has ``tx_capacity`` frames waiting.
+        Raises :class:`SenderError` if the DBC names another node as the frame's sender, and the
+        :func:`~firmware_sim.frames.encode` errors for bad signals (the caller's bug, never the wire's).
+        """
+        frame = Frame(frame)
+        sender = info(frame).sender
+        if sender is not self.node:
+            raise SenderError(f"{self.node.value} cannot send {frame.value}: the DBC's sender is {sender.value}")
+        msg = encode(frame, signals)
+        return self.bus._enqueue(msg, self)
+
+    def __repr__(self) -> str:
+        return f"<NodePort {self.node.value} pending={self.pending} {self.counters}>"
+
+
+class CanBus:
+    """The bus: a python-can wire plus the virtual-time timing model on ``kernel``.
+
+    ``config`` says which python-can interface to open; ``wire`` hands in an already opened python-can bus
+    instead (then the caller shuts it down). Use as a context manager or call :meth:`shutdown` (safe twice).
+    """
+
+    def __init__(self, kernel: Kernel, config: BusConfig | None = None, *, wire: can.BusABC | None = None) -> None:
+        self.kernel = kernel
+        self.config = config if config is not None else BusConfig()
+        self.bitrate = self.config.resolved_bitrate
+        self.stuffing = self.config.stuffing
+        self.counters = BusCounters()
+        self._own_wire = wire is None
+        self._wire: can.BusABC = wire if wire is not None else open_wire(self.config)
+        self._ports: dict[Node, NodePort] = {}
+        self._routes: dict[Frame, list[NodePort]] = {f: [] for f in Frame}
+        self._listeners: list[Callable[[can.Message], None]] = []
+        self._pending: list[tuple[int, int, can.Message, NodePort | None]] = []
+        self._seq = itertools.count()
+        self._scheduled = False  # an arbitration (or a frame on the wire) is scheduled
+        self._busy_until = kernel.now
+        self._load: dict[int, list[int]] = {}  # id -> [frames, bits, busy_us]
+        self._load_start = kernel.now
+        self._closed = False
+        self._writer: can.io.generic.MessageWriter | None = None
+        if self.config.log_file is not None:
+            try:
+                self._writer = open_log(self.config.log_file)
+            except Exception:
+                self._shutdown_wire()
+                raise
+            self._listeners.append(self._writer.on_message_received)
+        self._poll_timer: Timer | None = None
+        poll = self.config.resolved_poll_us
+        if poll:
+            self._poll_timer = kernel.call_every(poll, self._poll, name="can-rx-poll")
+
+    # ------------------------------------------------------------------------------------------ nodes
+
+    def attach(
+        self,
+        node: Node,
+        *,
+        accept: Iterable[Frame] | None = None,
+        queue: bool = True,
+        rx_capacity: int | None = None,
+        on_frame: Callable[[RxFrame], None] | None = None,
+        tx_capacity: int | None = None,
+    ) -> NodePort:
+        """Connect ``node``'s controller; one port per node.
+
+        ``accept``: the frames it receives (default: those whose DBC signals list it as a receiver). ``queue``:
+        give it an RX queue of ``rx_capacity`` frames (default ``config.rx_capacity``). ``on_frame``: a callback
+        run for each accepted frame at its end of EOF (interrupt context: it must not block; an exception in it
+        stops the kernel as a faulty hardware model does). A node never receives its own frames.
+        """
+        node = Node(node)
+        if node in self._ports:
+            raise BusConfigError(f"node {node.value} is already attached to this bus")
+        if accept is None:
+            accepts = frozenset(i.frame for i in (info(f) for f in Frame) if node in i.receivers)
+        else:
+            accepts = frozenset(Frame(f) for f in accept)
+        rx = None
+        if queue:
+            rx = self.kernel.queue(rx_capacity or self.config.rx_capacity, name=f"can-rx-{node.value}")
+        port = NodePort(self, node, accepts, rx, on_frame, tx_capacity or self.config.tx_capacity)
+        self._ports[node] = port
+        for f in accepts:
+            self._routes[f].append(port)
+        return port
+
+    def port(self, node: Node) -> NodePort:
+        """The port attached for ``node``."""
+        try:
+            return self._ports[Node(node)]
+        except KeyError:
+            raise BusConfigError(f"node {Node(node).value} is not attached to this bus") from None
+
+    @property
+    def ports(self) -> tuple[NodePort, ...]:
+        return tuple(self._ports.values())
+
+    def add_listener(self, fn: Callable[[can.Message], None]) -> None:
+        """Call ``fn(msg)`` for every frame on the bus (local and from the wire), after it is stamped."""
+        self._listeners.append(fn)
+
+    def inject(self, msg: can.Message) -> None:
+        """Put a raw frame on the bus as if from a node outside the DBC (fault injection, bench tools).
+
+        It arbitrates and takes bus time like any other frame; receivers see it decoded, or it is counted as
+        malformed. Its ``timestamp`` is overwritten with the bus time when it completes.
+        """
+        self._enqueue(msg, None)
+
+    # ----------------------------------------------------------------------------------------- timing
+
+    @property
+    def wire(self) -> can.BusABC:
+        """The python-can bus frames go out on."""
+        return self._wire
+
+    def frame_time_us(self, msg: can.Message) -> int:
+        """Bus time ``msg`` takes at this bit rate, intermission included (µs, rounded up)."""
+        return bits_to_us(message_bits(msg, self.stuffing).total, self.bitrate)
+
+    def pending(self) -> int:
+        """Frames waiting for arbitration."""
+        return len(self._pending)
+
+    def _enqueue(self, msg: can.Message, port: NodePort | None) -> bool:
+        if self._closed:
+            return False
+        if port is not None:
+            if port.pending >= port.tx_capacity:
+                port.counters.tx_dropped += 1
+                return False
+            port.pending += 1
+            port.counters.tx_queued += 1
+        heapq.heappush(self._pending, (msg.arbitration_id + (0x2000_0000 if msg.is_extended_id else 0),
+                                       next(self._seq), msg, port))
+        if not self._scheduled:
+            self._scheduled = True
+            k = self.kernel
+            # Not started at once: every frame queued at this same instant must take part in arbitration.
+            k.call_at(max(k.now, self._busy_until), self._arbitrate, name="can-arbitration")
+        return True
+
+    def _arbitrate(self) -> None:
+        if self._closed or not self._pending:
+            self._scheduled = False
+            return
+        _, _, msg, port = heapq.heappop(self._pending)
+        if port is not None:
+            port.pending -= 1
+        bits = message_bits(msg, self.stuffing)
+        now = self.kernel.now
+        t_free = now + bits_to_us(bits.total, self.bitrate)
+        self._busy_until = t_free
+        self.kernel.call_at(now + bits_to_us(bits.to_eof, self.bitrate), self._complete, msg, port, bits, t_free,
+                            name="can-frame")
+
+    def _complete(self, msg: can.Message, port: NodePort | None, bits: FrameBits, t_free: int) -> None:
+        if self._closed:
+            return
+        now = self.kernel.now
+        msg.timestamp = now / 1e6
+        self.counters.frames += 1
+        if port is not None:
+            port.counters.tx += 1
+        self._account(msg.arbitration_id, bits)
+        try:
+            self._wire.send(msg)
+        except (can.CanError, OSError) as exc:  # a wire that went away must not stop the firmware
+            self.counters.wire_errors += 1
+            self.counters.last_wire_error = f"{type(exc).__name__}: {exc}"
+        for fn in self._listeners:
+            fn(msg)
+        self._deliver(msg, port, now)
+        if self._pending:
+            # max(): on a wall clock this callback may run late, past t_free; the next frame then starts now.
+            self.kernel.call_at(max(t_free, now), self._arbitrate, name="can-arbitration")
+        else:
+            self._scheduled = False
+
+    def _account(self, frame_id: int, bits: FrameBits) -> None:
+        entry = self._load.get(frame_id)
+        if entry is None:
+            entry = self._load[frame_id] = [0, 0, 0]
+        entry[0] += 1
+        entry[1] += bits.total
+        entry[2] += bits_to_us(bits.total, self.bitrate)
+
+    def _deliver(self, msg: can.Message, sender: NodePort | None, now: int) -> None:
+        error = None
+        try:
+            frame, signals = decode(msg)
+        except SignalRangeError as exc:
+            frame, signals, error = exc.frame, exc.decoded, exc  # type: ignore[assignment]
+            self.counters.out_of_range += 1
+        except UnknownFrameError:
+            self.counters.unknown_id += 1
+            return
+        except FrameLengthError:
+            self.counters.bad_length += 1
+            return
+        except FrameFormatError:
+            self.counters.bad_format += 1
+            return
+        routes = self._routes[frame]
+        if not routes:
+            return
+        rx = RxFrame(frame, signals, now, msg, error)
+        for p in routes:
+            if p is sender:
+                continue
+            c = p.counters
+            c.rx += 1
+            if error is not None:
+                c.rx_invalid += 1
+            if p.on_frame is not None:
+                p.on_frame(rx)
+            if p.rx is not None:
+                try:
+                    p.rx.put_nowait(rx)
+                except QueueFull:
+                    c.rx_dropped += 1
+
+    def _poll(self) -> None:
+        wire = self._wire
+        for _ in range(_POLL_BATCH):
+            try:
+                msg = wire.recv(0)
+            except (can.CanError, OSError) as exc:
+                self.counters.wire_errors += 1
+                self.counters.last_wire_error = f"{type(exc).__name__}: {exc}"
+                return
+            if msg is None:
+                return
+            self.receive_external(msg)
+
+    def receive_external(self, msg: can.Message) -> None:
+        """Take in a frame that was already on the wire (from another process): count its bus time, stamp it
+        with the kernel time, log it and deliver it now. The wire poll calls this; a test may too."""
+        if self._closed:
+            return
+        now = self.kernel.now
+        msg.timestamp = now / 1e6
+        self.counters.external += 1
+        self._account(msg.arbitration_id, message_bits(msg, self.stuffing))
+        for fn in self._listeners:
+            fn(msg)
+        self._deliver(msg, None, now)
+
+    # ------------------------------------------------------------------------------------------- load
+
+    def load(self) -> BusLoad:
+        """Bus load from the start (or the last :meth:`reset_load`) until now."""
+        elapsed = self.kernel.now - self._load_start
+        rows = []
+        busy_total = 0
+        for fid in sorted(self._load):
+            count, bits, busy = self._load[fid]
+            busy_total += busy
+            try:
+                frame: Frame | None = frame_for_id(fid)
+            except UnknownFrameError:
+                frame = None
+            rows.append(FrameLoad(frame_id=fid, frame=frame, count=count, bits=bits, busy_us=busy,
+                                  load=busy / elapsed if elapsed > 0 else 0.0))
+        return BusLoad(elapsed_us=elapsed, busy_us=busy_total, load=busy_total / elapsed if elapsed > 0 else 0.0,
+                       bitrate=self.bitrate, by_frame=tuple(rows))
+
+    def reset_load(self) -> None:
+        """Start a new load measurement window now."""
+        self._load.clear()
+        self._load_start = self.kernel.now
+
+    # -------------------------------------------------------------------------------------- lifecycle
+
+    def _shutdown_wire(self) -> None:
+        if self._own_wire:
+            try:
+                self._wire.shutdown()
+            except Exception:  # shutting down a half-dead remote connection must not mask the real error
+                pass
+
+    def shutdown(self) -> None:
+        """Stop polling, flush and close the CAN log, close the wire (if this bus opened it). Safe twice."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._poll_timer is not None:
+            self._poll_timer.cancel()
+        if self._writer is not None:
+            self._writer.stop()
+        self._shutdown_wire()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> CanBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+    def __repr__(self) -> str:
+        return (f"<CanBus {self.config.interface}:{self.config.resolved_channel} {self.bitrate} bit/s "
+                f"{len(self._ports)} nodes>")
+

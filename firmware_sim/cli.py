@@ -1,0 +1,161 @@
+"""``neurehab wheelchair``: run a shoulder exercise on the emulated wheelchair.
+
+Usage::
+
+    neurehab wheelchair [--image FILE --trusted-key KEY.pub] [--exercise NAME] [--patient PROFILE]
+                        [--repetitions N] [--clock virtual|wall] [--seconds S] [--can-interface NAME]
+                        [--can-channel NAME] [--can-log FILE] [--state-dir DIR] [--summary FILE.json]
+                        [--seed N] [--sensor-noise N] [--quiet]
+
+Without ``--image`` the wheelchair boots its active slot, provisioned on first start with the shipped KENV
+actor (``firmware_sim/images``). ``--image`` writes an image to the candidate slot and test-boots it; it
+must be signed by a ``--trusted-key`` (repeatable; default: the shipped key). A refused image leaves the
+wheelchair idle: the reason is printed and the exit code is 1. ``--state-dir`` is the emulated flash (slots,
+version counter, unsent telemetry survive a restart); without it everything lives in RAM.
+
+While running it prints a status line per second of kernel time (phase, repetition, angle, forces, inference
+latency, spikes per RL step), then the session summary; ``--summary`` writes the same as JSON.
+Exit codes: 0 the session ran (protective stops are reported, not errors), 1 image refused, 2 usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from envs.config import ConfigError
+from envs.patients import load_patient
+from firmware_sim.bus import BusConfig
+from firmware_sim.config import WheelchairConfig, load_exercise, shipped_exercises
+from firmware_sim.errors import FirmwareError
+from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
+from firmware_sim.frames import Phase
+from firmware_sim.summary import summarise, text
+from firmware_sim.wheelchair import SHIPPED_KEY, Wheelchair
+from neuromorphic_coproc import CoprocError, load_public_key
+from rtos import VirtualClock, WallClock
+
+
+def _positive_int(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} must be at least 1")
+    return n
+
+
+def _seconds(value: str) -> float:
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number of seconds") from None
+    if not math.isfinite(x) or x <= 0:
+        raise argparse.ArgumentTypeError(f"{value!r} must be a finite number of seconds > 0")
+    return x
+
+
+def _noise(value: str) -> float:
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number of newtons") from None
+    if not math.isfinite(x) or not 0 <= x <= 50:
+        raise argparse.ArgumentTypeError(f"{value!r} must be between 0 (noise off) and 50 N")
+    return x
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="neurehab wheelchair", description="Run a shoulder exercise on the emulated wheelchair.")
+    p.add_argument("--image", type=Path, default=None, help="actor image to test-boot (default: the active slot, "
+                   "provisioned with the shipped KENV actor)")
+    p.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
+                   help="public key the image must be signed by (repeatable; default: the shipped key)")
+    p.add_argument("--exercise", default=None, help=f"exercise name ({', '.join(shipped_exercises())}) or YAML path "
+                   "(default shoulder-flexion)")
+    p.add_argument("--patient", default="constant", help="patient profile: a shipped name or a YAML path (default constant)")
+    p.add_argument("--repetitions", type=_positive_int, default=None, help="repetitions (default: the exercise's)")
+    p.add_argument("--clock", choices=["virtual", "wall"], default="virtual", help="virtual (default) or wall-clock time")
+    p.add_argument("--seconds", type=_seconds, default=None, help="stop after this much kernel time (default: end of session)")
+    p.add_argument("--can-interface", default="virtual", help="python-can interface (default virtual)")
+    p.add_argument("--can-channel", default=None, help="python-can channel (virtual: neurehab; socketcan: vcan0; remote: ws://HOST:PORT/)")
+    p.add_argument("--can-log", type=Path, default=None, help="record the traffic (.asc, .blf, .log, .db)")
+    p.add_argument("--state-dir", type=Path, default=None, help="emulated flash directory (slots, version counter, telemetry)")
+    p.add_argument("--summary", type=Path, default=None, help="write the session summary as JSON")
+    p.add_argument("--seed", type=int, default=0, help="seed of the patient and the sensor noise (default 0)")
+    p.add_argument("--sensor-noise", type=_noise, default=None, metavar="N", help="force sensor noise std in N (0: off)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    return p
+
+
+def _status(w: Wheelchair) -> str:
+    fw = w.firmware
+    r = fw.readings
+    steps = fw.telemetry.steps
+    last = steps[-1] if steps else None
+    angle = math.degrees(r.position * fw.env_cfg.stepper.step_rad)
+    lat = f"{last.latency_us:6.1f} µs" if last else "     - µs"
+    spikes = f"{last.spikes:5d}" if last else "    -"
+    return (f"t {w.kernel.now / 1e6:7.2f} s  {fw.exercise.phase.name.lower():<15} rep {fw.exercise.s.repetition}/"
+            f"{w.cfg.exercise.repetitions}  angle {angle:6.2f}°  F_top {r.force_top_n:6.2f} N  F_bottom "
+            f"{r.force_bottom_n:6.2f} N  latency {lat}  spikes/step {spikes}")
+
+
+def main(argv: list[str]) -> int:
+    """Entry point of ``neurehab wheelchair``."""
+    parser = _parser()
+    ns = parser.parse_args(argv)
+    prog = "neurehab wheelchair"
+    try:
+        exercise = load_exercise(ns.exercise)
+        if ns.repetitions is not None:
+            exercise = replace(exercise, repetitions=ns.repetitions)
+        load_patient(ns.patient)  # a bad profile is a usage error before anything starts
+        cfg = WheelchairConfig(exercise=exercise, patient=ns.patient)
+        if ns.sensor_noise is not None:
+            cfg = replace(cfg, sensors=replace(cfg.sensors, noise_std_n=ns.sensor_noise))
+        keys = [load_public_key(k) for k in ns.trusted_key] if ns.trusted_key else [load_public_key(SHIPPED_KEY)]
+        image = ns.image.read_bytes() if ns.image is not None else None
+        flash: Flash = DirectoryFlash(ns.state_dir) if ns.state_dir is not None else RamFlash()
+        bus = BusConfig(interface=ns.can_interface, channel=ns.can_channel,
+                        log_file=str(ns.can_log) if ns.can_log is not None else None)
+        clock = WallClock() if ns.clock == "wall" else VirtualClock()
+        wheelchair = Wheelchair(cfg, image=image, trusted_keys=keys, clock=clock, bus=bus, flash=flash, seed=ns.seed)
+    except (ConfigError, FirmwareError, CoprocError, OSError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    with wheelchair as w:
+        if w.refused:
+            print(f"{prog}: {w.refused}; the wheelchair stays idle and safe (phase {Phase.IDLE.name.lower()})", file=sys.stderr)
+        tty = sys.stdout.isatty()
+        shown = [-1]
+
+        def tick(wc: Wheelchair) -> None:
+            second = wc.kernel.now // 1_000_000
+            if ns.quiet or (not tty and second == shown[0]):
+                return
+            shown[0] = second
+            print(("\r" if tty else "") + _status(wc), end="" if tty else "\n", flush=True)
+
+        w.run_session(ns.seconds, on_tick=tick)
+        if tty and not ns.quiet:
+            print()
+        summary = summarise(w)
+    print(text(summary))
+    if ns.summary is not None:
+        try:
+            ns.summary.parent.mkdir(parents=True, exist_ok=True)
+            ns.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        except OSError as exc:
+            print(f"{prog}: error: cannot write --summary {str(ns.summary)!r}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+    return 1 if w.refused else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main(sys.argv[1:]))

@@ -1,0 +1,447 @@
+"""The wheelchair's CAN frames: ``neurehab.dbc`` loaded once with cantools, and typed helpers around it.
+
+Every frame is encoded and decoded by cantools from the DBC; this module only names things (enums of frames,
+nodes and value tables that are checked against the DBC when the module loads) and turns cantools' errors into
+:mod:`firmware_sim.errors` exceptions with one clear line each.
+
+Frames, in priority order (the lower the identifier, the earlier it wins arbitration); standard 11-bit
+identifiers, classic CAN, Intel byte order, unused bits zero:
+
+=====  ======================  =============  =====  =====  ==============================================
+id     frame                   sender         bytes  cycle  signals (unit, range)
+=====  ======================  =============  =====  =====  ==============================================
+0x010  ProtectiveStop          ARM_CTRL       4      event  StopActive (0/1), StopCause (:class:`StopCause`),
+                                                            StopSource (:class:`NodeNumber`), StopCounter
+0x020  ResetCommand            OPERATOR       2      event  ResetAction (:class:`ResetAction`), ResetCounter
+0x100  StepperCommand          ARM_CTRL       7      event  StepDelay (µs, 0…16 777 215), StepCount (steps,
+                                                            0…65 535), StepDirection (:class:`StepDirection`),
+                                                            CommandCounter (0…255)
+0x110  StepperStatus           STEPPER        8      10 ms  Position (steps, ±1 000 000), StepperState
+                                                            (:class:`StepperState`), StepperFault
+                                                            (:class:`StepperFault`), CommandEcho, StepsRemaining
+0x120  ForceTop                FORCE_TOP      4      2 ms   Force (N, 0.01 N, −300…300), SampleCounter
+0x121  ForceBottom             FORCE_BOTTOM   4      2 ms   Force (N, 0.01 N, −300…300), SampleCounter
+0x200  CoprocStatus            COPROC         8      event  InferenceLatency (µs, 0…65 535), Spikes (0…2²⁴−1),
+                                                            TimeSteps (0…255), CoprocState (:class:`CoprocState`),
+                                                            InferenceCounter
+0x300  ControllerState         ARM_CTRL       6      100 ms Phase (:class:`Phase`), Repetition,
+                                                            RepetitionsTarget, Angle (deg, 0.01°, ±180),
+                                                            StopCause (:class:`StopCause`)
+0x701  HeartbeatArmCtrl        ARM_CTRL       2      100 ms HeartbeatCounter (0…255), NodeState (:class:`NodeState`)
+0x702  HeartbeatStepper        STEPPER        2      100 ms (same)
+0x703  HeartbeatForceTop       FORCE_TOP      2      100 ms (same)
+0x704  HeartbeatForceBottom    FORCE_BOTTOM   2      100 ms (same)
+0x705  HeartbeatCoproc         COPROC         2      100 ms (same)
+=====  ======================  =============  =====  =====  ==============================================
+
+"event" frames carry ``GenMsgSendType = Event`` and ``GenMsgCycleTime = 0``, which cantools reads as "no
+cycle time", so :class:`cantools.tester.Tester` sends them only when asked. The DBC's ``Baudrate`` (500 kbit/s)
+is the default bit rate of :class:`firmware_sim.bus.CanBus`; its ``DBName`` makes cantools name the bus
+:data:`BUS_NAME`, which a ``Tester`` is given as ``bus_name``.
+
+Signal values are numbers: scaled floats for scaled signals (Force, Angle), ints otherwise; value-table signals
+take and return the ints of the enums below (an ``IntEnum`` member may be passed directly).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import Enum, IntEnum
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Union
+
+import can
+import cantools
+from cantools.database.can import Database
+from cantools.database.can import Message as DbcMessage
+
+from firmware_sim.errors import (
+    FrameFormatError,
+    FrameLengthError,
+    SignalError,
+    SignalRangeError,
+    UnknownFrameError,
+)
+
+__all__ = [
+    "DBC_PATH",
+    "BUS_NAME",
+    "Frame",
+    "Node",
+    "NodeNumber",
+    "Phase",
+    "StopCause",
+    "ResetAction",
+    "StepDirection",
+    "StepperState",
+    "StepperFault",
+    "CoprocState",
+    "NodeState",
+    "FrameInfo",
+    "SignalValue",
+    "database",
+    "info",
+    "frames_by_priority",
+    "frame_for_id",
+    "heartbeat_frame",
+    "default_bitrate",
+    "encode",
+    "decode",
+]
+
+#: The shipped DBC file.
+DBC_PATH: Path = Path(__file__).with_name("neurehab.dbc")
+#: The bus name cantools gives every message of the DBC (its ``DBName`` attribute).
+BUS_NAME = "NeuRehab"
+
+#: A signal value as encode takes it and decode returns it.
+SignalValue = Union[int, float]
+
+
+class Frame(str, Enum):
+    """Every frame of the DBC; the value is the DBC message name."""
+
+    PROTECTIVE_STOP = "ProtectiveStop"
+    RESET_COMMAND = "ResetCommand"
+    STEPPER_COMMAND = "StepperCommand"
+    STEPPER_STATUS = "StepperStatus"
+    FORCE_TOP = "ForceTop"
+    FORCE_BOTTOM = "ForceBottom"
+    COPROC_STATUS = "CoprocStatus"
+    CONTROLLER_STATE = "ControllerState"
+    HEARTBEAT_ARM_CTRL = "HeartbeatArmCtrl"
+    HEARTBEAT_STEPPER = "HeartbeatStepper"
+    HEARTBEAT_FORCE_TOP = "HeartbeatForceTop"
+    HEARTBEAT_FORCE_BOTTOM = "HeartbeatForceBottom"
+    HEARTBEAT_COPROC = "HeartbeatCoproc"
+
+    @property
+    def frame_id(self) -> int:
+        """The frame's 11-bit identifier."""
+        return info(self).frame_id
+
+
+class Node(str, Enum):
+    """The DBC's nodes (``BU_``); the value is the DBC node name."""
+
+    ARM_CTRL = "ARM_CTRL"
+    STEPPER = "STEPPER"
+    FORCE_TOP = "FORCE_TOP"
+    FORCE_BOTTOM = "FORCE_BOTTOM"
+    COPROC = "COPROC"
+    OPERATOR = "OPERATOR"
+
+    @property
+    def number(self) -> NodeNumber:
+        """The node's number (DBC attribute ``NodeNumber``; heartbeat identifier 0x700 + number)."""
+        return NodeNumber[self.name]
+
+
+class NodeNumber(IntEnum):
+    """Node numbers, as carried by ``ProtectiveStop.StopSource`` (0: no node)."""
+
+    NONE = 0
+    ARM_CTRL = 1
+    STEPPER = 2
+    FORCE_TOP = 3
+    FORCE_BOTTOM = 4
+    COPROC = 5
+    OPERATOR = 6
+
+
+class Phase(IntEnum):
+    """Exercise phase (``ControllerState.Phase``)."""
+
+    IDLE = 0
+    HOMING = 1
+    FLEXION = 2
+    EXTENSION = 3
+    REST = 4
+    PROTECTIVE_STOP = 5
+    FAULT = 6
+
+
+class StopCause(IntEnum):
+    """Why a protective stop started (``ProtectiveStop.StopCause``, ``ControllerState.StopCause``)."""
+
+    NONE = 0
+    FORCE_LIMIT = 1
+    STEPPER_STALL = 2
+    MISSED_STEP = 3
+    SENSOR_DEADLINE = 4
+    COPROC_DEADLINE = 5
+    CONTROL_DEADLINE = 6
+    SIGNAL_INVALID = 7
+    HEARTBEAT_LOST = 8
+    OPERATOR = 9
+    WATCHDOG = 10
+    INTERNAL_FAULT = 11
+
+
+class ResetAction(IntEnum):
+    """What an explicit reset clears (``ResetCommand.ResetAction``)."""
+
+    NONE = 0
+    CLEAR_STOP = 1
+    CLEAR_FAULT = 2
+    REBOOT = 3
+
+
+class StepDirection(IntEnum):
+    """``StepperCommand.StepDirection``: positive raises the arm (the shoulder angle increases)."""
+
+    POSITIVE = 0
+    NEGATIVE = 1
+
+
+class StepperState(IntEnum):
+    """``StepperStatus.StepperState``."""
+
+    IDLE = 0
+    MOVING = 1
+    HOLDING = 2
+    STOPPED = 3
+    FAULT = 4
+
+
+class StepperFault(IntEnum):
+    """``StepperStatus.StepperFault``."""
+
+    NONE = 0
+    STALL = 1
+    MISSED_STEP = 2
+    DRIVER_ERROR = 3
+
+
+class CoprocState(IntEnum):
+    """``CoprocStatus.CoprocState``."""
+
+    IDLE = 0
+    READY = 1
+    BUSY = 2
+    NO_IMAGE = 3
+    FAULT = 4
+
+
+class NodeState(IntEnum):
+    """``Heartbeat*.NodeState``."""
+
+    BOOT = 0
+    OPERATIONAL = 1
+    SAFE_STOP = 2
+    FAULT = 3
+
+
+@dataclass(frozen=True)
+class FrameInfo:
+    """What the DBC says about one frame.
+
+    ``priority`` is the frame's rank in arbitration, 0 for the highest (the lowest identifier);
+    ``cycle_time_ms`` is ``None`` for event frames; ``signals`` are the signal names in start-bit order;
+    ``ranges`` maps each signal to its DBC (minimum, maximum) in physical units.
+    """
+
+    frame: Frame
+    frame_id: int
+    length: int
+    sender: Node
+    receivers: tuple[Node, ...]
+    cycle_time_ms: int | None
+    priority: int
+    signals: tuple[str, ...]
+    ranges: Mapping[str, tuple[float, float]]
+    units: Mapping[str, str]
+
+
+# Value-table enums and the signals that carry them: checked against the DBC's VAL_ entries at load time, so an
+# edit of the DBC cannot leave the Python names silently out of step.
+_CHOICE_ENUMS: tuple[tuple[Frame, str, type[IntEnum]], ...] = (
+    (Frame.PROTECTIVE_STOP, "StopCause", StopCause),
+    (Frame.PROTECTIVE_STOP, "StopSource", NodeNumber),
+    (Frame.RESET_COMMAND, "ResetAction", ResetAction),
+    (Frame.STEPPER_COMMAND, "StepDirection", StepDirection),
+    (Frame.STEPPER_STATUS, "StepperState", StepperState),
+    (Frame.STEPPER_STATUS, "StepperFault", StepperFault),
+    (Frame.COPROC_STATUS, "CoprocState", CoprocState),
+    (Frame.CONTROLLER_STATE, "Phase", Phase),
+    (Frame.CONTROLLER_STATE, "StopCause", StopCause),
+    (Frame.HEARTBEAT_ARM_CTRL, "NodeState", NodeState),
+    (Frame.HEARTBEAT_STEPPER, "NodeState", NodeState),
+    (Frame.HEARTBEAT_FORCE_TOP, "NodeState", NodeState),
+    (Frame.HEARTBEAT_FORCE_BOTTOM, "NodeState", NodeState),
+    (Frame.HEARTBEAT_COPROC, "NodeState", NodeState),
+)
+
+
+class _Db:
+    """The loaded database and the look-up tables built from it once."""
+
+    def __init__(self, path: Path) -> None:
+        self.db: Database = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+        names = {m.name for m in self.db.messages}
+        missing = [f.value for f in Frame if f.value not in names]
+        extra = sorted(names - {f.value for f in Frame})
+        if missing or extra:
+            raise RuntimeError(f"{path}: Frame enum and DBC disagree (missing {missing}, not in enum {extra})")
+        node_names = {n.name for n in self.db.nodes}
+        if node_names != {n.value for n in Node}:
+            raise RuntimeError(f"{path}: Node enum {sorted(n.value for n in Node)} != BU_ {sorted(node_names)}")
+        for n in self.db.nodes:
+            number = n.dbc.attributes["NodeNumber"].value if n.dbc is not None else None
+            if number != Node(n.name).number:
+                raise RuntimeError(f"{path}: node {n.name} has NodeNumber {number}, enum says {int(Node(n.name).number)}")
+        self.by_frame: dict[Frame, DbcMessage] = {Frame(m.name): m for m in self.db.messages}
+        self.by_id: dict[int, Frame] = {}
+        for m in self.db.messages:
+            if m.is_extended_frame or m.is_fd or m.frame_id > 0x7FF:
+                raise RuntimeError(f"{path}: {m.name} is not a classic CAN frame with an 11-bit identifier")
+            self.by_id[m.frame_id] = Frame(m.name)
+        ordered = sorted(self.db.messages, key=lambda m: m.frame_id)
+        self.info: dict[Frame, FrameInfo] = {}
+        for rank, m in enumerate(ordered):
+            if len(m.senders) != 1:
+                raise RuntimeError(f"{path}: {m.name} must have exactly one sender, has {m.senders}")
+            receivers = sorted({r for s in m.signals for r in s.receivers}, key=lambda r: Node(r).number)
+            self.info[Frame(m.name)] = FrameInfo(
+                frame=Frame(m.name),
+                frame_id=m.frame_id,
+                length=m.length,
+                sender=Node(m.senders[0]),
+                receivers=tuple(Node(r) for r in receivers),
+                cycle_time_ms=m.cycle_time,
+                priority=rank,
+                signals=tuple(s.name for s in m.signals),
+                ranges={s.name: (float(s.minimum), float(s.maximum)) for s in m.signals},
+                units={s.name: s.unit or "" for s in m.signals},
+            )
+        for frame, signal, enum in _CHOICE_ENUMS:
+            choices = self.by_frame[frame].get_signal_by_name(signal).choices or {}
+            dbc = {int(k): str(v) for k, v in choices.items()}
+            ours = {int(e): e.name.lower() if enum is not NodeNumber else e.name for e in enum}
+            if enum is NodeNumber:
+                ours[0] = "none"
+            if dbc != ours:
+                raise RuntimeError(f"{path}: {frame.value}.{signal} value table {dbc} != {enum.__name__} {ours}")
+        self.heartbeats: dict[Node, Frame] = {}
+        for frame in Frame:
+            if frame.value.startswith("Heartbeat"):
+                self.heartbeats[self.info[frame].sender] = frame
+        bus = self.db.buses[0] if self.db.buses else None
+        self.bitrate = int(bus.baudrate) if bus is not None and bus.baudrate else 500_000
+        self.bus_name = bus.name if bus is not None else None
+
+
+@lru_cache(maxsize=1)
+def _load() -> _Db:
+    return _Db(DBC_PATH)
+
+
+def database() -> Database:
+    """The cantools database of ``neurehab.dbc`` (loaded once per process; do not modify it)."""
+    return _load().db
+
+
+def info(frame: Frame) -> FrameInfo:
+    """Metadata of ``frame``: identifier, length, sender, receivers, cycle time, priority rank, signals."""
+    return _load().info[Frame(frame)]
+
+
+def frames_by_priority() -> tuple[FrameInfo, ...]:
+    """Every frame's metadata, highest priority (lowest identifier) first."""
+    return tuple(sorted(_load().info.values(), key=lambda i: i.frame_id))
+
+
+def frame_for_id(frame_id: int) -> Frame:
+    """The frame with this 11-bit identifier; :class:`UnknownFrameError` if the DBC defines none."""
+    try:
+        return _load().by_id[frame_id]
+    except KeyError:
+        raise UnknownFrameError(f"CAN id 0x{frame_id:03X} is not defined in {DBC_PATH.name}") from None
+
+
+def heartbeat_frame(node: Node) -> Frame:
+    """The heartbeat frame ``node`` sends; :class:`UnknownFrameError` for a node without one (OPERATOR)."""
+    try:
+        return _load().heartbeats[Node(node)]
+    except KeyError:
+        raise UnknownFrameError(f"node {Node(node).value} sends no heartbeat in {DBC_PATH.name}") from None
+
+
+def default_bitrate() -> int:
+    """The bit rate the DBC declares (attribute ``Baudrate``), in bit/s."""
+    return _load().bitrate
+
+
+def _check_values(frame: Frame, signals: Mapping[str, Any]) -> None:
+    ranges = _load().info[frame].ranges
+    if len(signals) != len(ranges) or any(k not in ranges for k in signals):
+        unknown = [k for k in signals if k not in ranges]
+        if unknown:
+            raise SignalError(f"{frame.value} has no signal {unknown[0]!r}; its signals are {sorted(ranges)}")
+        missing = [k for k in ranges if k not in signals]
+        raise SignalError(f"{frame.value} needs signal {missing[0]!r}; give all of {sorted(ranges)}")
+    for name, value in signals.items():
+        lo, hi = ranges[name]
+        if value.__class__ is not int and value.__class__ is not float:  # fast path for the common types
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise SignalError(f"{frame.value}.{name} = {value!r} is not a number")
+        if not lo <= value <= hi:
+            if not math.isfinite(value):
+                raise SignalRangeError(f"{frame.value}.{name} = {value!r} is not finite; send a number in "
+                                       f"{lo:g}..{hi:g}", frame=frame, signals=(name,))
+            raise SignalRangeError(f"{frame.value}.{name} = {value!r} is outside its DBC range {lo:g}..{hi:g}",
+                                   frame=frame, signals=(name,))
+
+
+def encode(frame: Frame, signals: Mapping[str, SignalValue], *, timestamp_s: float = 0.0) -> can.Message:
+    """Encode ``signals`` (every signal of ``frame``, physical units) into a python-can message.
+
+    The message has the frame's standard 11-bit identifier, its DBC length, and ``timestamp_s`` (seconds).
+    Raises :class:`SignalError` for a missing, unknown or non-numeric signal and :class:`SignalRangeError` for
+    a NaN, infinite or out-of-range one (a value that needs more resolution than the signal's scale is rounded
+    by cantools to the nearest step).
+    """
+    frame = Frame(frame)
+    message = _load().by_frame[frame]
+    _check_values(frame, signals)
+    try:
+        # strict=False: _check_values has done cantools' range check already (and the DBC ranges fit the bits).
+        data = message.encode(signals if isinstance(signals, dict) else dict(signals), scaling=True, padding=False,
+                              strict=False)
+    except Exception as exc:  # cantools' EncodeError et al.: name the frame, keep one line
+        raise SignalRangeError(f"{frame.value}: {exc}", frame=frame) from None
+    return can.Message(timestamp=timestamp_s, arbitration_id=message.frame_id, is_extended_id=False,
+                       data=data, dlc=message.length)
+
+
+def decode(msg: can.Message, *, check_range: bool = True) -> tuple[Frame, dict[str, SignalValue]]:
+    """Decode a received python-can message into (frame, signals in physical units).
+
+    Raises :class:`FrameFormatError` for an extended-id, remote, error or CAN FD frame,
+    :class:`UnknownFrameError` for an identifier the DBC does not define, :class:`FrameLengthError` when the
+    data length is not the DBC's, and (with ``check_range``) :class:`SignalRangeError` when a decoded value
+    lies outside its DBC range — the error's ``decoded`` holds all decoded signals.
+    """
+    if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+        kind = ("error" if msg.is_error_frame else "remote" if msg.is_remote_frame
+                else "extended-id" if msg.is_extended_id else "CAN FD")
+        raise FrameFormatError(f"{kind} frame 0x{msg.arbitration_id:X} is not a frame of {DBC_PATH.name}")
+    frame = frame_for_id(msg.arbitration_id)
+    message = _load().by_frame[frame]
+    data = bytes(msg.data)
+    if len(data) != message.length:
+        raise FrameLengthError(f"{frame.value} (0x{message.frame_id:03X}) has {len(data)} data bytes, "
+                               f"the DBC says {message.length}")
+    values = message.decode(data, decode_choices=False, scaling=True)
+    if check_range:
+        ranges = _load().info[frame].ranges
+        bad = tuple(k for k, v in values.items() if not ranges[k][0] <= v <= ranges[k][1])
+        if bad:
+            k = bad[0]
+            raise SignalRangeError(f"{frame.value}.{k} = {values[k]!r} is outside its DBC range "
+                                   f"{ranges[k][0]:g}..{ranges[k][1]:g}", frame=frame, signals=bad,
+                                   decoded=dict(values))
+    return frame, values  # type: ignore[return-value]

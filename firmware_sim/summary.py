@@ -1,0 +1,190 @@
+"""The session summary: what ``neurehab wheelchair`` prints at the end and ``--summary`` writes as JSON.
+
+:func:`summarise` returns one JSON-ready dict (the report issue reads it):
+
+* ``image``: the actor that ran (file digest, version, env, neuron, T, τ, slot, test boot, confirmed) or why
+  none did (``refused``);
+* ``session``: repetitions asked / done (target reached), each repetition's record (outcome, cause, RL
+  steps, env return for KENV actors), the final phase;
+* ``protective_stops``: every stop with time, cause, source, detail; ``stop_causes``: counts by cause;
+* ``tasks``: per firmware task the kernel's statistics (activations, jobs, CPU share, response min / mean /
+  p99 / max, deadline misses) and the analysis' predicted worst-case response time beside the observed
+  maximum (``can_rx`` and ``control`` from the firmware's own measurements); ``analysis``: utilisation and
+  the verdict of :func:`rtos.analysis.analyse`;
+* ``control``: RL steps, deadline misses, response and (KENV) sensor-wait statistics;
+* ``bus``: load in total and per frame, frames dropped as malformed, frames with out-of-range signals,
+  RX FIFO overruns;
+* ``coprocessor``: inferences; per RL step spikes, time steps, modelled latency; energy per inference;
+* ``telemetry``: records made, flushed to flash, still unsent, dropped;
+* ``time``: kernel time, wall time, real-time factor, clock and (wall clock) lateness.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from typing import Any
+
+from firmware_sim.wheelchair import Wheelchair
+from rtos import analyse
+from rtos.stats import Histogram
+
+
+def _stats(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    n = len(values)
+    mean = sum(values) / n
+    return {"mean": mean, "min": min(values), "max": max(values),
+            "std": math.sqrt(sum((v - mean) ** 2 for v in values) / n)}
+
+
+def _hist(h: Histogram) -> dict[str, Any] | None:
+    s = h.summary()
+    if s is None:
+        return None
+    return {"count": s.count, "min_us": s.min_us, "mean_us": s.mean_us, "p99_us": s.p99_us, "max_us": s.max_us}
+
+
+def summarise(w: Wheelchair) -> dict[str, Any]:
+    """The session summary of ``w`` (call after :meth:`Wheelchair.run_session`)."""
+    fw = w.firmware
+    ex = fw.exercise.s
+    kstats = w.kernel.stats()
+    specs = fw.task_specs(w.bus, w.frame_time_us)
+    analysis = analyse(specs)
+    predicted = {t.name: t.wcrt_us for t in analysis.tasks}
+    predicted["control"] = fw.control_bound_us(predicted.get("control"), specs)
+    own = {"can_rx": fw.rx_response, "control": fw.control.stats.response}
+    tasks = []
+    for t in kstats.tasks:
+        resp = _hist(own[t.name]) if t.name in own else (
+            None if t.response is None else {"count": t.response.count, "min_us": t.response.min_us,
+                                             "mean_us": t.response.mean_us, "p99_us": t.response.p99_us,
+                                             "max_us": t.response.max_us})
+        misses = fw.control.stats.deadline_misses if t.name == "control" else t.deadline_misses
+        tasks.append({"name": t.name, "priority": t.priority, "period_us": t.period_us, "activations": t.activations,
+                      "jobs": t.jobs if t.name not in own else (resp or {}).get("count", 0),
+                      "cpu_ms": t.run_time_us / 1000, "cpu_share": t.cpu_share, "response": resp,
+                      "predicted_wcrt_us": predicted.get(t.name), "deadline_misses": misses, "faults": t.faults})
+    steps = fw.telemetry.steps
+    load = w.bus.load()
+    port_rx = {p.node.value: {"rx": p.counters.rx, "rx_dropped": p.counters.rx_dropped, "tx": p.counters.tx,
+                              "tx_dropped": p.counters.tx_dropped} for p in w.bus.ports}
+    reps = [r.as_dict() for r in ex.repetitions]
+    done = sum(1 for r in ex.repetitions if r.outcome.value == "target_reached")
+    stops = [e.as_dict() for e in fw.supervisor.events if e.cause.value != 0]
+    img = w.boot.image
+    image: dict[str, Any] = {"slot": w.boot.slot.value, "boot": w.boot.reason, "test_boot": w.boot.testing,
+                             "confirmed": w.confirmed, "refused": w.refused, "runs": not w.actor_reason,
+                             "reason": w.actor_reason}
+    if img is not None and not w.refused:
+        net = img.network
+        image.update(sha256=img.sha256.hex(), version=str(img.header.version), key_id=img.key_id,
+                     quant=img.quant.value, neuron=net.neuron.value, T=net.T, tau=net.tau, hidden=list(net.hidden),
+                     env=w.kind.value, metadata=img.description.get("metadata", {}))
+    rep = w.report
+    lat = kstats.lateness
+    return {
+        "image": image,
+        "patient": w.cfg.patient,
+        "seed": w.seed,
+        "exercise": w.cfg.exercise.name,
+        "session": {"repetitions_target": w.cfg.exercise.repetitions, "repetitions_done": done,
+                    "complete": ex.session_complete, "phase": fw.exercise.phase.name.lower(),
+                    "start_refused": ex.start_refused, "repetitions": reps,
+                    "returns": [r["return"] for r in reps if r["return"] is not None]},
+        "protective_stops": stops,
+        "stop_causes": dict(Counter(s["cause"] for s in stops)),
+        "tasks": tasks,
+        "analysis": {"schedulable": analysis.schedulable, "utilisation": analysis.utilisation,
+                     "observed_utilisation": kstats.utilisation},
+        "control": {"rl_steps": fw.control.stats.rl_steps, "commands": fw.control.stats.commands,
+                    "deadline_us": w.cfg.firmware.control_deadline_us,
+                    "deadline_misses": fw.control.stats.deadline_misses, "late_releases": fw.control.stats.late_releases,
+                    "response": _hist(fw.control.stats.response), "sensor_wait": _hist(fw.control.stats.sensor_wait)},
+        "bus": {"interface": w.bus.config.interface, "channel": w.bus.config.resolved_channel, "bitrate": load.bitrate,
+                "load": load.load, "frames": w.bus.counters.frames,
+                "by_frame": [{"frame": f.frame.value if f.frame is not None else None, "id": f.frame_id, "count": f.count,
+                              "load": f.load} for f in load.by_frame],
+                "malformed": w.bus.counters.malformed, "out_of_range": w.bus.counters.out_of_range,
+                "ignored_by_controller": fw.readings.ignored, "ports": port_rx},
+        "coprocessor": {"inferences": len(steps),
+                        "spikes_per_rl_step": _stats([float(s.spikes) for s in steps]),
+                        "time_steps_per_rl_step": _stats([float(s.time_steps) for s in steps]),
+                        "latency_us": _stats([s.latency_us for s in steps]),
+                        "energy_uj_per_inference": _stats([s.energy_uj for s in steps]),
+                        "energy_uj_total": sum(s.energy_uj for s in steps)},
+        "telemetry": {"recorded": fw.telemetry.recorded, "flushed": fw.telemetry.flushed,
+                      "unsent": len(fw.telemetry.unsent()), "dropped": fw.telemetry.dropped,
+                      "persistent": w.flash.persistent},
+        "time": {"clock": kstats.clock.value, "kernel_s": w.kernel.now / 1e6, "wall_s": kstats.wall_s,
+                 "real_time_factor": kstats.real_time_factor, "stop_reason": None if rep is None else rep.reason.value,
+                 "lateness": None if lat is None else {"count": lat.count, "mean_us": lat.mean_us, "p99_us": lat.p99_us,
+                                                        "max_us": lat.max_us}},
+    }
+
+
+def _fmt(x: float | None, spec: str = ".1f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def text(summary: dict[str, Any]) -> str:
+    """The summary as the plain text ``neurehab wheelchair`` prints."""
+    s = summary
+    img, ses = s["image"], s["session"]
+    lines = []
+    if img.get("runs"):
+        lines.append(f"actor: {img['metadata'].get('run', '?')} ({img['env']}), {img['quant']} {img['neuron']} T={img['T']} "
+                     f"tau={img['tau']} hidden={img['hidden']} version {img['version']} key {img['key_id']} "
+                     f"[{img['boot']}{', confirmed' if img['confirmed'] else ''}]")
+    else:
+        lines.append(f"no actor runs: {img['reason']}")
+    lines.append(f"session: {ses['repetitions_done']} of {ses['repetitions_target']} repetitions done, final phase "
+                 f"{ses['phase']}" + (f"; start refused: {ses['start_refused']}" if ses["start_refused"] else ""))
+    for r in ses["repetitions"]:
+        ret = "" if r["return"] is None else f", return {r['return']:.2f}"
+        cause = f" ({r['cause']})" if r["cause"] else ""
+        lines.append(f"  repetition {r['index']}: {r['outcome']} after {r['rl_steps']} RL steps at step {r['position']}{ret}{cause}")
+    if s["protective_stops"]:
+        lines.append(f"protective stops: {len(s['protective_stops'])}")
+        for e in s["protective_stops"]:
+            lines.append(f"  {e['time_us'] / 1e6:.6f} s {e['cause']} from {e['source']} in {e['phase']}: {e['detail']}")
+    else:
+        lines.append("protective stops: none")
+    lines.append("")
+    lines.append(f"{'task':<10} {'prio':>4} {'period':>7} {'jobs':>6} {'cpu %':>6} {'resp mean':>9} {'p99':>6} {'max':>6} "
+                 f"{'predicted':>9} {'misses':>6}")
+    for t in s["tasks"]:
+        r = t["response"] or {}
+        lines.append(f"{t['name']:<10} {t['priority']:>4} {t['period_us'] or '-':>7} {t['jobs']:>6} "
+                     f"{100 * t['cpu_share']:>6.2f} {_fmt(r.get('mean_us')):>9} {r.get('p99_us', '-'):>6} "
+                     f"{r.get('max_us', '-'):>6} {t['predicted_wcrt_us'] if t['predicted_wcrt_us'] is not None else 'inf':>9} "
+                     f"{t['deadline_misses']:>6}")
+    a = s["analysis"]
+    lines.append(f"analysis: {'schedulable' if a['schedulable'] else 'NOT schedulable'}, declared utilisation "
+                 f"{100 * a['utilisation']:.1f} %, observed {100 * a['observed_utilisation']:.1f} %")
+    lines.append("")
+    b = s["bus"]
+    lines.append(f"bus {b['interface']}:{b['channel']} at {b['bitrate'] // 1000} kbit/s: load {100 * b['load']:.2f} %, "
+                 f"{b['frames']} frames, {b['malformed']} malformed, {b['out_of_range']} out of range")
+    for f in b["by_frame"]:
+        lines.append(f"  {f['frame'] or hex(f['id']):<22} {f['count']:>7}  {100 * f['load']:>6.2f} %")
+    c = s["coprocessor"]
+    if c["inferences"]:
+        lines.append(f"coprocessor: {c['inferences']} inferences; per RL step {c['spikes_per_rl_step']['mean']:.1f} spikes, "
+                     f"{c['time_steps_per_rl_step']['mean']:.2f} time steps, latency {c['latency_us']['mean']:.1f} µs "
+                     f"(max {c['latency_us']['max']:.1f}); energy {c['energy_uj_per_inference']['mean']:.3f} µJ per "
+                     f"inference, {c['energy_uj_total']:.1f} µJ in all")
+    t = s["time"]
+    rtf = t["real_time_factor"]
+    lines.append(f"time: {t['kernel_s']:.3f} s on a {t['clock']} clock in {t['wall_s']:.2f} s wall"
+                 + (f" ({rtf:.1f}x real time)" if rtf else ""))
+    if t["lateness"]:
+        lat = t["lateness"]
+        lines.append(f"wall-clock lateness over {lat['count']} waits: mean {lat['mean_us']:.1f} µs, p99 {lat['p99_us']} µs, "
+                     f"max {lat['max_us']} µs")
+    tel = s["telemetry"]
+    lines.append(f"telemetry: {tel['recorded']} RL-step records, {tel['unsent']} unsent in "
+                 f"{'the state directory' if tel['persistent'] else 'RAM (no --state-dir)'}")
+    return "\n".join(lines)

@@ -1,0 +1,122 @@
+"""CAN reception: the task that empties the controller's RX FIFO into the firmware's view of the world.
+
+**Task ``can_rx``** (event-driven, priority :data:`firmware_sim.tasks.PRIO_RX`): waits on the ARM_CTRL
+port's RX queue (filled by the bus at each frame's end of EOF, like a CAN RX interrupt filling a FIFO),
+charges ``rx_frame_us`` of CPU per frame, and stores what the frame says in :class:`Readings` with the
+frame's reception time. It never raises on a frame: frames the DBC cannot decode were already counted and
+dropped by the bus; a frame with a signal outside its DBC range arrives with ``RxFrame.error`` set and is
+queued in :attr:`Readings.invalid` for the safety supervisor (its values are not used). Frames the
+controller does not expect (a frame the DBC routes to ARM_CTRL that this firmware ignores) are counted.
+
+After storing a force sample or a stepper status it notifies the control task if that task is waiting for
+one (``Readings.waiter``): the control loop waits for fresh readings, never polls.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_sim.bus import NodePort, RxFrame
+from firmware_sim.frames import Frame, Node, NodeState, ResetAction, StepperFault, StepperState, info
+from rtos import Charge, Kernel, Task
+from rtos.stats import Histogram
+
+#: The nodes whose heartbeats the supervisor watches, and the heartbeat frame each sends.
+WATCHED_HEARTBEATS: dict[Frame, Node] = {
+    Frame.HEARTBEAT_STEPPER: Node.STEPPER,
+    Frame.HEARTBEAT_FORCE_TOP: Node.FORCE_TOP,
+    Frame.HEARTBEAT_FORCE_BOTTOM: Node.FORCE_BOTTOM,
+    Frame.HEARTBEAT_COPROC: Node.COPROC,
+}
+
+
+@dataclass(frozen=True)
+class InvalidFrame:
+    """A received frame with a signal outside its DBC range (kept for the supervisor's record)."""
+
+    time_us: int
+    frame: Frame
+    sender: Node
+    message: str
+
+
+@dataclass
+class Readings:
+    """The controller's latest knowledge, each value with the bus time it arrived (µs; −1: never)."""
+
+    force_top_n: float = 0.0
+    force_top_us: int = -1
+    force_bottom_n: float = 0.0
+    force_bottom_us: int = -1
+    position: int = 0
+    stepper_state: StepperState = StepperState.IDLE
+    stepper_fault: StepperFault = StepperFault.NONE
+    command_echo: int = -1
+    steps_remaining: int = 0
+    stepper_us: int = -1
+    coproc_latency_us: int = 0
+    coproc_spikes: int = 0
+    heartbeat_us: dict[Node, int] = field(default_factory=dict)
+    node_state: dict[Node, NodeState] = field(default_factory=dict)
+    invalid: list[InvalidFrame] = field(default_factory=list)
+    resets: list[tuple[int, ResetAction]] = field(default_factory=list)
+    frames: int = 0
+    ignored: int = 0
+    waiter: Task | None = None  # the control task while it waits for a reading
+
+    def fresh_forces(self, since_us: int) -> bool:
+        """Both cuff forces received at or after ``since_us``."""
+        return self.force_top_us >= since_us and self.force_bottom_us >= since_us
+
+
+def store(readings: Readings, rx: RxFrame) -> bool:
+    """Record ``rx`` in ``readings``; returns whether a waiting control task should be woken."""
+    readings.frames += 1
+    if rx.error is not None:
+        readings.invalid.append(InvalidFrame(rx.time_us, rx.frame, info(rx.frame).sender, str(rx.error)))
+        return False
+    s: dict[str, Any] = rx.signals
+    frame = rx.frame
+    t = rx.time_us
+    if frame is Frame.FORCE_TOP:
+        readings.force_top_n, readings.force_top_us = float(s["Force"]), t
+        return True
+    if frame is Frame.FORCE_BOTTOM:
+        readings.force_bottom_n, readings.force_bottom_us = float(s["Force"]), t
+        return True
+    if frame is Frame.STEPPER_STATUS:
+        readings.position = int(s["Position"])
+        readings.stepper_state = StepperState(int(s["StepperState"]))
+        readings.stepper_fault = StepperFault(int(s["StepperFault"]))
+        readings.command_echo = int(s["CommandEcho"])
+        readings.steps_remaining = int(s["StepsRemaining"])
+        readings.stepper_us = t
+        return True
+    node = WATCHED_HEARTBEATS.get(frame)
+    if node is not None:
+        readings.heartbeat_us[node] = t
+        readings.node_state[node] = NodeState(int(s["NodeState"]))
+        return False
+    if frame is Frame.COPROC_STATUS:
+        readings.coproc_latency_us, readings.coproc_spikes = int(s["InferenceLatency"]), int(s["Spikes"])
+        return False
+    if frame is Frame.RESET_COMMAND:
+        readings.resets.append((t, ResetAction(int(s["ResetAction"]))))
+        return False
+    readings.ignored += 1
+    return False
+
+
+def reception_task(kernel: Kernel, port: NodePort, readings: Readings, cost_us: int, response: Histogram) -> Iterator[Any]:
+    """The ``can_rx`` task body (see the module docstring); ``response`` gets each frame's end of EOF → stored, µs."""
+    assert port.rx is not None
+    get = port.rx.get()
+    charge = Charge(cost_us)
+    while True:
+        rx = yield get
+        yield charge
+        if store(readings, rx) and readings.waiter is not None:
+            kernel.notify(readings.waiter)
+        response.add(kernel.now - rx.time_us)

@@ -1,0 +1,194 @@
+"""One emulated wheelchair, assembled from a config: kernel, CAN bus, plant, nodes, bootloader, firmware.
+
+:class:`Wheelchair` builds, in this order:
+
+1. the rtos :class:`~rtos.Kernel` on the given clock (virtual by default) and the :class:`~firmware_sim.bus.CanBus`;
+2. the bootloader on the emulated flash: an ``image`` handed in is written to the candidate slot (verified:
+   trusted key, signature, hash, version counter, chip profile) and test-booted; without one, an empty active
+   slot is provisioned with the shipped actor (:data:`DEFAULT_IMAGE`); then :meth:`Bootloader.boot` picks
+   the image to run. A refused image leaves every slot as it was and the wheelchair idle and safe: no actor,
+   ``start`` refused with the reason (:attr:`Wheelchair.refused`);
+3. the coprocessor node with the booted image (its metadata names the env the actor was trained on, which
+   picks the plant's model and the firmware's observation and command mapping; an image whose observation
+   or action size differs from that mapping's is not run, with the reason);
+4. the plant (:class:`~firmware_sim.plant.Plant`), the stepper driver and the two force sensor nodes;
+5. the firmware (:class:`~firmware_sim.firmware.Firmware`).
+
+The plant's repetitions are bracketed by the exercise's transitions (entering ``flexion`` begins one, leaving
+it ends it and stores the env's return in the repetition's record). A test-booted image is confirmed once a
+repetition reached its target with no protective stop (the self-check); otherwise the next boot reverts it.
+
+:meth:`Wheelchair.run_session` presses start and runs until the session is over (complete, stopped,
+refused) or ``seconds`` of kernel time; :mod:`firmware_sim.summary` turns the result into the report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import can
+
+from firmware_sim.bootloader import Bootloader, BootResult, Slot
+from firmware_sim.bus import BusConfig, CanBus
+from firmware_sim.config import WheelchairConfig
+from firmware_sim.firmware import Firmware
+from firmware_sim.flash import Flash, RamFlash
+from firmware_sim.frames import Frame, Node, Phase, ResetAction, info
+from firmware_sim.nodes.coproc import CoprocessorNode
+from firmware_sim.nodes.force import ForceSensorNode
+from firmware_sim.nodes.stepper import StepperNode
+from firmware_sim.plant import EnvKind, Plant
+from firmware_sim.tasks.exercise import Transition
+from neuromorphic_coproc import Coprocessor, ImageError, load_profile, load_public_key
+from rtos import Clock, Kernel, KernelConfig, RunReport, StopReason
+
+IMAGE_DIR = Path(__file__).with_name("images")
+DEFAULT_IMAGE = IMAGE_DIR / "kenv-hsac-s1-sleaky-tau6.img"
+DENV_IMAGE = IMAGE_DIR / "denv-hsac-s1-sleaky-tau6.img"
+SHIPPED_KEY = IMAGE_DIR / "shipped.pub"
+DEFAULT_PROFILE = "loihi"
+#: Kernel time after the session ends during which the wheelchair keeps running (telemetry flush, last frames).
+TAIL_US = 200_000
+
+
+class Wheelchair:
+    """An emulated wheelchair; see the module docstring for what it is made of."""
+
+    def __init__(
+        self,
+        cfg: WheelchairConfig | None = None,
+        *,
+        image: bytes | None = None,
+        trusted_keys: Sequence[bytes] | None = None,
+        clock: Clock | None = None,
+        bus: BusConfig | None = None,
+        flash: Flash | None = None,
+        seed: int = 0,
+        profile: str = DEFAULT_PROFILE,
+        kernel_config: KernelConfig | None = None,
+    ) -> None:
+        self.cfg = cfg if cfg is not None else WheelchairConfig()
+        self.seed = seed
+        self.flash = flash if flash is not None else RamFlash()
+        self.kernel = Kernel(clock, kernel_config)
+        self.bus = CanBus(self.kernel, bus)
+        keys = list(trusted_keys) if trusted_keys else [load_public_key(SHIPPED_KEY)]
+        chip = load_profile(profile)
+        self.bootloader = Bootloader(self.flash, keys, chip)
+        self.refused = ""
+        self.boot: BootResult = self._boot(image)
+        self.coproc = CoprocessorNode(self.kernel, self.bus, Coprocessor(keys, chip))
+        kind = EnvKind.KINEMATIC
+        reason = self.refused or ("" if self.boot.data is not None else self.boot.reason)
+        if self.boot.data is not None and not self.refused:
+            try:
+                self.coproc.load(self.boot.data)
+                assert self.boot.image is not None
+                kind = EnvKind.from_image_metadata(self.boot.image.description.get("metadata", {}))
+            except (ImageError, ValueError) as exc:
+                reason = f"actor image cannot run: {exc}"
+        self.kind = kind
+        self.plant = Plant(kind, self.cfg.patient, seed)
+        summary = self.coproc.summary
+        if not reason and summary is not None:
+            obs = self.plant.env.observation_space.shape
+            act = self.plant.env.action_space.shape
+            if (summary.obs_dim,) != obs or (summary.act_dim,) != act:
+                reason = (f"actor image expects observation ({summary.obs_dim},) and action ({summary.act_dim},), the "
+                          f"firmware's {kind.short.upper()} mapping gives {obs} and {act}: export an actor trained on "
+                          f"the current {kind.short.upper()}")
+        self.actor_reason = reason
+        self.stepper = StepperNode(self.kernel, self.bus, self.plant, self.cfg.stepper)
+        self.sensors = [ForceSensorNode(self.kernel, self.bus, self.plant, node, self.cfg.sensors, seed)
+                        for node in (Node.FORCE_TOP, Node.FORCE_BOTTOM)]
+        self.firmware = Firmware(self.kernel, self.bus, self.cfg, self.coproc, self.flash, kind, self.plant.cfg,
+                                 self.plant.target_steps(), reason)
+        self.operator = self.bus.attach(Node.OPERATOR, queue=False)
+        self.confirmed = False
+        self.report: RunReport | None = None
+        self.firmware.exercise.listeners.append(self._on_transition)
+        self._reset_counter = 0
+
+    # ------------------------------------------------------------------ boot
+    def _boot(self, image: bytes | None) -> BootResult:
+        bl = self.bootloader
+        if image is not None:
+            try:
+                bl.write_candidate(image)
+                bl.request_test()
+            except ImageError as exc:
+                self.refused = f"actor image refused: {exc}"
+                return BootResult(bl.boot().slot, None, None, False, False, self.refused)
+        elif bl.slot_image(Slot.ACTIVE) is None:
+            bl.provision(DEFAULT_IMAGE.read_bytes())
+        return bl.boot()
+
+    # ------------------------------------------------------------------ harness hooks
+    def _on_transition(self, tr: Transition) -> None:
+        ex = self.firmware.exercise
+        if tr.new is Phase.FLEXION:
+            self.plant.begin_repetition(self.kernel.now)
+        elif tr.old is Phase.FLEXION:
+            ret = self.plant.end_repetition()
+            if ex.s.repetitions and self.kind is EnvKind.KINEMATIC:
+                ex.s.repetitions[-1].env_return = ret
+            if (self.boot.testing and not self.confirmed and tr.new is Phase.EXTENSION and not ex.s.timed_out
+                    and not self.firmware.supervisor.events):
+                self.bootloader.confirm()
+                self.confirmed = True
+
+    def send_reset(self, action: ResetAction = ResetAction.CLEAR_STOP) -> None:
+        """The operator's explicit reset (a ResetCommand frame on the bus)."""
+        self._reset_counter = (self._reset_counter + 1) & 0xFF
+        self.operator.send(Frame.RESET_COMMAND, {"ResetAction": int(action), "ResetCounter": self._reset_counter})
+
+    # ------------------------------------------------------------------ running
+    def session_over(self) -> bool:
+        """Complete, stopped, faulted, or refused to start."""
+        ex = self.firmware.exercise
+        s = ex.s
+        return (s.session_complete and ex.phase is Phase.IDLE) or ex.phase in (Phase.PROTECTIVE_STOP, Phase.FAULT) \
+            or bool(s.start_refused)
+
+    def run_session(self, seconds: float | None = None, *, on_tick: Callable[[Wheelchair], None] | None = None,
+                    tick_us: int = 100_000) -> RunReport:
+        """Press start and run until the session is over (plus :data:`TAIL_US`) or ``seconds`` of kernel time."""
+        k = self.kernel
+        limit = None if seconds is None else k.now + round(seconds * 1e6)
+        if limit is None:
+            ex = self.cfg.exercise
+            per_rep = ex.repetition_timeout_s + ex.hold_s + ex.lower_s + ex.rest_s + 5.0
+            limit = k.now + round((ex.repetitions * per_rep + 10.0) * 1e6)
+        self.firmware.start()
+        end_at: int | None = None
+        report = None
+        while True:
+            target = min(limit, k.now + tick_us) if end_at is None else min(limit, end_at)
+            report = k.run(until_us=target)
+            if on_tick is not None:
+                on_tick(self)
+            if report.reason is not StopReason.UNTIL or k.now >= limit:
+                break
+            if end_at is not None and k.now >= end_at:
+                break
+            if end_at is None and self.session_over():
+                end_at = k.now + TAIL_US
+        self.report = report
+        return report
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+    def __enter__(self) -> Wheelchair:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ helpers for reports and tests
+    def frame_time_us(self, frame: Frame) -> int:
+        """Duration of ``frame`` with all-zero data bytes (the analysis' shortest inter-arrival of frames)."""
+        i = info(frame)
+        return self.bus.frame_time_us(can.Message(arbitration_id=i.frame_id, data=bytes(i.length), is_extended_id=False))
+

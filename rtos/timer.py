@@ -1,0 +1,53 @@
+"""Timers: callbacks the kernel runs at given instants, beside the CPU — the events of hardware models.
+
+A timer made by :meth:`~rtos.kernel.Kernel.call_at` fires once; one made by
+:meth:`~rtos.kernel.Kernel.call_every` fires at ``when_us``, ``when_us + period_us``, ... (drift-free: the
+n-th firing is due at start + n * period whatever the lateness of earlier ones). A callback takes no CPU
+time, runs also while a task is charging, and runs before the CPU picks its next task at the same instant.
+A callback that raises stops the run (``StopReason.FAULT``) and is cancelled: a hardware model's bug must
+stop the run visibly, never kill it silently.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # pragma: no cover
+    from rtos.kernel import Kernel
+
+__all__ = ["Timer", "callable_name"]
+
+
+class Timer:
+    """A scheduled callback (a hardware model's event). Cancel it with :meth:`cancel`.
+
+    ``when_us`` is the instant it is (next) due; ``period_us`` is 0 for a one-shot timer. The kernel fires it.
+    """
+
+    __slots__ = ("kernel", "fn", "args", "name", "when_us", "period_us", "cancelled")
+
+    def __init__(
+        self, kernel: Kernel, when_us: int, fn: Callable[..., Any], args: tuple[Any, ...], name: str,
+        period_us: int,
+    ) -> None:
+        self.kernel = kernel
+        self.fn = fn
+        self.args = args
+        self.name = name
+        self.when_us = when_us
+        self.period_us = period_us
+        self.cancelled = False
+
+    def cancel(self) -> None:
+        """Do not run again (an entry already in the timer heap is skipped when it comes due)."""
+        self.cancelled = True
+
+    def __repr__(self) -> str:
+        every = f" every {self.period_us} us" if self.period_us else ""
+        return f"<Timer {self.name} at {self.when_us} us{every}{' cancelled' if self.cancelled else ''}>"
+
+
+def callable_name(fn: Callable[..., Any]) -> str:
+    """The name a timer gets when none is given: the callable's qualified name, else its repr."""
+    return str(getattr(fn, "__qualname__", None) or repr(fn))
