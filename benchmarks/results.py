@@ -15,8 +15,14 @@ formats them. RESULTS.md is prose written by hand around generated blocks; a blo
 and everything between the two markers is replaced. Every NAME in RESULTS.md must be registered below and
 its JSON files must exist; a registered table may be left out of RESULTS.md (``--list`` shows it).
 
-Adding a table, e.g. for a ``benchmarks/wheelchair.py`` that writes ``benchmarks/results/wheelchair.json``
-(``write_result(args.results, "benchmarks/wheelchair.py", {"cases": [...]})``)::
+Adding a table, e.g. for a new ``benchmarks/wheelchair.py``. The script gets the shared option and writes its
+figures (``benchmarks/record.py``)::
+
+    add_results_argument(parser, "wheelchair.json")       # --results, default benchmarks/results/wheelchair.json
+    ...
+    write_result(args.results, "benchmarks/wheelchair.py", {"cases": [{"name": "flexion", "ms": 1.9}]})
+
+and this file gets a renderer::
 
     @table("wheelchair", "wheelchair.json")
     def _wheelchair(fig: dict) -> Table:

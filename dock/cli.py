@@ -150,19 +150,36 @@ def export_main(argv: list[str]) -> int:
     ap.add_argument("--key", type=Path, required=True, help="the dock's private key (from 'neurehab keygen')")
     ap.add_argument("--quant", choices=[q.value for q in Quantisation], default=Quantisation.INT8.value,
                     help=f"default {Quantisation.INT8.value}")
-    ap.add_argument("--neuron", choices=[n.value for n in NeuronKind], default=None, help="neuron the device runs (default: the actor's, Leaky)")
-    ap.add_argument("--tau", type=positive_int, default=None, help="SPTTQ cut-off τ ≤ T (default: the trained T)")
+    ap.add_argument("--neuron", choices=[n.value for n in NeuronKind], default=None,
+                    help="neuron the device runs (default: RUN_DIR/spttq/choice.json from 'neurehab optimize', else Leaky)")
+    ap.add_argument("--tau", type=positive_int, default=None,
+                    help="SPTTQ cut-off τ ≤ T (default: RUN_DIR/spttq/choice.json, else the trained T)")
     args = ap.parse_args(argv)
     from dock.checkpoint import CheckpointError
     from dock.export import ExportError, export_run
+    from dock.optimize_cli import ChoiceFileError, read_choice
     from envs.config import ConfigError
     from neuromorphic_coproc.errors import CoprocError
 
+    neuron, tau = args.neuron, args.tau
     try:
-        summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), args.neuron, args.tau)
-    except (ExportError, ConfigError, CheckpointError, CoprocError, OSError) as exc:
+        # the optimiser's choice applies unless the command line sets the neuron or the cut-off itself
+        choice = read_choice(args.run_dir) if neuron is None and tau is None else None
+        if choice is not None:
+            neuron, tau, source = choice["neuron"], choice["tau"], choice["path"]
+            print(f"neurehab export: using {source}: {neuron} τ = {tau} (rule {choice['rule']}, δ = {choice['delta']}); "
+                  "--neuron/--tau override it", file=sys.stderr)
+        elif neuron is not None or tau is not None:
+            source = "command line"
+            print("neurehab export: using --neuron/--tau from the command line (not RUN_DIR/spttq/choice.json)", file=sys.stderr)
+        else:
+            source = "defaults"
+            print("neurehab export: no RUN_DIR/spttq/choice.json: Leaky at the trained T "
+                  "('neurehab optimize RUN_DIR' chooses τ and the neuron)", file=sys.stderr)
+        summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), neuron, tau)
+    except (ExportError, ConfigError, CheckpointError, CoprocError, ChoiceFileError, OSError) as exc:
         return _error("neurehab export", exc)
-    print(json.dumps(summary))
+    print(json.dumps({**summary, "settings_from": source}))
     return 0
 
 

@@ -26,6 +26,10 @@ the cache cannot be written, each process builds its own copy in a temporary dir
 is found or the build fails, :func:`library` returns None and :mod:`dock.snn` runs its torch implementation
 instead, after one line on stderr saying why. :func:`set_enabled` switches the kernel off (the tests run
 both paths against each other).
+
+Large calls are split into one contiguous range of neurons per torch intra-op thread (``torch_threads``),
+run side by side (ctypes releases the GIL); each range sums its own reductions and the ranges' sums are
+added in a fixed order, so results depend on the thread count only through those sums' rounding.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
@@ -62,11 +67,12 @@ static inline uint16_t f2bf(float f) {
 /* CUR_BF16: the current is a bf16 product to widen and add the bias to; SAVE: store H[0..K]; SPK_BF16: bf16 spikes.
    cur_stride: n, or 0 for a current held constant over the K steps. */
 static inline __attribute__((always_inline)) void fwd(
-    const void *cur, long cur_stride, const float *bias, long n_feat, const float *mem0, float beta, float th,
-    int K, long n, float *mems, float *h_final, void *spikes, const int CUR_BF16, const int SAVE, const int SPK_BF16)
+    const void *cur, int64_t cur_stride, const float *bias, int64_t n_feat, const float *mem0, float beta, float th,
+    int K, int64_t n, int64_t lo, int64_t hi, float *mems, float *h_final, void *spikes, const int CUR_BF16,
+    const int SAVE, const int SPK_BF16)
 {
-    for (long i0 = 0; i0 < n; i0 += BLK) {
-        const int m = n - i0 < BLK ? (int)(n - i0) : BLK;
+    for (int64_t i0 = lo; i0 < hi; i0 += BLK) {
+        const int m = hi - i0 < BLK ? (int)(hi - i0) : BLK;
         float h[BLK], keep[BLK], bb[BLK];
         for (int j = 0; j < m; ++j) {
             h[j] = mem0 ? mem0[i0 + j] : 0.0f;
@@ -75,8 +81,8 @@ static inline __attribute__((always_inline)) void fwd(
             if (SAVE) mems[i0 + j] = h[j];
         }
         for (int t = 0; t < K; ++t) {
-            const long src = t * cur_stride + i0;
-            const long dst = (long)t * n + i0;
+            const int64_t src = t * cur_stride + i0;
+            const int64_t dst = (int64_t)t * n + i0;
             for (int j = 0; j < m; ++j) {
                 const float in = CUR_BF16 ? bf2f(((const uint16_t *)cur)[src + j]) + bb[j] : ((const float *)cur)[src + j];
                 float x = h[j] * keep[j];
@@ -94,11 +100,13 @@ static inline __attribute__((always_inline)) void fwd(
     }
 }
 
-/* flags: 1 current is a bf16 product (+ bias), 2 save membranes, 4 spikes in bf16 */
-void lif_forward(const void *cur, long cur_stride, const float *bias, long n_feat, const float *mem0, float beta,
-                 float th, int K, long n, float *mems, float *h_final, void *spikes, int flags)
+/* Neurons lo..hi-1 of n (a thread's share). flags: 1 current is a bf16 product (+ bias), 2 save membranes,
+   4 spikes in bf16 */
+void lif_forward(const void *cur, int64_t cur_stride, const float *bias, int64_t n_feat, const float *mem0,
+                 float beta, float th, int K, int64_t n, int64_t lo, int64_t hi, float *mems, float *h_final,
+                 void *spikes, int flags)
 {
-#define FWD(F) case F: fwd(cur, cur_stride, bias, n_feat, mem0, beta, th, K, n, mems, h_final, spikes, \
+#define FWD(F) case F: fwd(cur, cur_stride, bias, n_feat, mem0, beta, th, K, n, lo, hi, mems, h_final, spikes, \
                            (F) & 1, ((F) >> 1) & 1, ((F) >> 2) & 1); break;
     switch (flags & 7) { FWD(0) FWD(1) FWD(2) FWD(3) FWD(4) FWD(5) FWD(6) FWD(7) }
 #undef FWD
@@ -107,22 +115,22 @@ void lif_forward(const void *cur, long cur_stride, const float *bias, long n_fea
 /* GSPK_BF16: the spike gradient is bf16; GCUR_BF16: write the current gradient in bf16 (else float32).
    constant: the current was held over the K steps, so its gradient is summed over them into gcur [n]. */
 static inline __attribute__((always_inline)) void bwd(
-    const float *mems, const void *gspk, const float *gfinal, float beta, float th, float slope, int K, long n,
-    int constant, long n_feat, void *gcur, double *gbias, float *gmem0, double *sums, const int GSPK_BF16,
-    const int GCUR_BF16)
+    const float *mems, const void *gspk, const float *gfinal, float beta, float th, float slope, int K, int64_t n,
+    int64_t lo, int64_t hi, int constant, int64_t n_feat, void *gcur, double *gbias, float *gmem0, double *sums,
+    const int GSPK_BF16, const int GCUR_BF16)
 {
     double gb_tot = 0.0, gs_tot = 0.0;
-    for (long i0 = 0; i0 < n; i0 += BLK) {
-        const int m = n - i0 < BLK ? (int)(n - i0) : BLK;
+    for (int64_t i0 = lo; i0 < hi; i0 += BLK) {
+        const int m = hi - i0 < BLK ? (int)(hi - i0) : BLK;
         float g[BLK], acc[BLK], gbl[BLK], gsl[BLK], gbias_l[BLK];
         for (int j = 0; j < m; ++j) {
             g[j] = gfinal ? gfinal[i0 + j] : 0.0f;
             acc[j] = 0.0f; gbl[j] = 0.0f; gsl[j] = 0.0f; gbias_l[j] = 0.0f;
         }
         for (int t = K - 1; t >= 0; --t) {
-            const float *hp_row = mems + (long)t * n + i0;
+            const float *hp_row = mems + (int64_t)t * n + i0;
             const float *ht_row = hp_row + n;
-            const long at = (long)t * n + i0;
+            const int64_t at = (int64_t)t * n + i0;
             for (int j = 0; j < m; ++j) {
                 const float hp = hp_row[j];
                 const float k = hp <= th ? 1.0f : 0.0f;
@@ -156,13 +164,14 @@ static inline __attribute__((always_inline)) void bwd(
     sums[1] = -gs_tot; /* dL/dV_th */
 }
 
-/* flags: 1 spike gradient in bf16, 2 current gradient in bf16 */
+/* Neurons lo..hi-1 of n; gbias [n_feat] and sums [2] are this share's own (the caller adds the shares).
+   flags: 1 spike gradient in bf16, 2 current gradient in bf16 */
 void lif_backward(const float *mems, const void *gspk, const float *gfinal, float beta, float th, float slope,
-                  int K, long n, int constant, long n_feat, void *gcur, double *gbias, float *gmem0, double *sums,
-                  int flags)
+                  int K, int64_t n, int64_t lo, int64_t hi, int constant, int64_t n_feat, void *gcur, double *gbias,
+                  float *gmem0, double *sums, int flags)
 {
-#define BWD(F) case F: bwd(mems, gspk, gfinal, beta, th, slope, K, n, constant, n_feat, gcur, gbias, gmem0, sums, \
-                           (F) & 1, ((F) >> 1) & 1); break;
+#define BWD(F) case F: bwd(mems, gspk, gfinal, beta, th, slope, K, n, lo, hi, constant, n_feat, gcur, gbias, gmem0, \
+                           sums, (F) & 1, ((F) >> 1) & 1); break;
     switch (flags & 3) { BWD(0) BWD(1) BWD(2) BWD(3) }
 #undef BWD
 }
@@ -218,10 +227,10 @@ def _build(cc: str, out: Path) -> None:
 
 def _load(path: Path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(path))
-    vp, f32, i32, i64 = ctypes.c_void_p, ctypes.c_float, ctypes.c_int, ctypes.c_long
-    lib.lif_forward.argtypes = [vp, i64, vp, i64, vp, f32, f32, i32, i64, vp, vp, vp, i32]
+    vp, f32, i32, i64 = ctypes.c_void_p, ctypes.c_float, ctypes.c_int, ctypes.c_int64
+    lib.lif_forward.argtypes = [vp, i64, vp, i64, vp, f32, f32, i32, i64, i64, i64, vp, vp, vp, i32]
     lib.lif_forward.restype = None
-    lib.lif_backward.argtypes = [vp, vp, vp, f32, f32, f32, i32, i64, i32, i64, vp, vp, vp, vp, i32]
+    lib.lif_backward.argtypes = [vp, vp, vp, f32, f32, f32, i32, i64, i64, i64, i32, i64, vp, vp, vp, vp, i32]
     lib.lif_backward.restype = None
     return lib
 
@@ -239,6 +248,9 @@ def _open() -> ctypes.CDLL:
     if not cached.exists():
         try:
             _build(cc, cached)
+            for stale in cached.parent.glob("liblif-*.so"):  # builds of older sources (best effort)
+                if stale != cached:
+                    stale.unlink(missing_ok=True)
         except OSError:  # cache not writable: build into a temporary directory for this process only
             with tempfile.TemporaryDirectory(prefix="neurehab-lif-") as tmp:
                 _build(cc, Path(tmp) / "liblif.so")
@@ -307,8 +319,10 @@ def forward(current: torch.Tensor, bias: torch.Tensor | None, mem0: torch.Tensor
     h_final = torch.empty(shape, dtype=torch.float32)
     mems = torch.empty((steps + 1,) + shape, dtype=torch.float32) if save else None
     flags = int(bf16_product) | int(save) << 1 | int(spike_dtype == torch.bfloat16) << 2
-    lib.lif_forward(current.data_ptr(), 0 if constant else n, _ptr(bias if bf16_product else None), shape[-1],
-                    _ptr(mem0), beta, threshold, steps, n, _ptr(mems), h_final.data_ptr(), spikes.data_ptr(), flags)
+    args = (current.data_ptr(), 0 if constant else n, _ptr(bias if bf16_product else None), shape[-1], _ptr(mem0),
+            beta, threshold, steps, n)
+    outs = (_ptr(mems), h_final.data_ptr(), spikes.data_ptr(), flags)
+    _run([lambda lo=lo, hi=hi: lib.lif_forward(*args, lo, hi, *outs) for lo, hi in _shares(n, steps)])
     return spikes, h_final, mems
 
 
@@ -326,11 +340,59 @@ def backward(mems: torch.Tensor, grad_spikes: torch.Tensor, grad_final: torch.Te
     shape = tuple(mems.shape[1:])
     n = math.prod(shape)
     g_cur = torch.empty(shape if constant else (steps,) + shape, dtype=torch.float32 if constant else current_dtype)
-    g_bias = torch.zeros(shape[-1], dtype=torch.float64) if want_bias and not constant else None
+    shares = _shares(n, steps)
+    g_bias = torch.zeros(len(shares), shape[-1], dtype=torch.float64) if want_bias and not constant else None
     g_mem0 = torch.empty(shape, dtype=torch.float32) if want_mem0 else None
-    sums = torch.zeros(2, dtype=torch.float64)
+    sums = torch.zeros(len(shares), 2, dtype=torch.float64)
     flags = int(grad_spikes.dtype == torch.bfloat16) | int(not constant and current_dtype == torch.bfloat16) << 1
-    lib.lif_backward(mems.data_ptr(), grad_spikes.data_ptr(), _ptr(grad_final), beta, threshold, slope, steps, n,
-                     int(constant), shape[-1], g_cur.data_ptr(), _ptr(g_bias), _ptr(g_mem0), sums.data_ptr(), flags)
-    g_bias_f = None if g_bias is None else g_bias.to(torch.float32)
-    return g_cur, g_bias_f, g_mem0, float(sums[0]), float(sums[1])
+    args = (mems.data_ptr(), grad_spikes.data_ptr(), _ptr(grad_final), beta, threshold, slope, steps, n)
+    jobs = [lambda s=s, lo=lo, hi=hi: lib.lif_backward(*args, lo, hi, int(constant), shape[-1], g_cur.data_ptr(),
+                                                       _ptr(None if g_bias is None else g_bias[s]), _ptr(g_mem0),
+                                                       sums[s].data_ptr(), flags)
+            for s, (lo, hi) in enumerate(shares)]
+    _run(jobs)
+    g_bias_f = None if g_bias is None else g_bias.sum(0).to(torch.float32)
+    total = sums.sum(0)
+    return g_cur, g_bias_f, g_mem0, float(total[0]), float(total[1])
+
+
+#: below this many neuron-steps a call runs on the calling thread (a thread hand-off costs ~50 µs)
+PARALLEL_MIN_WORK = 1 << 19
+_BLOCK = 64  # the kernel's BLK: shares start on block boundaries
+_pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+
+
+def _forget_pool() -> None:
+    global _pool, _pool_size
+    _pool, _pool_size = None, 0  # a forked child has the pool object but none of its threads
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
+def _shares(n: int, steps: int) -> list[tuple[int, int]]:
+    """Split neurons 0..n−1 into one contiguous range per torch intra-op thread (one range for small work)."""
+    workers = torch.get_num_threads() if n * steps >= PARALLEL_MIN_WORK else 1
+    blocks = -(-n // _BLOCK)
+    workers = max(1, min(workers, blocks))
+    cuts = [min(n, (blocks * k // workers) * _BLOCK) for k in range(workers + 1)]
+    return [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
+
+
+def _run(jobs: list) -> None:
+    """Run the kernel calls: the first on this thread, the others on a pool (ctypes releases the GIL)."""
+    global _pool, _pool_size
+    if len(jobs) == 1:
+        jobs[0]()
+        return
+    if _pool is None or _pool_size < len(jobs) - 1:
+        if _pool is not None:
+            _pool.shutdown(wait=False)
+        _pool_size = len(jobs) - 1
+        _pool = ThreadPoolExecutor(max_workers=_pool_size, thread_name_prefix="lif")
+    futures = [_pool.submit(job) for job in jobs[1:]]
+    jobs[0]()
+    for f in futures:
+        f.result()

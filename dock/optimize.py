@@ -276,8 +276,8 @@ def keep_carried_rows(actor: SpikingActor, keep: torch.Tensor, batch: int) -> No
 
 
 def _torch_row(actor: SpikingActor, env_list: list[gym.Env], seeds: Sequence[int], neuron: NeuronKind, k: int,
-               pricing: AffinePricing, bar, outputs: _OutputStats | None) -> _RowStats:
-    """One (neuron, k): every episode in lockstep, one batched actor call per RL step."""
+               pricing: AffinePricing, bar, outputs: _OutputStats | None, max_steps: int | None = None) -> _RowStats:
+    """One (neuron, k): every episode in lockstep, one batched actor call per RL step (at most ``max_steps``)."""
     T = actor.params.time_steps
     actor.set_neuron(neuron, k)  # resets the membranes: the first act runs T time steps
     tap = _SpikeTap(actor)
@@ -309,7 +309,7 @@ def _torch_row(actor: SpikingActor, env_list: list[gym.Env], seeds: Sequence[int
                 stats.returns[i] += float(reward)
                 stats.lengths[i] += 1
                 obs[i] = nxt
-                done[j] = term or trunc
+                done[j] = term or trunc or (max_steps is not None and stats.lengths[i] >= max_steps)
             if done.any():
                 keep = np.flatnonzero(~done)
                 keep_carried_rows(actor, torch.from_numpy(keep), live.size)
@@ -321,7 +321,8 @@ def _torch_row(actor: SpikingActor, env_list: list[gym.Env], seeds: Sequence[int
 
 
 def _sweep_torch(actor: SpikingActor, meta: dict[str, Any], cutoffs: list[int], neurons: Sequence[NeuronKind],
-                 seeds: Sequence[int], pricing: AffinePricing, bar, stable_eps: float) -> tuple[list[SweepRow], dict]:
+                 seeds: Sequence[int], pricing: AffinePricing, bar, stable_eps: float,
+                 max_steps: int | None) -> tuple[list[SweepRow], dict]:
     from dock.runs import make_run_env
 
     T = actor.params.time_steps
@@ -332,7 +333,7 @@ def _sweep_torch(actor: SpikingActor, meta: dict[str, Any], cutoffs: list[int], 
         variance = np.full(T, math.nan)
         for k in cutoffs:
             bar.set_description(f"{neuron.value} k={k}")
-            stats = _torch_row(actor, env_list, seeds, neuron, k, pricing, bar, outputs if k == T else None)
+            stats = _torch_row(actor, env_list, seeds, neuron, k, pricing, bar, outputs if k == T else None, max_steps)
             if k == T:
                 variance = outputs.variance()
                 behaviour["stable_points"][neuron.value] = outputs.summary()
@@ -363,7 +364,7 @@ def exported_int8_network(run_dir: Path):
 
 
 def _sweep_int8(network, meta: dict[str, Any], cutoffs: list[int], neurons: Sequence[NeuronKind],
-                seeds: Sequence[int], profile: ChipProfile, bar) -> tuple[list[SweepRow], dict]:
+                seeds: Sequence[int], profile: ChipProfile, bar, max_steps: int | None) -> tuple[list[SweepRow], dict]:
     from dock.runs import make_run_env
     from neuromorphic_coproc.emulator import Emulator
     from neuromorphic_coproc.network import NeuronKind as ChipNeuron
@@ -390,7 +391,7 @@ def _sweep_int8(network, meta: dict[str, Any], cutoffs: list[int], neurons: Sequ
                     stats.returns[ep] += float(reward)
                     stats.lengths[ep] += 1
                     bar.update(1)
-                    if term or trunc:
+                    if term or trunc or (max_steps is not None and stats.lengths[ep] >= max_steps):
                         break
             rows.append(stats.row(neuron, k, T, Backend.INT8.value, math.nan))
             behaviour["spikes_per_time_step"].setdefault(neuron.value, {})[str(k)] = stats.profiles()
@@ -435,9 +436,11 @@ def run_sweep(
     neurons: Sequence[NeuronKind] = (NeuronKind.LEAKY, NeuronKind.SLEAKY),
     profile: ChipProfile | None = None,
     stable_eps: float = DEFAULT_STABLE_EPS,
+    max_steps: int | None = None,
     progress: bool = True,
 ) -> Sweep:
-    """Sweep a run's actor (module docstring). Episode i of every row resets with ``seed + i``.
+    """Sweep a run's actor (module docstring). Episode i of every row resets with ``seed + i``; ``max_steps``
+    caps each episode (quick checks; the env's own end otherwise).
 
     Raises :class:`OptimizeError` for an ANN actor, a cut-off outside [1, T] or a network the profile cannot
     hold; :class:`~envs.config.ConfigError` / :class:`~dock.checkpoint.CheckpointError` for a bad run dir.
@@ -448,6 +451,8 @@ def run_sweep(
 
     if episodes < 1:
         raise OptimizeError(f"episodes must be at least 1, got {episodes}")
+    if max_steps is not None and max_steps < 1:
+        raise OptimizeError(f"max_steps must be at least 1, got {max_steps}")
     if not 0.0 < stable_eps < 1.0:
         raise OptimizeError(f"the stable-point tolerance {stable_eps} must be in (0, 1) (a fraction of the action half-range)")
     actor, meta, env = load_actor(Path(run_dir))
@@ -459,8 +464,11 @@ def run_sweep(
     ks = cutoff_list(T, cutoffs)
     profile = profile or load_profile("loihi")
     sizes = tuple(fc.out_features for fc in actor.snn.fcs)
+    # torch counts are priced as the int8 image would run them, on a profile that only runs float32 as float32
+    quants = profile.limits.quantisations
+    quant = Quantisation.INT8 if backend is Backend.INT8 or Quantisation.INT8 in quants else quants[0]
     shape = NetworkShape(obs_dim=actor.snn.fcs[0].in_features, act_dim=actor.dec_mean.out_features, hidden=sizes, T=T,
-                         quant=Quantisation.INT8)
+                         quant=quant)
     try:
         profile.check(shape)
     except ProfileLimitExceeded as exc:
@@ -475,16 +483,16 @@ def run_sweep(
     try:
         if backend is Backend.TORCH:
             pricing = AffinePricing.probe(profile.cost_model(shape), sizes)
-            rows, behaviour = _sweep_torch(actor, meta, ks, neurons, seeds, pricing, bar, stable_eps)
+            rows, behaviour = _sweep_torch(actor, meta, ks, neurons, seeds, pricing, bar, stable_eps, max_steps)
         else:
             network = exported_int8_network(Path(run_dir))
             try:
                 profile.check(network_shape(network))
             except ProfileLimitExceeded as exc:
                 raise OptimizeError(f"the int8 image does not fit chip profile {profile.name!r}: {exc}") from None
-            rows, behaviour = _sweep_int8(network, meta, ks, neurons, seeds, profile, bar)
+            rows, behaviour = _sweep_int8(network, meta, ks, neurons, seeds, profile, bar, max_steps)
     finally:
         bar.close()
-    behaviour.update({"stable_eps": stable_eps, "T": T, "action_scale": actor.action_scale.tolist(),
+    behaviour.update({"stable_eps": stable_eps, "T": T, "max_steps": max_steps, "action_scale": actor.action_scale.tolist(),
                       "action_bias": actor.action_bias.tolist()})
     return Sweep(rows=rows, T=T, backend=backend, episodes=episodes, seed=seed, profile=profile.name, behaviour=behaviour)

@@ -134,6 +134,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--seed", type=int, default=EVAL_SEED, help=f"seed of episode 0 (episode i: seed + i; default {EVAL_SEED})")
     ap.add_argument("--cutoffs", type=_cutoffs, default=None, metavar="K,K,...",
                     help="evaluate only these cut-offs (T is always added), for quick checks")
+    ap.add_argument("--max-steps", type=_positive_int, default=None, metavar="N",
+                    help="cap each episode at N RL steps, for quick checks (default: the env's own end)")
     ap.add_argument("--profile", default=None, help="chip profile pricing latency and energy (default: the budget's, else loihi)")
     ap.add_argument("--variance-limit", type=_positive_float, default=DEFAULT_VARIANCE_LIMIT,
                     help=f"variance rule: largest V(k), in (action half-range)² (default {DEFAULT_VARIANCE_LIMIT})")
@@ -188,7 +190,8 @@ def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:
         profile_name = args.profile or (budget.profile if budget is not None else None) or "loihi"
         profile = load_profile(profile_name)
         sweep = run_sweep(args.run_dir, backend=backend, episodes=args.episodes, seed=args.seed, cutoffs=args.cutoffs,
-                          profile=profile, stable_eps=args.stable_eps, progress=not args.no_progress)
+                          profile=profile, stable_eps=args.stable_eps, max_steps=args.max_steps,
+                          progress=not args.no_progress)
     except (BudgetError, ConfigError, CheckpointError, OptimizeError, CoprocError, gym.error.Error, OSError) as exc:
         return fail(exc)
     out = args.out or args.run_dir / SPTTQ_DIR
@@ -207,7 +210,7 @@ def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:
         return fail(exc, 1 if rule is Rule.BUDGET else 2)
     extra = {"run": str(args.run_dir), "backend": backend.value, "episodes": sweep.episodes, "seed": sweep.seed,
              "profile": sweep.profile, "budget": budget.as_dict() if budget is not None else None,
-             "variance_limit": args.variance_limit, "plateau_z": args.plateau_z}
+             "max_steps": args.max_steps, "variance_limit": args.variance_limit, "plateau_z": args.plateau_z}
     doc = choice_document(choice, sweep.rows, extra)
     (out / CHOICE_FILE).write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     plots: list[Path] = []

@@ -28,7 +28,13 @@ for the log-std).
 Layers run in multi-step mode: each layer's LIF recurrence runs over all K time steps, then the next
 layer's linear map runs once over the stacked [K·B, N] spikes — one large matmul instead of K small ones.
 The recurrence itself is a fused autograd function (:class:`_LIFSequence`) whose backward pass is
-written out by hand, so autograd records one node per layer instead of ~6·K.
+written out by hand, so autograd records one node per layer instead of ~6·K. On the CPU it runs as a
+native kernel (:mod:`dock.lif_kernel`: each neuron's K steps in registers, one pass over memory each way,
+bit-identical spikes and membranes), with the torch implementation as the fallback and on CUDA. With
+``low_precision`` the hidden layers' spikes are produced directly in bfloat16 (0/1, exact), the spike
+products stay bfloat16 until the kernel widens them and adds the bias, the kernel writes the current's
+gradient in bfloat16 for the backward products, and the bfloat16 weight copies are made once per optimiser
+step (:func:`track_spike_weights`).
 """
 
 from __future__ import annotations

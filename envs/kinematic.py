@@ -158,8 +158,6 @@ def minimum_jerk_speed(progress: np.ndarray) -> np.ndarray:
     return 30.0 * s**2 * (1.0 - s) ** 2
 
 
-
-
 @functools.lru_cache(maxsize=32)
 def target_delays_ms(steps: int, step_rad: float, range_rad: float, duration_s: float, d_min: float, d_max: float) -> tuple[float, ...]:
     """d*_k for k = 0 … steps−1: the delay that follows the minimum-jerk profile, evaluated mid-step."""

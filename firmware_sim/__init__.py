@@ -41,3 +41,27 @@ from firmware_sim.frames import (
     encode,
 )
 # --- end CAN bus layer ---
+
+# --- the wheelchair (nodes, plant, firmware, bootloader): imported on first use, so that the CAN layer above
+# stays light for bench tools that only need frames and the bus ---
+_LAZY = {
+    "Wheelchair": "firmware_sim.wheelchair",
+    "WheelchairConfig": "firmware_sim.config",
+    "load_exercise": "firmware_sim.config",
+    "Plant": "firmware_sim.plant",
+    "EnvKind": "firmware_sim.plant",
+    "Bootloader": "firmware_sim.bootloader",
+    "DirectoryFlash": "firmware_sim.flash",
+    "RamFlash": "firmware_sim.flash",
+    "Firmware": "firmware_sim.firmware",
+    "summarise": "firmware_sim.summary",
+}
+
+
+def __getattr__(name: str) -> object:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'firmware_sim' has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(module), name)

@@ -49,8 +49,7 @@ class BootError(FirmwareError):
 class RollbackRefused(ImageError):
     """An image older than the version counter (anti-rollback); the dock may force it."""
 
-    def __init__(self, reason: str) -> None:
-        super().__init__(reason)
+    check = "version"
 
 
 class Slot(enum.Enum):

@@ -5,7 +5,7 @@ Usage::
     neurehab wheelchair [--image FILE --trusted-key KEY.pub] [--exercise NAME] [--patient PROFILE]
                         [--repetitions N] [--clock virtual|wall] [--seconds S] [--can-interface NAME]
                         [--can-channel NAME] [--can-log FILE] [--state-dir DIR] [--summary FILE.json]
-                        [--seed N] [--sensor-noise N] [--quiet]
+                        [--seed N] [--sensor-noise N] [--quiet] [--dock HOST:PORT]
 
 Without ``--image`` the wheelchair boots its active slot, provisioned on first start with the shipped KENV
 actor (``firmware_sim/images``). ``--image`` writes an image to the candidate slot and test-boots it; it
@@ -35,7 +35,7 @@ from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.frames import Phase
 from firmware_sim.summary import summarise, text
-from firmware_sim.wheelchair import SHIPPED_KEY, Wheelchair
+from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY, Wheelchair
 from neuromorphic_coproc import CoprocError, load_public_key
 from rtos import VirtualClock, WallClock
 
@@ -90,6 +90,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the patient and the sensor noise (default 0)")
     p.add_argument("--sensor-noise", type=_noise, default=None, metavar="N", help="force sensor noise std in N (0: off)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--dock", default=None, metavar="HOST:PORT", help="dock before and after the session (needs "
+                   "--state-dir with an identity from 'neurehab dock add-device'): receive a queued image, upload telemetry")
     return p
 
 
@@ -125,6 +127,9 @@ def main(argv: list[str]) -> int:
         bus = BusConfig(interface=ns.can_interface, channel=ns.can_channel,
                         log_file=str(ns.can_log) if ns.can_log is not None else None)
         clock = WallClock() if ns.clock == "wall" else VirtualClock()
+        if ns.dock is not None:  # between sessions: a queued image becomes the candidate the boot below tests
+            from firmware_sim.link import dock_between_sessions
+            dock_between_sessions(prog, ns.dock, flash, keys, DEFAULT_PROFILE)
         wheelchair = Wheelchair(cfg, image=image, trusted_keys=keys, clock=clock, bus=bus, flash=flash, seed=ns.seed)
     except (ConfigError, FirmwareError, CoprocError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
@@ -147,6 +152,8 @@ def main(argv: list[str]) -> int:
             print()
         summary = summarise(w)
     print(text(summary))
+    if ns.dock is not None:
+        dock_between_sessions(prog, ns.dock, flash, keys, DEFAULT_PROFILE, w.firmware.telemetry)
     if ns.summary is not None:
         try:
             ns.summary.parent.mkdir(parents=True, exist_ok=True)

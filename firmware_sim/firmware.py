@@ -18,7 +18,8 @@ An independent watchdog (window: ten exercise periods) is kicked by the exercise
 hogged so long that it expires, the supervisor trips ``watchdog`` and the exercise enters ``fault``.
 
 The task set is declared for :func:`rtos.analysis.analyse` (:meth:`Firmware.task_specs`): the periodic
-tasks as spawned; ``can_rx`` as a sporadic task whose minimum inter-arrival is the shortest frame on the bus;
+tasks as spawned; ``can_rx`` as a sporadic task whose minimum inter-arrival is the shortest frame on the bus
+and whose deadline is ``rx_queue`` such frames (the FIFO overflows only after that);
 ``control`` as a sporadic task released at most every ``d_min`` (KENV) or Δt (DENV) with its CPU sections as
 WCET; its reported bound adds the inference's suspension and one extra blocking (:meth:`Firmware.control_bound_us`).
 """
@@ -40,8 +41,8 @@ from firmware_sim.tasks.control import ControlLoop, Job, JobKind, minimum_jerk_o
 from firmware_sim.tasks.exercise import Event, Exercise, Outcome, Repetition
 from firmware_sim.tasks.reception import Readings, reception_task
 from firmware_sim.tasks.safety import StopEvent, Supervisor
-from firmware_sim.tasks.telemetry import Telemetry
-from rtos import Charge, Kernel, TaskSpec, Watchdog
+from firmware_sim.tasks.telemetry import SECTION_RECORDS, Telemetry
+from rtos import Kernel, TaskSpec, Watchdog
 from rtos.stats import Histogram
 
 PRIO_SAFETY = 7
@@ -81,6 +82,7 @@ class Firmware:
         self.supervisor.on_clear.append(self._on_clear)
         self.rx_response = Histogram()
         self._hb = 0
+        self._rep_steps_at_start = 0
         c = fw.costs
         self.watchdog: Watchdog = kernel.watchdog(10 * fw.exercise_period_us, self._watchdog_expired, name="iwdg")
         kernel.spawn_periodic("safety", fw.safety_period_us, PRIO_SAFETY, self.supervisor.check,
@@ -94,7 +96,8 @@ class Firmware:
         max_records = math.ceil(fw.telemetry_period_us / self.min_rl_period_us)
         kernel.spawn_periodic("telemetry", fw.telemetry_period_us, PRIO_TELEMETRY,
                               lambda: self.telemetry.task(c.telemetry_flush_us, c.telemetry_record_us),
-                              wcet_us=c.telemetry_flush_us + c.telemetry_record_us * max_records)
+                              wcet_us=c.telemetry_flush_us + c.telemetry_record_us * max_records,
+                              section_us=max(c.telemetry_flush_us, c.telemetry_record_us * SECTION_RECORDS))
 
     # ------------------------------------------------------------------ operator
     def start(self) -> None:
@@ -153,7 +156,7 @@ class Firmware:
             rep.outcome = outcome
             rep.cause = cause
             rep.position = self.readings.position
-            rep.rl_steps = self.control.stats.rl_steps - getattr(self, "_rep_steps_at_start", 0)
+            rep.rl_steps = self.control.stats.rl_steps - self._rep_steps_at_start
 
     def _enter_extension(self, ex: Exercise) -> None:
         cfg = self.cfg.exercise
@@ -188,7 +191,9 @@ class Firmware:
         fw, c = self.cfg.firmware, self.cfg.firmware.costs
         specs = list(self.kernel.task_set())
         shortest = min(frame_time_us(f) for f in Frame)
-        specs.append(TaskSpec(name="can_rx", wcet_us=c.rx_frame_us, period_us=max(1, shortest), priority=PRIO_RX))
+        # A frame may wait in the RX FIFO: it is lost only when rx_queue frames arrive before it is read.
+        specs.append(TaskSpec(name="can_rx", wcet_us=c.rx_frame_us, period_us=max(1, shortest), priority=PRIO_RX,
+                              deadline_us=max(1, shortest) * fw.rx_queue))
         specs.append(TaskSpec(name="control", wcet_us=sum(self.control_sections()), period_us=self.min_rl_period_us,
                               priority=PRIO_CONTROL, deadline_us=fw.control_deadline_us, section_us=max(self.control_sections())))
         return specs

@@ -20,8 +20,9 @@ applies and feeds it the stepper's real motion, pulse by pulse, in virtual time 
 **Dynamic plant** (an actor trained on DENV). The arm rides the cuff at the rotor's angle; the load cells feel
 the arm's own net torque, as DENV's sensing does: ``F = cuff_forces(−(τ_p(t, θ, ω) + τ_pg(θ)))`` with
 ``τ_pg = dynamic_gravity_torque``, evaluated at the instant of each sample, ω the rotor's speed (one step
-over the last pulse interval, 0 once still for two intervals). The DENV reward is a function of the env's
-continuous pendulum state; :mod:`firmware_sim.judge` evaluates it along the wheelchair's trajectory.
+over the last pulse interval, 0 once still for two intervals). No return is reported for DENV actors: the
+DENV reward is a function of the env's continuous pendulum state (θ, θ̇ integrated from the torque), which on
+the wheelchair is replaced by the stepper's position; the session reports what the arm did instead.
 
 Time ``t`` of the patient model is seconds since the current repetition began (since the plant was made
 before the first one), as in the envs.
@@ -109,6 +110,8 @@ class Plant:
         self._tau_i = 0.0
         self._held: tuple[float, float] | None = None  # KENV env forces held between pulses
         self.pulses = 0
+        self.late_pulses = 0  # pulses of a repetition's continuing motion that came later than their interval
+        self.max_lateness_us = 0
 
     # ------------------------------------------------------------------ repetitions (evaluation bookkeeping)
     def begin_repetition(self, t_us: int) -> None:
@@ -153,6 +156,12 @@ class Plant:
         """The rotor moved one step (``direction`` ±1) at ``t_us``, ``interval_us`` after the driver's reference."""
         interval_us = max(1, int(interval_us))
         self.pulses += 1
+        last = self._last_pulse_us
+        if self.in_repetition and last is not None and last >= self.rep_start_us:
+            gap = t_us - last - interval_us
+            if gap > 0:  # the driver restarted from standstill: the command came after the step was due
+                self.late_pulses += 1
+                self.max_lateness_us = max(self.max_lateness_us, gap)
         omega_prev = self.omega(t_us)
         self.position += direction
         omega = direction * self.step_rad / (interval_us / 1e6)

@@ -12,6 +12,8 @@
   maximum (``can_rx`` and ``control`` from the firmware's own measurements); ``analysis``: utilisation and
   the verdict of :func:`rtos.analysis.analyse`;
 * ``control``: RL steps, deadline misses, response and (KENV) sensor-wait statistics;
+* ``plant``: pulses, and pulses of a repetition that came later than their interval (the command arrived after
+  the step was due, so the driver started it from standstill) with the largest such lateness;
 * ``bus``: load in total and per frame, frames dropped as malformed, frames with out-of-range signals,
   RX FIFO overruns;
 * ``coprocessor``: inferences; per RL step spikes, time steps, modelled latency; energy per inference;
@@ -103,6 +105,8 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
                     "deadline_us": w.cfg.firmware.control_deadline_us,
                     "deadline_misses": fw.control.stats.deadline_misses, "late_releases": fw.control.stats.late_releases,
                     "response": _hist(fw.control.stats.response), "sensor_wait": _hist(fw.control.stats.sensor_wait)},
+        "plant": {"model": w.kind.short, "pulses": w.plant.pulses, "late_pulses": w.plant.late_pulses,
+                  "max_lateness_us": w.plant.max_lateness_us},
         "bus": {"interface": w.bus.config.interface, "channel": w.bus.config.resolved_channel, "bitrate": load.bitrate,
                 "load": load.load, "frames": w.bus.counters.frames,
                 "by_frame": [{"frame": f.frame.value if f.frame is not None else None, "id": f.frame_id, "count": f.count,
@@ -161,6 +165,9 @@ def text(summary: dict[str, Any]) -> str:
                      f"{100 * t['cpu_share']:>6.2f} {_fmt(r.get('mean_us')):>9} {r.get('p99_us', '-'):>6} "
                      f"{r.get('max_us', '-'):>6} {t['predicted_wcrt_us'] if t['predicted_wcrt_us'] is not None else 'inf':>9} "
                      f"{t['deadline_misses']:>6}")
+    p = s["plant"]
+    if p["late_pulses"]:
+        lines.append(f"late steps: {p['late_pulses']} (up to {p['max_lateness_us']} µs after they were due)")
     a = s["analysis"]
     lines.append(f"analysis: {'schedulable' if a['schedulable'] else 'NOT schedulable'}, declared utilisation "
                  f"{100 * a['utilisation']:.1f} %, observed {100 * a['observed_utilisation']:.1f} %")

@@ -118,7 +118,7 @@ class Wheelchair:
                 bl.write_candidate(image)
                 bl.request_test()
             except ImageError as exc:
-                self.refused = f"actor image refused: {exc}"
+                self.refused = str(exc) if str(exc).startswith("image refused") else f"image refused: {exc}"
                 return BootResult(bl.boot().slot, None, None, False, False, self.refused)
         elif bl.slot_image(Slot.ACTIVE) is None:
             bl.provision(DEFAULT_IMAGE.read_bytes())

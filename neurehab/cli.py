@@ -37,6 +37,7 @@ SUBCOMMANDS: dict[str, SubCommand] = {
     "coproc": SubCommand("neurehab.cli", "coproc_main", "actor images on the coprocessor emulator: info (inspect), run (closed loop)"),
     "rtos": SubCommand("rtos.cli", "main", "cooperative real-time kernel: demo task set, statistics, analysis"),
     "wheelchair": SubCommand("firmware_sim.cli", "main", "run a shoulder exercise on the emulated wheelchair (CAN, firmware, plant)"),
+    "dock": SubCommand("neurehab.cli", "dock_main", "docking station link: serve, add-device, devices, sessions, export-telemetry, flash"),
 }
 
 
@@ -76,6 +77,21 @@ def _dispatch(prog: str, description: str, table: dict[str, SubCommand], argv: l
         parser.error(f"unknown command {ns.command!r}; choose one of: {', '.join(table)}")
     entry = getattr(importlib.import_module(sub.module), sub.function)
     return int(entry(list(ns.args)) or 0)
+
+
+DOCK_SUBCOMMANDS: dict[str, SubCommand] = {
+    "serve": SubCommand("dock.link_cli", "serve_main", "serve wheelchair dockings (TCP, loopback by default)"),
+    "add-device": SubCommand("dock.link_cli", "add_device_main", "register a wheelchair and provision its identity"),
+    "devices": SubCommand("dock.link_cli", "devices_main", "list wheelchairs, their images and flash jobs"),
+    "sessions": SubCommand("dock.link_cli", "sessions_main", "list uploaded sessions"),
+    "export-telemetry": SubCommand("dock.link_cli", "export_telemetry_main", "export per-step telemetry (csv, parquet)"),
+    "flash": SubCommand("dock.link_cli", "flash_main", "queue a signed image for a wheelchair's next docking"),
+}
+
+
+def dock_main(argv: list[str]) -> int:
+    """``neurehab dock serve|add-device|devices|sessions|export-telemetry|flash ...``."""
+    return _dispatch("neurehab dock", "The docking station's link to the wheelchairs.", DOCK_SUBCOMMANDS, argv)
 
 
 def coproc_main(argv: list[str]) -> int:

@@ -283,6 +283,10 @@ class Emulator:
         self._mean_scale = net.mean.weight_scale
         self._input_scale = 2.0**net.input_exp
         self._l1_shift = 2.0 ** (net.layers[0].frac_bits - net.input_exp)
+        if self._l1_shift >= 1.0:  # a left shift: folded into the weights (powers of two, exact in float64)
+            first = self._layers[0]
+            assert first.w is not None
+            first.w = first.w * self._l1_shift
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -362,9 +366,10 @@ class Emulator:
         sat_in = int(np.count_nonzero(np.abs(xs) > INPUT_QMAX))
         if sat_in:
             np.clip(xs, -INPUT_QMAX, INPUT_QMAX, out=xs)
-        acc1 = l0.w @ xs  # exact integers in float64
+        i1 = l0.w @ xs  # exact integers in float64 (a left shift by F − e already in the weights)
         shift = self._l1_shift
-        i1 = acc1 * shift if shift >= 1.0 else np.floor(acc1 * shift + 0.5)  # (acc + 2^(k-1)) >> k
+        if shift < 1.0:
+            i1 = np.floor(i1 * shift + 0.5)  # (acc + 2^(k-1)) >> k
         i1 += l0.bias
         sat = 0
         if l0.clip:
@@ -381,7 +386,7 @@ class Emulator:
         over the K steps (layer 1), else (K, n).
 
         A reset neuron's new membrane is its input current alone: ``β·0 + I = I`` exactly (float32 and
-        integer alike), so the reset is applied by overwriting those entries with I after the update.
+        integer alike, for finite membranes), so the reset overwrites those entries with I after the update.
         """
         h, fired, thr, beta = layer.h_rows, layer.fired_rows, layer.thr, layer.beta
         carry = self._carry

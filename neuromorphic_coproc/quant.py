@@ -385,6 +385,7 @@ class IntegerStep:
     mean: npt.NDArray[np.float32]
     spikes: npt.NDArray[np.int64]  # (K, L)
     membranes: tuple[npt.NDArray[np.int64], ...]  # after the RL step, before the SLeaky carry
+    active_updates: tuple[int, ...]  # per layer: updates over the K steps that left a non-zero membrane
 
 
 class IntegerReference:
@@ -409,6 +410,7 @@ class IntegerReference:
         q1 = net.layers[0]
         i1 = sat24(layer1_current(q1.weight_q.astype(np.int64) @ xq, q1.frac_bits, net.input_exp) + q1.bias_q)
         spikes = np.zeros((k, len(net.layers)), np.int64)
+        active = [0] * len(net.layers)
         s = np.zeros(net.hidden[-1], np.int64)
         for t in range(k):
             cur = i1
@@ -419,6 +421,7 @@ class IntegerReference:
                 h = decay(h, q.beta_q)
                 h = sat24(h + cur)
                 mem[li] = h
+                active[li] += int(np.count_nonzero(h))
                 s = (h > thr).astype(np.int64)
                 spikes[t, li] = int(s.sum())
                 if li + 1 < len(net.layers):
@@ -426,7 +429,9 @@ class IntegerReference:
                     cur = sat24(((nq.weight_q.astype(np.int64) @ s) << nq.frac_bits) + nq.bias_q)
         mean = net.mean.decode(s)
         action = (np.tanh(mean) * net.action_scale + net.action_bias).astype(np.float32)
-        out = IntegerStep(action=action, mean=mean, spikes=spikes, membranes=tuple(m.copy() for m in mem))
+        out = IntegerStep(
+            action=action, mean=mean, spikes=spikes, membranes=tuple(m.copy() for m in mem), active_updates=tuple(active)
+        )
         if net.neuron is NeuronKind.SLEAKY:
             self._mem = [np.maximum(m, 0) for m in mem]
         self._first = False

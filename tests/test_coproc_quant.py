@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -11,10 +14,12 @@ from neuromorphic_coproc import (
     IntegerReference,
     NeuronKind,
     QuantisationError,
+    QuantisedNetwork,
     SpikingActorSpec,
     load_profile,
     quantise,
 )
+from neuromorphic_coproc.emulator import GEMM_PIECE_MNK
 from neuromorphic_coproc.quant import (
     BETA_ONE,
     INPUT_QMAX,
@@ -25,6 +30,7 @@ from neuromorphic_coproc.quant import (
 )
 
 SMALL = (24, 20, 16)
+ARTIFACTS = Path(__file__).resolve().parents[1] / "dock" / "artifacts"
 
 
 def _obs(n: int, dim: int, seed: int = 0, scale: float = 1.0) -> np.ndarray:
@@ -63,6 +69,35 @@ def test_fixed_point_helpers() -> None:
     assert INPUT_QMAX * 2.0 ** -(input_exponent(16.0) + 1) < 16.0
 
 
+def _assert_bit_exact(
+    net: QuantisedNetwork, obs: np.ndarray, reset_at: int, modes: Sequence[Accumulation] = tuple(Accumulation)
+) -> int:
+    """Every accumulation mode against IntegerReference over ``obs``, with an episode reset at ``reset_at``:
+    spikes per time step and layer, active updates, mean, action and membranes (SLeaky: the carried ones,
+    over several RL steps). Returns the input saturations seen."""
+    sat = 0
+    for accumulation in modes:
+        em = Emulator(net, accumulation=accumulation)
+        ref = IntegerReference(net)
+        for i, o in enumerate(obs):
+            if i == reset_at:
+                em.reset()
+                ref.reset()
+            r, q = em.step(o), ref.step(o)
+            assert r.first_step == (i in (0, reset_at))
+            assert r.counters.time_steps == q.spikes.shape[0] == (net.T if r.first_step else net.tau)
+            np.testing.assert_array_equal(np.asarray(r.counters.spikes), q.spikes)
+            assert r.counters.active_updates == q.active_updates
+            np.testing.assert_array_equal(r.mean, q.mean)
+            np.testing.assert_array_equal(r.action, q.action)
+            expected = [np.maximum(m, 0) for m in q.membranes] if net.neuron is NeuronKind.SLEAKY else q.membranes
+            for a, b in zip(em.membranes(), expected):
+                np.testing.assert_array_equal(a, b)
+            sat += r.counters.input_saturations
+            assert r.counters.membrane_saturations == 0
+    return sat
+
+
 @pytest.mark.parametrize("neuron", list(NeuronKind))
 @pytest.mark.parametrize("per_channel", [False, True])
 @pytest.mark.parametrize("beta", [1.0, 0.83])
@@ -70,26 +105,41 @@ def test_int8_emulator_is_bit_exact_with_integer_reference(neuron: NeuronKind, p
     spec = SpikingActorSpec.random(4, 2, SMALL, seed=3, neuron=neuron, tau=5, beta=beta, action_scale=(1.5, 3.0))
     net = quantise(spec, per_channel=per_channel, input_range=2.0)  # covers |x| < 4
     obs = _obs(30, 4, seed=1, scale=5.0)  # some entries beyond the input range: saturate
-    for accumulation in Accumulation:
-        em = Emulator(net, accumulation=accumulation)
-        ref = IntegerReference(net)
-        sat = 0
-        for i, o in enumerate(obs):
-            if i == 15:
-                em.reset()
-                ref.reset()
-            r, q = em.step(o), ref.step(o)
-            np.testing.assert_array_equal(np.asarray(r.counters.spikes), q.spikes)
-            np.testing.assert_array_equal(r.mean, q.mean)
-            np.testing.assert_array_equal(r.action, q.action)
-            mems = em.membranes()
-            carried = [np.maximum(m, 0) for m in q.membranes] if neuron is NeuronKind.SLEAKY else None
-            if carried is not None:
-                for a, b in zip(mems, carried):
-                    np.testing.assert_array_equal(a, b)
-            sat += r.counters.input_saturations
-            assert r.counters.membrane_saturations == 0
-        assert sat > 0
+    assert _assert_bit_exact(net, obs, reset_at=15) > 0
+
+
+@pytest.mark.parametrize("beta, threshold", [(1.0, 2.0), (0.9, 2.0), (1.0, -0.5)])
+def test_int8_paper_size_is_bit_exact(beta: float, threshold: float) -> None:
+    """512-512-384 with SLeaky at τ = 6: the layer products are long enough to be split into pieces
+    (K·m·n > GEMM_PIECE_MNK at K = 16 and for DENSE at K = 6). At V_th = 2 about 40 % of the neurons
+    spike in an RL step (AUTO gathers their rows); at V_th = −0.5 about 65 % (AUTO multiplies all rows)."""
+    spec = SpikingActorSpec.random(5, 1, seed=11, neuron=NeuronKind.SLEAKY, tau=6, beta=beta, threshold=threshold)
+    net = quantise(spec, input_range=1.0)
+    assert 6 * 512 * 512 > GEMM_PIECE_MNK
+    _assert_bit_exact(net, _obs(12, 5, seed=5), reset_at=7)
+
+
+def _trained_spec(run: str) -> SpikingActorSpec:
+    pytest.importorskip("torch")
+    from dock.export import actor_to_spec
+    from dock.runs import load_actor
+
+    actor, _meta, _env = load_actor(ARTIFACTS / run)
+    return actor_to_spec(actor)
+
+
+@pytest.mark.parametrize("run", ["kenv-hsac-s1", "pendulum-hsac-s1"])
+def test_int8_trained_actors_are_bit_exact(run: str) -> None:
+    """The shipped trained actors (their own β and V_th), calibrated on observations of the trained range,
+    per layer and per channel, Leaky at T = 16 and SLeaky at τ = 6 carried over several RL steps."""
+    spec = _trained_spec(run)
+    rng = np.random.default_rng(0)
+    # observations over the normalised box the actor was trained on, slightly beyond it
+    obs = (spec.obs_offset + rng.uniform(-1.2, 1.2, (24, spec.obs_dim)) / spec.obs_scale).astype(np.float32)
+    for variant in (spec, spec.replace(neuron=NeuronKind.SLEAKY, tau=6)):
+        for per_channel in (False, True):
+            net = quantise(variant, per_channel=per_channel, calibration=obs[:12])
+            _assert_bit_exact(net, obs, reset_at=16, modes=(Accumulation.AUTO, Accumulation.DENSE))
 
 
 def test_saturating_layer_clips_and_counts() -> None:

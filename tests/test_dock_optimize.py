@@ -270,46 +270,62 @@ def test_dropping_rows_keeps_the_carried_membrane_of_the_others():
     assert not actor.snn.carrying
 
 
-def _copy_run(tmp_path: Path, name: str = "kenv-hsac-s1") -> Path:
+def _copy_run(tmp_path: Path, name: str = "kenv-hsac-s1", source: Path = ARTIFACTS) -> Path:
     run = tmp_path / name
-    shutil.copytree(ARTIFACTS / name, run)
+    shutil.copytree(source / name, run)
     return run
 
 
-def test_kenv_sweep_counts_4510_time_steps_at_tau_6_torch_and_int8_agree(tmp_path):
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory) -> Path:
+    """A KENV HSAC run trained with the ``smoke`` config (32-32, T = 4); tests copy it before writing into it."""
+    from dock.cli import train_main
+
+    run = tmp_path_factory.mktemp("optimize") / "smoke"
+    assert train_main(["--env", "kenv", "--algo", "hsac", "--config", "smoke", "--steps", "150", "--out", str(run),
+                       "--no-progress"]) == 0
+    return run
+
+
+def test_kenv_sweep_counts_4510_time_steps_at_tau_6(tmp_path):
     run = _copy_run(tmp_path)
-    torch_sweep = run_sweep(run, episodes=1, cutoffs=[6], progress=False)
-    int8_sweep = run_sweep(run, backend=Backend.INT8, episodes=1, cutoffs=[6], progress=False)
+    sweep = run_sweep(run, episodes=1, cutoffs=[6], neurons=(S,), progress=False)
+    by = {r.cutoff: r for r in sweep.rows}
+    assert set(by) == {16, 6} and by[6].mean_length == 750
+    assert by[6].time_steps_per_episode == 16 + 749 * 6 == 4510
+    assert by[16].time_steps_per_episode == 12000
+    assert by[6].time_steps_per_rl_step == pytest.approx(4510 / 750)
+    assert by[6].spikes_per_rl_step < by[16].spikes_per_rl_step
+    assert by[6].latency_us < by[16].latency_us <= by[16].latency_max_us
+    assert by[6].spikes_per_time_step == pytest.approx(by[6].spikes_per_rl_step / by[6].time_steps_per_rl_step)
+    assert sum(by[6].spikes_per_layer) == pytest.approx(by[6].spikes_per_rl_step)
+    stable = sweep.behaviour["stable_points"]["sleaky"]
+    assert sum(stable["histogram"]) == 750 and 1 <= stable["mean"] <= 16
+
+
+def test_torch_and_int8_sweeps_agree_on_the_accounting(smoke_run, tmp_path):
+    run = _copy_run(tmp_path, "smoke", smoke_run.parent)
+    torch_sweep = run_sweep(run, episodes=1, cutoffs=[2], progress=False)
+    int8_sweep = run_sweep(run, backend=Backend.INT8, episodes=1, cutoffs=[2], progress=False)
     for sweep in (torch_sweep, int8_sweep):
         by = {(r.neuron, r.cutoff): r for r in sweep.rows}
-        assert set(by) == {(L, 16), (L, 6), (S, 16), (S, 6)}
-        for n in (L, S):
-            assert by[(n, 6)].mean_length == 750
-            assert by[(n, 6)].time_steps_per_episode == 16 + 749 * 6 == 4510
-            assert by[(n, 16)].time_steps_per_episode == 12000
-            assert by[(n, 6)].spikes_per_rl_step < by[(n, 16)].spikes_per_rl_step
-            assert by[(n, 6)].latency_us < by[(n, 16)].latency_us <= by[(n, 16)].latency_max_us
-            r = by[(n, 6)]
-            assert r.spikes_per_time_step == pytest.approx(r.spikes_per_rl_step / r.time_steps_per_rl_step)
-            assert sum(r.spikes_per_layer) == pytest.approx(r.spikes_per_rl_step)
-    stable = torch_sweep.behaviour["stable_points"]
-    assert set(stable) == {"leaky", "sleaky"} and sum(stable["leaky"]["histogram"]) == 750
+        assert set(by) == {(L, 4), (L, 2), (S, 4), (S, 2)}
+        for n in (L, S):  # both neurons: the first RL step runs T = 4, the other 749 run k = 2
+            assert by[(n, 2)].mean_length == 750 and by[(n, 2)].time_steps_per_episode == 4 + 749 * 2
+            assert by[(n, 4)].time_steps_per_episode == 3000
+            assert by[(n, 2)].energy_per_episode_uj == pytest.approx(by[(n, 2)].energy_uj * 750)
     assert not int8_sweep.behaviour["stable_points"] and math.isnan(int8_sweep.rows[0].output_variance)
-    # the int8 image's latency model is the same profile's: same order of magnitude as the torch counts priced
-    t16 = next(r for r in torch_sweep.rows if (r.neuron, r.cutoff) == (L, 16))
-    i16 = next(r for r in int8_sweep.rows if (r.neuron, r.cutoff) == (L, 16))
-    assert 0.5 < i16.latency_us / t16.latency_us < 2.0
+    assert torch_sweep.behaviour["stable_points"] and not math.isnan(torch_sweep.rows[0].output_variance)
+    # the same profile prices both: the int8 image's counts are close to the float actor's
+    for t, i in zip(torch_sweep.rows, int8_sweep.rows):
+        assert (t.neuron, t.cutoff) == (i.neuron, i.cutoff)
+        assert 0.5 < i.latency_us / t.latency_us < 2.0
 
 
 # ---------------------------------------------------------------------------------------------- CLI
-def test_cli_on_a_smoke_run_writes_the_sweep_choice_and_plots(tmp_path, capsys):
-    from dock.cli import train_main
-
-    run = tmp_path / "smoke"
-    assert train_main(["--env", "kenv", "--algo", "hsac", "--config", "smoke", "--steps", "150", "--out", str(run),
-                       "--no-progress"]) == 0
-    capsys.readouterr()
-    assert optimize_main([str(run), "--episodes", "2", "--no-progress", "--json"]) == 0
+def test_cli_on_a_smoke_run_writes_the_sweep_choice_and_plots(smoke_run, tmp_path, capsys):
+    run = _copy_run(tmp_path, "smoke", smoke_run.parent)
+    assert optimize_main([str(run), "--episodes", "2", "--max-steps", "40", "--no-progress", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     T = 4
     assert {"tau", "neuron", "delta", "rule", "rows", "chosen"} <= set(doc)
@@ -326,17 +342,48 @@ def test_cli_on_a_smoke_run_writes_the_sweep_choice_and_plots(tmp_path, capsys):
         assert (out / f"{name}.png").stat().st_size > 1000
 
 
-def test_cli_budget_nobody_meets_exits_1_and_removes_a_stale_choice(tmp_path, capsys):
-    run = _copy_run(tmp_path)
+def test_export_uses_the_choice_unless_told_otherwise(smoke_run, tmp_path, capsys):
+    from dock.cli import export_main, keygen_main
+
+    run = _copy_run(tmp_path, "smoke", smoke_run.parent)
+    key = tmp_path / "dock.key"
+    assert keygen_main(["--out", str(key)]) == 0
+    export = [str(run), "--out", str(tmp_path / "a.img"), "--key", str(key), "--quant", "float32"]
+    capsys.readouterr()
+    assert export_main(export) == 0
+    io = capsys.readouterr()
+    assert json.loads(io.out)["settings_from"] == "defaults" and "no RUN_DIR/spttq/choice.json" in io.err
+    (run / "spttq").mkdir()
+    (run / "spttq" / "choice.json").write_text(json.dumps({"neuron": "sleaky", "tau": 3, "rule": "smallest", "delta": 0.98}))
+    assert export_main(export) == 0
+    io = capsys.readouterr()
+    summary = json.loads(io.out)
+    assert (summary["neuron"], summary["tau"], summary["settings_from"]) == ("sleaky", 3, str(run / "spttq" / "choice.json"))
+    assert "using " in io.err and "sleaky τ = 3" in io.err
+    assert export_main([*export, "--tau", "2"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert (summary["neuron"], summary["tau"], summary["settings_from"]) == ("leaky", 2, "command line")
+    (run / "spttq" / "choice.json").write_text("{not json")
+    assert export_main(export) == 2
+    assert "is not valid JSON" in capsys.readouterr().err
+
+
+def test_cli_budget_nobody_meets_exits_1_and_removes_a_stale_choice(smoke_run, tmp_path, capsys):
+    run = _copy_run(tmp_path, "smoke", smoke_run.parent)
     (run / "spttq").mkdir()
     (run / "spttq" / "choice.json").write_text('{"neuron": "sleaky", "tau": 3}')
     budget = tmp_path / "budget.yaml"
     budget.write_text("version: 1\nlatency_us: 0.001\n")
-    assert optimize_main([str(run), "--episodes", "1", "--cutoffs", "8", "--budget", str(budget), "--no-progress",
+    assert optimize_main([str(run), "--episodes", "1", "--max-steps", "20", "--budget", str(budget), "--no-progress",
                           "--no-plots"]) == 1
     err = capsys.readouterr().err
     assert "meets the budget" in err and "latency_us mean" in err
     assert (run / "spttq" / "sweep.csv").is_file() and read_choice(run) is None
+    budget.write_text("version: 1\nlatency_us: 1000\nspikes_per_rl_step: {max: 100000}\n")
+    assert optimize_main([str(run), "--episodes", "1", "--max-steps", "20", "--budget", str(budget), "--no-progress",
+                          "--no-plots"]) == 0
+    doc = json.loads((run / "spttq" / "choice.json").read_text())
+    assert doc["rule"] == "budget" and doc["budget"]["latency_us"] == {"mean": 1000.0}
 
 
 @pytest.mark.parametrize("args, message", [
@@ -366,3 +413,12 @@ def test_cli_refuses_bad_runs_with_one_line(tmp_path, capsys):
     bad.write_text("version: 1\nlatency: 3\n")
     assert optimize_main([str(run), "--budget", str(bad), "--no-progress"]) == 2
     assert "unknown key 'latency'" in capsys.readouterr().err
+
+
+def test_the_readme_budget_example_is_a_valid_budget():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    block = readme.split("A budget file (`dock/budget.py`", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
+    import yaml
+
+    budget = budget_from_dict(yaml.safe_load(block))
+    assert budget.profile == "loihi" and (Metric.LATENCY_US, Statistic.MAX) in budget.limits

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 import envs
+from dock import lif_kernel
 from dock.networks import SpikingActor
 from dock.snn import (
     FastSigmoidSpike,
@@ -17,7 +18,18 @@ from dock.snn import (
     SpikingParams,
     lif_sequence,
     lif_sequence_reference,
+    track_spike_weights,
 )
+
+
+@pytest.fixture(params=["native", "torch"])
+def lif_path(request):
+    """Run a test on the native LIF kernel (skipped where it cannot be built) and on the torch path."""
+    if request.param == "native" and lif_kernel.library() is None:
+        pytest.skip(f"native LIF kernel unavailable: {lif_kernel.why_unavailable}")
+    previous = lif_kernel.set_enabled(request.param == "native")
+    yield request.param
+    lif_kernel.set_enabled(previous)
 
 
 @pytest.fixture
@@ -34,7 +46,7 @@ def _snntorch_layer(snntorch, beta: float, threshold: float):
 
 
 @pytest.mark.parametrize("beta", [1.0, 0.93, 0.5])
-def test_leaky_matches_snntorch_spikes_membranes_and_gradients(snntorch, beta):
+def test_leaky_matches_snntorch_spikes_membranes_and_gradients(snntorch, lif_path, beta):
     torch.manual_seed(0)
     k, b, n = 16, 12, 40
     current = torch.randn(k, b, n) * 1.2 + 0.9
@@ -61,7 +73,7 @@ def test_leaky_matches_snntorch_spikes_membranes_and_gradients(snntorch, beta):
     torch.testing.assert_close(ours.beta.grad, ref.beta.grad, rtol=1e-4, atol=1e-4)
 
 
-def test_spiking_mlp_matches_a_snntorch_network_with_the_same_weights(snntorch):
+def test_spiking_mlp_matches_a_snntorch_network_with_the_same_weights(snntorch, lif_path):
     torch.manual_seed(1)
     params = SpikingParams(time_steps=16)
     net = SpikingMLP(5, (64, 48), params)
@@ -81,7 +93,7 @@ def test_spiking_mlp_matches_a_snntorch_network_with_the_same_weights(snntorch):
 
 @pytest.mark.parametrize("constant", [False, True])
 @pytest.mark.parametrize("beta", [0.8, 1.0, 1.4])
-def test_fused_bptt_equals_autograd_reference(constant, beta):
+def test_fused_bptt_equals_autograd_reference(lif_path, constant, beta):
     torch.manual_seed(2)
     k, b, n = 12, 6, 20
     base = (torch.randn(b, n) if constant else torch.randn(k, b, n)) * 1.5 + 0.8
@@ -173,3 +185,153 @@ def test_deployment_inference_runs_T_then_tau_with_sleaky():
     assert [actor.act(obs, record=True)[2] for _ in range(3)] == [16, 6, 6]  # 16 + 749·6 = 4510 per episode
     with pytest.raises(ValueError, match="tau"):
         actor.set_neuron(NeuronKind.SLEAKY, tau=17)
+
+
+def _lif_run(current, beta, mem0, bias, steps, spike_dtype, weights):
+    """Spikes, final membrane and every input's gradient of one lif_sequence call under a fixed loss."""
+    cur = current.clone().requires_grad_()
+    be = torch.tensor(beta, requires_grad=True)
+    th = torch.tensor(2.0, requires_grad=True)
+    m0 = None if mem0 is None else mem0.clone().requires_grad_()
+    b = None if bias is None else bias.clone().requires_grad_()
+    s, m = lif_sequence(cur, be, th, m0, 10.0, steps, bias=b, spike_dtype=spike_dtype)
+    ((s.float() * weights).sum() + 0.1 * (m**2).sum()).backward()
+    grads = [t.grad for t in (cur, be, th, m0, b) if t is not None]
+    return s, m, grads
+
+
+@pytest.mark.parametrize("beta", [0.8, 1.4])
+@pytest.mark.parametrize("case", ["float", "constant", "bf16-product", "bf16-spikes", "from-membrane"])
+def test_native_kernel_equals_torch_path_in_every_mode(beta, case):
+    if lif_kernel.library() is None:
+        pytest.skip(f"native LIF kernel unavailable: {lif_kernel.why_unavailable}")
+    torch.manual_seed(7)
+    k, b, n = 9, 5, 70  # 350 neurons: not a whole number of the kernel's 64-neuron blocks
+    constant = case == "constant"
+    current = (torch.randn(b, n) if constant else torch.randn(k, b, n)) * 1.5 + 0.8
+    bias = None
+    if case == "bf16-product":
+        current, bias = current.bfloat16(), torch.randn(n) * 0.3
+    mem0 = torch.rand(b, n) * 3 if case == "from-membrane" else None
+    spike_dtype = torch.bfloat16 if case in ("bf16-product", "bf16-spikes") else torch.float32
+    weights = torch.randn(k, b, n)
+    native = _lif_run(current, beta, mem0, bias, k if constant else None, spike_dtype, weights)
+    previous = lif_kernel.set_enabled(False)
+    try:
+        reference = _lif_run(current, beta, mem0, bias, k if constant else None, spike_dtype, weights)
+    finally:
+        lif_kernel.set_enabled(previous)
+    assert native[0].dtype == spike_dtype and torch.equal(native[0], reference[0])
+    assert torch.equal(native[1], reference[1])
+    for got, want in zip(native[2], reference[2]):
+        assert got.dtype == want.dtype
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    if beta > 1.0:
+        assert float(native[2][1]) == 0.0
+
+
+def test_kernel_splits_work_across_threads_without_changing_results(monkeypatch):
+    if lif_kernel.library() is None:
+        pytest.skip(f"native LIF kernel unavailable: {lif_kernel.why_unavailable}")
+    torch.manual_seed(8)
+    current = (torch.randn(6, 7, 50) * 1.5 + 0.8).bfloat16()
+    bias, weights = torch.randn(50) * 0.3, torch.randn(6, 7, 50)
+    one = _lif_run(current, 0.9, None, bias, None, torch.bfloat16, weights)
+    monkeypatch.setattr(lif_kernel, "PARALLEL_MIN_WORK", 0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(3)
+    try:
+        assert len(lif_kernel._shares(350, 6)) == 3
+        three = _lif_run(current, 0.9, None, bias, None, torch.bfloat16, weights)
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(one[0], three[0]) and torch.equal(one[1], three[1])
+    for a, b in zip(one[2], three[2]):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+
+
+def test_missing_compiler_falls_back_to_torch_with_one_line(monkeypatch, capsys):
+    monkeypatch.setattr(lif_kernel, "_lib", None)
+    monkeypatch.setattr(lif_kernel, "_tried", False)
+    monkeypatch.setattr(lif_kernel, "why_unavailable", None)
+    monkeypatch.setattr(lif_kernel.shutil, "which", lambda name: None)
+    assert lif_kernel.library() is None
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no C compiler" in err[0] and "torch implementation" in err[0]
+    torch.manual_seed(9)
+    cur = torch.randn(5, 3, 8) * 1.5 + 0.8
+    one = lif_sequence(cur, torch.tensor(0.9), torch.tensor(2.0), None, 10.0)
+    two = lif_sequence_reference(cur, torch.tensor(0.9), torch.tensor(2.0), torch.zeros(3, 8), 10.0)
+    assert torch.equal(one[0], two[0]) and torch.equal(one[1], two[1])
+
+
+def test_failed_build_falls_back_and_says_why(monkeypatch, capsys, tmp_path):
+    monkeypatch.setattr(lif_kernel, "_lib", None)
+    monkeypatch.setattr(lif_kernel, "_tried", False)
+    monkeypatch.setattr(lif_kernel, "why_unavailable", None)
+    monkeypatch.setenv("NEUREHAB_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    assert lif_kernel.library() is None
+    assert "failed" in lif_kernel.why_unavailable
+    assert "native LIF kernel unavailable" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing half-built left in the cache
+
+
+def _reference_low_precision(net: SpikingMLP, x: torch.Tensor) -> torch.Tensor:
+    """A bfloat16-product SpikingMLP written with plain autograd: F.linear on bfloat16 casts, then the step-by-step
+    recurrence (what the fused products and kernels must reproduce)."""
+    k_steps = net.params.time_steps
+    spikes = None
+    for i, (fc, lif) in enumerate(zip(net.fcs, net.lifs)):
+        if i == 0:
+            spikes, _ = lif_sequence_reference(fc(x), lif.beta, lif.threshold, torch.zeros(x.shape[0], fc.out_features),
+                                               lif.slope, k_steps)
+        else:
+            flat = spikes.reshape(-1, spikes.shape[-1])
+            current = torch.nn.functional.linear(flat.bfloat16(), fc.weight.bfloat16()).float() + fc.bias
+            current = current.reshape(k_steps, x.shape[0], -1)
+            spikes, _ = lif_sequence_reference(current, lif.beta, lif.threshold, torch.zeros_like(current[0]),
+                                               lif.slope)
+    return spikes
+
+
+def test_bf16_spike_products_match_a_plain_autograd_network(lif_path):
+    torch.manual_seed(10)
+    net = SpikingMLP(6, (64, 64, 48), SpikingParams(time_steps=8))
+    net.low_precision = True
+    x = torch.rand(11, 6) * 2 - 1
+    w = torch.randn(8, 11, 48)
+    ours = net(x)
+    (ours * w).sum().backward()
+    got = {name: p.grad.clone() for name, p in net.named_parameters()}
+    net.zero_grad()
+    ref = _reference_low_precision(net, x)
+    (ref * w).sum().backward()
+    assert ours.dtype == torch.float32 and torch.equal(ours, ref)
+    for name, p in net.named_parameters():
+        # the same bfloat16 roundings of the same products: differences are float32 summation order
+        torch.testing.assert_close(got[name], p.grad, rtol=1e-3, atol=1e-3, msg=name)
+
+
+def test_bf16_weight_copies_are_cast_once_per_optimiser_step():
+    torch.manual_seed(11)
+    net = SpikingMLP(4, (32, 32, 16), SpikingParams(time_steps=4))
+    net.low_precision = True
+    x = torch.rand(3, 4)
+    untracked = SpikingMLP(4, (32, 32, 16), SpikingParams(time_steps=4))
+    untracked.low_precision = True
+    untracked.load_state_dict(net.state_dict())
+    for _ in range(2):
+        untracked(x)
+    assert untracked._bf16.casts == 4  # no optimiser hook: two weights cast at every pass
+    opt = torch.optim.Adam(net.parameters(), lr=0.05, fused=True)
+    track_spike_weights(net, opt)
+    for _ in range(3):
+        net(x)
+    assert net._bf16.casts == 2  # cast once, reused by the next passes
+    net(x).sum().backward()
+    opt.step()  # fused Adam: no version bump, so only the hook tells the copies are stale
+    after = net(x)
+    assert net._bf16.casts == 4
+    untracked.load_state_dict(net.state_dict())
+    assert torch.equal(after, untracked(x))

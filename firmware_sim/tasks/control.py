@@ -150,7 +150,6 @@ class ControlLoop:
         self.finished = 0
         self.counter = 0
         self.stats = ControlStats()
-        self.last_action: float = math.nan
         self._coproc_done = False
         supervisor.on_trip.append(lambda _e: self._wake())
 
@@ -309,7 +308,6 @@ class ControlLoop:
             yield from self._send_move(gen, cmd.steps, cmd.step_interval_us)
             yield Charge(self.costs.telemetry_record_us)
             self._record(t_obs, step, obs, result, cmd.steps, cmd.step_interval_us, self.kernel.now - t_obs)
-            self.last_action = delay
             last_delay_ms = cmd.step_interval_us / 1000.0
             step += 1
             ok = yield from self._wait(gen, self._move_done, cmd.duration_us + fw.stepper_timeout_us)
@@ -367,7 +365,6 @@ class ControlLoop:
             yield from self._send_move(gen, steps, interval)
             yield Charge(self.costs.telemetry_record_us)
             self._record(now, k, obs, result, steps, interval, self.kernel.now - release)
-            self.last_action = torque
             last_torque = min(max(torque, 0.0), cfg.torque_max_nm)  # the env's action clip: its τ_s,prev
             prev_position = position
             k += 1

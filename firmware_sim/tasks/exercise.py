@@ -180,6 +180,7 @@ class Exercise:
             self.fire(Event.PROTECTIVE_STOP)
             return
         if s.phase in (Phase.PROTECTIVE_STOP, Phase.FAULT):
+            s.start_requested = False  # a start pressed during a stop is not kept for after the reset
             if self.reset_requested and not self.stopped():
                 self.reset_requested = False
                 self.fire(Event.RESET)

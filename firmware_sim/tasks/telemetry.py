@@ -12,7 +12,8 @@ The link (a later issue) reads :meth:`Telemetry.unsent` and calls :meth:`Telemet
 highest sequence number the dock stored; only then are records erased from flash. A torn last line (power
 lost mid-append) is skipped when reading.
 
-Record fields: ``seq``, ``t_us`` (kernel time of the observation), ``repetition``, ``step`` (RL step within
+Record fields: ``seq``, ``session`` (the boot's session number, from 1 over the wheelchair's life, kept in
+``telemetry.session``), ``t_us`` (kernel time of the observation), ``repetition``, ``step`` (RL step within
 the repetition, from 0), ``obs`` (the actor's observation), ``action`` (the actor's output, env units),
 ``command`` (``[steps, interval_us]`` sent), ``force_top_n``, ``force_bottom_n``, ``angle_deg``,
 ``latency_us`` (modelled inference latency), ``spikes``, ``time_steps``, ``energy_uj``, ``response_us``
@@ -28,10 +29,14 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from firmware_sim.flash import Flash
-from rtos import Charge
+from rtos import YIELD, Charge
 
 LOG = "telemetry.jsonl"
+#: Records written per non-preemptive section of the flush.
+SECTION_RECORDS = 8
 SEQ = "telemetry.seq"
+#: Sessions opened over the wheelchair's life (the link keys records by session and seq).
+SESSION = "telemetry.session"
 
 
 @dataclass(frozen=True)
@@ -70,16 +75,21 @@ class Telemetry:
         raw = flash.read(SEQ)
         self.seq = int(raw.decode()) if raw and raw.strip().isdigit() else 0
         self.steps: list[RLStepRecord] = []  # this boot's records (for the session summary)
+        self.session = 0  # opened by the first record of this boot (see record)
 
     def record(self, rec: RLStepRecord) -> None:
         """Append a record to the RAM buffer (from the control loop)."""
+        if not self.session:  # the first record of a boot opens the next session number, kept in flash
+            raw = self.flash.read(SESSION)
+            self.session = (int(raw.decode()) if raw and raw.strip().isdigit() else 0) + 1
+            self.flash.write(SESSION, str(self.session).encode())
         self.seq += 1
         self.recorded += 1
         self.steps.append(rec)
         if len(self.ram) >= self.ram_records:
             self.ram.popleft()
             self.dropped += 1
-        self.ram.append({"seq": self.seq, **{name: getattr(rec, name) for name in _FIELDS}})
+        self.ram.append({"seq": self.seq, "session": self.session, **{name: getattr(rec, name) for name in _FIELDS}})
 
     def flush(self) -> int:
         """Write the RAM buffer to flash; returns the records written."""
@@ -114,8 +124,13 @@ class Telemetry:
         return before - len(keep)
 
     def task(self, flush_us: int, per_record_us: int) -> Iterator[Any]:
-        """The periodic ``telemetry`` task's body: charge the flush, then write."""
+        """The periodic ``telemetry`` task's body: the flush's CPU time in sections of at most
+        ``max(flush_us, SECTION_RECORDS · per_record_us)`` with a yield between them (so the task blocks more
+        urgent ones for one section only), then the write."""
         n = len(self.ram)
         if n:
-            yield Charge(flush_us + per_record_us * n)
+            yield Charge(flush_us)
+            for i in range(0, n, SECTION_RECORDS):
+                yield YIELD
+                yield Charge(per_record_us * min(SECTION_RECORDS, n - i))
             self.flush()

@@ -1,0 +1,237 @@
+"""Benchmark of the emulated wheelchair: real-time factor, cost beside a bare closed-loop run, profile, lateness.
+
+1. **Virtual-time session.** A KENV session of ``--repetitions`` repetitions (default 5; the shipped
+   ``shoulder-flexion`` exercise: flexion by the actor, 5 s controlled extension, 2 s rest) in virtual
+   time, for each actor: the paper-size network (512-512-384, SLeaky, T = 16, τ = 6, int8; untrained,
+   ``SpikingActorSpec.random`` with KENV's normalisation, signed with a throwaway key — no trained paper-size
+   run is shipped) and the shipped trained actor (``firmware_sim/images``, 128-128). Figures: kernel time,
+   wall time and process CPU time, real-time factor (kernel s per wall s and per CPU s), CPU µs per RL step
+   during flexion (the exercise's transitions bracket it). Goal: RTF ≥ 5×.
+2. **Bare closed-loop run of the same image**, in the same process right after: the same number of episodes
+   of KENV (``envs.episode.run_episode``, seeds 0..N-1), the actor on the coprocessor's command interface in
+   virtual time, as ``neurehab coproc run`` does — the same RL steps without kernel, bus, nodes or firmware.
+   Ratio: wheelchair flexion CPU / bare CPU (goal ≤ 2×) and whole session / bare.
+3. **Profile** (cProfile, one repetition of the shipped actor): own time (``tottime``) grouped by where the
+   code lives — coprocessor (``neuromorphic_coproc``), CAN (``firmware_sim`` bus / frames / timing / log,
+   cantools, python-can), kernel (``rtos``), plant (``firmware_sim/plant.py`` and ``envs``), nodes, firmware
+   tasks, other. Profiling inflates small calls most, so the shares are indicative.
+4. **Wall-clock mode**: ``--wall-seconds`` of the shipped actor's session paced by ``rtos.WallClock``: the
+   clock's lateness (each wait's wake-up minus its due time) and the control loop's response and late releases.
+
+CPU time (``time.process_time``) is reported beside wall time: on a shared machine wall time also measures the
+neighbours. Pause background training for the measurement (``pkill -STOP -f 'neurehab.cli train'`` … ``-CONT``).
+
+Usage: ``python benchmarks/wheelchair.py [--repetitions N] [--wall-seconds S] [--skip-paper] [--skip-profile]
+[--results benchmarks/results/wheelchair.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import pstats
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from benchmarks.record import add_results_argument, write_result  # noqa: E402
+from envs.episode import run_episode  # noqa: E402
+from envs.kinematic import KinematicEnv  # noqa: E402
+from envs.observation import KINEMATIC_OBS_HIGH, KINEMATIC_OBS_LOW  # noqa: E402
+from firmware_sim.config import WheelchairConfig, load_exercise  # noqa: E402
+from firmware_sim.frames import Phase  # noqa: E402
+from firmware_sim.summary import summarise  # noqa: E402
+from firmware_sim.tasks.exercise import Transition  # noqa: E402
+from firmware_sim.wheelchair import DEFAULT_IMAGE, SHIPPED_KEY, Wheelchair  # noqa: E402
+from neuromorphic_coproc import (  # noqa: E402
+    Coprocessor,
+    NeuronKind,
+    Quantisation,
+    SigningKey,
+    SpikingActorSpec,
+    build_image,
+    load_profile,
+    load_public_key,
+)
+from rtos import WallClock  # noqa: E402
+
+PAPER = (512, 512, 384)
+
+
+def paper_image(key: SigningKey) -> bytes:
+    """An untrained paper-size KENV actor (SLeaky, T = 16, τ = 6) as a signed int8 image."""
+    low, high = KINEMATIC_OBS_LOW.astype(np.float64), KINEMATIC_OBS_HIGH.astype(np.float64)
+    env = KinematicEnv()
+    a_low, a_high = float(env.action_space.low[0]), float(env.action_space.high[0])
+    spec = SpikingActorSpec.random(5, 1, PAPER, seed=0, neuron=NeuronKind.SLEAKY, T=16, tau=6,
+                                   action_scale=(a_high - a_low) / 2, action_bias=(a_high + a_low) / 2)
+    spec = spec.replace(obs_offset=((high + low) / 2).astype(np.float32), obs_scale=(2 / (high - low)).astype(np.float32),
+                        metadata={"env": "NeuRehab/Kinematic-v0", "run": "untrained-paper-size"})
+    calib = np.random.default_rng(0).uniform(low, high, size=(512, 5)).astype(np.float32)
+    return build_image(spec, Quantisation.INT8, key, calibration=calib)
+
+
+def session_config(repetitions: int) -> WheelchairConfig:
+    # An untrained actor may step slowly: a generous timeout keeps every repetition a full flexion.
+    ex = replace(load_exercise("shoulder-flexion"), repetitions=repetitions, repetition_timeout_s=60.0)
+    return WheelchairConfig(exercise=ex)
+
+
+def virtual_session(image: bytes, keys: list[bytes], repetitions: int) -> dict[str, Any]:
+    """Run one session; CPU time is split into flexion and the rest by the exercise's transitions."""
+    w = Wheelchair(session_config(repetitions), image=image, trusted_keys=keys, seed=0)
+    flexion_cpu = [0.0]
+    mark = [0.0]
+
+    def on_transition(tr: Transition) -> None:
+        now = time.process_time()
+        if tr.new is Phase.FLEXION:
+            mark[0] = now
+        elif tr.old is Phase.FLEXION:
+            flexion_cpu[0] += now - mark[0]
+
+    w.firmware.exercise.listeners.append(on_transition)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    w.run_session()
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    s = summarise(w)
+    w.close()
+    steps = s["control"]["rl_steps"]
+    kernel_s = s["time"]["kernel_s"]
+    return {
+        "kernel_s": kernel_s, "wall_s": wall, "cpu_s": cpu, "rtf_wall": kernel_s / wall, "rtf_cpu": kernel_s / cpu,
+        "rl_steps": steps, "flexion_cpu_s": flexion_cpu[0],
+        "flexion_cpu_us_per_rl_step": 1e6 * flexion_cpu[0] / steps if steps else None,
+        "repetitions_done": s["session"]["repetitions_done"], "returns": s["session"]["returns"],
+        "protective_stops": len(s["protective_stops"]), "bus_load": s["bus"]["load"], "bus_frames": s["bus"]["frames"],
+        "spikes_per_rl_step": s["coprocessor"]["spikes_per_rl_step"]["mean"],
+        "latency_us": s["coprocessor"]["latency_us"]["mean"],
+        "energy_uj_per_inference": s["coprocessor"]["energy_uj_per_inference"]["mean"],
+        "control_response_max_us": s["control"]["response"]["max_us"], "deadline_misses": s["control"]["deadline_misses"],
+    }
+
+
+def bare_run(image: bytes, keys: list[bytes], episodes: int) -> dict[str, Any]:
+    """The same image closed-loop on KENV through the coprocessor's command interface, nothing else."""
+    device = Coprocessor(keys, load_profile("loihi"))
+    device.load_image(image, 0)
+    env = KinematicEnv()
+    clock = [0]
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        device.write_observation(obs, clock[0])
+        clock[0] = device.start(clock[0])
+        return device.read_action(clock[0])
+
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    steps, returns = 0, []
+    for ep in range(episodes):
+        device.reset_state(clock[0])
+        result = run_episode(env, act, seed=ep)
+        steps += result.length
+        returns.append(result.episode_return)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    return {"episodes": episodes, "rl_steps": steps, "wall_s": wall, "cpu_s": cpu, "cpu_us_per_rl_step": 1e6 * cpu / steps,
+            "returns": returns}
+
+
+CATEGORIES = (
+    ("coprocessor", ("neuromorphic_coproc",)),
+    ("CAN (encode/decode, timing, bus, log)", ("firmware_sim/bus", "firmware_sim/frames", "firmware_sim/canlog",
+                                               "cantools", "/can/")),
+    ("kernel", ("/rtos/",)),
+    ("plant (env physics)", ("firmware_sim/plant", "/envs/", "gymnasium")),
+    ("nodes", ("firmware_sim/nodes",)),
+    ("firmware tasks", ("firmware_sim/tasks", "firmware_sim/firmware")),
+)
+
+
+def profile(image: bytes, keys: list[bytes]) -> dict[str, Any]:
+    cfg = session_config(1)
+    w = Wheelchair(cfg, image=image, trusted_keys=keys, seed=0)
+    prof = cProfile.Profile()
+    prof.enable()
+    w.run_session()
+    prof.disable()
+    w.close()
+    stats = pstats.Stats(prof)
+    shares: dict[str, float] = {name: 0.0 for name, _ in CATEGORIES}
+    shares["numpy and other"] = 0.0
+    for (filename, _, _), (_, _, tottime, _, _) in stats.stats.items():  # type: ignore[attr-defined]
+        for name, needles in CATEGORIES:
+            if any(n in filename for n in needles):
+                shares[name] += tottime
+                break
+        else:
+            shares["numpy and other"] += tottime
+    total = sum(shares.values())
+    return {"total_profiled_s": total, "share": {k: v / total for k, v in shares.items()}}
+
+
+def wall_session(seconds: float) -> dict[str, Any]:
+    w = Wheelchair(session_config(1), clock=WallClock(), seed=0)
+    w.run_session(seconds)
+    s = summarise(w)
+    w.close()
+    lat = s["time"]["lateness"]
+    return {"seconds": seconds, "lateness": lat, "control_response": s["control"]["response"],
+            "late_releases": s["control"]["late_releases"], "deadline_misses": s["control"]["deadline_misses"],
+            "rl_steps": s["control"]["rl_steps"], "sensor_wait": s["control"]["sensor_wait"],
+            "late_steps": s["plant"]["late_pulses"], "kernel_s": s["time"]["kernel_s"],
+            "protective_stops": s["protective_stops"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repetitions", type=int, default=5)
+    ap.add_argument("--wall-seconds", type=float, default=8.0)
+    ap.add_argument("--skip-paper", action="store_true", help="only the shipped actor")
+    ap.add_argument("--skip-profile", action="store_true")
+    add_results_argument(ap, "wheelchair.json")
+    ns = ap.parse_args(argv)
+    shipped_key = load_public_key(SHIPPED_KEY)
+    actors: list[tuple[str, bytes, list[bytes]]] = []
+    if not ns.skip_paper:
+        key = SigningKey.generate()
+        actors.append(("untrained 512-512-384 sleaky τ=6", paper_image(key), [key.public_key]))
+    actors.append(("shipped kenv-hsac-s1 128-128 sleaky τ=6", DEFAULT_IMAGE.read_bytes(), [shipped_key]))
+    figures: dict[str, Any] = {"repetitions": ns.repetitions, "actors": []}
+    for name, image, keys in actors:
+        session = virtual_session(image, keys, ns.repetitions)
+        bare = bare_run(image, keys, ns.repetitions)
+        row = {"actor": name, "session": session, "bare": bare,
+               "flexion_over_bare": session["flexion_cpu_s"] / bare["cpu_s"],
+               "session_over_bare": session["cpu_s"] / bare["cpu_s"]}
+        figures["actors"].append(row)
+        print(f"{name}: {session['kernel_s']:.1f} s kernel time in {session['wall_s']:.1f} s wall / {session['cpu_s']:.1f} s "
+              f"CPU (RTF {session['rtf_wall']:.1f}x wall, {session['rtf_cpu']:.1f}x CPU); {session['rl_steps']} RL steps, "
+              f"flexion {session['flexion_cpu_us_per_rl_step']:.0f} µs CPU per RL step; bare run "
+              f"{bare['cpu_us_per_rl_step']:.0f} µs per RL step; flexion / bare {row['flexion_over_bare']:.1f}x, "
+              f"session / bare {row['session_over_bare']:.1f}x", flush=True)
+    if not ns.skip_profile:
+        figures["profile"] = profile(DEFAULT_IMAGE.read_bytes(), [shipped_key])
+        print("profile (share of own time): " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in figures["profile"]["share"].items()))
+    if ns.wall_seconds > 0:
+        figures["wall"] = wall_session(ns.wall_seconds)
+        lat = figures["wall"]["lateness"]
+        wall = figures["wall"]
+        resp = wall["control_response"] or {}
+        stops = "; ".join(f"{e['cause']} at {e['time_us'] / 1e6:.3f} s" for e in wall["protective_stops"]) or "none"
+        print(f"wall clock, {wall['kernel_s']:.2f} s: lateness mean {lat['mean_us']:.0f} µs, p99 {lat['p99_us']} µs, "
+              f"max {lat['max_us']} µs over {lat['count']} waits; {wall['rl_steps']} RL steps, control response max "
+              f"{resp.get('max_us', '-')} µs, {wall['late_steps']} late steps; protective stops: {stops}")
+    write_result(ns.results, "benchmarks/wheelchair.py", figures, argv)
+    if str(ns.results).lower() == "none":
+        print(json.dumps(figures, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,343 @@
+"""``neurehab dock …``: the docking station's link commands (server, devices, sessions, telemetry, flashing).
+
+Usage::
+
+    neurehab dock serve --db FILE [--listen HOST:PORT] [--chunk-size N] [--exit-after N]
+    neurehab dock add-device --db FILE --id ID (--state-dir DIR | --identity-out FILE) [--label TEXT] [--force]
+    neurehab dock devices --db FILE [--json]
+    neurehab dock sessions --db FILE [--device ID] [--json]
+    neurehab dock export-telemetry --db FILE [--format csv|parquet] [--device ID] [--out FILE]
+    neurehab dock flash FILE --device ID --db FILE [--force] [--trusted-key KEY.pub]
+
+``serve`` listens on loopback (``127.0.0.1:7420``) unless ``--listen`` says otherwise; the link is
+authenticated, not encrypted, so listen beyond loopback only on a network you trust. It stops on SIGINT /
+SIGTERM, or after ``--exit-after`` completed dockings. ``add-device`` makes the device's secret and writes
+the wheelchair's identity file into its ``--state-dir`` (the emulated flash) or to ``--identity-out``.
+``flash`` verifies the image (hash and Ed25519 signature; with ``--trusted-key``, the signer too) and queues
+it for the device's next docking; the wheelchair verifies it again against its own keys and chip profile.
+Exit codes: 0 done, 1 image refused, 2 usage error (one line on stderr naming the bad value).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import csv
+import hashlib
+import json
+import logging
+import os
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from dock.store import TELEMETRY_FIELDS, JobState, Store, StoreError
+from dock_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
+from dock_link.messages import DEVICE_ID
+
+DEFAULT_LISTEN = "127.0.0.1:7420"
+CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
+
+
+class UsageError(Exception):
+    """A bad command-line value: one line, exit code 2."""
+
+
+def _fail(prog: str, exc: object, code: int = 2) -> int:
+    print(f"{prog}: error: {exc}", file=sys.stderr)
+    return code
+
+
+def _db_arg(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--db", type=Path, required=True, help="the dock's SQLite database file")
+
+
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} must be at least 1")
+    return n
+
+
+def _seconds(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not 0 < x < 86400:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number of seconds in (0, 86400)")
+    return x
+
+
+def _device_id(text: str) -> str:
+    if not DEVICE_ID.match(text):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a device id (1-64 of A-Z a-z 0-9 _ . -)")
+    return text
+
+
+def _print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
+    cells = [[str(c) for c in header]] + [["-" if c is None else str(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    for r in cells:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
+
+
+# ------------------------------------------------------------------------------------------------ serve
+def serve_main(argv: list[str]) -> int:
+    from dock.server import ServerConfig
+    from dock_link import Timeouts
+
+    prog = "neurehab dock serve"
+    ap = argparse.ArgumentParser(prog=prog, description="Serve wheelchair dockings: authenticate, store telemetry, flash queued images.")
+    _db_arg(ap)
+    ap.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT", help=f"address to listen on (default {DEFAULT_LISTEN}; port 0 picks a free one)")
+    ap.add_argument("--chunk-size", type=_positive, default=16 * 1024, help="image bytes per chunk (default 16384)")
+    ap.add_argument("--idle-timeout", type=_seconds, default=30.0, help="seconds a docked wheelchair may stay silent (default 30)")
+    ap.add_argument("--max-connections", type=_positive, default=512, help="concurrent dockings (default 512)")
+    ap.add_argument("--exit-after", type=_positive, default=None, metavar="N", help="stop after N completed dockings")
+    ap.add_argument("--quiet", action="store_true", help="log warnings only")
+    ns = ap.parse_args(argv)
+    try:
+        host, port = parse_hostport(ns.listen)
+        config = ServerConfig(host=host, port=port, chunk_size=ns.chunk_size, max_connections=ns.max_connections,
+                              timeouts=Timeouts(idle_s=ns.idle_timeout, keepalive_s=max(0.1, ns.idle_timeout / 4)))
+        store = Store(ns.db)
+    except (ValueError, StoreError) as exc:
+        return _fail(prog, exc)
+    logging.basicConfig(level=logging.WARNING if ns.quiet else logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(message)s")
+    try:
+        return asyncio.run(_serve(prog, store, config, ns.exit_after, ns.db))
+    finally:
+        store.close()
+
+
+async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, db: Path) -> int:
+    from dock.server import DockServer
+
+    server = DockServer(store, config)
+    try:
+        host, port = await server.start()
+    except OSError as exc:
+        return _fail(prog, f"cannot listen on {config.host}:{config.port}: {exc.strerror or exc}; choose another --listen")
+    if host not in ("127.0.0.1", "::1", "localhost"):
+        print(f"{prog}: warning: listening on {host}: the link is authenticated but not encrypted", file=sys.stderr)
+    print(f"{prog}: listening on {host}:{port} (database {db})", flush=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    waiters = [asyncio.create_task(stop.wait())]
+    if exit_after is not None:
+        waiters.append(asyncio.create_task(server.wait_completed(exit_after)))
+    await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+    for w in waiters:
+        w.cancel()
+    await server.close()
+    s = server.stats
+    print(f"{prog}: stopped after {s.completed} completed dockings of {s.connections} connections "
+          f"({s.auth_refused} refused, {s.link_errors} link errors); {s.rows_stored} telemetry rows stored, "
+          f"{s.rows_duplicate} duplicates ignored, {s.images_installed} images installed", flush=True)
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------ devices
+def add_device_main(argv: list[str]) -> int:
+    prog = "neurehab dock add-device"
+    ap = argparse.ArgumentParser(prog=prog, description="Register a wheelchair and provision its link identity (device id + secret).")
+    _db_arg(ap)
+    ap.add_argument("--id", type=_device_id, required=True, help="device id (1-64 of A-Z a-z 0-9 _ . -)")
+    ap.add_argument("--label", default="", help="a note for people (e.g. the patient's clinic number)")
+    where = ap.add_mutually_exclusive_group(required=True)
+    where.add_argument("--state-dir", type=Path, help=f"the wheelchair's emulated flash: writes {IDENTITY_BLOB} there")
+    where.add_argument("--identity-out", type=Path, help="write the identity file here instead")
+    ap.add_argument("--force", action="store_true", help="replace an identity file already there")
+    ns = ap.parse_args(argv)
+    target = ns.identity_out if ns.identity_out is not None else ns.state_dir / IDENTITY_BLOB
+    try:
+        if target.exists() and not ns.force:
+            raise UsageError(f"{str(target)!r} already holds an identity; pass --force to replace it")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        identity = Identity(ns.id, new_secret())
+        with Store(ns.db) as store:
+            store.add_device(ns.id, identity.secret, ns.label)
+            try:
+                tmp = target.with_name(target.name + ".tmp")
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(identity.to_json())
+                os.replace(tmp, target)
+            except OSError:
+                store.remove_device(ns.id)  # no half-provisioned device
+                raise
+    except (UsageError, StoreError, IdentityError) as exc:
+        return _fail(prog, exc)
+    except OSError as exc:
+        return _fail(prog, f"cannot write {str(target)!r}: {exc.strerror or exc}")
+    print(json.dumps({"device_id": ns.id, "identity": str(target), "db": str(ns.db)}))
+    return 0
+
+
+def devices_main(argv: list[str]) -> int:
+    prog = "neurehab dock devices"
+    ap = argparse.ArgumentParser(prog=prog, description="List the registered wheelchairs, their images and flash jobs.")
+    _db_arg(ap)
+    ap.add_argument("--json", action="store_true", help="print JSON")
+    ns = ap.parse_args(argv)
+    try:
+        with Store(ns.db, create=False) as store:
+            devices = store.devices()
+            jobs = {d.device_id: store.jobs(d.device_id) for d in devices}
+    except StoreError as exc:
+        return _fail(prog, exc)
+    out = []
+    for d in devices:
+        last = jobs[d.device_id][-1] if jobs[d.device_id] else None
+        out.append({"device_id": d.device_id, "label": d.label, "added_at": d.added_at, "last_seen_at": d.last_seen_at,
+                    "active_version": d.active_version, "active_sha256": d.active_sha256,
+                    "candidate_sha256": d.candidate_sha256, "pending": d.pending,
+                    "last_job": None if last is None else {"job_id": last.job_id, "sha256": last.sha256,
+                                                           "version": last.version, "state": last.state.value,
+                                                           "acked_offset": last.acked_offset, "size": last.size,
+                                                           "reason": last.reason}})
+    if ns.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    if not out:
+        print("no devices; add one with 'neurehab dock add-device'")
+        return 0
+    _print_table(["device", "label", "last seen", "active", "pending", "last flash job"],
+                 [[o["device_id"], o["label"] or None, o["last_seen_at"],
+                   (o["active_version"] or "?") + (f" ({o['active_sha256'][:12]})" if o["active_sha256"] else "") if o["last_seen_at"] else None,
+                   o["pending"],
+                   None if o["last_job"] is None else f"{o['last_job']['version']} {o['last_job']['state']} "
+                                                       f"({o['last_job']['acked_offset']}/{o['last_job']['size']} B)"]
+                  for o in out])
+    return 0
+
+
+def sessions_main(argv: list[str]) -> int:
+    prog = "neurehab dock sessions"
+    ap = argparse.ArgumentParser(prog=prog, description="List the uploaded sessions (one per wheelchair boot that recorded telemetry).")
+    _db_arg(ap)
+    ap.add_argument("--device", type=_device_id, default=None, help="only this device")
+    ap.add_argument("--json", action="store_true", help="print JSON")
+    ns = ap.parse_args(argv)
+    try:
+        with Store(ns.db, create=False) as store:
+            if ns.device is not None and not store.has_device(ns.device):
+                raise StoreError(f"unknown device {ns.device!r}; 'neurehab dock devices --db {ns.db}' lists them")
+            rows = store.sessions(ns.device)
+    except StoreError as exc:
+        return _fail(prog, exc)
+    if ns.json:
+        print(json.dumps([vars(r) for r in rows], indent=2))
+        return 0
+    if not rows:
+        print("no sessions uploaded yet")
+        return 0
+    _print_table(["device", "session", "rows", "seq", "kernel time (s)", "last upload"],
+                 [[r.device_id, r.session, r.rows, f"{r.first_seq}-{r.last_seq}",
+                   None if r.first_t_us is None else f"{r.first_t_us / 1e6:.2f}-{(r.last_t_us or 0) / 1e6:.2f}",
+                   r.last_uploaded_at] for r in rows])
+    return 0
+
+
+def export_telemetry_main(argv: list[str]) -> int:
+    prog = "neurehab dock export-telemetry"
+    ap = argparse.ArgumentParser(prog=prog, description="Export the stored per-step telemetry.")
+    _db_arg(ap)
+    ap.add_argument("--format", choices=["csv", "parquet"], default="csv", help="csv (default) or parquet (needs pyarrow)")
+    ap.add_argument("--device", type=_device_id, default=None, help="only this device")
+    ap.add_argument("--out", type=Path, default=None, help="output file (default: standard output; required for parquet)")
+    ns = ap.parse_args(argv)
+    try:
+        if ns.format == "parquet":
+            try:
+                import pyarrow  # noqa: F401
+            except ImportError:
+                raise UsageError("--format parquet needs pyarrow, which is not installed: pip install pyarrow, or use --format csv") from None
+            if ns.out is None:
+                raise UsageError("--format parquet writes a file: give --out FILE.parquet")
+        store = Store(ns.db, create=False)
+    except (UsageError, StoreError) as exc:
+        return _fail(prog, exc)
+    with store:
+        rows = store.telemetry(ns.device)
+        try:
+            n = _write_parquet(rows, ns.out) if ns.format == "parquet" else _write_csv(rows, ns.out)
+        except OSError as exc:
+            return _fail(prog, f"cannot write {str(ns.out)!r}: {exc.strerror or exc}")
+    if ns.out is not None:
+        print(f"{prog}: {n} rows written to {ns.out}", file=sys.stderr)
+    return 0
+
+
+def _write_csv(rows: Any, out: Path | None) -> int:
+    fh = open(out, "w", newline="", encoding="utf-8") if out is not None else sys.stdout
+    try:
+        writer = csv.DictWriter(fh, fieldnames=list(CSV_COLUMNS), extrasaction="ignore", lineterminator="\n")
+        writer.writeheader()
+        n = 0
+        for row in rows:
+            writer.writerow(row)
+            n += 1
+        return n
+    finally:
+        if out is not None:
+            fh.close()
+
+
+def _write_parquet(rows: Any, out: Path) -> int:  # pragma: no cover - pyarrow is optional and not installed here
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = list(rows)
+    table = pa.Table.from_pylist([{c: r.get(c) for c in CSV_COLUMNS} for r in data])
+    pq.write_table(table, out)
+    return len(data)
+
+
+# ------------------------------------------------------------------------------------------------ flash
+def flash_main(argv: list[str]) -> int:
+    from neuromorphic_coproc import CoprocError, ImageError, load_image, load_public_key
+    from neuromorphic_coproc.keys import key_id_hex
+
+    prog = "neurehab dock flash"
+    ap = argparse.ArgumentParser(prog=prog, description="Queue a signed actor image for a wheelchair's next docking.")
+    ap.add_argument("image", type=Path, metavar="FILE", help="the image (from 'neurehab export')")
+    ap.add_argument("--device", type=_device_id, required=True, help="the wheelchair's device id")
+    _db_arg(ap)
+    ap.add_argument("--force", action="store_true", help="let the wheelchair take an older version (anti-rollback override)")
+    ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
+                    help="require the image to be signed by this key (repeatable)")
+    ns = ap.parse_args(argv)
+    try:
+        data = ns.image.read_bytes()
+        keys = [load_public_key(k) for k in ns.trusted_key] or None
+    except OSError as exc:
+        return _fail(prog, f"cannot read {str(exc.filename)!r}: {exc.strerror or exc}")
+    except CoprocError as exc:
+        return _fail(prog, exc)
+    try:
+        image = load_image(data, keys)
+    except ImageError as exc:
+        return _fail(prog, f"image {str(ns.image)!r} refused: {exc}", 1)
+    sha = hashlib.sha256(data).hexdigest()
+    try:
+        with Store(ns.db, create=False) as store:
+            if not store.has_device(ns.device):
+                raise StoreError(f"unknown device {ns.device!r}; add it with 'neurehab dock add-device --id {ns.device}'")
+            store.add_image(sha, data, str(image.header.version), key_id_hex(image.public_key), str(ns.image))
+            job = store.queue_flash(ns.device, sha, ns.force)
+    except StoreError as exc:
+        return _fail(prog, exc)
+    print(json.dumps({"job_id": job, "device_id": ns.device, "sha256": sha, "version": str(image.header.version),
+                      "bytes": len(data), "key_id": key_id_hex(image.public_key), "force": ns.force,
+                      "state": JobState.QUEUED.value}))
+    return 0

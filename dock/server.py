@@ -1,0 +1,303 @@
+"""The dock's side of the link: an asyncio TCP server that authenticates wheelchairs, stores their telemetry
+and flashes queued images (protocol: ``docs/link-protocol.md``, wire format: :mod:`dock_link`).
+
+One docking, as the server runs it (each step bounded by a :class:`~dock_link.Timeouts` value)::
+
+    HELLO → CHALLENGE → RESPONSE → WELCOME      authentication first (handshake_s); nothing else is accepted
+    STATUS                                     the wheelchair's slots → devices table, flash jobs updated
+    (TELEMETRY_BATCH → TELEMETRY_ACK)* TELEMETRY_DONE
+                                               each batch stored in one transaction, then acknowledged
+    [IMAGE_OFFER → (IMAGE_ACK → IMAGE_CHUNK)* → IMAGE_RESULT]
+                                               the device's newest queued image, from the offset it asks for
+    BYE
+
+Refusals (unknown device, wrong key, a replayed handshake) are answered with ERROR ``auth-failed`` (the
+reason is not told to the peer), logged and recorded in the ``events`` table. Garbage, an oversized length,
+half a frame, a stall or a disconnect ends that connection only: every connection runs in its own task, with
+every read, write and the whole docking under a timeout, and the store's transactions leave nothing half
+written. A second docking of the same device (a reconnect while the old connection has not timed out yet)
+cancels the older one. At most ``max_connections`` run at once; one more is answered ``busy``.
+
+The dock does not trust the wheelchair's word about bytes it holds: the resume offset it asks for is checked
+against the image size, and the image is verified again by the wheelchair's bootloader after the transfer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from dataclasses import dataclass, field
+
+from dock.store import EventKind, FlashJob, JobState, MAX_CORRUPT_ATTEMPTS, Store
+from dock_link import (
+    AuthError,
+    Connection,
+    ErrorCode,
+    ImageOutcome,
+    LinkError,
+    Message,
+    MessageType,
+    RemoteError,
+    Role,
+    Timeouts,
+    check_mac,
+    deadline,
+    mac,
+    make,
+    new_nonce,
+)
+from dock_link.errors import MessageError, UnexpectedMessage
+
+DEFAULT_PORT = 7420
+DEFAULT_CHUNK = 16 * 1024
+LOG = logging.getLogger("neurehab.dock.server")
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Where to listen (loopback by default), timeouts, image chunk size (bytes), concurrent connections."""
+
+    host: str = "127.0.0.1"
+    port: int = DEFAULT_PORT
+    timeouts: Timeouts = field(default_factory=Timeouts)
+    chunk_size: int = DEFAULT_CHUNK
+    max_connections: int = 512
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.chunk_size <= 128 * 1024:
+            raise ValueError(f"chunk size {self.chunk_size} must be 1 to {128 * 1024} bytes")
+        if self.max_connections < 1:
+            raise ValueError(f"max_connections {self.max_connections} must be at least 1")
+
+
+@dataclass
+class ServerStats:
+    """Counters since the server started."""
+
+    connections: int = 0
+    completed: int = 0
+    auth_refused: int = 0
+    link_errors: int = 0
+    busy: int = 0
+    internal_errors: int = 0
+    rows_stored: int = 0
+    rows_duplicate: int = 0
+    images_installed: int = 0
+
+
+class DockServer:
+    """Serve dockings from ``store`` (see the module docstring)."""
+
+    def __init__(self, store: Store, config: ServerConfig | None = None) -> None:
+        self.store = store
+        self.config = config if config is not None else ServerConfig()
+        self.stats = ServerStats()
+        self.completed = asyncio.Condition()
+        self._server: asyncio.base_events.Server | None = None
+        self._tasks: set[asyncio.Task[None]] = set()
+        self._by_device: dict[str, asyncio.Task[None]] = {}
+
+    # ------------------------------------------------------------------ life cycle
+    async def start(self) -> tuple[str, int]:
+        """Listen; returns the bound (host, port) (port 0 picks a free one)."""
+        self._server = await asyncio.start_server(self._accept, self.config.host, self.config.port)
+        host, port = self._server.sockets[0].getsockname()[:2]
+        LOG.info("listening on %s:%d", host, port)
+        return str(host), int(port)
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        for task in list(self._tasks):
+            task.cancel()
+        for task in list(self._tasks):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        if self._server is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._server.wait_closed(), 2.0)
+            self._server = None
+
+    async def wait_completed(self, n: int) -> None:
+        """Until ``n`` dockings have completed since the start."""
+        async with self.completed:
+            await self.completed.wait_for(lambda: self.stats.completed >= n)
+
+    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        assert task is not None
+        self._tasks.add(task)
+        try:
+            await self._handle(Connection(reader, writer, self.config.timeouts))
+        finally:
+            self._tasks.discard(task)
+
+    # ------------------------------------------------------------------ one connection
+    async def _handle(self, conn: Connection) -> None:
+        self.stats.connections += 1
+        if len(self._tasks) > self.config.max_connections:
+            self.stats.busy += 1
+            await conn.error(ErrorCode.BUSY, "the dock is serving its maximum of connections; retry later")
+            await conn.close()
+            return
+        device: str | None = None
+        docking_id: int | None = None
+        outcome = "error"
+        image: tuple[str, str] | None = None
+        try:
+            async with deadline(self.config.timeouts.session_s, "the docking"):
+                device, docking_id = await self._authenticate(conn)
+                self._take_over(device)
+                conn.start_keepalive()
+                image = await self._session(conn, device, docking_id)
+                outcome = "complete"
+        except AuthError as exc:
+            self.stats.auth_refused += 1
+            LOG.warning("refused %s: %s", conn.peer, exc)
+            self._event(EventKind.AUTH_REFUSED, conn.peer, device, str(exc))
+            await conn.error(ErrorCode.AUTH_FAILED, "authentication failed")
+        except RemoteError as exc:
+            self.stats.link_errors += 1
+            LOG.warning("%s (%s) closed with an error: %s", conn.peer, device or "?", exc)
+            self._event(EventKind.LINK_ERROR, conn.peer, device, str(exc))
+        except LinkError as exc:
+            self.stats.link_errors += 1
+            LOG.warning("%s (%s): %s", conn.peer, device or "?", exc)
+            self._event(EventKind.LINK_ERROR, conn.peer, device, str(exc))
+            await conn.error(_code(exc), str(exc))
+        except asyncio.CancelledError:
+            outcome = "cancelled"
+            raise
+        except Exception as exc:  # noqa: BLE001 - a bug or a store failure ends this docking, never the server
+            self.stats.internal_errors += 1
+            LOG.exception("internal error with %s (%s)", conn.peer, device or "?")
+            self._event(EventKind.LINK_ERROR, conn.peer, device, f"internal error: {type(exc).__name__}: {exc}")
+            await conn.error(ErrorCode.INTERNAL, "internal error at the dock; retry later")
+        finally:
+            if device is not None and self._by_device.get(device) is asyncio.current_task():
+                del self._by_device[device]
+            if docking_id is not None:
+                with contextlib.suppress(Exception):
+                    self.store.end_docking(docking_id, outcome, image_sha256=image[0] if image else None,
+                                           image_outcome=image[1] if image else None)
+            await conn.close()
+        if outcome == "complete":
+            async with self.completed:
+                self.stats.completed += 1
+                self.completed.notify_all()
+
+    def _event(self, kind: EventKind, peer: str, device: str | None, detail: str) -> None:
+        with contextlib.suppress(Exception):  # the log must not turn one failure into two
+            self.store.log_event(kind, peer, device, detail)
+
+    def _take_over(self, device: str) -> None:
+        """A device docks once at a time: a newer connection replaces an older, probably dead, one."""
+        old = self._by_device.get(device)
+        current = asyncio.current_task()
+        if old is not None and old is not current and not old.done():
+            LOG.info("%s docked again: dropping its older connection", device)
+            old.cancel()
+        assert current is not None
+        self._by_device[device] = current
+
+    async def _authenticate(self, conn: Connection) -> tuple[str, int]:
+        t = self.config.timeouts
+        async with deadline(t.handshake_s, "authentication"):
+            hello = await conn.recv(MessageType.HELLO)
+            device = str(hello["device_id"])
+            secret = self.store.device_secret(device)
+            if secret is None:
+                raise AuthError(f"unknown device {device!r}")
+            client_hex = str(hello["client_nonce"])
+            if self.store.db.execute("SELECT 1 FROM auth_nonces WHERE device_id = ? AND nonce = ?",
+                                     (device, client_hex)).fetchone():
+                raise AuthError(f"replayed handshake from {device!r}: its nonce was used before")
+            client_nonce, server_nonce = bytes.fromhex(client_hex), new_nonce()
+            await conn.send(make(MessageType.CHALLENGE, server_nonce=server_nonce.hex()))
+            response = await conn.recv(MessageType.RESPONSE)
+            if not check_mac(secret, Role.WHEELCHAIR, device, client_nonce, server_nonce, str(response["mac"])):
+                raise AuthError(f"wrong key: {device!r} answered the challenge with a MAC its secret does not give")
+            if not self.store.use_nonce(device, client_hex):
+                raise AuthError(f"replayed handshake from {device!r}: its nonce was used before")
+            docking_id = self.store.begin_docking(device, conn.peer)
+            await conn.send(make(MessageType.WELCOME, mac=mac(secret, Role.DOCK, device, client_nonce, server_nonce),
+                                 docking_id=docking_id))
+        LOG.info("%s authenticated from %s (docking %d)", device, conn.peer, docking_id)
+        return device, docking_id
+
+    async def _session(self, conn: Connection, device: str, docking_id: int) -> tuple[str, str] | None:
+        status = await conn.recv(MessageType.STATUS)
+        self.store.update_status(device, status["active_sha256"], status["active_version"], status["candidate_sha256"],
+                                 str(status["pending"]))
+        while True:
+            msg = await conn.recv(MessageType.TELEMETRY_BATCH, MessageType.TELEMETRY_DONE)
+            if msg.type is MessageType.TELEMETRY_DONE:
+                break
+            records = msg["records"]
+            stored, duplicates = self.store.store_telemetry(device, docking_id, records)
+            self.stats.rows_stored += stored
+            self.stats.rows_duplicate += duplicates
+            await conn.send(make(MessageType.TELEMETRY_ACK, batch=msg["batch"], up_to_seq=records[-1]["seq"],
+                                 stored=stored, duplicates=duplicates))
+        image = None
+        job = self.store.next_job(device)
+        if job is not None:
+            image = (job.sha256, await self._flash(conn, device, job))
+        await conn.send(make(MessageType.BYE, reason="docking complete"))
+        return image
+
+    async def _flash(self, conn: Connection, device: str, job: FlashJob) -> str:
+        data = self.store.image_data(job.sha256)
+        assert data is not None and len(data) == job.size
+        chunk = self.config.chunk_size
+        await conn.send(make(MessageType.IMAGE_OFFER, sha256=job.sha256, size=job.size, version=job.version,
+                             force=job.force, chunk_size=chunk))
+        msg = await conn.recv(MessageType.IMAGE_ACK, MessageType.IMAGE_RESULT)
+        while msg.type is MessageType.IMAGE_ACK:
+            offset = self._checked_offset(msg, job)
+            if offset != job.acked_offset:
+                self.store.job_progress(job.job_id, offset)
+            await conn.send(make(MessageType.IMAGE_CHUNK, sha256=job.sha256, offset=offset,
+                                 body=data[offset:offset + chunk]))
+            msg = await conn.recv(MessageType.IMAGE_ACK, MessageType.IMAGE_RESULT)
+        return self._result(device, job, msg)
+
+    @staticmethod
+    def _checked_offset(msg: Message, job: FlashJob) -> int:
+        if msg["sha256"] != job.sha256:
+            raise UnexpectedMessage(f"IMAGE_ACK for image {msg['sha256'][:12]}…, the offer was {job.sha256[:12]}…")
+        offset = int(msg["offset"])
+        if offset >= job.size:
+            raise MessageError(f"IMAGE_ACK offset {offset} is not below the image size {job.size}")
+        return offset
+
+    def _result(self, device: str, job: FlashJob, msg: Message) -> str:
+        if msg["sha256"] != job.sha256:
+            raise UnexpectedMessage(f"IMAGE_RESULT for image {msg['sha256'][:12]}…, the offer was {job.sha256[:12]}…")
+        outcome = ImageOutcome(msg["outcome"])
+        reason = str(msg["reason"])
+        if outcome is ImageOutcome.INSTALLED:
+            self.stats.images_installed += 1
+            self.store.job_progress(job.job_id, job.size)
+            self.store.job_result(job.job_id, JobState.INSTALLED, "candidate written; test boot at the next start")
+        elif outcome is ImageOutcome.ALREADY:
+            self.store.job_result(job.job_id, JobState.INSTALLED, f"already on the wheelchair: {reason}")
+        elif outcome is ImageOutcome.REFUSED:
+            self.store.job_result(job.job_id, JobState.REFUSED, reason)
+        elif outcome is ImageOutcome.BUSY:  # stays queued, no attempt counted: offered again at the next docking
+            self.store.job_result(job.job_id, JobState.QUEUED, reason)
+        else:  # CORRUPT: the partial upload was discarded; try again at the next docking, a few times
+            state = JobState.FAILED if job.attempts + 1 >= MAX_CORRUPT_ATTEMPTS else JobState.QUEUED
+            self.store.job_result(job.job_id, state, reason, attempt=True)
+            self.store.job_progress(job.job_id, 0)
+        LOG.info("%s: image %s… %s (%s)", device, job.sha256[:12], outcome.value, reason)
+        self._event(EventKind.IMAGE, "", device, f"{job.sha256} {outcome.value}: {reason}")
+        return outcome.value
+
+
+def _code(exc: LinkError) -> ErrorCode:
+    try:
+        return ErrorCode(exc.code)
+    except ValueError:
+        return ErrorCode.PROTOCOL
