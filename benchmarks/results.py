@@ -269,19 +269,76 @@ def _seeds(fig: dict) -> Table:
 
 @table("train_throughput", "train_throughput.json")
 def _train_throughput(fig: dict) -> list[str]:
-    t = Table(["trainer", "env-steps/s", "ratio"], [
-        ["ours `asac`", f(fig["ours_asac"]), f"{fig['asac_over_sb3']:.2f}× SB3 (target ≥ 1.5×)"],
+    def ratio(key: str, what: str) -> str:
+        return "—" if fig.get(key) is None else f"{fig[key]:.2f}× {what}"
+
+    t = Table(["trainer", "env-steps/s (median)", "ratio"], [
         ["Stable-Baselines3 `SAC` (same sizes and hyperparameters)", f(fig["sb3_sac"]), "—"],
-        ["ours `hsac`, T = 16, bf16 spike matmuls (`spike_matmul_bf16`)", f(fig["ours_hsac"]),
-         f"{fig['hsac_over_asac']:.3f}× ours `asac` (target ≥ 0.2×)"],
-        ["ours `hsac`, T = 16, float32 throughout", f(fig["ours_hsac_fp32"]), f"{fig['hsac_fp32_over_asac']:.3f}× ours `asac`"],
+        ["ours `asac`, float32", f(fig["ours_asac_fp32"]), ratio("asac_fp32_over_sb3", "SB3")],
+        ["ours `asac`, bf16 hidden products (`ann_matmul_bf16`)", f(fig["ours_asac_bf16"]) if fig.get("ours_asac_bf16") else "—",
+         ratio("asac_bf16_over_sb3", "SB3 (target ≥ 2×)")],
+        ["ours `hsac`, T = 16, both bf16 levers", f(fig["ours_hsac_bf16"]) if fig.get("ours_hsac_bf16") else "—",
+         ratio("hsac_bf16_over_asac_bf16", "ours bf16 `asac` (target ≥ 0.35×)")],
+        ["ours `hsac`, T = 16, float32 throughout", f(fig["ours_hsac_fp32"]), ratio("hsac_fp32_over_asac_fp32", "ours float32 `asac`")],
     ], "lrl")
     sizes = "-".join(map(str, fig["hidden"]))
     return [f"{fig['env']}, {sizes}, {fig['warmup']} warm-up steps, {fig['steps']} timed learning steps "
-            f"({fig['snn_steps']} for hsac), torch {fig['torch_threads']} thread(s).", "", *t.lines(), "",
+            f"({fig['snn_steps']} for hsac), torch {fig['torch_threads']} thread(s), median of {fig['repeats']} "
+            "interleaved runs.", "", *t.lines(), "",
             f"FLOP floor: an HSAC update at T = 16 costs {fig['hsac_macs'] / fig['asac_macs']:.1f}× an ASAC update "
             f"(multiply-accumulates), so HSAC/ASAC ≤ {fig['hsac_over_asac_speed_floor']:.3f}× when both are "
             "compute-bound at the same FLOP/s."]
+
+
+@table("wheelchair", "wheelchair.json")
+def _wheelchair(fig: dict) -> list[str]:
+    rows = []
+    for a in fig["actors"]:
+        s, b = a["session"], a["bare"]
+        rows.append([a["actor"], f"{s['kernel_s']:.1f}", f"{s['rtf_wall']:.1f}×", f"{s['rtf_cpu']:.1f}×",
+                     f"{s['flexion_cpu_us_per_rl_step']:.0f}", f"{b['cpu_us_per_rl_step']:.0f}",
+                     f"{a['flexion_over_bare']:.1f}×", f"{a['session_over_bare']:.1f}×", f"{100 * s['bus_load']:.1f} %"])
+    lines = Table(["actor", "session s (virtual)", "RTF wall", "RTF CPU", "flexion µs CPU / RL step",
+                   "bare run µs / RL step", "flexion / bare", "session / bare", "bus load"], rows, "lrrrrrrrr").lines()
+    prof = fig.get("profile")
+    if prof:
+        lines += ["", "Where the time goes (one repetition, cProfile own time): " + ", ".join(
+            f"{k} {100 * v:.0f} %" for k, v in prof["share"].items()) + "."]
+    fid = fig.get("fidelity")
+    if fid:
+        f = fid["summary"]
+        lines += ["", f"Fidelity over {fid['seeds']} seeds (one repetition each): env {f['env_noise']['mean']:.2f} ± "
+                  f"{f['env_noise']['std']:.2f}, wheelchair {f['wheelchair_noise']['mean']:.2f} ± "
+                  f"{f['wheelchair_noise']['std']:.2f} with 0.2 N sensor noise; noise off: env {f['env_quiet']['mean']:.2f}, "
+                  f"wheelchair {f['wheelchair_quiet']['mean']:.2f}, env with the wheelchair's quantisation "
+                  f"{f['env_quiet_quantised']['mean']:.2f} (equal on every seed: {'yes' if fid['quiet_exact'] else 'NO'})."]
+    wall = fig.get("wall")
+    if wall and wall.get("lateness"):
+        lat = wall["lateness"]
+        lines += ["", f"Wall clock ({wall['kernel_s']:.1f} s): lateness mean {lat['mean_us']:.0f} µs, p99 {lat['p99_us']} µs, "
+                  f"max {lat['max_us']} µs over {lat['count']} waits; {wall['rl_steps']} RL steps, {wall['late_steps']} late; "
+                  f"{len(wall['protective_stops'])} protective stops."]
+    return lines
+
+
+@table("denv_pace", "denv_pace.json")
+def _denv_pace(fig: dict) -> list[str]:
+    def opt(x: float | None, fmt: str = "{:.2f}") -> str:
+        return "—" if x is None else fmt.format(x)
+
+    rows = [[f"`{r['name']}`", r["kind"], pm(r["mean_return"], r["std_return"]), f"{r['arrived']}/{r['episodes']}",
+             opt(r["time_over_duration_mean"]), opt(r["peak_over_min_jerk_max"]),
+             "yes" if r["all_arrived"] and r["time_within_tolerance"] and r["peak_within_limit"] else "no"] for r in fig["runs"]]
+    lines = Table(["run", "algo", "return (mean ± std over episodes)", "episodes reaching θ*", "movement time / D (mean)",
+                   "peak speed / min-jerk peak (max)", "at the prescribed pace"], rows, "llrrrrl").lines()
+    lines += ["", *Table(["algo", "seeds", "seeds with every episode reaching θ*", "seeds also at the pace",
+                          "mean return over seeds"],
+                         [[g["kind"], str(g["seeds"]), str(g["all_arrived"]), str(g["paced"]), pm(g["mean_return"], g["std_return"])]
+                          for g in fig["groups"]], "lrrrr").lines()]
+    lines += ["", f"{fig['episodes']} deterministic episodes per run; pace: movement time within ±{100 * fig['pace_tolerance']:.0f} % "
+              f"of D and peak speed ≤ {fig['peak_limit']}× the minimum-jerk peak; SB3 SAC: default hyperparameters, "
+              f"128-128, {fig['sb3_steps']} steps."]
+    return lines
 
 
 # ------------------------------------------------------------------------------------------ the generator

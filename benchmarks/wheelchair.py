@@ -15,7 +15,11 @@
    code lives — coprocessor (``neuromorphic_coproc``), CAN (``firmware_sim`` bus / frames / timing / log,
    cantools, python-can), kernel (``rtos``), plant (``firmware_sim/plant.py`` and ``envs``), nodes, firmware
    tasks, other. Profiling inflates small calls most, so the shares are indicative.
-4. **Wall-clock mode**: ``--wall-seconds`` of the shipped actor's session paced by ``rtos.WallClock``: the
+4. **Fidelity** (``--fidelity-seeds``): per seed, the shipped actor's return in KENV (its own sensor noise
+   0.2 N) and on the wheelchair (one repetition; sensor noise 0.2 N, 12-bit ADC, 0.01 N frames, µs delays),
+   then both with noise off, and the env once more with the wheelchair's quantisation of forces and delays —
+   which must equal the quiet wheelchair exactly.
+5. **Wall-clock mode**: ``--wall-seconds`` of the shipped actor's session paced by ``rtos.WallClock``: the
    clock's lateness (each wait's wake-up minus its due time) and the control loop's response and late releases.
 
 CPU time (``time.process_time``) is reported beside wall time: on a shared machine wall time also measures the
@@ -44,7 +48,7 @@ import numpy as np  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
 from envs.kinematic import KinematicEnv  # noqa: E402
-from envs.observation import KINEMATIC_OBS_HIGH, KINEMATIC_OBS_LOW  # noqa: E402
+from envs.observation import KINEMATIC_OBS_HIGH, KINEMATIC_OBS_LOW, kinematic_observation  # noqa: E402
 from firmware_sim.config import WheelchairConfig, load_exercise  # noqa: E402
 from firmware_sim.frames import Phase  # noqa: E402
 from firmware_sim.summary import summarise  # noqa: E402
@@ -188,12 +192,65 @@ def wall_session(seconds: float) -> dict[str, Any]:
             "protective_stops": s["protective_stops"]}
 
 
+def _env_return(image: bytes, keys: list[bytes], seed: int, noise_n: float, adc: Any = None) -> float:
+    """One KENV episode of ``image``; ``adc`` (a force sensor node) quantises the forces the actor sees, and the
+    delays are rounded to the µs a StepperCommand carries, as on the wheelchair."""
+    device = Coprocessor(keys, load_profile("loihi"))
+    device.load_image(image, 0)
+    env = KinematicEnv(replace(KinematicEnv().cfg, force_noise_n=noise_n))
+    clock = [0]
+    kw = dict(arm=env.cfg.arm, stepper=env.cfg.stepper, delay_min_ms=env.cfg.delay_min_ms, delay_max_ms=env.cfg.delay_max_ms)
+    last = [env.cfg.delay_max_ms]
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        if adc is not None:
+            obs = kinematic_observation(round(adc.convert(env.force_top), 2), round(adc.convert(env.force_bottom), 2),
+                                        env.step_count, last[0], **kw)
+        device.write_observation(obs, clock[0])
+        clock[0] = device.start(clock[0])
+        a = device.read_action(clock[0])
+        if adc is None:
+            return a
+        last[0] = round(min(max(float(a[0]), env.cfg.delay_min_ms), env.cfg.delay_max_ms) * 1000) / 1000.0
+        return np.array([last[0]])
+
+    device.reset_state(0)
+    return run_episode(env, act, seed=seed).episode_return
+
+
+def fidelity(seeds: int) -> dict[str, Any]:
+    """Per seed: the shipped actor's return in KENV and on the wheelchair (one repetition), with and without noise."""
+    image, keys = DEFAULT_IMAGE.read_bytes(), [load_public_key(SHIPPED_KEY)]
+    rows = []
+    for seed in range(seeds):
+        row: dict[str, Any] = {"seed": seed}
+        for noise, label in ((0.2, "noise"), (0.0, "quiet")):
+            ex = replace(load_exercise("shoulder-flexion-quick"), repetitions=1, repetition_timeout_s=60.0)
+            cfg = WheelchairConfig(exercise=ex, sensors=replace(WheelchairConfig().sensors, noise_std_n=noise))
+            w = Wheelchair(cfg, seed=seed)
+            w.run_session()
+            (rep,) = w.firmware.exercise.s.repetitions
+            row[f"wheelchair_{label}"] = rep.env_return
+            row[f"env_{label}"] = _env_return(image, keys, seed, noise)
+            if noise == 0.0:
+                row["env_quiet_quantised"] = _env_return(image, keys, seed, 0.0, adc=w.sensors[0])
+            w.close()
+        rows.append(row)
+    def stat(key: str) -> dict[str, float]:
+        xs = np.array([r[key] for r in rows], float)
+        return {"mean": float(xs.mean()), "std": float(xs.std())}
+    keys_ = ("env_noise", "wheelchair_noise", "env_quiet", "wheelchair_quiet", "env_quiet_quantised")
+    return {"seeds": seeds, "rows": rows, "summary": {k: stat(k) for k in keys_},
+            "quiet_exact": all(r["wheelchair_quiet"] == r["env_quiet_quantised"] for r in rows)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repetitions", type=int, default=5)
     ap.add_argument("--wall-seconds", type=float, default=8.0)
     ap.add_argument("--skip-paper", action="store_true", help="only the shipped actor")
     ap.add_argument("--skip-profile", action="store_true")
+    ap.add_argument("--fidelity-seeds", type=int, default=5, help="seeds of the env / wheelchair return comparison (0: skip)")
     add_results_argument(ap, "wheelchair.json")
     ns = ap.parse_args(argv)
     shipped_key = load_public_key(SHIPPED_KEY)
@@ -218,6 +275,14 @@ def main(argv: list[str] | None = None) -> int:
     if not ns.skip_profile:
         figures["profile"] = profile(DEFAULT_IMAGE.read_bytes(), [shipped_key])
         print("profile (share of own time): " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in figures["profile"]["share"].items()))
+    if ns.fidelity_seeds > 0:
+        figures["fidelity"] = fid = fidelity(ns.fidelity_seeds)
+        f = fid["summary"]
+        print(f"fidelity over {ns.fidelity_seeds} seeds (one repetition each): env {f['env_noise']['mean']:.2f} ± "
+              f"{f['env_noise']['std']:.2f}, wheelchair {f['wheelchair_noise']['mean']:.2f} ± {f['wheelchair_noise']['std']:.2f} "
+              f"(sensor noise 0.2 N); noise off: env {f['env_quiet']['mean']:.2f}, wheelchair "
+              f"{f['wheelchair_quiet']['mean']:.2f}, env with the ADC's and the frames' quantisation "
+              f"{f['env_quiet_quantised']['mean']:.2f} (equal per seed: {fid['quiet_exact']})", flush=True)
     if ns.wall_seconds > 0:
         figures["wall"] = wall_session(ns.wall_seconds)
         lat = figures["wall"]["lateness"]

@@ -84,7 +84,8 @@ static inline __attribute__((always_inline)) void fwd(
             const int64_t src = t * cur_stride + i0;
             const int64_t dst = (int64_t)t * n + i0;
             for (int j = 0; j < m; ++j) {
-                const float in = CUR_BF16 ? bf2f(((const uint16_t *)cur)[src + j]) + bb[j] : ((const float *)cur)[src + j];
+                const float in = CUR_BF16 ? bf2f(((const uint16_t *)cur)[src + j]) + bb[j]
+                                          : ((const float *)cur)[src + j];
                 float x = h[j] * keep[j];
                 x = x * beta;
                 x = x + in;
@@ -197,7 +198,8 @@ def _compiler() -> str:
 def _cache_key(cc: str) -> str:
     """Source, flags, compiler and this CPU's flags (the build uses -march=native): any change, a new build."""
     try:
-        cpu = next((l for l in Path("/proc/cpuinfo").read_text(errors="replace").splitlines() if l.startswith("flags")), "")
+        lines = Path("/proc/cpuinfo").read_text(errors="replace").splitlines()
+        cpu = next((line for line in lines if line.startswith("flags")), "")
     except OSError:
         cpu = ""
     text = "\0".join((_SOURCE, " ".join(CFLAGS), os.path.realpath(cc), str(os.stat(cc).st_mtime_ns), cpu, sys.platform))
@@ -288,7 +290,9 @@ def set_enabled(on: bool) -> bool:
 def applies(current: torch.Tensor, *float32: torch.Tensor | None) -> bool:
     """Whether the kernel takes these: a contiguous CPU float32 or bfloat16 ``current`` and contiguous CPU
     float32 others (None allowed), and the kernel is built."""
-    if current.device.type != "cpu" or current.dtype not in (torch.float32, torch.bfloat16) or not current.is_contiguous():
+    if current.device.type != "cpu" or current.dtype not in (torch.float32, torch.bfloat16):
+        return False
+    if not current.is_contiguous():
         return False
     for t in float32:
         if t is not None and (t.device.type != "cpu" or t.dtype != torch.float32 or not t.is_contiguous()):

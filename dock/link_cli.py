@@ -105,7 +105,8 @@ def serve_main(argv: list[str]) -> int:
     try:
         host, port = parse_hostport(ns.listen)
         config = ServerConfig(host=host, port=port, chunk_size=ns.chunk_size, max_connections=ns.max_connections,
-                              timeouts=Timeouts(idle_s=ns.idle_timeout, keepalive_s=max(0.1, ns.idle_timeout / 4)))
+                              timeouts=Timeouts(idle_s=ns.idle_timeout,
+                                                  keepalive_s=min(Timeouts().keepalive_s, ns.idle_timeout / 4)))
         store = Store(ns.db)
     except (ValueError, StoreError) as exc:
         return _fail(prog, exc)
@@ -125,13 +126,13 @@ async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, d
         host, port = await server.start()
     except OSError as exc:
         return _fail(prog, f"cannot listen on {config.host}:{config.port}: {exc.strerror or exc}; choose another --listen")
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):  # before the line below: whoever reads it may stop us at once
+        loop.add_signal_handler(sig, stop.set)
     if host not in ("127.0.0.1", "::1", "localhost"):
         print(f"{prog}: warning: listening on {host}: the link is authenticated but not encrypted", file=sys.stderr)
     print(f"{prog}: listening on {host}:{port} (database {db})", flush=True)
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
     waiters = [asyncio.create_task(stop.wait())]
     if exit_after is not None:
         waiters.append(asyncio.create_task(server.wait_completed(exit_after)))
@@ -271,6 +272,8 @@ def export_telemetry_main(argv: list[str]) -> int:
         rows = store.telemetry(ns.device)
         try:
             n = _write_parquet(rows, ns.out) if ns.format == "parquet" else _write_csv(rows, ns.out)
+        except BrokenPipeError:
+            raise  # `... | head`: the reader left; neurehab's entry point ends quietly
         except OSError as exc:
             return _fail(prog, f"cannot write {str(ns.out)!r}: {exc.strerror or exc}")
     if ns.out is not None:

@@ -130,6 +130,8 @@ class DockServer:
         self._tasks.add(task)
         try:
             await self._handle(Connection(reader, writer, self.config.timeouts))
+        except asyncio.CancelledError:
+            pass  # closed by close() or replaced by a newer docking: the handler's own cleanup already ran
         finally:
             self._tasks.discard(task)
 
@@ -139,7 +141,7 @@ class DockServer:
         if len(self._tasks) > self.config.max_connections:
             self.stats.busy += 1
             await conn.error(ErrorCode.BUSY, "the dock is serving its maximum of connections; retry later")
-            await conn.close()
+            await conn.close(linger_s=1.0)
             return
         device: str | None = None
         docking_id: int | None = None
@@ -181,7 +183,7 @@ class DockServer:
                 with contextlib.suppress(Exception):
                     self.store.end_docking(docking_id, outcome, image_sha256=image[0] if image else None,
                                            image_outcome=image[1] if image else None)
-            await conn.close()
+            await conn.close(linger_s=0.0 if outcome in ("complete", "cancelled") else 1.0)
         if outcome == "complete":
             async with self.completed:
                 self.stats.completed += 1
@@ -210,8 +212,7 @@ class DockServer:
             if secret is None:
                 raise AuthError(f"unknown device {device!r}")
             client_hex = str(hello["client_nonce"])
-            if self.store.db.execute("SELECT 1 FROM auth_nonces WHERE device_id = ? AND nonce = ?",
-                                     (device, client_hex)).fetchone():
+            if self.store.nonce_seen(device, client_hex):
                 raise AuthError(f"replayed handshake from {device!r}: its nonce was used before")
             client_nonce, server_nonce = bytes.fromhex(client_hex), new_nonce()
             await conn.send(make(MessageType.CHALLENGE, server_nonce=server_nonce.hex()))

@@ -93,8 +93,8 @@ class _LIFSequence(torch.autograd.Function):
         b = beta.detach().clamp(0.0, 1.0)
         ctx.native = lif_kernel.applies(current, mem0, bias, beta, threshold)
         if ctx.native:
-            spikes, mem_final, mems = lif_kernel.forward(current, bias, mem0, float(b), float(threshold.detach()), k_steps,
-                                                         constant, save, spike_dtype)
+            spikes, mem_final, mems = lif_kernel.forward(current, bias, mem0, float(b), float(threshold.detach()),
+                                                         k_steps, constant, save, spike_dtype)
             saved = (mems, beta, threshold)
         else:
             spikes, mem_final, mems, keep = _forward_torch(current, b, threshold.detach(), mem0, bias, k_steps,
@@ -115,6 +115,8 @@ class _LIFSequence(torch.autograd.Function):
             mems, beta, threshold = ctx.saved_tensors
             if grad_spikes is None:
                 grad_spikes = mems.new_zeros(mems[1:].shape)
+            elif grad_spikes.dtype not in (torch.float32, torch.bfloat16):  # the kernel reads these two only
+                grad_spikes = grad_spikes.float()
             b = float(beta.detach().clamp(0.0, 1.0))
             g_cur, g_bias, g_mem0, g_b, g_th = lif_kernel.backward(
                 mems, grad_spikes.contiguous(), None if grad_mem_final is None else grad_mem_final.float().contiguous(),
@@ -154,7 +156,8 @@ def _forward_torch(current, b, threshold, mem0, bias, k_steps, constant, spike_d
     return spikes.to(spike_dtype), mems[k_steps].clone(), mems, keep
 
 
-def _backward_torch(mems, keep, beta, threshold, grad_spikes, grad_mem_final, slope, constant, current_dtype, want_bias):
+def _backward_torch(mems, keep, beta, threshold, grad_spikes, grad_mem_final, slope, constant, current_dtype,
+                    want_bias):
     """BPTT through :func:`_forward_torch`: (∂current, ∂bias or None, ∂H[0], ∂β, ∂V_th)."""
     k_steps = mems.shape[0] - 1
     b = beta.clamp(0.0, 1.0)
@@ -239,7 +242,8 @@ class Leaky(nn.Module):
         self.slope = params.surrogate_slope
 
     def forward(self, current: torch.Tensor, mem0: torch.Tensor | None, steps: int | None = None,
-                bias: torch.Tensor | None = None, spike_dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+                bias: torch.Tensor | None = None,
+                spike_dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
         """Spikes [K, B, N] and final membrane for ``current`` [K, B, N] (or [B, N] for ``steps`` steps);
         ``mem0`` None starts from zero; ``bias`` and ``spike_dtype`` as in :func:`lif_sequence`."""
         return lif_sequence(current, self.beta, self.threshold, mem0, self.slope, steps, bias, spike_dtype)
@@ -300,7 +304,8 @@ class _SpikeProduct(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, spikes: torch.Tensor, weight: torch.Tensor, weight_lp: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+    def forward(ctx, spikes: torch.Tensor, weight: torch.Tensor,  # type: ignore[override]
+                weight_lp: torch.Tensor) -> torch.Tensor:
         s = spikes.to(torch.bfloat16)
         ctx.save_for_backward(s, weight_lp)
         return torch.mm(s, weight_lp.t())

@@ -13,6 +13,9 @@ Telemetry is stored exactly once: the primary key is ``(device_id, session, seq)
 there is counted as a duplicate and left as it was (a batch re-sent after a lost acknowledgement). The
 ``sessions`` table keeps per-session counts and sequence / time ranges, updated in the same transaction.
 
+``durable=False`` trades that guarantee for speed (``synchronous=NORMAL``): for tests and benchmarks that
+cut the link, not the dock's power.
+
 Times are ISO-8601 UTC strings from the injected ``now`` (seconds since the epoch). The store is used from
 one thread (the server's event loop); each call is short.
 """
@@ -216,7 +219,8 @@ def _list(v: Any) -> Any:
 class Store:
     """The dock database at ``path`` (created and migrated on open; ``":memory:"`` for a throw-away one)."""
 
-    def __init__(self, path: str | Path, now: Callable[[], float] = time.time, *, create: bool = True) -> None:
+    def __init__(self, path: str | Path, now: Callable[[], float] = time.time, *, create: bool = True,
+                 durable: bool = True) -> None:
         self.path = str(path)
         self.now = now
         if not create and self.path != ":memory:" and not Path(self.path).is_file():
@@ -227,7 +231,9 @@ class Store:
             self.db.execute("PRAGMA foreign_keys = ON")
             self.db.execute("PRAGMA busy_timeout = 10000")
             self.journal_mode = str(self.db.execute("PRAGMA journal_mode = WAL").fetchone()[0])
-            self.db.execute("PRAGMA synchronous = FULL")
+            # FULL: a commit is on disk before the dock acknowledges it. durable=False (NORMAL: in WAL mode a
+            # power cut may lose the last commits, never corrupt) is for tests that do not cut the dock's power.
+            self.db.execute(f"PRAGMA synchronous = {'FULL' if durable else 'NORMAL'}")
             self._migrate()
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path!r} is not a usable dock database: {exc}") from None
@@ -307,6 +313,10 @@ class Store:
         rows = self.db.execute("SELECT device_id, label, added_at, last_seen_at, active_sha256, active_version, "
                                "candidate_sha256, pending FROM devices ORDER BY device_id").fetchall()
         return [Device(*tuple(r)) for r in rows]
+
+    def nonce_seen(self, device_id: str, nonce: str) -> bool:
+        return self.db.execute("SELECT 1 FROM auth_nonces WHERE device_id = ? AND nonce = ?",
+                               (device_id, nonce)).fetchone() is not None
 
     def use_nonce(self, device_id: str, nonce: str) -> bool:
         """Record a wheelchair's handshake nonce; False if it was seen before (a replayed HELLO)."""

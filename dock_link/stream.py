@@ -136,6 +136,13 @@ class Connection:
         if self._keepalive is None:
             self._keepalive = asyncio.create_task(self._pinger())
 
+    async def stop_keepalive(self) -> None:
+        if self._keepalive is not None:
+            self._keepalive.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._keepalive
+            self._keepalive = None
+
     async def _pinger(self) -> None:
         loop = asyncio.get_running_loop()
         period = self.timeouts.keepalive_s
@@ -145,12 +152,18 @@ class Connection:
                 if loop.time() - self._last_tx >= period:
                     await self.send(make(MessageType.PING, token=next(self._tokens) & 0xFFFF_FFFF))
 
-    async def close(self) -> None:
-        if self._keepalive is not None:
-            self._keepalive.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await self._keepalive
-            self._keepalive = None
+    async def close(self, linger_s: float = 0.0) -> None:
+        """Close; with ``linger_s`` > 0 (after an ERROR), half-close first and discard what the peer still sends
+        for up to that long, so that closing with unread bytes does not reset the connection before the peer
+        has read our ERROR."""
+        if linger_s > 0 and not self.writer.is_closing():
+            with contextlib.suppress(Exception):
+                if self.writer.can_write_eof():
+                    self.writer.write_eof()
+                async with asyncio.timeout(linger_s):
+                    while len(await self.reader.read(65536)):
+                        pass
+        await self.stop_keepalive()
         self.writer.close()
         with contextlib.suppress(Exception):
             await asyncio.wait_for(self.writer.wait_closed(), 1.0)

@@ -11,7 +11,7 @@ environments model (``envs.physics``: 1.8° motor, 1:15 gearbox, 3.5 kg arm, cuf
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from envs.config import ConfigError, load_config, param
@@ -79,13 +79,14 @@ class FirmwareConfig:
     exercise_period_us: int = param(10_000, "exercise state machine period (it also sends the controller state frame)", unit="µs", low=1000, high=1_000_000)
     telemetry_period_us: int = param(100_000, "telemetry flush period", unit="µs", low=1000, high=10_000_000)
     heartbeat_timeout_us: int = param(350_000, "a node whose heartbeat is older than this is lost", unit="µs", low=1000, high=60_000_000)
-    sensor_deadline_us: int = param(3000, "a fresh force sample must arrive within this after the stepper moved", unit="µs", low=100, high=1_000_000)
+    sensor_deadline_us: int = param(5000, "a fresh force sample must arrive within this after the stepper moved (2.5 sample periods: one lost sample is tolerated)", unit="µs", low=100, high=1_000_000)
     coproc_deadline_us: int = param(5000, "an inference must finish within this after its start (paper-size actors take ≈ 2.6 ms on an episode's first, T-step, inference)", unit="µs", low=10, high=1_000_000)
     control_deadline_us: int = param(3000, "RL step budget: from its inputs ready (KENV: fresh samples; DENV: release) to the stepper command sent", unit="µs", low=100, high=1_000_000)
     sample_settle_us: int = param(600, "a force frame reaches the controller within this of its sample (KENV waits for samples received this long after the step)", unit="µs", low=0, high=100_000)
     stepper_timeout_us: int = param(20_000, "the driver must report a move done within its duration plus this", unit="µs", low=1000, high=10_000_000)
     move_guard_us: int = param(3000, "DENV: a move's pulses end this long before the next RL step (whose observation must see the arm there)", unit="µs", low=0, high=1_000_000)
     trajectory_chunk_us: int = param(50_000, "homing, extension: the longest stretch of a trajectory sent as one command", unit="µs", low=1000, high=10_000_000)
+    wall_clock_allowance_us: int = param(20_000, "added to the sensor, coprocessor and stepper deadlines on a wall clock, where the host's own lateness (reported) would trip them", unit="µs", low=0, high=10_000_000)
     rx_queue: int = param(64, "CAN receive FIFO depth (frames); an overflow is counted", low=1, high=4096)
     telemetry_ram_records: int = param(4096, "RL-step records held in RAM before the oldest are dropped", low=16, high=10_000_000)
     costs: CpuCosts = param(CpuCosts(), "modelled CPU costs")
@@ -119,7 +120,11 @@ class ExerciseConfig:
 
 @dataclass(frozen=True)
 class WheelchairConfig:
-    """The whole emulated wheelchair: nodes, firmware, safety, exercise; ``env`` overrides the env config."""
+    """The whole emulated wheelchair: nodes, firmware, safety, exercise, and the simulated patient.
+
+    The arm, stepper and gearbox constants are the env's (the actor's env config, :func:`firmware_sim.plant.env_config`):
+    the plant models them and the firmware's mappings use them, so both agree with what the actor was trained on.
+    """
 
     sensors: SensorConfig = param(SensorConfig(), "force sensor nodes")
     stepper: StepperNodeConfig = param(StepperNodeConfig(), "stepper driver node")
@@ -148,7 +153,3 @@ def load_exercise(source: str | Path | None) -> ExerciseConfig:
             )
     return load_config(ExerciseConfig, path)
 
-
-def with_overrides(cfg: WheelchairConfig, **fields: object) -> WheelchairConfig:
-    """A copy of ``cfg`` with top-level fields replaced (validated again)."""
-    return load_config(WheelchairConfig, replace(cfg, **fields))  # type: ignore[arg-type]

@@ -267,10 +267,9 @@ class DockClient:
                 await conn.send(self._status())
                 await self._upload(conn, report)
                 await self._receive(conn, report)
-        except (MessageError, UnexpectedMessage, LinkError) as exc:
-            if not isinstance(exc, (RemoteError, LinkClosed, LinkTimeout, AuthError)):
-                await conn.error(ErrorCode(exc.code) if exc.code in {c.value for c in ErrorCode} else ErrorCode.PROTOCOL,
-                                 str(exc))
+        except LinkError as exc:
+            if not isinstance(exc, (RemoteError, LinkClosed, LinkTimeout, AuthError)):  # our refusal: say why
+                await conn.error(_error_code(exc), str(exc))
             raise
         finally:
             await conn.close()
@@ -311,9 +310,10 @@ class DockClient:
             await conn.send(make(MessageType.TELEMETRY_BATCH, batch=i, records=batch))
             ack = await conn.recv(MessageType.TELEMETRY_ACK)
             last = batch[-1]["seq"]
-            if ack["batch"] != i or ack["up_to_seq"] != last:
-                raise UnexpectedMessage(f"TELEMETRY_ACK for batch {ack['batch']} up to {ack['up_to_seq']}, "
-                                        f"expected batch {i} up to {last}")
+            if ack["batch"] != i or ack["up_to_seq"] != last or ack["stored"] + ack["duplicates"] != len(batch):
+                raise UnexpectedMessage(f"TELEMETRY_ACK for batch {ack['batch']} up to {ack['up_to_seq']} "
+                                        f"({ack['stored']} stored + {ack['duplicates']} duplicates), expected batch {i} "
+                                        f"up to {last} ({len(batch)} records): nothing erased")
             self.telemetry.acknowledge(last)  # only now: the dock committed these rows
             report.batches += 1
             report.telemetry_sent += len(batch)
@@ -344,6 +344,13 @@ class DockClient:
             report.image_version = reply.version
             await conn.send(make(MessageType.IMAGE_RESULT, sha256=sha, outcome=reply.outcome.value,
                                  reason=reply.reason[:500], version=reply.version))
+
+
+def _error_code(exc: LinkError) -> ErrorCode:
+    try:
+        return ErrorCode(exc.code)
+    except ValueError:
+        return ErrorCode.PROTOCOL
 
 
 def _transient(exc: LinkError) -> bool:

@@ -122,7 +122,7 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
         "telemetry": {"recorded": fw.telemetry.recorded, "flushed": fw.telemetry.flushed,
                       "unsent": len(fw.telemetry.unsent()), "dropped": fw.telemetry.dropped,
                       "persistent": w.flash.persistent},
-        "time": {"clock": kstats.clock.value, "kernel_s": w.kernel.now / 1e6, "wall_s": kstats.wall_s,
+        "time": {"clock": kstats.clock.value, "deadline_allowance_us": w.allowance_us, "kernel_s": w.kernel.now / 1e6, "wall_s": kstats.wall_s,
                  "real_time_factor": kstats.real_time_factor, "stop_reason": None if rep is None else rep.reason.value,
                  "lateness": None if lat is None else {"count": lat.count, "mean_us": lat.mean_us, "p99_us": lat.p99_us,
                                                         "max_us": lat.max_us}},

@@ -12,7 +12,9 @@
    picks the plant's model and the firmware's observation and command mapping; an image whose observation
    or action size differs from that mapping's is not run, with the reason);
 4. the plant (:class:`~firmware_sim.plant.Plant`), the stepper driver and the two force sensor nodes;
-5. the firmware (:class:`~firmware_sim.firmware.Firmware`).
+5. the firmware (:class:`~firmware_sim.firmware.Firmware`). On a wall clock its sensor, coprocessor and
+   stepper deadlines get ``firmware.wall_clock_allowance_us`` more: the emulation is itself late by the host's
+   scheduling (the clock reports it), which a real controller is not.
 
 The plant's repetitions are bracketed by the exercise's transitions (entering ``flexion`` begins one, leaving
 it ends it and stores the env's return in the repetition's record). A test-booted image is confirmed once a
@@ -25,6 +27,7 @@ refused) or ``seconds`` of kernel time; :mod:`firmware_sim.summary` turns the re
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -41,7 +44,7 @@ from firmware_sim.nodes.stepper import StepperNode
 from firmware_sim.plant import EnvKind, Plant
 from firmware_sim.tasks.exercise import Transition
 from neuromorphic_coproc import Coprocessor, ImageError, load_profile, load_public_key
-from rtos import Clock, Kernel, KernelConfig, RunReport, StopReason
+from rtos import Clock, ClockKind, Kernel, KernelConfig, RunReport, StopReason
 
 IMAGE_DIR = Path(__file__).with_name("images")
 DEFAULT_IMAGE = IMAGE_DIR / "kenv-hsac-s1-sleaky-tau6.img"
@@ -68,7 +71,17 @@ class Wheelchair:
         profile: str = DEFAULT_PROFILE,
         kernel_config: KernelConfig | None = None,
     ) -> None:
-        self.cfg = cfg if cfg is not None else WheelchairConfig()
+        cfg = cfg if cfg is not None else WheelchairConfig()
+        self.allowance_us = 0
+        if clock is not None and clock.kind is ClockKind.WALL:
+            # The emulation itself runs late by the host's scheduling (reported as lateness); a deadline this
+            # close would turn that into protective stops the wheelchair would never see.
+            fw = cfg.firmware
+            self.allowance_us = a = fw.wall_clock_allowance_us
+            cfg = replace(cfg, firmware=replace(fw, sensor_deadline_us=fw.sensor_deadline_us + a,
+                                                coproc_deadline_us=fw.coproc_deadline_us + a,
+                                                stepper_timeout_us=fw.stepper_timeout_us + a))
+        self.cfg = cfg
         self.seed = seed
         self.flash = flash if flash is not None else RamFlash()
         self.kernel = Kernel(clock, kernel_config)

@@ -19,8 +19,11 @@ results are the same; see below):
   in the RL step are gathered and multiplied, ``S[:, a] · Wᵀ[a]``, so host time follows activity;
 * ``Accumulation.DENSE``: ``S · Wᵀ`` over all rows;
 * ``Accumulation.AUTO`` (default): EVENT when at most :data:`ACTIVE_CROSSOVER` of the presynaptic
-  neurons were active in the RL step, else DENSE (gathering nearly all rows costs a copy and saves
-  nothing).
+  neurons were active in the RL step, else DENSE (gathering a row costs about as much as multiplying it).
+
+A product is split into pieces of at most :data:`GEMM_PIECE_MNK` multiply-adds (see
+:meth:`Emulator._product`): OpenBLAS's small-matrix kernel, which needs no packing, is twice as fast per
+row at K = 6 as its general path.
 
 Only the transposed weight layout ``Wᵀ`` (fan-in, fan-out) is kept (one copy of the weights in the cache).
 The first layer's current ``W_1 x' + b_1`` is the same at every time step of an RL step (direct encoding)
@@ -33,10 +36,15 @@ sum, which float32 represents exactly, so the sum is exact in whatever order BLA
 int8 × int16 product is carried in float64 (exact below 2^53). Membranes are float32 where β = 1 and no
 saturation is possible (|H| < 2^23), else float64 (``H · βq / 4096`` is exact in 53 bits). float32 images:
 the products add in another order than torch's, so currents differ from the twin's by float rounding
-(as torch's own CPU kernels do among batch sizes); every neuron update follows the twin's order.
+(tested against :class:`~neuromorphic_coproc.network.ReferenceActor` at 1e-5); every neuron update
+follows the twin's order.
 
-Measured at paper size (5-512-512-384-1, SLeaky, τ = 6, one BLAS thread, ``benchmarks/coproc.py``):
-see ``benchmarks/RESULTS.md``.
+Measured at paper size (5-512-512-384-1, int8, SLeaky, τ = 6, one BLAS thread; ``python
+benchmarks/coproc.py --steps 100 --repeats 3 --skip-parity --skip-returns``, training runs paused, other
+jobs still on the 2 cores): 329 µs per RL step against 679 µs for the per-time-step emulator this one
+replaced, in runs of the same benchmark a minute apart. What remains is mostly Python calls into numpy:
+three per layer and time step (update, reset, threshold; 54 at τ = 6) and about as many per RL step
+around them; the two layer products, gathers included, are about a third of the time.
 """
 
 from __future__ import annotations
@@ -64,7 +72,9 @@ GEMM_PIECE_MNK: int = 1_000_000
 """Largest K·m·n of one matrix product; longer ones are split (see :meth:`Emulator._product`)."""
 ACTIVE_CROSSOVER: float = 0.5
 """Fraction of active presynaptic neurons (spiked at least once in the RL step) up to which AUTO gathers
-their weight rows; above it AUTO multiplies the whole matrix."""
+their weight rows; above it AUTO multiplies the whole matrix. Measured at paper size: gathering a row of
+Wᵀ costs about as much as multiplying it (6×223 rows: 15 µs each, hot caches), and 0.4 to 0.75 timed
+alike within the machine's noise."""
 
 
 class Accumulation(enum.Enum):
@@ -185,6 +195,7 @@ class _Layer:
         # row views made once: the per-time-step loop indexes nothing
         self.h_rows = list(self.h)
         self.fired_rows = list(self.fired)
+        self.cur_rows = list(self.cur if self.cur is not None else self.acc) if not first else []
 
 
 class Emulator:
@@ -337,11 +348,12 @@ class Emulator:
                 cur, sat = self._currents(self._layers[li + 1], layer, k, int_mode)
                 sat_mem += sat
         s_last = self._layers[-1].spikes[k - 1]
+        # every operand is float32, so are mean and action (no conversion copies)
         if int_mode:
-            mean = (self._mean_scale * (self._mean_w @ s_last) + self._mean_b).astype(np.float32)
+            mean = self._mean_scale * (self._mean_w @ s_last) + self._mean_b
         else:
             mean = self._mean_w @ s_last + self._mean_b
-        action = (np.tanh(mean) * net.action_scale + net.action_bias).astype(np.float32)
+        action = np.tanh(mean) * net.action_scale + net.action_bias
         self._first = False
         self._mem_row = 0 if self._carry else k
         per_layer = [sum(c) for c in counts]
@@ -362,9 +374,11 @@ class Emulator:
     def _layer1_int(self, x: np.ndarray) -> tuple[np.ndarray, int, int]:
         """Layer 1's held current in membrane units: int16 input, exact integer product, rounding shift."""
         l0 = self._layers[0]
-        xs = np.rint(x.astype(np.float64) * self._input_scale)
-        sat_in = int(np.count_nonzero(np.abs(xs) > INPUT_QMAX))
-        if sat_in:
+        # x' · 2^e is exact in float32 (a power of two; an overflow to ±inf saturates like the huge value)
+        xs = np.rint(x * self._input_scale)
+        sat_in = 0
+        if np.abs(xs).max() > INPUT_QMAX:
+            sat_in = int(np.count_nonzero(np.abs(xs) > INPUT_QMAX))
             np.clip(xs, -INPUT_QMAX, INPUT_QMAX, out=xs)
         i1 = l0.w @ xs  # exact integers in float64 (a left shift by F − e already in the weights)
         shift = self._l1_shift
@@ -383,35 +397,38 @@ class Emulator:
         Fills ``layer.h[1:k+1]``, ``layer.fired[1:k+1]`` and ``layer.spikes[:k]``, applies the carry, and
         returns the spike counts per time step, the active updates over the K steps and the number of
         saturated membranes (int8 layers marked may_saturate). ``const``: ``cur`` is one (n,) current held
-        over the K steps (layer 1), else (K, n).
+        over the K steps (layer 1); else the currents are the layer's own (K, n) buffer, read by row.
 
         A reset neuron's new membrane is its input current alone: ``β·0 + I = I`` exactly (float32 and
         integer alike, for finite membranes), so the reset overwrites those entries with I after the update.
         """
         h, fired, thr, beta = layer.h_rows, layer.fired_rows, layer.thr, layer.beta
+        cur_rows = layer.cur_rows  # the rows of cur when it is this layer's (K, n) buffer
         carry = self._carry
         if carry:
             np.greater(h[0], thr, out=fired[0])  # R from the stored membrane
         # Leaky: h[0] stays 0 (written only by reset), and a zero membrane needs no reset
         decay, rounding, clip = layer.decay, layer.integer, layer.clip
         sat = 0
+        add, greater, putmask = np.add, np.greater, np.putmask
+        # the ufuncs take their output positionally here: this loop is most of the host's Python calls
         for t in range(k):
             ht = h[t + 1]
-            c = cur if const else cur[t]
+            c = cur if const else cur_rows[t]
             if decay:
-                np.multiply(h[t], beta, out=ht)  # float: clamp(β)·H; int8: H·βq/4096 (exact) …
+                np.multiply(h[t], beta, ht)  # float: clamp(β)·H; int8: H·βq/4096 (exact) …
                 if rounding:
-                    np.add(ht, 0.5, out=ht)  # … + 1/2, floor  ==  (βq·H + 2048) >> 12
-                    np.floor(ht, out=ht)
-                np.add(ht, c, out=ht)
+                    add(ht, 0.5, ht)  # … + 1/2, floor  ==  (βq·H + 2048) >> 12
+                    np.floor(ht, ht)
+                add(ht, c, ht)
             else:
-                np.add(h[t], c, out=ht)
+                add(h[t], c, ht)
             if carry or t:
-                np.putmask(ht, fired[t], c)  # zero reset: (1 − R)·H contributes nothing
+                putmask(ht, fired[t], c)  # zero reset: (1 − R)·H contributes nothing
             if clip:
                 sat += int(np.count_nonzero(np.abs(ht) > MEMBRANE_MAX))
                 np.clip(ht, -MEMBRANE_MAX, MEMBRANE_MAX, out=ht)
-            np.greater(ht, thr, out=fired[t + 1])
+            greater(ht, thr, fired[t + 1])
         spikes = layer.spikes[:k]
         np.copyto(spikes, layer.fired[1 : k + 1])  # 0/1 float32: the next layer's product takes it
         counts = (spikes @ layer.ones).astype(np.int64).tolist()  # exact: integers below 2^24

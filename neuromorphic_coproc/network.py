@@ -337,7 +337,7 @@ def check_observation(obs: Any, obs_dim: int) -> npt.NDArray[np.float32]:
     if arr.shape != (obs_dim,):
         raise ObservationError(f"observation has shape {arr.shape}, expected ({obs_dim},)")
     out = arr.astype(np.float32)
-    if not np.all(np.isfinite(out)):
+    if not np.isfinite(out).all():
         bad = np.flatnonzero(~np.isfinite(out)).tolist()
         raise ObservationError(f"observation has NaN or infinite entries at indices {bad}")
     return out

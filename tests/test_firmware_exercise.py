@@ -88,3 +88,20 @@ def test_an_event_without_a_table_entry_is_ignored_and_counted() -> None:
     m = Machine(ExerciseConfig())
     assert not m.ex.fire(Event.TARGET_REACHED)
     assert m.ex.phase is Phase.IDLE and m.ex.s.ignored == [(0, Phase.IDLE, Event.TARGET_REACHED)]
+
+
+def test_shipped_exercises_load_and_bad_keys_are_refused(tmp_path) -> None:
+    import pytest
+
+    from envs.config import ConfigError
+    from firmware_sim.config import load_exercise, shipped_exercises
+
+    assert shipped_exercises() == ["shoulder-flexion", "shoulder-flexion-quick"]
+    assert load_exercise(None) == load_exercise("shoulder-flexion")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("repetitions: 3\nrest_seconds: 2\n")
+    with pytest.raises(ConfigError, match="unknown config key 'rest_seconds'"):
+        load_exercise(bad)
+    bad.write_text("repetitions: 0\n")
+    with pytest.raises(ConfigError, match="'repetitions' = 0"):
+        load_exercise(bad)

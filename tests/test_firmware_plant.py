@@ -82,9 +82,20 @@ def test_env_kind_from_image_metadata() -> None:
         EnvKind.from_image_metadata({"env": "Pendulum-v1"})
 
 
+_BUSES: list[CanBus] = []
+
+
+@pytest.fixture(autouse=True)
+def _close_buses():
+    yield
+    while _BUSES:
+        _BUSES.pop().shutdown()
+
+
 def _sensor(cfg: SensorConfig, plant: Plant, node: Node = Node.FORCE_TOP) -> ForceSensorNode:
     kernel = Kernel(VirtualClock())
-    return ForceSensorNode(kernel, CanBus(kernel), plant, node, cfg, seed=0)
+    _BUSES.append(CanBus(kernel))
+    return ForceSensorNode(kernel, _BUSES[-1], plant, node, cfg, seed=0)
 
 
 def test_adc_quantises_clips_and_adds_a_bias_exactly() -> None:

@@ -15,6 +15,16 @@ from firmware_sim.plant import EnvKind, Plant
 from rtos import Kernel, VirtualClock
 
 
+RIGS: list["Rig"] = []
+
+
+@pytest.fixture(autouse=True)
+def _close_rigs():
+    yield
+    while RIGS:
+        RIGS.pop().bus.shutdown()
+
+
 class Rig:
     """A kernel, a bus, the driver on a kinematic plant, and the controller's port to command it."""
 
@@ -35,6 +45,7 @@ class Rig:
             orig(direction, t_us, interval_us)
 
         self.plant.on_pulse = spy  # type: ignore[method-assign]
+        RIGS.append(self)
 
     def _log(self, msg: can.Message) -> None:
         frame, signals = decode(msg, check_range=False)

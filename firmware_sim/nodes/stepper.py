@@ -18,9 +18,9 @@ fault is injected. The rotor holds its position without power between pulses and
 detent torque through a 1:15 gearbox): no motion without pulses, whatever the load.
 
 **StepperStatus** (``Position`` from the driver's encoder — the true rotor position, ``StepperState``,
-``StepperFault``, ``CommandEcho`` of the last accepted command, ``StepsRemaining``) is sent when a command
-is accepted, after the last pulse of a move, when a fault or a stop changes the state, and every
-``status_period_us`` otherwise. **HeartbeatStepper** every ``heartbeat_period_us``.
+``StepperFault``, ``CommandEcho`` of the last accepted command, ``StepsRemaining``) is sent after the last
+pulse of a move (the controller waits for it), when a hold starts or ends, when a fault or a stop changes the
+state, and every ``status_period_us``. **HeartbeatStepper** every ``heartbeat_period_us``.
 
 **ProtectiveStop** with ``StopActive`` 1: the pulse train is cancelled at once (at the end of the stop frame),
 the rotor holds, state ``STOPPED``; commands are refused (counted) until ``StopActive`` 0 or a
@@ -161,7 +161,6 @@ class StepperNode:
         self.remaining = count
         self.state = StepperState.MOVING
         self._pulse_timer = self.kernel.call_at(max(now, self._ref_us + delay), self._pulse, name="stepper-pulse")
-        self._status()
 
     def _cancel(self) -> None:
         for t in (self._pulse_timer, self._hold_timer):
@@ -217,7 +216,7 @@ class StepperNode:
         })
 
     def _periodic_status(self) -> None:
-        if not self._silent and self.state is not StepperState.MOVING:
+        if not self._silent:
             self._status()
 
     def _heartbeat(self) -> None:

@@ -239,8 +239,9 @@ class ControlLoop:
         self._coproc_done = False
 
         def done() -> None:
-            self._coproc_done = True
-            self._wake()
+            if gen == self.gen:  # an inference of an abandoned job must not satisfy the next job's wait
+                self._coproc_done = True
+                self._wake()
 
         try:
             self.coproc.start(obs, done)
@@ -255,6 +256,14 @@ class ControlLoop:
         yield Charge(self.costs.coproc_io_us)
         result = self.coproc.read()
         return result
+
+    def _reset_coproc(self) -> None:
+        """Episode reset of the coprocessor (SLeaky membranes to 0) at the start of an actor job."""
+        try:
+            self.coproc.reset_state()
+        except CoprocError as exc:
+            self.sup.trip(StopCause.INTERNAL_FAULT, Node.COPROC, f"coprocessor refused its reset: {exc}")
+            raise _Aborted from None
 
     def _observe(self, build: Callable[[], np.ndarray]) -> np.ndarray:
         try:
@@ -283,7 +292,7 @@ class ControlLoop:
         cfg: KinematicConfig = self.env_cfg  # type: ignore[assignment]
         kw = dict(arm=cfg.arm, stepper=cfg.stepper, delay_min_ms=cfg.delay_min_ms, delay_max_ms=cfg.delay_max_ms)
         r, fw = self.r, self.fw
-        self.coproc.reset_state()
+        self._reset_coproc()
         last_delay_ms = cfg.delay_max_ms  # KENV's reset: the stepper idles slowly
         t_step = self.kernel.now
         step = 0
@@ -321,7 +330,7 @@ class ControlLoop:
     def _actor_denv(self, gen: int) -> Iterator[Any]:
         cfg: DynamicConfig = self.env_cfg  # type: ignore[assignment]
         r, fw = self.r, self.fw
-        self.coproc.reset_state()
+        self._reset_coproc()
         dt_us = round(cfg.dt_s * 1e6)
         peak = MINIMUM_JERK_PEAK * cfg.target_angle_rad / cfg.exercise_duration_s  # the env's speed unit
         t0 = self.kernel.now

@@ -20,5 +20,6 @@ threshold_init: 2.0
 surrogate_slope: 10.0
 init_gain: 3.0
 spike_matmul_bf16: true
+ann_matmul_bf16: true
 checkpoint_every: 5000
 torch_threads: 1

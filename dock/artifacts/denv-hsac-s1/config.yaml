@@ -3,6 +3,7 @@ env_id: NeuRehab/Dynamic-v0
 algo: hsac
 seed: 1
 device: cpu
+ann_matmul: bfloat16
 train:
   total_steps: 30000
   buffer_size: 30000
@@ -25,5 +26,6 @@ train:
   surrogate_slope: 10.0
   init_gain: 3.0
   spike_matmul_bf16: true
+  ann_matmul_bf16: true
   checkpoint_every: 5000
   torch_threads: 1

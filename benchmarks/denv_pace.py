@@ -1,0 +1,160 @@
+"""DENV: does every seed reach θ*, at the prescribed pace, and how do our SAC runs compare with SB3's SAC?
+
+    python benchmarks/denv_pace.py RUN_DIR... [--sb3-seeds 1 2 3] [--sb3-steps 30000] [--episodes 10]
+        [--sb3-dir runs/sb3-denv] [--results benchmarks/results/denv_pace.json]
+
+For each run (and for each Stable-Baselines3 SAC seed, trained here with its default hyperparameters and
+128-128 networks for ``--sb3-steps`` steps, or loaded from ``--sb3-dir/sN.zip`` when already trained) it runs
+``--episodes`` deterministic episodes from the evaluation seeds and records, per episode:
+
+* whether θ* was reached (``info["arrived"]``) — the issue's goal counts a seed as reaching θ* only when every
+  evaluation episode does;
+* the movement time (time of arrival) against the prescribed duration D (goal: within ±20 %);
+* the peak angular velocity against the minimum-jerk peak ω_peak = 1.875·(θ* − θ0)/D (goal: ≤ 1.2×);
+* the return.
+
+Our runs are evaluated through :func:`dock.evaluation.DeterministicPolicy` and the one episode runner; SB3's
+policy through ``model.predict(obs, deterministic=True)`` on the same env and seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import gymnasium as gym  # noqa: E402
+
+import envs  # noqa: E402
+from benchmarks.record import add_results_argument, write_result  # noqa: E402
+from envs.episode import EpisodeStep, run_episode  # noqa: E402
+from envs.observation import MINIMUM_JERK_PEAK  # noqa: E402
+
+EVAL_SEED = 10_000
+PACE_TOLERANCE = 0.2  # movement time within ±20 % of D
+PEAK_LIMIT = 1.2  # peak velocity at most 1.2× the minimum-jerk peak
+
+
+def pace_episodes(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int) -> list[dict[str, float | bool]]:
+    """Per-episode return, arrival, movement time / D and peak speed / ω_peak under ``act``."""
+    base = env.unwrapped
+    cfg = base.cfg
+    out = []
+    for ep in range(episodes):
+        peak = [0.0]
+
+        def watch(step: EpisodeStep) -> None:
+            peak[0] = max(peak[0], abs(step.info["omega"]))
+
+        res = run_episode(env, act, EVAL_SEED + ep, on_step=watch)
+        omega_peak = MINIMUM_JERK_PEAK * (cfg.target_angle_rad - base.theta0) / cfg.exercise_duration_s
+        arrived = bool(res.final_info.get("arrived", False))
+        out.append({
+            "return": res.episode_return, "arrived": arrived, "length": res.length,
+            "time_over_duration": res.final_info["t"] / cfg.exercise_duration_s if arrived else None,
+            "peak_over_min_jerk": peak[0] / omega_peak,
+        })
+    return out
+
+
+def summarise(name: str, kind: str, eps: list[dict]) -> dict[str, Any]:
+    arrived = [e for e in eps if e["arrived"]]
+    times = [e["time_over_duration"] for e in arrived]
+    peaks = [e["peak_over_min_jerk"] for e in eps]
+    return {
+        "name": name, "kind": kind, "episodes": len(eps),
+        "mean_return": statistics.fmean(e["return"] for e in eps),
+        "std_return": statistics.pstdev([e["return"] for e in eps]),
+        "arrived": len(arrived), "all_arrived": len(arrived) == len(eps),
+        "time_over_duration_mean": statistics.fmean(times) if times else None,
+        "time_within_tolerance": all(abs(t - 1.0) <= PACE_TOLERANCE for t in times) if times else False,
+        "peak_over_min_jerk_max": max(peaks),
+        "peak_within_limit": max(peaks) <= PEAK_LIMIT,
+    }
+
+
+def ours(run_dir: Path, episodes: int) -> dict[str, Any]:
+    from dock.evaluation import DeterministicPolicy
+    from dock.runs import load_actor
+
+    actor, meta, env = load_actor(run_dir)
+    if envs.resolve_env_id(meta["env"]) != envs.DYNAMIC_ID:
+        raise SystemExit(f"denv_pace: {run_dir} was trained on {meta['env']!r}, not denv")
+    if getattr(actor, "spiking", False):
+        from dock.snn import NeuronKind
+
+        actor.set_neuron(NeuronKind.LEAKY, None)
+    return summarise(str(run_dir), meta["algo"], pace_episodes(env, DeterministicPolicy(actor), episodes))
+
+
+def sb3(seed: int, steps: int, episodes: int, cache: Path) -> dict[str, Any]:
+    from stable_baselines3 import SAC
+
+    path = cache / f"s{seed}.zip"
+    env = gym.make(envs.DYNAMIC_ID)
+    if path.is_file():
+        model = SAC.load(path, env=env, device="cpu")
+    else:
+        model = SAC("MlpPolicy", env, seed=seed, device="cpu", policy_kwargs={"net_arch": [128, 128]}, verbose=0)
+        model.learn(total_timesteps=steps)
+        cache.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return model.predict(obs, deterministic=True)[0]
+
+    return summarise(f"sb3-sac-s{seed}", "sb3_sac", pace_episodes(env, act, episodes))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="*", type=Path, help="our DENV run directories")
+    ap.add_argument("--sb3-seeds", type=int, nargs="*", default=[], help="SB3 SAC seeds to train (or load) and evaluate")
+    ap.add_argument("--sb3-steps", type=int, default=30_000)
+    ap.add_argument("--sb3-dir", type=Path, default=Path("runs/sb3-denv"), help="where trained SB3 models are kept")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--train-only", action="store_true", help="train the SB3 seeds and stop (no results written)")
+    add_results_argument(ap, "denv_pace.json")
+    args = ap.parse_args()
+    if args.episodes < 1 or args.sb3_steps < 1:
+        ap.error(f"--episodes {args.episodes} and --sb3-steps {args.sb3_steps} must be at least 1")
+    for run in args.runs:
+        if not (run / "config.yaml").is_file():
+            ap.error(f"{run} is not a run directory (no config.yaml); train one with `neurehab train --env denv`")
+    if args.train_only:
+        for seed in args.sb3_seeds:
+            sb3(seed, args.sb3_steps, 1, args.sb3_dir)
+        return
+    rows = [ours(run, args.episodes) for run in args.runs]
+    rows += [sb3(seed, args.sb3_steps, args.episodes, args.sb3_dir) for seed in args.sb3_seeds]
+    groups: dict[str, dict[str, Any]] = {}
+    for r in rows:
+        g = groups.setdefault(r["kind"], {"kind": r["kind"], "seeds": 0, "all_arrived": 0, "paced": 0, "returns": []})
+        g["seeds"] += 1
+        g["all_arrived"] += int(r["all_arrived"])
+        g["paced"] += int(r["all_arrived"] and r["time_within_tolerance"] and r["peak_within_limit"])
+        g["returns"].append(r["mean_return"])
+    for g in groups.values():
+        g["mean_return"] = statistics.fmean(g["returns"])
+        g["std_return"] = statistics.pstdev(g["returns"])
+    write_result(args.results, "benchmarks/denv_pace.py", {
+        "episodes": args.episodes, "sb3_steps": args.sb3_steps, "pace_tolerance": PACE_TOLERANCE, "peak_limit": PEAK_LIMIT,
+        "runs": rows, "groups": list(groups.values()),
+    })
+    for r in rows:
+        t = "—" if r["time_over_duration_mean"] is None else f"{r['time_over_duration_mean']:.2f}"
+        print(f"{r['name']:40s} {r['kind']:8s} return {r['mean_return']:8.1f} ± {r['std_return']:6.1f}  arrived "
+              f"{r['arrived']}/{r['episodes']}  time/D {t}  peak/min-jerk {r['peak_over_min_jerk_max']:.2f}")
+    for g in groups.values():
+        print(f"{g['kind']:8s} seeds {g['seeds']}: all episodes reach θ* {g['all_arrived']}/{g['seeds']}, at the pace "
+              f"{g['paced']}/{g['seeds']}, mean return {g['mean_return']:.1f} ± {g['std_return']:.1f}")
+
+
+if __name__ == "__main__":
+    main()
