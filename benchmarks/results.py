@@ -278,7 +278,7 @@ def _train_throughput(fig: dict) -> list[str]:
         ["ours `asac`, bf16 hidden products (`ann_matmul_bf16`)", f(fig["ours_asac_bf16"]) if fig.get("ours_asac_bf16") else "—",
          ratio("asac_bf16_over_sb3", "SB3 (target ≥ 2×)")],
         ["ours `hsac`, T = 16, both bf16 levers", f(fig["ours_hsac_bf16"]) if fig.get("ours_hsac_bf16") else "—",
-         ratio("hsac_bf16_over_asac_bf16", "ours bf16 `asac` (target ≥ 0.35×)")],
+         "—" if fig.get("hsac_bf16_over_asac_bf16") is None else f"{fig['hsac_bf16_over_asac_bf16']:.3f}× ours bf16 `asac` (target ≥ 0.35×)"],
         ["ours `hsac`, T = 16, float32 throughout", f(fig["ours_hsac_fp32"]), ratio("hsac_fp32_over_asac_fp32", "ours float32 `asac`")],
     ], "lrl")
     sizes = "-".join(map(str, fig["hidden"]))
@@ -339,6 +339,30 @@ def _denv_pace(fig: dict) -> list[str]:
               f"of D and peak speed ≤ {fig['peak_limit']}× the minimum-jerk peak; SB3 SAC: default hyperparameters, "
               f"128-128, {fig['sb3_steps']} steps."]
     return lines
+
+
+
+@table("link_reliability", "link_reliability.json")
+def _link_reliability(fig: dict) -> list[str]:
+    rows = [[k, str(fig[key])] for k, key in (
+        ("cuts (random byte offsets)", "cuts"), ("image uploads resumed after a cut", "resumed_uploads"),
+        ("telemetry records", "telemetry_records"), ("rows lost", "rows_lost"), ("rows duplicated", "rows_duplicated"),
+        ("rows differing from what was sent", "rows_mismatched"), ("unverified image active", "unverified_active"),
+        ("wheelchair left without a runnable actor", "stops_not_by_design"),
+        ("previous actor replaced by a cut", "previous_actor_replaced"), ("wrong state after the final docking", "final_state_wrong"))]
+    phases = ", ".join(f"{n} {p}" for p, n in sorted(fig["cuts_by_phase"].items(), key=lambda kv: -kv[1]))
+    return Table(["dock link under cuts", "count"], rows).lines() + [
+        "", f"{fig['trials']} wheelchairs, {fig['cut_attempts']} cut dockings then one clean one each; cuts by phase: {phases}."]
+
+
+@table("link_fleet", "link_fleet.json")
+def _link_fleet(fig: dict) -> Table:
+    d = fig["docking_s"]
+    return Table(["wheelchairs at once", "records each", "completed", "rows stored once", "images installed",
+                  "docking p50 (s)", "docking p99 (s)", "server peak RSS (MiB)"],
+                 [[str(fig["wheelchairs"]), str(fig["records_each"]), f"{fig['dockings_completed']}/{fig['wheelchairs']}",
+                   f"{fig['rows_distinct']}/{fig['rows_expected']}", str(fig["images_installed"]), f"{d['p50']:.2f}",
+                   f"{d['p99']:.2f}", f"{fig['server_peak_rss_mib']:.1f}" if fig.get("server_peak_rss_mib") else "—"]])
 
 
 # ------------------------------------------------------------------------------------------ the generator

@@ -4,8 +4,10 @@ Two stores behind one small interface (:class:`Flash`):
 
 * :class:`DirectoryFlash` keeps each blob as a file in a directory. A write goes to ``NAME.tmp`` and is then
   renamed over ``NAME`` (``os.replace`` is atomic on POSIX), so a crash mid-write leaves the old contents
-  whole, as a flash driver that writes a new page before erasing the old one would. Appends are plain
-  appends; a torn last line is for the reader to detect (telemetry skips it).
+  whole, as a flash driver that writes a new page before erasing the old one would. An append writes at the
+  end and is fsynced before it returns; a power cut during it can still leave a torn tail (a prefix of the
+  appended bytes), which the owner of the blob detects and cuts off with :meth:`Flash.truncate` at the next
+  boot (telemetry does, and counts it).
 * :class:`RamFlash` holds the blobs in a dict: a wheelchair run without ``--state-dir`` forgets everything.
 
 Names are plain file names (letters, digits, ``-``, ``_``, ``.``); anything else is refused, so no name can
@@ -38,14 +40,25 @@ class Flash(ABC):
     """Named blobs; ``read`` returns ``None`` for a blob never written (or deleted)."""
 
     @abstractmethod
-    def read(self, name: str) -> bytes | None: ...
+    def read(self, name: str, offset: int = 0) -> bytes | None:
+        """The blob's bytes from ``offset`` (≥ 0; past the end: ``b""``) to its end, so a reader of a log
+        need not read what it has already consumed."""
+
+    @abstractmethod
+    def size(self, name: str) -> int | None:
+        """The blob's length in bytes, without reading it (``None`` if absent)."""
 
     @abstractmethod
     def write(self, name: str, data: bytes) -> None:
         """Replace the blob atomically."""
 
     @abstractmethod
-    def append(self, name: str, data: bytes) -> None: ...
+    def append(self, name: str, data: bytes) -> None:
+        """Add ``data`` at the end (durable when it returns; a power cut during it may leave a prefix)."""
+
+    @abstractmethod
+    def truncate(self, name: str, size: int) -> None:
+        """Cut the blob to its first ``size`` bytes (a torn tail after a power cut)."""
 
     @abstractmethod
     def delete(self, name: str) -> None: ...
@@ -62,14 +75,23 @@ class RamFlash(Flash):
     def __init__(self) -> None:
         self._blobs: dict[str, bytes] = {}
 
-    def read(self, name: str) -> bytes | None:
-        return self._blobs.get(_check(name))
+    def read(self, name: str, offset: int = 0) -> bytes | None:
+        data = self._blobs.get(_check(name))
+        return data if data is None or offset <= 0 else data[offset:]
+
+    def size(self, name: str) -> int | None:
+        data = self._blobs.get(_check(name))
+        return None if data is None else len(data)
 
     def write(self, name: str, data: bytes) -> None:
         self._blobs[_check(name)] = bytes(data)
 
     def append(self, name: str, data: bytes) -> None:
         self._blobs[_check(name)] = self._blobs.get(name, b"") + bytes(data)
+
+    def truncate(self, name: str, size: int) -> None:
+        if _check(name) in self._blobs:
+            self._blobs[name] = self._blobs[name][:max(0, size)]
 
     def delete(self, name: str) -> None:
         self._blobs.pop(_check(name), None)
@@ -96,10 +118,18 @@ class DirectoryFlash(Flash):
     def _path(self, name: str) -> Path:
         return self.root / _check(name)
 
-    def read(self, name: str) -> bytes | None:
-        path = self._path(name)
+    def read(self, name: str, offset: int = 0) -> bytes | None:
         try:
-            return path.read_bytes()
+            with open(self._path(name), "rb") as fh:
+                if offset > 0:
+                    fh.seek(offset)
+                return fh.read()
+        except FileNotFoundError:
+            return None
+
+    def size(self, name: str) -> int | None:
+        try:
+            return self._path(name).stat().st_size
         except FileNotFoundError:
             return None
 
@@ -115,6 +145,17 @@ class DirectoryFlash(Flash):
     def append(self, name: str, data: bytes) -> None:
         with open(self._path(name), "ab") as fh:
             fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())  # a batch acknowledged as written must survive a power cut
+
+    def truncate(self, name: str, size: int) -> None:
+        try:
+            with open(self._path(name), "r+b") as fh:
+                fh.truncate(max(0, size))
+                fh.flush()
+                os.fsync(fh.fileno())
+        except FileNotFoundError:
+            pass
 
     def delete(self, name: str) -> None:
         try:

@@ -17,7 +17,8 @@
 * ``bus``: load in total and per frame, frames dropped as malformed, frames with out-of-range signals,
   RX FIFO overruns;
 * ``coprocessor``: inferences; per RL step spikes, time steps, modelled latency; energy per inference;
-* ``telemetry``: records made, flushed to flash, still unsent, dropped;
+* ``telemetry``: records made, flushed to flash, still unsent, dropped; a torn last line cut off at boot
+  (``torn_lines_cut`` 0 or 1, ``torn_bytes_cut``) and unreadable lines skipped;
 * ``time``: kernel time, wall time, real-time factor, clock and (wall clock) lateness.
 """
 
@@ -121,7 +122,8 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
                         "energy_uj_total": sum(s.energy_uj for s in steps)},
         "telemetry": {"recorded": fw.telemetry.recorded, "flushed": fw.telemetry.flushed,
                       "unsent": len(fw.telemetry.unsent()), "dropped": fw.telemetry.dropped,
-                      "persistent": w.flash.persistent},
+                      "torn_lines_cut": fw.telemetry.torn, "torn_bytes_cut": fw.telemetry.torn_bytes,
+                      "skipped_lines": fw.telemetry.skipped, "persistent": w.flash.persistent},
         "time": {"clock": kstats.clock.value, "deadline_allowance_us": w.allowance_us, "kernel_s": w.kernel.now / 1e6, "wall_s": kstats.wall_s,
                  "real_time_factor": kstats.real_time_factor, "stop_reason": None if rep is None else rep.reason.value,
                  "lateness": None if lat is None else {"count": lat.count, "mean_us": lat.mean_us, "p99_us": lat.p99_us,
@@ -193,5 +195,8 @@ def text(summary: dict[str, Any]) -> str:
                      f"max {lat['max_us']} µs")
     tel = s["telemetry"]
     lines.append(f"telemetry: {tel['recorded']} RL-step records, {tel['unsent']} unsent in "
-                 f"{'the state directory' if tel['persistent'] else 'RAM (no --state-dir)'}")
+                 f"{'the state directory' if tel['persistent'] else 'RAM (no --state-dir)'}"
+                 + (f"; a torn last line ({tel['torn_bytes_cut']} bytes, power lost mid-write) was cut off at boot"
+                    if tel["torn_lines_cut"] else "")
+                 + (f"; {tel['skipped_lines']} unreadable lines skipped" if tel["skipped_lines"] else ""))
     return "\n".join(lines)

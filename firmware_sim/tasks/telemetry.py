@@ -4,13 +4,34 @@ The control loop appends an :class:`RLStepRecord` to a RAM buffer (``telemetry_r
 time). **Task ``telemetry``** (periodic, ``telemetry_period_us``, lowest priority) writes the buffered
 records to flash: ``telemetry_flush_us`` plus ``telemetry_record_us`` per record. In flash
 (:mod:`firmware_sim.flash`) they are lines of JSON in ``telemetry.jsonl``, each with a sequence number
-``seq`` that counts from 1 over the wheelchair's life (the last one is kept in ``telemetry.seq``, so a
-restarted wheelchair continues the count and never reuses a number). A RAM buffer beyond
-``telemetry_ram_records`` drops its oldest records (counted), as a full ring buffer would.
+``seq`` that counts from 1 over the wheelchair's life and never repeats (the dock keys records by it, so a
+reused number would make every later upload fail). A RAM buffer beyond ``telemetry_ram_records`` drops its
+oldest records (counted), as a full ring buffer would.
 
-The link (a later issue) reads :meth:`Telemetry.unsent` and calls :meth:`Telemetry.acknowledge` with the
-highest sequence number the dock stored; only then are records erased from flash. A torn last line (power
-lost mid-append) is skipped when reading.
+Flash layout and the order of writes (a power cut between any two leaves a state the next boot recovers):
+
+* ``telemetry.seq`` — the highest number handed out. A flush writes it (atomically) *before* it appends the
+  records, so a cut between the two only skips numbers. At boot the count resumes from
+  ``max(telemetry.seq, last seq in the log, acknowledged seq)``: a counter older than the log (a flash
+  written the other way round) cannot make numbers repeat either.
+* ``telemetry.jsonl`` — the records, appended in ``seq`` order (one fsynced append per flush). A cut during
+  an append can leave a torn last line (a prefix of the batch); the boot (:class:`Telemetry`'s constructor)
+  cuts the log back to its last complete line, so the next flush starts on a fresh line, and counts what it
+  cut (:attr:`Telemetry.torn`, :attr:`Telemetry.torn_bytes`; the session summary reports it). A complete line
+  that does not decode is skipped when reading (:attr:`Telemetry.skipped`).
+* ``telemetry.ack`` — ``{"seq": S, "offset": B, "gen": G}``, written atomically: every record with
+  ``seq ≤ S`` is acknowledged, and none of the log's first ``B`` bytes is unacknowledged. ``seq`` is the
+  guarantee (readers drop records ``≤ S``), ``offset`` only saves reading the acknowledged prefix, and ``gen``
+  counts the log's rewrites (so a cached index of an older log is not used).
+
+The link reads :meth:`Telemetry.unsent` (the records after ``B`` with ``seq > S``; it also indexes where each
+record ends) and, after each TELEMETRY_ACK, calls :meth:`Telemetry.acknowledge` with the highest sequence
+number the dock stored. An acknowledgement costs O(1) flash work whatever the log's length: it looks up the
+record's end in the index and rewrites the small ``telemetry.ack`` blob; it does not read the log. The log
+itself is rewritten only when every record in it is acknowledged (emptied), or when the acknowledged prefix
+is at least :data:`COMPACT_BYTES` and at least as long as the rest (the rest is copied: amortised O(1) per
+record). Either rewrite first sets ``offset`` to 0 (always safe, as ``seq`` still filters) and only then
+replaces the log.
 
 Record fields: ``seq``, ``session`` (the boot's session number, from 1 over the wheelchair's life, kept in
 ``telemetry.session``), ``t_us`` (kernel time of the observation), ``repetition``, ``step`` (RL step within
@@ -22,6 +43,7 @@ the repetition, from 0), ``obs`` (the actor's observation), ``action`` (the acto
 
 from __future__ import annotations
 
+import bisect
 import json
 from collections import deque
 from collections.abc import Iterator
@@ -32,6 +54,12 @@ from firmware_sim.flash import Flash
 from rtos import YIELD, Charge
 
 LOG = "telemetry.jsonl"
+#: The acknowledgement state (module docstring).
+ACK = "telemetry.ack"
+#: Acknowledged bytes at the head of the log before a partly acknowledged log is rewritten without them.
+COMPACT_BYTES = 1 << 20
+#: Bytes read from the end of the log per step when the boot looks for its last complete line.
+TAIL_CHUNK = 4096
 #: Records written per non-preemptive section of the flush.
 SECTION_RECORDS = 8
 SEQ = "telemetry.seq"
@@ -62,8 +90,62 @@ class RLStepRecord:
 _FIELDS = tuple(f.name for f in fields(RLStepRecord))
 
 
+@dataclass(frozen=True)
+class AckState:
+    """The ``telemetry.ack`` blob: records ``seq ≤ seq`` acknowledged; log bytes ``< offset`` all acknowledged;
+    ``gen``: rewrites of the log so far."""
+
+    seq: int = 0
+    offset: int = 0
+    gen: int = 0
+
+    def encode(self) -> bytes:
+        return json.dumps({"seq": self.seq, "offset": self.offset, "gen": self.gen}, sort_keys=True).encode()
+
+    @classmethod
+    def decode(cls, raw: bytes | None) -> AckState:
+        """An absent or unreadable blob means nothing acknowledged (the dock drops what it already has)."""
+        try:
+            d = json.loads(raw) if raw else None
+        except ValueError:
+            return cls()
+        if not isinstance(d, dict) or not all(type(d.get(k)) is int and d[k] >= 0 for k in ("seq", "offset", "gen")):
+            return cls()
+        return cls(d["seq"], d["offset"], d["gen"])
+
+
+@dataclass
+class _Index:
+    """Where the unacknowledged records of one version of the log end: ``seqs[i]`` ends at byte ``ends[i]``;
+    ``first``: the first not yet acknowledged; valid while the log has ``gen``, ``size`` and ``ack_seq``."""
+
+    gen: int
+    size: int
+    ack_seq: int
+    seqs: list[int]
+    ends: list[int]
+    first: int = 0
+
+
+def _counter(raw: bytes | None) -> int:
+    return int(raw.decode()) if raw and raw.strip().isdigit() else 0
+
+
+def _seq_of(line: bytes) -> int | None:
+    """The ``seq`` of one log line, or None if it is not a record."""
+    try:
+        rec = json.loads(line)
+    except ValueError:  # torn, garbled, or not UTF-8
+        return None
+    seq = rec.get("seq") if isinstance(rec, dict) else None
+    return seq if type(seq) is int else None
+
+
 class Telemetry:
-    """RAM buffer + flash log of RL-step records with sequence numbers and acknowledgement."""
+    """RAM buffer + flash log of RL-step records with sequence numbers and acknowledgement.
+
+    Constructing one is the boot of the telemetry store: it cuts a torn last line off the log and resumes the
+    sequence count (module docstring)."""
 
     def __init__(self, flash: Flash, ram_records: int) -> None:
         self.flash = flash
@@ -72,16 +154,46 @@ class Telemetry:
         self.dropped = 0
         self.recorded = 0
         self.flushed = 0
-        raw = flash.read(SEQ)
-        self.seq = int(raw.decode()) if raw and raw.strip().isdigit() else 0
+        #: Torn last lines cut off the log at this boot (0 or 1) and their bytes.
+        self.torn = 0
+        self.torn_bytes = 0
+        #: Complete lines that did not decode, in the last :meth:`unsent`.
+        self.skipped = 0
+        self._index: _Index | None = None
+        last = self._repair_tail()
+        self.seq = max(_counter(flash.read(SEQ)), last, AckState.decode(flash.read(ACK)).seq)
         self.steps: list[RLStepRecord] = []  # this boot's records (for the session summary)
         self.session = 0  # opened by the first record of this boot (see record)
+
+    def _repair_tail(self) -> int:
+        """Cut a torn last line off the log; returns the highest ``seq`` in it (0 if none). Reads only the end
+        of the log: :data:`TAIL_CHUNK` bytes, doubled until a complete record is found or the log is read."""
+        total = self.flash.size(LOG) or 0
+        want = TAIL_CHUNK
+        cut: int | None = None  # where the last complete line ends
+        last = 0
+        while total:
+            start = max(0, total - want)
+            tail = self.flash.read(LOG, start) or b""
+            nl = tail.rfind(b"\n")
+            if cut is None and (nl >= 0 or start == 0):
+                cut = start + nl + 1
+            first = 0 if start == 0 else tail.find(b"\n") + 1  # skip the line the chunk begins inside
+            lines = tail[first:nl + 1].split(b"\n")[:-1] if nl >= 0 else []
+            seq = next((q for q in map(_seq_of, reversed(lines)) if q is not None), None)
+            if seq is not None or start == 0:
+                last = seq or 0
+                break
+            want *= 2
+        if cut is not None and cut < total:
+            self.flash.truncate(LOG, cut)  # the next append starts on a fresh line
+            self.torn, self.torn_bytes = 1, total - cut
+        return last
 
     def record(self, rec: RLStepRecord) -> None:
         """Append a record to the RAM buffer (from the control loop)."""
         if not self.session:  # the first record of a boot opens the next session number, kept in flash
-            raw = self.flash.read(SESSION)
-            self.session = (int(raw.decode()) if raw and raw.strip().isdigit() else 0) + 1
+            self.session = _counter(self.flash.read(SESSION)) + 1
             self.flash.write(SESSION, str(self.session).encode())
         self.seq += 1
         self.recorded += 1
@@ -92,36 +204,91 @@ class Telemetry:
         self.ram.append({"seq": self.seq, "session": self.session, **{name: getattr(rec, name) for name in _FIELDS}})
 
     def flush(self) -> int:
-        """Write the RAM buffer to flash; returns the records written."""
+        """Write the RAM buffer to flash (counter first, then one append); returns the records written."""
         n = len(self.ram)
         if not n:
             return 0
         lines = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in self.ram)
+        self.flash.write(SEQ, str(self.seq).encode())  # before the records: a cut between skips numbers, never reuses
         self.flash.append(LOG, lines.encode("utf-8"))
-        self.flash.write(SEQ, str(self.seq).encode())
         self.ram.clear()
         self.flushed += n
         return n
 
+    def _ack(self) -> AckState:
+        return AckState.decode(self.flash.read(ACK))
+
     def unsent(self) -> list[dict[str, Any]]:
-        """Every record in flash not yet acknowledged, oldest first."""
-        raw = self.flash.read(LOG) or b""
-        out = []
-        for line in raw.decode("utf-8", errors="replace").splitlines():
+        """Every record in flash not yet acknowledged, oldest first (reads the log from the acknowledged
+        offset on, and indexes the records for :meth:`acknowledge`)."""
+        ack = self._ack()
+        size = self.flash.size(LOG) or 0
+        offset = ack.offset if 0 < ack.offset <= size else 0
+        raw = b""
+        if offset:
+            raw = self.flash.read(LOG, offset - 1) or b""
+            if raw[:1] == b"\n":  # the offset is at the start of a line, as written
+                raw = raw[1:]
+            else:  # not a line start of this log: read it all (seq still filters)
+                offset = 0
+        if not offset:
+            raw = self.flash.read(LOG) or b""
+        out: list[dict[str, Any]] = []
+        seqs: list[int] = []
+        ends: list[int] = []
+        self.skipped = 0
+        pos = offset
+        for line in raw.split(b"\n")[:-1]:  # the piece after the last newline is a torn tail: not a record
+            pos += len(line) + 1
             try:
                 rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a torn last line
-            if isinstance(rec, dict) and isinstance(rec.get("seq"), int):
+            except ValueError:
+                self.skipped += 1
+                continue
+            if not (isinstance(rec, dict) and type(rec.get("seq")) is int):
+                self.skipped += 1
+            elif rec["seq"] > ack.seq:
                 out.append(rec)
+                seqs.append(rec["seq"])
+                ends.append(pos)
+        self._index = _Index(ack.gen, size, ack.seq, seqs, ends)
         return out
 
     def acknowledge(self, up_to_seq: int) -> int:
-        """The dock stored every record with ``seq ≤ up_to_seq``: erase them from flash; returns how many."""
-        keep = [r for r in self.unsent() if r["seq"] > up_to_seq]
-        before = len(self.unsent())
-        self.flash.write(LOG, "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in keep).encode("utf-8"))
-        return before - len(keep)
+        """The dock stored every record with ``seq ≤ up_to_seq``: erase them from flash; returns how many.
+
+        Uses the index of the last :meth:`unsent` (rebuilt only if the log changed since): one small
+        atomic write of ``telemetry.ack``, or a rewrite of the log when that is due (module docstring)."""
+        ack = self._ack()
+        if up_to_seq <= ack.seq:
+            return 0
+        size = self.flash.size(LOG) or 0
+        idx = self._index
+        if idx is None or (idx.gen, idx.size, idx.ack_seq) != (ack.gen, size, ack.seq):
+            self.unsent()
+            idx = self._index
+            assert idx is not None
+        i = bisect.bisect_right(idx.seqs, up_to_seq, lo=idx.first)
+        n = i - idx.first
+        if n == 0:
+            return 0
+        seq, end = idx.seqs[i - 1], idx.ends[i - 1]
+        if i == len(idx.seqs) and end == size:  # everything acknowledged: empty the log
+            self._rewrite(AckState(seq, 0, ack.gen + 1), b"")
+            self._index = _Index(ack.gen + 1, 0, seq, [], [])
+        elif end >= COMPACT_BYTES and end >= size - end:  # a long acknowledged prefix: keep only the rest
+            rest = self.flash.read(LOG, end) or b""
+            self._rewrite(AckState(seq, 0, ack.gen + 1), rest)
+            self._index = _Index(ack.gen + 1, len(rest), seq, idx.seqs[i:], [e - end for e in idx.ends[i:]])
+        else:
+            self.flash.write(ACK, AckState(seq, end, ack.gen).encode())
+            idx.first, idx.ack_seq = i, seq
+        return n
+
+    def _rewrite(self, ack: AckState, log: bytes) -> None:
+        """Replace the log: offset 0 first (safe over the old log too), then the new contents."""
+        self.flash.write(ACK, ack.encode())
+        self.flash.write(LOG, log)
 
     def task(self, flush_us: int, per_record_us: int) -> Iterator[Any]:
         """The periodic ``telemetry`` task's body: the flush's CPU time in sections of at most
