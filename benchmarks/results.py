@@ -213,9 +213,10 @@ def _rtos(fig: dict) -> Table:
         [f"asyncio switches/s, same run ({fig['tasks']} tasks, `await asyncio.sleep(0)`)",
          f(fig["asyncio_switches_per_s"], 0, True), runs(fig["asyncio_runs"]), ""],
         ["ratio rtos / asyncio", f"**{fig['ratio']:.2f}×**", "", "≥ 0.5×"],
-        [f"real-time factor, firmware-like set ({f(run0['jobs'], 0, True)} jobs, {f(run0['timer_events'], 0, True)} timer events "
-         f"in {fig['seconds']:g} s simulated, {run0['misses']} misses)", f"**{fw['median_rtf']:.0f}×**",
-         runs([r["rtf"] for r in fw["runs"]]), "≥ 50×"],
+        [f"real-time factor, {fw.get('task_set', 'firmware-like set')} ({f(run0['jobs'], 0, True)} jobs, "
+         f"{f(run0['timer_events'], 0, True)} timer events in {fig['seconds']:g} s simulated, {run0['misses']} misses)",
+         f"**{fw['median_rtf']:.1f}×**", runs([r["rtf"] for r in fw["runs"]]),
+         "≥ 5×" if "rtf >= 5" in fig.get("targets", {}) else "≥ 50×"],
     ], "lrll")
 
 
@@ -226,7 +227,7 @@ def _lrs(r: dict) -> str:
 
 @table("training", "train_shipped.json")
 def _training(fig: dict) -> Table:
-    rows = [[r["path"], r["env"], r["algo"], _lrs(r), str(r["steps_trained"]), pm(r["eval_mean_return"], r["eval_std_return"]),
+    rows = [[r["path"], r["env"], r["algo"], _lrs(r), str(r.get("total_steps", r["steps_trained"])), pm(r["eval_mean_return"], r["eval_std_return"]),
              f(r["last10_train_return"]), f(r["spikes_per_step"], 0), f(r["wall_s"] / 60)] for r in fig["runs"]]
     return Table(["run", "env", "algo", "actor lr / critic lr", "steps", "final eval return (mean ± std)",
                   "last-10 training return", "spikes / RL step", "wall (min)"], rows, "llllrrrrr")
@@ -240,7 +241,8 @@ def rel(x: float, y: float) -> str:
 @table("hsac_vs_asac", "train_shipped.json")
 def _hsac_vs_asac(fig: dict) -> Table:
     """Per env with both: HSAC against ASAC (same lrs and steps), final eval and last-10 training returns."""
-    by = {(r["env"], r["algo"], r["policy_lr"], r["q_lr"], r["steps_trained"]): r for r in fig["runs"]}
+    # paired by the step budget (total_steps), not the last logged episode's step, which varies with episode ends
+    by = {(r["env"], r["algo"], r["policy_lr"], r["q_lr"], r.get("total_steps", r["steps_trained"])): r for r in fig["runs"]}
     rows = []
     for (env, algo, plr, qlr, steps), h in by.items():
         a = by.get((env, "asac", plr, qlr, steps))

@@ -1,14 +1,16 @@
-"""Benchmark of the ``rtos`` kernel: task-switch rate against asyncio, and the real-time factor of a
-firmware-like task set.
+"""Benchmark of the ``rtos`` kernel: task-switch rate against asyncio, and the real-time factor of the
+wheelchair firmware's task set.
 
 1. **Switch rate.** ``--tasks`` tasks of one priority each yield ``YIELD`` in a loop on a virtual clock; the
    rate is the kernel's dispatch count over wall time. The reference, measured in the same process and
    interleaved with our runs, is asyncio's event loop with the same number of tasks each doing
    ``await asyncio.sleep(0)`` (one task step per switch). Target: ours >= 0.5x asyncio's.
-2. **Real-time factor.** A 1 kHz ADC interrupt (timer callback) feeding a queue, a 1 kHz sensor task that
-   filters the sample and forwards it, a 100 Hz control task draining those samples and kicking a watchdog,
-   and a 10 Hz telemetry task, with modelled execution times; RTF = simulated seconds / wall seconds.
-   Target: >= 50x.
+2. **Real-time factor.** The firmware's real task set (:mod:`firmware_sim.firmware`: safety 1 kHz, ``can_rx``
+   per frame, ``control`` per RL step with the shipped actor on the coprocessor emulator, exercise 100 Hz,
+   heartbeat and telemetry 10 Hz) on a default emulated wheelchair (:func:`firmware_sim.rtos_demo.run_firmware`,
+   as ``neurehab rtos demo``: default exercise, start pressed), so the wall time includes what the kernel
+   drives — coprocessor inferences, CAN encoding and arbitration, the plant. RTF = kernel seconds / wall
+   seconds. Target: >= 5x (issue 11's goal for a wheelchair session, so wall-clock mode keeps up with margin).
 3. **Fast path** (``--fast-path``: only this). The scheduler copies ``_make_ready`` inline where a task
    yields (``Scheduler._step`` in ``rtos/scheduler.py``). This runs the switch-rate set on the kernel as it is
    and on one whose step calls the helper there instead (built from the live source), interleaved, and
@@ -45,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from rtos import YIELD, Kernel, KernelConfig, VirtualClock  # noqa: E402
-from rtos.demo import DemoConfig, build_demo  # noqa: E402
+from firmware_sim.rtos_demo import run_firmware  # noqa: E402
 
 
 def rtos_switch_rate(
@@ -121,25 +123,32 @@ def asyncio_switch_rate(n_tasks: int, per_task: int) -> tuple[float, int]:
     return switches / dt, switches
 
 
-def firmware_rtf(seconds: float) -> dict[str, Any]:
-    """Run the firmware-like task set for ``seconds`` of virtual time; return RTF and counters.
+#: What ``firmware`` in the results measures (the renderer may name it).
+TASK_SET = "wheelchair firmware (safety 1 kHz, can_rx, control per RL step, exercise 100 Hz, heartbeat 10 Hz, telemetry 10 Hz)"
 
-    The set is the demo's (``rtos.demo``: ADC interrupt 1 kHz, sensor 1 kHz, control 100 Hz with a
-    watchdog, telemetry 10 Hz) without its deliberately overloaded logger.
+
+def firmware_rtf(seconds: float) -> dict[str, Any]:
+    """Run the wheelchair firmware's task set for ``seconds`` of virtual time; return RTF and counters.
+
+    ``jobs``: the periodic tasks' completed jobs plus the frames ``can_rx`` read and the RL steps ``control``
+    ran; ``misses``: deadline misses of the periodic tasks plus RL steps past the control deadline;
+    ``timer_events``: the kernel's timer callbacks (the nodes' sampling and the bus's frame ends).
     """
-    kernel = build_demo(VirtualClock(), DemoConfig(logger_sections=0))
-    report = kernel.run(for_us=round(seconds * 1e6))
-    stats = kernel.stats()
-    assert report.ok, report
+    res = run_firmware(VirtualClock(), seconds)
+    assert res.run.ok, res.run
     return {
         "sim_s": seconds,
-        "wall_s": report.wall_s,
-        "rtf": report.real_time_factor,
-        "jobs": sum(t.jobs for t in stats.tasks),
-        "switches": stats.switches,
-        "timer_events": stats.timer_events,
-        "utilisation": stats.utilisation,
-        "misses": sum(t.deadline_misses for t in stats.tasks),
+        "wall_s": res.run.wall_s,
+        "rtf": res.run.real_time_factor,
+        "jobs": res.jobs,
+        "switches": res.stats.switches,
+        "timer_events": res.stats.timer_events,
+        "utilisation": res.stats.utilisation,
+        "misses": res.misses,
+        "rl_steps": res.rl_steps,
+        "bus_frames": res.frames,
+        "schedulable": res.report.analysis.schedulable,
+        "bounds_hold": all(r.bound_holds is not False for r in res.report.rows),
     }
 
 
@@ -193,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
         "ratio": ours_med / ref_med,
         "rtos_runs": ours,
         "asyncio_runs": ref,
-        "firmware": {"median_rtf": rtf_med, "runs": rtf_runs},
-        "targets": {"ratio >= 0.5": ours_med / ref_med >= 0.5, "rtf >= 50": rtf_med >= 50},
+        "firmware": {"task_set": TASK_SET, "median_rtf": rtf_med, "runs": rtf_runs},
+        "targets": {"ratio >= 0.5": ours_med / ref_med >= 0.5, "rtf >= 5": rtf_med >= 5},
     }
     write_result(ns.results, "benchmarks/rtos.py", {**result, "seconds": ns.seconds, "repeats": ns.repeats}, argv)
     if ns.json:
@@ -208,12 +217,11 @@ def main(argv: list[str] | None = None) -> int:
               + ", ".join(f"{x:,.0f}" for x in ref))
         print(f"ratio rtos/asyncio: {ours_med / ref_med:.2f}x (target >= 0.5x)")
         r0 = rtf_runs[0]
-        print(f"firmware-like set (ADC ISR 1 kHz, sensor 1 kHz, control 100 Hz, telemetry 10 Hz), "
-              f"{ns.seconds:g} s simulated: {r0['jobs']} jobs, {r0['switches']} switches, "
-              f"{r0['timer_events']} timer events, utilisation {100 * r0['utilisation']:.1f} %, "
-              f"{r0['misses']} misses")
-        print(f"real-time factor: {rtf_med:,.0f}x (target >= 50x)   runs: "
-              + ", ".join(f"{r['rtf']:,.0f}x" for r in rtf_runs))
+        print(f"{TASK_SET}, {ns.seconds:g} s simulated: {r0['jobs']} jobs ({r0['rl_steps']} RL steps), "
+              f"{r0['switches']} switches, {r0['timer_events']} timer events, {r0['bus_frames']} CAN frames, "
+              f"utilisation {100 * r0['utilisation']:.1f} %, {r0['misses']} misses")
+        print(f"real-time factor: {rtf_med:,.1f}x (target >= 5x)   runs: "
+              + ", ".join(f"{r['rtf']:,.1f}x" for r in rtf_runs))
     return 0 if all(result["targets"].values()) else 1
 
 

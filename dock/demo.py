@@ -87,8 +87,12 @@ def run(args: argparse.Namespace, out: Path, stage: Callable[[str], None]) -> Do
 
 
 def _print_run(report: Path) -> None:
-    """One line per image run, from its JSON report."""
-    print("  " + summary_line(json.loads(report.read_text())))
+    """One line per episode and a summary line per image run, from its JSON report."""
+    doc = json.loads(report.read_text())
+    for e in doc["episodes"]:
+        print(f"  episode {e['episode']}: return {e['return']:.2f} over {e['rl_steps']} RL steps "
+              f"({e['time_steps']} time steps, {e['energy_uj']:.1f} µJ)")
+    print("  " + summary_line(doc))
 
 
 def summary_line(doc: dict) -> str:

@@ -2,6 +2,8 @@
 
 Every sub-command lives in its own package as ``main(argv: list[str]) -> int``. This module only maps names
 to those entry points and imports them lazily, so ``neurehab rtos demo`` never pays for importing torch.
+``neurehab rtos`` is the kernel running the wheelchair firmware's real task set (``firmware_sim.rtos_demo``);
+``python -m rtos`` keeps the standard-library kernel's own sample set.
 A group (``coproc``) maps its own sub-commands the same way, to whichever package owns each: ``coproc info``
 reads an image (the coprocessor package), ``coproc run`` runs one closed-loop in an environment (the dock,
 which knows the task; the chip package imports no environment).
@@ -35,7 +37,7 @@ SUBCOMMANDS: dict[str, SubCommand] = {
     "optimize": SubCommand("dock.optimize_cli", "main", "SPTTQ: sweep cut-offs, Leaky and SLeaky; choose τ and the neuron"),
     "export": SubCommand("dock.cli", "export_main", "export a spiking actor as a signed coprocessor image"),
     "coproc": SubCommand("neurehab.cli", "coproc_main", "actor images on the coprocessor emulator: info (inspect), run (closed loop)"),
-    "rtos": SubCommand("rtos.cli", "main", "cooperative real-time kernel: demo task set, statistics, analysis"),
+    "rtos": SubCommand("firmware_sim.rtos_demo", "main", "real-time kernel running the wheelchair firmware's tasks: statistics, analysis"),
     "wheelchair": SubCommand("firmware_sim.cli", "main", "run a shoulder exercise on the emulated wheelchair (CAN, firmware, plant)"),
     "dock": SubCommand("neurehab.cli", "dock_main", "docking station link: serve, add-device, devices, sessions, export-telemetry, flash"),
 }

@@ -1,4 +1,9 @@
-"""``neurehab rtos``: run the demo task set and print its statistics and schedulability analysis."""
+"""``python -m rtos demo``: run the kernel's own sample task set and print its statistics and schedulability
+analysis (standard library only).
+
+``neurehab rtos demo`` runs the wheelchair firmware's real task set instead (``firmware_sim.rtos_demo``, which
+the ``neurehab`` dispatcher routes to; this package imports nothing of it).
+"""
 
 from __future__ import annotations
 
@@ -24,14 +29,15 @@ def _seconds(text: str) -> float:
     return value
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="neurehab rtos", description="Cooperative real-time kernel tools.")
+def _parser(prog: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description="Cooperative real-time kernel tools.")
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser(
         "demo",
         help="run a sample task set (with one overloaded task); print statistics and analysis",
-        description="Run the sample firmware task set (ADC interrupt, sensor 1 kHz, control 100 Hz, telemetry "
-        "10 Hz, an overloaded logger) and print per-task statistics and the response-time analysis.",
+        description="Run the kernel's sample task set (ADC interrupt, sensor 1 kHz, control 100 Hz, telemetry "
+        "10 Hz, an overloaded logger) and print per-task statistics and the response-time analysis. "
+        "'neurehab rtos demo' runs the wheelchair firmware's real task set instead.",
     )
     demo.add_argument("--clock", choices=[k.value for k in ClockKind], default=ClockKind.VIRTUAL.value,
                       help="virtual: jump from event to event (default); wall: pace to real time")
@@ -40,13 +46,13 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str]) -> int:
+def main(argv: list[str], prog: str = "python -m rtos") -> int:
     """Entry point; returns 0 when the run reached its end time, 1 when it stopped otherwise.
 
     Bad arguments (an unknown clock, ``--seconds`` not a finite number > 0) print the usage and one error line
     and raise ``SystemExit(2)``, as argparse does.
     """
-    ns = _parser().parse_args(argv)  # a bad value ends here: usage and one error line, exit code 2
+    ns = _parser(prog).parse_args(argv)  # a bad value ends here: usage and one error line, exit code 2
     clock: Clock = WallClock() if ns.clock == ClockKind.WALL.value else VirtualClock()
     result = run_demo(clock, ns.seconds)
     if ns.json:

@@ -1,5 +1,6 @@
 """A sample firmware-like task set: an ADC interrupt, a sensor filter, control, telemetry, and an overloaded
-logger, with a watchdog. ``neurehab rtos demo`` runs it and prints the statistics and the analysis.
+logger, with a watchdog. ``python -m rtos demo`` runs it and prints the statistics and the analysis (the
+kernel on its own; ``neurehab rtos demo`` runs the wheelchair firmware's real task set).
 
 The set is built so that the analysis has something to say: the three firmware tasks are schedulable under
 non-preemptive scheduling because every lower-priority job holds the CPU for at most 800 us at a time (the

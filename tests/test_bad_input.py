@@ -59,7 +59,7 @@ def test_a_failing_step_fails_the_demo(monkeypatch, capsys) -> None:
     assert neurehab(["demo", "--episodes", "1"]) == 2
 
 
-def test_a_failing_dock_step_fails_the_dock_demo(monkeypatch, capsys) -> None:
+def test_a_failing_dock_step_fails_the_dock_demo(monkeypatch, capsys, tmp_path) -> None:
     import argparse
 
     import dock.cli
@@ -75,5 +75,5 @@ def test_a_failing_dock_step_fails_the_dock_demo(monkeypatch, capsys) -> None:
 
     monkeypatch.setattr(dock.cli, "evaluate_main", failing_evaluate)
     monkeypatch.setattr(dock.cli, "export_main", lambda argv: pytest.fail("the demo went on after a failed step"))
-    assert demo.run(argparse.Namespace(episodes=1)) == 2
+    assert demo.run(argparse.Namespace(episodes=1), tmp_path, print).rc == 2
     assert len(calls) == 1

@@ -1,18 +1,22 @@
-"""The ``neurehab rtos`` command line and the README example."""
+"""The rtos package's own command line (``python -m rtos``, :mod:`rtos.cli`) and the README example."""
 
 from __future__ import annotations
 
 import contextlib
 import io
 import json
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from rtos.cli import main
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
 
 
 def test_demo_virtual_prints_statistics_and_analysis(capsys: pytest.CaptureFixture[str]) -> None:
@@ -41,10 +45,16 @@ def test_demo_wall_clock(capsys: pytest.CaptureFixture[str]) -> None:
     assert "wall-clock lateness" in out
 
 
-def test_demo_via_neurehab_dispatcher(capsys: pytest.CaptureFixture[str]) -> None:
-    neurehab_cli = pytest.importorskip("neurehab.cli")
-    assert neurehab_cli.main(["rtos", "demo", "--seconds", "0.1"]) == 0
-    assert "logger" in capsys.readouterr().out
+def test_python_m_rtos_runs_the_kernels_own_sample_set() -> None:
+    """``python -m rtos demo`` (standard library only) keeps the sample set; ``neurehab rtos demo`` runs the
+    wheelchair firmware's (tests/test_firmware_rtos_demo.py)."""
+    proc = subprocess.run([sys.executable, "-m", "rtos", "demo", "--json", "--seconds", "0.05"], cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert [t["name"] for t in json.loads(proc.stdout)["stats"]["tasks"]] == ["sensor", "control", "telemetry", "logger"]
+    bad = subprocess.run([sys.executable, "-m", "rtos", "demo", "--seconds", "nan"], cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "python -m rtos demo: error: argument --seconds" in bad.stderr
 
 
 def test_bad_arguments_exit_with_usage() -> None:
@@ -63,7 +73,7 @@ def test_bad_seconds_exit_2_with_one_error_line(value: str, capsys: pytest.Captu
     captured = capsys.readouterr()
     assert captured.out == ""
     errors = [line for line in captured.err.splitlines() if "error:" in line]
-    assert errors == [f"neurehab rtos demo: error: argument --seconds: must be a finite number of seconds > 0, "
+    assert errors == [f"python -m rtos demo: error: argument --seconds: must be a finite number of seconds > 0, "
                       f"got {value!r}"]
     assert "Traceback" not in captured.err
 
