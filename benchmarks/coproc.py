@@ -54,7 +54,6 @@ def _early_threads() -> int:
 THREADS = _early_threads()
 
 import json  # noqa: E402
-import platform  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402

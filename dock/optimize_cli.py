@@ -24,6 +24,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from dock.cli import positive_int
 from dock.optimize_rules import DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_LIMIT, Rule
 
 SPTTQ_DIR = "spttq"
@@ -123,7 +124,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("run_dir", type=Path, help="a training run directory (hsac or ssac)")
     ap.add_argument("--delta", type=_unit_interval, default=DEFAULT_DELTA,
                     help=f"return threshold δ: keep ≥ δ × the Leaky full-T return (default {DEFAULT_DELTA})")
-    ap.add_argument("--episodes", type=_positive_int, default=DEFAULT_EPISODES, help=f"episodes per cut-off (default {DEFAULT_EPISODES})")
+    ap.add_argument("--episodes", type=positive_int, default=DEFAULT_EPISODES, help=f"episodes per cut-off (default {DEFAULT_EPISODES})")
     ap.add_argument("--rule", choices=[r.value for r in Rule if r is not Rule.BUDGET], default=None,
                     help=f"how τ is chosen (default {Rule.SMALLEST.value}); --budget is the fourth way")
     ap.add_argument("--budget", type=Path, default=None, metavar="FILE.yaml",
@@ -134,7 +135,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--seed", type=int, default=EVAL_SEED, help=f"seed of episode 0 (episode i: seed + i; default {EVAL_SEED})")
     ap.add_argument("--cutoffs", type=_cutoffs, default=None, metavar="K,K,...",
                     help="evaluate only these cut-offs (T is always added), for quick checks")
-    ap.add_argument("--max-steps", type=_positive_int, default=None, metavar="N",
+    ap.add_argument("--max-steps", type=positive_int, default=None, metavar="N",
                     help="cap each episode at N RL steps, for quick checks (default: the env's own end)")
     ap.add_argument("--profile", default=None, help="chip profile pricing latency and energy (default: the budget's, else loihi)")
     ap.add_argument("--variance-limit", type=_positive_float, default=DEFAULT_VARIANCE_LIMIT,
@@ -157,14 +158,6 @@ def main(argv: list[str]) -> int:
     return _run(prog, args, backend, rule)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return value
 
 
 def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:

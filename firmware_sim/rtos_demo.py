@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from dataclasses import dataclass
 
 from firmware_sim.wheelchair import Wheelchair
 from rtos import Clock, ClockKind, KernelStats, RunReport, VirtualClock, WallClock, analyse, compare
 from rtos.analysis import AnalysisReport, ComparedTask
+from rtos.cli import seconds_arg
 
 __all__ = ["FirmwareRun", "firmware_report", "main", "run_firmware"]
 
@@ -97,15 +97,6 @@ def run_firmware(clock: Clock | None = None, seconds: float = 2.0, seed: int = 0
                            frames=w.bus.counters.frames, phase=fw.exercise.phase.name.lower())
 
 
-def _seconds(text: str) -> float:
-    """``--seconds``: a finite number of seconds > 0 (nan, inf, 0 and negatives are usage errors)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
-    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -118,7 +109,7 @@ def _parser() -> argparse.ArgumentParser:
         "statistics and the response-time analysis. 'python -m rtos demo' runs the kernel's own sample set instead.")
     demo.add_argument("--clock", choices=[k.value for k in ClockKind], default=ClockKind.VIRTUAL.value,
                       help="virtual: jump from event to event (default); wall: pace to real time")
-    demo.add_argument("--seconds", type=_seconds, default=2.0, help="kernel time to run, in seconds (default 2)")
+    demo.add_argument("--seconds", type=seconds_arg, default=2.0, help="kernel time to run, in seconds (default 2)")
     demo.add_argument("--seed", type=int, default=0, help="seed of the patient and the sensor noise (default 0)")
     demo.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     return parser

@@ -11,7 +11,10 @@
 3. the coprocessor node with the booted image (its metadata names the env the actor was trained on, which
    picks the plant's model and the firmware's observation and command mapping; an image whose observation
    or action size differs from that mapping's is not run, with the reason);
-4. the plant (:class:`~firmware_sim.plant.Plant`), the stepper driver and the two force sensor nodes;
+4. the plant (:class:`~firmware_sim.plant.Plant`), the stepper driver and the two force sensor nodes; with
+   ``remote_stepper`` the driver runs in another process on the shared bus
+   (:mod:`firmware_sim.nodes.stepper_process`) and :class:`~firmware_sim.nodes.remote_stepper.RemoteStepper`
+   makes the plant follow the rotor position it reports;
 5. the firmware (:class:`~firmware_sim.firmware.Firmware`). On a wall clock its sensor, coprocessor and
    stepper deadlines get ``firmware.wall_clock_allowance_us`` more: the emulation is itself late by the host's
    scheduling (the clock reports it), which a real controller is not.
@@ -40,6 +43,7 @@ from firmware_sim.flash import Flash, RamFlash
 from firmware_sim.frames import Frame, Node, Phase, ResetAction, info
 from firmware_sim.nodes.coproc import CoprocessorNode
 from firmware_sim.nodes.force import ForceSensorNode
+from firmware_sim.nodes.remote_stepper import RemoteStepper
 from firmware_sim.nodes.stepper import StepperNode
 from firmware_sim.plant import EnvKind, Plant
 from firmware_sim.tasks.exercise import Transition
@@ -70,6 +74,7 @@ class Wheelchair:
         seed: int = 0,
         profile: str = DEFAULT_PROFILE,
         kernel_config: KernelConfig | None = None,
+        remote_stepper: bool = False,
     ) -> None:
         cfg = cfg if cfg is not None else WheelchairConfig()
         self.allowance_us = 0
@@ -112,7 +117,10 @@ class Wheelchair:
                           f"firmware's {kind.short.upper()} mapping gives {obs} and {act}: export an actor trained on "
                           f"the current {kind.short.upper()}")
         self.actor_reason = reason
-        self.stepper = StepperNode(self.kernel, self.bus, self.plant, self.cfg.stepper)
+        # A driver in another process (on a remote bus) moves its own rotor; the plant here follows its reports.
+        self.stepper: StepperNode | RemoteStepper = (
+            RemoteStepper(self.bus, self.plant, self.cfg.stepper) if remote_stepper
+            else StepperNode(self.kernel, self.bus, self.plant, self.cfg.stepper))
         self.sensors = [ForceSensorNode(self.kernel, self.bus, self.plant, node, self.cfg.sensors, seed)
                         for node in (Node.FORCE_TOP, Node.FORCE_BOTTOM)]
         self.firmware = Firmware(self.kernel, self.bus, self.cfg, self.coproc, self.flash, kind, self.plant.cfg,

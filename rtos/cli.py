@@ -18,7 +18,7 @@ from rtos.stats import ClockKind
 __all__ = ["main"]
 
 
-def _seconds(text: str) -> float:
+def seconds_arg(text: str) -> float:
     """``--seconds``: a finite number of seconds > 0 (nan, inf, 0 and negatives are usage errors)."""
     try:
         value = float(text)
@@ -41,7 +41,7 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     )
     demo.add_argument("--clock", choices=[k.value for k in ClockKind], default=ClockKind.VIRTUAL.value,
                       help="virtual: jump from event to event (default); wall: pace to real time")
-    demo.add_argument("--seconds", type=_seconds, default=2.0, help="kernel time to run, in seconds (default 2)")
+    demo.add_argument("--seconds", type=seconds_arg, default=2.0, help="kernel time to run, in seconds (default 2)")
     demo.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     return parser
 

@@ -1,0 +1,66 @@
+"""A whole exercise with the wheelchair's real stepper driver in a second process, over python-can-remote.
+
+The bus is served with ``can_remote.RemoteServer`` on 127.0.0.1 (a free port, the fixture of
+:mod:`tests.test_firmware_remote`). ``python -m firmware_sim.nodes.stepper_process`` runs the driver
+(:class:`firmware_sim.nodes.stepper.StepperNode` on its own wall-clock kernel and remote :class:`CanBus`) in its
+own process; the rest of the wheelchair — firmware tasks, force sensors, coprocessor, plant — runs here on the
+same remote bus (wall clock), the plant following the driver's StepperStatus reports
+(:class:`firmware_sim.nodes.remote_stepper.RemoteStepper`). The ``shoulder-flexion-quick`` session must complete
+with every step the driver made followed by the plant. Every wait is bounded; nothing is timed.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+from dataclasses import replace
+
+from firmware_sim.bus import BusConfig
+from firmware_sim.config import WheelchairConfig, load_exercise
+from firmware_sim.frames import Phase
+from firmware_sim.nodes.remote_stepper import RemoteStepper
+from firmware_sim.summary import summarise
+from firmware_sim.tasks.exercise import Outcome
+from firmware_sim.wheelchair import Wheelchair
+from rtos import WallClock
+from tests.test_firmware_remote import _end, _spawn, _wait_line, server  # noqa: F401  (server is a fixture)
+
+#: Wall-clock bound of the session (it takes about 10 s of kernel time on an idle host).
+SESSION_S = 60.0
+
+
+def _config() -> WheelchairConfig:
+    """The quick exercise, with deadlines that tolerate a loaded host: the status frames cross two websocket hops
+    and two processes' schedulers, so the wall-clock allowance and the heartbeat timeout are generous."""
+    cfg = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
+    fw = replace(cfg.firmware, wall_clock_allowance_us=500_000, heartbeat_timeout_us=2_000_000)
+    return replace(cfg, firmware=fw)
+
+
+def test_a_session_completes_with_the_real_stepper_driver_in_a_second_process(server):  # noqa: F811
+    node = _spawn(["-m", "firmware_sim.nodes.stepper_process", "--channel", server, "--seconds", "120"])
+    try:
+        assert _wait_line(node, "ready", 30), "the stepper process did not connect to the server"
+        bus = BusConfig(interface="remote", channel=server, poll_us=500)
+        with Wheelchair(_config(), clock=WallClock(), bus=bus, seed=1, remote_stepper=True) as w:
+            w.run_session(seconds=SESSION_S)
+            assert isinstance(w.stepper, RemoteStepper)
+            ex = w.firmware.exercise
+            summary = summarise(w)
+            followed, position, malformed = w.stepper.followed, w.plant.position, w.bus.counters.malformed
+            assert w.session_over(), f"the session did not end within {SESSION_S} s (phase {ex.phase.name})"
+        out, err = _end(node, signal.SIGTERM)
+    finally:
+        _end(node, signal.SIGTERM)
+    assert node.returncode == 0, err
+    driver = json.loads(out.strip().splitlines()[-1])
+    ses = summary["session"]
+    assert summary["protective_stops"] == [], summary["protective_stops"]
+    assert ses["complete"] and ses["phase"] == Phase.IDLE.name.lower() and ses["repetitions_done"] == 1
+    (rep,) = ses["repetitions"]
+    assert rep["outcome"] == Outcome.TARGET_REACHED.value and rep["rl_steps"] == 750
+    # The driver in the other process made every step; the plant here followed each one and ended where its rotor is.
+    assert driver["fault"] == "none" and driver["refused"] == 0 and driver["lost"] == 0
+    assert followed == driver["moved"] and position == driver["position"]
+    assert driver["moved"] >= 2 * 750  # 750 flexion steps up, the extension back down
+    assert malformed == 0 and driver["malformed"] == 0 and driver["wire_errors"] == 0
