@@ -120,6 +120,7 @@ def main() -> None:
     ap.add_argument("--sb3-dir", type=Path, default=Path("runs/sb3-denv"), help="where trained SB3 models are kept")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--train-only", action="store_true", help="train the SB3 seeds and stop (no results written)")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     add_results_argument(ap, "denv_pace.json")
     args = ap.parse_args()
     if args.episodes < 1 or args.sb3_steps < 1:
@@ -127,6 +128,10 @@ def main() -> None:
     for run in args.runs:
         if not (run / "config.yaml").is_file():
             ap.error(f"{run} is not a run directory (no config.yaml); train one with `neurehab train --env denv`")
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     if args.train_only:
         for seed in args.sb3_seeds:
             sb3(seed, args.sb3_steps, 1, args.sb3_dir)

@@ -25,14 +25,23 @@ from firmware_sim.wheelchair import Wheelchair
 from rtos import WallClock
 from tests.test_firmware_remote import _end, _spawn, _wait_line, server  # noqa: F401  (server is a fixture)
 
-#: Wall-clock bound of the session (it takes about 10 s of kernel time on an idle host).
+#: Wall-clock bound of the session (about 19 s of kernel time: flexion ≈ 8 s, the extension, the rest).
 SESSION_S = 60.0
+#: Duration of the extension (s); see :func:`_config`.
+LOWER_S = 10.0
 
 
 def _config() -> WheelchairConfig:
-    """The quick exercise, with deadlines that tolerate a loaded host: the status frames cross two websocket hops
-    and two processes' schedulers, so the wall-clock allowance and the heartbeat timeout are generous."""
-    cfg = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
+    """The quick exercise, made to tolerate a loaded host.
+
+    The status frames cross two websocket hops and two processes' schedulers, so the wall-clock allowance and
+    the heartbeat timeout are generous. The extension is slowed to ``LOWER_S``: the trajectory job sends each
+    chunk when the driver reports the previous one done, and a round trip longer than the pulse interval makes
+    the driver restart the train from standstill (its reference rule). At the quick exercise's 2 s extension
+    the fastest interval is ≈ 1.4 ms, and a stop-and-go there jerks the arm past the 200 N force limit
+    (a restart at d ≤ 4 ms does); at ``LOWER_S`` the fastest interval is ≈ 7 ms, where a restart is a few N.
+    """
+    cfg = WheelchairConfig(exercise=replace(load_exercise("shoulder-flexion-quick"), lower_s=LOWER_S))
     fw = replace(cfg.firmware, wall_clock_allowance_us=500_000, heartbeat_timeout_us=2_000_000)
     return replace(cfg, firmware=fw)
 
