@@ -1,7 +1,9 @@
 """Training configuration: one frozen dataclass, loaded from the YAML files shipped in ``dock/configs``.
 
 ``paper`` is the appendix table unchanged (meant for ``--device cuda``); ``cpu`` trains KENV and DENV on a
-2-core machine (HSAC: about 10 minutes of a core for 30k steps; SSAC about 45); ``smoke`` runs in seconds, for tests. Unknown keys and
+2-core machine (HSAC: about 10 minutes of a core for 30k steps; SSAC about 45); ``paper-cpu`` is the paper's
+network (512-512-384) with a 10k-step budget a 2-core machine trains in about an hour; ``smoke`` runs in
+seconds, for tests. Unknown keys and
 out-of-range values are errors that name the key (:mod:`envs.config`).
 """
 

@@ -109,3 +109,13 @@ def test_switch_falls_back_to_float32_with_one_line_where_the_cpu_lacks_bf16(tmp
     assert len(err) == 1 and "float32" in err[0] and "ann_matmul_bf16" in err[0]
     trainer.train(progress=False)
     assert yaml.safe_load((trainer.run_dir / "config.yaml").read_text())["ann_matmul"] == "float32"
+
+
+def test_paper_cpu_config_is_the_papers_network_and_trains(tmp_path):
+    cfg = load_train_config("paper-cpu")
+    assert cfg.hidden == (512, 512, 384) and cfg.time_steps == 16 and cfg.ann_matmul_bf16 and cfg.spike_matmul_bf16
+    assert cfg.total_steps <= 20_000  # a budget a 2-core machine trains in about an hour
+    tiny = load_train_config("paper-cpu", total_steps=60, learning_starts=50, batch_size=8, buffer_size=100)
+    trainer = Trainer.create(tmp_path / "paper-cpu", "kenv", Algo.HSAC, tiny, 0, "cpu")
+    assert trainer.train(progress=False)["global_step"] == 60
+    assert [w.shape[2] for w in trainer.qf.weights][:3] == [512, 512, 384]

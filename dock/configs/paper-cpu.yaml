@@ -1,7 +1,7 @@
 # The paper's network on a 2-core CPU: the appendix table's actor and critics (512-512-384, T = 16, β 1.0,
 # V_th 2.0, fast-sigmoid slope 10) with a budget this 2-core machine trains in under an hour (10k steps, batch 128, the
 # experiments section's learning rates). One run per core (torch_threads: 1) so two runs train side by side;
-# an HSAC run takes about 35-50 minutes of one core, ASAC about 15 (benchmarks/RESULTS.md, training section).
+# an HSAC run took about an hour and ASAC about 40 minutes here, sharing the cores (benchmarks/RESULTS.md).
 total_steps: 10000
 buffer_size: 10000
 gamma: 0.99
