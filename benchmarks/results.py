@@ -367,6 +367,44 @@ def _link_fleet(fig: dict) -> Table:
                    f"{d['p99']:.2f}", f"{fig['server_peak_rss_mib']:.1f}" if fig.get("server_peak_rss_mib") else "—"]])
 
 
+# ------------------------------------------------------------------------------------------ SPTTQ (Table II)
+@table("table2", "table2.json")
+def _table2(fig: dict) -> list[str]:
+    def beside(ours: str, paper: Any, digits: int = 0) -> str:
+        return ours if paper is None else f"{ours} ({f(float(paper), digits, True)})"
+
+    lines: list[str] = []
+    for name, tab in fig["tables"].items():
+        rows = []
+        for r in tab["rows"]:
+            p = r.get("paper") or {}
+            energy = "—" if r.get("energy_uj") is None else f"{f(r['energy_uj'], 2)} ({f(r['energy_decrement_pct'])} %)"
+            trained = {True: "yes", False: "no", None: "—"}
+            rows.append([
+                r["label"], beside(str(r["time_steps"]) if r["time_steps"] is not None else "—", p.get("time_steps")),
+                r["neuron"], beside(f(r.get("spikes_per_rl_step"), 0, True), p.get("spikes_per_rl_step")),
+                beside(f(r["power_decrement_pct"], 2), p.get("power_decrement_pct"), 2), energy,
+                beside(f(r.get("time_steps_per_episode"), 0, True), p.get("time_steps_per_episode")),
+                beside(f(r.get("time_step_decrement_pct"), 2), p.get("latency_decrement_pct"), 2),
+                f(r["latency_decrement_pct"], 2),
+                beside(pm(r["mean_return"], r["std_return"], 0), p.get("reward")), f(r["score"], 3),
+                f"{trained[r['beats_untrained']]} ({trained[p.get('trained')]})"])
+        t = Table(["row", "time steps", "neuron", "spikes / RL step", "power decr. % (spikes)",
+                   "energy µJ / inference (decr. %)", "time steps / episode", "time-step decr. %",
+                   "latency decr. % (chip)", "reward", "score", "beats untrained"], rows, "llllrrrrrrrl")
+        u = tab["untrained"]
+        ref = tab.get("reference") or {}
+        lines += [f"**{name}** — `{tab['hsac']}` (T = {tab['T']}, τ = {tab['tau']}) and `{tab['asac']}`, "
+                  f"{tab['episodes']} episodes from seed {tab['seed']}, chip profile {tab['profile']}, "
+                  f"{f(tab.get('wall_s'), 0)} s. Paper's figures in brackets. Score: 0 = constant action "
+                  f"({f(ref.get('constant'))}), 1 = tracking controller ({f(ref.get('tracking'))}). Untrained actor of the "
+                  f"same size: {pm(u['mean_return'], u['std_return'], 0)} (score {f(u.get('score'), 3)}).", "", *t.lines(),
+                  *([""] + [f"- {n}" for n in tab["notes"]] if tab["notes"] else []), ""]
+    for name, why in fig.get("skipped", {}).items():
+        lines.append(f"Pair {name} left out: {why}.")
+    return lines[:-1] if lines and lines[-1] == "" else lines
+
+
 # ------------------------------------------------------------------------------------------ the generator
 def load_source(results_dir: Path, source: str) -> dict[str, Any]:
     path = results_dir / source
