@@ -206,10 +206,10 @@ def message_bits(msg: can.Message, stuffing: Stuffing = Stuffing.EXACT) -> Frame
     but may be handed (extended ids: 54 + 8n stuffable bits; remote frames: no data field) use the worst-case
     stuffing bound on their own stuffable length, whatever ``stuffing`` says.
     """
-    n = 0 if msg.is_remote_frame else min(len(msg.data), 8)
     if not msg.is_extended_id and not msg.is_remote_frame and not msg.is_fd and msg.arbitration_id <= 0x7FF \
             and len(msg.data) <= 8:
         return frame_bits(msg.arbitration_id, bytes(msg.data), stuffing)
+    n = 0 if msg.is_remote_frame else min(len(msg.data), 8)
     stuffable = (54 if msg.is_extended_id else 34) + 8 * n
     return FrameBits(stuffable=stuffable, stuff=(stuffable - 1) // 4, tail=UNSTUFFED_TAIL_BITS,
                      intermission=INTERMISSION_BITS)
@@ -233,6 +233,8 @@ class NodePort:
         self.tx_capacity = tx_capacity
         self.counters = PortCounters()
         self.pending = 0
+        # The frames the DBC lets this node send, looked up once rather than per frame.
+        self._sends = frozenset(f for f in Frame if info(f).sender is node)
 
     def send(self, frame: Frame, signals: dict[str, SignalValue]) -> bool:
         """Queue ``frame`` with ``signals`` for transmission; safe from tasks and from timer callbacks.
@@ -241,9 +243,10 @@ class NodePort:
         Raises :class:`SenderError` if the DBC names another node as the frame's sender, and the
         :func:`~firmware_sim.frames.encode` errors for bad signals (the caller's bug, never the wire's).
         """
-        frame = Frame(frame)
-        sender = info(frame).sender
-        if sender is not self.node:
+        if frame.__class__ is not Frame:
+            frame = Frame(frame)
+        if frame not in self._sends:
+            sender = info(frame).sender
             raise SenderError(f"{self.node.value} cannot send {frame.value}: the DBC's sender is {sender.value}")
         msg = encode(frame, signals)
         return self.bus._enqueue(msg, self)

@@ -40,6 +40,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from enum import Enum
+from functools import cached_property, lru_cache
 
 __all__ = [
     "Stuffing",
@@ -82,12 +83,12 @@ class FrameBits:
     tail: int = UNSTUFFED_TAIL_BITS
     intermission: int = INTERMISSION_BITS
 
-    @property
+    @cached_property  # FrameBits objects are shared (see _bits): computed once each
     def to_eof(self) -> int:
         """Bits from SOF to the end of EOF: when receivers have the frame."""
         return self.stuffable + self.stuff + self.tail
 
-    @property
+    @cached_property
     def total(self) -> int:
         """Bits from SOF until the next SOF may start (intermission included): the bus time it takes."""
         return self.to_eof + self.intermission
@@ -128,11 +129,12 @@ def crc15(bits: str) -> int:
     return _crc_bits(0, bits)
 
 
-# The 19 header bits (SOF, id, RTR, IDE, r0, DLC) and the CRC register after them depend only on (id, DLC).
-_HEADER: dict[tuple[int, int], tuple[str, int]] = {}
+# The 19 header bits (SOF, id, RTR, IDE, r0, DLC) as an integer, and the CRC register after them, depend only on
+# (id, DLC): computed once per pair.
+_HEADER: dict[tuple[int, int], tuple[int, int]] = {}
 
 
-def _header(frame_id: int, dlc: int) -> tuple[str, int]:
+def _header(frame_id: int, dlc: int) -> tuple[int, int]:
     key = (frame_id, dlc)
     hit = _HEADER.get(key)
     if hit is None:
@@ -141,7 +143,7 @@ def _header(frame_id: int, dlc: int) -> tuple[str, int]:
         if not 0 <= dlc <= 8:
             raise ValueError(f"DLC {dlc} is not 0..8 (classic CAN)")
         bits = "0" + format(frame_id, "011b") + "000" + format(dlc, "04b")
-        hit = (bits, _crc_bits(0, bits))
+        hit = (int(bits, 2), _crc_bits(0, bits))
         _HEADER[key] = hit
     return hit
 
@@ -151,7 +153,7 @@ def _stream(frame_id: int, data: bytes) -> tuple[int, int]:
     header, crc = _header(frame_id, len(data))
     crc = _crc_bytes(crc, data)
     n = len(data)
-    value = ((int(header, 2) << (8 * n)) | int.from_bytes(data, "big")) << 15 | crc
+    value = ((header << (8 * n)) | int.from_bytes(data, "big")) << 15 | crc
     return value, STUFFED_OVERHEAD_BITS + 8 * n
 
 
@@ -239,15 +241,32 @@ def worst_case_stuff_bits(n_bytes: int) -> int:
     return (STUFFED_OVERHEAD_BITS + 8 * n_bytes - 1) // 4
 
 
+# FrameBits are immutable and take few distinct values: one object per (stuffable, stuff) is shared.
+_FRAME_BITS: dict[tuple[int, int], FrameBits] = {}
+
+
+def _bits(stuffable: int, stuff: int) -> FrameBits:
+    key = (stuffable, stuff)
+    hit = _FRAME_BITS.get(key)
+    if hit is None:
+        hit = _FRAME_BITS[key] = FrameBits(stuffable=stuffable, stuff=stuff)
+    return hit
+
+
+# The same (id, data) always has the same stuff bits: periodic frames repeat their payloads (heartbeats, idle
+# status frames), so the exact count is kept for the most recent payloads. Bounded, so a long run cannot grow it;
+# typed, so an id of the wrong type is still refused by _header rather than hitting an int's entry.
+@lru_cache(maxsize=4096, typed=True)
+def _exact_bits(frame_id: int, data: bytes) -> FrameBits:
+    return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), _count_stuff_stream(*_stream(frame_id, data)))
+
+
 def frame_bits(frame_id: int, data: bytes, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:
     """Length on the wire of the standard data frame ``frame_id`` carrying ``data`` (0..8 bytes)."""
-    stuffable = STUFFED_OVERHEAD_BITS + 8 * len(data)
     if stuffing is Stuffing.EXACT:
-        stuff = _count_stuff_stream(*_stream(frame_id, data))
-    else:
-        _header(frame_id, len(data))  # validates id and length
-        stuff = worst_case_stuff_bits(len(data))
-    return FrameBits(stuffable=stuffable, stuff=stuff)
+        return _exact_bits(frame_id, bytes(data))
+    _header(frame_id, len(data))  # validates id and length
+    return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), worst_case_stuff_bits(len(data)))
 
 
 def bits_to_us(bits: int, bitrate: int) -> int:

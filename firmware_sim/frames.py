@@ -325,6 +325,13 @@ class _Db:
                 ours[0] = "none"
             if dbc != ours:
                 raise RuntimeError(f"{path}: {frame.value}.{signal} value table {dbc} != {enum.__name__} {ours}")
+        # Per-frame codec tables for encode/decode (one dict look-up a frame instead of several).
+        self.encoders: dict[Frame, tuple[DbcMessage, Mapping[str, tuple[float, float]]]] = {
+            f: (self.by_frame[f], self.info[f].ranges) for f in Frame}
+        self.decoders: dict[int, tuple[Frame, DbcMessage, int, tuple[tuple[str, float, float], ...]]] = {
+            fid: (f, self.by_frame[f], self.by_frame[f].length,
+                  tuple((k, lo, hi) for k, (lo, hi) in self.info[f].ranges.items()))
+            for fid, f in self.by_id.items()}
         self.heartbeats: dict[Node, Frame] = {}
         for frame in Frame:
             if frame.value.startswith("Heartbeat"):
@@ -375,8 +382,7 @@ def default_bitrate() -> int:
     return _load().bitrate
 
 
-def _check_values(frame: Frame, signals: Mapping[str, Any]) -> None:
-    ranges = _load().info[frame].ranges
+def _check_values(frame: Frame, signals: Mapping[str, Any], ranges: Mapping[str, tuple[float, float]]) -> None:
     if len(signals) != len(ranges) or any(k not in ranges for k in signals):
         unknown = [k for k in signals if k not in ranges]
         if unknown:
@@ -404,9 +410,10 @@ def encode(frame: Frame, signals: Mapping[str, SignalValue], *, timestamp_s: flo
     a NaN, infinite or out-of-range one (a value that needs more resolution than the signal's scale is rounded
     by cantools to the nearest step).
     """
-    frame = Frame(frame)
-    message = _load().by_frame[frame]
-    _check_values(frame, signals)
+    if frame.__class__ is not Frame:
+        frame = Frame(frame)
+    message, ranges = _load().encoders[frame]
+    _check_values(frame, signals, ranges)
     try:
         # strict=False: _check_values has done cantools' range check already (and the DBC ranges fit the bits).
         data = message.encode(signals if isinstance(signals, dict) else dict(signals), scaling=True, padding=False,
@@ -429,19 +436,22 @@ def decode(msg: can.Message, *, check_range: bool = True) -> tuple[Frame, dict[s
         kind = ("error" if msg.is_error_frame else "remote" if msg.is_remote_frame
                 else "extended-id" if msg.is_extended_id else "CAN FD")
         raise FrameFormatError(f"{kind} frame 0x{msg.arbitration_id:X} is not a frame of {DBC_PATH.name}")
-    frame = frame_for_id(msg.arbitration_id)
-    message = _load().by_frame[frame]
+    entry = _load().decoders.get(msg.arbitration_id)
+    if entry is None:
+        frame_for_id(msg.arbitration_id)  # raises UnknownFrameError
+    frame, message, length, limits = entry  # type: ignore[misc]
     data = bytes(msg.data)
-    if len(data) != message.length:
+    if len(data) != length:
         raise FrameLengthError(f"{frame.value} (0x{message.frame_id:03X}) has {len(data)} data bytes, "
                                f"the DBC says {message.length}")
-    values = message.decode(data, decode_choices=False, scaling=True)
+    values = message.decode_simple(data, decode_choices=False, scaling=True)
     if check_range:
-        ranges = _load().info[frame].ranges
-        bad = tuple(k for k, v in values.items() if not ranges[k][0] <= v <= ranges[k][1])
-        if bad:
-            k = bad[0]
-            raise SignalRangeError(f"{frame.value}.{k} = {values[k]!r} is outside its DBC range "
-                                   f"{ranges[k][0]:g}..{ranges[k][1]:g}", frame=frame, signals=bad,
-                                   decoded=dict(values))
+        for k, lo, hi in limits:
+            if not lo <= values[k] <= hi:
+                ranges = _load().info[frame].ranges
+                bad = tuple(k for k, v in values.items() if not ranges[k][0] <= v <= ranges[k][1])
+                k = bad[0]
+                raise SignalRangeError(f"{frame.value}.{k} = {values[k]!r} is outside its DBC range "
+                                       f"{ranges[k][0]:g}..{ranges[k][1]:g}", frame=frame, signals=bad,
+                                       decoded=dict(values))
     return frame, values  # type: ignore[return-value]
