@@ -51,7 +51,7 @@ import numpy as np  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from dock.server import DockServer, ServerConfig  # noqa: E402
 from dock.store import JobState, Store  # noqa: E402
-from dock_link import IDENTITY_BLOB, Identity, LinkError, Timeouts, new_secret  # noqa: E402
+from rehab_link import IDENTITY_BLOB, Identity, LinkError, Timeouts, new_secret  # noqa: E402
 from firmware_sim.bootloader import ACTIVE, CANDIDATE, STATE, Bootloader, Pending, Slot  # noqa: E402
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash  # noqa: E402
 from firmware_sim.link import DockClient, DockReport  # noqa: E402

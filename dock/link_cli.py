@@ -34,8 +34,8 @@ from pathlib import Path
 from typing import Any
 
 from dock.store import TELEMETRY_FIELDS, JobState, Store, StoreError
-from dock_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
-from dock_link.messages import DEVICE_ID
+from rehab_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
+from rehab_link.messages import DEVICE_ID
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
 CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
@@ -90,7 +90,7 @@ def _print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
 # ------------------------------------------------------------------------------------------------ serve
 def serve_main(argv: list[str]) -> int:
     from dock.server import ServerConfig
-    from dock_link import Timeouts
+    from rehab_link import Timeouts
 
     prog = "neurehab dock serve"
     ap = argparse.ArgumentParser(prog=prog, description="Serve wheelchair dockings: authenticate, store telemetry, flash queued images.")

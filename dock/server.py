@@ -1,7 +1,7 @@
 """The dock's side of the link: an asyncio TCP server that authenticates wheelchairs, stores their telemetry
-and flashes queued images (protocol: ``docs/link-protocol.md``, wire format: :mod:`dock_link`).
+and flashes queued images (protocol: ``docs/link-protocol.md``, wire format: :mod:`rehab_link`).
 
-One docking, as the server runs it (each step bounded by a :class:`~dock_link.Timeouts` value)::
+One docking, as the server runs it (each step bounded by a :class:`~rehab_link.Timeouts` value)::
 
     HELLO → CHALLENGE → RESPONSE → WELCOME      authentication first (handshake_s); nothing else is accepted
     STATUS                                     the wheelchair's slots → devices table, flash jobs updated
@@ -30,7 +30,7 @@ import logging
 from dataclasses import dataclass, field
 
 from dock.store import EventKind, FlashJob, JobState, MAX_CORRUPT_ATTEMPTS, Store
-from dock_link import (
+from rehab_link import (
     AuthError,
     Connection,
     ErrorCode,
@@ -47,7 +47,7 @@ from dock_link import (
     make,
     new_nonce,
 )
-from dock_link.errors import MessageError, UnexpectedMessage
+from rehab_link.errors import MessageError, UnexpectedMessage
 
 DEFAULT_PORT = 7420
 DEFAULT_CHUNK = 16 * 1024

@@ -2,7 +2,7 @@
 
 Docking happens between sessions (never during one): the wheelchair connects to the dock over TCP, proves
 its identity (``link-identity.json`` in its flash, provisioned by ``neurehab dock add-device --state-dir``)
-and checks the dock's proof in turn (:mod:`dock_link.auth`), then
+and checks the dock's proof in turn (:mod:`rehab_link.auth`), then
 
 1. reports its slots (STATUS: SHA-256 of the active and candidate images, pending test, partial upload);
 2. uploads the records :meth:`~firmware_sim.tasks.telemetry.Telemetry.unsent` returns, in batches of at most
@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dock_link import (
+from rehab_link import (
     IDENTITY_BLOB,
     MAX_PAYLOAD,
     AuthError,
@@ -62,8 +62,8 @@ from dock_link import (
     new_nonce,
     parse_hostport,
 )
-from dock_link.errors import LinkClosed, LinkTimeout, MessageError, UnexpectedMessage
-from dock_link.messages import MAX_BATCH_RECORDS
+from rehab_link.errors import LinkClosed, LinkTimeout, MessageError, UnexpectedMessage
+from rehab_link.messages import MAX_BATCH_RECORDS
 from firmware_sim.bootloader import Bootloader, Pending, Slot
 from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import Flash
@@ -79,7 +79,7 @@ TRANSIENT = {ErrorCode.BUSY.value, ErrorCode.INTERNAL.value, ErrorCode.TIMEOUT.v
 
 
 def load_identity(flash: Flash) -> Identity:
-    """The wheelchair's link identity from its flash (:data:`dock_link.IDENTITY_BLOB`)."""
+    """The wheelchair's link identity from its flash (:data:`rehab_link.IDENTITY_BLOB`)."""
     raw = flash.read(IDENTITY_BLOB)
     if raw is None:
         raise IdentityError(f"no {IDENTITY_BLOB} in the wheelchair's flash: provision it with "
@@ -256,7 +256,7 @@ class DockClient:
         self.receiver = ImageReceiver(flash, bootloader)
 
     async def dock(self, host: str, port: int, report: DockReport | None = None) -> DockReport:
-        """One docking over one connection (raises a :class:`~dock_link.LinkError` if it is cut or refused)."""
+        """One docking over one connection (raises a :class:`~rehab_link.LinkError` if it is cut or refused)."""
         report = report if report is not None else DockReport()
         report.attempts += 1
         conn = await connect(host, port, self.timeouts)
@@ -364,7 +364,7 @@ def _transient(exc: LinkError) -> bool:
 async def dock_async(client: DockClient, host: str, port: int, *, attempts: int = 3,
                      retry_delay_s: float = 1.0) -> DockReport:
     """Dock, reconnecting after a cut, a timeout or a busy dock (up to ``attempts`` connections; a refusal
-    is not retried). Raises the last :class:`~dock_link.LinkError` if no attempt completed."""
+    is not retried). Raises the last :class:`~rehab_link.LinkError` if no attempt completed."""
     report = DockReport()
     for n in range(1, attempts + 1):
         try:

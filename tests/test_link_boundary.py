@@ -15,15 +15,15 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LINK = ROOT / "dock_link"
-MODULES = sorted(f"dock_link.{m.name}" for m in pkgutil.iter_modules([str(LINK)]))
+LINK = ROOT / "rehab_link"
+MODULES = sorted(f"rehab_link.{m.name}" for m in pkgutil.iter_modules([str(LINK)]))
 
 
-def test_dock_link_imports_only_the_standard_library() -> None:
+def test_rehab_link_imports_only_the_standard_library() -> None:
     code = f"""
 import importlib, json, sys
 before = set(sys.modules)
-for name in ["dock_link", *{MODULES!r}]:
+for name in ["rehab_link", *{MODULES!r}]:
     importlib.import_module(name)
 new = set(sys.modules) - before
 print(json.dumps({{"new": sorted(new), "stdlib": sorted(sys.stdlib_module_names)}}))
@@ -34,7 +34,7 @@ print(json.dumps({{"new": sorted(new), "stdlib": sorted(sys.stdlib_module_names)
     result = json.loads(proc.stdout)
     new, stdlib = set(result["new"]), set(result["stdlib"])
     assert set(MODULES) <= new and len(MODULES) >= 5  # the imports really happened
-    foreign = sorted(m for m in new if m.split(".")[0] not in stdlib and m.split(".")[0] != "dock_link")
+    foreign = sorted(m for m in new if m.split(".")[0] not in stdlib and m.split(".")[0] != "rehab_link")
     assert foreign == []
 
 
@@ -46,10 +46,10 @@ def _imports(path: Path) -> set[str]:
 
 
 def test_the_two_link_ends_import_the_link_and_not_each_other() -> None:
-    """dock/server.py and firmware_sim/link.py (anywhere in them, functions included) share only dock_link;
+    """dock/server.py and firmware_sim/link.py (anywhere in them, functions included) share only rehab_link;
     tests/test_boundaries.py checks the whole packages at run time."""
     server, client = _imports(ROOT / "dock" / "server.py"), _imports(ROOT / "firmware_sim" / "link.py")
-    assert "dock_link" in server and "dock_link" in client
+    assert "rehab_link" in server and "rehab_link" in client
     assert "firmware_sim" not in server and "dock" not in client
     for path in LINK.glob("*.py"):
         assert not _imports(path) & {"dock", "firmware_sim", "envs", "neuromorphic_coproc", "rtos", "neurehab"}, path

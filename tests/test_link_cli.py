@@ -109,7 +109,7 @@ def test_wheelchair_dock_option_needs_a_state_dir_and_an_identity(tmp_path: Path
 def test_a_wheelchair_that_cannot_reach_its_dock_carries_on(tmp_path: Path, capsys) -> None:
     import socket
 
-    from dock_link import Identity, new_secret
+    from rehab_link import Identity, new_secret
     from firmware_sim.cli import main as wheelchair
 
     chair = tmp_path / "chair"

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dock_link import (
+from rehab_link import (
     HEADER_SIZE,
     MAX_FRAME,
     MAX_PAYLOAD,
@@ -41,8 +41,8 @@ from dock_link import (
     new_secret,
     parse_hostport,
 )
-from dock_link.frame import MAGIC, PROTOCOL_VERSION, Frame, check_payload
-from dock_link.messages import SCHEMAS
+from rehab_link.frame import MAGIC, PROTOCOL_VERSION, Frame, check_payload
+from rehab_link.messages import SCHEMAS
 
 FUZZ_EXAMPLES = int(os.environ.get("NEUREHAB_FUZZ_EXAMPLES", "300"))
 SHA = "ab" * 32

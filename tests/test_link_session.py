@@ -17,7 +17,7 @@ import pytest
 from benchmarks.link_reliability import CutProxy, signed_image, write_sessions
 from dock.server import DockServer, ServerConfig
 from dock.store import EventKind, JobState, Store
-from dock_link import (
+from rehab_link import (
     IDENTITY_BLOB,
     AuthError,
     Connection,

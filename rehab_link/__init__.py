@@ -1,17 +1,17 @@
-"""``dock_link`` — the link between the docking station and a wheelchair. Standard library only.
+"""``rehab_link`` — the link between the docking station and a wheelchair. Standard library only.
 
 Both sides import this package and nothing of each other (``dock`` never imports ``firmware_sim`` and vice
 versa). The wire format is written down in ``docs/link-protocol.md``; the modules:
 
-* :mod:`dock_link.frame`: the frame (magic, version, type, sequence number, length, CRC-32), incremental parser;
-* :mod:`dock_link.messages`: each message type's fields and checks, :class:`ErrorCode`, :class:`ImageOutcome`;
-* :mod:`dock_link.auth`: HMAC-SHA256 challenge–response with fresh nonces both ways, the device identity file;
-* :mod:`dock_link.stream`: asyncio frame I/O with timeouts, :class:`Connection` with keep-alives;
-* :mod:`dock_link.errors`: the exceptions.
+* :mod:`rehab_link.frame`: the frame (magic, version, type, sequence number, length, CRC-32), incremental parser;
+* :mod:`rehab_link.messages`: each message type's fields and checks, :class:`ErrorCode`, :class:`ImageOutcome`;
+* :mod:`rehab_link.auth`: HMAC-SHA256 challenge–response with fresh nonces both ways, the device identity file;
+* :mod:`rehab_link.stream`: asyncio frame I/O with timeouts, :class:`Connection` with keep-alives;
+* :mod:`rehab_link.errors`: the exceptions.
 """
 
-from dock_link.auth import IDENTITY_BLOB, Identity, Role, check_mac, mac, new_nonce, new_secret
-from dock_link.errors import (
+from rehab_link.auth import IDENTITY_BLOB, Identity, Role, check_mac, mac, new_nonce, new_secret
+from rehab_link.errors import (
     AuthError,
     ChecksumError,
     FrameError,
@@ -25,7 +25,7 @@ from dock_link.errors import (
     SequenceError,
     UnexpectedMessage,
 )
-from dock_link.frame import (
+from rehab_link.frame import (
     HEADER_SIZE,
     MAX_FRAME,
     MAX_PAYLOAD,
@@ -36,8 +36,8 @@ from dock_link.frame import (
     decode_header,
     encode_frame,
 )
-from dock_link.messages import MAX_CHUNK, MAX_IMAGE, ErrorCode, ImageOutcome, Message, decode_payload, encode_payload, make
-from dock_link.stream import Connection, Timeouts, connect, deadline, parse_hostport, read_frame
+from rehab_link.messages import MAX_CHUNK, MAX_IMAGE, ErrorCode, ImageOutcome, Message, decode_payload, encode_payload, make
+from rehab_link.stream import Connection, Timeouts, connect, deadline, parse_hostport, read_frame
 
 __all__ = [
     "AuthError", "ChecksumError", "Connection", "ErrorCode", "Frame", "FrameDecoder", "FrameError", "FrameTooLarge",

@@ -11,7 +11,7 @@ Timeouts (:class:`Timeouts`, seconds, all bounded):
 * ``connect_s``: TCP connect; ``handshake_s``: HELLO to WELCOME; ``session_s``: a whole docking.
 
 Keep-alives are handled inside :meth:`Connection.recv`: a PING is answered with a PONG at once, a PONG is
-dropped, and an ERROR raises :class:`~dock_link.errors.RemoteError`.
+dropped, and an ERROR raises :class:`~rehab_link.errors.RemoteError`.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import itertools
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
-from dock_link.errors import LinkClosed, LinkError, LinkTimeout, SequenceError, UnexpectedMessage, RemoteError
-from dock_link.frame import HEADER_SIZE, MAX_SEQ, Frame, MessageType, check_payload, decode_header, encode_frame
-from dock_link.messages import ErrorCode, Message, decode_payload, encode_payload, make
+from rehab_link.errors import LinkClosed, LinkError, LinkTimeout, SequenceError, UnexpectedMessage, RemoteError
+from rehab_link.frame import HEADER_SIZE, MAX_SEQ, Frame, MessageType, check_payload, decode_header, encode_frame
+from rehab_link.messages import ErrorCode, Message, decode_payload, encode_payload, make
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class Timeouts:
 
 async def read_frame(reader: asyncio.StreamReader, frame_s: float, first_byte_s: float | None = None) -> Frame:
     """Read one whole frame: wait up to ``first_byte_s`` (default ``frame_s``) for it to begin, then ``frame_s``
-    for the rest. Raises :class:`LinkTimeout`, :class:`LinkClosed` or a :class:`~dock_link.errors.FrameError`."""
+    for the rest. Raises :class:`LinkTimeout`, :class:`LinkClosed` or a :class:`~rehab_link.errors.FrameError`."""
     started = False
     try:
         first = await asyncio.wait_for(reader.readexactly(1), first_byte_s if first_byte_s is not None else frame_s)

@@ -1,4 +1,4 @@
-"""Messages: the payload of each :class:`~dock_link.frame.MessageType`, its fields and their checks.
+"""Messages: the payload of each :class:`~rehab_link.frame.MessageType`, its fields and their checks.
 
 Payload layout::
 
@@ -25,8 +25,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from dock_link.errors import MessageError
-from dock_link.frame import MAX_PAYLOAD, Frame, MessageType
+from rehab_link.errors import MessageError
+from rehab_link.frame import MAX_PAYLOAD, Frame, MessageType
 
 MAX_TEXT = 500
 MAX_LIST = 256
@@ -44,7 +44,7 @@ _LEN = struct.Struct(">I")
 
 
 class ErrorCode(enum.Enum):
-    """The ``code`` of an ERROR message (the matching :class:`~dock_link.errors.LinkError` has the same ``code``)."""
+    """The ``code`` of an ERROR message (the matching :class:`~rehab_link.errors.LinkError` has the same ``code``)."""
 
     PROTOCOL = "protocol"
     BAD_FRAME = "bad-frame"

@@ -25,8 +25,8 @@ import json
 import secrets
 from dataclasses import dataclass
 
-from dock_link.errors import IdentityError
-from dock_link.messages import DEVICE_ID
+from rehab_link.errors import IdentityError
+from rehab_link.messages import DEVICE_ID
 
 DOMAIN = b"neurehab-dock-link/1"
 NONCE_BYTES = 32

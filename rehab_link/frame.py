@@ -11,7 +11,7 @@ Layout (all integers big-endian, network order)::
                            +1 for each later one (the receiver refuses any other value)
     12     4     length    L, payload bytes, 0 ≤ L ≤ MAX_PAYLOAD
     16     4     crc32     CRC-32 (zlib / IEEE 802.3) of bytes 0..15 followed by the payload
-    20     L     payload   the message (see dock_link.messages)
+    20     L     payload   the message (see rehab_link.messages)
 
 A frame is at most :data:`MAX_FRAME` bytes. The header is checked before any payload byte is read (magic,
 version, type, flags, length), so an oversized or garbage header costs the receiver 20 bytes, never an
@@ -26,7 +26,7 @@ import struct
 import zlib
 from dataclasses import dataclass
 
-from dock_link.errors import ChecksumError, FrameError, FrameTooLarge
+from rehab_link.errors import ChecksumError, FrameError, FrameTooLarge
 
 MAGIC = b"NRDL"
 PROTOCOL_VERSION = 1

@@ -1,6 +1,6 @@
 """The exceptions of the dock link. Everything the package raises on purpose derives from :class:`LinkError`.
 
-Each message is one line naming the bad value. Both peers map an error to an :class:`~dock_link.messages.ErrorCode`
+Each message is one line naming the bad value. Both peers map an error to an :class:`~rehab_link.messages.ErrorCode`
 when they tell the other side why they are closing (:attr:`LinkError.code`).
 """
 
@@ -20,7 +20,7 @@ class FrameError(LinkError):
 
 
 class FrameTooLarge(FrameError):
-    """A frame header announces a payload longer than :data:`dock_link.frame.MAX_PAYLOAD`."""
+    """A frame header announces a payload longer than :data:`rehab_link.frame.MAX_PAYLOAD`."""
 
     code = "too-large"
 
