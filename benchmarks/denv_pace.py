@@ -34,9 +34,9 @@ import gymnasium as gym  # noqa: E402
 import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from envs.episode import EpisodeStep, run_episode  # noqa: E402
+from dock.config import EVAL_SEED  # noqa: E402
 from envs.observation import MINIMUM_JERK_PEAK  # noqa: E402
 
-EVAL_SEED = 10_000
 PACE_TOLERANCE = 0.2  # movement time within ±20 % of D
 PEAK_LIMIT = 1.2  # peak velocity at most 1.2× the minimum-jerk peak
 

@@ -16,7 +16,6 @@ as ``dock/artifacts/ENV-ALGO-s1``).
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 from collections import defaultdict
@@ -25,8 +24,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.record import add_results_argument, write_result  # noqa: E402
-from benchmarks.train_report import check_runs, draw_curves, markdown_row, report_run  # noqa: E402
+from benchmarks.record import write_result  # noqa: E402
+from benchmarks.train_report import draw_curves, parse_run_args, report_runs  # noqa: E402
 
 GROUP_KEYS = ("env", "algo", "policy_lr", "q_lr", "steps_trained")
 
@@ -59,19 +58,8 @@ def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("runs", nargs="+", type=Path)
-    ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--figures", type=Path, default=Path("benchmarks/figures"), help="'none' draws no figures")
-    add_results_argument(ap, "seeds.json")
-    args = ap.parse_args()
-    if args.episodes < 1:
-        ap.error(f"--episodes {args.episodes}: give at least 1")
-    check_runs(ap, args.runs)
-    rows = []
-    for run in args.runs:
-        rows.append(report_run(run, args.episodes))
-        print(markdown_row(rows[-1]), flush=True)
+    args = parse_run_args(__doc__, "seeds.json")
+    rows = report_runs(args.runs, args.episodes)
     groups = aggregate(rows)
     print("| env | algo | seeds | final eval return per seed | mean ± std | median | last-10 training, mean |")
     print("|---|---|---|---|---:|---:|---:|")

@@ -142,22 +142,34 @@ def check_runs(parser: argparse.ArgumentParser, runs: list[Path]) -> None:
             parser.error(f"{run} is not a run directory (no config.yaml and metrics.csv): give neurehab train's --out")
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def parse_run_args(doc: str | None, results_default: str) -> argparse.Namespace:
+    """The options train_report.py and seeds.py share: run folders, ``--episodes``, ``--figures``, ``--results``."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--figures", type=Path, default=Path("benchmarks/figures"), help="'none' draws no figures")
-    add_results_argument(ap, "train_report.json")
+    add_results_argument(ap, results_default)
     args = ap.parse_args()
     if args.episodes < 1:
         ap.error(f"--episodes {args.episodes}: give at least 1")
     check_runs(ap, args.runs)
+    return args
+
+
+def report_runs(runs: list[Path], episodes: int) -> list[dict[str, Any]]:
+    """:func:`report_run` for each run, printing each row as it is done."""
+    rows = []
+    for run in runs:
+        rows.append(report_run(run, episodes))
+        print(markdown_row(rows[-1]), flush=True)
+    return rows
+
+
+def main() -> int:
+    args = parse_run_args(__doc__, "train_report.json")
     print("| run | env | algo | actor lr / critic lr | steps | final eval return (mean ± std) | last-10 training return | wall (min) |")
     print("|---|---|---|---|---:|---:|---:|---:|")
-    rows = []
-    for run in args.runs:
-        rows.append(report_run(run, args.episodes))
-        print(markdown_row(rows[-1]), flush=True)
+    rows = report_runs(args.runs, args.episodes)
     write_result(args.results, "benchmarks/train_report.py", {"runs": rows})
     if str(args.figures).lower() != "none":
         draw_curves(args.runs, args.figures)

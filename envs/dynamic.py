@@ -185,6 +185,7 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
         self.force_bottom = 0.0
         self.theta_h = theta
         self.theta0 = theta
+        self.theta_ref = theta  # θ_ref(t) at the current time (θ_ref(0) = θ0); step() advances it
         self.step_count_prev = self._step_count()
         self._done = False
 
@@ -197,7 +198,7 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
 
     def _observe(self) -> np.ndarray:
         return dynamic_observation(self.force_top, self.force_bottom, self._step_count(), self.tau_prev,
-                                   prev_step_count=self.step_count_prev, reference_angle_rad=self.reference_angle(self.t),
+                                   prev_step_count=self.step_count_prev, reference_angle_rad=self.theta_ref,
                                    **self._obs_kw)
 
     def _sense(self, tau_p: float, theta: float) -> tuple[float, float]:
@@ -260,6 +261,7 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
 
         self.step_count_prev = self._step_count()
         self.theta, self.omega, self.theta_h, self.tau_prev = theta_next, omega_next, theta_h, tau_s
+        self.theta_ref = theta_ref
         self._done = terminated or truncated
         tau_p_next = self.patient.torque(self.t, theta_next, omega_next)
         self.force_top, self.force_bottom = self._sense(tau_p_next, theta_next)

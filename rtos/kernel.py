@@ -50,13 +50,14 @@ from rtos.analysis import TaskSpec
 from rtos.clock import Clock
 from rtos.errors import ConfigError, Timeout
 from rtos.periodic import Periodic, periodic_main
+from rtos.records import __all__ as _RECORD_NAMES
 from rtos.records import (
     FaultPolicy,
     FaultRecord,
     KernelConfig,
     NotifyAction,
     OverrunPolicy,
-    RunReport,
+    RunReport,  # noqa: F401 (re-exported through __all__)
     StopReason,
     TraceEvent,
     TraceKind,
@@ -76,18 +77,9 @@ from rtos.errors import RtosError  # noqa: F401
 from rtos.stats import Histogram, TaskStats  # noqa: F401
 from rtos.syscalls import YIELD, Charge, Delay, DelayUntil, Syscall  # noqa: F401
 
-__all__ = [
+__all__ = [  # the records are re-exported from here, where they were first defined
+    *_RECORD_NAMES,
     "TaskState",
-    "FaultPolicy",
-    "OverrunPolicy",
-    "StopReason",
-    "NotifyAction",
-    "TraceKind",
-    "TraceEvent",
-    "KernelConfig",
-    "FaultRecord",
-    "WatchdogReset",
-    "RunReport",
     "Task",
     "Timer",
     "Watchdog",
