@@ -27,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -35,11 +36,12 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+import yaml  # noqa: E402
 
 from dock.config import EVAL_SEED  # noqa: E402
 from dock.finetune import finetune_device  # noqa: E402
 from dock.finetune_train import FinetuneConfig  # noqa: E402
-from envs.config import to_dict  # noqa: E402
+from envs.config import load_config, to_dict  # noqa: E402
 from dock.runs import load_actor  # noqa: E402
 from dock.snn import NeuronKind  # noqa: E402
 from dock.store import Store  # noqa: E402
@@ -78,7 +80,8 @@ def evaluate(actor, patient: str, episodes: int) -> dict[str, float]:
             "stops": stops, "episodes": episodes}
 
 
-def one_seed(seed: int, patient: str, steps: int, episodes: int, opt_episodes: int, repetitions: int, work: Path) -> dict:
+def one_seed(seed: int, patient: str, steps: int, episodes: int, opt_episodes: int, repetitions: int, work: Path,
+             generic: Path = GENERIC, config: FinetuneConfig | None = None) -> dict:
     work.mkdir(parents=True, exist_ok=True)
     chair = work / f"chair-{seed}"
     t0 = time.perf_counter()
@@ -94,18 +97,23 @@ def one_seed(seed: int, patient: str, steps: int, episodes: int, opt_episodes: i
         store.update_status("chair", sha, "0.0.0+0", None, "none")
         t1 = time.perf_counter()
         res = finetune_device(store, "chair", steps=steps, seed=seed, out_dir=work / "runs", key=work / "dock.key",
-                              actor_dir=GENERIC, true_patient=patient, optimize_episodes=opt_episodes,
-                              optimize_cutoffs=[6])
+                              actor_dir=generic, true_patient=patient, optimize_episodes=opt_episodes,
+                              optimize_cutoffs=[6], config=config)
         t2 = time.perf_counter()
-    generic, _, _ = load_actor(GENERIC)
+    generic_actor, _, _ = load_actor(generic)
     tuned, _, _ = load_actor(Path(res.run_dir))
     evals = {}
     for p in PATIENTS:
-        g, t = evaluate(generic, p, episodes), evaluate(tuned, p, episodes)
+        g, t = evaluate(generic_actor, p, episodes), evaluate(tuned, p, episodes)
         evals[p] = {"generic": g, "finetuned": t, "deployed": t if res.accepted else g}
     return {"seed": seed, "rows": len(rows), "fit": res.fit, "fit_error": res.fit_error, "neuron": res.neuron,
             "tau": res.tau, "transitions_seeded": res.transitions_seeded, "session_s": round(t1 - t0, 1),
             "finetune_s": round(t2 - t1, 1), "gate": res.gate, "train": res.train, "eval": evals}
+
+
+def _shown(path: Path) -> str:
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
 def main() -> int:
@@ -117,13 +125,21 @@ def main() -> int:
     ap.add_argument("--optimize-episodes", type=int, default=1)
     ap.add_argument("--repetitions", type=int, default=3, help="repetitions of the uploaded session (default 3)")
     ap.add_argument("--jobs", type=int, default=1, help="seeds run at once, one process each (default 1)")
+    ap.add_argument("--generic", type=Path, default=GENERIC, help=f"the generic actor's run (default {GENERIC.relative_to(ROOT)})")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="a FinetuneConfig field for this run (YAML value), e.g. --set policy_lr=1e-5")
     add_results_argument(ap, "finetune.json")
     ns = ap.parse_args()
+    try:
+        config = load_config(FinetuneConfig, {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in ns.set)})
+    except ValueError as exc:  # ConfigError, or a --set without '='
+        ap.error(f"--set: {exc}")
+    config = replace(config, steps=ns.steps)
     torch.set_num_threads(1)
     work = Path(tempfile.mkdtemp(prefix="neurehab-finetune-"))
     try:
-        args = [(s, ns.patient, ns.steps, ns.episodes, ns.optimize_episodes, ns.repetitions, work / f"seed-{s}")
-                for s in ns.seeds]
+        args = [(s, ns.patient, ns.steps, ns.episodes, ns.optimize_episodes, ns.repetitions, work / f"seed-{s}",
+                 ns.generic.resolve(), config) for s in ns.seeds]
         with ProcessPoolExecutor(max(1, ns.jobs), initializer=torch.set_num_threads, initargs=(1,)) as pool:
             seeds = []
             for doc in pool.map(one_seed, *zip(*args)):
@@ -132,8 +148,8 @@ def main() -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     doc = {"patient": ns.patient, "steps": ns.steps, "episodes": ns.episodes, "optimize_episodes": ns.optimize_episodes,
-           "repetitions": ns.repetitions, "jobs": ns.jobs, "generic_actor": str(GENERIC.relative_to(ROOT)), "patients": list(PATIENTS),
-           "config": to_dict(FinetuneConfig(steps=ns.steps)), "seeds": seeds, "torch_threads": 1}
+           "repetitions": ns.repetitions, "jobs": ns.jobs, "generic_actor": _shown(ns.generic), "patients": list(PATIENTS),
+           "config": to_dict(config), "seeds": seeds, "torch_threads": 1}
     write_result(ns.results, "benchmarks/finetune.py", doc)
     return 0
 

@@ -42,7 +42,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import yaml
@@ -146,9 +146,18 @@ def uploaded_transitions(reps: list[Repetition], fit: PatientFit, cfg: Kinematic
 
 
 # ------------------------------------------------------------------------------------------------ the actor
-def actor_from_run(run_dir: Path) -> tuple[str, bytes]:
-    """A run directory's ``config.yaml`` text (with the run's last α added as ``final_alpha``) and actor bytes."""
-    from dock.runs import ACTOR_FILE, read_run_config
+class RunActor(NamedTuple):
+    """What the store keeps of a training run for fine-tuning: its config text, actor and (if kept) critics bytes."""
+
+    run_config: str
+    weights: bytes
+    critics: bytes | None
+
+
+def actor_from_run(run_dir: Path) -> RunActor:
+    """A run directory's ``config.yaml`` text (with the run's last α added as ``final_alpha``), actor bytes, and
+    critics bytes (:func:`dock.runs.critics_bytes`: ``None`` for a run shipped without them)."""
+    from dock.runs import ACTOR_FILE, critics_bytes, read_run_config
 
     run_dir = Path(run_dir)
     meta = read_run_config(run_dir)  # ConfigError naming the file if it is not a run
@@ -158,7 +167,7 @@ def actor_from_run(run_dir: Path) -> tuple[str, bytes]:
     alpha = _last_alpha(run_dir / "metrics.csv")
     if alpha is not None:
         meta["final_alpha"] = alpha
-    return yaml.safe_dump(meta, sort_keys=False), weights_path.read_bytes()
+    return RunActor(yaml.safe_dump(meta, sort_keys=False), weights_path.read_bytes(), critics_bytes(run_dir))
 
 
 def _last_alpha(path: Path) -> float | None:
@@ -216,7 +225,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     from dock.image_run import ENV_METADATA_KEY
     from dock.optimize import run_sweep
     from dock.optimize_rules import Rule, choice_document, choose
-    from dock.runs import ACTOR_FILE
+    from dock.runs import ACTOR_FILE, critics_bytes
     from neuromorphic_coproc.image import ImageVersion, build_image
     from neuromorphic_coproc.keys import SigningKey, key_id_hex
     from neuromorphic_coproc.network import NeuronKind
@@ -238,8 +247,8 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
         if actor_dir is None:
             raise FinetuneError(f"the dock has no actor for device {device_id!r}'s active image {device.active_sha256[:12]}; "
                                 "pass --actor RUN_DIR (the run it was exported from, e.g. dock/artifacts/kenv-hsac-s1)")
-        config_text, weights = actor_from_run(actor_dir)
-        store.add_actor(device.active_sha256, config_text, weights, source=str(actor_dir))
+        run = actor_from_run(actor_dir)
+        store.add_actor(device.active_sha256, run.run_config, run.weights, critics=run.critics, source=str(actor_dir))
         record = store.actor(device.active_sha256)
         assert record is not None
     meta = yaml.safe_load(record.run_config)
@@ -273,7 +282,8 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     if critic_warmup is not None:
         cfg = replace(cfg, critic_warmup_fraction=min(1.0, critic_warmup / steps))
     validate(cfg)
-    trainer, current, summary = train_candidate(meta, record.weights, fit.profile, transitions, cfg, seed, run_dir, progress)
+    trainer, current, summary = train_candidate(meta, record.weights, fit.profile, transitions, cfg, seed, run_dir, progress,
+                                                 critics=record.critics)
     (run_dir / "patient.yaml").write_text(_profile_yaml(fit.profile))
     verdict = gate(trainer.actor, current, fit.profile, cfg, force=force)
     doc = {"fit": fit.as_dict(), "fit_error": fit_err, "train": _json_safe(summary), "config": to_dict(cfg),
@@ -315,7 +325,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
                     patient=json.loads(json.dumps(fit.as_dict()["profile"])))
     store.add_image(sha, data, version, key_id_hex(signing_key.public_key), str(image))
     store.add_actor(sha, yaml.safe_dump(meta_out, sort_keys=False), (run_dir / ACTOR_FILE).read_bytes(),
-                    parent_sha256=device.active_sha256, source=str(run_dir))
+                    parent_sha256=device.active_sha256, source=str(run_dir), critics=critics_bytes(run_dir))
     job = store.queue_flash(device_id, sha)
     doc.update(neuron=neuron.value, tau=tau, version=version, image=str(image))
     fid = store.record_finetune(device_id, device.active_sha256, sha, job, upto, len(rows), steps, seed, _json_safe(doc))

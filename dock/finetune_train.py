@@ -52,6 +52,7 @@ class FinetuneConfig:
     gate_episodes: int = param(3, "deterministic episodes per actor on the fitted patient for the acceptance gate", low=1, high=1000)
     gate_seed: int = param(20_000, "seed of the gate's first episode (episode i: gate_seed + i)", low=0, high=2**31 - 1)
     optimize_episodes: int = param(3, "SPTTQ episodes per cut-off (the full 'neurehab optimize' default is 50)", low=1, high=10_000)
+    reuse_critics: bool = param(True, "continue the actor's run's critics where the store has them (no pretraining); else new critics")
 
     def critic_warmup(self) -> int:
         """Steps with the actor frozen: ``critic_warmup_fraction`` of ``steps``."""
@@ -186,7 +187,8 @@ def prepare(trainer: Any, cfg: FinetuneConfig, reference: Any | None, transition
 
 
 def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfile, transitions: list, cfg: FinetuneConfig,
-                    seed: int, run_dir: Any, progress: bool = False) -> tuple[Any, Any, dict[str, Any]]:
+                    seed: int, run_dir: Any, progress: bool = False, critics: bytes | None = None
+                    ) -> tuple[Any, Any, dict[str, Any]]:
     """Train a candidate from the actor ``weights`` of run config ``meta`` in KENV with ``patient`` (module
     docstring): ``(trainer, starting actor, training summary)``. ``run_dir`` becomes a training run directory
     (``config.yaml`` with the fine-tune's settings, ``metrics.csv``, ``actor.safetensors``)."""
@@ -216,6 +218,13 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     tensors, _ = load_checkpoint(tmp)
     tmp.unlink()
     load_module("actor", trainer.actor, tensors)
+    warm = critics is not None and cfg.reuse_critics
+    if warm:  # the run's own critics: they already know this actor's values, on the generic patients
+        tmp.write_bytes(critics)
+        critic_tensors, _ = load_checkpoint(tmp)
+        tmp.unlink()
+        trainer.load_critics(critic_tensors)
+        cfg = replace(cfg, mc_pretrain=False, critic_pretrain_updates=0)
     start = copy.deepcopy(trainer.actor).eval()
     for s, s2, a, r, done in transitions:
         trainer.rb.add(s, s2, a, r, done)
@@ -226,6 +235,7 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     trainer._reset_env(seed=seed)
     summary = trainer.train(progress=progress)
     summary["final_alpha"] = trainer.alpha
+    summary["critics"] = "continued" if warm else "new"
     return trainer, start, summary
 
 

@@ -363,7 +363,7 @@ def flash_main(argv: list[str]) -> int:
                 raise StoreError(f"unknown device {ns.device!r}; add it with 'neurehab dock add-device --id {ns.device}'")
             store.add_image(sha, data, str(image.header.version), key_id_hex(image.public_key), str(ns.image))
             if actor is not None:
-                store.add_actor(sha, *actor, source=str(ns.actor))
+                store.add_actor(sha, actor.run_config, actor.weights, critics=actor.critics, source=str(ns.actor))
             job = store.queue_flash(ns.device, sha, ns.force)
     except StoreError as exc:
         return _fail(prog, exc)

@@ -30,6 +30,8 @@ from envs.config import ConfigError, read_yaml
 RUN_CONFIG = "config.yaml"
 ACTOR_FILE = "actor.safetensors"
 CHECKPOINT_FILE = "checkpoint.safetensors"
+#: the critics (both Q networks, their targets and log α) a finished run ends with; fine-tuning continues from them
+CRITICS_FILE = "critics.safetensors"
 #: keys every run config has (written by ``Trainer.write_run_config``)
 REQUIRED_KEYS = ("env", "algo", "seed", "train")
 
@@ -114,3 +116,25 @@ def load_actor(run_dir: Path, device: str = "cpu") -> tuple[nn.Module, dict[str,
     load_module("actor", actor, tensors)
     actor.eval()
     return actor.to(device), meta, env
+
+
+def critics_bytes(run_dir: Path) -> bytes | None:
+    """The run's critics as ``critics.safetensors`` bytes (Q networks, targets, log α), or ``None``.
+
+    From ``critics.safetensors`` where the run wrote one, else cut out of ``checkpoint.safetensors`` (runs trained
+    before the critics file existed; the replay buffer is left behind), else ``None`` (a shipped actor without
+    its critics)."""
+    import json
+
+    from safetensors.torch import save
+
+    from dock.checkpoint import META_KEY
+
+    run_dir = Path(run_dir)
+    if (run_dir / CRITICS_FILE).is_file():
+        return (run_dir / CRITICS_FILE).read_bytes()
+    if not (run_dir / CHECKPOINT_FILE).is_file():
+        return None
+    tensors, meta = load_checkpoint(run_dir / CHECKPOINT_FILE)
+    keep = {k: v.contiguous() for k, v in tensors.items() if k.startswith(("qf.", "qf_target.")) or k == "log_alpha"}
+    return save(keep, metadata={META_KEY: json.dumps({"kind": "critics", "global_step": meta.get("global_step")})})

@@ -49,7 +49,7 @@ from dock.checkpoint import (
 from dock.config import Algo, TrainConfig, load_train_config
 from dock.mixed_precision import native_bf16_matmul, recast_after_step
 from dock.networks import TwinQ, TwinSpikingQ
-from dock.runs import make_actor, make_env, read_run_config, spiking_params
+from dock.runs import ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, make_actor, make_env, read_run_config, spiking_params
 from dock.snn import track_spike_weights
 from envs.config import to_dict
 
@@ -215,7 +215,7 @@ class Trainer:
     @classmethod
     def create(cls, run_dir: Path, env_name: str, algo: Algo, cfg: TrainConfig, seed: int, device: str) -> "Trainer":
         run_dir = Path(run_dir)
-        if (run_dir / "checkpoint.safetensors").exists():
+        if (run_dir / CHECKPOINT_FILE).exists():
             raise FileExistsError(f"{str(run_dir)!r} already holds a run; continue it with --resume {run_dir} or choose another --out")
         trainer = cls(run_dir, env_name, algo, cfg, seed, device)  # builds the env first: a bad id leaves no directory
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -233,7 +233,7 @@ class Trainer:
         if total_steps is not None:
             cfg = load_train_config(to_dict(cfg), total_steps=total_steps)
         trainer = cls(run_dir, meta_cfg["env"], Algo(meta_cfg["algo"]), cfg, int(meta_cfg["seed"]), device or meta_cfg["device"])
-        trainer.load_state(run_dir / "checkpoint.safetensors")
+        trainer.load_state(run_dir / CHECKPOINT_FILE)
         trainer.write_run_config()
         return trainer
 
@@ -394,6 +394,7 @@ class Trainer:
         self.wall_s = wall0 + time.perf_counter() - t_start
         self.save_state()
         self.save_actor()
+        self.save_critics()
         sps = (self.global_step - steps0) / max(1e-9, time.perf_counter() - t_start)
         return {"global_step": self.global_step, "episodes": self.episode, "steps_per_s": sps,
                 "recent_return": float(np.mean(self.recent_returns)) if self.recent_returns else None}
@@ -402,7 +403,22 @@ class Trainer:
     def save_actor(self) -> None:
         tensors: dict[str, torch.Tensor] = {}
         module_tensors("actor", self.actor, tensors)
-        save_checkpoint(self.run_dir / "actor.safetensors", tensors, {"kind": "actor", "algo": self.algo.value})
+        save_checkpoint(self.run_dir / ACTOR_FILE, tensors, {"kind": "actor", "algo": self.algo.value})
+
+    def save_critics(self) -> None:
+        """``critics.safetensors``: the Q networks, their targets and log α, without the replay buffer (a few
+        hundred kB), so that a fine-tune can continue the run's critics rather than learn new ones."""
+        tensors: dict[str, torch.Tensor] = {}
+        module_tensors("qf", self.qf, tensors)
+        module_tensors("qf_target", self.qf_target, tensors)
+        tensors["log_alpha"] = self.log_alpha.detach()
+        save_checkpoint(self.run_dir / CRITICS_FILE, tensors, {"kind": "critics", "algo": self.algo.value,
+                                                                       "global_step": self.global_step})
+
+    def load_critics(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Q networks and targets from ``critics.safetensors``'s (or a checkpoint's) tensors; α is left as set."""
+        load_module("qf", self.qf, tensors)
+        load_module("qf_target", self.qf_target, tensors)
 
     def save_state(self) -> None:
         tensors: dict[str, torch.Tensor] = {}
@@ -421,7 +437,7 @@ class Trainer:
             "opt_actor": flatten_optimizer("opt.actor", self.actor_opt.state_dict(), tensors),
             "opt_alpha": flatten_optimizer("opt.alpha", self.alpha_opt.state_dict(), tensors) if self.alpha_opt else None,
         }
-        save_checkpoint(self.run_dir / "checkpoint.safetensors", tensors, meta)
+        save_checkpoint(self.run_dir / CHECKPOINT_FILE, tensors, meta)
 
     def load_state(self, path: Path) -> None:
         tensors, meta = load_checkpoint(path)

@@ -16,7 +16,8 @@ applied in order, each in its own transaction with the version bump, so a crash 
 previous version whole (PostgreSQL's DDL is transactional too; an advisory lock makes two docks opening one
 database at once migrate it once). A database written by a newer neurehab (a version this code does not know)
 is refused. Version 2 adds ``actors`` (the torch actor behind an image: fine-tuning continues it) and
-``finetunes`` (what each ``neurehab dock finetune`` used and produced).
+``finetunes`` (what each ``neurehab dock finetune`` used and produced); version 3 keeps an actor's critics
+beside it (``actors.critics``), so that a fine-tune continues them.
 
 Telemetry is stored exactly once: the primary key is ``(device_id, session, seq)`` and a record already
 there is counted as a duplicate and left as it was (a batch re-sent after a lost acknowledgement). The
@@ -125,7 +126,8 @@ class SessionRow:
 
 @dataclass(frozen=True)
 class ActorRecord:
-    """The torch actor behind image ``sha256``: its run's ``config.yaml`` text and ``actor.safetensors`` bytes."""
+    """The torch actor behind image ``sha256``: its run's ``config.yaml`` text and ``actor.safetensors`` bytes, and
+    the run's ``critics.safetensors`` bytes where the dock has them (schema 3; ``None`` otherwise)."""
 
     sha256: str
     run_config: str
@@ -133,6 +135,7 @@ class ActorRecord:
     parent_sha256: str | None
     source: str
     added_at: str
+    critics: bytes | None = None
 
 
 @dataclass(frozen=True)
@@ -467,19 +470,22 @@ class Store:
 
     # ------------------------------------------------------------------ actors and fine-tunes
     def add_actor(self, sha256: str, run_config: str, weights: bytes, *, parent_sha256: str | None = None,
-                  source: str = "") -> None:
-        """Record the torch actor image ``sha256`` was exported from (a later record for it replaces it)."""
+                  source: str = "", critics: bytes | None = None) -> None:
+        """Record the torch actor image ``sha256`` was exported from, with its run's critics if known (a later
+        record for it replaces it)."""
         with self._tx():
-            self._x("INSERT INTO actors (sha256, run_config, weights, parent_sha256, source, added_at) "
-                    "VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (sha256) DO UPDATE SET run_config = excluded.run_config, "
+            self._x("INSERT INTO actors (sha256, run_config, weights, parent_sha256, source, added_at, critics) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (sha256) DO UPDATE SET run_config = excluded.run_config, "
                     "weights = excluded.weights, parent_sha256 = excluded.parent_sha256, source = excluded.source, "
-                    "added_at = excluded.added_at",
-                    (sha256, run_config, bytes(weights), parent_sha256, source, self._stamp()))
+                    "added_at = excluded.added_at, critics = excluded.critics",
+                    (sha256, run_config, bytes(weights), parent_sha256, source, self._stamp(),
+                     None if critics is None else bytes(critics)))
 
     def actor(self, sha256: str) -> ActorRecord | None:
-        row = self._one("SELECT sha256, run_config, weights, parent_sha256, source, added_at FROM actors "
+        row = self._one("SELECT sha256, run_config, weights, parent_sha256, source, added_at, critics FROM actors "
                         "WHERE sha256 = ?", (sha256,))
-        return None if row is None else ActorRecord(row[0], row[1], bytes(row[2]), row[3], row[4], row[5])
+        return None if row is None else ActorRecord(row[0], row[1], bytes(row[2]), row[3], row[4], row[5],
+                                                    None if row[6] is None else bytes(row[6]))
 
     def record_finetune(self, device_id: str, from_sha256: str, to_sha256: str, job_id: int | None,
                         upto_docking_id: int, rows_used: int, steps: int, seed: int, summary: dict[str, Any]) -> int:

@@ -119,7 +119,13 @@ CREATE TABLE finetunes (
 CREATE INDEX finetunes_device ON finetunes (device_id, finetune_id)
 """
 
+# The critics of the run an actor came from (Q networks, targets, log α as ``critics.safetensors`` bytes; NULL for
+# an actor shipped without them): a fine-tune continues them rather than learning new critics from one session.
+_V3 = """
+ALTER TABLE actors ADD COLUMN critics BLOB
+"""
+
 #: ``(version, SQL)``: applied in order to bring a database up to :data:`SCHEMA_VERSION`. Written in SQLite's
 #: words; :func:`dock.store_backends.postgres_ddl` maps the types for PostgreSQL.
-MIGRATIONS: tuple[tuple[int, str], ...] = ((1, _V1), (2, _V2))
+MIGRATIONS: tuple[tuple[int, str], ...] = ((1, _V1), (2, _V2), (3, _V3))
 SCHEMA_VERSION = MIGRATIONS[-1][0]

@@ -281,3 +281,20 @@ def test_two_stores_on_one_database_see_each_others_commits(db: Databases) -> No
         assert a.telemetry_keys("chair-01") == [(1, 1)]
 
 
+
+
+def test_an_actor_keeps_its_critics_and_a_version_2_actor_has_none(db: Databases, monkeypatch) -> None:
+    monkeypatch.setattr("dock.store.MIGRATIONS", MIGRATIONS[:2])
+    monkeypatch.setattr("dock.store.SCHEMA_VERSION", 2)
+    with Store(db.url(), durable=False) as s:
+        s._x("INSERT INTO actors (sha256, run_config, weights, parent_sha256, source, added_at) VALUES (?, ?, ?, ?, ?, ?)",
+             ("a" * 64, "env: kenv", b"w", None, "old", "2026-01-01"))
+    monkeypatch.undo()
+    with Store(db.url(), durable=False) as s:
+        assert s.schema_version == SCHEMA_VERSION
+        old = s.actor("a" * 64)
+        assert old is not None and old.weights == b"w" and old.critics is None
+        s.add_actor("b" * 64, "env: kenv", b"w2", critics=b"\x00critics\xff")
+        assert s.actor("b" * 64).critics == b"\x00critics\xff"
+        s.add_actor("b" * 64, "env: kenv", b"w3")  # a later record replaces the earlier, critics too
+        assert s.actor("b" * 64).critics is None and s.actor("b" * 64).weights == b"w3"

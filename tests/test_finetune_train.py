@@ -97,3 +97,47 @@ def test_episode_returns_are_deterministic_and_leave_the_neuron_alone() -> None:
     a = episode_returns(actor, load_patient("constant"), 1, 123)
     b = episode_returns(actor, load_patient("constant"), 1, 123)
     assert a == b and math.isfinite(a[0]) and actor.training and actor.neuron is before
+
+
+def test_a_finished_run_keeps_its_critics_and_a_fine_tune_continues_them(tmp_path: Path) -> None:
+    """``critics.safetensors`` holds the run's Q networks (not the buffer); the same bytes come back cut out of an
+    older run's checkpoint; ``train_candidate`` starts from them instead of pretraining new ones."""
+    import yaml
+
+    from dock.checkpoint import load_checkpoint
+    from dock.config import Algo, load_train_config
+    from dock.finetune import actor_from_run
+    from dock.runs import CRITICS_FILE, critics_bytes
+    from dock.sac import Trainer
+    from dock.finetune_train import train_candidate
+
+    run = tmp_path / "run"
+    trainer = Trainer.create(run, "kenv", Algo.HSAC, load_train_config("smoke", total_steps=40, learning_starts=20), 0, "cpu")
+    trainer.train(progress=False)
+    kept, _ = load_checkpoint(run / CRITICS_FILE)
+    assert not any(k.startswith("rb.") for k in kept) and "log_alpha" in kept
+    for name, p in trainer.qf.state_dict().items():
+        assert torch.equal(kept[f"qf.{name}"], p)
+    (run / CRITICS_FILE).unlink()  # a run from before the critics file: cut out of its checkpoint instead
+    cut = tmp_path / "cut.safetensors"
+    cut.write_bytes(critics_bytes(run))
+    again, _ = load_checkpoint(cut)
+    assert again.keys() == kept.keys() and all(torch.equal(again[k], kept[k]) for k in kept)
+
+    rec = actor_from_run(run)
+    assert rec.critics is not None
+    meta = yaml.safe_load(rec.run_config)
+    cfg = FinetuneConfig(steps=4, critic_warmup_fraction=1.0, critic_pretrain_updates=50, gate_episodes=1)
+    transitions = [(np.zeros(5, np.float32), np.zeros(5, np.float32), np.full(1, 10.0, np.float32), 1.0, False)] * 8
+    warm, _, summary = train_candidate(meta, rec.weights, load_patient("constant"), transitions, cfg, 0, tmp_path / "ft",
+                                       critics=rec.critics)
+    assert summary["critics"] == "continued"
+    cold, _, summary = train_candidate(meta, rec.weights, load_patient("constant"), transitions,
+                                       replace(cfg, reuse_critics=False), 0, tmp_path / "ft-cold", critics=rec.critics)
+    assert summary["critics"] == "new"
+    # the same 4 steps from the same seed: only where the critics started differs
+    moved_warm = max(float((a - kept[f"qf.{n}"]).abs().max()) for n, a in warm.qf.state_dict().items())
+    moved_cold = max(float((a - kept[f"qf.{n}"]).abs().max()) for n, a in cold.qf.state_dict().items())
+    assert moved_warm < moved_cold
+    assert (tmp_path / "ft" / CRITICS_FILE).is_file()  # the fine-tune keeps its critics for the next one
+
