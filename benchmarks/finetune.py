@@ -84,16 +84,23 @@ def one_seed(seed: int, patient: str, steps: int, episodes: int, opt_episodes: i
              generic: Path = GENERIC, config: FinetuneConfig | None = None) -> dict:
     work.mkdir(parents=True, exist_ok=True)
     chair = work / f"chair-{seed}"
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "neurehab", "wheelchair", "--patient", patient, "--seed", str(seed),
-                    "--repetitions", str(repetitions), "--state-dir", str(chair), "--quiet"], check=True, capture_output=True, cwd=ROOT)
-    rows = [json.loads(ln) for ln in (chair / "telemetry.jsonl").read_text().splitlines() if ln.strip()]
     subprocess.run([sys.executable, "-m", "neurehab", "keygen", "--out", str(work / "dock.key"), "--force"],
                    check=True, capture_output=True, cwd=ROOT)
+    image, boot = SHIPPED_IMAGE, []
+    if generic.resolve() != GENERIC.resolve():  # the wheelchair runs the generic actor's own image (as the shipped one)
+        image = work / "generic.img"
+        subprocess.run([sys.executable, "-m", "neurehab", "export", str(generic), "--out", str(image), "--key",
+                        str(work / "dock.key"), "--neuron", "sleaky", "--tau", "6"], check=True, capture_output=True, cwd=ROOT)
+        boot = ["--image", str(image), "--trusted-key", str(work / "dock.key.pub")]
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "neurehab", "wheelchair", "--patient", patient, "--seed", str(seed),
+                    "--repetitions", str(repetitions), "--state-dir", str(chair), "--quiet", *boot],
+                   check=True, capture_output=True, cwd=ROOT)
+    rows = [json.loads(ln) for ln in (chair / "telemetry.jsonl").read_text().splitlines() if ln.strip()]
     with Store(work / f"dock-{seed}.db", durable=False) as store:
         store.add_device("chair", b"k" * 32)
         store.store_telemetry("chair", store.begin_docking("chair", "benchmark"), rows)
-        sha = hashlib.sha256(SHIPPED_IMAGE.read_bytes()).hexdigest()
+        sha = hashlib.sha256(image.read_bytes()).hexdigest()
         store.update_status("chair", sha, "0.0.0+0", None, "none")
         t1 = time.perf_counter()
         res = finetune_device(store, "chair", steps=steps, seed=seed, out_dir=work / "runs", key=work / "dock.key",
@@ -109,6 +116,17 @@ def one_seed(seed: int, patient: str, steps: int, episodes: int, opt_episodes: i
     return {"seed": seed, "rows": len(rows), "fit": res.fit, "fit_error": res.fit_error, "neuron": res.neuron,
             "tau": res.tau, "transitions_seeded": res.transitions_seeded, "session_s": round(t1 - t0, 1),
             "finetune_s": round(t2 - t1, 1), "gate": res.gate, "train": res.train, "eval": evals}
+
+
+def _value(text: str) -> object:
+    """A --set value: YAML, with '1e-5' read as the number (YAML 1.1 wants '1.0e-5')."""
+    value = yaml.safe_load(text)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
 
 
 def _shown(path: Path) -> str:
@@ -131,7 +149,7 @@ def main() -> int:
     add_results_argument(ap, "finetune.json")
     ns = ap.parse_args()
     try:
-        config = load_config(FinetuneConfig, {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in ns.set)})
+        config = load_config(FinetuneConfig, {k: _value(v) for k, v in (kv.split("=", 1) for kv in ns.set)})
     except ValueError as exc:  # ConfigError, or a --set without '='
         ap.error(f"--set: {exc}")
     config = replace(config, steps=ns.steps)

@@ -43,6 +43,8 @@ from dock.config import EVAL_EPISODES  # noqa: E402
 DEFAULT_RUNS = "runs/InvertedPendulum-v5-*-mujoco-s*"
 #: (env, minimum mean return of every seed): the issue's goal
 GOALS = {"InvertedPendulum-v5": 950.0}
+#: env: (algo, reference algo, largest shortfall): HSAC's mean within 15 % of ASAC's at the same steps
+RELATIVE_GOALS = {"HalfCheetah-v5": ("hsac", "asac", 0.15)}
 #: training minutes per HalfCheetah run the issue allows
 HALFCHEETAH_MINUTES = 45.0
 LOAD_FILE = "LOAD.txt"
@@ -106,8 +108,44 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def relative_goals(groups: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """:data:`RELATIVE_GOALS` checked where both algorithms were trained for the same steps."""
+    out = []
+    by = {(g["env"], g["algo"]): g for g in groups}
+    for env, (algo, ref, shortfall) in RELATIVE_GOALS.items():
+        a, b = by.get((env, algo)), by.get((env, ref))
+        if a is None or b is None:
+            continue
+        same = a["total_steps"] == b["total_steps"]
+        ratio = a["mean"] / b["mean"] if b["mean"] > 0 else None
+        out.append({"env": env, "algo": algo, "reference": ref, "steps": a["total_steps"], "same_steps": same,
+                    "ratio": ratio, "shortfall_allowed": shortfall,
+                    "met": bool(same and ratio is not None and ratio >= 1.0 - shortfall)})
+    return out
+
+
+def merge_kept(rows: list[dict[str, Any]], path: Path) -> list[dict[str, Any]]:
+    """``rows`` plus the rows of ``path`` (an earlier results file) for the envs not evaluated now, each marked
+    with the date it was evaluated (their run folders need not exist any more)."""
+    import json
+
+    if not path.is_file():
+        return rows
+    doc = json.loads(path.read_text())
+    now = {r["env"] for r in rows}
+    kept = [{**r, "kept_from": r.get("kept_from") or doc["provenance"]["date"]} for r in doc["figures"]["runs"]
+            if r["env"] not in now]
+    return kept + rows
+
+
 def halfcheetah_budget(groups: list[dict[str, Any]]) -> dict[str, Any]:
-    """Steps a :data:`HALFCHEETAH_MINUTES`-minute HalfCheetah run would get, per algorithm, at the measured rate."""
+    """The HalfCheetah runs' steps and wall time where they were trained; else the steps a
+    :data:`HALFCHEETAH_MINUTES`-minute run would get, per algorithm, at the measured rate."""
+    trained = {g["algo"]: g for g in groups if g["env"] == "HalfCheetah-v5"}
+    if trained:
+        return {"env": "HalfCheetah-v5", "trained": True, "minutes_per_run": HALFCHEETAH_MINUTES,
+                "per_algo": {a: {"steps": g["total_steps"], "steps_per_s_measured": g["steps_per_s"]} for a, g in trained.items()},
+                "reason": "trained"}
     seconds = HALFCHEETAH_MINUTES * 60.0
     per_algo = {g["algo"]: {"steps_per_s_measured": g["steps_per_s"], "steps_in_budget": int(g["steps_per_s"] * seconds)}
                 for g in groups}
@@ -120,6 +158,7 @@ def main() -> int:
     ap.add_argument("runs", nargs="*", type=Path, help=f"run folders (default {DEFAULT_RUNS})")
     ap.add_argument("--episodes", type=int, default=EVAL_EPISODES, help=f"evaluation episodes per run (default {EVAL_EPISODES})")
     ap.add_argument("--figures", type=Path, default=Path("benchmarks/figures"), help="'none' draws no figures")
+    ap.add_argument("--merge", action="store_true", help="keep the results file's rows for the envs not evaluated now")
     add_results_argument(ap, "mujoco.json")
     args = ap.parse_args()
     if args.episodes < 1:
@@ -131,6 +170,8 @@ def main() -> int:
     rows = report_runs(runs, args.episodes)
     for run, row in zip(runs, rows):
         row["load_1min"] = read_load(run)
+    if args.merge and str(args.results).lower() != "none":
+        rows = merge_kept(rows, Path(args.results))
     groups = summarise(rows)
     for g in groups:
         verdict = "" if g["goal"] is None else f"; goal ≥ {g['goal']:g}: {'met' if g['goal_met'] else 'NOT met'}"
@@ -139,6 +180,7 @@ def main() -> int:
     write_result(args.results, "benchmarks/mujoco_tasks.py", {
         "episodes": args.episodes, "runs": rows, "groups": groups, "published": PUBLISHED,
         "published_not_found": NOT_FOUND, "halfcheetah": halfcheetah_budget(groups),
+        "relative_goals": relative_goals(groups),
     })
     if str(args.figures).lower() != "none":
         draw_curves(runs, args.figures, prefix="train_mujoco")

@@ -4,8 +4,9 @@
         [--results benchmarks/results/seeds.json]
 
 Each run is evaluated as ``benchmarks/train_report.py`` does (deterministic policy, ``--episodes`` episodes
-from seed 10000; last-10 training return from ``metrics.csv``). Runs are grouped by (env, algo, actor lr,
-critic lr, steps trained): one group is one configuration over its seeds. Per group: the final eval return of
+from seed 10000; last-10 training return from ``metrics.csv``). Runs are grouped by (env, algo, the ANN
+products' precision ``ann_matmul``, actor lr, critic lr, steps trained): one group is one configuration
+over its seeds. Per group: the final eval return of
 each seed (in seed order), their mean and population standard deviation (``numpy.std``, ddof 0) and median,
 and the mean of the seeds' last-10 training returns. Curves go to ``FIGURES/train_seeds_ENV.png``.
 
@@ -27,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.record import write_result  # noqa: E402
 from benchmarks.train_report import draw_curves, parse_run_args, report_runs  # noqa: E402
 
-GROUP_KEYS = ("env", "algo", "policy_lr", "q_lr", "steps_trained")
+GROUP_KEYS = ("env", "algo", "ann_matmul", "policy_lr", "q_lr", "steps_trained")
 
 
 def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

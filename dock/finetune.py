@@ -16,10 +16,11 @@
 3. **Training** (:mod:`dock.finetune_train`, :class:`~dock.finetune_train.FinetuneConfig`) continues SAC from
    the actor in KENV with the fitted patient, conservatively: the replay buffer seeded with the uploaded
    transitions (s = record k's observation, a = its action, s′ = record k+1's, r = KENV's reward for what the
-   telemetry shows, :func:`uploaded_transitions`), learning from the first step; new critics (the store keeps
-   actors only) pretrained on the uploaded repetitions' discounted returns, then learning alone while the
-   actor is frozen; then small actor steps with a behaviour-cloning term toward the starting actor, α fixed at
-   the value the actor's own run ended with.
+   telemetry shows, :func:`uploaded_transitions`), learning from the first step; the actor's own critics
+   continued where the store has them (``actors.critics``: the run's ``critics.safetensors``), else new ones
+   learned conservatively (:mod:`dock.finetune_train` says which settings each case trains with and why);
+   α fixed at the value the actor's own run ended with. The fine-tuned actor's critics are stored with it, so
+   the next fine-tune continues them too.
 4. **The gate.** The candidate and the current actor run the same few episodes with the fitted patient (the
    dock does not know the true one); the candidate goes on only if its mean return is at least the current
    actor's (``force``: regardless). Otherwise the fine-tune is recorded with no job (its telemetry counts as
@@ -280,7 +281,8 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     cfg = replace(config or FinetuneConfig(), steps=steps,
                   **({} if optimize_episodes is None else {"optimize_episodes": optimize_episodes}))
     if critic_warmup is not None:
-        cfg = replace(cfg, critic_warmup_fraction=min(1.0, critic_warmup / steps))
+        frac = min(1.0, critic_warmup / steps)  # the same frozen steps whichever critics the actor has
+        cfg = replace(cfg, critic_warmup_fraction=frac, new_critics_warmup_fraction=frac)
     validate(cfg)
     trainer, current, summary = train_candidate(meta, record.weights, fit.profile, transitions, cfg, seed, run_dir, progress,
                                                  critics=record.critics)
@@ -421,7 +423,8 @@ def main(argv: list[str]) -> int:
                     help="simulated patients: the true profile (shipped name or YAML) to report the fit error "
                     "against (default: a shipped name in the device's label as 'patient NAME', if any)")
     ap.add_argument("--critic-warmup", type=int, default=None, metavar="N",
-                    help=f"steps with the actor frozen first (default {defaults.critic_warmup_fraction:g} of --steps)")
+                    help=f"steps with the actor frozen first (default {defaults.critic_warmup_fraction:g} of --steps with the "
+                    f"actor's critics, {defaults.new_critics_warmup_fraction:g} with new ones)")
     ap.add_argument("--optimize-episodes", "--episodes", dest="optimize_episodes", type=positive_int,
                     default=defaults.optimize_episodes,
                     help=f"SPTTQ episodes per cut-off (default {defaults.optimize_episodes})")

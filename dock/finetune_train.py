@@ -1,23 +1,26 @@
 """A fine-tune's training and its acceptance gate (steps 3 and 4 of :mod:`dock.finetune`).
 
 **Training** continues SAC (:class:`dock.sac.Trainer`, the actor's own run config) from a trained actor in KENV
-with the fitted patient, conservatively, because a trained actor is easy to wreck and a few thousand steps
-cannot rebuild one (:class:`FinetuneConfig`, one field per choice):
+with the fitted patient (:class:`FinetuneConfig`, one field per choice):
 
 1. the replay buffer is seeded with the uploaded transitions, the actor's own behaviour on this patient;
-2. the critics are new (the shipped actors come without theirs), so they first learn the actor's values alone:
-   ``critic_pretrain_updates`` critic updates on the seeded buffer before the first environment step, then
-   ``critic_warmup_fraction`` of the steps with the actor frozen (``Trainer.actor_frozen_until``): policy
-   evaluation of the current actor on fresh rollouts;
-3. the actor then moves with a small learning rate (``policy_lr``) and a behaviour-cloning term toward the
-   actor it started from (``Trainer.actor_penalty``)::
+2. **the critics.** Where the store keeps the actor's critics (its training run's ``critics.safetensors``, or
+   fitted to a shipped actor by ``neurehab dock fit-critics``, :mod:`dock.critic_fit`), SAC continues them:
+   ``critic_warmup_fraction`` of the steps with the actor frozen (``Trainer.actor_frozen_until``) while they
+   meet the patient, then plain SAC at the run's own actor rate (``policy_lr`` 1e-4, ``bc_weight`` 0). This is
+   what makes a fine-tune gain anything: with the same settings and new critics the actor collapsed to half
+   its return in 3 000 steps (3 of 3 seeds, benchmarks/RESULTS.md);
+3. **without them** the critics are new and the actor moves hardly at all (the ``new_critics_*`` fields):
+   ``critic_pretrain_updates`` updates on the uploaded repetitions' discounted returns, half the steps with
+   the actor frozen, then a learning rate of 2e-7 and a behaviour-cloning term toward the starting actor
+   (``Trainer.actor_penalty``)::
 
        J = E[α log π(a|s) − min_i Q_i(s, a)] + λ·E[((μ(s) − μ₀(s)) / s_a)²]
 
    μ the actor's deterministic action, μ₀ the starting actor's, s_a the action scale (so the term is in
-   normalised action units, [−1, 1]); λ = ``bc_weight``;
-4. α is held at the value the actor's own run ended with (``fixed_alpha``): autotuning from there chases
-   the target entropy with a critic that does not know the policy yet.
+   normalised action units, [−1, 1]); λ = ``bc_weight``. That is safe and gains nothing (the gate refused 3 of
+   3 such candidates, 0.3 % below the generic actor);
+4. α is held at the value the actor's own run ended with (``fixed_alpha``).
 
 **Gate** (:func:`gate`): the dock does not know the true patient, only the fitted one. Both the candidate and
 the current actor run ``gate_episodes`` deterministic episodes (Leaky neurons over all T time steps, as
@@ -28,7 +31,7 @@ least the current actor's.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -41,14 +44,17 @@ from envs.patients import PatientProfile
 class FinetuneConfig:
     """How ``neurehab dock finetune`` trains, gates and optimises (defaults: the evidence in benchmarks/RESULTS.md)."""
 
-    steps: int = param(1500, "environment steps of training with the fitted patient", low=1, high=10**8)
-    critic_pretrain_updates: int = param(1000, "critic-only updates on the seeded buffer before the first step", low=0, high=10**7)
-    critic_warmup_fraction: float = param(0.5, "fraction of the steps with the actor frozen (critics learn its values)", low=0.0, high=1.0)
-    policy_lr: float = param(2e-7, "actor learning rate (Adam) while fine-tuning", low=0.0, high=1.0, low_open=True)
-    bc_weight: float = param(10.0, "λ: weight of the behaviour-cloning term toward the starting actor", low=0.0, high=1e6)
+    steps: int = param(6000, "environment steps of training with the fitted patient", low=1, high=10**8)
+    critic_pretrain_updates: int = param(1000, "new critics: updates on the seeded buffer before the first step", low=0, high=10**7)
+    critic_warmup_fraction: float = param(0.2, "continued critics: fraction of the steps with the actor frozen (the critics meet the patient)", low=0.0, high=1.0)
+    policy_lr: float = param(1e-4, "continued critics: actor learning rate (Adam), the cpu config's own", low=0.0, high=1.0, low_open=True)
+    bc_weight: float = param(0.0, "continued critics: λ, weight of the behaviour-cloning term toward the starting actor", low=0.0, high=1e6)
+    new_critics_warmup_fraction: float = param(0.5, "new critics: fraction of the steps with the actor frozen", low=0.0, high=1.0)
+    new_critics_policy_lr: float = param(2e-7, "new critics: actor learning rate (Adam)", low=0.0, high=1.0, low_open=True)
+    new_critics_bc_weight: float = param(10.0, "new critics: λ of the behaviour-cloning term", low=0.0, high=1e6)
     fixed_alpha: bool = param(True, "hold α at the actor's run's final α (no autotune)")
     decoder_only: bool = param(False, "train only the actor's decoders (μ and log σ heads); the spiking layers stay as they are")
-    mc_pretrain: bool = param(True, "pretrain the critics on the uploaded repetitions' discounted returns (else TD updates)")
+    mc_pretrain: bool = param(True, "new critics: pretrain them on the uploaded repetitions' discounted returns (else TD updates)")
     gate_episodes: int = param(3, "deterministic episodes per actor on the fitted patient for the acceptance gate", low=1, high=1000)
     gate_seed: int = param(20_000, "seed of the gate's first episode (episode i: gate_seed + i)", low=0, high=2**31 - 1)
     optimize_episodes: int = param(3, "SPTTQ episodes per cut-off (the full 'neurehab optimize' default is 50)", low=1, high=10_000)
@@ -57,6 +63,12 @@ class FinetuneConfig:
     def critic_warmup(self) -> int:
         """Steps with the actor frozen: ``critic_warmup_fraction`` of ``steps``."""
         return round(self.critic_warmup_fraction * self.steps)
+
+    def for_new_critics(self) -> "FinetuneConfig":
+        """The settings a fine-tune with new critics trains with: the ``new_critics_*`` fields in place of the
+        continued critics' ones."""
+        return replace(self, critic_warmup_fraction=self.new_critics_warmup_fraction, policy_lr=self.new_critics_policy_lr,
+                       bc_weight=self.new_critics_bc_weight)
 
 
 @dataclass(frozen=True)
@@ -193,7 +205,6 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     docstring): ``(trainer, starting actor, training summary)``. ``run_dir`` becomes a training run directory
     (``config.yaml`` with the fine-tune's settings, ``metrics.csv``, ``actor.safetensors``)."""
     import copy
-    from dataclasses import replace
     from pathlib import Path
 
     import gymnasium as gym
@@ -203,6 +214,9 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     from dock.sac import Trainer
 
     run_dir = Path(run_dir)
+    warm = critics is not None and cfg.reuse_critics
+    # continued critics already know this actor's values (on the generic patients): no pretraining
+    cfg = replace(cfg, mc_pretrain=False, critic_pretrain_updates=0) if warm else cfg.for_new_critics()
     train = dict(meta["train"])
     train.update(total_steps=cfg.steps, learning_starts=0, checkpoint_every=cfg.steps, policy_lr=cfg.policy_lr,
                  buffer_size=max(int(train.get("buffer_size", 30_000)), len(transitions) + cfg.steps))
@@ -218,19 +232,17 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     tensors, _ = load_checkpoint(tmp)
     tmp.unlink()
     load_module("actor", trainer.actor, tensors)
-    warm = critics is not None and cfg.reuse_critics
-    if warm:  # the run's own critics: they already know this actor's values, on the generic patients
+    if warm:
         tmp.write_bytes(critics)
         critic_tensors, _ = load_checkpoint(tmp)
         tmp.unlink()
         trainer.load_critics(critic_tensors)
-        cfg = replace(cfg, mc_pretrain=False, critic_pretrain_updates=0)
     start = copy.deepcopy(trainer.actor).eval()
     for s, s2, a, r, done in transitions:
         trainer.rb.add(s, s2, a, r, done)
     if len(trainer.rb) < tcfg.batch_size:  # too few uploaded steps to sample a batch: gather some first
         trainer.cfg = replace(tcfg, learning_starts=tcfg.batch_size)
-        trainer.select_action = lambda: _policy_action(trainer)  # the trained actor explores, not uniform noise
+        trainer.select_action = lambda: policy_action(trainer)  # the trained actor explores, not uniform noise
     prepare(trainer, cfg, start, transitions)
     trainer._reset_env(seed=seed)
     summary = trainer.train(progress=progress)
@@ -239,7 +251,8 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     return trainer, start, summary
 
 
-def _policy_action(trainer: Any) -> np.ndarray:
+def policy_action(trainer: Any) -> np.ndarray:
+    """A sample of the trainer's actor at its current observation (the trained actor explores, not uniform noise)."""
     import torch
 
     with torch.no_grad():

@@ -92,6 +92,7 @@ DOCK_SUBCOMMANDS: dict[str, SubCommand] = {
     "export-telemetry": SubCommand("dock.link_cli", "export_telemetry_main", "export per-step telemetry (csv, parquet)"),
     "flash": SubCommand("dock.link_cli", "flash_main", "queue a signed image for a wheelchair's next docking"),
     "finetune": SubCommand("dock.finetune", "main", "fine-tune a device's actor from its telemetry; sign and queue it"),
+    "fit-critics": SubCommand("dock.critic_fit", "main", "fit critics to an actor shipped without them (for finetune)"),
 }
 
 

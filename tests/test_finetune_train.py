@@ -141,3 +141,23 @@ def test_a_finished_run_keeps_its_critics_and_a_fine_tune_continues_them(tmp_pat
     assert moved_warm < moved_cold
     assert (tmp_path / "ft" / CRITICS_FILE).is_file()  # the fine-tune keeps its critics for the next one
 
+
+
+def test_the_shipped_generic_actor_has_critics_that_fit_its_networks(tmp_path: Path) -> None:
+    """``dock/artifacts/kenv-hsac-s1/critics.safetensors`` (fitted by ``neurehab dock fit-critics``) loads into
+    critics of the artifact's own config, and ``actor_from_run`` hands it to the store."""
+    from dock.checkpoint import load_checkpoint
+    from dock.config import Algo, load_train_config
+    from dock.finetune import actor_from_run
+    from dock.runs import CRITICS_FILE, read_run_config
+    from dock.sac import Trainer
+
+    rec = actor_from_run(SHIPPED_ACTOR)
+    assert rec.critics == (SHIPPED_ACTOR / CRITICS_FILE).read_bytes()
+    meta = read_run_config(SHIPPED_ACTOR)
+    trainer = Trainer.create(tmp_path / "t", "kenv", Algo.HSAC, load_train_config(meta["train"]), 0, "cpu")
+    tensors, info = load_checkpoint(SHIPPED_ACTOR / CRITICS_FILE)
+    trainer.load_critics(tensors)
+    assert info["kind"] == "critics"
+    for name, p in trainer.qf.state_dict().items():
+        assert torch.equal(p, tensors[f"qf.{name}"])
