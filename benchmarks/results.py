@@ -263,10 +263,11 @@ def _seeds_runs(fig: dict) -> Table:
 
 @table("seeds", "seeds.json")
 def _seeds(fig: dict) -> Table:
-    rows = [[g["env"], g["algo"], _lrs(g), ", ".join(map(str, g["seeds"])), ", ".join(f(x) for x in g["final_returns"]),
-             pm(g["mean"], g["std"]), f(g["median"]), f(g["last10_train_mean"])] for g in fig["groups"]]
-    return Table(["env", "algo", "actor lr / critic lr", "seeds", "final eval return per seed", "mean ± std over seeds",
-                  "median", "last-10 training return, mean"], rows, "llllrrrr")
+    rows = [[g["env"], g["algo"], g.get("ann_matmul", "—"), _lrs(g), ", ".join(map(str, g["seeds"])),
+             ", ".join(f(x) for x in g["final_returns"]), pm(g["mean"], g["std"]), f(g["median"]), f(g["last10_train_mean"])]
+            for g in fig["groups"]]
+    return Table(["env", "algo", "ANN products", "actor lr / critic lr", "seeds", "final eval return per seed",
+                  "mean ± std over seeds", "median", "last-10 training return, mean"], rows, "lllllrrrr")
 
 
 @table("train_throughput", "train_throughput.json")
@@ -368,10 +369,17 @@ def _mujoco(fig: dict) -> list[str]:
                    [[p["task"], f"[{p['source']}]({p['url']})", p["env_version"], f(p["steps"], 0, True),
                      pm(p["mean"], p["std"], 2), p["protocol"], "no"] for p in fig["published"]], "lllrrll").lines()
     hc = fig["halfcheetah"]
+    lines += ["", fig["published_not_found"]]
+    if hc["trained"]:
+        for goal in fig.get("relative_goals", []):
+            lines += ["", f"{goal['env']}: {goal['algo']} / {goal['reference']} mean return = "
+                      f"{'—' if goal['ratio'] is None else f(goal['ratio'], 3)} at {', '.join(map(str, goal['steps']))} steps "
+                      f"(goal ≥ {1 - goal['shortfall_allowed']:g}, same steps: {'yes' if goal['same_steps'] else 'no'}): "
+                      f"{'met' if goal['met'] else '**not met**'}."]
+        return lines
     budget = "; ".join(f"{algo} ≈ {f(v['steps_in_budget'], 0, True)} steps (at {f(v['steps_per_s_measured'], 0)} steps/s)"
                        for algo, v in hc["per_algo"].items())
-    lines += ["", fig["published_not_found"], "",
-              f"{hc['env']}: {'trained' if hc['trained'] else 'not trained'} ({hc['reason']}). A "
+    lines += ["", f"{hc['env']}: not trained ({hc['reason']}). A "
               f"{hc['minutes_per_run']:g}-minute run at the InvertedPendulum runs' measured rates (the loads above) "
               f"would be {budget}."]
     return lines
@@ -401,9 +409,8 @@ def _link_fleet(fig: dict) -> Table:
                    f"{d['p99']:.2f}", f"{fig['server_peak_rss_mib']:.1f}" if fig.get("server_peak_rss_mib") else "—"]])
 
 
-@table("finetune", "finetune.json")
-def _finetune(fig: dict) -> list[str]:
-    """Per patient: generic vs fine-tuned actor (mean ± std over seeds of each seed's mean), then the fit."""
+def _finetune_table(fig: dict) -> list[str]:
+    """Per patient: generic vs fine-tuned actor (mean ± std over seeds of each seed's mean), then the gate and the fit."""
     seeds = fig["seeds"]
 
     def stat(patient: str, who: str, key: str) -> tuple[float, float]:
@@ -414,21 +421,28 @@ def _finetune(fig: dict) -> list[str]:
     rows = []
     for p in fig["patients"]:
         (gr, grs), (tr, trs) = stat(p, "generic", "return"), stat(p, "finetuned", "return")
+        (dr, drs) = stat(p, "deployed", "return")
         (gs, gss), (ts, tss) = stat(p, "generic", "strain"), stat(p, "finetuned", "strain")
         stops = [sum(s["eval"][p][w]["stops"] for s in seeds) for w in ("generic", "finetuned")]
         runs = sum(s["eval"][p]["generic"]["episodes"] for s in seeds)
         rows.append([p + (" (tuned for)" if p == fig["patient"] else ""), pm(gr, grs), pm(tr, trs), rel(tr, gr),
-                     pm(gs, gss, 2), pm(ts, tss, 2), f"{stops[0]}/{runs}", f"{stops[1]}/{runs}"])
+                     pm(dr, drs), pm(gs, gss, 2), pm(ts, tss, 2), f"{stops[0]}/{runs}", f"{stops[1]}/{runs}"])
     errs = [s["fit_error"]["rmse_nm"] for s in seeds]
     rels = [s["fit_error"]["relative"] for s in seeds]
     kinds = [s["fit"]["profile"]["kind"] for s in seeds]
-    return Table(["patient", "generic return", "fine-tuned return", "Δ", "generic strain", "fine-tuned strain",
-                  "generic stops", "fine-tuned stops"], rows, "lrrrrrrr").lines() + [
+    critics = sorted({s["train"].get("critics", "new") for s in seeds})
+    accepted = sum(bool(s["gate"]["accepted"]) for s in seeds)
+    return Table(["patient", "generic return", "fine-tuned return", "Δ", "deployed (after the gate)", "generic strain",
+                  "fine-tuned strain", "generic stops", "fine-tuned stops"], rows, "lrrrrrrrr").lines() + [
         "", f"{len(seeds)} seeds; per seed one {fig['repetitions']}-repetition wheelchair session with the "
-        f"{fig['patient']} patient uploaded, {fig['steps']} fine-tuning steps from {fig['generic_actor']}, "
-        f"{fig['episodes']} evaluation episodes per patient and actor. Fitted shape: "
-        f"{', '.join(kinds)}; fit error against the true profile {f(sum(errs) / len(errs), 3)} N·m RMS "
-        f"({f(100 * sum(rels) / len(rels), 1)} % of its RMS torque)."]
+        f"{fig['patient']} patient uploaded, {fig['steps']} fine-tuning steps from {fig['generic_actor']} with "
+        f"{' / '.join(critics)} critics, {fig['episodes']} evaluation episodes per patient and actor. The gate queued "
+        f"{accepted} of {len(seeds)} candidates. Fitted shape: {', '.join(kinds)}; fit error against the true profile "
+        f"{f(sum(errs) / len(errs), 3)} N·m RMS ({f(100 * sum(rels) / len(rels), 1)} % of its RMS torque)."]
+
+
+table("finetune", "finetune.json")(_finetune_table)
+table("finetune_new_critics", "finetune_new_critics.json")(_finetune_table)
 
 
 @table("demo_run", "demo_run.json")
