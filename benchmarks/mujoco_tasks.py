@@ -1,6 +1,6 @@
 """Gymnasium's MuJoCo tasks: our SAC variants' final returns beside published SAC figures.
 
-    python benchmarks/mujoco_tasks.py [RUN_DIR ...] [--episodes 10] [--figures benchmarks/figures]
+    python benchmarks/mujoco_tasks.py [RUN_DIR ...] [--merge] [--episodes 10] [--figures benchmarks/figures]
         [--results benchmarks/results/mujoco.json]
 
 Runs default to ``runs/InvertedPendulum-v5-*-mujoco-s*`` (made with ``neurehab train --env
@@ -16,10 +16,12 @@ while it trained), the mean and maximum 1-minute load average over the run.
 environment version, step count and evaluation protocol. None of them is at our step count (the tables
 report 1M steps); ``same_step_count`` says so for each row rather than inventing a figure.
 
-HalfCheetah-v5 is not trained here. Its budget is stated from the measured InvertedPendulum runs:
-:data:`HALFCHEETAH_MINUTES` of training at each algorithm's measured steps per second (the SAC update
-dominates a step at these widths; HalfCheetah's 17-d observation changes only the first layer's size, and
-its env step, ~0.2 ms, is small beside an update of 7–25 ms).
+HalfCheetah-v5 runs are made with ``neurehab train --env HalfCheetah-v5 --algo ALGO --config
+dock/configs/halfcheetah.yaml --seed 1 --out runs/halfcheetah-ALGO-s1`` (continued with ``--resume RUN --steps
+N``) and given with ``--merge``, which keeps the results file's InvertedPendulum rows (their run folders need not
+exist any more). Its goal is relative (:data:`RELATIVE_GOALS`: HSAC's mean within 15 % of ASAC's at the same
+steps). Without HalfCheetah runs, the budget line says how many steps :data:`HALFCHEETAH_MINUTES` of training
+would buy at each algorithm's measured rate.
 
 The file is not named ``mujoco.py``: run as a script, its folder comes first on ``sys.path`` and it would
 shadow the ``mujoco`` package.
@@ -69,10 +71,15 @@ PUBLISHED: list[dict[str, Any]] = [
      "url": _CLEANRL, "env_version": "HalfCheetah-v2", "steps": 1_000_000, "mean": 9634.89, "std": 1423.73,
      "protocol": _CLEANRL_PROTOCOL},
 ]
-#: What was looked for and not found, said in the results rather than filled in.
-NOT_FOUND = ("No published SAC figure at 20k steps was found: CleanRL's, Tianshou's and the SB3 RL Zoo's tables "
-             "report 1M steps (the zoo has no SAC InvertedPendulum row); CleanRL's learning curves (Open RL "
-             "Benchmark) are plots, from which no figure at 20k is read here.")
+def not_found(groups: list[dict[str, Any]]) -> str:
+    """What was looked for and not found, said in the results rather than filled in."""
+    steps = {}
+    for g in groups:
+        steps.setdefault(g["env"], set()).update(g["total_steps"])
+    at = ", ".join(f"{', '.join(f'{n // 1000}k' for n in sorted(v))} on {env}" for env, v in steps.items())
+    return (f"No published SAC figure at our step counts ({at}) was found: CleanRL's, Tianshou's and the SB3 RL "
+            "Zoo's tables report 1M steps (the zoo has no SAC InvertedPendulum row); CleanRL's learning curves "
+            "(Open RL Benchmark) are plots, from which no figure is read here.")
 
 
 def read_load(run: Path) -> dict[str, float] | None:
@@ -179,7 +186,7 @@ def main() -> int:
               f"(mean {g['mean']:.1f} ± {g['std']:.1f}){verdict}")
     write_result(args.results, "benchmarks/mujoco_tasks.py", {
         "episodes": args.episodes, "runs": rows, "groups": groups, "published": PUBLISHED,
-        "published_not_found": NOT_FOUND, "halfcheetah": halfcheetah_budget(groups),
+        "published_not_found": not_found(groups), "halfcheetah": halfcheetah_budget(groups),
         "relative_goals": relative_goals(groups),
     })
     if str(args.figures).lower() != "none":

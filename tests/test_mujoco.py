@@ -53,6 +53,28 @@ def test_inverted_pendulum_smoke_run_trains_and_evaluates(tmp_path, capsys, algo
     assert (result["spikes_per_step"] is None) == (algo == "asac")
 
 
+@needs_mujoco
+def test_halfcheetah_config_trains_a_few_steps(tmp_path):
+    """``dock/configs/halfcheetah.yaml`` (the HalfCheetah-v5 runs' config) with a tiny budget: 17-d observation,
+    6-d action in [−1, 1], one 1000-step episode logged."""
+    from pathlib import Path
+
+    from dock.runs import load_actor
+
+    cfg = Path(__file__).resolve().parents[1] / "dock" / "configs" / "halfcheetah.yaml"
+    out = tmp_path / "hc"
+    assert train_main(["--env", "HalfCheetah-v5", "--algo", "hsac", "--config", str(cfg), "--steps", "1000", "--seed", "1",
+                       "--out", str(out), "--no-progress"]) == 0
+    meta = yaml.safe_load((out / "config.yaml").read_text())
+    assert meta["train"]["hidden"] == [128, 128] and meta["train"]["learning_starts"] == 5000
+    with (out / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["episode_length"]) for r in rows] == [1000]  # HalfCheetah never ends early: truncated at 1000
+    actor, _, env = load_actor(out)
+    assert env.observation_space.shape == (17,) and np.array_equal(actor.action_scale.numpy(), np.ones(6, np.float32))
+    env.close()
+
+
 @pytest.fixture
 def without_mujoco(monkeypatch):
     """Make ``import mujoco`` fail (as on a machine without it) and forget gymnasium's MuJoCo modules, so the
