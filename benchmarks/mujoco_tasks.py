@@ -94,14 +94,14 @@ def read_load(run: Path) -> dict[str, float] | None:
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (env, algo), in first-seen order: seeds, final returns, mean, population std, the runs' step budgets
-    (``total_steps``), goal and its verdict, and the training rate (steps up to each run's last finished
-    episode / the trainer's wall seconds there, summed over the seeds; random-action steps included)."""
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    """Per (env, algo, step budget ``total_steps``), in first-seen order: seeds, final returns, mean, population
+    std, goal and its verdict, and the training rate (steps up to each run's last finished episode / the
+    trainer's wall seconds there, summed over the seeds; random-action steps included)."""
+    groups: dict[tuple[str, str, int], list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
-        groups[(r["env"], r["algo"])].append(r)
+        groups[(r["env"], r["algo"], r["total_steps"])].append(r)
     out = []
-    for (env, algo), members in groups.items():
+    for (env, algo, _), members in groups.items():
         members.sort(key=lambda r: (r["seed"] is None, r["seed"]))
         finals = [m["eval_mean_return"] for m in members]
         goal = GOALS.get(env)
@@ -118,16 +118,18 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def relative_goals(groups: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """:data:`RELATIVE_GOALS` checked where both algorithms were trained for the same steps."""
     out = []
-    by = {(g["env"], g["algo"]): g for g in groups}
-    for env, (algo, ref, shortfall) in RELATIVE_GOALS.items():
-        a, b = by.get((env, algo)), by.get((env, ref))
-        if a is None or b is None:
+    by = {(g["env"], g["algo"], tuple(g["total_steps"])): g for g in groups}
+    for (env, algo, steps), a in by.items():
+        if env not in RELATIVE_GOALS or algo != RELATIVE_GOALS[env][0]:
             continue
-        same = a["total_steps"] == b["total_steps"]
+        ref, shortfall = RELATIVE_GOALS[env][1], RELATIVE_GOALS[env][2]
+        b = by.get((env, ref, steps))  # the same step budget only
+        if b is None:
+            continue
         ratio = a["mean"] / b["mean"] if b["mean"] > 0 else None
-        out.append({"env": env, "algo": algo, "reference": ref, "steps": a["total_steps"], "same_steps": same,
+        out.append({"env": env, "algo": algo, "reference": ref, "steps": list(steps), "same_steps": True,
                     "ratio": ratio, "shortfall_allowed": shortfall,
-                    "met": bool(same and ratio is not None and ratio >= 1.0 - shortfall)})
+                    "met": bool(ratio is not None and ratio >= 1.0 - shortfall)})
     return out
 
 
@@ -148,7 +150,7 @@ def merge_kept(rows: list[dict[str, Any]], path: Path) -> list[dict[str, Any]]:
 def halfcheetah_budget(groups: list[dict[str, Any]]) -> dict[str, Any]:
     """The HalfCheetah runs' steps and wall time where they were trained; else the steps a
     :data:`HALFCHEETAH_MINUTES`-minute run would get, per algorithm, at the measured rate."""
-    trained = {g["algo"]: g for g in groups if g["env"] == "HalfCheetah-v5"}
+    trained = {f"{g['algo']} {g['total_steps'][0]}": g for g in groups if g["env"] == "HalfCheetah-v5"}
     if trained:
         return {"env": "HalfCheetah-v5", "trained": True, "minutes_per_run": HALFCHEETAH_MINUTES,
                 "per_algo": {a: {"steps": g["total_steps"], "steps_per_s_measured": g["steps_per_s"]} for a, g in trained.items()},

@@ -349,12 +349,12 @@ def _denv_pace(fig: dict) -> list[str]:
 @table("mujoco", "mujoco.json")
 def _mujoco(fig: dict) -> list[str]:
     """Our runs per (env, algo), then the published SAC figures beside them, then the HalfCheetah budget."""
-    by_group = {(r["env"], r["algo"]): [] for r in fig["runs"]}
+    by_group = {(r["env"], r["algo"], r["total_steps"]): [] for r in fig["runs"]}
     for r in fig["runs"]:
-        by_group[(r["env"], r["algo"])].append(r)
+        by_group[(r["env"], r["algo"], r["total_steps"])].append(r)
     rows = []
     for g in fig["groups"]:
-        runs = by_group[(g["env"], g["algo"])]
+        runs = [r for steps in g["total_steps"] for r in by_group[(g["env"], g["algo"], steps)]]
         loads = [r["load_1min"]["mean"] for r in runs if r.get("load_1min")]
         goal = "—" if g["goal"] is None else f"≥ {g['goal']:g}: {'met' if g['goal_met'] else '**not met**'}"
         rows.append([g["env"], g["algo"], ", ".join(map(str, g["total_steps"])), ", ".join(map(str, g["seeds"])),

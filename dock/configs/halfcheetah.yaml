@@ -1,9 +1,9 @@
-# HalfCheetah-v5 on a 2-core CPU: the `mujoco` config's rates (CleanRL's SAC rates for MuJoCo) and the
-# `cpu` config's spiking neuron, with a budget HSAC trains in about 45 minutes of this machine while it shares
-# the cores with other training (benchmarks/RESULTS.md, MuJoCo section, gives the wall time and load).
+# HalfCheetah-v5 on a 2-core CPU: the `mujoco` config's rates (CleanRL's SAC rates for MuJoCo) and the `cpu`
+# config's spiking neuron. The runs of benchmarks/RESULTS.md trained 60k steps with it, then were continued to
+# 100k with `neurehab train --resume RUN --steps 100000` (the MuJoCo section gives their wall time and load).
 # Departures from CleanRL's sac_continuous_action.py on HalfCheetah: hidden 128-128 rather than 256-256 (an
 # HSAC actor update at T = 16 costs ~4x per layer going 128 -> 256), batch 128 rather than 256, and 60k steps
-# rather than 1M. learning_starts 5000 is CleanRL's. The buffer holds the whole run.
+# rather than 1M. learning_starts 5000 is CleanRL's. The buffer is a 60k ring (the last 60k steps once resumed).
 total_steps: 60000
 buffer_size: 60000
 gamma: 0.99

@@ -1,4 +1,4 @@
-# Gymnasium's MuJoCo tasks on a 2-core CPU (InvertedPendulum-v5; HalfCheetah-v5 with --steps, see below).
+# Gymnasium's MuJoCo tasks on a 2-core CPU (InvertedPendulum-v5; HalfCheetah-v5: dock/configs/halfcheetah.yaml).
 # The `cpu` config's spiking neuron (T = 16, β 1.0, V_th 2.0, fast-sigmoid slope 10) and batch 128, with
 # CleanRL's SAC rates for MuJoCo and a MuJoCo budget. Why each departure from `cpu`:
 # - actor lr 3e-4, critic (and α) lr 1e-3, target critics updated every step (CleanRL's
@@ -14,9 +14,8 @@
 #   the buffer holds the whole run.
 # - learning_starts 1000: early InvertedPendulum episodes last ~5-30 steps, so 1000 random steps are already
 #   dozens of episodes; the 2000 of `cpu` (KENV/DENV episodes of 200+ steps) would be a tenth of the budget.
-# HalfCheetah-v5 (not trained here): at the rates these InvertedPendulum runs trained at on the shared
-# 2 cores (ASAC ~54 steps/s, HSAC ~32, load 8-11), 45 minutes would buy about 145k ASAC and 85k HSAC steps
-# (benchmarks/RESULTS.md, MuJoCo section); give them with --steps.
+# HalfCheetah-v5 was trained with dock/configs/halfcheetah.yaml (these rates, 5000 random steps first, a 60k
+# buffer); its figures are in benchmarks/RESULTS.md, MuJoCo section.
 # One run per core (torch_threads: 1).
 total_steps: 20000
 buffer_size: 20000
