@@ -98,22 +98,24 @@ def test_a_registered_table_renders_with_its_provenance() -> None:
     doc = {"provenance": {"command": "python benchmarks/x.py --n 3", "date": "D", "machine": {"cpu": "C", "cores": 2, "python": "3"},
                           "git": {"commit": "0123456789", "uncommitted_changes": False},
                           "background_training": {"running": 0, "paused": 2}, "load_average_1min": {"end": 0.5}},
-           "figures": {"groups": [{"env": "kenv", "algo": "hsac", "policy_lr": 1e-4, "q_lr": 3e-4, "seeds": [1, 2],
+           "figures": {"groups": [{"env": "kenv", "algo": "hsac", "ann_matmul": "bfloat16", "policy_lr": 1e-4, "q_lr": 3e-4, "seeds": [1, 2],
                                    "final_returns": [10.0, 20.0], "mean": 15.0, "std": 5.0, "median": 15.0,
                                    "last10_train_mean": None}]}}
     lines = results.render_table("seeds", [doc])
-    assert lines[2] == "| kenv | hsac | 0.0001 / 0.0003 | 1, 2 | 10.0, 20.0 | 15.0 ± 5.0 | 15.0 | — |"
+    assert lines[2] == "| kenv | hsac | bfloat16 | 0.0001 / 0.0003 | 1, 2 | 10.0, 20.0 | 15.0 ± 5.0 | 15.0 | — |"
     assert lines[-1] == ("Figures: `python benchmarks/x.py --n 3` → `benchmarks/results/seeds.json`; D, C (2 cores), python 3, "
                          "commit 0123456; 2 background training run(s) paused, load 0.5.")
 
 
 def test_seed_aggregate_is_exact() -> None:
-    def run(seed: int, ret: float, last: float, algo: str = "hsac") -> dict:
-        return {"env": "kenv", "algo": algo, "policy_lr": 1e-4, "q_lr": 3e-4, "steps_trained": 30000, "seed": seed,
-                "path": f"runs/{algo}-s{seed}", "eval_mean_return": ret, "last10_train_return": last}
+    def run(seed: int, ret: float, last: float, algo: str = "hsac", matmul: str = "float32") -> dict:
+        return {"env": "kenv", "algo": algo, "ann_matmul": matmul, "policy_lr": 1e-4, "q_lr": 3e-4, "steps_trained": 30000,
+                "seed": seed, "path": f"runs/{algo}-s{seed}", "eval_mean_return": ret, "last10_train_return": last}
 
-    groups = aggregate([run(3, 4.0, 1.0), run(1, 1.0, 2.0), run(2, 2.0, 6.0), run(1, 9.0, 0.0, "asac")])
-    assert [g["algo"] for g in groups] == ["hsac", "asac"]
+    groups = aggregate([run(3, 4.0, 1.0), run(1, 1.0, 2.0), run(2, 2.0, 6.0), run(1, 9.0, 0.0, "asac"),
+                        run(1, 5.0, 0.0, "hsac", "bfloat16")])
+    assert [(g["algo"], g["ann_matmul"]) for g in groups] == [("hsac", "float32"), ("asac", "float32"), ("hsac", "bfloat16")]
+    assert groups[2]["final_returns"] == [5.0]  # the precision is its own configuration
     g = groups[0]
     assert g["seeds"] == [1, 2, 3] and g["final_returns"] == [1.0, 2.0, 4.0]
     assert g["mean"] == pytest.approx(7 / 3, abs=1e-12)
