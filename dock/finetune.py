@@ -378,12 +378,17 @@ def label_patient(store: Store, device_id: str) -> str | None:
     return m.group(1) if m and m.group(1) in shipped_profiles() else None
 
 
+_CRITICS_WORDS = {"continued": ", the actor's critics continued",
+                  "new": ", new critics (the dock has none for this actor: 'neurehab dock fit-critics RUN_DIR')"}
+
+
 def summary_line(r: FinetuneResult) -> str:
     """One sentence: the fit, its error, the training and the queued image."""
     p = r.fit["profile"]
     err = "" if r.fit_error is None else f", {r.fit_error['rmse_nm']:.2f} N·m RMS from the true profile"
     head = (f"{r.device_id}: fitted a {p['kind']} patient from {r.rows_used} records ({r.fit['rmse_nm']:.2f} N·m RMS "
-            f"residual{err}); {r.steps} HSAC steps from {r.transitions_seeded} uploaded transitions; ")
+            f"residual{err}); {r.steps} HSAC steps from {r.transitions_seeded} uploaded transitions"
+            f"{_CRITICS_WORDS.get((r.train or {}).get('critics'), '')}; ")
     verdict = GateResult(**r.gate).line()
     if not r.accepted:
         return head + verdict
