@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load, save_file
 
 META_KEY = "neurehab"
 
@@ -57,16 +57,19 @@ def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict[str
 def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {str(path)!r}; was the run started with 'neurehab train'?")
-    try:
-        tensors = load_file(str(path))
-        from safetensors import safe_open
+    return checkpoint_from_bytes(path.read_bytes(), repr(str(path)))
 
-        with safe_open(str(path), framework="pt") as fh:
-            raw = (fh.metadata() or {}).get(META_KEY)
+
+def checkpoint_from_bytes(data: bytes, name: str = "checkpoint bytes") -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Tensors and NeuRehab metadata of a checkpoint held in memory (e.g. a store's actor or critics blob)."""
+    try:
+        tensors = load(data)
+        header_len = int.from_bytes(data[:8], "little")
+        raw = (json.loads(data[8 : 8 + header_len]).get("__metadata__") or {}).get(META_KEY)
     except Exception as exc:  # safetensors raises several types for a damaged file
-        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read ({exc}); it is corrupt or not a safetensors file") from exc
+        raise CheckpointError(f"checkpoint {name} cannot be read ({exc}); it is corrupt or not a safetensors file") from exc
     if raw is None:
-        raise CheckpointError(f"checkpoint {str(path)!r} has no NeuRehab metadata; it was not written by 'neurehab train'")
+        raise CheckpointError(f"checkpoint {name} has no NeuRehab metadata; it was not written by 'neurehab train'")
     return tensors, json.loads(raw)
 
 

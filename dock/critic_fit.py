@@ -81,8 +81,7 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
 
         trainer.select_action = on_policy
         summary = trainer.train(progress=progress)
-        trainer.save_critics()
-        shutil.copyfile(scratch / "run" / CRITICS_FILE, run_dir / CRITICS_FILE)
+        trainer.save_critics(run_dir / CRITICS_FILE)
         return {"run": str(run_dir), "steps": steps, "seed": seed, "explore": explore, "alpha": trainer.alpha,
                 "qf_loss": trainer.losses.get("qf_loss"), "episodes": summary["episodes"],
                 "recent_return": summary["recent_return"]}

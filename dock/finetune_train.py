@@ -209,7 +209,7 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
 
     import gymnasium as gym
 
-    from dock.checkpoint import load_checkpoint, load_module
+    from dock.checkpoint import checkpoint_from_bytes, load_module
     from dock.config import Algo, load_train_config
     from dock.sac import Trainer
 
@@ -227,16 +227,9 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     trainer = Trainer.create(run_dir, "kenv", Algo(meta["algo"]), tcfg, seed, "cpu")
     trainer.env.close()
     trainer.env = gym.make("NeuRehab/Kinematic-v0", patient=patient)
-    tmp = run_dir / "initial-actor.safetensors"
-    tmp.write_bytes(weights)
-    tensors, _ = load_checkpoint(tmp)
-    tmp.unlink()
-    load_module("actor", trainer.actor, tensors)
+    load_module("actor", trainer.actor, checkpoint_from_bytes(weights, "of the stored actor")[0])
     if warm:
-        tmp.write_bytes(critics)
-        critic_tensors, _ = load_checkpoint(tmp)
-        tmp.unlink()
-        trainer.load_critics(critic_tensors)
+        trainer.load_critics(checkpoint_from_bytes(critics, "of the stored critics")[0])
     start = copy.deepcopy(trainer.actor).eval()
     for s, s2, a, r, done in transitions:
         trainer.rb.add(s, s2, a, r, done)

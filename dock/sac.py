@@ -405,14 +405,14 @@ class Trainer:
         module_tensors("actor", self.actor, tensors)
         save_checkpoint(self.run_dir / ACTOR_FILE, tensors, {"kind": "actor", "algo": self.algo.value})
 
-    def save_critics(self) -> None:
-        """``critics.safetensors``: the Q networks, their targets and log α, without the replay buffer (a few
-        hundred kB), so that a fine-tune can continue the run's critics rather than learn new ones."""
+    def save_critics(self, path: Path | None = None) -> None:
+        """``critics.safetensors`` (or ``path``): the Q networks, their targets and log α, without the replay
+        buffer (a few hundred kB), so that a fine-tune can continue the run's critics rather than learn new ones."""
         tensors: dict[str, torch.Tensor] = {}
         module_tensors("qf", self.qf, tensors)
         module_tensors("qf_target", self.qf_target, tensors)
         tensors["log_alpha"] = self.log_alpha.detach()
-        save_checkpoint(self.run_dir / CRITICS_FILE, tensors, {"kind": "critics", "algo": self.algo.value,
+        save_checkpoint(path or self.run_dir / CRITICS_FILE, tensors, {"kind": "critics", "algo": self.algo.value,
                                                                        "global_step": self.global_step})
 
     def load_critics(self, tensors: dict[str, torch.Tensor]) -> None:
