@@ -73,6 +73,16 @@ def checkpoint_from_bytes(data: bytes, name: str = "checkpoint bytes") -> tuple[
     return tensors, json.loads(raw)
 
 
+CRITIC_MODULES = ("qf", "qf_target")  # the tensors of ``critics.safetensors``: these modules' and log α
+CRITIC_SCALARS = ("log_alpha",)
+
+
+def critic_tensors(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The critics' part of a checkpoint's (or a trainer's) tensors: what ``critics.safetensors`` holds."""
+    return {k: v.detach().contiguous() for k, v in tensors.items()
+            if k.split(".", 1)[0] in CRITIC_MODULES or k in CRITIC_SCALARS}
+
+
 def module_tensors(prefix: str, module: torch.nn.Module, tensors: dict[str, torch.Tensor]) -> None:
     for k, v in module.state_dict().items():
         tensors[f"{prefix}.{k}"] = v

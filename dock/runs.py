@@ -21,7 +21,7 @@ import gymnasium as gym
 from torch import nn
 
 import envs
-from dock.checkpoint import load_checkpoint, load_module
+from dock.checkpoint import critic_tensors, load_checkpoint, load_module
 from dock.config import Algo, TrainConfig, load_train_config
 from dock.networks import AnnActor, SpikingActor
 from dock.snn import SpikingParams
@@ -136,5 +136,4 @@ def critics_bytes(run_dir: Path) -> bytes | None:
     if not (run_dir / CHECKPOINT_FILE).is_file():
         return None
     tensors, meta = load_checkpoint(run_dir / CHECKPOINT_FILE)
-    keep = {k: v.contiguous() for k, v in tensors.items() if k.startswith(("qf.", "qf_target.")) or k == "log_alpha"}
-    return save(keep, metadata={META_KEY: json.dumps({"kind": "critics", "global_step": meta.get("global_step")})})
+    return save(critic_tensors(tensors), metadata={META_KEY: json.dumps({"kind": "critics", "global_step": meta.get("global_step")})})

@@ -39,6 +39,7 @@ import yaml
 from torch import nn
 
 from dock.checkpoint import (
+    critic_tensors,
     flatten_optimizer,
     load_checkpoint,
     load_module,
@@ -409,11 +410,15 @@ class Trainer:
         """``critics.safetensors`` (or ``path``): the Q networks, their targets and log α, without the replay
         buffer (a few hundred kB), so that a fine-tune can continue the run's critics rather than learn new ones."""
         tensors: dict[str, torch.Tensor] = {}
+        self._critic_state(tensors)
+        save_checkpoint(path or self.run_dir / CRITICS_FILE, critic_tensors(tensors), {"kind": "critics", "algo": self.algo.value,
+                                                                       "global_step": self.global_step})
+
+    def _critic_state(self, tensors: dict[str, torch.Tensor]) -> None:
+        """The critics' tensors (one list for the checkpoint and ``critics.safetensors``: :data:`CRITIC_MODULES`)."""
         module_tensors("qf", self.qf, tensors)
         module_tensors("qf_target", self.qf_target, tensors)
         tensors["log_alpha"] = self.log_alpha.detach()
-        save_checkpoint(path or self.run_dir / CRITICS_FILE, tensors, {"kind": "critics", "algo": self.algo.value,
-                                                                       "global_step": self.global_step})
 
     def load_critics(self, tensors: dict[str, torch.Tensor]) -> None:
         """Q networks and targets from ``critics.safetensors``'s (or a checkpoint's) tensors; α is left as set."""
@@ -423,9 +428,7 @@ class Trainer:
     def save_state(self) -> None:
         tensors: dict[str, torch.Tensor] = {}
         module_tensors("actor", self.actor, tensors)
-        module_tensors("qf", self.qf, tensors)
-        module_tensors("qf_target", self.qf_target, tensors)
-        tensors["log_alpha"] = self.log_alpha.detach()
+        self._critic_state(tensors)
         tensors["torch_rng"] = torch.get_rng_state()
         tensors.update(self.rb.tensors())
         tensors["episode_actions"] = torch.from_numpy(np.asarray(self.ep_actions, np.float32).reshape(-1, self.act_dim))
