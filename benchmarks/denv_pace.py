@@ -1,9 +1,9 @@
 """DENV: does every seed reach θ*, at the prescribed pace, and how do our SAC runs compare with SB3's SAC?
 
     python benchmarks/denv_pace.py RUN_DIR... [--sb3-seeds 1 2 3] [--sb3-steps 30000] [--episodes 10]
-        [--sb3-dir runs/sb3-denv] [--results benchmarks/results/denv_pace.json]
+        [--sb3-dir runs/sb3-denv-STEPSsteps] [--results benchmarks/results/denv_pace.json]
 
-For each run, for DENV's tracking controller (:mod:`envs.controllers`, the yardstick) and for each Stable-Baselines3 SAC seed ( trained here with its default hyperparameters and
+For each run, for DENV's tracking controller (:mod:`envs.controllers`, the yardstick) and for each Stable-Baselines3 SAC seed (trained here with its default hyperparameters and
 128-128 networks for ``--sb3-steps`` steps, or loaded from ``--sb3-dir/sN.zip`` when already trained) it runs
 ``--episodes`` deterministic episodes from the evaluation seeds and records, per episode:
 
@@ -25,6 +25,7 @@ policy through ``model.predict(obs, deterministic=True)`` on the same env and se
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 from pathlib import Path
@@ -40,6 +41,7 @@ import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from envs.episode import EpisodeStep, run_episode  # noqa: E402
 from dock.config import EVAL_SEED  # noqa: E402
+from dock.selection import SELECTION_FILE, VALIDATION_EPISODES  # noqa: E402
 from envs.observation import MINIMUM_JERK_PEAK  # noqa: E402
 
 PACE_TOLERANCE = 0.2  # movement time within ±20 % of D
@@ -89,18 +91,33 @@ def summarise(name: str, kind: str, eps: list[dict]) -> dict[str, Any]:
     }
 
 
+def paced(row: dict[str, Any]) -> bool:
+    """The issue's goal for one seed: every episode reaches θ*, within the time tolerance and the peak limit."""
+    return bool(row["all_arrived"] and row["time_within_tolerance"] and row["peak_within_limit"])
+
+
 def ours(run_dir: Path, episodes: int) -> dict[str, Any]:
     from dock.evaluation import DeterministicPolicy
-    from dock.runs import load_actor
+    from dock.runs import load_actor, load_actor_file
+    from dock.selection import history_path
+    from dock.snn import NeuronKind
 
     actor, meta, env = load_actor(run_dir)
     if envs.resolve_env_id(meta["env"]) != envs.DYNAMIC_ID:
         raise SystemExit(f"denv_pace: {run_dir} was trained on {meta['env']!r}, not denv")
     if getattr(actor, "spiking", False):
-        from dock.snn import NeuronKind
-
         actor.set_neuron(NeuronKind.LEAKY, None)
-    return summarise(str(run_dir), meta["algo"], pace_episodes(env, DeterministicPolicy(actor), episodes))
+    row = summarise(str(run_dir), meta["algo"], pace_episodes(env, DeterministicPolicy(actor), episodes))
+    selection = run_dir / SELECTION_FILE  # written by `neurehab select`: which kept actor actor.safetensors is
+    row["selected_step"] = row["final"] = None
+    if selection.is_file():  # the final actor beside it, to show what the choice changed
+        doc = json.loads(selection.read_text())
+        row["selected_step"], row["select_every"] = doc["selected_step"], doc["every"]
+        final = load_actor_file(run_dir, history_path(run_dir, doc["final_step"]))[0]
+        if getattr(final, "spiking", False):
+            final.set_neuron(NeuronKind.LEAKY, None)
+        row["final"] = summarise(str(run_dir), meta["algo"], pace_episodes(env, DeterministicPolicy(final), episodes))
+    return row
 
 
 def tracking(episodes: int) -> dict[str, Any]:
@@ -111,8 +128,17 @@ def tracking(episodes: int) -> dict[str, Any]:
     return summarise("tracking controller", "tracking", pace_episodes(env, DynamicTrackingController(env), episodes))
 
 
-def sb3(seed: int, steps: int, episodes: int, cache: Path) -> dict[str, Any]:
+SB3_KEEP_EVERY = 10_000  # SB3 keeps its model every this many steps too (sN/step_K_steps.zip), for --sb3-select
+
+
+def sb3(seed: int, steps: int, episodes: int, cache: Path, select: bool = False, keep_every: int = SB3_KEEP_EVERY) -> dict[str, Any]:
+    """SB3 SAC seed ``seed``: trained (or loaded from ``cache``) and evaluated; with ``select`` the model that
+    scores best on the validation episodes among those kept every ``keep_every`` steps and the final one, by
+    the same :func:`dock.selection.best_of` that ``neurehab select`` applies to our runs."""
     from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    from dock.selection import best_of
 
     path = cache / f"s{seed}.zip"
     env = gym.make(envs.DYNAMIC_ID)
@@ -120,14 +146,33 @@ def sb3(seed: int, steps: int, episodes: int, cache: Path) -> dict[str, Any]:
         model = SAC.load(path, env=env, device="cpu")
     else:
         model = SAC("MlpPolicy", env, seed=seed, device="cpu", policy_kwargs={"net_arch": [128, 128]}, verbose=0)
-        model.learn(total_timesteps=steps)
+        keep = CheckpointCallback(save_freq=keep_every, save_path=str(cache / f"s{seed}"), name_prefix="step")
+        model.learn(total_timesteps=steps, callback=keep)
         cache.mkdir(parents=True, exist_ok=True)
         model.save(path)
+    selected = final = None
+    if select:
+        kept = sorted((int(p.stem.split("_")[1]), p) for p in (cache / f"s{seed}").glob("step_*_steps.zip"))
+        kept = [(k, p) for k, p in kept if k < steps and k % keep_every == 0] + [(steps, path)]
+
+        def maker(p: Path) -> Callable[[], Callable[[np.ndarray], np.ndarray]]:
+            def make() -> Callable[[np.ndarray], np.ndarray]:
+                m = SAC.load(p, env=env, device="cpu")
+                return lambda obs: m.predict(obs, deterministic=True)[0]
+
+            return make
+
+        best, _ = best_of([(k, maker(p)) for k, p in kept], env, VALIDATION_EPISODES)
+        selected = kept[best][0]
+        final = summarise(f"sb3-sac-s{seed}", "sb3_sac", pace_episodes(env, maker(path)(), episodes))
+        model = SAC.load(kept[best][1], env=env, device="cpu")
 
     def act(obs: np.ndarray) -> np.ndarray:
         return model.predict(obs, deterministic=True)[0]
 
-    return summarise(f"sb3-sac-s{seed}", "sb3_sac", pace_episodes(env, act, episodes))
+    row = summarise(f"sb3-sac-s{seed}", "sb3_sac", pace_episodes(env, act, episodes))
+    row["selected_step"], row["final"] = selected, final
+    return row
 
 
 def main() -> None:
@@ -135,8 +180,12 @@ def main() -> None:
     ap.add_argument("runs", nargs="*", type=Path, help="our DENV run directories")
     ap.add_argument("--sb3-seeds", type=int, nargs="*", default=[], help="SB3 SAC seeds to train (or load) and evaluate")
     ap.add_argument("--sb3-steps", type=int, default=30_000)
-    ap.add_argument("--sb3-dir", type=Path, default=Path("runs/sb3-denv"), help="where trained SB3 models are kept")
+    ap.add_argument("--sb3-dir", type=Path, default=None,
+                    help="where trained SB3 models are kept (default runs/sb3-denv-STEPSsteps: a cache per budget)")
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--sb3-select", action="store_true",
+                    help="evaluate each SB3 seed's best kept model on the validation episodes (as `neurehab select` does ours)")
+    ap.add_argument("--sb3-keep-every", type=int, default=SB3_KEEP_EVERY, help=f"default {SB3_KEEP_EVERY}")
     ap.add_argument("--train-only", action="store_true", help="train the SB3 seeds and stop (no results written)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     add_results_argument(ap, "denv_pace.json")
@@ -146,28 +195,35 @@ def main() -> None:
     for run in args.runs:
         if not (run / "config.yaml").is_file():
             ap.error(f"{run} is not a run directory (no config.yaml); train one with `neurehab train --env denv`")
+    if args.sb3_dir is None:
+        args.sb3_dir = Path(f"runs/sb3-denv-{args.sb3_steps}steps")
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
     if args.train_only:
         for seed in args.sb3_seeds:
-            sb3(seed, args.sb3_steps, 1, args.sb3_dir)
+            sb3(seed, args.sb3_steps, 1, args.sb3_dir, keep_every=args.sb3_keep_every)
         return
     rows = [tracking(args.episodes)] + [ours(run, args.episodes) for run in args.runs]
-    rows += [sb3(seed, args.sb3_steps, args.episodes, args.sb3_dir) for seed in args.sb3_seeds]
+    rows += [sb3(seed, args.sb3_steps, args.episodes, args.sb3_dir, args.sb3_select, args.sb3_keep_every) for seed in args.sb3_seeds]
     groups: dict[str, dict[str, Any]] = {}
     for r in rows:
         g = groups.setdefault(r["kind"], {"kind": r["kind"], "seeds": 0, "all_arrived": 0, "paced": 0, "returns": []})
         g["seeds"] += 1
         g["all_arrived"] += int(r["all_arrived"])
-        g["paced"] += int(r["all_arrived"] and r["time_within_tolerance"] and r["peak_within_limit"])
+        g["paced"] += int(paced(r))
         g["returns"].append(r["mean_return"])
+        if r.get("final") is not None:  # the seeds' final actors, where an actor was chosen on validation
+            g["final_paced"] = g.get("final_paced", 0) + int(paced(r["final"]))
+            g.setdefault("final_returns", []).append(r["final"]["mean_return"])
     for g in groups.values():
         g["mean_return"] = statistics.fmean(g["returns"])
         g["std_return"] = statistics.pstdev(g["returns"])
+        if "final_returns" in g:
+            g["final_mean_return"] = statistics.fmean(g["final_returns"])
     write_result(args.results, "benchmarks/denv_pace.py", {
-        "episodes": args.episodes, "sb3_steps": args.sb3_steps, "pace_tolerance": PACE_TOLERANCE, "peak_limit": PEAK_LIMIT,
+        "episodes": args.episodes, "sb3_steps": args.sb3_steps, "sb3_select": args.sb3_select, "sb3_keep_every": args.sb3_keep_every, "pace_tolerance": PACE_TOLERANCE, "peak_limit": PEAK_LIMIT,
         "runs": rows, "groups": list(groups.values()),
     })
     for r in rows:
@@ -175,9 +231,14 @@ def main() -> None:
         print(f"{r['name']:40s} {r['kind']:8s} return {r['mean_return']:8.1f} ± {r['std_return']:6.1f}  arrived "
               f"{r['arrived']}/{r['episodes']}  time/D {t}  peak/min-jerk {r['peak_over_min_jerk_max']:.2f} "
               f"(where the device could ease off {r['device_peak_over_min_jerk_max']:.2f})")
+        if r.get("final") is not None:
+            f = r["final"]
+            print(f"{'':40s} chosen: step {r['selected_step']}; the final actor: return {f['mean_return']:8.1f}, arrived "
+                  f"{f['arrived']}/{f['episodes']}, at the pace {'yes' if paced(f) else 'no'}")
     for g in groups.values():
+        final = f" (final actors: at the pace {g['final_paced']}, mean return {g['final_mean_return']:.1f})" if "final_returns" in g else ""
         print(f"{g['kind']:8s} seeds {g['seeds']}: all episodes reach θ* {g['all_arrived']}/{g['seeds']}, at the pace "
-              f"{g['paced']}/{g['seeds']}, mean return {g['mean_return']:.1f} ± {g['std_return']:.1f}")
+              f"{g['paced']}/{g['seeds']}, mean return {g['mean_return']:.1f} ± {g['std_return']:.1f}{final}")
 
 
 if __name__ == "__main__":

@@ -123,6 +123,38 @@ def evaluate_main(argv: list[str]) -> int:
     return 0
 
 
+def select_main(argv: list[str]) -> int:
+    from dock.selection import VALIDATION_EPISODES, VALIDATION_SEED
+
+    ap = argparse.ArgumentParser(
+        prog="neurehab select",
+        description="Make the best of a run's kept actors (actors/, one per checkpoint) its actor.safetensors, "
+                    "judged on validation episodes apart from the evaluation seeds; writes selection.json.")
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--every", type=positive_int, default=None,
+                    help="only the kept actors of steps that are multiples of this, and the final one (default: all)")
+    ap.add_argument("--episodes", type=positive_int, default=VALIDATION_EPISODES, help=f"default {VALIDATION_EPISODES}")
+    ap.add_argument("--seed", type=int, default=VALIDATION_SEED, help=f"first validation episode's seed (default {VALIDATION_SEED})")
+    args = ap.parse_args(argv)
+
+    import gymnasium as gym
+
+    from dock.checkpoint import CheckpointError
+    from dock.selection import SelectionError, select_actor
+    from envs.config import ConfigError
+
+    try:
+        doc = select_actor(args.run_dir, args.every or 0, args.episodes, args.seed)
+    except (ConfigError, CheckpointError, SelectionError, gym.error.Error) as exc:
+        return _error("neurehab select", exc)
+    best = next(c for c in doc["candidates"] if c["step"] == doc["selected_step"])
+    final = doc["candidates"][-1]
+    print(f"{args.run_dir}: step {doc['selected_step']} of {len(doc['candidates'])} kept actors "
+          f"(validation return {best['mean_return']:.1f} ± {best['std_return']:.1f}; the final actor's "
+          f"{final['mean_return']:.1f}) is now actor.safetensors; every candidate in selection.json")
+    return 0
+
+
 def keygen_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="neurehab keygen", description="Make an Ed25519 key pair for a docking station.")
     ap.add_argument("--out", type=Path, required=True, help="KEY: the private key file; the public key goes to KEY.pub")

@@ -5,7 +5,11 @@ A run directory (written by :class:`dock.sac.Trainer`) holds::
     config.yaml              the resolved run config: env, env_id, algo, seed, device, train (a TrainConfig)
     metrics.csv              one row per finished episode
     checkpoint.safetensors   everything a resume needs
-    actor.safetensors        the trained actor alone (written at the end of training)
+    actor.safetensors        the trained actor alone (written at the end of training; ``neurehab select``
+                             may replace it with the best of the kept actors)
+    critics.safetensors      the final critics (fine-tuning continues them)
+    actors/step-N.safetensors  the actor at each periodic checkpoint and at the end (dock.selection)
+    selection.json           which kept actor ``neurehab select`` chose, and every candidate's validation
 
 Everything that follows a run after training — ``evaluate``, ``export``, the demo, the reports — enters
 through here, so :mod:`dock.sac` stays the training loop.
@@ -105,13 +109,19 @@ def load_actor(run_dir: Path, device: str = "cpu") -> tuple[nn.Module, dict[str,
 
     The weights come from ``actor.safetensors``, or from the checkpoint of a run that has not finished.
     """
+    path = Path(run_dir) / ACTOR_FILE
+    if not path.is_file():
+        path = Path(run_dir) / CHECKPOINT_FILE
+    return load_actor_file(run_dir, path, device)
+
+
+def load_actor_file(run_dir: Path, path: Path, device: str = "cpu") -> tuple[nn.Module, dict[str, Any], gym.Env]:
+    """As :func:`load_actor`, with the weights from ``path`` (an actor file or checkpoint of this run's config:
+    one of the actors it kept while training, :mod:`dock.selection`)."""
     meta = read_run_config(run_dir)
     cfg = run_train_config(meta)
     env = make_run_env(meta)
     actor = make_actor(Algo(meta["algo"]), cfg, env.observation_space, env.action_space)
-    path = Path(run_dir) / ACTOR_FILE
-    if not path.is_file():
-        path = Path(run_dir) / CHECKPOINT_FILE
     tensors, _ = load_checkpoint(path)
     load_module("actor", actor, tensors)
     actor.eval()

@@ -50,6 +50,7 @@ from dock.checkpoint import (
 from dock.config import Algo, TrainConfig, load_train_config
 from dock.mixed_precision import native_bf16_matmul, recast_after_step
 from dock.networks import TwinQ, TwinSpikingQ
+from dock.selection import history_path
 from dock.runs import ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, make_actor, make_env, read_run_config, spiking_params
 from dock.snn import track_spike_weights
 from envs.config import to_dict
@@ -382,6 +383,7 @@ class Trainer:
                     self._reset_env()
                 if self.global_step % cfg.checkpoint_every == 0:
                     self.save_state()
+                    self.save_actor(history_path(self.run_dir, self.global_step))
                     if on_checkpoint is not None:
                         on_checkpoint(self)
                 if bar is not None:
@@ -395,16 +397,18 @@ class Trainer:
         self.wall_s = wall0 + time.perf_counter() - t_start
         self.save_state()
         self.save_actor()
+        self.save_actor(history_path(self.run_dir, self.global_step))
         self.save_critics()
         sps = (self.global_step - steps0) / max(1e-9, time.perf_counter() - t_start)
         return {"global_step": self.global_step, "episodes": self.episode, "steps_per_s": sps,
                 "recent_return": float(np.mean(self.recent_returns)) if self.recent_returns else None}
 
     # -- persistence ---------------------------------------------------------------------------
-    def save_actor(self) -> None:
+    def save_actor(self, path: Path | None = None) -> None:
+        """``actor.safetensors`` (or ``path``: the kept actor of a checkpoint, :mod:`dock.selection`)."""
         tensors: dict[str, torch.Tensor] = {}
         module_tensors("actor", self.actor, tensors)
-        save_checkpoint(self.run_dir / ACTOR_FILE, tensors, {"kind": "actor", "algo": self.algo.value})
+        save_checkpoint(path or self.run_dir / ACTOR_FILE, tensors, {"kind": "actor", "algo": self.algo.value, "global_step": self.global_step})
 
     def save_critics(self, path: Path | None = None) -> None:
         """``critics.safetensors`` (or ``path``): the Q networks, their targets and log α, without the replay

@@ -33,6 +33,7 @@ SUBCOMMANDS: dict[str, SubCommand] = {
     "env": SubCommand("envs.cli", "main", "roll out KENV/DENV with a reference controller; print returns"),
     "train": SubCommand("dock.cli", "train_main", "train SAC (asac | hsac | ssac) on kenv, denv or a Gymnasium id"),
     "evaluate": SubCommand("dock.cli", "evaluate_main", "evaluate a trained run's deterministic policy"),
+    "select": SubCommand("dock.cli", "select_main", "make the best of a run's kept actors (validation episodes) its actor"),
     "keygen": SubCommand("dock.cli", "keygen_main", "make an Ed25519 key pair for a docking station"),
     "optimize": SubCommand("dock.optimize_cli", "main", "SPTTQ: sweep cut-offs, Leaky and SLeaky; choose τ and the neuron"),
     "export": SubCommand("dock.cli", "export_main", "export a spiking actor as a signed coprocessor image"),

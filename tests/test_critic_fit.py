@@ -25,11 +25,11 @@ def _run(tmp_path: Path) -> Path:
 
 def test_fit_critics_writes_critics_and_leaves_the_run_alone(tmp_path: Path, capsys) -> None:
     run = _run(tmp_path)
-    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    before = {p.relative_to(run).as_posix(): p.read_bytes() for p in run.rglob("*") if p.is_file()}
     assert neurehab(["dock", "fit-critics", str(run), "--steps", "200", "--seed", "3"]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert doc["steps"] == 200 and math.isfinite(doc["qf_loss"])
-    after = {p.name: p.read_bytes() for p in run.iterdir()}
+    after = {p.relative_to(run).as_posix(): p.read_bytes() for p in run.rglob("*") if p.is_file()}
     assert set(after) == set(before) | {CRITICS_FILE}
     assert all(after[name] == data for name, data in before.items())  # actor, config, metrics, checkpoint untouched
     critics, meta = load_checkpoint(run / CRITICS_FILE)

@@ -247,7 +247,11 @@ def test_the_report_runs_the_pace_table_over_the_grids_denv_runs_only(monkeypatc
 
     spec = load_sweep_spec(sweep.Path(__file__).resolve().parents[1] / "dock" / "configs" / "sweeps" / "denv-pace.yaml")
     assert spec.report.denv_pace.endswith("denv_pace.json") and spec.report.sb3_seeds == (1, 2, 3, 4, 5)
-    assert len(spec.jobs) == 10 and {j.run_dir.name for j in spec.jobs} >= {"denv-hsac-cpu-s1", "denv-asac-cpu-s5"}
+    from dock.config import load_train_config
+
+    # SB3 trains as many steps as the grid's runs: the table sets them side by side
+    assert {load_train_config(j.config, **j.overrides).total_steps for j in spec.jobs} == {spec.report.sb3_steps}
+    assert len(spec.jobs) == 10 and {j.run_dir.name for j in spec.jobs} >= {"denv-hsac-denv-s1", "denv-asac-denv-s5"}
     calls: list[list[str]] = []
     monkeypatch.setattr(subprocess, "run", lambda argv, check: calls.append(argv) or subprocess.CompletedProcess(argv, 0))
     runs = [{"run_dir": "runs/denv-hsac-cpu-s1", "env": "denv", "status": "done"},
@@ -257,4 +261,21 @@ def test_the_report_runs_the_pace_table_over_the_grids_denv_runs_only(monkeypatc
     (argv,) = calls
     assert argv[1].endswith("denv_pace.py") and argv[2:3] == ["runs/denv-hsac-cpu-s1"]
     assert "runs/kenv-hsac-cpu-s1" not in argv and "runs/denv-asac-cpu-s2" not in argv
-    assert argv[argv.index("--sb3-seeds") + 1:argv.index("--episodes")] == ["1", "2", "3", "4", "5"]
+    assert argv[argv.index("--sb3-seeds") + 1:argv.index("--sb3-steps")] == ["1", "2", "3", "4", "5"]
+    assert argv[argv.index("--sb3-steps") + 1] == str(spec.report.sb3_steps)
+    # our runs' actors are chosen on validation episodes, so SB3's are too
+    assert all(j.select is not None and j.select.every == 10_000 for j in spec.jobs) and "--sb3-select" in argv
+
+
+def test_a_sweep_with_select_makes_the_best_kept_actor_the_runs_actor(tmp_path, capsys):
+    from dock.selection import SELECTION_FILE, history_path
+
+    out = tmp_path / "out"
+    path = write_spec(tmp_path, sweep_text(out, extra="select: {enabled: true, every: 200, episodes: 1}\n"))
+    assert sweep_main([str(path), "--local", "--no-progress"]) == 0
+    (rec,) = json.loads((out / "sweep.json").read_text())["runs"]
+    run = out / "denv-hsac-smoke-s1"
+    doc = json.loads((run / SELECTION_FILE).read_text())
+    assert rec["select"] == {"selected_step": doc["selected_step"], "final_step": 400}
+    assert [c["step"] for c in doc["candidates"]] == [200, 400] and doc["every"] == 200
+    assert (run / "actor.safetensors").read_bytes() == history_path(run, doc["selected_step"]).read_bytes()

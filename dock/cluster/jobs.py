@@ -1,4 +1,4 @@
-"""One grid point of a sweep: train → evaluate → optimise in its own run folder, skipping what is done.
+"""One grid point of a sweep: train → (select) → evaluate → optimise in its own run folder, skipping what is done.
 
 :func:`run_train_job` is what a worker runs. It makes exactly the files ``neurehab train``, ``neurehab
 evaluate`` and ``neurehab optimize`` make by hand, with the same code (:class:`dock.sac.Trainer`,
@@ -48,6 +48,7 @@ class Stage(enum.Enum):
     """The steps of a job, in order."""
 
     TRAIN = "train"
+    SELECT = "select"
     EVALUATE = "evaluate"
     OPTIMIZE = "optimize"
 
@@ -120,6 +121,19 @@ def train_step(job: TrainJob) -> dict[str, Any]:
     return {**result, "trained": "resumed" if resumed_from is not None else "new", "resumed_from": resumed_from}
 
 
+def select_step(job: TrainJob) -> dict[str, Any] | None:
+    """``neurehab select RUN --every N --episodes K`` when the spec asks for it: the chosen step and the final's."""
+    from dock.selection import select_actor
+
+    if job.select is None:
+        return None
+    try:
+        doc = select_actor(job.run_dir, job.select.every, job.select.episodes)
+    except ValueError as exc:  # SelectionError: nothing kept
+        raise JobError(Stage.SELECT, str(exc)) from exc
+    return {"selected_step": doc["selected_step"], "final_step": doc["final_step"]}
+
+
 def evaluate_step(job: TrainJob) -> dict[str, Any]:
     """``neurehab evaluate RUN --episodes N`` (deterministic policy, seeds 10000…); written to ``eval.json``."""
     from dock.config import EVAL_SEED
@@ -181,6 +195,8 @@ def run_train_job(job: TrainJob) -> dict[str, Any]:
         try:
             record["identity"] = identity(job)
             record["train"] = train_step(job)
+            stage = Stage.SELECT
+            record["select"] = select_step(job)
             stage = Stage.EVALUATE
             record["eval"] = evaluate_step(job)
             stage = Stage.OPTIMIZE

@@ -13,6 +13,7 @@ optimised in its own run folder, as ``neurehab train``, ``evaluate`` and ``optim
       config: [smoke]               # shipped config names or YAML paths (default: cpu)
       train.hidden: [[32, 32], [64, 64]]   # optional: any TrainConfig field, one run per value
     train: {total_steps: 400}       # TrainConfig overrides for every run (as neurehab train --steps does)
+    select: {enabled: true, every: 10000, episodes: 10}   # optional: neurehab select (validation episodes)
     evaluate: {episodes: 10}        # deterministic-policy episodes from seed 10000, as neurehab evaluate
     optimize: {enabled: true, episodes: 20, max_steps: 100}   # neurehab optimize on spiking actors
     resources: {cpus: 1, memory_gb: 2}   # per run: Ray's num_cpus (and torch's threads), memory
@@ -89,6 +90,16 @@ class Resources:
 
 
 @dataclass(frozen=True)
+class SelectStep:
+    """``neurehab select`` after training: the best of the run's kept actors on validation episodes becomes its
+    actor (:mod:`dock.selection`); off by default, so a run's actor is its final one."""
+
+    enabled: bool = param(False, "choose the run's actor among those it kept, on validation episodes")
+    every: int = param(0, "only kept actors of steps that are multiples of this, and the final one (0: all)", low=0, high=10**9)
+    episodes: int = param(10, "validation episodes per kept actor (seeds from 20000)", low=1, high=100_000)
+
+
+@dataclass(frozen=True)
 class EvaluateStep:
     """The evaluation after training: ``episodes`` deterministic episodes from seed 10000 (neurehab evaluate)."""
 
@@ -112,7 +123,8 @@ class ReportStep:
 
     seeds: str = param("", "write the seeds table's JSON here (empty: no seeds table)")
     denv_pace: str = param("", "write the DENV pace table's JSON here (empty: no pace table); the grid's DENV runs only")
-    sb3_seeds: tuple[int, ...] = param((), "the pace table's Stable-Baselines3 SAC seeds (trained once, kept in runs/sb3-denv)")
+    sb3_seeds: tuple[int, ...] = param((), "the pace table's Stable-Baselines3 SAC seeds (trained once, kept in runs/sb3-denv-STEPSsteps)")
+    sb3_steps: int = param(30_000, "the SB3 seeds' training steps: the grid's own budget, for a side-by-side table", low=1, high=10**9)
     episodes: int = param(20, "evaluation episodes of the report", low=1, high=100_000)
 
 
@@ -142,6 +154,7 @@ class TrainJob:
     cpus: int = 1
     eval_episodes: int = EVAL_EPISODES
     optimize: OptimizeStep | None = None
+    select: SelectStep | None = None
 
     def train_config(self) -> TrainConfig:
         return load_train_config(self.config, **self.overrides)
@@ -199,7 +212,7 @@ class TuneSpec:
 
 
 # -- parsing --------------------------------------------------------------------------------------------------
-SWEEP_KEYS = ("version", "name", "out", "grid", "train", "evaluate", "optimize", "resources", "report")
+SWEEP_KEYS = ("version", "name", "out", "grid", "train", "select", "evaluate", "optimize", "resources", "report")
 GRID_KEYS = ("env", "algo", "seed", "config")
 TUNE_KEYS = ("version", "name", "out", "env", "algo", "seed", "config", "train", "search", "samples", "scheduler",
              "evaluate", "resources")
@@ -312,6 +325,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     configs = [_config_source(path, v) for v in axes.pop("config", [DEFAULT_CONFIG])]
     train_axes = _train_overrides(path, {k[len("train."):]: v for k, v in axes.items()}, "grid.train")
     base = _train_overrides(path, doc.get("train"))
+    select = _section(path, SelectStep, doc, "select")
     evaluate = _section(path, EvaluateStep, doc, "evaluate")
     optimize = _section(path, OptimizeStep, doc, "optimize")
     resources = _section(path, Resources, doc, "resources")
@@ -334,7 +348,8 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         spiking = Algo(algo).spiking_actor
         jobs.append(TrainJob(key=key, env=env, algo=algo, seed=seed, config=config, overrides=overrides, run_dir=out / key,
                              cpus=resources.cpus, eval_episodes=evaluate.episodes,
-                             optimize=optimize if optimize.enabled and spiking else None))
+                             optimize=optimize if optimize.enabled and spiking else None,
+                             select=select if select.enabled else None))
     return SweepSpec(path=path, name=doc["name"], out=out, jobs=jobs, resources=resources, report=report)
 
 

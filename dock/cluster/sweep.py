@@ -97,7 +97,9 @@ def run_report(spec: SweepSpec, runs: list[dict[str, Any]]) -> int | None:
                          "--results", str(Path(rep.seeds).resolve())])
     if rep.denv_pace:
         denv = [r["run_dir"] for r in runs if r["status"] != JobStatus.FAILED.value and r.get("env") == "denv"]
-        sb3 = ["--sb3-seeds", *map(str, rep.sb3_seeds)] if rep.sb3_seeds else []
+        sb3 = ["--sb3-seeds", *map(str, rep.sb3_seeds), "--sb3-steps", str(rep.sb3_steps)] if rep.sb3_seeds else []
+        if sb3 and any(j.select is not None for j in spec.jobs):  # SB3's models chosen as ours are: even comparison
+            sb3.append("--sb3-select")
         commands.append([str(PACE_SCRIPT), *denv, *sb3, "--episodes", str(rep.episodes), "--threads", "1",
                          "--results", str(Path(rep.denv_pace).resolve())])
     for argv in commands:

@@ -1,7 +1,8 @@
 # The training issue's DENV pace table (benchmarks/RESULTS.md, "DENV: every seed at the prescribed pace"):
-# HSAC and ASAC on DENV with the cpu config, seeds 1-5, in the folders benchmarks/denv_pace.py reads
-# (runs/denv-ALGO-cpu-sS), then the pace table with Stable-Baselines3's SAC beside them (5 seeds, trained once
-# and kept in runs/sb3-denv). About 4 (ASAC) and 8 (HSAC) minutes of a core per run on this machine.
+# HSAC and ASAC on DENV with the denv config (the cpu config at 60k steps), seeds 1-5, in the folders
+# benchmarks/denv_pace.py reads (runs/denv-ALGO-denv-sS), then the pace table with Stable-Baselines3's SAC
+# beside them at the same 60k steps (5 seeds, trained once and kept in runs/sb3-denv-60000steps). About 8
+# (ASAC), 14 (HSAC) and 13 (SB3) minutes of a core per run on this machine.
 version: 1
 name: denv-pace
 out: runs
@@ -9,8 +10,9 @@ grid:
   env: [denv]
   algo: [hsac, asac]
   seed: [1, 2, 3, 4, 5]
-  config: [cpu]
+  config: [denv]
+select: {enabled: true, every: 10000, episodes: 10}
 evaluate: {episodes: 10}
 optimize: {enabled: false}
 resources: {cpus: 1, memory_gb: 2}
-report: {denv_pace: benchmarks/results/denv_pace.json, sb3_seeds: [1, 2, 3, 4, 5], episodes: 10}
+report: {denv_pace: benchmarks/results/denv_pace.json, sb3_seeds: [1, 2, 3, 4, 5], sb3_steps: 60000, episodes: 10}

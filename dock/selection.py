@@ -1,0 +1,118 @@
+"""Choosing a run's actor by validation: the best of the actors it kept while training.
+
+SAC's deterministic policy moves from checkpoint to checkpoint even late in a run: DENV ASAC seed 1 at 60k
+steps scored −13.5, −5.5, −3.3 and then −50.8 (two of ten episodes never reaching θ*) at 30k, 40k, 50k and
+60k steps (benchmarks/RESULTS.md, DENV pace section). The last actor is one draw from that wobble. So a run
+keeps its actor at every periodic checkpoint (``actors/step-NNNNNNNN.safetensors``, the final one included),
+and ``neurehab select RUN`` evaluates the kept actors on **validation** episodes — seeds ``VALIDATION_SEED +
+i``, apart from training's and from the evaluation seeds (:data:`dock.config.EVAL_SEED`) that every table
+reports — and makes the best mean return the run's ``actor.safetensors``. ``selection.json`` records every
+candidate, so the choice can be checked and redone (the kept actors are never overwritten).
+
+This is model selection on held-out episodes, the practice of Stable-Baselines3's ``EvalCallback`` (best
+model); benchmarks/denv_pace.py applies the same :func:`best_of` to SB3's checkpoints, so the comparison
+stays even.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from envs.episode import run_episode
+
+HISTORY_DIR = "actors"  #: a run's kept actors, one per periodic checkpoint and the final one
+SELECTION_FILE = "selection.json"
+VALIDATION_SEED = 20_000  #: first validation episode's seed (episode i uses VALIDATION_SEED + i)
+VALIDATION_EPISODES = 10  #: ``neurehab select --episodes``
+_NAME = re.compile(r"^step-(\d{8})\.safetensors$")
+
+
+class SelectionError(ValueError):
+    """A run that cannot be selected from: no kept actors, or none at the asked interval."""
+
+
+def history_path(run_dir: Path, step: int) -> Path:
+    """Where a run keeps its actor of ``step``: ``RUN/actors/step-NNNNNNNN.safetensors``."""
+    return Path(run_dir) / HISTORY_DIR / f"step-{step:08d}.safetensors"
+
+
+def kept_actors(run_dir: Path, every: int = 0) -> list[tuple[int, Path]]:
+    """The run's kept actors as ``(step, path)``, oldest first; with ``every`` > 0 only the steps that are its
+    multiples, and always the last one (the final actor)."""
+    folder = Path(run_dir) / HISTORY_DIR
+    found = sorted((int(m.group(1)), p) for p in folder.glob("step-*.safetensors") if (m := _NAME.match(p.name)))
+    if every > 0 and found:
+        found = [(s, p) for s, p in found[:-1] if s % every == 0] + [found[-1]]
+    return found
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One kept actor's validation: its step and the returns of its validation episodes."""
+
+    step: int
+    mean_return: float
+    std_return: float
+    returns: tuple[float, ...]
+
+
+def validate(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int, seed: int = VALIDATION_SEED) -> list[float]:
+    """Returns of ``episodes`` episodes of ``act`` from seeds ``seed, seed + 1, …`` (the one episode runner)."""
+    return [run_episode(env, act, seed + ep).episode_return for ep in range(episodes)]
+
+
+def best_of(candidates: Sequence[tuple[int, Callable[[], Callable[[np.ndarray], Any]]]], env: gym.Env, episodes: int,
+            seed: int = VALIDATION_SEED) -> tuple[int, list[Candidate]]:
+    """Validate each ``(step, make_policy)`` and return the index of the best mean return (the later step on a
+    tie) with every candidate's figures. ``make_policy()`` builds the policy when its turn comes, so only one
+    candidate's network is loaded at a time."""
+    if not candidates:
+        raise SelectionError("no candidates to select from")
+    results = []
+    for step, make_policy in candidates:
+        returns = validate(env, make_policy(), episodes, seed)
+        results.append(Candidate(step, float(np.mean(returns)), float(np.std(returns)), tuple(float(r) for r in returns)))
+    best = max(range(len(results)), key=lambda i: (results[i].mean_return, results[i].step))
+    return best, results
+
+
+def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISODES, seed: int = VALIDATION_SEED) -> dict[str, Any]:
+    """Validate the run's kept actors (see :func:`kept_actors`), copy the best to ``actor.safetensors`` and write
+    ``selection.json``; returns that document."""
+    from dock.evaluation import DeterministicPolicy
+    from dock.runs import ACTOR_FILE, load_actor_file
+    from dock.snn import NeuronKind
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.yaml").is_file():
+        raise SelectionError(f"{run_dir} is not a run directory (no config.yaml); train one with `neurehab train`")
+    kept = kept_actors(run_dir, every)
+    if not kept:
+        raise SelectionError(f"{run_dir} keeps no actors in {HISTORY_DIR}/ (a run trained before this version, or "
+                             "not finished); retrain it, or evaluate its actor.safetensors as it is")
+
+    def maker(path: Path) -> Callable[[], DeterministicPolicy]:
+        def make() -> DeterministicPolicy:
+            actor = load_actor_file(run_dir, path)[0]
+            if getattr(actor, "spiking", False):  # as dock.evaluation.evaluate runs it: Leaky, all T time steps
+                actor.set_neuron(NeuronKind.LEAKY, None)
+            return DeterministicPolicy(actor)
+
+        return make
+
+    env = load_actor_file(run_dir, kept[-1][1])[2]
+    best, results = best_of([(step, maker(path)) for step, path in kept], env, episodes, seed)
+    shutil.copyfile(kept[best][1], run_dir / ACTOR_FILE)
+    doc = {"selected_step": results[best].step, "final_step": kept[-1][0], "every": every, "episodes": episodes,
+           "validation_seed": seed, "candidates": [asdict(c) for c in results]}
+    (run_dir / SELECTION_FILE).write_text(json.dumps(doc, indent=1) + "\n")
+    return doc

@@ -1,0 +1,79 @@
+"""Choosing a run's actor on validation episodes (dock.selection, `neurehab select`): the kept actors, the
+choice, the record, and bad input."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+import envs
+from dock.cli import select_main, train_main
+from dock.config import EVAL_SEED
+from dock.selection import (
+    SELECTION_FILE,
+    VALIDATION_SEED,
+    SelectionError,
+    best_of,
+    history_path,
+    kept_actors,
+    select_actor,
+    validate,
+)
+
+
+def _constant(torque: float):
+    return lambda: (lambda obs: np.array([torque], np.float32))
+
+
+def test_validation_seeds_are_apart_from_the_evaluation_seeds():
+    assert VALIDATION_SEED >= EVAL_SEED + 1000  # no table's evaluation episodes (≤ 1000 of them) are validated on
+
+
+def test_best_of_picks_the_best_mean_return_and_the_later_step_on_a_tie():
+    env = gym.make(envs.DYNAMIC_ID)
+    torques = [0.0, 14.0, 26.0]
+    means = [float(np.mean(validate(env, _constant(t)(), 3))) for t in torques]
+    best, results = best_of([(10 * (i + 1), _constant(t)) for i, t in enumerate(torques)], env, 3)
+    assert best == int(np.argmax(means)) and [r.mean_return for r in results] == means
+    assert [r.step for r in results] == [10, 20, 30] and all(len(r.returns) == 3 for r in results)
+    best, _ = best_of([(1, _constant(14.0)), (2, _constant(14.0))], env, 2)
+    assert best == 1  # equal returns: the later actor
+    with pytest.raises(SelectionError):
+        best_of([], env, 1)
+
+
+def test_a_run_keeps_its_actor_at_each_checkpoint_and_select_makes_the_best_its_actor(tmp_path, capsys):
+    run = tmp_path / "r"
+    assert train_main(["--config", "smoke", "--env", "denv", "--algo", "asac", "--steps", "600", "--no-progress",
+                       "--out", str(run)]) == 0  # smoke checkpoints every 200 steps
+    assert [s for s, _ in kept_actors(run)] == [200, 400, 600]
+    assert [s for s, _ in kept_actors(run, every=400)] == [400, 600]  # multiples of 400, and the final actor
+    final = load_file(str(run / "actor.safetensors"))
+    assert final.keys() == load_file(str(history_path(run, 600))).keys()
+    capsys.readouterr()
+    assert select_main([str(run), "--episodes", "2"]) == 0
+    assert "now actor.safetensors" in capsys.readouterr().out
+    doc = json.loads((run / SELECTION_FILE).read_text())
+    means = {c["step"]: c["mean_return"] for c in doc["candidates"]}
+    assert doc["selected_step"] == max(means, key=lambda s: (means[s], s)) and doc["final_step"] == 600
+    chosen = load_file(str(history_path(run, doc["selected_step"])))
+    now = load_file(str(run / "actor.safetensors"))
+    assert all(np.array_equal(chosen[k].numpy(), now[k].numpy()) for k in chosen)
+    # the kept actors are never overwritten, so selecting again chooses the same
+    assert select_actor(run, episodes=2)["selected_step"] == doc["selected_step"]
+
+
+def test_select_refuses_a_run_without_kept_actors_in_one_line(tmp_path, capsys):
+    assert select_main([str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err
+    assert "is not a run directory" in err and len(err.strip().splitlines()) == 1
+    run = tmp_path / "old"
+    run.mkdir()
+    (run / "config.yaml").write_text("env: denv\nalgo: asac\nseed: 1\ntrain: {}\n")
+    assert select_main([str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "keeps no actors" in err and "Traceback" not in err
