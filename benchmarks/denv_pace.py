@@ -39,37 +39,19 @@ import gymnasium as gym  # noqa: E402
 
 import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
-from envs.episode import EpisodeStep, run_episode  # noqa: E402
+from envs.pace import PACE_TOLERANCE, PEAK_LIMIT, paced_episode  # noqa: E402
 from dock.config import EVAL_SEED  # noqa: E402
 from dock.selection import SELECTION_FILE, VALIDATION_EPISODES  # noqa: E402
-from envs.observation import MINIMUM_JERK_PEAK  # noqa: E402
-
-PACE_TOLERANCE = 0.2  # movement time within ±20 % of D
-PEAK_LIMIT = 1.2  # peak velocity at most 1.2× the minimum-jerk peak
-AT_LOWER_BOUND = 0.01  # τ_s ≤ 1 % of τ_max: the device gives (almost) nothing and cannot slow the arm further
 
 
 def pace_episodes(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int) -> list[dict[str, float | bool]]:
-    """Per-episode return, arrival, movement time / D and peak speed / ω_peak under ``act``."""
-    base = env.unwrapped
-    cfg = base.cfg
+    """Per-episode return, arrival, movement time / D and peak speed / ω_peak under ``act`` (:mod:`envs.pace`)."""
     out = []
     for ep in range(episodes):
-        peak = [0.0, 0.0]  # whole episode, steps where the device pushed
-
-        def watch(step: EpisodeStep) -> None:
-            peak[0] = max(peak[0], abs(step.info["omega"]))
-            if step.info["tau_s"] > AT_LOWER_BOUND * cfg.torque_max_nm:  # the device could still have eased off
-                peak[1] = max(peak[1], abs(step.info["omega"]))
-
-        res = run_episode(env, act, EVAL_SEED + ep, on_step=watch)
-        omega_peak = MINIMUM_JERK_PEAK * (cfg.target_angle_rad - base.theta0) / cfg.exercise_duration_s
-        arrived = bool(res.final_info.get("arrived", False))
-        out.append({
-            "return": res.episode_return, "arrived": arrived, "length": res.length,
-            "time_over_duration": res.final_info["t"] / cfg.exercise_duration_s if arrived else None,
-            "peak_over_min_jerk": peak[0] / omega_peak, "device_peak_over_min_jerk": peak[1] / omega_peak,
-        })
+        e = paced_episode(env, act, EVAL_SEED + ep)
+        out.append({"return": e.episode_return, "arrived": e.arrived, "length": e.length,
+                    "time_over_duration": e.time_over_duration, "peak_over_min_jerk": e.peak_over_min_jerk,
+                    "device_peak_over_min_jerk": e.device_peak_over_min_jerk})
     return out
 
 
@@ -112,7 +94,7 @@ def ours(run_dir: Path, episodes: int) -> dict[str, Any]:
     row["selected_step"] = row["final"] = None
     if selection.is_file():  # the final actor beside it, to show what the choice changed
         doc = json.loads(selection.read_text())
-        row["selected_step"], row["select_every"] = doc["selected_step"], doc["every"]
+        row["selected_step"], row["select_every"], row["select_pace"] = doc["selected_step"], doc["every"], doc.get("pace", False)
         final = load_actor_file(run_dir, history_path(run_dir, doc["final_step"]))[0]
         if getattr(final, "spiking", False):
             final.set_neuron(NeuronKind.LEAKY, None)
@@ -131,7 +113,8 @@ def tracking(episodes: int) -> dict[str, Any]:
 SB3_KEEP_EVERY = 10_000  # SB3 keeps its model every this many steps too (sN/step_K_steps.zip), for --sb3-select
 
 
-def sb3(seed: int, steps: int, episodes: int, cache: Path, select: bool = False, keep_every: int = SB3_KEEP_EVERY) -> dict[str, Any]:
+def sb3(seed: int, steps: int, episodes: int, cache: Path, select: bool = False, keep_every: int = SB3_KEEP_EVERY,
+        pace: bool = False) -> dict[str, Any]:
     """SB3 SAC seed ``seed``: trained (or loaded from ``cache``) and evaluated; with ``select`` the model that
     scores best on the validation episodes among those kept every ``keep_every`` steps and the final one, by
     the same :func:`dock.selection.best_of` that ``neurehab select`` applies to our runs."""
@@ -162,7 +145,7 @@ def sb3(seed: int, steps: int, episodes: int, cache: Path, select: bool = False,
 
             return make
 
-        best, _ = best_of([(k, maker(p)) for k, p in kept], env, VALIDATION_EPISODES)
+        best, _ = best_of([(k, maker(p)) for k, p in kept], env, VALIDATION_EPISODES, pace=pace)
         selected = kept[best][0]
         final = summarise(f"sb3-sac-s{seed}", "sb3_sac", pace_episodes(env, maker(path)(), episodes))
         model = SAC.load(kept[best][1], env=env, device="cpu")
@@ -185,6 +168,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--sb3-select", action="store_true",
                     help="evaluate each SB3 seed's best kept model on the validation episodes (as `neurehab select` does ours)")
+    ap.add_argument("--sb3-select-pace", action="store_true",
+                    help="with --sb3-select: prefer the most validation episodes at the pace, as `neurehab select --pace`")
     ap.add_argument("--sb3-keep-every", type=int, default=SB3_KEEP_EVERY, help=f"default {SB3_KEEP_EVERY}")
     ap.add_argument("--train-only", action="store_true", help="train the SB3 seeds and stop (no results written)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -206,7 +191,8 @@ def main() -> None:
             sb3(seed, args.sb3_steps, 1, args.sb3_dir, keep_every=args.sb3_keep_every)
         return
     rows = [tracking(args.episodes)] + [ours(run, args.episodes) for run in args.runs]
-    rows += [sb3(seed, args.sb3_steps, args.episodes, args.sb3_dir, args.sb3_select, args.sb3_keep_every) for seed in args.sb3_seeds]
+    rows += [sb3(seed, args.sb3_steps, args.episodes, args.sb3_dir, args.sb3_select, args.sb3_keep_every,
+                 args.sb3_select_pace) for seed in args.sb3_seeds]
     groups: dict[str, dict[str, Any]] = {}
     for r in rows:
         g = groups.setdefault(r["kind"], {"kind": r["kind"], "seeds": 0, "all_arrived": 0, "paced": 0, "returns": []})
@@ -223,7 +209,7 @@ def main() -> None:
         if "final_returns" in g:
             g["final_mean_return"] = statistics.fmean(g["final_returns"])
     write_result(args.results, "benchmarks/denv_pace.py", {
-        "episodes": args.episodes, "sb3_steps": args.sb3_steps, "sb3_select": args.sb3_select, "sb3_keep_every": args.sb3_keep_every, "pace_tolerance": PACE_TOLERANCE, "peak_limit": PEAK_LIMIT,
+        "episodes": args.episodes, "sb3_steps": args.sb3_steps, "sb3_select": args.sb3_select, "sb3_select_pace": args.sb3_select_pace, "sb3_keep_every": args.sb3_keep_every, "pace_tolerance": PACE_TOLERANCE, "peak_limit": PEAK_LIMIT,
         "runs": rows, "groups": list(groups.values()),
     })
     for r in rows:

@@ -135,6 +135,8 @@ def select_main(argv: list[str]) -> int:
                     help="only the kept actors of steps that are multiples of this, and the final one (default: all)")
     ap.add_argument("--episodes", type=positive_int, default=VALIDATION_EPISODES, help=f"default {VALIDATION_EPISODES}")
     ap.add_argument("--seed", type=int, default=VALIDATION_SEED, help=f"first validation episode's seed (default {VALIDATION_SEED})")
+    ap.add_argument("--pace", action="store_true",
+                    help="DENV: prefer the actor with the most validation episodes at the prescribed pace, then the return")
     args = ap.parse_args(argv)
 
     import gymnasium as gym
@@ -144,13 +146,14 @@ def select_main(argv: list[str]) -> int:
     from envs.config import ConfigError
 
     try:
-        doc = select_actor(args.run_dir, args.every or 0, args.episodes, args.seed)
+        doc = select_actor(args.run_dir, args.every or 0, args.episodes, args.seed, args.pace)
     except (ConfigError, CheckpointError, SelectionError, gym.error.Error) as exc:
         return _error("neurehab select", exc)
     best = next(c for c in doc["candidates"] if c["step"] == doc["selected_step"])
     final = doc["candidates"][-1]
+    paced = "" if best["at_pace"] is None else f", {best['at_pace']}/{doc['episodes']} episodes at the pace"
     print(f"{args.run_dir}: step {doc['selected_step']} of {len(doc['candidates'])} kept actors "
-          f"(validation return {best['mean_return']:.1f} ± {best['std_return']:.1f}; the final actor's "
+          f"(validation return {best['mean_return']:.1f} ± {best['std_return']:.1f}{paced}; the final actor's "
           f"{final['mean_return']:.1f}) is now actor.safetensors; every candidate in selection.json")
     return 0
 

@@ -6,7 +6,9 @@ steps scored −13.5, −5.5, −3.3 and then −50.8 (two of ten episodes never
 keeps its actor at every periodic checkpoint (``actors/step-NNNNNNNN.safetensors``, the final one included),
 and ``neurehab select RUN`` evaluates the kept actors on **validation** episodes — seeds ``VALIDATION_SEED +
 i``, apart from training's and from the evaluation seeds (:data:`dock.config.EVAL_SEED`) that every table
-reports — and makes the best mean return the run's ``actor.safetensors``. ``selection.json`` records every
+reports — and makes the best mean return the run's ``actor.safetensors`` (on DENV, ``--pace`` first prefers
+the actor with the most validation episodes at the prescribed pace, :mod:`envs.pace`: the clinical constraint
+before the reward). ``selection.json`` records every
 candidate, so the choice can be checked and redone (the kept actors are never overwritten).
 
 This is model selection on held-out episodes, the practice of Stable-Baselines3's ``EvalCallback`` (best
@@ -28,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.episode import run_episode
+from envs.pace import paced_episode
 
 HISTORY_DIR = "actors"  #: a run's kept actors, one per periodic checkpoint and the final one
 SELECTION_FILE = "selection.json"
@@ -57,12 +60,18 @@ def kept_actors(run_dir: Path, every: int = 0) -> list[tuple[int, Path]]:
 
 @dataclass(frozen=True)
 class Candidate:
-    """One kept actor's validation: its step and the returns of its validation episodes."""
+    """One kept actor's validation: its step, the returns of its validation episodes and, when the choice
+    weighs DENV's pace, how many of them were at the pace (:mod:`envs.pace`)."""
 
     step: int
     mean_return: float
     std_return: float
     returns: tuple[float, ...]
+    at_pace: int | None = None
+
+    def rank(self) -> tuple[int, float, int]:
+        """Sort key, best last: more episodes at the pace (when weighed), then the mean return, then the later step."""
+        return (self.at_pace or 0, self.mean_return, self.step)
 
 
 def validate(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int, seed: int = VALIDATION_SEED) -> list[float]:
@@ -71,23 +80,33 @@ def validate(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int, seed
 
 
 def best_of(candidates: Sequence[tuple[int, Callable[[], Callable[[np.ndarray], Any]]]], env: gym.Env, episodes: int,
-            seed: int = VALIDATION_SEED) -> tuple[int, list[Candidate]]:
-    """Validate each ``(step, make_policy)`` and return the index of the best mean return (the later step on a
-    tie) with every candidate's figures. ``make_policy()`` builds the policy when its turn comes, so only one
+            seed: int = VALIDATION_SEED, pace: bool = False) -> tuple[int, list[Candidate]]:
+    """Validate each ``(step, make_policy)`` and return the index of the best (:meth:`Candidate.rank`) with every
+    candidate's figures. ``pace`` (DENV only) puts the episodes at the prescribed pace first: the clinical
+    constraint before the reward. ``make_policy()`` builds the policy when its turn comes, so only one
     candidate's network is loaded at a time."""
     if not candidates:
         raise SelectionError("no candidates to select from")
+    if pace and not hasattr(env.unwrapped, "peak_speed_rad_s"):
+        raise SelectionError(f"--pace weighs DENV's prescribed pace; {env.spec.id if env.spec else env} has none")
     results = []
     for step, make_policy in candidates:
-        returns = validate(env, make_policy(), episodes, seed)
-        results.append(Candidate(step, float(np.mean(returns)), float(np.std(returns)), tuple(float(r) for r in returns)))
-    best = max(range(len(results)), key=lambda i: (results[i].mean_return, results[i].step))
+        act = make_policy()
+        at_pace = None
+        if pace:
+            eps = [paced_episode(env, act, seed + ep) for ep in range(episodes)]
+            returns, at_pace = [e.episode_return for e in eps], sum(e.at_pace for e in eps)
+        else:
+            returns = validate(env, act, episodes, seed)
+        results.append(Candidate(step, float(np.mean(returns)), float(np.std(returns)), tuple(float(r) for r in returns), at_pace))
+    best = max(range(len(results)), key=lambda i: results[i].rank())
     return best, results
 
 
-def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISODES, seed: int = VALIDATION_SEED) -> dict[str, Any]:
-    """Validate the run's kept actors (see :func:`kept_actors`), copy the best to ``actor.safetensors`` and write
-    ``selection.json``; returns that document."""
+def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISODES, seed: int = VALIDATION_SEED,
+                 pace: bool = False) -> dict[str, Any]:
+    """Validate the run's kept actors (see :func:`kept_actors`; ``pace``: see :func:`best_of`), copy the best to
+    ``actor.safetensors`` and write ``selection.json``; returns that document."""
     from dock.evaluation import DeterministicPolicy
     from dock.runs import ACTOR_FILE, load_actor_file
     from dock.snn import NeuronKind
@@ -110,9 +129,9 @@ def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISO
         return make
 
     env = load_actor_file(run_dir, kept[-1][1])[2]
-    best, results = best_of([(step, maker(path)) for step, path in kept], env, episodes, seed)
+    best, results = best_of([(step, maker(path)) for step, path in kept], env, episodes, seed, pace)
     shutil.copyfile(kept[best][1], run_dir / ACTOR_FILE)
     doc = {"selected_step": results[best].step, "final_step": kept[-1][0], "every": every, "episodes": episodes,
-           "validation_seed": seed, "candidates": [asdict(c) for c in results]}
+           "validation_seed": seed, "pace": pace, "candidates": [asdict(c) for c in results]}
     (run_dir / SELECTION_FILE).write_text(json.dumps(doc, indent=1) + "\n")
     return doc

@@ -77,3 +77,42 @@ def test_select_refuses_a_run_without_kept_actors_in_one_line(tmp_path, capsys):
     assert select_main([str(run)]) == 2
     err = capsys.readouterr().err
     assert "keeps no actors" in err and "Traceback" not in err
+
+
+def test_the_pace_of_an_episode_and_its_verdict():
+    from envs.controllers import DynamicTrackingController
+    from envs.pace import PEAK_LIMIT, PacedEpisode, paced_episode
+
+    env = gym.make(envs.DYNAMIC_ID)
+    e = paced_episode(env, DynamicTrackingController(env), EVAL_SEED)
+    assert e.arrived and e.on_time and e.at_pace and e.device_peak_over_min_jerk <= e.peak_over_min_jerk
+    stalled = paced_episode(env, _constant(0.0)(), EVAL_SEED)  # no torque: the arm never reaches θ*
+    assert not stalled.arrived and stalled.time_over_duration is None and not stalled.at_pace
+    fast = PacedEpisode(0.0, True, 100, 1.0, 2.0, PEAK_LIMIT + 0.01)
+    late = PacedEpisode(0.0, True, 100, 1.21, 1.0, 1.0)
+    assert fast.on_time and not fast.at_pace and not late.on_time and not late.at_pace
+
+
+def test_with_pace_the_choice_puts_episodes_at_the_pace_before_the_return():
+    from envs.controllers import DynamicTrackingController
+
+    env = gym.make(envs.DYNAMIC_ID)
+    # a constant 26 N·m rushes the arm up (a better return than no torque at all, never at the pace);
+    # the tracking controller is at the pace
+    cands = [(1, _constant(26.0)), (2, lambda: DynamicTrackingController(env)), (3, _constant(0.0))]
+    best, results = best_of(cands, env, 2, pace=True)
+    assert [r.at_pace for r in results] == [0, 2, 0] and best == 1
+    plain, _ = best_of(cands, env, 2)
+    assert plain == int(np.argmax([r.mean_return for r in results]))
+    with pytest.raises(SelectionError, match="pace"):
+        best_of([(1, _constant(0.0))], gym.make("Pendulum-v1"), 1, pace=True)
+
+
+def test_the_rank_weighs_the_pace_first_then_the_return_then_the_later_step():
+    from dock.selection import Candidate
+
+    fast_but_good = Candidate(1, -1.0, 0.0, (-1.0,), at_pace=0)
+    paced = Candidate(2, -50.0, 0.0, (-50.0,), at_pace=10)
+    assert max([fast_but_good, paced], key=Candidate.rank) is paced
+    a, b = Candidate(3, -5.0, 0.0, (), None), Candidate(4, -5.0, 0.0, (), None)
+    assert max([a, b], key=Candidate.rank) is b and max([Candidate(5, -4.0, 0.0, ()), b], key=Candidate.rank).step == 5

@@ -264,7 +264,8 @@ def test_the_report_runs_the_pace_table_over_the_grids_denv_runs_only(monkeypatc
     assert argv[argv.index("--sb3-seeds") + 1:argv.index("--sb3-steps")] == ["1", "2", "3", "4", "5"]
     assert argv[argv.index("--sb3-steps") + 1] == str(spec.report.sb3_steps)
     # our runs' actors are chosen on validation episodes, so SB3's are too
-    assert all(j.select is not None and j.select.every == 10_000 for j in spec.jobs) and "--sb3-select" in argv
+    assert all(j.select is not None and j.select.every == 10_000 and j.select.pace for j in spec.jobs)
+    assert {"--sb3-select", "--sb3-select-pace"} <= set(argv) and argv[argv.index("--sb3-keep-every") + 1] == "10000"
 
 
 def test_a_sweep_with_select_makes_the_best_kept_actor_the_runs_actor(tmp_path, capsys):

@@ -128,7 +128,7 @@ def select_step(job: TrainJob) -> dict[str, Any] | None:
     if job.select is None:
         return None
     try:
-        doc = select_actor(job.run_dir, job.select.every, job.select.episodes)
+        doc = select_actor(job.run_dir, job.select.every, job.select.episodes, pace=job.select.pace)
     except ValueError as exc:  # SelectionError: nothing kept
         raise JobError(Stage.SELECT, str(exc)) from exc
     return {"selected_step": doc["selected_step"], "final_step": doc["final_step"]}

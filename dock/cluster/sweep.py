@@ -98,8 +98,10 @@ def run_report(spec: SweepSpec, runs: list[dict[str, Any]]) -> int | None:
     if rep.denv_pace:
         denv = [r["run_dir"] for r in runs if r["status"] != JobStatus.FAILED.value and r.get("env") == "denv"]
         sb3 = ["--sb3-seeds", *map(str, rep.sb3_seeds), "--sb3-steps", str(rep.sb3_steps)] if rep.sb3_seeds else []
-        if sb3 and any(j.select is not None for j in spec.jobs):  # SB3's models chosen as ours are: even comparison
-            sb3.append("--sb3-select")
+        chosen = [j.select for j in spec.jobs if j.select is not None]
+        if sb3 and chosen:  # SB3's models chosen as ours are: an even comparison
+            sb3 += ["--sb3-select"] + (["--sb3-select-pace"] if chosen[0].pace else [])
+            sb3 += ["--sb3-keep-every", str(chosen[0].every)] if chosen[0].every else []
         commands.append([str(PACE_SCRIPT), *denv, *sb3, "--episodes", str(rep.episodes), "--threads", "1",
                          "--results", str(Path(rep.denv_pace).resolve())])
     for argv in commands:

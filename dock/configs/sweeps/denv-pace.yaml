@@ -11,7 +11,7 @@ grid:
   algo: [hsac, asac]
   seed: [1, 2, 3, 4, 5]
   config: [denv]
-select: {enabled: true, every: 10000, episodes: 10}
+select: {enabled: true, every: 10000, episodes: 10, pace: true}
 evaluate: {episodes: 10}
 optimize: {enabled: false}
 resources: {cpus: 1, memory_gb: 2}
