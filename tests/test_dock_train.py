@@ -64,7 +64,11 @@ def test_evaluate_with_sleaky_and_a_cut_off(tmp_path, capsys):
 
 
 def test_shipped_configs_and_the_paper_table():
-    assert {"paper", "cpu", "smoke"} <= set(shipped_configs())
+    assert {"paper", "cpu", "smoke", "denv"} <= set(shipped_configs())
+    from dataclasses import replace
+
+    # DENV's config is the cpu config trained twice as long, nothing else
+    assert load_train_config("denv") == replace(load_train_config("cpu"), total_steps=60_000, buffer_size=60_000)
     paper = load_train_config("paper")
     assert paper == TrainConfig()  # the dataclass defaults are the appendix table
     assert (paper.total_steps, paper.buffer_size, paper.batch_size, paper.learning_starts) == (500_000, 50_000, 256, 5_000)

@@ -116,3 +116,17 @@ def test_the_rank_weighs_the_pace_first_then_the_return_then_the_later_step():
     assert max([fast_but_good, paced], key=Candidate.rank) is paced
     a, b = Candidate(3, -5.0, 0.0, (), None), Candidate(4, -5.0, 0.0, (), None)
     assert max([a, b], key=Candidate.rank) is b and max([Candidate(5, -4.0, 0.0, ()), b], key=Candidate.rank).step == 5
+
+
+def test_the_denv_procedure_runs_end_to_end_on_a_tiny_budget(tmp_path, capsys):
+    """The pace table's procedure, smoke-sized: `train --config denv`, then `select --pace`."""
+    run = tmp_path / "d"
+    assert train_main(["--config", "denv", "--env", "denv", "--algo", "asac", "--steps", "300", "--no-progress",
+                       "--out", str(run)]) == 0
+    assert [s for s, _ in kept_actors(run)] == [300]  # no checkpoint inside 300 steps: the final actor alone
+    capsys.readouterr()
+    assert select_main([str(run), "--every", "10000", "--pace", "--episodes", "1"]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads((run / SELECTION_FILE).read_text())
+    assert doc["pace"] and doc["selected_step"] == 300 and doc["candidates"][0]["at_pace"] in (0, 1)
+    assert "episodes at the pace" in out
