@@ -72,6 +72,18 @@ torque and strain, and arriving 1.8 s early cost only ≈ 24 of the 100 arrival 
 skipped steps would have cost, so SAC was indifferent to the surge. With W = 0.2 arriving at 0.8·D earns
 nothing, so a surge costs the whole arrival reward, and the speed term charges any surge above the limit.
 
+Training to the pace (this version changes the training, not the reward). The pace the firmware's supervisor
+may enforce, measured by :mod:`envs.pace`: θ* reached within ±0.2·D of D, and a peak speed of at most
+1.2·ω_peak over the steps where the device pushes (τ_s > 1 % of τ_max; it cannot brake a patient who lifts
+faster on their own). With this reward, at the ``cpu`` config's 30k steps, single episodes still missed it:
+the runs were still improving, and SAC's deterministic actor wobbles from checkpoint to checkpoint late in a
+run (one ASAC seed: −3.3 at 50k steps, then −50.8 with two of ten episodes never arriving at 60k). So the DENV
+procedure (``dock/configs/denv.yaml``, ``dock/configs/sweeps/denv-pace.yaml``) trains 60k steps, keeps the
+actor every 10k steps, and makes the run's actor the kept one with the most validation episodes at the pace,
+then the best return (``neurehab select --every 10000 --pace``; validation seeds 20000…, apart from the
+evaluation seeds). benchmarks/RESULTS.md (DENV pace section) gives every seed's result, the final actors'
+beside them.
+
 Reference returns over 20 seeds, patient ``constant`` (``python benchmarks/reference_returns.py``)::
 
     | env | controller | mean return | std | min | max | mean length |
