@@ -98,6 +98,7 @@ class SafetyConfig:
     """Limits of the safety supervisor (independent of the learned policy)."""
 
     force_limit_n: float = param(200.0, "either cuff force above this stops the motion", unit="N", low=1.0, high=10000.0)
+    speed_limit: float = param(1.2, "DENV actor: no move faster than this multiple of the prescribed minimum-jerk peak speed (envs/pace.py's limit); a faster command is slowed to it and counted (0: off)", low=0.0, high=100.0)
 
 
 @dataclass(frozen=True)

@@ -110,6 +110,7 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
         "control": {"rl_steps": fw.control.stats.rl_steps, "commands": fw.control.stats.commands,
                     "deadline_us": w.cfg.firmware.control_deadline_us,
                     "deadline_misses": fw.control.stats.deadline_misses, "late_releases": fw.control.stats.late_releases,
+                    "speed_limited": fw.control.stats.speed_limited,
                     "response": _hist(fw.control.stats.response), "sensor_wait": _hist(fw.control.stats.sensor_wait)},
         "plant": {"model": w.kind.short, "pulses": w.plant.pulses, "late_pulses": w.plant.late_pulses,
                   "max_lateness_us": w.plant.max_lateness_us},

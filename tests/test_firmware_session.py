@@ -137,13 +137,35 @@ def test_a_denv_actor_runs_through_its_own_mapping() -> None:
         w.run_session(seconds=1.0)
         records = w.firmware.telemetry.steps
         cfg = w.plant.cfg
-    assert len(records) >= 5  # this untrained actor pushes hard: it reaches the top within a second
+    assert len(records) >= 5  # this untrained actor pushes hard (the supervisor's speed limit slows it)
     assert {b.t_us - a.t_us for a, b in zip(records, records[1:])} == {50_000}  # one RL step per Δt
     for k, r in enumerate(records):
         assert len(r.obs) == 7
         ref = dynamic_reference_angle(k * cfg.dt_s, 0.0, cfg.target_angle_rad, cfg.exercise_duration_s)
         assert r.obs[5] == pytest.approx(ref / cfg.target_angle_rad, abs=1e-6)
         assert r.command[0] == 0 or r.command[1] * abs(r.command[0]) <= 50_000 - w.cfg.firmware.move_guard_us
+
+
+def test_the_supervisor_holds_a_denv_actor_to_the_paces_speed_limit() -> None:
+    from envs.observation import MINIMUM_JERK_PEAK
+
+    key = SigningKey.generate()
+    image = _denv_image(key)
+    moved = {}
+    for limit in (1.2, 0.0):
+        cfg = replace(QUICK, safety=replace(QUICK.safety, speed_limit=limit))
+        with Wheelchair(cfg, image=image, trusted_keys=[key.public_key]) as w:
+            w.run_session(seconds=1.0)
+            moved[limit] = [abs(r.command[0]) for r in w.firmware.telemetry.steps]
+            limited = summarise(w)["control"]["speed_limited"]
+            env = w.plant.cfg
+        if limit:
+            # 1.2 × ω_peak (90° in 7.5 s from rest: 0.393 rad/s) × 50 ms in steps of 0.12°: 11.25, so 11 steps at most
+            most = int(limit * MINIMUM_JERK_PEAK * env.target_angle_rad / env.exercise_duration_s * env.dt_s / env.stepper.step_rad)
+            assert most == 11 and max(moved[limit]) == most and limited == sum(m == most for m in moved[limit]) > 0
+        else:
+            assert limited == 0
+    assert max(moved[0.0]) > 11  # unlimited, this actor commands faster moves than the pace allows
 
 
 def test_an_image_for_another_observation_size_is_not_run() -> None:

@@ -30,8 +30,11 @@ repetition started at, ``envs.observation.dynamic_reference_angle`` at k·Δt, a
 value), the coprocessor as above, then ``envs.observation.dynamic_command``
 (the device's own integration of the paper's hardware mapping, with its velocity estimate), clamped to
 [rest, target]; the move's pulses are spaced to end ``move_guard_us`` before the next release, so the next
-observation sees the arm where the command put it. The job ends when the target step is commanded and
-reached.
+observation sees the arm where the command put it. The supervisor's speed limit applies to each move: no
+more steps per Δt than ``SafetyConfig.speed_limit``·ω_peak·Δt (ω_peak = 1.875·(θ* − θ0)/D, the pace
+:mod:`envs.pace` measures; ⌊·⌋ in steps, so the limit is never exceeded); a faster command is slowed to it,
+the device's velocity estimate follows what it commanded, and ``ControlStats.speed_limited`` counts it. The
+job ends when the target step is commanded and reached.
 
 **Trajectory job** (homing, extension): optionally hold first (StepCount 0), then the pulses of the
 firmware's profile (one pulse time per step) in chunks of at most ``trajectory_chunk_us``: each chunk is one
@@ -119,6 +122,7 @@ class ControlStats:
     commands: int = 0
     deadline_misses: int = 0
     late_releases: int = 0
+    speed_limited: int = 0  # DENV moves the supervisor's speed limit slowed
 
     def __post_init__(self) -> None:
         self.response = Histogram()  # inputs ready (KENV: fresh samples; DENV: release) → command sent, µs
@@ -335,6 +339,9 @@ class ControlLoop:
         peak = MINIMUM_JERK_PEAK * cfg.target_angle_rad / cfg.exercise_duration_s  # the env's speed unit
         t0 = self.kernel.now
         theta0 = r.position * cfg.stepper.step_rad
+        limit = self.sup.cfg.speed_limit  # the pace's peak-speed limit, in steps per RL step
+        omega_peak = MINIMUM_JERK_PEAK * (cfg.target_angle_rad - theta0) / cfg.exercise_duration_s
+        max_steps = max(1, math.floor(limit * omega_peak * cfg.dt_s / cfg.stepper.step_rad)) if limit > 0 else None
         prev_position = r.position
         omega = 0.0
         last_torque = 0.0
@@ -369,6 +376,11 @@ class ControlLoop:
             if target != cmd.target_step and target == 0:
                 omega = 0.0  # the arm rests on the lower stop
             steps = target - position
+            if max_steps is not None and abs(steps) > max_steps:
+                steps = max_steps if steps > 0 else -max_steps
+                target = position + steps
+                omega = steps * cfg.stepper.step_rad / cfg.dt_s  # the device moves at the limit, and knows it
+                self.stats.speed_limited += 1
             span = max(1, dt_us - fw.move_guard_us)
             interval = span // abs(steps) if steps else span
             yield from self._send_move(gen, steps, interval)
