@@ -7,8 +7,9 @@ A run directory (written by :class:`dock.sac.Trainer`) holds::
     checkpoint.safetensors   everything a resume needs
     actor.safetensors        the trained actor alone (written at the end of training; ``neurehab select``
                              may replace it with the best of the kept actors)
-    critics.safetensors      the final critics (fine-tuning continues them)
+    critics.safetensors      the final critics, or the chosen actor's (fine-tuning continues them)
     actors/step-N.safetensors  the actor at each periodic checkpoint and at the end (dock.selection)
+    critics/step-N.safetensors the critics at the same steps (``neurehab select`` copies the chosen one's)
     selection.json           which kept actor ``neurehab select`` chose, and every candidate's validation
 
 Everything that follows a run after training — ``evaluate``, ``export``, the demo, the reports — enters

@@ -50,7 +50,7 @@ from dock.checkpoint import (
 from dock.config import Algo, TrainConfig, load_train_config
 from dock.mixed_precision import native_bf16_matmul, recast_after_step
 from dock.networks import TwinQ, TwinSpikingQ
-from dock.selection import history_path
+from dock.selection import critics_history_path, history_path
 from dock.runs import ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, make_actor, make_env, read_run_config, spiking_params
 from dock.snn import track_spike_weights
 from envs.config import to_dict
@@ -384,6 +384,7 @@ class Trainer:
                 if self.global_step % cfg.checkpoint_every == 0:
                     self.save_state()
                     self.save_actor(history_path(self.run_dir, self.global_step))
+                    self.save_critics(critics_history_path(self.run_dir, self.global_step))
                     if on_checkpoint is not None:
                         on_checkpoint(self)
                 if bar is not None:
@@ -399,6 +400,7 @@ class Trainer:
         self.save_actor()
         self.save_actor(history_path(self.run_dir, self.global_step))
         self.save_critics()
+        self.save_critics(critics_history_path(self.run_dir, self.global_step))
         sps = (self.global_step - steps0) / max(1e-9, time.perf_counter() - t_start)
         return {"global_step": self.global_step, "episodes": self.episode, "steps_per_s": sps,
                 "recent_return": float(np.mean(self.recent_returns)) if self.recent_returns else None}

@@ -9,7 +9,9 @@ i``, apart from training's and from the evaluation seeds (:data:`dock.config.EVA
 reports — and makes the best mean return the run's ``actor.safetensors`` (on DENV, ``--pace`` first prefers
 the actor with the most validation episodes at the prescribed pace, :mod:`envs.pace`: the clinical constraint
 before the reward). ``selection.json`` records every
-candidate, so the choice can be checked and redone (the kept actors are never overwritten).
+candidate, so the choice can be checked and redone (the kept actors are never overwritten). The run keeps
+its critics at the same steps (``critics/step-NNNNNNNN.safetensors``), and the chosen actor's become
+``critics.safetensors``, so a fine-tune continues the critics that actor was trained with.
 
 This is model selection on held-out episodes, the practice of Stable-Baselines3's ``EvalCallback`` (best
 model); benchmarks/denv_pace.py applies the same :func:`best_of` to SB3's checkpoints, so the comparison
@@ -43,9 +45,17 @@ class SelectionError(ValueError):
     """A run that cannot be selected from: no kept actors, or none at the asked interval."""
 
 
+CRITICS_HISTORY_DIR = "critics"  #: the critics at the same steps, so a chosen actor keeps its own critics
+
+
 def history_path(run_dir: Path, step: int) -> Path:
     """Where a run keeps its actor of ``step``: ``RUN/actors/step-NNNNNNNN.safetensors``."""
     return Path(run_dir) / HISTORY_DIR / f"step-{step:08d}.safetensors"
+
+
+def critics_history_path(run_dir: Path, step: int) -> Path:
+    """Where a run keeps its critics of ``step``: ``RUN/critics/step-NNNNNNNN.safetensors``."""
+    return Path(run_dir) / CRITICS_HISTORY_DIR / f"step-{step:08d}.safetensors"
 
 
 def kept_actors(run_dir: Path, every: int = 0) -> list[tuple[int, Path]]:
@@ -108,7 +118,7 @@ def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISO
     """Validate the run's kept actors (see :func:`kept_actors`; ``pace``: see :func:`best_of`), copy the best to
     ``actor.safetensors`` and write ``selection.json``; returns that document."""
     from dock.evaluation import DeterministicPolicy
-    from dock.runs import ACTOR_FILE, load_actor_file
+    from dock.runs import ACTOR_FILE, CRITICS_FILE, load_actor_file
     from dock.snn import NeuronKind
 
     run_dir = Path(run_dir)
@@ -131,7 +141,13 @@ def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISO
     env = load_actor_file(run_dir, kept[-1][1])[2]
     best, results = best_of([(step, maker(path)) for step, path in kept], env, episodes, seed, pace)
     shutil.copyfile(kept[best][1], run_dir / ACTOR_FILE)
-    doc = {"selected_step": results[best].step, "final_step": kept[-1][0], "every": every, "episodes": episodes,
+    critics = critics_history_path(run_dir, results[best].step)
+    # the chosen actor's own critics, so a fine-tune continues the critics it was trained with (runs trained
+    # before critics were kept have the final ones only: critics_step says which critics.safetensors holds)
+    critics_step = results[best].step if critics.is_file() else kept[-1][0]
+    if critics.is_file():
+        shutil.copyfile(critics, run_dir / CRITICS_FILE)
+    doc = {"selected_step": results[best].step, "final_step": kept[-1][0], "critics_step": critics_step, "every": every, "episodes": episodes,
            "validation_seed": seed, "pace": pace, "candidates": [asdict(c) for c in results]}
     (run_dir / SELECTION_FILE).write_text(json.dumps(doc, indent=1) + "\n")
     return doc

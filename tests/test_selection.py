@@ -18,6 +18,7 @@ from dock.selection import (
     VALIDATION_SEED,
     SelectionError,
     best_of,
+    critics_history_path,
     history_path,
     kept_actors,
     select_actor,
@@ -60,6 +61,10 @@ def test_a_run_keeps_its_actor_at_each_checkpoint_and_select_makes_the_best_its_
     doc = json.loads((run / SELECTION_FILE).read_text())
     means = {c["step"]: c["mean_return"] for c in doc["candidates"]}
     assert doc["selected_step"] == max(means, key=lambda s: (means[s], s)) and doc["final_step"] == 600
+    # the chosen actor's own critics are the run's critics now (a fine-tune continues them)
+    assert doc["critics_step"] == doc["selected_step"]
+    assert (run / "critics.safetensors").read_bytes() == critics_history_path(run, doc["selected_step"]).read_bytes()
+    assert all(critics_history_path(run, s).is_file() for s in (200, 400, 600))
     chosen = load_file(str(history_path(run, doc["selected_step"])))
     now = load_file(str(run / "actor.safetensors"))
     assert all(np.array_equal(chosen[k].numpy(), now[k].numpy()) for k in chosen)
