@@ -41,7 +41,8 @@ import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from envs.pace import PACE_TOLERANCE, PEAK_LIMIT, paced_episode  # noqa: E402
 from dock.config import EVAL_SEED  # noqa: E402
-from dock.selection import SELECTION_FILE, VALIDATION_EPISODES  # noqa: E402
+from dock.config import VALIDATION_EPISODES  # noqa: E402
+from dock.selection import SELECTION_FILE  # noqa: E402
 
 
 def pace_episodes(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int) -> list[dict[str, float | bool]]:
@@ -79,26 +80,21 @@ def paced(row: dict[str, Any]) -> bool:
 
 
 def ours(run_dir: Path, episodes: int) -> dict[str, Any]:
-    from dock.evaluation import DeterministicPolicy
-    from dock.runs import load_actor, load_actor_file
+    from dock.evaluation import evaluation_policy
+    from dock.runs import actor_from_file, load_actor
     from dock.selection import history_path
-    from dock.snn import NeuronKind
 
     actor, meta, env = load_actor(run_dir)
     if envs.resolve_env_id(meta["env"]) != envs.DYNAMIC_ID:
         raise SystemExit(f"denv_pace: {run_dir} was trained on {meta['env']!r}, not denv")
-    if getattr(actor, "spiking", False):
-        actor.set_neuron(NeuronKind.LEAKY, None)
-    row = summarise(str(run_dir), meta["algo"], pace_episodes(env, DeterministicPolicy(actor), episodes))
+    row = summarise(str(run_dir), meta["algo"], pace_episodes(env, evaluation_policy(actor), episodes))
     selection = run_dir / SELECTION_FILE  # written by `neurehab select`: which kept actor actor.safetensors is
     row["selected_step"] = row["final"] = None
     if selection.is_file():  # the final actor beside it, to show what the choice changed
         doc = json.loads(selection.read_text())
         row["selected_step"], row["select_every"], row["select_pace"] = doc["selected_step"], doc["every"], doc.get("pace", False)
-        final = load_actor_file(run_dir, history_path(run_dir, doc["final_step"]))[0]
-        if getattr(final, "spiking", False):
-            final.set_neuron(NeuronKind.LEAKY, None)
-        row["final"] = summarise(str(run_dir), meta["algo"], pace_episodes(env, DeterministicPolicy(final), episodes))
+        final = evaluation_policy(actor_from_file(meta, env, history_path(run_dir, doc["final_step"])))
+        row["final"] = summarise(str(run_dir), meta["algo"], pace_episodes(env, final, episodes))
     return row
 
 

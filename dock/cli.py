@@ -18,6 +18,8 @@ from dock.config import (
     DEFAULT_SEED,
     DEVICES,
     EVAL_EPISODES,
+    VALIDATION_EPISODES,
+    VALIDATION_SEED,
     EVAL_SEED,
     Algo,
     shipped_configs,
@@ -124,8 +126,6 @@ def evaluate_main(argv: list[str]) -> int:
 
 
 def select_main(argv: list[str]) -> int:
-    from dock.selection import VALIDATION_EPISODES, VALIDATION_SEED
-
     ap = argparse.ArgumentParser(
         prog="neurehab select",
         description="Make the best of a run's kept actors (actors/, one per checkpoint) its actor.safetensors, "

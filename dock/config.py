@@ -42,6 +42,8 @@ DEFAULT_SEED = 1  #: ``--seed``
 DEVICES = ("cpu", "cuda")  #: ``--device`` choices; the first is the default
 EVAL_EPISODES = 10  #: ``neurehab evaluate --episodes``
 EVAL_SEED = 10_000  #: seed of the first evaluation episode (episode i uses EVAL_SEED + i), apart from training's
+VALIDATION_SEED = 20_000  #: ``neurehab select``: first validation episode's seed, apart from the evaluation seeds
+VALIDATION_EPISODES = 10  #: ``neurehab select --episodes``
 
 
 @dataclass(frozen=True)

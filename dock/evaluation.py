@@ -49,6 +49,17 @@ class DeterministicPolicy:
         return action[0].numpy()
 
 
+def evaluation_policy(actor: nn.Module, neuron: str | None = None, timesteps: int | None = None) -> DeterministicPolicy:
+    """The actor's deterministic policy as evaluations run it: a spiking actor with ``neuron`` (default Leaky) and
+    cut-off ``timesteps`` (default T); an ANN actor refuses both (``ValueError``)."""
+    policy = DeterministicPolicy(actor)
+    if policy.spiking:
+        actor.set_neuron(NeuronKind(neuron) if neuron is not None else NeuronKind.LEAKY, timesteps)
+    elif neuron is not None or timesteps is not None:
+        raise ValueError("--neuron and --timesteps apply to spiking actors only; this run's actor is an ANN")
+    return policy
+
+
 def evaluate(actor: nn.Module, env: gym.Env, episodes: int, seed: int = EVAL_SEED, neuron: str | None = None,
              timesteps: int | None = None) -> dict[str, Any]:
     """``episodes`` deterministic-policy episodes from seeds ``seed, seed + 1, …``.
@@ -57,11 +68,7 @@ def evaluate(actor: nn.Module, env: gym.Env, episodes: int, seed: int = EVAL_SEE
     spiking actor runs; for an ANN actor they are refused (``ValueError``). Returns mean/std return, mean
     length, per RL step the mean spikes and time steps (``None`` for an ANN), ``episodes`` and every return.
     """
-    policy = DeterministicPolicy(actor)
-    if policy.spiking:
-        actor.set_neuron(NeuronKind(neuron) if neuron is not None else NeuronKind.LEAKY, timesteps)
-    elif neuron is not None or timesteps is not None:
-        raise ValueError("--neuron and --timesteps apply to spiking actors only; this run's actor is an ANN")
+    policy = evaluation_policy(actor, neuron, timesteps)
     results = [run_episode(env, policy, seed + ep) for ep in range(episodes)]
     returns = [r.episode_return for r in results]
     lengths = [r.length for r in results]

@@ -120,13 +120,17 @@ def load_actor_file(run_dir: Path, path: Path, device: str = "cpu") -> tuple[nn.
     """As :func:`load_actor`, with the weights from ``path`` (an actor file or checkpoint of this run's config:
     one of the actors it kept while training, :mod:`dock.selection`)."""
     meta = read_run_config(run_dir)
-    cfg = run_train_config(meta)
     env = make_run_env(meta)
-    actor = make_actor(Algo(meta["algo"]), cfg, env.observation_space, env.action_space)
+    return actor_from_file(meta, env, path, device), meta, env
+
+
+def actor_from_file(meta: Mapping[str, Any], env: gym.Env, path: Path, device: str = "cpu") -> nn.Module:
+    """The actor of a run config ``meta`` for ``env``'s spaces, weights from ``path``, in eval mode on ``device``."""
+    actor = make_actor(Algo(meta["algo"]), run_train_config(meta), env.observation_space, env.action_space)
     tensors, _ = load_checkpoint(path)
     load_module("actor", actor, tensors)
     actor.eval()
-    return actor.to(device), meta, env
+    return actor.to(device)
 
 
 def critics_bytes(run_dir: Path) -> bytes | None:

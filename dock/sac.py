@@ -39,7 +39,8 @@ import yaml
 from torch import nn
 
 from dock.checkpoint import (
-    critic_tensors,
+    CRITIC_MODULES,
+    CRITIC_SCALARS,
     flatten_optimizer,
     load_checkpoint,
     load_module,
@@ -417,19 +418,20 @@ class Trainer:
         buffer (a few hundred kB), so that a fine-tune can continue the run's critics rather than learn new ones."""
         tensors: dict[str, torch.Tensor] = {}
         self._critic_state(tensors)
-        save_checkpoint(path or self.run_dir / CRITICS_FILE, critic_tensors(tensors), {"kind": "critics", "algo": self.algo.value,
+        save_checkpoint(path or self.run_dir / CRITICS_FILE, tensors, {"kind": "critics", "algo": self.algo.value,
                                                                        "global_step": self.global_step})
 
     def _critic_state(self, tensors: dict[str, torch.Tensor]) -> None:
         """The critics' tensors (one list for the checkpoint and ``critics.safetensors``: :data:`CRITIC_MODULES`)."""
-        module_tensors("qf", self.qf, tensors)
-        module_tensors("qf_target", self.qf_target, tensors)
-        tensors["log_alpha"] = self.log_alpha.detach()
+        for name in CRITIC_MODULES:
+            module_tensors(name, getattr(self, name), tensors)
+        for name in CRITIC_SCALARS:
+            tensors[name] = getattr(self, name).detach()
 
     def load_critics(self, tensors: dict[str, torch.Tensor]) -> None:
         """Q networks and targets from ``critics.safetensors``'s (or a checkpoint's) tensors; α is left as set."""
-        load_module("qf", self.qf, tensors)
-        load_module("qf_target", self.qf_target, tensors)
+        for name in CRITIC_MODULES:
+            load_module(name, getattr(self, name), tensors)
 
     def save_state(self) -> None:
         tensors: dict[str, torch.Tensor] = {}

@@ -31,21 +31,18 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dock.config import VALIDATION_EPISODES, VALIDATION_SEED
 from envs.episode import run_episode
 from envs.pace import paced_episode
 
 HISTORY_DIR = "actors"  #: a run's kept actors, one per periodic checkpoint and the final one
+CRITICS_HISTORY_DIR = "critics"  #: the critics at the same steps, so a chosen actor keeps its own critics
 SELECTION_FILE = "selection.json"
-VALIDATION_SEED = 20_000  #: first validation episode's seed (episode i uses VALIDATION_SEED + i)
-VALIDATION_EPISODES = 10  #: ``neurehab select --episodes``
 _NAME = re.compile(r"^step-(\d{8})\.safetensors$")
 
 
 class SelectionError(ValueError):
     """A run that cannot be selected from: no kept actors, or none at the asked interval."""
-
-
-CRITICS_HISTORY_DIR = "critics"  #: the critics at the same steps, so a chosen actor keeps its own critics
 
 
 def history_path(run_dir: Path, step: int) -> Path:
@@ -117,9 +114,8 @@ def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISO
                  pace: bool = False) -> dict[str, Any]:
     """Validate the run's kept actors (see :func:`kept_actors`; ``pace``: see :func:`best_of`), copy the best to
     ``actor.safetensors`` and write ``selection.json``; returns that document."""
-    from dock.evaluation import DeterministicPolicy
-    from dock.runs import ACTOR_FILE, CRITICS_FILE, load_actor_file
-    from dock.snn import NeuronKind
+    from dock.evaluation import evaluation_policy
+    from dock.runs import ACTOR_FILE, CRITICS_FILE, actor_from_file, make_run_env, read_run_config
 
     run_dir = Path(run_dir)
     if not (run_dir / "config.yaml").is_file():
@@ -128,26 +124,22 @@ def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISO
     if not kept:
         raise SelectionError(f"{run_dir} keeps no actors in {HISTORY_DIR}/ (a run trained before this version, or "
                              "not finished); retrain it, or evaluate its actor.safetensors as it is")
+    meta = read_run_config(run_dir)
+    env = make_run_env(meta)  # one env and one config read for every candidate
 
-    def maker(path: Path) -> Callable[[], DeterministicPolicy]:
-        def make() -> DeterministicPolicy:
-            actor = load_actor_file(run_dir, path)[0]
-            if getattr(actor, "spiking", False):  # as dock.evaluation.evaluate runs it: Leaky, all T time steps
-                actor.set_neuron(NeuronKind.LEAKY, None)
-            return DeterministicPolicy(actor)
+    def maker(path: Path) -> Callable[[], Callable[[np.ndarray], Any]]:
+        return lambda: evaluation_policy(actor_from_file(meta, env, path))
 
-        return make
-
-    env = load_actor_file(run_dir, kept[-1][1])[2]
     best, results = best_of([(step, maker(path)) for step, path in kept], env, episodes, seed, pace)
+    chosen = results[best].step
     shutil.copyfile(kept[best][1], run_dir / ACTOR_FILE)
-    critics = critics_history_path(run_dir, results[best].step)
     # the chosen actor's own critics, so a fine-tune continues the critics it was trained with (runs trained
     # before critics were kept have the final ones only: critics_step says which critics.safetensors holds)
-    critics_step = results[best].step if critics.is_file() else kept[-1][0]
-    if critics.is_file():
+    critics_step = kept[-1][0]
+    if (critics := critics_history_path(run_dir, chosen)).is_file():
         shutil.copyfile(critics, run_dir / CRITICS_FILE)
-    doc = {"selected_step": results[best].step, "final_step": kept[-1][0], "critics_step": critics_step, "every": every, "episodes": episodes,
-           "validation_seed": seed, "pace": pace, "candidates": [asdict(c) for c in results]}
+        critics_step = chosen
+    doc = {"selected_step": chosen, "final_step": kept[-1][0], "critics_step": critics_step, "every": every,
+           "episodes": episodes, "validation_seed": seed, "pace": pace, "candidates": [asdict(c) for c in results]}
     (run_dir / SELECTION_FILE).write_text(json.dumps(doc, indent=1) + "\n")
     return doc

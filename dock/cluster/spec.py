@@ -57,6 +57,8 @@ from typing import Any
 from dock.config import (
     DEFAULT_CONFIG,
     EVAL_EPISODES,
+    VALIDATION_EPISODES,
+    VALIDATION_SEED,
     Algo,
     TrainConfig,
     load_train_config,
@@ -96,7 +98,7 @@ class SelectStep:
 
     enabled: bool = param(False, "choose the run's actor among those it kept, on validation episodes")
     every: int = param(0, "only kept actors of steps that are multiples of this, and the final one (0: all)", low=0, high=10**9)
-    episodes: int = param(10, "validation episodes per kept actor (seeds from 20000)", low=1, high=100_000)
+    episodes: int = param(VALIDATION_EPISODES, f"validation episodes per kept actor (seeds from {VALIDATION_SEED})", low=1, high=100_000)
     pace: bool = param(False, "DENV: prefer the most validation episodes at the prescribed pace, then the return")
 
 
