@@ -26,7 +26,12 @@ from rtos import WallClock
 from tests.test_firmware_remote import _end, _spawn, _wait_line, server  # noqa: F401  (server is a fixture)
 
 #: Wall-clock bound of the session (about 19 s of kernel time: flexion ≈ 8 s, the extension, the rest).
-SESSION_S = 60.0
+SESSION_S = 90.0
+#: The flexion's own timeout (the quick exercise's is 12 s). Each of its 750 RL steps waits for the driver's
+#: status across two websocket hops, so a few ms of round trip per step stretch an 8 s flexion past 12 s. An
+#: idle CI run ended complete, with no protective stop and 0 repetitions done: the flexion had timed out.
+#: The test is about the remote driver being followed, not about its speed.
+FLEXION_TIMEOUT_S = 40.0
 #: Duration of the extension (s); see :func:`_config`.
 LOWER_S = 10.0
 
@@ -35,14 +40,15 @@ def _config() -> WheelchairConfig:
     """The quick exercise, made to tolerate a loaded host.
 
     The status frames cross two websocket hops and two processes' schedulers, so the wall-clock allowance, the
-    heartbeat timeout and the watchdog's window (2 s) are generous. The extension is slowed to ``LOWER_S``:
+    heartbeat timeout, the watchdog's window (2 s) and the flexion's timeout (``FLEXION_TIMEOUT_S``) are generous. The extension is slowed to ``LOWER_S``:
     the trajectory job sends each
     chunk when the driver reports the previous one done, and a round trip longer than the pulse interval makes
     the driver restart the train from standstill (its reference rule). At the quick exercise's 2 s extension
     the fastest interval is ≈ 1.4 ms, and a stop-and-go there jerks the arm past the 200 N force limit
     (a restart at d ≤ 4 ms does); at ``LOWER_S`` the fastest interval is ≈ 7 ms, where a restart is a few N.
     """
-    cfg = WheelchairConfig(exercise=replace(load_exercise("shoulder-flexion-quick"), lower_s=LOWER_S))
+    cfg = WheelchairConfig(exercise=replace(load_exercise("shoulder-flexion-quick"), lower_s=LOWER_S,
+                                            repetition_timeout_s=FLEXION_TIMEOUT_S))
     fw = replace(cfg.firmware, wall_clock_allowance_us=500_000, heartbeat_timeout_us=2_000_000, watchdog_periods=200)
     return replace(cfg, firmware=fw)
 
