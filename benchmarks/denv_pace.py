@@ -52,7 +52,7 @@ def pace_episodes(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int)
         e = paced_episode(env, act, EVAL_SEED + ep)
         out.append({"return": e.episode_return, "arrived": e.arrived, "length": e.length,
                     "time_over_duration": e.time_over_duration, "peak_over_min_jerk": e.peak_over_min_jerk,
-                    "device_peak_over_min_jerk": e.device_peak_over_min_jerk})
+                    "device_peak_over_min_jerk": e.device_peak_over_min_jerk, "torque_jump_max": e.torque_jump_max})
     return out
 
 
@@ -71,6 +71,7 @@ def summarise(name: str, kind: str, eps: list[dict]) -> dict[str, Any]:
         "peak_over_min_jerk_max": max(peaks),
         "device_peak_over_min_jerk_max": max(device_peaks),
         "peak_within_limit": max(device_peaks) <= PEAK_LIMIT,
+        "torque_jump_max": max(e["torque_jump_max"] for e in eps),
     }
 
 
@@ -93,6 +94,7 @@ def ours(run_dir: Path, episodes: int) -> dict[str, Any]:
     if selection.is_file():  # the final actor beside it, to show what the choice changed
         doc = json.loads(selection.read_text())
         row["selected_step"], row["select_every"], row["select_pace"] = doc["selected_step"], doc["every"], doc.get("pace", False)
+        row["select_episodes"] = doc["episodes"]
         final = evaluation_policy(actor_from_file(meta, env, history_path(run_dir, doc["final_step"])))
         row["final"] = summarise(str(run_dir), meta["algo"], pace_episodes(env, final, episodes))
     return row
@@ -110,7 +112,7 @@ SB3_KEEP_EVERY = 10_000  # SB3 keeps its model every this many steps too (sN/ste
 
 
 def sb3(seed: int, steps: int, episodes: int, cache: Path, select: bool = False, keep_every: int = SB3_KEEP_EVERY,
-        pace: bool = False) -> dict[str, Any]:
+        pace: bool = False, select_episodes: int = VALIDATION_EPISODES) -> dict[str, Any]:
     """SB3 SAC seed ``seed``: trained (or loaded from ``cache``) and evaluated; with ``select`` the model that
     scores best on the validation episodes among those kept every ``keep_every`` steps and the final one, by
     the same :func:`dock.selection.best_of` that ``neurehab select`` applies to our runs."""
@@ -141,7 +143,7 @@ def sb3(seed: int, steps: int, episodes: int, cache: Path, select: bool = False,
 
             return make
 
-        best, _ = best_of([(k, maker(p)) for k, p in kept], env, VALIDATION_EPISODES, pace=pace)
+        best, _ = best_of([(k, maker(p)) for k, p in kept], env, select_episodes, pace=pace)
         selected = kept[best][0]
         final = summarise(f"sb3-sac-s{seed}", "sb3_sac", pace_episodes(env, maker(path)(), episodes))
         model = SAC.load(kept[best][1], env=env, device="cpu")
@@ -151,6 +153,8 @@ def sb3(seed: int, steps: int, episodes: int, cache: Path, select: bool = False,
 
     row = summarise(f"sb3-sac-s{seed}", "sb3_sac", pace_episodes(env, act, episodes))
     row["selected_step"], row["final"] = selected, final
+    if select:
+        row["select_episodes"] = select_episodes
     return row
 
 
@@ -167,12 +171,15 @@ def main() -> None:
     ap.add_argument("--sb3-select-pace", action="store_true",
                     help="with --sb3-select: prefer the most validation episodes at the pace, as `neurehab select --pace`")
     ap.add_argument("--sb3-keep-every", type=int, default=SB3_KEEP_EVERY, help=f"default {SB3_KEEP_EVERY}")
+    ap.add_argument("--sb3-select-episodes", type=int, default=VALIDATION_EPISODES,
+                    help=f"with --sb3-select: validation episodes per kept model (default {VALIDATION_EPISODES}, as `neurehab select`)")
     ap.add_argument("--train-only", action="store_true", help="train the SB3 seeds and stop (no results written)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     add_results_argument(ap, "denv_pace.json")
     args = ap.parse_args()
-    if args.episodes < 1 or args.sb3_steps < 1:
-        ap.error(f"--episodes {args.episodes} and --sb3-steps {args.sb3_steps} must be at least 1")
+    if min(args.episodes, args.sb3_steps, args.sb3_select_episodes) < 1:
+        ap.error(f"--episodes {args.episodes}, --sb3-steps {args.sb3_steps} and --sb3-select-episodes "
+                 f"{args.sb3_select_episodes} must be at least 1")
     for run in args.runs:
         if not (run / "config.yaml").is_file():
             ap.error(f"{run} is not a run directory (no config.yaml); train one with `neurehab train --env denv`")
@@ -188,7 +195,7 @@ def main() -> None:
         return
     rows = [tracking(args.episodes)] + [ours(run, args.episodes) for run in args.runs]
     rows += [sb3(seed, args.sb3_steps, args.episodes, args.sb3_dir, args.sb3_select, args.sb3_keep_every,
-                 args.sb3_select_pace) for seed in args.sb3_seeds]
+                 args.sb3_select_pace, args.sb3_select_episodes) for seed in args.sb3_seeds]
     groups: dict[str, dict[str, Any]] = {}
     for r in rows:
         g = groups.setdefault(r["kind"], {"kind": r["kind"], "seeds": 0, "all_arrived": 0, "paced": 0, "returns": []})

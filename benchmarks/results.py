@@ -333,15 +333,17 @@ def _denv_pace(fig: dict) -> list[str]:
         return "yes" if r["all_arrived"] and r["time_within_tolerance"] and r["peak_within_limit"] else "no"
 
     chosen = any(r.get("final") is not None for r in fig["runs"])  # actors chosen on validation episodes
+    validation = sorted({r.get("select_episodes", 10) for r in fig["runs"] if r.get("final") is not None})
     rows = [[f"`{r['name']}`", r["kind"], pm(r["mean_return"], r["std_return"]), f"{r['arrived']}/{r['episodes']}",
              opt(r["time_over_duration_mean"]), opt(r["peak_over_min_jerk_max"]), opt(r.get("device_peak_over_min_jerk_max")),
-             paced(r)] + ([opt(r.get("selected_step"), "{:d}"),
+             paced(r), opt(r.get("torque_jump_max"))] + ([opt(r.get("selected_step"), "{:d}"),
                            "—" if r.get("final") is None else f"{r['final']['mean_return']:.1f}, {r['final']['arrived']}/"
                            f"{r['final']['episodes']}, {paced(r['final'])}"] if chosen else []) for r in fig["runs"]]
     head = ["run", "algo", "return (mean ± std over episodes)", "episodes reaching θ*", "movement time / D (mean)",
-            "peak speed / min-jerk peak (max)", "… where the device could ease off (max)", "at the prescribed pace"]
+            "peak speed / min-jerk peak (max)", "… where the device could ease off (max)", "at the prescribed pace",
+            "largest one-step torque change / τ_max"]
     lines = Table(head + (["step chosen", "final actor: return, reaching θ*, at the pace"] if chosen else []), rows,
-                  "llrrrrrl" + ("rl" if chosen else "")).lines()
+                  "llrrrrrlr" + ("rl" if chosen else "")).lines()
     groups = [[g["kind"], str(g["seeds"]), str(g["all_arrived"]), str(g["paced"]), pm(g["mean_return"], g["std_return"])]
               + ([str(g.get("final_paced", "—")), opt(g.get("final_mean_return"), "{:.1f}")] if chosen else []) for g in fig["groups"]]
     lines += ["", *Table(["algo", "seeds", "seeds with every episode reaching θ*", "seeds also at the pace", "mean return over seeds"]
@@ -349,13 +351,19 @@ def _denv_pace(fig: dict) -> list[str]:
                          "lrrrr" + ("rr" if chosen else "")).lines()]
     lines += ["", f"{fig['episodes']} deterministic episodes per run; pace: movement time within ±{100 * fig['pace_tolerance']:.0f} % "
               f"of D and peak speed ≤ {fig['peak_limit']}× the minimum-jerk peak over the steps where the device could ease off "
-              "(τ_s > 1 % of τ_max: it cannot brake a patient who lifts the arm faster on their own); SB3 SAC: default hyperparameters, "
-              f"128-128, {fig['sb3_steps']} steps."
+              "(τ_s > 1 % of τ_max: it cannot brake a patient who lifts the arm faster on their own)"
+              + (f"; SB3 SAC: default hyperparameters, 128-128, {fig['sb3_steps']} steps."
+                 if any(r["kind"] == "sb3_sac" for r in fig["runs"]) else ".")
               + (f" Each seed's actor (SB3: model) is the best of those kept every "
                  f"{'/'.join(sorted({str(r.get('select_every') or fig.get('sb3_keep_every')) for r in fig['runs'] if r.get('final')}))} "
-                 "steps and the final one on 10 validation episodes (seeds 20000–20009; `neurehab select`, SB3: "
+                 f"steps and the final one on {'/'.join(map(str, validation))} validation episodes (seeds 20000…; "
+                 "`neurehab select`, SB3: "
                  "`--sb3-select`); the evaluation episodes above are seeds 10000–10009." if chosen else "")]
     return lines
+
+
+# the same table for DENV pace experiments beside the procedure's (other budgets, other reward weights)
+table("denv_pace_tries", "denv_pace_tries.json")(_denv_pace)
 
 
 @table("mujoco", "mujoco.json")

@@ -11,6 +11,10 @@ enforce):
   a patient who lifts the arm faster on their own while it already gives nothing moves at their own speed:
   the whole-episode peak is kept beside it.
 
+Beside the pace, one diagnostic: the largest one-step change of the device's torque, |τ_s − τ_s,prev|/τ_max. A
+spiking actor decodes its torque from spike counts, and a neuron that fires once more or once less in an RL
+step moves the torque in a jump; a jump mid-movement shows as a one-step speed peak.
+
 One implementation, read by ``benchmarks/denv_pace.py`` (the table) and :mod:`dock.selection` (choosing a
 run's actor on validation episodes with ``--pace``).
 """
@@ -34,7 +38,8 @@ AT_LOWER_BOUND = 0.01  #: τ_s ≤ 1 % of τ_max: the device gives (almost) noth
 
 @dataclass(frozen=True)
 class PacedEpisode:
-    """One DENV episode's return, arrival, movement time / D (``None`` without arrival) and peak speeds / ω_peak."""
+    """One DENV episode's return, arrival, movement time / D (``None`` without arrival), peak speeds / ω_peak and
+    the largest one-step torque change / τ_max."""
 
     episode_return: float
     arrived: bool
@@ -42,6 +47,7 @@ class PacedEpisode:
     time_over_duration: float | None
     peak_over_min_jerk: float
     device_peak_over_min_jerk: float
+    torque_jump_max: float = 0.0
 
     @property
     def on_time(self) -> bool:
@@ -58,11 +64,15 @@ def paced_episode(env: gym.Env, act: Callable[[np.ndarray], Any], seed: int) -> 
     base = env.unwrapped
     cfg = base.cfg
     peak = [0.0, 0.0]  # whole episode, steps where the device pushed
+    torque = [0.0, 0.0]  # the previous step's τ_s (0 before the first: the episode starts unpowered), largest jump
 
     def watch(step: EpisodeStep) -> None:
         peak[0] = max(peak[0], abs(step.info["omega"]))
         if step.info["tau_s"] > AT_LOWER_BOUND * cfg.torque_max_nm:  # the device could still have eased off
             peak[1] = max(peak[1], abs(step.info["omega"]))
+        if step.index > 0:  # the first command's jump from rest is the lift-off, not a burst
+            torque[1] = max(torque[1], abs(step.info["tau_s"] - torque[0]) / cfg.torque_max_nm)
+        torque[0] = step.info["tau_s"]
 
     res = run_episode(env, act, seed, on_step=watch)
     omega_peak = MINIMUM_JERK_PEAK * (cfg.target_angle_rad - base.theta0) / cfg.exercise_duration_s
@@ -71,4 +81,5 @@ def paced_episode(env: gym.Env, act: Callable[[np.ndarray], Any], seed: int) -> 
         episode_return=res.episode_return, arrived=arrived, length=res.length,
         time_over_duration=res.final_info["t"] / cfg.exercise_duration_s if arrived else None,
         peak_over_min_jerk=peak[0] / omega_peak, device_peak_over_min_jerk=peak[1] / omega_peak,
+        torque_jump_max=torque[1],
     )

@@ -96,6 +96,11 @@ def test_the_pace_of_an_episode_and_its_verdict():
     fast = PacedEpisode(0.0, True, 100, 1.0, 2.0, PEAK_LIMIT + 0.01)
     late = PacedEpisode(0.0, True, 100, 1.21, 1.0, 1.0)
     assert fast.on_time and not fast.at_pace and not late.on_time and not late.at_pace
+    # a constant torque never changes after lift-off; a torque that alternates 0 ↔ 15 N·m jumps by half of τ_max
+    assert paced_episode(env, _constant(26.0)(), EVAL_SEED).torque_jump_max == 0.0
+    flip = iter([0.0, 15.0] * 400)
+    bursty = paced_episode(env, lambda obs: np.array([next(flip)], dtype=np.float32), EVAL_SEED)
+    assert bursty.torque_jump_max == pytest.approx(15.0 / env.unwrapped.cfg.torque_max_nm)
 
 
 def test_with_pace_the_choice_puts_episodes_at_the_pace_before_the_return():

@@ -266,6 +266,7 @@ def test_the_report_runs_the_pace_table_over_the_grids_denv_runs_only(monkeypatc
     # our runs' actors are chosen on validation episodes, so SB3's are too
     assert all(j.select is not None and j.select.every == 10_000 and j.select.pace for j in spec.jobs)
     assert {"--sb3-select", "--sb3-select-pace"} <= set(argv) and argv[argv.index("--sb3-keep-every") + 1] == "10000"
+    assert argv[argv.index("--sb3-select-episodes") + 1] == str(spec.jobs[0].select.episodes)  # on as many episodes
 
 
 def test_a_sweep_with_select_makes_the_best_kept_actor_the_runs_actor(tmp_path, capsys):

@@ -102,6 +102,7 @@ def run_report(spec: SweepSpec, runs: list[dict[str, Any]]) -> int | None:
         if sb3 and chosen:  # SB3's models chosen as ours are: an even comparison
             sb3 += ["--sb3-select"] + (["--sb3-select-pace"] if chosen[0].pace else [])
             sb3 += ["--sb3-keep-every", str(chosen[0].every)] if chosen[0].every else []
+            sb3 += ["--sb3-select-episodes", str(chosen[0].episodes)]
         commands.append([str(PACE_SCRIPT), *denv, *sb3, "--episodes", str(rep.episodes), "--threads", "1",
                          "--results", str(Path(rep.denv_pace).resolve())])
     for argv in commands:
