@@ -64,7 +64,7 @@ def paced_episode(env: gym.Env, act: Callable[[np.ndarray], Any], seed: int) -> 
     base = env.unwrapped
     cfg = base.cfg
     peak = [0.0, 0.0]  # whole episode, steps where the device pushed
-    torque = [0.0, 0.0]  # the previous step's τ_s (0 before the first: the episode starts unpowered), largest jump
+    torque = [0.0, 0.0]  # the previous step's τ_s, the largest jump so far
 
     def watch(step: EpisodeStep) -> None:
         peak[0] = max(peak[0], abs(step.info["omega"]))
