@@ -333,7 +333,7 @@ def _denv_pace(fig: dict) -> list[str]:
         return "yes" if r["all_arrived"] and r["time_within_tolerance"] and r["peak_within_limit"] else "no"
 
     chosen = any(r.get("final") is not None for r in fig["runs"])  # actors chosen on validation episodes
-    validation = sorted({r.get("select_episodes", 10) for r in fig["runs"] if r.get("final") is not None})
+    validation = sorted({r["select_episodes"] for r in fig["runs"] if r.get("final") is not None})  # as each run was chosen
     rows = [[f"`{r['name']}`", r["kind"], pm(r["mean_return"], r["std_return"]), f"{r['arrived']}/{r['episodes']}",
              opt(r["time_over_duration_mean"]), opt(r["peak_over_min_jerk_max"]), opt(r.get("device_peak_over_min_jerk_max")),
              paced(r), opt(r.get("torque_jump_max"))] + ([opt(r.get("selected_step"), "{:d}"),
