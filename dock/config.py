@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from envs.config import ConfigError, load_config, param
+from neuromorphic_coproc.network import Readout
 
 CONFIG_DIR = Path(__file__).with_name("configs")
 
@@ -67,6 +68,7 @@ class TrainConfig:
     beta_init: float = param(1.0, "initial membrane decay β (trainable, kept in [0, 1])", low=0.0, high=1.0)
     threshold_init: float = param(2.0, "initial threshold V_th (trainable)", low=0.0, high=100.0, low_open=True)
     surrogate_slope: float = param(10.0, "fast-sigmoid surrogate slope k", low=0.0, high=1000.0, low_open=True)
+    readout: Readout = param(Readout.LAST, "what the spiking actor's decoders read: the last hidden layer's spikes at the final time step (last: the paper's OWS) or their mean over the time steps (rate)", choices=tuple(Readout))
     init_gain: float = param(3.0, "scale on PyTorch's default weight init so that every spiking layer fires", low=0.0, high=100.0, low_open=True)
     spike_matmul_bf16: bool = param(False, "train with spike × weight products in bfloat16 (CPU AMX/AVX-512 BF16 lever)")
     ann_matmul_bf16: bool = param(False, "ANN critic/actor hidden-layer products in bfloat16 with float32 master weights, where the CPU has AMX or AVX-512-BF16 (ignored elsewhere)")

@@ -3,7 +3,8 @@
 * :class:`AnnActor` / :class:`SpikingActor` — squashed Gaussian policies. The sampled pre-squash action
   u ~ N(μ, σ) becomes a = tanh(u)·action_scale + action_bias; log σ is squashed into [−5, 2] by a tanh
   (CleanRL's parametrisation). The spiking actor's μ and log σ are two OWS decoders of the last hidden
-  layer's spikes at the final time step.
+  layer's spikes at the final time step (the paper's), or of their mean over the time steps
+  (``readout: rate``, :func:`dock.snn.readout_sequence`).
 * :class:`TwinQ` — the two ANN Q-networks evaluated as one batched network (stacked weights, ``baddbmm``):
   the same maths as two separate MLPs, half the kernel launches.
 * :class:`TwinSpikingQ` — two spiking Q-networks for SSAC (direct-encoded (s, a), OWS scalar output).
@@ -22,7 +23,7 @@ import torch
 from torch import nn
 
 from dock.mixed_precision import Bf16Weights
-from dock.snn import NeuronKind, SpikingMLP, SpikingParams, ows_fan_in_init
+from dock.snn import NeuronKind, SpikingMLP, SpikingParams, ows_fan_in_init, readout_final
 
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
@@ -140,14 +141,13 @@ class SpikingActor(_PolicyHead):
         self._episode_start = True
 
     def forward(self, obs: torch.Tensor, steps: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        spikes = self.snn(self.normalise(obs), steps)
-        last = spikes[-1]
+        last = readout_final(self.snn(self.normalise(obs), steps), self.params.readout)
         return self.dec_mean(last), self.squash_log_std(self.dec_logstd(last))
 
     def decoded_per_step(self, obs: torch.Tensor, steps: int | None = None):
         """(mean action at every time step [K, B, A] after squashing and scaling, SpikeRecord)."""
-        spikes, record = self.snn(self.normalise(obs), steps, record=True)
-        mean = self.dec_mean(spikes)
+        _, record = self.snn(self.normalise(obs), steps, record=True)
+        mean = self.dec_mean(record.last_spikes)
         return torch.tanh(mean) * self.action_scale + self.action_bias, record
 
     # -- deployment-style inference (SPTTQ + SLeaky) -------------------------------------------------
@@ -172,7 +172,7 @@ class SpikingActor(_PolicyHead):
         spikes, rec = self.snn(self.normalise(obs), steps, record=True)
         if self.neuron is NeuronKind.SLEAKY:
             self.snn.continue_()
-        action = torch.tanh(self.dec_mean(spikes[-1])) * self.action_scale + self.action_bias
+        action = torch.tanh(self.dec_mean(readout_final(spikes, self.params.readout))) * self.action_scale + self.action_bias
         return (action, rec, steps) if record else action
 
 
@@ -228,4 +228,4 @@ class TwinSpikingQ(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, action], 1)
-        return torch.stack([dec(net(x)[-1]) for net, dec in zip(self.nets, self.decs)])
+        return torch.stack([dec(readout_final(net(x), net.params.readout)) for net, dec in zip(self.nets, self.decs)])

@@ -50,7 +50,7 @@ def spiking_params(cfg: TrainConfig) -> SpikingParams:
     """The spiking networks' parameters of a training config."""
     return SpikingParams(
         time_steps=cfg.time_steps, beta_init=cfg.beta_init, threshold_init=cfg.threshold_init,
-        surrogate_slope=cfg.surrogate_slope, init_gain=cfg.init_gain,
+        surrogate_slope=cfg.surrogate_slope, init_gain=cfg.init_gain, readout=cfg.readout,
     )
 
 

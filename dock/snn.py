@@ -24,6 +24,10 @@ first layer's current W₁·x + b₁ is computed once. OWS decoding (eq. 5): Ŷ 
 last hidden layer's spikes at the final time step K (one trainable linear map for the action mean and one
 for the log-std).
 
+With ``Readout.RATE`` (ours, :class:`neuromorphic_coproc.network.Readout`) the decoders read the last layer's
+spike rate instead, r_L[t] = (1/t)·Σ_{t'≤t} S_L[t'], so one neuron firing once more moves the output by W_i/K
+rather than W_i (:func:`readout_sequence`).
+
 ## Adaptive early exit (:meth:`SpikingMLP.forward_early_exit`)
 Beyond the paper (its future work): an RL step's time steps stop once the decoded output has settled. The
 rule is :class:`neuromorphic_coproc.network.EarlyExit`'s (the contract with the coprocessor): with
@@ -56,7 +60,7 @@ from torch import nn
 
 from dock import lif_kernel
 from dock.mixed_precision import Bf16Weights, recast_after_step
-from neuromorphic_coproc.network import EarlyExit
+from neuromorphic_coproc.network import EarlyExit, Readout
 
 
 class NeuronKind(enum.Enum):
@@ -226,6 +230,20 @@ def lif_sequence_reference(current, beta, threshold, mem0, slope, steps=None):
     return torch.stack(out), mem
 
 
+def readout_sequence(spikes: torch.Tensor, readout: Readout) -> torch.Tensor:
+    """The decoders' input at every time step from the last layer's spikes [K, B, N]: the spikes themselves
+    (``LAST``) or their running mean r[t] = (1/t)·Σ_{t'≤t} S[t'] (``RATE``). Differentiable; [K, B, N]."""
+    if readout is Readout.LAST:
+        return spikes
+    steps = torch.arange(1, spikes.shape[0] + 1, dtype=torch.float32, device=spikes.device)
+    return spikes.float().cumsum(0) / steps.view(-1, *([1] * (spikes.dim() - 1)))
+
+
+def readout_final(spikes: torch.Tensor, readout: Readout) -> torch.Tensor:
+    """The decoders' input at the final time step K, [B, N]: S[K] (``LAST``) or the mean over the K steps."""
+    return spikes[-1] if readout is Readout.LAST else spikes.float().mean(0)
+
+
 @dataclass(frozen=True)
 class SpikingParams:
     """Neuron hyperparameters shared by every layer of a spiking network (paper, appendix table)."""
@@ -237,6 +255,7 @@ class SpikingParams:
     learn_beta: bool = True
     learn_threshold: bool = True
     init_gain: float = 3.0
+    readout: Readout = Readout.LAST  #: what the decoders read (:func:`readout_sequence`)
 
 
 class Leaky(nn.Module):
@@ -290,7 +309,7 @@ class SpikeRecord:
     """What a spiking forward pass can report: per-layer spike counts per time step, summed over the batch."""
 
     counts: list[torch.Tensor]  # per layer: [K] spike counts
-    last_spikes: torch.Tensor  # [K, B, N_last]: the last hidden layer's spikes at every time step
+    last_spikes: torch.Tensor  # [K, B, N_last]: the decoders' input at every time step (readout_sequence)
 
     @property
     def per_layer_total(self) -> list[float]:
@@ -305,7 +324,7 @@ class ExitRecord:
     spikes: torch.Tensor  # [B, L] float32: spikes per layer over the row's time steps
     per_time: torch.Tensor  # [K, L] float32: spikes at each time step, summed over the rows still running
     decoder_spikes: torch.Tensor  # [B] float32: last-layer spikes over all time steps run (the decoder reads each)
-    last_spikes: torch.Tensor  # [B, N_L]: the last hidden layer's spikes at each row's exit step
+    last_spikes: torch.Tensor  # [B, N_L]: the decoders' input at each row's exit step (readout_sequence)
     outputs: torch.Tensor  # [K, B, A]: u[t] = tanh(decode(S_L[t])), frozen after a row's exit step
 
     @property
@@ -425,15 +444,15 @@ class SpikingMLP(nn.Module):
                 counts.append(spikes.detach().sum(dim=(1, 2), dtype=torch.float32))
         self._last_mems = mems
         if record:
-            return spikes, SpikeRecord(counts=counts, last_spikes=spikes.detach())
+            return spikes, SpikeRecord(counts=counts, last_spikes=readout_sequence(spikes.detach(), self.params.readout))
         return spikes
 
     @torch.no_grad()
     def forward_early_exit(self, x: torch.Tensor, max_steps: int, decode, rule: EarlyExit) -> ExitRecord:
         """Run at most ``max_steps`` time steps, each row stopping by ``rule`` (module docstring, early exit).
 
-        ``x`` [B, in] (normalised observations), ``decode`` maps last-layer spikes [..., N_L] to the decoded
-        output [..., A] before the tanh (the actor's OWS mean decoder). After the pass :meth:`continue_`
+        ``x`` [B, in] (normalised observations), ``decode`` maps the decoders' input [..., N_L] (the last layer's
+        spikes or their running rate, :func:`readout_sequence`) to the decoded output [..., A] before the tanh (the actor's OWS mean decoder). After the pass :meth:`continue_`
         carries each row's membranes at its own exit step. Inference only (no autograd, float32 products).
 
         How: every layer runs the bound's K time steps for every row in multi-step mode (as :meth:`forward`),
@@ -467,7 +486,8 @@ class SpikingMLP(nn.Module):
                 spikes, _, mems, _ = _forward_torch(current, beta, thr, mem0, None, k_steps, bool(constant), torch.float32)
             layer_spikes.append(spikes)
             layer_mems.append(mems)
-        u = torch.tanh(decode(spikes))  # [K, B, A]
+        dec_in = readout_sequence(spikes, self.params.readout)  # the decoders' input at every t
+        u = torch.tanh(decode(dec_in))  # [K, B, A]
         eps = torch.tensor(rule.eps, dtype=torch.float32)  # compared in float32, as the coprocessor does
         exit_at = torch.full((b,), k_steps, dtype=torch.int64)  # e per row (1-based)
         stopped = torch.zeros(b, dtype=torch.bool)
@@ -481,7 +501,7 @@ class SpikingMLP(nn.Module):
         ran = (torch.arange(k_steps)[:, None] < exit_at[None, :]).to(torch.float32)  # [K, B]: time step t ran
         counts = torch.stack([(s.sum(dim=2) * ran) for s in layer_spikes], dim=2)  # [K, B, L]
         rows = torch.arange(b)
-        last = spikes[exit_at - 1, rows]
+        last = dec_in[exit_at - 1, rows]
         frozen = u[(torch.minimum(torch.arange(k_steps)[:, None], exit_at[None, :] - 1)), rows[None, :]]
         self._last_mems = [m[exit_at, rows] for m in layer_mems]  # each row's H[e]
         return ExitRecord(steps=exit_at, spikes=counts.sum(dim=0), per_time=counts.sum(dim=1),

@@ -78,6 +78,22 @@ class NeuronKind(enum.StrEnum):
     SLEAKY = "sleaky"
 
 
+class Readout(enum.StrEnum):
+    """What the decoders read from the last hidden layer: the paper's OWS (its spikes at the final time step)
+    or their rate (the mean of its spikes over the time steps run).
+
+    ``LAST`` (the paper's eq. 5): ``mean[t] = W_μ s_L[t] + b_μ``, the action from ``mean[K]``.
+    ``RATE`` (ours): ``r_L[t] = (1/t)·Σ_{t'≤t} s_L[t']`` and ``mean[t] = W_μ r_L[t] + b_μ``. A decoded value
+    moves by ``W_i/K`` when one neuron fires once more or less, not by ``W_i``: on DENV the paper's readout
+    moves the torque by up to 0.39·τ_max from one 50 ms RL step to the next (benchmarks/RESULTS.md, DENV pace).
+    The device keeps one spike counter per last-layer neuron (it counts spikes already) and divides once.
+    A string enum: a member is its name in the image description.
+    """
+
+    LAST = "last"
+    RATE = "rate"
+
+
 def _frozen_array(value: Any, name: str, ndim: int) -> npt.NDArray[np.float32]:
     arr = np.array(value, dtype=np.float32, copy=True)
     if arr.ndim != ndim:

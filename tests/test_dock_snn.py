@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 
@@ -18,8 +19,11 @@ from dock.snn import (
     SpikingParams,
     lif_sequence,
     lif_sequence_reference,
+    readout_final,
+    readout_sequence,
     track_spike_weights,
 )
+from neuromorphic_coproc.network import EarlyExit, Readout
 
 
 @pytest.fixture(params=["native", "torch"])
@@ -335,3 +339,34 @@ def test_bf16_weight_copies_are_cast_once_per_optimiser_step():
     assert net._bf16.casts == 4
     untracked.load_state_dict(net.state_dict())
     assert torch.equal(after, untracked(x))
+
+
+def test_rate_readout_is_the_running_mean_of_the_last_layers_spikes():
+    spikes = torch.tensor([[[1.0, 0.0]], [[0.0, 0.0]], [[1.0, 1.0]], [[1.0, 0.0]]])  # [K=4, B=1, N=2]
+    assert torch.equal(readout_sequence(spikes, Readout.LAST), spikes)
+    rate = readout_sequence(spikes, Readout.RATE)
+    assert torch.allclose(rate[:, 0], torch.tensor([[1.0, 0.0], [0.5, 0.0], [2 / 3, 1 / 3], [0.75, 0.25]]))
+    assert torch.allclose(readout_final(spikes, Readout.RATE), rate[-1])
+    assert torch.equal(readout_final(spikes, Readout.LAST), spikes[-1])
+
+
+@pytest.mark.parametrize("readout", list(Readout))
+def test_actor_decodes_its_readout_in_training_evaluation_deployment_and_early_exit(readout):
+    torch.manual_seed(11)
+    env = gym.make(envs.DYNAMIC_ID)
+    actor = SpikingActor(env.observation_space, env.action_space, (32, 24), SpikingParams(time_steps=8, readout=readout))
+    obs = torch.as_tensor(np.stack([env.observation_space.sample() for _ in range(3)]))
+    spikes = actor.snn(actor.normalise(obs))
+    expected = spikes[-1] if readout is Readout.LAST else spikes.mean(0)
+    mean, _ = actor(obs)
+    assert torch.allclose(mean, actor.dec_mean(expected))
+    mean.sum().backward()  # the readout is differentiable: gradients reach the first layer
+    assert actor.snn.fcs[0].weight.grad.abs().sum() > 0
+    with torch.no_grad():
+        per_step, _ = actor.decoded_per_step(obs)
+        assert torch.allclose(per_step[-1], actor.deterministic(obs))
+        assert torch.allclose(per_step[4], actor.deterministic(obs, steps=5))
+        assert torch.allclose(actor.act(obs), actor.deterministic(obs))  # first RL step: T time steps
+        never = EarlyExit(eps=0.0, m=1)  # ε = 0 never exits: the whole bound, as forward
+        rec = actor.snn.forward_early_exit(actor.normalise(obs), 8, actor.dec_mean, never)
+        assert torch.allclose(rec.last_spikes, expected)
