@@ -19,7 +19,7 @@ from dock.snn import NeuronKind as TorchNeuronKind
 from envs.episode import run_episode
 from neuromorphic_coproc.image import build_image, format_for
 from neuromorphic_coproc.keys import SigningKey, key_id_hex
-from neuromorphic_coproc.network import EarlyExit, HiddenLayer, NeuronKind, SpikingActorSpec
+from neuromorphic_coproc.network import EarlyExit, HiddenLayer, NeuronKind, Readout, SpikingActorSpec
 from neuromorphic_coproc.quant import Quantisation
 
 
@@ -34,7 +34,9 @@ def _np(t: torch.Tensor) -> np.ndarray:
 def actor_to_spec(actor: SpikingActor, neuron: NeuronKind | None = None, tau: int | None = None,
                   metadata: dict[str, str] | None = None, early_exit: EarlyExit | None = None) -> SpikingActorSpec:
     """The device description of a torch spiking actor; ``neuron``/``tau`` default to the actor's own;
-    ``early_exit`` (ε, m) makes a format-2 image whose RL steps stop once the output settles (bounded by τ)."""
+    ``early_exit`` (ε, m) makes a format-2 image whose RL steps stop once the output settles (bounded by τ).
+    The readout is the actor's own (``actor.params.readout``; it is part of what was trained, so no override):
+    ``Readout.RATE`` makes a format-3 image."""
     if not getattr(actor, "spiking", False):
         raise ExportError("only spiking actors (hsac, ssac runs) run on the neuromorphic coprocessor; this run's actor is an ANN")
     T = actor.params.time_steps
@@ -49,6 +51,7 @@ def actor_to_spec(actor: SpikingActor, neuron: NeuronKind | None = None, tau: in
     return SpikingActorSpec(
         obs_dim=actor.snn.fcs[0].in_features, act_dim=actor.dec_mean.out_features,
         hidden=tuple(fc.out_features for fc in actor.snn.fcs), neuron=kind, T=T, tau=cut, early_exit=early_exit,
+        readout=Readout(getattr(actor.params, "readout", Readout.LAST)),  # a run loaded from JSON may hold the name
         layers=layers,
         mean_weight=_np(actor.dec_mean.weight), mean_bias=_np(actor.dec_mean.bias),
         log_std_weight=_np(actor.dec_logstd.weight), log_std_bias=_np(actor.dec_logstd.bias),
@@ -61,7 +64,7 @@ def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quanti
                neuron: str | None = None, tau: int | None = None, calibration_episodes: int = 2,
                early_exit: EarlyExit | None = None) -> dict:
     """Export a run's actor as a signed image at ``out``; returns a summary (sizes, neuron, τ, early exit,
-    format version, key id)."""
+    readout, format version, key id)."""
     key = Path(key)
     if not key.is_file():
         raise ExportError(f"dock key {str(key)!r} does not exist; make one with 'neurehab keygen --out {key}'")
@@ -78,7 +81,7 @@ def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quanti
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(data)
     return {"image": str(out), "bytes": len(data), "quant": quant.value, "neuron": spec.neuron.value, "T": spec.T,
-            "tau": spec.tau, "early_exit": None if early_exit is None else early_exit.as_json(),
+            "tau": spec.tau, "early_exit": None if early_exit is None else early_exit.as_json(), "readout": spec.readout.value,
             "format_version": format_for(spec), "hidden": list(spec.hidden), "key_id": key_id_hex(signing_key.public_key)}
 
 

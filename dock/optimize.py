@@ -54,7 +54,7 @@ from dock.optimize_pricing import ENERGY_UJ, LATENCY_US, AffinePricing
 from dock.optimize_rules import SweepRow
 from dock.snn import NeuronKind, SLeaky
 from neuromorphic_coproc.image import network_shape
-from neuromorphic_coproc.network import EarlyExit
+from neuromorphic_coproc.network import EarlyExit, Readout
 from neuromorphic_coproc.profiles import ChipProfile, NetworkShape
 from neuromorphic_coproc.quant import Quantisation
 
@@ -255,8 +255,9 @@ class _SpikeTap:
             spikes = output[0].detach()  # (K, B, N)
             self.rows[i] = spikes.sum(dim=(0, 2))
             self.per_time[i] = spikes.sum(dim=(1, 2))
-            if last:
-                self.last_layer_final = spikes[-1].sum(dim=1)
+            if last:  # what the decoder is charged for: the final step's spikes, or (rate) every one counted
+                rate = self.actor.params.readout is Readout.RATE
+                self.last_layer_final = spikes.sum(dim=(0, 2)) if rate else spikes[-1].sum(dim=1)
         return hook
 
     def detach(self) -> None:
@@ -355,8 +356,13 @@ def _torch_exit_row(actor: SpikingActor, env_list: list[gym.Env], seeds: Sequenc
         action, rec = policy.act(torch.from_numpy(obs[live]))
         spikes = rec.spikes.numpy().astype(np.float64)
         steps = rec.steps.numpy()
-        # the decoder is read at every time step under the rule; on the first RL step only at the last
-        out = (rec.last_spikes.sum(dim=1) if first else rec.decoder_spikes).numpy().astype(np.float64)
+        # the decoder is read at every time step under the rule; on the first RL step only at the last (a rate
+        # readout: its counters count every last-layer spike of the step)
+        if first:
+            out_t = rec.spikes[:, -1] if actor.params.readout is Readout.RATE else rec.last_spikes.sum(dim=1)
+        else:
+            out_t = rec.decoder_spikes
+        out = out_t.numpy().astype(np.float64)
         first = False
         stats.add(live, spikes, steps, pricing.price(spikes, None, steps, out), rec.per_time.sum(dim=1).numpy())
         live = _step_lockstep(actor, env_list, obs, live, action.numpy(), stats, max_steps)
@@ -366,7 +372,8 @@ def _torch_exit_row(actor: SpikingActor, env_list: list[gym.Env], seeds: Sequenc
 
 def _sweep_torch(actor: SpikingActor, meta: dict[str, Any], cutoffs: list[int], neurons: Sequence[NeuronKind],
                  seeds: Sequence[int], pricing: AffinePricing, bar, stable_eps: float,
-                 max_steps: int | None, exits: Sequence[EarlyExit] = ()) -> tuple[list[SweepRow], dict]:
+                 max_steps: int | None, exits: Sequence[EarlyExit] = (),
+                 exit_pricing: AffinePricing | None = None) -> tuple[list[SweepRow], dict]:
     from dock.runs import make_run_env
 
     T = actor.params.time_steps
@@ -387,7 +394,7 @@ def _sweep_torch(actor: SpikingActor, meta: dict[str, Any], cutoffs: list[int], 
             _set_total(bar, len(rows), len(cutoffs) * len(neurons))
         for rule in exits:
             bar.set_description(f"{neuron.value} exit ε={rule.eps:g} m={rule.m}")
-            stats = _torch_exit_row(actor, env_list, seeds, neuron, rule, pricing, bar, max_steps)
+            stats = _torch_exit_row(actor, env_list, seeds, neuron, rule, exit_pricing or pricing, bar, max_steps)
             rows.append(stats.row(neuron, T, T, Backend.TORCH.value, math.nan, rule))
             behaviour["returns"].setdefault(neuron.value, {})[exit_key(rule)] = list(rows[-1].returns)
     for e in env_list:
@@ -532,7 +539,7 @@ def run_sweep(
     quants = profile.limits.quantisations
     quant = Quantisation.INT8 if backend is Backend.INT8 or Quantisation.INT8 in quants else quants[0]
     shape = NetworkShape(obs_dim=actor.snn.fcs[0].in_features, act_dim=actor.dec_mean.out_features, hidden=sizes, T=T,
-                         quant=quant)
+                         quant=quant, readout=actor.params.readout)
     try:
         profile.check(shape)
     except ProfileLimitExceeded as exc:
@@ -547,7 +554,10 @@ def run_sweep(
     try:
         if backend is Backend.TORCH:
             pricing = AffinePricing.probe(profile.cost_model(shape), sizes)
-            rows, behaviour = _sweep_torch(actor, meta, ks, neurons, seeds, pricing, bar, stable_eps, max_steps, exits)
+            # a rate readout under an early exit decodes at every time step: priced as such (profiles docstring)
+            exit_pricing = AffinePricing.probe(profile.cost_model(dataclasses.replace(shape, early_exit=True)), sizes)
+            rows, behaviour = _sweep_torch(actor, meta, ks, neurons, seeds, pricing, bar, stable_eps, max_steps, exits,
+                                           exit_pricing)
         else:
             network = exported_int8_network(Path(run_dir))
             try:

@@ -7,7 +7,8 @@ Public API (what ``dock`` and ``firmware_sim`` use):
 * images: :func:`build_image`, :func:`load_image`, :class:`LoadedImage`, :class:`ImageVersion`,
   :class:`Quantisation`
 * keys: :func:`generate_keypair`, :func:`save_keypair`, :func:`load_public_key`, :class:`SigningKey`
-* network: :class:`SpikingActorSpec`, :class:`HiddenLayer`, :class:`NeuronKind`, :class:`ReferenceActor`
+* network: :class:`SpikingActorSpec`, :class:`HiddenLayer`, :class:`NeuronKind`, :class:`Readout`,
+  :class:`ReferenceActor`
 * quantisation: :func:`quantise`, :class:`QuantisedNetwork`, :class:`IntegerReference`
 * emulator: :class:`Emulator`, :class:`InferenceResult`, :class:`InferenceCounters`, :class:`Accumulation`
 * profiles: :func:`load_profile`, :class:`ChipProfile`
@@ -41,7 +42,7 @@ from neuromorphic_coproc.errors import (
 from neuromorphic_coproc.image import ImageVersion, LoadedImage, build_image, load_image
 from neuromorphic_coproc.interface import Coprocessor, DeviceState
 from neuromorphic_coproc.keys import SigningKey, generate_keypair, load_public_key, save_keypair
-from neuromorphic_coproc.network import HiddenLayer, NeuronKind, ReferenceActor, SpikingActorSpec
+from neuromorphic_coproc.network import HiddenLayer, NeuronKind, Readout, ReferenceActor, SpikingActorSpec
 from neuromorphic_coproc.profiles import ChipProfile, load_profile
 from neuromorphic_coproc.quant import IntegerReference, QuantisedNetwork, Quantisation, quantise
 from neuromorphic_coproc.worst_case import worst_case_latency_us
@@ -75,6 +76,7 @@ __all__ = [
     "QuantisationError",
     "QuantisedNetwork",
     "Quantisation",
+    "Readout",
     "ReferenceActor",
     "ShapeMismatch",
     "SigningKey",

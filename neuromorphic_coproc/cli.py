@@ -49,7 +49,8 @@ def _parser() -> argparse.ArgumentParser:
 def _describe_network(net: Any) -> dict[str, Any]:
     desc = describe(net)  # the image's own network description, one place
     out = {k: desc[k] for k in ("obs_dim", "act_dim", "hidden", "neuron", "T", "tau")}
-    out["early_exit"] = desc.get("early_exit")  # format 2 only; None: every RL step after the first runs tau
+    out["early_exit"] = desc.get("early_exit")  # format 2 or 3; None: every RL step after the first runs tau
+    out["readout"] = net.readout.value  # format 3 carries RATE; a format-1/2 image reads LAST
     return out
 
 

@@ -31,18 +31,25 @@ finds the exit step e by the rule, and keeps time steps 1..e only: no layer take
 step or a later layer, so those are exactly what a chip stopping at e computed. The counters (time steps,
 spikes, active updates, saturations), the modelled cost, the action and the SLeaky carry H[e] are those of
 e; the decoder, read at every time step under the rule, is charged for the last layer's spikes at every time
-step run. The host time is that of K steps (the chip's modelled time is that of e).
+step run. The host time is that of K steps (the chip's modelled time is that of e). With ``Readout.RATE``
+mean[t] is that of the running rate: one cumulative sum of the (K, n_L) spike train (exact integers),
+divided by t row by row.
 
 Only the transposed weight layout ``Wᵀ`` (fan-in, fan-out) is kept (one copy of the weights in the cache).
 The first layer's current ``W_1 x' + b_1`` is the same at every time step of an RL step (direct encoding)
-and is computed once per RL step; the decoder is evaluated only at the last time step (OWS).
+and is computed once per RL step; without an early exit the decoder is evaluated once, at the last time
+step: on s_L[K] (``Readout.LAST``, OWS) or on the spike counts c_L over the K steps (``Readout.RATE``:
+float32 ``W_μ·fl(c_L/K) + b_μ``; int8 ``fl(s_μ·(Wq_μ·c_L))/K + b_μ``, :mod:`~neuromorphic_coproc.quant`).
+The decoder's modelled cost follows the readout (:mod:`~neuromorphic_coproc.profiles`).
 
 Exactness. int8 images: the weights are held as float32 integers (times 2^F where the largest row sum
 ``Σ_j |Wq[i, j]| · 2^F < 2^24``, which quantisation guarantees for every layer that cannot saturate; else
 2^F is applied after the product). A product with 0/1 spikes has integer partial sums bounded by that row
 sum, which float32 represents exactly, so the sum is exact in whatever order BLAS adds; layer 1's
-int8 × int16 product is carried in float64 (exact below 2^53). Membranes are float32 where β = 1 and no
-saturation is possible (|H| < 2^23), else float64 (``H · βq / 4096`` is exact in 53 bits). float32 images:
+int8 × int16 product is carried in float64 (exact below 2^53); RATE's decoder multiplies spike counts of
+at most T, ``|Wq_μ·c_L| ≤ 127·T·n_L < 2^24`` (checked by quantisation), exact in float32 too. Membranes
+are float32 where β = 1 and no saturation is possible (|H| < 2^23), else float64 (``H · βq / 4096`` is
+exact in 53 bits). float32 images:
 the products add in another order than torch's, so currents differ from the twin's by float rounding
 (tested against :class:`~neuromorphic_coproc.network.ReferenceActor` at 1e-5); every neuron update
 follows the twin's order.
@@ -65,7 +72,7 @@ import numpy as np
 import numpy.typing as npt
 
 from neuromorphic_coproc.image import network_shape
-from neuromorphic_coproc.network import NeuronKind, SpikingActorSpec, check_observation, exit_time_step
+from neuromorphic_coproc.network import NeuronKind, Readout, SpikingActorSpec, check_observation, exit_time_step
 from neuromorphic_coproc.profiles import ChipProfile, CostModel, default_profile
 from neuromorphic_coproc.quant import (
     BETA_ONE,
@@ -99,7 +106,8 @@ class InferenceCounters:
 
     ``spikes[t][l]`` per time step t and hidden layer l; ``active_updates[l]`` per layer, summed over the
     time steps (updates that left a non-zero membrane; the rest are inactive updates); ``synops`` =
-    Σ spikes × fan-out (the decoder counted at the last step only); ``input_ops`` = obs_dim × n_1 graded
+    Σ spikes × fan-out plus the decoder's ops (by readout and early exit, :mod:`~neuromorphic_coproc.profiles`:
+    LAST without an exit counts the last step only); ``input_ops`` = obs_dim × n_1 graded
     input operations; ``neuron_updates`` = K × Σ n_l. ``input_saturations``: observation entries clipped
     to the int16 input range (int8 images). ``membrane_saturations``: membrane or current values clipped
     to 24 bits (only possible in layers marked may_saturate). ``near_threshold``: membranes found within
@@ -233,6 +241,7 @@ class Emulator:
         self.accumulation = accumulation
         self.near_threshold_eps = near_threshold_eps if self.quant is Quantisation.FLOAT32 else None
         self._carry = network.neuron is NeuronKind.SLEAKY
+        self._rate = network.readout is Readout.RATE
         self._layers: list[_Layer] = []
         self._first = True
         self._mem_row = 0  # the row of each layer's h holding the membranes membranes() shows
@@ -364,18 +373,26 @@ class Emulator:
                 near += int(np.count_nonzero(np.abs(layer.h[1 : e + 1] - layer.thr) < eps))
         sat_mem += sum(int(r[:e].sum()) for r in sat_rows if r is not None)
         k = e
-        s_last = self._layers[-1].spikes[k - 1]
         # every operand is float32, so are mean and action (no conversion copies)
-        if int_mode:
-            mean = self._mean_scale * (self._mean_w @ s_last) + self._mean_b
+        if self._rate:
+            fired = np.add.reduce(self._layers[-1].spikes[:k], axis=0)  # spike counts c_L, exact integers
+            if int_mode:
+                mean = (self._mean_scale * (self._mean_w @ fired)) / np.float32(k) + self._mean_b
+            else:
+                mean = self._mean_w @ (fired / np.float32(k)) + self._mean_b
         else:
-            mean = self._mean_w @ s_last + self._mean_b
+            s_last = self._layers[-1].spikes[k - 1]
+            if int_mode:
+                mean = self._mean_scale * (self._mean_w @ s_last) + self._mean_b
+            else:
+                mean = self._mean_w @ s_last + self._mean_b
         action = np.tanh(mean) * net.action_scale + net.action_bias
         self._first = False
         self._mem_row = 0 if self._carry else k
         per_layer = [sum(c) for c in counts]
-        # with an early exit the decoder is read at every time step (to test the rule), else at the last one
-        decoder_spikes = per_layer[-1] if rule is not None else counts[-1][-1]
+        # with an early exit the decoder is read at every time step (to test the rule), else at the last one;
+        # RATE counts (or sums) every last-layer spike of the RL step
+        decoder_spikes = per_layer[-1] if rule is not None or self._rate else counts[-1][-1]
         est = self.cost_model.estimate(per_layer, active, k, decoder_spikes)
         counters = InferenceCounters(
             time_steps=k,
@@ -411,9 +428,17 @@ class Emulator:
         return i1.astype(l0.h.dtype), sat_in, sat
 
     def _decoded_steps(self, k: int) -> np.ndarray:
-        """u[t] = tanh(mean[t]) for t = 1..k (k, act) float32: the OWS mean decoder at every time step."""
+        """u[t] = tanh(mean[t]) for t = 1..k (k, act) float32: the mean decoder at every time step, of s_L[t]
+        (LAST) or of the running rate (RATE: the counts over 1..t, divided by t as at the end of an RL step)."""
         spikes = self._layers[-1].spikes[:k]
-        if self._mean_scale is not None:
+        if self._rate:
+            fired = np.cumsum(spikes, axis=0)  # c_L[t]: exact integers in float32
+            t = np.arange(1, k + 1, dtype=np.float32)[:, None]
+            if self._mean_scale is not None:
+                mean = ((fired @ self._mean_w.T) * self._mean_scale) / t + self._mean_b
+            else:
+                mean = (fired / t) @ self._mean_w.T + self._mean_b
+        elif self._mean_scale is not None:
             mean = (spikes @ self._mean_w.T) * self._mean_scale + self._mean_b
         else:
             mean = spikes @ self._mean_w.T + self._mean_b

@@ -6,7 +6,7 @@ Layout::
 
     offset  size  header (32 bytes, struct "<IHHIIBBHIII")
     0       4     magic            0x4943524E  (the bytes b"NRCI")
-    4       2     format_version   1 or 2 (2: the description carries an early exit; below)
+    4       2     format_version   1, 2 or 3 (2: the description carries an early exit, 3: a readout; below)
     6       2     header_size      32
     8       4     payload_size     P
     12      4     flags            bit 0: int8 weights, bit 1: per-channel scales; other bits must be 0
@@ -33,7 +33,8 @@ dock key that also signs other messages (e.g. link authentication) can never be 
 Network description (JSON object, exact key set; unknown keys are refused)::
 
     obs_dim, act_dim: int; hidden: [int, ...]; neuron: "leaky" | "sleaky"; T, tau: int;
-    early_exit: {eps: number in [0, 2], m: int ≥ 1} | null     (format 2 only; format 1 has no such key);
+    early_exit: {eps: number in [0, 2], m: int ≥ 1} | null     (format 2: required; 3: optional; 1: none);
+    readout: "last" | "rate"                                  (format 3 only, optional: absent is "last");
     quant: "float32" | "int8"; per_channel: bool; input_exp: int (int8) or null (float32);
     layers: [{beta, threshold: float} + (int8 only) {beta_q, frac_bits: int, may_saturate: bool}, ...];
     arrays: [{name, dtype: "<f4" | "<i1" | "<i4", shape: [int, ...], offset: int}, ...];
@@ -51,10 +52,16 @@ Arrays (name: dtype, shape) for layer i = 0..L-1 with h_i neurons and fan-in f_i
 
 Number formats of the int8 fields: :mod:`neuromorphic_coproc.quant`.
 
-Format versions. Format 2 adds the adaptive early exit (``early_exit``, the rule of
-:mod:`neuromorphic_coproc.network`) to the description; nothing else differs. :func:`build_image` writes the
-lowest format that holds the network — 1 without an early exit (byte for byte what it wrote before format 2
-existed, so a device that reads only format 1 still loads it), 2 with one — and :func:`load_image` reads both.
+Format versions (only the description's keys differ)::
+
+    format  adds                                               description keys beyond format 1's
+    1       —                                                  —
+    2       the adaptive early exit (network.EarlyExit)        early_exit (required; null: none)
+    3       the decoders' readout (network.Readout)            readout, early_exit (both optional: last, none)
+
+:func:`build_image` writes the lowest format that holds the network — 1 with neither (byte for byte what it
+wrote before format 2 existed, so a device that reads only format 1 still loads it), 2 with an early exit,
+3 with ``Readout.RATE`` (with or without an early exit) — and :func:`load_image` reads all three.
 
 Checks of :func:`load_image`, in order (each failure raises the named :class:`ImageError` subclass):
 size (≥ header) → magic → format version → header fields → size (header + payload + trailer = length)
@@ -99,6 +106,7 @@ from neuromorphic_coproc.network import (
     ActorHeader,
     HiddenLayer,
     NeuronKind,
+    Readout,
     SpikingActorSpec,
 )
 from neuromorphic_coproc.profiles import ChipProfile, NetworkShape
@@ -114,11 +122,13 @@ from neuromorphic_coproc.quant import (
 
 MAGIC: int = 0x4943524E
 """Header magic: the bytes ``b"NRCI"`` read as a little-endian u32."""
-FORMAT_VERSION: int = 2
-"""The newest format (2: the description may carry an early exit)."""
-SUPPORTED_VERSIONS: tuple[int, ...] = (1, 2)
+FORMAT_VERSION: int = 3
+"""The newest format (3: the description may carry a readout)."""
+SUPPORTED_VERSIONS: tuple[int, ...] = (1, 2, 3)
 EARLY_EXIT_FORMAT: int = 2
 """The first format whose description holds ``early_exit``."""
+READOUT_FORMAT: int = 3
+"""The first format whose description holds ``readout``."""
 HEADER_STRUCT = struct.Struct("<IHHIIBBHIII")
 HEADER_SIZE: int = HEADER_STRUCT.size
 FLAG_INT8: int = 1 << 0
@@ -220,7 +230,8 @@ class LoadedImage:
 def network_shape(net: SpikingActorSpec | QuantisedNetwork) -> NetworkShape:
     """The sizes a chip profile checks and costs."""
     quant = Quantisation.INT8 if isinstance(net, QuantisedNetwork) else Quantisation.FLOAT32
-    return NetworkShape(obs_dim=net.obs_dim, act_dim=net.act_dim, hidden=tuple(net.hidden), T=net.T, quant=quant)
+    return NetworkShape(obs_dim=net.obs_dim, act_dim=net.act_dim, hidden=tuple(net.hidden), T=net.T, quant=quant,
+                        readout=net.readout, early_exit=net.early_exit is not None)
 
 
 # ============================================================================================ building
@@ -290,11 +301,11 @@ def pack_image(
 ) -> bytes:
     """Low-level packing: header, payload (description + arrays at aligned offsets), signed trailer.
 
-    ``format_version`` None: 2 when the description has an ``early_exit`` key, else 1. Performs no semantic
-    checks (tests use it to make well-signed but malformed images); use :func:`build_image` to export a network.
+    ``format_version`` None: 3 with a ``readout`` key in the description, else 2 with an ``early_exit`` key, else 1.
+    Performs no semantic checks (tests use it to make well-signed but malformed images); use :func:`build_image`.
     """
     if format_version is None:
-        format_version = EARLY_EXIT_FORMAT if "early_exit" in description else 1
+        format_version = READOUT_FORMAT if "readout" in description else EARLY_EXIT_FORMAT if "early_exit" in description else 1
     table = []
     blob = bytearray()
     for name, arr in arrays:
@@ -363,8 +374,8 @@ def build_image(
 
 
 def format_for(net: SpikingActorSpec | QuantisedNetwork) -> int:
-    """The lowest format version that holds ``net``: 2 with an early exit, else 1 (module docstring)."""
-    return EARLY_EXIT_FORMAT if net.early_exit is not None else 1
+    """The lowest format version that holds ``net``: 3 with ``Readout.RATE``, else 2 with an early exit, else 1."""
+    return READOUT_FORMAT if net.readout is not Readout.LAST else EARLY_EXIT_FORMAT if net.early_exit is not None else 1
 
 
 # ============================================================================================= loading
@@ -459,10 +470,10 @@ def _req_float(d: dict[str, Any], key: str, where: str = "") -> float:
     return float(v)
 
 
-def _exact(d: Any, keys: set[str], where: str) -> dict[str, Any]:
+def _exact(d: Any, keys: set[str], where: str, optional: frozenset[str] = frozenset()) -> dict[str, Any]:
     if not isinstance(d, dict):
         raise MalformedPayload(f"{where} must be a JSON object")
-    unknown, missing = set(d) - keys, keys - set(d)
+    unknown, missing = set(d) - keys - optional, keys - set(d)
     if unknown:
         raise MalformedPayload(f"{where} has unknown key(s) {sorted(unknown)}")
     if missing:
@@ -470,8 +481,22 @@ def _exact(d: Any, keys: set[str], where: str) -> dict[str, Any]:
     return d
 
 
-_DESC_KEYS = set(HEADER_FIELDS) | {"quant", "per_channel", "input_exp", "layers", "arrays", "metadata"}
-_DESC_KEYS_V1 = _DESC_KEYS - {"early_exit"}  # format 1 descriptions have no early exit
+_DESC_KEYS_V1 = set(HEADER_FIELDS) - {"early_exit", "readout"} | {"quant", "per_channel", "input_exp", "layers", "arrays", "metadata"}
+_FORMAT_KEYS: dict[int, tuple[set[str], frozenset[str]]] = {  # keys beyond format 1's: (required, optional)
+    1: (set(), frozenset()), 2: ({"early_exit"}, frozenset()), 3: (set(), frozenset({"early_exit", "readout"}))}
+
+
+def _description_keys(desc: Any, fmt: int) -> dict[str, Any]:
+    """The description's key set in format ``fmt`` (module docstring), its early exit and its readout."""
+    if fmt < READOUT_FORMAT and isinstance(desc, dict) and "readout" in desc:
+        raise MalformedPayload(f"description has a readout, which format {fmt} does not hold (format {READOUT_FORMAT} does)")
+    required, optional = _FORMAT_KEYS[fmt]
+    desc = _exact(desc, _DESC_KEYS_V1 | required, "description", optional)
+    _early_exit_entry(desc.get("early_exit"))
+    readout = desc.get("readout", Readout.LAST.value)
+    if not isinstance(readout, str) or readout not in {r.value for r in Readout}:
+        raise MalformedPayload(f"readout must be one of {', '.join(repr(r.value) for r in Readout)}, got {readout!r}")
+    return desc
 
 
 def _early_exit_entry(value: Any) -> None:
@@ -522,10 +547,7 @@ def parse_payload(payload: bytes, header: ImageHeader) -> tuple[dict[str, Any], 
         desc = json.loads(payload[4 : 4 + dlen].decode("utf-8"), parse_constant=_json_constant)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise MalformedPayload(f"description is not valid JSON: {exc}") from None
-    v1 = header.format_version < EARLY_EXIT_FORMAT
-    desc = _exact(desc, _DESC_KEYS_V1 if v1 else _DESC_KEYS, "description")
-    if not v1:
-        _early_exit_entry(desc["early_exit"])
+    desc = _description_keys(desc, header.format_version)
     blob_start = _align(4 + dlen)
     if blob_start > len(payload) or any(payload[4 + dlen : blob_start]):
         raise MalformedPayload("padding after the description is missing or not zero")

@@ -57,8 +57,8 @@ class DeviceState(enum.Enum):
 @dataclass(frozen=True, kw_only=True)
 class ImageSummary(ActorHeader):
     """What ``load_image`` reports about the installed image: its network header (the
-    :class:`~neuromorphic_coproc.network.ActorHeader` fields), signer key id, version, quantisation,
-    SHA-256 (hex) and the chip profile it runs on."""
+    :class:`~neuromorphic_coproc.network.ActorHeader` fields: sizes, neuron, T, τ, early exit, readout),
+    signer key id, version, quantisation, SHA-256 (hex) and the chip profile it runs on."""
 
     key_id: str
     version: ImageVersion

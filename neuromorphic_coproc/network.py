@@ -13,14 +13,18 @@ Forward pass of one RL step (snnTorch 1.0 ``Leaky`` with ``reset_mechanism="zero
     R_l[t]    = 1[H_l[t-1] > V_th,l]                                reset from the STORED membrane
     H_l[t]    = clamp(β_l, 0, 1) · (1 - R_l[t]) · H_l[t-1] + I_l[t]  zero reset, leak, integrate
     s_l[t]    = 1[H_l[t] > V_th,l]                                  strict '>' (snnTorch's Heaviside)
-    mean[t]   = W_μ s_L[t] + b_μ                                    OWS decoder (eq. 5)
+    d[t]      = s_L[t]                                Readout.LAST  the decoders' input: OWS (eq. 5),
+              = r_L[t] = (1/t) · Σ_{t'≤t} s_L[t']      Readout.RATE  or the last layer's running rate
+    mean[t]   = W_μ d[t] + b_μ                                      decoder
     action    = tanh(mean[K]) · action_scale + action_bias           deterministic action
-    log_std   = -5 + 3.5 · (tanh(W_σ s_L[K] + b_σ) + 1)             carried in the image, unused on the device
+    log_std   = -5 + 3.5 · (tanh(W_σ d[K] + b_σ) + 1)               carried in the image, unused on the device
 
 for t = 1..K. The number of time steps of an RL step (as ``dock.networks.SpikingActor.act`` runs it):
 both neurons run ``K = T`` on the first RL step after a reset and ``K = tau`` on later ones (the paper's
 Table II: 16 + 749·6 = 4510 time steps per 750-step episode at τ = 6, Leaky or SLeaky; ``tau = T`` by
-default, so a plain actor always runs T). Membranes:
+default, so a plain actor always runs T). The readout is the header's ``readout`` (:class:`Readout`; image
+format 3 for RATE); in float32 ``r_L[t]`` is the integer spike count over 1..t divided by t, rounded once (as
+torch's ``mean`` and ``cumsum / t`` give it), then ``W_μ r_L + b_μ`` is a plain product. Membranes:
 
 * ``NeuronKind.LEAKY``: ``H_l[0] = 0`` before every RL step.
 * ``NeuronKind.SLEAKY`` (Sequent Leaky, Algorithm 2): ``H_l[0] = 0`` only at episode reset; after each RL
@@ -30,6 +34,7 @@ Adaptive early exit (optional; image format 2, :class:`EarlyExit`). With (ε, m)
 episode's first stops before its bound τ once the decoded output has settled::
 
     u[t]  = tanh(mean[t])                                   decoded action in half-range units, every t
+                                                            (mean[t] of the readout: s_L[t] or r_L[t])
     c[1]  = 0;  c[t] = c[t-1] + 1 if max_a |u[t] - u[t-1]| < ε else 0     (in float32, strict '<')
     K     = the first t ≤ τ with c[t] ≥ m, else τ           (so K ≥ m + 1: m calm changes need m + 1 steps)
 
@@ -196,8 +201,9 @@ class ActorHeader:
     """The network header: the fields every actor description carries, declared once here.
 
     ``obs_dim``, ``act_dim``, ``hidden`` (hidden-layer sizes, paper 512-512-384), ``neuron`` kind, ``T``
-    (trained time steps), ``tau`` (SPTTQ cut-off, 1 ≤ tau ≤ T) and ``early_exit`` (:class:`EarlyExit`, or
-    None: every RL step after the first runs tau time steps). :class:`SpikingActorSpec`, the int8
+    (trained time steps), ``tau`` (SPTTQ cut-off, 1 ≤ tau ≤ T), ``early_exit`` (:class:`EarlyExit`, or
+    None: every RL step after the first runs tau time steps) and ``readout`` (:class:`Readout`, what the
+    decoders read; the paper's ``LAST`` by default). :class:`SpikingActorSpec`, the int8
     ``QuantisedNetwork`` and the command interface's ``ImageSummary`` extend it; the image description
     holds it as JSON (:meth:`header_json`, :meth:`header_from_json`). Construction validates it and raises
     :class:`SpecError` (integers are converted to ``int``, ``hidden`` to a tuple).
@@ -210,10 +216,14 @@ class ActorHeader:
     T: int
     tau: int
     early_exit: EarlyExit | None = None
+    readout: Readout = Readout.LAST
 
     def __post_init__(self) -> None:
         if self.early_exit is not None and not isinstance(self.early_exit, EarlyExit):
             raise SpecError(f"early_exit must be an EarlyExit or None, got {self.early_exit!r}")
+        if not isinstance(self.readout, Readout):
+            allowed = ", ".join(f"Readout.{r.name}" for r in Readout)
+            raise SpecError(f"readout must be a Readout ({allowed}), got {self.readout!r}")
         if not isinstance(self.neuron, NeuronKind):
             raise SpecError(f"neuron must be a NeuronKind, got {self.neuron!r}")
         for name in ("obs_dim", "act_dim", "T", "tau"):
@@ -238,23 +248,30 @@ class ActorHeader:
 
     def header_json(self) -> dict[str, Any]:
         """The header as the image description's JSON holds it (``neuron`` by name, ``hidden`` a list,
-        ``early_exit`` as ``{"eps", "m"}``; without an early exit the key is left out: a format-1 header)."""
+        ``early_exit`` as ``{"eps", "m"}``, ``readout`` by name; a key is left out at its default, no early
+        exit or ``Readout.LAST``, so a network without either has a format-1 header)."""
         out = self.header_fields()
         out.update(neuron=self.neuron.value, hidden=list(self.hidden))
         if self.early_exit is None:
             del out["early_exit"]
         else:
             out["early_exit"] = self.early_exit.as_json()
+        if self.readout is Readout.LAST:
+            del out["readout"]
+        else:
+            out["readout"] = self.readout.value
         return out
 
     @staticmethod
     def header_from_json(desc: Mapping[str, Any]) -> dict[str, Any]:
         """Keyword arguments from a description's header entries (the inverse of :meth:`header_json`;
-        the image parser has checked their types and bounds; no ``early_exit`` key: none)."""
-        out = {name: desc[name] for name in HEADER_FIELDS if name != "early_exit"}
+        the image parser has checked their types and bounds; no ``early_exit`` key: none; no ``readout``
+        key: ``Readout.LAST``)."""
+        out = {name: desc[name] for name in HEADER_FIELDS if name not in ("early_exit", "readout")}
         out.update(neuron=NeuronKind(desc["neuron"]), hidden=tuple(desc["hidden"]))
         ee = desc.get("early_exit")
         out["early_exit"] = None if ee is None else EarlyExit(eps=ee["eps"], m=ee["m"])
+        out["readout"] = Readout(desc.get("readout", Readout.LAST.value))
         return out
 
 
@@ -266,8 +283,9 @@ HEADER_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(ActorHeader))
 class SpikingActorSpec(ActorHeader):
     """Everything the device needs to run a spiking SAC actor (see the module docstring for the equations).
 
-    Fields: the :class:`ActorHeader` (``obs_dim``, ``act_dim``, ``hidden``, ``neuron``, ``T``, ``tau``),
-    ``layers`` (one :class:`HiddenLayer` each), OWS decoders ``mean_weight`` (act, hidden[-1]) / ``mean_bias`` (act,) and ``log_std_weight`` /
+    Fields: the :class:`ActorHeader` (``obs_dim``, ``act_dim``, ``hidden``, ``neuron``, ``T``, ``tau``,
+    ``early_exit``, ``readout``), ``layers`` (one :class:`HiddenLayer` each), the decoders (of d[t], by the
+    readout) ``mean_weight`` (act, hidden[-1]) / ``mean_bias`` (act,) and ``log_std_weight`` /
     ``log_std_bias``, ``action_scale`` / ``action_bias`` (act,), and observation normalisation
     ``obs_offset`` / ``obs_scale`` (obs,) with ``x' = (obs - obs_offset) * obs_scale``.
     Construction validates every shape and value and raises :class:`SpecError` on any inconsistency.
@@ -445,7 +463,8 @@ class ReferenceActor:
     """Dense, plain-numpy reference of the module-docstring equations, for tests (not for speed).
 
     ``dtype=np.float32`` follows the torch twin's float32 operation order element by element
-    (``(1 − R)·H``, then ``clamp(β)·…``, then ``+ I``); ``np.float64`` gives a higher-precision reference.
+    (``(1 − R)·H``, then ``clamp(β)·…``, then ``+ I``; RATE: ``r = fl(c/t)``); ``np.float64`` gives a
+    higher-precision reference.
     """
 
     def __init__(self, spec: SpikingActorSpec, dtype: type[np.floating[Any]] = np.float64) -> None:
@@ -475,8 +494,10 @@ class ReferenceActor:
         counts = np.zeros((k, len(spec.layers)), np.int64)
         min_dist = math.inf
         rule = None if self._first else spec.early_exit
+        rate = spec.readout is Readout.RATE
+        fired = np.zeros(spec.hidden[-1], np.int64)  # RATE: Σ_{t'≤t} s_L[t'], the last layer's spike counts
         prev_u, calm = None, 0
-        s = x
+        s = d = x
         for t in range(k):
             s = x
             for i, ((w, b), beta, thr) in enumerate(zip(weights, betas, thresholds)):
@@ -486,16 +507,20 @@ class ReferenceActor:
                 s = (mem[i] > thr).astype(dt)
                 counts[t, i] = int(s.sum())
                 min_dist = min(min_dist, float(np.min(np.abs(mem[i] - thr))))
-            if rule is not None:  # the early exit, written out time step by time step
-                u = np.tanh(spec.mean_weight.astype(np.float32) @ s.astype(np.float32) + spec.mean_bias)
+            if rate:
+                fired += s.astype(np.int64)
+            d = fired.astype(dt) / dt.type(t + 1) if rate else s  # the decoders' input d[t]
+            if rule is not None:  # the early exit, written out time step by time step (u in float32)
+                d32 = fired.astype(np.float32) / np.float32(t + 1) if rate else s.astype(np.float32)
+                u = np.tanh(spec.mean_weight.astype(np.float32) @ d32 + spec.mean_bias)
                 if prev_u is not None:
                     calm = calm + 1 if float(np.abs(u - prev_u).max()) < np.float32(rule.eps) else 0
                 prev_u = u
                 if calm >= rule.m:
                     counts = counts[: t + 1]
                     break
-        mean = spec.mean_weight.astype(dt) @ s + spec.mean_bias.astype(dt)
-        raw_ls = spec.log_std_weight.astype(dt) @ s + spec.log_std_bias.astype(dt)
+        mean = spec.mean_weight.astype(dt) @ d + spec.mean_bias.astype(dt)
+        raw_ls = spec.log_std_weight.astype(dt) @ d + spec.log_std_bias.astype(dt)
         action = np.tanh(mean) * spec.action_scale.astype(dt) + spec.action_bias.astype(dt)
         if spec.neuron is NeuronKind.SLEAKY:
             self._mem = [np.maximum(m, 0) for m in mem]

@@ -19,17 +19,33 @@ Cost model of one RL step (K time steps, hidden layers l = 1..L, counts from the
 
     spikes S[t,l]; active updates A[t,l] (neurons whose membrane is non-zero after the update);
     inactive updates n_l − A[t,l] (the model is linear in A, so only A_l = Σ_t A[t,l] is needed)
-    synops      = Σ_t Σ_{l<L} S[t,l] · n_{l+1}  +  S[K,L] · act_dim      (spikes × fan-out; the decoder
-                                                                          reads only the last step, eq. 5)
+    synops      = Σ_t Σ_{l<L} S[t,l] · n_{l+1}  +  D · f_dec  +  P_dec   (spikes × fan-out, then the decoder)
     input ops   = obs_dim · n_1                                          (graded input, once per RL step)
     E [pJ]      = e_syn·synops + e_in·input_ops + e_act·ΣA + e_inact·Σ(n−A) + e_sync·K + P_static·latency
     latency     = input_ops·t_in / c_1
                 + Σ_t [ Σ_l (S[t,l−1]·n_l·t_syn + A[t,l]·t_act + (n_l − A[t,l])·t_inact) / c_l + t_sync ]
-                + S[K,L]·act_dim·t_syn / c_dec
+                + (D·f_dec + P_dec)·t_syn / c_dec
 
 (with S[t,0] = 0: layer 1's input is the held input current). Layers run in sequence within a time step
 (the equations propagate spikes through all layers in one step); a layer's work splits evenly over its
 cores; every time step ends with a barrier. Energies are reported in µJ and latencies in µs.
+
+The decoder (the mean decoder only; log_std is not computed on the device) takes D of the last layer's
+spikes, each costing f_dec synaptic ops, plus P_dec synaptic ops once per RL step, by the network's readout
+(:class:`~neuromorphic_coproc.network.Readout`) and early exit (:class:`NetworkShape`)::
+
+    LAST                D = S[K,L]          f_dec = act_dim   P_dec = 0            eq. 5: read at K only
+    LAST, early exit    D = Σ_t S[t,L]      f_dec = act_dim   P_dec = 0            read at every t (first RL
+                                                                                   step of an episode: S[K,L])
+    RATE                D = Σ_t S[t,L]      f_dec = 1         P_dec = act_dim·n_L  counters, one product at K
+    RATE, early exit    D = Σ_t S[t,L]      f_dec = act_dim   P_dec = 0            a running sum, read every t
+
+RATE without an early exit: every last-layer spike increments its neuron's counter (one accumulate, priced
+as a synaptic op), and at K the decoder multiplies the act_dim × n_L weights by the counts once (one
+multiply-accumulate per weight, priced as a synaptic op; the division by K and the bias are the ARM FPU's,
+as the scale, and not charged). With an early exit mean[t] is needed at every t, so each last-layer spike
+instead adds its decoder column to a running sum (act_dim accumulates; divided by t it is mean[t]) and no
+counters are kept, on every RL step (the device is set up for the network, not the step).
 """
 
 from __future__ import annotations
@@ -44,6 +60,7 @@ from typing import Any
 import yaml
 
 from neuromorphic_coproc.errors import ProfileError, ProfileLimitExceeded
+from neuromorphic_coproc.network import Readout
 from neuromorphic_coproc.quant import Quantisation
 
 _COST_KEYS = ("synaptic_op", "neuron_update_active", "neuron_update_inactive", "input_op", "time_step_sync")
@@ -91,17 +108,25 @@ class ProfileLimits:
 
 @dataclass(frozen=True)
 class NetworkShape:
-    """The sizes a profile checks and costs: hidden sizes, observation and action dims, T, quantisation."""
+    """The sizes a profile checks and costs: hidden sizes, observation and action dims, T, quantisation;
+    and what sets the decoder's cost (module docstring): the ``readout`` and whether there is an early exit."""
 
     obs_dim: int
     act_dim: int
     hidden: tuple[int, ...]
     T: int
     quant: Quantisation
+    readout: Readout = Readout.LAST
+    early_exit: bool = False
 
     @property
     def weight_bits(self) -> int:
         return 8 if self.quant is Quantisation.INT8 else 32
+
+    @property
+    def counts_spikes(self) -> bool:
+        """Whether the decoder reads spike counters once at K (RATE without an early exit), not each spike."""
+        return self.readout is Readout.RATE and not self.early_exit
 
 
 @dataclass(frozen=True)
@@ -185,6 +210,8 @@ class ChipProfile:
         per_step_time = sum(n * tt.neuron_update_inactive / c for n, c in zip(sizes, layer_cores)) + tt.time_step_sync
         per_step_energy = sum(sizes) * te.neuron_update_inactive + te.time_step_sync
         input_ops = shape.obs_dim * sizes[0]
+        per_read = 1 if shape.counts_spikes else shape.act_dim  # f_dec: a counter increment, or a column
+        product = shape.act_dim * sizes[-1] if shape.counts_spikes else 0  # P_dec: the counts × weights, at K
         return CostModel(
             spike_time_ns=spike_time,
             spike_energy_pj=spike_energy,
@@ -195,9 +222,12 @@ class ChipProfile:
             input_ops=input_ops,
             input_time_ns=input_ops * tt.input_op / layer_cores[0],
             input_energy_pj=input_ops * te.input_op,
-            decoder_fan_out=shape.act_dim,
-            decoder_time_ns=shape.act_dim * tt.synaptic_op / dec_cores,
-            decoder_energy_pj=shape.act_dim * te.synaptic_op,
+            decoder_fan_out=per_read,
+            decoder_time_ns=per_read * tt.synaptic_op / dec_cores,
+            decoder_energy_pj=per_read * te.synaptic_op,
+            product_synops=product,
+            product_time_ns=product * tt.synaptic_op / dec_cores,
+            product_energy_pj=product * te.synaptic_op,
             fan_out=tuple(sizes[1:]) + (0,),
             static_power_mw=self.static_power_mw,
         )
@@ -221,6 +251,9 @@ class CostModel:
     decoder_energy_pj: float
     fan_out: tuple[int, ...]
     static_power_mw: float
+    product_synops: int = 0
+    product_time_ns: float = 0.0
+    product_energy_pj: float = 0.0
 
     def estimate(
         self,
@@ -229,10 +262,12 @@ class CostModel:
         time_steps: int,
         last_step_output_spikes: int,
     ) -> CostEstimate:
-        """Cost of one RL step from per-layer totals over its time steps, K, and S[K, L]."""
-        lat = self.input_time_ns + time_steps * self.step_time_ns + last_step_output_spikes * self.decoder_time_ns
-        en = self.input_energy_pj + time_steps * self.step_energy_pj + last_step_output_spikes * self.decoder_energy_pj
-        synops = last_step_output_spikes * self.decoder_fan_out
+        """Cost of one RL step from per-layer totals over its time steps, K, and D, the last layer's spikes
+        the decoder takes (``last_step_output_spikes``: S[K, L], or Σ_t S[t, L]; module docstring)."""
+        d = last_step_output_spikes
+        lat = self.input_time_ns + time_steps * self.step_time_ns + d * self.decoder_time_ns + self.product_time_ns
+        en = self.input_energy_pj + time_steps * self.step_energy_pj + d * self.decoder_energy_pj + self.product_energy_pj
+        synops = d * self.decoder_fan_out + self.product_synops
         for s, a, st, se, at, fo in zip(
             spikes_per_layer, active_per_layer, self.spike_time_ns, self.spike_energy_pj, self.active_time_ns, self.fan_out
         ):

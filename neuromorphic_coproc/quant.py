@@ -21,9 +21,21 @@ threshold ``θq``           int24      ``θq = rint(V_th / u)``; spike iff ``H >
 decay ``βq``               u13 Q12    ``βq = rint(clamp(β, 0, 1) · 4096)`` ∈ [0, 4096]: a 12-bit
                                       fraction (Loihi's decay resolution) plus the exact value 1.0
 decoder weight             int8       as the hidden weights (per decoder or per action channel)
-decoder output             float32    ``mean = s_μ · (Wq_μ · s_L[K]) + b_μ`` — an exact integer spike
-                                      sum, scaled by the ARM controller's FPU; b_μ stays float32
+decoder output             float32    LAST: ``mean = s_μ · (Wq_μ · s_L[K]) + b_μ`` — an exact integer
+                                      spike sum, scaled by the ARM controller's FPU; b_μ stays float32.
+                                      RATE: ``mean = (s_μ · (Wq_μ · c_L)) / K + b_μ`` with ``c_L =
+                                      Σ_{t≤K} s_L[t]`` the integer spike counts (0..K per neuron); in this
+                                      order, each operation one float32 rounding (below)
 =========================  =========  ==================================================================
+
+Decoder of ``Readout.RATE``. The device counts each last-layer neuron's spikes over the RL step (integers,
+0..K) and forms ``acc = Wq_μ · c_L`` once, an exact integer with ``|acc| ≤ 127 · K · fan_in < 2^24``
+(checked at export for K = T: "decoder fan-in … too large for exact spike sums"). The FPU then computes
+``fl(fl(fl(s_μ · acc) / K) + b_μ)``: scale as for LAST, one correctly rounded division by the integer K (not
+a multiplication by a rounded 1/K), then the bias. LAST is the same formula over the final time step alone
+(counts s_L[K], divisor 1: exact, so not applied). At an early exit's step t the divisor is t (``mean[t]``
+of ``c_L`` over 1..t; there the device keeps the running integer sum ``Σ_{t'≤t} Wq_μ · s_L[t']``, the same
+integer).
 
 Integer dynamics of one time step of hidden layer l (all integer operations)::
 
@@ -68,7 +80,14 @@ import numpy as np
 import numpy.typing as npt
 
 from neuromorphic_coproc.errors import QuantisationError, SpecError
-from neuromorphic_coproc.network import ActorHeader, NeuronKind, SpikingActorSpec, check_observation, squash_log_std
+from neuromorphic_coproc.network import (
+    ActorHeader,
+    NeuronKind,
+    Readout,
+    SpikingActorSpec,
+    check_observation,
+    squash_log_std,
+)
 
 WEIGHT_BITS: int = 8
 WEIGHT_QMAX: int = 127
@@ -139,7 +158,8 @@ class QuantisedLayer:
 
 @dataclass(frozen=True, eq=False)
 class QuantisedDecoder:
-    """An int8 OWS decoder: ``y = weight_scale · (weight_q · s) + bias`` (float32 output)."""
+    """An int8 decoder: ``y = weight_scale · (weight_q · s) + bias`` (float32 output) for LAST, and for
+    RATE ``y = (weight_scale · (weight_q · c)) / K + bias`` from the spike counts ``c`` over K time steps."""
 
     weight_q: npt.NDArray[np.int8]
     weight_scale: npt.NDArray[np.float32]
@@ -158,10 +178,15 @@ class QuantisedDecoder:
         for name in ("weight_q", "weight_scale", "bias"):
             object.__setattr__(self, name, _ro(getattr(self, name)))
 
-    def decode(self, spikes: np.ndarray) -> npt.NDArray[np.float32]:
-        """``weight_scale · (weight_q · spikes) + bias`` with the spike sum exact (float32 result)."""
+    def decode(self, spikes: np.ndarray, steps: int | None = None) -> npt.NDArray[np.float32]:
+        """``weight_scale · (weight_q · spikes) + bias`` with the spike sum exact (float32 result); with
+        ``steps`` K, ``spikes`` are the counts over K time steps and the scaled sum is divided by K first
+        (RATE, module docstring)."""
         acc = self.weight_q.astype(np.float32) @ spikes.astype(np.float32)
-        return (self.weight_scale * acc + self.bias).astype(np.float32)
+        y = self.weight_scale * acc
+        if steps is not None:
+            y = y / np.float32(steps)
+        return (y + self.bias).astype(np.float32)
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -328,9 +353,12 @@ def quantise(
             )
         )
 
+    most = spec.T if spec.readout is Readout.RATE else 1  # the largest spike count a decoder input reaches
+
     def dec(w: np.ndarray, b: np.ndarray) -> QuantisedDecoder:
-        if WEIGHT_QMAX * w.shape[1] >= FLOAT32_EXACT:
-            raise QuantisationError("decoder fan-in too large for exact spike sums")
+        if WEIGHT_QMAX * w.shape[1] * most >= FLOAT32_EXACT:
+            per = f" × {most} time steps (readout {spec.readout.value})" if most > 1 else ""
+            raise QuantisationError(f"decoder fan-in {w.shape[1]}{per} too large for exact spike sums")
         scale = _weight_scales(w, per_channel)
         return QuantisedDecoder(weight_q=_quantise_weights(w, scale), weight_scale=scale, bias=np.asarray(b, np.float32))
 
@@ -389,7 +417,9 @@ class IntegerStep:
 
 
 class IntegerReference:
-    """Pure int64 definition of the int8 dynamics (module docstring), written for clarity, not speed."""
+    """Pure int64 definition of the int8 dynamics (module docstring), written for clarity, not speed: the
+    readout of the network's header and its early exit (the rule of :mod:`neuromorphic_coproc.network`,
+    tested time step by time step on ``u[t] = tanh(mean[t])``) included."""
 
     def __init__(self, net: QuantisedNetwork) -> None:
         self.net = net
@@ -400,18 +430,25 @@ class IntegerReference:
         self._mem = [np.zeros(h, np.int64) for h in self.net.hidden]
         self._first = True
 
+    def _decode(self, dec: QuantisedDecoder, s: np.ndarray, fired: np.ndarray, steps: int) -> npt.NDArray[np.float32]:
+        """The decoder at time step ``steps``: of s_L[t] (LAST) or of the counts over 1..t (RATE)."""
+        return dec.decode(fired, steps) if self.net.readout is Readout.RATE else dec.decode(s)
+
     def step(self, obs: Sequence[float] | np.ndarray) -> IntegerStep:
         net = self.net
         x = check_observation(obs, net.obs_dim)
         x = (x - net.obs_offset) * net.obs_scale
         xq, _ = quantise_input(x, net.input_exp)
         k = net.time_steps(self._first)
+        rule = None if self._first else net.early_exit
         mem = [np.zeros(h, np.int64) for h in net.hidden] if net.neuron is NeuronKind.LEAKY else [m.copy() for m in self._mem]
         q1 = net.layers[0]
         i1 = sat24(layer1_current(q1.weight_q.astype(np.int64) @ xq, q1.frac_bits, net.input_exp) + q1.bias_q)
         spikes = np.zeros((k, len(net.layers)), np.int64)
         active = [0] * len(net.layers)
         s = np.zeros(net.hidden[-1], np.int64)
+        fired = np.zeros(net.hidden[-1], np.int64)  # Σ_{t'≤t} s_L[t']: the counters RATE decodes
+        prev_u, calm, ran = None, 0, k
         for t in range(k):
             cur = i1
             for li, q in enumerate(net.layers):
@@ -427,7 +464,17 @@ class IntegerReference:
                 if li + 1 < len(net.layers):
                     nq = net.layers[li + 1]
                     cur = sat24(((nq.weight_q.astype(np.int64) @ s) << nq.frac_bits) + nq.bias_q)
-        mean = net.mean.decode(s)
+            fired += s
+            if rule is not None:
+                u = np.tanh(self._decode(net.mean, s, fired, t + 1))
+                if prev_u is not None:
+                    calm = calm + 1 if float(np.abs(u - prev_u).max()) < np.float32(rule.eps) else 0
+                prev_u = u
+                if calm >= rule.m:
+                    ran = t + 1
+                    spikes = spikes[:ran]
+                    break
+        mean = self._decode(net.mean, s, fired, ran)
         action = (np.tanh(mean) * net.action_scale + net.action_bias).astype(np.float32)
         out = IntegerStep(
             action=action, mean=mean, spikes=spikes, membranes=tuple(m.copy() for m in mem), active_updates=tuple(active)
@@ -437,5 +484,6 @@ class IntegerReference:
         self._first = False
         return out
 
-    def log_std(self, spikes_last: np.ndarray) -> np.ndarray:
-        return squash_log_std(self.net.log_std.decode(spikes_last))
+    def log_std(self, spikes_last: np.ndarray, steps: int | None = None) -> np.ndarray:
+        """The squashed log-std of the last layer's spikes at K (LAST) or of its counts over ``steps`` K (RATE)."""
+        return squash_log_std(self.net.log_std.decode(spikes_last, steps))

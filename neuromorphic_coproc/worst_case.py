@@ -11,9 +11,11 @@ so it is largest when every count is at its upper bound: K = T time steps (the f
 runs the full T; every later one at most tau ≤ T), every neuron of every hidden layer spiking at every
 time step (S[t,l] = n_l), and every update active (A[t,l] = n_l; inactive instead in a layer where a
 profile priced an inactive update above an active one, so the bound holds for any profile). D, the last
-layer's spikes the decoder reads, is n_L on the first RL step (read at its last time step only). An image
-with an adaptive early exit (format 2) reads the decoder at every time step of a later RL step, so for it
-the later step's worst case (K = tau, D = tau·n_L) is priced too and the larger of the two returned.
+layer's spikes the decoder takes, is n_L on the first RL step with ``Readout.LAST`` (read at its last time
+step only) and K·n_L with ``Readout.RATE`` (every spike counted or summed; the decoder's per-spike and
+per-RL-step prices are the cost model's, by readout and early exit). An image with an adaptive early exit
+reads the decoder at every time step of a later RL step, so for it the later step's worst case (K = tau,
+D = tau·n_L) is priced too and the larger of the two returned.
 
 These are the counts no real inference exceeds: the bound is what the firmware may wait for an inference
 (its timing analysis), not what one typically takes.
@@ -22,7 +24,7 @@ These are the counts no real inference exceeds: the bound is what the firmware m
 from __future__ import annotations
 
 from neuromorphic_coproc.image import LoadedImage, network_shape
-from neuromorphic_coproc.network import SpikingActorSpec
+from neuromorphic_coproc.network import Readout, SpikingActorSpec
 from neuromorphic_coproc.profiles import ChipProfile, CostModel, default_profile
 from neuromorphic_coproc.quant import Quantisation, QuantisedNetwork
 
@@ -50,7 +52,8 @@ def worst_case_latency_us(
     chip.check(shape)
     model = chip.cost_model(shape)
     hidden = shape.hidden
-    worst = _bound(model, hidden, net.time_steps(True), hidden[-1])
+    first = net.time_steps(True)
+    worst = _bound(model, hidden, first, hidden[-1] * (first if net.readout is Readout.RATE else 1))
     if net.early_exit is not None:
         k = net.time_steps(False)
         worst = max(worst, _bound(model, hidden, k, k * hidden[-1]))

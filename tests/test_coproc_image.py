@@ -149,8 +149,8 @@ def test_oversized_image_is_refused() -> None:
 def test_bad_magic_and_wrong_version() -> None:
     _refused(b"XXXX" + INT8[4:], BadMagic, "magic")
     wrong = bytearray(INT8)
-    wrong[4:6] = struct.pack("<H", 3)  # formats 1 and 2 are read (2: the early exit)
-    assert "format version 3" in _refused(_resign(bytes(wrong)), UnsupportedVersion, "format version")
+    wrong[4:6] = struct.pack("<H", 4)  # formats 1, 2 and 3 are read (2: the early exit, 3: the readout)
+    assert "format version 4" in _refused(_resign(bytes(wrong)), UnsupportedVersion, "format version")
 
 
 def test_bad_header_fields() -> None:

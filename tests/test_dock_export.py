@@ -14,6 +14,7 @@ from dock.cli import export_main, keygen_main, train_main
 from dock.export import ExportError, actor_to_spec
 from dock.networks import AnnActor, SpikingActor
 from dock.snn import NeuronKind as TorchNeuron
+from tests.dyadic import dyadic_actor, dyadic_obs
 from dock.snn import SpikingParams
 from neuromorphic_coproc.emulator import Emulator
 from neuromorphic_coproc.errors import UntrustedKey
@@ -115,3 +116,76 @@ def test_ann_actors_cannot_be_exported():
     env = gym.make(envs.KINEMATIC_ID)
     with pytest.raises(ExportError, match="ANN"):
         actor_to_spec(AnnActor(env.observation_space, env.action_space, (8,)))
+
+
+# ------------------------------------------------------------------------------- the rate readout (RATE)
+def _rate_actor(neuron: TorchNeuron, T: int = 8, seed: int = 0) -> SpikingActor:
+    """A small RATE actor of short dyadic numbers: every sum (and c/8) is exact in float32 in any order, so
+    torch and the emulator agree bit for bit at K = 8."""
+    from neuromorphic_coproc.network import Readout
+
+    return dyadic_actor(neuron, 5, 2, T, seed, Readout.RATE)
+
+
+def _dyadic_obs(seed: int, n: int) -> np.ndarray:
+    return dyadic_obs(np.random.default_rng(seed), n, 5)
+
+
+@pytest.mark.parametrize("neuron", [TorchNeuron.LEAKY, TorchNeuron.SLEAKY])
+def test_rate_readout_torch_and_emulator_agree(neuron):
+    """The exported RATE actor runs in the emulator as torch runs it: K, spikes and actions over RL steps
+    (SLeaky at τ = 6 carried; c/6 is not dyadic, so there within float rounding); through a signed
+    format-3 image it is the same network."""
+    from neuromorphic_coproc.image import build_image
+    from neuromorphic_coproc.keys import SigningKey
+    from neuromorphic_coproc.network import Readout
+    from neuromorphic_coproc.quant import Quantisation
+
+    actor = _rate_actor(neuron)
+    if neuron is TorchNeuron.SLEAKY:
+        actor.set_neuron(neuron, tau=6)
+    spec = actor_to_spec(actor)
+    assert spec.readout is Readout.RATE
+    key = SigningKey.generate()
+    img = load_image(build_image(spec, Quantisation.FLOAT32, key), [key.public_key])
+    assert img.header.format_version == 3 and img.network.readout is Readout.RATE
+    emu, loaded = Emulator(spec), Emulator(img.network)
+    for o in _dyadic_obs(1, 12):
+        a_torch, rec, k = actor.act(torch.from_numpy(o).unsqueeze(0), record=True)
+        res = emu.step(o)
+        assert res.counters.time_steps == k
+        assert list(res.counters.spikes_per_layer) == [int(c.sum()) for c in rec.counts]
+        np.testing.assert_allclose(res.action, a_torch[0].numpy(), atol=1e-6 if k == 8 else 1e-5, rtol=0)
+        np.testing.assert_array_equal(loaded.step(o).action, res.action)
+
+
+def test_export_of_a_rate_run_is_a_format_3_image(tmp_path, capsys):
+    """A run trained with ``readout: rate`` exports as format 3 (the summary says so) and the loaded image's
+    emulator acts as the run's torch actor."""
+    from dock.runs import load_actor
+    from neuromorphic_coproc.network import Readout
+
+    config = tmp_path / "smoke-rate.yaml"
+    config.write_text("total_steps: 400\nbuffer_size: 1000\nbatch_size: 32\nlearning_starts: 100\nhidden: [32, 32]\n"
+                      "time_steps: 4\ncheckpoint_every: 200\ntorch_threads: 1\nreadout: rate\n")
+    run = tmp_path / "run"
+    assert train_main(["--env", "kenv", "--algo", "hsac", "--config", str(config), "--steps", "150", "--out", str(run),
+                       "--no-progress"]) == 0
+    key = tmp_path / "dock.key"
+    assert keygen_main(["--out", str(key)]) == 0
+    capsys.readouterr()
+    img = tmp_path / "rate.img"
+    assert export_main([str(run), "--out", str(img), "--key", str(key), "--quant", "float32"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["readout"] == "rate" and summary["format_version"] == 3
+    loaded = load_image(img.read_bytes(), [load_public_key(str(key) + ".pub")])
+    assert loaded.network.readout is Readout.RATE
+    actor, _meta, env = load_actor(run)
+    emu = Emulator(loaded.network)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        emu.reset()
+        with torch.no_grad():
+            a = actor.deterministic(torch.as_tensor(obs).unsqueeze(0))[0].numpy()
+        np.testing.assert_allclose(emu.step(obs).action, a, atol=1e-5, rtol=0)
+        obs, *_ = env.step(a)

@@ -422,3 +422,27 @@ def test_the_readme_budget_example_is_a_valid_budget():
 
     budget = budget_from_dict(yaml.safe_load(block))
     assert budget.profile == "loihi" and (Metric.LATENCY_US, Statistic.MAX) in budget.limits
+
+
+@pytest.mark.parametrize("readout", ["last", "rate"])
+def test_the_decoder_is_charged_for_the_spikes_its_readout_reads(readout):
+    """LAST reads the last layer's spikes at the final time step; RATE counts every one of the step's."""
+    import gymnasium as gym
+
+    import envs
+    from dock.networks import SpikingActor
+    from dock.optimize import _SpikeTap
+    from neuromorphic_coproc.network import Readout
+
+    torch.manual_seed(3)
+    env = gym.make(envs.DYNAMIC_ID)
+    actor = SpikingActor(env.observation_space, env.action_space, (16, 12), SpikingParams(time_steps=6, readout=Readout(readout)))
+    obs = torch.as_tensor(np.stack([env.observation_space.sample() for _ in range(4)]))
+    tap = _SpikeTap(actor)
+    tap.attach()
+    _, rec, _ = actor.act(obs, record=True)
+    rows, _, out = tap.take()
+    tap.detach()
+    last_layer = actor.snn(actor.normalise(obs)).detach()  # [K, B, N]: the same pass again (Leaky: no carry)
+    want = last_layer.sum(dim=(0, 2)) if readout == "rate" else last_layer[-1].sum(dim=1)
+    assert np.array_equal(out, want.numpy()) and np.array_equal(rows[:, -1], last_layer.sum(dim=(0, 2)).numpy())

@@ -15,12 +15,13 @@ from dock.export import actor_to_spec
 from dock.networks import SpikingActor
 from dock.optimize_exit import EarlyExitPolicy, choose_early_exit
 from dock.snn import NeuronKind as TorchNeuron
-from dock.snn import SLeaky, SpikingParams
+from tests.dyadic import dyadic_actor, dyadic_obs
+from dock.snn import SLeaky
 from neuromorphic_coproc.emulator import Emulator
 from neuromorphic_coproc.errors import MalformedPayload, SpecError
 from neuromorphic_coproc.image import TRAILER_SIZE, _arrays_of, build_image, describe, load_image, pack_image
 from neuromorphic_coproc.keys import SigningKey, generate_keypair
-from neuromorphic_coproc.network import EarlyExit, NeuronKind, ReferenceActor, exit_time_step
+from neuromorphic_coproc.network import EarlyExit, NeuronKind, Readout, ReferenceActor, exit_time_step
 from neuromorphic_coproc.quant import Quantisation
 
 T = 8
@@ -39,42 +40,23 @@ def _key() -> SigningKey:
         return SigningKey.from_file(path)
 
 
-def _dyadic(t: torch.Tensor, bits: int = 5) -> torch.Tensor:
-    return torch.round(t * 2**bits) / 2**bits
-
-
-def _actor(neuron: TorchNeuron, seed: int = 0) -> SpikingActor:
-    """A small spiking actor whose weights, biases, β, V_th and inputs are short dyadic numbers: every sum is exact
-    in float32 in any order, so torch and the emulator produce the same spikes bit for bit."""
-    torch.manual_seed(seed)
-    box = gym.spaces.Box(-1.0, 1.0, (OBS,), np.float32)
-    act = gym.spaces.Box(-1.0, 1.0, (ACT,), np.float32)
-    actor = SpikingActor(box, act, (24, 16), SpikingParams(time_steps=T))
-    with torch.no_grad():
-        for fc, lif in zip(actor.snn.fcs, actor.snn.lifs):
-            fc.weight.copy_(_dyadic(fc.weight))
-            fc.bias.copy_(_dyadic(fc.bias))
-            lif.beta.fill_(0.75)
-            lif.threshold.fill_(1.0)
-        for dec in (actor.dec_mean, actor.dec_logstd):
-            dec.weight.copy_(_dyadic(dec.weight, 6))
-            dec.bias.copy_(_dyadic(dec.bias, 6))
-        actor.obs_offset.zero_()
-        actor.obs_scale.fill_(1.0)
-    actor.set_neuron(neuron)
-    return actor.eval()
+def _actor(neuron: TorchNeuron, seed: int = 0, readout: Readout = Readout.LAST) -> SpikingActor:
+    return dyadic_actor(neuron, OBS, ACT, T, seed, readout)
 
 
 def _obs(rng: np.random.Generator, n: int) -> np.ndarray:
-    return (rng.integers(-8, 9, size=(n, OBS)) / 8).astype(np.float32)
+    return dyadic_obs(rng, n, OBS)
 
 
 RULE = EarlyExit(eps=0.05, m=2)
 
 
+@pytest.mark.parametrize("readout", list(Readout))
 @pytest.mark.parametrize("neuron", [TorchNeuron.LEAKY, TorchNeuron.SLEAKY])
-def test_torch_and_emulator_agree_on_time_steps_spikes_and_actions(neuron):
-    actor = _actor(neuron)
+def test_torch_and_emulator_agree_on_time_steps_spikes_and_actions(neuron, readout):
+    """u[t] decodes what the readout reads (RATE: the running rate) on both sides: the same exit steps, spikes
+    and actions, row by row."""
+    actor = _actor(neuron, readout=readout)
     spec = actor_to_spec(actor, NeuronKind(neuron.value), early_exit=RULE)
     rows, steps = 4, 12
     rng = np.random.default_rng(1)
@@ -91,7 +73,7 @@ def test_torch_and_emulator_agree_on_time_steps_spikes_and_actions(neuron):
             c = res.counters
             assert int(rec.steps[b]) == c.time_steps  # what ran: time steps …
             assert rec.spikes[b].tolist() == list(c.spikes_per_layer)  # … and spikes per layer
-            np.testing.assert_allclose(action[b].numpy(), res.action, atol=1e-6)
+            np.testing.assert_allclose(action[b].numpy(), res.action, atol=1e-5)
             if b == 0:
                 assert len(ref.step(obs[t, 0]).spikes) == c.time_steps  # the written-out reference stops there too
             seen.append(c.time_steps)

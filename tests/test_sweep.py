@@ -50,6 +50,8 @@ def metrics(run):
     ("version: 1\nname: t\nout: o\ngrid: {env: [denv], algo: [hsac], seed: [1]}\ntrain: {gamma: 2.0}\n", "'gamma' = 2.0"),
     ("version: 1\nname: t\nout: o\ngrid: {env: [denv], algo: [hsac], seed: [1]}\nresources: {cpu: 2}\n", "resources.cpu"),
     ("version: 1\nname: t\nout: o\ngrid: {env: [denv], algo: [hsac], seed: [1, 1]}\n", "twice"),
+    ("version: 1\nname: t\nout: o\ngrid: [{env: [denv], algo: [hsac], seed: [1]}, {env: [denv], algo: [hsac], seed: [1]}]\n", "twice"),
+    ("version: 1\nname: t\nout: o\ngrid: [{env: [denv], algo: [hsac], seed: [1]}, [denv]]\n", "or a list of such mappings"),
 ])
 def test_a_bad_sweep_spec_is_one_line_naming_the_key(tmp_path, capsys, body, needle):
     path = write_spec(tmp_path, body)
@@ -96,6 +98,19 @@ resources: {{cpus: 2, memory_gb: 1.5}}
     # ASAC has no spiking actor: the optimiser step is left out for it
     assert first.optimize is not None and first.optimize.episodes == 3
     assert all(j.optimize is None for j in spec.jobs if j.algo == "asac")
+
+
+def test_a_list_of_grids_is_their_union_so_each_algorithm_can_have_its_own_config(tmp_path):
+    path = write_spec(tmp_path, f"""version: 1
+name: g
+out: {tmp_path / 'out'}
+grid:
+  - {{env: [denv], algo: [hsac], seed: [1, 2], config: [denv-rate]}}
+  - {{env: [denv], algo: [asac], seed: [1], config: [denv]}}
+""")
+    jobs = load_sweep_spec(path).jobs
+    assert [j.key for j in jobs] == ["denv-hsac-denv-rate-s1", "denv-hsac-denv-rate-s2", "denv-asac-denv-s1"]
+    assert jobs[0].train_config().readout.value == "rate" and jobs[2].train_config().readout.value == "last"
 
 
 def test_a_search_spec_parses_its_fields_and_counts_reports(tmp_path):

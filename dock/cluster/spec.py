@@ -12,6 +12,7 @@ optimised in its own run folder, as ``neurehab train``, ``evaluate`` and ``optim
       seed: [1, 2, 3]
       config: [smoke]               # shipped config names or YAML paths (default: cpu)
       train.hidden: [[32, 32], [64, 64]]   # optional: any TrainConfig field, one run per value
+                                    # (or a list of such grids: their union, e.g. one config per algo)
     train: {total_steps: 400}       # TrainConfig overrides for every run (as neurehab train --steps does)
     select: {enabled: true, every: 10000, episodes: 10}   # optional: neurehab select (validation episodes)
     evaluate: {episodes: 10}        # deterministic-policy episodes from seed 10000, as neurehab evaluate
@@ -306,12 +307,41 @@ def _label(value: Any) -> str:
 
 def load_sweep_spec(path: str | Path) -> SweepSpec:
     """Parse and check a sweep spec (module docstring); every grid point's training config is resolved, so a bad
-    key or value anywhere is a :class:`SpecError` before anything runs."""
+    key or value anywhere is a :class:`SpecError` before anything runs. ``grid`` is one grid or a list of grids
+    (their union, as scikit-learn's ``ParameterGrid`` takes a list of dicts): e.g. each algorithm with its own
+    config."""
     path = Path(path)
     doc = _read(path, SWEEP_KEYS, "sweep")
     grid = doc.get("grid")
+    grids = grid if isinstance(grid, list) and grid else [grid]
+    base = _train_overrides(path, doc.get("train"))
+    select = _section(path, SelectStep, doc, "select")
+    evaluate = _section(path, EvaluateStep, doc, "evaluate")
+    optimize = _section(path, OptimizeStep, doc, "optimize")
+    resources = _section(path, Resources, doc, "resources")
+    report = _section(path, ReportStep, doc, "report")
+    out = Path(doc["out"]).resolve()
+    jobs: list[TrainJob] = []
+    seen: set[str] = set()
+    for one in grids:
+        for env, algo, config, overrides, label, seed in _grid_points(path, one, base):
+            key = f"{env.replace('/', '_')}-{algo}-{label}-s{seed}"
+            if key in seen:
+                raise _fail(path, f"the grid names run {key!r} twice (a repeated value?)")
+            seen.add(key)
+            spiking = Algo(algo).spiking_actor
+            jobs.append(TrainJob(key=key, env=env, algo=algo, seed=seed, config=config, overrides=overrides,
+                                 run_dir=out / key, cpus=resources.cpus, eval_episodes=evaluate.episodes,
+                                 optimize=optimize if optimize.enabled and spiking else None,
+                                 select=select if select.enabled else None))
+    return SweepSpec(path=path, name=doc["name"], out=out, jobs=jobs, resources=resources, report=report)
+
+
+def _grid_points(path: Path, grid: Any, base: Mapping[str, Any]):
+    """One grid's points as ``(env, algo, config, overrides, label, seed)``, each training config resolved."""
     if not isinstance(grid, Mapping):
-        raise _fail(path, f"'grid' must be a mapping with keys {', '.join(GRID_KEYS)} (and train.FIELD), got {grid!r}")
+        raise _fail(path, f"'grid' must be a mapping with keys {', '.join(GRID_KEYS)} (and train.FIELD), or a list "
+                          f"of such mappings, got {grid!r}")
     axes: dict[str, list[Any]] = {}
     for key, values in grid.items():
         if key not in GRID_KEYS and not str(key).startswith("train."):
@@ -327,15 +357,6 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     seeds = [_seed(path, v) for v in axes.pop("seed")]
     configs = [_config_source(path, v) for v in axes.pop("config", [DEFAULT_CONFIG])]
     train_axes = _train_overrides(path, {k[len("train."):]: v for k, v in axes.items()}, "grid.train")
-    base = _train_overrides(path, doc.get("train"))
-    select = _section(path, SelectStep, doc, "select")
-    evaluate = _section(path, EvaluateStep, doc, "evaluate")
-    optimize = _section(path, OptimizeStep, doc, "optimize")
-    resources = _section(path, Resources, doc, "resources")
-    report = _section(path, ReportStep, doc, "report")
-    out = Path(doc["out"]).resolve()
-    jobs: list[TrainJob] = []
-    seen: set[str] = set()
     names = list(train_axes)
     for env, algo, config, values, seed in itertools.product(envs_, algos, configs, itertools.product(*train_axes.values()), seeds):
         overrides = {**base, **dict(zip(names, values))}
@@ -344,16 +365,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         except ConfigError as exc:
             raise _fail(path, f"config {config!r} with {overrides}: {exc}") from None
         label = Path(config).stem + "".join(f"-{n}{_label(v)}" for n, v in zip(names, values))
-        key = f"{env.replace('/', '_')}-{algo}-{label}-s{seed}"
-        if key in seen:
-            raise _fail(path, f"the grid names run {key!r} twice (a repeated value?)")
-        seen.add(key)
-        spiking = Algo(algo).spiking_actor
-        jobs.append(TrainJob(key=key, env=env, algo=algo, seed=seed, config=config, overrides=overrides, run_dir=out / key,
-                             cpus=resources.cpus, eval_episodes=evaluate.episodes,
-                             optimize=optimize if optimize.enabled and spiking else None,
-                             select=select if select.enabled else None))
-    return SweepSpec(path=path, name=doc["name"], out=out, jobs=jobs, resources=resources, report=report)
+        yield env, algo, config, overrides, label, seed
 
 
 def _env_config_class(env: str):
