@@ -266,7 +266,9 @@ def test_the_report_runs_the_pace_table_over_the_grids_denv_runs_only(monkeypatc
 
     # SB3 trains as many steps as the grid's runs: the table sets them side by side
     assert {load_train_config(j.config, **j.overrides).total_steps for j in spec.jobs} == {spec.report.sb3_steps}
-    assert len(spec.jobs) == 10 and {j.run_dir.name for j in spec.jobs} >= {"denv-hsac-denv-s1", "denv-asac-denv-s5"}
+    assert len(spec.jobs) == 10 and {j.run_dir.name for j in spec.jobs} >= {"denv-hsac-denv-rate-s1", "denv-asac-denv-s5"}
+    # the spiking actors decode spike rates (the readout that keeps their torque steps small); ASAC has none
+    assert {j.train_config().readout.value for j in spec.jobs if j.algo == "hsac"} == {"rate"}
     calls: list[list[str]] = []
     monkeypatch.setattr(subprocess, "run", lambda argv, check: calls.append(argv) or subprocess.CompletedProcess(argv, 0))
     runs = [{"run_dir": "runs/denv-hsac-cpu-s1", "env": "denv", "status": "done"},
@@ -296,3 +298,23 @@ def test_a_sweep_with_select_makes_the_best_kept_actor_the_runs_actor(tmp_path, 
     assert rec["select"] == {"selected_step": doc["selected_step"], "final_step": 400}
     assert [c["step"] for c in doc["candidates"]] == [200, 400] and doc["every"] == 200
     assert (run / "actor.safetensors").read_bytes() == history_path(run, doc["selected_step"]).read_bytes()
+
+
+def test_a_run_trained_before_a_config_key_existed_is_the_same_run_at_that_keys_default(tmp_path):
+    """ASAC runs trained before ``readout`` existed lack the key: they count as ``readout: last``, its default."""
+    import yaml
+
+    from dock.cluster.jobs import JobError, _check_same_run, identity
+
+    path = write_spec(tmp_path, f"version: 1\nname: g\nout: {tmp_path / 'out'}\n"
+                                "grid: {env: [denv], algo: [asac], seed: [1], config: [denv]}\n")
+    job = load_sweep_spec(path).jobs[0]
+    job.run_dir.mkdir(parents=True)
+    old = identity(job)
+    del old["train"]["readout"]
+    (job.run_dir / "config.yaml").write_text(yaml.safe_dump(old))
+    _check_same_run(job)  # the same run: no error
+    old["train"]["readout"] = "rate"
+    (job.run_dir / "config.yaml").write_text(yaml.safe_dump(old))
+    with pytest.raises(JobError, match="train.readout = 'rate', the spec wants 'last'"):
+        _check_same_run(job)

@@ -70,7 +70,9 @@ def identity(job: TrainJob) -> dict[str, Any]:
 
 def _check_same_run(job: TrainJob) -> None:
     """Refuse a folder whose config.yaml describes another run than ``job``."""
+    from dock.config import load_train_config
     from dock.runs import RUN_CONFIG, read_run_config
+    from envs.config import ConfigError, to_dict
 
     if not (job.run_dir / RUN_CONFIG).is_file():
         return
@@ -79,10 +81,17 @@ def _check_same_run(job: TrainJob) -> None:
         if have.get(key) != want[key]:
             raise JobError(Stage.TRAIN, f"run folder {str(job.run_dir)!r} holds another run ({key} {have.get(key)!r}, "
                            f"the spec wants {want[key]!r}); move it or change the spec's 'out'")
-    diff = [k for k in want["train"] if have["train"].get(k) != want["train"][k]]
+    # a key the run's config.yaml lacks was added after it was trained, with the behaviour it had as its default
+    # (e.g. ``readout: last``): its resolved config says so
+    try:
+        had = to_dict(load_train_config(dict(have["train"])))
+    except ConfigError as exc:
+        raise JobError(Stage.TRAIN, f"run folder {str(job.run_dir)!r} has a config.yaml this version cannot read ({exc}); "
+                       "move it or change the spec's 'out'") from None
+    diff = [k for k in want["train"] if had.get(k) != want["train"][k]]
     if diff:
         k = diff[0]
-        raise JobError(Stage.TRAIN, f"run folder {str(job.run_dir)!r} was trained with train.{k} = {have['train'].get(k)!r}, "
+        raise JobError(Stage.TRAIN, f"run folder {str(job.run_dir)!r} was trained with train.{k} = {had.get(k)!r}, "
                        f"the spec wants {want['train'][k]!r}; move it or change the spec's 'out'")
 
 
