@@ -81,8 +81,11 @@ run (one ASAC seed: −3.3 at 50k steps, then −50.8 with two of ten episodes n
 procedure (``dock/configs/denv.yaml``, ``dock/configs/sweeps/denv-pace.yaml``) trains 60k steps, keeps the
 actor every 10k steps, and makes the run's actor the kept one with the most validation episodes at the pace,
 then the best return (``neurehab select --every 10000 --pace``; validation seeds 20000…, apart from the
-evaluation seeds). benchmarks/RESULTS.md (DENV pace section) gives every seed's result, the final actors'
-beside them.
+evaluation seeds). A spiking actor trains with ``readout: rate`` (``dock/configs/denv-rate.yaml``): with
+the paper's readout, the last hidden layer's 0/1 spikes at the final time step, its torque moved by up to
+0.39·τ_max from one 50 ms step to the next, and 3 of 5 HSAC seeds exceeded the speed limit (1.27–1.33·ω_peak).
+Reading the spike rate over the 16 time steps, it moves by at most 0.14·τ_max and all 5 seeds keep the pace.
+benchmarks/RESULTS.md (DENV pace section) gives every seed's result, the final actors' beside them.
 
 Reference returns over 20 seeds, patient ``constant`` (``python benchmarks/reference_returns.py``)::
 
