@@ -52,7 +52,6 @@ from rtos import Clock, ClockKind, Kernel, KernelConfig, RunReport, StopReason
 
 IMAGE_DIR = Path(__file__).with_name("images")
 DEFAULT_IMAGE = IMAGE_DIR / "kenv-hsac-s1-sleaky-tau6.img"
-DENV_IMAGE = IMAGE_DIR / "denv-hsac-s1-sleaky-tau6.img"
 SHIPPED_KEY = IMAGE_DIR / "shipped.pub"
 DEFAULT_PROFILE = "loihi"
 #: Kernel time after the session ends during which the wheelchair keeps running (telemetry flush, last frames).
