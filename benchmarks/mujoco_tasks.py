@@ -93,20 +93,27 @@ def read_load(run: Path) -> dict[str, float] | None:
     return {"mean": statistics.fmean(samples), "max": max(samples), "samples": len(samples)}
 
 
+def variant(row: dict[str, Any]) -> str:
+    """A run's algorithm as the table groups it: ``hsac``, or ``hsac (rate readout)`` for a spiking actor
+    trained with ``readout: rate`` (rows of earlier results files have no ``readout``: the paper's)."""
+    return row["algo"] + (" (rate readout)" if row.get("readout") == "rate" else "")
+
+
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (env, algo, step budget ``total_steps``), in first-seen order: seeds, final returns, mean, population
-    std, goal and its verdict, and the training rate (steps up to each run's last finished episode / the
-    trainer's wall seconds there, summed over the seeds; random-action steps included)."""
+    """Per (env, :func:`variant`, step budget ``total_steps``), in first-seen order: seeds, final returns, mean,
+    population std, goal and its verdict, and the training rate (steps up to each run's last finished episode /
+    the trainer's wall seconds there, summed over the seeds; random-action steps included)."""
     groups: dict[tuple[str, str, int], list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
-        groups[(r["env"], r["algo"], r["total_steps"])].append(r)
+        groups[(r["env"], variant(r), r["total_steps"])].append(r)
     out = []
-    for (env, algo, _), members in groups.items():
+    for (env, label, _), members in groups.items():
         members.sort(key=lambda r: (r["seed"] is None, r["seed"]))
         finals = [m["eval_mean_return"] for m in members]
         goal = GOALS.get(env)
         out.append({
-            "env": env, "algo": algo, "seeds": [m["seed"] for m in members], "final_returns": finals,
+            "env": env, "algo": members[0]["algo"], "variant": label, "seeds": [m["seed"] for m in members],
+            "final_returns": finals,
             "mean": statistics.fmean(finals), "std": statistics.pstdev(finals),
             "total_steps": sorted({m["total_steps"] for m in members}),
             "steps_per_s": sum(m["steps_trained"] for m in members) / sum(m["wall_s"] for m in members),
@@ -118,16 +125,16 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def relative_goals(groups: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """:data:`RELATIVE_GOALS` checked where both algorithms were trained for the same steps."""
     out = []
-    by = {(g["env"], g["algo"], tuple(g["total_steps"])): g for g in groups}
-    for (env, algo, steps), a in by.items():
-        if env not in RELATIVE_GOALS or algo != RELATIVE_GOALS[env][0]:
+    by = {(g["env"], g.get("variant", g["algo"]), tuple(g["total_steps"])): g for g in groups}
+    for (env, label, steps), a in by.items():
+        if env not in RELATIVE_GOALS or a["algo"] != RELATIVE_GOALS[env][0]:
             continue
         ref, shortfall = RELATIVE_GOALS[env][1], RELATIVE_GOALS[env][2]
         b = by.get((env, ref, steps))  # the same step budget only
         if b is None:
             continue
         ratio = a["mean"] / b["mean"] if b["mean"] > 0 else None
-        out.append({"env": env, "algo": algo, "reference": ref, "steps": list(steps), "same_steps": True,
+        out.append({"env": env, "algo": label, "reference": ref, "steps": list(steps), "same_steps": True,
                     "ratio": ratio, "shortfall_allowed": shortfall,
                     "met": bool(ratio is not None and ratio >= 1.0 - shortfall)})
     return out
@@ -179,6 +186,7 @@ def main() -> int:
     rows = report_runs(runs, args.episodes)
     for run, row in zip(runs, rows):
         row["load_1min"] = read_load(run)
+        row["variant"] = variant(row)  # the table's grouping, stored for benchmarks/results.py
     if args.merge and str(args.results).lower() != "none":
         rows = merge_kept(rows, Path(args.results))
     groups = summarise(rows)

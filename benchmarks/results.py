@@ -369,15 +369,19 @@ table("denv_pace_tries", "denv_pace_tries.json")(_denv_pace)
 @table("mujoco", "mujoco.json")
 def _mujoco(fig: dict) -> list[str]:
     """Our runs per (env, algo), then the published SAC figures beside them, then the HalfCheetah budget."""
-    by_group = {(r["env"], r["algo"], r["total_steps"]): [] for r in fig["runs"]}
+    def variant(r: dict) -> str:  # mujoco_tasks.variant, as it stored it (rows from before it: the algo)
+        return r.get("variant", r["algo"])
+
+    by_group = {(r["env"], variant(r), r["total_steps"]): [] for r in fig["runs"]}
     for r in fig["runs"]:
-        by_group[(r["env"], r["algo"], r["total_steps"])].append(r)
+        by_group[(r["env"], variant(r), r["total_steps"])].append(r)
     rows = []
     for g in fig["groups"]:
-        runs = [r for steps in g["total_steps"] for r in by_group[(g["env"], g["algo"], steps)]]
+        label = g.get("variant", g["algo"])
+        runs = [r for steps in g["total_steps"] for r in by_group[(g["env"], label, steps)]]
         loads = [r["load_1min"]["mean"] for r in runs if r.get("load_1min")]
         goal = "—" if g["goal"] is None else f"≥ {g['goal']:g}: {'met' if g['goal_met'] else '**not met**'}"
-        rows.append([g["env"], g["algo"], ", ".join(map(str, g["total_steps"])), ", ".join(map(str, g["seeds"])),
+        rows.append([g["env"], label, ", ".join(map(str, g["total_steps"])), ", ".join(map(str, g["seeds"])),
                      ", ".join(f(x) for x in g["final_returns"]), pm(g["mean"], g["std"]), goal,
                      ", ".join(f(r["spikes_per_step"], 0) for r in runs), ", ".join(f(r["wall_s"] / 60) for r in runs),
                      f(g["steps_per_s"], 0), ", ".join(f(x) for x in loads) if loads else "—"])

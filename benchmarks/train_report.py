@@ -75,6 +75,7 @@ def report_run(run: Path, episodes: int) -> dict[str, Any]:
         "q_lr": train["q_lr"],
         "hidden": train.get("hidden"),
         "time_steps": train.get("time_steps"),
+        "readout": train.get("readout", "last") if meta["algo"] != "asac" else None,
         "ann_matmul": meta.get("ann_matmul", "float32"),
         "total_steps": train["total_steps"],
         "steps_trained": int(steps[-1]) if len(steps) else 0,

@@ -134,3 +134,21 @@ def test_write_result_records_provenance_and_strict_json(tmp_path: Path) -> None
     bg = doc["provenance"]["background_training"]
     assert bg is None or (set(bg) == {"running", "paused"} and min(bg.values()) >= 0)
     assert record.write_result("none", "benchmarks/x.py", {}) is None
+
+
+def test_mujoco_groups_a_rate_readout_apart_and_checks_it_against_asac_at_the_same_steps() -> None:
+    from benchmarks.mujoco_tasks import relative_goals, summarise, variant
+
+    def row(algo: str, seed: int, ret: float, readout: str | None) -> dict:
+        r = {"env": "HalfCheetah-v5", "algo": algo, "seed": seed, "eval_mean_return": ret, "total_steps": 100_000,
+             "steps_trained": 100_000, "wall_s": 100.0, "readout": readout}
+        return {**r, "variant": variant(r)}
+
+    rows = [row("asac", 1, 6000.0, None), row("asac", 2, 8000.0, None), row("hsac", 1, 4000.0, "last"),
+            row("hsac", 2, 5000.0, "last"), row("hsac", 1, 6500.0, "rate"), row("hsac", 2, 5500.0, "rate")]
+    groups = summarise(rows)
+    assert [g["variant"] for g in groups] == ["asac", "hsac", "hsac (rate readout)"]
+    assert groups[2]["mean"] == 6000.0 and groups[2]["algo"] == "hsac"
+    goals = {g["algo"]: g for g in relative_goals(groups)}
+    assert goals["hsac"]["ratio"] == 4500.0 / 7000.0 and not goals["hsac"]["met"]
+    assert goals["hsac (rate readout)"]["ratio"] == 6000.0 / 7000.0 and goals["hsac (rate readout)"]["met"]
