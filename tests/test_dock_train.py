@@ -69,6 +69,11 @@ def test_shipped_configs_and_the_paper_table():
 
     # DENV's config is the cpu config trained twice as long, nothing else
     assert load_train_config("denv") == replace(load_train_config("cpu"), total_steps=60_000, buffer_size=60_000)
+    # the -rate configs are their base with the spiking actor's rate readout, nothing else
+    from neuromorphic_coproc.network import Readout
+
+    for base in ("denv", "halfcheetah"):
+        assert load_train_config(f"{base}-rate") == replace(load_train_config(base), readout=Readout.RATE)
     paper = load_train_config("paper")
     assert paper == TrainConfig()  # the dataclass defaults are the appendix table
     assert (paper.total_steps, paper.buffer_size, paper.batch_size, paper.learning_starts) == (500_000, 50_000, 256, 5_000)
