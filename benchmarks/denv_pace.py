@@ -52,7 +52,8 @@ def pace_episodes(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int)
         e = paced_episode(env, act, EVAL_SEED + ep)
         out.append({"return": e.episode_return, "arrived": e.arrived, "length": e.length,
                     "time_over_duration": e.time_over_duration, "peak_over_min_jerk": e.peak_over_min_jerk,
-                    "device_peak_over_min_jerk": e.device_peak_over_min_jerk, "torque_jump_max": e.torque_jump_max})
+                    "device_peak_over_min_jerk": e.device_peak_over_min_jerk, "torque_jump_max": e.torque_jump_max,
+                    "at_pace": e.at_pace})
     return out
 
 
@@ -72,12 +73,9 @@ def summarise(name: str, kind: str, eps: list[dict]) -> dict[str, Any]:
         "device_peak_over_min_jerk_max": max(device_peaks),
         "peak_within_limit": max(device_peaks) <= PEAK_LIMIT,
         "torque_jump_max": max(e["torque_jump_max"] for e in eps),
+        # the issue's goal for one seed: every episode at the pace (envs.pace: reached θ*, on time, within the limit)
+        "at_pace": all(e["at_pace"] for e in eps),
     }
-
-
-def paced(row: dict[str, Any]) -> bool:
-    """The issue's goal for one seed: every episode reaches θ*, within the time tolerance and the peak limit."""
-    return bool(row["all_arrived"] and row["time_within_tolerance"] and row["peak_within_limit"])
 
 
 def ours(run_dir: Path, episodes: int) -> dict[str, Any]:
@@ -201,10 +199,10 @@ def main() -> None:
         g = groups.setdefault(r["kind"], {"kind": r["kind"], "seeds": 0, "all_arrived": 0, "paced": 0, "returns": []})
         g["seeds"] += 1
         g["all_arrived"] += int(r["all_arrived"])
-        g["paced"] += int(paced(r))
+        g["paced"] += int(r["at_pace"])
         g["returns"].append(r["mean_return"])
         if r.get("final") is not None:  # the seeds' final actors, where an actor was chosen on validation
-            g["final_paced"] = g.get("final_paced", 0) + int(paced(r["final"]))
+            g["final_paced"] = g.get("final_paced", 0) + int(r["final"]["at_pace"])
             g.setdefault("final_returns", []).append(r["final"]["mean_return"])
     for g in groups.values():
         g["mean_return"] = statistics.fmean(g["returns"])
@@ -223,7 +221,7 @@ def main() -> None:
         if r.get("final") is not None:
             f = r["final"]
             print(f"{'':40s} chosen: step {r['selected_step']}; the final actor: return {f['mean_return']:8.1f}, arrived "
-                  f"{f['arrived']}/{f['episodes']}, at the pace {'yes' if paced(f) else 'no'}")
+                  f"{f['arrived']}/{f['episodes']}, at the pace {'yes' if f['at_pace'] else 'no'}")
     for g in groups.values():
         final = f" (final actors: at the pace {g['final_paced']}, mean return {g['final_mean_return']:.1f})" if "final_returns" in g else ""
         print(f"{g['kind']:8s} seeds {g['seeds']}: all episodes reach θ* {g['all_arrived']}/{g['seeds']}, at the pace "

@@ -329,8 +329,8 @@ def _denv_pace(fig: dict) -> list[str]:
     def opt(x: float | None, fmt: str = "{:.2f}") -> str:
         return "—" if x is None else fmt.format(x)
 
-    def paced(r: dict) -> str:
-        return "yes" if r["all_arrived"] and r["time_within_tolerance"] and r["peak_within_limit"] else "no"
+    def paced(r: dict) -> str:  # benchmarks/denv_pace.py's verdict (every episode at the pace, envs.pace)
+        return "yes" if r["at_pace"] else "no"
 
     chosen = any(r.get("final") is not None for r in fig["runs"])  # actors chosen on validation episodes
     validation = sorted({r["select_episodes"] for r in fig["runs"] if r.get("final") is not None})  # as each run was chosen

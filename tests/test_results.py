@@ -152,3 +152,15 @@ def test_mujoco_groups_a_rate_readout_apart_and_checks_it_against_asac_at_the_sa
     goals = {g["algo"]: g for g in relative_goals(groups)}
     assert goals["hsac"]["ratio"] == 4500.0 / 7000.0 and not goals["hsac"]["met"]
     assert goals["hsac (rate readout)"]["ratio"] == 6000.0 / 7000.0 and goals["hsac (rate readout)"]["met"]
+
+
+def test_a_seed_is_at_the_pace_only_when_every_episode_is() -> None:
+    from benchmarks.denv_pace import summarise
+
+    def ep(at_pace: bool, peak: float = 1.1) -> dict:
+        return {"return": -10.0, "arrived": True, "length": 150, "time_over_duration": 1.0, "peak_over_min_jerk": peak,
+                "device_peak_over_min_jerk": peak, "torque_jump_max": 0.1, "at_pace": at_pace}
+
+    assert summarise("r", "hsac", [ep(True), ep(True)])["at_pace"]
+    row = summarise("r", "hsac", [ep(True), ep(False, 1.3)])
+    assert not row["at_pace"] and not row["peak_within_limit"] and row["all_arrived"]
