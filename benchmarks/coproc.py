@@ -176,7 +176,7 @@ def dock_actor(spec: SpikingActorSpec, env: Any) -> Any:
     from dock.snn import NeuronKind as DockNeuron
     from dock.snn import SpikingParams
 
-    actor = SpikingActor(env.observation_space, env.action_space, spec.hidden, SpikingParams(time_steps=spec.T))
+    actor = SpikingActor(env.observation_space, env.action_space, spec.hidden, SpikingParams(time_steps=spec.T, readout=spec.readout))
     with torch.no_grad():
         for fc, lif, layer in zip(actor.snn.fcs, actor.snn.lifs, spec.layers):
             fc.weight.copy_(torch.from_numpy(np.array(layer.weight)))

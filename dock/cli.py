@@ -191,7 +191,7 @@ def export_main(argv: list[str]) -> int:
                     help="SPTTQ cut-off τ ≤ T (default: RUN_DIR/spttq/choice.json, else the trained T)")
     ee = ap.add_mutually_exclusive_group()
     ee.add_argument("--early-exit", nargs=2, metavar=("EPS", "M"), default=None,
-                    help="adaptive early exit (a format-2 image): an RL step stops once the decoded action changed by "
+                    help="adaptive early exit (a format-2 image; format 3 with the rate readout): an RL step stops once the decoded action changed by "
                     "< EPS (fraction of its half-range, 0..2) for M consecutive time steps, bounded by τ (default: "
                     "the one in RUN_DIR/spttq/choice.json when it saves time steps over τ, else none)")
     ee.add_argument("--no-early-exit", action="store_true", help="no early exit, whatever choice.json says")

@@ -34,7 +34,8 @@ def _np(t: torch.Tensor) -> np.ndarray:
 def actor_to_spec(actor: SpikingActor, neuron: NeuronKind | None = None, tau: int | None = None,
                   metadata: dict[str, str] | None = None, early_exit: EarlyExit | None = None) -> SpikingActorSpec:
     """The device description of a torch spiking actor; ``neuron``/``tau`` default to the actor's own;
-    ``early_exit`` (ε, m) makes a format-2 image whose RL steps stop once the output settles (bounded by τ).
+    ``early_exit`` (ε, m) makes a format-2 image (format 3 with the rate readout) whose RL steps stop once the
+    output settles (bounded by τ).
     The readout is the actor's own (``actor.params.readout``; it is part of what was trained, so no override):
     ``Readout.RATE`` makes a format-3 image."""
     if not getattr(actor, "spiking", False):

@@ -228,4 +228,5 @@ class TwinSpikingQ(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, action], 1)
-        return torch.stack([dec(readout_final(net(x), net.params.readout)) for net, dec in zip(self.nets, self.decs)])
+        # the critics keep the paper's OWS readout of the last time step: ``readout`` is the actor's
+        return torch.stack([dec(net(x)[-1]) for net, dec in zip(self.nets, self.decs)])

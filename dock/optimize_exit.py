@@ -1,5 +1,5 @@
-"""The adaptive early exit on the torch actor: RL steps as the coprocessor runs a format-2 image, and the
-choice of (ε, m) from a sweep.
+"""The adaptive early exit on the torch actor: RL steps as the coprocessor runs an image with an early exit
+(format 2; 3 with the rate readout), and the choice of (ε, m) from a sweep.
 
 The rule is :class:`neuromorphic_coproc.network.EarlyExit`'s (the contract with the chip): an RL step that is
 not an episode's first stops at the first time step t ≤ τ at which the decoded output u = tanh(mean) has

@@ -31,7 +31,8 @@ rather than W_i (:func:`readout_sequence`).
 ## Adaptive early exit (:meth:`SpikingMLP.forward_early_exit`)
 Beyond the paper (its future work): an RL step's time steps stop once the decoded output has settled. The
 rule is :class:`neuromorphic_coproc.network.EarlyExit`'s (the contract with the coprocessor): with
-u[t] = tanh(decode(S_L[t])) and c[t] = c[t−1] + 1 when max_a |u[t] − u[t−1]| < ε (else 0; c[1] = 0), a row
+u[t] = tanh(decode(d[t])) (d[t] the decoders' input: S_L[t], or r_L[t] with the rate readout) and
+c[t] = c[t−1] + 1 when max_a |u[t] − u[t−1]| < ε (else 0; c[1] = 0), a row
 stops at the first t with c[t] ≥ m, else at the bound K. Rows of a batch stop at different time steps: a row
 that has stopped is masked — its membranes and spikes freeze at its exit step while the others run on — so
 its spike counts, final membranes (the SLeaky carry) and last-layer spikes are those of its own exit step.
@@ -257,6 +258,10 @@ class SpikingParams:
     init_gain: float = 3.0
     readout: Readout = Readout.LAST  #: what the decoders read (:func:`readout_sequence`)
 
+    def __post_init__(self) -> None:
+        # a run's config may hold the readout's name: make it the enum once, so every ``is`` test below holds
+        object.__setattr__(self, "readout", Readout(self.readout))
+
 
 class Leaky(nn.Module):
     """One layer's LIF neurons (module docstring): trainable scalar β and V_th, zero reset, BPTT."""
@@ -325,7 +330,7 @@ class ExitRecord:
     per_time: torch.Tensor  # [K, L] float32: spikes at each time step, summed over the rows still running
     decoder_spikes: torch.Tensor  # [B] float32: last-layer spikes over all time steps run (the decoder reads each)
     last_spikes: torch.Tensor  # [B, N_L]: the decoders' input at each row's exit step (readout_sequence)
-    outputs: torch.Tensor  # [K, B, A]: u[t] = tanh(decode(S_L[t])), frozen after a row's exit step
+    outputs: torch.Tensor  # [K, B, A]: u[t] = tanh(decode(d[t])) (readout_sequence), frozen after a row's exit step
 
     @property
     def per_layer_total(self) -> list[float]:

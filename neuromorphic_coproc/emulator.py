@@ -25,9 +25,9 @@ A product is split into pieces of at most :data:`GEMM_PIECE_MNK` multiply-adds (
 :meth:`Emulator._product`): OpenBLAS's small-matrix kernel, which needs no packing, is twice as fast per
 row at K = 6 as its general path.
 
-Early exit (format-2 images, :class:`~neuromorphic_coproc.network.EarlyExit`). The host still runs the bound's
-K time steps layer by layer, then evaluates the mean decoder at every one of them (one (K, n_L) product),
-finds the exit step e by the rule, and keeps time steps 1..e only: no layer takes anything from a later time
+Early exit (format-2 images, format 3 with the rate readout; :class:`~neuromorphic_coproc.network.EarlyExit`).
+The host still runs the bound's K time steps layer by layer, then evaluates the mean decoder at every one of
+them (one (K, n_L) product), finds the exit step e by the rule, and keeps time steps 1..e only: no layer takes anything from a later time
 step or a later layer, so those are exactly what a chip stopping at e computed. The counters (time steps,
 spikes, active updates, saturations), the modelled cost, the action and the SLeaky carry H[e] are those of
 e; the decoder, read at every time step under the rule, is charged for the last layer's spikes at every time

@@ -24,14 +24,14 @@ both neurons run ``K = T`` on the first RL step after a reset and ``K = tau`` on
 Table II: 16 + 749·6 = 4510 time steps per 750-step episode at τ = 6, Leaky or SLeaky; ``tau = T`` by
 default, so a plain actor always runs T). The readout is the header's ``readout`` (:class:`Readout`; image
 format 3 for RATE); in float32 ``r_L[t]`` is the integer spike count over 1..t divided by t, rounded once (as
-torch's ``mean`` and ``cumsum / t`` give it), then ``W_μ r_L + b_μ`` is a plain product. Membranes:
+torch's ``mean`` and ``cumsum / t`` give it on the CPU; CUDA's ``mean`` may differ by 1 ulp), then ``W_μ r_L + b_μ`` is a plain product. Membranes:
 
 * ``NeuronKind.LEAKY``: ``H_l[0] = 0`` before every RL step.
 * ``NeuronKind.SLEAKY`` (Sequent Leaky, Algorithm 2): ``H_l[0] = 0`` only at episode reset; after each RL
   step the membranes are carried with negatives cleared, ``H ← max(H, 0)`` (the ``continue`` call).
 
-Adaptive early exit (optional; image format 2, :class:`EarlyExit`). With (ε, m) an RL step that is not an
-episode's first stops before its bound τ once the decoded output has settled::
+Adaptive early exit (optional; image format 2, or 3 with the rate readout; :class:`EarlyExit`). With (ε, m)
+an RL step that is not an episode's first stops before its bound τ once the decoded output has settled::
 
     u[t]  = tanh(mean[t])                                   decoded action in half-range units, every t
                                                             (mean[t] of the readout: s_L[t] or r_L[t])

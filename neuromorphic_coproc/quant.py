@@ -225,6 +225,10 @@ class QuantisedNetwork(ActorHeader):
         for name, dec in (("mean", self.mean), ("log_std", self.log_std)):
             if dec.weight_q.shape != (self.act_dim, fan_in):
                 raise SpecError(f"{name} decoder has shape {dec.weight_q.shape}, expected {(self.act_dim, fan_in)}")
+        most = self.T if self.readout is Readout.RATE else 1  # spike counts reach T: the sum must stay exact
+        if WEIGHT_QMAX * fan_in * most >= FLOAT32_EXACT:
+            raise SpecError(f"decoder fan-in {fan_in} × {most} time steps (readout {self.readout.value}) too large for "
+                            "exact spike sums")
         for name, n in (("action_scale", self.act_dim), ("action_bias", self.act_dim), ("obs_offset", self.obs_dim), ("obs_scale", self.obs_dim)):
             arr = getattr(self, name)
             if arr.shape != (n,) or arr.dtype != np.float32 or not np.all(np.isfinite(arr)):

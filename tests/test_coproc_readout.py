@@ -296,3 +296,28 @@ def test_worst_case_prices_every_last_layer_spike_for_rate(early_exit: EarlyExit
     want = model.estimate(full, full, spec.T, spec.T * spec.hidden[-1]).latency_us
     assert worst_case_latency_us(spec) == pytest.approx(want, rel=1e-12)
     assert worst_case_latency_us(spec) > worst_case_latency_us(spec.replace(readout=Readout.LAST, early_exit=None))
+
+
+def test_a_quantised_rate_network_beyond_exact_spike_sums_is_refused_on_load_too():
+    """quantise() refuses it; a QuantisedNetwork built another way (an image's payload) is refused the same."""
+    import dataclasses
+
+    from neuromorphic_coproc.errors import QuantisationError, SpecError
+    from neuromorphic_coproc.network import Readout, SpikingActorSpec
+    from neuromorphic_coproc.quant import quantise
+
+    spec = SpikingActorSpec.random(3, 1, (2100,), T=64)  # 127 · 2100 · 64 ≥ 2^24
+    net = quantise(spec)  # LAST: counts are 0/1, within bounds
+    with pytest.raises(QuantisationError, match="2100 × 64 time steps"):
+        quantise(spec.replace(readout=Readout.RATE))
+    with pytest.raises(SpecError, match="too large for exact spike sums"):
+        dataclasses.replace(net, readout=Readout.RATE)
+
+
+def test_spiking_params_take_the_readouts_name_and_refuse_others():
+    from dock.snn import SpikingParams
+    from neuromorphic_coproc.network import Readout
+
+    assert SpikingParams(readout="rate").readout is Readout.RATE
+    with pytest.raises(ValueError, match="'sum'"):
+        SpikingParams(readout="sum")

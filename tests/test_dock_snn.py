@@ -370,3 +370,14 @@ def test_actor_decodes_its_readout_in_training_evaluation_deployment_and_early_e
         never = EarlyExit(eps=0.0, m=1)  # ε = 0 never exits: the whole bound, as forward
         rec = actor.snn.forward_early_exit(actor.normalise(obs), 8, actor.dec_mean, never)
         assert torch.allclose(rec.last_spikes, expected)
+
+
+def test_ssac_critics_keep_the_papers_readout_whatever_the_actors():
+    from dock.networks import TwinSpikingQ
+
+    torch.manual_seed(2)
+    q = TwinSpikingQ(3, 1, (16, 8), SpikingParams(time_steps=6, readout=Readout.RATE))
+    obs, act = torch.rand(4, 3), torch.rand(4, 1)
+    x = torch.cat([obs, act], 1)
+    want = torch.stack([dec(net(x)[-1]) for net, dec in zip(q.nets, q.decs)])
+    assert torch.equal(q(obs, act), want)

@@ -73,7 +73,8 @@ def test_torch_and_emulator_agree_on_time_steps_spikes_and_actions(neuron, reado
             c = res.counters
             assert int(rec.steps[b]) == c.time_steps  # what ran: time steps …
             assert rec.spikes[b].tolist() == list(c.spikes_per_layer)  # … and spikes per layer
-            np.testing.assert_allclose(action[b].numpy(), res.action, atol=1e-5)
+            # LAST: exact dyadic sums; RATE divides by the exit step (c/t not dyadic for t = 3, 5, …)
+            np.testing.assert_allclose(action[b].numpy(), res.action, atol=1e-6 if readout is Readout.LAST else 1e-5)
             if b == 0:
                 assert len(ref.step(obs[t, 0]).spikes) == c.time_steps  # the written-out reference stops there too
             seen.append(c.time_steps)
