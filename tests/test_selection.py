@@ -128,10 +128,11 @@ def test_the_rank_weighs_the_pace_first_then_the_return_then_the_later_step():
     assert max([a, b], key=Candidate.rank) is b and max([Candidate(5, -4.0, 0.0, ()), b], key=Candidate.rank).step == 5
 
 
-def test_the_denv_procedure_runs_end_to_end_on_a_tiny_budget(tmp_path, capsys):
-    """The pace table's procedure, smoke-sized: `train --config denv`, then `select --pace`."""
+@pytest.mark.parametrize("config, algo", [("denv", "asac"), ("denv-rate", "hsac")])
+def test_the_denv_procedure_runs_end_to_end_on_a_tiny_budget(tmp_path, capsys, config, algo):
+    """The pace table's procedure, smoke-sized: `train --config denv` (HSAC: `denv-rate`), then `select --pace`."""
     run = tmp_path / "d"
-    assert train_main(["--config", "denv", "--env", "denv", "--algo", "asac", "--steps", "300", "--no-progress",
+    assert train_main(["--config", config, "--env", "denv", "--algo", algo, "--steps", "300", "--no-progress",
                        "--out", str(run)]) == 0
     assert [s for s, _ in kept_actors(run)] == [300]  # no checkpoint inside 300 steps: the final actor alone
     capsys.readouterr()
