@@ -364,6 +364,7 @@ def _denv_pace(fig: dict) -> list[str]:
 
 # the same table for DENV pace experiments beside the procedure's (other budgets, other reward weights)
 table("denv_pace_tries", "denv_pace_tries.json")(_denv_pace)
+table("denv_pace_paper", "denv_pace_paper.json")(_denv_pace)
 
 
 @table("mujoco", "mujoco.json")
