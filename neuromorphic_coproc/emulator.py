@@ -374,18 +374,10 @@ class Emulator:
         sat_mem += sum(int(r[:e].sum()) for r in sat_rows if r is not None)
         k = e
         # every operand is float32, so are mean and action (no conversion copies)
-        if self._rate:
-            fired = np.add.reduce(self._layers[-1].spikes[:k], axis=0)  # spike counts c_L, exact integers
-            if int_mode:
-                mean = (self._mean_scale * (self._mean_w @ fired)) / np.float32(k) + self._mean_b
-            else:
-                mean = self._mean_w @ (fired / np.float32(k)) + self._mean_b
+        if self._rate:  # the spike counts c_L over the K steps, exact integers
+            mean = self._decode_mean(np.add.reduce(self._layers[-1].spikes[:k], axis=0), np.float32(k))
         else:
-            s_last = self._layers[-1].spikes[k - 1]
-            if int_mode:
-                mean = self._mean_scale * (self._mean_w @ s_last) + self._mean_b
-            else:
-                mean = self._mean_w @ s_last + self._mean_b
+            mean = self._decode_mean(self._layers[-1].spikes[k - 1])
         action = np.tanh(mean) * net.action_scale + net.action_bias
         self._first = False
         self._mem_row = 0 if self._carry else k
@@ -431,18 +423,19 @@ class Emulator:
         """u[t] = tanh(mean[t]) for t = 1..k (k, act) float32: the mean decoder at every time step, of s_L[t]
         (LAST) or of the running rate (RATE: the counts over 1..t, divided by t as at the end of an RL step)."""
         spikes = self._layers[-1].spikes[:k]
-        if self._rate:
-            fired = np.cumsum(spikes, axis=0)  # c_L[t]: exact integers in float32
-            t = np.arange(1, k + 1, dtype=np.float32)[:, None]
-            if self._mean_scale is not None:
-                mean = ((fired @ self._mean_w.T) * self._mean_scale) / t + self._mean_b
-            else:
-                mean = (fired / t) @ self._mean_w.T + self._mean_b
-        elif self._mean_scale is not None:
-            mean = (spikes @ self._mean_w.T) * self._mean_scale + self._mean_b
+        if self._rate:  # c_L[t]: exact integers in float32, divided by t
+            mean = self._decode_mean(np.cumsum(spikes, axis=0), np.arange(1, k + 1, dtype=np.float32)[:, None])
         else:
-            mean = spikes @ self._mean_w.T + self._mean_b
+            mean = self._decode_mean(spikes)
         return np.tanh(mean.astype(np.float32))
+
+    def _decode_mean(self, x: np.ndarray, steps: np.ndarray | np.float32 | None = None) -> np.ndarray:
+        """The mean decoder of ``x`` [..., n_L] (spikes, or RATE's counts divided by ``steps``): float32
+        ``W_μ·(x/steps) + b_μ``; int8 ``fl(s_μ·(Wq_μ·x))/steps + b_μ`` (module docstring)."""
+        if self._mean_scale is None:
+            return (x if steps is None else x / steps) @ self._mean_w.T + self._mean_b
+        y = (x @ self._mean_w.T) * self._mean_scale
+        return (y if steps is None else y / steps) + self._mean_b
 
     def _account(self, layer: _Layer, e: int) -> tuple[list[int], int]:
         """A layer's counts over time steps 1..e (spikes per step, active updates) and the SLeaky carry H[e]."""

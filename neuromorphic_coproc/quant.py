@@ -156,6 +156,16 @@ class QuantisedLayer:
         return self.weight_scale.astype(np.float64) * 2.0**-self.frac_bits
 
 
+def decoder_sum_too_large(fan_in: int, T: int, readout: Readout) -> str | None:
+    """Why a decoder's integer sum ``Wq·c`` would not be exact in float32 (None when it is): its inputs reach
+    1 (LAST: spikes) or T (RATE: spike counts), so ``127 · fan_in · that`` must stay below 2^24."""
+    most = T if readout is Readout.RATE else 1
+    if WEIGHT_QMAX * fan_in * most < FLOAT32_EXACT:
+        return None
+    per = f" × {most} time steps (readout {readout.value})" if most > 1 else ""
+    return f"decoder fan-in {fan_in}{per} too large for exact spike sums"
+
+
 @dataclass(frozen=True, eq=False)
 class QuantisedDecoder:
     """An int8 decoder: ``y = weight_scale · (weight_q · s) + bias`` (float32 output) for LAST, and for
@@ -225,10 +235,8 @@ class QuantisedNetwork(ActorHeader):
         for name, dec in (("mean", self.mean), ("log_std", self.log_std)):
             if dec.weight_q.shape != (self.act_dim, fan_in):
                 raise SpecError(f"{name} decoder has shape {dec.weight_q.shape}, expected {(self.act_dim, fan_in)}")
-        most = self.T if self.readout is Readout.RATE else 1  # spike counts reach T: the sum must stay exact
-        if WEIGHT_QMAX * fan_in * most >= FLOAT32_EXACT:
-            raise SpecError(f"decoder fan-in {fan_in} × {most} time steps (readout {self.readout.value}) too large for "
-                            "exact spike sums")
+        if (why := decoder_sum_too_large(fan_in, self.T, self.readout)) is not None:
+            raise SpecError(why)
         for name, n in (("action_scale", self.act_dim), ("action_bias", self.act_dim), ("obs_offset", self.obs_dim), ("obs_scale", self.obs_dim)):
             arr = getattr(self, name)
             if arr.shape != (n,) or arr.dtype != np.float32 or not np.all(np.isfinite(arr)):
@@ -357,12 +365,9 @@ def quantise(
             )
         )
 
-    most = spec.T if spec.readout is Readout.RATE else 1  # the largest spike count a decoder input reaches
-
     def dec(w: np.ndarray, b: np.ndarray) -> QuantisedDecoder:
-        if WEIGHT_QMAX * w.shape[1] * most >= FLOAT32_EXACT:
-            per = f" × {most} time steps (readout {spec.readout.value})" if most > 1 else ""
-            raise QuantisationError(f"decoder fan-in {w.shape[1]}{per} too large for exact spike sums")
+        if (why := decoder_sum_too_large(w.shape[1], spec.T, spec.readout)) is not None:
+            raise QuantisationError(why)
         scale = _weight_scales(w, per_channel)
         return QuantisedDecoder(weight_q=_quantise_weights(w, scale), weight_scale=scale, bias=np.asarray(b, np.float32))
 
