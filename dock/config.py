@@ -72,6 +72,7 @@ class TrainConfig:
     init_gain: float = param(3.0, "scale on PyTorch's default weight init so that every spiking layer fires", low=0.0, high=100.0, low_open=True)
     spike_matmul_bf16: bool = param(False, "train with spike × weight products in bfloat16 (CPU AMX/AVX-512 BF16 lever)")
     ann_matmul_bf16: bool = param(False, "ANN critic/actor hidden-layer products in bfloat16 with float32 master weights, where the CPU has AMX or AVX-512-BF16 (ignored elsewhere)")
+    patient: str = param("", "the patients training meets: a shipped profile (constant …) or population (clinic) name, or a YAML path; '' is the env's own default (constant)")
     checkpoint_every: int = param(10_000, "steps between checkpoints (plus one at the end)", low=1, high=10**9)
     torch_threads: int = param(0, "torch intra-op threads (0: torch's default)", low=0, high=1024)
 

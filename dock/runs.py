@@ -88,12 +88,19 @@ def run_train_config(meta: Mapping[str, Any]) -> TrainConfig:
     return load_train_config(meta["train"])
 
 
-def make_env(name: str) -> gym.Env:
-    """``gym.make`` of ``kenv``/``denv`` or a Gymnasium id. A task whose optional dependency is missing (the
-    MuJoCo tasks without ``mujoco``) is a :class:`ConfigError` naming the extra to install, not gymnasium's
-    own advice; an unknown id stays ``gymnasium.error.Error``."""
+def make_env(name: str, patient: str = "") -> gym.Env:
+    """``gym.make`` of ``kenv``/``denv`` or a Gymnasium id, with ``patient`` (a profile or population name or
+    path, :func:`envs.population.load_patients`; ``''``: the env's default) for the shoulder envs. A task whose
+    optional dependency is missing (the MuJoCo tasks without ``mujoco``) is a :class:`ConfigError` naming the
+    extra to install, not gymnasium's own advice; an unknown id stays ``gymnasium.error.Error``."""
+    env_id = envs.resolve_env_id(name)
+    kwargs = {}
+    if patient:
+        if env_id not in envs.ALIASES.values():
+            raise ConfigError(f"config key 'patient' = {patient!r} applies to kenv and denv only, not {name!r}; remove it")
+        kwargs["patient"] = patient
     try:
-        return gym.make(envs.resolve_env_id(name))
+        return gym.make(env_id, **kwargs)
     except gym.error.DependencyNotInstalled as exc:
         if "mujoco" in str(exc).lower():
             raise ConfigError(f"{name} is a MuJoCo task and MuJoCo is not installed: pip install 'neurehab[mujoco]'") from None
@@ -101,8 +108,11 @@ def make_env(name: str) -> gym.Env:
 
 
 def make_run_env(meta: Mapping[str, Any]) -> gym.Env:
-    """A fresh environment of the run's kind (``kenv``/``denv`` or the Gymnasium id it was trained on)."""
-    return make_env(str(meta["env"]))
+    """A fresh environment of the run's kind (``kenv``/``denv`` or the Gymnasium id it was trained on) with the
+    patients it was trained on (``train.patient``; runs from before the key: the env's default), so that a
+    selection's validation episodes and an optimiser's episodes meet the run's own patients."""
+    train = meta.get("train") or {}
+    return make_env(str(meta["env"]), str(train.get("patient", "") or ""))
 
 
 def load_actor(run_dir: Path, device: str = "cpu") -> tuple[nn.Module, dict[str, Any], gym.Env]:

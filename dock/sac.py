@@ -160,7 +160,7 @@ class Trainer:
             torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
-        self.env = make_env(env_name)
+        self.env = make_env(env_name, cfg.patient)
         check_spaces(self.env)
         obs_space, act_space = self.env.observation_space, self.env.action_space
         self.obs_dim, self.act_dim = int(obs_space.shape[0]), int(np.prod(act_space.shape))

@@ -6,7 +6,9 @@ import math
 
 import numpy as np
 
+from envs.config import to_dict
 from envs.patients import PatientProfile
+from envs.population import PatientPopulation
 from envs.render import HumanWindow, draw
 
 
@@ -34,20 +36,38 @@ def scalar_action(action: object, name: str, low: float, high: float) -> tuple[f
 
 
 class PatientState:
-    """A patient profile plus what it needs at run time: this repetition's effort scale and session clock."""
+    """The patient in front of the device and what it needs at run time: this repetition's effort scale and the
+    session clock. Built from one profile (every reset is that patient) or a population (:mod:`envs.population`:
+    a reset draws a new patient, unless it continues the session)."""
 
-    __slots__ = ("profile", "scale", "session_s")
+    __slots__ = ("profile", "population", "scale", "session_s")
 
-    def __init__(self, profile: PatientProfile) -> None:
-        self.profile = profile
+    def __init__(self, source: PatientProfile | PatientPopulation) -> None:
+        self.population = source if isinstance(source, PatientPopulation) else None
+        self.profile = source if isinstance(source, PatientProfile) else source.draw(np.random.default_rng(0))[0]
         self.scale = 1.0
         self.session_s = 0.0
 
+    def new_session(self, asked: object, seeded: bool) -> bool:
+        """Whether a reset starts a new session: as ``options["new_session"]`` asks, else at a seeded reset — and
+        at every reset of a population, where a new session is a new patient."""
+        if asked is not None:
+            return bool(asked)
+        return seeded or self.population is not None
+
     def start_repetition(self, rng: np.random.Generator, new_session: bool, elapsed_s: float) -> None:
-        """Draw this repetition's effort scale; carry the session clock on by the last repetition's time."""
+        """Draw this repetition's patient (a new session of a population draws a new one) and effort scale;
+        carry the session clock on by the last repetition's time, or start a new session."""
+        if self.population is not None and new_session:
+            self.profile, self.session_s = self.population.draw(rng)
+        else:
+            self.session_s = 0.0 if new_session else self.session_s + elapsed_s
         j = self.profile.jitter
         self.scale = float(rng.uniform(1.0 - j, 1.0 + j)) if j > 0 else 1.0
-        self.session_s = 0.0 if new_session else self.session_s + elapsed_s
+
+    def describe(self) -> dict[str, object]:
+        """This repetition's patient for ``info["patient"]``: the profile's fields, the effort scale and the session time."""
+        return {**to_dict(self.profile), "scale": self.scale, "session_s": self.session_s}
 
     def torque(self, t: float, theta: float, omega: float) -> float:
         return self.profile.torque(t, self.session_s + t, theta, omega, self.scale)

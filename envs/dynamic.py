@@ -132,7 +132,8 @@ from envs.observation import (
     dynamic_reference_angle,
     reference_force,
 )
-from envs.patients import PatientProfile, load_patient
+from envs.patients import PatientProfile
+from envs.population import PatientPopulation, load_patients
 from envs.physics import ArmConfig, StepperConfig, cuff_forces, dynamic_gravity_torque, dynamic_step, hand_only_step
 from envs.render import ArmScene
 
@@ -187,13 +188,13 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
     def __init__(
         self,
         config: DynamicConfig | dict | str | Path | None = None,
-        patient: PatientProfile | str | Path | None = None,
+        patient: PatientProfile | PatientPopulation | str | Path | None = None,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
         self.cfg = load_config(DynamicConfig, config)
-        self.patient = PatientState(load_patient(patient if patient is not None else self.cfg.patient))
+        self.patient = PatientState(load_patients(patient if patient is not None else self.cfg.patient))
         self.render_mode = render_mode
         cfg = self.cfg
         self.action_space = gym.spaces.Box(np.float32(0.0), np.float32(cfg.torque_max_nm), shape=(1,), dtype=np.float32)
@@ -239,7 +240,7 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
-        new_session = bool(options.get("new_session", seed is not None))
+        new_session = self.patient.new_session(options.get("new_session"), seeded=seed is not None)
         elapsed = self.t
         cfg = self.cfg
         theta0 = float(self.np_random.uniform(cfg.initial_angle_low_rad, cfg.initial_angle_high_rad))
@@ -249,7 +250,7 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
         self.force_top, self.force_bottom = self._sense(tau_p, theta0)
         if self.render_mode == "human":
             self.render()
-        return self._observe(), {"theta": theta0, "omega": 0.0, "tau_p": tau_p}
+        return self._observe(), {"theta": theta0, "omega": 0.0, "tau_p": tau_p, "patient": self.patient.describe()}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._done:

@@ -94,7 +94,8 @@ from envs.observation import (
     reference_force,
     reference_torque,
 )
-from envs.patients import PatientProfile, load_patient
+from envs.patients import PatientProfile
+from envs.population import PatientPopulation, load_patients
 from envs.physics import (
     ArmConfig,
     StepperConfig,
@@ -175,13 +176,13 @@ class KinematicEnv(SessionMixin, RenderMixin, gym.Env):
     def __init__(
         self,
         config: KinematicConfig | dict | str | Path | None = None,
-        patient: PatientProfile | str | Path | None = None,
+        patient: PatientProfile | PatientPopulation | str | Path | None = None,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
         self.cfg = load_config(KinematicConfig, config)
-        self.patient = PatientState(load_patient(patient if patient is not None else self.cfg.patient))
+        self.patient = PatientState(load_patients(patient if patient is not None else self.cfg.patient))
         self.render_mode = render_mode
         cfg = self.cfg
         self.steps = cfg.stepper.steps_for_range
@@ -211,14 +212,14 @@ class KinematicEnv(SessionMixin, RenderMixin, gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
-        new_session = bool(options.get("new_session", seed is not None))
+        new_session = self.patient.new_session(options.get("new_session"), seeded=seed is not None)
         elapsed = self.t
         self._reset_state()
         self.patient.start_repetition(self.np_random, new_session, elapsed)
         # At rest the arm hangs in the cuff: no gravity torque, the patient may push up against the stopped stepper.
         tau_p = self.patient.torque(0.0, 0.0, 0.0)
         self.force_top, self.force_bottom = cuff_forces(self.cfg.arm, -tau_p)
-        info = {"theta": 0.0, "omega": 0.0, "tau_p": tau_p, "target_delay_ms": self._targets[0]}
+        info = {"theta": 0.0, "omega": 0.0, "tau_p": tau_p, "target_delay_ms": self._targets[0], "patient": self.patient.describe()}
         if self.render_mode == "human":
             self.render()
         return self._observe(), info
