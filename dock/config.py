@@ -45,6 +45,8 @@ EVAL_EPISODES = 10  #: ``neurehab evaluate --episodes``
 EVAL_SEED = 10_000  #: seed of the first evaluation episode (episode i uses EVAL_SEED + i), apart from training's
 VALIDATION_SEED = 20_000  #: ``neurehab select``: first validation episode's seed, apart from the evaluation seeds
 VALIDATION_EPISODES = 10  #: ``neurehab select --episodes``
+#: first held-out population draw's seed (benchmarks/population.py): apart from training's, validation's and evaluation's
+POPULATION_SEED = 30_000
 
 
 @dataclass(frozen=True)

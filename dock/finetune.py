@@ -7,16 +7,15 @@
    weights cannot be trained). The store keeps the weights, not a path to a run directory, so a fine-tune works
    on any dock sharing the database (PostgreSQL) and after the run directory is gone. An image flashed with
    ``neurehab dock flash … --actor RUN_DIR`` has its actor recorded; for any other (the wheelchair's factory
-   image) pass ``--actor RUN_DIR`` once. Only KENV spiking actors (hsac, ssac) are fine-tuned: the reward of
-   the uploaded transitions is re-computed with KENV's own reward code, which DENV's pendulum state (not in
-   the telemetry) would not allow.
+   image) pass ``--actor RUN_DIR`` once. KENV and DENV spiking actors (hsac, ssac) are fine-tuned, each with
+   its env's own reconstruction (:func:`env_support`).
 2. **The patient.** :mod:`dock.patient_fit` reconstructs τ_p = r·F_net − τ_pg at every uploaded record and fits
    a profile of :mod:`envs.patients`; with ``true_patient`` (a simulated patient's profile) the fit error
    against it is reported.
 3. **Training** (:mod:`dock.finetune_train`, :class:`~dock.finetune_train.FinetuneConfig`) continues SAC from
-   the actor in KENV with the fitted patient, conservatively: the replay buffer seeded with the uploaded
-   transitions (s = record k's observation, a = its action, s′ = record k+1's, r = KENV's reward for what the
-   telemetry shows, :func:`uploaded_transitions`), learning from the first step; the actor's own critics
+   the actor in its env (KENV or DENV) with the fitted patient, conservatively: the replay buffer seeded with the
+   uploaded transitions (s = record k's observation, a = its action, s′ = record k+1's, r = the env's own reward
+   for what the telemetry shows: :func:`uploaded_transitions` on KENV, :func:`dynamic_transitions` on DENV), learning from the first step; the actor's own critics
    continued where the store has them (``actors.critics``: the run's ``critics.safetensors``), else new ones
    learned conservatively (:mod:`dock.finetune_train` says which settings each case trains with and why);
    α fixed at the value the actor's own run ended with. The fine-tuned actor's critics are stored with it, so
@@ -49,13 +48,17 @@ import numpy as np
 import yaml
 
 from dock.finetune_train import FinetuneConfig, GateResult, gate, train_candidate
-from dock.patient_fit import FitError, PatientFit, Repetition, fit_patient, predicted_torque, profile_error, repetitions
+from dock.patient_fit import (FitError, PatientFit, Repetition, dynamic_repetitions, dynamic_tau_prev, fit_patient,
+                              predicted_torque, profile_error, repetitions)
 from dock.store import Store, StoreError
 from envs.config import to_dict, validate
+from envs import DYNAMIC_ID as DENV_ID
+from envs import KINEMATIC_ID as KENV_ID
+from envs import resolve_env_id
+from envs.dynamic import DynamicConfig, DynamicEnv
 from envs.kinematic import KinematicConfig, KinematicEnv
 from envs.patients import PatientKind, PatientProfile, load_patient
 
-KENV_ID = "NeuRehab/Kinematic-v0"
 #: Uploaded records read for one fine-tune (the newest; the replay buffer holds the transitions made of them).
 MAX_ROWS = 30_000
 
@@ -106,8 +109,14 @@ class _ReplayedPatient:
         self.torques = torques
         self.i = 0
 
+    def new_session(self, asked: object, seeded: bool) -> bool:
+        return True
+
     def start_repetition(self, rng: Any, new_session: bool, elapsed_s: float) -> None:
         pass
+
+    def describe(self) -> dict[str, object]:
+        return {"kind": "replayed"}
 
     def torque(self, t: float, theta: float, omega: float) -> float:
         value = self.torques[self.i]
@@ -144,6 +153,68 @@ def uploaded_transitions(reps: list[Repetition], fit: PatientFit, cfg: Kinematic
             out.append((r.obs[k], r.obs[k] if last else r.obs[k + 1], np.clip(r.action[k], lo, hi).astype(np.float32),
                         float(reward), bool(terminated)))
     return out
+
+
+class _RecordedPatient:
+    """A stand-in for DENV's patient that returns one recorded torque (:func:`dynamic_transitions` sets it per step)."""
+
+    value = 0.0
+
+    def torque(self, t: float, theta: float, omega: float) -> float:
+        return self.value
+
+
+def dynamic_transitions(reps: list[Repetition], cfg: DynamicConfig | None = None
+                        ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]]:
+    """``(s, s′, a, r, terminated)`` for every step of uploaded DENV telemetry.
+
+    Step k of a repetition goes from record k to record k+1 under record k's torque. Its reward is DENV's own
+    (:meth:`envs.dynamic.DynamicEnv.step`) for that torque from the state record k shows (θ from the step
+    counter, θ̇ its speed over the last period, τ_s,prev, the exercise time k·Δt and the repetition's start
+    angle), with the patient torque reconstructed there held over the step. The last record has no successor: it
+    is kept as a terminal transition (s′ = s) only where DENV's step from it ends the episode (θ* reached or the
+    arm fallen), else dropped.
+    """
+    cfg = cfg or DynamicConfig()
+    env = DynamicEnv(replace(cfg, force_noise_n=0.0))
+    env.reset(seed=0)
+    patient = _RecordedPatient()
+    env.patient = patient
+    lo, hi = float(env.action_space.low[0]), float(env.action_space.high[0])
+    out: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]] = []
+    for r in reps:
+        tau_prev = dynamic_tau_prev(r, cfg)
+        for k in range(r.steps):
+            action = np.clip(r.action[k], lo, hi).astype(np.float32)
+            env.set_state(r.theta[k], r.omega[k], r.t_s[k], tau_prev[k], r.theta[0])
+            patient.value = float(r.tau_p[k])
+            _, reward, terminated, _, _ = env.step(action)
+            last = k == r.steps - 1
+            if last and not terminated:
+                break
+            out.append((r.obs[k], r.obs[k] if last else r.obs[k + 1], action, float(reward), bool(terminated)))
+    return out
+
+
+#: What a fine-tune needs of each env it supports: its config, the telemetry's repetitions and transitions.
+class EnvSupport(NamedTuple):
+    env_id: str
+    config: Any
+    repetitions: Any
+    transitions: Any
+
+
+def env_support(env_id: str) -> EnvSupport | None:
+    """The fine-tune's reconstruction for ``env_id`` (KENV or DENV), or ``None`` for an env it cannot fine-tune."""
+    if env_id == KENV_ID:
+        cfg = KinematicConfig()
+        return EnvSupport(KENV_ID, cfg, lambda rows: repetitions(rows, cfg),
+                          lambda reps, fit: uploaded_transitions(reps, fit, cfg))
+    if env_id == DENV_ID:
+        dcfg = DynamicConfig()
+        return EnvSupport(DENV_ID, dcfg, lambda rows: dynamic_repetitions(rows, dcfg),
+                          lambda reps, fit: dynamic_transitions(reps, dcfg))
+    return None
 
 
 # ------------------------------------------------------------------------------------------------ the actor
@@ -192,11 +263,6 @@ def next_version(store: Store, device_id: str, active_version: str | None) -> st
     versions += [ImageVersion.parse(j.version) for j in store.jobs(device_id)]
     v = max(versions)
     return str(ImageVersion(v.major, v.minor, v.revision, v.build + 1))
-
-
-def _profile_yaml(profile: PatientProfile) -> str:
-    doc = {k: (v.value if isinstance(v, PatientKind) else v) for k, v in asdict(profile).items()}
-    return "# fitted by neurehab dock finetune from the device's telemetry (dock/patient_fit.py)\n" + yaml.safe_dump(doc, sort_keys=False)
 
 
 # ------------------------------------------------------------------------------------------------ the fine-tune
@@ -254,23 +320,24 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
         assert record is not None
     meta = yaml.safe_load(record.run_config)
     algo = Algo(meta["algo"])
-    if meta.get("env_id", meta["env"]) not in (KENV_ID, "kenv") or not algo.spiking_actor:
-        raise FinetuneError(f"device {device_id!r} runs a {algo.value} actor for {meta.get('env_id', meta['env'])}; "
-                            "fine-tuning supports spiking KENV actors (hsac, ssac): the uploaded telemetry has "
-                            "what KENV's reward needs, not DENV's pendulum state")
+    env_id = resolve_env_id(str(meta.get("env_id", meta["env"])))
+    support = env_support(env_id)
+    if support is None or not algo.spiking_actor:
+        raise FinetuneError(f"device {device_id!r} runs a {algo.value} actor for {env_id}; fine-tuning supports "
+                            "spiking KENV and DENV actors (hsac, ssac): the chip runs spiking actors only, and the "
+                            "telemetry is reconstructed with those two envs' own rewards")
 
     # -- the patient, from the newest telemetry
     upto = store.last_telemetry_docking(device_id)
     rows = list(store.telemetry(device_id))[-max_rows:]
-    env_cfg = KinematicConfig()
-    reps = repetitions(rows, env_cfg)
+    reps = support.repetitions(rows)
     try:
         fit = fit_patient(reps)
     except FitError as exc:
         raise FinetuneError(f"device {device_id!r}: {exc}") from None
     truth = load_patient(true_patient) if true_patient is not None else None
     fit_err = profile_error(fit.profile, truth, reps) if truth is not None else None
-    transitions = uploaded_transitions(reps, fit, env_cfg)
+    transitions = support.transitions(reps, fit)
 
     # -- training (dock.finetune_train): conservative continuation of the actor with the fitted patient
     n = len(store.finetunes(device_id)) + 1
@@ -286,8 +353,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     validate(cfg)
     trainer, current, summary = train_candidate(meta, record.weights, fit.profile, transitions, cfg, seed, run_dir, progress,
                                                  critics=record.critics)
-    (run_dir / "patient.yaml").write_text(_profile_yaml(fit.profile))
-    verdict = gate(trainer.actor, current, fit.profile, cfg, force=force)
+    verdict = gate(trainer.actor, current, fit.profile, cfg, force=force, env_id=env_id)
     doc = {"fit": fit.as_dict(), "fit_error": fit_err, "train": _json_safe(summary), "config": to_dict(cfg),
            "gate": asdict(verdict), "transitions_seeded": len(transitions), "critic_warmup": trainer.actor_frozen_until,
            "run_dir": str(run_dir)}
@@ -311,9 +377,9 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     actor = trainer.actor.eval()
     neuron, tau = NeuronKind(choice.neuron.value), int(choice.tau)
     version = next_version(store, device_id, device.active_version)
-    spec = actor_to_spec(actor, neuron, tau, {ENV_METADATA_KEY: KENV_ID, "algo": algo.value, "run": run_dir.name,
+    spec = actor_to_spec(actor, neuron, tau, {ENV_METADATA_KEY: env_id, "algo": algo.value, "run": run_dir.name,
                                               "device": device_id, "patient": fit.profile.kind.value})
-    calib_env = gym.make(KENV_ID, patient=fit.profile)
+    calib_env = gym.make(env_id, patient=fit.profile)
     calibration = _calibration_observations(actor, calib_env, 2)
     calib_env.close()
     data = build_image(spec, Quantisation.INT8, signing_key, version=ImageVersion.parse(version), calibration=calibration)

@@ -1,7 +1,9 @@
 """A fine-tune's training and its acceptance gate (steps 3 and 4 of :mod:`dock.finetune`).
 
-**Training** continues SAC (:class:`dock.sac.Trainer`, the actor's own run config) from a trained actor in KENV
-with the fitted patient (:class:`FinetuneConfig`, one field per choice):
+**Training** continues SAC (:class:`dock.sac.Trainer`, the actor's own run config) from a trained actor in its env
+(KENV or DENV) with the fitted patient — the run's ``patient.yaml``, named by the run config's ``train.patient`` so
+that the trainer builds its env with it and every later reader of the run (``neurehab optimize``, ``select``,
+``report``) meets the same patient — (:class:`FinetuneConfig`, one field per choice):
 
 1. the replay buffer is seeded with the uploaded transitions, the actor's own behaviour on this patient;
 2. **the critics.** Where the store keeps the actor's critics (its training run's ``critics.safetensors``, or
@@ -36,8 +38,21 @@ from typing import Any
 
 import numpy as np
 
-from envs.config import param
+import yaml
+
+from envs import KINEMATIC_ID
+from envs.config import param, to_dict
 from envs.patients import PatientProfile
+
+#: the fitted patient in a fine-tune's run directory (loadable by ``envs.patients.load_patient``); the run
+#: config's ``train.patient`` names it
+PATIENT_FILE = "patient.yaml"
+
+
+def patient_yaml(profile: PatientProfile) -> str:
+    """``patient.yaml``'s text: the fitted profile's fields."""
+    return ("# fitted by neurehab dock finetune from the device's telemetry (dock/patient_fit.py)\n"
+            + yaml.safe_dump(to_dict(profile), sort_keys=False))
 
 
 @dataclass(frozen=True)
@@ -95,17 +110,19 @@ class GateResult:
                 f"{self.current_return:.1f} on the fitted patient ({self.episodes} episodes)")
 
 
-def episode_returns(actor: Any, patient: PatientProfile, episodes: int, seed: int) -> list[float]:
-    """Returns of ``episodes`` deterministic KENV episodes (seeds ``seed`` + i) with ``patient``; Leaky neurons
-    over all T time steps for a spiking actor, as ``neurehab evaluate`` (the same evaluation); the actor's
+def episode_returns(actor: Any, patient: PatientProfile | str, episodes: int, seed: int, env_id: str = KINEMATIC_ID
+                    ) -> list[float]:
+    """Returns of ``episodes`` deterministic episodes of ``env_id`` (seeds ``seed`` + i) with ``patient``; Leaky
+    neurons over all T time steps for a spiking actor, as ``neurehab evaluate`` (the same evaluation); the actor's
     neuron and training mode are restored."""
+    import gymnasium as gym
+
     from dock.evaluation import evaluate
-    from envs.kinematic import KinematicEnv
 
     previous = getattr(actor, "neuron", None)
     was_training = actor.training
     actor.eval()
-    env = KinematicEnv(patient=patient)
+    env = gym.make(env_id, patient=patient)
     try:
         return evaluate(actor, env, episodes, seed)["returns"]
     finally:
@@ -115,10 +132,11 @@ def episode_returns(actor: Any, patient: PatientProfile, episodes: int, seed: in
             actor.set_neuron(previous)
 
 
-def gate(candidate: Any, current: Any, patient: PatientProfile, cfg: FinetuneConfig, force: bool = False) -> GateResult:
+def gate(candidate: Any, current: Any, patient: PatientProfile, cfg: FinetuneConfig, force: bool = False,
+         env_id: str = KINEMATIC_ID) -> GateResult:
     """Both actors on the fitted patient, the same seeds (module docstring); ``force`` accepts regardless."""
-    cand = episode_returns(candidate, patient, cfg.gate_episodes, cfg.gate_seed)
-    cur = episode_returns(current, patient, cfg.gate_episodes, cfg.gate_seed)
+    cand = episode_returns(candidate, patient, cfg.gate_episodes, cfg.gate_seed, env_id)
+    cur = episode_returns(current, patient, cfg.gate_episodes, cfg.gate_seed, env_id)
     c, k = float(np.mean(cand)), float(np.mean(cur))
     return GateResult(c, k, cand, cur, cfg.gate_episodes, cfg.gate_seed, accepted=force or c >= k, forced=force)
 
@@ -198,16 +216,16 @@ def prepare(trainer: Any, cfg: FinetuneConfig, reference: Any | None, transition
         trainer.global_step = step
 
 
-def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfile, transitions: list, cfg: FinetuneConfig,
-                    seed: int, run_dir: Any, progress: bool = False, critics: bytes | None = None
+def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfile | str, transitions: list,
+                    cfg: FinetuneConfig, seed: int, run_dir: Any, progress: bool = False, critics: bytes | None = None
                     ) -> tuple[Any, Any, dict[str, Any]]:
-    """Train a candidate from the actor ``weights`` of run config ``meta`` in KENV with ``patient`` (module
-    docstring): ``(trainer, starting actor, training summary)``. ``run_dir`` becomes a training run directory
-    (``config.yaml`` with the fine-tune's settings, ``metrics.csv``, ``actor.safetensors``)."""
+    """Train a candidate from the actor ``weights`` of run config ``meta`` in its env with ``patient`` (module
+    docstring): a fitted profile (written to the run's :data:`PATIENT_FILE`) or a profile or population name
+    (the control arm that continues the generic actor on its population). ``(trainer, starting actor, training
+    summary)``. ``run_dir`` becomes a training run directory (``config.yaml`` with the fine-tune's settings and
+    its patient, ``metrics.csv``, ``actor.safetensors``)."""
     import copy
     from pathlib import Path
-
-    import gymnasium as gym
 
     from dock.checkpoint import checkpoint_from_bytes, load_module
     from dock.config import Algo, load_train_config
@@ -217,16 +235,18 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     warm = critics is not None and cfg.reuse_critics
     # continued critics already know this actor's values (on the generic patients): no pretraining
     cfg = replace(cfg, mc_pretrain=False, critic_pretrain_updates=0) if warm else cfg.for_new_critics()
+    if isinstance(patient, PatientProfile):
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / PATIENT_FILE).write_text(patient_yaml(patient))
+        patient = str((run_dir / PATIENT_FILE).resolve())
     train = dict(meta["train"])
     train.update(total_steps=cfg.steps, learning_starts=0, checkpoint_every=cfg.steps, policy_lr=cfg.policy_lr,
-                 buffer_size=max(int(train.get("buffer_size", 30_000)), len(transitions) + cfg.steps))
+                 buffer_size=max(int(train.get("buffer_size", 30_000)), len(transitions) + cfg.steps), patient=patient)
     if meta.get("final_alpha"):
         train["alpha"] = float(meta["final_alpha"])
         train["autotune"] = bool(train.get("autotune", True)) and not cfg.fixed_alpha
     tcfg = load_train_config(train)
-    trainer = Trainer.create(run_dir, "kenv", Algo(meta["algo"]), tcfg, seed, "cpu")
-    trainer.env.close()
-    trainer.env = gym.make("NeuRehab/Kinematic-v0", patient=patient)
+    trainer = Trainer.create(run_dir, str(meta["env"]), Algo(meta["algo"]), tcfg, seed, "cpu")
     load_module("actor", trainer.actor, checkpoint_from_bytes(weights, "of the stored actor")[0])
     if warm:
         trainer.load_critics(checkpoint_from_bytes(critics, "of the stored critics")[0])

@@ -1,4 +1,4 @@
-"""The patient's torque profile, fitted from a wheelchair's uploaded telemetry (KENV actors).
+"""The patient's torque profile, fitted from a wheelchair's uploaded telemetry (KENV and DENV actors).
 
 **Reconstruction** (the paper's τ_p = r·F_net − τ_pg). The cuff's load cells give the device-on-arm interaction
 torque r·(F_bottom − F_top) (:func:`envs.physics.interaction_torque_from_forces`). On the kinematic device the
@@ -14,6 +14,11 @@ the dock knows every commanded delay). Per telemetry record k of a repetition: �
 delay the stepper ran the k-th step with (record k−1's ``command`` interval), the exercise time
 t_k = Σ_{j<k} Δt_j, and the session time: the sum of the earlier repetitions' times in the same boot (the
 wheelchair's plant resets its patient clock at each boot, as KENV does on a seeded reset).
+
+On DENV (:func:`dynamic_repetitions`) the wheelchair's observation already carries the reconstruction: record
+k's observation holds θ_k/θ* (the step counter), τ_p,k/τ_ref (τ_p = r·F_net − τ_pg, the paper's form, computed
+by the firmware from the cuff forces through :func:`envs.observation.dynamic_observation`) and the step
+counter's speed over the last period θ̇̂_k/ω_unit; the exercise time is t_k = k·Δt (the 50 ms control period).
 
 **Fit.** Every shape of :mod:`envs.patients` is fitted by robust least squares (``scipy.optimize.least_squares``,
 soft-L1 loss: the load cells' noise, their ADC and their clamp at 0 N make outliers) with its own parameters,
@@ -37,7 +42,9 @@ from typing import Any
 
 import numpy as np
 
+from envs.dynamic import DynamicConfig
 from envs.kinematic import KinematicConfig
+from envs.observation import MINIMUM_JERK_PEAK
 from envs.patients import PatientKind, PatientProfile
 
 #: Fewest reconstructed points a fit needs (a repetition is 750).
@@ -85,15 +92,9 @@ def repetitions(rows: Iterable[Mapping[str, Any]], cfg: KinematicConfig | None =
     τ_p at every record (module docstring). A repetition keeps its records up to the first gap in ``step``,
     a record with a non-finite value, or a command that is not one forward step."""
     cfg = cfg or KinematicConfig()
-    groups: dict[tuple[int, int], list[Mapping[str, Any]]] = {}
-    for r in rows:
-        if r.get("repetition") is None or r.get("step") is None:
-            continue
-        groups.setdefault((int(r["session"]), int(r["repetition"])), []).append(r)
     out: list[Repetition] = []
     session_clock: dict[int, float] = {}
-    for (session, rep), recs in sorted(groups.items()):
-        recs = sorted(recs, key=lambda r: int(r["step"]))
+    for (session, rep), recs in _grouped(rows):
         obs, act, delay, theta, ft, fb = [], [], [], [], [], []
         for i, r in enumerate(recs):
             o, a, c = _vec(r.get("obs")), _vec(r.get("action")), _vec(r.get("command"))
@@ -116,6 +117,58 @@ def repetitions(rows: Iterable[Mapping[str, Any]], cfg: KinematicConfig | None =
         _reconstruct(r, cfg)
         out.append(r)
     return out
+
+
+def _grouped(rows: Iterable[Mapping[str, Any]]) -> list[tuple[tuple[int, int], list[Mapping[str, Any]]]]:
+    """Telemetry rows by (session, repetition), each in step order; rows without a repetition are left out."""
+    groups: dict[tuple[int, int], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        if r.get("repetition") is None or r.get("step") is None:
+            continue
+        groups.setdefault((int(r["session"]), int(r["repetition"])), []).append(r)
+    return [(key, sorted(recs, key=lambda r: int(r["step"]))) for key, recs in sorted(groups.items())]
+
+
+#: DENV observation indices the reconstruction reads (envs.dynamic's observation table)
+_OBS_THETA, _OBS_TAU_P, _OBS_TAU_PREV, _OBS_SPEED = 2, 3, 4, 6
+
+
+def dynamic_repetitions(rows: Iterable[Mapping[str, Any]], cfg: DynamicConfig | None = None) -> list[Repetition]:
+    """DENV telemetry rows grouped into repetitions, with θ, θ̇ and τ_p read from the observations (module
+    docstring). A repetition keeps its records up to the first gap in ``step``, a record with a non-finite value,
+    or an observation that is not DENV's (7 entries)."""
+    cfg = cfg or DynamicConfig()
+    tau_ref = cfg.arm.mass_kg * cfg.arm.gravity * cfg.arm.length_m
+    speed_unit = MINIMUM_JERK_PEAK * cfg.target_angle_rad / cfg.exercise_duration_s
+    out: list[Repetition] = []
+    session_clock: dict[int, float] = {}
+    for (session, rep), recs in _grouped(rows):
+        obs, act = [], []
+        for i, r in enumerate(recs):
+            o, a = _vec(r.get("obs")), _vec(r.get("action"))
+            if int(r["step"]) != i or o is None or a is None or len(o) != 7 or not all(math.isfinite(x) for x in [*o, *a]):
+                break
+            obs.append(o)
+            act.append(a)
+        if not obs:
+            continue
+        o = np.asarray(obs, np.float64)
+        n = len(o)
+        zeros = np.zeros(n)
+        r = Repetition(session, rep, o.astype(np.float32), np.asarray(act, np.float32), np.full(n, cfg.dt_s),
+                       o[:, _OBS_THETA] * cfg.target_angle_rad, zeros, zeros)
+        r.t_s = np.arange(n) * cfg.dt_s
+        r.omega = o[:, _OBS_SPEED] * speed_unit
+        r.tau_p = o[:, _OBS_TAU_P] * tau_ref
+        r.session_s = session_clock.get(session, 0.0)
+        session_clock[session] = r.session_s + n * cfg.dt_s
+        out.append(r)
+    return out
+
+
+def dynamic_tau_prev(r: Repetition, cfg: DynamicConfig) -> np.ndarray:
+    """τ_s,prev (N·m) at each record of a DENV repetition, from its observation."""
+    return r.obs[:, _OBS_TAU_PREV].astype(np.float64) * cfg.torque_max_nm
 
 
 def _reconstruct(r: Repetition, cfg: KinematicConfig) -> None:

@@ -311,6 +311,17 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
             self.render()
         return self._observe(), float(reward), terminated, truncated, info
 
+    def set_state(self, theta: float, omega: float, t: float, tau_prev: float, theta0: float) -> None:
+        """Place the arm at a recorded state — angle θ (rad), speed θ̇ (rad/s), exercise time t (s), the last
+        command τ_s,prev (N·m) and the repetition's start angle θ0 (rad) — so that the next :meth:`step` computes
+        the reward of an action taken there. The dock reconstructs uploaded transitions this way
+        (``dock.finetune``): DENV's own step prices what the wheelchair did, with no second copy of the reward."""
+        self._reset_state(theta0)
+        self.theta, self.omega, self.t, self.tau_prev = float(theta), float(omega), float(t), float(tau_prev)
+        self.theta_h = self.theta
+        self.theta_ref = self.reference_angle(self.t)
+        self.step_count_prev = self._step_count()
+
     def _gap_until_duration(self, t: float) -> float:
         """Σ (θ* − θ_ref(t_k)) over the control instants t_k in (t, D]: what waiting at θ* would have cost."""
         cfg = self.cfg

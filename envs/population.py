@@ -170,7 +170,7 @@ def load_patients(source: PatientProfile | PatientPopulation | str | Path | dict
         if (PATIENT_DIR / f"{source}.yaml").is_file():
             return load_patient(str(source))
         raise ConfigError(
-            f"unknown patient {str(source)!r}; shipped profiles: {', '.join(shipped_profiles())}; shipped populations: "
+            f"unknown patient profile {str(source)!r}; shipped profiles: {', '.join(shipped_profiles())}; shipped populations: "
             f"{', '.join(shipped_populations())} (or give the path of a YAML file)"
         )
     if not path.is_file():
