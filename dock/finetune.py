@@ -155,6 +155,10 @@ def uploaded_transitions(reps: list[Repetition], fit: PatientFit, cfg: Kinematic
     return out
 
 
+#: DENV's reward terms that only an episode's end pays (envs.dynamic: termination cost, fall, arrival, early arrival)
+_TERMINAL_TERMS = ("r_term", "r_fall", "r_arrival", "r_early")
+
+
 class _RecordedPatient:
     """A stand-in for DENV's patient that returns one recorded torque (:func:`dynamic_transitions` sets it per step)."""
 
@@ -171,9 +175,11 @@ def dynamic_transitions(reps: list[Repetition], cfg: DynamicConfig | None = None
     Step k of a repetition goes from record k to record k+1 under record k's torque. Its reward is DENV's own
     (:meth:`envs.dynamic.DynamicEnv.step`) for that torque from the state record k shows (θ from the step
     counter, θ̇ its speed over the last period, τ_s,prev, the exercise time k·Δt and the repetition's start
-    angle), with the patient torque reconstructed there held over the step. The last record has no successor: it
-    is kept as a terminal transition (s′ = s) only where DENV's step from it ends the episode (θ* reached or the
-    arm fallen), else dropped.
+    angle), with the patient torque reconstructed there held over the step. A step with a successor ended
+    nothing (the repetition went on), so the terms only an end pays are left out of its reward even where the
+    step counter's quantised angle (θ* read within half a step below it) makes DENV's step end there. The last
+    record has no successor: it is kept as a terminal transition (s′ = s) only where DENV's step from it ends the
+    episode (θ* reached or the arm fallen), else dropped.
     """
     cfg = cfg or DynamicConfig()
     env = DynamicEnv(replace(cfg, force_noise_n=0.0))
@@ -188,10 +194,13 @@ def dynamic_transitions(reps: list[Repetition], cfg: DynamicConfig | None = None
             action = np.clip(r.action[k], lo, hi).astype(np.float32)
             env.set_state(r.theta[k], r.omega[k], r.t_s[k], tau_prev[k], r.theta[0])
             patient.value = float(r.tau_p[k])
-            _, reward, terminated, _, _ = env.step(action)
+            _, reward, terminated, _, info = env.step(action)
             last = k == r.steps - 1
             if last and not terminated:
                 break
+            if not last:  # the repetition went on: whatever the quantised state says, this step ended nothing
+                reward -= sum(info[term] for term in _TERMINAL_TERMS)
+                terminated = False
             out.append((r.obs[k], r.obs[k] if last else r.obs[k + 1], action, float(reward), bool(terminated)))
     return out
 

@@ -105,3 +105,74 @@ def test_telemetry_exports_to_parquet(tmp_path, capsys) -> None:
     table = pq.read_table(tmp_path / "t.parquet")
     assert table.num_rows == 10 and table.column("seq").to_pylist() == list(range(1, 11))
     assert table.column("force_top_n").to_pylist()[3] == rows[3]["force_top_n"]
+
+
+# ------------------------------------------------------------------------------------------------ DENV
+def denv_telemetry(patient: str, reps: int = 2, seed: int = 0):
+    """Records as the wheelchair writes them for a noise-free DENV rollout of the tracking controller, with the
+    env's own τ_p and reward behind each record."""
+    from envs.controllers import DynamicTrackingController
+    from envs.dynamic import DynamicConfig, DynamicEnv
+
+    env = DynamicEnv(replace(DynamicConfig(), force_noise_n=0.0), patient=load_patient(patient))
+    ctl = DynamicTrackingController(env)
+    rows, taus, rewards, lengths = [], [], [], []
+    for rep in range(reps):
+        obs, _ = env.reset(seed=seed) if rep == 0 else env.reset(options={"new_session": False})
+        ctl.reset()
+        for k in range(env.cfg.max_steps):
+            a = ctl(obs)
+            rows.append({"session": 1, "seq": len(rows) + 1, "repetition": rep + 1, "step": k, "obs": obs.tolist(),
+                         "action": a.tolist(), "command": [0, 0], "force_top_n": env.force_top,
+                         "force_bottom_n": env.force_bottom, "angle_deg": math.degrees(env.theta)})
+            obs, r, term, trunc, info = env.step(a)
+            taus.append(info["tau_p"])
+            rewards.append(r)
+            if term or trunc:
+                break
+        lengths.append(k + 1)
+    return rows, np.array(taus), np.array(rewards), lengths
+
+
+def test_denv_reconstruction_reads_the_observation_and_the_fit_finds_the_resisted_arc() -> None:
+    from dock.patient_fit import dynamic_repetitions
+    from envs.dynamic import DynamicConfig
+
+    rows, taus, _, lengths = denv_telemetry("resistance")
+    reps = dynamic_repetitions(rows, DynamicConfig())
+    assert [r.steps for r in reps] == lengths
+    assert reps[1].session_s == pytest.approx(lengths[0] * 0.05)
+    # τ_p is the firmware's reconstruction in the observation: the env's own torque to float32 precision
+    np.testing.assert_allclose(np.concatenate([r.tau_p for r in reps]), taus, atol=0.02)
+    fit = fit_patient(reps)
+    assert fit.profile.kind is PatientKind.RESISTANCE
+    assert fit.profile.resistance_start_rad == pytest.approx(0.6, abs=0.05)
+    assert fit.profile.resistance_end_rad == pytest.approx(1.1, abs=0.05)
+
+
+def test_denv_transitions_carry_denvs_reward_for_what_the_chair_did() -> None:
+    from dock.finetune import dynamic_transitions
+    from dock.patient_fit import dynamic_repetitions
+    from envs.dynamic import DynamicConfig
+
+    rows, _, rewards, lengths = denv_telemetry("fatigue", reps=1)
+    reps = dynamic_repetitions(rows, DynamicConfig())
+    trans = dynamic_transitions(reps, DynamicConfig())
+    got = np.array([t[3] for t in trans])
+    # every step with a successor, priced from the recorded (quantised) state: close to what the env paid
+    assert len(trans) >= lengths[0] - 1
+    err = np.abs(got[: lengths[0] - 1] - rewards[: lengths[0] - 1])
+    assert np.median(err) < 0.02 and err.max() < 1.0
+    assert not any(t[4] for t in trans[: lengths[0] - 1])  # the repetition went on: no terminal before its end
+    np.testing.assert_array_equal(trans[3][1], reps[0].obs[4])  # s′ is the next record's observation
+
+
+def test_a_row_that_is_not_denvs_ends_the_repetition() -> None:
+    from dock.patient_fit import dynamic_repetitions
+
+    rows, _, _, _ = denv_telemetry("constant", reps=1)
+    rows[30]["obs"] = rows[30]["obs"][:5]
+    rows[10]["obs"] = list(rows[10]["obs"])
+    assert [r.steps for r in dynamic_repetitions(rows)] == [30]
+    rows[5]["action"] = [float("nan")]
+    assert [r.steps for r in dynamic_repetitions(rows)] == [5]
