@@ -470,6 +470,76 @@ table("finetune", "finetune.json")(_finetune_table)
 table("finetune_new_critics", "finetune_new_critics.json")(_finetune_table)
 
 
+def _population(fig: dict) -> list[str]:
+    """Per env: each actor's goal figure per named profile and on the held-out population draws, then by kind."""
+    groups = [*fig["profiles"], "population"]
+    lines: list[str] = []
+    for env_id, rows in fig["envs"].items():
+        dynamic = env_id.endswith("Dynamic-v0")
+
+        def cell(g: dict) -> str:
+            if dynamic:
+                frac = g["held_fraction"]
+                return f"{g['held_where_tracking_holds']}/{g['tracking_at_pace']}" + ("" if frac is None else f" ({frac:.2f})")
+            return f"{g['score']:.3f}" + (f" ({g['beats_tracking']} ahead)" if g["beats_tracking"] else "")
+
+        def returns(g: dict) -> str:
+            return pm(g["mean_return"], g["std_return"])
+
+        head = ["actor", "algo", "trained on", *[f"{g} ({fig['draws'] if g == 'population' else fig['episodes']})" for g in groups]]
+        what = ("at the pace where the tracking controller is (fraction)" if dynamic
+                else "normalised score, 0 constant action, 1 tracking (episodes ahead of tracking)")
+        lines += [f"**{'DENV' if dynamic else 'KENV'}** — {what}:", ""]
+        lines += Table(head, [[f"`{r['name']}`", r["algo"], r["patient"], *[cell(r["groups"][g]) for g in groups]] for r in rows],
+                       "lll" + "r" * len(groups)).lines()
+        lines += ["", "Mean return ± std over the same episodes:", ""]
+        lines += Table(head, [[f"`{r['name']}`", r["algo"], r["patient"], *[returns(r["groups"][g]) for g in groups]] for r in rows],
+                       "lll" + "r" * len(groups)).lines()
+        kinds = sorted({k for r in rows for k in r["groups"]["population"]["by_kind"]})
+        by_kind = []
+        for r in rows:
+            bk = r["groups"]["population"]["by_kind"]
+            by_kind.append([f"`{r['name']}`", *[("—" if k not in bk else
+                            (f"{bk[k]['held']}/{bk[k]['tracking_at_pace']}" if dynamic else f"{bk[k]['score']:.3f}")) for k in kinds]])
+        counts = {k: next(r["groups"]["population"]["by_kind"][k]["episodes"] for r in rows if k in r["groups"]["population"]["by_kind"])
+                  for k in kinds}
+        lines += ["", "Population draws by the patient's kind:", ""]
+        lines += Table(["actor", *[f"{k} ({counts[k]})" for k in kinds]], by_kind, "l" + "r" * len(kinds)).lines()
+        if dynamic:
+            t = rows[0]["groups"]
+            lines += ["", "The tracking controller reaches θ* at the pace in "
+                      + ", ".join(f"{t[g]['tracking_at_pace']}/{t[g]['episodes']} {g}" for g in groups) + " episodes."]
+        lines.append("")
+    lines.append(f"Named profiles: {fig['episodes']} deterministic episodes each (seeds 10000…); population: {fig['draws']} "
+                 f"held-out draws of `{fig['population']}` (seeds 30000…), the same patients for every actor.")
+    return lines
+
+
+table("population_shipped", "population_shipped.json")(_population)
+table("population", "population.json")(_population)
+
+
+@table("personalise", "personalise.json")
+def _personalise(fig: dict) -> list[str]:
+    """Per patient: the three arms' mean returns over seeds and (c) − (b) with its spread."""
+    dynamic = any("generic_at_pace" in p for p in fig["patients"])
+    rows = []
+    for p in fig["patients"]:
+        paced = (lambda arm: f" ({p[f'{arm}_at_pace']}/{p['episodes']})") if dynamic else (lambda arm: "")
+        rows.append([p["patient"], f(p["generic"]) + paced("generic"), f(p["continued"]) + paced("continued"),
+                     f(p["finetuned"]) + paced("finetuned"), pm(p["gain_mean"], p["gain_std"]),
+                     "yes" if p["personalised"] else "no", f"{p['gate_accepted']}/{p['seeds']}"])
+    head = ["patient", "(a) generic", "(b) continued on the population", "(c) fine-tuned on the fitted patient",
+            "(c) − (b), mean ± std over seeds", "gain beyond the spread", "gate passed"]
+    claimed = sum(p["personalised"] for p in fig["patients"])
+    return Table(head, rows, "lrrrrlr").lines() + [
+        "", f"Generic actor `{fig['generic_actor']}` ({fig['env']}, trained on `{fig['population']}`); seeds "
+        f"{', '.join(map(str, fig['seeds']))}; arms (b) and (c) train {fig['steps']} steps each; each arm "
+        f"{fig['episodes']} evaluation episodes on the patient's true profile" + (" (in brackets: episodes at the pace)" if dynamic else "")
+        + f"; the uploaded session has {fig['repetitions']} repetitions. Personalisation beyond the spread on {claimed} of "
+        f"{len(fig['patients'])} patients."]
+
+
 @table("demo_run", "demo_run.json")
 def _demo_run(fig: dict) -> list[str]:
     """``neurehab demo`` timed with its stages, then the worst-case inference of the flashable images."""
