@@ -519,6 +519,17 @@ table("population_shipped", "population_shipped.json")(_population)
 table("population", "population.json")(_population)
 
 
+def _feedback(fig: dict) -> Table:
+    """Per DENV actor: the median patient gain and lag gain (benchmarks/feedback.py)."""
+    return Table(["actor", "algo", "trained on", "patient gain −∂τ_s/∂τ_p (N·m per N·m)", "lag gain −∂τ_s/∂θ (N·m per rad)",
+                  "states"], [[f"`{r['name']}`", r["algo"], r["patient"], f(r["patient_gain"], 2), f(r["lag_gain"], 1),
+                               str(r["states"])] for r in fig["runs"]], "lllrrr")
+
+
+table("feedback_shipped", "feedback_shipped.json")(_feedback)
+table("feedback", "feedback.json")(_feedback)
+
+
 @table("personalise", "personalise.json")
 def _personalise(fig: dict) -> list[str]:
     """Per patient: the three arms' mean returns over seeds and (c) − (b) with its spread."""

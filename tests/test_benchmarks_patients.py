@@ -43,3 +43,15 @@ def test_personalise_benchmark_runs_the_three_arms_on_denv(tmp_path: Path) -> No
     assert set(run["arms"]) == {"generic", "continued", "finetuned"}
     assert run["gain"] == pytest.approx(run["arms"]["finetuned"]["return"] - run["arms"]["continued"]["return"])
     assert fig["patients"][0]["gain_std"] == 0.0 and fig["patients"][0]["seeds"] == 1
+
+
+def test_feedback_benchmark_measures_the_tracking_laws_gains(tmp_path: Path) -> None:
+    from benchmarks.feedback import main
+
+    out = tmp_path / "feedback.json"
+    assert main([str(ROOT / "dock/artifacts/denv-hsac-rate-s1"), "--episodes", "1", "--results", str(out)]) == 0
+    rows = json.loads(out.read_text())["figures"]["runs"]
+    # the tracking law is exactly feedback: one N·m more for each N·m the patient resists, K_p − m·g·l·cos θ per rad
+    assert rows[0]["patient_gain"] == pytest.approx(1.0, abs=1e-3)
+    assert 35.0 < rows[0]["lag_gain"] < 60.0
+    assert rows[1]["states"] > 0 and rows[1]["algo"] == "hsac"
