@@ -56,10 +56,7 @@ def ours(env: str, algo: str, warmup: int, steps: int, bf16: bool, threads: int)
         trainer.train(progress=False, stop_at=warmup + 1)  # the first update allocates optimiser state
         t0 = time.perf_counter()
         n0 = trainer.global_step
-        # time the loop itself, not the end-of-run checkpoint
-        trainer.save_state = lambda: None  # type: ignore[method-assign]
-        trainer.save_actor = lambda: None  # type: ignore[method-assign]
-        trainer.train(progress=False)
+        trainer.train(progress=False, save=False)  # time the loop itself, not the end-of-run checkpoint
         return (trainer.global_step - n0) / (time.perf_counter() - t0)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -74,12 +74,12 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
         for p in trainer.actor.parameters():
             p.requires_grad_(False)
 
-        def on_policy() -> Any:  # the actor's own stochastic actions from the first step, some uniform ones
-            if trainer.rng.random() < explore:
-                return trainer.rng.uniform(trainer.act_low, trainer.act_high).astype("float32")
-            return policy_action(trainer)
+        def on_policy(t: Trainer) -> Any:  # the actor's own stochastic actions from the first step, some uniform ones
+            if t.rng.random() < explore:
+                return t.rng.uniform(t.act_low, t.act_high).astype("float32")
+            return policy_action(t)
 
-        trainer.select_action = on_policy
+        trainer.exploration = on_policy
         summary = trainer.train(progress=progress)
         trainer.save_critics(run_dir / CRITICS_FILE)
         return {"run": str(run_dir), "steps": steps, "seed": seed, "explore": explore, "alpha": trainer.alpha,

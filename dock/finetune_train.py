@@ -255,7 +255,7 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
         trainer.rb.add(s, s2, a, r, done)
     if len(trainer.rb) < tcfg.batch_size:  # too few uploaded steps to sample a batch: gather some first
         trainer.cfg = replace(tcfg, learning_starts=tcfg.batch_size)
-        trainer.select_action = lambda: policy_action(trainer)  # the trained actor explores, not uniform noise
+        trainer.exploration = policy_action  # the trained actor explores, not uniform noise
     prepare(trainer, cfg, start, transitions)
     trainer._reset_env(seed=seed)
     summary = trainer.train(progress=progress)

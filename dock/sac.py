@@ -213,6 +213,10 @@ class Trainer:
         # Fine-tuning hook: ``actor_penalty(obs, mean_action)`` is added to the actor's loss (dock.finetune_train's
         # behaviour-cloning term toward the actor it started from). None (training from scratch): no effect.
         self.actor_penalty: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
+        # Extension point: the behaviour policy, ``exploration(trainer) -> action`` at every step in place of SAC's
+        # (uniform until learning_starts, then the actor's sample). dock.finetune_train lets the trained actor
+        # explore; dock.critic_fit mixes its samples with uniform ones. None: SAC's own.
+        self.exploration: Callable[["Trainer"], np.ndarray] | None = None
 
     # -- construction --------------------------------------------------------------------------
     @classmethod
@@ -276,6 +280,8 @@ class Trainer:
 
     # -- the loop ------------------------------------------------------------------------------
     def select_action(self) -> np.ndarray:
+        if self.exploration is not None:
+            return self.exploration(self)
         if self.global_step < self.cfg.learning_starts:
             return self.rng.uniform(self.act_low, self.act_high).astype(np.float32)
         with torch.no_grad():
@@ -333,12 +339,13 @@ class Trainer:
                 torch._foreach_lerp_(dst, src, cfg.tau)
 
     def train(self, progress: bool = True, stop_at: int | None = None,
-              on_checkpoint: Callable[["Trainer"], None] | None = None) -> dict[str, Any]:
+              on_checkpoint: Callable[["Trainer"], None] | None = None, save: bool = True) -> dict[str, Any]:
         """Run until ``cfg.total_steps`` (or ``stop_at``, to emulate an interrupted run); checkpoint on the way.
 
         ``on_checkpoint(trainer)`` is called after each periodic checkpoint (``neurehab tune`` evaluates and
         reports there). It must leave the trainer's networks, env and RNGs alone, so a run is the same with or
-        without it.
+        without it. ``save=False`` skips the end-of-run files (checkpoint, actor, critics): for a benchmark that
+        times the loop alone.
         """
         cfg = self.cfg
         end = min(cfg.total_steps, stop_at) if stop_at is not None else cfg.total_steps
@@ -397,14 +404,19 @@ class Trainer:
             if writer is not None:
                 writer.close()
         self.wall_s = wall0 + time.perf_counter() - t_start
+        if save:
+            self._save_end()
+        sps = (self.global_step - steps0) / max(1e-9, time.perf_counter() - t_start)
+        return {"global_step": self.global_step, "episodes": self.episode, "steps_per_s": sps,
+                "recent_return": float(np.mean(self.recent_returns)) if self.recent_returns else None}
+
+    def _save_end(self) -> None:
+        """The end-of-run files: the checkpoint, the final actor and critics and their kept copies."""
         self.save_state()
         self.save_actor()
         self.save_actor(history_path(self.run_dir, self.global_step))
         self.save_critics()
         self.save_critics(critics_history_path(self.run_dir, self.global_step))
-        sps = (self.global_step - steps0) / max(1e-9, time.perf_counter() - t_start)
-        return {"global_step": self.global_step, "episodes": self.episode, "steps_per_s": sps,
-                "recent_return": float(np.mean(self.recent_returns)) if self.recent_returns else None}
 
     # -- persistence ---------------------------------------------------------------------------
     def save_actor(self, path: Path | None = None) -> None:
