@@ -7,7 +7,10 @@
 
 Tables ``ENV-PAIR``; pairs (ANN run, HSAC run): ``paper`` = ``runs/ENV-asac-paper-s1`` /
 ``dock/artifacts/ENV-hsac-paper-s1`` (512-512-384, T = 16; the paper-size ASAC actors exist only locally
-under runs/), ``shipped`` = ``dock/artifacts/ENV-asac-s1`` / ``dock/artifacts/ENV-hsac-s1`` (128-128). A pair
+under runs/), ``shipped`` = ``dock/artifacts/ENV-asac-s1`` / ``dock/artifacts/ENV-hsac-s1`` (128-128, trained on
+the ``constant`` patient), ``clinic`` = ``dock/artifacts/ENV-asac-clinic-s1`` / ``dock/artifacts/ENV-hsac-clinic-s1``
+(128-128, trained on the ``clinic`` population, and evaluated on it: every episode's reset draws its patient from
+the seed, the run's own patients, :func:`dock.runs.make_run_env`). A pair
 whose runs are absent is left out with a note. A run of some of the tables keeps the others already in the
 results file (each table carries its own ``provenance``): ``--env denv`` redoes only the DENV tables. Rows:
 
@@ -99,7 +102,7 @@ class Pair:
 
 
 ENVS = ("kenv", "denv")
-PAIR_NAMES = ("paper", "shipped")
+PAIR_NAMES = ("paper", "shipped", "clinic")
 
 
 def pair(env: str, name: str) -> Pair:
@@ -107,6 +110,8 @@ def pair(env: str, name: str) -> Pair:
     art = ROOT / "dock" / "artifacts"
     if name == "paper":
         return Pair(f"{env}-paper", ROOT / "runs" / f"{env}-asac-paper-s1", art / f"{env}-hsac-paper-s1")
+    if name == "clinic":
+        return Pair(f"{env}-clinic", art / f"{env}-asac-clinic-s1", art / f"{env}-hsac-clinic-s1")
     return Pair(f"{env}-shipped", art / f"{env}-asac-s1", art / f"{env}-hsac-s1")
 
 

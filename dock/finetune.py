@@ -48,15 +48,16 @@ import numpy as np
 import yaml
 
 from dock.finetune_train import FinetuneConfig, GateResult, gate, train_candidate
-from dock.patient_fit import (FitError, PatientFit, Repetition, dynamic_repetitions, dynamic_tau_prev, fit_patient,
-                              predicted_torque, profile_error, repetitions)
+from dock.patient_fit import (FitError, PatientFit, Repetition, dynamic_repetitions, fit_patient, predicted_torque,
+                              profile_error, repetitions)
 from dock.store import Store, StoreError
 from envs.config import to_dict, validate
 from envs import DYNAMIC_ID as DENV_ID
 from envs import KINEMATIC_ID as KENV_ID
 from envs import resolve_env_id
-from envs.dynamic import DynamicConfig, DynamicEnv
+from envs.dynamic import DynamicConfig
 from envs.kinematic import KinematicConfig, KinematicEnv
+from envs.replay import DynamicPricer
 from envs.patients import PatientKind, PatientProfile, load_patient
 
 #: Uploaded records read for one fine-tune (the newest; the replay buffer holds the transitions made of them).
@@ -155,53 +156,21 @@ def uploaded_transitions(reps: list[Repetition], fit: PatientFit, cfg: Kinematic
     return out
 
 
-#: DENV's reward terms that only an episode's end pays (envs.dynamic: termination cost, fall, arrival, early arrival)
-_TERMINAL_TERMS = ("r_term", "r_fall", "r_arrival", "r_early")
-
-
-class _RecordedPatient:
-    """A stand-in for DENV's patient that returns one recorded torque (:func:`dynamic_transitions` sets it per step)."""
-
-    value = 0.0
-
-    def torque(self, t: float, theta: float, omega: float) -> float:
-        return self.value
-
-
 def dynamic_transitions(reps: list[Repetition], cfg: DynamicConfig | None = None
                         ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]]:
     """``(s, s′, a, r, terminated)`` for every step of uploaded DENV telemetry.
 
-    Step k of a repetition goes from record k to record k+1 under record k's torque. Its reward is DENV's own
-    (:meth:`envs.dynamic.DynamicEnv.step`) for that torque from the state record k shows (θ from the step
-    counter, θ̇ its speed over the last period, τ_s,prev, the exercise time k·Δt and the repetition's start
-    angle), with the patient torque reconstructed there held over the step. A step with a successor ended
-    nothing (the repetition went on), so the terms only an end pays are left out of its reward even where the
-    step counter's quantised angle (θ* read within half a step below it) makes DENV's step end there. The last
-    record has no successor: it is kept as a terminal transition (s′ = s) only where DENV's step from it ends the
-    episode (θ* reached or the arm fallen), else dropped.
+    Step k of a repetition goes from record k to record k+1 under record k's torque; its reward is DENV's own
+    for that torque from the state record k shows (:class:`envs.replay.DynamicPricer`, which also says which
+    steps may end the episode: only a repetition's last, and that one only where DENV's step from it does).
     """
-    cfg = cfg or DynamicConfig()
-    env = DynamicEnv(replace(cfg, force_noise_n=0.0))
-    env.reset(seed=0)
-    patient = _RecordedPatient()
-    env.patient = patient
-    lo, hi = float(env.action_space.low[0]), float(env.action_space.high[0])
+    pricer = DynamicPricer(cfg)
     out: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]] = []
     for r in reps:
-        tau_prev = dynamic_tau_prev(r, cfg)
-        for k in range(r.steps):
-            action = np.clip(r.action[k], lo, hi).astype(np.float32)
-            env.set_state(r.theta[k], r.omega[k], r.t_s[k], tau_prev[k], r.theta[0])
-            patient.value = float(r.tau_p[k])
-            _, reward, terminated, _, info = env.step(action)
-            last = k == r.steps - 1
-            if last and not terminated:
-                break
-            if not last:  # the repetition went on: whatever the quantised state says, this step ended nothing
-                reward -= sum(info[term] for term in _TERMINAL_TERMS)
-                terminated = False
-            out.append((r.obs[k], r.obs[k] if last else r.obs[k + 1], action, float(reward), bool(terminated)))
+        for step in pricer.price(r.obs, r.action):
+            k, last = step.index, step.index == r.steps - 1
+            out.append((r.obs[k], r.obs[k] if last else r.obs[k + 1], pricer.clipped(r.action[k]), step.reward,
+                        step.terminated))
     return out
 
 

@@ -45,6 +45,7 @@ import numpy as np
 from envs.dynamic import DynamicConfig
 from envs.kinematic import KinematicConfig
 from envs.observation import MINIMUM_JERK_PEAK
+from envs.replay import OBS_SPEED, OBS_TAU_P, OBS_THETA
 from envs.patients import PatientKind, PatientProfile
 
 #: Fewest reconstructed points a fit needs (a repetition is 750).
@@ -129,8 +130,6 @@ def _grouped(rows: Iterable[Mapping[str, Any]]) -> list[tuple[tuple[int, int], l
     return [(key, sorted(recs, key=lambda r: int(r["step"]))) for key, recs in sorted(groups.items())]
 
 
-#: DENV observation indices the reconstruction reads (envs.dynamic's observation table)
-_OBS_THETA, _OBS_TAU_P, _OBS_TAU_PREV, _OBS_SPEED = 2, 3, 4, 6
 
 
 def dynamic_repetitions(rows: Iterable[Mapping[str, Any]], cfg: DynamicConfig | None = None) -> list[Repetition]:
@@ -156,19 +155,14 @@ def dynamic_repetitions(rows: Iterable[Mapping[str, Any]], cfg: DynamicConfig | 
         n = len(o)
         zeros = np.zeros(n)
         r = Repetition(session, rep, o.astype(np.float32), np.asarray(act, np.float32), np.full(n, cfg.dt_s),
-                       o[:, _OBS_THETA] * cfg.target_angle_rad, zeros, zeros)
+                       o[:, OBS_THETA] * cfg.target_angle_rad, zeros, zeros)
         r.t_s = np.arange(n) * cfg.dt_s
-        r.omega = o[:, _OBS_SPEED] * speed_unit
-        r.tau_p = o[:, _OBS_TAU_P] * tau_ref
+        r.omega = o[:, OBS_SPEED] * speed_unit
+        r.tau_p = o[:, OBS_TAU_P] * tau_ref
         r.session_s = session_clock.get(session, 0.0)
         session_clock[session] = r.session_s + n * cfg.dt_s
         out.append(r)
     return out
-
-
-def dynamic_tau_prev(r: Repetition, cfg: DynamicConfig) -> np.ndarray:
-    """τ_s,prev (N·m) at each record of a DENV repetition, from its observation."""
-    return r.obs[:, _OBS_TAU_PREV].astype(np.float64) * cfg.torque_max_nm
 
 
 def _reconstruct(r: Repetition, cfg: KinematicConfig) -> None:
