@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -273,6 +274,8 @@ class CanBus:
         self._ports: dict[Node, NodePort] = {}
         self._routes: dict[Frame, list[NodePort]] = {f: [] for f in Frame}
         self._listeners: list[Callable[[can.Message], None]] = []
+        self._observers: list[Callable[[can.Message, Node | None, int], None]] = []
+        self._injected: deque[can.Message] = deque()  # the bench / babbling node's frames, one on offer at a time
         self._pending: list[tuple[int, int, can.Message, NodePort | None]] = []
         self._seq = itertools.count()
         self._scheduled = False  # an arbitration (or a frame on the wire) is scheduled
@@ -343,13 +346,27 @@ class CanBus:
         """Call ``fn(msg)`` for every frame on the bus (local and from the wire), after it is stamped."""
         self._listeners.append(fn)
 
+    def add_observer(self, fn: Callable[[can.Message, Node | None, int], None]) -> None:
+        """Call ``fn(msg, sender, busy_us)`` for every frame on the bus, after it is stamped: ``sender`` is the
+        local node whose controller sent it, ``None`` for an injected frame or one read from the wire (a CAN
+        controller sees every frame, whatever its acceptance filter; a bus monitor is built on this)."""
+        self._observers.append(fn)
+
     def inject(self, msg: can.Message) -> None:
         """Put a raw frame on the bus as if from a node outside the DBC (fault injection, bench tools).
 
         It arbitrates and takes bus time like any other frame; receivers see it decoded, or it is counted as
-        malformed. Its ``timestamp`` is overwritten with the bus time when it completes.
+        malformed. Its ``timestamp`` is overwritten with the bus time when it completes. The injected frames are
+        one sender, as a babbling node or a bench tool is: they go out in the order given, and only the first
+        not yet sent takes part in each arbitration (so a flood of equal-identifier frames delays another
+        node's frame by at most one of them; a flood at a *lower* identifier wins every arbitration until it
+        ends, as it does on a real CAN bus).
         """
-        self._enqueue(msg, None)
+        if self._closed:
+            return
+        self._injected.append(msg)
+        if len(self._injected) == 1:
+            self._enqueue(msg, None)
 
     # ----------------------------------------------------------------------------------------- timing
 
@@ -363,8 +380,8 @@ class CanBus:
         return bits_to_us(message_bits(msg, self.stuffing).total, self.bitrate)
 
     def pending(self) -> int:
-        """Frames waiting for arbitration."""
-        return len(self._pending)
+        """Frames waiting for arbitration (the injector's whole backlog included)."""
+        return len(self._pending) + max(0, len(self._injected) - 1)
 
     def _enqueue(self, msg: can.Message, port: NodePort | None) -> bool:
         if self._closed:
@@ -391,6 +408,12 @@ class CanBus:
         _, _, msg, port = heapq.heappop(self._pending)
         if port is not None:
             port.pending -= 1
+        else:
+            self._injected.popleft()
+            if self._injected:  # the injector's next frame takes part from the next arbitration on
+                nxt = self._injected[0]
+                heapq.heappush(self._pending, (nxt.arbitration_id + (0x2000_0000 if nxt.is_extended_id else 0),
+                                               next(self._seq), nxt, None))
         bits = message_bits(msg, self.stuffing)
         now = self.kernel.now
         t_free = now + bits_to_us(bits.total, self.bitrate)
@@ -414,6 +437,11 @@ class CanBus:
             self.counters.last_wire_error = f"{type(exc).__name__}: {exc}"
         for fn in self._listeners:
             fn(msg)
+        if self._observers:
+            sender = None if port is None else port.node
+            busy = bits_to_us(bits.total, self.bitrate)
+            for ob in self._observers:
+                ob(msg, sender, busy)
         self._deliver(msg, port, now)
         if self._pending:
             # max(): on a wall clock this callback may run late, past t_free; the next frame then starts now.
@@ -485,9 +513,14 @@ class CanBus:
         now = self.kernel.now
         msg.timestamp = now / 1e6
         self.counters.external += 1
-        self._account(msg.arbitration_id, message_bits(msg, self.stuffing))
+        bits = message_bits(msg, self.stuffing)
+        self._account(msg.arbitration_id, bits)
         for fn in self._listeners:
             fn(msg)
+        if self._observers:
+            busy = bits_to_us(bits.total, self.bitrate)
+            for ob in self._observers:
+                ob(msg, None, busy)
         self._deliver(msg, None, now)
 
     # ------------------------------------------------------------------------------------------- load

@@ -99,6 +99,13 @@ class SafetyConfig:
 
     force_limit_n: float = param(200.0, "either cuff force above this stops the motion", unit="N", low=1.0, high=10000.0)
     speed_limit: float = param(1.2, "DENV actor: no move faster than this multiple of the prescribed minimum-jerk peak speed (envs/pace.py's limit); a faster command is slowed to it and counted (0: off)", low=0.0, high=100.0)
+    force_min_n: float = param(0.0, "the smallest cuff force a sensor can report (the load cells measure compression only; the ADC clips at 0 N): a lower sample is a faulty or spoofed sensor", unit="N", low=-10000.0, high=0.0)
+    stop_frame_deadline_us: int = param(2000, "the ProtectiveStop frame must be on the bus within this of the trip (one supervisor period plus two frame times, with margin), else stop_not_sent is recorded", unit="µs", low=100, high=1_000_000)
+    motion_settle_us: int = param(50_000, "a driver that never reports a standstill: position changes in statuses received later than this after the trip are motion while stopped", unit="µs", low=1000, high=10_000_000)
+    flood_window_us: int = param(10_000, "the bus monitor counts frames in windows of this length", unit="µs", low=1000, high=1_000_000)
+    flood_frames_per_id: int = param(20, "more frames of one DBC identifier than this in a window is a babbling node (fast cyclic frames get twice their rate)", low=2, high=100_000)
+    flood_unknown_frames: int = param(4, "more frames with identifiers the DBC does not define than this in a window is a flood", low=0, high=100_000)
+    flood_load_limit: float = param(0.9, "a bus busier than this share of a window is flooded", low=0.1, high=1.0)
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,9 @@ from typing import Any
 from envs.dynamic import DynamicConfig
 from envs.kinematic import KinematicConfig
 from firmware_sim.bus import CanBus
+from firmware_sim.bus_monitor import BusMonitor, MonitorLimits
 from firmware_sim.config import WheelchairConfig
+from firmware_sim.enable_line import EnableLine
 from firmware_sim.flash import Flash
 from firmware_sim.frames import Frame, Node, NodeState, Phase, StopCause
 from firmware_sim.nodes.coproc import CoprocessorNode
@@ -66,7 +68,8 @@ class Firmware:
     """The controller's tasks and shared state on ``kernel``; ``actor_reason`` is why no actor runs ("" if one does)."""
 
     def __init__(self, kernel: Kernel, bus: CanBus, cfg: WheelchairConfig, coproc: CoprocessorNode, flash: Flash,
-                 kind: EnvKind, env_cfg: KinematicConfig | DynamicConfig, target_steps: int, actor_reason: str) -> None:
+                 kind: EnvKind, env_cfg: KinematicConfig | DynamicConfig, target_steps: int, actor_reason: str,
+                 enable: EnableLine | None = None) -> None:
         fw = cfg.firmware
         self.kernel = kernel
         self.cfg = cfg
@@ -76,7 +79,15 @@ class Firmware:
         self.actor_reason = actor_reason
         self.port = bus.attach(Node.ARM_CTRL, queue=True, rx_capacity=fw.rx_queue)
         self.readings = Readings()
-        self.supervisor = Supervisor(kernel, self.port, self.readings, cfg.safety, fw, lambda: self.exercise.phase)
+        sc = cfg.safety
+        fast = max(sc.flood_frames_per_id, 2 * math.ceil(sc.flood_window_us / cfg.sensors.period_us))
+        self.monitor = BusMonitor(bus, Node.ARM_CTRL, MonitorLimits(
+            window_us=sc.flood_window_us, per_id_limit=sc.flood_frames_per_id, unknown_limit=sc.flood_unknown_frames,
+            load_limit=sc.flood_load_limit, per_id={Frame.FORCE_TOP.frame_id: fast, Frame.FORCE_BOTTOM.frame_id: fast}))
+        self.enable = enable if enable is not None else EnableLine()
+        self.supervisor = Supervisor(kernel, self.port, self.readings, sc, fw, lambda: self.exercise.phase,
+                                     force_full_scale_n=cfg.sensors.full_scale_n, enable=self.enable,
+                                     monitor=self.monitor)
         self.telemetry = Telemetry(flash, fw.telemetry_ram_records)
         self.control = ControlLoop(kernel, self.port, self.readings, self.supervisor, coproc, self.telemetry, fw,
                                    kind, env_cfg, target_steps, lambda: self.exercise.s.repetition)
@@ -88,6 +99,8 @@ class Firmware:
                    Phase.PROTECTIVE_STOP: self._enter_stop, Phase.FAULT: self._enter_stop},
         )
         self.supervisor.on_clear.append(self._on_clear)
+        # A driver that moves during a stop is broken, not just stopped: the exercise goes to fault.
+        self.supervisor.on_motion.append(lambda _e: self.exercise.fire(Event.FAULT))
         self.rx_response = Histogram()
         self._hb = 0
         self._rep_steps_at_start = 0

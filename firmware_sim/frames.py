@@ -179,6 +179,10 @@ class StopCause(IntEnum):
     OPERATOR = 9
     WATCHDOG = 10
     INTERNAL_FAULT = 11
+    MOTION_WHILE_STOPPED = 12
+    BUS_FLOOD = 13
+    SPOOFED_FRAME = 14
+    STOP_NOT_SENT = 15
 
 
 class ResetAction(IntEnum):

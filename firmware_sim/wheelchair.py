@@ -38,6 +38,7 @@ import can
 from firmware_sim.bootloader import Bootloader, BootResult, Slot
 from firmware_sim.bus import BusConfig, CanBus
 from firmware_sim.config import WheelchairConfig
+from firmware_sim.enable_line import EnableLine
 from firmware_sim.firmware import Firmware
 from firmware_sim.flash import Flash, RamFlash
 from firmware_sim.frames import Frame, Node, Phase, ResetAction, info
@@ -117,13 +118,15 @@ class Wheelchair:
                           f"the current {kind.short.upper()}")
         self.actor_reason = reason
         # A driver in another process (on a remote bus) moves its own rotor; the plant here follows its reports.
+        # The drive's hard-wired enable (safe torque off) from the supervisor; a driver in another process has none.
+        self.enable = EnableLine()
         self.stepper: StepperNode | RemoteStepper = (
             RemoteStepper(self.bus, self.plant, self.cfg.stepper) if remote_stepper
-            else StepperNode(self.kernel, self.bus, self.plant, self.cfg.stepper))
+            else StepperNode(self.kernel, self.bus, self.plant, self.cfg.stepper, enable=self.enable))
         self.sensors = [ForceSensorNode(self.kernel, self.bus, self.plant, node, self.cfg.sensors, seed)
                         for node in (Node.FORCE_TOP, Node.FORCE_BOTTOM)]
         self.firmware = Firmware(self.kernel, self.bus, self.cfg, self.coproc, self.flash, kind, self.plant.cfg,
-                                 self.plant.target_steps(), reason)
+                                 self.plant.target_steps(), reason, enable=self.enable)
         self.operator = self.bus.attach(Node.OPERATOR, queue=False)
         self.confirmed = False
         self.report: RunReport | None = None

@@ -199,9 +199,10 @@ def test_malformed_and_unknown_frames_are_counted_and_survived(watched) -> None:
         can.Message(arbitration_id=0x18FF0001, data=b"\x00" * 8, is_extended_id=True),  # extended id
         can.Message(arbitration_id=Frame.STEPPER_COMMAND.frame_id, is_remote_frame=True, dlc=7, is_extended_id=False),
     ]
-    for _ in range(5):
-        for msg in junk:
-            w.bus.inject(msg)
+    t0 = w.kernel.now
+    for i in range(5):  # spread out (one every 5 ms): strays, not a flood (a burst stops: test_bus_flood_*)
+        for j, msg in enumerate(junk):
+            w.kernel.call_at(t0 + 5_000 * (4 * i + j), w.bus.inject, msg)
     position = w.firmware.readings.position
     m.run(w.kernel.now + 1_000_000)
     c = w.bus.counters

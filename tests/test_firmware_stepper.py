@@ -9,7 +9,8 @@ import pytest
 
 from firmware_sim.bus import CanBus
 from firmware_sim.config import StepperNodeConfig
-from firmware_sim.frames import Frame, Node, StepDirection, StepperFault, StepperState, decode
+from firmware_sim.enable_line import EnableLine
+from firmware_sim.frames import Frame, Node, ResetAction, StepDirection, StepperFault, StepperState, decode
 from firmware_sim.nodes.stepper import DriverFault, StepperNode
 from firmware_sim.plant import EnvKind, Plant
 from rtos import Kernel, VirtualClock
@@ -28,12 +29,13 @@ def _close_rigs():
 class Rig:
     """A kernel, a bus, the driver on a kinematic plant, and the controller's port to command it."""
 
-    def __init__(self, cfg: StepperNodeConfig = StepperNodeConfig()) -> None:
+    def __init__(self, cfg: StepperNodeConfig = StepperNodeConfig(), enable: EnableLine | None = None) -> None:
         self.kernel = Kernel(VirtualClock())
         self.bus = CanBus(self.kernel)
         self.plant = Plant(EnvKind.KINEMATIC)
-        self.driver = StepperNode(self.kernel, self.bus, self.plant, cfg)
+        self.driver = StepperNode(self.kernel, self.bus, self.plant, cfg, enable=enable)
         self.arm = self.bus.attach(Node.ARM_CTRL, queue=False)
+        self.operator = self.bus.attach(Node.OPERATOR, queue=False)
         self.frames: list[tuple[int, Frame, dict]] = []
         self.bus.add_listener(self._log)
         self.counter = 0
@@ -143,12 +145,55 @@ def test_protective_stop_cancels_the_pulse_train_and_refuses_commands_until_clea
     rig.command(5, 2000)
     rig.run(100_000)
     assert rig.plant.position == moved and rig.driver.counters.refused == 1
-    _stop(rig, 0)
+    _reset(rig, ResetAction.CLEAR_STOP)
     rig.run(101_000)
     assert rig.driver.state is StepperState.IDLE
     rig.command(1, 2000)
     rig.run(110_000)
     assert rig.plant.position == moved + 1
+
+
+def _reset(rig: Rig, action: ResetAction) -> None:
+    rig.operator.send(Frame.RESET_COMMAND, {"ResetAction": int(action), "ResetCounter": 1})
+
+
+def test_hazard_spoofed_release_a_stop_active_0_frame_never_releases_the_latch() -> None:
+    """Hazard "spoofed release": only the ResetCommand ends the driver's stop, not any StopActive 0 frame."""
+    rig = Rig()
+    _stop(rig, 1)
+    rig.run(5_000)
+    assert rig.driver.state is StepperState.STOPPED
+    _stop(rig, 0)  # from the controller's own port: it is a report, not a release
+    clear = can.Message(arbitration_id=Frame.PROTECTIVE_STOP.frame_id, data=b"\x00\x00\x00\x07", is_extended_id=False)
+    rig.bus.inject(clear)  # and from a bench tool / attacker
+    rig.run(10_000)
+    rig.command(50, 1000)
+    rig.run(200_000)
+    assert rig.driver.state is StepperState.STOPPED and rig.plant.position == 0 and not rig.driver.pulse_times
+    assert rig.driver.counters.refused == 1
+
+
+def test_hazard_runaway_motion_the_enable_line_gates_every_pulse_whatever_the_bus_says() -> None:
+    """Hazard "runaway motion": with the enable line low the driver issues no pulse; its drop cancels a train."""
+    line = EnableLine()
+    rig = Rig(enable=line)
+    rig.command(100, 1000)
+    rig.run(10_500)
+    moved = rig.plant.position
+    assert moved == 10
+    line.drop(rig.kernel.now)  # no frame: the wire alone
+    t_drop = rig.kernel.now
+    rig.run(20_000)
+    assert rig.driver.state is StepperState.STOPPED and all(t <= t_drop for t in rig.driver.pulse_times)
+    _reset(rig, ResetAction.CLEAR_STOP)  # a reset on the bus while the line is still low moves nothing either
+    rig.run(30_000)
+    rig.command(5, 1000)
+    rig.run(60_000)
+    assert rig.plant.position == moved and rig.driver.counters.refused == 1
+    line.raise_()
+    rig.command(5, 1000)
+    rig.run(100_000)
+    assert rig.plant.position == moved + 5
 
 
 @pytest.mark.parametrize("fault, expected", [(DriverFault.STALL, StepperFault.STALL),

@@ -23,8 +23,15 @@ pulse of a move (the controller waits for it), when a hold starts or ends, when 
 state, and every ``status_period_us``. **HeartbeatStepper** every ``heartbeat_period_us``.
 
 **ProtectiveStop** with ``StopActive`` 1: the pulse train is cancelled at once (at the end of the stop frame),
-the rotor holds, state ``STOPPED``; commands are refused (counted) until ``StopActive`` 0 or a
-``ResetCommand``. A driver fault (``FAULT``) refuses commands until ``ResetCommand`` ``clear_fault``/``reboot``.
+the rotor holds, state ``STOPPED``; commands are refused (counted) until a ``ResetCommand`` — the one
+documented way out. A ProtectiveStop with ``StopActive`` 0 (the controller's report that it cleared its stop,
+or a frame from anyone else) changes nothing: no frame but the reset releases the latch. A driver fault
+(``FAULT``) refuses commands until ``ResetCommand`` ``clear_fault``/``reboot``.
+
+**Enable line** (safe torque off, :mod:`firmware_sim.enable_line`, when the wheelchair wires one): while it is
+low the pulse generator is gated — no pulse is issued (counted in ``inhibited``) whatever command arrives —
+and the moment it drops a pulse train in progress is cancelled and the state becomes ``STOPPED`` (reported),
+without waiting for any frame.
 
 Faults (injected by tests and benches, :meth:`StepperNode.inject`):
 
@@ -33,6 +40,8 @@ Faults (injected by tests and benches, :meth:`StepperNode.inject`):
 * ``MISSED_STEPS``: the next ``count`` pulses are lost without the driver noticing at the pulse; its encoder
   check after each pulse sees the position lag and reports ``StepperFault = missed_step`` (state unchanged).
 * ``SILENT``: the node stops sending heartbeats (a dead node).
+* ``RUNAWAY``: a broken driver with a welded power stage: it ignores ProtectiveStop frames and the enable
+  line and goes on executing commands (what the supervisor's motion watch exists for).
 """
 
 from __future__ import annotations
@@ -42,6 +51,7 @@ from dataclasses import dataclass
 
 from firmware_sim.bus import CanBus, RxFrame
 from firmware_sim.config import StepperNodeConfig
+from firmware_sim.enable_line import EnableLine
 from firmware_sim.frames import Frame, Node, NodeState, ResetAction, StepDirection, StepperFault, StepperState
 from firmware_sim.plant import Plant
 from rtos import Kernel, Timer
@@ -53,12 +63,13 @@ class DriverFault(enum.Enum):
     STALL = "stall"
     MISSED_STEPS = "missed_steps"
     SILENT = "silent"
+    RUNAWAY = "runaway"
 
 
 @dataclass
 class StepperCounters:
     """What the driver did: commands accepted / refused (stopped or faulted) / delays raised, pulses issued,
-    pulses that moved the rotor, and pulses lost to faults."""
+    pulses that moved the rotor, pulses lost to faults, and pulses the enable line withheld."""
 
     commands: int = 0
     refused: int = 0
@@ -66,12 +77,14 @@ class StepperCounters:
     pulses: int = 0
     moved: int = 0
     lost: int = 0
+    inhibited: int = 0
 
 
 class StepperNode:
     """The driver on the bus as node ``STEPPER``, moving ``plant``'s rotor."""
 
-    def __init__(self, kernel: Kernel, bus: CanBus, plant: Plant, cfg: StepperNodeConfig) -> None:
+    def __init__(self, kernel: Kernel, bus: CanBus, plant: Plant, cfg: StepperNodeConfig, *,
+                 enable: EnableLine | None = None) -> None:
         self.kernel = kernel
         self.plant = plant
         self.cfg = cfg
@@ -91,6 +104,10 @@ class StepperNode:
         self._missed_pending = 0
         self._stalled = False
         self._silent = False
+        self._runaway = False
+        self.enable = enable
+        if enable is not None:
+            enable.on_drop.append(self._enable_dropped)
         self._hb = 0
         self._expected = plant.position
         kernel.call_every(cfg.heartbeat_period_us, self._heartbeat, start_us=kernel.now + cfg.heartbeat_period_us // 2,
@@ -105,8 +122,21 @@ class StepperNode:
             self._stalled = True
         elif fault is DriverFault.MISSED_STEPS:
             self._missed_pending += count
+        elif fault is DriverFault.RUNAWAY:
+            self._runaway = True
         else:
             self._silent = True
+
+    def _enabled(self) -> bool:
+        return self.enable is None or self.enable.high or self._runaway
+
+    def _enable_dropped(self) -> None:
+        if self._runaway:
+            return
+        self._cancel()
+        if self.state is not StepperState.FAULT:
+            self.state = StepperState.STOPPED
+        self._status()
 
     # ------------------------------------------------------------------ frames in
     def _on_frame(self, rx: RxFrame) -> None:
@@ -116,13 +146,11 @@ class StepperNode:
         if rx.frame is Frame.STEPPER_COMMAND:
             self._command(int(s["StepDelay"]), int(s["StepCount"]), int(s["StepDirection"]), int(s["CommandCounter"]))
         elif rx.frame is Frame.PROTECTIVE_STOP:
-            if int(s["StopActive"]):
+            # StopActive 0 releases nothing: only a ResetCommand does (a spoofed "clear" must not move the arm).
+            if int(s["StopActive"]) and not self._runaway:
                 self._cancel()
                 if self.state is not StepperState.FAULT:
                     self.state = StepperState.STOPPED
-                self._status()
-            elif self.state is StepperState.STOPPED:
-                self.state = StepperState.IDLE
                 self._status()
         elif rx.frame is Frame.RESET_COMMAND:
             action = int(s["ResetAction"])
@@ -138,7 +166,7 @@ class StepperNode:
 
     def _command(self, delay: int, count: int, direction: int, counter: int) -> None:
         now = self.kernel.now
-        if self.state in (StepperState.STOPPED, StepperState.FAULT):
+        if self.state in (StepperState.STOPPED, StepperState.FAULT) or not self._enabled():
             self.counters.refused += 1
             return
         self.counters.commands += 1
@@ -179,6 +207,10 @@ class StepperNode:
     def _pulse(self) -> None:
         self._pulse_timer = None
         now = self.kernel.now
+        if not self._enabled():  # the gate: the power stage cannot energise the motor
+            self.counters.inhibited += 1
+            self.remaining = 0
+            return
         interval = now - self._ref_us
         self.counters.pulses += 1
         self.remaining -= 1

@@ -8,12 +8,23 @@ dropped by the bus; a frame with a signal outside its DBC range arrives with ``R
 queued in :attr:`Readings.invalid` for the safety supervisor (its values are not used). Frames the
 controller does not expect (a frame the DBC routes to ARM_CTRL that this firmware ignores) are counted.
 
+**Every force sample is kept for the supervisor**, not only the latest: :class:`ForceWindow` latches, per
+sensor, the highest and lowest value and the first non-finite one received since the supervisor's last pass,
+so a spike shorter than the supervisor's period (one 2 ms sample between two 1 ms passes, or three samples
+injected back to back) is judged as surely as a steady force.
+
+**Sequence counters** (``SampleCounter`` of the force frames, ``HeartbeatCounter`` of the watched heartbeats)
+are checked per frame: a value that repeats or goes back is a second sender of that frame (a spoofing or
+babbling node; the genuine node only counts up) and is queued in :attr:`Readings.counter_faults` for the
+supervisor; a forward jump is samples lost on the way, counted in :attr:`Readings.samples_lost`.
+
 After storing a force sample or a stepper status it notifies the control task if that task is waiting for
 one (``Readings.waiter``): the control loop waits for fresh readings, never polls.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -42,6 +53,36 @@ class InvalidFrame:
     message: str
 
 
+#: A counter that moved back by less than this (modulo its range) is a repeat, not a wrap-around.
+_COUNTER_BACK = {Frame.FORCE_TOP: 1 << 15, Frame.FORCE_BOTTOM: 1 << 15}
+_COUNTER_SIGNAL = {Frame.FORCE_TOP: ("SampleCounter", 1 << 16), Frame.FORCE_BOTTOM: ("SampleCounter", 1 << 16),
+                   **{f: ("HeartbeatCounter", 1 << 8) for f in WATCHED_HEARTBEATS}}
+
+
+@dataclass
+class ForceWindow:
+    """Every sample of one cuff sensor received since the supervisor last took the window (:meth:`take`):
+    how many, the highest and lowest value with their reception times, and the first non-finite value."""
+
+    count: int = 0
+    peak_n: float = -math.inf
+    peak_us: int = -1
+    low_n: float = math.inf
+    low_us: int = -1
+    non_finite: tuple[int, float] | None = None
+
+    def add(self, value: float, time_us: int) -> None:
+        self.count += 1
+        if not math.isfinite(value):
+            if self.non_finite is None:
+                self.non_finite = (time_us, value)
+            return
+        if value > self.peak_n:
+            self.peak_n, self.peak_us = value, time_us
+        if value < self.low_n:
+            self.low_n, self.low_us = value, time_us
+
+
 @dataclass
 class Readings:
     """The controller's latest knowledge, each value with the bus time it arrived (µs; −1: never)."""
@@ -61,6 +102,11 @@ class Readings:
     heartbeat_us: dict[Node, int] = field(default_factory=dict)
     node_state: dict[Node, NodeState] = field(default_factory=dict)
     invalid: list[InvalidFrame] = field(default_factory=list)
+    counter_faults: list[InvalidFrame] = field(default_factory=list)
+    samples_lost: int = 0
+    force_windows: dict[Node, ForceWindow] = field(
+        default_factory=lambda: {Node.FORCE_TOP: ForceWindow(), Node.FORCE_BOTTOM: ForceWindow()})
+    last_counter: dict[Frame, int] = field(default_factory=dict)
     resets: list[tuple[int, ResetAction]] = field(default_factory=list)
     frames: int = 0
     ignored: int = 0
@@ -69,6 +115,33 @@ class Readings:
     def fresh_forces(self, since_us: int) -> bool:
         """Both cuff forces received at or after ``since_us``."""
         return self.force_top_us >= since_us and self.force_bottom_us >= since_us
+
+    def take_window(self, node: Node) -> ForceWindow:
+        """The samples of ``node``'s sensor since the last call, and a fresh window for the next ones."""
+        window = self.force_windows[node]
+        self.force_windows[node] = ForceWindow()
+        return window
+
+
+def _check_counter(readings: Readings, rx: RxFrame) -> None:
+    """A repeated or backward sequence counter is a second sender; a forward jump is frames lost."""
+    name, modulo = _COUNTER_SIGNAL[rx.frame]
+    value = int(rx.signals[name])
+    last = readings.last_counter.get(rx.frame)
+    readings.last_counter[rx.frame] = value
+    if last is None:
+        return
+    step = (value - last) % modulo
+    if step == 1:
+        return
+    if step == 0 or step >= modulo - _COUNTER_BACK.get(rx.frame, modulo // 2):
+        sender = info(rx.frame).sender
+        readings.counter_faults.append(InvalidFrame(
+            rx.time_us, rx.frame, sender,
+            f"{rx.frame.value} {name} {value} after {last}: a second sender of this frame (the genuine "
+            f"{sender.value} only counts up)"))
+        return
+    readings.samples_lost += step - 1
 
 
 def store(readings: Readings, rx: RxFrame) -> bool:
@@ -80,11 +153,15 @@ def store(readings: Readings, rx: RxFrame) -> bool:
     s: dict[str, Any] = rx.signals
     frame = rx.frame
     t = rx.time_us
+    if frame in _COUNTER_SIGNAL:
+        _check_counter(readings, rx)
     if frame is Frame.FORCE_TOP:
         readings.force_top_n, readings.force_top_us = float(s["Force"]), t
+        readings.force_windows[Node.FORCE_TOP].add(readings.force_top_n, t)
         return True
     if frame is Frame.FORCE_BOTTOM:
         readings.force_bottom_n, readings.force_bottom_us = float(s["Force"]), t
+        readings.force_windows[Node.FORCE_BOTTOM].add(readings.force_bottom_n, t)
         return True
     if frame is Frame.STEPPER_STATUS:
         readings.position = int(s["Position"])

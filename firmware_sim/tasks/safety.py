@@ -3,29 +3,47 @@
 **Task ``safety``** (periodic, ``safety_period_us``, the highest priority, ``safety_check_us`` of CPU a
 pass). Each pass checks, in this order, on readings newer than the last reset:
 
-1. a cuff force above ``force_limit_n`` → ``force_limit`` (source: that sensor);
+1. **every** cuff force sample received since the last pass (:class:`~firmware_sim.tasks.reception.ForceWindow`:
+   its extremes, so a spike between two passes is not missed): a value that no cuff sensor can report — not
+   finite, below ``force_min_n`` (the load cells measure compression only: the ADC clips at 0 N) or above the
+   sensor's full scale — → ``signal_invalid`` naming the value; the highest above ``force_limit_n`` →
+   ``force_limit`` (source: that sensor);
 2. the stepper driver reporting a stall / missed step / driver error → ``stepper_stall`` / ``missed_step`` /
    ``internal_fault`` (source STEPPER);
 3. a received frame with a signal outside its DBC range (a NaN cannot travel in an integer signal; a
    sensor or node that sends garbage shows up here) → ``signal_invalid`` (source: the frame's sender);
-4. a watched node (stepper, both sensors, coprocessor) whose last heartbeat is older than
+4. a sequence counter that repeats or goes back (a second sender of a sensor's or node's frame) →
+   ``spoofed_frame`` (source: the node whose frame was copied);
+5. the bus monitor's alarms (:mod:`firmware_sim.bus_monitor`): a flood or babbling identifier → ``bus_flood``,
+   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame``;
+6. a watched node (stepper, both sensors, coprocessor) whose last heartbeat is older than
    ``heartbeat_timeout_us`` (counted from boot for a node never heard) → ``heartbeat_lost``.
 
 The control loop trips the supervisor directly (:meth:`Supervisor.trip`, same CPU, no wait) when a fresh
 force sample is late (``sensor_deadline``), an inference is late (``coproc_deadline``), or the observation or
 the action is NaN / out of range (``signal_invalid``, source COPROC for the action).
 
-A **trip** (the first cause wins; later ones while stopped are not new stops): the supervisor sends
-**ProtectiveStop** (``StopActive`` 1, cause, source, counter) — the highest-priority frame, so it waits at most
-for the frame already on the wire — which makes the stepper driver cancel its pulse train and hold; the
-control loop stops issuing commands at once; the exercise state machine enters ``protective_stop``; a
-:class:`StopEvent` records the time, cause, source, detail, phase and position. Motion therefore ends within
-one supervisor period plus two frame times of the condition arising, less than one control period (KENV
-steps are ≥ 2 ms apart, DENV's 50 ms; the supervisor runs every 1 ms by default).
+A **trip** (the first cause wins): the supervisor drops the drive's hard-wired **enable line** at once
+(:mod:`firmware_sim.enable_line`: the driver cannot pulse while it is low, whatever the bus carries), then
+sends **ProtectiveStop** (``StopActive`` 1, cause, source, counter) — the highest-priority DBC frame, which makes
+a driver without the line cancel its pulse train too and tells every node; the control loop stops issuing
+commands at once; the exercise state machine enters ``protective_stop``; a :class:`StopEvent` records the
+time, cause, source, detail, phase and position. Motion therefore ends at the trip instant with the line, and
+within one supervisor period plus two frame times of the condition arising by the frame alone.
+
+**While stopped** the supervisor goes on watching, and records each new kind of fault once per stop
+(:attr:`StopEvent.during_stop`): the bus monitor's alarms; the ProtectiveStop frame not on the bus
+``stop_frame_deadline_us`` after the trip (a blocked bus: ``stop_not_sent`` — the line has stopped the motor
+anyway); and **motion while stopped** (``motion_while_stopped``, which also puts the exercise in ``fault``):
+once the driver has reported a standstill (a StepperStatus in state ``stopped`` / ``fault``), any later status
+with another position or the state ``moving``; and, if it never reports one, a position that changes between
+two statuses received more than ``motion_settle_us`` after the trip (unless a bus flood has been seen since
+the trip: a flooded bus delivers old statuses late).
 
 **Recovery only by an explicit reset**: a ResetCommand (``clear_stop``, ``clear_fault`` or ``reboot``) from
-the operator clears the stop (ProtectiveStop with ``StopActive`` 0); readings older than the reset are then
-ignored, so a condition that persists trips again as soon as it is reported anew.
+the operator clears the stop: the enable line is raised again and ProtectiveStop with ``StopActive`` 0 is sent
+(for the record: no driver leaves its stop on that frame, only on the ResetCommand itself); readings older
+than the reset are then ignored, so a condition that persists trips again as soon as it is reported anew.
 """
 
 from __future__ import annotations
@@ -35,9 +53,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_sim.bus import NodePort
+from firmware_sim.bus_monitor import BusMonitor
 from firmware_sim.config import FirmwareConfig, SafetyConfig
-from firmware_sim.frames import Frame, Node, NodeNumber, Phase, ResetAction, StepperFault, StopCause
-from firmware_sim.tasks.reception import WATCHED_HEARTBEATS, Readings
+from firmware_sim.enable_line import EnableLine
+from firmware_sim.frames import Frame, Node, NodeNumber, Phase, ResetAction, StepperFault, StepperState, StopCause
+from firmware_sim.tasks.reception import WATCHED_HEARTBEATS, ForceWindow, Readings
 from rtos import Kernel
 
 _DRIVER_FAULT_CAUSE = {
@@ -57,18 +77,20 @@ class StopEvent:
     detail: str
     phase: Phase
     position: int
+    during_stop: bool = False  # a fault seen while a stop was already in force (recorded, not a new stop)
 
     def as_dict(self) -> dict[str, object]:
         return {"time_us": self.time_us, "cause": self.cause.name.lower(),
                 "source": None if self.source is None else self.source.value, "detail": self.detail,
-                "phase": self.phase.name.lower(), "position": self.position}
+                "phase": self.phase.name.lower(), "position": self.position, "during_stop": self.during_stop}
 
 
 class Supervisor:
     """The supervisor's state and rules; :meth:`check` is the periodic task's body."""
 
     def __init__(self, kernel: Kernel, port: NodePort, readings: Readings, safety: SafetyConfig,
-                 firmware: FirmwareConfig, phase: Callable[[], Phase]) -> None:
+                 firmware: FirmwareConfig, phase: Callable[[], Phase], *, force_full_scale_n: float = math.inf,
+                 enable: EnableLine | None = None, monitor: BusMonitor | None = None) -> None:
         self.kernel = kernel
         self.port = port
         self.readings = readings
@@ -83,33 +105,76 @@ class Supervisor:
         self.boot_us = kernel.now
         self.on_trip: list[Callable[[StopEvent], None]] = []
         self.on_clear: list[Callable[[], None]] = []
+        self.on_motion: list[Callable[[StopEvent], None]] = []
+        self.force_full_scale_n = force_full_scale_n
+        self.enable = enable if enable is not None else EnableLine()
+        self.monitor = monitor
         self._invalid_seen = 0
+        self._counter_seen = 0
+        self._alarms_seen = 0
+        self._trip_us = 0
+        self._recorded: set[StopCause] = set()  # faults recorded during the stop in force
+        self._stop_frame_ok = True
+        self._standstill: int | None = None  # the position the driver reported standing still at
+        self._settled_status: tuple[int, int] | None = None  # (time, position) of the last late status
+        self._status_seen_us = -1
+        self._alarms_at_trip = 0
 
     def trip(self, cause: StopCause, source: Node | None, detail: str) -> bool:
         """Start a protective stop now (returns False if one is already in force)."""
         if self.stopped:
             return False
+        now = self.kernel.now
+        self.enable.drop(now)  # the hard-wired line first: no frame can delay or undo it
         self.stopped = True
         self.cause = cause
+        self._trip_us = now
+        self._recorded = {cause}
+        self._standstill = None
+        self._settled_status = None
+        self._status_seen_us = self.readings.stepper_us
+        self._alarms_at_trip = len(self.monitor.alarms) if self.monitor is not None else 0
         self.counter = (self.counter + 1) & 0xFF
-        self.port.send(Frame.PROTECTIVE_STOP, {
+        self._stop_frame_ok = self.port.send(Frame.PROTECTIVE_STOP, {
             "StopActive": 1, "StopCause": int(cause),
             "StopSource": int(NodeNumber[source.name]) if source is not None else 0, "StopCounter": self.counter,
         })
-        event = StopEvent(self.kernel.now, cause, source, detail, self.phase(), self.readings.position)
+        event = StopEvent(now, cause, source, detail, self.phase(), self.readings.position)
         self.events.append(event)
         for fn in self.on_trip:
             fn(event)
+        if not self._stop_frame_ok:
+            self._record(StopCause.STOP_NOT_SENT, Node.ARM_CTRL, "the ProtectiveStop frame could not be queued (the "
+                         "controller's transmit mailboxes are full); the enable line has stopped the motor")
         return True
+
+    def fault(self, cause: StopCause, source: Node | None, detail: str) -> None:
+        """A fault: a stop if none is in force, else recorded once per kind for the stop in force."""
+        if not self.trip(cause, source, detail):
+            self._record(cause, source, detail)
+
+    def _record(self, cause: StopCause, source: Node | None, detail: str) -> StopEvent | None:
+        if cause in self._recorded:
+            return None
+        self._recorded.add(cause)
+        event = StopEvent(self.kernel.now, cause, source, detail, self.phase(), self.readings.position, during_stop=True)
+        self.events.append(event)
+        return event
 
     def clear(self, action: ResetAction) -> None:
         """An explicit reset: end the stop in force (if any) and ignore readings older than now."""
         self.reset_at = self.kernel.now
         self._invalid_seen = len(self.readings.invalid)
+        self._counter_seen = len(self.readings.counter_faults)
+        if self.monitor is not None:
+            self._alarms_seen = len(self.monitor.alarms)
+        for node in (Node.FORCE_TOP, Node.FORCE_BOTTOM):
+            self.readings.take_window(node)  # samples from before the reset are not judged after it
         if not self.stopped:
             return
         self.stopped = False
         self.cause = StopCause.NONE
+        self.enable.raise_()
         self.port.send(Frame.PROTECTIVE_STOP, {"StopActive": 0, "StopCause": 0, "StopSource": 0,
                                                "StopCounter": self.counter})
         self.events.append(StopEvent(self.kernel.now, StopCause.NONE, Node.OPERATOR, f"reset: {action.name.lower()}",
@@ -126,16 +191,12 @@ class Supervisor:
                 if action is not ResetAction.NONE:
                     self.clear(action)
         if self.stopped:
+            self._watch_while_stopped(r)
             return
         since = self.reset_at
-        limit = self.cfg.force_limit_n
-        if r.force_top_us >= since and not r.force_top_n <= limit:
-            self.trip(StopCause.FORCE_LIMIT, Node.FORCE_TOP, f"top cuff force {r.force_top_n:.2f} N > limit {limit:g} N")
-            return
-        if r.force_bottom_us >= since and not r.force_bottom_n <= limit:
-            self.trip(StopCause.FORCE_LIMIT, Node.FORCE_BOTTOM,
-                      f"bottom cuff force {r.force_bottom_n:.2f} N > limit {limit:g} N")
-            return
+        for node, name in ((Node.FORCE_TOP, "top"), (Node.FORCE_BOTTOM, "bottom")):
+            if self._judge_forces(node, name, r.take_window(node), since):
+                return
         if r.stepper_us >= since and r.stepper_fault is not StepperFault.NONE:
             self.trip(_DRIVER_FAULT_CAUSE[r.stepper_fault], Node.STEPPER,
                       f"stepper driver reports {r.stepper_fault.name.lower()} at position {r.position}")
@@ -146,6 +207,14 @@ class Supervisor:
             if bad.time_us >= since:
                 self.trip(StopCause.SIGNAL_INVALID, bad.sender, bad.message)
                 return
+        if len(r.counter_faults) > self._counter_seen:
+            bad = r.counter_faults[self._counter_seen]
+            self._counter_seen = len(r.counter_faults)
+            if bad.time_us >= since:
+                self.trip(StopCause.SPOOFED_FRAME, bad.sender, bad.message)
+                return
+        if self._bus_alarms(since):
+            return
         now = self.kernel.now
         timeout = self.fw.heartbeat_timeout_us
         for node in WATCHED_HEARTBEATS.values():
@@ -154,6 +223,87 @@ class Supervisor:
                 self.trip(StopCause.HEARTBEAT_LOST, node,
                           f"no heartbeat from {node.value} for {(now - last) / 1000:.1f} ms (timeout {timeout / 1000:g} ms)")
                 return
+
+    def _judge_forces(self, node: Node, name: str, w: ForceWindow, since: int) -> bool:
+        """Trip on the window's worst sample; returns whether it tripped."""
+        if w.count == 0:
+            return False
+        low, high = self.cfg.force_min_n, self.force_full_scale_n
+        plausible = f"a cuff force lies in [{low:g}, {high:g}] N"
+        if w.non_finite is not None and w.non_finite[0] >= since:
+            return self.trip(StopCause.SIGNAL_INVALID, node, f"{name} cuff force {w.non_finite[1]!r} is not a number "
+                             f"({plausible}): check the {node.value} sensor")
+        if w.low_us >= since and w.low_n < low:
+            return self.trip(StopCause.SIGNAL_INVALID, node, f"{name} cuff force {w.low_n:.2f} N is physically "
+                             f"impossible ({plausible}): check the {node.value} sensor")
+        if w.peak_us >= since and w.peak_n > high:
+            return self.trip(StopCause.SIGNAL_INVALID, node, f"{name} cuff force {w.peak_n:.2f} N is above the "
+                             f"sensor's full scale ({plausible}): check the {node.value} sensor")
+        limit = self.cfg.force_limit_n
+        if w.peak_us >= since and w.peak_n > limit:
+            extra = f" (one of {w.count} samples since the last pass)" if w.count > 1 else ""
+            return self.trip(StopCause.FORCE_LIMIT, node, f"{name} cuff force {w.peak_n:.2f} N > limit {limit:g} N{extra}")
+        return False
+
+    def _bus_alarms(self, since: int) -> bool:
+        """Act on the bus monitor's new alarms (a stop, or records while stopped); returns whether it tripped."""
+        mon = self.monitor
+        if mon is None or len(mon.alarms) <= self._alarms_seen:
+            return False
+        tripped = False
+        for alarm in mon.alarms[self._alarms_seen:]:
+            if alarm.time_us < since:
+                continue
+            if self.stopped:
+                self._record(alarm.cause, alarm.source, alarm.detail)
+            else:
+                tripped = self.trip(alarm.cause, alarm.source, alarm.detail) or tripped
+        self._alarms_seen = len(mon.alarms)
+        return tripped
+
+    def _flooded_since_trip(self) -> bool:
+        mon = self.monitor
+        return mon is not None and any(a.cause is StopCause.BUS_FLOOD and a.time_us >= self._trip_us
+                                       for a in mon.alarms[self._alarms_at_trip:])
+
+    def _watch_while_stopped(self, r: Readings) -> None:
+        """The checks that go on during a stop (see the module docstring)."""
+        now = self.kernel.now
+        self._bus_alarms(self._trip_us)
+        mon = self.monitor
+        if mon is not None and StopCause.STOP_NOT_SENT not in self._recorded and self._stop_frame_ok:
+            sent = bool(mon.own_stop_frames) and mon.own_stop_frames[-1] >= self._trip_us
+            if not sent and now - self._trip_us > self.cfg.stop_frame_deadline_us:
+                self._record(StopCause.STOP_NOT_SENT, Node.ARM_CTRL,
+                             f"the ProtectiveStop frame is not on the bus {(now - self._trip_us) / 1000:.1f} ms after the "
+                             f"trip (deadline {self.cfg.stop_frame_deadline_us / 1000:g} ms): the bus is blocked; the "
+                             "enable line has stopped the motor")
+        if r.stepper_us == self._status_seen_us:
+            return
+        self._status_seen_us = r.stepper_us
+        moved = ""
+        if self._standstill is None:
+            if r.stepper_state in (StepperState.STOPPED, StepperState.FAULT):
+                self._standstill = r.position
+            elif r.stepper_us - self._trip_us > self.cfg.motion_settle_us and not self._flooded_since_trip():
+                last = self._settled_status
+                if last is not None and last[1] != r.position:
+                    moved = (f"the stepper went from {last[1]} to {r.position} steps {(r.stepper_us - self._trip_us) / 1000:.1f} "
+                             "ms after the stop without ever reporting a standstill")
+                self._settled_status = (r.stepper_us, r.position)
+        elif r.position != self._standstill or r.stepper_state is StepperState.MOVING:
+            moved = (f"the stepper reports position {r.position} ({r.stepper_state.name.lower()}) after standing still at "
+                     f"{self._standstill} during the stop")
+        if moved:
+            event = self._record(StopCause.MOTION_WHILE_STOPPED, Node.STEPPER, moved)
+            if event is not None:
+                self.enable.drop(now)
+                self.counter = (self.counter + 1) & 0xFF
+                self.port.send(Frame.PROTECTIVE_STOP, {
+                    "StopActive": 1, "StopCause": int(StopCause.MOTION_WHILE_STOPPED),
+                    "StopSource": int(NodeNumber.STEPPER), "StopCounter": self.counter})
+                for fn in self.on_motion:
+                    fn(event)
 
     def check_value(self, name: str, value: float, low: float, high: float, source: Node) -> bool:
         """Trip ``signal_invalid`` unless ``low ≤ value ≤ high`` (NaN fails); returns whether it was valid."""
