@@ -52,6 +52,13 @@ class MonitorLimits:
     unknown_limit: int = 4
     load_limit: float = 0.9
     per_id: dict[int, int] = field(default_factory=dict)  # identifier → its own budget (fast cyclic frames)
+    #: On a wall clock, frames delayed by the host's lateness complete in bursts: every budget is scaled by
+    #: (window + slack) / window, as the deadlines get ``wall_clock_allowance_us``.
+    slack_us: int = 0
+
+    @property
+    def scale(self) -> float:
+        return (self.window_us + self.slack_us) / self.window_us
 
 
 class BusMonitor:
@@ -117,17 +124,17 @@ class BusMonitor:
         if frame is None:
             self.unknown += 1
             self._unknown_in_window += 1
-            if self._unknown_in_window > lim.unknown_limit:
+            if self._unknown_in_window > lim.unknown_limit * lim.scale:
                 self._alarm((StopCause.BUS_FLOOD, -1), StopCause.BUS_FLOOD, None,
                             f"{self._unknown_in_window} frames with identifiers the DBC does not define in "
                             f"{window_ms:g} ms (limit {lim.unknown_limit}; the latest 0x{fid:X}): a babbling node")
         else:
             n = self._counts[fid] = self._counts.get(fid, 0) + 1
-            budget = lim.per_id.get(fid, lim.per_id_limit)
+            budget = round(lim.per_id.get(fid, lim.per_id_limit) * lim.scale)
             if n > budget:
                 self._alarm((StopCause.BUS_FLOOD, fid), StopCause.BUS_FLOOD, info(frame).sender,
                             f"{frame.value} (0x{fid:03X}) sent {n} times in {window_ms:g} ms (budget {budget}): "
                             "a babbling node")
-        if self._busy_in_window > lim.load_limit * lim.window_us:
+        if self._busy_in_window > lim.load_limit * lim.window_us * lim.scale:
             self._alarm((StopCause.BUS_FLOOD, -2), StopCause.BUS_FLOOD, None,
                         f"bus load above {100 * lim.load_limit:.0f} % within {window_ms:g} ms: a flood")

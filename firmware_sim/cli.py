@@ -5,7 +5,7 @@ Usage::
     neurehab wheelchair [--image FILE --trusted-key KEY.pub] [--exercise NAME] [--patient PROFILE]
                         [--repetitions N] [--clock virtual|wall] [--seconds S] [--can-interface NAME]
                         [--can-channel NAME] [--can-log FILE] [--state-dir DIR] [--summary FILE.json]
-                        [--seed N] [--sensor-noise N] [--quiet] [--dock HOST:PORT]
+                        [--seed N] [--sensor-noise N] [--quiet] [--dock HOST:PORT] [--on-stop wait|exit]
 
 Without ``--image`` the wheelchair boots its active slot, provisioned on first start with the shipped KENV
 actor (``firmware_sim/images``). ``--image`` writes an image to the candidate slot and test-boots it; it
@@ -15,7 +15,16 @@ version counter, unsent telemetry survive a restart); without it everything live
 
 While running it prints a status line per second of kernel time (phase, repetition, angle, forces, inference
 latency, spikes per RL step), then the session summary; ``--summary`` writes the same as JSON.
-Exit codes: 0 the session ran (protective stops are reported, not errors), 1 image refused, 2 usage error.
+
+``--on-stop`` (default ``wait`` on a wall clock, ``exit`` on a virtual one): with ``exit`` a protective stop
+ends the session; with ``wait`` the chair stays stopped (motor off) until the documented reset — type ``r``
+and Enter on the terminal, or send a ResetCommand (0x020, ``ResetAction`` clear_stop) from a bench tool on the
+bus — then starts again from homing; the wait ends with ``--seconds`` or the session's time limit. Ctrl-C
+stops the motion, writes the summary and exits 130.
+
+Exit codes (:mod:`firmware_sim.outcome`, one table): 0 completed, 1 image refused (or an actor for another
+env), 2 usage error, 3 protective stop, 4 start refused, 5 fault (a firmware task raised, the watchdog fired, or
+a fault during a stop), 6 incomplete (0 of N repetitions reached the target), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import select
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -34,8 +44,9 @@ from firmware_sim.config import WheelchairConfig, load_exercise, shipped_exercis
 from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.frames import Phase
+from firmware_sim.outcome import ExitCode
 from firmware_sim.summary import summarise, text
-from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY, Wheelchair
+from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY, OnStop, Wheelchair
 from neuromorphic_coproc import CoprocError, load_public_key
 from rtos import VirtualClock, WallClock
 
@@ -90,6 +101,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the patient and the sensor noise (default 0)")
     p.add_argument("--sensor-noise", type=_noise, default=None, metavar="N", help="force sensor noise std in N (0: off)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--on-stop", choices=[o.value for o in OnStop], default=None,
+                   help="after a protective stop: wait for the reset (r + Enter, or a ResetCommand on the bus) and "
+                   "start again, or exit (default: wait on a wall clock, exit on a virtual one)")
     p.add_argument("--dock", default=None, metavar="HOST:PORT", help="dock before and after the session (needs "
                    "--state-dir with an identity from 'neurehab dock add-device'): receive a queued image, upload telemetry")
     return p
@@ -133,21 +147,36 @@ def main(argv: list[str]) -> int:
         wheelchair = Wheelchair(cfg, image=image, trusted_keys=keys, clock=clock, bus=bus, flash=flash, seed=ns.seed)
     except (ConfigError, FirmwareError, CoprocError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
+        return int(ExitCode.USAGE)
+    on_stop = OnStop(ns.on_stop) if ns.on_stop is not None else OnStop.WAIT if ns.clock == "wall" else OnStop.EXIT
     with wheelchair as w:
         if w.refused:
             print(f"{prog}: {w.refused}; the wheelchair stays idle and safe (phase {Phase.IDLE.name.lower()})", file=sys.stderr)
         tty = sys.stdout.isatty()
+        keys_in = on_stop is OnStop.WAIT and sys.stdin.isatty()
         shown = [-1]
+        told = [False]
 
         def tick(wc: Wheelchair) -> None:
+            if on_stop is OnStop.WAIT and wc.firmware.supervisor.stopped:
+                if not told[0]:
+                    told[0] = True
+                    print(f"\n{prog}: protective stop ({wc.firmware.supervisor.cause.name.lower()}): waiting for the "
+                          "reset (r + Enter, or a ResetCommand on the bus)", flush=True)
+                if keys_in and select.select([sys.stdin], [], [], 0)[0] and sys.stdin.readline().strip().lower() == "r":
+                    wc.send_reset()
+            elif told[0]:
+                told[0] = False
             second = wc.kernel.now // 1_000_000
             if ns.quiet or (not tty and second == shown[0]):
                 return
             shown[0] = second
             print(("\r" if tty else "") + _status(wc), end="" if tty else "\n", flush=True)
 
-        w.run_session(ns.seconds, on_tick=tick)
+        try:
+            w.run_session(ns.seconds, on_tick=tick, on_stop=on_stop)
+        except KeyboardInterrupt:
+            w.interrupt()  # motion off now; the summary below says the session was interrupted
         if tty and not ns.quiet:
             print()
         summary = summarise(w)
@@ -160,8 +189,8 @@ def main(argv: list[str]) -> int:
             ns.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
         except OSError as exc:
             print(f"{prog}: error: cannot write --summary {str(ns.summary)!r}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
-    return 1 if w.refused else 0
+            return int(ExitCode.USAGE)
+    return int(summary["outcome"]["exit_code"])
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -69,7 +69,7 @@ class Firmware:
 
     def __init__(self, kernel: Kernel, bus: CanBus, cfg: WheelchairConfig, coproc: CoprocessorNode, flash: Flash,
                  kind: EnvKind, env_cfg: KinematicConfig | DynamicConfig, target_steps: int, actor_reason: str,
-                 enable: EnableLine | None = None) -> None:
+                 enable: EnableLine | None = None, wall_allowance_us: int = 0) -> None:
         fw = cfg.firmware
         self.kernel = kernel
         self.cfg = cfg
@@ -83,7 +83,8 @@ class Firmware:
         fast = max(sc.flood_frames_per_id, 2 * math.ceil(sc.flood_window_us / cfg.sensors.period_us))
         self.monitor = BusMonitor(bus, Node.ARM_CTRL, MonitorLimits(
             window_us=sc.flood_window_us, per_id_limit=sc.flood_frames_per_id, unknown_limit=sc.flood_unknown_frames,
-            load_limit=sc.flood_load_limit, per_id={Frame.FORCE_TOP.frame_id: fast, Frame.FORCE_BOTTOM.frame_id: fast}))
+            load_limit=sc.flood_load_limit, per_id={Frame.FORCE_TOP.frame_id: fast, Frame.FORCE_BOTTOM.frame_id: fast},
+            slack_us=wall_allowance_us))
         self.enable = enable if enable is not None else EnableLine()
         self.supervisor = Supervisor(kernel, self.port, self.readings, sc, fw, lambda: self.exercise.phase,
                                      force_full_scale_n=cfg.sensors.full_scale_n, enable=self.enable,
@@ -178,6 +179,11 @@ class Firmware:
             rep.cause = cause
             rep.position = self.readings.position
             rep.rl_steps = self.control.stats.rl_steps - self._rep_steps_at_start
+
+    def open_repetition(self) -> tuple[int, int]:
+        """RL steps run so far in the repetition in progress, and the step counter now (for a summary of a
+        session that ended during a flexion: its record is closed only when the flexion ends)."""
+        return self.control.stats.rl_steps - self._rep_steps_at_start, self.readings.position
 
     def _enter_extension(self, ex: Exercise) -> None:
         cfg = self.cfg.exercise

@@ -5,8 +5,17 @@
 * ``image``: the actor that ran (file digest, version, env, neuron, T, τ, slot, test boot, confirmed) or why
   none did (``refused``);
 * ``session``: repetitions asked / done (target reached), each repetition's record (outcome, cause, RL
-  steps, env return for KENV actors), the final phase;
+  steps, env return for KENV actors; a repetition the session ended during is ``unfinished`` with the RL
+  steps and step counter it had reached), the final phase; ``image.revert_at_next_boot`` when a test boot
+  ended unconfirmed (the bootloader reverts to the active image at the next start);
 * ``protective_stops``: every stop with time, cause, source, detail; ``stop_causes``: counts by cause;
+* ``faults``: every firmware task / hardware-model exception the kernel recorded (task, exception, message)
+  and every fault the supervisor recorded while a stop was already in force (motion while stopped, a stop
+  frame that could not be sent, a flood or spoof seen during the stop), each with ``what`` in one line;
+* ``outcome``: the exit code, its name and a one-line reason (:func:`firmware_sim.outcome.outcome`, the one
+  table of ``neurehab wheelchair``'s exit codes); ``interrupted`` (Ctrl-C);
+* ``safety``: the drive's enable line (drops, state now), the bus monitor's counts (frames, unknown
+  identifiers, spoofed own identifiers) and force samples lost (sequence counter jumps);
 * ``tasks``: per firmware task the kernel's statistics (activations, jobs, CPU share, response min / mean /
   p99 / max, deadline misses) and the analysis' predicted worst-case response time beside the observed
   maximum (``can_rx`` and ``control`` from the firmware's own measurements; ``control``'s prediction is the
@@ -24,7 +33,9 @@
   (``torn_lines_cut`` 0 or 1, ``torn_bytes_cut``) and unreadable lines skipped; this session's number
   ``session`` and the sequence numbers ``first_seq`` … ``last_seq`` its records were given (None without a
   record; the records' own ``session`` / ``seq`` fields, :mod:`firmware_sim.tasks.telemetry`);
-* ``time``: kernel time, wall time, real-time factor, clock and (wall clock) lateness.
+* ``time``: kernel time, wall time, real-time factor, clock and (wall clock) lateness; ``host_late``: a wall
+  clock ran late while deadlines were missed (``deadline_misses``) though the analysis says schedulable — the
+  misses are then the host's lateness, not the modelled schedule's.
 """
 
 from __future__ import annotations
@@ -33,6 +44,7 @@ import math
 from collections import Counter
 from typing import Any
 
+from firmware_sim.outcome import outcome
 from firmware_sim.wheelchair import Wheelchair
 from rtos.stats import Histogram
 
@@ -78,11 +90,24 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
     port_rx = {p.node.value: {"rx": p.counters.rx, "rx_dropped": p.counters.rx_dropped, "tx": p.counters.tx,
                               "tx_dropped": p.counters.tx_dropped} for p in w.bus.ports}
     reps = [r.as_dict() for r in ex.repetitions]
+    if reps and reps[-1]["outcome"] == "unfinished":  # the session ended during this flexion
+        reps[-1]["rl_steps"], reps[-1]["position"] = fw.open_repetition()
+        reps[-1]["cause"] = reps[-1]["cause"] or (
+            "the session ended during it" + (f": {w.report.message}" if w.report is not None and w.report.message else ""))
     done = sum(1 for r in ex.repetitions if r.outcome.value == "target_reached")
-    stops = [e.as_dict() for e in fw.supervisor.events if e.cause.value != 0]
+    stops = [e.as_dict() for e in fw.supervisor.events if e.cause.value != 0 and not e.during_stop]
+    faults: list[dict[str, Any]] = [
+        {"time_us": f.time_us, "source": f.source, "exception": f.exception, "message": f.message,
+         "what": f"{f.source} raised {f.exception}: {f.message}"} for f in w.kernel.faults]
+    faults += [{**e.as_dict(), "what": f"{e.cause.name.lower()} during the stop: {e.detail}"}
+               for e in fw.supervisor.events if e.during_stop]
+    if fw.exercise.phase.name == "FAULT" and not faults:
+        faults.append({"time_us": fw.exercise.s.phase_since_us, "what": "the exercise is in its fault phase"})
     img = w.boot.image
     image: dict[str, Any] = {"slot": w.boot.slot.value, "boot": w.boot.reason, "test_boot": w.boot.testing,
-                             "confirmed": w.confirmed, "refused": w.refused, "runs": not w.actor_reason,
+                             "confirmed": w.confirmed, "revert_at_next_boot": w.boot.testing and not w.confirmed,
+                             "refused": w.refused, "runs": not w.actor_reason,
+                             "refused_at_boot": w.boot.reason if "refused at boot" in w.boot.reason else "",
                              "reason": w.actor_reason}
     if img is not None and not w.refused:
         net = img.network
@@ -91,17 +116,27 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
                      env=w.kind.value, metadata=img.description.get("metadata", {}))
     rep = w.report
     lat = kstats.lateness
-    return {
+    misses = sum(t["deadline_misses"] for t in tasks)
+    mon = fw.monitor
+    summary: dict[str, Any] = {
         "image": image,
         "patient": w.cfg.patient,
         "seed": w.seed,
         "exercise": w.cfg.exercise.name,
         "session": {"repetitions_target": w.cfg.exercise.repetitions, "repetitions_done": done,
-                    "complete": ex.session_complete, "phase": fw.exercise.phase.name.lower(),
+                    "complete": ex.session_complete, "time_limited": w.time_limited,
+                    "phase": fw.exercise.phase.name.lower(),
                     "start_refused": ex.start_refused, "repetitions": reps,
                     "returns": [r["return"] for r in reps if r["return"] is not None]},
         "protective_stops": stops,
         "stop_causes": dict(Counter(s["cause"] for s in stops)),
+        "faults": faults,
+        "interrupted": w.interrupted,
+        "restarts_after_reset": w.restarts,
+        "safety": {"enable_line_high": fw.enable.high, "enable_line_drops": fw.enable.drops,
+                   "bus_monitor": {"frames": mon.frames, "unknown_id": mon.unknown, "spoofed_own_id": mon.spoofed,
+                                   "alarms": len(mon.alarms)},
+                   "force_samples_lost": fw.readings.samples_lost},
         "tasks": tasks,
         "analysis": {"schedulable": bound.schedulable, "cpu_schedulable": bound.cpu_schedulable,
                      "control_bound_us": bound.bound_us, "control_deadline_us": bound.deadline_us,
@@ -137,8 +172,13 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
         "time": {"clock": kstats.clock.value, "deadline_allowance_us": w.allowance_us, "kernel_s": w.kernel.now / 1e6, "wall_s": kstats.wall_s,
                  "real_time_factor": kstats.real_time_factor, "stop_reason": None if rep is None else rep.reason.value,
                  "lateness": None if lat is None else {"count": lat.count, "mean_us": lat.mean_us, "p99_us": lat.p99_us,
-                                                        "max_us": lat.max_us}},
+                                                        "max_us": lat.max_us},
+                 "deadline_misses": misses,
+                 "host_late": bool(misses and lat is not None and lat.max_us > 0 and bound.schedulable)},
     }
+    end, reason = outcome(summary)
+    summary["outcome"] = {"exit_code": int(end.exit_code), "name": end.value, "reason": reason}
+    return summary
 
 
 def _fmt(x: float | None, spec: str = ".1f") -> str:
@@ -154,6 +194,9 @@ def text(summary: dict[str, Any]) -> str:
         lines.append(f"actor: {img['metadata'].get('run', '?')} ({img['env']}), {img['quant']} {img['neuron']} T={img['T']} "
                      f"tau={img['tau']} hidden={img['hidden']} version {img['version']} key {img['key_id']} "
                      f"[{img['boot']}{', confirmed' if img['confirmed'] else ''}]")
+        if img.get("revert_at_next_boot"):
+            lines.append("  the test boot was not confirmed (no repetition reached its target without a stop): the next "
+                         "boot reverts to the active image")
     else:
         lines.append(f"no actor runs: {img['reason']}")
     lines.append(f"session: {ses['repetitions_done']} of {ses['repetitions_target']} repetitions done, final phase "
@@ -168,6 +211,11 @@ def text(summary: dict[str, Any]) -> str:
             lines.append(f"  {e['time_us'] / 1e6:.6f} s {e['cause']} from {e['source']} in {e['phase']}: {e['detail']}")
     else:
         lines.append("protective stops: none")
+    if s["faults"]:
+        lines.append(f"faults: {len(s['faults'])}")
+        for f in s["faults"]:
+            lines.append(f"  {f['time_us'] / 1e6:.6f} s {f['what']}")
+    lines.append(f"patient {s['patient']}, exercise {s['exercise']}, seed {s['seed']}")
     lines.append("")
     lines.append(f"{'task':<10} {'prio':>4} {'period':>7} {'jobs':>6} {'cpu %':>6} {'resp mean':>9} {'p99':>6} {'max':>6} "
                  f"{'predicted':>9} {'misses':>6}")
@@ -207,10 +255,16 @@ def text(summary: dict[str, Any]) -> str:
         lat = t["lateness"]
         lines.append(f"wall-clock lateness over {lat['count']} waits: mean {lat['mean_us']:.1f} µs, p99 {lat['p99_us']} µs, "
                      f"max {lat['max_us']} µs")
+    if t.get("host_late"):
+        lines.append(f"  the {t['deadline_misses']} deadline misses above come from the host running late (the analysis "
+                     "says schedulable): they are the emulation's lateness on this machine, not the modelled firmware's; "
+                     "--clock virtual shows the model's own")
     tel = s["telemetry"]
     lines.append(f"telemetry: {tel['recorded']} RL-step records, {tel['unsent']} unsent in "
                  f"{'the state directory' if tel['persistent'] else 'RAM (no --state-dir)'}"
                  + (f"; a torn last line ({tel['torn_bytes_cut']} bytes, power lost mid-write) was cut off at boot"
                     if tel["torn_lines_cut"] else "")
                  + (f"; {tel['skipped_lines']} unreadable lines skipped" if tel["skipped_lines"] else ""))
+    o = s["outcome"]
+    lines.append(f"outcome: {o['name'].replace('_', ' ')} (exit {o['exit_code']}): {o['reason']}")
     return "\n".join(lines)

@@ -16,7 +16,8 @@
    (:mod:`firmware_sim.nodes.stepper_process`) and :class:`~firmware_sim.nodes.remote_stepper.RemoteStepper`
    makes the plant follow the rotor position it reports;
 5. the firmware (:class:`~firmware_sim.firmware.Firmware`). On a wall clock its sensor, coprocessor and
-   stepper deadlines get ``firmware.wall_clock_allowance_us`` more: the emulation is itself late by the host's
+   stepper deadlines, the supervisor's stop-frame deadline and motion settle time, and the bus monitor's
+   budgets get ``firmware.wall_clock_allowance_us`` more: the emulation is itself late by the host's
    scheduling (the clock reports it), which a real controller is not.
 
 The plant's repetitions are bracketed by the exercise's transitions (entering ``flexion`` begins one, leaving
@@ -25,10 +26,17 @@ repetition reached its target with no protective stop (the self-check); otherwis
 
 :meth:`Wheelchair.run_session` presses start and runs until the session is over (complete, stopped,
 refused) or ``seconds`` of kernel time; :mod:`firmware_sim.summary` turns the result into the report.
+With ``on_stop=OnStop.WAIT`` a protective stop does not end the session: the wheelchair waits (motor off,
+enable line low) for the documented reset — a ResetCommand on the bus, from :meth:`send_reset` (the
+operator's key) or a bench tool — and then presses start again, so the session restarts from homing. When a
+firmware task or a hardware model raises and the kernel stops on the fault, the supervisor trips
+``internal_fault`` (the enable line drops) so the emulation ends as safely as a real controller's fault
+handler would leave the drive; :meth:`interrupt` does the same for Ctrl-C.
 """
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -41,7 +49,7 @@ from firmware_sim.config import WheelchairConfig
 from firmware_sim.enable_line import EnableLine
 from firmware_sim.firmware import Firmware
 from firmware_sim.flash import Flash, RamFlash
-from firmware_sim.frames import Frame, Node, Phase, ResetAction, info
+from firmware_sim.frames import Frame, Node, Phase, ResetAction, StopCause, info
 from firmware_sim.nodes.coproc import CoprocessorNode
 from firmware_sim.nodes.force import ForceSensorNode
 from firmware_sim.nodes.remote_stepper import RemoteStepper
@@ -57,6 +65,13 @@ SHIPPED_KEY = IMAGE_DIR / "shipped.pub"
 DEFAULT_PROFILE = "loihi"
 #: Kernel time after the session ends during which the wheelchair keeps running (telemetry flush, last frames).
 TAIL_US = 200_000
+
+
+class OnStop(enum.Enum):
+    """What a protective stop does to the session (``--on-stop``)."""
+
+    EXIT = "exit"  # the session ends (after TAIL_US)
+    WAIT = "wait"  # wait for the reset, then start again
 
 
 class Wheelchair:
@@ -83,9 +98,12 @@ class Wheelchair:
             # close would turn that into protective stops the wheelchair would never see.
             fw = cfg.firmware
             self.allowance_us = a = fw.wall_clock_allowance_us
+            sc = cfg.safety
             cfg = replace(cfg, firmware=replace(fw, sensor_deadline_us=fw.sensor_deadline_us + a,
                                                 coproc_deadline_us=fw.coproc_deadline_us + a,
-                                                stepper_timeout_us=fw.stepper_timeout_us + a))
+                                                stepper_timeout_us=fw.stepper_timeout_us + a),
+                          safety=replace(sc, stop_frame_deadline_us=sc.stop_frame_deadline_us + a,
+                                         motion_settle_us=sc.motion_settle_us + a))
         self.cfg = cfg
         self.seed = seed
         self.flash = flash if flash is not None else RamFlash()
@@ -126,12 +144,16 @@ class Wheelchair:
         self.sensors = [ForceSensorNode(self.kernel, self.bus, self.plant, node, self.cfg.sensors, seed)
                         for node in (Node.FORCE_TOP, Node.FORCE_BOTTOM)]
         self.firmware = Firmware(self.kernel, self.bus, self.cfg, self.coproc, self.flash, kind, self.plant.cfg,
-                                 self.plant.target_steps(), reason, enable=self.enable)
+                                 self.plant.target_steps(), reason, enable=self.enable,
+                                 wall_allowance_us=self.allowance_us)
         self.operator = self.bus.attach(Node.OPERATOR, queue=False)
         self.confirmed = False
         self.report: RunReport | None = None
         self.firmware.exercise.listeners.append(self._on_transition)
         self._reset_counter = 0
+        self.interrupted = False
+        self.time_limited = False  # run_session's time limit came before the end of the session
+        self.restarts = 0  # starts pressed again after a reset (OnStop.WAIT)
 
     # ------------------------------------------------------------------ boot
     def _boot(self, image: bytes | None) -> BootResult:
@@ -167,15 +189,15 @@ class Wheelchair:
         self.operator.send(Frame.RESET_COMMAND, {"ResetAction": int(action), "ResetCounter": self._reset_counter})
 
     # ------------------------------------------------------------------ running
-    def session_over(self) -> bool:
-        """Complete, stopped, faulted, or refused to start."""
+    def session_over(self, on_stop: OnStop = OnStop.EXIT) -> bool:
+        """Complete, refused to start, or (``OnStop.EXIT``) stopped or faulted."""
         ex = self.firmware.exercise
         s = ex.s
-        return (s.session_complete and ex.phase is Phase.IDLE) or ex.phase in (Phase.PROTECTIVE_STOP, Phase.FAULT) \
-            or bool(s.start_refused)
+        stopped = on_stop is OnStop.EXIT and ex.phase in (Phase.PROTECTIVE_STOP, Phase.FAULT)
+        return (s.session_complete and ex.phase is Phase.IDLE) or stopped or bool(s.start_refused)
 
     def run_session(self, seconds: float | None = None, *, on_tick: Callable[[Wheelchair], None] | None = None,
-                    tick_us: int = 100_000) -> RunReport:
+                    tick_us: int = 100_000, on_stop: OnStop = OnStop.EXIT) -> RunReport:
         """Press start and run until the session is over (plus :data:`TAIL_US`) or ``seconds`` of kernel time."""
         k = self.kernel
         limit = None if seconds is None else k.now + round(seconds * 1e6)
@@ -186,19 +208,40 @@ class Wheelchair:
         self.firmware.start()
         end_at: int | None = None
         report = None
+        exercise = self.firmware.exercise
+        was_stopped = False
         while True:
             target = min(limit, k.now + tick_us) if end_at is None else min(limit, end_at)
             report = k.run(until_us=target)
+            if report.reason is StopReason.FAULT:
+                self.report = report
+                self.fault_stop(report.message)
             if on_tick is not None:
                 on_tick(self)
             if report.reason is not StopReason.UNTIL or k.now >= limit:
+                self.time_limited = report.reason is StopReason.UNTIL and end_at is None
                 break
             if end_at is not None and k.now >= end_at:
                 break
-            if end_at is None and self.session_over():
+            stopped = exercise.phase in (Phase.PROTECTIVE_STOP, Phase.FAULT)
+            if on_stop is OnStop.WAIT and was_stopped and exercise.phase is Phase.IDLE \
+                    and not exercise.s.session_complete:
+                self.restarts += 1
+                self.firmware.start()  # reset done: the operator's start again
+            was_stopped = stopped
+            if end_at is None and self.session_over(on_stop):
                 end_at = k.now + TAIL_US
         self.report = report
         return report
+
+    def fault_stop(self, why: str) -> None:
+        """The kernel stopped on a fault: drop the drive's enable as a controller's fault handler would."""
+        self.firmware.supervisor.trip(StopCause.INTERNAL_FAULT, Node.ARM_CTRL, f"firmware fault: {why}")
+
+    def interrupt(self) -> None:
+        """Ctrl-C: stop the motion now (enable line low, ProtectiveStop queued) and mark the session interrupted."""
+        self.interrupted = True
+        self.firmware.supervisor.trip(StopCause.OPERATOR, Node.OPERATOR, "session interrupted (Ctrl-C)")
 
     def close(self) -> None:
         self.bus.shutdown()

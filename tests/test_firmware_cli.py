@@ -22,7 +22,8 @@ def test_a_short_session_prints_status_and_writes_summary_log_and_state(tmp_path
     rc = main([*QUICK, "--seconds", "2.5", "--summary", str(summary), "--can-log", str(log), "--state-dir", str(state),
                "--seed", "2", "--patient", "sinusoidal"])
     out = capsys.readouterr().out
-    assert rc == 0
+    assert rc == 0  # the 2.5 s asked for ran, without a stop or a fault; the first repetition is still running
+    assert "outcome: time limit (exit 0): the time limit ended the session first: 0 of 1 repetitions" in out
     assert "flexion" in out and "angle" in out and "spikes/step" in out  # the live status line
     assert "protective stops: none" in out and "predicted" in out and "ForceTop" in out
     data = json.loads(summary.read_text())
@@ -32,6 +33,9 @@ def test_a_short_session_prints_status_and_writes_summary_log_and_state(tmp_path
     assert data["coprocessor"]["spikes_per_rl_step"]["mean"] > 0 and data["bus"]["load"] > 0
     assert log.stat().st_size > 0 and (state / "slot-active.img").read_bytes() == DEFAULT_IMAGE.read_bytes()
     assert data["telemetry"]["persistent"] and data["telemetry"]["unsent"] > 0
+    (rep,) = data["session"]["repetitions"]  # the unfinished repetition says how far it got
+    assert rep["outcome"] == "unfinished" and rep["rl_steps"] == data["coprocessor"]["inferences"] > 0
+    assert rep["position"] > 0 and f"unfinished after {rep['rl_steps']} RL steps at step {rep['position']}" in out
 
 
 def test_a_refused_image_exits_1_and_stays_idle(tmp_path: Path, capsys) -> None:
