@@ -324,6 +324,23 @@ def _wheelchair(fig: dict) -> list[str]:
     return lines
 
 
+@table("safety_reaction", "safety_reaction.json")
+def _safety_reaction(fig: dict) -> list[str]:
+    rows = []
+    for r in fig["triggers"]:
+        frame = "—" if r["frame_after_onset_us"] is None else str(r["frame_after_onset_us"])
+        goal = f"≤ {r['window_us'] // 1000} ms window + period" if r["flood"] else f"≤ {r['goal_us']}"
+        rows.append([r["trigger"], r["hazard"], r["cause"], str(r["reaction_us"]), frame, str(r["pulses_after_trip"]),
+                     goal, "yes" if r["meets_goal"] else "NO"])
+    t = Table(["trigger", "hazard", "stop cause", "onset → trip (motion off), µs", "onset → stop frame, µs",
+               "pulses after trip", "goal, µs", "met"], rows, "lllrrrlr")
+    worst = max((r["reaction_us"] for r in fig["triggers"] if not r["flood"]), default=0)
+    return [*t.lines(), "", f"Worst reaction of the non-flood triggers {worst} µs; pulses after any trip: "
+            f"{sum(r['pulses_after_trip'] for r in fig['triggers'])} in all. The trip drops the drive's enable line, "
+            "so motion ends at the trip; the stop frame follows (after the whole flood when the flood's identifier "
+            "is below 0x010, as on real CAN)."]
+
+
 @table("denv_pace", "denv_pace.json")
 def _denv_pace(fig: dict) -> list[str]:
     def opt(x: float | None, fmt: str = "{:.2f}") -> str:

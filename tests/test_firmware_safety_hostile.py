@@ -212,3 +212,63 @@ def test_hazard_bus_flood_a_burst_of_unknown_identifiers(watched) -> None:
     (stop,) = _stops(m)
     assert stop.cause is StopCause.BUS_FLOOD and "identifiers the DBC does not define" in stop.detail
     _no_pulse_after(m, stop.time_us)
+
+
+def test_hazard_fuzz_10000_hostile_frames_no_crash_and_no_motion_while_stopped(watched) -> None:
+    """10 000 frames — fuzz on every identifier, a flood at 0x001, spoofed releases and commands, some read from
+    the wire — with the operator resetting and restarting every 0.5 s: no task or hardware model raises, and
+    the rotor never moves while the supervisor is stopped (each pulse is checked the instant it happens)."""
+    m = watched()
+    w = m.w
+    rng = __import__("random").Random(24)
+    sup = w.firmware.supervisor
+    moved_while_stopped: list[int] = []
+    pulse = w.plant.on_pulse
+
+    def watched_pulse(direction: int, t_us: int, interval_us: int) -> None:
+        if sup.stopped or not w.enable.high:
+            moved_while_stopped.append(t_us)
+        pulse(direction, t_us, interval_us)
+
+    w.plant.on_pulse = watched_pulse  # type: ignore[method-assign]
+    t0 = w.kernel.now
+    sent = [0]
+
+    def send(how, msg: can.Message) -> None:
+        sent[0] += 1
+        how(msg)
+
+    def fuzz() -> can.Message:
+        fid = rng.choice([rng.randrange(0x800), *(f.frame_id for f in Frame)])
+        return can.Message(arbitration_id=fid, data=bytes(rng.randrange(256) for _ in range(rng.randrange(9))),
+                           is_extended_id=False)
+
+    for i in range(5000):  # fuzz, spread over 5 s
+        w.kernel.call_at(t0 + 1000 * i, send, w.bus.inject, fuzz())
+    for i in range(1000):  # fuzz read from the wire (another process)
+        w.kernel.call_at(t0 + 4000 * i + 500, send, w.bus.receive_external, fuzz())
+    flood = can.Message(arbitration_id=0x001, data=b"\xff" * 8, is_extended_id=False)
+    w.kernel.call_at(t0 + 1_200_000, lambda: [send(w.bus.inject, flood) for _ in range(3000)])
+    release = encode(Frame.PROTECTIVE_STOP, {"StopActive": 0, "StopCause": 0, "StopSource": 0, "StopCounter": 1})
+    move = encode(Frame.STEPPER_COMMAND, {"StepDelay": 1000, "StepCount": 200, "StepDirection": 0, "CommandCounter": 5})
+    for i in range(1000):
+        w.kernel.call_at(t0 + 2_500_000 + 1000 * i, send, w.bus.inject, release if i % 2 else move)
+    for k in range(10):  # the operator: reset and start again, every 0.5 s
+        w.kernel.call_at(t0 + 500_000 * (k + 1), w.send_reset)
+        w.kernel.call_at(t0 + 500_000 * (k + 1) + 50_000, w.firmware.start)
+    m.run(t0 + 6_000_000)
+    assert sent[0] >= 10_000
+    assert not w.kernel.faults, w.kernel.faults
+    assert not moved_while_stopped, moved_while_stopped[:5]
+    resets = [e.time_us for e in sup.events if e.cause is StopCause.NONE]
+    assert resets and any(t > resets[0] for t in w.stepper.pulse_times)  # it did move between the stops
+    causes = {e.cause for e in sup.events}
+    assert {StopCause.BUS_FLOOD, StopCause.SPOOFED_FRAME} <= causes  # the hostile traffic was noticed
+
+
+def test_the_reaction_time_benchmark_runs_on_a_tiny_budget(capsys) -> None:
+    from benchmarks.safety_reaction import main as bench
+
+    assert bench(["--triggers", "force_spike,spoofed_release", "--after-s", "0.05", "--results", "none"]) == 0
+    out = capsys.readouterr().out
+    assert "force_spike      force_limit" in out and "pulses after trip 0  ok" in out and "MISSES" not in out
