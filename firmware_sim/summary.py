@@ -200,7 +200,11 @@ def text(summary: dict[str, Any]) -> str:
     else:
         lines.append(f"no actor runs: {img['reason']}")
     lines.append(f"session: {ses['repetitions_done']} of {ses['repetitions_target']} repetitions done, final phase "
-                 f"{ses['phase']}" + (f"; start refused: {ses['start_refused']}" if ses["start_refused"] else ""))
+                 f"{ses['phase']}" + (f"; start refused: {ses['start_refused']}" if ses["start_refused"] else "")
+                 + ("; cut short by the time limit" if ses.get("time_limited") else ""))
+    if s.get("restarts_after_reset"):
+        lines.append(f"  started again {s['restarts_after_reset']} time(s) after a reset (--on-stop wait): each start "
+                     "begins the session again from homing, so repetition numbers restart at 1")
     for r in ses["repetitions"]:
         ret = "" if r["return"] is None else f", return {r['return']:.2f}"
         cause = f" ({r['cause']})" if r["cause"] else ""
