@@ -1,0 +1,65 @@
+"""The hostile-bus hazards on a ``remote`` bus: a bench tool in the wire's other end, a wheelchair on a wall clock.
+
+The same attacks as ``tests/test_firmware_safety_hostile.py`` (virtual bus), sent by a python-can-remote client
+as a bench tool or an attacker on the rig would: a 250 N ForceTop spike, then a ProtectiveStop{StopActive 0}
+and a StepperCommand{50 steps}, then the operator's ResetCommand. What is judged holds under host lateness
+(it does not depend on when the frames arrive): the cause of the stop, the spoofs recorded, no rotor step
+after the trip, and the reset path working. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import can
+
+from firmware_sim.bus import BusConfig
+from firmware_sim.config import WheelchairConfig, load_exercise
+from firmware_sim.frames import Frame, Phase, StopCause, encode
+from firmware_sim.wheelchair import OnStop, Wheelchair
+from rtos import WallClock
+from tests.test_firmware_remote import server  # noqa: F401  (fixture)
+
+
+def test_hazard_spoofed_release_over_a_remote_bus_spike_release_and_command(server) -> None:  # noqa: F811
+    cfg = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
+    cfg = replace(cfg, firmware=replace(cfg.firmware, wall_clock_allowance_us=200_000, heartbeat_timeout_us=2_000_000,
+                                        watchdog_periods=200))
+    bench = can.Bus(interface="remote", channel=server)
+    steps: list[str] = []
+
+    def tool(w: Wheelchair) -> None:
+        sup = w.firmware.supervisor
+        if not steps and w.firmware.exercise.phase is Phase.FLEXION and w.kernel.now > 1_500_000:
+            bench.send(encode(Frame.FORCE_TOP, {"Force": 250.0, "SampleCounter": 0}))
+            steps.append("spike")
+        elif steps == ["spike"] and sup.stopped:
+            bench.send(encode(Frame.PROTECTIVE_STOP, {"StopActive": 0, "StopCause": 0, "StopSource": 0,
+                                                      "StopCounter": 0}))
+            bench.send(encode(Frame.STEPPER_COMMAND, {"StepDelay": 2000, "StepCount": 50, "StepDirection": 0,
+                                                      "CommandCounter": 99}))
+            steps.append("spoof")
+            steps.append(str(w.kernel.now))
+        elif len(steps) == 3 and w.kernel.now > int(steps[2]) + 500_000:
+            bench.send(encode(Frame.RESET_COMMAND, {"ResetAction": 1, "ResetCounter": 1}))
+            steps.append("reset")
+
+    try:
+        bus = BusConfig(interface="remote", channel=server, poll_us=500)
+        with Wheelchair(cfg, clock=WallClock(), bus=bus) as w:
+            w.run_session(seconds=5.0, on_tick=tool, on_stop=OnStop.WAIT)
+            events = w.firmware.supervisor.events
+            pulses = list(w.stepper.pulse_times)
+            stops = [e for e in events if e.cause is not StopCause.NONE and not e.during_stop]
+            during = {e.cause for e in events if e.during_stop}
+            resets = [e for e in events if e.cause is StopCause.NONE]
+            restarts = w.restarts
+    finally:
+        bench.shutdown()
+    assert steps[:2] == ["spike", "spoof"] and steps[-1] == "reset", steps
+    stop = stops[0]
+    assert stop.cause is StopCause.FORCE_LIMIT and "250.00 N" in stop.detail
+    assert StopCause.SPOOFED_FRAME in during  # the release and the command came from a second sender
+    assert resets, "the bench tool's ResetCommand did not clear the stop"
+    assert not [t for t in pulses if stop.time_us < t < resets[0].time_us], "the rotor moved during the stop"
+    assert restarts == 1
