@@ -30,7 +30,8 @@ been on the wire).
 
 Reception never raises into a task: a frame with an unknown identifier, a wrong length, an extended id, or
 the remote/error/FD flag is counted (:class:`BusCounters`) and dropped; a frame whose signals decode outside
-their DBC ranges is counted and delivered with ``RxFrame.error`` set, so the safety supervisor sees it. A full
+their DBC ranges, or whose end-to-end CRC fails (:data:`firmware_sim.frames.E2E_FRAMES`), is counted and
+delivered with ``RxFrame.error`` set, so the safety supervisor sees it. A full
 RX queue drops the new frame and counts it (``PortCounters.rx_dropped``), as a CAN FIFO overrun does.
 
 Example::
@@ -78,6 +79,7 @@ from firmware_sim.bus_config import (
 from firmware_sim.canlog import open_log
 from firmware_sim.errors import (
     BusConfigError,
+    E2EError,
     FrameFormatError,
     FrameLengthError,
     SenderError,
@@ -148,7 +150,8 @@ class PortCounters:
 @dataclass
 class BusCounters:
     """Bus-wide counts. ``frames`` completed on the timing model, ``external`` read from the wire; the rest are
-    frames counted and dropped on reception, by reason, and wire send/receive errors."""
+    frames counted and dropped on reception, by reason, frames delivered marked invalid (a signal out of range, a
+    failed end-to-end check), and wire send/receive errors."""
 
     frames: int = 0
     external: int = 0
@@ -156,6 +159,7 @@ class BusCounters:
     bad_length: int = 0
     bad_format: int = 0
     out_of_range: int = 0
+    e2e_errors: int = 0
     wire_errors: int = 0
     last_wire_error: str = ""
 
@@ -461,9 +465,12 @@ class CanBus:
         error = None
         try:
             frame, signals = decode(msg)
-        except SignalRangeError as exc:
+        except SignalRangeError as exc:  # E2EError too: delivered marked invalid, so the receivers act on it
             frame, signals, error = exc.frame, exc.decoded, exc  # type: ignore[assignment]
-            self.counters.out_of_range += 1
+            if isinstance(exc, E2EError):
+                self.counters.e2e_errors += 1
+            else:
+                self.counters.out_of_range += 1
         except UnknownFrameError:
             self.counters.unknown_id += 1
             return

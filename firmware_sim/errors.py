@@ -20,6 +20,7 @@ __all__ = [
     "FrameLengthError",
     "SignalError",
     "SignalRangeError",
+    "E2EError",
     "SenderError",
     "BusError",
     "BusConfigError",
@@ -64,6 +65,12 @@ class SignalRangeError(SignalError):
         self.frame = frame
         self.signals = signals
         self.decoded = decoded if decoded is not None else {}
+
+
+class E2EError(SignalRangeError):
+    """A protected frame whose end-to-end CRC does not match its identifier and data (a corrupted or forged
+    frame). Raised by decode like a range error, so the bus delivers the frame marked invalid (``RxFrame.error``)
+    and the receivers act on it as on any invalid frame; ``decoded`` holds what the data would have said."""
 
 
 class SenderError(FrameError):

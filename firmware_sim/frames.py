@@ -10,12 +10,13 @@ identifiers, classic CAN, Intel byte order, unused bits zero:
 =====  ======================  =============  =====  =====  ==============================================
 id     frame                   sender         bytes  cycle  signals (unit, range)
 =====  ======================  =============  =====  =====  ==============================================
-0x010  ProtectiveStop          ARM_CTRL       4      event  StopActive (0/1), StopCause (:class:`StopCause`),
-                                                            StopSource (:class:`NodeNumber`), StopCounter
-0x020  ResetCommand            OPERATOR       2      event  ResetAction (:class:`ResetAction`), ResetCounter
-0x100  StepperCommand          ARM_CTRL       7      event  StepDelay (µs, 0…16 777 215), StepCount (steps,
+0x010  ProtectiveStop          ARM_CTRL       5      event  StopActive (0/1), StopCause (:class:`StopCause`),
+                                                            StopSource (:class:`NodeNumber`), StopCounter, E2ECrc
+0x020  ResetCommand            OPERATOR       3      event  ResetAction (:class:`ResetAction`), ResetCounter,
+                                                            E2ECrc
+0x100  StepperCommand          ARM_CTRL       8      event  StepDelay (µs, 0…16 777 215), StepCount (steps,
                                                             0…65 535), StepDirection (:class:`StepDirection`),
-                                                            CommandCounter (0…255)
+                                                            CommandCounter (0…255), E2ECrc
 0x110  StepperStatus           STEPPER        8      10 ms  Position (steps, ±1 000 000), StepperState
                                                             (:class:`StepperState`), StepperFault
                                                             (:class:`StepperFault`), CommandEcho, StepsRemaining
@@ -41,6 +42,15 @@ is the default bit rate of :class:`firmware_sim.bus.CanBus`; its ``DBName`` make
 
 Signal values are numbers: scaled floats for scaled signals (Force, Angle), ints otherwise; value-table signals
 take and return the ints of the enums below (an ``IntEnum`` member may be passed directly).
+
+**End-to-end protection** (after AUTOSAR's E2E profiles) of the safety-relevant frames (:data:`E2E_FRAMES`:
+the stop, the reset, the stepper command): their last byte ``E2ECrc`` is a CRC-8 (SAE J1850: polynomial 0x1D,
+initial value and final XOR 0xFF) over the identifier (2 bytes, little-endian) and every other data byte
+(:func:`e2e_crc`); the frame's own counter (``StopCounter``, ``ResetCounter``, ``CommandCounter``) is its alive
+counter. :func:`encode` fills the CRC when the caller leaves ``E2ECrc`` out (a bench tool that encodes with
+cantools itself adds it with :func:`with_e2e`); :func:`decode` checks it and raises :class:`E2EError` — delivered
+by the bus as an invalid frame — when it does not match. The CRC protects against corruption and against
+senders that do not implement the profile (fuzz, babbling nodes), not against an attacker who does.
 """
 
 from __future__ import annotations
@@ -59,6 +69,7 @@ from cantools.database.can import Database
 from cantools.database.can import Message as DbcMessage
 
 from firmware_sim.errors import (
+    E2EError,
     FrameFormatError,
     FrameLengthError,
     SignalError,
@@ -90,6 +101,10 @@ __all__ = [
     "default_bitrate",
     "encode",
     "decode",
+    "E2E_FRAMES",
+    "E2E_SIGNAL",
+    "e2e_crc",
+    "with_e2e",
 ]
 
 #: The shipped DBC file.
@@ -183,6 +198,7 @@ class StopCause(IntEnum):
     BUS_FLOOD = 13
     SPOOFED_FRAME = 14
     STOP_NOT_SENT = 15
+    E2E_ERROR = 16
 
 
 class ResetAction(IntEnum):
@@ -386,6 +402,43 @@ def default_bitrate() -> int:
     return _load().bitrate
 
 
+#: The frames with end-to-end protection, and the name of their CRC signal (the frame's last byte).
+E2E_FRAMES: frozenset[Frame] = frozenset({Frame.PROTECTIVE_STOP, Frame.RESET_COMMAND, Frame.STEPPER_COMMAND})
+E2E_SIGNAL = "E2ECrc"
+
+
+def _crc8_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8 = _crc8_table()
+
+
+def e2e_crc(frame_id: int, data: bytes) -> int:
+    """CRC-8 SAE J1850 over ``frame_id`` (2 bytes, little-endian) and ``data`` without its last byte (the CRC)."""
+    crc = 0xFF
+    for b in (frame_id & 0xFF, (frame_id >> 8) & 0xFF, *data[:-1]):
+        crc = _CRC8[crc ^ b]
+    return crc ^ 0xFF
+
+
+def with_e2e(frame: Frame, signals: Mapping[str, SignalValue]) -> dict[str, SignalValue]:
+    """``signals`` with the ``E2ECrc`` they need (for a bench tool that encodes with cantools itself)."""
+    frame = Frame(frame)
+    out = {k: v for k, v in signals.items() if k != E2E_SIGNAL}
+    if frame not in E2E_FRAMES:
+        return out
+    msg = encode(frame, out)
+    out[E2E_SIGNAL] = msg.data[-1]
+    return out
+
+
 def _check_values(frame: Frame, signals: Mapping[str, Any], ranges: Mapping[str, tuple[float, float]]) -> None:
     if len(signals) != len(ranges) or any(k not in ranges for k in signals):
         unknown = [k for k in signals if k not in ranges]
@@ -417,6 +470,9 @@ def encode(frame: Frame, signals: Mapping[str, SignalValue], *, timestamp_s: flo
     if frame.__class__ is not Frame:
         frame = Frame(frame)
     message, ranges = _load().encoders[frame]
+    fill_crc = frame in E2E_FRAMES and E2E_SIGNAL not in signals
+    if fill_crc:
+        signals = {**signals, E2E_SIGNAL: 0}
     _check_values(frame, signals, ranges)
     try:
         # strict=False: _check_values has done cantools' range check already (and the DBC ranges fit the bits).
@@ -424,6 +480,9 @@ def encode(frame: Frame, signals: Mapping[str, SignalValue], *, timestamp_s: flo
                               strict=False)
     except Exception as exc:  # cantools' EncodeError et al.: name the frame, keep one line
         raise SignalRangeError(f"{frame.value}: {exc}", frame=frame) from None
+    if fill_crc:
+        data = bytearray(data)
+        data[-1] = e2e_crc(message.frame_id, data)
     return can.Message(timestamp=timestamp_s, arbitration_id=message.frame_id, is_extended_id=False,
                        data=data, dlc=message.length)
 
@@ -433,8 +492,9 @@ def decode(msg: can.Message, *, check_range: bool = True) -> tuple[Frame, dict[s
 
     Raises :class:`FrameFormatError` for an extended-id, remote, error or CAN FD frame,
     :class:`UnknownFrameError` for an identifier the DBC does not define, :class:`FrameLengthError` when the
-    data length is not the DBC's, and (with ``check_range``) :class:`SignalRangeError` when a decoded value
-    lies outside its DBC range — the error's ``decoded`` holds all decoded signals.
+    data length is not the DBC's, and (with ``check_range``) :class:`E2EError` when a protected frame's CRC does
+    not match and :class:`SignalRangeError` when a decoded value lies outside its DBC range — the error's
+    ``decoded`` holds all decoded signals.
     """
     if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
         kind = ("error" if msg.is_error_frame else "remote" if msg.is_remote_frame
@@ -450,6 +510,13 @@ def decode(msg: can.Message, *, check_range: bool = True) -> tuple[Frame, dict[s
                                f"the DBC says {message.length}")
     values = message.decode_simple(data, decode_choices=False, scaling=True)
     if check_range:
+        if frame in E2E_FRAMES:
+            want = e2e_crc(message.frame_id, data)
+            if data[-1] != want:
+                raise E2EError(f"{frame.value} (0x{message.frame_id:03X}) fails its end-to-end check: E2ECrc "
+                               f"0x{data[-1]:02X}, its identifier and data give 0x{want:02X} (a corrupted frame, or a "
+                               "sender without the E2E profile)", frame=frame, signals=(E2E_SIGNAL,),
+                               decoded=dict(values))
         for k, lo, hi in limits:
             if not lo <= values[k] <= hi:
                 ranges = _load().info[frame].ranges

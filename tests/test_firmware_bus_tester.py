@@ -23,6 +23,7 @@ from firmware_sim.frames import (
     StepperFault,
     StepperState,
     database,
+    with_e2e,
 )
 from rtos import Kernel, WallClock
 
@@ -40,6 +41,8 @@ class BenchStepper:
         bus.kernel.call_every(10_000, self.status)  # the DBC's 10 ms cycle
 
     def on_frame(self, rx: RxFrame) -> None:
+        if not rx.valid:
+            return
         s = rx.signals
         if rx.frame is Frame.STEPPER_COMMAND and self.state is not StepperState.STOPPED:
             sign = -1 if s["StepDirection"] == StepDirection.NEGATIVE else 1
@@ -84,7 +87,7 @@ def test_cantools_tester_drives_the_stepper_node(channel):
         def step(signals_sent, expect):
             """Send, let the device under test run 30 ms of its time, then expect its answer (bounded wait)."""
             name_sent, values = signals_sent
-            tester.send(name_sent, values)
+            tester.send(name_sent, with_e2e(Frame(name_sent), values))  # a bench tool adds the E2E CRC
             for _ in range(20):  # at most 20 x 30 ms of device time
                 kernel.run(for_us=30_000)
                 got = tester.expect("StepperStatus", expect, timeout=0.05)
@@ -102,11 +105,12 @@ def test_cantools_tester_drives_the_stepper_node(channel):
                    {"StepperState": int(StepperState.STOPPED)})
         assert got is not None and got["Position"] == 3
         # Stopped: a command is ignored until the explicit reset.
-        tester.send("StepperCommand", {"StepDelay": 2_000, "StepCount": 9, "StepDirection": 0, "CommandCounter": 3})
+        tester.send("StepperCommand", with_e2e(Frame.STEPPER_COMMAND, {"StepDelay": 2_000, "StepCount": 9,
+                                                                       "StepDirection": 0, "CommandCounter": 3}))
         got = step(("ResetCommand", {"ResetAction": 1, "ResetCounter": 1}), {"StepperState": int(StepperState.HOLDING)})
         assert got is not None and got["Position"] == 3 and got["CommandEcho"] == 2
         # The tester's simulated nodes reached the bus too (their cyclic frames, read from the wire).
-        assert bus.counters.external > 0 and bus.counters.malformed == 0
+        assert bus.counters.external > 0 and bus.counters.malformed == 0 and bus.counters.e2e_errors == 0
         assert dut.port.counters.tx > 0
     finally:
         if tester is not None:

@@ -10,6 +10,7 @@ import pytest
 
 from firmware_sim import frames as F
 from firmware_sim.errors import (
+    E2EError,
     FrameError,
     FrameFormatError,
     FrameLengthError,
@@ -101,13 +102,14 @@ def _values(frame: F.Frame, where: str) -> dict[str, float]:
 @pytest.mark.parametrize("where", ["min", "mid", "max"])
 def test_every_frame_round_trips_through_the_dbc(frame, where):
     values = _values(frame, where)
+    values.pop(F.E2E_SIGNAL, None)  # the encoder fills a protected frame's CRC
     msg = F.encode(frame, values, timestamp_s=1.25)
     assert msg.arbitration_id == F.info(frame).frame_id and not msg.is_extended_id
     assert msg.dlc == len(msg.data) == F.info(frame).length
     assert msg.timestamp == 1.25
     got_frame, got = F.decode(msg)
     assert got_frame is frame
-    assert set(got) == set(values)
+    assert set(got) == set(values) | ({F.E2E_SIGNAL} if frame in F.E2E_FRAMES else set())
     m = F.database().get_message_by_name(frame.value)
     for name, v in values.items():
         scale = m.get_signal_by_name(name).scale
@@ -180,3 +182,29 @@ def test_lookups_and_their_errors():
     with pytest.raises(UnknownFrameError, match="OPERATOR"):
         F.heartbeat_frame(F.Node.OPERATOR)
     assert issubclass(SenderError, FrameError) and issubclass(UnknownFrameError, FrameError)
+
+
+def test_e2e_crc_is_crc8_sae_j1850_over_the_identifier_and_the_data() -> None:
+    from firmware_sim.frames import _CRC8
+
+    crc = 0xFF
+    for b in b"123456789":
+        crc = _CRC8[crc ^ b]
+    assert crc ^ 0xFF == 0x4B  # the published check value of CRC-8/SAE-J1850
+    msg = F.encode(F.Frame.RESET_COMMAND, {"ResetAction": 1, "ResetCounter": 7})
+    assert msg.data[-1] == F.e2e_crc(0x020, bytes(msg.data))
+    assert F.with_e2e(F.Frame.RESET_COMMAND, {"ResetAction": 1, "ResetCounter": 7})[F.E2E_SIGNAL] == msg.data[-1]
+
+
+@pytest.mark.parametrize("frame", sorted(F.E2E_FRAMES, key=lambda f: f.frame_id))
+def test_a_protected_frame_with_any_bit_flipped_fails_its_e2e_check(frame) -> None:
+    values = {k: v for k, v in _values(frame, "mid").items() if k != F.E2E_SIGNAL}
+    good = F.encode(frame, values)
+    for bit in range(8 * len(good.data)):
+        data = bytearray(good.data)
+        data[bit // 8] ^= 1 << (bit % 8)
+        bad = can.Message(arbitration_id=good.arbitration_id, data=bytes(data), is_extended_id=False)
+        with pytest.raises(E2EError, match="fails its end-to-end check"):
+            F.decode(bad)
+    assert F.decode(good)[0] is frame
+    assert F.e2e_crc(good.arbitration_id ^ 1, bytes(good.data)) != good.data[-1]  # the identifier is in the CRC

@@ -162,6 +162,36 @@ def test_hazard_runaway_motion_a_driver_that_moves_during_a_stop_is_a_recorded_f
     assert w.firmware.exercise.phase is Phase.FAULT
 
 
+def test_hazard_spoofed_release_a_reset_that_fails_its_e2e_check_resets_nothing(watched) -> None:
+    m = watched()
+    w = m.w
+    w.sensors[0].inject(SensorFault.BIAS, bias_n=250.0)
+    m.run(w.kernel.now + 20_000)
+    (stop,) = _stops(m)
+    w.sensors[0].bias_n = 0.0
+    forged = can.Message(arbitration_id=Frame.RESET_COMMAND.frame_id, data=b"\x01\x01\x00", is_extended_id=False)
+    w.bus.inject(forged)  # clear_stop, but the CRC byte is wrong
+    m.run(w.kernel.now + 100_000)
+    assert w.firmware.supervisor.stopped and not w.enable.high and w.stepper.state is StepperState.STOPPED
+    e2e = _recorded(m)[StopCause.E2E_ERROR]
+    assert e2e.source is Node.OPERATOR and "fails its end-to-end check" in e2e.detail
+    assert w.bus.counters.e2e_errors == 1
+    w.send_reset()  # the operator's own reset carries its CRC
+    m.run(w.kernel.now + 50_000)
+    assert not w.firmware.supervisor.stopped and w.enable.high
+
+
+def test_hazard_corrupt_frame_a_reset_with_a_bad_crc_while_running_is_a_stop(watched) -> None:
+    m = watched()
+    w = m.w
+    w.bus.receive_external(can.Message(arbitration_id=Frame.RESET_COMMAND.frame_id, data=b"\x02\x05\xff",
+                                       is_extended_id=False))
+    m.run(w.kernel.now + 5_000)
+    (stop,) = _stops(m)
+    assert stop.cause is StopCause.E2E_ERROR and "ResetCommand (0x020) fails its end-to-end check" in stop.detail
+    _no_pulse_after(m, stop.time_us)
+
+
 # ----------------------------------------------------------------------------------------------- the bus
 
 def test_hazard_bus_flood_at_0x001_the_motor_stops_locally_and_the_flood_is_named(watched) -> None:

@@ -10,7 +10,7 @@ import pytest
 from firmware_sim.bus import CanBus
 from firmware_sim.config import StepperNodeConfig
 from firmware_sim.enable_line import EnableLine
-from firmware_sim.frames import Frame, Node, ResetAction, StepDirection, StepperFault, StepperState, decode
+from firmware_sim.frames import Frame, Node, ResetAction, StepDirection, StepperFault, StepperState, decode, encode
 from firmware_sim.nodes.stepper import DriverFault, StepperNode
 from firmware_sim.plant import EnvKind, Plant
 from rtos import Kernel, VirtualClock
@@ -164,13 +164,16 @@ def test_hazard_spoofed_release_a_stop_active_0_frame_never_releases_the_latch()
     rig.run(5_000)
     assert rig.driver.state is StepperState.STOPPED
     _stop(rig, 0)  # from the controller's own port: it is a report, not a release
-    clear = can.Message(arbitration_id=Frame.PROTECTIVE_STOP.frame_id, data=b"\x00\x00\x00\x07", is_extended_id=False)
-    rig.bus.inject(clear)  # and from a bench tool / attacker
+    forged = can.Message(arbitration_id=Frame.PROTECTIVE_STOP.frame_id, data=b"\x00\x00\x00\x07\x00",
+                         is_extended_id=False)
+    rig.bus.inject(forged)  # from a bench tool / attacker without the E2E profile (its CRC fails)
+    rig.bus.inject(encode(Frame.PROTECTIVE_STOP, {"StopActive": 0, "StopCause": 0, "StopSource": 0,
+                                                  "StopCounter": 7}))  # and one with it
     rig.run(10_000)
     rig.command(50, 1000)
     rig.run(200_000)
     assert rig.driver.state is StepperState.STOPPED and rig.plant.position == 0 and not rig.driver.pulse_times
-    assert rig.driver.counters.refused == 1
+    assert rig.driver.counters.refused == 1 and rig.driver.counters.invalid == 1 and rig.bus.counters.e2e_errors == 1
 
 
 def test_hazard_runaway_motion_the_enable_line_gates_every_pulse_whatever_the_bus_says() -> None:

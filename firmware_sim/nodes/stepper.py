@@ -22,6 +22,9 @@ detent torque through a 1:15 gearbox): no motion without pulses, whatever the lo
 pulse of a move (the controller waits for it), when a hold starts or ends, when a fault or a stop changes the
 state, and every ``status_period_us``. **HeartbeatStepper** every ``heartbeat_period_us``.
 
+Frames that fail their end-to-end check (:data:`firmware_sim.frames.E2E_FRAMES`) or carry an out-of-range
+signal are not acted on (counted in ``invalid``), except a stop request (``StopActive`` 1), which fails safe.
+
 **ProtectiveStop** with ``StopActive`` 1: the pulse train is cancelled at once (at the end of the stop frame),
 the rotor holds, state ``STOPPED``; commands are refused (counted) until a ``ResetCommand`` — the one
 documented way out. A ProtectiveStop with ``StopActive`` 0 (the controller's report that it cleared its stop,
@@ -69,7 +72,8 @@ class DriverFault(enum.Enum):
 @dataclass
 class StepperCounters:
     """What the driver did: commands accepted / refused (stopped or faulted) / delays raised, pulses issued,
-    pulses that moved the rotor, pulses lost to faults, and pulses the enable line withheld."""
+    pulses that moved the rotor, pulses lost to faults, pulses the enable line withheld, and frames not acted on
+    (out of range or failing their end-to-end check)."""
 
     commands: int = 0
     refused: int = 0
@@ -78,6 +82,7 @@ class StepperCounters:
     moved: int = 0
     lost: int = 0
     inhibited: int = 0
+    invalid: int = 0
 
 
 class StepperNode:
@@ -140,9 +145,17 @@ class StepperNode:
 
     # ------------------------------------------------------------------ frames in
     def _on_frame(self, rx: RxFrame) -> None:
-        if not rx.valid:
-            return  # a frame with an out-of-range signal is not acted on (the controller's supervisor sees it)
         s = rx.signals
+        if not rx.valid:
+            # A frame with an out-of-range signal or a failed end-to-end check is not acted on (the controller's
+            # supervisor sees it) — except a stop request, which fails safe: it stops the motion whatever its CRC.
+            self.counters.invalid += 1
+            if rx.frame is Frame.PROTECTIVE_STOP and s.get("StopActive") == 1 and not self._runaway:
+                self._cancel()
+                if self.state is not StepperState.FAULT:
+                    self.state = StepperState.STOPPED
+                self._status()
+            return
         if rx.frame is Frame.STEPPER_COMMAND:
             self._command(int(s["StepDelay"]), int(s["StepCount"]), int(s["StepDirection"]), int(s["CommandCounter"]))
         elif rx.frame is Frame.PROTECTIVE_STOP:

@@ -4,8 +4,9 @@
 port's RX queue (filled by the bus at each frame's end of EOF, like a CAN RX interrupt filling a FIFO),
 charges ``rx_frame_us`` of CPU per frame, and stores what the frame says in :class:`Readings` with the
 frame's reception time. It never raises on a frame: frames the DBC cannot decode were already counted and
-dropped by the bus; a frame with a signal outside its DBC range arrives with ``RxFrame.error`` set and is
-queued in :attr:`Readings.invalid` for the safety supervisor (its values are not used). Frames the
+dropped by the bus; a frame with a signal outside its DBC range or a failed end-to-end check (a ResetCommand
+with a wrong CRC resets nothing) arrives with ``RxFrame.error`` set and is queued in :attr:`Readings.invalid`
+for the safety supervisor (its values are not used). Frames the
 controller does not expect (a frame the DBC routes to ARM_CTRL that this firmware ignores) are counted.
 
 **Every force sample is kept for the supervisor**, not only the latest: :class:`ForceWindow` latches, per
@@ -30,7 +31,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_sim.bus import NodePort, RxFrame
-from firmware_sim.frames import Frame, Node, NodeState, ResetAction, StepperFault, StepperState, info
+from firmware_sim.errors import E2EError
+from firmware_sim.frames import Frame, Node, NodeState, ResetAction, StepperFault, StepperState, StopCause, info
 from rtos import Charge, Kernel, Task
 from rtos.stats import Histogram
 
@@ -45,12 +47,14 @@ WATCHED_HEARTBEATS: dict[Frame, Node] = {
 
 @dataclass(frozen=True)
 class InvalidFrame:
-    """A received frame with a signal outside its DBC range (kept for the supervisor's record)."""
+    """A received frame the supervisor must act on (a signal outside its DBC range, a failed end-to-end check,
+    a sequence counter out of order), with the stop cause it calls for."""
 
     time_us: int
     frame: Frame
     sender: Node
     message: str
+    cause: StopCause = StopCause.SIGNAL_INVALID
 
 
 #: A counter that moved back by less than this (modulo its range) is a repeat, not a wrap-around.
@@ -139,7 +143,7 @@ def _check_counter(readings: Readings, rx: RxFrame) -> None:
         readings.counter_faults.append(InvalidFrame(
             rx.time_us, rx.frame, sender,
             f"{rx.frame.value} {name} {value} after {last}: a second sender of this frame (the genuine "
-            f"{sender.value} only counts up)"))
+            f"{sender.value} only counts up)", StopCause.SPOOFED_FRAME))
         return
     readings.samples_lost += step - 1
 
@@ -148,7 +152,8 @@ def store(readings: Readings, rx: RxFrame) -> bool:
     """Record ``rx`` in ``readings``; returns whether a waiting control task should be woken."""
     readings.frames += 1
     if rx.error is not None:
-        readings.invalid.append(InvalidFrame(rx.time_us, rx.frame, info(rx.frame).sender, str(rx.error)))
+        cause = StopCause.E2E_ERROR if isinstance(rx.error, E2EError) else StopCause.SIGNAL_INVALID
+        readings.invalid.append(InvalidFrame(rx.time_us, rx.frame, info(rx.frame).sender, str(rx.error), cause))
         return False
     s: dict[str, Any] = rx.signals
     frame = rx.frame

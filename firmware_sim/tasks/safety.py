@@ -11,7 +11,9 @@ pass). Each pass checks, in this order, on readings newer than the last reset:
 2. the stepper driver reporting a stall / missed step / driver error → ``stepper_stall`` / ``missed_step`` /
    ``internal_fault`` (source STEPPER);
 3. a received frame with a signal outside its DBC range (a NaN cannot travel in an integer signal; a
-   sensor or node that sends garbage shows up here) → ``signal_invalid`` (source: the frame's sender);
+   sensor or node that sends garbage shows up here) → ``signal_invalid``, or one that fails its end-to-end
+   check (:data:`firmware_sim.frames.E2E_FRAMES`: a corrupted or forged stop, reset or command) →
+   ``e2e_error`` (source: the frame's DBC sender);
 4. a sequence counter that repeats or goes back (a second sender of a sensor's or node's frame) →
    ``spoofed_frame`` (source: the node whose frame was copied);
 5. the bus monitor's alarms (:mod:`firmware_sim.bus_monitor`): a flood or babbling identifier → ``bus_flood``,
@@ -32,7 +34,8 @@ time, cause, source, detail, phase and position. Motion therefore ends at the tr
 within one supervisor period plus two frame times of the condition arising by the frame alone.
 
 **While stopped** the supervisor goes on watching, and records each new kind of fault once per stop
-(:attr:`StopEvent.during_stop`): the bus monitor's alarms; the ProtectiveStop frame not on the bus
+(:attr:`StopEvent.during_stop`): the bus monitor's alarms, invalid frames (a forged reset among them) and
+counter faults; the ProtectiveStop frame not on the bus
 ``stop_frame_deadline_us`` after the trip (a blocked bus: ``stop_not_sent`` — the line has stopped the motor
 anyway); and **motion while stopped** (``motion_while_stopped``, which also puts the exercise in ``fault``):
 once the driver has reported a standstill (a StepperStatus in state ``stopped`` / ``fault``), any later status
@@ -205,13 +208,13 @@ class Supervisor:
             bad = r.invalid[self._invalid_seen]
             self._invalid_seen = len(r.invalid)
             if bad.time_us >= since:
-                self.trip(StopCause.SIGNAL_INVALID, bad.sender, bad.message)
+                self.trip(bad.cause, bad.sender, bad.message)
                 return
         if len(r.counter_faults) > self._counter_seen:
             bad = r.counter_faults[self._counter_seen]
             self._counter_seen = len(r.counter_faults)
             if bad.time_us >= since:
-                self.trip(StopCause.SPOOFED_FRAME, bad.sender, bad.message)
+                self.trip(bad.cause, bad.sender, bad.message)
                 return
         if self._bus_alarms(since):
             return
@@ -270,6 +273,10 @@ class Supervisor:
         """The checks that go on during a stop (see the module docstring)."""
         now = self.kernel.now
         self._bus_alarms(self._trip_us)
+        for bad in (*r.invalid[self._invalid_seen:], *r.counter_faults[self._counter_seen:]):
+            if bad.time_us >= self._trip_us:
+                self._record(bad.cause, bad.sender, bad.message)
+        self._invalid_seen, self._counter_seen = len(r.invalid), len(r.counter_faults)
         mon = self.monitor
         if mon is not None and StopCause.STOP_NOT_SENT not in self._recorded and self._stop_frame_ok:
             sent = bool(mon.own_stop_frames) and mon.own_stop_frames[-1] >= self._trip_us
