@@ -30,7 +30,8 @@ been on the wire).
 
 Reception never raises into a task: a frame with an unknown identifier, a wrong length, an extended id, or
 the remote/error/FD flag is counted (:class:`BusCounters`) and dropped; a frame whose signals decode outside
-their DBC ranges is counted and delivered with ``RxFrame.error`` set, so the safety supervisor sees it. A full
+their DBC ranges, or whose end-to-end CRC fails (:data:`firmware_sim.frames.E2E_FRAMES`), is counted and
+delivered with ``RxFrame.error`` set, so the safety supervisor sees it. A full
 RX queue drops the new frame and counts it (``PortCounters.rx_dropped``), as a CAN FIFO overrun does.
 
 Example::
@@ -50,6 +51,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -77,6 +79,7 @@ from firmware_sim.bus_config import (
 from firmware_sim.canlog import open_log
 from firmware_sim.errors import (
     BusConfigError,
+    E2EError,
     FrameFormatError,
     FrameLengthError,
     SenderError,
@@ -147,7 +150,8 @@ class PortCounters:
 @dataclass
 class BusCounters:
     """Bus-wide counts. ``frames`` completed on the timing model, ``external`` read from the wire; the rest are
-    frames counted and dropped on reception, by reason, and wire send/receive errors."""
+    frames counted and dropped on reception, by reason, frames delivered marked invalid (a signal out of range, a
+    failed end-to-end check), and wire send/receive errors."""
 
     frames: int = 0
     external: int = 0
@@ -155,6 +159,7 @@ class BusCounters:
     bad_length: int = 0
     bad_format: int = 0
     out_of_range: int = 0
+    e2e_errors: int = 0
     wire_errors: int = 0
     last_wire_error: str = ""
 
@@ -273,6 +278,8 @@ class CanBus:
         self._ports: dict[Node, NodePort] = {}
         self._routes: dict[Frame, list[NodePort]] = {f: [] for f in Frame}
         self._listeners: list[Callable[[can.Message], None]] = []
+        self._observers: list[Callable[[can.Message, Node | None, int], None]] = []
+        self._injected: deque[can.Message] = deque()  # the bench / babbling node's frames, one on offer at a time
         self._pending: list[tuple[int, int, can.Message, NodePort | None]] = []
         self._seq = itertools.count()
         self._scheduled = False  # an arbitration (or a frame on the wire) is scheduled
@@ -343,13 +350,27 @@ class CanBus:
         """Call ``fn(msg)`` for every frame on the bus (local and from the wire), after it is stamped."""
         self._listeners.append(fn)
 
+    def add_observer(self, fn: Callable[[can.Message, Node | None, int], None]) -> None:
+        """Call ``fn(msg, sender, busy_us)`` for every frame on the bus, after it is stamped: ``sender`` is the
+        local node whose controller sent it, ``None`` for an injected frame or one read from the wire (a CAN
+        controller sees every frame, whatever its acceptance filter; a bus monitor is built on this)."""
+        self._observers.append(fn)
+
     def inject(self, msg: can.Message) -> None:
         """Put a raw frame on the bus as if from a node outside the DBC (fault injection, bench tools).
 
         It arbitrates and takes bus time like any other frame; receivers see it decoded, or it is counted as
-        malformed. Its ``timestamp`` is overwritten with the bus time when it completes.
+        malformed. Its ``timestamp`` is overwritten with the bus time when it completes. The injected frames are
+        one sender, as a babbling node or a bench tool is: they go out in the order given, and only the first
+        not yet sent takes part in each arbitration (so a flood of equal-identifier frames delays another
+        node's frame by at most one of them; a flood at a *lower* identifier wins every arbitration until it
+        ends, as it does on a real CAN bus).
         """
-        self._enqueue(msg, None)
+        if self._closed:
+            return
+        self._injected.append(msg)
+        if len(self._injected) == 1:
+            self._enqueue(msg, None)
 
     # ----------------------------------------------------------------------------------------- timing
 
@@ -363,8 +384,8 @@ class CanBus:
         return bits_to_us(message_bits(msg, self.stuffing).total, self.bitrate)
 
     def pending(self) -> int:
-        """Frames waiting for arbitration."""
-        return len(self._pending)
+        """Frames waiting for arbitration (the injector's whole backlog included)."""
+        return len(self._pending) + max(0, len(self._injected) - 1)
 
     def _enqueue(self, msg: can.Message, port: NodePort | None) -> bool:
         if self._closed:
@@ -391,6 +412,12 @@ class CanBus:
         _, _, msg, port = heapq.heappop(self._pending)
         if port is not None:
             port.pending -= 1
+        else:
+            self._injected.popleft()
+            if self._injected:  # the injector's next frame takes part from the next arbitration on
+                nxt = self._injected[0]
+                heapq.heappush(self._pending, (nxt.arbitration_id + (0x2000_0000 if nxt.is_extended_id else 0),
+                                               next(self._seq), nxt, None))
         bits = message_bits(msg, self.stuffing)
         now = self.kernel.now
         t_free = now + bits_to_us(bits.total, self.bitrate)
@@ -414,6 +441,11 @@ class CanBus:
             self.counters.last_wire_error = f"{type(exc).__name__}: {exc}"
         for fn in self._listeners:
             fn(msg)
+        if self._observers:
+            sender = None if port is None else port.node
+            busy = bits_to_us(bits.total, self.bitrate)
+            for ob in self._observers:
+                ob(msg, sender, busy)
         self._deliver(msg, port, now)
         if self._pending:
             # max(): on a wall clock this callback may run late, past t_free; the next frame then starts now.
@@ -433,9 +465,12 @@ class CanBus:
         error = None
         try:
             frame, signals = decode(msg)
-        except SignalRangeError as exc:
+        except SignalRangeError as exc:  # E2EError too: delivered marked invalid, so the receivers act on it
             frame, signals, error = exc.frame, exc.decoded, exc  # type: ignore[assignment]
-            self.counters.out_of_range += 1
+            if isinstance(exc, E2EError):
+                self.counters.e2e_errors += 1
+            else:
+                self.counters.out_of_range += 1
         except UnknownFrameError:
             self.counters.unknown_id += 1
             return
@@ -485,9 +520,14 @@ class CanBus:
         now = self.kernel.now
         msg.timestamp = now / 1e6
         self.counters.external += 1
-        self._account(msg.arbitration_id, message_bits(msg, self.stuffing))
+        bits = message_bits(msg, self.stuffing)
+        self._account(msg.arbitration_id, bits)
         for fn in self._listeners:
             fn(msg)
+        if self._observers:
+            busy = bits_to_us(bits.total, self.bitrate)
+            for ob in self._observers:
+                ob(msg, None, busy)
         self._deliver(msg, None, now)
 
     # ------------------------------------------------------------------------------------------- load

@@ -4,9 +4,20 @@
 port's RX queue (filled by the bus at each frame's end of EOF, like a CAN RX interrupt filling a FIFO),
 charges ``rx_frame_us`` of CPU per frame, and stores what the frame says in :class:`Readings` with the
 frame's reception time. It never raises on a frame: frames the DBC cannot decode were already counted and
-dropped by the bus; a frame with a signal outside its DBC range arrives with ``RxFrame.error`` set and is
-queued in :attr:`Readings.invalid` for the safety supervisor (its values are not used). Frames the
+dropped by the bus; a frame with a signal outside its DBC range or a failed end-to-end check (a ResetCommand
+with a wrong CRC resets nothing) arrives with ``RxFrame.error`` set and is queued in :attr:`Readings.invalid`
+for the safety supervisor (its values are not used). Frames the
 controller does not expect (a frame the DBC routes to ARM_CTRL that this firmware ignores) are counted.
+
+**Every force sample is kept for the supervisor**, not only the latest: :class:`ForceWindow` latches, per
+sensor, the highest and lowest value and the first non-finite one received since the supervisor's last pass,
+so a spike shorter than the supervisor's period (one 2 ms sample between two 1 ms passes, or three samples
+injected back to back) is judged as surely as a steady force.
+
+**Sequence counters** (``SampleCounter`` of the force frames, ``HeartbeatCounter`` of the watched heartbeats)
+are checked per frame: a value that repeats or goes back is a second sender of that frame (a spoofing or
+babbling node; the genuine node only counts up) and is queued in :attr:`Readings.counter_faults` for the
+supervisor; a forward jump is samples lost on the way, counted in :attr:`Readings.samples_lost`.
 
 After storing a force sample or a stepper status it notifies the control task if that task is waiting for
 one (``Readings.waiter``): the control loop waits for fresh readings, never polls.
@@ -14,12 +25,14 @@ one (``Readings.waiter``): the control loop waits for fresh readings, never poll
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_sim.bus import NodePort, RxFrame
-from firmware_sim.frames import Frame, Node, NodeState, ResetAction, StepperFault, StepperState, info
+from firmware_sim.errors import E2EError
+from firmware_sim.frames import Frame, Node, NodeState, ResetAction, StepperFault, StepperState, StopCause, info
 from rtos import Charge, Kernel, Task
 from rtos.stats import Histogram
 
@@ -34,12 +47,44 @@ WATCHED_HEARTBEATS: dict[Frame, Node] = {
 
 @dataclass(frozen=True)
 class InvalidFrame:
-    """A received frame with a signal outside its DBC range (kept for the supervisor's record)."""
+    """A received frame the supervisor must act on (a signal outside its DBC range, a failed end-to-end check,
+    a sequence counter out of order), with the stop cause it calls for."""
 
     time_us: int
     frame: Frame
     sender: Node
     message: str
+    cause: StopCause = StopCause.SIGNAL_INVALID
+
+
+#: A counter that moved back by less than this (modulo its range) is a repeat, not a wrap-around.
+_COUNTER_BACK = {Frame.FORCE_TOP: 1 << 15, Frame.FORCE_BOTTOM: 1 << 15}
+_COUNTER_SIGNAL = {Frame.FORCE_TOP: ("SampleCounter", 1 << 16), Frame.FORCE_BOTTOM: ("SampleCounter", 1 << 16),
+                   **{f: ("HeartbeatCounter", 1 << 8) for f in WATCHED_HEARTBEATS}}
+
+
+@dataclass
+class ForceWindow:
+    """Every sample of one cuff sensor received since the supervisor last took the window (:meth:`take`):
+    how many, the highest and lowest value with their reception times, and the first non-finite value."""
+
+    count: int = 0
+    peak_n: float = -math.inf
+    peak_us: int = -1
+    low_n: float = math.inf
+    low_us: int = -1
+    non_finite: tuple[int, float] | None = None
+
+    def add(self, value: float, time_us: int) -> None:
+        self.count += 1
+        if not math.isfinite(value):
+            if self.non_finite is None:
+                self.non_finite = (time_us, value)
+            return
+        if value > self.peak_n:
+            self.peak_n, self.peak_us = value, time_us
+        if value < self.low_n:
+            self.low_n, self.low_us = value, time_us
 
 
 @dataclass
@@ -61,6 +106,11 @@ class Readings:
     heartbeat_us: dict[Node, int] = field(default_factory=dict)
     node_state: dict[Node, NodeState] = field(default_factory=dict)
     invalid: list[InvalidFrame] = field(default_factory=list)
+    counter_faults: list[InvalidFrame] = field(default_factory=list)
+    samples_lost: int = 0
+    force_windows: dict[Node, ForceWindow] = field(
+        default_factory=lambda: {Node.FORCE_TOP: ForceWindow(), Node.FORCE_BOTTOM: ForceWindow()})
+    last_counter: dict[Frame, int] = field(default_factory=dict)
     resets: list[tuple[int, ResetAction]] = field(default_factory=list)
     frames: int = 0
     ignored: int = 0
@@ -70,21 +120,53 @@ class Readings:
         """Both cuff forces received at or after ``since_us``."""
         return self.force_top_us >= since_us and self.force_bottom_us >= since_us
 
+    def take_window(self, node: Node) -> ForceWindow:
+        """The samples of ``node``'s sensor since the last call, and a fresh window for the next ones."""
+        window = self.force_windows[node]
+        self.force_windows[node] = ForceWindow()
+        return window
+
+
+def _check_counter(readings: Readings, rx: RxFrame) -> None:
+    """A repeated or backward sequence counter is a second sender; a forward jump is frames lost."""
+    name, modulo = _COUNTER_SIGNAL[rx.frame]
+    value = int(rx.signals[name])
+    last = readings.last_counter.get(rx.frame)
+    readings.last_counter[rx.frame] = value
+    if last is None:
+        return
+    step = (value - last) % modulo
+    if step == 1:
+        return
+    if step == 0 or step >= modulo - _COUNTER_BACK.get(rx.frame, modulo // 2):
+        sender = info(rx.frame).sender
+        readings.counter_faults.append(InvalidFrame(
+            rx.time_us, rx.frame, sender,
+            f"{rx.frame.value} {name} {value} after {last}: a second sender of this frame (the genuine "
+            f"{sender.value} only counts up)", StopCause.SPOOFED_FRAME))
+        return
+    readings.samples_lost += step - 1
+
 
 def store(readings: Readings, rx: RxFrame) -> bool:
     """Record ``rx`` in ``readings``; returns whether a waiting control task should be woken."""
     readings.frames += 1
     if rx.error is not None:
-        readings.invalid.append(InvalidFrame(rx.time_us, rx.frame, info(rx.frame).sender, str(rx.error)))
+        cause = StopCause.E2E_ERROR if isinstance(rx.error, E2EError) else StopCause.SIGNAL_INVALID
+        readings.invalid.append(InvalidFrame(rx.time_us, rx.frame, info(rx.frame).sender, str(rx.error), cause))
         return False
     s: dict[str, Any] = rx.signals
     frame = rx.frame
     t = rx.time_us
+    if frame in _COUNTER_SIGNAL:
+        _check_counter(readings, rx)
     if frame is Frame.FORCE_TOP:
         readings.force_top_n, readings.force_top_us = float(s["Force"]), t
+        readings.force_windows[Node.FORCE_TOP].add(readings.force_top_n, t)
         return True
     if frame is Frame.FORCE_BOTTOM:
         readings.force_bottom_n, readings.force_bottom_us = float(s["Force"]), t
+        readings.force_windows[Node.FORCE_BOTTOM].add(readings.force_bottom_n, t)
         return True
     if frame is Frame.STEPPER_STATUS:
         readings.position = int(s["Position"])
