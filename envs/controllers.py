@@ -7,12 +7,14 @@ observation — what a policy sees — so its returns are a fair yardstick.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from envs.dynamic import DynamicEnv
+from envs.dynamic import DynamicConfig, DynamicEnv
 from envs.episode import run_episode
-from envs.kinematic import KinematicEnv, minimum_jerk_position
+from envs.kinematic import KinematicConfig, KinematicEnv, minimum_jerk_position
+from envs.patients import PatientProfile
 
 
 class ConstantController:
@@ -115,3 +117,31 @@ def rollout(env, controller, seed: int, record: bool = False) -> tuple[float, in
     infos: list[dict] = []
     result = run_episode(env, controller, seed, on_step=(lambda step: infos.append(step.info)) if record else None)
     return result.episode_return, result.length, infos
+
+
+@dataclass(frozen=True)
+class ReferenceReturns:
+    """The constant and tracking controllers' mean returns on one patient: the yardstick of a normalised score."""
+
+    constant: float
+    tracking: float
+    episodes: int
+
+    def score(self, episode_return: float) -> float | None:
+        """(R − R_constant) / (R_tracking − R_constant): 0 the constant controller, 1 the tracking controller
+        (above 1: better than it); ``None`` when the two references coincide."""
+        span = self.tracking - self.constant
+        return None if span == 0 else (episode_return - self.constant) / span
+
+
+def reference_returns(patient: PatientProfile | str, config: DynamicConfig | KinematicConfig, episodes: int = 3
+                      ) -> ReferenceReturns:
+    """Both reference controllers' mean returns over ``episodes`` deterministic episodes (seeds 0, 1, …) of the env
+    of ``config`` with ``patient``."""
+    env = (DynamicEnv if isinstance(config, DynamicConfig) else KinematicEnv)(config, patient=patient)
+    means = []
+    for name in ("constant", "tracking"):
+        ctl = make_controller(name, env)
+        means.append(sum(rollout(env, ctl, seed)[0] for seed in range(episodes)) / episodes)
+    env.close()
+    return ReferenceReturns(means[0], means[1], episodes)

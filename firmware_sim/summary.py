@@ -5,7 +5,9 @@
 * ``image``: the actor that ran (file digest, version, env, neuron, T, τ, slot, test boot, confirmed) or why
   none did (``refused``);
 * ``session``: repetitions asked / done (target reached), each repetition's record (outcome, cause, RL
-  steps, env return for KENV actors; a repetition the session ended during is ``unfinished`` with the RL
+  steps, the env's return — KENV's from the plant's own env steps, DENV's priced from the recorded RL steps by
+  :class:`envs.replay.DynamicPricer` with its ``score`` against the patient's constant (0) and tracking (1)
+  controllers; a repetition the session ended during is ``unfinished`` with the RL
   steps and step counter it had reached), the final phase; ``image.revert_at_next_boot`` when a test boot
   ended unconfirmed (the bootloader reverts to the active image at the next start);
 * ``protective_stops``: every stop with time, cause, source, detail; ``stop_causes``: counts by cause;
@@ -127,7 +129,8 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
                     "complete": ex.session_complete, "time_limited": w.time_limited,
                     "phase": fw.exercise.phase.name.lower(),
                     "start_refused": ex.start_refused, "repetitions": reps,
-                    "returns": [r["return"] for r in reps if r["return"] is not None]},
+                    "returns": [r["return"] for r in reps if r["return"] is not None],
+                    "scores": [r["score"] for r in reps if r.get("score") is not None]},
         "protective_stops": stops,
         "stop_causes": dict(Counter(s["cause"] for s in stops)),
         "faults": faults,
@@ -207,6 +210,8 @@ def text(summary: dict[str, Any]) -> str:
                      "begins the session again from homing, so repetition numbers restart at 1")
     for r in ses["repetitions"]:
         ret = "" if r["return"] is None else f", return {r['return']:.2f}"
+        if r.get("score") is not None:
+            ret += f" (score {r['score']:.2f}: 0 constant, 1 tracking controller)"
         cause = f" ({r['cause']})" if r["cause"] else ""
         lines.append(f"  repetition {r['index']}: {r['outcome']} after {r['rl_steps']} RL steps at step {r['position']}{ret}{cause}")
     if s["protective_stops"]:

@@ -42,6 +42,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import can
+import numpy as np
+
+from envs.controllers import ReferenceReturns, reference_returns
+from envs.replay import DynamicPricer
 
 from firmware_sim.bootloader import Bootloader, BootResult, Slot
 from firmware_sim.bus import BusConfig, CanBus
@@ -55,7 +59,7 @@ from firmware_sim.nodes.force import ForceSensorNode
 from firmware_sim.nodes.remote_stepper import RemoteStepper
 from firmware_sim.nodes.stepper import StepperNode
 from firmware_sim.plant import EnvKind, Plant
-from firmware_sim.tasks.exercise import Transition
+from firmware_sim.tasks.exercise import Repetition, Transition
 from neuromorphic_coproc import Coprocessor, ImageError, load_profile, load_public_key
 from rtos import Clock, ClockKind, Kernel, KernelConfig, RunReport, StopReason
 
@@ -154,6 +158,8 @@ class Wheelchair:
         self.interrupted = False
         self.time_limited = False  # run_session's time limit came before the end of the session
         self.restarts = 0  # starts pressed again after a reset (OnStop.WAIT)
+        self._pricer: DynamicPricer | None = None  # DENV repetitions' return (made at the first)
+        self._reference: ReferenceReturns | None = None  # and the patient's reference returns for their score
 
     # ------------------------------------------------------------------ boot
     def _boot(self, image: bytes | None) -> BootResult:
@@ -178,10 +184,29 @@ class Wheelchair:
             ret = self.plant.end_repetition()
             if ex.s.repetitions and self.kind is EnvKind.KINEMATIC:
                 ex.s.repetitions[-1].env_return = ret
+            elif ex.s.repetitions and self.kind is EnvKind.DYNAMIC:
+                self._price_denv(ex.s.repetitions[-1])
             if (self.boot.testing and not self.confirmed and tr.new is Phase.EXTENSION and not ex.s.timed_out
                     and not self.firmware.supervisor.events):
                 self.bootloader.confirm()
                 self.confirmed = True
+
+    def _price_denv(self, rep: Repetition) -> None:
+        """A DENV repetition's return — DENV's own reward of what the wheelchair did, step by recorded step
+        (:class:`envs.replay.DynamicPricer`) — and its score against the patient's reference controllers."""
+        records = [r for r in self.firmware.telemetry.steps if r.repetition == rep.index]
+        if not records:
+            return
+        if self._pricer is None:
+            self._pricer = DynamicPricer(self.plant.cfg)
+        priced = self._pricer.price(np.array([r.obs for r in records]), np.array([r.action for r in records]))
+        rep.env_return = float(sum(p.reward for p in priced))
+        rep.env_score = self._denv_reference().score(rep.env_return)
+
+    def _denv_reference(self) -> ReferenceReturns:
+        if self._reference is None:
+            self._reference = reference_returns(self.plant.env.patient.profile, self.plant.cfg)
+        return self._reference
 
     def send_reset(self, action: ResetAction = ResetAction.CLEAR_STOP) -> None:
         """The operator's explicit reset (a ResetCommand frame on the bus)."""

@@ -86,11 +86,12 @@ class Repetition:
     position: int = 0
     cause: str = ""
     env_return: float | None = None
+    env_score: float | None = None  # DENV: the return normalised by the patient's constant (0) and tracking (1) controllers
 
     def as_dict(self) -> dict[str, object]:
         return {"index": self.index, "start_us": self.start_us, "end_us": self.end_us, "outcome": self.outcome.value,
                 "rl_steps": self.rl_steps, "position": self.position, "cause": self.cause,
-                "return": self.env_return}
+                "return": self.env_return, "score": self.env_score}
 
 
 @dataclass(frozen=True)
