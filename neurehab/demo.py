@@ -36,7 +36,8 @@ from pathlib import Path
 DEMO_DEVICE = "chair-1"
 DEMO_PATIENT = "fatigue"  # not the training patient: what fine-tuning is for
 DEMO_EXERCISE = "shoulder-flexion-quick"
-SHIPPED_RUN = "kenv-hsac-s1"
+#: the shipped HSAC actor the demo starts from, per env (``--env``): the generic actors trained on the population
+SHIPPED_RUNS = {"kenv": "kenv-hsac-s1", "denv": "denv-hsac-rate-s1"}
 
 
 class Stages:
@@ -63,14 +64,24 @@ class DemoFailed(Exception):
         self.rc = rc
 
 
-def run(command: list[str]) -> None:
-    """Run ``neurehab COMMAND...`` in this process, printing the command first; raise on a non-zero exit."""
+def run(command: list[str], accept: tuple[int, ...] = (0,)) -> int:
+    """Run ``neurehab COMMAND...`` in this process, printing the command first; raise on an exit code outside
+    ``accept``; return the exit code."""
     from neurehab.cli import main
 
     print("$ neurehab " + " ".join(command), flush=True)
     rc = main(command)
-    if rc != 0:
+    if rc not in accept:
         raise DemoFailed(command, rc)
+    return rc
+
+
+def _session(command: list[str]) -> int:
+    """A wheelchair session: a protective stop or no repetition at the target is an outcome the demo reports
+    (the summary says which), not a failure of the demo."""
+    from firmware_sim.outcome import ExitCode
+
+    return run(command, accept=(ExitCode.COMPLETED, ExitCode.PROTECTIVE_STOP, ExitCode.INCOMPLETE))
 
 
 @dataclass
@@ -133,6 +144,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--out", type=Path, default=Path("demo-out"), help="folder for every file the demo writes (default ./demo-out)")
     ap.add_argument("--episodes", type=int, default=3, help="episodes per SPTTQ cut-off and per image run (default 3)")
     ap.add_argument("--finetune-steps", type=int, default=1500, help="HSAC steps of the per-patient fine-tune (default 1500)")
+    ap.add_argument("--env", choices=sorted(SHIPPED_RUNS), default="kenv",
+                    help="the shoulder environment whose shipped actor the wheelchair runs (default kenv)")
+    ap.add_argument("--patient", default=DEMO_PATIENT,
+                    help=f"the wheelchair's simulated patient: a shipped profile or a YAML path (default {DEMO_PATIENT})")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error(f"--episodes must be at least 1, got {args.episodes}")
@@ -171,33 +186,34 @@ def _stages(args: argparse.Namespace, out: Path, stage: Stages, server: DockServ
     address = server.start()
     print(f"  the dock listens on {address}")
 
-    stage(f"SPTTQ on the shipped HSAC KENV actor ({SHIPPED_RUN}): every cut-off, Leaky and SLeaky, {episodes} episode(s) each")
-    run_dir = out / "runs" / SHIPPED_RUN
-    shutil.copytree(shipped_run(SHIPPED_RUN), run_dir)
+    env, patient, shipped = args.env, args.patient, SHIPPED_RUNS[args.env]
+    stage(f"SPTTQ on the shipped HSAC {env.upper()} actor ({shipped}): every cut-off, Leaky and SLeaky, {episodes} episode(s) each")
+    run_dir = out / "runs" / shipped
+    shutil.copytree(shipped_run(shipped), run_dir)
     run(["optimize", str(run_dir), "--episodes", episodes])
     result.choice = json.loads((run_dir / "spttq" / "choice.json").read_text())
 
     stage("signed int8 images on the emulated coprocessor: the 16-step Leaky baseline and the optimised actor")
-    images = {"baseline": out / "kenv-leaky-T16.img", "optimised": out / "kenv-optimised.img"}
+    images = {"baseline": out / f"{env}-leaky-T16.img", "optimised": out / f"{env}-optimised.img"}
     run(["export", str(run_dir), "--out", str(images["baseline"]), "--key", str(key), "--neuron", "leaky", "--tau", "16", "--no-early-exit"])
     run(["export", str(run_dir), "--out", str(images["optimised"]), "--key", str(key)])
     for name, image in images.items():
-        doc = _coproc_run(image, key, episodes, out / f"coproc-{name}.json")
+        doc = _coproc_run(image, key, episodes, out / f"coproc-{name}.json", env)
         setattr(result, name, doc)
         print(f"  {name}: {summary_line(doc)}")
 
     stage(f"register wheelchair {DEMO_DEVICE} at the dock and queue the optimised image for its next docking")
     flash_dir = out / "wheelchair-flash"
     db = str(server.db)
-    run(["dock", "add-device", "--db", db, "--id", DEMO_DEVICE, "--state-dir", str(flash_dir), "--label", f"demo, patient {DEMO_PATIENT}"])
+    run(["dock", "add-device", "--db", db, "--id", DEMO_DEVICE, "--state-dir", str(flash_dir), "--label", f"demo, patient {patient}"])
     run(["dock", "flash", str(images["optimised"]), "--device", DEMO_DEVICE, "--db", db, "--trusted-key", f"{key}.pub",
          "--actor", str(run_dir)])
 
     wheelchair = ["wheelchair", "--dock", address, "--state-dir", str(flash_dir), "--trusted-key", f"{key}.pub",
-                  "--trusted-key", str(_shipped_key()), "--exercise", DEMO_EXERCISE, "--patient", DEMO_PATIENT, "--quiet"]
+                  "--trusted-key", str(_shipped_key()), "--exercise", DEMO_EXERCISE, "--patient", patient, "--quiet"]
     stage(f"the wheelchair docks (flash, test boot, self-check, confirm), runs {DEMO_EXERCISE} with patient "
-          f"{DEMO_PATIENT!r}, docks again and uploads its telemetry")
-    run([*wheelchair, "--summary", str(out / "session-1.json"), "--can-log", str(out / "session-1-can.log"), "--seed", "1"])
+          f"{patient!r}, docks again and uploads its telemetry")
+    _session([*wheelchair, "--summary", str(out / "session-1.json"), "--can-log", str(out / "session-1-can.log"), "--seed", "1"])
     result.sessions.append(json.loads((out / "session-1.json").read_text()))
 
     stage(f"the dock fine-tunes {DEMO_DEVICE}'s actor for its patient ({args.finetune_steps} HSAC steps), optimises, signs, "
@@ -210,7 +226,7 @@ def _stages(args: argparse.Namespace, out: Path, stage: Stages, server: DockServ
     queued = bool(result.finetune and result.finetune.get("gate", {}).get("accepted"))
     stage("the wheelchair docks, " + ("is flashed with the fine-tuned image" if queued else
                                       "keeps its confirmed image (the gate refused the fine-tuned one)") + ", runs a second session")
-    run([*wheelchair, "--summary", str(out / "session-2.json"), "--can-log", str(out / "session-2-can.log"), "--seed", "2"])
+    _session([*wheelchair, "--summary", str(out / "session-2.json"), "--can-log", str(out / "session-2-can.log"), "--seed", "2"])
     result.sessions.append(json.loads((out / "session-2.json").read_text()))
     server.stop()  # the store is complete: the report reads it
 
@@ -222,14 +238,14 @@ def _stages(args: argparse.Namespace, out: Path, stage: Stages, server: DockServ
     result.rows_stored = _rows_stored(server.db)
 
 
-def _coproc_run(image: Path, key: Path, episodes: str, report: Path) -> dict:
+def _coproc_run(image: Path, key: Path, episodes: str, report: Path, env: str = "kenv") -> dict:
     """``neurehab coproc run IMAGE --json`` with its JSON kept in ``report``."""
     import contextlib
     import io
 
     from neurehab.cli import main
 
-    command = ["coproc", "run", str(image), "--env", "kenv", "--episodes", episodes, "--trusted-key", f"{key}.pub", "--json"]
+    command = ["coproc", "run", str(image), "--env", env, "--episodes", episodes, "--trusted-key", f"{key}.pub", "--json"]
     print("$ neurehab " + " ".join(command) + f" > {report}", flush=True)
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
@@ -269,13 +285,16 @@ def _final(out: Path, r: Outcome, elapsed_s: float) -> None:
             return (f"{f[key]['mean']:.{digits}f}{unit} vs {b[key]['mean']:.{digits}f}{unit} "
                     f"({100 * (f[key]['mean'] / b[key]['mean'] - 1):+.1f} %)")
 
-        print("  optimised image against the 16-step Leaky baseline, on the emulated coprocessor (KENV):")
+        print("  optimised image against the 16-step Leaky baseline, on the emulated coprocessor:")
         print(f"    return {r.optimised['return']['mean']:.1f} vs {r.baseline['return']['mean']:.1f}; per RL step: "
               f"spikes {vs('spikes')}, time steps {vs('time_steps', digits=2)}")
         print(f"    per inference: latency {vs('latency_us', ' µs', 1)}, energy {vs('energy_uj', ' µJ', 3)}")
     for i, s in enumerate(r.sessions, 1):
         session = s.get("session", {})
         returns = ", ".join(f"{x:.1f}" for x in session.get("returns", []))
+        scores = session.get("scores") or []
+        if scores:
+            returns += "; score " + ", ".join(f"{x:.2f}" for x in scores)
         print(f"  wheelchair session {i}: {session.get('repetitions_done', 0)} of {session.get('repetitions_target', 0)} "
               f"repetition(s) (return {returns or '—'}), {len(s.get('protective_stops', []))} protective stop(s)")
     if r.finetune is not None:
