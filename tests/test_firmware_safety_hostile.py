@@ -192,6 +192,31 @@ def test_hazard_corrupt_frame_a_reset_with_a_bad_crc_while_running_is_a_stop(wat
     _no_pulse_after(m, stop.time_us)
 
 
+def test_hazard_spoofed_release_a_replayed_reset_is_not_applied(watched) -> None:
+    """The reset's alive counter: a repeat of the last accepted ResetCounter (a recorded and replayed frame)."""
+    m = watched()
+    w = m.w
+    reset = encode(Frame.RESET_COMMAND, {"ResetAction": 1, "ResetCounter": 40})
+    w.sensors[0].inject(SensorFault.BIAS, bias_n=250.0)
+    m.run(w.kernel.now + 20_000)
+    w.sensors[0].bias_n = 0.0
+    w.bus.receive_external(reset)
+    m.run(w.kernel.now + 20_000)
+    assert not w.firmware.supervisor.stopped  # the genuine reset
+    w.sensors[0].bias_n = 250.0
+    m.run(w.kernel.now + 20_000)
+    assert w.firmware.supervisor.stopped
+    w.sensors[0].bias_n = 0.0
+    w.bus.receive_external(encode(Frame.RESET_COMMAND, {"ResetAction": 1, "ResetCounter": 40}))  # the replay
+    m.run(w.kernel.now + 50_000)
+    assert w.firmware.supervisor.stopped and not w.enable.high
+    spoof = _recorded(m)[StopCause.SPOOFED_FRAME]
+    assert "ResetCounter 40 after 40: a replayed reset" in spoof.detail
+    w.bus.receive_external(encode(Frame.RESET_COMMAND, {"ResetAction": 1, "ResetCounter": 3}))  # any other counter
+    m.run(w.kernel.now + 20_000)
+    assert not w.firmware.supervisor.stopped
+
+
 # ----------------------------------------------------------------------------------------------- the bus
 
 def test_hazard_bus_flood_at_0x001_the_motor_stops_locally_and_the_flood_is_named(watched) -> None:

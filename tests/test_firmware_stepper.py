@@ -226,3 +226,17 @@ def test_heartbeat_and_periodic_status_stop_when_silent() -> None:
     rig.driver.inject(DriverFault.SILENT)
     rig.run(1_000_000)
     assert len(rig.received(Frame.HEARTBEAT_STEPPER)) == beats
+
+
+def test_a_command_repeating_the_last_accepted_counter_is_a_replay_and_is_not_executed() -> None:
+    rig = Rig()
+    rig.command(2, 1000)
+    rig.run(10_000)
+    again = encode(Frame.STEPPER_COMMAND, {"StepDelay": 1000, "StepCount": 2, "StepDirection": 0,
+                                           "CommandCounter": rig.counter})
+    rig.bus.inject(again)
+    rig.run(20_000)
+    assert rig.plant.position == 2 and rig.driver.counters.replayed == 1
+    rig.command(3, 1000)  # the next counter moves it
+    rig.run(40_000)
+    assert rig.plant.position == 5

@@ -24,6 +24,8 @@ state, and every ``status_period_us``. **HeartbeatStepper** every ``heartbeat_pe
 
 Frames that fail their end-to-end check (:data:`firmware_sim.frames.E2E_FRAMES`) or carry an out-of-range
 signal are not acted on (counted in ``invalid``), except a stop request (``StopActive`` 1), which fails safe.
+A command whose ``CommandCounter`` (its E2E alive counter) repeats the last accepted one is a replay: not
+executed (counted in ``replayed``).
 
 **ProtectiveStop** with ``StopActive`` 1: the pulse train is cancelled at once (at the end of the stop frame),
 the rotor holds, state ``STOPPED``; commands are refused (counted) until a ``ResetCommand`` — the one
@@ -72,8 +74,8 @@ class DriverFault(enum.Enum):
 @dataclass
 class StepperCounters:
     """What the driver did: commands accepted / refused (stopped or faulted) / delays raised, pulses issued,
-    pulses that moved the rotor, pulses lost to faults, pulses the enable line withheld, and frames not acted on
-    (out of range or failing their end-to-end check)."""
+    pulses that moved the rotor, pulses lost to faults, pulses the enable line withheld, frames not acted on
+    (out of range or failing their end-to-end check), and commands repeating the last accepted counter."""
 
     commands: int = 0
     refused: int = 0
@@ -83,6 +85,7 @@ class StepperCounters:
     lost: int = 0
     inhibited: int = 0
     invalid: int = 0
+    replayed: int = 0
 
 
 class StepperNode:
@@ -181,6 +184,9 @@ class StepperNode:
         now = self.kernel.now
         if self.state in (StepperState.STOPPED, StepperState.FAULT) or not self._enabled():
             self.counters.refused += 1
+            return
+        if self.counters.commands and counter == self.echo:  # the E2E alive counter: a replay is not executed
+            self.counters.replayed += 1
             return
         self.counters.commands += 1
         self._cancel()

@@ -14,10 +14,13 @@ sensor, the highest and lowest value and the first non-finite one received since
 so a spike shorter than the supervisor's period (one 2 ms sample between two 1 ms passes, or three samples
 injected back to back) is judged as surely as a steady force.
 
-**Sequence counters** (``SampleCounter`` of the force frames, ``HeartbeatCounter`` of the watched heartbeats)
-are checked per frame: a value that repeats or goes back is a second sender of that frame (a spoofing or
-babbling node; the genuine node only counts up) and is queued in :attr:`Readings.counter_faults` for the
-supervisor; a forward jump is samples lost on the way, counted in :attr:`Readings.samples_lost`.
+**Sequence counters** (``SampleCounter`` of the force frames, ``HeartbeatCounter`` of the watched heartbeats,
+``ResetCounter``, the reset's E2E alive counter) are checked per frame: a value that repeats or goes back is a
+second sender of that frame (a spoofing or babbling node; the genuine node only counts up) or a replay, and is
+queued in :attr:`Readings.counter_faults` for the supervisor (a reset repeating the last one's counter is a
+replay and is not applied; any other reset counter is accepted, so that a forged one cannot lock the genuine
+operator out); a forward jump
+of a sensor's counter is samples lost on the way, counted in :attr:`Readings.samples_lost`.
 
 After storing a force sample or a stepper status it notifies the control task if that task is waiting for
 one (``Readings.waiter``): the control loop waits for fresh readings, never polls.
@@ -60,6 +63,7 @@ class InvalidFrame:
 #: A counter that moved back by less than this (modulo its range) is a repeat, not a wrap-around.
 _COUNTER_BACK = {Frame.FORCE_TOP: 1 << 15, Frame.FORCE_BOTTOM: 1 << 15}
 _COUNTER_SIGNAL = {Frame.FORCE_TOP: ("SampleCounter", 1 << 16), Frame.FORCE_BOTTOM: ("SampleCounter", 1 << 16),
+                   Frame.RESET_COMMAND: ("ResetCounter", 1 << 8),
                    **{f: ("HeartbeatCounter", 1 << 8) for f in WATCHED_HEARTBEATS}}
 
 
@@ -127,25 +131,36 @@ class Readings:
         return window
 
 
-def _check_counter(readings: Readings, rx: RxFrame) -> None:
-    """A repeated or backward sequence counter is a second sender; a forward jump is frames lost."""
+def _check_counter(readings: Readings, rx: RxFrame) -> bool:
+    """A repeated or backward sequence counter is a second sender (or a replay): recorded, returns False; a
+    forward jump is frames lost (counted for the sensors; a reset's counter may skip, as resets are rare)."""
     name, modulo = _COUNTER_SIGNAL[rx.frame]
     value = int(rx.signals[name])
     last = readings.last_counter.get(rx.frame)
-    readings.last_counter[rx.frame] = value
     if last is None:
-        return
+        readings.last_counter[rx.frame] = value
+        return True
     step = (value - last) % modulo
     if step == 1:
-        return
-    if step == 0 or step >= modulo - _COUNTER_BACK.get(rx.frame, modulo // 2):
+        readings.last_counter[rx.frame] = value
+        return True
+    # A reset that goes back is accepted (only an exact repeat is a replay): a forged reset with a far counter
+    # must not lock the genuine operator out.
+    back = step >= modulo - _COUNTER_BACK.get(rx.frame, modulo // 2) and rx.frame is not Frame.RESET_COMMAND
+    if step == 0 or back:
         sender = info(rx.frame).sender
-        readings.counter_faults.append(InvalidFrame(
-            rx.time_us, rx.frame, sender,
-            f"{rx.frame.value} {name} {value} after {last}: a second sender of this frame (the genuine "
-            f"{sender.value} only counts up)", StopCause.SPOOFED_FRAME))
-        return
-    readings.samples_lost += step - 1
+        what = ("a replayed reset, or a second sender's: not applied" if rx.frame is Frame.RESET_COMMAND else
+                f"a second sender of this frame (the genuine {sender.value} only counts up)")
+        readings.counter_faults.append(InvalidFrame(rx.time_us, rx.frame, sender,
+                                                    f"{rx.frame.value} {name} {value} after {last}: {what}",
+                                                    StopCause.SPOOFED_FRAME))
+        if rx.frame is not Frame.RESET_COMMAND:
+            readings.last_counter[rx.frame] = value  # follow the stream: one spoof is one fault, not many
+        return False
+    readings.last_counter[rx.frame] = value
+    if rx.frame is not Frame.RESET_COMMAND:
+        readings.samples_lost += step - 1
+    return True
 
 
 def store(readings: Readings, rx: RxFrame) -> bool:
@@ -158,8 +173,8 @@ def store(readings: Readings, rx: RxFrame) -> bool:
     s: dict[str, Any] = rx.signals
     frame = rx.frame
     t = rx.time_us
-    if frame in _COUNTER_SIGNAL:
-        _check_counter(readings, rx)
+    if frame in _COUNTER_SIGNAL and not _check_counter(readings, rx) and frame is Frame.RESET_COMMAND:
+        return False  # a replayed reset resets nothing
     if frame is Frame.FORCE_TOP:
         readings.force_top_n, readings.force_top_us = float(s["Force"]), t
         readings.force_windows[Node.FORCE_TOP].add(readings.force_top_n, t)
