@@ -28,6 +28,13 @@ wire every ``poll_us`` (off by default on ``virtual``, 1 ms otherwise); they are
 delivered like local frames at the poll instant, without arbitrating against local frames (they have already
 been on the wire).
 
+**Fault confinement** (:mod:`firmware_sim.bus_errors`, ISO 11898-1): an error frame — injected by a bench tool
+(:meth:`CanBus.inject` of ``can.Message(is_error_frame=True)``) or a node's transceiver fault
+(:meth:`NodePort.inject_tx_errors`) — destroys the next frame at its end; its sender's TEC rises by 8, every
+other controller's REC by 1, the frame is sent again; each controller is error-active, error-passive
+(TEC or REC ≥ 128) or bus-off (TEC > 255: its queue dropped, sends refused, nothing received, until
+128 × 11 recessive bits have passed). The injected frames are one sender (:meth:`CanBus.inject`).
+
 Reception never raises into a task: a frame with an unknown identifier, a wrong length, an extended id, or
 the remote/error/FD flag is counted (:class:`BusCounters`) and dropped; a frame whose signals decode outside
 their DBC ranges, or whose end-to-end CRC fails (:data:`firmware_sim.frames.E2E_FRAMES`), is counted and
@@ -53,7 +60,6 @@ import heapq
 import itertools
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import can
@@ -66,6 +72,13 @@ from firmware_sim.bus_timing import (
     bits_to_us,
     frame_bits,
 )
+from firmware_sim.bus_errors import (
+    BUS_OFF_RECOVERY_BITS,
+    ERROR_FRAME_BITS,
+    SUSPEND_TRANSMISSION_BITS,
+    ErrorCounters,
+    ErrorState,
+)
 from firmware_sim.bus_config import (
     DEFAULT_SOCKETCAN_CHANNEL,
     DEFAULT_VIRTUAL_CHANNEL,
@@ -76,6 +89,7 @@ from firmware_sim.bus_config import (
     remote_unavailable,
     socketcan_unavailable,
 )
+from firmware_sim.bus_stats import BusCounters, BusLoad, FrameLoad, PortCounters
 from firmware_sim.canlog import open_log
 from firmware_sim.errors import (
     BusConfigError,
@@ -134,76 +148,6 @@ class RxFrame(NamedTuple):
         return self.error is None
 
 
-@dataclass
-class PortCounters:
-    """One node's traffic: frames it queued, sent, had refused (TX backlog full), received, received with
-    out-of-range signals, and lost to a full RX queue."""
-
-    tx_queued: int = 0
-    tx: int = 0
-    tx_dropped: int = 0
-    rx: int = 0
-    rx_invalid: int = 0
-    rx_dropped: int = 0
-
-
-@dataclass
-class BusCounters:
-    """Bus-wide counts. ``frames`` completed on the timing model, ``external`` read from the wire; the rest are
-    frames counted and dropped on reception, by reason, frames delivered marked invalid (a signal out of range, a
-    failed end-to-end check), and wire send/receive errors."""
-
-    frames: int = 0
-    external: int = 0
-    unknown_id: int = 0
-    bad_length: int = 0
-    bad_format: int = 0
-    out_of_range: int = 0
-    e2e_errors: int = 0
-    wire_errors: int = 0
-    last_wire_error: str = ""
-
-    @property
-    def malformed(self) -> int:
-        """Frames dropped because the DBC cannot decode them (unknown id, wrong length, wrong format)."""
-        return self.unknown_id + self.bad_length + self.bad_format
-
-
-@dataclass(frozen=True)
-class FrameLoad:
-    """One identifier's share of the bus: frames, bits (stuffing and intermission included), busy time, and
-    ``load`` = busy time / elapsed time. ``frame`` is ``None`` for an identifier the DBC does not define."""
-
-    frame_id: int
-    frame: Frame | None
-    count: int
-    bits: int
-    busy_us: int
-    load: float
-
-
-@dataclass(frozen=True)
-class BusLoad:
-    """Bus load over ``elapsed_us``: the total and per identifier (lowest identifier first)."""
-
-    elapsed_us: int
-    busy_us: int
-    load: float
-    bitrate: int
-    by_frame: tuple[FrameLoad, ...]
-
-    def table(self) -> str:
-        """A plain-text table, one line per identifier and a total."""
-        lines = [f"{'id':>5}  {'frame':<22} {'frames':>8} {'bits/frame':>10} {'load':>7}"]
-        for f in self.by_frame:
-            name = f.frame.value if f.frame is not None else "(unknown)"
-            per = f.bits / f.count if f.count else 0.0
-            lines.append(f"0x{f.frame_id:03X}  {name:<22} {f.count:>8} {per:>10.1f} {100 * f.load:>6.2f}%")
-        lines.append(f"{'':>5}  {'total':<22} {sum(f.count for f in self.by_frame):>8} {'':>10} {100 * self.load:>6.2f}%"
-                     f"  ({self.bitrate // 1000} kbit/s, {self.elapsed_us / 1e6:.3f} s)")
-        return "\n".join(lines)
-
-
 def message_bits(msg: can.Message, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:
     """Length on the wire of any classic frame.
 
@@ -237,7 +181,9 @@ class NodePort:
         self.on_frame = on_frame
         self.tx_capacity = tx_capacity
         self.counters = PortCounters()
+        self.errors = ErrorCounters()  # TEC / REC, error-passive, bus-off (firmware_sim.bus_errors)
         self.pending = 0
+        self._tx_faults = 0
         # The frames the DBC lets this node send, looked up once rather than per frame.
         self._sends = frozenset(f for f in Frame if info(f).sender is node)
 
@@ -255,6 +201,15 @@ class NodePort:
             raise SenderError(f"{self.node.value} cannot send {frame.value}: the DBC's sender is {sender.value}")
         msg = encode(frame, signals)
         return self.bus._enqueue(msg, self)
+
+    @property
+    def state(self) -> ErrorState:
+        """The controller's fault-confinement state (error-active, error-passive, bus-off)."""
+        return self.errors.state
+
+    def inject_tx_errors(self, count: int) -> None:
+        """A transceiver fault: the node's next ``count`` transmissions are destroyed by an error frame."""
+        self._tx_faults += count
 
     def __repr__(self) -> str:
         return f"<NodePort {self.node.value} pending={self.pending} {self.counters}>"
@@ -280,6 +235,7 @@ class CanBus:
         self._listeners: list[Callable[[can.Message], None]] = []
         self._observers: list[Callable[[can.Message, Node | None, int], None]] = []
         self._injected: deque[can.Message] = deque()  # the bench / babbling node's frames, one on offer at a time
+        self._error_frames_pending = 0  # injected error frames waiting for a frame to destroy
         self._pending: list[tuple[int, int, can.Message, NodePort | None]] = []
         self._seq = itertools.count()
         self._scheduled = False  # an arbitration (or a frame on the wire) is scheduled
@@ -365,8 +321,14 @@ class CanBus:
         not yet sent takes part in each arbitration (so a flood of equal-identifier frames delays another
         node's frame by at most one of them; a flood at a *lower* identifier wins every arbitration until it
         ends, as it does on a real CAN bus).
+
+        An error frame (``can.Message(is_error_frame=True)``) is not queued: it destroys the next frame to
+        complete on the wire (:mod:`firmware_sim.bus_errors`: the transmitter's TEC += 8, the frame is sent again).
         """
         if self._closed:
+            return
+        if msg.is_error_frame:
+            self._error_frames_pending += 1
             return
         self._injected.append(msg)
         if len(self._injected) == 1:
@@ -391,7 +353,7 @@ class CanBus:
         if self._closed:
             return False
         if port is not None:
-            if port.pending >= port.tx_capacity:
+            if port.pending >= port.tx_capacity or port.errors.bus_off_state:
                 port.counters.tx_dropped += 1
                 return False
             port.pending += 1
@@ -428,11 +390,18 @@ class CanBus:
     def _complete(self, msg: can.Message, port: NodePort | None, bits: FrameBits, t_free: int) -> None:
         if self._closed:
             return
+        if self._error_frames_pending or (port is not None and port._tx_faults):
+            self._destroyed(msg, port, bits)
+            return
         now = self.kernel.now
         msg.timestamp = now / 1e6
         self.counters.frames += 1
         if port is not None:
             port.counters.tx += 1
+            port.errors.transmit_ok()
+        for p in self._ports.values():
+            if p is not port and not p.errors.bus_off_state:
+                p.errors.receive_ok()
         self._account(msg.arbitration_id, bits)
         try:
             self._wire.send(msg)
@@ -450,6 +419,55 @@ class CanBus:
         if self._pending:
             # max(): on a wall clock this callback may run late, past t_free; the next frame then starts now.
             self.kernel.call_at(max(t_free, now), self._arbitrate, name="can-arbitration")
+        else:
+            self._scheduled = False
+
+    def _destroyed(self, msg: can.Message, port: NodePort | None, bits: FrameBits) -> None:
+        """An error frame destroyed ``msg`` at its end: count, confine, retransmit (see :mod:`bus_errors`)."""
+        now = self.kernel.now
+        if self._error_frames_pending:
+            self._error_frames_pending -= 1
+        else:
+            assert port is not None
+            port._tx_faults -= 1
+        self.counters.error_frames += 1
+        entry = self._load.setdefault(msg.arbitration_id, [0, 0, 0])
+        entry[1] += bits.total + ERROR_FRAME_BITS
+        entry[2] += bits_to_us(bits.total + ERROR_FRAME_BITS, self.bitrate)
+        error = can.Message(timestamp=now / 1e6, arbitration_id=msg.arbitration_id, is_error_frame=True,
+                            is_extended_id=msg.is_extended_id)
+        for fn in self._listeners:
+            fn(error)
+        for ob in self._observers:
+            ob(error, None if port is None else port.node, bits_to_us(bits.total + ERROR_FRAME_BITS, self.bitrate))
+        for p in self._ports.values():
+            if p is not port and not p.errors.bus_off_state:
+                p.errors.receive_error()
+        extra = ERROR_FRAME_BITS
+        if port is None:
+            self._injected.appendleft(msg)  # the injector sends it again, before its next frame
+            if len(self._injected) > 1:  # its next frame was already on offer: take that back
+                self._pending = [e for e in self._pending if e[3] is not None]
+                heapq.heapify(self._pending)
+            heapq.heappush(self._pending, (msg.arbitration_id + (0x2000_0000 if msg.is_extended_id else 0),
+                                           next(self._seq), msg, None))
+        elif port.errors.transmit_error():  # bus-off: it drops what it had queued and leaves the bus
+            self._pending = [e for e in self._pending if e[3] is not port]
+            heapq.heapify(self._pending)
+            port.counters.tx_dropped += port.pending + 1
+            port.pending = 0
+            self.kernel.call_at(now + bits_to_us(BUS_OFF_RECOVERY_BITS, self.bitrate), port.errors.recover,
+                                name="can-bus-off-recovery")
+        else:
+            if port.errors.state is ErrorState.ERROR_PASSIVE:
+                extra += SUSPEND_TRANSMISSION_BITS
+            port.pending += 1
+            heapq.heappush(self._pending, (msg.arbitration_id + (0x2000_0000 if msg.is_extended_id else 0),
+                                           next(self._seq), msg, port))
+        t_next = now + bits_to_us(extra, self.bitrate)
+        self._busy_until = t_next
+        if self._pending:
+            self.kernel.call_at(t_next, self._arbitrate, name="can-arbitration")
         else:
             self._scheduled = False
 
@@ -485,7 +503,7 @@ class CanBus:
             return
         rx = RxFrame(frame, signals, now, msg, error)
         for p in routes:
-            if p is sender:
+            if p is sender or p.errors.bus_off_state:
                 continue
             c = p.counters
             c.rx += 1

@@ -9,6 +9,8 @@ them (:meth:`firmware_sim.bus.CanBus.add_observer`) in fixed windows of ``window
 * frames with identifiers the DBC does not define exceed ``unknown_limit`` in a window (one stray frame is
   counted, not a flood);
 * the bus is busier than ``load_limit`` over a window (a flood spread over many identifiers);
+* more than ``error_limit`` error frames in a window (a disturbed bus: a bad transceiver, a stub, EMI;
+  cause ``bus_error``; :mod:`firmware_sim.bus_errors`);
 * a frame the DBC says only this controller sends (the ProtectiveStop 0x010, StepperCommand, …) arrives and
   this controller did not send it: a **second sender of our own identifier** (cause ``spoofed_frame``) — the
   receiver-side check CAN itself cannot make, since a frame carries no sender (a remote frame carries no data,
@@ -51,6 +53,7 @@ class MonitorLimits:
     per_id_limit: int = 20
     unknown_limit: int = 4
     load_limit: float = 0.9
+    error_limit: int = 8
     per_id: dict[int, int] = field(default_factory=dict)  # identifier → its own budget (fast cyclic frames)
     #: On a wall clock, frames delayed by the host's lateness complete in bursts: every budget is scaled by
     #: (window + slack) / window, as the deadlines get ``wall_clock_allowance_us``.
@@ -78,6 +81,8 @@ class BusMonitor:
         self._counts: dict[int, int] = {}
         self._unknown_in_window = 0
         self._busy_in_window = 0
+        self._errors_in_window = 0
+        self.error_frames = 0
         self._raised: set[tuple[StopCause, int, int]] = set()
         self._kernel = getattr(bus, "kernel")
         bus.add_observer(self._on_frame)  # type: ignore[attr-defined]
@@ -106,6 +111,15 @@ class BusMonitor:
             self._counts.clear()
             self._unknown_in_window = 0
             self._busy_in_window = 0
+            self._errors_in_window = 0
+        if msg.is_error_frame:
+            self.error_frames += 1
+            self._errors_in_window += 1
+            if self._errors_in_window > lim.error_limit * lim.scale:
+                self._alarm((StopCause.BUS_ERROR, -3), StopCause.BUS_ERROR, None,
+                            f"{self._errors_in_window} error frames in {lim.window_us / 1000:g} ms (limit "
+                            f"{lim.error_limit}): transmissions are being destroyed on the bus")
+            return
         self.frames += 1
         fid = msg.arbitration_id
         std = not msg.is_extended_id

@@ -105,6 +105,7 @@ class SafetyConfig:
     flood_window_us: int = param(10_000, "the bus monitor counts frames in windows of this length", unit="µs", low=1000, high=1_000_000)
     flood_frames_per_id: int = param(20, "more frames of one DBC identifier than this in a window is a babbling node (fast cyclic frames get twice their rate)", low=2, high=100_000)
     flood_unknown_frames: int = param(4, "more frames with identifiers the DBC does not define than this in a window is a flood", low=0, high=100_000)
+    bus_error_frames: int = param(8, "more error frames than this in a flood window is a disturbed bus (bus_error)", low=0, high=100_000)
     flood_load_limit: float = param(0.9, "a bus busier than this share of a window is flooded", low=0.1, high=1.0)
 
 

@@ -83,7 +83,7 @@ class Firmware:
         fast = max(sc.flood_frames_per_id, 2 * math.ceil(sc.flood_window_us / cfg.sensors.period_us))
         self.monitor = BusMonitor(bus, Node.ARM_CTRL, MonitorLimits(
             window_us=sc.flood_window_us, per_id_limit=sc.flood_frames_per_id, unknown_limit=sc.flood_unknown_frames,
-            load_limit=sc.flood_load_limit, per_id={Frame.FORCE_TOP.frame_id: fast, Frame.FORCE_BOTTOM.frame_id: fast},
+            load_limit=sc.flood_load_limit, error_limit=sc.bus_error_frames, per_id={Frame.FORCE_TOP.frame_id: fast, Frame.FORCE_BOTTOM.frame_id: fast},
             slack_us=wall_allowance_us))
         self.enable = enable if enable is not None else EnableLine()
         self.supervisor = Supervisor(kernel, self.port, self.readings, sc, fw, lambda: self.exercise.phase,

@@ -199,6 +199,7 @@ class StopCause(IntEnum):
     SPOOFED_FRAME = 14
     STOP_NOT_SENT = 15
     E2E_ERROR = 16
+    BUS_ERROR = 17
 
 
 class ResetAction(IntEnum):

@@ -17,7 +17,9 @@ pass). Each pass checks, in this order, on readings newer than the last reset:
 4. a sequence counter that repeats or goes back (a second sender of a sensor's or node's frame) →
    ``spoofed_frame`` (source: the node whose frame was copied);
 5. the bus monitor's alarms (:mod:`firmware_sim.bus_monitor`): a flood or babbling identifier → ``bus_flood``,
-   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame``;
+   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame``, error
+   frames above their budget → ``bus_error``; and this controller's own CAN interface error-passive or
+   bus-off (its TEC / REC, :mod:`firmware_sim.bus_errors`) → ``bus_error``;
 6. a watched node (stepper, both sensors, coprocessor) whose last heartbeat is older than
    ``heartbeat_timeout_us`` (counted from boot for a node never heard) → ``heartbeat_lost``.
 
@@ -56,6 +58,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_sim.bus import NodePort
+from firmware_sim.bus_errors import ErrorState
 from firmware_sim.bus_monitor import BusMonitor
 from firmware_sim.config import FirmwareConfig, SafetyConfig
 from firmware_sim.enable_line import EnableLine
@@ -122,6 +125,7 @@ class Supervisor:
         self._settled_status: tuple[int, int] | None = None  # (time, position) of the last late status
         self._status_seen_us = -1
         self._alarms_at_trip = 0
+        self._bus_off_seen = False
 
     def trip(self, cause: StopCause, source: Node | None, detail: str) -> bool:
         """Start a protective stop now (returns False if one is already in force)."""
@@ -218,6 +222,8 @@ class Supervisor:
                 return
         if self._bus_alarms(since):
             return
+        if self._own_controller():
+            return
         now = self.kernel.now
         timeout = self.fw.heartbeat_timeout_us
         for node in WATCHED_HEARTBEATS.values():
@@ -264,6 +270,24 @@ class Supervisor:
         self._alarms_seen = len(mon.alarms)
         return tripped
 
+    def _own_controller(self) -> bool:
+        """Trip (or record, during a stop) when this controller's CAN interface is error-passive or bus-off."""
+        errors = self.port.errors
+        state = errors.state
+        if state is ErrorState.ERROR_ACTIVE:
+            return False
+        detail = (f"{self.port.node.value}'s CAN controller is {errors.describe()}: "
+                  + ("it cannot send (the stop frame included); the enable line stops the motor" if state is
+                     ErrorState.BUS_OFF else "the bus is destroying its frames"))
+        if self.stopped:
+            if state is ErrorState.BUS_OFF and StopCause.BUS_ERROR in self._recorded and not self._bus_off_seen:
+                self._recorded.discard(StopCause.BUS_ERROR)  # bus-off after error-passive: record it too
+            self._bus_off_seen = self._bus_off_seen or state is ErrorState.BUS_OFF
+            self._record(StopCause.BUS_ERROR, self.port.node, detail)
+            return False
+        self._bus_off_seen = state is ErrorState.BUS_OFF
+        return self.trip(StopCause.BUS_ERROR, self.port.node, detail)
+
     def _flooded_since_trip(self) -> bool:
         mon = self.monitor
         return mon is not None and any(a.cause is StopCause.BUS_FLOOD and a.time_us >= self._trip_us
@@ -273,6 +297,7 @@ class Supervisor:
         """The checks that go on during a stop (see the module docstring)."""
         now = self.kernel.now
         self._bus_alarms(self._trip_us)
+        self._own_controller()
         for bad in (*r.invalid[self._invalid_seen:], *r.counter_faults[self._counter_seen:]):
             if bad.time_us >= self._trip_us:
                 self._record(bad.cause, bad.sender, bad.message)
