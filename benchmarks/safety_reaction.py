@@ -13,9 +13,9 @@ and the run goes on ``--after-s`` (default 0.5 s). Measured, in µs of kernel ti
 * ``pulses_after_trip``: rotor steps after the trip (the goal is 0 whatever is injected).
 
 The goal is ``trip − onset`` ≤ one supervisor period plus two frame times (the longest DBC frame, worst-case
-stuffing), and 0 pulses after the trip. The flood triggers are judged per window (``flood_window_us``, 10 ms):
-a babbling node is known only when it has exceeded its budget, so their reaction is reported against the
-window, not that goal.
+stuffing), and 0 pulses after the trip. The flood and bus-error triggers are judged per window
+(``flood_window_us``, 10 ms): a babbling node or a failing bus is known only when it has exceeded its budget, so
+their reaction is reported against the window, not that goal.
 
 Usage: ``python benchmarks/safety_reaction.py [--triggers NAME,...] [--results benchmarks/results/safety_reaction.json]``.
 Each trigger takes well under a second of CPU.
@@ -65,10 +65,17 @@ TRIGGERS: dict[str, tuple[str, Inject, Callable[[int, Frame, dict], bool] | None
     "spoofed_release": ("spoofed release", lambda w: [w.bus.inject(encode(Frame.PROTECTIVE_STOP, {
         "StopActive": 0, "StopCause": 0, "StopSource": 0, "StopCounter": 0})) for _ in range(3000)],
                         lambda t, f, s: f is Frame.PROTECTIVE_STOP and s["StopActive"] == 0),
+    "e2e_reset": ("corrupt frame", lambda w: w.bus.receive_external(
+        can.Message(arbitration_id=Frame.RESET_COMMAND.frame_id, data=b"\x01\x05\x00", is_extended_id=False)),
+                  lambda t, f, s: f is Frame.RESET_COMMAND),
     "flood_0x001": ("bus flood", lambda w: [w.bus.inject(
         can.Message(arbitration_id=0x001, data=b"\x00" * 8, is_extended_id=False)) for _ in range(3000)], None),
+    "error_frames": ("bus errors", lambda w: [w.bus.inject(can.Message(is_error_frame=True)) for _ in range(40)],
+                     None),
+    "own_bus_off": ("bus-off", lambda w: w.firmware.port.inject_tx_errors(1000), None),
 }
-FLOODS = {"flood_0x001"}
+#: Triggers judged per monitor window (their onset is the first offending frame: a flood frame, an error frame).
+FLOODS = {"flood_0x001", "error_frames", "own_bus_off"}
 
 
 def _longest_frame_us(bitrate: int) -> int:
@@ -86,7 +93,7 @@ def run_trigger(name: str, onset_s: float, after_s: float) -> dict[str, Any]:
             try:
                 frame, signals = decode(msg, check_range=False)
             except ValueError:
-                if msg.arbitration_id == 0x001:
+                if msg.arbitration_id == 0x001 or msg.is_error_frame:
                     log.append((round(msg.timestamp * 1e6), None, {}, msg))  # type: ignore[arg-type]
                 return
             log.append((round(msg.timestamp * 1e6), frame, signals, msg))
@@ -103,7 +110,7 @@ def run_trigger(name: str, onset_s: float, after_s: float) -> dict[str, Any]:
             raise SystemExit(f"trigger {name}: no protective stop within {after_s} s of the injection")
         stop = stops[0]
         if name in FLOODS:
-            onset = next(t for t, f, _, m in log if t >= t_inject and m.arbitration_id == 0x001)
+            onset = next(t for t, f, _, m in log if t >= t_inject and f is None)
         elif first is None:
             onset = stop.time_us
         else:

@@ -26,7 +26,8 @@
 * ``control``: RL steps, deadline misses, response and (KENV) sensor-wait statistics;
 * ``plant``: pulses, and pulses of a repetition that came later than their interval (the command arrived after
   the step was due, so the driver started it from standstill) with the largest such lateness;
-* ``bus``: load in total and per frame, frames dropped as malformed, frames with out-of-range signals,
+* ``bus``: load in total and per frame, frames dropped as malformed, frames with out-of-range signals or a
+  failed end-to-end check, error frames, each controller's fault-confinement state (TEC, REC, bus-offs),
   RX FIFO overruns;
 * ``coprocessor``: inferences; per RL step spikes, time steps, modelled latency; energy per inference;
 * ``telemetry``: records made, flushed to flash, still unsent, dropped; a torn last line cut off at boot
@@ -154,6 +155,9 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
                 "by_frame": [{"frame": f.frame.value if f.frame is not None else None, "id": f.frame_id, "count": f.count,
                               "load": f.load} for f in load.by_frame],
                 "malformed": w.bus.counters.malformed, "out_of_range": w.bus.counters.out_of_range,
+                "e2e_errors": w.bus.counters.e2e_errors, "error_frames": w.bus.counters.error_frames,
+                "controllers": {p.node.value: {"state": p.state.value, "tec": p.errors.tec, "rec": p.errors.rec,
+                                               "bus_offs": p.errors.bus_offs} for p in w.bus.ports},
                 "ignored_by_controller": fw.readings.ignored, "ports": port_rx},
         "coprocessor": {"inferences": len(steps),
                         "spikes_per_rl_step": _stats([float(s.spikes) for s in steps]),
@@ -242,7 +246,11 @@ def text(summary: dict[str, Any]) -> str:
     lines.append("")
     b = s["bus"]
     lines.append(f"bus {b['interface']}:{b['channel']} at {b['bitrate'] // 1000} kbit/s: load {100 * b['load']:.2f} %, "
-                 f"{b['frames']} frames, {b['malformed']} malformed, {b['out_of_range']} out of range")
+                 f"{b['frames']} frames, {b['malformed']} malformed, {b['out_of_range']} out of range, "
+                 f"{b['e2e_errors']} failing their E2E check, {b['error_frames']} error frames")
+    sick = {n: c for n, c in b["controllers"].items() if c["state"] != "error_active" or c["bus_offs"]}
+    for n, c in sick.items():
+        lines.append(f"  {n}'s CAN controller: {c['state']} (TEC {c['tec']}, REC {c['rec']}), bus-off {c['bus_offs']} times")
     for f in b["by_frame"]:
         lines.append(f"  {f['frame'] or hex(f['id']):<22} {f['count']:>7}  {100 * f['load']:>6.2f} %")
     c = s["coprocessor"]
