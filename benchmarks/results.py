@@ -335,10 +335,11 @@ def _safety_reaction(fig: dict) -> list[str]:
     t = Table(["trigger", "hazard", "stop cause", "onset → trip (motion off), µs", "onset → stop frame, µs",
                "pulses after trip", "goal, µs", "met"], rows, "lllrrrlr")
     worst = max((r["reaction_us"] for r in fig["triggers"] if not r["flood"]), default=0)
-    return [*t.lines(), "", f"Worst reaction of the non-flood triggers {worst} µs; pulses after any trip: "
-            f"{sum(r['pulses_after_trip'] for r in fig['triggers'])} in all. The trip drops the drive's enable line, "
-            "so motion ends at the trip; the stop frame follows (after the whole flood when the flood's identifier "
-            "is below 0x010, as on real CAN)."]
+    return [*t.lines(), "", f"Worst reaction of the per-frame triggers {worst} µs (the flood and bus-error triggers "
+            f"are judged per 10 ms window); pulses after any trip: {sum(r['pulses_after_trip'] for r in fig['triggers'])} "
+            "in all. The trip drops the drive's enable line, so motion ends at the trip; the stop frame follows — "
+            "after the whole flood when the flood's identifier is below 0x010, as on real CAN, and never (—) from "
+            "a controller that is bus-off."]
 
 
 @table("denv_pace", "denv_pace.json")
