@@ -63,3 +63,30 @@ def test_hazard_spoofed_release_over_a_remote_bus_spike_release_and_command(serv
     assert resets, "the bench tool's ResetCommand did not clear the stop"
     assert not [t for t in pulses if stop.time_us < t < resets[0].time_us], "the rotor moved during the stop"
     assert restarts == 1
+
+
+def test_hazard_bus_flood_from_a_bench_tool_over_a_remote_bus(server) -> None:  # noqa: F811
+    cfg = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
+    cfg = replace(cfg, firmware=replace(cfg.firmware, heartbeat_timeout_us=2_000_000, watchdog_periods=200))
+    bench = can.Bus(interface="remote", channel=server)
+    sent: list[int] = []
+
+    def tool(w: Wheelchair) -> None:
+        if not sent and w.firmware.exercise.phase is Phase.FLEXION and w.kernel.now > 1_500_000:
+            for _ in range(500):
+                bench.send(can.Message(arbitration_id=0x001, data=b"\x00" * 8, is_extended_id=False))
+            sent.append(w.kernel.now)
+
+    try:
+        bus = BusConfig(interface="remote", channel=server, poll_us=500)
+        with Wheelchair(cfg, clock=WallClock(), bus=bus) as w:
+            w.run_session(seconds=4.0, on_tick=tool)
+            stops = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE and not e.during_stop]
+            pulses = list(w.stepper.pulse_times)
+            enable_high = w.enable.high
+    finally:
+        bench.shutdown()
+    assert sent
+    stop = stops[0]
+    assert stop.cause is StopCause.BUS_FLOOD and "identifiers the DBC does not define" in stop.detail
+    assert not enable_high and not [t for t in pulses if t > stop.time_us]

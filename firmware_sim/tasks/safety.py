@@ -155,12 +155,8 @@ class Supervisor:
                          "controller's transmit mailboxes are full); the enable line has stopped the motor")
         return True
 
-    def fault(self, cause: StopCause, source: Node | None, detail: str) -> None:
-        """A fault: a stop if none is in force, else recorded once per kind for the stop in force."""
-        if not self.trip(cause, source, detail):
-            self._record(cause, source, detail)
-
     def _record(self, cause: StopCause, source: Node | None, detail: str) -> StopEvent | None:
+        """A fault seen during the stop in force: recorded once per cause (returns None when already recorded)."""
         if cause in self._recorded:
             return None
         self._recorded.add(cause)
