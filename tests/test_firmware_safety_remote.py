@@ -9,7 +9,15 @@ after the trip, and the reset path working. Every wait is bounded.
 
 from __future__ import annotations
 
+import json
+import os
+import pty
+import select
+import subprocess
+import sys
+import time
 from dataclasses import replace
+from pathlib import Path
 
 import can
 
@@ -90,3 +98,44 @@ def test_hazard_bus_flood_from_a_bench_tool_over_a_remote_bus(server) -> None:  
     stop = stops[0]
     assert stop.cause is StopCause.BUS_FLOOD and "identifiers the DBC does not define" in stop.detail
     assert not enable_high and not [t for t in pulses if t > stop.time_us]
+
+
+def test_wait_on_stop_the_operators_r_key_resets_and_the_session_goes_on(server, tmp_path) -> None:  # noqa: F811
+    """``neurehab wheelchair --clock wall`` (``--on-stop wait`` by default) on a terminal: a spike from a bench tool
+    stops it, ``r`` + Enter on its terminal resets it, and it starts again; exit 3 names the stop."""
+    root = Path(__file__).resolve().parents[1]
+    summary = tmp_path / "s.json"
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--exercise", "shoulder-flexion-quick",
+                             "--can-interface", "remote", "--can-channel", server, "--clock", "wall", "--seconds", "8",
+                             "--quiet", "--summary", str(summary)],
+                            stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=root,
+                            env={**os.environ, "PYTHONPATH": str(root)})
+    os.close(slave)
+    bench = can.Bus(interface="remote", channel=server)
+    out = ""
+    try:
+        time.sleep(3.0)  # into the first flexion (a wall-clock run: 1.5 s of homing and the start)
+        bench.send(encode(Frame.FORCE_TOP, {"Force": 250.0, "SampleCounter": 0}))
+        end = time.monotonic() + 20
+        assert proc.stdout is not None
+        fd = proc.stdout.fileno()  # read the pipe itself: a buffered readline would hide a line select cannot see
+        while "waiting for the reset" not in out and time.monotonic() < end:
+            if select.select([fd], [], [], 0.2)[0]:
+                chunk = os.read(fd, 65536).decode(errors="replace")
+                if not chunk:
+                    break
+                out += chunk
+        assert "waiting for the reset" in out, out
+        os.write(master, b"r\n")
+        rest, _ = proc.communicate(timeout=60)
+        out += rest
+    finally:
+        bench.shutdown()
+        os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+    s = json.loads(summary.read_text())
+    assert proc.returncode == 3, out
+    assert s["restarts_after_reset"] == 1 and [e["cause"] for e in s["protective_stops"]] == ["force_limit"]
+    assert "started again 1 time(s) after a reset" in out
