@@ -271,6 +271,9 @@ def text(summary: dict[str, Any]) -> str:
         lines.append(f"  the {t['deadline_misses']} deadline misses above come from the host running late (the analysis "
                      "says schedulable): they are the emulation's lateness on this machine, not the modelled firmware's; "
                      "--clock virtual shows the model's own")
+    elif t["lateness"] and t.get("deadline_misses") and t["lateness"]["max_us"] > 0:
+        lines.append(f"  the {t['deadline_misses']} deadline misses above mix the model's (the analysis says NOT "
+                     "schedulable) with the host's lateness on this machine; --clock virtual shows the model's alone")
     tel = s["telemetry"]
     lines.append(f"telemetry: {tel['recorded']} RL-step records, {tel['unsent']} unsent in "
                  f"{'the state directory' if tel['persistent'] else 'RAM (no --state-dir)'}"

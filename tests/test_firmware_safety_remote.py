@@ -2,7 +2,8 @@
 
 The same attacks as ``tests/test_firmware_safety_hostile.py`` (virtual bus), sent by a python-can-remote client
 as a bench tool or an attacker on the rig would: a 250 N ForceTop spike, then a ProtectiveStop{StopActive 0}
-and a StepperCommand{50 steps}, then the operator's ResetCommand. What is judged holds under host lateness
+and a StepperCommand{50 steps}, then the operator's ResetCommand; a flood of 0x001 frames; and, with
+``neurehab wheelchair`` on a terminal (a pty), the operator's ``r`` key after a stop. What is judged holds under host lateness
 (it does not depend on when the frames arrive): the cause of the stop, the spoofs recorded, no rotor step
 after the trip, and the reset path working. Every wait is bounded.
 """
