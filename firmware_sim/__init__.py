@@ -22,6 +22,7 @@ from firmware_sim.errors import (
     FrameError,
     SenderError,
     SignalError,
+    E2EError,
     SignalRangeError,
     UnknownFrameError,
 )
@@ -38,7 +39,9 @@ from firmware_sim.frames import (
     StepperState,
     StopCause,
     decode,
+    e2e_crc,
     encode,
+    with_e2e,
 )
 # --- end CAN bus layer ---
 
@@ -55,6 +58,10 @@ _LAZY = {
     "RamFlash": "firmware_sim.flash",
     "Firmware": "firmware_sim.firmware",
     "summarise": "firmware_sim.summary",
+    "ExitCode": "firmware_sim.outcome",
+    "OnStop": "firmware_sim.wheelchair",
+    "EnableLine": "firmware_sim.enable_line",
+    "BusMonitor": "firmware_sim.bus_monitor",
 }
 
 

@@ -32,6 +32,7 @@ from typing import NamedTuple
 
 import can
 
+from firmware_sim.bus import CanBus
 from firmware_sim.errors import UnknownFrameError
 from firmware_sim.frames import Frame, Node, StopCause, frame_for_id, info
 
@@ -67,7 +68,7 @@ class MonitorLimits:
 class BusMonitor:
     """Counts every frame on ``bus`` for the controller ``own`` and keeps :attr:`alarms` (first per kind)."""
 
-    def __init__(self, bus: object, own: Node, limits: MonitorLimits | None = None) -> None:
+    def __init__(self, bus: CanBus, own: Node, limits: MonitorLimits | None = None) -> None:
         self.own = own
         self.limits = limits if limits is not None else MonitorLimits()
         self._own_ids = frozenset(f.frame_id for f in Frame if info(f).sender is own)
@@ -84,8 +85,8 @@ class BusMonitor:
         self._errors_in_window = 0
         self.error_frames = 0
         self._raised: set[tuple[StopCause, int, int]] = set()
-        self._kernel = getattr(bus, "kernel")
-        bus.add_observer(self._on_frame)  # type: ignore[attr-defined]
+        self._kernel = bus.kernel
+        bus.add_observer(self._on_frame)
 
     def _frame(self, frame_id: int) -> Frame | None:
         if frame_id not in self._known:
