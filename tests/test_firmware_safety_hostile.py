@@ -117,6 +117,24 @@ def test_hazard_spoofed_sensor_a_repeated_sample_counter_is_a_second_sender(watc
     assert f"SampleCounter {last} after {last}" in stop.detail
 
 
+def test_hazard_lost_sensor_a_hung_adc_stops_the_chair_outside_flexion_too(watched) -> None:
+    """A hung ADC (heartbeat goes on) during the extension, a firmware trajectory that waits for no sample."""
+    m = watched()
+    w = m.w
+    for _ in range(300):  # bounded: the quick exercise's flexion takes about 8 s
+        if w.firmware.exercise.phase is Phase.EXTENSION:
+            break
+        m.run(w.kernel.now + 100_000)
+    assert w.firmware.exercise.phase is Phase.EXTENSION
+    w.sensors[1].inject(SensorFault.STUCK)
+    m.run(w.kernel.now + 50_000)
+    (stop,) = _stops(m)
+    assert (stop.cause, stop.source) == (StopCause.SENSOR_DEADLINE, Node.FORCE_BOTTOM) and stop.phase is Phase.EXTENSION
+    last = max(t for t, f, _ in m.frames if f is Frame.FORCE_BOTTOM)
+    assert stop.time_us - last <= w.cfg.firmware.sensor_deadline_us + w.cfg.firmware.safety_period_us
+    _no_pulse_after(m, stop.time_us)
+
+
 # ------------------------------------------------------------------------------------ the latch and motion
 
 def test_hazard_spoofed_release_stop_active_0_and_a_command_move_nothing(watched) -> None:

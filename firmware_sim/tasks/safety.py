@@ -20,7 +20,10 @@ pass). Each pass checks, in this order, on readings newer than the last reset:
    a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame``, error
    frames above their budget → ``bus_error``; and this controller's own CAN interface error-passive or
    bus-off (its TEC / REC, :mod:`firmware_sim.bus_errors`) → ``bus_error``;
-6. a watched node (stepper, both sensors, coprocessor) whose last heartbeat is older than
+6. a cuff sensor whose newest sample is older than ``sensor_deadline_us`` (counted from the last reset or boot)
+   → ``sensor_deadline``, in every phase (a hung ADC whose heartbeat goes on; the control loop also waits for
+   fresh samples during flexion);
+7. a watched node (stepper, both sensors, coprocessor) whose last heartbeat is older than
    ``heartbeat_timeout_us`` (counted from boot for a node never heard) → ``heartbeat_lost``.
 
 The control loop trips the supervisor directly (:meth:`Supervisor.trip`, same CPU, no wait) when a fresh
@@ -221,6 +224,13 @@ class Supervisor:
         if self._own_controller():
             return
         now = self.kernel.now
+        deadline = self.fw.sensor_deadline_us
+        for node, last in ((Node.FORCE_TOP, r.force_top_us), (Node.FORCE_BOTTOM, r.force_bottom_us)):
+            last = max(last, self.reset_at)
+            if now - last > deadline:  # a hung ADC whose heartbeat goes on, in every phase (not only flexion's)
+                self.trip(StopCause.SENSOR_DEADLINE, node, f"no force sample from {node.value} for "
+                          f"{(now - last) / 1000:.1f} ms (deadline {deadline / 1000:g} ms)")
+                return
         timeout = self.fw.heartbeat_timeout_us
         for node in WATCHED_HEARTBEATS.values():
             last = max(r.heartbeat_us.get(node, self.boot_us), self.boot_us)
