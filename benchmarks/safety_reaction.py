@@ -7,7 +7,8 @@ and the run goes on ``--after-s`` (default 0.5 s). Measured, in µs of kernel ti
 
 * ``onset``: when the condition became visible to the controller — the end of the first offending frame on
   the bus (the spike, the stall status, the first flood or spoofed frame), or the moment a deadline expired
-  (the last heartbeat + the timeout; for a NaN action, the control loop's own check: the trip itself);
+  (the last sample + ``sensor_deadline_us`` for a hung sensor; for a NaN action, the control loop's own check:
+  the trip itself);
 * ``trip``: the supervisor's stop — the instant the drive's enable line drops, so the instant motion ends;
 * ``frame``: the end of the ProtectiveStop frame (StopActive 1) on the bus;
 * ``pulses_after_trip``: rotor steps after the trip (the goal is 0 whatever is injected).
@@ -59,6 +60,7 @@ TRIGGERS: dict[str, tuple[str, Inject, Callable[[int, Frame, dict], bool] | None
     "missed_step": ("lost steps", lambda w: w.stepper.inject(DriverFault.MISSED_STEPS, 1),
                     lambda t, f, s: f is Frame.STEPPER_STATUS and s["StepperFault"] == 2),
     "nan_action": ("NaN action", lambda w: w.coproc.inject(CoprocFault.NAN_OUTPUT), None),
+    "hung_sensor": ("lost sensor", lambda w: w.sensors[1].inject(SensorFault.STUCK), None),
     "spoofed_sensor": ("spoofed sensor", lambda w: w.bus.receive_external(encode(Frame.FORCE_TOP, {
         "Force": 10.0, "SampleCounter": w.firmware.readings.last_counter[Frame.FORCE_TOP]})),
                        lambda t, f, s: f is Frame.FORCE_TOP and s["Force"] == 10.0),
@@ -111,6 +113,9 @@ def run_trigger(name: str, onset_s: float, after_s: float) -> dict[str, Any]:
         stop = stops[0]
         if name in FLOODS:
             onset = next(t for t, f, _, m in log if t >= t_inject and f is None)
+        elif name == "hung_sensor":  # a deadline: its onset is the expiry, the last sample + sensor_deadline_us
+            last = max(t for t, f, _, _ in log if f is Frame.FORCE_BOTTOM)
+            onset = last + w.cfg.firmware.sensor_deadline_us
         elif first is None:
             onset = stop.time_us
         else:
