@@ -7,15 +7,16 @@ and the run goes on ``--after-s`` (default 0.5 s). Measured, in µs of kernel ti
 
 * ``onset``: when the condition became visible to the controller — the end of the first offending frame on
   the bus (the spike, the stall status, the first flood or spoofed frame), or the moment a deadline expired
-  (the last heartbeat + the timeout; for a NaN action, the control loop's own check: the trip itself);
+  (the last sample + ``sensor_deadline_us`` for a hung sensor; for a NaN action, the control loop's own check:
+  the trip itself);
 * ``trip``: the supervisor's stop — the instant the drive's enable line drops, so the instant motion ends;
 * ``frame``: the end of the ProtectiveStop frame (StopActive 1) on the bus;
 * ``pulses_after_trip``: rotor steps after the trip (the goal is 0 whatever is injected).
 
 The goal is ``trip − onset`` ≤ one supervisor period plus two frame times (the longest DBC frame, worst-case
-stuffing), and 0 pulses after the trip. The flood triggers are judged per window (``flood_window_us``, 10 ms):
-a babbling node is known only when it has exceeded its budget, so their reaction is reported against the
-window, not that goal.
+stuffing), and 0 pulses after the trip. The flood and bus-error triggers are judged per window
+(``flood_window_us``, 10 ms): a babbling node or a failing bus is known only when it has exceeded its budget, so
+their reaction is reported against the window, not that goal.
 
 Usage: ``python benchmarks/safety_reaction.py [--triggers NAME,...] [--results benchmarks/results/safety_reaction.json]``.
 Each trigger takes well under a second of CPU.
@@ -59,16 +60,24 @@ TRIGGERS: dict[str, tuple[str, Inject, Callable[[int, Frame, dict], bool] | None
     "missed_step": ("lost steps", lambda w: w.stepper.inject(DriverFault.MISSED_STEPS, 1),
                     lambda t, f, s: f is Frame.STEPPER_STATUS and s["StepperFault"] == 2),
     "nan_action": ("NaN action", lambda w: w.coproc.inject(CoprocFault.NAN_OUTPUT), None),
+    "hung_sensor": ("lost sensor", lambda w: w.sensors[1].inject(SensorFault.STUCK), None),
     "spoofed_sensor": ("spoofed sensor", lambda w: w.bus.receive_external(encode(Frame.FORCE_TOP, {
         "Force": 10.0, "SampleCounter": w.firmware.readings.last_counter[Frame.FORCE_TOP]})),
                        lambda t, f, s: f is Frame.FORCE_TOP and s["Force"] == 10.0),
     "spoofed_release": ("spoofed release", lambda w: [w.bus.inject(encode(Frame.PROTECTIVE_STOP, {
         "StopActive": 0, "StopCause": 0, "StopSource": 0, "StopCounter": 0})) for _ in range(3000)],
                         lambda t, f, s: f is Frame.PROTECTIVE_STOP and s["StopActive"] == 0),
+    "e2e_reset": ("corrupt frame", lambda w: w.bus.receive_external(
+        can.Message(arbitration_id=Frame.RESET_COMMAND.frame_id, data=b"\x01\x05\x00", is_extended_id=False)),
+                  lambda t, f, s: f is Frame.RESET_COMMAND),
     "flood_0x001": ("bus flood", lambda w: [w.bus.inject(
         can.Message(arbitration_id=0x001, data=b"\x00" * 8, is_extended_id=False)) for _ in range(3000)], None),
+    "error_frames": ("bus errors", lambda w: [w.bus.inject(can.Message(is_error_frame=True)) for _ in range(40)],
+                     None),
+    "own_bus_off": ("bus-off", lambda w: w.firmware.port.inject_tx_errors(1000), None),
 }
-FLOODS = {"flood_0x001"}
+#: Triggers judged per monitor window (their onset is the first offending frame: a flood frame, an error frame).
+FLOODS = {"flood_0x001", "error_frames", "own_bus_off"}
 
 
 def _longest_frame_us(bitrate: int) -> int:
@@ -86,7 +95,7 @@ def run_trigger(name: str, onset_s: float, after_s: float) -> dict[str, Any]:
             try:
                 frame, signals = decode(msg, check_range=False)
             except ValueError:
-                if msg.arbitration_id == 0x001:
+                if msg.arbitration_id == 0x001 or msg.is_error_frame:
                     log.append((round(msg.timestamp * 1e6), None, {}, msg))  # type: ignore[arg-type]
                 return
             log.append((round(msg.timestamp * 1e6), frame, signals, msg))
@@ -103,7 +112,10 @@ def run_trigger(name: str, onset_s: float, after_s: float) -> dict[str, Any]:
             raise SystemExit(f"trigger {name}: no protective stop within {after_s} s of the injection")
         stop = stops[0]
         if name in FLOODS:
-            onset = next(t for t, f, _, m in log if t >= t_inject and m.arbitration_id == 0x001)
+            onset = next(t for t, f, _, m in log if t >= t_inject and f is None)
+        elif name == "hung_sensor":  # a deadline: its onset is the expiry, the last sample + sensor_deadline_us
+            last = max(t for t, f, _, _ in log if f is Frame.FORCE_BOTTOM)
+            onset = last + w.cfg.firmware.sensor_deadline_us
         elif first is None:
             onset = stop.time_us
         else:

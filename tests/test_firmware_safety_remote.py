@@ -2,14 +2,23 @@
 
 The same attacks as ``tests/test_firmware_safety_hostile.py`` (virtual bus), sent by a python-can-remote client
 as a bench tool or an attacker on the rig would: a 250 N ForceTop spike, then a ProtectiveStop{StopActive 0}
-and a StepperCommand{50 steps}, then the operator's ResetCommand. What is judged holds under host lateness
+and a StepperCommand{50 steps}, then the operator's ResetCommand; a flood of 0x001 frames; and, with
+``neurehab wheelchair`` on a terminal (a pty), the operator's ``r`` key after a stop. What is judged holds under host lateness
 (it does not depend on when the frames arrive): the cause of the stop, the spoofs recorded, no rotor step
 after the trip, and the reset path working. Every wait is bounded.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import pty
+import select
+import subprocess
+import sys
+import time
 from dataclasses import replace
+from pathlib import Path
 
 import can
 
@@ -63,3 +72,71 @@ def test_hazard_spoofed_release_over_a_remote_bus_spike_release_and_command(serv
     assert resets, "the bench tool's ResetCommand did not clear the stop"
     assert not [t for t in pulses if stop.time_us < t < resets[0].time_us], "the rotor moved during the stop"
     assert restarts == 1
+
+
+def test_hazard_bus_flood_from_a_bench_tool_over_a_remote_bus(server) -> None:  # noqa: F811
+    cfg = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
+    cfg = replace(cfg, firmware=replace(cfg.firmware, heartbeat_timeout_us=2_000_000, watchdog_periods=200))
+    bench = can.Bus(interface="remote", channel=server)
+    sent: list[int] = []
+
+    def tool(w: Wheelchair) -> None:
+        if not sent and w.firmware.exercise.phase is Phase.FLEXION and w.kernel.now > 1_500_000:
+            for _ in range(500):
+                bench.send(can.Message(arbitration_id=0x001, data=b"\x00" * 8, is_extended_id=False))
+            sent.append(w.kernel.now)
+
+    try:
+        bus = BusConfig(interface="remote", channel=server, poll_us=500)
+        with Wheelchair(cfg, clock=WallClock(), bus=bus) as w:
+            w.run_session(seconds=4.0, on_tick=tool)
+            stops = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE and not e.during_stop]
+            pulses = list(w.stepper.pulse_times)
+            enable_high = w.enable.high
+    finally:
+        bench.shutdown()
+    assert sent
+    stop = stops[0]
+    assert stop.cause is StopCause.BUS_FLOOD and "identifiers the DBC does not define" in stop.detail
+    assert not enable_high and not [t for t in pulses if t > stop.time_us]
+
+
+def test_wait_on_stop_the_operators_r_key_resets_and_the_session_goes_on(server, tmp_path) -> None:  # noqa: F811
+    """``neurehab wheelchair --clock wall`` (``--on-stop wait`` by default) on a terminal: a spike from a bench tool
+    stops it, ``r`` + Enter on its terminal resets it, and it starts again; exit 3 names the stop."""
+    root = Path(__file__).resolve().parents[1]
+    summary = tmp_path / "s.json"
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--exercise", "shoulder-flexion-quick",
+                             "--can-interface", "remote", "--can-channel", server, "--clock", "wall", "--seconds", "8",
+                             "--quiet", "--summary", str(summary)],
+                            stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=root,
+                            env={**os.environ, "PYTHONPATH": str(root)})
+    os.close(slave)
+    bench = can.Bus(interface="remote", channel=server)
+    out = ""
+    try:
+        time.sleep(3.0)  # into the first flexion (a wall-clock run: 1.5 s of homing and the start)
+        bench.send(encode(Frame.FORCE_TOP, {"Force": 250.0, "SampleCounter": 0}))
+        end = time.monotonic() + 20
+        assert proc.stdout is not None
+        fd = proc.stdout.fileno()  # read the pipe itself: a buffered readline would hide a line select cannot see
+        while "waiting for the reset" not in out and time.monotonic() < end:
+            if select.select([fd], [], [], 0.2)[0]:
+                chunk = os.read(fd, 65536).decode(errors="replace")
+                if not chunk:
+                    break
+                out += chunk
+        assert "waiting for the reset" in out, out
+        os.write(master, b"r\n")
+        rest, _ = proc.communicate(timeout=60)
+        out += rest
+    finally:
+        bench.shutdown()
+        os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+    s = json.loads(summary.read_text())
+    assert proc.returncode == 3, out
+    assert s["restarts_after_reset"] == 1 and [e["cause"] for e in s["protective_stops"]] == ["force_limit"]
+    assert "started again 1 time(s) after a reset" in out

@@ -17,8 +17,13 @@ pass). Each pass checks, in this order, on readings newer than the last reset:
 4. a sequence counter that repeats or goes back (a second sender of a sensor's or node's frame) →
    ``spoofed_frame`` (source: the node whose frame was copied);
 5. the bus monitor's alarms (:mod:`firmware_sim.bus_monitor`): a flood or babbling identifier → ``bus_flood``,
-   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame``;
-6. a watched node (stepper, both sensors, coprocessor) whose last heartbeat is older than
+   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame``, error
+   frames above their budget → ``bus_error``; and this controller's own CAN interface error-passive or
+   bus-off (its TEC / REC, :mod:`firmware_sim.bus_errors`) → ``bus_error``;
+6. a cuff sensor whose newest sample is older than ``sensor_deadline_us`` (counted from the last reset or boot)
+   → ``sensor_deadline``, in every phase (a hung ADC whose heartbeat goes on; the control loop also waits for
+   fresh samples during flexion);
+7. a watched node (stepper, both sensors, coprocessor) whose last heartbeat is older than
    ``heartbeat_timeout_us`` (counted from boot for a node never heard) → ``heartbeat_lost``.
 
 The control loop trips the supervisor directly (:meth:`Supervisor.trip`, same CPU, no wait) when a fresh
@@ -56,6 +61,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_sim.bus import NodePort
+from firmware_sim.bus_errors import ErrorState
 from firmware_sim.bus_monitor import BusMonitor
 from firmware_sim.config import FirmwareConfig, SafetyConfig
 from firmware_sim.enable_line import EnableLine
@@ -122,6 +128,7 @@ class Supervisor:
         self._settled_status: tuple[int, int] | None = None  # (time, position) of the last late status
         self._status_seen_us = -1
         self._alarms_at_trip = 0
+        self._bus_off_seen = False
 
     def trip(self, cause: StopCause, source: Node | None, detail: str) -> bool:
         """Start a protective stop now (returns False if one is already in force)."""
@@ -151,12 +158,8 @@ class Supervisor:
                          "controller's transmit mailboxes are full); the enable line has stopped the motor")
         return True
 
-    def fault(self, cause: StopCause, source: Node | None, detail: str) -> None:
-        """A fault: a stop if none is in force, else recorded once per kind for the stop in force."""
-        if not self.trip(cause, source, detail):
-            self._record(cause, source, detail)
-
     def _record(self, cause: StopCause, source: Node | None, detail: str) -> StopEvent | None:
+        """A fault seen during the stop in force: recorded once per cause (returns None when already recorded)."""
         if cause in self._recorded:
             return None
         self._recorded.add(cause)
@@ -218,7 +221,16 @@ class Supervisor:
                 return
         if self._bus_alarms(since):
             return
+        if self._own_controller():
+            return
         now = self.kernel.now
+        deadline = self.fw.sensor_deadline_us
+        for node, last in ((Node.FORCE_TOP, r.force_top_us), (Node.FORCE_BOTTOM, r.force_bottom_us)):
+            last = max(last, self.reset_at)
+            if now - last > deadline:  # a hung ADC whose heartbeat goes on, in every phase (not only flexion's)
+                self.trip(StopCause.SENSOR_DEADLINE, node, f"no force sample from {node.value} for "
+                          f"{(now - last) / 1000:.1f} ms (deadline {deadline / 1000:g} ms)")
+                return
         timeout = self.fw.heartbeat_timeout_us
         for node in WATCHED_HEARTBEATS.values():
             last = max(r.heartbeat_us.get(node, self.boot_us), self.boot_us)
@@ -264,6 +276,24 @@ class Supervisor:
         self._alarms_seen = len(mon.alarms)
         return tripped
 
+    def _own_controller(self) -> bool:
+        """Trip (or record, during a stop) when this controller's CAN interface is error-passive or bus-off."""
+        errors = self.port.errors
+        state = errors.state
+        if state is ErrorState.ERROR_ACTIVE:
+            return False
+        detail = (f"{self.port.node.value}'s CAN controller is {errors.describe()}: "
+                  + ("it cannot send (the stop frame included); the enable line stops the motor" if state is
+                     ErrorState.BUS_OFF else "the bus is destroying its frames"))
+        if self.stopped:
+            if state is ErrorState.BUS_OFF and StopCause.BUS_ERROR in self._recorded and not self._bus_off_seen:
+                self._recorded.discard(StopCause.BUS_ERROR)  # bus-off after error-passive: record it too
+            self._bus_off_seen = self._bus_off_seen or state is ErrorState.BUS_OFF
+            self._record(StopCause.BUS_ERROR, self.port.node, detail)
+            return False
+        self._bus_off_seen = state is ErrorState.BUS_OFF
+        return self.trip(StopCause.BUS_ERROR, self.port.node, detail)
+
     def _flooded_since_trip(self) -> bool:
         mon = self.monitor
         return mon is not None and any(a.cause is StopCause.BUS_FLOOD and a.time_us >= self._trip_us
@@ -273,6 +303,7 @@ class Supervisor:
         """The checks that go on during a stop (see the module docstring)."""
         now = self.kernel.now
         self._bus_alarms(self._trip_us)
+        self._own_controller()
         for bad in (*r.invalid[self._invalid_seen:], *r.counter_faults[self._counter_seen:]):
             if bad.time_us >= self._trip_us:
                 self._record(bad.cause, bad.sender, bad.message)
