@@ -181,10 +181,13 @@ def export_main(argv: list[str]) -> int:
 
     ap = argparse.ArgumentParser(prog="neurehab export", description="Export a run's spiking actor as a signed coprocessor image.")
     ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--out", type=Path, required=True, help="image file to write")
-    ap.add_argument("--key", type=Path, required=True, help="the dock's private key (from 'neurehab keygen')")
+    ap.add_argument("--out", type=Path, required=True, help="image file to write (a .nir file with --format nir)")
+    ap.add_argument("--format", choices=["image", "nir"], default="image",
+                    help="image: a signed coprocessor image (default); nir: a NIR graph for other neuromorphic stacks "
+                    "(pip install 'neurehab[nir]'; docs/nir.md)")
+    ap.add_argument("--key", type=Path, default=None, help="the dock's private key (from 'neurehab keygen'; images only)")
     ap.add_argument("--quant", choices=[q.value for q in Quantisation], default=Quantisation.INT8.value,
-                    help=f"default {Quantisation.INT8.value}")
+                    help=f"default {Quantisation.INT8.value} (images only: a NIR graph holds the float32 weights)")
     ap.add_argument("--neuron", choices=[n.value for n in NeuronKind], default=None,
                     help="neuron the device runs (default: RUN_DIR/spttq/choice.json from 'neurehab optimize', else Leaky)")
     ap.add_argument("--tau", type=positive_int, default=None,
@@ -196,6 +199,8 @@ def export_main(argv: list[str]) -> int:
                     "the one in RUN_DIR/spttq/choice.json when it saves time steps over τ, else none)")
     ee.add_argument("--no-early-exit", action="store_true", help="no early exit, whatever choice.json says")
     args = ap.parse_args(argv)
+    if args.format == "image" and args.key is None:
+        ap.error("the following arguments are required: --key (or --format nir, which signs nothing)")
     from dock.checkpoint import CheckpointError
     from dock.export import ExportError, export_run
     from dock.optimize_cli import ChoiceFileError, read_choice
@@ -233,8 +238,12 @@ def export_main(argv: list[str]) -> int:
             source = "defaults"
             print("neurehab export: no RUN_DIR/spttq/choice.json: Leaky at the trained T "
                   "('neurehab optimize RUN_DIR' chooses τ and the neuron)", file=sys.stderr)
-        summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), neuron, tau,
-                             early_exit=early_exit)
+        if args.format == "nir":
+            from dock.nir_export import export_run_nir
+            summary = export_run_nir(args.run_dir, args.out, neuron, tau, early_exit)
+        else:
+            summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), neuron, tau,
+                                 early_exit=early_exit)
     except (ExportError, ConfigError, CheckpointError, CoprocError, ChoiceFileError, OSError) as exc:
         return _error("neurehab export", exc)
     print(json.dumps({**summary, "settings_from": source}))

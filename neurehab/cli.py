@@ -37,7 +37,7 @@ SUBCOMMANDS: dict[str, SubCommand] = {
     "keygen": SubCommand("dock.cli", "keygen_main", "make an Ed25519 key pair for a docking station"),
     "optimize": SubCommand("dock.optimize_cli", "main", "SPTTQ: sweep cut-offs, Leaky and SLeaky; choose τ and the neuron"),
     "export": SubCommand("dock.cli", "export_main", "export a spiking actor as a signed coprocessor image"),
-    "coproc": SubCommand("neurehab.cli", "coproc_main", "actor images on the coprocessor emulator: info (inspect), run (closed loop)"),
+    "coproc": SubCommand("neurehab.cli", "coproc_main", "actor images on the coprocessor emulator: info (inspect), run (closed loop), import-nir"),
     "rtos": SubCommand("firmware_sim.rtos_demo", "main", "real-time kernel running the wheelchair firmware's tasks: statistics, analysis"),
     "wheelchair": SubCommand("firmware_sim.cli", "main", "run a shoulder exercise on the emulated wheelchair (CAN, firmware, plant)"),
     "report": SubCommand("dock.report.cli", "main", "timing, spike-budget and behaviour report (md, html) of runs; --budget gates"),
@@ -50,6 +50,7 @@ SUBCOMMANDS: dict[str, SubCommand] = {
 COPROC_SUBCOMMANDS: dict[str, SubCommand] = {
     "info": SubCommand("neuromorphic_coproc.cli", "info_main", "show an image's header, network, verification and fit"),
     "run": SubCommand("dock.cli", "coproc_run_main", "run an image closed-loop in an environment on the emulator"),
+    "import-nir": SubCommand("neuromorphic_coproc.nir_cli", "import_nir_main", "build a signed image from a NIR graph (pip install 'neurehab[nir]')"),
 }
 
 
@@ -103,7 +104,7 @@ def dock_main(argv: list[str]) -> int:
 
 
 def coproc_main(argv: list[str]) -> int:
-    """``neurehab coproc info|run ...``."""
+    """``neurehab coproc info|run|import-nir ...``."""
     return _dispatch("neurehab coproc", "Inspect or run an actor image on the coprocessor emulator.", COPROC_SUBCOMMANDS, argv)
 
 

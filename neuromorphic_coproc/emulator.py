@@ -245,6 +245,7 @@ class Emulator:
         self._layers: list[_Layer] = []
         self._first = True
         self._mem_row = 0  # the row of each layer's h holding the membranes membranes() shows
+        self._last_k = 0  # the time steps the last RL step ran (spike_trains())
         if isinstance(network, QuantisedNetwork):
             self._prepare_int(network)
         else:
@@ -334,6 +335,11 @@ class Emulator:
         the last RL step (they are zeroed before the next). float32 values; int8 images integer-valued."""
         return tuple(layer.h[self._mem_row].copy() for layer in self._layers)
 
+    def spike_trains(self) -> tuple[np.ndarray, ...]:
+        """Copies of the last RL step's spikes, one (K, n) bool array per layer (K the time steps it ran, up to
+        an early exit): what a second implementation of the network is compared against (docs/nir.md)."""
+        return tuple(layer.fired[1 : self._last_k + 1].copy() for layer in self._layers)
+
     # ------------------------------------------------------------------ one RL step
     def step(self, obs: Any) -> InferenceResult:
         """Run one RL step on ``obs``. A bad observation raises ObservationError and changes nothing."""
@@ -372,7 +378,7 @@ class Emulator:
             if eps is not None:
                 near += int(np.count_nonzero(np.abs(layer.h[1 : e + 1] - layer.thr) < eps))
         sat_mem += sum(int(r[:e].sum()) for r in sat_rows if r is not None)
-        k = e
+        k = self._last_k = e
         # every operand is float32, so are mean and action (no conversion copies)
         if self._rate:  # the spike counts c_L over the K steps, exact integers
             mean = self._decode_mean(np.add.reduce(self._layers[-1].spikes[:k], axis=0), np.float32(k))

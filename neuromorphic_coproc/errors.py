@@ -20,6 +20,7 @@ Every refusal names the check that failed and why. The hierarchy is small on pur
     ├── ProfileError (also ValueError)      a chip profile YAML that is malformed
     ├── ObservationError (also ValueError)  an observation with the wrong shape or non-finite values
     ├── KeyFormatError (also ValueError)    a key file that is not an Ed25519 key in the documented formats
+    ├── NirError (also ValueError)          a NIR graph the chip cannot run (the node named, and why)
     └── CommandError                        a command-interface call made in the wrong device state
 
 Authenticated-before-parsed: :func:`neuromorphic_coproc.image.load_image` runs the checks in the order
@@ -127,6 +128,11 @@ class ObservationError(CoprocError, ValueError):
 
 class KeyFormatError(CoprocError, ValueError):
     """A key file or key bytes that cannot be read as an Ed25519 key in the documented formats."""
+
+
+class NirError(CoprocError, ValueError):
+    """A NIR graph (:mod:`neuromorphic_coproc.nir_graph`) that the chip cannot run, or a NIR file that cannot
+    be read: the message names the node or metadata key and why."""
 
 
 class CommandError(CoprocError):
