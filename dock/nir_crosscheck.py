@@ -147,9 +147,10 @@ def compare(reference: Sequence[StepTrace], other: Sequence[StepTrace]) -> dict[
             "reference_spikes": total, "rl_steps_with_spike_mismatch": steps_diff, "rl_steps_with_other_K": k_diff}
 
 
-def record_observations(run_dir: Path, episodes: int, max_steps: int) -> tuple[SpikingActorSpec, list[np.ndarray]]:
-    """A run's spec and observations recorded closed-loop with its float32 emulator in the run's environment
-    (episode seeds :data:`RECORD_SEED`, …; at most ``max_steps`` RL steps each)."""
+def record_observations(run_dir: Path, observations: int, max_steps: int) -> tuple[SpikingActorSpec, list[np.ndarray]]:
+    """A run's spec and at least ``observations`` observations recorded closed-loop with its float32 emulator
+    in the run's environment: whole episodes (seeds :data:`RECORD_SEED`, …; at most ``max_steps`` RL steps
+    each) until there are enough."""
     from dock.export import actor_to_spec
     from dock.runs import load_actor
 
@@ -157,7 +158,8 @@ def record_observations(run_dir: Path, episodes: int, max_steps: int) -> tuple[S
     spec = actor_to_spec(actor)
     emu = Emulator(spec)
     recorded: list[np.ndarray] = []
-    for ep in range(episodes):
+    ep = 0
+    while sum(len(r) for r in recorded) < observations:
         obs_seq: list[np.ndarray] = []
         emu.reset()
 
@@ -167,6 +169,7 @@ def record_observations(run_dir: Path, episodes: int, max_steps: int) -> tuple[S
 
         run_episode(env, act, RECORD_SEED + ep, max_steps=max_steps)
         recorded.append(np.stack(obs_seq))
+        ep += 1
     return spec, recorded
 
 

@@ -39,7 +39,8 @@ potential, so every spike and every potential v[t] agree for any V_th; only the 
 steps differs (NIR's v' is 0 where a neuron fired, the chip keeps H). SLeaky's carry H ← max(H, 0) and NIR's
 max(v', 0) lead to the same next potential too: a neuron that fired is zeroed by either. We write
 ``dt = 1e-4`` (:data:`DEFAULT_DT`, the value snnTorch's ``export_to_nir`` and ``import_from_nir`` fix), τ and R
-in float64, so ``float32(1 − dt/τ)`` gives back the trained float32 β bit for bit.
+in float64, so ``float32(1 − dt/τ)`` gives back the trained float32 β bit for bit (β = 0 and every
+β ≥ 2^-28; a smaller β, a membrane keeping less than 4e-9 of itself, comes back within 1e-16).
 
 Reading another stack's graph, a gain ``g = dt·R/τ`` (``dt·R`` for IF) that is not 1 in float32 and a
 nonzero v_leak are folded into the incoming weights, ``W' = g·W``, ``b' = g·b + (dt/τ)·v_leak`` (rounded to
