@@ -574,6 +574,33 @@ def _table2(fig: dict) -> list[str]:
     return lines[:-1] if lines and lines[-1] == "" else lines
 
 
+# ------------------------------------------------------------------------------------------ NIR cross-checks
+@table("nir", "nir.json")
+def _nir(fig: dict) -> list[str]:
+    def per_layer(xs: Sequence[int]) -> str:
+        return " / ".join(f(float(x), 0, True) for x in xs)
+
+    rows = []
+    for r in fig["rows"]:
+        exit_rule = r.get("early_exit")
+        neuron = f"{r['neuron']}, τ = {r['tau']}" + (f", exit ε = {exit_rule['eps']:g}, m = {exit_rule['m']}" if exit_rule else "")
+        rows.append([r["check"], r["network"], "-".join(map(str, r["hidden"])), r["readout"], neuron, str(r["rl_steps"]),
+                     f"{r['max_action_diff']:.1e}", f"{r['max_mean_diff']:.1e}", per_layer(r["spike_mismatches"]),
+                     per_layer(r["reference_spikes"]),
+                     f"{r['rl_steps_with_spike_mismatch']} ({r['of_which_near_threshold']}; "
+                     f"{r['first_mismatches_near_threshold']}/{r['episodes_with_mismatch']})",
+                     f"{r['max_action_diff_where_spikes_agree']:.1e}"])
+    t = Table(["check", "network", "hidden", "readout", "neuron", "RL steps", "max abs Δaction", "max abs Δmean",
+               "spike mismatches per layer", "spikes per layer",
+               "RL steps with a mismatch (near V_th; episodes whose first is near V_th)", "max abs Δaction where spikes agree"],
+              rows, "lllllrrrrrrr")
+    v = fig.get("versions", {})
+    lines = [*t.lines(), "", "Versions: " + ", ".join(f"{k} {v[k] or 'not installed'}" for k in sorted(v)) + "."]
+    for s in fig.get("skipped", []):
+        lines.append(f"Check {s['check']} skipped: {s['reason']}.")
+    return lines
+
+
 # ------------------------------------------------------------------------------------------ the generator
 def load_source(results_dir: Path, source: str) -> dict[str, Any]:
     path = results_dir / source

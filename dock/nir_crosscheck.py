@@ -37,6 +37,8 @@ from neuromorphic_coproc.emulator import Emulator
 from neuromorphic_coproc.network import NeuronKind, Readout, SpikingActorSpec
 from neuromorphic_coproc.nir_graph import neuron_nodes
 
+NEAR_THRESHOLD = 1e-5
+"""A membrane this close to V_th may fire in one float32 implementation and not in another (summation order)."""
 RECORD_SEED = 60_000
 """First episode seed of the recorded observations (apart from training 0…, evaluation 10000…, validation 20000…)."""
 
@@ -48,6 +50,8 @@ class StepTrace:
     mean: np.ndarray
     action: np.ndarray
     spikes: tuple[np.ndarray, ...]
+    near_threshold: int = 0  # the emulator's membranes within NEAR_THRESHOLD of V_th (0 for other stacks)
+    first: bool = False  # an episode's first RL step
 
 
 class StackNet(Protocol):
@@ -66,13 +70,14 @@ class StackNet(Protocol):
 # ---------------------------------------------------------------------------------------------- our side
 def emulator_trace(spec: SpikingActorSpec, episodes: Sequence[np.ndarray]) -> list[StepTrace]:
     """The float32 emulator of ``spec`` on each episode's observations (reset at each episode's start)."""
-    emu = Emulator(spec)
+    emu = Emulator(spec, near_threshold_eps=NEAR_THRESHOLD)
     out: list[StepTrace] = []
     for obs_seq in episodes:
         emu.reset()
         for obs in obs_seq:
             r = emu.step(obs)
-            out.append(StepTrace(np.array(r.mean, np.float32), np.array(r.action, np.float32), emu.spike_trains()))
+            out.append(StepTrace(np.array(r.mean, np.float32), np.array(r.action, np.float32), emu.spike_trains(),
+                                 int(r.counters.near_threshold or 0), r.first_step))
     return out
 
 
@@ -88,7 +93,7 @@ def stack_trace(net: StackNet, spec: SpikingActorSpec, episodes: Sequence[np.nda
             if spec.neuron is NeuronKind.LEAKY:
                 net.zero()
             x = ((np.asarray(obs, np.float32) - spec.obs_offset) * spec.obs_scale).astype(np.float32)
-            k = spec.time_steps(first)
+            k, k_first = spec.time_steps(first), first
             rule = None if first else spec.early_exit
             outs: list[np.ndarray] = []
             spikes: list[list[np.ndarray]] = [[] for _ in spec.hidden]
@@ -110,41 +115,55 @@ def stack_trace(net: StackNet, spec: SpikingActorSpec, episodes: Sequence[np.nda
                 net.carry()
             first = False
             action = (np.tanh(mean) * spec.action_scale + spec.action_bias).astype(np.float32)
-            out.append(StepTrace(mean, action, tuple(np.stack(s) for s in spikes)))
+            out.append(StepTrace(mean, action, tuple(np.stack(s) for s in spikes), first=k_first))
     return out
 
 
 def compare(reference: Sequence[StepTrace], other: Sequence[StepTrace]) -> dict[str, Any]:
     """Figures of two traces of the same RL steps: max |Δaction| and |Δmean| (all steps, and the steps whose
     spikes agree everywhere), spike mismatches per layer (neuron × time-step entries that differ), the
-    reference's spikes per layer, RL steps whose time-step count or spikes differ."""
+    reference's spikes per layer, RL steps whose time-step count or spikes differ, and of those the ones in
+    which either trace's emulator saw a membrane within :data:`NEAR_THRESHOLD` of V_th (where float32 rounding
+    of a long sum decides the spike) — and each episode's first mismatching RL step counted apart, since under
+    SLeaky a flipped spike changes the carried membranes and so later RL steps."""
     if len(reference) != len(other):
         raise ValueError(f"traces of {len(reference)} and {len(other)} RL steps")
     n_layers = len(reference[0].spikes) if reference else 0
     mismatch = [0] * n_layers
     total = [0] * n_layers
-    k_diff = steps_diff = 0
+    k_diff = steps_diff = near_diff = first_diff = first_near = 0
     max_act = max_mean = max_act_agree = 0.0
+    seen_in_episode = False
     for a, b in zip(reference, other):
+        if a.first:
+            seen_in_episode = False
         d_act = float(np.max(np.abs(a.action.astype(np.float64) - b.action)))
         max_act = max(max_act, d_act)
         max_mean = max(max_mean, float(np.max(np.abs(a.mean.astype(np.float64) - b.mean))))
+        near = a.near_threshold + b.near_threshold > 0
         if a.spikes[0].shape[0] != b.spikes[0].shape[0]:
             k_diff += 1
-            steps_diff += 1
-            continue
-        differs = False
-        for li, (sa, sb) in enumerate(zip(a.spikes, b.spikes)):
-            m = int(np.count_nonzero(sa != sb))
-            mismatch[li] += m
-            total[li] += int(np.count_nonzero(sa))
-            differs = differs or m > 0
+            differs = True
+        else:
+            differs = False
+            for li, (sa, sb) in enumerate(zip(a.spikes, b.spikes)):
+                m = int(np.count_nonzero(sa != sb))
+                mismatch[li] += m
+                total[li] += int(np.count_nonzero(sa))
+                differs = differs or m > 0
         steps_diff += differs
+        near_diff += differs and near
+        if differs and not seen_in_episode:
+            first_diff += 1
+            first_near += near
+            seen_in_episode = True
         if not differs:
             max_act_agree = max(max_act_agree, d_act)
     return {"rl_steps": len(reference), "max_action_diff": max_act, "max_mean_diff": max_mean,
             "max_action_diff_where_spikes_agree": max_act_agree, "spike_mismatches": mismatch,
-            "reference_spikes": total, "rl_steps_with_spike_mismatch": steps_diff, "rl_steps_with_other_K": k_diff}
+            "reference_spikes": total, "rl_steps_with_spike_mismatch": steps_diff,
+            "of_which_near_threshold": near_diff, "episodes_with_mismatch": first_diff,
+            "first_mismatches_near_threshold": first_near, "rl_steps_with_other_K": k_diff}
 
 
 def record_observations(run_dir: Path, observations: int, max_steps: int) -> tuple[SpikingActorSpec, list[np.ndarray]]:
