@@ -374,8 +374,8 @@ def graph_to_spec(graph: Any, *, dt: float | None = None, time_steps: int | None
     metadata key it cannot run and why.
 
     ``dt``: the time step the graph's τ and R were written for (default: its ``neurehab.dt``, else
-    :data:`DEFAULT_DT`); ``time_steps``: T where the graph carries no ``neurehab.T`` (an argument given
-    overrides neither ``neurehab.dt`` nor ``neurehab.T``: a graph that states them is read as written).
+    :data:`DEFAULT_DT`); ``time_steps``: T where the graph carries no ``neurehab.T``. A graph that states
+    ``neurehab.dt`` or ``neurehab.T`` is read as written: an argument that disagrees is refused.
     """
     nir = nir_module()
     if not isinstance(graph, nir.NIRGraph):
@@ -386,10 +386,14 @@ def graph_to_spec(graph: Any, *, dt: float | None = None, time_steps: int | None
         raise NirError(f"metadata {NirKey.LAYOUT.value} = {_meta_value(meta, NirKey.LAYOUT)!r}: this chip reads layout "
                        f"{LAYOUT_VERSION}")
     graph_dt = _meta_float(meta, NirKey.DT)
+    if graph_dt is not None and dt is not None and float(dt) != graph_dt:
+        raise NirError(f"the graph states {NirKey.DT.value} = {graph_dt:g}; --dt {dt:g} disagrees (leave it out)")
     dt = graph_dt if graph_dt is not None else (DEFAULT_DT if dt is None else float(dt))
     if not (math.isfinite(dt) and dt > 0):
         raise NirError(f"dt must be a positive number, got {dt!r}")
     T = _meta_int(meta, NirKey.T, time_steps)
+    if time_steps is not None and T != time_steps:
+        raise NirError(f"the graph states {NirKey.T.value} = {T}; --time-steps {time_steps} disagrees (leave it out)")
     if T is None:
         raise NirError(f"the graph carries no number of time steps per RL step ({NirKey.T.value}); pass it "
                        "(--time-steps T)")
@@ -417,7 +421,12 @@ def graph_to_spec(graph: Any, *, dt: float | None = None, time_steps: int | None
             beta, thr, gain, leak = _neuron(body[i + 1], nxt, nir, w.shape[0], dt)
             if not np.all(np.float32(gain) == 1) or np.any(leak != 0):  # another stack's R or v_leak: fold it in
                 w, b = gain[:, None] * w, gain * b + leak
-            layers.append(HiddenLayer(weight=w.astype(np.float32), bias=b.astype(np.float32), beta=beta, threshold=thr))
+            with np.errstate(over="ignore"):  # a gain that overflows float32 is refused below, by name
+                w32, b32 = w.astype(np.float32), b.astype(np.float32)
+            try:
+                layers.append(HiddenLayer(weight=w32, bias=b32, beta=beta, threshold=thr))
+            except SpecError as exc:
+                raise NirError(f"nodes {name!r} → {body[i + 1]!r}: {exc} in float32 (after the gain dt·R/τ)") from None
             fan_in = w.shape[0]
             i += 2
             continue

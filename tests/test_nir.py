@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 nir = pytest.importorskip("nir", reason="the optional 'nir' extra is not installed (pip install 'neurehab[nir]')")
 
@@ -177,6 +179,24 @@ def test_spec_to_file_to_spec_is_exact(tmp_path: Path, changes: dict) -> None:
     assert np.array_equal(_actions(spec, obs), _actions(back, obs))
 
 
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(obs=st.integers(1, 6), act=st.integers(1, 3), hidden=st.lists(st.integers(1, 20), min_size=1, max_size=3),
+       betas=st.lists(st.floats(-0.5, 1.5, width=32), min_size=3, max_size=3),
+       thresholds=st.lists(st.floats(-1.0, 3.0, width=32), min_size=3, max_size=3),
+       neuron=st.sampled_from(list(NeuronKind)), readout=st.sampled_from(list(Readout)), T=st.integers(1, 8),
+       cut=st.integers(1, 8), exit_m=st.one_of(st.none(), st.integers(1, 4)), seed=st.integers(0, 2**16))
+def test_any_chip_network_comes_back_from_its_graph_exactly(obs, act, hidden, betas, thresholds, neuron, readout, T, cut,
+                                                            exit_m, seed) -> None:
+    base = SpikingActorSpec.random(obs, act, tuple(hidden), seed=seed, T=T, tau=min(cut, T), neuron=neuron)
+    layers = tuple(layer.__class__(layer.weight, layer.bias, b, t) for layer, b, t in zip(base.layers, betas, thresholds))
+    spec = base.replace(layers=layers, readout=readout,
+                        early_exit=None if exit_m is None else EarlyExit(eps=0.05, m=exit_m))
+    back = graph_to_spec(spec_to_graph(spec))
+    _same_spec(spec, back)
+    x = np.random.default_rng(seed).normal(size=(6, obs)).astype(np.float32)
+    assert np.array_equal(_actions(spec, x), _actions(back, x))
+
+
 @pytest.mark.parametrize("beta", [1.0, 1.7])
 def test_a_layer_without_leak_is_an_if_node_and_comes_back_clamped(tmp_path: Path, beta: float) -> None:
     base = _spec()
@@ -322,6 +342,14 @@ def test_a_graph_without_time_steps_asks_for_them_and_a_passthrough_li_is_accept
         graph_to_spec(graph)
     spec = graph_to_spec(graph, time_steps=4)
     assert spec.T == 4 and spec.hidden == (4,) and spec.layers[0].beta == float(np.float32(1 - DEFAULT_DT / 1e-3))
+
+
+def test_arguments_that_contradict_the_graphs_metadata_are_refused() -> None:
+    graph = spec_to_graph(_spec())
+    for kwargs, word in (({"dt": 1e-3}, "neurehab.dt"), ({"time_steps": 3}, "neurehab.T")):
+        with pytest.raises(NirError, match=word):
+            graph_to_spec(graph, **kwargs)
+    assert graph_to_spec(graph, dt=DEFAULT_DT, time_steps=_spec().T).T == _spec().T
 
 
 def test_unreadable_files_are_one_error_naming_the_file(tmp_path: Path) -> None:
