@@ -1,4 +1,5 @@
-"""Command-line entry points of the dock: ``neurehab train``, ``evaluate``, ``keygen``, ``export``, ``coproc run``.
+"""Command-line entry points of the dock: ``neurehab train``, ``evaluate``, ``keygen``, ``export`` (an image,
+or ``--format nir`` a NIR graph), ``coproc run``.
 
 Every default an option shows comes from :mod:`dock.config` (or the enum it is a value of), so code and help
 never disagree. Bad input gets one line on stderr: exit 2 for a usage error, 1 for a refused image.

@@ -36,7 +36,7 @@ SUBCOMMANDS: dict[str, SubCommand] = {
     "select": SubCommand("dock.cli", "select_main", "make the best of a run's kept actors (validation episodes) its actor"),
     "keygen": SubCommand("dock.cli", "keygen_main", "make an Ed25519 key pair for a docking station"),
     "optimize": SubCommand("dock.optimize_cli", "main", "SPTTQ: sweep cut-offs, Leaky and SLeaky; choose τ and the neuron"),
-    "export": SubCommand("dock.cli", "export_main", "export a spiking actor as a signed coprocessor image"),
+    "export": SubCommand("dock.cli", "export_main", "export a spiking actor as a signed coprocessor image (or --format nir: a NIR graph)"),
     "coproc": SubCommand("neurehab.cli", "coproc_main", "actor images on the coprocessor emulator: info (inspect), run (closed loop), import-nir"),
     "rtos": SubCommand("firmware_sim.rtos_demo", "main", "real-time kernel running the wheelchair firmware's tasks: statistics, analysis"),
     "wheelchair": SubCommand("firmware_sim.cli", "main", "run a shoulder exercise on the emulated wheelchair (CAN, firmware, plant)"),
