@@ -82,6 +82,31 @@ def test_a_network_trained_and_exported_by_snntorch_runs_on_our_emulator() -> No
         _assert_exact_spikes(fig, 1.0)
 
 
+def test_snntorchs_file_through_the_import_command_runs_as_snntorch_does(tmp_path: Path) -> None:
+    """The user's path: snnTorch's graph written with nir.write, ``neurehab coproc import-nir`` on the file, the
+    signed image on the emulator, against snnTorch running the network."""
+    _snntorch()
+    import nir
+
+    from dock import nir_crosscheck as cc
+    from neuromorphic_coproc.image import load_image
+    from neuromorphic_coproc.keys import generate_keypair, save_keypair
+    from neuromorphic_coproc.nir_cli import import_nir_main
+
+    net, leaky = cc.train_snntorch_actor(4, (16,), 1, 8, steps=5, seed=3)
+    graph_file = tmp_path / "snntorch.nir"
+    nir.write(graph_file, cc.snntorch_export(net, 4))
+    pem, _pub = generate_keypair()
+    save_keypair(tmp_path / "dock.key", pem)
+    image = tmp_path / "theirs.img"
+    assert import_nir_main([str(graph_file), "--out", str(image), "--key", str(tmp_path / "dock.key"),
+                            "--quant", "float32", "--time-steps", "8"]) == 0
+    spec = load_image(image.read_bytes(), None).network
+    episodes = cc.random_episodes(4, 3, 50, seed=4)
+    fig = cc.compare(cc.stack_trace(cc.SnnTorchNet(net, leaky), spec, episodes), cc.emulator_trace(spec, episodes))
+    _assert_exact_spikes(fig, 1.0)
+
+
 def test_snntorch_export_with_scalar_parameters_fails_its_own_type_check() -> None:
     """The known snnTorch 1.0 / nir 1.0.8 failure (docs/nir.md): scalar β gives 0-d LIF fields. If this starts
     passing, snnTorch fixed it and docs/nir.md should say so."""
