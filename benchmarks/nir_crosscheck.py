@@ -10,7 +10,8 @@
 3. **Norse → ours**: a hand-built Affine–LIF–…–Affine graph in Norse's convention read by ``norse.torch.from_nir``
    (dt = 1e-3) against the emulator of its import.
 
-Rows 2 and 3 run Leaky at T = 16 and SLeaky at τ. Figures per row: max |Δaction| (and where every spike
+Rows 2 and 3 run Leaky at T = 16 and SLeaky at τ. Rockpool 3.1's ``from_nir`` is probed on a shipped graph
+and reported as skipped with its error (docs/nir.md). Figures per row: max |Δaction| (and where every spike
 agreed), max |Δmean|, spike mismatches per layer (neuron × time-step entries) beside the reference's spike
 count, RL steps with any mismatch or another number of time steps. A stack that is not installed is
 reported as skipped with the reason.
@@ -34,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "dock" / "artifacts"
-STACKS = ("nir", "nirtorch", "snntorch", "norse", "torch")
+STACKS = ("nir", "nirtorch", "snntorch", "norse", "rockpool", "torch")
 
 
 def _versions() -> dict[str, str | None]:
@@ -141,6 +142,28 @@ def check_norse_to_ours(args: argparse.Namespace) -> tuple[list[dict], list[dict
     return rows, []
 
 
+def probe_rockpool(args: argparse.Namespace) -> tuple[list[dict], list[dict]]:
+    """Rockpool 3.1 as a fourth reader: its ``from_nir`` on our shipped graph. It fails on nir 1.0's LIF
+    (docs/nir.md), so this reports why no row could be made; a Rockpool that reads it is a row to add."""
+    why = _missing("nir", "rockpool")
+    if why:
+        return [], [{"check": "ours → Rockpool", "reason": why}]
+    import warnings
+
+    from neuromorphic_coproc.nir_graph import read_graph
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            from rockpool.nn.modules.torch.nir import from_nir
+
+            from_nir(read_graph(ARTIFACTS / args.runs[0] / "actor.nir"))
+    except Exception as exc:  # noqa: BLE001 - whatever Rockpool raises is the reason there is no row
+        return [], [{"check": "ours → Rockpool", "reason": f"rockpool {metadata.version('rockpool')} from_nir fails: "
+                     f"{type(exc).__name__}: {exc}"}]
+    return [], [{"check": "ours → Rockpool", "reason": "from_nir now reads the graph: a comparison row is still to be written"}]
+
+
 def _sizes(text: str) -> tuple[int, ...]:
     try:
         sizes = tuple(int(x) for x in text.split(","))
@@ -166,14 +189,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--act-dim", type=int, default=2)
     ap.add_argument("--T", type=int, default=16)
     ap.add_argument("--train-steps", type=int, default=200, help="check 2: snnTorch training steps")
-    ap.add_argument("--checks", default="1,2,3", help="which checks to run (default 1,2,3)")
+    ap.add_argument("--checks", default="1,2,3,rockpool", help="which checks to run (default 1,2,3,rockpool: Rockpool's reader probed)")
     add_results_argument(ap, "nir.json")
     args = ap.parse_args(argv)
     args.exit = EarlyExit(eps=float(args.exit[0]), m=int(args.exit[1]))
     chosen = set(args.checks.split(","))
     rows: list[dict] = []
     skipped: list[dict] = []
-    for key, fn in (("1", check_ours_to_snntorch), ("2", check_snntorch_to_ours), ("3", check_norse_to_ours)):
+    for key, fn in (("1", check_ours_to_snntorch), ("2", check_snntorch_to_ours), ("3", check_norse_to_ours),
+                    ("rockpool", probe_rockpool)):
         if key in chosen:
             r, s = fn(args)
             rows += r

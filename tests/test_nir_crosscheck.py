@@ -145,6 +145,6 @@ def test_crosscheck_benchmark_smoke(tmp_path: Path) -> None:
                                 "--train-steps", "2", "--results", str(out)]) == 0
     fig = json.loads(out.read_text())["figures"]
     done = {r["check"] for r in fig["rows"]} | {s["check"] for s in fig["skipped"]}
-    assert done == {"ours → snnTorch", "snnTorch → ours", "Norse → ours"}
+    assert done == {"ours → snnTorch", "snnTorch → ours", "Norse → ours", "ours → Rockpool"}
     for row in fig["rows"]:
         assert row["rl_steps"] >= 30 and len(row["spike_mismatches"]) == len(row["hidden"])
