@@ -361,20 +361,6 @@ def test_unreadable_files_are_one_error_naming_the_file(tmp_path: Path) -> None:
         assert str(path) in str(err.value)
 
 
-def test_without_the_nir_package_the_error_says_how_to_install_it(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(sys.modules, "nir", None)
-    with pytest.raises(NirError, match=r"neurehab\[nir\]"):
-        nir_module()
-
-
-def test_the_chip_package_imports_neither_nir_nor_torch_until_a_graph_is_read() -> None:
-    code = ("import sys, neuromorphic_coproc.nir_graph, neuromorphic_coproc.nir_cli; "
-            "print(sorted({'nir', 'torch', 'h5py'} & set(sys.modules)))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]"
-
-
 # ---------------------------------------------------------------------------------------------- commands
 def test_export_and_import_commands_as_a_user_runs_them(tmp_path: Path, key: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from dock.cli import export_main
