@@ -93,6 +93,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--repetitions", type=_positive_int, default=None, help="repetitions (default: the exercise's)")
     p.add_argument("--clock", choices=["virtual", "wall"], default="virtual", help="virtual (default) or wall-clock time")
     p.add_argument("--seconds", type=_seconds, default=None, help="stop after this much kernel time (default: end of session)")
+    p.add_argument("--wall-allowance", type=_seconds, default=None, metavar="S",
+                   help="--clock wall: seconds added to the sensor, coprocessor and stepper deadlines for the host's "
+                   "own lateness (default 0.02; raise it on a busy host, whose lateness the summary reports)")
     p.add_argument("--can-interface", default="virtual", help="python-can interface (default virtual)")
     p.add_argument("--can-channel", default=None, help="python-can channel (virtual: neurehab; socketcan: vcan0; remote: ws://HOST:PORT/)")
     p.add_argument("--can-log", type=Path, default=None, help="record the traffic (.asc, .blf, .log, .db)")
@@ -135,6 +138,8 @@ def main(argv: list[str]) -> int:
         cfg = WheelchairConfig(exercise=exercise, patient=ns.patient)
         if ns.sensor_noise is not None:
             cfg = replace(cfg, sensors=replace(cfg.sensors, noise_std_n=ns.sensor_noise))
+        if ns.wall_allowance is not None:
+            cfg = replace(cfg, firmware=replace(cfg.firmware, wall_clock_allowance_us=round(ns.wall_allowance * 1e6)))
         keys = [load_public_key(k) for k in ns.trusted_key] if ns.trusted_key else [load_public_key(SHIPPED_KEY)]
         image = ns.image.read_bytes() if ns.image is not None else None
         flash: Flash = DirectoryFlash(ns.state_dir) if ns.state_dir is not None else RamFlash()

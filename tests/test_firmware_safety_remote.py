@@ -76,12 +76,14 @@ def test_hazard_spoofed_release_over_a_remote_bus_spike_release_and_command(serv
 
 def test_hazard_bus_flood_from_a_bench_tool_over_a_remote_bus(server) -> None:  # noqa: F811
     cfg = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
-    cfg = replace(cfg, firmware=replace(cfg.firmware, heartbeat_timeout_us=2_000_000, watchdog_periods=200))
+    # the allowance for host lateness the spoof test has too: a busy machine must not stop the chair before the flood
+    cfg = replace(cfg, firmware=replace(cfg.firmware, wall_clock_allowance_us=200_000, heartbeat_timeout_us=2_000_000,
+                                        watchdog_periods=200))
     bench = can.Bus(interface="remote", channel=server)
     sent: list[int] = []
 
     def tool(w: Wheelchair) -> None:
-        if not sent and w.firmware.exercise.phase is Phase.FLEXION and w.kernel.now > 1_500_000:
+        if not sent and w.firmware.exercise.phase is Phase.FLEXION:
             for _ in range(500):
                 bench.send(can.Message(arbitration_id=0x001, data=b"\x00" * 8, is_extended_id=False))
             sent.append(w.kernel.now)
@@ -89,7 +91,7 @@ def test_hazard_bus_flood_from_a_bench_tool_over_a_remote_bus(server) -> None:  
     try:
         bus = BusConfig(interface="remote", channel=server, poll_us=500)
         with Wheelchair(cfg, clock=WallClock(), bus=bus) as w:
-            w.run_session(seconds=4.0, on_tick=tool)
+            w.run_session(seconds=6.0, on_tick=tool)
             stops = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE and not e.during_stop]
             pulses = list(w.stepper.pulse_times)
             enable_high = w.enable.high
@@ -109,6 +111,7 @@ def test_wait_on_stop_the_operators_r_key_resets_and_the_session_goes_on(server,
     master, slave = pty.openpty()
     proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--exercise", "shoulder-flexion-quick",
                              "--can-interface", "remote", "--can-channel", server, "--clock", "wall", "--seconds", "8",
+                             "--wall-allowance", "0.2",  # a busy host's lateness must not stop the chair first
                              "--quiet", "--summary", str(summary)],
                             stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=root,
                             env={**os.environ, "PYTHONPATH": str(root)})
