@@ -557,11 +557,12 @@ def _personalise(fig: dict) -> list[str]:
         paced = (lambda arm: f" ({p[f'{arm}_at_pace']}/{p['episodes']})") if dynamic else (lambda arm: "")
         rows.append([p["patient"], f(p["generic"]) + paced("generic"), f(p["continued"]) + paced("continued"),
                      f(p["finetuned"]) + paced("finetuned"), pm(p["gain_mean"], p["gain_std"]),
-                     "yes" if p["personalised"] else "no", f"{p['gate_accepted']}/{p['seeds']}"])
+                     "yes" if p["personalised"] else "no", f(p["finetuned"] - p["generic"]),
+                     f"{p['gate_accepted']}/{p['seeds']}"])
     head = ["patient", "(a) generic", "(b) continued on the population", "(c) fine-tuned on the fitted patient",
-            "(c) − (b), mean ± std over seeds", "gain beyond the spread", "gate passed"]
+            "(c) − (b), mean ± std over seeds", "gain beyond the spread", "(c) − (a)", "gate passed"]
     claimed = sum(p["personalised"] for p in fig["patients"])
-    return Table(head, rows, "lrrrrlr").lines() + [
+    return Table(head, rows, "lrrrrlrr").lines() + [
         "", f"Generic actor `{fig['generic_actor']}` ({fig['env']}, trained on `{fig['population']}`); seeds "
         f"{', '.join(map(str, fig['seeds']))}; arms (b) and (c) train {fig['steps']} steps each; each arm "
         f"{fig['episodes']} evaluation episodes on the patient's true profile" + (" (in brackets: episodes at the pace)" if dynamic else "")

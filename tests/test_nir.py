@@ -181,7 +181,9 @@ def test_spec_to_file_to_spec_is_exact(tmp_path: Path, changes: dict) -> None:
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(obs=st.integers(1, 6), act=st.integers(1, 3), hidden=st.lists(st.integers(1, 20), min_size=1, max_size=3),
-       betas=st.lists(st.floats(-0.5, 1.5, width=32), min_size=3, max_size=3),
+       # β in (0, 2^-28) cannot come back exactly (1 − β rounds to 1: test_beta_and_tau_convert_back_bit_for_bit)
+       betas=st.lists(st.floats(-0.5, 1.5, width=32).map(lambda b: 0.0 if 0.0 < b < 2.0 ** -28 else b),
+                      min_size=3, max_size=3),
        thresholds=st.lists(st.floats(-1.0, 3.0, width=32), min_size=3, max_size=3),
        neuron=st.sampled_from(list(NeuronKind)), readout=st.sampled_from(list(Readout)), T=st.integers(1, 8),
        cut=st.integers(1, 8), exit_m=st.one_of(st.none(), st.integers(1, 4)), seed=st.integers(0, 2**16))
