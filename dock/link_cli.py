@@ -7,7 +7,7 @@ Usage::
     neurehab dock devices --db FILE [--json]
     neurehab dock sessions --db FILE [--device ID] [--json]
     neurehab dock export-telemetry --db FILE [--format csv|parquet] [--device ID] [--out FILE]
-    neurehab dock flash FILE --device ID --db FILE [--force] [--trusted-key KEY.pub] [--report DIR [--force-report]]
+    neurehab dock flash FILE --device ID --db FILE [--trusted-key KEY.pub] [--report DIR [--force-report]]
                         [--actor RUN_DIR]
     neurehab dock finetune (--device ID | --all) --db FILE|URL --key KEY [--steps N] [--seed S]   (dock.finetune)
 
@@ -320,7 +320,6 @@ def flash_main(argv: list[str]) -> int:
     ap.add_argument("image", type=Path, metavar="FILE", help="the image (from 'neurehab export')")
     ap.add_argument("--device", type=_device_id, required=True, help="the wheelchair's device id")
     _db_arg(ap)
-    ap.add_argument("--force", action="store_true", help="let the wheelchair take an older version (anti-rollback override)")
     ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
                     help="require the image to be signed by this key (repeatable)")
     ap.add_argument("--report", type=Path, default=None, metavar="DIR", help="refuse the image (exit 1) if this "
@@ -364,10 +363,10 @@ def flash_main(argv: list[str]) -> int:
             store.add_image(sha, data, str(image.header.version), key_id_hex(image.public_key), str(ns.image))
             if actor is not None:
                 store.add_actor(sha, actor.run_config, actor.weights, critics=actor.critics, source=str(ns.actor))
-            job = store.queue_flash(ns.device, sha, ns.force)
+            job = store.queue_flash(ns.device, sha)
     except StoreError as exc:
         return _fail(prog, exc)
     print(json.dumps({"job_id": job, "device_id": ns.device, "sha256": sha, "version": str(image.header.version),
-                      "bytes": len(data), "key_id": key_id_hex(image.public_key), "force": ns.force,
+                      "bytes": len(data), "key_id": key_id_hex(image.public_key),
                       "state": JobState.QUEUED.value}))
     return 0

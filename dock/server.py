@@ -27,6 +27,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from dock.store import EventKind, FlashJob, JobState, MAX_CORRUPT_ATTEMPTS, Store
@@ -47,7 +49,9 @@ from rehab_link import (
     make,
     new_nonce,
 )
+from rehab_link import new_secret, session_sealers
 from rehab_link.errors import MessageError, UnexpectedMessage
+from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
 DEFAULT_PORT = 7420
 DEFAULT_CHUNK = 16 * 1024
@@ -62,13 +66,25 @@ class ServerConfig:
     port: int = DEFAULT_PORT
     timeouts: Timeouts = field(default_factory=Timeouts)
     chunk_size: int = DEFAULT_CHUNK
+    #: Connections at once, authenticated or not.
     max_connections: int = 512
+    #: Connections at once that have not finished the handshake: in all, and from one address (IP).
+    max_preauth: int = 128
+    max_preauth_per_peer: int = 32
+    #: The whole handshake (first byte to WELCOME) must finish within this (capped by ``timeouts.handshake_s``).
+    preauth_s: float = 5.0
+    #: Refusals before authentication written to the events table per peer address per minute (the rest are
+    #: counted and reported with the next one written).
+    events_per_minute: int = 20
 
     def __post_init__(self) -> None:
         if not 1 <= self.chunk_size <= 128 * 1024:
             raise ValueError(f"chunk size {self.chunk_size} must be 1 to {128 * 1024} bytes")
-        if self.max_connections < 1:
-            raise ValueError(f"max_connections {self.max_connections} must be at least 1")
+        for name in ("max_connections", "max_preauth", "max_preauth_per_peer", "events_per_minute"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} {getattr(self, name)} must be at least 1")
+        if not 0 < self.preauth_s < float("inf"):
+            raise ValueError(f"preauth_s {self.preauth_s!r} must be a finite number of seconds > 0")
 
 
 @dataclass
@@ -80,6 +96,7 @@ class ServerStats:
     auth_refused: int = 0
     link_errors: int = 0
     busy: int = 0
+    events_suppressed: int = 0
     internal_errors: int = 0
     rows_stored: int = 0
     rows_duplicate: int = 0
@@ -89,14 +106,20 @@ class ServerStats:
 class DockServer:
     """Serve dockings from ``store`` (see the module docstring)."""
 
-    def __init__(self, store: Store, config: ServerConfig | None = None) -> None:
+    def __init__(self, store: Store, config: ServerConfig | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.store = store
+        self.clock = clock
+        self._preauth: dict[str, int] = {}  # peer address → connections not yet authenticated
+        self._event_log: dict[str, tuple[float, int, int]] = {}  # peer address → (window start, written, suppressed)
         self.config = config if config is not None else ServerConfig()
         self.stats = ServerStats()
         self.completed = asyncio.Condition()
         self._server: asyncio.base_events.Server | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self._by_device: dict[str, asyncio.Task[None]] = {}
+        #: Answers an unknown id's handshake exactly as a known one's (never matches: nobody else holds it).
+        self._decoy_secret = new_secret()
 
     # ------------------------------------------------------------------ life cycle
     async def start(self) -> tuple[str, int]:
@@ -136,20 +159,44 @@ class DockServer:
             self._tasks.discard(task)
 
     # ------------------------------------------------------------------ one connection
+    def _admit(self, addr: str) -> str | None:
+        """Why a new connection from ``addr`` is turned away now (None: admitted, counted as pre-auth)."""
+        cfg = self.config
+        if len(self._tasks) > cfg.max_connections:
+            return "the dock is serving its maximum of connections; retry later"
+        if sum(self._preauth.values()) >= cfg.max_preauth or self._preauth.get(addr, 0) >= cfg.max_preauth_per_peer:
+            return "too many connections are authenticating at once; retry later"
+        self._preauth[addr] = self._preauth.get(addr, 0) + 1
+        return None
+
+    def _authenticated(self, addr: str) -> None:
+        n = self._preauth.get(addr, 0) - 1
+        if n > 0:
+            self._preauth[addr] = n
+        else:
+            self._preauth.pop(addr, None)
+
     async def _handle(self, conn: Connection) -> None:
         self.stats.connections += 1
-        if len(self._tasks) > self.config.max_connections:
-            self.stats.busy += 1
-            await conn.error(ErrorCode.BUSY, "the dock is serving its maximum of connections; retry later")
-            await conn.close(linger_s=1.0)
+        addr = conn.peer.rsplit(":", 1)[0]
+        busy = self._admit(addr)
+        if busy is not None:
+            self.stats.busy += 1  # not logged to the database: a flood must not turn into a flood of writes
+            await conn.error(ErrorCode.BUSY, busy)
+            await conn.close(linger_s=0.2)
             return
+        preauth = True
         device: str | None = None
         docking_id: int | None = None
         outcome = "error"
         image: tuple[str, str] | None = None
         try:
             async with deadline(self.config.timeouts.session_s, "the docking"):
-                device, docking_id = await self._authenticate(conn)
+                try:
+                    device, docking_id = await self._authenticate(conn)
+                finally:
+                    preauth = False
+                    self._authenticated(addr)
                 self._take_over(device)
                 conn.start_keepalive()
                 image = await self._session(conn, device, docking_id)
@@ -157,16 +204,16 @@ class DockServer:
         except AuthError as exc:
             self.stats.auth_refused += 1
             LOG.warning("refused %s: %s", conn.peer, exc)
-            self._event(EventKind.AUTH_REFUSED, conn.peer, device, str(exc))
+            self._event(EventKind.AUTH_REFUSED, conn.peer, None, str(exc), limited=True)
             await conn.error(ErrorCode.AUTH_FAILED, "authentication failed")
         except RemoteError as exc:
             self.stats.link_errors += 1
             LOG.warning("%s (%s) closed with an error: %s", conn.peer, device or "?", exc)
-            self._event(EventKind.LINK_ERROR, conn.peer, device, str(exc))
+            self._event(EventKind.LINK_ERROR, conn.peer, device, str(exc), limited=docking_id is None)
         except LinkError as exc:
             self.stats.link_errors += 1
             LOG.warning("%s (%s): %s", conn.peer, device or "?", exc)
-            self._event(EventKind.LINK_ERROR, conn.peer, device, str(exc))
+            self._event(EventKind.LINK_ERROR, conn.peer, device, str(exc), limited=docking_id is None)
             await conn.error(_code(exc), str(exc))
         except asyncio.CancelledError:
             outcome = "cancelled"
@@ -177,19 +224,39 @@ class DockServer:
             self._event(EventKind.LINK_ERROR, conn.peer, device, f"internal error: {type(exc).__name__}: {exc}")
             await conn.error(ErrorCode.INTERNAL, "internal error at the dock; retry later")
         finally:
+            if preauth:  # cancelled before the handshake ended
+                self._authenticated(addr)
             if device is not None and self._by_device.get(device) is asyncio.current_task():
                 del self._by_device[device]
             if docking_id is not None:
                 with contextlib.suppress(Exception):
                     self.store.end_docking(docking_id, outcome, image_sha256=image[0] if image else None,
                                            image_outcome=image[1] if image else None)
-            await conn.close(linger_s=0.0 if outcome in ("complete", "cancelled") else 1.0)
+            await conn.close(linger_s=0.0 if outcome in ("complete", "cancelled") else (0.2 if docking_id is None else 1.0))
         if outcome == "complete":
             async with self.completed:
                 self.stats.completed += 1
                 self.completed.notify_all()
 
-    def _event(self, kind: EventKind, peer: str, device: str | None, detail: str) -> None:
+    def _event(self, kind: EventKind, peer: str, device: str | None, detail: str, limited: bool = False) -> None:
+        """Record an event; ``limited`` (a refusal before authentication, which anyone can cause): at most
+        ``events_per_minute`` per peer address, the rest counted into the next one written."""
+        if limited:
+            addr = peer.rsplit(":", 1)[0]
+            now = self.clock()
+            start, written, suppressed = self._event_log.get(addr, (now, 0, 0))
+            if now - start >= 60.0:
+                start, written = now, 0
+            if written >= self.config.events_per_minute:
+                self._event_log[addr] = (start, written, suppressed + 1)
+                self.stats.events_suppressed += 1
+                return
+            if suppressed:
+                detail += f" (and {suppressed} similar refusals from {addr} not recorded)"
+            self._event_log[addr] = (start, written + 1, 0)
+            if len(self._event_log) > 4096:  # bounded: forget the oldest windows
+                for key in sorted(self._event_log, key=lambda k: self._event_log[k][0])[:1024]:
+                    del self._event_log[key]
         with contextlib.suppress(Exception):  # the log must not turn one failure into two
             self.store.log_event(kind, peer, device, detail)
 
@@ -204,26 +271,32 @@ class DockServer:
         self._by_device[device] = current
 
     async def _authenticate(self, conn: Connection) -> tuple[str, int]:
+        """The handshake. An unknown id, a replayed nonce and a wrong key all get the same CHALLENGE and the same
+        ``auth-failed`` after RESPONSE, so a peer cannot tell which ids exist (the reason is only logged)."""
         t = self.config.timeouts
-        async with deadline(t.handshake_s, "authentication"):
+        async with deadline(min(t.handshake_s, self.config.preauth_s), "authentication"):
             hello = await conn.recv(MessageType.HELLO)
             device = str(hello["device_id"])
-            secret = self.store.device_secret(device)
-            if secret is None:
-                raise AuthError(f"unknown device {device!r}")
+            known = self.store.device_secret(device)
+            secret = known if known is not None else self._decoy_secret
             client_hex = str(hello["client_nonce"])
-            if self.store.nonce_seen(device, client_hex):
-                raise AuthError(f"replayed handshake from {device!r}: its nonce was used before")
             client_nonce, server_nonce = bytes.fromhex(client_hex), new_nonce()
             await conn.send(make(MessageType.CHALLENGE, server_nonce=server_nonce.hex()))
             response = await conn.recv(MessageType.RESPONSE)
-            if not check_mac(secret, Role.WHEELCHAIR, device, client_nonce, server_nonce, str(response["mac"])):
+            good = check_mac(secret, Role.WHEELCHAIR, device, client_nonce, server_nonce, str(response["mac"]))
+            if known is None:
+                raise AuthError(f"unknown device {device!r}")
+            if self.store.nonce_seen(device, client_hex):
+                raise AuthError(f"replayed handshake from {device!r}: its nonce was used before")
+            if not good:
                 raise AuthError(f"wrong key: {device!r} answered the challenge with a MAC its secret does not give")
             if not self.store.use_nonce(device, client_hex):
                 raise AuthError(f"replayed handshake from {device!r}: its nonce was used before")
             docking_id = self.store.begin_docking(device, conn.peer)
             await conn.send(make(MessageType.WELCOME, mac=mac(secret, Role.DOCK, device, client_nonce, server_nonce),
                                  docking_id=docking_id))
+            # Every later frame, both ways, is sealed with this connection's keys (rehab_link.secure).
+            conn.secure(*session_sealers(secret, device, client_nonce, server_nonce, Role.DOCK, ChaCha20Poly1305))
         LOG.info("%s authenticated from %s (docking %d)", device, conn.peer, docking_id)
         return device, docking_id
 
@@ -253,7 +326,7 @@ class DockServer:
         assert data is not None and len(data) == job.size
         chunk = self.config.chunk_size
         await conn.send(make(MessageType.IMAGE_OFFER, sha256=job.sha256, size=job.size, version=job.version,
-                             force=job.force, chunk_size=chunk))
+                             chunk_size=chunk))
         msg = await conn.recv(MessageType.IMAGE_ACK, MessageType.IMAGE_RESULT)
         while msg.type is MessageType.IMAGE_ACK:
             offset = self._checked_offset(msg, job)

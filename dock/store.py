@@ -76,6 +76,8 @@ class EventKind(enum.Enum):
     IMAGE = "image"
 
 
+#: Rows the events table keeps (the newest).
+MAX_EVENTS = 10_000
 #: Transfers that ended with a hash mismatch before a job is given up (``failed``).
 MAX_CORRUPT_ATTEMPTS = 5
 #: Telemetry fields with their own column (the wheelchair's RL-step record); any other field goes to ``extra``.
@@ -313,9 +315,13 @@ class Store:
             return cur.rowcount == 1
 
     def log_event(self, kind: EventKind, peer: str, device_id: str | None, detail: str) -> None:
+        """Append an event; the table keeps the newest :data:`MAX_EVENTS` (older rows are deleted in the same
+        transaction, so a flood of refusals cannot grow the database without bound)."""
         with self._tx():
-            self._x("INSERT INTO events (at, kind, peer, device_id, detail) VALUES (?, ?, ?, ?, ?)",
-                    (self._stamp(), kind.value, peer, device_id, detail))
+            row = self._one("INSERT INTO events (at, kind, peer, device_id, detail) VALUES (?, ?, ?, ?, ?) "
+                            "RETURNING event_id", (self._stamp(), kind.value, peer[:200], device_id, detail[:1000]))
+            if row is not None and int(row[0]) > MAX_EVENTS:
+                self._x("DELETE FROM events WHERE event_id <= ?", (int(row[0]) - MAX_EVENTS,))
 
     def events(self, kind: EventKind | None = None) -> list[dict[str, Any]]:
         sql = "SELECT at, kind, peer, device_id, detail FROM events"
@@ -434,8 +440,10 @@ class Store:
         row = self._one("SELECT data FROM images WHERE sha256 = ?", (sha256,))
         return bytes(row[0]) if row else None
 
-    def queue_flash(self, device_id: str, sha256: str, force: bool = False) -> int:
-        """Queue an image for the device's next docking; any job still queued for it is superseded."""
+    def queue_flash(self, device_id: str, sha256: str) -> int:
+        """Queue an image for the device's next docking; any job still queued for it is superseded. (The
+        ``force`` column is kept for old databases and always 0: no dock can override a wheelchair's
+        anti-rollback.)"""
         with self._tx():
             if not self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
                 raise StoreError(f"unknown device {device_id!r}; add it with 'neurehab dock add-device --id {device_id}'")
@@ -444,7 +452,7 @@ class Store:
                     "WHERE device_id = ? AND state = ?", (JobState.SUPERSEDED.value, stamp, device_id, JobState.QUEUED.value))
             row = self._one("INSERT INTO flash_jobs (device_id, sha256, force, state, queued_at, updated_at) "
                             "VALUES (?, ?, ?, ?, ?, ?) RETURNING job_id",
-                            (device_id, sha256, int(force), JobState.QUEUED.value, stamp, stamp))
+                            (device_id, sha256, 0, JobState.QUEUED.value, stamp, stamp))
             return int(row[0])
 
     def jobs(self, device_id: str | None = None) -> list[FlashJob]:

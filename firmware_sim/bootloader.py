@@ -4,13 +4,23 @@ Modelled on MCUboot's swap with revert. The slots and the boot state live in the
 (:mod:`firmware_sim.flash`), so they survive a restart when the wheelchair runs with ``--state-dir``:
 
 * ``slot-active.img``, ``slot-candidate.img``: image bytes as received (verified before they are written);
-* ``boot.json``: ``{"pending": "none" | "test" | "testing", "version_counter": "M.m.r+b"}``.
+* the boot record, kept twice (``boot.json`` and ``boot-b.json``, as MCUboot keeps its image trailer
+  redundantly): ``{"format": 2, "gen": G, "pending": "none" | "test" | "testing", "version_counter":
+  "M.m.r+b", "check": SHA-256 of the rest}``. A save writes both copies, one after the other, each with the
+  next ``gen``; a load takes the valid copy with the highest ``gen``, so a power cut during either write
+  leaves the other whole. A format-1 ``boot.json`` (no ``check``, written before this format) is read once
+  and rewritten in format 2 at the next save.
 
 Every image is verified with :func:`neuromorphic_coproc.load_image` against the wheelchair's trusted keys and
 its chip profile (magic, format, sizes, SHA-256, trusted signer, Ed25519 signature, payload, fit) before it
-is stored, and again when it is booted (a slot whose bytes no longer verify is not run). The version counter
-is the highest version ever confirmed; an image older than it is refused (anti-rollback) unless the write is
-forced (the dock may force a downgrade).
+is stored, and again when it is booted (a slot whose bytes no longer verify is not run).
+
+Anti-rollback cannot fail open. The floor an image must reach is the highest of the stored version counter
+(the highest version ever confirmed or provisioned) and the active image's own version, so a lost counter
+still cannot let an image older than the one running in. Nothing from outside overrides it (there is no
+"force": the dock link cannot ask for a downgrade). A boot record that exists but is damaged in both copies,
+or that is missing while the active slot holds an image, fails closed: the verified active image still
+boots, but every update is refused (:class:`BootStateDamaged`) with a message saying what to do.
 
 Life of an update (the link flashes through this API)::
 
@@ -29,9 +39,11 @@ A refused image never changes a slot: the previous actor stays as it was.
 from __future__ import annotations
 
 import enum
+import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import Flash
@@ -40,6 +52,10 @@ from neuromorphic_coproc import ChipProfile, ImageError, ImageVersion, LoadedIma
 ACTIVE = "slot-active.img"
 CANDIDATE = "slot-candidate.img"
 STATE = "boot.json"
+#: The boot record's second copy.
+STATE_B = "boot-b.json"
+STATE_FILES = (STATE, STATE_B)
+STATE_FORMAT = 2
 
 
 class BootError(FirmwareError):
@@ -47,9 +63,13 @@ class BootError(FirmwareError):
 
 
 class RollbackRefused(ImageError):
-    """An image older than the version counter (anti-rollback); the dock may force it."""
+    """An image older than the anti-rollback floor (nothing overrides it)."""
 
     check = "version"
+
+
+class BootStateDamaged(RollbackRefused):
+    """The boot record (version counter, pending test) cannot be trusted: every update is refused."""
 
 
 class Slot(enum.Enum):
@@ -90,20 +110,39 @@ class Bootloader:
         self._state = self._load_state()
 
     # ------------------------------------------------------------------ state
-    def _load_state(self) -> dict[str, str | None]:
-        raw = self.flash.read(STATE)
-        state: dict[str, str | None] = {"pending": Pending.NONE.value, "version_counter": str(ImageVersion())}
-        if raw:
-            try:
-                loaded = json.loads(raw.decode("utf-8"))
-                if isinstance(loaded, dict):
-                    state.update({k: loaded.get(k) for k in ("pending", "version_counter") if k in loaded})
-            except (UnicodeDecodeError, json.JSONDecodeError):
-                pass  # unreadable (flash writes are atomic, so only by outside damage): boot the active slot
+    def _load_state(self) -> dict[str, Any]:
+        """The newest valid copy of the boot record; sets :attr:`damaged` when none can be trusted."""
+        self.damaged = ""
+        state: dict[str, Any] = {"gen": 0, "pending": Pending.NONE.value, "version_counter": str(ImageVersion())}
+        copies = [(name, self.flash.read(name)) for name in STATE_FILES]
+        valid = [rec for rec in (_decode_record(raw) for _, raw in copies if raw is not None) if rec is not None]
+        if valid:
+            state.update(max(valid, key=lambda r: r["gen"]))
+            return state
+        legacy = _decode_legacy(copies[0][1])
+        if legacy is not None:
+            state.update(legacy)
+            return state
+        present = [name for name, raw in copies if raw is not None]
+        if present:
+            self.damaged = (f"the boot record ({', '.join(present)}) is damaged: no copy passes its checksum")
+        elif self.flash.read(ACTIVE) is not None:
+            self.damaged = "the boot record (boot.json, boot-b.json) is missing although the active slot holds an image"
         return state
 
     def _save(self) -> None:
-        self.flash.write(STATE, json.dumps(self._state, sort_keys=True).encode("utf-8"))
+        if self.damaged:
+            raise BootStateDamaged(self._damaged_message())
+        self._state["gen"] = int(self._state.get("gen") or 0) + 1
+        for name in STATE_FILES:  # one after the other: a cut during either leaves the other whole
+            body = {"format": STATE_FORMAT, "gen": self._state["gen"], "pending": self._state["pending"],
+                    "version_counter": str(self._state["version_counter"])}
+            self.flash.write(name, _encode_record(body))
+
+    def _damaged_message(self) -> str:
+        return (f"anti-rollback cannot be checked: {self.damaged}; the wheelchair refuses every update and keeps "
+                "running its verified active image. Restore the boot record from a backup of the state directory, "
+                "or re-provision the wheelchair")
 
     @property
     def pending(self) -> Pending:
@@ -114,10 +153,23 @@ class Bootloader:
 
     @property
     def version_counter(self) -> ImageVersion:
+        """The stored counter (see :attr:`floor` for what an image must reach)."""
         try:
             return ImageVersion.parse(str(self._state.get("version_counter") or "0"))
         except ValueError:
             return ImageVersion()
+
+    @property
+    def floor(self) -> ImageVersion:
+        """The lowest version an update may have: max(stored counter, the active image's version)."""
+        floor = self.version_counter
+        active = self.flash.read(ACTIVE)
+        if active is not None:
+            try:
+                floor = max(floor, self.verify(active).header.version)
+            except ImageError:
+                pass  # an active image that does not verify gives no floor (and does not boot)
+        return floor
 
     def verify(self, data: bytes) -> LoadedImage:
         """Full verification of an image (raises the :class:`ImageError` that names the failed check)."""
@@ -132,19 +184,23 @@ class Bootloader:
         if self.flash.read(ACTIVE) is not None:
             raise BootError("the active slot already holds an image; update through write_candidate")
         image = self.verify(data)
-        self.flash.write(ACTIVE, bytes(data))
+        # The record first: a cut before the slot is written leaves an empty slot, provisioned again next boot.
         self._state["version_counter"] = str(max(self.version_counter, image.header.version))
         self._save()
+        self.flash.write(ACTIVE, bytes(data))
         return image
 
-    def write_candidate(self, data: bytes, *, force: bool = False) -> LoadedImage:
-        """Verify ``data``, check it against the version counter, store it in the candidate slot."""
+    def write_candidate(self, data: bytes) -> LoadedImage:
+        """Verify ``data``, check it against the anti-rollback :attr:`floor`, store it in the candidate slot."""
+        if self.damaged:
+            raise BootStateDamaged(self._damaged_message())
         image = self.verify(data)
         version = image.header.version
-        if version < self.version_counter and not force:
+        floor = self.floor
+        if version < floor:
             raise RollbackRefused(
-                f"image version {version} is older than the version counter {self.version_counter} (anti-rollback); "
-                "the dock may force it"
+                f"image version {version} is older than the anti-rollback floor {floor} (the highest of the version "
+                f"counter {self.version_counter} and the active image's version); export it with a higher --version"
             )
         if self.pending is Pending.TESTING:
             raise BootError("a test boot is in progress: confirm or revert it before writing another candidate")
@@ -155,6 +211,8 @@ class Bootloader:
 
     def request_test(self) -> None:
         """Run the candidate at the next boot, in test mode."""
+        if self.damaged:
+            raise BootStateDamaged(self._damaged_message())
         data = self.flash.read(CANDIDATE)
         if data is None:
             raise BootError("no candidate image to test; write one first")
@@ -169,6 +227,9 @@ class Bootloader:
         old = self.flash.read(ACTIVE)
         assert new is not None
         image = self.verify(new)
+        if image.header.version < self.floor:  # written before a higher image became active: never a rollback
+            raise RollbackRefused(f"image version {image.header.version} is older than the anti-rollback floor "
+                                  f"{self.floor}: not confirmed")
         self.flash.write(ACTIVE, new)
         if old is not None:
             self.flash.write(CANDIDATE, old)
@@ -182,12 +243,15 @@ class Bootloader:
     def revert(self) -> None:
         """Abandon a requested or running test: the active image runs at the next boot."""
         self._state["pending"] = Pending.NONE.value
-        self._save()
+        if not self.damaged:  # a damaged record is never rewritten (fail closed); its pending is ignored
+            self._save()
 
     def boot(self) -> BootResult:
         """Choose, verify and return the image to run now (see the module docstring for the rules)."""
         pending = self.pending
         reverted = False
+        if self.damaged:  # fail closed: no test boot from a record that cannot be trusted; the active image runs
+            return self._boot_active(reverted=False, why="")
         if pending is Pending.TESTING:  # the previous test boot never confirmed: MCUboot reverts
             self._state["pending"] = Pending.NONE.value
             self._save()
@@ -219,3 +283,44 @@ class Bootloader:
         reason = "active image" + (f" ({why}; reverted)" if reverted and why else "")
         return BootResult(Slot.ACTIVE, data, image, False, reverted, reason)
 
+
+
+def _encode_record(body: dict[str, Any]) -> bytes:
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    return json.dumps({**body, "check": hashlib.sha256(text.encode()).hexdigest()}, sort_keys=True).encode()
+
+
+def _decode_record(raw: bytes) -> dict[str, Any] | None:
+    """A format-2 copy of the boot record whose checksum and fields hold, or None."""
+    try:
+        obj = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    if not isinstance(obj, dict) or set(obj) != {"format", "gen", "pending", "version_counter", "check"}:
+        return None
+    body = {k: v for k, v in obj.items() if k != "check"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    if obj["check"] != hashlib.sha256(text.encode()).hexdigest() or obj["format"] != STATE_FORMAT:
+        return None
+    if type(obj["gen"]) is not int or obj["pending"] not in [p.value for p in Pending]:
+        return None
+    try:
+        ImageVersion.parse(str(obj["version_counter"]))
+    except ValueError:
+        return None
+    return body
+
+
+def _decode_legacy(raw: bytes | None) -> dict[str, Any] | None:
+    """A format-1 ``boot.json`` (``pending`` and ``version_counter`` only, no checksum) that reads whole."""
+    try:
+        obj = json.loads(raw.decode("utf-8")) if raw else None
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    if not isinstance(obj, dict) or set(obj) != {"pending", "version_counter"} or obj["pending"] not in [p.value for p in Pending]:
+        return None
+    try:
+        ImageVersion.parse(str(obj["version_counter"]))
+    except ValueError:
+        return None
+    return {"gen": 0, "pending": obj["pending"], "version_counter": str(obj["version_counter"])}

@@ -12,7 +12,8 @@ and checks the dock's proof in turn (:mod:`rehab_link.auth`), then
 3. receives an offered image in chunks into the flash (``link-rx.part``, progress in ``link-rx.json``),
    resuming from the offset it has after an interruption or a restart. Once whole, the bytes must hash to
    the offered SHA-256; then :meth:`~firmware_sim.bootloader.Bootloader.write_candidate` verifies hash,
-   signature, trusted key, version (anti-rollback unless the dock forces it) and fit to the chip profile, and
+   signature, trusted key, version (anti-rollback: nothing the dock sends can override it) and fit to the chip
+   profile, and
    :meth:`~firmware_sim.bootloader.Bootloader.request_test` asks for a test boot. The switch is the next boot
    — a safe point, between sessions; self-check, confirm and revert stay the bootloader's and the
    wheelchair's. A refused or corrupt image is discarded and changes no slot: the previous actor stays.
@@ -62,6 +63,8 @@ from rehab_link import (
     new_nonce,
     parse_hostport,
 )
+from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
+from rehab_link import session_sealers
 from rehab_link.errors import LinkClosed, LinkTimeout, MessageError, UnexpectedMessage
 from rehab_link.messages import MAX_BATCH_RECORDS
 from firmware_sim.bootloader import Bootloader, Pending, Slot
@@ -139,7 +142,7 @@ class ImageReceiver:
         except (UnicodeDecodeError, ValueError):
             return None
         ok = isinstance(meta, dict) and all(isinstance(meta.get(k), t) for k, t in
-                                            (("sha256", str), ("size", int), ("offset", int), ("force", bool)))
+                                            (("sha256", str), ("size", int), ("offset", int)))
         return meta if ok else None
 
     def _write_meta(self, meta: dict[str, Any]) -> None:
@@ -156,7 +159,7 @@ class ImageReceiver:
             return None, 0
         return meta["sha256"], min(meta["offset"], len(self.flash.read(RX_PART) or b""))
 
-    def offer(self, sha256: str, size: int, version: str, force: bool) -> Reply:
+    def offer(self, sha256: str, size: int, version: str) -> Reply:
         bl = self.bootloader
         if sha256 == sha256_hex(bl.slot_image(Slot.ACTIVE)):
             self.discard()
@@ -173,8 +176,8 @@ class ImageReceiver:
             offset = min(meta["offset"], len(part))
             if len(part) != offset:  # a chunk appended but not yet counted (power cut): drop the tail
                 self.flash.write(RX_PART, part[:offset])
-            if meta["offset"] != offset or meta["force"] != force:
-                self._write_meta({**meta, "offset": offset, "force": force})
+            if meta["offset"] != offset:
+                self._write_meta({**meta, "offset": offset})
         else:
             if sha256 == sha256_hex(candidate):  # the bytes are already in the candidate slot: test them again
                 self.flash.write(RX_PART, candidate or b"")
@@ -182,7 +185,7 @@ class ImageReceiver:
             else:
                 self.flash.write(RX_PART, b"")
                 offset = 0
-            self._write_meta({"sha256": sha256, "size": size, "offset": offset, "force": force, "version": version})
+            self._write_meta({"sha256": sha256, "size": size, "offset": offset, "version": version})
         return self._finish() if offset >= size else Reply(offset=offset)
 
     def chunk(self, sha256: str, offset: int, data: bytes) -> Reply:
@@ -209,7 +212,7 @@ class ImageReceiver:
             return Reply(outcome=ImageOutcome.CORRUPT,
                          reason=f"received bytes hash to {got[:16]}…, the offer said {meta['sha256'][:16]}…; discarded")
         try:
-            image = self.bootloader.write_candidate(data, force=bool(meta["force"]))
+            image = self.bootloader.write_candidate(data)  # anti-rollback is the bootloader's: no dock overrides it
             self.bootloader.request_test()
         except ImageError as exc:
             self.discard()
@@ -288,6 +291,9 @@ class DockClient:
             if not check_mac(ident.secret, Role.DOCK, ident.device_id, nonce, server_nonce, welcome["mac"]):
                 await conn.error(ErrorCode.AUTH_FAILED, "authentication failed")
                 raise AuthError("the dock could not prove it holds this wheelchair's secret: not our dock")
+            # Every later frame, both ways, is sealed with this connection's keys (rehab_link.secure).
+            conn.secure(*session_sealers(ident.secret, ident.device_id, nonce, server_nonce, Role.WHEELCHAIR,
+                                         ChaCha20Poly1305))
         return int(welcome["docking_id"])
 
     def _status(self) -> Message:
@@ -329,7 +335,7 @@ class DockClient:
                 return
             sha = str(msg["sha256"])
             report.image_sha256 = sha
-            reply = self.receiver.offer(sha, int(msg["size"]), str(msg["version"]), bool(msg["force"]))
+            reply = self.receiver.offer(sha, int(msg["size"]), str(msg["version"]))
             if reply.outcome is None:
                 report.resumed_from = reply.offset
             while reply.outcome is None:

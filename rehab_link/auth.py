@@ -13,7 +13,8 @@ and provisioned into the wheelchair's flash as :data:`IDENTITY_BLOB`. The handsh
 The role byte makes the two MACs differ, so neither side can reflect the other's proof. A recorded RESPONSE
 is useless against a fresh Nd; the dock also remembers every Nw it accepted and refuses one seen before (a
 replayed HELLO), and the wheelchair checks WELCOME against its own fresh Nw (a replayed dock). MACs are
-compared in constant time (:func:`hmac.compare_digest`).
+compared in constant time (:func:`hmac.compare_digest`). After WELCOME both ends derive this connection's
+session keys from the secret and the two nonces and seal every later frame (:mod:`rehab_link.secure`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from dataclasses import dataclass
 from rehab_link.errors import IdentityError
 from rehab_link.messages import DEVICE_ID
 
-DOMAIN = b"neurehab-dock-link/1"
+DOMAIN = b"neurehab-dock-link/2"
 NONCE_BYTES = 32
 SECRET_BYTES = 32
 #: The identity's file name in the wheelchair's emulated flash (``--state-dir``).

@@ -53,6 +53,13 @@ class AuthError(LinkError):
     code = "auth-failed"
 
 
+class IntegrityError(LinkError):
+    """A frame after the handshake that is not sealed by the peer's session key (forged, altered, replayed,
+    reordered or sent in clear), or a frame sealed where the handshake was not finished."""
+
+    code = "integrity"
+
+
 class LinkTimeout(LinkError):
     """The peer sent nothing (not even a keep-alive) within the timeout, or a deadline passed."""
 

@@ -4,9 +4,10 @@ Layout (all integers big-endian, network order)::
 
     offset size  field
     0      4     magic     b"NRDL"
-    4      1     version   PROTOCOL_VERSION (1); a frame of another version is refused
+    4      1     version   PROTOCOL_VERSION (2); a frame of another version is refused
     5      1     type      MessageType (u8)
-    6      2     flags     0 (reserved; a frame with any bit set is refused)
+    6      2     flags     FLAG_SEALED (bit 0) on every frame after the handshake, 0 before it; other bits
+                           are reserved and refused
     8      4     seq       sender's sequence number: 0 for the first frame a peer sends on a connection,
                            +1 for each later one (the receiver refuses any other value)
     12     4     length    L, payload bytes, 0 ≤ L ≤ MAX_PAYLOAD
@@ -16,7 +17,11 @@ Layout (all integers big-endian, network order)::
 A frame is at most :data:`MAX_FRAME` bytes. The header is checked before any payload byte is read (magic,
 version, type, flags, length), so an oversized or garbage header costs the receiver 20 bytes, never an
 allocation of the announced size. The CRC guards the framing itself (a desynchronised stream, a bug, a
-truncated write); authenticity comes from the session's HMAC handshake and the image's own signature.
+truncated write) and is no defence against anyone; authenticity and privacy come from the HMAC handshake
+(:mod:`rehab_link.auth`) and the AEAD that seals every later frame (:mod:`rehab_link.secure`: a sealed
+payload is ciphertext and a 16-byte tag over the first 16 header bytes, so type, flags and seq are
+authenticated too). Which frames must be sealed is the connection's state, not the sender's choice
+(:class:`~rehab_link.stream.Connection`): a frame with the wrong flag for that state is refused.
 """
 
 from __future__ import annotations
@@ -29,13 +34,18 @@ from dataclasses import dataclass
 from rehab_link.errors import ChecksumError, FrameError, FrameTooLarge
 
 MAGIC = b"NRDL"
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 HEADER = struct.Struct(">4sBBHIII")
 HEADER_SIZE = HEADER.size  # 20
 #: Largest payload a frame may carry (256 KiB): bounds every buffer on both sides.
 MAX_PAYLOAD = 256 * 1024
 MAX_FRAME = HEADER_SIZE + MAX_PAYLOAD
 MAX_SEQ = 0xFFFF_FFFF
+#: The payload of this frame is sealed (AEAD ciphertext ‖ tag), as every frame after the handshake must be.
+FLAG_SEALED = 0x0001
+#: Bytes the seal adds to a payload (the AEAD tag): a message is at most MAX_PAYLOAD - SEAL_OVERHEAD bytes.
+SEAL_OVERHEAD = 16
+MAX_MESSAGE = MAX_PAYLOAD - SEAL_OVERHEAD
 
 
 class MessageType(enum.IntEnum):
@@ -52,7 +62,7 @@ class MessageType(enum.IntEnum):
     TELEMETRY_BATCH = 9  # W  RL-step records with sequence numbers
     TELEMETRY_ACK = 10   # D  highest sequence number stored (durably) from that batch
     TELEMETRY_DONE = 11  # W  no more records this docking
-    IMAGE_OFFER = 12     # D  an image queued for this wheelchair: SHA-256, size, version, force
+    IMAGE_OFFER = 12     # D  an image queued for this wheelchair: SHA-256, size, version
     IMAGE_ACK = 13       # W  the offset of the next byte wanted (resume point)
     IMAGE_CHUNK = 14     # D  bytes of the image at an offset
     IMAGE_RESULT = 15    # W  installed as candidate / already there / refused / corrupt
@@ -61,24 +71,38 @@ class MessageType(enum.IntEnum):
 
 @dataclass(frozen=True)
 class Frame:
-    """One decoded frame: its type, the sender's sequence number and the raw payload."""
+    """One decoded frame: its type, the sender's sequence number, the raw payload (sealed or not: ``flags``) and
+    ``head``, the first 16 header bytes (the AEAD's associated data)."""
 
     type: MessageType
     seq: int
     payload: bytes
+    flags: int = 0
+    head: bytes = b""
+
+    @property
+    def sealed(self) -> bool:
+        return bool(self.flags & FLAG_SEALED)
 
 
 def _crc(head: bytes, payload: bytes) -> int:
     return zlib.crc32(payload, zlib.crc32(head)) & 0xFFFF_FFFF
 
 
-def encode_frame(type_: MessageType, seq: int, payload: bytes) -> bytes:
-    """The bytes of one frame (raises :class:`FrameTooLarge` / :class:`FrameError` for a bad argument)."""
-    if len(payload) > MAX_PAYLOAD:
-        raise FrameTooLarge(f"payload of {len(payload)} bytes exceeds the maximum of {MAX_PAYLOAD}")
+def frame_head(type_: MessageType, seq: int, length: int, flags: int = 0) -> bytes:
+    """The first 16 header bytes (everything but the CRC): what a seal authenticates."""
+    if length > MAX_PAYLOAD:
+        raise FrameTooLarge(f"payload of {length} bytes exceeds the maximum of {MAX_PAYLOAD}")
     if not 0 <= seq <= MAX_SEQ:
         raise FrameError(f"sequence number {seq} is outside [0, {MAX_SEQ}]")
-    head = HEADER.pack(MAGIC, PROTOCOL_VERSION, int(MessageType(type_)), 0, seq, len(payload), 0)[:16]
+    if flags & ~FLAG_SEALED:
+        raise FrameError(f"flags 0x{flags:04x} set reserved bits")
+    return HEADER.pack(MAGIC, PROTOCOL_VERSION, int(MessageType(type_)), flags, seq, length, 0)[:16]
+
+
+def encode_frame(type_: MessageType, seq: int, payload: bytes, flags: int = 0) -> bytes:
+    """The bytes of one frame (raises :class:`FrameTooLarge` / :class:`FrameError` for a bad argument)."""
+    head = frame_head(type_, seq, len(payload), flags)
     return head + struct.pack(">I", _crc(head, payload)) + payload
 
 
@@ -91,6 +115,7 @@ class Header:
     length: int
     crc: int
     raw: bytes
+    flags: int = 0
 
 
 def decode_header(data: bytes) -> Header:
@@ -106,11 +131,11 @@ def decode_header(data: bytes) -> Header:
         kind = MessageType(type_)
     except ValueError:
         raise FrameError(f"unknown message type {type_}") from None
-    if flags:
-        raise FrameError(f"reserved flags 0x{flags:04x} must be 0")
+    if flags & ~FLAG_SEALED:
+        raise FrameError(f"reserved flags 0x{flags:04x} must be 0 (only bit 0, sealed, is defined)")
     if length > MAX_PAYLOAD:
         raise FrameTooLarge(f"announced payload of {length} bytes exceeds the maximum of {MAX_PAYLOAD}")
-    return Header(kind, seq, length, crc, bytes(data[:16]))
+    return Header(kind, seq, length, crc, bytes(data[:16]), flags)
 
 
 def check_payload(header: Header, payload: bytes) -> Frame:
@@ -119,7 +144,7 @@ def check_payload(header: Header, payload: bytes) -> Frame:
         raise FrameError(f"payload is {len(payload)} bytes, the header announced {header.length}")
     if _crc(header.raw, payload) != header.crc:
         raise ChecksumError(f"CRC-32 mismatch in a {header.type.name} frame (seq {header.seq}): corrupted or desynchronised stream")
-    return Frame(header.type, header.seq, bytes(payload))
+    return Frame(header.type, header.seq, bytes(payload), header.flags, header.raw)
 
 
 class FrameDecoder:

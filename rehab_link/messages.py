@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rehab_link.errors import MessageError
-from rehab_link.frame import MAX_PAYLOAD, Frame, MessageType
+from rehab_link.frame import MAX_MESSAGE, Frame, MessageType
 
 MAX_TEXT = 500
 MAX_LIST = 256
@@ -58,6 +58,7 @@ class ErrorCode(enum.Enum):
     INTERNAL = "internal"
     CLOSED = "closed"
     IDENTITY = "identity"
+    INTEGRITY = "integrity"
 
 
 class ImageOutcome(enum.Enum):
@@ -186,7 +187,7 @@ SCHEMAS: dict[MessageType, dict[str, Check]] = {
     MessageType.TELEMETRY_ACK: {"batch": integer(0, 2**31 - 1), "up_to_seq": integer(0, 2**63 - 1),
                                 "stored": integer(0, MAX_BATCH_RECORDS), "duplicates": integer(0, MAX_BATCH_RECORDS)},
     MessageType.TELEMETRY_DONE: {},
-    MessageType.IMAGE_OFFER: {"sha256": hex32, "size": integer(1, MAX_IMAGE), "version": text(32), "force": boolean,
+    MessageType.IMAGE_OFFER: {"sha256": hex32, "size": integer(1, MAX_IMAGE), "version": text(32),
                               "chunk_size": integer(1, MAX_CHUNK)},
     MessageType.IMAGE_ACK: {"sha256": hex32, "offset": integer(0, MAX_IMAGE)},
     MessageType.IMAGE_CHUNK: {"sha256": hex32, "offset": integer(0, MAX_IMAGE)},
@@ -242,8 +243,8 @@ def encode_payload(msg: Message) -> bytes:
     """``u32 J | JSON | body``; raises :class:`MessageError` if it would exceed the frame's payload limit."""
     blob = json.dumps(dict(msg.fields), separators=(",", ":"), sort_keys=True, allow_nan=True).encode("utf-8")
     out = _LEN.pack(len(blob)) + blob + msg.body
-    if len(out) > MAX_PAYLOAD:
-        raise MessageError(f"{msg.type.name} message of {len(out)} bytes exceeds the frame payload limit {MAX_PAYLOAD}")
+    if len(out) > MAX_MESSAGE:
+        raise MessageError(f"{msg.type.name} message of {len(out)} bytes exceeds the message limit {MAX_MESSAGE}")
     return out
 
 

@@ -12,6 +12,11 @@ Timeouts (:class:`Timeouts`, seconds, all bounded):
 
 Keep-alives are handled inside :meth:`Connection.recv`: a PING is answered with a PONG at once, a PONG is
 dropped, and an ERROR raises :class:`~rehab_link.errors.RemoteError`.
+
+Sealing (:mod:`rehab_link.secure`): once both ends called :meth:`Connection.secure` (right after WELCOME),
+every frame either way is sealed, keep-alives and ERRORs included, and an unsealed frame is refused
+(:class:`~rehab_link.errors.IntegrityError`); before it, a sealed frame is refused. The state decides, never
+the flag a frame carries, so an attacker cannot switch a connection back to clear.
 """
 
 from __future__ import annotations
@@ -22,9 +27,12 @@ import itertools
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
-from rehab_link.errors import LinkClosed, LinkError, LinkTimeout, SequenceError, UnexpectedMessage, RemoteError
-from rehab_link.frame import HEADER_SIZE, MAX_SEQ, Frame, MessageType, check_payload, decode_header, encode_frame
+from rehab_link.errors import (IntegrityError, LinkClosed, LinkError, LinkTimeout, RemoteError, SequenceError,
+                               UnexpectedMessage)
+from rehab_link.frame import (FLAG_SEALED, HEADER_SIZE, MAX_SEQ, SEAL_OVERHEAD, Frame, MessageType, check_payload,
+                              decode_header, encode_frame, frame_head)
 from rehab_link.messages import ErrorCode, Message, decode_payload, encode_payload, make
+from rehab_link.secure import Sealer
 
 
 @dataclass(frozen=True)
@@ -80,15 +88,33 @@ class Connection:
         self._last_tx = asyncio.get_running_loop().time()
         self._tokens = itertools.count()
         self._keepalive: asyncio.Task[None] | None = None
+        self._seal: Sealer | None = None
+        self._open: Sealer | None = None
         self.bytes_in = 0
         self.bytes_out = 0
+
+    # ---------------------------------------------------------------- sealing
+    def secure(self, tx: Sealer, rx: Sealer) -> None:
+        """From now on seal every frame sent with ``tx`` and accept only frames that ``rx`` opens."""
+        if self._seal is not None:
+            raise LinkError("the connection is already sealed")
+        self._seal, self._open = tx, rx
+
+    @property
+    def sealed(self) -> bool:
+        return self._seal is not None
 
     # ---------------------------------------------------------------- sending
     async def send(self, msg: Message) -> None:
         """Write ``msg`` as the next frame and wait (``write_s``) until the transport took it."""
         if self._tx_seq > MAX_SEQ:
             raise LinkError("sequence numbers exhausted on this connection; reconnect")
-        data = encode_frame(msg.type, self._tx_seq, encode_payload(msg))
+        payload = encode_payload(msg)
+        if self._seal is not None:
+            head = frame_head(msg.type, self._tx_seq, len(payload) + SEAL_OVERHEAD, FLAG_SEALED)
+            data = encode_frame(msg.type, self._tx_seq, self._seal.seal(self._tx_seq, head, payload), FLAG_SEALED)
+        else:
+            data = encode_frame(msg.type, self._tx_seq, payload)
         self._tx_seq += 1
         if self.writer.is_closing():
             raise LinkClosed("the connection is closed")
@@ -117,7 +143,7 @@ class Connection:
             if frame.seq != self._rx_seq:
                 raise SequenceError(f"frame sequence number {frame.seq}, expected {self._rx_seq}")
             self._rx_seq += 1
-            msg = decode_payload(frame)
+            msg = decode_payload(self._opened(frame))
             if msg.type is MessageType.PING:
                 await self.send(make(MessageType.PONG, token=msg["token"]))
                 continue
@@ -129,6 +155,17 @@ class Connection:
                 names = ", ".join(t.name for t in expected)
                 raise UnexpectedMessage(f"got {msg.type.name} where {names} was expected")
             return msg
+
+    def _opened(self, frame: Frame) -> Frame:
+        what = f"{frame.type.name} frame (seq {frame.seq})"
+        if self._open is None:
+            if frame.sealed:
+                raise IntegrityError(f"{what} is sealed before the handshake finished")
+            return frame
+        if not frame.sealed:
+            raise IntegrityError(f"{what} arrived unsealed after the handshake: refused")
+        plain = self._open.open(frame.seq, frame.head, frame.payload, what)
+        return Frame(frame.type, frame.seq, plain, frame.flags, frame.head)
 
     # ---------------------------------------------------------------- keep-alive and closing
     def start_keepalive(self) -> None:

@@ -217,9 +217,9 @@ def test_flash_job_life(store: Store) -> None:
     store.add_image("bb" * 32, b"B" * 120, "1.1.0", "key")
     assert store.image_data("bb" * 32) == b"B" * 120 and store.image_data("cc" * 32) is None
     first = store.queue_flash("chair-01", "aa" * 32)
-    second = store.queue_flash("chair-01", "bb" * 32, force=True)
+    second = store.queue_flash("chair-01", "bb" * 32)
     jobs = store.jobs("chair-01")
-    assert [j.state for j in jobs] == [JobState.SUPERSEDED, JobState.QUEUED] and jobs[1].force and jobs[1].size == 120
+    assert [j.state for j in jobs] == [JobState.SUPERSEDED, JobState.QUEUED] and not jobs[1].force and jobs[1].size == 120
     assert store.next_job("chair-01").job_id == second != first
     store.job_progress(second, 64)
     store.job_result(second, JobState.INSTALLED, "written")

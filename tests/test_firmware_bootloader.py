@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_sim.bootloader import BootError, Bootloader, Pending, RollbackRefused, Slot
+from firmware_sim.bootloader import BootError, Bootloader, BootStateDamaged, Pending, RollbackRefused, Slot
 from firmware_sim.flash import DirectoryFlash, FlashError, RamFlash
 from neuromorphic_coproc import (
     HashMismatch,
@@ -85,14 +85,79 @@ def test_explicit_revert_and_confirm_outside_a_test_boot() -> None:
         loader().request_test()  # nothing to test
 
 
-def test_version_counter_refuses_rollback_unless_forced() -> None:
+def test_version_counter_refuses_rollback_and_nothing_overrides_it() -> None:
     bl = loader()
     bl.provision(IMG3)
-    with pytest.raises(RollbackRefused, match="older than the version counter 2.0.0"):
+    with pytest.raises(RollbackRefused, match="older than the anti-rollback floor 2.0.0"):
         bl.write_candidate(IMG1)
     assert bl.slot_image(Slot.CANDIDATE) is None
-    bl.write_candidate(IMG1, force=True)
-    assert bl.slot_image(Slot.CANDIDATE) == IMG1
+    with pytest.raises(TypeError):
+        bl.write_candidate(IMG1, force=True)  # no override exists
+    assert bl.slot_image(Slot.CANDIDATE) is None
+
+
+def _confirmed_at_v3(tmp_path: Path) -> DirectoryFlash:
+    flash = DirectoryFlash(tmp_path)
+    bl = loader(flash)
+    bl.provision(IMG2)
+    bl.write_candidate(IMG3)
+    bl.request_test()
+    bl.boot()
+    bl.confirm()
+    return flash
+
+
+@pytest.mark.parametrize("damage", ["empty-both", "empty-a-missing-b", "garbage-both", "missing-both",
+                                    "counter-edited", "json-without-check"])
+def test_a_damaged_boot_record_fails_closed(tmp_path: Path, damage: str) -> None:
+    """Finding 2: emptying boot.json used to reset the counter to 0.0.0 and let v1.0.0 in over v2.0.0."""
+    flash = _confirmed_at_v3(tmp_path)
+    a, b = tmp_path / "boot.json", tmp_path / "boot-b.json"
+    if damage == "empty-both":
+        a.write_bytes(b""), b.write_bytes(b"")
+    elif damage == "empty-a-missing-b":
+        a.write_bytes(b""), b.unlink()
+    elif damage == "garbage-both":
+        a.write_bytes(b"\xff\x00{"), b.write_bytes(b"[1, 2")
+    elif damage == "missing-both":
+        a.unlink(), b.unlink()
+    elif damage == "counter-edited":  # someone lowered the counter by hand: the checksum no longer holds
+        for f in (a, b):
+            f.write_text(f.read_text().replace('"2.0.0+0"', '"0.0.0+0"'))
+    else:
+        a.write_text('{"pending": "none", "version_counter": "0.0.0+0", "format": 2}'), b.unlink()
+    bl = loader(flash)
+    assert bl.damaged
+    for update in (lambda: bl.write_candidate(IMG1), lambda: bl.write_candidate(image(ImageVersion(3, 0, 0), seed=9)),
+                   bl.request_test):
+        with pytest.raises(BootStateDamaged, match="refuses every update") as info:
+            update()
+        assert "\n" not in str(info.value) and "boot record" in str(info.value)
+    result = bl.boot()  # the verified active image still runs
+    assert result.slot is Slot.ACTIVE and result.data == IMG3
+    assert bl.slot_image(Slot.CANDIDATE) == IMG2  # untouched
+
+
+def test_one_damaged_copy_is_survived_and_repaired(tmp_path: Path) -> None:
+    flash = _confirmed_at_v3(tmp_path)
+    (tmp_path / "boot.json").write_bytes(b"")
+    bl = loader(flash)
+    assert not bl.damaged and bl.version_counter == V3
+    with pytest.raises(RollbackRefused):
+        bl.write_candidate(IMG1)
+    bl.revert()  # any save rewrites both copies
+    assert loader(DirectoryFlash(tmp_path)).version_counter == V3 and (tmp_path / "boot.json").read_bytes()
+
+
+def test_the_active_image_is_a_floor_even_if_the_counter_is_lower(tmp_path: Path) -> None:
+    """A format-1 record (no checksum) edited down to 0.0.0 still cannot let an image older than the active in."""
+    flash = _confirmed_at_v3(tmp_path)
+    (tmp_path / "boot-b.json").unlink()
+    (tmp_path / "boot.json").write_text('{"pending": "none", "version_counter": "0.0.0+0"}')
+    bl = loader(flash)
+    assert not bl.damaged and bl.version_counter == ImageVersion() and bl.floor == V3
+    with pytest.raises(RollbackRefused, match="floor 2.0.0"):
+        bl.write_candidate(IMG1)
 
 
 @pytest.mark.parametrize("make, error", [
@@ -117,7 +182,7 @@ def test_slots_and_counter_survive_a_restart(tmp_path: Path) -> None:
     bl.confirm()
     again = loader(DirectoryFlash(tmp_path))  # a new boot from the same flash
     assert again.boot().data == IMG2 and again.version_counter == V2
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["boot.json", "slot-active.img", "slot-candidate.img"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["boot-b.json", "boot.json", "slot-active.img", "slot-candidate.img"]
 
 
 def test_a_corrupted_active_slot_is_not_run(tmp_path: Path) -> None:

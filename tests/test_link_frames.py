@@ -63,7 +63,7 @@ SAMPLES = {
         {"seq": 2, "session": 1, "t_us": 20, "note": "x"}]),
     MessageType.TELEMETRY_ACK: make(MessageType.TELEMETRY_ACK, batch=0, up_to_seq=2, stored=2, duplicates=0),
     MessageType.TELEMETRY_DONE: make(MessageType.TELEMETRY_DONE),
-    MessageType.IMAGE_OFFER: make(MessageType.IMAGE_OFFER, sha256=SHA, size=1000, version="1.1.0", force=False, chunk_size=256),
+    MessageType.IMAGE_OFFER: make(MessageType.IMAGE_OFFER, sha256=SHA, size=1000, version="1.1.0", chunk_size=256),
     MessageType.IMAGE_ACK: make(MessageType.IMAGE_ACK, sha256=SHA, offset=256),
     MessageType.IMAGE_CHUNK: make(MessageType.IMAGE_CHUNK, sha256=SHA, offset=256, body=bytes(range(256))),
     MessageType.IMAGE_RESULT: make(MessageType.IMAGE_RESULT, sha256=SHA, outcome="installed", reason="ok", version="1.1.0+0"),
@@ -89,7 +89,7 @@ def test_message_round_trip_through_a_frame(kind: MessageType) -> None:
 def test_header_layout_is_the_documented_one() -> None:
     payload = b"\x00\x00\x00\x02{}"
     wire = encode_frame(MessageType.PING, 5, payload)
-    assert wire[:4] == MAGIC == b"NRDL" and wire[4] == PROTOCOL_VERSION == 1 and wire[5] == int(MessageType.PING)
+    assert wire[:4] == MAGIC == b"NRDL" and wire[4] == PROTOCOL_VERSION == 2 and wire[5] == int(MessageType.PING)
     flags, seq, length, crc = struct.unpack(">HIII", wire[6:20])
     assert (flags, seq, length) == (0, 5, len(payload)) and len(wire) == HEADER_SIZE + len(payload) == 20 + 6
     assert crc == zlib.crc32(wire[:16] + payload)
@@ -103,16 +103,18 @@ def test_decoder_accepts_any_split_and_several_frames_at_once() -> None:
         assert [f.seq for f in frames] == list(range(len(SAMPLES))) and dec.buffered == 0
 
 
-def _header(magic: bytes = MAGIC, version: int = 1, kind: int = 6, flags: int = 0, seq: int = 0, length: int = 0) -> bytes:
+def _header(magic: bytes = MAGIC, version: int = PROTOCOL_VERSION, kind: int = 6, flags: int = 0, seq: int = 0, length: int = 0) -> bytes:
     return struct.pack(">4sBBHIII", magic, version, kind, flags, seq, length, 0)
 
 
 @pytest.mark.parametrize(("raw", "words"), [
     (_header(magic=b"HTTP"), "bad magic"),
-    (_header(version=2), "protocol version 2"),
+    (_header(version=1), "protocol version 1"),  # the unsealed protocol of before: refused, never spoken
+    (_header(version=3), "protocol version 3"),
     (_header(kind=0), "unknown message type 0"),
     (_header(kind=200), "unknown message type 200"),
-    (_header(flags=1), "reserved flags"),
+    (_header(flags=2), "reserved flags"),
+    (_header(flags=0x8001), "reserved flags"),
 ])
 def test_bad_headers_are_refused_by_name(raw: bytes, words: str) -> None:
     with pytest.raises(FrameError, match=words):

@@ -79,10 +79,10 @@ class Dock:
         Bootloader(flash, [KEY.public_key], PROFILE).provision(active)
         return flash
 
-    def queue(self, device_id: str, data: bytes, force: bool = False, stored: bytes | None = None) -> int:
+    def queue(self, device_id: str, data: bytes, stored: bytes | None = None) -> int:
         """Queue ``data`` (``stored``: what the dock actually holds under that hash, to model a bad dock)."""
         self.store.add_image(sha(data), stored if stored is not None else data, "x", "k")
-        return self.store.queue_flash(device_id, sha(data), force)
+        return self.store.queue_flash(device_id, sha(data))
 
     async def dock(self, flash: Flash, port: int | None = None, identity: Identity | None = None, **kw) -> DockReport:
         client = DockClient(flash, Bootloader(flash, [KEY.public_key], PROFILE), identity, timeouts=FAST, **kw)
@@ -192,11 +192,14 @@ def test_a_replayed_handshake_is_refused(tmp_path: Path) -> None:
             await conn.send(response)
             await conn.recv(MessageType.WELCOME)
             await conn.close()
-            # 1. The same HELLO again: its nonce was used.
+            # 1. The same HELLO again: its nonce was used. Answered like any HELLO (a CHALLENGE), refused at the
+            #    RESPONSE, so that a replay, an unknown id and a wrong key look the same from outside.
             replay = await _raw(d.port)
             await replay.send(hello)
+            await replay.recv(MessageType.CHALLENGE)
+            await replay.send(response)
             with pytest.raises(RemoteError, match="auth-failed"):
-                await replay.recv(MessageType.CHALLENGE)
+                await replay.recv(MessageType.WELCOME)
             await replay.close()
             # 2. A fresh nonce but the recorded RESPONSE: it does not answer the new challenge.
             replay = await _raw(d.port)
@@ -411,9 +414,9 @@ def test_refused_images_change_no_slot(tmp_path: Path, case: str) -> None:
             word = {"untrusted-key": "trusted", "bad-signature": "signature", "older-version": "anti-rollback"}[case]
             assert word in report.image_reason.lower()
             assert d.store.jobs("chair-01")[0].state is JobState.REFUSED
-            if case == "older-version":  # the dock may force a downgrade
-                d.queue("chair-01", data, force=True)
-                assert (await d.dock(flash)).image_outcome == "installed" and slots(flash)[1] == OLD
+            if case == "older-version":  # offered again: still refused (no dock message overrides anti-rollback)
+                d.queue("chair-01", data)
+                assert (await d.dock(flash)).image_outcome == "refused" and slots(flash) == (IMG_A, None, Pending.NONE)
 
     run(scenario())
 
