@@ -37,7 +37,7 @@ from typing import Any
 
 from dock.store import TELEMETRY_FIELDS, JobState, Store, StoreError
 from rehab_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
-from rehab_link.messages import DEVICE_ID
+from rehab_link.messages import DEVICE_ID, session_ordinal
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
 CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
@@ -240,14 +240,14 @@ def sessions_main(argv: list[str]) -> int:
             rows = store.sessions(ns.device)
     except StoreError as exc:
         return _fail(prog, exc)
-    if ns.json:
-        print(json.dumps([vars(r) for r in rows], indent=2))
+    if ns.json:  # "boot": the wheelchair's boot number inside the session id (rehab_link.messages)
+        print(json.dumps([{**vars(r), "boot": session_ordinal(r.session)} for r in rows], indent=2))
         return 0
     if not rows:
         print("no sessions uploaded yet")
         return 0
-    _print_table(["device", "session", "rows", "seq", "kernel time (s)", "last upload"],
-                 [[r.device_id, r.session, r.rows, f"{r.first_seq}-{r.last_seq}",
+    _print_table(["device", "boot", "session", "rows", "seq", "kernel time (s)", "last upload"],
+                 [[r.device_id, session_ordinal(r.session), r.session, r.rows, f"{r.first_seq}-{r.last_seq}",
                    None if r.first_t_us is None else f"{r.first_t_us / 1e6:.2f}-{(r.last_t_us or 0) / 1e6:.2f}",
                    r.last_uploaded_at] for r in rows])
     return 0

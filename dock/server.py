@@ -100,6 +100,7 @@ class ServerStats:
     internal_errors: int = 0
     rows_stored: int = 0
     rows_duplicate: int = 0
+    rows_refused: int = 0
     images_installed: int = 0
 
 
@@ -309,11 +310,14 @@ class DockServer:
             if msg.type is MessageType.TELEMETRY_DONE:
                 break
             records = msg["records"]
-            stored, duplicates = self.store.store_telemetry(device, docking_id, records)
-            self.stats.rows_stored += stored
-            self.stats.rows_duplicate += duplicates
+            result = self.store.store_telemetry(device, docking_id, records)
+            self.stats.rows_stored += result.stored
+            self.stats.rows_duplicate += result.duplicates
+            self.stats.rows_refused += result.refused
+            for why in result.reasons[:3]:  # kept in telemetry_refused with every reason; a few in the log
+                LOG.warning("%s: a telemetry record kept aside: %s", device, why)
             await conn.send(make(MessageType.TELEMETRY_ACK, batch=msg["batch"], up_to_seq=records[-1]["seq"],
-                                 stored=stored, duplicates=duplicates))
+                                 stored=result.stored, duplicates=result.duplicates, refused=result.refused))
         image = None
         job = self.store.next_job(device)
         if job is not None:

@@ -15,12 +15,17 @@ Schema versions: table ``schema_version`` holds one row; :data:`MIGRATIONS` list
 applied in order, each in its own transaction with the version bump, so a crash mid-migration leaves the
 previous version whole (PostgreSQL's DDL is transactional too; an advisory lock makes two docks opening one
 database at once migrate it once). A database written by a newer neurehab (a version this code does not know)
-is refused. Version 2 adds ``actors`` (the torch actor behind an image: fine-tuning continues it) and
+is refused. Version 4 adds ``telemetry_refused``. Version 2 adds ``actors`` (the torch actor behind an image: fine-tuning continues it) and
 ``finetunes`` (what each ``neurehab dock finetune`` used and produced); version 3 keeps an actor's critics
 beside it (``actors.critics``), so that a fine-tune continues them.
 
 Telemetry is stored exactly once: the primary key is ``(device_id, session, seq)`` and a record already
-there is counted as a duplicate and left as it was (a batch re-sent after a lost acknowledgement). The
+there with the same content is counted as a duplicate and left as it was (a batch re-sent after a lost
+acknowledgement). A record is kept aside in ``telemetry_refused`` with its reason instead (schema 4), in the
+same transaction, when its key already holds *different* content (a wheelchair that lost its counters), when
+it breaks the protocol's per-record limits (:func:`rehab_link.messages.record_problem`, e.g. an integer
+beyond 64 bits) or when a known column gets a value of another kind (text for ``step``); each record is
+inserted under its own savepoint, so whatever the engine refuses costs that record, never the batch. The
 ``sessions`` table keeps per-session counts and sequence / time ranges, updated in the same transaction.
 
 ``durable=False`` trades that guarantee for speed (``synchronous=NORMAL``, PostgreSQL ``synchronous_commit=off``): for tests and benchmarks that
@@ -41,12 +46,13 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from dock.store_backends import Backend, BackendError, IntegrityViolation, is_postgres, open_backend
 from dock.store_schema import MIGRATIONS, SCHEMA_VERSION
+from rehab_link.messages import record_problem
 
-__all__ = ["Store", "StoreError", "IntegrityViolation", "JobState", "EventKind", "Device", "FlashJob", "SessionRow",
+__all__ = ["Store", "StoreError", "StoredBatch", "column_problem", "IntegrityViolation", "JobState", "EventKind", "Device", "FlashJob", "SessionRow",
            "ActorRecord", "FinetuneRecord", "MIGRATIONS", "SCHEMA_VERSION", "TELEMETRY_FIELDS", "iso"]
 
 
@@ -84,6 +90,36 @@ MAX_CORRUPT_ATTEMPTS = 5
 TELEMETRY_FIELDS = ("t_us", "repetition", "step", "obs", "action", "command", "force_top_n", "force_bottom_n",
                     "angle_deg", "latency_us", "spikes", "time_steps", "energy_uj", "response_us")
 _LIST_FIELDS = {"obs", "action", "command"}
+#: Columns of kind INTEGER (the others of TELEMETRY_FIELDS outside _LIST_FIELDS are REAL).
+_INT_FIELDS = {"t_us", "repetition", "step", "spikes", "time_steps", "response_us"}
+
+
+class StoredBatch(NamedTuple):
+    """What :meth:`Store.store_telemetry` did with a batch: new rows, identical rows already there, records kept
+    aside in ``telemetry_refused`` (``reasons``: one line each, in batch order)."""
+
+    stored: int
+    duplicates: int
+    refused: int = 0
+    reasons: tuple[str, ...] = ()
+
+
+def column_problem(rec: dict[str, Any]) -> str | None:
+    """Why a record's value does not fit its column's kind (None: every known field fits)."""
+    for f in TELEMETRY_FIELDS:
+        v = rec.get(f)
+        if v is None:
+            continue
+        if f in _LIST_FIELDS:
+            ok = isinstance(v, list)
+        elif f in _INT_FIELDS:
+            ok = type(v) is int
+        else:
+            ok = type(v) in (int, float)
+        if not ok:
+            kind = "a list of numbers" if f in _LIST_FIELDS else "an integer" if f in _INT_FIELDS else "a number"
+            return f"field {f} must be {kind} or null, got {type(v).__name__}"
+    return None
 
 
 
@@ -166,6 +202,12 @@ def _scalar(v: Any) -> Any:
     if isinstance(v, (list, dict)):
         return json.dumps(v, separators=(",", ":"))
     return v
+
+
+def _same_row(stored: tuple | None, new: tuple) -> bool:
+    """Whether a stored row holds the same record as ``new`` (both as the columns hold them; REAL columns
+    compare 1 and 1.0 equal, as the engine stores them)."""
+    return stored is not None and len(stored) == len(new) and all(a == b for a, b in zip(stored, new))
 
 
 def _list(v: Any) -> Any:
@@ -367,26 +409,50 @@ class Store:
                         (new.value, why, stamp, job_id))
 
     # ------------------------------------------------------------------ telemetry
-    def store_telemetry(self, device_id: str, docking_id: int, records: Sequence[dict[str, Any]]) -> tuple[int, int]:
-        """Store a batch in one transaction; returns (stored, duplicates). Records already there are left alone."""
+    def store_telemetry(self, device_id: str, docking_id: int, records: Sequence[dict[str, Any]]) -> StoredBatch:
+        """Store a batch in one transaction (module docstring): new rows, identical ones counted as duplicates and
+        left alone, the others kept aside in ``telemetry_refused`` with their reason."""
         cols = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
         sql = (f"INSERT INTO telemetry ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))}) "
                "ON CONFLICT DO NOTHING")
+        same = f"SELECT {', '.join(cols[4:])} FROM telemetry WHERE device_id = ? AND session = ? AND seq = ?"
         stored = duplicates = 0
+        reasons: list[str] = []
         per_session: dict[int, list[tuple[int, Any]]] = {}
         with self._tx():
+            if not self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
+                raise IntegrityViolation(f"telemetry for unknown device {device_id!r}")
+            stamp = self._stamp()
             for rec in records:
                 session, seq = int(rec["session"]), int(rec["seq"])
-                values = [_list(rec.get(f)) if f in _LIST_FIELDS else _scalar(rec.get(f)) for f in TELEMETRY_FIELDS]
-                extra = {k: v for k, v in rec.items() if k not in TELEMETRY_FIELDS and k not in ("seq", "session")}
-                cur = self._x(sql, (device_id, session, seq, docking_id, *values,
-                                    json.dumps(extra, separators=(",", ":"), sort_keys=True) if extra else None))
-                if cur.rowcount == 1:
-                    stored += 1
-                    per_session.setdefault(session, []).append((seq, _scalar(rec.get("t_us"))))
-                else:
-                    duplicates += 1
-            stamp = self._stamp()
+                why = record_problem(rec) or column_problem(rec)
+                if why is None:
+                    values = [_list(rec.get(f)) if f in _LIST_FIELDS else _scalar(rec.get(f)) for f in TELEMETRY_FIELDS]
+                    extra = {k: v for k, v in rec.items() if k not in TELEMETRY_FIELDS and k not in ("seq", "session")}
+                    row = (*values, json.dumps(extra, separators=(",", ":"), sort_keys=True) if extra else None)
+                    self._x("SAVEPOINT rec")
+                    try:
+                        inserted = self._x(sql, (device_id, session, seq, docking_id, *row)).rowcount == 1
+                        self._x("RELEASE SAVEPOINT rec")
+                    except (BackendError, IntegrityViolation, OverflowError) as exc:  # this record's, not the batch's
+                        self._x("ROLLBACK TO SAVEPOINT rec")
+                        self._x("RELEASE SAVEPOINT rec")
+                        why = f"the store refused it: {str(exc)[:200]}"
+                    else:
+                        if inserted:
+                            stored += 1
+                            per_session.setdefault(session, []).append((seq, _scalar(rec.get("t_us"))))
+                            continue
+                        if _same_row(self._one(same, (device_id, session, seq)), row):
+                            duplicates += 1
+                            continue
+                        why = (f"(session {session}, seq {seq}) is already stored with different content: a key "
+                               "reused by the wheelchair (lost counters?), kept aside, not counted as a duplicate")
+                reasons.append(f"session {session} seq {seq}: {why}")
+                self._x("INSERT INTO telemetry_refused (device_id, docking_id, session, seq, reason, record, received_at) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                        (device_id, docking_id, session, seq, why,
+                         json.dumps(rec, separators=(",", ":"), sort_keys=True, default=str), stamp))
             for session, items in per_session.items():
                 seqs = [s for s, _ in items]
                 times = [t for _, t in items if isinstance(t, int)]
@@ -408,7 +474,13 @@ class Store:
                      max(times) if times else None, stamp, stamp))
             self._x("UPDATE dockings SET rows_stored = rows_stored + ?, rows_duplicate = rows_duplicate + ? "
                     "WHERE docking_id = ?", (stored, duplicates, docking_id))
-        return stored, duplicates
+        return StoredBatch(stored, duplicates, len(reasons), tuple(reasons))
+
+    def refused_telemetry(self, device_id: str | None = None) -> list[dict[str, Any]]:
+        """Records kept aside (``telemetry_refused``), oldest first, each with ``reason`` and the ``record`` JSON."""
+        sql = ("SELECT device_id, docking_id, session, seq, reason, record, received_at FROM telemetry_refused"
+               + (" WHERE device_id = ?" if device_id else "") + " ORDER BY refused_id")
+        return list(self._dicts(sql, (device_id,) if device_id else ()))
 
     def sessions(self, device_id: str | None = None) -> list[SessionRow]:
         sql = ("SELECT device_id, session, rows, first_seq, last_seq, first_t_us, last_t_us, first_uploaded_at, "

@@ -125,7 +125,25 @@ _V3 = """
 ALTER TABLE actors ADD COLUMN critics BLOB
 """
 
+# Telemetry records the dock keeps aside instead of storing (issue 25): one that breaks the protocol's per-record
+# limits (rehab_link.messages.record_problem) or the store's column kinds, or whose key (session, seq) already
+# holds a different record. The record as received (JSON), the reason, where it came from: nothing a wheelchair
+# sends is dropped, and one bad record never blocks the batches behind it.
+_V4 = """
+CREATE TABLE telemetry_refused (
+    refused_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    device_id TEXT NOT NULL REFERENCES devices(device_id) ON DELETE CASCADE,
+    docking_id INTEGER NOT NULL,
+    session INTEGER NOT NULL,
+    seq INTEGER NOT NULL,
+    reason TEXT NOT NULL,
+    record TEXT NOT NULL,
+    received_at TEXT NOT NULL
+);
+CREATE INDEX telemetry_refused_device ON telemetry_refused (device_id, session, seq)
+"""
+
 #: ``(version, SQL)``: applied in order to bring a database up to :data:`SCHEMA_VERSION`. Written in SQLite's
 #: words; :func:`dock.store_backends.postgres_ddl` maps the types for PostgreSQL.
-MIGRATIONS: tuple[tuple[int, str], ...] = ((1, _V1), (2, _V2), (3, _V3))
+MIGRATIONS: tuple[tuple[int, str], ...] = ((1, _V1), (2, _V2), (3, _V3), (4, _V4))
 SCHEMA_VERSION = MIGRATIONS[-1][0]

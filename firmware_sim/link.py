@@ -67,6 +67,7 @@ from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 from rehab_link import session_sealers
 from rehab_link.errors import LinkClosed, LinkTimeout, MessageError, UnexpectedMessage
 from rehab_link.messages import MAX_BATCH_RECORDS
+from rehab_link.messages import record as record_key
 from firmware_sim.bootloader import Bootloader, Pending, Slot
 from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import Flash
@@ -103,6 +104,11 @@ class DockReport:
     telemetry_sent: int = 0
     telemetry_stored: int = 0
     telemetry_duplicates: int = 0
+    #: Records the dock kept aside with a reason (a value outside the protocol's limits, a key reused with other
+    #: content): stored there, not in its telemetry table; erased here like the others.
+    telemetry_refused: int = 0
+    #: Records in flash without a usable (session, seq) key: not sent (they would fail the whole batch).
+    telemetry_unsendable: int = 0
     batches: int = 0
     acked_up_to: int = 0
     image_sha256: str | None = None
@@ -311,20 +317,28 @@ class DockClient:
                     partial_sha256=partial_sha, partial_offset=partial_offset, unsent=len(self.telemetry.unsent()))
 
     async def _upload(self, conn: Connection, report: DockReport) -> None:
-        records = [r if "session" in r else {**r, "session": 0} for r in self.telemetry.unsent()]
+        records = []
+        for r in self.telemetry.unsent():
+            r = r if "session" in r else {**r, "session": 0}
+            try:
+                records.append(record_key("record", r))
+            except MessageError:  # no usable (session, seq) key (a damaged log): kept in flash, never blocks the rest
+                report.telemetry_unsendable += 1
         for i, batch in enumerate(batches(records, self.batch_records)):
             await conn.send(make(MessageType.TELEMETRY_BATCH, batch=i, records=batch))
             ack = await conn.recv(MessageType.TELEMETRY_ACK)
             last = batch[-1]["seq"]
-            if ack["batch"] != i or ack["up_to_seq"] != last or ack["stored"] + ack["duplicates"] != len(batch):
+            counted = ack["stored"] + ack["duplicates"] + ack["refused"]
+            if ack["batch"] != i or ack["up_to_seq"] != last or counted != len(batch):
                 raise UnexpectedMessage(f"TELEMETRY_ACK for batch {ack['batch']} up to {ack['up_to_seq']} "
-                                        f"({ack['stored']} stored + {ack['duplicates']} duplicates), expected batch {i} "
-                                        f"up to {last} ({len(batch)} records): nothing erased")
+                                        f"({ack['stored']} stored + {ack['duplicates']} duplicates + {ack['refused']} "
+                                        f"refused), expected batch {i} up to {last} ({len(batch)} records): nothing erased")
             self.telemetry.acknowledge(last)  # only now: the dock committed these rows
             report.batches += 1
             report.telemetry_sent += len(batch)
             report.telemetry_stored += int(ack["stored"])
             report.telemetry_duplicates += int(ack["duplicates"])
+            report.telemetry_refused += int(ack["refused"])
             report.acked_up_to = last
         await conn.send(make(MessageType.TELEMETRY_DONE))
 
@@ -394,7 +408,8 @@ def summary_line(report: DockReport) -> str:
     """One line for a person: what the docking did."""
     parts = [f"docked (docking {report.docking_id}, {report.attempts} connection{'s' * (report.attempts != 1)})",
              f"telemetry: {report.telemetry_sent} records sent in {report.batches} batches, "
-             f"{report.telemetry_stored} new at the dock, {report.telemetry_duplicates} already there"]
+             f"{report.telemetry_stored} new at the dock, {report.telemetry_duplicates} already there"
+             + (f", {report.telemetry_refused} kept aside by the dock with a reason" if report.telemetry_refused else "")]
     if report.image_outcome is not None:
         sha = (report.image_sha256 or "")[:12]
         parts.append(f"image {sha}… {report.image_outcome}" + (f" (version {report.image_version})" if report.image_version else "")

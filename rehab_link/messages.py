@@ -9,9 +9,15 @@ kind; unknown or missing keys are refused. Only IMAGE_CHUNK carries a body (the 
 other type's body must be empty. Sizes: hex digests are 64 lowercase hex digits (32 bytes), nonces too;
 device ids are 1–64 characters of ``[A-Za-z0-9_.-]``; texts at most :data:`MAX_TEXT` characters.
 
-A telemetry record is a JSON object with ``seq`` (int ≥ 1, the wheelchair's lifetime counter), ``session``
-(int ≥ 0) and other fields named ``[a-z][a-z0-9_]*`` whose values are numbers, null, short strings, or lists
-of numbers (at most :data:`MAX_LIST`). The dock keys records by (device, session, seq).
+A telemetry record is a JSON object with ``seq`` (int in [1, INT_MAX], the wheelchair's lifetime counter)
+and ``session`` (int in [0, INT_MAX], the random id of the boot that recorded it): the dock keys records by
+(device, session, seq). These two are checked with the message: a batch with a record that has no usable key
+is refused whole. Every other limit of a record is its own (:func:`record_problem`, the one statement of
+them): at most :data:`MAX_RECORD_FIELDS` fields named ``[a-z][a-z0-9_]*``, whose values are null, booleans
+excluded numbers (an integer within the signed 64-bit range [INT_MIN, INT_MAX], or a float, NaN and ±inf
+allowed), strings of at most :data:`MAX_STRING` characters, or lists of at most :data:`MAX_LIST` such numbers.
+A record that breaks one does not fail its batch: the dock keeps it aside with the reason and acknowledges
+it as refused, so one bad value never blocks a wheelchair's uploads and nothing is lost.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import enum
 import json
 import math
 import re
+import secrets
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -31,12 +38,19 @@ from rehab_link.frame import MAX_MESSAGE, Frame, MessageType
 MAX_TEXT = 500
 MAX_LIST = 256
 MAX_RECORD_FIELDS = 64
+#: Longest string value in a telemetry record.
+MAX_STRING = 200
+#: Integers anywhere in a telemetry record (signed 64-bit: what every store can hold).
+INT_MIN, INT_MAX = -(2**63), 2**63 - 1
 #: Records in one TELEMETRY_BATCH (the payload limit usually binds first).
 MAX_BATCH_RECORDS = 4096
 #: Bytes of image data in one IMAGE_CHUNK.
 MAX_CHUNK = 128 * 1024
 #: Largest image the link transfers (64 MiB).
 MAX_IMAGE = 64 * 1024 * 1024
+#: A session id is ``ordinal << SESSION_RANDOM_BITS | r``: the boot's number over the wheelchair's life above
+#: random bits drawn at that boot, so a key (session, seq) does not repeat even if the wheelchair loses its counters.
+SESSION_RANDOM_BITS = 32
 DEVICE_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _HEX64 = re.compile(r"^[0-9a-f]{64}$")
 _FIELD = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
@@ -134,24 +148,57 @@ def _number(v: Any) -> bool:
 
 
 def record(where: str, v: Any) -> dict[str, Any]:
-    """One telemetry record (see the module docstring)."""
+    """One telemetry record's key (see the module docstring); its other limits are :func:`record_problem`'s."""
     if not isinstance(v, dict):
         raise MessageError(f"{where} must be an object, got {_show(v)}")
-    if len(v) > MAX_RECORD_FIELDS:
-        raise MessageError(f"{where} has {len(v)} fields, at most {MAX_RECORD_FIELDS} allowed")
-    integer(1, 2**63 - 1)(f"{where}.seq", v.get("seq"))
-    integer(0, 2**31 - 1)(f"{where}.session", v.get("session"))
-    for key, value in v.items():
-        if not isinstance(key, str) or not _FIELD.match(key):
-            raise MessageError(f"{where}: field name {_show(key)} is not [a-z][a-z0-9_]*")
-        if value is None or _number(value):
-            continue
-        if isinstance(value, str) and len(value) <= 200:
-            continue
-        if isinstance(value, list) and len(value) <= MAX_LIST and all(_number(x) for x in value):
-            continue
-        raise MessageError(f"{where}.{key} must be a number, null, a short string or a list of numbers, got {_show(value)}")
+    integer(1, INT_MAX)(f"{where}.seq", v.get("seq"))
+    integer(0, INT_MAX)(f"{where}.session", v.get("session"))
     return v
+
+
+def new_session_id(ordinal: int) -> int:
+    """A fresh session id for boot number ``ordinal`` (≥ 1, < 2**31): never 0 in its random part."""
+    if not 1 <= ordinal < 2**31:
+        raise ValueError(f"boot number {ordinal} must be 1 to {2**31 - 1}")
+    return (ordinal << SESSION_RANDOM_BITS) | (secrets.randbits(SESSION_RANDOM_BITS) or 1)
+
+
+def session_ordinal(session: int) -> int:
+    """The boot number inside a session id (0 for ids written before ids had a random part: 0 … 2**32 - 1)."""
+    return session >> SESSION_RANDOM_BITS
+
+
+def _value_problem(v: Any) -> str | None:
+    if v is None:
+        return None
+    if _number(v):
+        return None if not isinstance(v, int) or INT_MIN <= v <= INT_MAX else \
+            f"integer {_show(v)} is outside the signed 64-bit range [{INT_MIN}, {INT_MAX}]"
+    return "must be a number, null, a string or a list of numbers"
+
+
+def record_problem(rec: Mapping[str, Any]) -> str | None:
+    """Why a record (whose key :func:`record` accepted) breaks the protocol's limits, or None: one line."""
+    if len(rec) > MAX_RECORD_FIELDS:
+        return f"{len(rec)} fields, at most {MAX_RECORD_FIELDS} allowed"
+    for key, value in rec.items():
+        if not isinstance(key, str) or not _FIELD.match(key):
+            return f"field name {_show(key)} is not [a-z][a-z0-9_]* (at most 64 characters)"
+        if isinstance(value, str):
+            if len(value) > MAX_STRING:
+                return f"field {key}: a string of {len(value)} characters, at most {MAX_STRING} allowed"
+            continue
+        if isinstance(value, list):
+            if len(value) > MAX_LIST:
+                return f"field {key}: a list of {len(value)} values, at most {MAX_LIST} allowed"
+            why = next((w for w in map(_value_problem, value) if w), None)
+            if why or any(x is None for x in value):
+                return f"field {key}: list item {why or 'null'}; a list holds numbers only"
+            continue
+        why = _value_problem(value)
+        if why:
+            return f"field {key}: {why}, got {_show(value)}"
+    return None
 
 
 def records(where: str, v: Any) -> Any:
@@ -184,8 +231,9 @@ SCHEMAS: dict[MessageType, dict[str, Check]] = {
         "partial_sha256": _SHA_OR_NULL, "partial_offset": integer(0, MAX_IMAGE), "unsent": integer(0, 2**31 - 1),
     },
     MessageType.TELEMETRY_BATCH: {"batch": integer(0, 2**31 - 1), "records": records},
-    MessageType.TELEMETRY_ACK: {"batch": integer(0, 2**31 - 1), "up_to_seq": integer(0, 2**63 - 1),
-                                "stored": integer(0, MAX_BATCH_RECORDS), "duplicates": integer(0, MAX_BATCH_RECORDS)},
+    MessageType.TELEMETRY_ACK: {"batch": integer(0, 2**31 - 1), "up_to_seq": integer(0, INT_MAX),
+                                "stored": integer(0, MAX_BATCH_RECORDS), "duplicates": integer(0, MAX_BATCH_RECORDS),
+                                "refused": integer(0, MAX_BATCH_RECORDS)},
     MessageType.TELEMETRY_DONE: {},
     MessageType.IMAGE_OFFER: {"sha256": hex32, "size": integer(1, MAX_IMAGE), "version": text(32),
                               "chunk_size": integer(1, MAX_CHUNK)},

@@ -4,6 +4,8 @@ actors and fine-tunes. Every test that takes ``db`` runs on SQLite and on a real
 
 from __future__ import annotations
 
+import json
+
 import sqlite3
 from pathlib import Path
 
@@ -156,9 +158,9 @@ def test_the_dialect_is_translated_in_one_place() -> None:
 
 def test_telemetry_is_stored_exactly_once(store: Store) -> None:
     d1 = store.begin_docking("chair-01", "peer")
-    assert store.store_telemetry("chair-01", d1, [rec(1), rec(2), rec(3)]) == (3, 0)
+    assert store.store_telemetry("chair-01", d1, [rec(1), rec(2), rec(3)]) == (3, 0, 0, ())
     d2 = store.begin_docking("chair-01", "peer")
-    assert store.store_telemetry("chair-01", d2, [rec(2), rec(3), rec(4, session=2)]) == (1, 2)  # a re-sent batch
+    assert store.store_telemetry("chair-01", d2, [rec(2), rec(3), rec(4, session=2)]) == (1, 2, 0, ())  # a re-sent batch
     assert store.telemetry_keys("chair-01") == [(1, 1), (1, 2), (1, 3), (2, 4)]
     rows = list(store.telemetry("chair-01"))
     assert rows[0]["obs"] == "[0.1,null]" and rows[0]["latency_us"] is None  # NaN: stored as NULL on both engines
@@ -185,7 +187,41 @@ def test_a_failing_batch_stores_nothing(store: Store) -> None:
     with pytest.raises(IntegrityViolation):
         store.store_telemetry("nobody", d, [rec(1)])  # foreign key: not a registered device
     assert list(store.telemetry()) == [] and store.sessions() == []
-    assert store.store_telemetry("chair-01", d, [rec(1)]) == (1, 0)  # the connection is usable afterwards
+    assert store.store_telemetry("chair-01", d, [rec(1)]) == (1, 0, 0, ())  # the connection is usable afterwards
+
+
+@pytest.mark.parametrize("bad, words", [
+    ({"spikes": 2**70}, "signed 64-bit"),            # finding 4: SQLite cannot bind it; it used to block the queue
+    ({"obs": [0.5, -(2**64)]}, "signed 64-bit"),
+    ({"note": "x" * 201}, "at most 200"),
+    ({"step": "three"}, "step must be an integer"),
+    ({"angle_deg": [1.0]}, "angle_deg must be a number"),
+    ({"obs": 0.5}, "obs must be a list"),
+    ({"flag": True}, "must be a number, null"),
+    ({"Bad": 1}, "field name"),
+    ({f"f{i}": i for i in range(70)}, "fields, at most 64"),
+])
+def test_a_record_beyond_the_limits_is_kept_aside_with_its_reason_and_the_batch_goes_on(store: Store, bad, words) -> None:
+    d = store.begin_docking("chair-01", "peer")
+    result = store.store_telemetry("chair-01", d, [rec(1), {**rec(2), **bad}, rec(3)])
+    assert (result.stored, result.duplicates, result.refused) == (2, 0, 1) and words in result.reasons[0]
+    assert store.telemetry_keys("chair-01") == [(1, 1), (1, 3)]
+    (kept,) = store.refused_telemetry("chair-01")
+    assert (kept["session"], kept["seq"]) == (1, 2) and words in kept["reason"]
+    assert json.loads(kept["record"])["seq"] == 2  # the record itself, as received: nothing lost
+    assert store.store_telemetry("chair-01", d, [rec(4)]).stored == 1  # the next batch is not stuck behind it
+
+
+def test_a_reused_key_with_other_content_is_not_called_a_duplicate(store: Store) -> None:
+    """Finding 3: a wheelchair that lost its counter files reused (session 1, seq 1..): the dock counted new,
+    different records as duplicates, and the wheelchair erased them."""
+    d = store.begin_docking("chair-01", "peer")
+    store.store_telemetry("chair-01", d, [rec(1), rec(2)])
+    again = store.store_telemetry("chair-01", d, [rec(1), rec(2, spikes=999)])  # rec(1) re-sent; rec(2) differs
+    assert (again.stored, again.duplicates, again.refused) == (0, 1, 1) and "different content" in again.reasons[0]
+    (kept,) = store.refused_telemetry("chair-01")
+    assert json.loads(kept["record"])["spikes"] == 999
+    assert next(r for r in store.telemetry("chair-01") if r["seq"] == 2)["spikes"] != 999  # the first is kept
 
 
 def test_sessions_count_new_rows_and_their_ranges(store: Store) -> None:

@@ -163,7 +163,7 @@ def test_serve_flash_session_upload_from_the_command_line(tmp_path: Path, capsys
     assert devices[0]["last_job"]["state"] == "confirmed" and devices[0]["active_version"] == "0.1.0+0"
     assert main(["dock", "sessions", "--db", db, "--device", "chair-01", "--json"]) == 0
     sessions = json.loads(capsys.readouterr().out)
-    assert [(s["session"], s["rows"]) for s in sessions] == [(1, n)]
+    assert [(s["boot"], s["rows"]) for s in sessions] == [(1, n)]
     assert main(["dock", "export-telemetry", "--db", db, "--format", "csv"]) == 0
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
     assert len(rows) == n and [int(r["seq"]) for r in rows] == list(range(1, n + 1))

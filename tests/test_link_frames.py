@@ -42,6 +42,7 @@ from rehab_link import (
     parse_hostport,
 )
 from rehab_link.frame import MAGIC, PROTOCOL_VERSION, Frame, check_payload
+from rehab_link.messages import record_problem
 from rehab_link.messages import SCHEMAS
 
 FUZZ_EXAMPLES = int(os.environ.get("NEUREHAB_FUZZ_EXAMPLES", "300"))
@@ -61,7 +62,7 @@ SAMPLES = {
     MessageType.TELEMETRY_BATCH: make(MessageType.TELEMETRY_BATCH, batch=0, records=[
         {"seq": 1, "session": 1, "t_us": 10, "obs": [0.5, float("nan")], "action": [1.0]},
         {"seq": 2, "session": 1, "t_us": 20, "note": "x"}]),
-    MessageType.TELEMETRY_ACK: make(MessageType.TELEMETRY_ACK, batch=0, up_to_seq=2, stored=2, duplicates=0),
+    MessageType.TELEMETRY_ACK: make(MessageType.TELEMETRY_ACK, batch=0, up_to_seq=2, stored=2, duplicates=0, refused=0),
     MessageType.TELEMETRY_DONE: make(MessageType.TELEMETRY_DONE),
     MessageType.IMAGE_OFFER: make(MessageType.IMAGE_OFFER, sha256=SHA, size=1000, version="1.1.0", chunk_size=256),
     MessageType.IMAGE_ACK: make(MessageType.IMAGE_ACK, sha256=SHA, offset=256),
@@ -167,8 +168,9 @@ def test_checksum_error_names_the_frame() -> None:
     (MessageType.TELEMETRY_BATCH, {"batch": 0, "records": []}, b"", "1 to"),
     (MessageType.TELEMETRY_BATCH, {"batch": 0, "records": [{"seq": 0, "session": 1}]}, b"", "seq"),
     (MessageType.TELEMETRY_BATCH, {"batch": 0, "records": [{"seq": 2, "session": 1}, {"seq": 2, "session": 1}]}, b"", "increase"),
-    (MessageType.TELEMETRY_BATCH, {"batch": 0, "records": [{"seq": 1, "session": 1, "Bad": 1}]}, b"", "field name"),
-    (MessageType.TELEMETRY_BATCH, {"batch": 0, "records": [{"seq": 1, "session": 1, "obs": [{}]}]}, b"", "list of numbers"),
+    (MessageType.TELEMETRY_BATCH, {"batch": 0, "records": [{"seq": 2**63, "session": 1}]}, b"", "seq"),
+    (MessageType.TELEMETRY_BATCH, {"batch": 0, "records": [{"seq": 1, "session": -1}]}, b"", "session"),
+    (MessageType.TELEMETRY_BATCH, {"batch": 0, "records": [[1, 2]]}, b"", "must be an object"),
 ])
 def test_bad_messages_are_refused_with_the_field_named(kind, fields, body, words) -> None:
     with pytest.raises(MessageError, match=words):
@@ -265,3 +267,23 @@ def test_check_payload_refuses_a_length_mismatch() -> None:
     header = decode_header(encode_frame(MessageType.PING, 0, b"abcd")[:HEADER_SIZE])
     with pytest.raises(FrameError, match="announced 4"):
         check_payload(header, b"abc")
+
+
+@pytest.mark.parametrize("record, words", [
+    ({"Bad": 1}, "field name"),
+    ({"obs": [{}]}, "numbers only"),
+    ({"obs": [1, None]}, "numbers only"),
+    ({"x": 2**63}, "signed 64-bit"),
+    ({"x": -(2**63) - 1}, "signed 64-bit"),
+    ({"x": {"a": 1}}, "must be a number"),
+    ({"x": "y" * 201}, "at most 200"),
+    ({"x": list(range(257))}, "at most 256"),
+])
+def test_a_record_beyond_its_own_limits_does_not_fail_the_batch(record, words) -> None:
+    """The per-record limits are record_problem's, stated once in rehab_link: the batch is a valid message and
+    the dock keeps the record aside with this reason (tests/test_dock_store.py), so the queue is never stuck."""
+    rec = {"seq": 1, "session": 1, **record}
+    msg = make(MessageType.TELEMETRY_BATCH, batch=0, records=[rec, {"seq": 2, "session": 1, "x": 2**63 - 1}])
+    problem = record_problem(msg["records"][0])
+    assert problem is not None and words in problem and "\n" not in problem
+    assert record_problem(msg["records"][1]) is None  # the limits are inclusive

@@ -111,7 +111,8 @@ def test_a_relay_cannot_forge_telemetry_acknowledgements(tmp_path: Path, forgery
         if frame.type is MessageType.TELEMETRY_BATCH:  # the dock never sees it; the chair gets a forged ack
             n = int.from_bytes(frame.payload[:4], "big")
             # the relay cannot read the sealed batch, so it guesses its last seq (the real count is 40)
-            ack = forgery(MessageType.TELEMETRY_ACK, seqs["down"], batch=0, up_to_seq=40, stored=40, duplicates=0)
+            ack = forgery(MessageType.TELEMETRY_ACK, seqs["down"], batch=0, up_to_seq=40, stored=40, duplicates=0,
+                          refused=0)
             assert n > 0
             return b"", ack
         return None

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import json
 import logging
 import random
 from pathlib import Path
@@ -38,7 +39,7 @@ from rehab_link import (
 from firmware_sim.bootloader import Bootloader, Pending, Slot
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.link import RX_META, DockClient, DockReport
-from firmware_sim.tasks.telemetry import Telemetry
+from firmware_sim.tasks.telemetry import Telemetry, session_ordinal
 from neuromorphic_coproc import ImageVersion, SigningKey, load_profile
 
 KEY, OTHER = SigningKey.generate(), SigningKey.generate()
@@ -114,7 +115,7 @@ def test_a_docking_uploads_telemetry_and_installs_the_queued_image(tmp_path: Pat
             assert flash.read(RX_META) is None
             keys = d.store.telemetry_keys("chair-01")
             assert keys == [(r["session"], r["seq"]) for r in records]
-            assert [s.session for s in d.store.sessions("chair-01")] == [1, 2]
+            assert [session_ordinal(s.session) for s in d.store.sessions("chair-01")] == [1, 2]
             (j,) = d.store.jobs("chair-01")
             assert (j.job_id, j.state, j.acked_offset) == (job, JobState.INSTALLED, len(IMG_B))
             again = await d.dock(flash)  # nothing left: no telemetry, no image offered
@@ -433,5 +434,50 @@ def test_no_image_is_taken_while_a_test_boot_is_undecided(tmp_path: Path) -> Non
             report = await d.dock(flash)
             assert report.image_outcome == "busy" and slots(flash) == (IMG_A, IMG_B, Pending.TESTING)
             assert d.store.jobs("chair-01")[0].state is JobState.QUEUED
+
+    run(scenario())
+
+
+# ------------------------------------------------------------------------------------------------ telemetry keys and limits
+def test_a_wheelchair_that_lost_its_counter_files_loses_no_record(tmp_path: Path) -> None:
+    """Finding 3: deleting telemetry.session, .seq and .ack after a docking made the next boot reuse (session 1,
+    seq 1..): the dock called the new records duplicates and the wheelchair erased them."""
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            state = tmp_path / "chair"
+            flash = d.device(flash=DirectoryFlash(state))
+            first = write_sessions(flash, random.Random(11), 1, (30, 30))
+            assert (await d.dock(flash)).telemetry_stored == 30
+            for name in ("telemetry.session", "telemetry.seq", "telemetry.ack"):
+                (state / name).unlink()
+            second = write_sessions(flash, random.Random(12), 1, (30, 30))
+            assert [r["seq"] for r in second] == [r["seq"] for r in first]  # the counters really restarted
+            assert session_ordinal(second[0]["session"]) == session_ordinal(first[0]["session"]) == 1
+            report = await d.dock(flash)
+            assert (report.telemetry_stored, report.telemetry_duplicates, report.telemetry_refused) == (30, 0, 0)
+            assert len(d.store.telemetry_keys("chair-01")) == 60 and len(d.store.sessions("chair-01")) == 2
+
+    run(scenario())
+
+
+def test_a_value_beyond_the_protocol_limits_does_not_stop_a_wheelchairs_uploads(tmp_path: Path) -> None:
+    """Finding 4: a field of 2**70 made the dock answer 'internal' for that batch forever, and every later batch
+    waited behind it."""
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            flash = d.device()
+            records = write_sessions(flash, random.Random(13), 1, (20, 20))
+            tel = Telemetry(flash, 16)
+            bad = {**records[5], "seq": records[-1]["seq"] + 1, "spikes": 2**70}
+            flash.append("telemetry.jsonl", (json.dumps(bad) + "\n").encode())  # as a damaged log would hold it
+            assert len(tel.unsent()) == 21
+            report = await d.dock(flash, batch_records=8)
+            assert (report.telemetry_stored, report.telemetry_refused, report.batches) == (20, 1, 3)
+            assert Telemetry(flash, 16).unsent() == []  # acknowledged: the dock holds it, with the reason
+            (kept,) = d.store.refused_telemetry("chair-01")
+            assert "signed 64-bit" in kept["reason"] and json.loads(kept["record"])["spikes"] == 2**70
+            assert d.server.stats.internal_errors == 0
+            more = write_sessions(flash, random.Random(14), 1, (5, 5))
+            assert (await d.dock(flash)).telemetry_stored == len(more) == 5  # the queue moves on
 
     run(scenario())

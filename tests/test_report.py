@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from rehab_link.messages import session_ordinal
 from dock.budget import Metric, Statistic, budget_from_dict
 from dock.report import write_report
 from dock.report.budget_check import check, measurements
@@ -277,14 +278,14 @@ def test_each_summary_pairs_with_its_own_session_and_image(two_sessions):
 
     log = read_telemetry_log(two_sessions["state"] / "telemetry.jsonl")
     summaries = [json.loads(two_sessions[k].read_text()) for k in ("s1", "s2")]
-    assert [s["telemetry"]["session"] for s in summaries] == [1, 2]
+    assert [session_ordinal(s["telemetry"]["session"]) for s in summaries] == [1, 2]  # boots 1 and 2
     assert summaries[0]["image"]["sha256"] != summaries[1]["image"]["sha256"]
     for where in ("state", "db"):  # the state dir keeps both slots; the store keys images by the file's SHA-256
         p = pair(load_sources([two_sessions["s1"], two_sessions["s2"], two_sessions[where]]))
         assert p.loose == []
         for n, (ses, summ) in enumerate(zip(p.sessions, summaries), start=1):
             tel = ses.telemetry
-            own = [r["seq"] for r in log if r["session"] == n]
+            own = [r["seq"] for r in log if r["session"] == summ["telemetry"]["session"]]
             assert tel is not None and [r["seq"] for r in tel.records] == own and own
             assert own[0] == summ["telemetry"]["first_seq"] and own[-1] <= summ["telemetry"]["last_seq"]
             assert tel.image_sha256 == summ["image"]["sha256"] and tel.image is not None
@@ -318,7 +319,7 @@ def test_an_older_summary_pairs_only_with_records_that_are_exactly_its_steps(two
     (ses,) = pair(load_sources([older, two_sessions["state"]])).sessions
     assert ses.telemetry is None and "does not name its records" in ses.note
     # a summary whose steps are exactly the session's flashed records pairs with them
-    recs = [r for r in log if r["session"] == 2]
+    recs = [r for r in log if session_ordinal(r["session"]) == 2]
     for key, name in (("spikes_per_rl_step", "spikes"), ("time_steps_per_rl_step", "time_steps"), ("latency_us", "latency_us")):
         v = [float(r[name]) for r in recs]
         old["coprocessor"][key].update(min=min(v), max=max(v), mean=sum(v) / len(v))

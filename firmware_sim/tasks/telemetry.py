@@ -33,12 +33,19 @@ is at least :data:`COMPACT_BYTES` and at least as long as the rest (the rest is 
 record). Either rewrite first sets ``offset`` to 0 (always safe, as ``seq`` still filters) and only then
 replaces the log.
 
-Record fields: ``seq``, ``session`` (the boot's session number, from 1 over the wheelchair's life, kept in
-``telemetry.session``), ``t_us`` (kernel time of the observation), ``repetition``, ``step`` (RL step within
+Record fields: ``seq``, ``session`` (the boot's session id, see below), ``t_us`` (kernel time of the observation), ``repetition``, ``step`` (RL step within
 the repetition, from 0), ``obs`` (the actor's observation), ``action`` (the actor's output, env units),
 ``command`` (``[steps, interval_us]`` sent), ``force_top_n``, ``force_bottom_n``, ``angle_deg``,
 ``latency_us`` (modelled inference latency), ``spikes``, ``time_steps``, ``energy_uj``, ``response_us``
 (release or step → command sent).
+
+The session id (:func:`rehab_link.messages.new_session_id`): ``ordinal << 32 | r`` with ``r`` 32 random bits
+drawn at the boot's first record and ``ordinal`` the boot's number, from 1 over the wheelchair's life
+(``telemetry.session``; :func:`~rehab_link.messages.session_ordinal` gives it back). The dock keys a record by (device, session, seq), so the key must never repeat: with the
+ordinal alone it hung on three small files (delete ``telemetry.session``, ``.seq`` and ``.ack`` after a docking
+and the next boot reused session 1, seq 1…). With the random part a lost counter repeats a key only with
+probability 2⁻³² per earlier session of the same ordinal, and the dock compares content before it calls a
+record a duplicate, so even then nothing is dropped. Ids still sort by ordinal while the counter survives.
 """
 
 from __future__ import annotations
@@ -51,6 +58,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from firmware_sim.flash import Flash
+from rehab_link.messages import new_session_id, session_ordinal  # noqa: F401 - session_ordinal: re-exported
 from rtos import YIELD, Charge
 
 LOG = "telemetry.jsonl"
@@ -65,6 +73,8 @@ SECTION_RECORDS = 8
 SEQ = "telemetry.seq"
 #: Sessions opened over the wheelchair's life (the link keys records by session and seq).
 SESSION = "telemetry.session"
+#: Highest boot number a session id holds (it stays within signed 64 bits).
+MAX_ORDINAL = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -192,9 +202,10 @@ class Telemetry:
 
     def record(self, rec: RLStepRecord) -> None:
         """Append a record to the RAM buffer (from the control loop)."""
-        if not self.session:  # the first record of a boot opens the next session number, kept in flash
-            self.session = _counter(self.flash.read(SESSION)) + 1
-            self.flash.write(SESSION, str(self.session).encode())
+        if not self.session:  # the first record of a boot opens the next session, its ordinal kept in flash
+            ordinal = min(_counter(self.flash.read(SESSION)) + 1, MAX_ORDINAL)  # ids stay within signed 64 bits
+            self.flash.write(SESSION, str(ordinal).encode())
+            self.session = new_session_id(ordinal)
         self.seq += 1
         self.recorded += 1
         self.steps.append(rec)
