@@ -101,7 +101,10 @@ def main(argv: list[str] | None = None) -> int:
                 write_sessions(flash, random.Random(i), 1, (args.records, args.records))
                 flashes.append(flash)
         server = subprocess.Popen([sys.executable, "-m", "neurehab", "dock", "serve", "--db", str(db), "--listen",
-                                   "127.0.0.1:0", "--quiet", "--max-connections", str(args.wheelchairs + 16)],
+                                   "127.0.0.1:0", "--quiet", "--max-connections", str(args.wheelchairs + 16),
+                                   # every wheelchair here shares loopback's one address and they all knock at once
+                                   "--max-preauth", str(args.wheelchairs + 16),
+                                   "--max-preauth-per-peer", str(args.wheelchairs + 16), "--preauth-timeout", "60"],
                                   cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             line = server.stdout.readline() if server.stdout else ""

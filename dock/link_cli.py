@@ -3,6 +3,7 @@
 Usage::
 
     neurehab dock serve --db FILE|postgresql://… [--listen HOST:PORT] [--chunk-size N] [--exit-after N]
+                        [--max-connections N] [--max-preauth N] [--max-preauth-per-peer N] [--preauth-timeout S]
     neurehab dock add-device --db FILE --id ID (--state-dir DIR | --identity-out FILE) [--label TEXT] [--force]
     neurehab dock devices --db FILE [--json]
     neurehab dock sessions --db FILE [--device ID] [--json]
@@ -11,8 +12,8 @@ Usage::
                         [--actor RUN_DIR]
     neurehab dock finetune (--device ID | --all) --db FILE|URL --key KEY [--steps N] [--seed S]   (dock.finetune)
 
-``serve`` listens on loopback (``127.0.0.1:7420``) unless ``--listen`` says otherwise; the link is
-authenticated, not encrypted, so listen beyond loopback only on a network you trust. It stops on SIGINT /
+``serve`` listens on loopback (``127.0.0.1:7420``) unless ``--listen`` says otherwise; every frame after the
+handshake is authenticated and encrypted (``docs/link-protocol.md``). It stops on SIGINT /
 SIGTERM, or after ``--exit-after`` completed dockings. ``add-device`` makes the device's secret and writes
 the wheelchair's identity file into its ``--state-dir`` (the emulated flash) or to ``--identity-out``.
 ``flash`` verifies the image (hash and Ed25519 signature; with ``--trusted-key``, the signer too) and queues
@@ -103,14 +104,23 @@ def serve_main(argv: list[str]) -> int:
     ap.add_argument("--chunk-size", type=_positive, default=16 * 1024, help="image bytes per chunk (default 16384)")
     ap.add_argument("--idle-timeout", type=_seconds, default=30.0, help="seconds a docked wheelchair may stay silent (default 30)")
     ap.add_argument("--max-connections", type=_positive, default=512, help="concurrent dockings (default 512)")
+    ap.add_argument("--max-preauth", type=_positive, default=128,
+                    help="connections still authenticating at once, in all (default 128)")
+    ap.add_argument("--max-preauth-per-peer", type=_positive, default=32,
+                    help="connections still authenticating at once from one address (default 32)")
+    ap.add_argument("--preauth-timeout", type=_seconds, default=5.0,
+                    help="seconds a connection has to authenticate (default 5)")
     ap.add_argument("--exit-after", type=_positive, default=None, metavar="N", help="stop after N completed dockings")
     ap.add_argument("--quiet", action="store_true", help="log warnings only")
     ns = ap.parse_args(argv)
     try:
         host, port = parse_hostport(ns.listen)
         config = ServerConfig(host=host, port=port, chunk_size=ns.chunk_size, max_connections=ns.max_connections,
-                              timeouts=Timeouts(idle_s=ns.idle_timeout,
-                                                  keepalive_s=min(Timeouts().keepalive_s, ns.idle_timeout / 4)))
+                              max_preauth=ns.max_preauth, max_preauth_per_peer=ns.max_preauth_per_peer,
+                              preauth_s=ns.preauth_timeout,
+                              timeouts=Timeouts(handshake_s=max(Timeouts().handshake_s, ns.preauth_timeout),
+                                                idle_s=ns.idle_timeout,
+                                                keepalive_s=min(Timeouts().keepalive_s, ns.idle_timeout / 4)))
         store = Store(ns.db)
     except (ValueError, StoreError) as exc:
         return _fail(prog, exc)
@@ -134,8 +144,6 @@ async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, d
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):  # before the line below: whoever reads it may stop us at once
         loop.add_signal_handler(sig, stop.set)
-    if host not in ("127.0.0.1", "::1", "localhost"):
-        print(f"{prog}: warning: listening on {host}: the link is authenticated but not encrypted", file=sys.stderr)
     print(f"{prog}: listening on {host}:{port} (database {db})", flush=True)
     waiters = [asyncio.create_task(stop.wait())]
     if exit_after is not None:

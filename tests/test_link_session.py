@@ -481,3 +481,94 @@ def test_a_value_beyond_the_protocol_limits_does_not_stop_a_wheelchairs_uploads(
             assert (await d.dock(flash)).telemetry_stored == len(more) == 5  # the queue moves on
 
     run(scenario())
+
+
+# ------------------------------------------------------------------------------------------------ before authentication
+async def _silent_from(addr: str, port: int, n: int) -> list[tuple[asyncio.StreamReader, asyncio.StreamWriter]]:
+    conns = [await asyncio.open_connection("127.0.0.1", port, local_addr=(addr, 0)) for _ in range(n)]
+    await asyncio.sleep(0.05)  # let the server accept them all
+    return conns
+
+
+def test_silent_connections_from_one_address_cannot_lock_others_out(tmp_path: Path) -> None:
+    """Finding 5: 512 silent connections, re-opened as they time out, made every other peer 'busy'."""
+    async def scenario() -> None:
+        async with Dock(tmp_path, max_preauth_per_peer=4, max_preauth=8) as d:
+            flash = d.device()
+            write_sessions(flash, random.Random(15), 1, (5, 5))
+            flood = await _silent_from("127.0.0.2", d.port, 4)
+            extra = await asyncio.open_connection("127.0.0.1", d.port, local_addr=("127.0.0.2", 0))
+            got = await _closed_by_server(extra[0])  # the fifth from that address is told busy at once
+            assert b"busy" in got or b"too many" in got
+            assert (await d.dock(flash)).telemetry_stored == 5  # another address still docks
+            for _, w in flood + [extra]:
+                w.close()
+            assert d.server.stats.busy == 1 and d.store.events() == []  # a busy answer writes nothing
+
+    run(scenario())
+
+
+def test_a_silent_peer_is_dropped_at_the_short_preauth_deadline(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with Dock(tmp_path, preauth_s=0.3) as d:  # FAST's handshake_s is 2 s: the shorter one applies
+            reader, writer = await asyncio.open_connection("127.0.0.1", d.port)
+            answer = await _closed_by_server(reader)
+            assert b"authentication did not finish within 0.3 s" in answer
+            writer.close()
+
+    run(scenario())
+
+
+def test_refusals_before_authentication_are_rate_limited_and_the_events_table_is_bounded(tmp_path: Path,
+                                                                                          monkeypatch) -> None:
+    import dock.store
+
+    monkeypatch.setattr(dock.store, "MAX_EVENTS", 12)
+
+    async def scenario() -> None:
+        async with Dock(tmp_path, events_per_minute=5) as d:
+            for _ in range(20):  # junk from one address: 5 written, the rest counted
+                r, w = await asyncio.open_connection("127.0.0.1", d.port)
+                w.write(b"GET / HTTP/1.1\r\n\r\n")
+                await _closed_by_server(r)
+                w.close()
+            assert len(d.store.events()) == 5 and d.server.stats.events_suppressed == 15
+            d.server.clock = lambda: 1e9  # a minute later: the next one is written and says how many were not
+            r, w = await asyncio.open_connection("127.0.0.1", d.port)
+            w.write(b"junk-junk-junk-junk-junk")
+            await _closed_by_server(r)
+            w.close()
+            assert "15 similar refusals" in d.store.events()[-1]["detail"]
+            for i in range(20):  # retention: the table keeps the newest MAX_EVENTS rows
+                d.store.log_event(EventKind.LINK_ERROR, "p", None, f"e{i}")
+            details = [e["detail"] for e in d.store.events()]
+            assert len(details) == 12 and details[-1] == "e19"
+
+    run(scenario())
+
+
+def test_an_unknown_id_and_a_wrong_key_get_the_same_answers(tmp_path: Path) -> None:
+    """Finding 5: a registered id got CHALLENGE and an unknown one ERROR, so ids could be enumerated."""
+    async def attempt(port: int, device_id: str) -> list[tuple[MessageType, tuple]]:
+        conn = await _raw(port)
+        seen = []
+        await conn.send(make(MessageType.HELLO, device_id=device_id, client_nonce=new_nonce().hex()))
+        challenge = await conn.recv(MessageType.CHALLENGE)
+        seen.append((MessageType.CHALLENGE, tuple(sorted(challenge.fields))))
+        await conn.send(make(MessageType.RESPONSE, mac=new_nonce().hex()))
+        with pytest.raises(RemoteError) as info:
+            await conn.recv(MessageType.WELCOME)
+        seen.append((MessageType.ERROR, (info.value.remote_code, info.value.remote_message)))
+        await conn.close()
+        return seen
+
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            d.device("chair-01")
+            known, unknown = await attempt(d.port, "chair-01"), await attempt(d.port, "chair-99")
+            assert known == unknown == [(MessageType.CHALLENGE, ("server_nonce",)),
+                                        (MessageType.ERROR, ("auth-failed", "authentication failed"))]
+            details = [e["detail"] for e in d.store.events(EventKind.AUTH_REFUSED)]
+            assert "wrong key" in details[0] and "unknown device 'chair-99'" in details[1]  # the log knows why
+
+    run(scenario())
