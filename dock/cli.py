@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from envs.config import seed_arg
 from dock.config import (
     DEFAULT_ALGO,
     DEFAULT_CONFIG,
@@ -48,7 +49,7 @@ def train_main(argv: list[str]) -> int:
     ap.add_argument("--algo", default=None, choices=[a.value for a in Algo], help=f"default {DEFAULT_ALGO.value}")
     ap.add_argument("--config", default=None, help=f"shipped config name ({', '.join(shipped_configs())}) or a YAML path (default {DEFAULT_CONFIG})")
     ap.add_argument("--steps", type=positive_int, default=None, help="total environment steps (overrides the config)")
-    ap.add_argument("--seed", type=int, default=None, help=f"default {DEFAULT_SEED}")
+    ap.add_argument("--seed", type=seed_arg, default=None, help=f"default {DEFAULT_SEED}")
     ap.add_argument("--device", default=None, choices=list(DEVICES), help=f"default {DEVICES[0]} (a resumed run: its own)")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default runs/ENV-ALGO-sSEED)")
     ap.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR", help="continue a stopped run")
@@ -98,7 +99,7 @@ def evaluate_main(argv: list[str]) -> int:
     ap.add_argument("--neuron", choices=[n.value for n in NeuronKind], default=None,
                     help=f"spiking actors: the neuron to run (default {NeuronKind.LEAKY.value})")
     ap.add_argument("--timesteps", type=positive_int, default=None, help="spiking actors: SPTTQ cut-off τ (default T)")
-    ap.add_argument("--seed", type=int, default=EVAL_SEED, help=f"first evaluation episode's seed (default {EVAL_SEED})")
+    ap.add_argument("--seed", type=seed_arg, default=EVAL_SEED, help=f"first evaluation episode's seed (default {EVAL_SEED})")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -134,7 +135,7 @@ def select_main(argv: list[str]) -> int:
     ap.add_argument("--every", type=positive_int, default=None,
                     help="only the kept actors of steps that are multiples of this, and the final one (default: all)")
     ap.add_argument("--episodes", type=positive_int, default=VALIDATION_EPISODES, help=f"default {VALIDATION_EPISODES}")
-    ap.add_argument("--seed", type=int, default=VALIDATION_SEED, help=f"first validation episode's seed (default {VALIDATION_SEED})")
+    ap.add_argument("--seed", type=seed_arg, default=VALIDATION_SEED, help=f"first validation episode's seed (default {VALIDATION_SEED})")
     ap.add_argument("--pace", action="store_true",
                     help="DENV: prefer the actor with the most validation episodes at the prescribed pace, then the return")
     args = ap.parse_args(argv)
@@ -171,6 +172,8 @@ def keygen_main(argv: list[str]) -> int:
         priv, pub = save_keypair(args.out, pem, overwrite=args.force)
     except FileExistsError as exc:
         return _error("neurehab keygen", f"{exc} (pass --force to replace it)")
+    except OSError as exc:  # /proc/k, a read-only or missing place, a directory named like the key
+        return _error("neurehab keygen", f"cannot write the key to {str(args.out)!r}: {exc.strerror or exc}")
     print(json.dumps({"private_key": str(priv), "public_key": str(pub), "key_id": key_id_hex(public_key_from_private_pem(pem))}))
     return 0
 
@@ -256,7 +259,7 @@ def coproc_run_main(argv: list[str]) -> int:
     ap.add_argument("file", type=Path, help="actor image (from neurehab export)")
     ap.add_argument("--env", required=True, help="kenv, denv, or a Gymnasium id")
     ap.add_argument("--episodes", type=positive_int, default=1, help="default 1")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the first episode's reset (episode i uses seed + i; default 0)")
+    ap.add_argument("--seed", type=seed_arg, default=0, help="seed of the first episode's reset (episode i uses seed + i; default 0)")
     ap.add_argument("--max-steps", type=positive_int, default=None, help="stop an episode after this many RL steps")
     ap.add_argument("--accumulation", choices=[a.value for a in Accumulation], default=Accumulation.AUTO.value)
     ap.add_argument("--profile", default=None, help="chip profile name or YAML path (default: loihi for int8, reference-fp32 for float32)")
@@ -272,9 +275,11 @@ def coproc_run_main(argv: list[str]) -> int:
     from neuromorphic_coproc.keys import key_id_hex, trusted_keys
     from neuromorphic_coproc.profiles import load_profile
 
+    from neuromorphic_coproc.files import read_regular_file
+
     try:
         keys = trusted_keys(ns.trusted_key)
-        data = ns.file.read_bytes()
+        data = read_regular_file(ns.file, "image")
         if not keys:
             if not ns.insecure_trust_embedded_key:
                 return _error(prog, f"no trusted keys: pass --trusted-key KEY.pub (the dock's public key), set "

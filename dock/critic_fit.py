@@ -33,6 +33,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from envs.config import seed_arg
+
 #: environment steps of policy evaluation by default: 40 KENV episodes of 750 steps, the run's own length
 DEFAULT_STEPS = 30_000
 #: fraction of steps that take a uniform random action instead of the actor's (coverage off the policy)
@@ -100,7 +102,7 @@ def main(argv: list[str]) -> int:
                                  "can continue them.")
     ap.add_argument("run", type=Path, metavar="RUN_DIR", help="a finished training run (e.g. dock/artifacts/kenv-hsac-s1)")
     ap.add_argument("--steps", type=positive_int, default=DEFAULT_STEPS, help=f"environment steps (default {DEFAULT_STEPS})")
-    ap.add_argument("--seed", type=int, default=1, help="seed of the evaluation episodes (default 1)")
+    ap.add_argument("--seed", type=seed_arg, default=1, help="seed of the evaluation episodes (default 1)")
     ap.add_argument("--explore", type=float, default=DEFAULT_EXPLORE,
                     help=f"fraction of steps with a uniform random action (default {DEFAULT_EXPLORE:g})")
     ap.add_argument("--progress", action="store_true", help="a progress bar on stderr")

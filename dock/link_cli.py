@@ -320,8 +320,10 @@ def _write_parquet(rows: Any, out: Path) -> int:  # pyarrow: the 'parquet' extra
 
 # ------------------------------------------------------------------------------------------------ flash
 def flash_main(argv: list[str]) -> int:
-    from neuromorphic_coproc import CoprocError, ImageError, load_image, load_public_key
-    from neuromorphic_coproc.keys import key_id_hex
+    from envs.config import ConfigError, read_user_file
+    from neuromorphic_coproc import CoprocError, ImageError, load_image
+    from neuromorphic_coproc.keys import key_id_hex, parse_public_key
+    from rehab_link import MAX_IMAGE
 
     prog = "neurehab dock flash"
     ap = argparse.ArgumentParser(prog=prog, description="Queue a signed actor image for a wheelchair's next docking.")
@@ -337,11 +339,9 @@ def flash_main(argv: list[str]) -> int:
                     "exported from: its actor is stored with the image, so 'neurehab dock finetune' can continue it")
     ns = ap.parse_args(argv)
     try:
-        data = ns.image.read_bytes()
-        keys = [load_public_key(k) for k in ns.trusted_key] or None
-    except OSError as exc:
-        return _fail(prog, f"cannot read {str(exc.filename)!r}: {exc.strerror or exc}")
-    except CoprocError as exc:
+        data = read_user_file(ns.image, "image", MAX_IMAGE)
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key] or None
+    except (ConfigError, CoprocError) as exc:
         return _fail(prog, exc)
     try:
         image = load_image(data, keys)

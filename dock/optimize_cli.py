@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from dock.cli import positive_int
+from envs.config import seed_arg
 from dock.optimize_rules import DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_LIMIT, Rule
 
 SPTTQ_DIR = "spttq"
@@ -163,7 +164,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--on", choices=[b.value for b in Backend], default=Backend.TORCH.value,
                     help="torch: the actor, batched (default); int8: the exported int8 image on the emulator")
     ap.add_argument("--json", action="store_true", help="print choice.json instead of the table")
-    ap.add_argument("--seed", type=int, default=EVAL_SEED, help=f"seed of episode 0 (episode i: seed + i; default {EVAL_SEED})")
+    ap.add_argument("--seed", type=seed_arg, default=EVAL_SEED, help=f"seed of episode 0 (episode i: seed + i; default {EVAL_SEED})")
     ap.add_argument("--cutoffs", type=_cutoffs, default=None, metavar="K,K,...",
                     help="evaluate only these cut-offs (T is always added), for quick checks")
     ap.add_argument("--max-steps", type=positive_int, default=None, metavar="N",

@@ -227,7 +227,7 @@ class Store:
         self.now = now
         text = str(path)
         postgres = is_postgres(text)
-        if not create and not postgres and text != ":memory:" and not Path(text).is_file():
+        if not create and not postgres and text != ":memory:" and (not Path(text).is_file() or not Path(text).stat().st_size):
             raise StoreError(f"no dock database at {text!r}; create it with 'neurehab dock add-device --db {text} --id ID'")
         try:
             self.backend: Backend = open_backend(text, durable)

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs
+from envs.config import seed_arg
 from envs.controllers import make_controller, rollout
 
 
@@ -19,7 +20,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--controller", default="tracking", choices=["constant", "random", "tracking"])
     ap.add_argument("--patient", default=None, help="patient profile name or YAML path (default: the env's)")
     ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=seed_arg, default=0)
     ap.add_argument("--json", action="store_true", help="print a JSON object instead of a table")
     args = ap.parse_args(argv)
     if args.episodes < 1:

@@ -17,8 +17,11 @@ Example::
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
+import os
+import stat
 import types
 import typing
 from collections.abc import Mapping
@@ -29,9 +32,110 @@ import yaml
 
 T = TypeVar("T")
 
+#: Largest YAML file a user may hand in (configs, profiles, budgets, sweeps are a few KiB).
+MAX_YAML_BYTES = 1 << 20
+#: Deepest nesting of mappings and lists a YAML file may have.
+MAX_YAML_DEPTH = 32
+#: Largest binary file a user may hand in (an actor image: the link's limit is 64 MiB; keys are < 1 KiB).
+MAX_BLOB_BYTES = 64 << 20
+#: Seeds the command lines take: what numpy, torch and gymnasium all accept.
+MAX_SEED = 2**32 - 1
+
 
 class ConfigError(ValueError):
     """A configuration value or key is invalid; the message names the key, the value and the fix."""
+
+
+class UserFileError(ConfigError):
+    """A file named on a command line cannot be used (missing, a directory or FIFO, too large, not UTF-8,
+    too deeply nested): one line naming the file and what to do."""
+
+
+def read_user_file(path: str | Path, what: str = "file", max_bytes: int = MAX_BLOB_BYTES) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes`` that a user named (``what``: how the message calls
+    it, e.g. ``"--image"``). Never blocks: a FIFO, a device, a socket or a directory is refused, checked on the
+    opened descriptor (opened non-blocking), so a file swapped for a FIFO after a check cannot hang the read.
+    Raises :class:`UserFileError` (one line)."""
+    name = str(path)
+    try:
+        fd = os.open(name, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise UserFileError(f"{what} {name!r} does not exist") from None
+    except IsADirectoryError:
+        raise UserFileError(f"{what} {name!r} is a directory, not a file") from None
+    except OSError as exc:
+        raise UserFileError(f"{what} {name!r} cannot be read: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise UserFileError(f"{what} {name!r} is a directory, not a file")
+        if not stat.S_ISREG(st.st_mode):
+            raise UserFileError(f"{what} {name!r} is not a regular file (a FIFO, device or socket); give a file")
+        if st.st_size > max_bytes:
+            raise UserFileError(f"{what} {name!r} is {st.st_size} bytes, more than the {max_bytes} allowed")
+        chunks, total = [], 0
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+            total += len(chunk)
+            if total > max_bytes:  # it grew while we read it
+                raise UserFileError(f"{what} {name!r} is more than the {max_bytes} bytes allowed")
+        return b"".join(chunks)
+    except OSError as exc:
+        raise UserFileError(f"{what} {name!r} cannot be read: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+
+
+def decode_utf8(data: bytes, what: str) -> str:
+    """``data`` as UTF-8 text, or :class:`UserFileError` naming the first bad byte's offset."""
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UserFileError(f"{what} is not UTF-8 text (byte {exc.start}: {data[exc.start:exc.start + 1]!r}); "
+                            "save it as UTF-8") from None
+
+
+def check_depth(doc: Any, what: str, max_depth: int = MAX_YAML_DEPTH) -> Any:
+    """``doc`` if its mappings and lists nest at most ``max_depth`` deep (iterative: no recursion limit; each
+    container visited once, so YAML aliases that share a node many times cost no more than the node)."""
+    stack, seen = [(doc, 1)], set()
+    while stack:
+        node, depth = stack.pop()
+        if not isinstance(node, (dict, list)) or id(node) in seen:
+            continue
+        seen.add(id(node))
+        children = [*node.keys(), *node.values()] if isinstance(node, dict) else node
+        if children and depth > max_depth:
+            raise UserFileError(f"{what} nests more than {max_depth} levels deep; flatten it")
+        stack.extend((c, depth + 1) for c in children)
+    return doc
+
+
+def parse_yaml_text(text: str, what: str) -> Any:
+    """One YAML document from ``text``: every failure is one :class:`ConfigError` naming ``what``."""
+    try:
+        return check_depth(yaml.safe_load(text), what)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f", line {mark.line + 1} column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{what} is not valid YAML{where}: {problem}") from None
+    except RecursionError:
+        raise UserFileError(f"{what} nests more than {MAX_YAML_DEPTH} levels deep; flatten it") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(f"{what} holds a value YAML cannot load: {str(exc).splitlines()[0][:120]}") from None
+
+
+def seed_arg(text: str) -> int:
+    """The argparse type of every ``--seed``: an integer in [0, MAX_SEED] (what numpy, torch and gymnasium all
+    take), else one line (exit 2)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= n <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"seed {n} is outside [0, {MAX_SEED}]")
+    return n
 
 
 def param(
@@ -175,16 +279,11 @@ def validate(cfg: Any, prefix: str = "") -> None:
 
 
 def read_yaml(path: str | Path) -> Any:
-    """Parse one YAML file; a syntax error becomes one :class:`ConfigError` naming the file, line and problem."""
-    path = Path(path)
-    try:
-        with path.open(encoding="utf-8") as fh:
-            return yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f", line {mark.line + 1} column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"config file {str(path)!r} is not valid YAML{where}: {problem}") from None
+    """Parse one YAML file a user named: the one loader for them (:func:`read_user_file` with
+    :data:`MAX_YAML_BYTES`, UTF-8, :data:`MAX_YAML_DEPTH`); every failure is one :class:`ConfigError` naming the
+    file (and the line and problem of a syntax error)."""
+    what = f"config file {str(path)!r}"
+    return parse_yaml_text(decode_utf8(read_user_file(path, "config file", MAX_YAML_BYTES), what), what)
 
 
 def load_config(cls: type[T], source: T | Mapping[str, Any] | str | Path | None = None, **overrides: Any) -> T:
@@ -197,13 +296,12 @@ def load_config(cls: type[T], source: T | Mapping[str, Any] | str | Path | None 
         data = dict(source)
     else:
         path = Path(source)
-        if not path.is_file():
-            raise ConfigError(f"config file {str(path)!r} does not exist")
         loaded = read_yaml(path)
-        data = {} if loaded is None else loaded
-        if not isinstance(data, Mapping):
+        if loaded is None or loaded == {}:  # an empty file is a mistake, not "all defaults" (a paper-size run)
+            raise ConfigError(f"config file {str(path)!r} is empty; give at least one key (or no file for the defaults)")
+        if not isinstance(loaded, Mapping):
             raise ConfigError(f"config file {str(path)!r} must hold a mapping at the top level")
-        data = dict(data)
+        data = dict(loaded)
     data.update(overrides)
     cfg = from_mapping(cls, data)
     validate(cfg)

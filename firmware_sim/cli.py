@@ -27,7 +27,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from envs.config import ConfigError
+from envs.config import MAX_BLOB_BYTES, ConfigError, read_user_file, seed_arg, validate
 from envs.patients import load_patient
 from firmware_sim.bus import BusConfig
 from firmware_sim.config import WheelchairConfig, load_exercise, shipped_exercises
@@ -36,7 +36,8 @@ from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.frames import Phase
 from firmware_sim.summary import summarise, text
 from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY, Wheelchair
-from neuromorphic_coproc import CoprocError, load_public_key
+from neuromorphic_coproc import CoprocError
+from neuromorphic_coproc.keys import parse_public_key
 from rtos import VirtualClock, WallClock
 
 
@@ -87,7 +88,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--can-log", type=Path, default=None, help="record the traffic (.asc, .blf, .log, .db)")
     p.add_argument("--state-dir", type=Path, default=None, help="emulated flash directory (slots, version counter, telemetry)")
     p.add_argument("--summary", type=Path, default=None, help="write the session summary as JSON")
-    p.add_argument("--seed", type=int, default=0, help="seed of the patient and the sensor noise (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the patient and the sensor noise (default 0)")
     p.add_argument("--sensor-noise", type=_noise, default=None, metavar="N", help="force sensor noise std in N (0: off)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--dock", default=None, metavar="HOST:PORT", help="dock before and after the session (needs "
@@ -117,12 +118,13 @@ def main(argv: list[str]) -> int:
         exercise = load_exercise(ns.exercise)
         if ns.repetitions is not None:
             exercise = replace(exercise, repetitions=ns.repetitions)
+            validate(exercise)  # the exercise's documented range holds for the override too
         load_patient(ns.patient)  # a bad profile is a usage error before anything starts
         cfg = WheelchairConfig(exercise=exercise, patient=ns.patient)
         if ns.sensor_noise is not None:
             cfg = replace(cfg, sensors=replace(cfg.sensors, noise_std_n=ns.sensor_noise))
-        keys = [load_public_key(k) for k in ns.trusted_key] if ns.trusted_key else [load_public_key(SHIPPED_KEY)]
-        image = ns.image.read_bytes() if ns.image is not None else None
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key or [SHIPPED_KEY]]
+        image = read_user_file(ns.image, "--image", MAX_BLOB_BYTES) if ns.image is not None else None
         flash: Flash = DirectoryFlash(ns.state_dir) if ns.state_dir is not None else RamFlash()
         bus = BusConfig(interface=ns.can_interface, channel=ns.can_channel,
                         log_file=str(ns.can_log) if ns.can_log is not None else None)

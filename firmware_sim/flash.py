@@ -11,13 +11,15 @@ Two stores behind one small interface (:class:`Flash`):
 * :class:`RamFlash` holds the blobs in a dict: a wheelchair run without ``--state-dir`` forgets everything.
 
 Names are plain file names (letters, digits, ``-``, ``_``, ``.``); anything else is refused, so no name can
-escape the directory.
+escape the directory. A blob that is not a regular file (a directory or a FIFO put in its place) is refused
+with one :class:`FlashError` line, never read blocking.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import stat
 from abc import ABC, abstractmethod
 from pathlib import Path
 
@@ -118,37 +120,71 @@ class DirectoryFlash(Flash):
     def _path(self, name: str) -> Path:
         return self.root / _check(name)
 
+    def _fail(self, name: str, exc: OSError) -> FlashError:
+        if isinstance(exc, IsADirectoryError):
+            why = "is a directory, not a blob: remove it"
+        else:
+            why = f"cannot be used: {exc.strerror or exc}"
+        return FlashError(f"flash blob {name!r} in --state-dir {str(self.root)!r} {why}")
+
     def read(self, name: str, offset: int = 0) -> bytes | None:
+        path = self._path(name)
+        try:  # non-blocking: a FIFO planted in the state directory must not hang the wheelchair
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            raise self._fail(name, exc) from None
         try:
-            with open(self._path(name), "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise FlashError(f"flash blob {name!r} in --state-dir {str(self.root)!r} is not a regular file "
+                                 "(a directory, FIFO or device): remove it")
+            with os.fdopen(fd, "rb", closefd=False) as fh:
                 if offset > 0:
                     fh.seek(offset)
                 return fh.read()
-        except FileNotFoundError:
-            return None
+        except OSError as exc:
+            raise self._fail(name, exc) from None
+        finally:
+            os.close(fd)
 
     def size(self, name: str) -> int | None:
         try:
-            return self._path(name).stat().st_size
+            st = self._path(name).stat()
         except FileNotFoundError:
             return None
+        except OSError as exc:
+            raise self._fail(name, exc) from None
+        if not stat.S_ISREG(st.st_mode):
+            raise FlashError(f"flash blob {name!r} in --state-dir {str(self.root)!r} is not a regular file "
+                             "(a directory, FIFO or device): remove it")
+        return st.st_size
 
     def write(self, name: str, data: bytes) -> None:
         path = self._path(name)
         tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise self._fail(name, exc) from None
 
     def append(self, name: str, data: bytes) -> None:
-        with open(self._path(name), "ab") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())  # a batch acknowledged as written must survive a power cut
+        self.size(name)  # refuses a directory or FIFO in its place before opening it
+        try:
+            with open(self._path(name), "ab") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())  # a batch acknowledged as written must survive a power cut
+        except OSError as exc:
+            raise self._fail(name, exc) from None
 
     def truncate(self, name: str, size: int) -> None:
+        if self.size(name) is None:
+            return
         try:
             with open(self._path(name), "r+b") as fh:
                 fh.truncate(max(0, size))
@@ -156,12 +192,16 @@ class DirectoryFlash(Flash):
                 os.fsync(fh.fileno())
         except FileNotFoundError:
             pass
+        except OSError as exc:
+            raise self._fail(name, exc) from None
 
     def delete(self, name: str) -> None:
         try:
             self._path(name).unlink()
         except FileNotFoundError:
             pass
+        except OSError as exc:
+            raise self._fail(name, exc) from None
 
     @property
     def persistent(self) -> bool:

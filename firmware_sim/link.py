@@ -461,9 +461,11 @@ def dock_between_sessions(prog: str, address: str, flash: Flash, trusted_keys: S
 # ---------------------------------------------------------------------------------------------- command
 def main(argv: list[str] | None = None) -> int:
     """``python -m firmware_sim.link --dock HOST:PORT --state-dir DIR``: dock once, print what happened."""
+    from envs.config import ConfigError, read_user_file
     from firmware_sim.flash import DirectoryFlash
     from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY
-    from neuromorphic_coproc import CoprocError, load_profile, load_public_key
+    from neuromorphic_coproc import CoprocError, load_profile
+    from neuromorphic_coproc.keys import parse_public_key
 
     prog = "python -m firmware_sim.link"
     ap = argparse.ArgumentParser(prog=prog, description="Dock the emulated wheelchair once: upload telemetry, receive a queued image.")
@@ -480,10 +482,10 @@ def main(argv: list[str] | None = None) -> int:
         if not 1 <= ns.attempts <= 100:
             raise ValueError(f"--attempts {ns.attempts} must be 1 to 100")
         flash = DirectoryFlash(ns.state_dir)
-        keys = [load_public_key(k) for k in ns.trusted_key] if ns.trusted_key else [load_public_key(SHIPPED_KEY)]
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key or [SHIPPED_KEY]]
         bootloader = Bootloader(flash, keys, load_profile(ns.profile))
         load_identity(flash)
-    except (ValueError, FirmwareError, CoprocError, IdentityError, OSError) as exc:
+    except (ValueError, FirmwareError, CoprocError, IdentityError, ConfigError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     try:
@@ -491,6 +493,9 @@ def main(argv: list[str] | None = None) -> int:
     except LinkError as exc:
         print(f"{prog}: docking failed: {exc}", file=sys.stderr)
         return 1
+    except FirmwareError as exc:  # the flash itself (a blob that is a directory): nothing was erased
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(report.to_dict(), sort_keys=True) if ns.json else summary_line(report))
     return 1 if report.image_outcome in (ImageOutcome.REFUSED.value, ImageOutcome.CORRUPT.value) else 0
 

@@ -28,6 +28,7 @@ import argparse
 import json
 from dataclasses import dataclass
 
+from envs.config import seed_arg
 from firmware_sim.firmware import ControlBound
 from firmware_sim.wheelchair import Wheelchair
 from rtos import Clock, ClockKind, KernelStats, RunReport, VirtualClock, WallClock, compare
@@ -117,8 +118,8 @@ def _parser() -> argparse.ArgumentParser:
         "statistics and the response-time analysis. 'python -m rtos demo' runs the kernel's own sample set instead.")
     demo.add_argument("--clock", choices=[k.value for k in ClockKind], default=ClockKind.VIRTUAL.value,
                       help="virtual: jump from event to event (default); wall: pace to real time")
-    demo.add_argument("--seconds", type=seconds_arg, default=2.0, help="kernel time to run, in seconds (default 2)")
-    demo.add_argument("--seed", type=int, default=0, help="seed of the patient and the sensor noise (default 0)")
+    demo.add_argument("--seconds", type=seconds_arg, default=2.0, help="kernel time to run, in seconds (default 2, at most 3600)")
+    demo.add_argument("--seed", type=seed_arg, default=0, help="seed of the patient and the sensor noise (default 0)")
     demo.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     return parser
 

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from neuromorphic_coproc.errors import CoprocError, ImageError, KeyFormatError, ProfileError
+from neuromorphic_coproc.files import read_regular_file
 from neuromorphic_coproc.image import describe, load_image, verify_image
 from neuromorphic_coproc.keys import key_id_hex, trusted_keys
 from neuromorphic_coproc.profiles import default_profile, load_profile
@@ -55,7 +56,7 @@ def _describe_network(net: Any) -> dict[str, Any]:
 
 
 def _info(ns: argparse.Namespace) -> int:
-    data = ns.file.read_bytes()
+    data = read_regular_file(ns.file, "image")
     keys = trusted_keys(ns.trusted_key)
     report: dict[str, Any] = {"file": str(ns.file), "size": len(data)}
     try:

@@ -23,6 +23,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from neuromorphic_coproc.errors import KeyFormatError
+from neuromorphic_coproc.files import MAX_SMALL_BYTES, read_regular_file
 
 PUBLIC_KEY_SIZE: int = 32
 #: environment variable listing trusted public-key files when no ``--trusted-key`` is given
@@ -47,7 +48,8 @@ def private_key_from_pem(pem: bytes) -> Ed25519PrivateKey:
     try:
         key = serialization.load_pem_private_key(pem, password=None)
     except (ValueError, TypeError, UnsupportedAlgorithm) as exc:
-        raise KeyFormatError(f"not an unencrypted PEM private key: {exc}") from None
+        first = str(exc).split(". See ")[0].splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise KeyFormatError(f"not an unencrypted PEM private key: {first}") from None
     if not isinstance(key, Ed25519PrivateKey):
         raise KeyFormatError(f"private key is {type(key).__name__}, not Ed25519")
     return key
@@ -102,7 +104,7 @@ def parse_public_key(data: bytes) -> bytes:
 
 def load_public_key(path: str | Path) -> bytes:
     """Read a public-key file (``KEY.pub``) into its 32 raw bytes."""
-    return parse_public_key(Path(path).read_bytes())
+    return parse_public_key(read_regular_file(path, "public key", MAX_SMALL_BYTES))
 
 
 def trusted_keys(paths: Sequence[str | Path], environ: Mapping[str, str] = os.environ) -> list[bytes]:
@@ -152,7 +154,7 @@ class SigningKey:
     @classmethod
     def from_file(cls, path: str | Path) -> SigningKey:
         """Load ``KEY`` (the private PEM written by :func:`save_keypair`)."""
-        return cls.from_pem(Path(path).read_bytes())
+        return cls.from_pem(read_regular_file(path, "private key", MAX_SMALL_BYTES))
 
     @classmethod
     def generate(cls) -> SigningKey:

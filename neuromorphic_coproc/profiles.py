@@ -60,6 +60,7 @@ from typing import Any
 import yaml
 
 from neuromorphic_coproc.errors import ProfileError, ProfileLimitExceeded
+from neuromorphic_coproc.files import MAX_SMALL_BYTES, UserFileError, read_regular_file
 from neuromorphic_coproc.network import Readout
 from neuromorphic_coproc.quant import Quantisation
 
@@ -360,9 +361,12 @@ def load_profile(name_or_path: str | Path) -> ChipProfile:
     path = Path(name_or_path)
     if path.suffix in (".yaml", ".yml") or path.exists():
         try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ProfileError(f"cannot read profile {path}: {exc}") from None
+            raw = read_regular_file(path, "profile", MAX_SMALL_BYTES)
+            text = raw.decode("utf-8")
+        except UserFileError as exc:
+            raise ProfileError(str(exc)) from None
+        except UnicodeDecodeError as exc:
+            raise ProfileError(f"profile {str(path)!r} is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
     else:
         res = resources.files("neuromorphic_coproc") / "profiles" / f"{name_or_path}.yaml"
         if not res.is_file():
@@ -371,7 +375,12 @@ def load_profile(name_or_path: str | Path) -> ChipProfile:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ProfileError(f"profile {name_or_path} is not valid YAML: {exc}") from None
+        first = str(exc).strip().splitlines()
+        raise ProfileError(f"profile {name_or_path} is not valid YAML: {' '.join(first[:1] + first[-1:])}") from None
+    except RecursionError:
+        raise ProfileError(f"profile {name_or_path} nests too deeply to be a chip profile") from None
+    except ValueError as exc:  # an integer of more than 4300 digits
+        raise ProfileError(f"profile {name_or_path} holds a value YAML cannot load: {str(exc)[:100]}") from None
     return profile_from_dict(data)
 
 

@@ -18,14 +18,19 @@ from rtos.stats import ClockKind
 __all__ = ["main"]
 
 
+#: Longest demo run (kernel time): an hour is hundreds of thousands of jobs; beyond it a run would not end.
+MAX_SECONDS = 3600.0
+
+
 def seconds_arg(text: str) -> float:
-    """``--seconds``: a finite number of seconds > 0 (nan, inf, 0 and negatives are usage errors)."""
+    """``--seconds``: a number of seconds in (0, MAX_SECONDS] (nan, inf, 0, negatives and longer runs are usage
+    errors)."""
     try:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    if not (math.isfinite(value) and 0 < value <= MAX_SECONDS):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds in (0, {MAX_SECONDS:g}], got {text!r}")
     return value
 
 
@@ -41,7 +46,7 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     )
     demo.add_argument("--clock", choices=[k.value for k in ClockKind], default=ClockKind.VIRTUAL.value,
                       help="virtual: jump from event to event (default); wall: pace to real time")
-    demo.add_argument("--seconds", type=seconds_arg, default=2.0, help="kernel time to run, in seconds (default 2)")
+    demo.add_argument("--seconds", type=seconds_arg, default=2.0, help="kernel time to run, in seconds (default 2, at most 3600)")
     demo.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     return parser
 

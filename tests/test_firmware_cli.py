@@ -66,6 +66,7 @@ def test_an_image_runs_only_with_its_signers_key(tmp_path: Path, capsys) -> None
     (["--repetitions", "0"], "--repetitions"),
     (["--sensor-noise", "-1"], "--sensor-noise"),
     (["--clock", "sundial"], "--clock"),
+    (["--seed", "-1"], "seed -1 is outside"),
 ])
 def test_bad_option_values_are_usage_errors(argv, message, capsys) -> None:
     with pytest.raises(SystemExit) as exc:
@@ -78,8 +79,10 @@ def test_bad_option_values_are_usage_errors(argv, message, capsys) -> None:
     (["--exercise", "nosuch"], "unknown exercise 'nosuch'"),
     (["--can-interface", "bogus"], "--can-interface 'bogus' is not a python-can interface"),
     (["--can-log", "/tmp/x.xyz"], "unknown log format"),
-    (["--image", "/nonexistent/a.img"], "No such file"),
-    (["--trusted-key", "/nonexistent/k.pub"], "No such file"),
+    (["--image", "/nonexistent/a.img"], "--image '/nonexistent/a.img' does not exist"),
+    (["--trusted-key", "/nonexistent/k.pub"], "--trusted-key '/nonexistent/k.pub' does not exist"),
+    (["--image", "/tmp"], "is a directory"),
+    (["--repetitions", "1000000000"], "out of range [1, 10000]"),
 ])
 def test_bad_inputs_get_one_line_and_exit_2(argv, message, capsys) -> None:
     assert main([*argv, "--seconds", "0.1", "--quiet"]) == 2

@@ -65,7 +65,7 @@ def test_bad_arguments_exit_with_usage() -> None:
         main([])
 
 
-@pytest.mark.parametrize("value", ["nan", "NaN", "inf", "-inf", "-1", "0", "-0.0", "1e400", "two"])
+@pytest.mark.parametrize("value", ["nan", "NaN", "inf", "-inf", "-1", "0", "-0.0", "1e400", "two", "1e12", "3600.5"])
 def test_bad_seconds_exit_2_with_one_error_line(value: str, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as e:
         main(["demo", f"--seconds={value}"])
@@ -73,7 +73,7 @@ def test_bad_seconds_exit_2_with_one_error_line(value: str, capsys: pytest.Captu
     captured = capsys.readouterr()
     assert captured.out == ""
     errors = [line for line in captured.err.splitlines() if "error:" in line]
-    assert errors == [f"python -m rtos demo: error: argument --seconds: must be a finite number of seconds > 0, "
+    assert errors == [f"python -m rtos demo: error: argument --seconds: must be a number of seconds in (0, 3600], "
                       f"got {value!r}"]
     assert "Traceback" not in captured.err
 
