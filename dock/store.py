@@ -227,7 +227,11 @@ class Store:
         self.now = now
         text = str(path)
         postgres = is_postgres(text)
-        if not create and not postgres and text != ":memory:" and (not Path(text).is_file() or not Path(text).stat().st_size):
+        if not postgres and text != ":memory:" and Path(text).exists() and (
+                not Path(text).is_file() or Path(text).stat().st_size == 0):
+            raise StoreError(f"--db {text!r} exists but is {'empty' if Path(text).is_file() else 'not a file'}: not a "
+                             "dock database; remove it or choose another --db")
+        if not create and not postgres and text != ":memory:" and not Path(text).is_file():
             raise StoreError(f"no dock database at {text!r}; create it with 'neurehab dock add-device --db {text} --id ID'")
         try:
             self.backend: Backend = open_backend(text, durable)

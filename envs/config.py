@@ -114,7 +114,7 @@ def check_depth(doc: Any, what: str, max_depth: int = MAX_YAML_DEPTH) -> Any:
 def parse_yaml_text(text: str, what: str) -> Any:
     """One YAML document from ``text``: every failure is one :class:`ConfigError` naming ``what``."""
     try:
-        return check_depth(yaml.safe_load(text), what)
+        doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f", line {mark.line + 1} column {mark.column + 1}" if mark is not None else ""
@@ -124,6 +124,7 @@ def parse_yaml_text(text: str, what: str) -> Any:
         raise UserFileError(f"{what} nests more than {MAX_YAML_DEPTH} levels deep; flatten it") from None
     except ValueError as exc:  # e.g. an integer of more than 4300 digits
         raise ConfigError(f"{what} holds a value YAML cannot load: {str(exc).splitlines()[0][:120]}") from None
+    return check_depth(doc, what)
 
 
 def seed_arg(text: str) -> int:

@@ -64,7 +64,7 @@ def test_add_device_flash_and_listing(tmp_path: Path, capsys) -> None:
     (["add-device", "--db", "{db}", "--id", "bad id", "--state-dir", "{tmp}/x"], 2, "not a device id"),
     (["flash", "{tmp}/corrupt.img", "--device", "chair-01", "--db", "{db}"], 1, "refused"),
     (["flash", str(SHIPPED), "--device", "chair-09", "--db", "{db}"], 2, "unknown device 'chair-09'"),
-    (["flash", "{tmp}/nothing.img", "--device", "chair-01", "--db", "{db}"], 2, "cannot read"),
+    (["flash", "{tmp}/nothing.img", "--device", "chair-01", "--db", "{db}"], 2, "does not exist"),
     (["flash", str(SHIPPED), "--device", "chair-01", "--db", "{db}", "--trusted-key", "{tmp}/dock.key.pub"], 1, "trusted"),
     (["export-telemetry", "--db", "{db}", "--format", "parquet", "--out", "{tmp}/t.parquet"], 2, "pyarrow"),
     (["serve", "--db", "{db}", "--listen", "127.0.0.1:http"], 2, "not an integer"),
