@@ -38,6 +38,16 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _image_version(text: str):
+    """``--version M.m.r[+b]`` (each part within the image header's limits)."""
+    from neuromorphic_coproc import ImageVersion
+
+    try:
+        return ImageVersion.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an image version M.m.r[+b]: {exc}") from None
+
+
 def _error(prog: str, exc: object, code: int = 2) -> int:
     print(f"{prog}: error: {exc}", file=sys.stderr)
     return code
@@ -186,6 +196,9 @@ def export_main(argv: list[str]) -> int:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--out", type=Path, required=True, help="image file to write")
     ap.add_argument("--key", type=Path, required=True, help="the dock's private key (from 'neurehab keygen')")
+    ap.add_argument("--version", type=_image_version, default=None, metavar="M.m.r[+b]",
+                    help="the image's version (default 0.0.0+0): the wheelchair refuses an image older than the "
+                         "one it runs or has confirmed, so give each release a higher one")
     ap.add_argument("--quant", choices=[q.value for q in Quantisation], default=Quantisation.INT8.value,
                     help=f"default {Quantisation.INT8.value}")
     ap.add_argument("--neuron", choices=[n.value for n in NeuronKind], default=None,
@@ -237,7 +250,7 @@ def export_main(argv: list[str]) -> int:
             print("neurehab export: no RUN_DIR/spttq/choice.json: Leaky at the trained T "
                   "('neurehab optimize RUN_DIR' chooses τ and the neuron)", file=sys.stderr)
         summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), neuron, tau,
-                             early_exit=early_exit)
+                             early_exit=early_exit, **({"version": args.version} if args.version else {}))
     except (ExportError, ConfigError, CheckpointError, CoprocError, ChoiceFileError, OSError) as exc:
         return _error("neurehab export", exc)
     print(json.dumps({**summary, "settings_from": source}))

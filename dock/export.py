@@ -7,6 +7,8 @@ torch actor into the device's :class:`~neuromorphic_coproc.network.SpikingActorS
 
 from __future__ import annotations
 
+import hashlib
+
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,7 @@ from dock.networks import SpikingActor
 from dock.runs import load_actor
 from dock.snn import NeuronKind as TorchNeuronKind
 from envs.episode import run_episode
-from neuromorphic_coproc.image import build_image, format_for
+from neuromorphic_coproc.image import ImageVersion, build_image, format_for
 from neuromorphic_coproc.keys import SigningKey, key_id_hex
 from neuromorphic_coproc.network import EarlyExit, HiddenLayer, NeuronKind, Readout, SpikingActorSpec
 from neuromorphic_coproc.quant import Quantisation
@@ -63,9 +65,10 @@ def actor_to_spec(actor: SpikingActor, neuron: NeuronKind | None = None, tau: in
 
 def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quantisation.INT8,
                neuron: str | None = None, tau: int | None = None, calibration_episodes: int = 2,
-               early_exit: EarlyExit | None = None) -> dict:
-    """Export a run's actor as a signed image at ``out``; returns a summary (sizes, neuron, τ, early exit,
-    readout, format version, key id)."""
+               early_exit: EarlyExit | None = None, version: ImageVersion = ImageVersion()) -> dict:
+    """Export a run's actor as a signed image at ``out`` with image ``version`` (what the wheelchair's
+    anti-rollback compares); returns a summary (sizes, neuron, τ, early exit, readout, format version, image
+    version, SHA-256 of the file, key id)."""
     key = Path(key)
     if not key.is_file():
         raise ExportError(f"dock key {str(key)!r} does not exist; make one with 'neurehab keygen --out {key}'")
@@ -77,13 +80,14 @@ def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quanti
     calibration = None
     if quant is Quantisation.INT8:
         calibration = _calibration_observations(actor, env, calibration_episodes)
-    data = build_image(spec, quant, signing_key, calibration=calibration)
+    data = build_image(spec, quant, signing_key, calibration=calibration, version=version)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(data)
     return {"image": str(out), "bytes": len(data), "quant": quant.value, "neuron": spec.neuron.value, "T": spec.T,
             "tau": spec.tau, "early_exit": None if early_exit is None else early_exit.as_json(), "readout": spec.readout.value,
-            "format_version": format_for(spec), "hidden": list(spec.hidden), "key_id": key_id_hex(signing_key.public_key)}
+            "format_version": format_for(spec), "hidden": list(spec.hidden), "key_id": key_id_hex(signing_key.public_key),
+            "version": str(version), "sha256": hashlib.sha256(data).hexdigest()}
 
 
 def _calibration_observations(actor: SpikingActor, env, episodes: int, max_steps: int = 2000) -> np.ndarray:

@@ -38,6 +38,8 @@ from typing import Any
 
 from dock.store import TELEMETRY_FIELDS, JobState, Store, StoreError
 from rehab_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
+from rehab_link.provision import TRUSTED_KEYS_BLOB, merge_trusted_keys
+from neuromorphic_coproc.keys import key_id_hex
 from rehab_link.messages import DEVICE_ID, session_ordinal
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
@@ -170,30 +172,53 @@ def add_device_main(argv: list[str]) -> int:
     where.add_argument("--state-dir", type=Path, help=f"the wheelchair's emulated flash: writes {IDENTITY_BLOB} there")
     where.add_argument("--identity-out", type=Path, help="write the identity file here instead")
     ap.add_argument("--force", action="store_true", help="replace an identity file already there")
+    ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
+                    help="the public key of the dock that signs this wheelchair's images (repeatable): provisioned into "
+                         f"its --state-dir ({TRUSTED_KEYS_BLOB}, added to any there) and what 'dock flash' checks by")
     ns = ap.parse_args(argv)
+    from envs.config import ConfigError, read_user_file
+    from neuromorphic_coproc import CoprocError
+    from neuromorphic_coproc.keys import parse_public_key
+
     target = ns.identity_out if ns.identity_out is not None else ns.state_dir / IDENTITY_BLOB
+    keys_blob = ns.state_dir / TRUSTED_KEYS_BLOB if ns.state_dir is not None else None
     try:
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        if keys and keys_blob is None:
+            raise UsageError("--trusted-key provisions keys into the wheelchair's --state-dir; give --state-dir")
         if target.exists() and not ns.force:
             raise UsageError(f"{str(target)!r} already holds an identity; pass --force to replace it")
         target.parent.mkdir(parents=True, exist_ok=True)
         identity = Identity(ns.id, new_secret())
+        keys_text = None
+        if keys_blob is not None and keys:  # added to any keys already provisioned there, never replacing them
+            old = read_user_file(keys_blob, "trusted keys", 1 << 20) if keys_blob.exists() else None
+            keys_text = merge_trusted_keys(old, keys, str(keys_blob))
         with Store(ns.db) as store:
-            store.add_device(ns.id, identity.secret, ns.label)
+            store.add_device(ns.id, identity.secret, ns.label, keys)
             try:
-                tmp = target.with_name(target.name + ".tmp")
-                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-                with os.fdopen(fd, "wb") as fh:
-                    fh.write(identity.to_json())
-                os.replace(tmp, target)
+                _write_private(target, identity.to_json())
+                if keys_text is not None:
+                    _write_private(keys_blob, keys_text)
             except OSError:
                 store.remove_device(ns.id)  # no half-provisioned device
                 raise
-    except (UsageError, StoreError, IdentityError) as exc:
+    except (UsageError, StoreError, IdentityError, ConfigError, CoprocError) as exc:
         return _fail(prog, exc)
     except OSError as exc:
         return _fail(prog, f"cannot write {str(target)!r}: {exc.strerror or exc}")
-    print(json.dumps({"device_id": ns.id, "identity": str(target), "db": str(ns.db)}))
+    print(json.dumps({"device_id": ns.id, "identity": str(target), "db": str(ns.db),
+                      "trusted_keys": [key_id_hex(k) for k in keys]}))
     return 0
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    """Write ``path`` atomically, mode 0600."""
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
 
 
 def devices_main(argv: list[str]) -> int:
@@ -322,7 +347,7 @@ def _write_parquet(rows: Any, out: Path) -> int:  # pyarrow: the 'parquet' extra
 def flash_main(argv: list[str]) -> int:
     from envs.config import ConfigError, read_user_file
     from neuromorphic_coproc import CoprocError, ImageError, load_image
-    from neuromorphic_coproc.keys import key_id_hex, parse_public_key
+    from neuromorphic_coproc.keys import parse_public_key
     from rehab_link import MAX_IMAGE
 
     prog = "neurehab dock flash"
@@ -331,7 +356,8 @@ def flash_main(argv: list[str]) -> int:
     ap.add_argument("--device", type=_device_id, required=True, help="the wheelchair's device id")
     _db_arg(ap)
     ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
-                    help="require the image to be signed by this key (repeatable)")
+                    help="a key the image may be signed by (repeatable), besides those provisioned into the device at "
+                         "add-device; with neither, the image is refused")
     ap.add_argument("--report", type=Path, default=None, metavar="DIR", help="refuse the image (exit 1) if this "
                     "'neurehab report --budget' folder fails its budget or measured another image")
     ap.add_argument("--force-report", action="store_true", help="queue the image even though --report refuses it")
@@ -340,8 +366,15 @@ def flash_main(argv: list[str]) -> int:
     ns = ap.parse_args(argv)
     try:
         data = read_user_file(ns.image, "image", MAX_IMAGE)
-        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key] or None
-    except (ConfigError, CoprocError) as exc:
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        with Store(ns.db, create=False) as store:
+            if not store.has_device(ns.device):
+                raise StoreError(f"unknown device {ns.device!r}; add it with 'neurehab dock add-device --id {ns.device}'")
+            keys += [k for k in store.device_keys(ns.device) if k not in keys]
+        if not keys:  # a trust decision is required: never "any signer"
+            raise UsageError(f"no trusted key for {ns.device!r}: pass --trusted-key KEY.pub (the key the wheelchair "
+                             "trusts), or provision it with 'neurehab dock add-device --trusted-key'")
+    except (ConfigError, CoprocError, StoreError, UsageError) as exc:
         return _fail(prog, exc)
     try:
         image = load_image(data, keys)
@@ -366,8 +399,6 @@ def flash_main(argv: list[str]) -> int:
             return _fail(prog, exc)
     try:
         with Store(ns.db, create=False) as store:
-            if not store.has_device(ns.device):
-                raise StoreError(f"unknown device {ns.device!r}; add it with 'neurehab dock add-device --id {ns.device}'")
             store.add_image(sha, data, str(image.header.version), key_id_hex(image.public_key), str(ns.image))
             if actor is not None:
                 store.add_actor(sha, actor.run_config, actor.weights, critics=actor.critics, source=str(ns.actor))

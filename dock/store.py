@@ -323,12 +323,18 @@ class Store:
                 self._x("UPDATE schema_version SET version = ?", (version,))
 
     # ------------------------------------------------------------------ devices and authentication
-    def add_device(self, device_id: str, secret: bytes, label: str = "") -> None:
+    def add_device(self, device_id: str, secret: bytes, label: str = "", trusted_keys: Sequence[bytes] = ()) -> None:
+        """Register a device with the public keys provisioned into it (what 'dock flash' checks images by)."""
         with self._tx():
             if self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
                 raise StoreError(f"device {device_id!r} already exists; choose another --id")
-            self._x("INSERT INTO devices (device_id, secret, label, added_at) VALUES (?, ?, ?, ?)",
-                    (device_id, bytes(secret), label, self._stamp()))
+            self._x("INSERT INTO devices (device_id, secret, label, added_at, trusted_keys) VALUES (?, ?, ?, ?, ?)",
+                    (device_id, bytes(secret), label, self._stamp(), ",".join(k.hex() for k in trusted_keys) or None))
+
+    def device_keys(self, device_id: str) -> list[bytes]:
+        """The public keys provisioned into the device at add-device ([] if none, or an unknown device)."""
+        row = self._one("SELECT trusted_keys FROM devices WHERE device_id = ?", (device_id,))
+        return [bytes.fromhex(k) for k in (row[0] or "").split(",") if k] if row else []
 
     def remove_device(self, device_id: str) -> None:
         """Forget a device and everything stored for it (its telemetry, sessions, dockings, jobs and fine-tunes)."""

@@ -128,7 +128,8 @@ ALTER TABLE actors ADD COLUMN critics BLOB
 # Telemetry records the dock keeps aside instead of storing (issue 25): one that breaks the protocol's per-record
 # limits (rehab_link.messages.record_problem) or the store's column kinds, or whose key (session, seq) already
 # holds a different record. The record as received (JSON), the reason, where it came from: nothing a wheelchair
-# sends is dropped, and one bad record never blocks the batches behind it.
+# sends is dropped, and one bad record never blocks the batches behind it. ``devices.trusted_keys``: the public
+# keys (hex, comma-separated) provisioned into the wheelchair at add-device, which 'dock flash' checks images by.
 _V4 = """
 CREATE TABLE telemetry_refused (
     refused_id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -140,7 +141,8 @@ CREATE TABLE telemetry_refused (
     record TEXT NOT NULL,
     received_at TEXT NOT NULL
 );
-CREATE INDEX telemetry_refused_device ON telemetry_refused (device_id, session, seq)
+CREATE INDEX telemetry_refused_device ON telemetry_refused (device_id, session, seq);
+ALTER TABLE devices ADD COLUMN trusted_keys TEXT
 """
 
 #: ``(version, SQL)``: applied in order to bring a database up to :data:`SCHEMA_VERSION`. Written in SQLite's

@@ -35,7 +35,7 @@ from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.frames import Phase
 from firmware_sim.summary import summarise, text
-from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY, Wheelchair
+from firmware_sim.wheelchair import DEFAULT_PROFILE, Wheelchair
 from neuromorphic_coproc import CoprocError
 from neuromorphic_coproc.keys import parse_public_key
 from rtos import VirtualClock, WallClock
@@ -76,7 +76,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--image", type=Path, default=None, help="actor image to test-boot (default: the active slot, "
                    "provisioned with the shipped KENV actor)")
     p.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
-                   help="public key the image must be signed by (repeatable; default: the shipped key)")
+                   help="a public key images may be signed by, added to the shipped key and those provisioned by "
+                   "'neurehab dock add-device --trusted-key' (repeatable)")
     p.add_argument("--exercise", default=None, help=f"exercise name ({', '.join(shipped_exercises())}) or YAML path "
                    "(default shoulder-flexion)")
     p.add_argument("--patient", default="constant", help="patient profile: a shipped name or a YAML path (default constant)")
@@ -123,7 +124,8 @@ def main(argv: list[str]) -> int:
         cfg = WheelchairConfig(exercise=exercise, patient=ns.patient)
         if ns.sensor_noise is not None:
             cfg = replace(cfg, sensors=replace(cfg.sensors, noise_std_n=ns.sensor_noise))
-        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key or [SHIPPED_KEY]]
+        # added to the factory key and the keys provisioned into the state directory (firmware_sim.trust)
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
         image = read_user_file(ns.image, "--image", MAX_BLOB_BYTES) if ns.image is not None else None
         flash: Flash = DirectoryFlash(ns.state_dir) if ns.state_dir is not None else RamFlash()
         bus = BusConfig(interface=ns.can_interface, channel=ns.can_channel,

@@ -445,10 +445,12 @@ def dock_between_sessions(prog: str, address: str, flash: Flash, trusted_keys: S
     first. A dock that cannot be reached or refuses is reported in one line and the wheelchair carries on."""
     from neuromorphic_coproc import load_profile
 
+    from firmware_sim.trust import chair_keys
+
     host, port = check_dock_option(address, flash)
     if telemetry is not None:
         telemetry.flush()  # what is still in RAM goes to flash before it is uploaded (as at power-down)
-    bootloader = Bootloader(flash, trusted_keys, load_profile(profile))
+    bootloader = Bootloader(flash, chair_keys(flash, trusted_keys), load_profile(profile))
     try:
         report = dock(flash, bootloader, host, port, attempts=2, retry_delay_s=0.5)
     except LinkError as exc:
@@ -463,7 +465,8 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m firmware_sim.link --dock HOST:PORT --state-dir DIR``: dock once, print what happened."""
     from envs.config import ConfigError, read_user_file
     from firmware_sim.flash import DirectoryFlash
-    from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY
+    from firmware_sim.trust import chair_keys
+    from firmware_sim.wheelchair import DEFAULT_PROFILE
     from neuromorphic_coproc import CoprocError, load_profile
     from neuromorphic_coproc.keys import parse_public_key
 
@@ -472,7 +475,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dock", required=True, metavar="HOST:PORT", help="the dock's address (neurehab dock serve --listen)")
     ap.add_argument("--state-dir", type=Path, required=True, help="the wheelchair's emulated flash (identity, slots, telemetry)")
     ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
-                    help="public key images must be signed by (repeatable; default: the shipped key)")
+                    help="a public key images may be signed by, added to the shipped key and the provisioned ones "
+                         "(repeatable)")
     ap.add_argument("--profile", default=DEFAULT_PROFILE, help=f"chip profile images must fit (default {DEFAULT_PROFILE})")
     ap.add_argument("--attempts", type=int, default=3, help="connections to try after a cut or timeout (default 3)")
     ap.add_argument("--json", action="store_true", help="print the docking report as JSON")
@@ -482,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
         if not 1 <= ns.attempts <= 100:
             raise ValueError(f"--attempts {ns.attempts} must be 1 to 100")
         flash = DirectoryFlash(ns.state_dir)
-        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key or [SHIPPED_KEY]]
+        keys = chair_keys(flash, [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key])
         bootloader = Bootloader(flash, keys, load_profile(ns.profile))
         load_identity(flash)
     except (ValueError, FirmwareError, CoprocError, IdentityError, ConfigError, OSError) as exc:

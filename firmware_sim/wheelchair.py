@@ -47,12 +47,12 @@ from firmware_sim.nodes.remote_stepper import RemoteStepper
 from firmware_sim.nodes.stepper import StepperNode
 from firmware_sim.plant import EnvKind, Plant
 from firmware_sim.tasks.exercise import Transition
-from neuromorphic_coproc import Coprocessor, ImageError, load_profile, load_public_key
+from firmware_sim.trust import SHIPPED_KEY, chair_keys  # noqa: F401 - SHIPPED_KEY: re-exported (callers import it from here)
+from neuromorphic_coproc import Coprocessor, ImageError, load_profile
 from rtos import Clock, ClockKind, Kernel, KernelConfig, RunReport, StopReason
 
 IMAGE_DIR = Path(__file__).with_name("images")
 DEFAULT_IMAGE = IMAGE_DIR / "kenv-hsac-s1-sleaky-tau6.img"
-SHIPPED_KEY = IMAGE_DIR / "shipped.pub"
 DEFAULT_PROFILE = "loihi"
 #: Kernel time after the session ends during which the wheelchair keeps running (telemetry flush, last frames).
 TAIL_US = 200_000
@@ -90,7 +90,7 @@ class Wheelchair:
         self.flash = flash if flash is not None else RamFlash()
         self.kernel = Kernel(clock, kernel_config)
         self.bus = CanBus(self.kernel, bus)
-        keys = list(trusted_keys) if trusted_keys else [load_public_key(SHIPPED_KEY)]
+        keys = chair_keys(self.flash, trusted_keys or ())  # factory + provisioned + given: each adds (firmware_sim.trust)
         chip = load_profile(profile)
         self.bootloader = Bootloader(self.flash, keys, chip)
         self.refused = ""

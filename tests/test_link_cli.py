@@ -62,7 +62,13 @@ def test_add_device_flash_and_listing(tmp_path: Path, capsys) -> None:
     (["add-device", "--db", "{db}", "--id", "chair-01", "--identity-out", "{tmp}/other.json"], 2, "already exists"),
     (["add-device", "--db", "{db}", "--id", "chair-02", "--state-dir", "{tmp}/chair"], 2, "already holds an identity"),
     (["add-device", "--db", "{db}", "--id", "bad id", "--state-dir", "{tmp}/x"], 2, "not a device id"),
-    (["flash", "{tmp}/corrupt.img", "--device", "chair-01", "--db", "{db}"], 1, "refused"),
+    (["flash", "{tmp}/corrupt.img", "--device", "chair-01", "--db", "{db}", "--trusted-key", str(SHIPPED_PUB)], 1,
+     "refused"),
+    (["flash", str(SHIPPED), "--device", "chair-01", "--db", "{db}"], 2, "no trusted key for 'chair-01'"),
+    (["add-device", "--db", "{db}", "--id", "chair-03", "--identity-out", "{tmp}/c3.json", "--trusted-key",
+      "{tmp}/dock.key.pub"], 2, "give --state-dir"),
+    (["add-device", "--db", "{db}", "--id", "chair-03", "--state-dir", "{tmp}/c3", "--trusted-key", "{tmp}"], 2,
+     "is a directory"),
     (["flash", str(SHIPPED), "--device", "chair-09", "--db", "{db}"], 2, "unknown device 'chair-09'"),
     (["flash", "{tmp}/nothing.img", "--device", "chair-01", "--db", "{db}"], 2, "does not exist"),
     (["flash", str(SHIPPED), "--device", "chair-01", "--db", "{db}", "--trusted-key", "{tmp}/dock.key.pub"], 1, "trusted"),
@@ -134,7 +140,9 @@ def test_serve_flash_session_upload_from_the_command_line(tmp_path: Path, capsys
     key = SigningKey.from_file(tmp_path / "dock.key")
     image = build_image(load_image(SHIPPED.read_bytes(), None).network, Quantisation.INT8, key, version=ImageVersion(0, 1, 0))
     (tmp_path / "new.img").write_bytes(image)
-    assert main(["dock", "add-device", "--db", db, "--id", "chair-01", "--state-dir", str(chair)]) == 0
+    # the dock's key is provisioned into the chair: flash checks the image by it, the chair trusts it with no flag
+    assert main(["dock", "add-device", "--db", db, "--id", "chair-01", "--state-dir", str(chair),
+                 "--trusted-key", str(tmp_path / "dock.key.pub")]) == 0
     assert main(["dock", "flash", str(tmp_path / "new.img"), "--device", "chair-01", "--db", db]) == 0
     serve = subprocess.Popen([sys.executable, "-m", "neurehab", "dock", "serve", "--db", db, "--listen", "127.0.0.1:0",
                               "--exit-after", "2"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -143,8 +151,7 @@ def test_serve_flash_session_upload_from_the_command_line(tmp_path: Path, capsys
         assert "listening on 127.0.0.1:" in line, serve.stderr.read() if serve.poll() is not None else line
         port = line.split("listening on 127.0.0.1:")[1].split()[0]
         wheel = neurehab("wheelchair", "--exercise", "shoulder-flexion-quick", "--quiet", "--state-dir", str(chair),
-                         "--trusted-key", str(SHIPPED_PUB), "--trusted-key", str(tmp_path / "dock.key.pub"),
-                         "--dock", f"127.0.0.1:{port}", timeout=300)
+                         "--dock", f"127.0.0.1:{port}", timeout=300)  # no --trusted-key: the provisioned key
         out, err = serve.communicate(timeout=60)
     finally:
         if serve.poll() is None:
