@@ -434,6 +434,18 @@ def _link_fleet(fig: dict) -> Table:
                    f"{d['p99']:.2f}", f"{fig['server_peak_rss_mib']:.1f}" if fig.get("server_peak_rss_mib") else "—"]])
 
 
+@table("power_cut", "power_cut.json")
+def _power_cut(fig: dict) -> list[str]:
+    rows = [[k, str(fig[key])] for k, key in (
+        ("power cuts (one random flash operation each)", "cuts"), ("chairs without a verified runnable actor", "bricked"),
+        ("anti-rollback floor lowered", "rollbacks"), ("records lost", "rows_lost"),
+        ("records stored twice", "rows_duplicated"), ("records stored with other content", "rows_mismatched"),
+        ("records refused by the dock", "rows_refused"), ("wrong state after the resumed scenario", "final_state_wrong"))]
+    return Table(["chair flash under power cuts", "count"], rows).lines() + [
+        "", f"{fig['ops_per_scenario']} flash operations per scenario (transfer, test boot, confirm, two uploads of "
+        f"{fig['records_per_session']} records), {fig['wall_s']:.0f} s."]
+
+
 def _finetune_table(fig: dict) -> list[str]:
     """Per patient: generic vs fine-tuned actor (mean ± std over seeds of each seed's mean), then the gate and the fit."""
     seeds = fig["seeds"]
