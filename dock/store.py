@@ -328,8 +328,11 @@ class Store:
         with self._tx():
             if self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
                 raise StoreError(f"device {device_id!r} already exists; choose another --id")
-            self._x("INSERT INTO devices (device_id, secret, label, added_at, trusted_keys) VALUES (?, ?, ?, ?, ?)",
-                    (device_id, bytes(secret), label, self._stamp(), ",".join(k.hex() for k in trusted_keys) or None))
+            self._x("INSERT INTO devices (device_id, secret, label, added_at) VALUES (?, ?, ?, ?)",
+                    (device_id, bytes(secret), label, self._stamp()))
+            if trusted_keys:  # schema 4's column (left NULL without keys, as rows older than it have)
+                self._x("UPDATE devices SET trusted_keys = ? WHERE device_id = ?",
+                        (",".join(k.hex() for k in trusted_keys), device_id))
 
     def device_keys(self, device_id: str) -> list[bytes]:
         """The public keys provisioned into the device at add-device ([] if none, or an unknown device)."""

@@ -34,7 +34,7 @@ def test_serve_session_upload_finetune_and_flash_from_the_command_line(tmp_path:
                         version=ImageVersion(0, 1, 0))
     (tmp_path / "first.img").write_bytes(image)
     assert main(["dock", "add-device", "--db", db, "--id", "chair-01", "--state-dir", str(chair),
-                 "--label", "ward 3, patient resistance"]) == 0
+                 "--label", "ward 3, patient resistance", "--trusted-key", f"{key}.pub"]) == 0
     assert main(["dock", "flash", str(tmp_path / "first.img"), "--device", "chair-01", "--db", db,
                  "--actor", str(SHIPPED_ACTOR)]) == 0
     capsys.readouterr()

@@ -189,7 +189,8 @@ def test_dock_flash_refuses_an_image_whose_report_fails_unless_forced(inputs, tm
     db = tmp_path / "dock.db"
     assert main(["dock", "add-device", "--db", str(db), "--id", "chair-1", "--identity-out", str(tmp_path / "id")]) == 0
     image = inputs["state"] / "slot-active.img"
-    flash = ["dock", "flash", str(image), "--device", "chair-1", "--db", str(db)]
+    shipped_pub = Path(__file__).resolve().parents[1] / "firmware_sim" / "images" / "shipped.pub"
+    flash = ["dock", "flash", str(image), "--device", "chair-1", "--db", str(db), "--trusted-key", str(shipped_pub)]
     capsys.readouterr()
     assert main([*flash, "--report", str(bad)]) == 1
     err = capsys.readouterr().err
