@@ -73,7 +73,8 @@ def _info(ns: argparse.Namespace) -> int:
         image_version=str(header.version),
         quant=header.quant.value,
         per_channel=header.per_channel,
-        sha256=digest.hex(),
+        sha256=image.sha256.hex(),  # the file's: the one identity (LoadedImage.sha256)
+        payload_sha256=digest.hex(),
         key_id=key_id_hex(pub),
     )
     if not keys:

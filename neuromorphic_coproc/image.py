@@ -205,7 +205,12 @@ class ImageHeader:
 
 @dataclass(frozen=True, eq=False)
 class LoadedImage:
-    """A verified image: header, digest, signer, and the network (float or int8) ready for the emulator."""
+    """A verified image: header, identity, signer, and the network (float or int8) ready for the emulator.
+
+    ``sha256`` is the image's one identity: the SHA-256 of the whole file, as the dock stores, offers and lists
+    it, the wheelchair reports it and summaries and reports name it. ``payload_sha256`` is the trailer's digest
+    (header + payload), the value the signature covers; it is not an identity (two signatures of one payload
+    share it)."""
 
     header: ImageHeader
     sha256: bytes
@@ -213,6 +218,7 @@ class LoadedImage:
     network: SpikingActorSpec | QuantisedNetwork
     description: dict[str, Any]
     size: int
+    payload_sha256: bytes = b""
 
     @property
     def quant(self) -> Quantisation:
@@ -716,4 +722,5 @@ def load_image(
     if profile is not None:
         profile.check(network_shape(network))
     desc = {k: v for k, v in desc.items() if k != "arrays"}
-    return LoadedImage(header=header, sha256=digest, public_key=public_key, network=network, description=desc, size=len(data))
+    return LoadedImage(header=header, sha256=hashlib.sha256(data).digest(), public_key=public_key, network=network,
+                       description=desc, size=len(data), payload_sha256=digest)

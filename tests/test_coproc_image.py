@@ -90,7 +90,9 @@ def test_float32_round_trip_is_exact() -> None:
         assert (a.beta, a.threshold) == (b.beta, b.threshold)
     for name in ("mean_weight", "mean_bias", "log_std_weight", "log_std_bias", "action_scale", "action_bias", "obs_offset", "obs_scale"):
         np.testing.assert_array_equal(getattr(net, name), getattr(SPEC, name))
-    assert img.sha256 == hashlib.sha256(IMAGES[Quantisation.FLOAT32][: HEADER_SIZE + img.header.payload_size]).digest()
+    data = IMAGES[Quantisation.FLOAT32]
+    assert img.payload_sha256 == hashlib.sha256(data[: HEADER_SIZE + img.header.payload_size]).digest()
+    assert img.sha256 == hashlib.sha256(data).digest()  # the identity: the whole file, as the dock keys it
 
 
 def test_int8_round_trip_is_exact() -> None:

@@ -108,3 +108,29 @@ def test_export_sets_the_image_version(tmp_path: Path, capsys) -> None:
         with pytest.raises(SystemExit) as info:
             neurehab(["export", "r", "--out", str(out), "--key", "k", "--version", bad])
         assert info.value.code == 2
+
+
+def test_one_image_has_one_sha256_everywhere(tmp_path: Path, capsys) -> None:
+    """Finding 7: 'dock flash'/'dock devices' showed the file's SHA-256, 'coproc info', summaries and reports the
+    trailer's (header + payload). Now every place shows the file's."""
+    import hashlib
+
+    dock = SigningKey.generate()
+    (tmp_path / "dock.pub").write_bytes(public_key_pem(dock.public_key))
+    img = tmp_path / "a.img"
+    img.write_bytes(_image(dock))
+    file_sha = hashlib.sha256(img.read_bytes()).hexdigest()
+    capsys.readouterr()
+    neurehab(["coproc", "info", str(img), "--trusted-key", str(tmp_path / "dock.pub"), "--json"])
+    info = json.loads(capsys.readouterr().out)
+    assert info["sha256"] == file_sha and info["payload_sha256"] != file_sha
+    db = str(tmp_path / "dock.db")
+    assert neurehab(["dock", "add-device", "--db", db, "--id", "c1", "--state-dir", str(tmp_path / "chair"),
+                     "--trusted-key", str(tmp_path / "dock.pub")]) == 0
+    capsys.readouterr()
+    assert neurehab(["dock", "flash", str(img), "--device", "c1", "--db", db]) == 0
+    assert json.loads(capsys.readouterr().out)["sha256"] == file_sha
+    summary = tmp_path / "s.json"
+    wheelchair([*QUICK, "--image", str(img), "--state-dir", str(tmp_path / "chair"), "--seconds", "0.2",
+                "--summary", str(summary)])
+    assert json.loads(summary.read_text())["image"]["sha256"] == file_sha

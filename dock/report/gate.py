@@ -20,7 +20,7 @@ class GateError(ValueError):
 
 
 def refusal(report_dir: Path, image_sha256: str) -> str | None:
-    """Why the report at ``report_dir`` refuses the image whose trailer digest is ``image_sha256`` (hex), or None."""
+    """Why the report at ``report_dir`` refuses the image whose SHA-256 (of the file) is ``image_sha256`` (hex), or None."""
     path = Path(report_dir) / REPORT_JSON
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))

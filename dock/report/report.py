@@ -2,7 +2,7 @@
 write ``report.md``, ``report.html``, ``report.json`` and the figures into one folder.
 
 ``report.json`` is the machine-readable verdict (what ``neurehab dock flash --report DIR`` reads): the inputs,
-the images the wheelchair sessions ran (SHA-256 of header + payload, as the image trailer records it), the
+the images the wheelchair sessions ran (SHA-256 of the image file, the one identity everywhere), the
 budget file, whether it passed, the over-budget figures and the limits no input measured, and what is absent.
 """
 

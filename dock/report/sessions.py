@@ -18,10 +18,10 @@ The claimed sets of one session in two inputs (the state dir's unacknowledged ta
 head) are merged by ``seq``. Where two of them disagree on a record, or hold more records than the session
 made (``telemetry.recorded``), the pairing is ambiguous: nothing is paired, and the note says why.
 
-The image that ran a paired session is the one its summary names (trailer digest: SHA-256 of header +
-payload), looked up among every image the inputs hold: a state dir's slots (after an update the previous
+The image that ran a paired session is the one its summary names (the SHA-256 of the image file), looked up
+among every image the inputs hold: a state dir's slots (after an update the previous
 image stays in the other slot) and every image a store flashed, fine-tuned or holds as a device's slot
-(:func:`dock.report.sources.image_digest`; the store's own key is the file's SHA-256). A set no summary claims
+(:func:`dock.report.sources.image_digest`, the same SHA-256 the store keys it by). A set no summary claims
 (loose telemetry) is given the one image among the inputs whose replay (:func:`dock.report.replay.replay`)
 reproduces every record's spikes and time steps — the emulator is deterministic, so that identifies it —
 or none, with the reason. Nothing is guessed: without the image the per-layer figures are absent.
@@ -98,7 +98,7 @@ def record_sets(sources: list[Source]) -> list[RecordSet]:
 
 
 def image_catalogue(sources: list[Source]) -> dict[str, ImageFile]:
-    """Every intact image the inputs hold, by trailer digest (the first input that holds one names it)."""
+    """Every intact image the inputs hold, by its SHA-256 (the first input that holds one names it)."""
     out: dict[str, ImageFile] = {}
     for s in sources:
         if s.kind in (SourceKind.WHEELCHAIR_STATE, SourceKind.STORE):

@@ -21,6 +21,8 @@ The dock never imports the firmware (ARCHITECTURE.md): the wheelchair's files ar
 
 from __future__ import annotations
 
+import hashlib
+
 import csv
 import enum
 import json
@@ -57,8 +59,8 @@ ACCEPTED = ("a wheelchair --summary JSON, a wheelchair --state-dir, an optimiser
 @dataclass
 class Telemetry:
     """Per-RL-step records of one wheelchair session, in order (fields of the firmware's ``RLStepRecord``),
-    and the image (bytes) that produced them when the inputs hold it (``image_sha256``: the image's trailer
-    digest, SHA-256 of header + payload). Without an image, ``image_note`` says why (for the report's Absent).
+    and the image (bytes) that produced them when the inputs hold it (``image_sha256``: the SHA-256 of the
+    image file). Without an image, ``image_note`` says why (for the report's Absent).
     ``replayed``: the :class:`dock.report.replay.Replay` of these records on ``image``, once made."""
 
     label: str
@@ -79,17 +81,17 @@ class ImageFile:
 
 
 def image_digest(data: bytes) -> str | None:
-    """The image's trailer digest (SHA-256 of header + payload, hex) — what the wheelchair's summary names an
-    image by — or None when ``data`` is no intact image. The file's own SHA-256 (how ``dock flash`` keys its
-    store) covers the trailer too, so it differs."""
+    """The image's identity — the SHA-256 of the whole file (hex), as the wheelchair's summary, the store and
+    ``dock flash`` all name it (:attr:`neuromorphic_coproc.LoadedImage.sha256`) — or None when ``data`` is no
+    intact image."""
     from neuromorphic_coproc import CoprocError
     from neuromorphic_coproc.image import verify_image
 
     try:
-        _, digest, _ = verify_image(data, None)
+        verify_image(data, None)
     except (CoprocError, ValueError):
         return None
-    return digest.hex()
+    return hashlib.sha256(data).hexdigest()
 
 
 @dataclass
@@ -120,7 +122,7 @@ def read_telemetry_log(path: Path) -> list[dict[str, Any]]:
 
 
 def _slot_images(state_dir: Path, label: str) -> dict[str, ImageFile]:
-    """The intact slot images, by trailer digest (a torn slot is no usable image, so it is left out)."""
+    """The intact slot images, by their SHA-256 (a torn slot is no usable image, so it is left out)."""
     out = {}
     for p in sorted(state_dir.glob("slot-*.img")):
         data = p.read_bytes()
@@ -198,10 +200,8 @@ def _load_store(path: Path) -> Source:
 
 
 def _store_images(store: Any, devices: list[Any], label: str) -> dict[str, ImageFile]:
-    """Every image the store flashed, fine-tuned or holds as a device's slot, by trailer digest.
-
-    The store keys an image by its file's SHA-256 (``dock flash``), the wheelchair by the trailer digest, so
-    each stored image is re-read to find the latter."""
+    """Every intact image the store flashed, fine-tuned or holds as a device's slot, by its SHA-256 (the store's
+    own key; each is re-read to leave out one that no longer verifies)."""
     shas = {j.sha256: j.version for j in store.jobs()}
     for d in devices:
         for sha, version in ((d.active_sha256, d.active_version), (d.candidate_sha256, "")):
