@@ -347,8 +347,12 @@ def _write_parquet(rows: Any, out: Path) -> int:  # pyarrow: the 'parquet' extra
 def flash_main(argv: list[str]) -> int:
     from envs.config import ConfigError, read_user_file
     from neuromorphic_coproc import CoprocError, ImageError, load_image
+    from dock.image_run import ENV_METADATA_KEY
+    from envs import DYNAMIC_ID, KINEMATIC_ID
     from neuromorphic_coproc.keys import parse_public_key
     from rehab_link import MAX_IMAGE
+
+    WHEELCHAIR_ENVS = (KINEMATIC_ID, DYNAMIC_ID)
 
     prog = "neurehab dock flash"
     ap = argparse.ArgumentParser(prog=prog, description="Queue a signed actor image for a wheelchair's next docking.")
@@ -380,6 +384,10 @@ def flash_main(argv: list[str]) -> int:
         image = load_image(data, keys)
     except ImageError as exc:
         return _fail(prog, f"image {str(ns.image)!r} refused: {exc}", 1)
+    env = (image.description.get("metadata") or {}).get(ENV_METADATA_KEY)
+    if env not in WHEELCHAIR_ENVS:  # a wheelchair runs KENV or DENV actors only: anything else could never pass its test
+        return _fail(prog, f"image {str(ns.image)!r} refused: it was exported for env {env!r}; a wheelchair runs "
+                           f"{' or '.join(WHEELCHAIR_ENVS)} actors", 1)
     if ns.report is not None:
         from dock.report.gate import GateError, refusal
         try:

@@ -134,3 +134,18 @@ def test_one_image_has_one_sha256_everywhere(tmp_path: Path, capsys) -> None:
     wheelchair([*QUICK, "--image", str(img), "--state-dir", str(tmp_path / "chair"), "--seconds", "0.2",
                 "--summary", str(summary)])
     assert json.loads(summary.read_text())["image"]["sha256"] == file_sha
+
+
+def test_dock_flash_refuses_an_image_for_an_env_no_wheelchair_runs(tmp_path: Path, capsys) -> None:
+    dock = SigningKey.generate()
+    (tmp_path / "dock.pub").write_bytes(public_key_pem(dock.public_key))
+    spec = SpikingActorSpec.random(3, 1, (8,), seed=0, neuron=NeuronKind.SLEAKY, T=4, tau=2).replace(
+        metadata={"env": "Pendulum-v1"})
+    img = tmp_path / "pendulum.img"
+    img.write_bytes(build_image(spec, Quantisation.INT8, dock, calibration=np.zeros((4, 3), np.float32)))
+    db = str(tmp_path / "dock.db")
+    assert neurehab(["dock", "add-device", "--db", db, "--id", "c1", "--identity-out", str(tmp_path / "id")]) == 0
+    capsys.readouterr()
+    assert neurehab(["dock", "flash", str(img), "--device", "c1", "--db", db, "--trusted-key", str(tmp_path / "dock.pub")]) == 1
+    err = capsys.readouterr().err
+    assert "'Pendulum-v1'" in err and "NeuRehab/Kinematic-v0" in err and len(err.strip().splitlines()) == 1
