@@ -31,6 +31,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
+
 from dock.store import EventKind, FlashJob, JobState, MAX_CORRUPT_ATTEMPTS, Store
 from rehab_link import (
     AuthError,
@@ -48,10 +50,10 @@ from rehab_link import (
     mac,
     make,
     new_nonce,
+    new_secret,
+    session_sealers,
 )
-from rehab_link import new_secret, session_sealers
 from rehab_link.errors import MessageError, UnexpectedMessage
-from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
 DEFAULT_PORT = 7420
 DEFAULT_CHUNK = 16 * 1024
@@ -186,7 +188,6 @@ class DockServer:
             await conn.error(ErrorCode.BUSY, busy)
             await conn.close(linger_s=0.2)
             return
-        preauth = True
         device: str | None = None
         docking_id: int | None = None
         outcome = "error"
@@ -195,8 +196,7 @@ class DockServer:
             async with deadline(self.config.timeouts.session_s, "the docking"):
                 try:
                     device, docking_id = await self._authenticate(conn)
-                finally:
-                    preauth = False
+                finally:  # refused, cut, timed out, cancelled or through: no longer counted as authenticating
                     self._authenticated(addr)
                 self._take_over(device)
                 conn.start_keepalive()
@@ -204,17 +204,16 @@ class DockServer:
                 outcome = "complete"
         except AuthError as exc:
             self.stats.auth_refused += 1
-            LOG.warning("refused %s: %s", conn.peer, exc)
-            self._event(EventKind.AUTH_REFUSED, conn.peer, None, str(exc), limited=True)
+            self._event(EventKind.AUTH_REFUSED, conn.peer, None, f"refused {conn.peer}: {exc}", limited=True)
             await conn.error(ErrorCode.AUTH_FAILED, "authentication failed")
         except RemoteError as exc:
             self.stats.link_errors += 1
-            LOG.warning("%s (%s) closed with an error: %s", conn.peer, device or "?", exc)
-            self._event(EventKind.LINK_ERROR, conn.peer, device, str(exc), limited=docking_id is None)
+            self._event(EventKind.LINK_ERROR, conn.peer, device, f"{conn.peer} ({device or '?'}) closed with an "
+                        f"error: {exc}", limited=docking_id is None)
         except LinkError as exc:
             self.stats.link_errors += 1
-            LOG.warning("%s (%s): %s", conn.peer, device or "?", exc)
-            self._event(EventKind.LINK_ERROR, conn.peer, device, str(exc), limited=docking_id is None)
+            self._event(EventKind.LINK_ERROR, conn.peer, device, f"{conn.peer} ({device or '?'}): {exc}",
+                        limited=docking_id is None)
             await conn.error(_code(exc), str(exc))
         except asyncio.CancelledError:
             outcome = "cancelled"
@@ -222,11 +221,10 @@ class DockServer:
         except Exception as exc:  # noqa: BLE001 - a bug or a store failure ends this docking, never the server
             self.stats.internal_errors += 1
             LOG.exception("internal error with %s (%s)", conn.peer, device or "?")
-            self._event(EventKind.LINK_ERROR, conn.peer, device, f"internal error: {type(exc).__name__}: {exc}")
+            self._event(EventKind.LINK_ERROR, conn.peer, device, f"internal error: {type(exc).__name__}: {exc}",
+                        warn=False)  # logged with its traceback just above
             await conn.error(ErrorCode.INTERNAL, "internal error at the dock; retry later")
         finally:
-            if preauth:  # cancelled before the handshake ended
-                self._authenticated(addr)
             if device is not None and self._by_device.get(device) is asyncio.current_task():
                 del self._by_device[device]
             if docking_id is not None:
@@ -239,9 +237,10 @@ class DockServer:
                 self.stats.completed += 1
                 self.completed.notify_all()
 
-    def _event(self, kind: EventKind, peer: str, device: str | None, detail: str, limited: bool = False) -> None:
-        """Record an event; ``limited`` (a refusal before authentication, which anyone can cause): at most
-        ``events_per_minute`` per peer address, the rest counted into the next one written."""
+    def _event(self, kind: EventKind, peer: str, device: str | None, detail: str, limited: bool = False,
+               warn: bool = True) -> None:
+        """Log and record a refusal; ``limited`` (one before authentication, which anyone can cause): at most
+        ``events_per_minute`` per peer address, in the log and the table, the rest counted into the next one."""
         if limited:
             addr = peer.rsplit(":", 1)[0]
             now = self.clock()
@@ -258,6 +257,8 @@ class DockServer:
             if len(self._event_log) > 4096:  # bounded: forget the oldest windows
                 for key in sorted(self._event_log, key=lambda k: self._event_log[k][0])[:1024]:
                     del self._event_log[key]
+        if warn:
+            LOG.warning("%s", detail)
         with contextlib.suppress(Exception):  # the log must not turn one failure into two
             self.store.log_event(kind, peer, device, detail)
 
@@ -370,7 +371,7 @@ class DockServer:
             self.store.job_result(job.job_id, state, reason, attempt=True)
             self.store.job_progress(job.job_id, 0)
         LOG.info("%s: image %s… %s (%s)", device, job.sha256[:12], outcome.value, reason)
-        self._event(EventKind.IMAGE, "", device, f"{job.sha256} {outcome.value}: {reason}")
+        self._event(EventKind.IMAGE, "", device, f"{job.sha256} {outcome.value}: {reason}", warn=False)
         return outcome.value
 
 
