@@ -251,7 +251,9 @@ class Bootloader:
         pending = self.pending
         reverted = False
         if self.damaged:  # fail closed: no test boot from a record that cannot be trusted; the active image runs
-            return self._boot_active(reverted=False, why="")
+            result = self._boot_active(reverted=False, why="")
+            return BootResult(result.slot, result.data, result.image, False, False,
+                              f"{result.reason}; {self._damaged_message()}")
         if pending is Pending.TESTING:  # the previous test boot never confirmed: MCUboot reverts
             self._state["pending"] = Pending.NONE.value
             self._save()

@@ -133,8 +133,8 @@ def test_a_damaged_boot_record_fails_closed(tmp_path: Path, damage: str) -> None
         with pytest.raises(BootStateDamaged, match="refuses every update") as info:
             update()
         assert "\n" not in str(info.value) and "boot record" in str(info.value)
-    result = bl.boot()  # the verified active image still runs
-    assert result.slot is Slot.ACTIVE and result.data == IMG3
+    result = bl.boot()  # the verified active image still runs, and the boot says why nothing else will
+    assert result.slot is Slot.ACTIVE and result.data == IMG3 and "refuses every update" in result.reason
     assert bl.slot_image(Slot.CANDIDATE) == IMG2  # untouched
 
 
@@ -200,3 +200,17 @@ def test_flash_refuses_bad_names_and_unusable_directories(tmp_path: Path) -> Non
     file.write_text("x")
     with pytest.raises(FlashError, match="not a directory|cannot be created"):
         DirectoryFlash(file)
+
+
+def test_an_emptied_boot_record_does_not_let_a_run_install_an_older_image(tmp_path: Path) -> None:
+    """Finding 2 end to end: emptying boot.json used to reset the counter to 0.0.0, so the next run installed
+    and confirmed v1.0.0 over v2.0.0."""
+    from firmware_sim.wheelchair import Wheelchair
+
+    _confirmed_at_v3(tmp_path)
+    (tmp_path / "boot.json").write_bytes(b"")
+    (tmp_path / "boot-b.json").write_bytes(b"")
+    with Wheelchair(image=IMG1, flash=DirectoryFlash(tmp_path), trusted_keys=[KEY.public_key]) as w:
+        assert "refuses every update" in w.refused and w.boot.data is None
+    bl = loader(DirectoryFlash(tmp_path))
+    assert bl.slot_image(Slot.ACTIVE) == IMG3 and bl.boot().data == IMG3  # the newer actor still runs
