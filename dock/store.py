@@ -46,7 +46,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 from dock.store_backends import Backend, BackendError, IntegrityViolation, is_postgres, open_backend
 from dock.store_schema import MIGRATIONS, SCHEMA_VERSION
@@ -94,14 +94,20 @@ _LIST_FIELDS = {"obs", "action", "command"}
 _INT_FIELDS = {"t_us", "repetition", "step", "spikes", "time_steps", "response_us"}
 
 
-class StoredBatch(NamedTuple):
-    """What :meth:`Store.store_telemetry` did with a batch: new rows, identical rows already there, records kept
-    aside in ``telemetry_refused`` (``reasons``: one line each, in batch order)."""
+class StoredBatch(tuple):
+    """What :meth:`Store.store_telemetry` did with a batch: ``(stored, duplicates)`` as a pair (new rows, identical
+    rows already there), and ``refused``: records kept aside in ``telemetry_refused`` (``reasons``: one line each,
+    in batch order)."""
 
     stored: int
     duplicates: int
-    refused: int = 0
-    reasons: tuple[str, ...] = ()
+    refused: int
+    reasons: tuple[str, ...]
+
+    def __new__(cls, stored: int, duplicates: int, reasons: tuple[str, ...] = ()) -> StoredBatch:
+        self = super().__new__(cls, (stored, duplicates))
+        self.stored, self.duplicates, self.refused, self.reasons = stored, duplicates, len(reasons), tuple(reasons)
+        return self
 
 
 def column_problem(rec: dict[str, Any]) -> str | None:
@@ -487,7 +493,7 @@ class Store:
                      max(times) if times else None, stamp, stamp))
             self._x("UPDATE dockings SET rows_stored = rows_stored + ?, rows_duplicate = rows_duplicate + ? "
                     "WHERE docking_id = ?", (stored, duplicates, docking_id))
-        return StoredBatch(stored, duplicates, len(reasons), tuple(reasons))
+        return StoredBatch(stored, duplicates, tuple(reasons))
 
     def refused_telemetry(self, device_id: str | None = None) -> list[dict[str, Any]]:
         """Records kept aside (``telemetry_refused``), oldest first, each with ``reason`` and the ``record`` JSON."""
@@ -525,10 +531,10 @@ class Store:
         row = self._one("SELECT data FROM images WHERE sha256 = ?", (sha256,))
         return bytes(row[0]) if row else None
 
-    def queue_flash(self, device_id: str, sha256: str) -> int:
-        """Queue an image for the device's next docking; any job still queued for it is superseded. (The
-        ``force`` column is kept for old databases and always 0: no dock can override a wheelchair's
-        anti-rollback.)"""
+    def queue_flash(self, device_id: str, sha256: str, force: bool = False) -> int:
+        """Queue an image for the device's next docking; any job still queued for it is superseded. ``force`` is
+        only recorded (the ``force`` column): the link never sends it, since nothing a dock says overrides a
+        wheelchair's anti-rollback."""
         with self._tx():
             if not self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
                 raise StoreError(f"unknown device {device_id!r}; add it with 'neurehab dock add-device --id {device_id}'")
@@ -537,7 +543,7 @@ class Store:
                     "WHERE device_id = ? AND state = ?", (JobState.SUPERSEDED.value, stamp, device_id, JobState.QUEUED.value))
             row = self._one("INSERT INTO flash_jobs (device_id, sha256, force, state, queued_at, updated_at) "
                             "VALUES (?, ?, ?, ?, ?, ?) RETURNING job_id",
-                            (device_id, sha256, 0, JobState.QUEUED.value, stamp, stamp))
+                            (device_id, sha256, int(force), JobState.QUEUED.value, stamp, stamp))
             return int(row[0])
 
     def jobs(self, device_id: str | None = None) -> list[FlashJob]:

@@ -190,8 +190,12 @@ class Bootloader:
         self.flash.write(ACTIVE, bytes(data))
         return image
 
-    def write_candidate(self, data: bytes) -> LoadedImage:
-        """Verify ``data``, check it against the anti-rollback :attr:`floor`, store it in the candidate slot."""
+    def write_candidate(self, data: bytes, *, force: bool = False) -> LoadedImage:
+        """Verify ``data``, check it against the anti-rollback :attr:`floor`, store it in the candidate slot.
+
+        ``force`` changes nothing (an older image is refused all the same): it is accepted so that a caller of
+        the earlier API, which let a forced write through, gets the refusal rather than a TypeError."""
+        del force  # deliberately ignored: nothing overrides the floor
         if self.damaged:
             raise BootStateDamaged(self._damaged_message())
         image = self.verify(data)

@@ -158,9 +158,9 @@ def test_the_dialect_is_translated_in_one_place() -> None:
 
 def test_telemetry_is_stored_exactly_once(store: Store) -> None:
     d1 = store.begin_docking("chair-01", "peer")
-    assert store.store_telemetry("chair-01", d1, [rec(1), rec(2), rec(3)]) == (3, 0, 0, ())
+    assert store.store_telemetry("chair-01", d1, [rec(1), rec(2), rec(3)]) == (3, 0)
     d2 = store.begin_docking("chair-01", "peer")
-    assert store.store_telemetry("chair-01", d2, [rec(2), rec(3), rec(4, session=2)]) == (1, 2, 0, ())  # a re-sent batch
+    assert store.store_telemetry("chair-01", d2, [rec(2), rec(3), rec(4, session=2)]) == (1, 2)  # a re-sent batch
     assert store.telemetry_keys("chair-01") == [(1, 1), (1, 2), (1, 3), (2, 4)]
     rows = list(store.telemetry("chair-01"))
     assert rows[0]["obs"] == "[0.1,null]" and rows[0]["latency_us"] is None  # NaN: stored as NULL on both engines
@@ -187,7 +187,7 @@ def test_a_failing_batch_stores_nothing(store: Store) -> None:
     with pytest.raises(IntegrityViolation):
         store.store_telemetry("nobody", d, [rec(1)])  # foreign key: not a registered device
     assert list(store.telemetry()) == [] and store.sessions() == []
-    assert store.store_telemetry("chair-01", d, [rec(1)]) == (1, 0, 0, ())  # the connection is usable afterwards
+    assert store.store_telemetry("chair-01", d, [rec(1)]) == (1, 0)  # the connection is usable afterwards
 
 
 @pytest.mark.parametrize("bad, words", [

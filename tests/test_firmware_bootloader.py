@@ -91,8 +91,8 @@ def test_version_counter_refuses_rollback_and_nothing_overrides_it() -> None:
     with pytest.raises(RollbackRefused, match="older than the anti-rollback floor 2.0.0"):
         bl.write_candidate(IMG1)
     assert bl.slot_image(Slot.CANDIDATE) is None
-    with pytest.raises(TypeError):
-        bl.write_candidate(IMG1, force=True)  # no override exists
+    with pytest.raises(RollbackRefused):
+        bl.write_candidate(IMG1, force=True)  # no override exists: "force" is refused all the same
     assert bl.slot_image(Slot.CANDIDATE) is None
 
 

@@ -572,3 +572,18 @@ def test_an_unknown_id_and_a_wrong_key_get_the_same_answers(tmp_path: Path) -> N
             assert "wrong key" in details[0] and "unknown device 'chair-99'" in details[1]  # the log knows why
 
     run(scenario())
+
+
+def test_a_job_queued_with_force_still_cannot_downgrade(tmp_path: Path) -> None:
+    """Finding 1's second half at the dock's own hand: a job marked force (the old override) is offered like any
+    other, and the wheelchair's floor refuses the older image."""
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            flash = d.device(active=IMG_B)
+            d.store.add_image(sha(OLD), OLD, "0.9.0", "k")
+            d.store.queue_flash("chair-01", sha(OLD), force=True)
+            report = await d.dock(flash)
+            assert report.image_outcome == "refused" and "anti-rollback" in report.image_reason
+            assert slots(flash) == (IMG_B, None, Pending.NONE)
+
+    run(scenario())
