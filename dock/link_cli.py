@@ -3,16 +3,17 @@
 Usage::
 
     neurehab dock serve --db FILE|postgresql://… [--listen HOST:PORT] [--chunk-size N] [--exit-after N]
+                        [--max-connections N] [--max-preauth N] [--max-preauth-per-peer N] [--preauth-timeout S]
     neurehab dock add-device --db FILE --id ID (--state-dir DIR | --identity-out FILE) [--label TEXT] [--force]
     neurehab dock devices --db FILE [--json]
     neurehab dock sessions --db FILE [--device ID] [--json]
     neurehab dock export-telemetry --db FILE [--format csv|parquet] [--device ID] [--out FILE]
-    neurehab dock flash FILE --device ID --db FILE [--force] [--trusted-key KEY.pub] [--report DIR [--force-report]]
+    neurehab dock flash FILE --device ID --db FILE [--trusted-key KEY.pub] [--report DIR [--force-report]]
                         [--actor RUN_DIR]
     neurehab dock finetune (--device ID | --all) --db FILE|URL --key KEY [--steps N] [--seed S]   (dock.finetune)
 
-``serve`` listens on loopback (``127.0.0.1:7420``) unless ``--listen`` says otherwise; the link is
-authenticated, not encrypted, so listen beyond loopback only on a network you trust. It stops on SIGINT /
+``serve`` listens on loopback (``127.0.0.1:7420``) unless ``--listen`` says otherwise; every frame after the
+handshake is authenticated and encrypted (``docs/link-protocol.md``). It stops on SIGINT /
 SIGTERM, or after ``--exit-after`` completed dockings. ``add-device`` makes the device's secret and writes
 the wheelchair's identity file into its ``--state-dir`` (the emulated flash) or to ``--identity-out``.
 ``flash`` verifies the image (hash and Ed25519 signature; with ``--trusted-key``, the signer too) and queues
@@ -37,7 +38,9 @@ from typing import Any
 
 from dock.store import TELEMETRY_FIELDS, JobState, Store, StoreError
 from rehab_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
-from rehab_link.messages import DEVICE_ID
+from rehab_link.provision import TRUSTED_KEYS_BLOB, merge_trusted_keys
+from neuromorphic_coproc.keys import key_id_hex
+from rehab_link.messages import DEVICE_ID, session_ordinal
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
 CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
@@ -103,14 +106,23 @@ def serve_main(argv: list[str]) -> int:
     ap.add_argument("--chunk-size", type=_positive, default=16 * 1024, help="image bytes per chunk (default 16384)")
     ap.add_argument("--idle-timeout", type=_seconds, default=30.0, help="seconds a docked wheelchair may stay silent (default 30)")
     ap.add_argument("--max-connections", type=_positive, default=512, help="concurrent dockings (default 512)")
+    ap.add_argument("--max-preauth", type=_positive, default=128,
+                    help="connections still authenticating at once, in all (default 128)")
+    ap.add_argument("--max-preauth-per-peer", type=_positive, default=32,
+                    help="connections still authenticating at once from one address (default 32)")
+    ap.add_argument("--preauth-timeout", type=_seconds, default=5.0,
+                    help="seconds a connection has to authenticate (default 5)")
     ap.add_argument("--exit-after", type=_positive, default=None, metavar="N", help="stop after N completed dockings")
     ap.add_argument("--quiet", action="store_true", help="log warnings only")
     ns = ap.parse_args(argv)
     try:
         host, port = parse_hostport(ns.listen)
         config = ServerConfig(host=host, port=port, chunk_size=ns.chunk_size, max_connections=ns.max_connections,
-                              timeouts=Timeouts(idle_s=ns.idle_timeout,
-                                                  keepalive_s=min(Timeouts().keepalive_s, ns.idle_timeout / 4)))
+                              max_preauth=ns.max_preauth, max_preauth_per_peer=ns.max_preauth_per_peer,
+                              preauth_s=ns.preauth_timeout,
+                              timeouts=Timeouts(handshake_s=max(Timeouts().handshake_s, ns.preauth_timeout),
+                                                idle_s=ns.idle_timeout,
+                                                keepalive_s=min(Timeouts().keepalive_s, ns.idle_timeout / 4)))
         store = Store(ns.db)
     except (ValueError, StoreError) as exc:
         return _fail(prog, exc)
@@ -134,8 +146,6 @@ async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, d
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):  # before the line below: whoever reads it may stop us at once
         loop.add_signal_handler(sig, stop.set)
-    if host not in ("127.0.0.1", "::1", "localhost"):
-        print(f"{prog}: warning: listening on {host}: the link is authenticated but not encrypted", file=sys.stderr)
     print(f"{prog}: listening on {host}:{port} (database {db})", flush=True)
     waiters = [asyncio.create_task(stop.wait())]
     if exit_after is not None:
@@ -162,30 +172,53 @@ def add_device_main(argv: list[str]) -> int:
     where.add_argument("--state-dir", type=Path, help=f"the wheelchair's emulated flash: writes {IDENTITY_BLOB} there")
     where.add_argument("--identity-out", type=Path, help="write the identity file here instead")
     ap.add_argument("--force", action="store_true", help="replace an identity file already there")
+    ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
+                    help="the public key of the dock that signs this wheelchair's images (repeatable): provisioned into "
+                         f"its --state-dir ({TRUSTED_KEYS_BLOB}, added to any there) and what 'dock flash' checks by")
     ns = ap.parse_args(argv)
+    from envs.config import ConfigError, read_user_file
+    from neuromorphic_coproc import CoprocError
+    from neuromorphic_coproc.keys import parse_public_key
+
     target = ns.identity_out if ns.identity_out is not None else ns.state_dir / IDENTITY_BLOB
+    keys_blob = ns.state_dir / TRUSTED_KEYS_BLOB if ns.state_dir is not None else None
     try:
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        if keys and keys_blob is None:
+            raise UsageError("--trusted-key provisions keys into the wheelchair's --state-dir; give --state-dir")
         if target.exists() and not ns.force:
             raise UsageError(f"{str(target)!r} already holds an identity; pass --force to replace it")
         target.parent.mkdir(parents=True, exist_ok=True)
         identity = Identity(ns.id, new_secret())
+        keys_text = None
+        if keys_blob is not None and keys:  # added to any keys already provisioned there, never replacing them
+            old = read_user_file(keys_blob, "trusted keys", 1 << 20) if keys_blob.exists() else None
+            keys_text = merge_trusted_keys(old, keys, str(keys_blob))
         with Store(ns.db) as store:
-            store.add_device(ns.id, identity.secret, ns.label)
+            store.add_device(ns.id, identity.secret, ns.label, keys)
             try:
-                tmp = target.with_name(target.name + ".tmp")
-                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-                with os.fdopen(fd, "wb") as fh:
-                    fh.write(identity.to_json())
-                os.replace(tmp, target)
+                _write_private(target, identity.to_json())
+                if keys_text is not None:
+                    _write_private(keys_blob, keys_text)
             except OSError:
                 store.remove_device(ns.id)  # no half-provisioned device
                 raise
-    except (UsageError, StoreError, IdentityError) as exc:
+    except (UsageError, StoreError, IdentityError, ConfigError, CoprocError) as exc:
         return _fail(prog, exc)
     except OSError as exc:
         return _fail(prog, f"cannot write {str(target)!r}: {exc.strerror or exc}")
-    print(json.dumps({"device_id": ns.id, "identity": str(target), "db": str(ns.db)}))
+    print(json.dumps({"device_id": ns.id, "identity": str(target), "db": str(ns.db),
+                      "trusted_keys": [key_id_hex(k) for k in keys]}))
     return 0
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    """Write ``path`` atomically, mode 0600."""
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
 
 
 def devices_main(argv: list[str]) -> int:
@@ -240,14 +273,14 @@ def sessions_main(argv: list[str]) -> int:
             rows = store.sessions(ns.device)
     except StoreError as exc:
         return _fail(prog, exc)
-    if ns.json:
-        print(json.dumps([vars(r) for r in rows], indent=2))
+    if ns.json:  # "boot": the wheelchair's boot number inside the session id (rehab_link.messages)
+        print(json.dumps([{**vars(r), "boot": session_ordinal(r.session)} for r in rows], indent=2))
         return 0
     if not rows:
         print("no sessions uploaded yet")
         return 0
-    _print_table(["device", "session", "rows", "seq", "kernel time (s)", "last upload"],
-                 [[r.device_id, r.session, r.rows, f"{r.first_seq}-{r.last_seq}",
+    _print_table(["device", "boot", "session", "rows", "seq", "kernel time (s)", "last upload"],
+                 [[r.device_id, session_ordinal(r.session), r.session, r.rows, f"{r.first_seq}-{r.last_seq}",
                    None if r.first_t_us is None else f"{r.first_t_us / 1e6:.2f}-{(r.last_t_us or 0) / 1e6:.2f}",
                    r.last_uploaded_at] for r in rows])
     return 0
@@ -312,17 +345,23 @@ def _write_parquet(rows: Any, out: Path) -> int:  # pyarrow: the 'parquet' extra
 
 # ------------------------------------------------------------------------------------------------ flash
 def flash_main(argv: list[str]) -> int:
-    from neuromorphic_coproc import CoprocError, ImageError, load_image, load_public_key
-    from neuromorphic_coproc.keys import key_id_hex
+    from envs.config import ConfigError, read_user_file
+    from neuromorphic_coproc import CoprocError, ImageError, load_image
+    from dock.image_run import ENV_METADATA_KEY
+    from envs import DYNAMIC_ID, KINEMATIC_ID
+    from neuromorphic_coproc.keys import parse_public_key
+    from rehab_link import MAX_IMAGE
+
+    WHEELCHAIR_ENVS = (KINEMATIC_ID, DYNAMIC_ID)
 
     prog = "neurehab dock flash"
     ap = argparse.ArgumentParser(prog=prog, description="Queue a signed actor image for a wheelchair's next docking.")
     ap.add_argument("image", type=Path, metavar="FILE", help="the image (from 'neurehab export')")
     ap.add_argument("--device", type=_device_id, required=True, help="the wheelchair's device id")
     _db_arg(ap)
-    ap.add_argument("--force", action="store_true", help="let the wheelchair take an older version (anti-rollback override)")
     ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
-                    help="require the image to be signed by this key (repeatable)")
+                    help="a key the image may be signed by (repeatable), besides those provisioned into the device at "
+                         "add-device; with neither, the image is refused")
     ap.add_argument("--report", type=Path, default=None, metavar="DIR", help="refuse the image (exit 1) if this "
                     "'neurehab report --budget' folder fails its budget or measured another image")
     ap.add_argument("--force-report", action="store_true", help="queue the image even though --report refuses it")
@@ -330,16 +369,25 @@ def flash_main(argv: list[str]) -> int:
                     "exported from: its actor is stored with the image, so 'neurehab dock finetune' can continue it")
     ns = ap.parse_args(argv)
     try:
-        data = ns.image.read_bytes()
-        keys = [load_public_key(k) for k in ns.trusted_key] or None
-    except OSError as exc:
-        return _fail(prog, f"cannot read {str(exc.filename)!r}: {exc.strerror or exc}")
-    except CoprocError as exc:
+        data = read_user_file(ns.image, "image", MAX_IMAGE)
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        with Store(ns.db, create=False) as store:
+            if not store.has_device(ns.device):
+                raise StoreError(f"unknown device {ns.device!r}; add it with 'neurehab dock add-device --id {ns.device}'")
+            keys += [k for k in store.device_keys(ns.device) if k not in keys]
+        if not keys:  # a trust decision is required: never "any signer"
+            raise UsageError(f"no trusted key for {ns.device!r}: pass --trusted-key KEY.pub (the key the wheelchair "
+                             "trusts), or provision it with 'neurehab dock add-device --trusted-key'")
+    except (ConfigError, CoprocError, StoreError, UsageError) as exc:
         return _fail(prog, exc)
     try:
         image = load_image(data, keys)
     except ImageError as exc:
         return _fail(prog, f"image {str(ns.image)!r} refused: {exc}", 1)
+    env = (image.description.get("metadata") or {}).get(ENV_METADATA_KEY)
+    if env not in WHEELCHAIR_ENVS:  # a wheelchair runs KENV or DENV actors only: anything else could never pass its test
+        return _fail(prog, f"image {str(ns.image)!r} refused: it was exported for env {env!r}; a wheelchair runs "
+                           f"{' or '.join(WHEELCHAIR_ENVS)} actors", 1)
     if ns.report is not None:
         from dock.report.gate import GateError, refusal
         try:
@@ -359,15 +407,13 @@ def flash_main(argv: list[str]) -> int:
             return _fail(prog, exc)
     try:
         with Store(ns.db, create=False) as store:
-            if not store.has_device(ns.device):
-                raise StoreError(f"unknown device {ns.device!r}; add it with 'neurehab dock add-device --id {ns.device}'")
             store.add_image(sha, data, str(image.header.version), key_id_hex(image.public_key), str(ns.image))
             if actor is not None:
                 store.add_actor(sha, actor.run_config, actor.weights, critics=actor.critics, source=str(ns.actor))
-            job = store.queue_flash(ns.device, sha, ns.force)
+            job = store.queue_flash(ns.device, sha)
     except StoreError as exc:
         return _fail(prog, exc)
     print(json.dumps({"job_id": job, "device_id": ns.device, "sha256": sha, "version": str(image.header.version),
-                      "bytes": len(data), "key_id": key_id_hex(image.public_key), "force": ns.force,
+                      "bytes": len(data), "key_id": key_id_hex(image.public_key),
                       "state": JobState.QUEUED.value}))
     return 0

@@ -12,7 +12,8 @@ and checks the dock's proof in turn (:mod:`rehab_link.auth`), then
 3. receives an offered image in chunks into the flash (``link-rx.part``, progress in ``link-rx.json``),
    resuming from the offset it has after an interruption or a restart. Once whole, the bytes must hash to
    the offered SHA-256; then :meth:`~firmware_sim.bootloader.Bootloader.write_candidate` verifies hash,
-   signature, trusted key, version (anti-rollback unless the dock forces it) and fit to the chip profile, and
+   signature, trusted key, version (anti-rollback: nothing the dock sends can override it) and fit to the chip
+   profile, and
    :meth:`~firmware_sim.bootloader.Bootloader.request_test` asks for a test boot. The switch is the next boot
    — a safe point, between sessions; self-check, confirm and revert stay the bootloader's and the
    wheelchair's. A refused or corrupt image is discarded and changes no slot: the previous actor stays.
@@ -62,8 +63,11 @@ from rehab_link import (
     new_nonce,
     parse_hostport,
 )
+from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
+from rehab_link import session_sealers
 from rehab_link.errors import LinkClosed, LinkTimeout, MessageError, UnexpectedMessage
 from rehab_link.messages import MAX_BATCH_RECORDS
+from rehab_link.messages import record as record_key
 from firmware_sim.bootloader import Bootloader, Pending, Slot
 from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import Flash
@@ -100,6 +104,11 @@ class DockReport:
     telemetry_sent: int = 0
     telemetry_stored: int = 0
     telemetry_duplicates: int = 0
+    #: Records the dock kept aside with a reason (a value outside the protocol's limits, a key reused with other
+    #: content): stored there, not in its telemetry table; erased here like the others.
+    telemetry_refused: int = 0
+    #: Records in flash without a usable (session, seq) key: not sent (they would fail the whole batch).
+    telemetry_unsendable: int = 0
     batches: int = 0
     acked_up_to: int = 0
     image_sha256: str | None = None
@@ -139,7 +148,7 @@ class ImageReceiver:
         except (UnicodeDecodeError, ValueError):
             return None
         ok = isinstance(meta, dict) and all(isinstance(meta.get(k), t) for k, t in
-                                            (("sha256", str), ("size", int), ("offset", int), ("force", bool)))
+                                            (("sha256", str), ("size", int), ("offset", int)))
         return meta if ok else None
 
     def _write_meta(self, meta: dict[str, Any]) -> None:
@@ -156,7 +165,7 @@ class ImageReceiver:
             return None, 0
         return meta["sha256"], min(meta["offset"], len(self.flash.read(RX_PART) or b""))
 
-    def offer(self, sha256: str, size: int, version: str, force: bool) -> Reply:
+    def offer(self, sha256: str, size: int, version: str) -> Reply:
         bl = self.bootloader
         if sha256 == sha256_hex(bl.slot_image(Slot.ACTIVE)):
             self.discard()
@@ -173,8 +182,8 @@ class ImageReceiver:
             offset = min(meta["offset"], len(part))
             if len(part) != offset:  # a chunk appended but not yet counted (power cut): drop the tail
                 self.flash.write(RX_PART, part[:offset])
-            if meta["offset"] != offset or meta["force"] != force:
-                self._write_meta({**meta, "offset": offset, "force": force})
+            if meta["offset"] != offset:
+                self._write_meta({**meta, "offset": offset})
         else:
             if sha256 == sha256_hex(candidate):  # the bytes are already in the candidate slot: test them again
                 self.flash.write(RX_PART, candidate or b"")
@@ -182,7 +191,7 @@ class ImageReceiver:
             else:
                 self.flash.write(RX_PART, b"")
                 offset = 0
-            self._write_meta({"sha256": sha256, "size": size, "offset": offset, "force": force, "version": version})
+            self._write_meta({"sha256": sha256, "size": size, "offset": offset, "version": version})
         return self._finish() if offset >= size else Reply(offset=offset)
 
     def chunk(self, sha256: str, offset: int, data: bytes) -> Reply:
@@ -209,7 +218,7 @@ class ImageReceiver:
             return Reply(outcome=ImageOutcome.CORRUPT,
                          reason=f"received bytes hash to {got[:16]}…, the offer said {meta['sha256'][:16]}…; discarded")
         try:
-            image = self.bootloader.write_candidate(data, force=bool(meta["force"]))
+            image = self.bootloader.write_candidate(data)  # anti-rollback is the bootloader's: no dock overrides it
             self.bootloader.request_test()
         except ImageError as exc:
             self.discard()
@@ -288,6 +297,9 @@ class DockClient:
             if not check_mac(ident.secret, Role.DOCK, ident.device_id, nonce, server_nonce, welcome["mac"]):
                 await conn.error(ErrorCode.AUTH_FAILED, "authentication failed")
                 raise AuthError("the dock could not prove it holds this wheelchair's secret: not our dock")
+            # Every later frame, both ways, is sealed with this connection's keys (rehab_link.secure).
+            conn.secure(*session_sealers(ident.secret, ident.device_id, nonce, server_nonce, Role.WHEELCHAIR,
+                                         ChaCha20Poly1305))
         return int(welcome["docking_id"])
 
     def _status(self) -> Message:
@@ -305,20 +317,28 @@ class DockClient:
                     partial_sha256=partial_sha, partial_offset=partial_offset, unsent=len(self.telemetry.unsent()))
 
     async def _upload(self, conn: Connection, report: DockReport) -> None:
-        records = [r if "session" in r else {**r, "session": 0} for r in self.telemetry.unsent()]
+        records = []
+        for r in self.telemetry.unsent():
+            r = r if "session" in r else {**r, "session": 0}
+            try:
+                records.append(record_key("record", r))
+            except MessageError:  # no usable (session, seq) key (a damaged log): kept in flash, never blocks the rest
+                report.telemetry_unsendable += 1
         for i, batch in enumerate(batches(records, self.batch_records)):
             await conn.send(make(MessageType.TELEMETRY_BATCH, batch=i, records=batch))
             ack = await conn.recv(MessageType.TELEMETRY_ACK)
             last = batch[-1]["seq"]
-            if ack["batch"] != i or ack["up_to_seq"] != last or ack["stored"] + ack["duplicates"] != len(batch):
+            counted = ack["stored"] + ack["duplicates"] + ack["refused"]
+            if ack["batch"] != i or ack["up_to_seq"] != last or counted != len(batch):
                 raise UnexpectedMessage(f"TELEMETRY_ACK for batch {ack['batch']} up to {ack['up_to_seq']} "
-                                        f"({ack['stored']} stored + {ack['duplicates']} duplicates), expected batch {i} "
-                                        f"up to {last} ({len(batch)} records): nothing erased")
+                                        f"({ack['stored']} stored + {ack['duplicates']} duplicates + {ack['refused']} "
+                                        f"refused), expected batch {i} up to {last} ({len(batch)} records): nothing erased")
             self.telemetry.acknowledge(last)  # only now: the dock committed these rows
             report.batches += 1
             report.telemetry_sent += len(batch)
             report.telemetry_stored += int(ack["stored"])
             report.telemetry_duplicates += int(ack["duplicates"])
+            report.telemetry_refused += int(ack["refused"])
             report.acked_up_to = last
         await conn.send(make(MessageType.TELEMETRY_DONE))
 
@@ -329,7 +349,7 @@ class DockClient:
                 return
             sha = str(msg["sha256"])
             report.image_sha256 = sha
-            reply = self.receiver.offer(sha, int(msg["size"]), str(msg["version"]), bool(msg["force"]))
+            reply = self.receiver.offer(sha, int(msg["size"]), str(msg["version"]))
             if reply.outcome is None:
                 report.resumed_from = reply.offset
             while reply.outcome is None:
@@ -388,7 +408,8 @@ def summary_line(report: DockReport) -> str:
     """One line for a person: what the docking did."""
     parts = [f"docked (docking {report.docking_id}, {report.attempts} connection{'s' * (report.attempts != 1)})",
              f"telemetry: {report.telemetry_sent} records sent in {report.batches} batches, "
-             f"{report.telemetry_stored} new at the dock, {report.telemetry_duplicates} already there"]
+             f"{report.telemetry_stored} new at the dock, {report.telemetry_duplicates} already there"
+             + (f", {report.telemetry_refused} kept aside by the dock with a reason" if report.telemetry_refused else "")]
     if report.image_outcome is not None:
         sha = (report.image_sha256 or "")[:12]
         parts.append(f"image {sha}… {report.image_outcome}" + (f" (version {report.image_version})" if report.image_version else "")
@@ -424,10 +445,12 @@ def dock_between_sessions(prog: str, address: str, flash: Flash, trusted_keys: S
     first. A dock that cannot be reached or refuses is reported in one line and the wheelchair carries on."""
     from neuromorphic_coproc import load_profile
 
+    from firmware_sim.trust import chair_keys
+
     host, port = check_dock_option(address, flash)
     if telemetry is not None:
         telemetry.flush()  # what is still in RAM goes to flash before it is uploaded (as at power-down)
-    bootloader = Bootloader(flash, trusted_keys, load_profile(profile))
+    bootloader = Bootloader(flash, chair_keys(flash, trusted_keys), load_profile(profile))
     try:
         report = dock(flash, bootloader, host, port, attempts=2, retry_delay_s=0.5)
     except LinkError as exc:
@@ -440,16 +463,20 @@ def dock_between_sessions(prog: str, address: str, flash: Flash, trusted_keys: S
 # ---------------------------------------------------------------------------------------------- command
 def main(argv: list[str] | None = None) -> int:
     """``python -m firmware_sim.link --dock HOST:PORT --state-dir DIR``: dock once, print what happened."""
+    from envs.config import ConfigError, read_user_file
     from firmware_sim.flash import DirectoryFlash
-    from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY
-    from neuromorphic_coproc import CoprocError, load_profile, load_public_key
+    from firmware_sim.trust import chair_keys
+    from firmware_sim.wheelchair import DEFAULT_PROFILE
+    from neuromorphic_coproc import CoprocError, load_profile
+    from neuromorphic_coproc.keys import parse_public_key
 
     prog = "python -m firmware_sim.link"
     ap = argparse.ArgumentParser(prog=prog, description="Dock the emulated wheelchair once: upload telemetry, receive a queued image.")
     ap.add_argument("--dock", required=True, metavar="HOST:PORT", help="the dock's address (neurehab dock serve --listen)")
     ap.add_argument("--state-dir", type=Path, required=True, help="the wheelchair's emulated flash (identity, slots, telemetry)")
     ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
-                    help="public key images must be signed by (repeatable; default: the shipped key)")
+                    help="a public key images may be signed by, added to the shipped key and the provisioned ones "
+                         "(repeatable)")
     ap.add_argument("--profile", default=DEFAULT_PROFILE, help=f"chip profile images must fit (default {DEFAULT_PROFILE})")
     ap.add_argument("--attempts", type=int, default=3, help="connections to try after a cut or timeout (default 3)")
     ap.add_argument("--json", action="store_true", help="print the docking report as JSON")
@@ -459,10 +486,10 @@ def main(argv: list[str] | None = None) -> int:
         if not 1 <= ns.attempts <= 100:
             raise ValueError(f"--attempts {ns.attempts} must be 1 to 100")
         flash = DirectoryFlash(ns.state_dir)
-        keys = [load_public_key(k) for k in ns.trusted_key] if ns.trusted_key else [load_public_key(SHIPPED_KEY)]
+        keys = chair_keys(flash, [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key])
         bootloader = Bootloader(flash, keys, load_profile(ns.profile))
         load_identity(flash)
-    except (ValueError, FirmwareError, CoprocError, IdentityError, OSError) as exc:
+    except (ValueError, FirmwareError, CoprocError, IdentityError, ConfigError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     try:
@@ -470,6 +497,9 @@ def main(argv: list[str] | None = None) -> int:
     except LinkError as exc:
         print(f"{prog}: docking failed: {exc}", file=sys.stderr)
         return 1
+    except FirmwareError as exc:  # the flash itself (a blob that is a directory): nothing was erased
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(report.to_dict(), sort_keys=True) if ns.json else summary_line(report))
     return 1 if report.image_outcome in (ImageOutcome.REFUSED.value, ImageOutcome.CORRUPT.value) else 0
 
