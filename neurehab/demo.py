@@ -37,7 +37,7 @@ DEMO_DEVICE = "chair-1"
 DEMO_PATIENT = "fatigue"  # not the training patient: what fine-tuning is for
 DEMO_EXERCISE = "shoulder-flexion-quick"
 #: the shipped HSAC actor the demo starts from, per env (``--env``): the generic actors trained on the population
-SHIPPED_RUNS = {"kenv": "kenv-hsac-s1", "denv": "denv-hsac-clinic-s1"}
+SHIPPED_RUNS = {"kenv": "kenv-hsac-clinic-s1", "denv": "denv-hsac-clinic-s1"}
 
 
 class Stages:
