@@ -62,9 +62,9 @@ def test_a_firmware_task_fault_exits_5_and_the_summary_names_it(tmp_path: Path, 
     out = capsys.readouterr().out
     s = json.loads(out_json.read_text())
     (fault,) = s["faults"]
-    assert fault["source"] == "control" and fault["exception"] == "IsADirectoryError"
-    assert "faults: 1" in out and "control raised IsADirectoryError" in out
-    assert "outcome: fault (exit 5): control raised IsADirectoryError" in out
+    assert fault["source"] == "control" and fault["exception"] == "FlashError"
+    assert "faults: 1" in out and "control raised FlashError" in out
+    assert "outcome: fault (exit 5): control raised FlashError" in out
     assert not s["safety"]["enable_line_high"]  # the fault handler dropped the drive's enable
     assert s["protective_stops"][0]["cause"] == "internal_fault"
 
