@@ -135,6 +135,18 @@ def normalised(ret: float, ref: tuple[float, float] | None) -> float | None:
     return (ret - ref[0]) / (ref[1] - ref[0])
 
 
+def _run_references(meta: dict[str, Any], episodes: int, seed: int) -> tuple[float, float]:
+    """(constant, tracking) mean returns on the run's own env and patients, seeds ``seed …``."""
+    from dock.runs import make_run_env
+    from envs.controllers import make_controller, rollout
+
+    env = make_run_env(meta)
+    means = [sum(rollout(env, make_controller(name, env), seed + i)[0] for i in range(episodes)) / episodes
+             for name in ("constant", "tracking")]
+    env.close()
+    return means[0], means[1]
+
+
 def decrement(value: float | None, base: float | None) -> float | None:
     """100·(1 − value / base): the % saved against the baseline (None when either is missing or base is 0)."""
     if value is None or base is None or base == 0:
@@ -304,6 +316,10 @@ def make_table(asac_dir: Path, hsac_dir: Path, *, episodes: int = DEFAULT_EPISOD
     env_name = str(meta["env"]).lower()
     ref = reference_means(env_name, reference)
     notes: list[str] = []
+    if (meta.get("train") or {}).get("patient"):  # a population's run: its own episodes' references, not constant's
+        ref = _run_references(meta, episodes, seed)
+        notes.append(f"normalised against the constant and tracking controllers on the same {episodes} episodes of "
+                     f"the run's patients ({meta['train']['patient']}), not the constant patient's references")
 
     rows = [_ann_row(asac_dir, episodes, seed)] if ann else []
     if not ann:

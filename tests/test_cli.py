@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 from neurehab.cli import SUBCOMMANDS, main
+from neurehab.demo import SHIPPED_RUNS
 
 
 def test_help_lists_every_subcommand(capsys):
@@ -36,7 +37,23 @@ def test_demo_runs_the_closed_loop_on_shipped_actors(capsys, tmp_path):
     assert "test boot of the candidate image, confirmed" in out  # the dock's image was flashed and confirmed
     assert "against the 16-step Leaky baseline" in out and "per RL step: spikes" in out
     for name in ("dock.db", "dock.key", "dock.key.pub", "kenv-leaky-T16.img", "kenv-optimised.img", "session-1.json",
-                 "session-2.json", "report/report.html", "report/report.md", "runs/kenv-hsac-s1/spttq/choice.json"):
+                 "session-2.json", "report/report.html", "report/report.md",
+                 f"runs/{SHIPPED_RUNS['kenv']}/spttq/choice.json"):
         assert (out_dir / name).is_file(), name
     rows = int(out.split("telemetry rows stored at the dock: ")[1].split()[0])
     assert rows == 2 * 750  # two sessions of one 750-step KENV repetition each, stored once
+
+def test_the_denv_demo_closes_the_loop_on_a_resisting_patient(tmp_path, capsys) -> None:
+    """``neurehab demo --env denv``: the population actor reaches the target on ``resistance`` (the constant-trained
+    actor hovered there), the dock fine-tunes it from the DENV upload, and both sessions report a return and score."""
+    out_dir = tmp_path / "demo"
+    assert main(["demo", "--env", "denv", "--patient", "resistance", "--out", str(out_dir), "--episodes", "1",
+                 "--finetune-steps", "100"]) == 0
+    out = capsys.readouterr().out
+    assert "test boot of the candidate image, confirmed" in out
+    for i in (1, 2):
+        session = json.loads((out_dir / f"session-{i}.json").read_text())["session"]
+        assert session["repetitions_done"] == session["repetitions_target"] == 1
+        assert len(session["returns"]) == 1 and len(session["scores"]) == 1
+    finetune = json.loads((out_dir / "finetune" / "finetune.json").read_text())
+    assert finetune["fit"]["profile"]["kind"] == "resistance" and finetune["transitions_seeded"] > 0
