@@ -5,7 +5,7 @@ seed: 1
 device: cpu
 ann_matmul: bfloat16
 train:
-  total_steps: 100000
+  total_steps: 150000
   buffer_size: 60000
   gamma: 0.99
   tau: 0.005

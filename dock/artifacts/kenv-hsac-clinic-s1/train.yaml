@@ -1,5 +1,5 @@
 # The exact training config of this artefact (the 'train' section of config.yaml).
-total_steps: 100000
+total_steps: 150000
 buffer_size: 60000
 gamma: 0.99
 tau: 0.005
