@@ -63,6 +63,7 @@ from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from firmware_sim.bus_timing import (
     INTERMISSION_BITS,
@@ -199,7 +200,7 @@ class NodePort:
         if frame not in self._sends:
             sender = info(frame).sender
             raise SenderError(f"{self.node.value} cannot send {frame.value}: the DBC's sender is {sender.value}")
-        msg = encode(frame, signals)
+        msg = encode(frame, signals, local=self.bus._local)
         return self.bus._enqueue(msg, self)
 
     @property
@@ -251,6 +252,11 @@ class CanBus:
                 self._shutdown_wire()
                 raise
             self._listeners.append(self._writer.on_message_received)
+        # Frames stay in this process (no log writer, an in-process wire): the DBC layouts checked against
+        # cantools encode them (frames.encode(local=True)); cantools encodes wherever bytes leave the process.
+        self._local = self._writer is None and isinstance(self._wire, VirtualBus)
+        # bus time of each (shared) FrameBits at this bit rate: (to EOF, total) in µs
+        self._times: dict[FrameBits, tuple[int, int]] = {}
         self._poll_timer: Timer | None = None
         poll = self.config.resolved_poll_us
         if poll:
@@ -381,11 +387,13 @@ class CanBus:
                 heapq.heappush(self._pending, (nxt.arbitration_id + (0x2000_0000 if nxt.is_extended_id else 0),
                                                next(self._seq), nxt, None))
         bits = message_bits(msg, self.stuffing)
+        times = self._times.get(bits)
+        if times is None:
+            times = self._bus_times(bits)
         now = self.kernel.now
-        t_free = now + bits_to_us(bits.total, self.bitrate)
+        t_free = now + times[1]
         self._busy_until = t_free
-        self.kernel.call_at(now + bits_to_us(bits.to_eof, self.bitrate), self._complete, msg, port, bits, t_free,
-                            name="can-frame")
+        self.kernel.call_at(now + times[0], self._complete, msg, port, bits, t_free, name="can-frame")
 
     def _complete(self, msg: can.Message, port: NodePort | None, bits: FrameBits, t_free: int) -> None:
         if self._closed:
@@ -398,10 +406,13 @@ class CanBus:
         self.counters.frames += 1
         if port is not None:
             port.counters.tx += 1
-            port.errors.transmit_ok()
+            e = port.errors
+            if e.tec:
+                e.transmit_ok()
         for p in self._ports.values():
-            if p is not port and not p.errors.bus_off_state:
-                p.errors.receive_ok()
+            e = p.errors
+            if e.rec and p is not port and not e.bus_off_state:  # receive_ok() changes only a nonzero REC
+                e.receive_ok()
         self._account(msg.arbitration_id, bits)
         try:
             self._wire.send(msg)
@@ -412,7 +423,7 @@ class CanBus:
             fn(msg)
         if self._observers:
             sender = None if port is None else port.node
-            busy = bits_to_us(bits.total, self.bitrate)
+            busy = self._bus_times(bits)[1]
             for ob in self._observers:
                 ob(msg, sender, busy)
         self._deliver(msg, port, now)
@@ -471,13 +482,20 @@ class CanBus:
         else:
             self._scheduled = False
 
+    def _bus_times(self, bits: FrameBits) -> tuple[int, int]:
+        """(µs to the end of EOF, µs on the bus with the intermission) of ``bits`` at this bit rate."""
+        times = self._times.get(bits)
+        if times is None:
+            times = self._times[bits] = (bits_to_us(bits.to_eof, self.bitrate), bits_to_us(bits.total, self.bitrate))
+        return times
+
     def _account(self, frame_id: int, bits: FrameBits) -> None:
         entry = self._load.get(frame_id)
         if entry is None:
             entry = self._load[frame_id] = [0, 0, 0]
         entry[0] += 1
         entry[1] += bits.total
-        entry[2] += bits_to_us(bits.total, self.bitrate)
+        entry[2] += self._bus_times(bits)[1]
 
     def _deliver(self, msg: can.Message, sender: NodePort | None, now: int) -> None:
         error = None

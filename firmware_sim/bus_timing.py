@@ -256,9 +256,41 @@ def _bits(stuffable: int, stuff: int) -> FrameBits:
 # The same (id, data) always has the same stuff bits: periodic frames repeat their payloads (heartbeats, idle
 # status frames), so the exact count is kept for the most recent payloads. Bounded, so a long run cannot grow it;
 # typed, so an id of the wrong type is still refused by _header rather than hitting an int's entry.
+# The stuffing state machine and the CRC register after the 19 header bits, per (id, DLC): the header is the
+# same for every frame of an identifier, so only the data bytes and the CRC are run through per frame.
+_HEADER_STUFF: dict[tuple[int, int], tuple[int, int, int]] = {}
+
+
+def _header_stuff(frame_id: int, dlc: int) -> tuple[int, int, int]:
+    key = (frame_id, dlc)
+    hit = _HEADER_STUFF.get(key)
+    if hit is None:
+        header, crc = _header(frame_id, dlc)
+        state = count = 0
+        for shift, width in ((11, 8), (3, 8), (0, 3)):  # 19 bits, most significant first
+            e = _CHUNKS[width][state][(header >> shift) & ((1 << width) - 1)]
+            state, count = e & 15, count + (e >> 4)
+        hit = _HEADER_STUFF[key] = (state, count, crc)
+    return hit
+
+
+def _count_exact(frame_id: int, data: bytes) -> int:
+    """Stuff bits of the frame: the same count as ``_count_stuff_stream(*_stream(frame_id, data))``, byte by
+    byte from the header's cached state (tested equal)."""
+    state, total, crc = _header_stuff(frame_id, len(data))
+    t8, table = _CHUNKS[8], _TABLE
+    for byte in data:
+        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
+        e = t8[state][byte]
+        state = e & 15
+        total += e >> 4
+    e = t8[state][crc >> 7]  # the CRC sequence: its top 8 bits, then the low 7
+    return total + (e >> 4) + (_CHUNKS[7][e & 15][crc & 0x7F] >> 4)
+
+
 @lru_cache(maxsize=4096, typed=True)
 def _exact_bits(frame_id: int, data: bytes) -> FrameBits:
-    return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), _count_stuff_stream(*_stream(frame_id, data)))
+    return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), _count_exact(frame_id, data))
 
 
 def frame_bits(frame_id: int, data: bytes, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:

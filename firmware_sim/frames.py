@@ -1,6 +1,8 @@
 """The wheelchair's CAN frames: ``neurehab.dbc`` loaded once with cantools, and typed helpers around it.
 
-Every frame is encoded and decoded by cantools from the DBC; this module only names things (enums of frames,
+Every frame is defined by the DBC and encoded by cantools wherever its bytes leave the process; frames that stay
+in memory, and decoding, use bit layouts derived from cantools' database and checked against cantools when the
+DBC loads (:mod:`firmware_sim.frame_layout`). This module names things (enums of frames,
 nodes and value tables that are checked against the DBC when the module loads) and turns cantools' errors into
 :mod:`firmware_sim.errors` exceptions with one clear line each.
 
@@ -68,6 +70,7 @@ import cantools
 from cantools.database.can import Database
 from cantools.database.can import Message as DbcMessage
 
+from firmware_sim.frame_layout import Layout, build_layouts
 from firmware_sim.errors import (
     E2EError,
     FrameFormatError,
@@ -353,6 +356,10 @@ class _Db:
             fid: (f, self.by_frame[f], self.by_frame[f].length,
                   tuple((k, lo, hi) for k, (lo, hi) in self.info[f].ranges.items()))
             for fid, f in self.by_id.items()}
+        # Bit layouts validated against cantools now, for the frames that stay in this process (frame_layout).
+        layouts = build_layouts(self.db.messages)
+        self.layouts: dict[Frame, Layout] = {f: layouts[f.value] for f in Frame if f.value in layouts}
+        self.unpackers: dict[int, Layout] = {self.info[f].frame_id: lay for f, lay in self.layouts.items()}
         self.heartbeats: dict[Node, Frame] = {}
         for frame in Frame:
             if frame.value.startswith("Heartbeat"):
@@ -460,27 +467,36 @@ def _check_values(frame: Frame, signals: Mapping[str, Any], ranges: Mapping[str,
                                    frame=frame, signals=(name,))
 
 
-def encode(frame: Frame, signals: Mapping[str, SignalValue], *, timestamp_s: float = 0.0) -> can.Message:
+def encode(frame: Frame, signals: Mapping[str, SignalValue], *, timestamp_s: float = 0.0,
+           local: bool = False) -> can.Message:
     """Encode ``signals`` (every signal of ``frame``, physical units) into a python-can message.
 
     The message has the frame's standard 11-bit identifier, its DBC length, and ``timestamp_s`` (seconds).
     Raises :class:`SignalError` for a missing, unknown or non-numeric signal and :class:`SignalRangeError` for
     a NaN, infinite or out-of-range one (a value that needs more resolution than the signal's scale is rounded
     by cantools to the nearest step).
+
+    ``local``: the bytes stay in this process (the emulated bus with no log writer and an in-process wire), so
+    the frame's precomputed layout (:mod:`firmware_sim.frame_layout`, checked against cantools when the DBC
+    loaded) packs them; the bytes are the same. Otherwise cantools encodes.
     """
     if frame.__class__ is not Frame:
         frame = Frame(frame)
-    message, ranges = _load().encoders[frame]
+    db = _load()
+    message, ranges = db.encoders[frame]
     fill_crc = frame in E2E_FRAMES and E2E_SIGNAL not in signals
     if fill_crc:
         signals = {**signals, E2E_SIGNAL: 0}
     _check_values(frame, signals, ranges)
-    try:
-        # strict=False: _check_values has done cantools' range check already (and the DBC ranges fit the bits).
-        data = message.encode(signals if isinstance(signals, dict) else dict(signals), scaling=True, padding=False,
-                              strict=False)
-    except Exception as exc:  # cantools' EncodeError et al.: name the frame, keep one line
-        raise SignalRangeError(f"{frame.value}: {exc}", frame=frame) from None
+    layout = db.layouts.get(frame) if local else None
+    data = layout.pack(signals) if layout is not None else None
+    if data is None:
+        try:
+            # strict=False: _check_values has done cantools' range check already (and the DBC ranges fit the bits).
+            data = message.encode(signals if isinstance(signals, dict) else dict(signals), scaling=True,
+                                  padding=False, strict=False)
+        except Exception as exc:  # cantools' EncodeError et al.: name the frame, keep one line
+            raise SignalRangeError(f"{frame.value}: {exc}", frame=frame) from None
     if fill_crc:
         data = bytearray(data)
         data[-1] = e2e_crc(message.frame_id, data)
@@ -501,7 +517,8 @@ def decode(msg: can.Message, *, check_range: bool = True) -> tuple[Frame, dict[s
         kind = ("error" if msg.is_error_frame else "remote" if msg.is_remote_frame
                 else "extended-id" if msg.is_extended_id else "CAN FD")
         raise FrameFormatError(f"{kind} frame 0x{msg.arbitration_id:X} is not a frame of {DBC_PATH.name}")
-    entry = _load().decoders.get(msg.arbitration_id)
+    db = _load()
+    entry = db.decoders.get(msg.arbitration_id)
     if entry is None:
         frame_for_id(msg.arbitration_id)  # raises UnknownFrameError
     frame, message, length, limits = entry  # type: ignore[misc]
@@ -509,7 +526,10 @@ def decode(msg: can.Message, *, check_range: bool = True) -> tuple[Frame, dict[s
     if len(data) != length:
         raise FrameLengthError(f"{frame.value} (0x{message.frame_id:03X}) has {len(data)} data bytes, "
                                f"the DBC says {message.length}")
-    values = message.decode_simple(data, decode_choices=False, scaling=True)
+    # the layout cantools' decode was checked against at load (frame_layout); cantools for any other frame
+    layout = db.unpackers.get(message.frame_id)
+    values = (layout.unpack(data) if layout is not None
+              else message.decode_simple(data, decode_choices=False, scaling=True))
     if check_range:
         if frame in E2E_FRAMES:
             want = e2e_crc(message.frame_id, data)
