@@ -24,7 +24,8 @@
 Usage: ``python benchmarks/coproc.py [--steps N] [--repeats R] [--episodes E] [--threads 1] [--accumulation]
 [--skip-speed] [--skip-parity] [--skip-returns] [--envs kenv,denv] [--run-kenv DIR --run-denv DIR | --image-kenv F --image-denv F
 --trusted-key K.pub] [--results benchmarks/results] [--out REPORT.md] [--json]``.
-Each section that runs is written to ``--results`` as its own JSON file (``coproc_speed.json``,
+Each section that runs is written to ``--results`` as its own JSON file (``coproc_speed-KIND.json``, KIND the
+CPU's kind from ``benchmarks.record.cpu_kind``, recorded in the figures with its vector extensions,
 ``coproc_parity.json``, ``coproc_returns.json``, with the command line), so a run of one section leaves the
 others' files alone; ``benchmarks/results.py`` renders RESULTS.md's tables from them, and ``--out`` writes the
 same tables as a markdown report. Episodes run through :func:`envs.episode.run_episode`.
@@ -63,7 +64,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.record import RESULTS_DIR, ROOT, provenance, write_result  # noqa: E402
+from benchmarks.record import RESULTS_DIR, ROOT, cpu_kind, provenance, write_result  # noqa: E402
 from neuromorphic_coproc import (  # noqa: E402
     Accumulation,
     Emulator,
@@ -588,7 +589,7 @@ def main() -> int:
         print("speed:", flush=True)
         notes: dict[str, Any] = {}
         rows = speed(args, obs, notes)
-        figures["speed"] = {"steps": args.steps, "repeats": args.repeats, "threads": THREADS,
+        figures["speed"] = {"steps": args.steps, "repeats": args.repeats, "threads": THREADS, "cpu": cpu_kind(),
                             "accumulation_modes": args.accumulation, "rows": [r.__dict__ for r in rows], **notes}
     if not args.skip_parity:
         print("parity:", flush=True)
@@ -604,7 +605,9 @@ def main() -> int:
     for section, fig in figures.items():
         docs[section] = {"provenance": provenance("benchmarks/coproc.py"), "figures": fig}
         if args.results.lower() != "none":
-            write_result(Path(args.results) / f"{SECTIONS[section]}.json", "benchmarks/coproc.py", fig)
+            # speed depends on the CPU: one file (and one RESULTS.md table) per CPU kind
+            name = f"{SECTIONS[section]}-{fig['cpu']['kind']}" if section == "speed" else SECTIONS[section]
+            write_result(Path(args.results) / f"{name}.json", "benchmarks/coproc.py", fig)
     text = markdown(docs, args.results)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

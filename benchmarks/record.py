@@ -55,6 +55,42 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+#: The vector extensions that change how fast numpy, OpenBLAS and torch run the actors (lscpu / cpuinfo names).
+VECTOR_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16", "amx_int8")
+
+
+def cpu_kind(cpuinfo: str | None = None) -> dict[str, Any]:
+    """The CPU's kind: model name, vendor, which of :data:`VECTOR_FLAGS` it has, and a short name for files
+    and tables (vendor + family + the widest extension: ``amd-epyc-avx512bf16``, ``intel-xeon-amx``).
+
+    ``cpuinfo`` is the text of /proc/cpuinfo (read when None; on another OS the flags are unknown: empty)."""
+    if cpuinfo is None:
+        try:
+            with open("/proc/cpuinfo") as fh:
+                cpuinfo = fh.read()
+        except OSError:
+            cpuinfo = ""
+    model, vendor, flags = "", "", set()
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip()
+        if key == "model name" and not model:
+            model = value.strip()
+        elif key == "vendor_id" and not vendor:
+            vendor = value.strip()
+        elif key == "flags" and not flags:
+            flags = set(value.split())
+    model = model or platform.processor() or platform.machine()
+    have = [f for f in VECTOR_FLAGS if f in flags]
+    maker = ("amd" if "AMD" in vendor or "AMD" in model else "intel" if "Intel" in vendor or "Intel" in model
+             else platform.machine().lower() or "cpu")
+    family = next((w for w in ("epyc", "ryzen", "xeon", "core") if w in model.lower()), "")
+    widest = ("amx" if any(f.startswith("amx") for f in have) else "avx512bf16" if "avx512_bf16" in have
+              else "avx512" if "avx512f" in have else "avx2" if "avx2" in have else "novec")
+    return {"model": model, "vendor": vendor, "vector_extensions": have,
+            "kind": "-".join(x for x in (maker, family, widest) if x)}
+
+
 def versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for dist in VERSIONED:
@@ -114,6 +150,7 @@ def provenance(script: str, argv: list[str] | None = None) -> dict[str, Any]:
         "git": _git(),
         "machine": {
             "cpu": cpu_model(),
+            "cpu_kind": cpu_kind(),
             "cores": os.cpu_count(),
             "os": f"{platform.system()} {platform.release()}",
             **versions(),

@@ -154,12 +154,28 @@ def _env_step(fig: dict) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------ coprocessor
+def cpu_line(fig: dict) -> list[str]:
+    """"CPU: …" (model, kind and vector extensions, ``benchmarks.record.cpu_kind``) for figures that record it."""
+    cpu = fig.get("cpu")
+    if not cpu:
+        return []
+    ext = ", ".join(cpu.get("vector_extensions") or []) or "none of avx2 / avx512f / avx512_bf16 / amx"
+    return [f"CPU: {cpu.get('model', '?')} (`{cpu.get('kind', '?')}`; vector extensions: {ext}).", ""]
+
+
+def per_cpu_kind(name: str, prefix: str, renderer: Callable[..., Any]) -> None:
+    """Register ``renderer`` once more for every ``{prefix}-{kind}.json`` under benchmarks/results, as table
+    ``{name}-{kind}``: one table per CPU kind measured (the benchmark writes that file by default)."""
+    for path in sorted(RESULTS_DIR.glob(f"{prefix}-*.json")):
+        table(f"{name}-{path.stem[len(prefix) + 1:]}", path.name)(renderer)
+
+
 @table("coproc_speed", "coproc_speed.json")
 def _coproc_speed(fig: dict) -> list[str]:
     rows = [[r["what"], r["config"], f(r["us_per_step"], 0), f(r["median_us"], 0), f(r["spikes_per_step"], 0)
              if r["spikes_per_step"] is not None else ""] for r in fig["rows"]]
     t = Table(["implementation", "neuron, T, τ", "µs per RL step (best)", "median", "spikes per RL step"], rows, "llrrr")
-    lines = [f"{fig['steps']} RL steps per timing run, best and median of {fig['repeats']} repeats, "
+    lines = [*cpu_line(fig), f"{fig['steps']} RL steps per timing run, best and median of {fig['repeats']} repeats, "
              f"{fig['threads']} BLAS / torch thread(s).", "", *t.lines()]
     by = {(r["what"], r["config"]): r["us_per_step"] for r in fig["rows"]}
     i8 = by.get(("emulator int8 (auto)", "sleaky T=16 τ=6"))
@@ -301,8 +317,8 @@ def _wheelchair(fig: dict) -> list[str]:
         rows.append([a["actor"], f"{s['kernel_s']:.1f}", f"{s['rtf_wall']:.1f}×", f"{s['rtf_cpu']:.1f}×",
                      f"{s['flexion_cpu_us_per_rl_step']:.0f}", f"{b['cpu_us_per_rl_step']:.0f}",
                      f"{a['flexion_over_bare']:.1f}×", f"{a['session_over_bare']:.1f}×", f"{100 * s['bus_load']:.1f} %"])
-    lines = Table(["actor", "session s (virtual)", "RTF wall", "RTF CPU", "flexion µs CPU / RL step",
-                   "bare run µs / RL step", "flexion / bare", "session / bare", "bus load"], rows, "lrrrrrrrr").lines()
+    lines = [*cpu_line(fig), *Table(["actor", "session s (virtual)", "RTF wall", "RTF CPU", "flexion µs CPU / RL step",
+                   "bare run µs / RL step", "flexion / bare", "session / bare", "bus load"], rows, "lrrrrrrrr").lines()]
     prof = fig.get("profile")
     if prof:
         lines += ["", "Where the time goes (one repetition, cProfile own time): " + ", ".join(
@@ -322,6 +338,13 @@ def _wheelchair(fig: dict) -> list[str]:
                   f"max {lat['max_us']} µs over {lat['count']} waits; {wall['rl_steps']} RL steps, {wall['late_steps']} late; "
                   f"{len(wall['protective_stops'])} protective stops."]
     return lines
+
+
+# One table per CPU kind measured: benchmarks/wheelchair.py and benchmarks/coproc.py write
+# wheelchair-{kind}.json and coproc_speed-{kind}.json (wheelchair.json, coproc_speed.json: the runs from before
+# the kind was recorded, on the machine their "Figures:" line names).
+per_cpu_kind("wheelchair", "wheelchair", _wheelchair)
+per_cpu_kind("coproc_speed", "coproc_speed", _coproc_speed)
 
 
 @table("safety_reaction", "safety_reaction.json")

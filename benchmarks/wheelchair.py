@@ -26,7 +26,10 @@ CPU time (``time.process_time``) is reported beside wall time: on a shared machi
 neighbours. Pause background training for the measurement (``pkill -STOP -f 'neurehab.cli train'`` … ``-CONT``).
 
 Usage: ``python benchmarks/wheelchair.py [--repetitions N] [--wall-seconds S] [--skip-paper] [--skip-profile]
-[--results benchmarks/results/wheelchair.json]``.
+[--results benchmarks/results/wheelchair-KIND.json]``. ``KIND`` is the CPU's kind
+(``benchmarks.record.cpu_kind``: vendor, family and widest vector extension, e.g. ``amd-epyc-avx512bf16``),
+recorded in the figures with the extensions (avx2, avx512f, avx512_bf16, amx); RESULTS.md keeps one table per
+kind.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from benchmarks.record import add_results_argument, write_result  # noqa: E402
+from benchmarks.record import add_results_argument, cpu_kind, write_result  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
 from envs.kinematic import KinematicEnv  # noqa: E402
 from envs.observation import KINEMATIC_OBS_HIGH, KINEMATIC_OBS_LOW, kinematic_observation  # noqa: E402
@@ -251,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-paper", action="store_true", help="only the shipped actor")
     ap.add_argument("--skip-profile", action="store_true")
     ap.add_argument("--fidelity-seeds", type=int, default=5, help="seeds of the env / wheelchair return comparison (0: skip)")
-    add_results_argument(ap, "wheelchair.json")
+    cpu = cpu_kind()
+    add_results_argument(ap, f"wheelchair-{cpu['kind']}.json")  # one file, and one RESULTS.md table, per CPU kind
     ns = ap.parse_args(argv)
     shipped_key = load_public_key(SHIPPED_KEY)
     actors: list[tuple[str, bytes, list[bytes]]] = []
@@ -259,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
         key = SigningKey.generate()
         actors.append(("untrained 512-512-384 sleaky τ=6", paper_image(key), [key.public_key]))
     actors.append(("shipped kenv-hsac-s1 128-128 sleaky τ=6", DEFAULT_IMAGE.read_bytes(), [shipped_key]))
-    figures: dict[str, Any] = {"repetitions": ns.repetitions, "actors": []}
+    figures: dict[str, Any] = {"repetitions": ns.repetitions, "cpu": cpu, "actors": []}
     for name, image, keys in actors:
         session = virtual_session(image, keys, ns.repetitions)
         bare = bare_run(image, keys, ns.repetitions)
