@@ -35,34 +35,21 @@ The torch import lives only here, never in ``neuromorphic_coproc``.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
+from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-def _early_threads() -> int:
-    """BLAS threads must be fixed before numpy loads: parse --threads by hand first."""
-    n = 1
-    for i, a in enumerate(sys.argv):
-        if a == "--threads" and i + 1 < len(sys.argv):
-            n = int(sys.argv[i + 1])
-        elif a.startswith("--threads="):
-            n = int(a.split("=", 1)[1])
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(n)
-    return n
+from benchmarks.record import pin_blas_threads  # noqa: E402  (standard library only: numpy is not loaded yet)
 
-
-THREADS = _early_threads()
+THREADS = pin_blas_threads()  # BLAS threads must be fixed before numpy loads
 
 import json  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.record import RESULTS_DIR, ROOT, cpu_kind, provenance, write_result  # noqa: E402
 from neuromorphic_coproc import (  # noqa: E402

@@ -55,6 +55,26 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def pin_blas_threads(argv: list[str] | None = None) -> int:
+    """Read ``--threads N`` (default 1) from ``argv`` (default ``sys.argv``) by hand and fix the BLAS / OpenMP
+    thread count to it through the environment. Call before numpy (or torch) is imported: OpenBLAS reads the
+    variables once, when it loads.
+
+    Why 1 by default: batch-1 actor products are small, and on a loaded machine OpenBLAS's worker threads
+    spin for a core they do not get — measured here (2-core AMD EPYC, load ~6) an untrained paper-size int8
+    RL step took 1.7–6.5 ms of CPU with the default threads against 0.15–0.17 ms with one."""
+    args = sys.argv if argv is None else argv
+    n = 1
+    for i, a in enumerate(args):
+        if a == "--threads" and i + 1 < len(args):
+            n = int(args[i + 1])
+        elif a.startswith("--threads="):
+            n = int(a.split("=", 1)[1])
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(n)
+    return n
+
+
 #: The vector extensions that change how fast numpy, OpenBLAS and torch run the actors (lscpu / cpuinfo names).
 VECTOR_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16", "amx_int8")
 

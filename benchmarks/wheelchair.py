@@ -46,9 +46,11 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+from benchmarks.record import add_results_argument, cpu_kind, pin_blas_threads, write_result  # noqa: E402
 
-from benchmarks.record import add_results_argument, cpu_kind, write_result  # noqa: E402
+THREADS = pin_blas_threads()  # before numpy loads: the wheelchair and the bare run with the same BLAS threads
+
+import numpy as np  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
 from envs.kinematic import KinematicEnv  # noqa: E402
 from envs.observation import KINEMATIC_OBS_HIGH, KINEMATIC_OBS_LOW, kinematic_observation  # noqa: E402
@@ -253,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wall-seconds", type=float, default=8.0)
     ap.add_argument("--skip-paper", action="store_true", help="only the shipped actor")
     ap.add_argument("--skip-profile", action="store_true")
+    ap.add_argument("--threads", type=int, default=1, help="BLAS / OpenMP threads (read before numpy loads; default 1)")
     ap.add_argument("--fidelity-seeds", type=int, default=5, help="seeds of the env / wheelchair return comparison (0: skip)")
     cpu = cpu_kind()
     add_results_argument(ap, f"wheelchair-{cpu['kind']}.json")  # one file, and one RESULTS.md table, per CPU kind
@@ -263,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         key = SigningKey.generate()
         actors.append(("untrained 512-512-384 sleaky τ=6", paper_image(key), [key.public_key]))
     actors.append(("shipped kenv-hsac-s1 128-128 sleaky τ=6", DEFAULT_IMAGE.read_bytes(), [shipped_key]))
-    figures: dict[str, Any] = {"repetitions": ns.repetitions, "cpu": cpu, "actors": []}
+    figures: dict[str, Any] = {"repetitions": ns.repetitions, "cpu": cpu, "blas_threads": THREADS, "actors": []}
     for name, image, keys in actors:
         session = virtual_session(image, keys, ns.repetitions)
         bare = bare_run(image, keys, ns.repetitions)
