@@ -21,6 +21,11 @@ results are the same; see below):
 * ``Accumulation.AUTO`` (default): EVENT when at most :data:`ACTIVE_CROSSOVER` of the presynaptic
   neurons were active in the RL step, else DENSE (gathering a row costs about as much as multiplying it).
 
+int8 images in ``AUTO`` mode run both the currents and the recurrence in C where a compiler is found
+(:mod:`neuromorphic_coproc.native`: the rows of the neurons that fired, summed from the int8 weights;
+the same exact integers, so the same results); ``EVENT`` and ``DENSE`` stay numpy, and the tests compare
+the modes.
+
 A product is split into pieces of at most :data:`GEMM_PIECE_MNK` multiply-adds (see
 :meth:`Emulator._product`): OpenBLAS's small-matrix kernel, which needs no packing, is twice as fast per
 row at K = 6 as its general path.
@@ -71,6 +76,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from neuromorphic_coproc import native
 from neuromorphic_coproc.image import network_shape
 from neuromorphic_coproc.network import NeuronKind, Readout, SpikingActorSpec, check_observation, exit_time_step
 from neuromorphic_coproc.profiles import ChipProfile, CostModel, default_profile
@@ -203,6 +209,10 @@ class _Layer:
         self.post_scale = post_scale  # int8: 2^F when it could not be folded into wt exactly, else 1.0
         self.clip = clip  # int8 layer marked may_saturate
         self.h = np.zeros((t_max + 1, n), dtype)
+        # the threshold as one contiguous row of the membrane's dtype (the native recurrence reads it so)
+        thr_arr = np.asarray(thr)
+        self.thr_row = (np.ascontiguousarray(np.broadcast_to(thr_arr, (n,)), dtype)
+                        if thr_arr.dtype == np.dtype(dtype) else None)
         self.fired = np.zeros((t_max + 1, n), bool)
         self.spikes = np.zeros((t_max, n), np.float32)
         self.ones = np.ones(n, np.float32)  # spike counts per time step: spikes · 1
@@ -210,8 +220,35 @@ class _Layer:
         self.acc = None if first else np.zeros((t_max, n), np.float32)
         # row views made once: the per-time-step loop indexes nothing
         self.h_rows = list(self.h)
+        self.ptr: _Pointers | None = None  # addresses of the buffers, for the native kernels (Emulator sets it)
+        self.wq_t: np.ndarray | None = None  # int8 layers after the first: Wqᵀ (fan-in, n) int8, wt = wq_t·wq_scale
+        self.wq_scale = 1.0
         self.fired_rows = list(self.fired)
         self.cur_rows = list(self.cur if self.cur is not None else self.acc) if not first else []
+
+
+class _Pointers:
+    """A layer's buffer addresses for :mod:`neuromorphic_coproc.native` (taken once: the buffers never move).
+    ``Emulator`` keeps numpy for a layer whose buffers the kernels cannot take (``_Pointers.ok`` False)."""
+
+    def __init__(self, layer: _Layer) -> None:
+        h = layer.h
+        self.double = h.dtype == np.float64
+        ok = h.dtype in (np.float32, np.float64) and layer.thr_row is not None and layer.integer
+        self.h = native.address(h)
+        self.fired = native.address(layer.fired)
+        self.spikes = native.address(layer.spikes)
+        self.thr = native.address(layer.thr_row) if layer.thr_row is not None else 0
+        self.cur = native.address(layer.cur) if layer.cur is not None else 0
+        self.acc = native.address(layer.acc) if layer.acc is not None else 0
+        self.wt = native.address(layer.wt) if layer.wt is not None else None
+        self.wq = native.address(layer.wq_t) if layer.wq_t is not None else None
+        self.tmp_array = np.zeros(layer.n, np.int32)  # the int32 sums of one time step
+        self.tmp = native.address(self.tmp_array)
+        self.wq_scale = layer.wq_scale
+        self.beta = float(layer.beta)
+        self.maxv = float(MEMBRANE_MAX)
+        self.ok = ok
 
 
 class Emulator:
@@ -254,6 +291,17 @@ class Emulator:
         # one gather buffer for every layer: layer l+1's gathered rows overwrite layer l's, already used
         sizes = [layer.fan_in * layer.n for layer in self._layers[1:]]
         self._gather = np.zeros(max(sizes, default=0), np.float32)
+        # int8, AUTO: the spike rows summed in C (neuromorphic_coproc.native; same sums, exact integers), else numpy
+        self._native = (native.library() if self.quant is Quantisation.INT8 and accumulation is Accumulation.AUTO
+                        else None)
+        if self._native is not None:
+            ptrs = [_Pointers(layer) for layer in self._layers]
+            if all(q.ok for q in ptrs) and all(q.wq is not None and layer.cur is not None
+                                               for q, layer in zip(ptrs[1:], self._layers[1:])):
+                for q, layer in zip(ptrs, self._layers):
+                    layer.ptr = q
+            else:
+                self._native = None  # a layout the kernels do not take: numpy throughout
 
     # ------------------------------------------------------------------ preparation
     def _prepare_float(self, spec: SpikingActorSpec) -> None:
@@ -292,21 +340,23 @@ class Emulator:
                     w = w * np.float32(2**q.frac_bits)  # exact: every partial sum is an integer below 2^24
                 else:
                     post = float(2**q.frac_bits)
-            self._layers.append(
-                _Layer(
-                    w,
-                    q.bias_q.astype(dtype),
-                    q.threshold_q.astype(dtype),
-                    q.beta_q / BETA_ONE,
-                    q.beta_q != BETA_ONE,
-                    dtype,
-                    t_max,
-                    first=i == 0,
-                    integer=True,
-                    post_scale=post,
-                    clip=q.may_saturate,
-                )
+            layer = _Layer(
+                w,
+                q.bias_q.astype(dtype),
+                q.threshold_q.astype(dtype),
+                q.beta_q / BETA_ONE,
+                q.beta_q != BETA_ONE,
+                dtype,
+                t_max,
+                first=i == 0,
+                integer=True,
+                post_scale=post,
+                clip=q.may_saturate,
             )
+            if i > 0:  # the int8 weights themselves, for the native sum (wt = wq_t · wq_scale exactly)
+                layer.wq_t = np.ascontiguousarray(q.weight_q.T, np.int8)
+                layer.wq_scale = float(2**q.frac_bits) if post == 1.0 else 1.0
+            self._layers.append(layer)
         self._mean_w = net.mean.weight_q.astype(np.float32)
         self._mean_b = net.mean.bias
         self._mean_scale = net.mean.weight_scale
@@ -463,6 +513,14 @@ class Emulator:
         A reset neuron's new membrane is its input current alone: ``β·0 + I = I`` exactly (float32 and
         integer alike, for finite membranes), so the reset overwrites those entries with I after the update.
         """
+        p = layer.ptr
+        if self._native is not None and p is not None and cur.dtype == layer.h.dtype:
+            # layer 1's held current is a new (n,) array each RL step; a later layer's is its own cur[:k]
+            at = native.address(np.ascontiguousarray(cur)) if const else p.cur
+            sat_k = np.zeros(k, np.int64) if layer.clip else None
+            native.recur(self._native, p.double, p.h, p.fired, p.spikes, at, not const, p.thr, layer.n, k, p.beta,
+                         layer.decay, self._carry, p.maxv, None if sat_k is None else native.address(sat_k))
+            return sat_k
         h, fired, thr, beta = layer.h_rows, layer.fired_rows, layer.thr, layer.beta
         cur_rows = layer.cur_rows  # the rows of cur when it is this layer's (K, n) buffer
         carry = self._carry
@@ -501,19 +559,24 @@ class Emulator:
         wt = nxt.wt
         assert wt is not None
         mode = self.accumulation
-        idx = None
-        if mode is not Accumulation.DENSE:
-            idx = np.flatnonzero(np.logical_or.reduce(prev.fired[1 : k + 1], axis=0))
-            if mode is Accumulation.AUTO and idx.size > ACTIVE_CROSSOVER * prev.n:
-                idx = None
-        if idx is None:
-            self._product(spikes, wt, acc)
-        elif idx.size == 0:
-            acc[...] = 0
+        if self._native is not None:  # int8: the rows of the neurons that fired, summed in C (exact integers)
+            q = nxt.ptr
+            native.spike_accumulate_i8(self._native, prev.ptr.fired + prev.n, k, prev.n, q.wq, nxt.n, q.wq_scale,
+                                       q.acc, q.tmp)
         else:
-            rows = self._gather[: idx.size * nxt.n].reshape(idx.size, nxt.n)
-            np.take(wt, idx, axis=0, out=rows, mode="clip")  # indices are valid; 'clip' skips a buffered copy
-            self._product(np.take(spikes, idx, axis=1), rows, acc)  # Σ over the active rows of Wᵀ
+            idx = None
+            if mode is not Accumulation.DENSE:
+                idx = np.flatnonzero(np.logical_or.reduce(prev.fired[1 : k + 1], axis=0))
+                if mode is Accumulation.AUTO and idx.size > ACTIVE_CROSSOVER * prev.n:
+                    idx = None
+            if idx is None:
+                self._product(spikes, wt, acc)
+            elif idx.size == 0:
+                acc[...] = 0
+            else:
+                rows = self._gather[: idx.size * nxt.n].reshape(idx.size, nxt.n)
+                np.take(wt, idx, axis=0, out=rows, mode="clip")  # indices are valid; 'clip' skips a buffered copy
+                self._product(np.take(spikes, idx, axis=1), rows, acc)  # Σ over the active rows of Wᵀ
         if not int_mode:
             np.add(acc, nxt.bias, out=acc)
             return acc, None

@@ -1,0 +1,229 @@
+"""Native kernels for int8 images: the spike-driven currents and the LIF recurrence of one RL step, in C.
+
+The numpy emulator (:mod:`neuromorphic_coproc.emulator`) forms a layer's K input currents as a BLAS product of
+the (K, m) 0/1 spike train with ``Wᵀ`` (m, n) over every row active at *some* step (about 5× the additions
+at paper size), after gathering those rows, and runs the recurrence as ~7 numpy calls per time step. For
+int8 images two kernels replace both:
+
+* ``spike_accumulate_i8``: ``acc[t] = 2^F · Σ_{i : s[t, i] = 1} Wqᵀ[i]``: exactly the rows that fired, from
+  the int8 weights (a quarter of the float32 rows' bytes) in int32 accumulators;
+* ``recur_f32`` / ``recur_f64``: the K time steps of :meth:`Emulator._recur` (decay with rounding, reset,
+  clip with its saturation count, threshold, spikes) in the membrane's own type.
+
+Exactness: every value involved is an integer (or an integer times a power of two) that its type holds
+exactly — the emulator's module docstring bounds them (partial sums below 2^24, ``H · βq / 4096`` in 53
+bits) — so each operation is exact and its result is numpy's, whatever the order of addition: the counters,
+actions and membranes are bit-identical (tested against the numpy path and against
+:class:`~neuromorphic_coproc.quant.IntegerReference`, whose tests run on this path). The one difference is
+the sign of a zero: a neuron that receives no spike at a step gets +0.0 where BLAS may form −0.0 (0 times a
+negative weight); they compare equal and every later operation treats them alike. float32 images keep numpy
+(a different order of addition would change their rounding). The emulator hands the kernels its buffers'
+addresses, taken once (:func:`address`): the buffers never move.
+
+Built on first use with the system's C compiler (``$CC`` or ``cc``; ``-O3 -march=native -ffp-contract=off``)
+into a cache directory named by a hash of the source, flags, compiler and CPU flags (``$NEUREHAB_CACHE`` or
+``~/.cache/neurehab``; a temporary directory where that cannot be written). Where there is no compiler or
+the build fails, :func:`library` returns None and the emulator keeps numpy; ``NEUREHAB_NATIVE=0`` switches it
+off. Standard library (ctypes) plus numpy only, as the rest of this package.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["library", "address", "spike_accumulate_i8", "recur", "enabled", "set_enabled"]
+
+_SOURCE = r"""
+#include <stdint.h>
+#include <string.h>
+#include <stddef.h>
+#include <math.h>
+
+/* acc[t, :] = scale * (sum of wt[i, :] over the i with fired[t, i] != 0), t < k (row-major, contiguous), from
+   the int8 weights (a quarter of the float32 rows' bytes) in int32 accumulators; scale is the power of two
+   the emulator's float32 rows carry. Exact: every |sum| * scale < 2^24. */
+void spike_accumulate_i8(const uint8_t *fired, int k, int m, const int8_t *restrict wt, int n, float scale,
+                         float *restrict acc, int32_t *restrict tmp) {
+    for (int t = 0; t < k; ++t) {
+        memset(tmp, 0, sizeof(int32_t) * (size_t)n);
+        const uint8_t *f = fired + (size_t)t * (size_t)m;
+        for (int i = 0; i < m; ++i) {
+            if (f[i]) {
+                const int8_t *restrict w = wt + (size_t)i * (size_t)n;
+                for (int j = 0; j < n; ++j) tmp[j] += w[j];
+            }
+        }
+        float *restrict out = acc + (size_t)t * (size_t)n;
+        for (int j = 0; j < n; ++j) out[j] = (float)tmp[j] * scale;
+    }
+}
+
+/* K time steps of an int8 layer's recurrence (Emulator._recur's operations, in the membrane's type T):
+   H[t+1] = floor(H[t]*beta + 1/2) + I[t] (decay) or H[t] + I[t]; reset: H[t+1] = I[t] where fired[t]
+   (from t = 0 with the SLeaky carry, else t >= 1); clip to +-maxv counting |H| > maxv (clip); then
+   fired[t+1] = H[t+1] > thr and spikes[t] = fired[t+1]. Every value is an integer or a dyadic exact in T,
+   so each operation is exact and the result is numpy's. */
+#define RECUR(NAME, T, FLOOR)                                                                              \
+void NAME(T *h, uint8_t *fired, float *spikes, const T *cur, int cur_rows, const T *thr, int n, int k,       \
+          double beta, int decay, int carry, int clip, double maxv, int64_t *sat) {                          \
+    if (carry)                                                                                               \
+        for (int j = 0; j < n; ++j) fired[j] = h[j] > thr[j];                                                \
+    for (int t = 0; t < k; ++t) {                                                                            \
+        const T *c = cur_rows ? cur + (size_t)t * n : cur;                                                   \
+        const T *hp = h + (size_t)t * n;                                                                     \
+        T *ht = h + (size_t)(t + 1) * n;                                                                     \
+        const uint8_t *fp = fired + (size_t)t * n;                                                           \
+        uint8_t *fn = fired + (size_t)(t + 1) * n;                                                           \
+        float *sp = spikes + (size_t)t * n;                                                                  \
+        int reset = carry || t;                                                                              \
+        int64_t s = 0;                                                                                       \
+        for (int j = 0; j < n; ++j) {                                                                        \
+            T v;                                                                                             \
+            if (decay) {                                                                                     \
+                v = (T)(hp[j] * (T)beta);                                                                    \
+                v = FLOOR((T)(v + (T)0.5));                                                                  \
+                v = (T)(v + c[j]);                                                                           \
+            } else {                                                                                         \
+                v = (T)(hp[j] + c[j]);                                                                       \
+            }                                                                                                \
+            if (reset && fp[j]) v = c[j];                                                                    \
+            if (clip) {                                                                                      \
+                T a = v < 0 ? -v : v;                                                                        \
+                s += a > (T)maxv;                                                                            \
+                v = v < (T)-maxv ? (T)-maxv : (v > (T)maxv ? (T)maxv : v);                                   \
+            }                                                                                                \
+            ht[j] = v;                                                                                       \
+            fn[j] = v > thr[j];                                                                              \
+            sp[j] = (float)fn[j];                                                                            \
+        }                                                                                                    \
+        if (sat) sat[t] = s;                                                                                 \
+    }                                                                                                        \
+}
+RECUR(recur_f32, float, floorf)
+RECUR(recur_f64, double, floor)
+"""
+_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fPIC", "-lm")
+
+_lock = threading.Lock()
+_lib: ctypes.CDLL | None = None
+_tried = False
+_enabled = os.environ.get("NEUREHAB_NATIVE", "1") != "0"
+
+
+def _cpu_flags() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("flags"):
+                    return line
+    except OSError:
+        pass
+    return ""
+
+
+def _cache_dirs() -> list[Path]:
+    env = os.environ.get("NEUREHAB_CACHE")
+    dirs = [Path(env)] if env else []
+    dirs.append(Path.home() / ".cache" / "neurehab")
+    return dirs
+
+
+def _build() -> ctypes.CDLL | None:
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not cc:
+        print("neuromorphic_coproc: no C compiler found ($CC, cc): int8 currents use numpy", file=sys.stderr)
+        return None
+    key = hashlib.sha256("\0".join([_SOURCE, *_FLAGS, cc, _cpu_flags()]).encode()).hexdigest()[:16]
+    name = f"spike_accumulate-{key}.so"
+    for d in _cache_dirs():
+        path = d / name
+        if path.exists():
+            try:
+                return ctypes.CDLL(str(path))
+            except OSError:
+                pass
+    for d in [*_cache_dirs(), Path(tempfile.mkdtemp(prefix="neurehab-native-"))]:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            src = d / f"spike_accumulate-{key}.{os.getpid()}.c"
+            tmp = d / f"{name}.{os.getpid()}.tmp"
+            src.write_text(_SOURCE)
+            done = subprocess.run([cc, *_FLAGS, "-o", str(tmp), str(src)], capture_output=True, text=True, timeout=120)
+            src.unlink(missing_ok=True)
+            if done.returncode != 0:
+                print(f"neuromorphic_coproc: building the native spike accumulation failed ({cc}: "
+                      f"{done.stderr.strip().splitlines()[-1] if done.stderr.strip() else done.returncode}): "
+                      "int8 currents use numpy", file=sys.stderr)
+                return None
+            os.replace(tmp, d / name)  # atomic: a process beside this one loads a whole file or none
+            return ctypes.CDLL(str(d / name))
+        except (OSError, subprocess.SubprocessError):
+            continue
+    return None
+
+
+def library() -> ctypes.CDLL | None:
+    """The loaded kernel (built on first call), or None where it cannot be built or is switched off."""
+    global _lib, _tried
+    if not _enabled:
+        return None
+    if not _tried:
+        with _lock:
+            if not _tried:
+                lib = _build()
+                if lib is not None:
+                    f8 = lib.spike_accumulate_i8
+                    f8.restype = None
+                    f8.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_int,
+                                   ctypes.c_float, ctypes.c_void_p, ctypes.c_void_p]
+                    for rec in (lib.recur_f32, lib.recur_f64):
+                        rec.restype = None
+                        rec.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                                        ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_double,
+                                        ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_void_p]
+                _lib = lib
+                _tried = True
+    return _lib
+
+
+def enabled() -> bool:
+    return _enabled
+
+
+def set_enabled(on: bool) -> None:
+    """Use the kernel (when it builds) or not, for emulators made after this call (the tests compare both)."""
+    global _enabled
+    _enabled = bool(on)
+
+
+def address(a: np.ndarray) -> int:
+    """The address of ``a``'s first element (the emulator reads it once per buffer: its buffers never move)."""
+    return int(a.__array_interface__["data"][0])
+
+
+def spike_accumulate_i8(lib: ctypes.CDLL, fired: int, k: int, m: int, wt: int, n: int, scale: float, acc: int,
+                        tmp: int) -> None:
+    """``acc[t] = scale · Σ_i fired[t, i] · wt[i]`` for t < k, on addresses (:func:`address`) of C-contiguous
+    arrays: ``fired`` (k, m) bool, ``wt`` (m, n) int8, ``acc`` (≥ k, n) float32, ``tmp`` (n,) int32 scratch;
+    ``scale`` a power of two."""
+    lib.spike_accumulate_i8(fired, k, m, wt, n, scale, acc, tmp)
+
+
+def recur(lib: ctypes.CDLL, double: bool, h: int, fired: int, spikes: int, cur: int, cur_rows: bool, thr: int, n: int,
+          k: int, beta: float, decay: bool, carry: bool, maxv: float, sat: int | None) -> None:
+    """An int8 layer's ``k`` time steps in place (``Emulator._recur``'s operations; see the C source), on the
+    addresses of C-contiguous arrays: ``h`` (≥ k+1, n) float32 (``double`` False) or float64, ``fired``
+    (≥ k+1, n) bool, ``spikes`` (≥ k, n) float32, ``cur`` (n,) held (``cur_rows`` False) or (≥ k, n) per step and
+    ``thr`` (n,) in ``h``'s dtype, ``sat`` a (k,) int64 array's or None (no clipping)."""
+    (lib.recur_f64 if double else lib.recur_f32)(h, fired, spikes, cur, int(cur_rows), thr, n, k, beta, int(decay),
+                                                 int(carry), int(sat is not None), maxv, sat)

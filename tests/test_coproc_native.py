@@ -1,0 +1,52 @@
+"""The native spike accumulation (neuromorphic_coproc.native) gives the numpy path's results bit for bit.
+
+The int8 emulator in AUTO mode sums the weight rows of the neurons that fired in C; the integer-reference
+tests (test_coproc_quant.py) run on it. Here: it is used where it builds, the two paths agree on every counter,
+action and membrane at the paper's size over an episode with resets, and float32 images never use it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from neuromorphic_coproc import Accumulation, Emulator, NeuronKind, SpikingActorSpec, native, quantise
+
+needs_native = pytest.mark.skipif(native.library() is None, reason="no C compiler: the emulator uses numpy")
+
+
+def _run(net, obs: np.ndarray, on: bool):
+    native.set_enabled(on)
+    try:
+        em = Emulator(net, accumulation=Accumulation.AUTO)
+    finally:
+        native.set_enabled(True)
+    assert (em._native is not None) == on
+    out = []
+    for i, o in enumerate(obs):
+        if i == 20:
+            em.reset()
+        r = em.step(o)
+        out.append((r.action.tobytes(), r.mean.tobytes(), r.counters, em.membranes()))
+    return out
+
+
+@needs_native
+@pytest.mark.parametrize("neuron", list(NeuronKind))
+def test_native_and_numpy_agree_at_paper_size(neuron: NeuronKind) -> None:
+    spec = SpikingActorSpec.random(5, 1, (512, 512, 384), seed=2, neuron=neuron, tau=6)
+    obs = np.random.default_rng(0).uniform(-3, 3, size=(40, 5)).astype(np.float32)
+    net = quantise(spec, calibration=obs)
+    a, b = _run(net, obs, True), _run(net, obs, False)
+    for (act_a, mean_a, c_a, mem_a), (act_b, mean_b, c_b, mem_b) in zip(a, b):
+        assert act_a == act_b and mean_a == mean_b and c_a == c_b
+        # equal values (a zero current may be +0.0 here where BLAS forms -0.0)
+        for x, y in zip(mem_a, mem_b):
+            assert x.dtype == y.dtype
+            np.testing.assert_array_equal(x, y)
+
+
+def test_float32_images_keep_the_blas_product() -> None:
+    spec = SpikingActorSpec.random(5, 1, (32, 32), seed=1, neuron=NeuronKind.SLEAKY, tau=6)
+    assert Emulator(spec)._native is None
+    assert Emulator(quantise(spec, input_range=2.0), accumulation=Accumulation.EVENT)._native is None
