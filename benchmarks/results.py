@@ -475,6 +475,18 @@ def _link_fleet(fig: dict) -> Table:
                    f"{d['p99']:.2f}", f"{fig['server_peak_rss_mib']:.1f}" if fig.get("server_peak_rss_mib") else "—"]])
 
 
+@table("power_cut", "power_cut.json")
+def _power_cut(fig: dict) -> list[str]:
+    rows = [[k, str(fig[key])] for k, key in (
+        ("power cuts (one random flash operation each)", "cuts"), ("chairs without a verified runnable actor", "bricked"),
+        ("anti-rollback floor lowered", "rollbacks"), ("records lost", "rows_lost"),
+        ("records stored twice", "rows_duplicated"), ("records stored with other content", "rows_mismatched"),
+        ("records refused by the dock", "rows_refused"), ("wrong state after the resumed scenario", "final_state_wrong"))]
+    return Table(["chair flash under power cuts", "count"], rows).lines() + [
+        "", f"{fig['ops_per_scenario']} flash operations per scenario (transfer, test boot, confirm, two uploads of "
+        f"{fig['records_per_session']} records), {fig['wall_s']:.0f} s."]
+
+
 def _finetune_table(fig: dict) -> list[str]:
     """Per patient: generic vs fine-tuned actor (mean ± std over seeds of each seed's mean), then the gate and the fit."""
     seeds = fig["seeds"]
@@ -580,11 +592,12 @@ def _personalise(fig: dict) -> list[str]:
         paced = (lambda arm: f" ({p[f'{arm}_at_pace']}/{p['episodes']})") if dynamic else (lambda arm: "")
         rows.append([p["patient"], f(p["generic"]) + paced("generic"), f(p["continued"]) + paced("continued"),
                      f(p["finetuned"]) + paced("finetuned"), pm(p["gain_mean"], p["gain_std"]),
-                     "yes" if p["personalised"] else "no", f"{p['gate_accepted']}/{p['seeds']}"])
+                     "yes" if p["personalised"] else "no", f(p["finetuned"] - p["generic"]),
+                     f"{p['gate_accepted']}/{p['seeds']}"])
     head = ["patient", "(a) generic", "(b) continued on the population", "(c) fine-tuned on the fitted patient",
-            "(c) − (b), mean ± std over seeds", "gain beyond the spread", "gate passed"]
+            "(c) − (b), mean ± std over seeds", "gain beyond the spread", "(c) − (a)", "gate passed"]
     claimed = sum(p["personalised"] for p in fig["patients"])
-    return Table(head, rows, "lrrrrlr").lines() + [
+    return Table(head, rows, "lrrrrlrr").lines() + [
         "", f"Generic actor `{fig['generic_actor']}` ({fig['env']}, trained on `{fig['population']}`); seeds "
         f"{', '.join(map(str, fig['seeds']))}; arms (b) and (c) train {fig['steps']} steps each; each arm "
         f"{fig['episodes']} evaluation episodes on the patient's true profile" + (" (in brackets: episodes at the pace)" if dynamic else "")

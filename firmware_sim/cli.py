@@ -37,7 +37,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from envs.config import ConfigError
+from envs.config import MAX_BLOB_BYTES, ConfigError, read_user_file, seed_arg, validate
 from envs.patients import load_patient
 from firmware_sim.bus import BusConfig
 from firmware_sim.config import WheelchairConfig, load_exercise, shipped_exercises
@@ -46,8 +46,9 @@ from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.frames import Phase
 from firmware_sim.outcome import ExitCode
 from firmware_sim.summary import summarise, text
-from firmware_sim.wheelchair import DEFAULT_PROFILE, SHIPPED_KEY, OnStop, Wheelchair
-from neuromorphic_coproc import CoprocError, load_public_key
+from firmware_sim.wheelchair import DEFAULT_PROFILE, OnStop, Wheelchair
+from neuromorphic_coproc import CoprocError
+from neuromorphic_coproc.keys import parse_public_key
 from rtos import VirtualClock, WallClock
 
 
@@ -86,19 +87,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--image", type=Path, default=None, help="actor image to test-boot (default: the active slot, "
                    "provisioned with the shipped KENV actor)")
     p.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
-                   help="public key the image must be signed by (repeatable; default: the shipped key)")
+                   help="a public key images may be signed by, added to the shipped key and those provisioned by "
+                   "'neurehab dock add-device --trusted-key' (repeatable)")
     p.add_argument("--exercise", default=None, help=f"exercise name ({', '.join(shipped_exercises())}) or YAML path "
                    "(default shoulder-flexion)")
     p.add_argument("--patient", default="constant", help="patient profile: a shipped name or a YAML path (default constant)")
     p.add_argument("--repetitions", type=_positive_int, default=None, help="repetitions (default: the exercise's)")
     p.add_argument("--clock", choices=["virtual", "wall"], default="virtual", help="virtual (default) or wall-clock time")
     p.add_argument("--seconds", type=_seconds, default=None, help="stop after this much kernel time (default: end of session)")
+    p.add_argument("--wall-allowance", type=_seconds, default=None, metavar="S",
+                   help="--clock wall: seconds added to the sensor, coprocessor and stepper deadlines for the host's "
+                   "own lateness (default 0.02; raise it on a busy host, whose lateness the summary reports)")
     p.add_argument("--can-interface", default="virtual", help="python-can interface (default virtual)")
     p.add_argument("--can-channel", default=None, help="python-can channel (virtual: neurehab; socketcan: vcan0; remote: ws://HOST:PORT/)")
     p.add_argument("--can-log", type=Path, default=None, help="record the traffic (.asc, .blf, .log, .db)")
     p.add_argument("--state-dir", type=Path, default=None, help="emulated flash directory (slots, version counter, telemetry)")
     p.add_argument("--summary", type=Path, default=None, help="write the session summary as JSON")
-    p.add_argument("--seed", type=int, default=0, help="seed of the patient and the sensor noise (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the patient and the sensor noise (default 0)")
     p.add_argument("--sensor-noise", type=_noise, default=None, metavar="N", help="force sensor noise std in N (0: off)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--on-stop", choices=[o.value for o in OnStop], default=None,
@@ -131,12 +136,16 @@ def main(argv: list[str]) -> int:
         exercise = load_exercise(ns.exercise)
         if ns.repetitions is not None:
             exercise = replace(exercise, repetitions=ns.repetitions)
+            validate(exercise)  # the exercise's documented range holds for the override too
         load_patient(ns.patient)  # a bad profile is a usage error before anything starts
         cfg = WheelchairConfig(exercise=exercise, patient=ns.patient)
         if ns.sensor_noise is not None:
             cfg = replace(cfg, sensors=replace(cfg.sensors, noise_std_n=ns.sensor_noise))
-        keys = [load_public_key(k) for k in ns.trusted_key] if ns.trusted_key else [load_public_key(SHIPPED_KEY)]
-        image = ns.image.read_bytes() if ns.image is not None else None
+        if ns.wall_allowance is not None:
+            cfg = replace(cfg, firmware=replace(cfg.firmware, wall_clock_allowance_us=round(ns.wall_allowance * 1e6)))
+        # added to the factory key and the keys provisioned into the state directory (firmware_sim.trust)
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        image = read_user_file(ns.image, "--image", MAX_BLOB_BYTES) if ns.image is not None else None
         flash: Flash = DirectoryFlash(ns.state_dir) if ns.state_dir is not None else RamFlash()
         bus = BusConfig(interface=ns.can_interface, channel=ns.can_channel,
                         log_file=str(ns.can_log) if ns.can_log is not None else None)

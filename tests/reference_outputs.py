@@ -8,7 +8,8 @@ the safety chain's reaction times per trigger (``benchmarks/safety_reaction.py``
 recorded on the code before the per-event path was optimised.
 
 The ``.asc`` writer puts the wall-clock date in its header (``date …``, ``Begin Triggerblock …``); those lines
-are dropped before hashing, nothing else.
+are dropped before hashing. A telemetry session id carries 32 random bits beside the boot ordinal; it is
+compared by its ordinal. The summary's wall time and real-time factor are dropped. Nothing else.
 
 Regenerate (only when a change of behaviour is intended, and say so in the commit):
 ``python -m tests.reference_outputs --write``.
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import re
 import sys
 import tempfile
 from dataclasses import replace
@@ -37,6 +39,16 @@ SESSIONS: dict[str, tuple[Path | None, Path | None, str | None]] = {
 }
 #: Keys of the summary that are not the session's behaviour: the host's wall time.
 _SUMMARY_DROP: tuple[tuple[str, str], ...] = (("time", "wall_s"), ("time", "real_time_factor"))
+
+
+# A telemetry session id is ``ordinal << 32 | r`` with 32 random bits (firmware_sim.tasks.telemetry: a key the
+# dock never sees twice); the random part is not behaviour, so the id is compared by its ordinal.
+_SESSION_ID = re.compile(rb'("session": ?)(\d+)')
+
+
+def _session_stable(raw: bytes) -> bytes:
+    """``raw`` with every telemetry session id replaced by its ordinal (the boot count it holds)."""
+    return _SESSION_ID.sub(lambda m: m.group(1) + str(int(m.group(2)) >> 32).encode(), raw)
 
 
 def _asc_stable(raw: bytes) -> bytes:
@@ -74,10 +86,11 @@ def record(session: str, seed: int = 0) -> dict[str, bytes]:
             if suffix:
                 raw = log.read_bytes()
                 out[f"can{suffix}"] = _asc_stable(raw) if suffix == ".asc" else raw
-            out[f"telemetry{suffix or '.nolog'}.jsonl"] = telemetry
+            out[f"telemetry{suffix or '.nolog'}.jsonl"] = _session_stable(telemetry)
             for section, key in _SUMMARY_DROP:
                 summary[section].pop(key)
-            out[f"summary{suffix or '.nolog'}.json"] = json.dumps(summary, sort_keys=True, default=str).encode()
+            out[f"summary{suffix or '.nolog'}.json"] = _session_stable(
+                json.dumps(summary, sort_keys=True, default=str).encode())
     return out
 
 

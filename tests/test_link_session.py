@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import json
 import logging
 import random
 from pathlib import Path
@@ -38,7 +39,7 @@ from rehab_link import (
 from firmware_sim.bootloader import Bootloader, Pending, Slot
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.link import RX_META, DockClient, DockReport
-from firmware_sim.tasks.telemetry import Telemetry
+from firmware_sim.tasks.telemetry import Telemetry, session_ordinal
 from neuromorphic_coproc import ImageVersion, SigningKey, load_profile
 
 KEY, OTHER = SigningKey.generate(), SigningKey.generate()
@@ -79,10 +80,10 @@ class Dock:
         Bootloader(flash, [KEY.public_key], PROFILE).provision(active)
         return flash
 
-    def queue(self, device_id: str, data: bytes, force: bool = False, stored: bytes | None = None) -> int:
+    def queue(self, device_id: str, data: bytes, stored: bytes | None = None) -> int:
         """Queue ``data`` (``stored``: what the dock actually holds under that hash, to model a bad dock)."""
         self.store.add_image(sha(data), stored if stored is not None else data, "x", "k")
-        return self.store.queue_flash(device_id, sha(data), force)
+        return self.store.queue_flash(device_id, sha(data))
 
     async def dock(self, flash: Flash, port: int | None = None, identity: Identity | None = None, **kw) -> DockReport:
         client = DockClient(flash, Bootloader(flash, [KEY.public_key], PROFILE), identity, timeouts=FAST, **kw)
@@ -114,7 +115,7 @@ def test_a_docking_uploads_telemetry_and_installs_the_queued_image(tmp_path: Pat
             assert flash.read(RX_META) is None
             keys = d.store.telemetry_keys("chair-01")
             assert keys == [(r["session"], r["seq"]) for r in records]
-            assert [s.session for s in d.store.sessions("chair-01")] == [1, 2]
+            assert [session_ordinal(s.session) for s in d.store.sessions("chair-01")] == [1, 2]
             (j,) = d.store.jobs("chair-01")
             assert (j.job_id, j.state, j.acked_offset) == (job, JobState.INSTALLED, len(IMG_B))
             again = await d.dock(flash)  # nothing left: no telemetry, no image offered
@@ -192,11 +193,14 @@ def test_a_replayed_handshake_is_refused(tmp_path: Path) -> None:
             await conn.send(response)
             await conn.recv(MessageType.WELCOME)
             await conn.close()
-            # 1. The same HELLO again: its nonce was used.
+            # 1. The same HELLO again: its nonce was used. Answered like any HELLO (a CHALLENGE), refused at the
+            #    RESPONSE, so that a replay, an unknown id and a wrong key look the same from outside.
             replay = await _raw(d.port)
             await replay.send(hello)
+            await replay.recv(MessageType.CHALLENGE)
+            await replay.send(response)
             with pytest.raises(RemoteError, match="auth-failed"):
-                await replay.recv(MessageType.CHALLENGE)
+                await replay.recv(MessageType.WELCOME)
             await replay.close()
             # 2. A fresh nonce but the recorded RESPONSE: it does not answer the new challenge.
             replay = await _raw(d.port)
@@ -411,9 +415,9 @@ def test_refused_images_change_no_slot(tmp_path: Path, case: str) -> None:
             word = {"untrusted-key": "trusted", "bad-signature": "signature", "older-version": "anti-rollback"}[case]
             assert word in report.image_reason.lower()
             assert d.store.jobs("chair-01")[0].state is JobState.REFUSED
-            if case == "older-version":  # the dock may force a downgrade
-                d.queue("chair-01", data, force=True)
-                assert (await d.dock(flash)).image_outcome == "installed" and slots(flash)[1] == OLD
+            if case == "older-version":  # offered again: still refused (no dock message overrides anti-rollback)
+                d.queue("chair-01", data)
+                assert (await d.dock(flash)).image_outcome == "refused" and slots(flash) == (IMG_A, None, Pending.NONE)
 
     run(scenario())
 
@@ -430,5 +434,156 @@ def test_no_image_is_taken_while_a_test_boot_is_undecided(tmp_path: Path) -> Non
             report = await d.dock(flash)
             assert report.image_outcome == "busy" and slots(flash) == (IMG_A, IMG_B, Pending.TESTING)
             assert d.store.jobs("chair-01")[0].state is JobState.QUEUED
+
+    run(scenario())
+
+
+# ------------------------------------------------------------------------------------------------ telemetry keys and limits
+def test_a_wheelchair_that_lost_its_counter_files_loses_no_record(tmp_path: Path) -> None:
+    """Finding 3: deleting telemetry.session, .seq and .ack after a docking made the next boot reuse (session 1,
+    seq 1..): the dock called the new records duplicates and the wheelchair erased them."""
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            state = tmp_path / "chair"
+            flash = d.device(flash=DirectoryFlash(state))
+            first = write_sessions(flash, random.Random(11), 1, (30, 30))
+            assert (await d.dock(flash)).telemetry_stored == 30
+            for name in ("telemetry.session", "telemetry.seq", "telemetry.ack"):
+                (state / name).unlink()
+            second = write_sessions(flash, random.Random(12), 1, (30, 30))
+            assert [r["seq"] for r in second] == [r["seq"] for r in first]  # the counters really restarted
+            assert session_ordinal(second[0]["session"]) == session_ordinal(first[0]["session"]) == 1
+            report = await d.dock(flash)
+            assert (report.telemetry_stored, report.telemetry_duplicates, report.telemetry_refused) == (30, 0, 0)
+            assert len(d.store.telemetry_keys("chair-01")) == 60 and len(d.store.sessions("chair-01")) == 2
+
+    run(scenario())
+
+
+def test_a_value_beyond_the_protocol_limits_does_not_stop_a_wheelchairs_uploads(tmp_path: Path) -> None:
+    """Finding 4: a field of 2**70 made the dock answer 'internal' for that batch forever, and every later batch
+    waited behind it."""
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            flash = d.device()
+            records = write_sessions(flash, random.Random(13), 1, (20, 20))
+            tel = Telemetry(flash, 16)
+            bad = {**records[5], "seq": records[-1]["seq"] + 1, "spikes": 2**70}
+            flash.append("telemetry.jsonl", (json.dumps(bad) + "\n").encode())  # as a damaged log would hold it
+            assert len(tel.unsent()) == 21
+            report = await d.dock(flash, batch_records=8)
+            assert (report.telemetry_stored, report.telemetry_refused, report.batches) == (20, 1, 3)
+            assert Telemetry(flash, 16).unsent() == []  # acknowledged: the dock holds it, with the reason
+            (kept,) = d.store.refused_telemetry("chair-01")
+            assert "signed 64-bit" in kept["reason"] and json.loads(kept["record"])["spikes"] == 2**70
+            assert d.server.stats.internal_errors == 0
+            more = write_sessions(flash, random.Random(14), 1, (5, 5))
+            assert (await d.dock(flash)).telemetry_stored == len(more) == 5  # the queue moves on
+
+    run(scenario())
+
+
+# ------------------------------------------------------------------------------------------------ before authentication
+async def _silent_from(addr: str, port: int, n: int) -> list[tuple[asyncio.StreamReader, asyncio.StreamWriter]]:
+    conns = [await asyncio.open_connection("127.0.0.1", port, local_addr=(addr, 0)) for _ in range(n)]
+    await asyncio.sleep(0.05)  # let the server accept them all
+    return conns
+
+
+def test_silent_connections_from_one_address_cannot_lock_others_out(tmp_path: Path) -> None:
+    """Finding 5: 512 silent connections, re-opened as they time out, made every other peer 'busy'."""
+    async def scenario() -> None:
+        async with Dock(tmp_path, max_preauth_per_peer=4, max_preauth=8) as d:
+            flash = d.device()
+            write_sessions(flash, random.Random(15), 1, (5, 5))
+            flood = await _silent_from("127.0.0.2", d.port, 4)
+            extra = await asyncio.open_connection("127.0.0.1", d.port, local_addr=("127.0.0.2", 0))
+            got = await _closed_by_server(extra[0])  # the fifth from that address is told busy at once
+            assert b"busy" in got or b"too many" in got
+            assert (await d.dock(flash)).telemetry_stored == 5  # another address still docks
+            for _, w in flood + [extra]:
+                w.close()
+            assert d.server.stats.busy == 1 and d.store.events() == []  # a busy answer writes nothing
+
+    run(scenario())
+
+
+def test_a_silent_peer_is_dropped_at_the_short_preauth_deadline(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with Dock(tmp_path, preauth_s=0.3) as d:  # FAST's handshake_s is 2 s: the shorter one applies
+            reader, writer = await asyncio.open_connection("127.0.0.1", d.port)
+            answer = await _closed_by_server(reader)
+            assert b"authentication did not finish within 0.3 s" in answer
+            writer.close()
+
+    run(scenario())
+
+
+def test_refusals_before_authentication_are_rate_limited_and_the_events_table_is_bounded(tmp_path: Path,
+                                                                                          monkeypatch) -> None:
+    import dock.store
+
+    monkeypatch.setattr(dock.store, "MAX_EVENTS", 12)
+
+    async def scenario() -> None:
+        async with Dock(tmp_path, events_per_minute=5) as d:
+            for _ in range(20):  # junk from one address: 5 written, the rest counted
+                r, w = await asyncio.open_connection("127.0.0.1", d.port)
+                w.write(b"GET / HTTP/1.1\r\n\r\n")
+                await _closed_by_server(r)
+                w.close()
+            assert len(d.store.events()) == 5 and d.server.stats.events_suppressed == 15
+            d.server.clock = lambda: 1e9  # a minute later: the next one is written and says how many were not
+            r, w = await asyncio.open_connection("127.0.0.1", d.port)
+            w.write(b"junk-junk-junk-junk-junk")
+            await _closed_by_server(r)
+            w.close()
+            assert "15 similar refusals" in d.store.events()[-1]["detail"]
+            for i in range(20):  # retention: the table keeps the newest MAX_EVENTS rows
+                d.store.log_event(EventKind.LINK_ERROR, "p", None, f"e{i}")
+            details = [e["detail"] for e in d.store.events()]
+            assert len(details) == 12 and details[-1] == "e19"
+
+    run(scenario())
+
+
+def test_an_unknown_id_and_a_wrong_key_get_the_same_answers(tmp_path: Path) -> None:
+    """Finding 5: a registered id got CHALLENGE and an unknown one ERROR, so ids could be enumerated."""
+    async def attempt(port: int, device_id: str) -> list[tuple[MessageType, tuple]]:
+        conn = await _raw(port)
+        seen = []
+        await conn.send(make(MessageType.HELLO, device_id=device_id, client_nonce=new_nonce().hex()))
+        challenge = await conn.recv(MessageType.CHALLENGE)
+        seen.append((MessageType.CHALLENGE, tuple(sorted(challenge.fields))))
+        await conn.send(make(MessageType.RESPONSE, mac=new_nonce().hex()))
+        with pytest.raises(RemoteError) as info:
+            await conn.recv(MessageType.WELCOME)
+        seen.append((MessageType.ERROR, (info.value.remote_code, info.value.remote_message)))
+        await conn.close()
+        return seen
+
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            d.device("chair-01")
+            known, unknown = await attempt(d.port, "chair-01"), await attempt(d.port, "chair-99")
+            assert known == unknown == [(MessageType.CHALLENGE, ("server_nonce",)),
+                                        (MessageType.ERROR, ("auth-failed", "authentication failed"))]
+            details = [e["detail"] for e in d.store.events(EventKind.AUTH_REFUSED)]
+            assert "wrong key" in details[0] and "unknown device 'chair-99'" in details[1]  # the log knows why
+
+    run(scenario())
+
+
+def test_a_job_queued_with_force_still_cannot_downgrade(tmp_path: Path) -> None:
+    """Finding 1's second half at the dock's own hand: a job marked force (the old override) is offered like any
+    other, and the wheelchair's floor refuses the older image."""
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            flash = d.device(active=IMG_B)
+            d.store.add_image(sha(OLD), OLD, "0.9.0", "k")
+            d.store.queue_flash("chair-01", sha(OLD), force=True)
+            report = await d.dock(flash)
+            assert report.image_outcome == "refused" and "anti-rollback" in report.image_reason
+            assert slots(flash) == (IMG_B, None, Pending.NONE)
 
     run(scenario())
