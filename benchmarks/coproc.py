@@ -24,7 +24,8 @@
 Usage: ``python benchmarks/coproc.py [--steps N] [--repeats R] [--episodes E] [--threads 1] [--accumulation]
 [--skip-speed] [--skip-parity] [--skip-returns] [--envs kenv,denv] [--run-kenv DIR --run-denv DIR | --image-kenv F --image-denv F
 --trusted-key K.pub] [--results benchmarks/results] [--out REPORT.md] [--json]``.
-Each section that runs is written to ``--results`` as its own JSON file (``coproc_speed.json``,
+Each section that runs is written to ``--results`` as its own JSON file (``coproc_speed-KIND.json``, KIND the
+CPU's kind from ``benchmarks.record.cpu_kind``, recorded in the figures with its vector extensions,
 ``coproc_parity.json``, ``coproc_returns.json``, with the command line), so a run of one section leaves the
 others' files alone; ``benchmarks/results.py`` renders RESULTS.md's tables from them, and ``--out`` writes the
 same tables as a markdown report. Episodes run through :func:`envs.episode.run_episode`.
@@ -34,36 +35,23 @@ The torch import lives only here, never in ``neuromorphic_coproc``.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
+from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-def _early_threads() -> int:
-    """BLAS threads must be fixed before numpy loads: parse --threads by hand first."""
-    n = 1
-    for i, a in enumerate(sys.argv):
-        if a == "--threads" and i + 1 < len(sys.argv):
-            n = int(sys.argv[i + 1])
-        elif a.startswith("--threads="):
-            n = int(a.split("=", 1)[1])
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(n)
-    return n
+from benchmarks.record import pin_blas_threads  # noqa: E402  (standard library only: numpy is not loaded yet)
 
-
-THREADS = _early_threads()
+THREADS = pin_blas_threads()  # BLAS threads must be fixed before numpy loads
 
 import json  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.record import RESULTS_DIR, ROOT, provenance, write_result  # noqa: E402
+from benchmarks.record import RESULTS_DIR, ROOT, cpu_kind, provenance, write_result  # noqa: E402
 from neuromorphic_coproc import (  # noqa: E402
     Accumulation,
     Emulator,
@@ -588,7 +576,7 @@ def main() -> int:
         print("speed:", flush=True)
         notes: dict[str, Any] = {}
         rows = speed(args, obs, notes)
-        figures["speed"] = {"steps": args.steps, "repeats": args.repeats, "threads": THREADS,
+        figures["speed"] = {"steps": args.steps, "repeats": args.repeats, "threads": THREADS, "cpu": cpu_kind(),
                             "accumulation_modes": args.accumulation, "rows": [r.__dict__ for r in rows], **notes}
     if not args.skip_parity:
         print("parity:", flush=True)
@@ -604,7 +592,9 @@ def main() -> int:
     for section, fig in figures.items():
         docs[section] = {"provenance": provenance("benchmarks/coproc.py"), "figures": fig}
         if args.results.lower() != "none":
-            write_result(Path(args.results) / f"{SECTIONS[section]}.json", "benchmarks/coproc.py", fig)
+            # speed depends on the CPU: one file (and one RESULTS.md table) per CPU kind
+            name = f"{SECTIONS[section]}-{fig['cpu']['kind']}" if section == "speed" else SECTIONS[section]
+            write_result(Path(args.results) / f"{name}.json", "benchmarks/coproc.py", fig)
     text = markdown(docs, args.results)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
