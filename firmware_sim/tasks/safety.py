@@ -8,9 +8,8 @@ pass). Each pass checks, in this order, on readings newer than the last reset:
    finite, below ``force_min_n`` (the load cells measure compression only: the ADC clips at 0 N) or above the
    sensor's full scale — → ``signal_invalid`` naming the value; the highest above ``force_limit_n`` →
    ``force_limit`` (source: that sensor); then the two sensors against each other: both newest samples above
-   ``both_loaded_n`` at once for ``both_loaded_passes`` passes in a row (the arm presses the cuff on one side; the
-   firmware raises the bound to 6 noise standard deviations; a load that flips sides between the two sensors'
-   samples — a jerking remote driver under host lateness read 17.95 N and 47.18 N — lasts less) → ``signal_invalid``. A rate-of-change bound is not checked: in ordinary sessions two
+   ``both_loaded_n`` at once (the arm presses the cuff on one side; the firmware raises the bound to 6 noise
+   standard deviations) → ``signal_invalid``. A rate-of-change bound is not checked: in ordinary sessions two
    consecutive 1 kHz samples differ by up to 140 N (KENV's inertia at the starts and stops of steps, measured on
    the four shipped patients), so a bound that never trips them is no tighter than the force limit;
 2. the stepper driver reporting a stall / missed step / driver error → ``stepper_stall`` / ``missed_step`` /
@@ -124,7 +123,6 @@ class Supervisor:
         self.force_full_scale_n = force_full_scale_n
         # both cuff sensors loaded at once: the safety config's bound, or the noise floor's where that is higher
         self.both_loaded_n = safety.both_loaded_n if both_loaded_n is None else max(safety.both_loaded_n, both_loaded_n)
-        self._both_loaded_passes = 0  # consecutive passes with both sensors loaded
         self.enable = enable if enable is not None else EnableLine()
         self.monitor = monitor
         self._invalid_seen = 0
@@ -274,17 +272,15 @@ class Supervisor:
     def _both_loaded(self, r: Readings, since: int) -> bool:
         """Trip when the latest samples of both sensors are loaded at once (implausible: the cuff is pressed on one
         side); returns whether it tripped."""
-        if min(r.force_top_us, r.force_bottom_us) < since or not min(r.force_top_n, r.force_bottom_n) > self.both_loaded_n:
-            self._both_loaded_passes = 0
+        if min(r.force_top_us, r.force_bottom_us) < since:
             return False
-        self._both_loaded_passes += 1
-        if self._both_loaded_passes < self.cfg.both_loaded_passes:
+        both = min(r.force_top_n, r.force_bottom_n)
+        if not both > self.both_loaded_n:
             return False
         node = Node.FORCE_TOP if r.force_top_us >= r.force_bottom_us else Node.FORCE_BOTTOM  # the newer sample
         return self.trip(StopCause.SIGNAL_INVALID, node, f"both cuff sensors loaded at once (top {r.force_top_n:.2f} N, "
-                         f"bottom {r.force_bottom_n:.2f} N, each > {self.both_loaded_n:g} N, for "
-                         f"{self._both_loaded_passes} passes): the arm presses the cuff on one side only; check the "
-                         f"{node.value} sensor")
+                         f"bottom {r.force_bottom_n:.2f} N, each > {self.both_loaded_n:g} N): the arm presses the cuff on "
+                         f"one side only; check the {node.value} sensor")
 
     def _bus_alarms(self, since: int) -> bool:
         """Act on the bus monitor's new alarms (a stop, or records while stopped); returns whether it tripped."""
