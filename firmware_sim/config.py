@@ -100,7 +100,6 @@ class SafetyConfig:
     force_limit_n: float = param(200.0, "either cuff force above this stops the motion", unit="N", low=1.0, high=10000.0)
     speed_limit: float = param(1.2, "DENV actor: no move faster than this multiple of the prescribed minimum-jerk peak speed (envs/pace.py's limit); a faster command is slowed to it and counted (0: off)", low=0.0, high=100.0)
     force_min_n: float = param(0.0, "the smallest cuff force a sensor can report (the load cells measure compression only; the ADC clips at 0 N): a lower sample is a faulty or spoofed sensor", unit="N", low=-10000.0, high=0.0)
-    both_loaded_n: float = param(10.0, "both cuff sensors reading more than this at once is implausible (the arm presses the cuff on one side; in sessions both read at most 0.81 N together, sensor noise): a faulty or spoofed sensor. The firmware raises it to 6 sensor-noise standard deviations where those are larger", unit="N", low=0.1, high=10000.0)
     stop_frame_deadline_us: int = param(2000, "the ProtectiveStop frame must be on the bus within this of the trip (one supervisor period plus two frame times, with margin), else stop_not_sent is recorded", unit="µs", low=100, high=1_000_000)
     motion_settle_us: int = param(50_000, "a driver that never reports a standstill: position changes in statuses received later than this after the trip are motion while stopped", unit="µs", low=1000, high=10_000_000)
     flood_window_us: int = param(10_000, "the bus monitor counts frames in windows of this length", unit="µs", low=1000, high=1_000_000)

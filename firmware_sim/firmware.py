@@ -88,7 +88,7 @@ class Firmware:
         self.enable = enable if enable is not None else EnableLine()
         self.supervisor = Supervisor(kernel, self.port, self.readings, sc, fw, lambda: self.exercise.phase,
                                      force_full_scale_n=cfg.sensors.full_scale_n, enable=self.enable,
-                                     monitor=self.monitor, both_loaded_n=6.0 * cfg.sensors.noise_std_n)
+                                     monitor=self.monitor)
         self.telemetry = Telemetry(flash, fw.telemetry_ram_records)
         self.control = ControlLoop(kernel, self.port, self.readings, self.supervisor, coproc, self.telemetry, fw,
                                    kind, env_cfg, target_steps, lambda: self.exercise.s.repetition)

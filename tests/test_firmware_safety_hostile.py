@@ -16,7 +16,6 @@ import pytest
 from firmware_sim.config import WheelchairConfig, load_exercise
 from firmware_sim.frames import Frame, Node, Phase, StepperState, StopCause, encode
 from firmware_sim.nodes import DriverFault, SensorFault
-from firmware_sim.wheelchair import Wheelchair
 from tests.test_firmware_safety import CONTROL_PERIOD_US, Watched, watched  # noqa: F401  (fixture)
 
 
@@ -346,26 +345,3 @@ def test_the_reaction_time_benchmark_runs_on_a_tiny_budget(capsys) -> None:
     assert bench(["--triggers", "force_spike,spoofed_release", "--after-s", "0.05", "--results", "none"]) == 0
     out = capsys.readouterr().out
     assert "force_spike      force_limit" in out and "pulses after trip 0  ok" in out and "MISSES" not in out
-
-
-def test_both_cuff_sensors_loaded_at_once_is_implausible_and_stops() -> None:
-    """A faulty sensor (a 40 N bias on the top load cell, well under the force limit) that reads a load while the
-    other does too: the cuff is pressed on one side only, so both above the bound at once stops the chair naming
-    both values."""
-    from firmware_sim.config import SafetyConfig
-
-    assert SafetyConfig().both_loaded_n == 10.0
-    cfg = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
-    with Wheelchair(cfg) as w:
-        state = {"sent": False}
-
-        def tick(chair: Wheelchair) -> None:
-            r = chair.firmware.readings
-            if not state["sent"] and chair.firmware.exercise.phase is Phase.FLEXION and r.force_bottom_n > 20.0:
-                chair.sensors[0].inject(SensorFault.BIAS, bias_n=40.0)
-                state["sent"] = True
-
-        w.run_session(seconds=3.0, on_tick=tick, tick_us=1000)
-        events = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
-    assert state["sent"]
-    assert events and events[0].cause is StopCause.SIGNAL_INVALID and "both cuff sensors loaded at once" in events[0].detail

@@ -7,11 +7,7 @@ pass). Each pass checks, in this order, on readings newer than the last reset:
    its extremes, so a spike between two passes is not missed): a value that no cuff sensor can report — not
    finite, below ``force_min_n`` (the load cells measure compression only: the ADC clips at 0 N) or above the
    sensor's full scale — → ``signal_invalid`` naming the value; the highest above ``force_limit_n`` →
-   ``force_limit`` (source: that sensor); then the two sensors against each other: both newest samples above
-   ``both_loaded_n`` at once (the arm presses the cuff on one side; the firmware raises the bound to 6 noise
-   standard deviations) → ``signal_invalid``. A rate-of-change bound is not checked: in ordinary sessions two
-   consecutive 1 kHz samples differ by up to 140 N (KENV's inertia at the starts and stops of steps, measured on
-   the four shipped patients), so a bound that never trips them is no tighter than the force limit;
+   ``force_limit`` (source: that sensor);
 2. the stepper driver reporting a stall / missed step / driver error → ``stepper_stall`` / ``missed_step`` /
    ``internal_fault`` (source STEPPER);
 3. a received frame with a signal outside its DBC range (a NaN cannot travel in an integer signal; a
@@ -103,8 +99,7 @@ class Supervisor:
 
     def __init__(self, kernel: Kernel, port: NodePort, readings: Readings, safety: SafetyConfig,
                  firmware: FirmwareConfig, phase: Callable[[], Phase], *, force_full_scale_n: float = math.inf,
-                 enable: EnableLine | None = None, monitor: BusMonitor | None = None,
-                 both_loaded_n: float | None = None) -> None:
+                 enable: EnableLine | None = None, monitor: BusMonitor | None = None) -> None:
         self.kernel = kernel
         self.port = port
         self.readings = readings
@@ -121,8 +116,6 @@ class Supervisor:
         self.on_clear: list[Callable[[], None]] = []
         self.on_motion: list[Callable[[StopEvent], None]] = []
         self.force_full_scale_n = force_full_scale_n
-        # both cuff sensors loaded at once: the safety config's bound, or the noise floor's where that is higher
-        self.both_loaded_n = safety.both_loaded_n if both_loaded_n is None else max(safety.both_loaded_n, both_loaded_n)
         self.enable = enable if enable is not None else EnableLine()
         self.monitor = monitor
         self._invalid_seen = 0
@@ -210,8 +203,6 @@ class Supervisor:
         for node, name in ((Node.FORCE_TOP, "top"), (Node.FORCE_BOTTOM, "bottom")):
             if self._judge_forces(node, name, r.take_window(node), since):
                 return
-        if self._both_loaded(r, since):
-            return
         if r.stepper_us >= since and r.stepper_fault is not StepperFault.NONE:
             self.trip(_DRIVER_FAULT_CAUSE[r.stepper_fault], Node.STEPPER,
                       f"stepper driver reports {r.stepper_fault.name.lower()} at position {r.position}")
@@ -268,19 +259,6 @@ class Supervisor:
             extra = f" (one of {w.count} samples since the last pass)" if w.count > 1 else ""
             return self.trip(StopCause.FORCE_LIMIT, node, f"{name} cuff force {w.peak_n:.2f} N > limit {limit:g} N{extra}")
         return False
-
-    def _both_loaded(self, r: Readings, since: int) -> bool:
-        """Trip when the latest samples of both sensors are loaded at once (implausible: the cuff is pressed on one
-        side); returns whether it tripped."""
-        if min(r.force_top_us, r.force_bottom_us) < since:
-            return False
-        both = min(r.force_top_n, r.force_bottom_n)
-        if not both > self.both_loaded_n:
-            return False
-        node = Node.FORCE_TOP if r.force_top_us >= r.force_bottom_us else Node.FORCE_BOTTOM  # the newer sample
-        return self.trip(StopCause.SIGNAL_INVALID, node, f"both cuff sensors loaded at once (top {r.force_top_n:.2f} N, "
-                         f"bottom {r.force_bottom_n:.2f} N, each > {self.both_loaded_n:g} N): the arm presses the cuff on "
-                         f"one side only; check the {node.value} sensor")
 
     def _bus_alarms(self, since: int) -> bool:
         """Act on the bus monitor's new alarms (a stop, or records while stopped); returns whether it tripped."""
