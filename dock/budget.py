@@ -39,7 +39,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +112,8 @@ class Budget:
     limits: dict[Limit, float] = field(default_factory=dict)
     profile: str | None = None
     source: str = "<budget>"
+    #: the file it was read from, as given (``source`` is its quoted form, for messages); "" when not from a file
+    path: str = ""
 
     def violations(self, measured: Mapping[Limit, float]) -> list[Violation]:
         """The limits that ``measured`` exceeds (limits without a measurement are not violations; see
@@ -195,4 +197,4 @@ def load_budget(path: str | Path) -> Budget:
         doc = read_yaml(path)
     except ConfigError as exc:
         raise BudgetError(str(exc).replace("config file", "budget file")) from None
-    return budget_from_dict(doc, repr(str(path)))
+    return replace(budget_from_dict(doc, repr(str(path))), path=str(path))

@@ -62,7 +62,7 @@ def _session_line(src: Source) -> str:
                      + (f", return {r['return']:.1f}" if isinstance(r.get("return"), (int, float)) else "")
                      for r in ses.get("repetitions", []))
     stops = ", ".join(f"{k} × {v}" for k, v in (s.get("stop_causes") or {}).items()) or "none"
-    return (f"{src.label} ({s.get('exercise')}, patient {s.get('patient')}): {ses.get('repetitions_done')} of "
+    return (f"{src.label}: {ses.get('repetitions_done')} of "
             f"{ses.get('repetitions_target')} repetitions reached the target ({reps or 'none started'}); protective "
             f"stops: {stops}.")
 
@@ -92,24 +92,71 @@ def _sim_figures(tr: Trace, out: Path, sec: Section) -> None:
     axes[-1].set_xlabel(xlabel)
     sec.add(save(fig, out, f"{tr.kind}SimComps", f"{tr.kind.upper()} state over an exercise (the paper's {tr.kind}SimComps)",
                  f"One simulated episode of {tr.what}, seed {tr.seed}, in {tr.env_id}."))
-    terms = [k for k in i if k.startswith("r_")]
-    fig, axes = new_figure(2, 1, width=7.0, height=2.6)
-    for k in terms:
-        axes[0].plot(t, i[k], lw=1, label=k)
-    axes[0].set_ylabel("reward term per step")
-    axes[0].legend(fontsize=6, ncol=4)
-    axes[1].plot(t, np.cumsum(tr.rewards), color="k", lw=1)
-    axes[1].set_ylabel("cumulative reward")
-    axes[1].set_xlabel(xlabel)
-    sec.add(save(fig, out, f"{tr.kind}RewComps", f"{tr.kind.upper()} reward terms (the paper's {tr.kind}RewComps)",
-                 f"Each term of the env's reward per step and the return so far ({tr.rewards.sum():.1f} over "
-                 f"{tr.rewards.size} steps)."))
+    sec.add(reward_figure(tr, out))
     try:
         sec.add(write_gif(tr.frames, out / f"{tr.kind}-repetition.gif", f"One {tr.kind.upper()} repetition, animated",
                           f"{len(tr.frames)} frames of the env's own renderer: arm (blue), target (green), bottom and top "
                           "cuff force bars, progress bar."))
     except (AnimationUnavailable, ValueError) as exc:
         sec.add(Absent(f"No animation: {exc}."))
+
+
+def terminal_terms(info: dict[str, np.ndarray]) -> list[str]:
+    """The reward terms ``r_*`` that only an episode's end pays: DENV's declared ones
+    (:data:`envs.replay.TERMINAL_TERMS`) and any term that is zero on every step but the last (KENV's final
+    bonus). Drawn on the per-step axis, one such payment of hundreds flattens every other term to a line."""
+    from envs.replay import TERMINAL_TERMS
+
+    out = []
+    for k, v in info.items():
+        if not k.startswith("r_"):
+            continue
+        v = np.asarray(v, float)
+        if k in TERMINAL_TERMS or (v.size > 1 and not np.any(v[:-1]) and bool(v[-1])):
+            out.append(k)
+    return out
+
+
+def reward_figure(tr: Trace, out: Path) -> object:
+    """kenvRewComps / denvRewComps: the per-step terms on their own axis, the terminal terms (what the
+    episode's last step paid) apart on theirs, and the return so far."""
+    t, xlabel = _time_axis(tr)
+    i = tr.info
+    final = terminal_terms(i)
+    steady = [k for k in i if k.startswith("r_") and k not in final]
+    fig, axes = new_figure(3, 1, width=7.0, height=2.3)
+    for k in steady:
+        axes[0].plot(t, i[k], lw=1, label=k)
+    axes[0].set_ylabel("reward term per step", fontsize=8)
+    if steady:
+        axes[0].legend(fontsize=6, ncol=4)
+    if final:
+        names, paid = final, [float(np.asarray(i[k], float)[-1]) for k in final]
+        axes[1].bar(names, paid, color="tab:pink")
+        for x, y in enumerate(paid):
+            axes[1].annotate(f"{y:.4g}", (x, y), ha="center", va="bottom" if y >= 0 else "top", fontsize=7)
+        axes[1].axhline(0, color="k", lw=0.5)
+    else:
+        axes[1].text(0.5, 0.5, "no terminal term", ha="center", va="center", transform=axes[1].transAxes)
+    axes[1].set_ylabel("terminal terms\n(last step)", fontsize=8)
+    axes[2].plot(t, np.cumsum(tr.rewards), color="k", lw=1)
+    axes[2].set_ylabel("cumulative reward", fontsize=8)
+    axes[2].set_xlabel(xlabel)
+    paid_at_end = sum(float(np.asarray(i[k], float)[-1]) for k in final)
+    return save(fig, out, f"{tr.kind}RewComps", f"{tr.kind.upper()} reward terms (the paper's {tr.kind}RewComps)",
+                f"Each per-step term of the env's reward (top); the terms only the episode's end pays "
+                f"({', '.join(final) or 'none'}: {paid_at_end:.1f} in all), apart on their own axis (middle); the "
+                f"return so far ({tr.rewards.sum():.1f} over {tr.rewards.size} steps, bottom).")
+
+
+def _run_line(r: Source) -> str:
+    """What a run folder with no finished episode holds (so the report says what is there, not that it is absent)."""
+    meta = r.data["meta"]
+    files = sorted(p.name for p in r.path.iterdir() if p.is_file())
+    planned = (meta.get("train") or {}).get("total_steps") if isinstance(meta.get("train"), dict) else None
+    return (f"{r.label} ({meta.get('algo')} on {meta.get('env')}, seed {meta.get('seed')}"
+            + (f", {planned} steps planned" if planned is not None else "") + f"): metrics.csv has no finished "
+            f"episode yet, so there is no training curve to draw; the folder holds {', '.join(files)}")
 
 
 def _training_figure(runs: list[Source], out: Path) -> object:
@@ -193,6 +240,9 @@ def behaviour_section(sources: list[Source], telemetry: list[Telemetry], out: Pa
                        "with actor.safetensors), so no reward terms or animation are shown."))
     tr_sec = sec.sub("Training curves")
     runs = [s for s in sources if s.kind is SourceKind.TRAINING_RUN and s.data["metrics"]]
+    for r in sources:
+        if r.kind is SourceKind.TRAINING_RUN and not r.data["metrics"]:
+            tr_sec.add(Absent(_run_line(r) + "."))
     if runs:
         tr_sec.add(_training_figure(runs, out))
         for r in runs:
@@ -201,7 +251,7 @@ def behaviour_section(sources: list[Source], telemetry: list[Telemetry], out: Pa
             tr_sec.add(Paragraph(f"{r.label} ({r.data['meta']['algo']} on {r.data['meta']['env']}, seed "
                                  f"{r.data['meta']['seed']}): {len(ret)} episodes, {r.data['metrics'][-1]['global_step']} "
                                  f"steps; mean return of the last {len(tail)} episodes {np.mean(tail):.1f}."))
-    else:
+    elif not any(s.kind is SourceKind.TRAINING_RUN for s in sources):
         tr_sec.add(Absent("No training run among the inputs, so no training curves are shown."))
     opt = sec.sub("Optimiser")
     sweeps = [s for s in sources if s.kind is SourceKind.SWEEP]

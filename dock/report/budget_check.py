@@ -32,6 +32,22 @@ _SWEEP = {(Metric.SPIKES_PER_RL_STEP, MEAN): "spikes_per_rl_step", (Metric.SPIKE
           (Metric.ENERGY_UJ, MEAN): "energy_uj", (Metric.ENERGY_UJ, MAX): "energy_max_uj"}
 
 
+#: the report's one unit for the bus load: a percentage of the bit rate, as the Timing section and the
+#: wheelchair's summary print it (a budget file writes it as a fraction, 0.6 = 60 %; converted only for display)
+BUS_LOAD_UNIT = "% of the bit rate"
+
+
+def shown(metric: Metric, value: float) -> str:
+    """A measured or budgeted figure as the report prints it, in :func:`shown_unit`."""
+    from dock.report.document import fmt
+
+    return f"{100 * value:.2f}" if metric is Metric.BUS_LOAD else fmt(value)
+
+
+def shown_unit(metric: Metric) -> str:
+    return BUS_LOAD_UNIT if metric is Metric.BUS_LOAD else metric.unit
+
+
 @dataclass(frozen=True)
 class Finding:
     """One figure over its budget."""

@@ -29,6 +29,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> int:
     """Entry point of ``neurehab report``."""
     from dock.budget import BudgetError
+    from dock.report.budget_check import shown, shown_unit
     from dock.report.figures import FiguresUnavailable
     from dock.report.report import write_report
     from dock.report.sources import SourceError
@@ -43,18 +44,20 @@ def main(argv: list[str]) -> int:
     except OSError as exc:
         print(f"{prog}: error: cannot write --out {str(ns.out)!r}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+    print(result.verdict)
     print(f"wrote {result.markdown}, {result.html} ({len(result.figures)} figures) and {result.json}")
     for a in result.absent:
         print(f"  absent: {a}")
     if result.budget is not None:
         if result.findings:
-            print(f"over budget {result.budget.source}:")
+            print(f"over budget {result.budget.path or result.budget.source}:")
             w = max(len(f.source) for f in result.findings)
             print(f"  {'input':<{w}}  {'figure':<30} {'measured':>10} {'budget':>10}")
             for f in result.findings:
-                print(f"  {f.source:<{w}}  {f.figure:<30} {f.measured:>10.4g} {f.limit:>10.4g} {f.metric.unit}")
+                print(f"  {f.source:<{w}}  {f.figure:<30} {shown(f.metric, f.measured):>10} "
+                      f"{shown(f.metric, f.limit):>10} {shown_unit(f.metric)}")
         else:
-            print(f"within budget {result.budget.source}")
+            print(f"within budget {result.budget.path or result.budget.source}")
         for m, s in result.unchecked:
             print(f"  not checked (no input measures it): {m.value} ({s.value})")
     return result.exit_code

@@ -13,9 +13,9 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dock.budget import Budget, Limit, load_budget
+from dock.budget import Budget, Limit, Metric, load_budget
 from dock.report.behaviour import behaviour_section
-from dock.report.budget_check import Finding, check, measurements
+from dock.report.budget_check import BUS_LOAD_UNIT, Finding, check, measurements, shown, shown_unit
 from dock.report.document import Document, Paragraph, Section, Table, fmt
 from dock.report.html import to_html
 from dock.report.markdown import to_markdown
@@ -44,6 +44,7 @@ class ReportResult:
     findings: list[Finding] = field(default_factory=list)
     unchecked: list[Limit] = field(default_factory=list)
     absent: list[str] = field(default_factory=list)
+    verdict: str = ""
 
     @property
     def passed(self) -> bool | None:
@@ -55,27 +56,64 @@ class ReportResult:
         return 1 if self.passed is False else 0
 
 
+def _budgeted_rows(budget: Budget, measured: dict[str, dict[Limit, float]]) -> list[tuple[str, Limit, float, float]]:
+    """(input, limit, measured, bound) of every measured figure the budget bounds."""
+    return [(label, key, m[key], bound) for label, m in measured.items() for key, bound in budget.limits.items()
+            if key in m]
+
+
+def _budget_sentence(budget: Budget, findings: list[Finding], measured: dict[str, dict[Limit, float]]) -> str:
+    rows = _budgeted_rows(budget, measured)
+    inputs = len({r[0] for r in rows})
+    return (f"{'FAILS' if findings else 'passes'} budget {budget.path or budget.source}: {len(findings)} of the "
+            f"{len(rows)} budgeted figure(s) measured from {inputs} input(s) over their limit")
+
+
 def _budget_section(budget: Budget, findings: list[Finding], unchecked: list[Limit],
                     measured: dict[str, dict[Limit, float]]) -> Section:
     sec = Section("Budget check")
-    verdict = "FAILS" if findings else "passes"
-    sec.add(Paragraph(f"The inputs {verdict} budget {budget.source}: {len(findings)} figure(s) over budget, "
-                      f"{sum(len(m) for m in measured.values())} measured figure(s) from {len(measured)} input(s)."))
+    sec.add(Paragraph(f"These inputs {'fail' if findings else 'pass'} budget {budget.path or budget.source}: "
+                      f"{len(findings)} of the {len(_budgeted_rows(budget, measured))} budgeted figure(s) measured "
+                      f"are over their limit (a limit is an inclusive upper bound)."))
+    if any(m is Metric.BUS_LOAD for m, _ in budget.limits):
+        sec.add(Paragraph(f"Bus load is in {BUS_LOAD_UNIT} throughout this report (the budget file writes it as a "
+                          "fraction of the bit rate: 0.6 there is 60 % here)."))
     if findings:
         sec.add(Table(("input", "figure", "measured", "budget", "unit"),
-                      tuple((f.source, f.figure, fmt(f.measured), fmt(f.limit), f.metric.unit) for f in findings),
-                      "Over budget: each figure that exceeds its limit (a limit is an inclusive upper bound)."))
-    rows = []
-    for label, m in measured.items():
-        for (metric, stat), bound in budget.limits.items():
-            if (metric, stat) in m:
-                v = m[(metric, stat)]
-                rows.append((label, f"{metric.value} ({stat.value})", fmt(v), fmt(bound), "over" if v > bound or math.isnan(v) else "ok"))
+                      tuple((f.source, f.figure, shown(f.metric, f.measured), shown(f.metric, f.limit), shown_unit(f.metric))
+                            for f in findings),
+                      "Over budget: each figure that exceeds its limit."))
+    rows = [(label, f"{metric.value} ({stat.value})", shown(metric, v), shown(metric, bound), shown_unit(metric),
+             "over" if v > bound or math.isnan(v) else "ok")
+            for label, (metric, stat), v, bound in _budgeted_rows(budget, measured)]
     if rows:
-        sec.add(Table(("input", "figure", "measured", "budget", "verdict"), tuple(rows), "Every budgeted figure measured."))
+        sec.add(Table(("input", "figure", "measured", "budget", "unit", "verdict"), tuple(rows),
+                      "Every budgeted figure measured."))
     if unchecked:
         sec.add(Paragraph("Not checked (no input measures them): " + ", ".join(f"{m.value} ({s.value})" for m, s in unchecked) + "."))
     return sec
+
+
+def verdict(sources: list[Source], sessions: list, budget: Budget | None, findings: list[Finding],
+            measured: dict[str, dict[Limit, float]], absent: list[str]) -> str:
+    """The report's one-line verdict (its first line): the budget's pass or fail, and per wheelchair session
+    whether the analysis found it schedulable, its deadline misses and how the session ended."""
+    parts = []
+    if budget is not None:
+        parts.append(_budget_sentence(budget, findings, measured))
+    for ses in sessions:
+        s = ses.source.data["summary"]
+        a, c = s.get("analysis") or {}, s.get("control") or {}
+        done = (s.get("session") or {}).get("repetitions_done")
+        target = (s.get("session") or {}).get("repetitions_target")
+        outcome = (s.get("outcome") or {}).get("name", "?").replace("_", " ")
+        parts.append(f"{ses.source.label}: {'schedulable' if a.get('schedulable') else 'NOT schedulable'}, "
+                     f"{c.get('deadline_misses')} deadline miss(es), {done} of {target} repetitions reached the "
+                     f"target, ended by {outcome}")
+    if not parts:
+        parts.append(f"{len(sources)} input(s), no wheelchair session and no budget to judge")
+    parts.append(f"{len(absent)} part(s) absent" if absent else "nothing absent")
+    return "Verdict: " + "; ".join(parts) + "."
 
 
 def _intro(sources: list[Source]) -> list:
@@ -134,20 +172,23 @@ def write_report(sources: list[Path], out_dir: Path, budget: Path | None = None)
     doc.sections.append(timing_section(sessions, out))
     doc.sections.append(spike_section(telemetry, [s for s in loaded if s.kind is SourceKind.SWEEP], bud, out))
     doc.sections.append(behaviour_section(loaded, telemetry, out))
+    absent = [a for s in doc.sections for a in s.absences()]
+    line = verdict(loaded, sessions, bud, findings, measured, absent)
+    doc.intro.insert(0, Paragraph(line))
     md, html = out / REPORT_MD, out / REPORT_HTML
     md.write_text(to_markdown(doc), encoding="utf-8")
     html.write_text(to_html(doc), encoding="utf-8")
-    absent = [a for s in doc.sections for a in s.absences()]
     result = ReportResult(out, md, html, out / REPORT_JSON, [f.path for f in doc.figures()], loaded, bud,
-                          findings, unchecked, absent)
+                          findings, unchecked, absent, line)
     images = sorted({s.data["summary"]["image"]["sha256"] for s in loaded if s.kind is SourceKind.WHEELCHAIR_SUMMARY
                      and s.data["summary"].get("image", {}).get("sha256")})
     result.json.write_text(json.dumps({
         "sources": [{"kind": s.kind.value, "label": s.label, "path": str(s.path)} for s in loaded],
         "images": images,
         "budget": None if bud is None else {
-            "file": bud.source, "passed": not findings, "over": [f.as_dict() for f in findings],
+            "file": bud.path or bud.source, "passed": not findings, "over": [f.as_dict() for f in findings],
             "unchecked": [f"{m.value} ({s.value})" for m, s in unchecked], "limits": bud.as_dict()},
+        "verdict": line,
         "figures": [p.name for p in result.figures],
         "absent": absent,
     }, indent=2) + "\n", encoding="utf-8")

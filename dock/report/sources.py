@@ -108,6 +108,20 @@ def _is_summary(doc: Any) -> bool:
     return isinstance(doc, dict) and all(k in doc for k in SUMMARY_KEYS)
 
 
+#: (summary key, how the label names it) of a session's own identity, in the label's order
+IDENTITY = (("device", "device {}"), ("patient", "patient {}"), ("exercise", "{}"), ("started_at", "started {}"),
+            ("date", "{}"))
+
+
+def summary_label(doc: dict[str, Any], path: Path) -> str:
+    """A session summary's label: its own identity (device, patient, exercise, start — those the summary holds),
+    then the file it was read from; the file's name alone when the summary names none of them."""
+    ident = [how.format(doc[key]) for key, how in IDENTITY if isinstance(doc.get(key), (str, int)) and doc[key] != ""]
+    if ident:
+        return f"session {', '.join(ident)} ({path.name})"
+    return path.stem if "session" in path.stem.lower() else f"session {path.stem}"
+
+
 def read_telemetry_log(path: Path) -> list[dict[str, Any]]:
     """The complete lines of a ``telemetry.jsonl`` (a torn or unreadable line is skipped, as the firmware does)."""
     out = []
@@ -242,7 +256,7 @@ def _detect(path: Path) -> list[Source]:
             except (ValueError, UnicodeDecodeError):
                 return []
             if _is_summary(doc):
-                return [Source(SourceKind.WHEELCHAIR_SUMMARY, path, f"session {path.stem}", {"summary": doc})]
+                return [Source(SourceKind.WHEELCHAIR_SUMMARY, path, summary_label(doc, path), {"summary": doc})]
         return []
     if not path.is_dir():
         return []
@@ -281,6 +295,24 @@ def load_sources(paths: list[Path]) -> list[Source]:
         if not found:
             raise SourceError(f"--from {str(path)!r} is none of the inputs a report reads; give {ACCEPTED}")
         out.extend(found)
+    return _unique(out)
+
+
+def _unique(sources: list[Source]) -> list[Source]:
+    """Each input once: a run folder and its ``spttq/`` both given, or one path given twice, name the same
+    sweep; it is kept where it first appears (by its resolved path and kind). Labels stay distinct: two
+    summaries with the same identity (one patient's exercise on two days) are told apart by their path."""
+    seen: set[tuple[SourceKind, Path]] = set()
+    out: list[Source] = []
+    for s in sources:
+        key = (s.kind, s.path.resolve())
+        if key not in seen:
+            seen.add(key)
+            out.append(s)
+    labels = [s.label for s in out]
+    for s in out:
+        if labels.count(s.label) > 1:
+            s.label = f"{s.label} [{s.path}]"
     return out
 
 

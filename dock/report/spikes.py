@@ -88,8 +88,8 @@ def _one(tel: Telemetry, budget: Budget | None, out: Path, stem: str, sec: Secti
                          and isinstance(r.get("response_us"), (int, float)) and r["command"][0] != 0])
     if margin.size:
         fig, (ax,) = new_figure()
-        distribution(ax, margin, "margin left in the stepper's delay (µs) = interval − response", colour="tab:green")
-        ax.axvline(0, color="tab:red", lw=1.5)
+        distribution(ax, margin, "margin left in the stepper's delay (µs) = interval − response", colour="tab:green",
+                     refs={"zero margin": 0.0})
         sec.add(save(fig, out, f"{stem}-margin", "Margin in the stepper's delay for the inference",
                      f"Per RL step that moved the stepper ({margin.size}); red: zero margin, below which the step starts late."))
         rows.append(_row("margin in the stepper delay (µs)", margin.astype(float), {}))

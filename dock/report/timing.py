@@ -28,12 +28,22 @@ def _deadline(task: dict[str, Any], summary: dict[str, Any]) -> int | None:
     return task.get("period_us")
 
 
+def _wall_clock(summary: dict[str, Any]) -> bool:
+    """The session ran paced to real time, so its observed response times include the host's own lateness."""
+    t = summary.get("time") or {}
+    return t.get("clock") == "wall" or bool(t.get("lateness"))
+
+
 def _task_table(summary: dict[str, Any]) -> Table:
+    wall = _wall_clock(summary)
     rows = []
+    over = 0
     for t in summary["tasks"]:
         r = t.get("response") or {}
         pred, mx, dl = t.get("predicted_wcrt_us"), r.get("max_us"), _deadline(t, summary)
         within = "-" if pred is None or mx is None else ("yes" if mx <= pred else "NO")
+        if within == "NO" and wall:
+            within, over = "NO: host lateness in the max", over + 1
         rows.append((t["name"], str(t["priority"]), fmt(t.get("period_us")), fmt(dl), str(t["jobs"]),
                      f"{100 * t['cpu_share']:.2f}", fmt(r.get("min_us")), fmt(r.get("mean_us"), ".1f"),
                      fmt(r.get("p99_us")), fmt(mx), "inf" if pred is None else str(pred), within,
@@ -41,7 +51,13 @@ def _task_table(summary: dict[str, Any]) -> Table:
     return Table(("task", "prio", "period µs", "deadline µs", "jobs", "CPU %", "min µs", "mean µs", "p99 µs",
                   "max µs", "predicted WCRT µs", "max ≤ WCRT", "misses"), tuple(rows),
                  "Observed response times (release → completion; control: observation → command sent) against each "
-                 "task's deadline and the analysis' predicted worst case.")
+                 "task's deadline and the analysis' predicted worst case." + (_WALL_NOTE.format(n=over) if over else ""))
+
+
+#: why a wall-clock session's observed max exceeds the analysis' WCRT (as the wheelchair's own summary says)
+_WALL_NOTE = (" Wall clock: the {n} observed maxima above their predicted WCRT include the host's lateness (the "
+              "kernel woke late against the schedule it paced to real time, see the lateness table), which the "
+              "analysis does not model; --clock virtual shows the modelled firmware's own response times.")
 
 
 def _response_figure(summary: dict[str, Any], out: Path, stem: str) -> Any:
@@ -98,12 +114,11 @@ def _bus_figure(summary: dict[str, Any], out: Path, stem: str) -> Any:
 def _control_distribution(tel: Telemetry, deadline: int | None, out: Path, stem: str) -> Any:
     resp = finite([r.get("response_us") for r in tel.records])
     fig, (ax,) = new_figure()
-    distribution(ax, resp, "control response per RL step (µs, observation → command sent)")
-    if deadline:
-        ax.axvline(deadline, color="tab:red", lw=1.5, label=f"deadline {deadline} µs")
-        ax.legend(fontsize=7)
+    distribution(ax, resp, "control response per RL step (µs, observation → command sent)",
+                 refs={"deadline µs": float(deadline)} if deadline else None)
     return save(fig, out, f"{stem}-control", "Control-loop response per RL step",
-                f"From {len(resp)} telemetry records ({tel.label}); red: the control deadline.")
+                f"From {len(resp)} telemetry records ({tel.label}); red: the control deadline (named in the legend "
+                "when it lies beyond the measured responses, the axis spanning the data).")
 
 
 def _image_line(summary: dict[str, Any]) -> str:
@@ -136,7 +151,7 @@ def timing_section(sessions: list[Session], out: Path) -> Section:
         src, tel = ses.source, ses.telemetry
         s = src.data["summary"]
         stem = f"timing{i + 1}"
-        sub = sec.sub(f"{src.label} ({s.get('exercise')}, patient {s.get('patient')}, seed {s.get('seed')})")
+        sub = sec.sub(f"{src.label}, seed {s.get('seed')}")
         a, c, t, p = s["analysis"], s["control"], s["time"], s["plant"]
         sub.add(Paragraph(f"{t['kernel_s']:.3f} s of kernel time on a {t['clock']} clock in {t['wall_s']:.2f} s wall; "
                           f"analysis: {'schedulable' if a['schedulable'] else 'NOT schedulable'}, declared utilisation "
