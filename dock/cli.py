@@ -259,8 +259,12 @@ def export_main(argv: list[str]) -> int:
             from dock.nir_export import export_run_nir
             summary = export_run_nir(args.run_dir, args.out, neuron, tau, early_exit)
         else:
+            from dock.progress import Stages
+
+            stages = Stages("neurehab export", 4 if Quantisation(args.quant) is Quantisation.INT8 else 3)
             summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), neuron, tau,
-                                 early_exit=early_exit, **({"version": args.version} if args.version else {}))
+                                 early_exit=early_exit, **({"version": args.version} if args.version else {}),
+                                 on_stage=stages)
     except (ExportError, ConfigError, CheckpointError, CoprocError, ChoiceFileError, OSError) as exc:
         return _error("neurehab export", exc)
     print(json.dumps({**summary, "settings_from": source}))

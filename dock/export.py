@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -65,22 +66,29 @@ def actor_to_spec(actor: SpikingActor, neuron: NeuronKind | None = None, tau: in
 
 def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quantisation.INT8,
                neuron: str | None = None, tau: int | None = None, calibration_episodes: int = 2,
-               early_exit: EarlyExit | None = None, version: ImageVersion = ImageVersion()) -> dict:
+               early_exit: EarlyExit | None = None, version: ImageVersion = ImageVersion(),
+               on_stage: Callable[[str], None] | None = None) -> dict:
     """Export a run's actor as a signed image at ``out`` with image ``version`` (what the wheelchair's
     anti-rollback compares); returns a summary (sizes, neuron, τ, early exit, readout, format version, image
-    version, SHA-256 of the file, key id)."""
+    version, SHA-256 of the file, key id). ``on_stage(what)`` is told each stage as it starts (the CLI prints
+    one line per stage: the int8 calibration runs whole episodes and takes seconds)."""
+    stage = on_stage or (lambda _what: None)
     key = Path(key)
     if not key.is_file():
         raise ExportError(f"dock key {str(key)!r} does not exist; make one with 'neurehab keygen --out {key}'")
     signing_key = SigningKey.from_file(key)  # before any work: a bad key fails at once
+    stage(f"loading the actor of {Path(run_dir).name}")
     actor, meta, env = load_actor(run_dir)
     kind = NeuronKind(neuron) if neuron is not None else None
     spec = actor_to_spec(actor, kind, tau, {ENV_METADATA_KEY: str(meta.get("env_id", meta["env"])), "algo": str(meta["algo"]),
                                             "run": Path(run_dir).name}, early_exit)
     calibration = None
     if quant is Quantisation.INT8:
+        stage(f"calibrating int8 on {calibration_episodes} episode(s) of {meta.get('env_id', meta['env'])}")
         calibration = _calibration_observations(actor, env, calibration_episodes)
+    stage(f"building and signing the {quant.value} image")
     data = build_image(spec, quant, signing_key, calibration=calibration, version=version)
+    stage(f"writing {out}")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(data)

@@ -40,6 +40,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -249,7 +250,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
                     optimize_episodes: int | None = None, optimize_cutoffs: list[int] | None = None,
                     optimize_max_steps: int | None = None, critic_warmup: int | None = None,
                     max_rows: int = MAX_ROWS, progress: bool = False, config: FinetuneConfig | None = None,
-                    force: bool = False) -> FinetuneResult:
+                    force: bool = False, on_stage: Callable[[str], None] | None = None) -> FinetuneResult:
     """Fine-tune ``device_id``'s actor for its patient and queue the image if it passes the gate (module docstring).
 
     ``config``: how to train and gate (default :class:`~dock.finetune_train.FinetuneConfig`); ``steps``,
@@ -257,7 +258,8 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     seed; ``key``: the dock's private key (``neurehab keygen``); ``actor_dir``: the run the device's active image
     was exported from, when the store does not know it yet; ``optimize_cutoffs``/``optimize_max_steps``: the
     SPTTQ sweep's cut-offs (T always added) and a cap on episode length; ``force``: queue the candidate even if
-    the gate would keep the current actor. A refused candidate is recorded (its telemetry counts as used) with
+    the gate would keep the current actor; ``on_stage(what)``: told each stage as it starts (the CLI prints one
+    line per stage, dock.progress). A refused candidate is recorded (its telemetry counts as used) with
     ``job_id`` None and ``to_sha256`` the current image; nothing is queued. Raises
     :class:`FinetuneError` (one line naming what is missing), :class:`~dock.store.StoreError`, and the
     exporter's errors for a bad key.
@@ -305,7 +307,9 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
                             "spiking KENV and DENV actors (hsac, ssac): the chip runs spiking actors only, and the "
                             "telemetry is reconstructed with those two envs' own rewards")
 
+    stage = on_stage or (lambda _what: None)
     # -- the patient, from the newest telemetry
+    stage(f"{device_id}: fitting the patient from its newest telemetry")
     upto = store.last_telemetry_docking(device_id)
     rows = list(store.telemetry(device_id))[-max_rows:]
     reps = support.repetitions(rows)
@@ -329,8 +333,11 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
         frac = min(1.0, critic_warmup / steps)  # the same frozen steps whichever critics the actor has
         cfg = replace(cfg, critic_warmup_fraction=frac, new_critics_warmup_fraction=frac)
     validate(cfg)
+    stage(f"{device_id}: training the candidate for {steps} steps on the fitted patient ({len(transitions)} "
+          "recorded transitions seeded)")
     trainer, current, summary = train_candidate(meta, record.weights, fit.profile, transitions, cfg, seed, run_dir, progress,
                                                  critics=record.critics)
+    stage(f"{device_id}: gating the candidate against the current actor on the fitted patient")
     verdict = gate(trainer.actor, current, fit.profile, cfg, force=force, env_id=env_id)
     doc = {"fit": fit.as_dict(), "fit_error": fit_err, "train": _json_safe(summary), "config": to_dict(cfg),
            "gate": asdict(verdict), "transitions_seeded": len(transitions), "critic_warmup": trainer.actor_frozen_until,
@@ -346,6 +353,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
 
     # -- SPTTQ on the trained actor, then the image
     torch.set_num_threads(1)
+    stage(f"{device_id}: SPTTQ sweep of the trained actor ({cfg.optimize_episodes} episode(s) per cut-off)")
     sweep = run_sweep(run_dir, episodes=cfg.optimize_episodes, seed=10_000 + seed, cutoffs=optimize_cutoffs,
                       max_steps=optimize_max_steps, progress=progress)
     choice = choose(sweep.rows, Rule.SMALLEST)
@@ -357,6 +365,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     version = next_version(store, device_id, device.active_version)
     spec = actor_to_spec(actor, neuron, tau, {ENV_METADATA_KEY: env_id, "algo": algo.value, "run": run_dir.name,
                                               "device": device_id, "patient": fit.profile.kind.value})
+    stage(f"{device_id}: calibrating, building and signing the int8 image ({neuron.value} τ = {tau}, version {version})")
     calib_env = gym.make(env_id, patient=fit.profile)
     calibration = _calibration_observations(actor, calib_env, 2)
     calib_env.close()
@@ -451,6 +460,7 @@ def main(argv: list[str]) -> int:
 
     from dock.cli import positive_int
     from dock.link_cli import _db_arg, _device_id
+    from dock.progress import Stages
     from envs.config import ConfigError
 
     prog = "neurehab dock finetune"
@@ -500,7 +510,7 @@ def main(argv: list[str]) -> int:
         with Store(ns.db, create=False) as store:
             if ns.all:
                 if ns.ray_address is None:
-                    results = finetune_all(store, **kw)
+                    results = finetune_all(store, **kw, on_stage=Stages(prog))
                 else:
                     from dock.cluster.fanout import finetune_fanout
 
@@ -517,7 +527,7 @@ def main(argv: list[str]) -> int:
                 return 1 if failed else 0
             if ns.true_patient is None:
                 kw["true_patient"] = label_patient(store, ns.device)
-            result = finetune_device(store, ns.device, **kw)
+            result = finetune_device(store, ns.device, **kw, on_stage=Stages(prog))
             doc = {**result.as_dict(), "summary": summary_line(result)}
             if not result.accepted:
                 print(f"{prog}: {GateResult(**result.gate).line()}", file=sys.stderr)

@@ -545,10 +545,10 @@ def run_sweep(
     except ProfileLimitExceeded as exc:
         raise OptimizeError(f"the actor does not fit chip profile {profile.name!r}: {exc}") from None
     seeds = [seed + i for i in range(episodes)]
-    if progress:
-        from tqdm import tqdm
+    if progress:  # a tqdm bar on a terminal, one line per row and per 10 % in a log or pipe (dock.progress)
+        from dock.progress import progress_bar
 
-        bar = tqdm(total=None, unit="step", file=sys.stderr, dynamic_ncols=True)
+        bar = progress_bar(None, unit="step", stream=sys.stderr)
     else:
         bar = _NoBar()
     try:

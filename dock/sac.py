@@ -350,10 +350,10 @@ class Trainer:
         cfg = self.cfg
         end = min(cfg.total_steps, stop_at) if stop_at is not None else cfg.total_steps
         bar = None
-        if progress:
-            from tqdm import tqdm
+        if progress:  # a tqdm bar on a terminal, whole lines in a log or pipe (dock.progress)
+            from dock.progress import progress_bar
 
-            bar = tqdm(total=cfg.total_steps, initial=self.global_step, unit="step", dynamic_ncols=True, mininterval=1.0)
+            bar = progress_bar(cfg.total_steps, initial=self.global_step, unit="step", mininterval=1.0)
         writer = _tensorboard(self.run_dir, self.global_step)
         t_start = time.perf_counter()
         wall0 = self.wall_s

@@ -1,4 +1,5 @@
-"""Progress of a fan-out on stderr: a bar with done / running / failed, and one line per finished job.
+"""Progress of a fan-out on stderr: one line per finished job and, on a terminal only, a bar with done /
+running / failed (a bar's redraws in a log or pipe are carriage returns, :mod:`dock.progress`).
 
 "running" is what the executor can hold at once, capped by what is left: ``min(slots, total − finished)``
 — Ray does not tell a driver cheaply which of its queued tasks have started, and with the grid's resources
@@ -11,6 +12,8 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
+from dock.progress import interactive
+
 
 class Progress:
     """Counts and draws: ``finished(key, failed, error, log)`` once per job, ``close()`` at the end."""
@@ -20,7 +23,7 @@ class Progress:
         self.done = self.failed = 0
         self.stream = stream or sys.stderr
         self.bar = None
-        if enabled and total:
+        if enabled and total and interactive(self.stream):  # a log or pipe gets the per-job lines alone
             from tqdm import tqdm
 
             self.bar = tqdm(total=total, desc=title, unit="run", file=self.stream, dynamic_ncols=True, mininterval=0.5)

@@ -23,6 +23,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write the report into (created)")
     p.add_argument("--budget", type=Path, default=None, metavar="FILE.yaml",
                    help="budget file (dock.budget's format, as for 'neurehab optimize --budget'): exit 1 if over it")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr (one per stage)")
     return p
 
 
@@ -31,13 +32,14 @@ def main(argv: list[str]) -> int:
     from dock.budget import BudgetError
     from dock.report.budget_check import shown, shown_unit
     from dock.report.figures import FiguresUnavailable
-    from dock.report.report import write_report
+    from dock.progress import Stages
+    from dock.report.report import STAGES, write_report
     from dock.report.sources import SourceError
 
     prog = "neurehab report"
     ns = _parser().parse_args(argv)
     try:
-        result = write_report(ns.sources, ns.out, ns.budget)
+        result = write_report(ns.sources, ns.out, ns.budget, on_stage=Stages(prog, STAGES, enabled=not ns.quiet))
     except (SourceError, BudgetError, FiguresUnavailable) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -149,8 +150,15 @@ def _store_table(src: Source) -> Table:
                  f"{src.label}: what the dock holds per device (sessions uploaded, images flashed, fine-tunes).")
 
 
-def write_report(sources: list[Path], out_dir: Path, budget: Path | None = None) -> ReportResult:
+#: the stages :func:`write_report` announces to ``on_stage``
+STAGES = 5
+
+
+def write_report(sources: list[Path], out_dir: Path, budget: Path | None = None,
+                 on_stage: Callable[[str], None] | None = None) -> ReportResult:
     """Read ``sources`` (paths; see :mod:`dock.report.sources`), write the report into ``out_dir`` (created).
+    ``on_stage(what)`` is told each of the :data:`STAGES` stages as it starts, once the inputs are read and
+    ``out_dir`` is made (so a bad input is still one line alone); the replay and the simulation take seconds.
 
     Raises :class:`dock.report.sources.SourceError` for a path that is no input, :class:`dock.budget.BudgetError`
     for a malformed budget file, :class:`dock.report.figures.FiguresUnavailable` without matplotlib, and
@@ -159,6 +167,8 @@ def write_report(sources: list[Path], out_dir: Path, budget: Path | None = None)
     loaded = load_sources([Path(p) for p in sources])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    stage = on_stage or (lambda _what: None)
+    stage(f"pairing the {len(loaded)} input(s): sessions with their telemetry and images")
     paired = pair(loaded)
     sessions, loose = paired.sessions, paired.loose
     telemetry = [s.telemetry for s in sessions if s.telemetry is not None] + loose
@@ -169,12 +179,16 @@ def write_report(sources: list[Path], out_dir: Path, budget: Path | None = None)
     if bud is not None:
         findings, unchecked = check(bud, measured)
         doc.sections.append(_budget_section(bud, findings, unchecked, measured))
+    stage(f"timing of {len(sessions)} session(s)")
     doc.sections.append(timing_section(sessions, out))
+    stage(f"spike budget of {len(telemetry)} telemetry set(s), replayed on their images")
     doc.sections.append(spike_section(telemetry, [s for s in loaded if s.kind is SourceKind.SWEEP], bud, out))
+    stage("behaviour: an exercise in simulation per actor, training curves, the optimiser")
     doc.sections.append(behaviour_section(loaded, telemetry, out))
     absent = [a for s in doc.sections for a in s.absences()]
     line = verdict(loaded, sessions, bud, findings, measured, absent)
     doc.intro.insert(0, Paragraph(line))
+    stage(f"writing {REPORT_MD}, {REPORT_HTML} and {REPORT_JSON} into {out}")
     md, html = out / REPORT_MD, out / REPORT_HTML
     md.write_text(to_markdown(doc), encoding="utf-8")
     html.write_text(to_html(doc), encoding="utf-8")
