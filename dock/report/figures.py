@@ -72,10 +72,10 @@ def distribution(ax: Any, values: Sequence[float], label: str, limits: dict[str,
     lines += [(name, x, "-", 1.5) for name, x in (refs or {}).items()]
     for name, x, ls, lw in lines:
         if lo <= x <= hi:
-            ax.axvline(x, color="tab:red", ls=ls, lw=lw, label=f"{name} {x:.4g}")
+            ax.axvline(x, color="tab:red", ls=ls, lw=lw, label=f"{name} = {x:.4g}")
         else:  # an empty handle, so the legend still names it
             side = "right" if x > hi else "left"
-            ax.plot([], [], color="tab:red", ls=ls, lw=lw, label=f"{name} {x:.4g}: off the axis to the {side}")
+            ax.plot([], [], color="tab:red", ls=ls, lw=lw, label=f"{name} = {x:.4g}: off the axis to the {side}")
     ax.set_xlabel(label)
     ax.set_ylabel("RL steps")
     ax.legend(fontsize=7)

@@ -3,7 +3,9 @@ write ``report.md``, ``report.html``, ``report.json`` and the figures into one f
 
 ``report.json`` is the machine-readable verdict (what ``neurehab dock flash --report DIR`` reads): the inputs,
 the images the wheelchair sessions ran (SHA-256 of the image file, the one identity everywhere), the
-budget file, whether it passed, the over-budget figures and the limits no input measured, and what is absent.
+budget file (its path as given), whether it passed, the over-budget figures and the limits no input measured,
+what is absent, and the one-line ``verdict`` that also opens the report. Its numbers keep the budget file's
+units (bus load a fraction of the bit rate); the Markdown and HTML show bus load in % throughout.
 """
 
 from __future__ import annotations

@@ -115,7 +115,7 @@ def _control_distribution(tel: Telemetry, deadline: int | None, out: Path, stem:
     resp = finite([r.get("response_us") for r in tel.records])
     fig, (ax,) = new_figure()
     distribution(ax, resp, "control response per RL step (µs, observation → command sent)",
-                 refs={"deadline µs": float(deadline)} if deadline else None)
+                 refs={"deadline (µs)": float(deadline)} if deadline else None)
     return save(fig, out, f"{stem}-control", "Control-loop response per RL step",
                 f"From {len(resp)} telemetry records ({tel.label}); red: the control deadline (named in the legend "
                 "when it lies beyond the measured responses, the axis spanning the data).")
