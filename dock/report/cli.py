@@ -23,38 +23,43 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write the report into (created)")
     p.add_argument("--budget", type=Path, default=None, metavar="FILE.yaml",
                    help="budget file (dock.budget's format, as for 'neurehab optimize --budget'): exit 1 if over it")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr (one per stage)")
     return p
 
 
 def main(argv: list[str]) -> int:
     """Entry point of ``neurehab report``."""
     from dock.budget import BudgetError
+    from dock.report.budget_check import shown, shown_unit
     from dock.report.figures import FiguresUnavailable
-    from dock.report.report import write_report
+    from dock.progress import Stages
+    from dock.report.report import STAGES, write_report
     from dock.report.sources import SourceError
 
     prog = "neurehab report"
     ns = _parser().parse_args(argv)
     try:
-        result = write_report(ns.sources, ns.out, ns.budget)
+        result = write_report(ns.sources, ns.out, ns.budget, on_stage=Stages(prog, STAGES, enabled=not ns.quiet))
     except (SourceError, BudgetError, FiguresUnavailable) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"{prog}: error: cannot write --out {str(ns.out)!r}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+    print(result.verdict)
     print(f"wrote {result.markdown}, {result.html} ({len(result.figures)} figures) and {result.json}")
     for a in result.absent:
         print(f"  absent: {a}")
     if result.budget is not None:
         if result.findings:
-            print(f"over budget {result.budget.source}:")
+            print(f"over budget {result.budget.path or result.budget.source}:")
             w = max(len(f.source) for f in result.findings)
             print(f"  {'input':<{w}}  {'figure':<30} {'measured':>10} {'budget':>10}")
             for f in result.findings:
-                print(f"  {f.source:<{w}}  {f.figure:<30} {f.measured:>10.4g} {f.limit:>10.4g} {f.metric.unit}")
+                print(f"  {f.source:<{w}}  {f.figure:<30} {shown(f.metric, f.measured):>10} "
+                      f"{shown(f.metric, f.limit):>10} {shown_unit(f.metric)}")
         else:
-            print(f"within budget {result.budget.source}")
+            print(f"within budget {result.budget.path or result.budget.source}")
         for m, s in result.unchecked:
             print(f"  not checked (no input measures it): {m.value} ({s.value})")
     return result.exit_code
