@@ -20,3 +20,13 @@ def test_train_throughput_runs_at_a_tiny_budget(tmp_path: Path) -> None:
     fig = json.loads(out.read_text())["figures"]
     assert fig["ours_asac_fp32"] > 0 and fig["sb3_sac"] > 0 and fig["ours_hsac_fp32"] > 0
     assert fig["asac_fp32_over_sb3"] == fig["ours_asac_fp32"] / fig["sb3_sac"]
+
+
+def test_link_fleet_runs_at_a_tiny_budget(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "benchmarks/link_fleet.py", "--wheelchairs", "2", "--records", "5",
+                           "--results", str(tmp_path / "fleet.json")], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    fig = json.loads((tmp_path / "fleet.json").read_text())["figures"]
+    assert fig["dockings_completed"] == 2 and fig["dockings_failed"] == 0
+    assert fig["rows_stored"] == fig["rows_distinct"] == fig["rows_expected"] == 10 and fig["rows_left_unsent"] == 0
+    assert fig["images_installed"] == 2
