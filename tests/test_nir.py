@@ -38,7 +38,7 @@ from neuromorphic_coproc.quant import Quantisation  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "dock" / "artifacts"
-SHIPPED = ("kenv-hsac-s1", "denv-hsac-rate-s1")
+SHIPPED = ("kenv-hsac-s1", "denv-hsac-rate-s1", "kenv-hsac-clinic-s1", "denv-hsac-clinic-s1")
 ARRAYS = ("mean_weight", "mean_bias", "log_std_weight", "log_std_bias", "action_scale", "action_bias", "obs_offset",
           "obs_scale")
 
