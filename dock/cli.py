@@ -26,17 +26,7 @@ from dock.config import (
     Algo,
     shipped_configs,
 )
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer ≥ 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return value
+from dock.cli_args import positive_int
 
 
 def _image_version(text: str):

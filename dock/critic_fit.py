@@ -93,7 +93,7 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
 
 def main(argv: list[str]) -> int:
     """``neurehab dock fit-critics RUN_DIR [--steps N] [--seed S]``: one JSON line, exit 0; 2 on bad input."""
-    from dock.cli import positive_int
+    from dock.cli_args import positive_int
     from envs.config import ConfigError
 
     prog = "neurehab dock fit-critics"

@@ -458,7 +458,7 @@ def main(argv: list[str]) -> int:
     import argparse
     import sys
 
-    from dock.cli import positive_int
+    from dock.cli_args import positive_int
     from dock.link_cli import _db_arg, _device_id
     from dock.progress import Stages
     from envs.config import ConfigError

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from dock.cli import positive_int
+from dock.cli_args import positive_int
 from envs.config import seed_arg
 from dock.optimize_rules import DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_LIMIT, Rule
 

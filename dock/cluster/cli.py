@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from dock.cli import positive_int
+from dock.cli_args import positive_int
 
 ADDRESS_HELP = "a Ray cluster to run on (default: $RAY_ADDRESS, else a local Ray on this machine's cores)"
 

@@ -1,0 +1,17 @@
+"""Argument types the dock's commands share, in a module no command owns (command modules are leaves: the
+library modules that hold a ``main`` — the fine-tune, the critic fit — import these, not a command module)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer ≥ 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
