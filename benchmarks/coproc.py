@@ -160,9 +160,9 @@ def dock_actor(spec: SpikingActorSpec, env: Any) -> Any:
     """The dock's SpikingActor with ``spec``'s weights, β, V_th, decoders and buffers."""
     import torch
 
-    from dock.networks import SpikingActor
-    from dock.snn import NeuronKind as DockNeuron
-    from dock.snn import SpikingParams
+    from dock.train.networks import SpikingActor
+    from dock.train.snn import NeuronKind as DockNeuron
+    from dock.train.snn import SpikingParams
 
     actor = SpikingActor(env.observation_space, env.action_space, spec.hidden, SpikingParams(time_steps=spec.T, readout=spec.readout))
     with torch.no_grad():
@@ -183,7 +183,7 @@ def dock_actor(spec: SpikingActorSpec, env: Any) -> Any:
 
 def spec_from_dock_actor(actor: Any) -> SpikingActorSpec:
     """The numpy description of a trained dock actor, as ``neurehab export`` packs it (Leaky, τ = T)."""
-    from dock.export import actor_to_spec
+    from dock.image.export import actor_to_spec
 
     return actor_to_spec(actor, NeuronKind.LEAKY, actor.params.time_steps)
 
@@ -372,7 +372,7 @@ class Lockstep:
 def parity(args: argparse.Namespace) -> list[dict[str, Any]]:
     import torch  # noqa: F401  (ImportError → skipped)
 
-    from dock.snn import NeuronKind as _  # noqa: F401  (ImportError → skipped)
+    from dock.train.snn import NeuronKind as _  # noqa: F401  (ImportError → skipped)
     from envs.episode import run_episode
 
     cases: list[tuple[str, str, SpikingActorSpec]] = []
@@ -382,7 +382,7 @@ def parity(args: argparse.Namespace) -> list[dict[str, Any]]:
     kenv.close()
     for env_name, run_dir in (("kenv", args.run_kenv), ("denv", args.run_denv)):
         if run_dir is not None:
-            from dock.runs import load_actor
+            from dock.train.run_folder import load_actor
 
             actor, meta, _ = load_actor(Path(run_dir))
             trained = spec_from_dock_actor(actor)
@@ -429,10 +429,10 @@ def parity(args: argparse.Namespace) -> list[dict[str, Any]]:
 def closed_loop(image: bytes, public_key: bytes, profile: Any, env: Any, episodes: int,
                 shadows: list[Emulator] | None = None) -> dict[str, Any]:
     """``episodes`` episodes of the signed ``image`` on the emulated coprocessor closed around ``env`` (seeds
-    0..episodes−1, :func:`dock.image_run.run_image_closed_loop`): return, length, and per RL step the mean
+    0..episodes−1, :func:`dock.image.closed_loop.run_image_closed_loop`): return, length, and per RL step the mean
     spikes, modelled latency and energy; with ``shadows`` (emulators fed the same observations, reset at each
     episode's first step), their mean and max action error max |a_shadow − a| in env units."""
-    from dock.image_run import run_image_closed_loop
+    from dock.image.closed_loop import run_image_closed_loop
 
     errors: list[list[float]] = [[] for _ in shadows or []]
 
@@ -471,7 +471,7 @@ def returns(args: argparse.Namespace, report: dict[str, Any]) -> list[dict[str, 
             continue
         env = make_env(env_name)
         if run_dir is not None:
-            from dock.runs import load_actor
+            from dock.train.run_folder import load_actor
 
             actor, meta, _ = load_actor(Path(run_dir))
             trained = spec_from_dock_actor(actor)

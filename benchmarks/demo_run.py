@@ -54,7 +54,7 @@ def run_demo(out: Path) -> dict:
 
 def worst_cases(tmp: Path) -> list[dict]:
     from dock.cli import export_main, keygen_main
-    from dock.demo import shipped_run
+    from dock.shipped import shipped_run
     from firmware_sim.config import FirmwareConfig
     from neuromorphic_coproc import load_image, load_public_key, worst_case_latency_us
 

@@ -18,7 +18,7 @@ For each run, for DENV's tracking controller (:mod:`envs.controllers`, the yards
   checked on the latter;
 * the return.
 
-Our runs are evaluated through :func:`dock.evaluation.DeterministicPolicy` and the one episode runner; SB3's
+Our runs are evaluated through :func:`dock.train.evaluation.DeterministicPolicy` and the one episode runner; SB3's
 policy through ``model.predict(obs, deterministic=True)`` on the same env and seeds.
 """
 
@@ -40,9 +40,9 @@ import gymnasium as gym  # noqa: E402
 import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from envs.pace import PACE_TOLERANCE, PEAK_LIMIT, paced_episode  # noqa: E402
-from dock.config import EVAL_SEED  # noqa: E402
-from dock.config import VALIDATION_EPISODES  # noqa: E402
-from dock.selection import SELECTION_FILE  # noqa: E402
+from dock.train.config import EVAL_SEED  # noqa: E402
+from dock.train.config import VALIDATION_EPISODES  # noqa: E402
+from dock.train.selection import SELECTION_FILE  # noqa: E402
 
 
 def pace_episodes(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int) -> list[dict[str, float | bool]]:
@@ -79,9 +79,9 @@ def summarise(name: str, kind: str, eps: list[dict]) -> dict[str, Any]:
 
 
 def ours(run_dir: Path, episodes: int) -> dict[str, Any]:
-    from dock.evaluation import evaluation_policy
-    from dock.runs import actor_from_file, load_actor
-    from dock.selection import history_path
+    from dock.train.evaluation import evaluation_policy
+    from dock.train.run_folder import actor_from_file, load_actor
+    from dock.train.selection import history_path
 
     actor, meta, env = load_actor(run_dir)
     if envs.resolve_env_id(meta["env"]) != envs.DYNAMIC_ID:
@@ -113,11 +113,11 @@ def sb3(seed: int, steps: int, episodes: int, cache: Path, select: bool = False,
         pace: bool = False, select_episodes: int = VALIDATION_EPISODES) -> dict[str, Any]:
     """SB3 SAC seed ``seed``: trained (or loaded from ``cache``) and evaluated; with ``select`` the model that
     scores best on the validation episodes among those kept every ``keep_every`` steps and the final one, by
-    the same :func:`dock.selection.best_of` that ``neurehab select`` applies to our runs."""
+    the same :func:`dock.train.selection.best_of` that ``neurehab select`` applies to our runs."""
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import CheckpointCallback
 
-    from dock.selection import best_of
+    from dock.train.selection import best_of
 
     path = cache / f"s{seed}.zip"
     env = gym.make(envs.DYNAMIC_ID)

@@ -38,7 +38,7 @@ import gymnasium as gym  # noqa: E402
 
 import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
-from dock.config import EVAL_SEED  # noqa: E402
+from dock.train.config import EVAL_SEED  # noqa: E402
 from envs.controllers import DynamicTrackingController  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
 from envs.observation import MINIMUM_JERK_PEAK  # noqa: E402
@@ -87,8 +87,8 @@ def gains(act: Any, states: list[np.ndarray], cfg: Any) -> dict[str, float]:
 
 def actor_torque(run_dir: Path):
     """The run's deterministic torque at one observation, from a fresh membrane (``neurehab evaluate``'s policy)."""
-    from dock.evaluation import evaluation_policy
-    from dock.runs import load_actor
+    from dock.train.evaluation import evaluation_policy
+    from dock.train.run_folder import load_actor
 
     actor, meta, _ = load_actor(run_dir)
     policy = evaluation_policy(actor)

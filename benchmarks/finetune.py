@@ -2,9 +2,9 @@
 
 Per seed s: the emulated wheelchair runs one session (5 repetitions, ``neurehab wheelchair --patient P --seed s``)
 with the shipped KENV HSAC actor (``dock/artifacts/kenv-hsac-s1``, the generic actor: trained on the
-``constant`` patient); its telemetry goes into a fresh dock store as an upload would; ``dock.finetune.finetune_device``
+``constant`` patient); its telemetry goes into a fresh dock store as an upload would; ``dock.finetune.device.finetune_device``
 fits the patient, trains ``--steps`` steps from the generic actor (seed s, the defaults of
-``dock.finetune_train.FinetuneConfig`` otherwise), gates the candidate against the generic actor on the FITTED
+``dock.finetune.training.FinetuneConfig`` otherwise), gates the candidate against the generic actor on the FITTED
 patient (``gate_episodes`` episodes, seeds 20 000 + i) and, if it passes, runs SPTTQ and queues the image. The
 candidate is evaluated whatever the gate said ("finetuned"), and so is what the wheelchair would run next
 ("deployed": the candidate if the gate passed, else the generic actor). Both torch actors (deterministic, Leaky over all T time steps, as ``neurehab evaluate``) then run
@@ -38,13 +38,13 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import yaml  # noqa: E402
 
-from dock.config import EVAL_SEED  # noqa: E402
-from dock.finetune import finetune_device  # noqa: E402
-from dock.finetune_train import FinetuneConfig  # noqa: E402
+from dock.train.config import EVAL_SEED  # noqa: E402
+from dock.finetune.device import finetune_device  # noqa: E402
+from dock.finetune.training import FinetuneConfig  # noqa: E402
 from envs.config import load_config, to_dict  # noqa: E402
-from dock.runs import load_actor  # noqa: E402
-from dock.snn import NeuronKind  # noqa: E402
-from dock.store import Store  # noqa: E402
+from dock.train.run_folder import load_actor  # noqa: E402
+from dock.train.snn import NeuronKind  # noqa: E402
+from dock.station.store import Store  # noqa: E402
 from envs.kinematic import KinematicEnv  # noqa: E402
 from envs.patients import load_patient  # noqa: E402
 from firmware_sim.config import ExerciseConfig, SafetyConfig  # noqa: E402

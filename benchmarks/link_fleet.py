@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.link_reliability import PROFILE, signed_image, write_sessions  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
-from dock.store import JobState, Store  # noqa: E402
+from dock.station.store import JobState, Store  # noqa: E402
 from rehab_link import IDENTITY_BLOB, Identity, LinkError, Timeouts, new_secret  # noqa: E402
 from firmware_sim.bootloader import Bootloader, Pending, Slot  # noqa: E402
 from firmware_sim.flash import RamFlash  # noqa: E402

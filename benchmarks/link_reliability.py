@@ -1,7 +1,7 @@
 """Reliability of the dock link under cuts: telemetry rows lost / duplicated, unverified images made active,
 wheelchairs left without a runnable actor. All counts should be 0.
 
-One dock (a real :class:`dock.server.DockServer` on loopback, SQLite store in a temporary directory) serves
+One dock (a real :class:`dock.station.server.DockServer` on loopback, SQLite store in a temporary directory) serves
 every trial through a cutting proxy. A trial is one wheelchair (its own device id and emulated flash) with
 
 * an active image A (version 1.0.0) and a queued image B (1.1.0), both signed by a key it trusts;
@@ -49,8 +49,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
-from dock.server import DockServer, ServerConfig  # noqa: E402
-from dock.store import JobState, Store  # noqa: E402
+from dock.station.server import DockServer, ServerConfig  # noqa: E402
+from dock.station.store import JobState, Store  # noqa: E402
 from rehab_link import IDENTITY_BLOB, Identity, LinkError, Timeouts, new_secret  # noqa: E402
 from firmware_sim.bootloader import ACTIVE, CANDIDATE, STATE_FILES, Bootloader, Pending, Slot  # noqa: E402
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash  # noqa: E402

@@ -5,7 +5,7 @@
 
 Runs default to ``runs/InvertedPendulum-v5-*-mujoco-s*`` (made with ``neurehab train --env
 InvertedPendulum-v5 --algo ALGO --config mujoco --seed S --out runs/InvertedPendulum-v5-ALGO-mujoco-sS``).
-Each run is evaluated by ``benchmarks/train_report.py``'s :func:`report_run` (``dock.evaluation.evaluate``:
+Each run is evaluated by ``benchmarks/train_report.py``'s :func:`report_run` (``dock.train.evaluation.evaluate``:
 deterministic policy, ``--episodes`` episodes from seed 10000, as ``neurehab evaluate``). Per (env, algo):
 each seed's final return, their mean and population standard deviation, and whether the goal of
 :data:`GOALS` is met (every seed's mean return at least the threshold). Per run also the training wall
@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.record import ROOT, add_results_argument, write_result  # noqa: E402
 from benchmarks.train_report import check_runs, draw_curves, report_runs  # noqa: E402
-from dock.config import EVAL_EPISODES  # noqa: E402
+from dock.train.config import EVAL_EPISODES  # noqa: E402
 
 DEFAULT_RUNS = "runs/InvertedPendulum-v5-*-mujoco-s*"
 #: (env, minimum mean return of every seed): the issue's goal

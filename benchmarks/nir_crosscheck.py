@@ -75,7 +75,7 @@ def _row(check: str, network: str, variant: str, spec: Any, figures: dict[str, A
 
 
 def check_ours_to_snntorch(args: argparse.Namespace) -> tuple[list[dict], list[dict]]:
-    from dock import nir_crosscheck as cc
+    from dock.image import nir_crosscheck as cc
     from neuromorphic_coproc.nir_graph import read_graph, spec_to_graph, write_graph
 
     rows, skipped = [], []
@@ -98,7 +98,7 @@ def check_ours_to_snntorch(args: argparse.Namespace) -> tuple[list[dict], list[d
 
 
 def check_snntorch_to_ours(args: argparse.Namespace) -> tuple[list[dict], list[dict]]:
-    from dock import nir_crosscheck as cc
+    from dock.image import nir_crosscheck as cc
     from neuromorphic_coproc.network import NeuronKind
     from neuromorphic_coproc.nir_graph import graph_to_spec
 
@@ -121,7 +121,7 @@ def check_snntorch_to_ours(args: argparse.Namespace) -> tuple[list[dict], list[d
 
 
 def check_norse_to_ours(args: argparse.Namespace) -> tuple[list[dict], list[dict]]:
-    from dock import nir_crosscheck as cc
+    from dock.image import nir_crosscheck as cc
     from neuromorphic_coproc.network import NeuronKind
     from neuromorphic_coproc.nir_graph import graph_to_spec
 

@@ -7,14 +7,14 @@
 A fine-tune's return on its patient mixes two gains: the patient's (training on who this patient is) and plain
 continued training (any more SAC steps would give it). The control arm separates them. For each patient P —
 the named profiles and ``--draws`` draws of the generic actor's training population (seeds 30000 + i,
-:data:`dock.config.POPULATION_SEED`: patients neither training nor validation met) — and each seed s:
+:data:`dock.train.config.POPULATION_SEED`: patients neither training nor validation met) — and each seed s:
 
 * **(a) generic**: the generic actor as it is;
 * **(b) continued**: the generic actor continued for ``--steps`` SAC steps on its own population (its critics,
-  the fine-tune's settings: :class:`dock.finetune_train.FinetuneConfig`), no uploaded data;
+  the fine-tune's settings: :class:`dock.finetune.training.FinetuneConfig`), no uploaded data;
 * **(c) fine-tuned**: the emulated wheelchair runs one session with the generic actor's image and patient P
   (``neurehab wheelchair --patient P --seed s --repetitions R``); its telemetry goes into a fresh dock store as
-  an upload would; :func:`dock.finetune.finetune_device` fits the patient from it and trains the same number
+  an upload would; :func:`dock.finetune.device.finetune_device` fits the patient from it and trains the same number
   of steps with the fitted patient, seeded with the uploaded transitions (candidate evaluated whatever its gate
   said; the gate's verdict is recorded).
 
@@ -48,12 +48,12 @@ import yaml  # noqa: E402
 
 import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
-from dock.config import EVAL_SEED, POPULATION_SEED  # noqa: E402
-from dock.evaluation import evaluation_policy  # noqa: E402
-from dock.finetune import actor_from_run, finetune_device  # noqa: E402
-from dock.finetune_train import FinetuneConfig, train_candidate  # noqa: E402
-from dock.runs import load_actor, read_run_config  # noqa: E402
-from dock.store import Store  # noqa: E402
+from dock.train.config import EVAL_SEED, POPULATION_SEED  # noqa: E402
+from dock.train.evaluation import evaluation_policy  # noqa: E402
+from dock.finetune.device import actor_from_run, finetune_device  # noqa: E402
+from dock.finetune.training import FinetuneConfig, train_candidate  # noqa: E402
+from dock.train.run_folder import load_actor, read_run_config  # noqa: E402
+from dock.station.store import Store  # noqa: E402
 from envs.config import to_dict  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
 from envs.pace import paced_episode  # noqa: E402

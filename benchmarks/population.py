@@ -40,7 +40,7 @@ import gymnasium as gym  # noqa: E402
 
 import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
-from dock.config import EVAL_SEED, POPULATION_SEED  # noqa: E402
+from dock.train.config import EVAL_SEED, POPULATION_SEED  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
 from envs.pace import paced_episode  # noqa: E402
 from envs.patients import shipped_profiles  # noqa: E402
@@ -117,8 +117,8 @@ def summary(env_id: str, groups: dict[str, list], tracking: dict[str, list], con
 
 
 def run_actor_factory(run_dir: Path) -> tuple[str, dict[str, Any], Callable[[gym.Env], Any]]:
-    from dock.evaluation import evaluation_policy
-    from dock.runs import load_actor
+    from dock.train.evaluation import evaluation_policy
+    from dock.train.run_folder import load_actor
 
     actor, meta, _ = load_actor(run_dir)
     return envs.resolve_env_id(meta["env"]), meta, lambda env: evaluation_policy(actor)

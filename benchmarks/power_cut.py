@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.link_reliability import PROFILE, signed_image  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
-from dock.store import Store  # noqa: E402
+from dock.station.store import Store  # noqa: E402
 from firmware_sim.bootloader import Bootloader, Pending, Slot  # noqa: E402
 from firmware_sim.flash import Flash, RamFlash  # noqa: E402
 from firmware_sim.link import ImageReceiver, batches  # noqa: E402

@@ -10,16 +10,16 @@ Tables ``ENV-PAIR``; pairs (ANN run, HSAC run): ``paper`` = ``runs/ENV-asac-pape
 under runs/), ``shipped`` = ``dock/artifacts/ENV-asac-s1`` / ``dock/artifacts/ENV-hsac-s1`` (128-128, trained on
 the ``constant`` patient), ``clinic`` = ``dock/artifacts/ENV-asac-clinic-s1`` / ``dock/artifacts/ENV-hsac-clinic-s1``
 (128-128, trained on the ``clinic`` population, and evaluated on it: every episode's reset draws its patient from
-the seed, the run's own patients, :func:`dock.runs.make_run_env`). A pair
+the seed, the run's own patients, :func:`dock.train.run_folder.make_run_env`). A pair
 whose runs are absent is left out with a note. A run of some of the tables keeps the others already in the
 results file (each table carries its own ``provenance``): ``--env denv`` redoes only the DENV tables. Rows:
 
-* ``ANN ASAC``: :func:`dock.evaluation.evaluate` of the ReLU actor (no spikes, no time steps);
+* ``ANN ASAC``: :func:`dock.train.evaluation.evaluate` of the ReLU actor (no spikes, no time steps);
 * ``HSAC T=16 Leaky`` (the baseline), ``HSAC T=16 SLeaky``, ``HSAC τ Leaky``, ``HSAC τ SLeaky``: one batched
-  sweep of :func:`dock.optimize.run_sweep` at cut-offs {T, τ}, both neurons (the first RL step of an episode
+  sweep of :func:`dock.spttq.sweep.run_sweep` at cut-offs {T, τ}, both neurons (the first RL step of an episode
   runs T time steps, later ones k, so an episode of L steps costs T + (L − 1)·k time steps);
 * ``tuned τ``: the fixed cut-off (either neuron) and ``early exit Leaky`` / ``early exit SLeaky``: the
-  adaptive early exit (:mod:`dock.optimize_exit`; RL steps after the first stop once the decoded action has
+  adaptive early exit (:mod:`dock.spttq.early_exit`; RL steps after the first stop once the decoded action has
   changed by < ε for m consecutive time steps, bounded by T) with the (ε, m) of the grid — each chosen on
   ``--tune-episodes`` episodes from ``--tune-seed`` (not the evaluation seeds), by the goal below: the fewest
   time steps per episode among the tuning rows within 2 % raw return and 5 % normalised score of that sweep's
@@ -31,7 +31,7 @@ Every row runs episodes from the same seeds ``seed, seed + 1, …``. Columns:
 
 * spikes per RL step (all layers and time steps, mean over every RL step of every episode);
 * power decrement % = 100·(1 − spikes / spikes of HSAC T=16 Leaky), from spike counts as the paper does, and
-  beside it the chip profile's modelled energy per inference (µJ, :mod:`dock.optimize_pricing`) and its
+  beside it the chip profile's modelled energy per inference (µJ, :mod:`dock.spttq.pricing`) and its
   decrement against the baseline;
 * total time steps per episode (mean) and their decrement (what the paper's "latency decrement" is: 62.41 % =
   1 − 4510 / 12000); latency decrement % = 100·(1 − modelled latency per episode / baseline's) on the chip
@@ -39,7 +39,7 @@ Every row runs episodes from the same seeds ``seed, seed + 1, …``. Columns:
 * reward raw (mean ± std of the episode return) and normalised, s = (R − R_const) / (R_track − R_const), with the
   constant-action (0) and tracking (1) controllers' means of ``benchmarks/results/reference_returns.json``
   (KENV's per-step progress term adds ~3 750 to every return; the raw figure hides behaviour changes);
-* beats untrained: mean return above that of a freshly initialised :class:`dock.networks.SpikingActor` of the
+* beats untrained: mean return above that of a freshly initialised :class:`dock.train.networks.SpikingActor` of the
   same size and T (torch seed ``seed``), evaluated at T, Leaky, on the same seeds;
 * goal (issue 10's for the early exit): ≥ 70 % of spikes and of time steps saved against HSAC T=16 Leaky at
   ≤ 2 % raw return loss, (R_b − R)/|R_b|, and ≤ 5 % normalised-score loss, 1 − s/s_b.
@@ -137,7 +137,7 @@ def normalised(ret: float, ref: tuple[float, float] | None) -> float | None:
 
 def _run_references(meta: dict[str, Any], episodes: int, seed: int) -> tuple[float, float]:
     """(constant, tracking) mean returns on the run's own env and patients, seeds ``seed …``."""
-    from dock.runs import make_run_env
+    from dock.train.run_folder import make_run_env
     from envs.controllers import make_controller, rollout
 
     env = make_run_env(meta)
@@ -158,9 +158,9 @@ def _untrained(hsac_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
     """A freshly initialised spiking actor of the run's size and T, evaluated at T, Leaky, on the table's seeds."""
     import torch
 
-    from dock.config import Algo
-    from dock.evaluation import evaluate
-    from dock.runs import make_actor, make_run_env, read_run_config, run_train_config
+    from dock.train.config import Algo
+    from dock.train.evaluation import evaluate
+    from dock.train.run_folder import make_actor, make_run_env, read_run_config, run_train_config
 
     meta = read_run_config(hsac_dir)
     cfg = run_train_config(meta)
@@ -174,8 +174,8 @@ def _untrained(hsac_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
 
 
 def _ann_row(asac_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
-    from dock.evaluation import evaluate
-    from dock.runs import load_actor
+    from dock.train.evaluation import evaluate
+    from dock.train.run_folder import load_actor
 
     actor, meta, env = load_actor(asac_dir)
     if getattr(actor, "spiking", False):
@@ -190,7 +190,7 @@ def _ann_row(asac_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
 
 
 def _sweep_row(key: str, label: str, run: Path, r) -> dict[str, Any]:
-    """A table row from a :class:`~dock.optimize_rules.SweepRow` (an early-exit row: ``time_steps`` is the mean
+    """A table row from a :class:`~dock.spttq.rules.SweepRow` (an early-exit row: ``time_steps`` is the mean
     per RL step it ran, ``early_exit`` its ε and m)."""
     exit_ = None if r.exit_m is None else {"eps": r.exit_eps, "m": r.exit_m, "bound": r.cutoff}
     return {
@@ -214,7 +214,7 @@ def resolve_tau(hsac_dir: Path, tau: str | int) -> tuple[int, str]:
     """(τ, where it came from): an integer as given, or ``choice`` = the run's ``spttq/choice.json``."""
     if str(tau) != "choice":
         return int(tau), "given"
-    from dock.optimize_cli import read_choice
+    from dock.spttq.cli import read_choice
 
     choice = read_choice(hsac_dir)
     if choice is None:
@@ -241,10 +241,10 @@ def tune(hsac_dir: Path, ref: tuple[float, float] | None, *, episodes: int, seed
          progress: bool = False, eps_grid: Sequence[float] = TABLE_EPS_GRID,
          m_grid: Sequence[int] = TABLE_M_GRID) -> dict[str, Any]:
     """Choose the tuned fixed τ (either neuron) and each neuron's (ε, m) on the tuning seeds (module docstring)."""
-    from dock.optimize import run_sweep
-    from dock.optimize_exit import exit_grid
-    from dock.optimize_rules import baseline_row
-    from dock.snn import NeuronKind
+    from dock.spttq.sweep import run_sweep
+    from dock.spttq.early_exit import exit_grid
+    from dock.spttq.rules import baseline_row
+    from dock.train.snn import NeuronKind
 
     grid = exit_grid(eps_grid, m_grid)
     sweep = run_sweep(hsac_dir, episodes=episodes, seed=seed, exits=grid, max_steps=max_steps, progress=progress)
@@ -271,10 +271,10 @@ def tune(hsac_dir: Path, ref: tuple[float, float] | None, *, episodes: int, seed
 
 
 def _figures(out: Path, sweep, asac_dir: Path | None, episodes: int, seed: int, tau: int, title: str) -> list[str]:
-    """The optimiser's figures (:mod:`dock.optimize_plots`) of the tuning sweep — every cut-off, both neurons,
+    """The optimiser's figures (:mod:`dock.spttq.plots`) of the tuning sweep — every cut-off, both neurons,
     the early-exit grid, stable points — with the ANN actor's return and length on the same tuning episodes as
     a flat line, and avgSpikes at T and the table's τ. Returns the files written (relative to the repository)."""
-    from dock.optimize_plots import PlotsUnavailable, write_plots
+    from dock.spttq.plots import PlotsUnavailable, write_plots
 
     ann_fig = None
     if asac_dir is not None:
@@ -298,10 +298,10 @@ def make_table(asac_dir: Path, hsac_dir: Path, *, episodes: int = DEFAULT_EPISOD
                m_grid: Sequence[int] = TABLE_M_GRID, figures_dir: Path | None = None, ann: bool = True) -> dict[str, Any]:
     """The rows of one table (module docstring) as a JSON-able dict: ``rows`` (in :data:`ROW_KEYS` order),
     ``untrained``, ``tau``, ``T``, ``episodes``, ``seed``, ``reference``, ``tuning``, ``goal`` and ``notes``."""
-    from dock.config import EVAL_SEED
-    from dock.optimize import run_sweep
-    from dock.runs import read_run_config, run_train_config
-    from dock.snn import NeuronKind
+    from dock.train.config import EVAL_SEED
+    from dock.spttq.sweep import run_sweep
+    from dock.train.run_folder import read_run_config, run_train_config
+    from dock.train.snn import NeuronKind
     from neuromorphic_coproc.network import EarlyExit
 
     seed = EVAL_SEED if seed is None else seed
@@ -401,7 +401,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--pairs", nargs="+", choices=PAIR_NAMES, default=list(PAIR_NAMES),
                     help="which (ASAC, HSAC) pairs to tabulate (default both)")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per row (default 10)")
-    ap.add_argument("--seed", type=int, default=None, help="first evaluation seed (default dock.config.EVAL_SEED)")
+    ap.add_argument("--seed", type=int, default=None, help="first evaluation seed (default dock.train.config.EVAL_SEED)")
     ap.add_argument("--tau", default=str(PAPER_TAU), help="the cut-off τ, or 'choice' for each HSAC run's "
                     "spttq/choice.json (default 6, the paper's)")
     ap.add_argument("--tune-episodes", type=int, default=DEFAULT_TUNE_EPISODES,

@@ -52,8 +52,8 @@ def display_path(run: Path) -> str:
 
 def report_run(run: Path, episodes: int) -> dict[str, Any]:
     """Evaluate one run directory; the JSON record of one table row (see the module docstring)."""
-    from dock.evaluation import evaluate
-    from dock.runs import load_actor, read_run_config
+    from dock.train.evaluation import evaluate
+    from dock.train.run_folder import load_actor, read_run_config
 
     meta = read_run_config(run)
     steps, rets, wall = read_metrics(run)
@@ -100,7 +100,7 @@ def markdown_row(r: dict[str, Any]) -> str:
 
 def draw_curves(runs: list[Path], figures: Path, prefix: str = "train") -> list[Path]:
     """One PNG per environment (``FIGURES/PREFIX_ENV.png``) with each run's 10-episode running mean."""
-    from dock.runs import read_run_config
+    from dock.train.run_folder import read_run_config
 
     try:
         import matplotlib

@@ -7,8 +7,8 @@ Three measurements at the paper's sizes (512-512-384, batch 256, buffer 50k, γ 
 update every 3 steps, automatic entropy tuning), each after ``--warmup`` random-action steps so the
 buffer holds a batch:
 
-* ``ours_asac_fp32`` / ``ours_asac_bf16`` — ``dock.sac.Trainer`` with ANN actor and critics, float32, and
-  with the hidden-to-hidden products in bfloat16 (``ann_matmul_bf16``, :mod:`dock.mixed_precision`);
+* ``ours_asac_fp32`` / ``ours_asac_bf16`` — ``dock.train.sac.Trainer`` with ANN actor and critics, float32, and
+  with the hidden-to-hidden products in bfloat16 (``ann_matmul_bf16``, :mod:`dock.train.mixed_precision`);
 * ``sb3_sac`` — ``stable_baselines3.SAC`` with the same network sizes and hyperparameters
   (``train_freq=1, gradient_steps=1``; SB3 updates the actor every step, ours twice every second step —
   the same number of actor updates);
@@ -43,8 +43,8 @@ HIDDEN = (512, 512, 384)
 
 def ours(env: str, algo: str, warmup: int, steps: int, bf16: bool, threads: int) -> float:
     """Env-steps/s of our Trainer; ``bf16`` turns on both levers (spike × weight and ANN hidden products)."""
-    from dock.config import Algo, load_train_config
-    from dock.sac import Trainer
+    from dock.train.config import Algo, load_train_config
+    from dock.train.sac import Trainer
 
     cfg = load_train_config("paper", total_steps=warmup + steps, learning_starts=warmup, checkpoint_every=10**9,
                             spike_matmul_bf16=bf16, ann_matmul_bf16=bf16, torch_threads=threads)

@@ -1,7 +1,7 @@
 """Command-line entry points of the dock: ``neurehab train``, ``evaluate``, ``keygen``, ``export`` (an image,
 or ``--format nir`` a NIR graph), ``coproc run``.
 
-Every default an option shows comes from :mod:`dock.config` (or the enum it is a value of), so code and help
+Every default an option shows comes from :mod:`dock.train.config` (or the enum it is a value of), so code and help
 never disagree. Bad input gets one line on stderr: exit 2 for a usage error, 1 for a refused image.
 """
 
@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from envs.config import seed_arg
-from dock.config import (
+from dock.train.config import (
     DEFAULT_ALGO,
     DEFAULT_CONFIG,
     DEFAULT_ENV,
@@ -64,10 +64,10 @@ def train_main(argv: list[str]) -> int:
 
     import gymnasium as gym
 
-    from dock.checkpoint import CheckpointError
-    from dock.config import load_train_config
-    from dock.runs import default_run_dir
-    from dock.sac import EnvSpaceError, Trainer
+    from dock.train.checkpoint import CheckpointError
+    from dock.train.config import load_train_config
+    from dock.train.run_folder import default_run_dir
+    from dock.train.sac import EnvSpaceError, Trainer
     from envs.config import ConfigError
 
     try:
@@ -92,7 +92,7 @@ def train_main(argv: list[str]) -> int:
 
 
 def evaluate_main(argv: list[str]) -> int:
-    from dock.snn import NeuronKind
+    from dock.train.snn import NeuronKind
 
     ap = argparse.ArgumentParser(prog="neurehab evaluate", description="Evaluate a run's deterministic policy.")
     ap.add_argument("run_dir", type=Path)
@@ -106,9 +106,9 @@ def evaluate_main(argv: list[str]) -> int:
 
     import gymnasium as gym
 
-    from dock.checkpoint import CheckpointError
-    from dock.evaluation import evaluate
-    from dock.runs import load_actor
+    from dock.train.checkpoint import CheckpointError
+    from dock.train.evaluation import evaluate
+    from dock.train.run_folder import load_actor
     from envs.config import ConfigError
 
     try:
@@ -143,8 +143,8 @@ def select_main(argv: list[str]) -> int:
 
     import gymnasium as gym
 
-    from dock.checkpoint import CheckpointError
-    from dock.selection import SelectionError, select_actor
+    from dock.train.checkpoint import CheckpointError
+    from dock.train.selection import SelectionError, select_actor
     from envs.config import ConfigError
 
     try:
@@ -208,9 +208,9 @@ def export_main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     if args.format == "image" and args.key is None:
         ap.error("the following arguments are required: --key (or --format nir, which signs nothing)")
-    from dock.checkpoint import CheckpointError
-    from dock.export import ExportError, export_run
-    from dock.optimize_cli import ChoiceFileError, read_choice
+    from dock.train.checkpoint import CheckpointError
+    from dock.image.export import ExportError, export_run
+    from dock.spttq.cli import ChoiceFileError, read_choice
     from envs.config import ConfigError
     from neuromorphic_coproc.errors import CoprocError, SpecError
     from neuromorphic_coproc.network import EarlyExit
@@ -246,7 +246,7 @@ def export_main(argv: list[str]) -> int:
             print("neurehab export: no RUN_DIR/spttq/choice.json: Leaky at the trained T "
                   "('neurehab optimize RUN_DIR' chooses τ and the neuron)", file=sys.stderr)
         if args.format == "nir":
-            from dock.nir_export import export_run_nir
+            from dock.image.nir import export_run_nir
             summary = export_run_nir(args.run_dir, args.out, neuron, tau, early_exit)
         else:
             from dock.progress import Stages
@@ -262,7 +262,7 @@ def export_main(argv: list[str]) -> int:
 
 
 def coproc_run_main(argv: list[str]) -> int:
-    """``neurehab coproc run``: an image closed-loop in an environment on the emulator (:mod:`dock.image_run`).
+    """``neurehab coproc run``: an image closed-loop in an environment on the emulator (:mod:`dock.image.closed_loop`).
 
     Trusted keys: ``--trusted-key`` (repeatable), else ``NEUREHAB_TRUSTED_KEYS``; without either the run is
     refused unless ``--insecure-trust-embedded-key`` (development only). An image exported for another
@@ -286,7 +286,7 @@ def coproc_run_main(argv: list[str]) -> int:
     ap.add_argument("--json", action="store_true", help="print JSON")
     ns = ap.parse_args(argv)
 
-    from dock.image_run import ImageRunError, run_image_closed_loop
+    from dock.image.closed_loop import ImageRunError, run_image_closed_loop
     from neuromorphic_coproc.errors import CoprocError, ImageError
     from neuromorphic_coproc.image import verify_image
     from neuromorphic_coproc.keys import key_id_hex, trusted_keys

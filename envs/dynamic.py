@@ -315,7 +315,7 @@ class DynamicEnv(SessionMixin, RenderMixin, gym.Env):
         """Place the arm at a recorded state — angle θ (rad), speed θ̇ (rad/s), exercise time t (s), the last
         command τ_s,prev (N·m) and the repetition's start angle θ0 (rad) — so that the next :meth:`step` computes
         the reward of an action taken there. The dock reconstructs uploaded transitions this way
-        (``dock.finetune``): DENV's own step prices what the wheelchair did, with no second copy of the reward."""
+        (``dock.finetune.device``): DENV's own step prices what the wheelchair did, with no second copy of the reward."""
         self._reset_state(theta0)
         self.theta, self.omega, self.t, self.tau_prev = float(theta), float(omega), float(t), float(tau_prev)
         self.theta_h = self.theta

@@ -15,7 +15,7 @@ Beside the pace, one diagnostic: the largest one-step change of the device's tor
 spiking actor decodes its torque from spike counts, and a neuron that fires once more or once less in an RL
 step moves the torque in a jump; a jump mid-movement shows as a one-step speed peak.
 
-One implementation, read by ``benchmarks/denv_pace.py`` (the table) and :mod:`dock.selection` (choosing a
+One implementation, read by ``benchmarks/denv_pace.py`` (the table) and :mod:`dock.train.selection` (choosing a
 run's actor on validation episodes with ``--pace``).
 """
 

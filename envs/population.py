@@ -3,7 +3,7 @@
 Every shipped actor used to be trained on one patient (``constant``) and failed patients a PD controller
 handles (a resisted arc, fast fatigue). A population is what a clinic sends to one device: each reset draws a
 patient — a profile of :mod:`envs.patients` — with the env's RNG, so the draw is fixed by the reset's seed and
-training, validation and evaluation can keep their seeds apart (:mod:`dock.config`: training uses its run seed,
+training, validation and evaluation can keep their seeds apart (:mod:`dock.train.config`: training uses its run seed,
 validation ``20000 + i``, evaluation ``10000 + i``, held-out population draws ``30000 + i``).
 
 The draw, in this order from one ``numpy.random.Generator`` (so a population file fixes it exactly):

@@ -17,7 +17,7 @@ The records' state is the device's, not the simulator's continuous one: θ is qu
 * the last record has no successor: its step is priced in full and kept only where DENV's step from it ends the
   episode (θ* reached, or the arm fallen); otherwise the repetition's last step is unpriced.
 
-One implementation, used by the dock (``dock.finetune.dynamic_transitions``: the uploaded transitions' rewards)
+One implementation, used by the dock (``dock.finetune.device.dynamic_transitions``: the uploaded transitions' rewards)
 and by the wheelchair (its DENV repetitions' return).
 """
 

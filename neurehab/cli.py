@@ -35,7 +35,7 @@ SUBCOMMANDS: dict[str, SubCommand] = {
     "evaluate": SubCommand("dock.cli", "evaluate_main", "evaluate a trained run's deterministic policy"),
     "select": SubCommand("dock.cli", "select_main", "make the best of a run's kept actors (validation episodes) its actor"),
     "keygen": SubCommand("dock.cli", "keygen_main", "make an Ed25519 key pair for a docking station"),
-    "optimize": SubCommand("dock.optimize_cli", "main", "SPTTQ: sweep cut-offs, Leaky and SLeaky; choose τ and the neuron"),
+    "optimize": SubCommand("dock.spttq.cli", "main", "SPTTQ: sweep cut-offs, Leaky and SLeaky; choose τ and the neuron"),
     "export": SubCommand("dock.cli", "export_main", "export a spiking actor as a signed coprocessor image (or --format nir: a NIR graph)"),
     "coproc": SubCommand("neurehab.cli", "coproc_main", "actor images on the coprocessor emulator: info (inspect), run (closed loop), import-nir"),
     "rtos": SubCommand("firmware_sim.rtos_demo", "main", "real-time kernel running the wheelchair firmware's tasks: statistics, analysis"),
@@ -87,14 +87,14 @@ def _dispatch(prog: str, description: str, table: dict[str, SubCommand], argv: l
 
 
 DOCK_SUBCOMMANDS: dict[str, SubCommand] = {
-    "serve": SubCommand("dock.link_cli", "serve_main", "serve wheelchair dockings (TCP, loopback by default)"),
-    "add-device": SubCommand("dock.link_cli", "add_device_main", "register a wheelchair and provision its identity"),
-    "devices": SubCommand("dock.link_cli", "devices_main", "list wheelchairs, their images and flash jobs"),
-    "sessions": SubCommand("dock.link_cli", "sessions_main", "list uploaded sessions"),
-    "export-telemetry": SubCommand("dock.link_cli", "export_telemetry_main", "export per-step telemetry (csv, parquet)"),
-    "flash": SubCommand("dock.link_cli", "flash_main", "queue a signed image for a wheelchair's next docking"),
-    "finetune": SubCommand("dock.finetune", "main", "fine-tune a device's actor from its telemetry; sign and queue it"),
-    "fit-critics": SubCommand("dock.critic_fit", "main", "fit critics to an actor shipped without them (for finetune)"),
+    "serve": SubCommand("dock.station.cli", "serve_main", "serve wheelchair dockings (TCP, loopback by default)"),
+    "add-device": SubCommand("dock.station.cli", "add_device_main", "register a wheelchair and provision its identity"),
+    "devices": SubCommand("dock.station.cli", "devices_main", "list wheelchairs, their images and flash jobs"),
+    "sessions": SubCommand("dock.station.cli", "sessions_main", "list uploaded sessions"),
+    "export-telemetry": SubCommand("dock.station.cli", "export_telemetry_main", "export per-step telemetry (csv, parquet)"),
+    "flash": SubCommand("dock.station.cli", "flash_main", "queue a signed image for a wheelchair's next docking"),
+    "finetune": SubCommand("dock.finetune.device", "main", "fine-tune a device's actor from its telemetry; sign and queue it"),
+    "fit-critics": SubCommand("dock.finetune.critic_fit", "main", "fit critics to an actor shipped without them (for finetune)"),
 }
 
 

@@ -173,7 +173,7 @@ def main(argv: list[str]) -> int:
 
 
 def _stages(args: argparse.Namespace, out: Path, stage: Stages, server: DockServer, result: Outcome) -> None:
-    from dock.demo import shipped_run, summary_line
+    from dock.shipped import shipped_run, summary_line
 
     episodes = str(args.episodes)
     stage("the shoulder environments with their tracking controllers (the yardstick of every return)")
@@ -267,7 +267,7 @@ def _read_json(path: Path) -> dict | None:
 
 
 def _rows_stored(db: Path) -> int:
-    from dock.store import Store
+    from dock.station.store import Store
 
     with Store(db, create=False) as store:
         return sum(1 for _ in store.telemetry(DEMO_DEVICE))

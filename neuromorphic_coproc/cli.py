@@ -10,7 +10,7 @@ separated by ``os.pathsep``). Without any, ``info`` checks the signature against
 says so: ``verified: signature valid, signer not checked``.
 
 Running an image closed-loop in an environment (``neurehab coproc run``) lives in the dock
-(:mod:`dock.image_run`): the chip knows nothing of the task, and this package imports no environment.
+(:mod:`dock.image.closed_loop`): the chip knows nothing of the task, and this package imports no environment.
 Exit codes: 0 success, 1 image refused (or not fitting the profile), 2 usage error.
 """
 

@@ -19,7 +19,7 @@ Forward pass of one RL step (snnTorch 1.0 ``Leaky`` with ``reset_mechanism="zero
     action    = tanh(mean[K]) · action_scale + action_bias           deterministic action
     log_std   = -5 + 3.5 · (tanh(W_σ d[K] + b_σ) + 1)               carried in the image, unused on the device
 
-for t = 1..K. The number of time steps of an RL step (as ``dock.networks.SpikingActor.act`` runs it):
+for t = 1..K. The number of time steps of an RL step (as ``dock.train.networks.SpikingActor.act`` runs it):
 both neurons run ``K = T`` on the first RL step after a reset and ``K = tau`` on later ones (the paper's
 Table II: 16 + 749·6 = 4510 time steps per 750-step episode at τ = 6, Leaky or SLeaky; ``tau = T`` by
 default, so a plain actor always runs T). The readout is the header's ``readout`` (:class:`Readout`; image

@@ -6,8 +6,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dock.networks import SpikingActor
-from dock.snn import NeuronKind, SpikingParams
+from dock.train.networks import SpikingActor
+from dock.train.snn import NeuronKind, SpikingParams
 from neuromorphic_coproc.network import Readout
 
 

@@ -64,5 +64,5 @@ def test_import_rule(rule: Rule) -> None:
 def test_the_probe_sees_what_it_walks() -> None:
     """The probe is not vacuous: walking dock reaches its submodules and sees torch and envs being loaded."""
     result = _import_everything("dock")
-    assert {"dock.sac", "dock.image_run", "dock.runs"} <= set(result["walked"])
+    assert {"dock.train.sac", "dock.image.closed_loop", "dock.train.run_folder"} <= set(result["walked"])
     assert {"torch", "envs", "neuromorphic_coproc"} <= set(result["loaded"])

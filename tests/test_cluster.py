@@ -113,8 +113,8 @@ evaluate: {{episodes: 1}}
 
 def test_finetune_fans_out_one_task_per_device_and_names_a_failing_one(tmp_path, local_ray):
     from dock.cluster.fanout import finetune_fanout
-    from dock.finetune import FinetuneError
-    from dock.store import Store
+    from dock.finetune.device import FinetuneError
+    from dock.station.store import Store
 
     db = tmp_path / "dock.sqlite"
     Store(db).close()  # an empty store: neither device is registered, so each task fails in its worker
@@ -125,7 +125,7 @@ def test_finetune_fans_out_one_task_per_device_and_names_a_failing_one(tmp_path,
 
 
 def test_finetune_ray_address_needs_all(tmp_path, capsys):
-    from dock.finetune import main as finetune_main
+    from dock.finetune.device import main as finetune_main
 
     with pytest.raises(SystemExit) as exc:
         finetune_main(["--device", "wc-a", "--db", str(tmp_path / "d"), "--key", "k", "--ray-address", "local"])

@@ -121,8 +121,8 @@ def test_int8_paper_size_is_bit_exact(beta: float, threshold: float) -> None:
 
 def _trained_spec(run: str) -> SpikingActorSpec:
     pytest.importorskip("torch")
-    from dock.export import actor_to_spec
-    from dock.runs import load_actor
+    from dock.image.export import actor_to_spec
+    from dock.train.run_folder import load_actor
 
     actor, _meta, _env = load_actor(ARTIFACTS / run)
     return actor_to_spec(actor)

@@ -315,7 +315,7 @@ def test_a_quantised_rate_network_beyond_exact_spike_sums_is_refused_on_load_too
 
 
 def test_spiking_params_take_the_readouts_name_and_refuse_others():
-    from dock.snn import SpikingParams
+    from dock.train.snn import SpikingParams
     from neuromorphic_coproc.network import Readout
 
     assert SpikingParams(readout="rate").readout is Readout.RATE

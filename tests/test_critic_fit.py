@@ -9,10 +9,10 @@ from pathlib import Path
 
 import torch
 
-from dock.checkpoint import load_checkpoint
-from dock.config import Algo, load_train_config
-from dock.runs import ACTOR_FILE, CRITICS_FILE
-from dock.sac import Trainer
+from dock.train.checkpoint import load_checkpoint
+from dock.train.config import Algo, load_train_config
+from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE
+from dock.train.sac import Trainer
 from neurehab.cli import main as neurehab
 
 

@@ -11,11 +11,11 @@ import torch
 
 import envs
 from dock.cli import export_main, keygen_main, train_main
-from dock.export import ExportError, actor_to_spec
-from dock.networks import AnnActor, SpikingActor
-from dock.snn import NeuronKind as TorchNeuron
+from dock.image.export import ExportError, actor_to_spec
+from dock.train.networks import AnnActor, SpikingActor
+from dock.train.snn import NeuronKind as TorchNeuron
 from tests.dyadic import dyadic_actor, dyadic_obs
-from dock.snn import SpikingParams
+from dock.train.snn import SpikingParams
 from neuromorphic_coproc.emulator import Emulator
 from neuromorphic_coproc.errors import UntrustedKey
 from neuromorphic_coproc.image import load_image
@@ -162,7 +162,7 @@ def test_rate_readout_torch_and_emulator_agree(neuron):
 def test_export_of_a_rate_run_is_a_format_3_image(tmp_path, capsys):
     """A run trained with ``readout: rate`` exports as format 3 (the summary says so) and the loaded image's
     emulator acts as the run's torch actor."""
-    from dock.runs import load_actor
+    from dock.train.run_folder import load_actor
     from neuromorphic_coproc.network import Readout
 
     config = tmp_path / "smoke-rate.yaml"

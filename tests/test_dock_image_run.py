@@ -1,4 +1,4 @@
-"""An image closed-loop on the emulated coprocessor (:mod:`dock.image_run`) and ``neurehab coproc run``'s refusals."""
+"""An image closed-loop on the emulated coprocessor (:mod:`dock.image.closed_loop`) and ``neurehab coproc run``'s refusals."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import envs
-from dock.image_run import ENV_METADATA_KEY, ImageRunError, Inference, check_env, run_image_closed_loop
+from dock.image.closed_loop import ENV_METADATA_KEY, ImageRunError, Inference, check_env, run_image_closed_loop
 from neurehab.cli import main as neurehab
 from neuromorphic_coproc import Emulator, NeuronKind, Quantisation, SigningKey, SpikingActorSpec, build_image, load_image
 from neuromorphic_coproc.keys import generate_keypair, save_keypair

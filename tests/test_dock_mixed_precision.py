@@ -1,4 +1,4 @@
-"""bfloat16 ANN products (dock.mixed_precision): exact maths of the cast, the cache's life, the fallback, a run."""
+"""bfloat16 ANN products (dock.train.mixed_precision): exact maths of the cast, the cache's life, the fallback, a run."""
 
 from __future__ import annotations
 
@@ -8,11 +8,11 @@ import pytest
 import torch
 import yaml
 
-from dock import mixed_precision
-from dock.config import Algo, load_train_config
-from dock.mixed_precision import Bf16Weights, recast_after_step
-from dock.networks import TwinQ
-from dock.sac import Trainer
+from dock.train import mixed_precision
+from dock.train.config import Algo, load_train_config
+from dock.train.mixed_precision import Bf16Weights, recast_after_step
+from dock.train.networks import TwinQ
+from dock.train.sac import Trainer
 
 
 def test_product_is_the_bf16_rounded_product_widened_and_grads_flow_to_the_float32_weight():

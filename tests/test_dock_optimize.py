@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import torch
 
-from dock.budget import Budget, BudgetError, Metric, Statistic, budget_from_dict, load_budget
-from dock.evaluation import evaluate
-from dock.networks import SpikingActor
-from dock.optimize import (
+from dock.spttq.budget import Budget, BudgetError, Metric, Statistic, budget_from_dict, load_budget
+from dock.train.evaluation import evaluate
+from dock.train.networks import SpikingActor
+from dock.spttq.sweep import (
     Backend,
     OptimizeError,
     _OutputStats,
@@ -27,10 +27,10 @@ from dock.optimize import (
     keep_carried_rows,
     run_sweep,
 )
-from dock.optimize_cli import main as optimize_main
-from dock.optimize_cli import read_choice
-from dock.optimize_pricing import AffinePricing
-from dock.optimize_rules import (
+from dock.spttq.cli import main as optimize_main
+from dock.spttq.cli import read_choice
+from dock.spttq.pricing import AffinePricing
+from dock.spttq.rules import (
     ChoiceError,
     Rule,
     SweepRow,
@@ -40,7 +40,7 @@ from dock.optimize_rules import (
     smallest_cutoff,
     variance_cutoff,
 )
-from dock.snn import NeuronKind, SpikingParams
+from dock.train.snn import NeuronKind, SpikingParams
 from neuromorphic_coproc.profiles import NetworkShape, load_profile
 from neuromorphic_coproc.quant import Quantisation
 
@@ -430,8 +430,8 @@ def test_the_decoder_is_charged_for_the_spikes_its_readout_reads(readout):
     import gymnasium as gym
 
     import envs
-    from dock.networks import SpikingActor
-    from dock.optimize import _SpikeTap
+    from dock.train.networks import SpikingActor
+    from dock.spttq.sweep import _SpikeTap
     from neuromorphic_coproc.network import Readout
 
     torch.manual_seed(3)

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 import envs
-from dock import lif_kernel
-from dock.networks import SpikingActor
-from dock.snn import (
+from dock.train import lif_kernel
+from dock.train.networks import SpikingActor
+from dock.train.snn import (
     FastSigmoidSpike,
     Leaky,
     NeuronKind,
@@ -373,7 +373,7 @@ def test_actor_decodes_its_readout_in_training_evaluation_deployment_and_early_e
 
 
 def test_ssac_critics_keep_the_papers_readout_whatever_the_actors():
-    from dock.networks import TwinSpikingQ
+    from dock.train.networks import TwinSpikingQ
 
     torch.manual_seed(2)
     q = TwinSpikingQ(3, 1, (16, 8), SpikingParams(time_steps=6, readout=Readout.RATE))

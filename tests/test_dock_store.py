@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from dock.store import (
+from dock.station.store import (
     MIGRATIONS,
     SCHEMA_VERSION,
     IntegrityViolation,
@@ -20,7 +20,7 @@ from dock.store import (
     StoreError,
     iso,
 )
-from dock.store_backends import postgres_ddl, redact
+from dock.station.backends import postgres_ddl, redact
 
 NOW = 1_700_000_000.25
 
@@ -91,8 +91,8 @@ def test_migrations_run_in_order_from_an_older_version(db: Databases, monkeypatc
         s.add_device("chair-01", b"k" * 32)
     extra = (SCHEMA_VERSION + 1, "CREATE TABLE notes (device_id TEXT, note TEXT, n INTEGER, x REAL, b BLOB); "
                                  "CREATE INDEX notes_d ON notes (device_id)")
-    monkeypatch.setattr("dock.store.MIGRATIONS", MIGRATIONS + (extra,))
-    monkeypatch.setattr("dock.store.SCHEMA_VERSION", SCHEMA_VERSION + 1)
+    monkeypatch.setattr("dock.station.store.MIGRATIONS", MIGRATIONS + (extra,))
+    monkeypatch.setattr("dock.station.store.SCHEMA_VERSION", SCHEMA_VERSION + 1)
     with Store(db.url()) as s:
         assert s.schema_version == SCHEMA_VERSION + 1 and s.has_device("chair-01")
         s._x("INSERT INTO notes VALUES (?, ?, ?, ?, ?)", ("chair-01", "x", 2**40, 0.1, b"\x00\xff"))
@@ -100,8 +100,8 @@ def test_migrations_run_in_order_from_an_older_version(db: Databases, monkeypatc
 
 
 def test_a_version_1_database_is_migrated_keeping_its_rows(db: Databases, monkeypatch) -> None:
-    monkeypatch.setattr("dock.store.MIGRATIONS", MIGRATIONS[:1])
-    monkeypatch.setattr("dock.store.SCHEMA_VERSION", 1)
+    monkeypatch.setattr("dock.station.store.MIGRATIONS", MIGRATIONS[:1])
+    monkeypatch.setattr("dock.station.store.SCHEMA_VERSION", 1)
     with Store(db.url(), durable=False) as s:
         s.add_device("chair-01", b"k" * 32)
         s.store_telemetry("chair-01", s.begin_docking("chair-01", "p"), [rec(1), rec(2)])
@@ -115,8 +115,8 @@ def test_a_version_1_database_is_migrated_keeping_its_rows(db: Databases, monkey
 def test_a_failing_migration_leaves_the_previous_version_whole(db: Databases, monkeypatch) -> None:
     Store(db.url()).close()
     broken = (SCHEMA_VERSION + 1, "CREATE TABLE half (x INTEGER); THIS IS NOT SQL")
-    monkeypatch.setattr("dock.store.MIGRATIONS", MIGRATIONS + (broken,))
-    monkeypatch.setattr("dock.store.SCHEMA_VERSION", SCHEMA_VERSION + 1)
+    monkeypatch.setattr("dock.station.store.MIGRATIONS", MIGRATIONS + (broken,))
+    monkeypatch.setattr("dock.station.store.SCHEMA_VERSION", SCHEMA_VERSION + 1)
     with pytest.raises(StoreError):
         Store(db.url())
     monkeypatch.undo()
@@ -273,7 +273,7 @@ def test_flash_job_life(store: Store) -> None:
 
 
 def test_events_are_logged_in_order(store: Store) -> None:
-    from dock.store import EventKind
+    from dock.station.store import EventKind
 
     store.log_event(EventKind.AUTH_REFUSED, "1.2.3.4:5", None, "unknown device")
     store.log_event(EventKind.IMAGE, "p", "chair-01", "installed")
@@ -320,8 +320,8 @@ def test_two_stores_on_one_database_see_each_others_commits(db: Databases) -> No
 
 
 def test_an_actor_keeps_its_critics_and_a_version_2_actor_has_none(db: Databases, monkeypatch) -> None:
-    monkeypatch.setattr("dock.store.MIGRATIONS", MIGRATIONS[:2])
-    monkeypatch.setattr("dock.store.SCHEMA_VERSION", 2)
+    monkeypatch.setattr("dock.station.store.MIGRATIONS", MIGRATIONS[:2])
+    monkeypatch.setattr("dock.station.store.SCHEMA_VERSION", 2)
     with Store(db.url(), durable=False) as s:
         s._x("INSERT INTO actors (sha256, run_config, weights, parent_sha256, source, added_at) VALUES (?, ?, ?, ?, ?, ?)",
              ("a" * 64, "env: kenv", b"w", None, "old", "2026-01-01"))

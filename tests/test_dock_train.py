@@ -10,7 +10,7 @@ import torch
 from safetensors.torch import load_file
 
 from dock.cli import evaluate_main, train_main
-from dock.config import TrainConfig, load_train_config, shipped_configs
+from dock.train.config import TrainConfig, load_train_config, shipped_configs
 from envs.config import ConfigError
 
 

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 
-from dock.export import actor_to_spec
-from dock.networks import SpikingActor
-from dock.optimize_exit import EarlyExitPolicy, choose_early_exit
-from dock.snn import NeuronKind as TorchNeuron
+from dock.image.export import actor_to_spec
+from dock.train.networks import SpikingActor
+from dock.spttq.early_exit import EarlyExitPolicy, choose_early_exit
+from dock.train.snn import NeuronKind as TorchNeuron
 from tests.dyadic import dyadic_actor, dyadic_obs
-from dock.snn import SLeaky
+from dock.train.snn import SLeaky
 from neuromorphic_coproc.emulator import Emulator
 from neuromorphic_coproc.errors import MalformedPayload, SpecError
 from neuromorphic_coproc.image import TRAILER_SIZE, _arrays_of, build_image, describe, load_image, pack_image
@@ -198,7 +198,7 @@ def test_old_format_1_image_loads_and_bad_early_exit_entries_are_refused():
 
 
 def test_choose_early_exit_takes_the_fewest_time_steps_within_delta():
-    from dock.optimize_rules import SweepRow
+    from dock.spttq.rules import SweepRow
 
     def row(neuron, k, ret, ts, eps=None, m=None):
         return SweepRow(neuron=neuron, cutoff=k, T=16, source="torch", episodes=5, mean_return=ret, std_return=1.0,
@@ -219,7 +219,7 @@ def test_choose_early_exit_takes_the_fewest_time_steps_within_delta():
 
 def test_export_and_optimize_cli_with_an_early_exit(tmp_path, capsys):
     from dock.cli import export_main, keygen_main, train_main
-    from dock.optimize_cli import ChoiceFileError, main as optimize_main, read_choice
+    from dock.spttq.cli import ChoiceFileError, main as optimize_main, read_choice
 
     run = tmp_path / "hsac"
     assert train_main(["--env", "kenv", "--algo", "hsac", "--config", "smoke", "--steps", "60", "--out", str(run),
@@ -263,7 +263,7 @@ def test_export_and_optimize_cli_with_an_early_exit(tmp_path, capsys):
 
 def test_sweep_exit_row_with_eps_zero_equals_the_fixed_T_row_on_both_backends(tmp_path):
     from dock.cli import train_main
-    from dock.optimize import Backend, run_sweep
+    from dock.spttq.sweep import Backend, run_sweep
 
     run = tmp_path / "hsac"
     assert train_main(["--env", "kenv", "--algo", "hsac", "--config", "smoke", "--steps", "60", "--out", str(run),
@@ -281,8 +281,7 @@ def test_sweep_exit_row_with_eps_zero_equals_the_fixed_T_row_on_both_backends(tm
 
 
 def test_torch_fallback_without_the_c_kernel_gives_the_same_exit(monkeypatch):
-    from dock import lif_kernel
-
+    from dock.train import lif_kernel
     actor = _actor(TorchNeuron.SLEAKY, seed=11)
     x = torch.from_numpy(_obs(np.random.default_rng(12), 5))
     with torch.no_grad():

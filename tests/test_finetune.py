@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dock.finetune import next_version, uploaded_transitions
-from dock.patient_fit import FitError, fit_patient, profile_error, repetitions
-from dock.store import Store
+from dock.finetune.device import next_version, uploaded_transitions
+from dock.finetune.patient_fit import FitError, fit_patient, profile_error, repetitions
+from dock.station.store import Store
 from envs.kinematic import KinematicConfig, KinematicEnv
 from envs.patients import PatientKind, load_patient
 
@@ -135,7 +135,7 @@ def denv_telemetry(patient: str, reps: int = 2, seed: int = 0):
 
 
 def test_denv_reconstruction_reads_the_observation_and_the_fit_finds_the_resisted_arc() -> None:
-    from dock.patient_fit import dynamic_repetitions
+    from dock.finetune.patient_fit import dynamic_repetitions
     from envs.dynamic import DynamicConfig
 
     rows, taus, _, lengths = denv_telemetry("resistance")
@@ -151,8 +151,8 @@ def test_denv_reconstruction_reads_the_observation_and_the_fit_finds_the_resiste
 
 
 def test_denv_transitions_carry_denvs_reward_for_what_the_chair_did() -> None:
-    from dock.finetune import dynamic_transitions
-    from dock.patient_fit import dynamic_repetitions
+    from dock.finetune.device import dynamic_transitions
+    from dock.finetune.patient_fit import dynamic_repetitions
     from envs.dynamic import DynamicConfig
 
     rows, _, rewards, lengths = denv_telemetry("fatigue", reps=1)
@@ -168,7 +168,7 @@ def test_denv_transitions_carry_denvs_reward_for_what_the_chair_did() -> None:
 
 
 def test_a_row_that_is_not_denvs_ends_the_repetition() -> None:
-    from dock.patient_fit import dynamic_repetitions
+    from dock.finetune.patient_fit import dynamic_repetitions
 
     rows, _, _, _ = denv_telemetry("constant", reps=1)
     rows[30]["obs"] = rows[30]["obs"][:5]

@@ -106,9 +106,9 @@ def test_a_candidate_worse_on_the_fitted_patient_is_recorded_and_not_queued(tmp_
     telemetry counts as used) and the summary says which actor stays."""
     import hashlib
 
-    from dock.finetune import finetune_device, summary_line
-    from dock.finetune_train import FinetuneConfig
-    from dock.store import Store
+    from dock.finetune.device import finetune_device, summary_line
+    from dock.finetune.training import FinetuneConfig
+    from dock.station.store import Store
     from tests.test_finetune import telemetry
 
     key = tmp_path / "dock.key"

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import torch
 
-from dock.finetune_train import (FinetuneConfig, GateResult, behaviour_cloning, discounted_returns, episode_returns,
+from dock.finetune.training import (FinetuneConfig, GateResult, behaviour_cloning, discounted_returns, episode_returns,
                                  gate, pretrain_critics)
-from dock.runs import load_actor
+from dock.train.run_folder import load_actor
 from envs.config import ConfigError, load_config
 from envs.patients import load_patient
 
@@ -46,8 +46,8 @@ def test_behaviour_cloning_is_zero_at_the_start_and_quadratic_in_normalised_unit
 
 
 def test_critic_pretraining_fits_the_discounted_returns(tmp_path: Path) -> None:
-    from dock.config import Algo, load_train_config
-    from dock.sac import Trainer
+    from dock.train.config import Algo, load_train_config
+    from dock.train.sac import Trainer
 
     cfg = load_train_config("smoke", batch_size=32, q_lr=3e-3)
     trainer = Trainer.create(tmp_path / "run", "kenv", Algo.HSAC, cfg, 0, "cpu")
@@ -104,12 +104,12 @@ def test_a_finished_run_keeps_its_critics_and_a_fine_tune_continues_them(tmp_pat
     older run's checkpoint; ``train_candidate`` starts from them instead of pretraining new ones."""
     import yaml
 
-    from dock.checkpoint import load_checkpoint
-    from dock.config import Algo, load_train_config
-    from dock.finetune import actor_from_run
-    from dock.runs import CRITICS_FILE, critics_bytes
-    from dock.sac import Trainer
-    from dock.finetune_train import train_candidate
+    from dock.train.checkpoint import load_checkpoint
+    from dock.train.config import Algo, load_train_config
+    from dock.finetune.device import actor_from_run
+    from dock.train.run_folder import CRITICS_FILE, critics_bytes
+    from dock.train.sac import Trainer
+    from dock.finetune.training import train_candidate
 
     run = tmp_path / "run"
     trainer = Trainer.create(run, "kenv", Algo.HSAC, load_train_config("smoke", total_steps=40, learning_starts=20), 0, "cpu")
@@ -146,11 +146,11 @@ def test_a_finished_run_keeps_its_critics_and_a_fine_tune_continues_them(tmp_pat
 def test_the_shipped_generic_actor_has_critics_that_fit_its_networks(tmp_path: Path) -> None:
     """``dock/artifacts/kenv-hsac-s1/critics.safetensors`` (fitted by ``neurehab dock fit-critics``) loads into
     critics of the artifact's own config, and ``actor_from_run`` hands it to the store."""
-    from dock.checkpoint import load_checkpoint
-    from dock.config import Algo, load_train_config
-    from dock.finetune import actor_from_run
-    from dock.runs import CRITICS_FILE, read_run_config
-    from dock.sac import Trainer
+    from dock.train.checkpoint import load_checkpoint
+    from dock.train.config import Algo, load_train_config
+    from dock.finetune.device import actor_from_run
+    from dock.train.run_folder import CRITICS_FILE, read_run_config
+    from dock.train.sac import Trainer
 
     rec = actor_from_run(SHIPPED_ACTOR)
     assert rec.critics == (SHIPPED_ACTOR / CRITICS_FILE).read_bytes()

@@ -48,7 +48,7 @@ def _imports(path: Path) -> set[str]:
 def test_the_two_link_ends_import_the_link_and_not_each_other() -> None:
     """dock/server.py and firmware_sim/link.py (anywhere in them, functions included) share only rehab_link;
     tests/test_boundaries.py checks the whole packages at run time."""
-    server, client = _imports(ROOT / "dock" / "server.py"), _imports(ROOT / "firmware_sim" / "link.py")
+    server, client = _imports(ROOT / "dock" / "station" / "server.py"), _imports(ROOT / "firmware_sim" / "link.py")
     assert "rehab_link" in server and "rehab_link" in client
     assert "firmware_sim" not in server and "dock" not in client
     for path in LINK.glob("*.py"):

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from benchmarks.link_reliability import CutProxy, signed_image, write_sessions
-from dock.server import DockServer, ServerConfig
-from dock.store import EventKind, JobState, Store
+from dock.station.server import DockServer, ServerConfig
+from dock.station.store import EventKind, JobState, Store
 from rehab_link import (
     IDENTITY_BLOB,
     AuthError,
@@ -521,9 +521,9 @@ def test_a_silent_peer_is_dropped_at_the_short_preauth_deadline(tmp_path: Path) 
 
 def test_refusals_before_authentication_are_rate_limited_and_the_events_table_is_bounded(tmp_path: Path,
                                                                                           monkeypatch) -> None:
-    import dock.store
+    import dock.station.store
 
-    monkeypatch.setattr(dock.store, "MAX_EVENTS", 12)
+    monkeypatch.setattr(dock.station.store, "MAX_EVENTS", 12)
 
     async def scenario() -> None:
         async with Dock(tmp_path, events_per_minute=5) as d:

@@ -36,7 +36,7 @@ def test_inverted_pendulum_smoke_run_trains_and_evaluates(tmp_path, capsys, algo
     # reward 1 for each step that leaves the pole upright (v5: 0 on the step that ends the episode)
     assert all(float(r["episode_return"]) in (int(r["episode_length"]) - 1, int(r["episode_length"])) for r in rows)
 
-    from dock.runs import load_actor
+    from dock.train.run_folder import load_actor
 
     actor, _, env = load_actor(out)
     # Box(−3, 3) actions: scale 3, bias 0; the (−inf, inf) observation box: identity normalisation
@@ -59,7 +59,7 @@ def test_halfcheetah_config_trains_a_few_steps(tmp_path):
     6-d action in [−1, 1], one 1000-step episode logged."""
     from pathlib import Path
 
-    from dock.runs import load_actor
+    from dock.train.run_folder import load_actor
 
     cfg = Path(__file__).resolve().parents[1] / "dock" / "configs" / "halfcheetah.yaml"
     out = tmp_path / "hc"

@@ -224,9 +224,9 @@ def test_shipped_nir_files_load_with_nir_read(run: str) -> None:
 def test_shipped_nir_round_trip_gives_the_images_actions(tmp_path: Path, key: Path, run: str) -> None:
     """export → .nir (shipped) → import-nir → image: the same signed bytes as the run's own export, float32 and
     int8 (given the export's calibration observations), so the emulator gives the same actions."""
-    from dock.export import _calibration_observations, export_run
-    from dock.nir_crosscheck import record_observations
-    from dock.runs import load_actor
+    from dock.image.export import _calibration_observations, export_run
+    from dock.image.nir_crosscheck import record_observations
+    from dock.train.run_folder import load_actor
 
     run_dir = ARTIFACTS / run
     for quant in (Quantisation.FLOAT32, Quantisation.INT8):
@@ -248,8 +248,8 @@ def test_shipped_nir_round_trip_gives_the_images_actions(tmp_path: Path, key: Pa
 
 
 def test_shipped_nir_files_hold_the_shipped_actors() -> None:
-    from dock.export import actor_to_spec
-    from dock.runs import load_actor
+    from dock.image.export import actor_to_spec
+    from dock.train.run_folder import load_actor
 
     for run in SHIPPED:
         actor, _meta, _env = load_actor(ARTIFACTS / run)

@@ -54,8 +54,7 @@ def _assert_exact_spikes(fig: dict, action_scale: float) -> None:
 def test_our_graph_run_by_snntorch_gives_the_emulators_spikes_and_actions(tmp_path: Path, run: str, observations: int,
                                                                           variant: str) -> None:
     _snntorch()
-    from dock import nir_crosscheck as cc
-
+    from dock.image import nir_crosscheck as cc
     spec, episodes = cc.record_observations(ARTIFACTS / run, observations, 750)
     assert sum(len(e) for e in episodes) >= observations
     if variant != "as trained":
@@ -69,8 +68,7 @@ def test_our_graph_run_by_snntorch_gives_the_emulators_spikes_and_actions(tmp_pa
 
 def test_a_network_trained_and_exported_by_snntorch_runs_on_our_emulator() -> None:
     _snntorch()
-    from dock import nir_crosscheck as cc
-
+    from dock.image import nir_crosscheck as cc
     net, leaky = cc.train_snntorch_actor(5, (32, 24), 2, 16, steps=30, seed=0)
     graph = cc.snntorch_export(net, 5)
     spec = graph_to_spec(graph, time_steps=16)
@@ -88,7 +86,7 @@ def test_snntorchs_file_through_the_import_command_runs_as_snntorch_does(tmp_pat
     _snntorch()
     import nir
 
-    from dock import nir_crosscheck as cc
+    from dock.image import nir_crosscheck as cc
     from neuromorphic_coproc.image import load_image
     from neuromorphic_coproc.keys import generate_keypair, save_keypair
     from neuromorphic_coproc.nir_cli import import_nir_main
@@ -123,8 +121,7 @@ def test_snntorch_export_with_scalar_parameters_fails_its_own_type_check() -> No
 
 def test_a_hand_built_graph_run_by_norse_gives_our_emulators_spikes() -> None:
     pytest.importorskip("norse", reason="Norse is not installed (pip install 'neurehab[nir-check]')")
-    from dock import nir_crosscheck as cc
-
+    from dock.image import nir_crosscheck as cc
     dt = 1e-3
     graph = cc.norse_graph(5, (32, 24), 2, seed=0, dt=dt)
     spec = graph_to_spec(graph, dt=dt, time_steps=16)

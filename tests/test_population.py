@@ -95,9 +95,9 @@ def test_a_bad_population_file_names_the_key(tmp_path: Path, change: dict, words
 
 
 def test_training_records_its_patients_and_the_run_env_meets_them(tmp_path: Path) -> None:
-    from dock.config import Algo, load_train_config
-    from dock.runs import make_run_env, read_run_config
-    from dock.sac import Trainer
+    from dock.train.config import Algo, load_train_config
+    from dock.train.run_folder import make_run_env, read_run_config
+    from dock.train.sac import Trainer
 
     cfg = load_train_config("smoke", patient="clinic", total_steps=120, learning_starts=60)
     Trainer.create(tmp_path / "run", "denv", Algo.ASAC, cfg, 1, "cpu").train(progress=False)
@@ -111,7 +111,7 @@ def test_training_records_its_patients_and_the_run_env_meets_them(tmp_path: Path
 
 
 def test_a_run_from_before_the_key_meets_the_env_default() -> None:
-    from dock.runs import make_run_env, read_run_config
+    from dock.train.run_folder import make_run_env, read_run_config
 
     env = make_run_env(read_run_config(Path(__file__).resolve().parents[1] / "dock" / "artifacts" / "kenv-hsac-s1"))
     assert env.unwrapped.patient.population is None and env.unwrapped.patient.profile.kind is PatientKind.CONSTANT

@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from rehab_link.messages import session_ordinal
-from dock.budget import Metric, Statistic, budget_from_dict
+from dock.spttq.budget import Metric, Statistic, budget_from_dict
 from dock.report import write_report
 from dock.report.budget_check import check, measurements
 from dock.report.gate import GateError, refusal
@@ -202,7 +202,7 @@ def test_dock_flash_refuses_an_image_whose_report_fails_unless_forced(inputs, tm
 
 def test_the_dock_store_is_an_input(inputs, tmp_path):
     from dock.report.sources import read_telemetry_log
-    from dock.store import Store
+    from dock.station.store import Store
 
     records = read_telemetry_log(inputs["state"] / "telemetry.jsonl")
     db = tmp_path / "dock.db"
@@ -236,7 +236,7 @@ def two_sessions(tmp_path_factory) -> dict[str, Path]:
 
     import numpy as np
 
-    from dock.store import Store
+    from dock.station.store import Store
     from neuromorphic_coproc import (
         NeuronKind,
         Quantisation,

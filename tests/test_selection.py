@@ -1,4 +1,4 @@
-"""Choosing a run's actor on validation episodes (dock.selection, `neurehab select`): the kept actors, the
+"""Choosing a run's actor on validation episodes (dock.train.selection, `neurehab select`): the kept actors, the
 choice, the record, and bad input."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from safetensors.torch import load_file
 
 import envs
 from dock.cli import select_main, train_main
-from dock.config import EVAL_SEED
-from dock.selection import (
+from dock.train.config import EVAL_SEED
+from dock.train.selection import (
     SELECTION_FILE,
     VALIDATION_SEED,
     SelectionError,
@@ -119,7 +119,7 @@ def test_with_pace_the_choice_puts_episodes_at_the_pace_before_the_return():
 
 
 def test_the_rank_weighs_the_pace_first_then_the_return_then_the_later_step():
-    from dock.selection import Candidate
+    from dock.train.selection import Candidate
 
     fast_but_good = Candidate(1, -1.0, 0.0, (-1.0,), at_pace=0)
     paced = Candidate(2, -50.0, 0.0, (-50.0,), at_pace=10)

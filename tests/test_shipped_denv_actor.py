@@ -11,7 +11,7 @@ import gymnasium as gym
 
 import envs
 from dock.cli import evaluate_main, export_main, keygen_main
-from dock.config import EVAL_SEED
+from dock.train.config import EVAL_SEED
 from envs.pace import paced_episode
 
 RUN = Path(__file__).resolve().parents[1] / "dock" / "artifacts" / "denv-hsac-rate-s1"

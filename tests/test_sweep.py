@@ -192,8 +192,8 @@ def test_a_local_sweep_matches_neurehab_train_reports_a_failing_run_and_skips_fi
 
 
 def test_a_sweep_resumes_an_interrupted_run_exactly(tmp_path, capsys):
-    from dock.config import Algo, load_train_config
-    from dock.sac import Trainer
+    from dock.train.config import Algo, load_train_config
+    from dock.train.sac import Trainer
 
     out = tmp_path / "out"
     text = sweep_text(out, "[3]", "optimize: {enabled: true, episodes: 1, max_steps: 10, cutoffs: [2]}\n", steps=500)
@@ -221,8 +221,8 @@ def test_the_checkpoint_hook_runs_at_each_checkpoint_and_leaves_the_run_unchange
 
     import envs
     from dock.cluster.tune import evaluate_snapshot
-    from dock.config import Algo, load_train_config
-    from dock.sac import Trainer
+    from dock.train.config import Algo, load_train_config
+    from dock.train.sac import Trainer
 
     cfg = load_train_config("smoke", total_steps=200, checkpoint_every=100)
     plain = Trainer.create(tmp_path / "plain", "denv", Algo.HSAC, cfg, 5, "cpu")
@@ -262,7 +262,7 @@ def test_the_report_runs_the_pace_table_over_the_grids_denv_runs_only(monkeypatc
 
     spec = load_sweep_spec(sweep.Path(__file__).resolve().parents[1] / "dock" / "configs" / "sweeps" / "denv-pace.yaml")
     assert spec.report.denv_pace.endswith("denv_pace.json") and spec.report.sb3_seeds == (1, 2, 3, 4, 5)
-    from dock.config import load_train_config
+    from dock.train.config import load_train_config
 
     # SB3 trains as many steps as the grid's runs: the table sets them side by side
     assert {load_train_config(j.config, **j.overrides).total_steps for j in spec.jobs} == {spec.report.sb3_steps}
@@ -287,7 +287,7 @@ def test_the_report_runs_the_pace_table_over_the_grids_denv_runs_only(monkeypatc
 
 
 def test_a_sweep_with_select_makes_the_best_kept_actor_the_runs_actor(tmp_path, capsys):
-    from dock.selection import SELECTION_FILE, history_path
+    from dock.train.selection import SELECTION_FILE, history_path
 
     out = tmp_path / "out"
     path = write_spec(tmp_path, sweep_text(out, extra="select: {enabled: true, every: 200, episodes: 1}\n"))

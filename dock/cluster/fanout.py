@@ -1,7 +1,7 @@
 """``neurehab dock finetune --all --ray-address ADDR``: one fine-tuning task per device, through :func:`run_jobs`.
 
 Each task opens the dock's store itself (a store connection does not travel between processes) and runs
-:func:`dock.finetune.finetune_device` for its device, exactly as ``--all`` does one after another: the image is
+:func:`dock.finetune.device.finetune_device` for its device, exactly as ``--all`` does one after another: the image is
 signed and queued in the store by the task. The store must be reachable from every worker — the same SQLite
 file on shared storage (its busy timeout serialises the writes) or a PostgreSQL URL — and so must the key,
 the run folders under ``out_dir`` and the actors they start from; paths are made absolute before they travel.
@@ -26,8 +26,8 @@ def _absolute_db(db: str) -> str:
 
 def finetune_one(db: str, device_id: str, kwargs: dict[str, Any]):
     """What a worker runs: open the store and fine-tune one device (``finetune_device``'s result)."""
-    from dock.finetune import finetune_device
-    from dock.store import Store
+    from dock.finetune.device import finetune_device
+    from dock.station.store import Store
 
     with Store(db, create=False) as store:
         return finetune_device(store, device_id, **kwargs)
@@ -36,11 +36,11 @@ def finetune_one(db: str, device_id: str, kwargs: dict[str, Any]):
 def finetune_fanout(db: str | Path, device_ids: Sequence[str], address: str, *, cpus: int = 1, progress: bool = False,
                     **kwargs: Any) -> list[Any]:
     """Fine-tune ``device_ids`` on the Ray at ``address``; per device a ``FinetuneResult`` or a ``FinetuneError``
-    naming the device, in the order given — what :func:`dock.finetune.finetune_all` returns.
+    naming the device, in the order given — what :func:`dock.finetune.device.finetune_all` returns.
 
     Raises :class:`~dock.cluster.ray_backend.RayMissing` (a usage error) when Ray is not installed."""
     from dock.cluster.ray_backend import RayExecutor, require_ray
-    from dock.finetune import FinetuneError
+    from dock.finetune.device import FinetuneError
 
     require_ray("neurehab dock finetune --ray-address")
     kw = {k: (Path(v).resolve() if k in PATH_ARGS and v is not None else v) for k, v in kwargs.items()}

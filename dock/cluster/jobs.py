@@ -1,8 +1,8 @@
 """One grid point of a sweep: train → (select) → evaluate → optimise in its own run folder, skipping what is done.
 
 :func:`run_train_job` is what a worker runs. It makes exactly the files ``neurehab train``, ``neurehab
-evaluate`` and ``neurehab optimize`` make by hand, with the same code (:class:`dock.sac.Trainer`,
-:func:`dock.evaluation.evaluate`, :func:`dock.optimize_cli.main`), so a run made through a sweep is
+evaluate`` and ``neurehab optimize`` make by hand, with the same code (:class:`dock.train.sac.Trainer`,
+:func:`dock.train.evaluation.evaluate`, :func:`dock.spttq.cli.main`), so a run made through a sweep is
 bit-identical to ``neurehab train --env E --algo A --config C --seed S [--steps N] --out RUN`` on CPU when both
 train with the same torch threads (the shipped ``cpu`` and ``smoke`` configs pin one).
 
@@ -14,7 +14,7 @@ The run folder, besides the run's own files::
     sweep-job.json the job's record (:data:`JOB_FILE`); present only when all of its steps finished
 
 Re-running a job: a folder with ``sweep-job.json`` is skipped; one with a checkpoint but no
-``actor.safetensors`` (an interrupted run) resumes from it exactly (:meth:`dock.sac.Trainer.resume`); one with a
+``actor.safetensors`` (an interrupted run) resumes from it exactly (:meth:`dock.train.sac.Trainer.resume`); one with a
 finished actor goes straight to evaluation. A folder that holds a different run (another env, algo, seed or
 training config) is refused, never overwritten.
 """
@@ -70,8 +70,8 @@ def identity(job: TrainJob) -> dict[str, Any]:
 
 def _check_same_run(job: TrainJob) -> None:
     """Refuse a folder whose config.yaml describes another run than ``job``."""
-    from dock.config import load_train_config
-    from dock.runs import RUN_CONFIG, read_run_config
+    from dock.train.config import load_train_config
+    from dock.train.run_folder import RUN_CONFIG, read_run_config
     from envs.config import ConfigError, to_dict
 
     if not (job.run_dir / RUN_CONFIG).is_file():
@@ -104,10 +104,10 @@ def train_step(job: TrainJob) -> dict[str, Any]:
     """Train (or resume, or find trained) the run; the trainer's result plus ``resumed_from`` (a step, or None)."""
     import torch
 
-    from dock.checkpoint import CheckpointError
-    from dock.config import Algo
-    from dock.runs import ACTOR_FILE, CHECKPOINT_FILE
-    from dock.sac import Trainer
+    from dock.train.checkpoint import CheckpointError
+    from dock.train.config import Algo
+    from dock.train.run_folder import ACTOR_FILE, CHECKPOINT_FILE
+    from dock.train.sac import Trainer
     from envs.config import ConfigError
 
     cfg = job.train_config()
@@ -132,7 +132,7 @@ def train_step(job: TrainJob) -> dict[str, Any]:
 
 def select_step(job: TrainJob) -> dict[str, Any] | None:
     """``neurehab select RUN --every N --episodes K`` when the spec asks for it: the chosen step and the final's."""
-    from dock.selection import select_actor
+    from dock.train.selection import select_actor
 
     if job.select is None:
         return None
@@ -145,9 +145,9 @@ def select_step(job: TrainJob) -> dict[str, Any] | None:
 
 def evaluate_step(job: TrainJob) -> dict[str, Any]:
     """``neurehab evaluate RUN --episodes N`` (deterministic policy, seeds 10000…); written to ``eval.json``."""
-    from dock.config import EVAL_SEED
-    from dock.evaluation import evaluate
-    from dock.runs import load_actor
+    from dock.train.config import EVAL_SEED
+    from dock.train.evaluation import evaluate
+    from dock.train.run_folder import load_actor
 
     actor, _, env = load_actor(job.run_dir)
     try:
@@ -161,8 +161,8 @@ def evaluate_step(job: TrainJob) -> dict[str, Any]:
 def optimize_step(job: TrainJob) -> dict[str, Any] | None:
     """``neurehab optimize RUN --no-plots`` with the spec's episodes (spiking actors); its choice, or None when
     nothing met the threshold (exit 1: the sweep is written, no choice)."""
-    from dock.optimize_cli import CHOICE_FILE, SPTTQ_DIR
-    from dock.optimize_cli import main as optimize_main
+    from dock.spttq.cli import CHOICE_FILE, SPTTQ_DIR
+    from dock.spttq.cli import main as optimize_main
 
     opt = job.optimize
     if opt is None:

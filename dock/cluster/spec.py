@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dock.config import (
+from dock.train.config import (
     DEFAULT_CONFIG,
     EVAL_EPISODES,
     VALIDATION_EPISODES,
@@ -95,7 +95,7 @@ class Resources:
 @dataclass(frozen=True)
 class SelectStep:
     """``neurehab select`` after training: the best of the run's kept actors on validation episodes becomes its
-    actor (:mod:`dock.selection`); off by default, so a run's actor is its final one."""
+    actor (:mod:`dock.train.selection`); off by default, so a run's actor is its final one."""
 
     enabled: bool = param(False, "choose the run's actor among those it kept, on validation episodes")
     every: int = param(0, "only kept actors of steps that are multiples of this, and the final one (0: all)", low=0, high=10**9)

@@ -1,7 +1,7 @@
 """``neurehab tune``: a hyperparameter search with Ray Tune and ASHA over training-config fields or the env's
 config (its reward weights), each trial a ``neurehab train`` run in its own folder.
 
-A trial trains with the sampled fields and, after each periodic checkpoint (the :meth:`dock.sac.Trainer.train`
+A trial trains with the sampled fields and, after each periodic checkpoint (the :meth:`dock.train.sac.Trainer.train`
 hook), evaluates the actor so far — deterministic policy, ``evaluate.episodes`` episodes from seed 10000, on
 the env with its *default* config — and reports ``eval_return`` to Tune. Every trial is judged by the same
 reward, so a search over reward weights asks which training reward gives the best policy by the task's
@@ -77,15 +77,15 @@ def register_env_variant(base: str, env_config: dict[str, Any], tag: str) -> str
 
 
 def evaluate_snapshot(trainer, env, episodes: int) -> dict[str, Any]:
-    """:func:`dock.evaluation.evaluate` of a copy of the trainer's actor as it is now, on ``env``.
+    """:func:`dock.train.evaluation.evaluate` of a copy of the trainer's actor as it is now, on ``env``.
 
     The copy is built inside :func:`torch.random.fork_rng` (a new module's initialisation draws from torch's
     RNG), and the trainer's own actor, env and RNGs are not touched: training goes on as without it.
     """
     import torch
 
-    from dock.evaluation import evaluate
-    from dock.runs import make_actor
+    from dock.train.evaluation import evaluate
+    from dock.train.run_folder import make_actor
 
     with torch.random.fork_rng(devices=[]):
         actor = make_actor(trainer.algo, trainer.cfg, env.observation_space, env.action_space)
@@ -101,8 +101,8 @@ def _trial(config: dict[str, Any], spec: TuneSpec) -> None:
     from ray import tune
 
     import envs
-    from dock.config import Algo, load_train_config
-    from dock.sac import Trainer
+    from dock.train.config import Algo, load_train_config
+    from dock.train.sac import Trainer
 
     trial_id = tune.get_context().get_trial_id()
     run_dir = spec.out / "trials" / trial_id

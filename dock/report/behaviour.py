@@ -25,7 +25,7 @@ from dock.report.figures import new_figure, save
 from dock.report.sources import Source, SourceKind, Telemetry, finite
 from dock.report.spikes import sweep_table
 
-#: what each sweep PNG shows (dock.optimize_plots' docstring)
+#: what each sweep PNG shows (dock.spttq.plots' docstring)
 SWEEP_FIGURES = {
     "infRew": "mean episode return ± std against the cut-off k, Leaky and SLeaky, with r_b and δ·r_b",
     "infStep": "mean episode length against k",

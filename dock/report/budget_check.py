@@ -1,4 +1,4 @@
-"""The report as a check: every measured figure that a budget file (:mod:`dock.budget`) bounds, per input.
+"""The report as a check: every measured figure that a budget file (:mod:`dock.spttq.budget`) bounds, per input.
 
 Measured figures (:func:`measurements`), each keyed by (metric, statistic) as the budget is:
 
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from dock.budget import Budget, Limit, Metric, Statistic
+from dock.spttq.budget import Budget, Limit, Metric, Statistic
 from dock.report.sources import Source, SourceKind, Telemetry, finite
 
 MEAN, MAX, TOTAL = Statistic.MEAN, Statistic.MAX, Statistic.TOTAL

@@ -22,14 +22,14 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"inputs, each detected by its contents: {ACCEPTED}")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write the report into (created)")
     p.add_argument("--budget", type=Path, default=None, metavar="FILE.yaml",
-                   help="budget file (dock.budget's format, as for 'neurehab optimize --budget'): exit 1 if over it")
+                   help="budget file (dock.spttq.budget's format, as for 'neurehab optimize --budget'): exit 1 if over it")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr (one per stage)")
     return p
 
 
 def main(argv: list[str]) -> int:
     """Entry point of ``neurehab report``."""
-    from dock.budget import BudgetError
+    from dock.spttq.budget import BudgetError
     from dock.report.budget_check import shown, shown_unit
     from dock.report.figures import FiguresUnavailable
     from dock.progress import Stages

@@ -6,7 +6,7 @@ The paper's kenvSimComps / denvSimComps (angle, velocity, forces, strain) and ke
 terms nor the arm's velocity, so the report runs one episode of the same actor in its env:
 
 * an image (what the wheelchair ran): on the emulated coprocessor through
-  :func:`dock.image_run.run_image_closed_loop`, exactly as ``neurehab coproc run`` does;
+  :func:`dock.image.closed_loop.run_image_closed_loop`, exactly as ``neurehab coproc run`` does;
 * else a training run's actor (torch), deterministic, as ``neurehab evaluate`` runs it.
 
 A :class:`_Recorder` wrapper keeps every step's ``info`` and reward and, every ``frame_every`` steps, the
@@ -97,7 +97,7 @@ def _env(env_id: str) -> tuple[_Recorder, gym.Env]:
 
 def simulate_image(image: bytes, env: str, seed: int = 0) -> Trace:
     """One episode of the image on the emulated coprocessor in ``env`` (``kenv``, ``denv`` or an id)."""
-    from dock.image_run import run_image_closed_loop
+    from dock.image.closed_loop import run_image_closed_loop
     from neuromorphic_coproc.image import verify_image
 
     env_id = envs.resolve_env_id(env)
@@ -112,8 +112,8 @@ def simulate_image(image: bytes, env: str, seed: int = 0) -> Trace:
 
 def simulate_run(run_dir: Path, seed: int = 0) -> Trace:
     """One deterministic episode of a training run's actor (Leaky, all T time steps, as evaluated)."""
-    from dock.evaluation import DeterministicPolicy
-    from dock.runs import load_actor
+    from dock.train.evaluation import DeterministicPolicy
+    from dock.train.run_folder import load_actor
     from envs.episode import run_episode
 
     actor, meta, env0 = load_actor(Path(run_dir))

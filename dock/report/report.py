@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dock.budget import Budget, Limit, Metric, load_budget
+from dock.spttq.budget import Budget, Limit, Metric, load_budget
 from dock.report.behaviour import behaviour_section
 from dock.report.budget_check import BUS_LOAD_UNIT, Finding, check, measurements, shown, shown_unit
 from dock.report.document import Document, Paragraph, Section, Table, fmt
@@ -162,7 +162,7 @@ def write_report(sources: list[Path], out_dir: Path, budget: Path | None = None,
     ``on_stage(what)`` is told each of the :data:`STAGES` stages as it starts, once the inputs are read and
     ``out_dir`` is made (so a bad input is still one line alone); the replay and the simulation take seconds.
 
-    Raises :class:`dock.report.sources.SourceError` for a path that is no input, :class:`dock.budget.BudgetError`
+    Raises :class:`dock.report.sources.SourceError` for a path that is no input, :class:`dock.spttq.budget.BudgetError`
     for a malformed budget file, :class:`dock.report.figures.FiguresUnavailable` without matplotlib, and
     ``OSError`` when ``out_dir`` cannot be written."""
     bud = load_budget(budget) if budget is not None else None

@@ -7,10 +7,10 @@ Kinds (:class:`SourceKind`), each written by another command:
 * ``wheelchair-state`` — a ``--state-dir`` (the emulated flash): ``telemetry.jsonl`` (one record per RL step)
   and the slot images ``slot-*.img``;
 * ``sweep`` — an optimiser output folder (``RUN_DIR/spttq/``: ``sweep.csv``, ``choice.json``,
-  ``behaviour.json``, the PNGs of :mod:`dock.optimize_plots`);
+  ``behaviour.json``, the PNGs of :mod:`dock.spttq.plots`);
 * ``training-run`` — a run folder of ``neurehab train`` (``config.yaml`` with env, algo, seed, train; and
   ``metrics.csv``);
-* ``store`` — the dock's SQLite database (:class:`dock.store.Store`): devices, images, per-step telemetry.
+* ``store`` — the dock's SQLite database (:class:`dock.station.store.Store`): devices, images, per-step telemetry.
 
 A training-run folder that holds ``spttq/`` is also a sweep. A folder that is none of these but whose direct
 children are (the demo's ``--out``) stands for those children. Anything else is a :class:`SourceError`: one
@@ -196,7 +196,7 @@ def _load_store(path: Path) -> Source:
         raise SourceError(f"{str(path)!r} is an SQLite file that cannot be read: {exc}") from None
     if not {"schema_version", "telemetry", "devices"} <= tables:
         raise SourceError(f"{str(path)!r} is an SQLite file but not a dock store (no devices/telemetry tables)")
-    from dock.store import Store, StoreError
+    from dock.station.store import Store, StoreError
 
     label = f"store {path.name}"
     try:

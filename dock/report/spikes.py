@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dock.budget import Budget, Metric, Statistic
+from dock.spttq.budget import Budget, Metric, Statistic
 from dock.report.document import Absent, Paragraph, Section, Table, fmt
 from dock.report.figures import distribution, new_figure, save
 from dock.report.replay import Replay, replay

@@ -42,7 +42,7 @@ Layers run in multi-step mode: each layer's LIF recurrence runs over all K time 
 layer's linear map runs once over the stacked [K·B, N] spikes — one large matmul instead of K small ones.
 The recurrence itself is a fused autograd function (:class:`_LIFSequence`) whose backward pass is
 written out by hand, so autograd records one node per layer instead of ~6·K. On the CPU it runs as a
-native kernel (:mod:`dock.lif_kernel`: each neuron's K steps in registers, one pass over memory each way,
+native kernel (:mod:`dock.train.lif_kernel`: each neuron's K steps in registers, one pass over memory each way,
 bit-identical spikes and membranes), with the torch implementation as the fallback and on CUDA. With
 ``low_precision`` the hidden layers' spikes are produced directly in bfloat16 (0/1, exact), the spike
 products stay bfloat16 until the kernel widens them and adds the bias, the kernel writes the current's
@@ -59,8 +59,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from dock import lif_kernel
-from dock.mixed_precision import Bf16Weights, recast_after_step
+from dock.train import lif_kernel
+from dock.train.mixed_precision import Bf16Weights, recast_after_step
 from neuromorphic_coproc.network import EarlyExit, Readout
 
 
@@ -93,7 +93,7 @@ class _LIFSequence(torch.autograd.Function):
     H[0] [B, N] (None: zeros), bias [N] (with a bfloat16 current only: I = float(current) + bias), slope k,
     the spikes' dtype and whether to keep what backward needs. Outputs: spikes S [K, B, N] and H[K].
 
-    On CPU tensors the native kernel (:mod:`dock.lif_kernel`) runs both passes with each neuron's state in
+    On CPU tensors the native kernel (:mod:`dock.train.lif_kernel`) runs both passes with each neuron's state in
     registers. Elsewhere (CUDA, or no C compiler) the torch path below does the same arithmetic with every
     operation on one time step's [B, N] slab, on float32 0/1 masks (the spike of step t is 1 minus the keep
     mask of step t+1). Both follow the forward graph exactly (R detached, clamp's gradient zero outside [0, 1])
@@ -534,7 +534,7 @@ def track_spike_weights(net: nn.Module, optimizer: torch.optim.Optimizer) -> Non
     Without it a low-precision SpikingMLP casts its weights at every forward pass (always right); with it,
     once per optimiser step, however many passes run in between. Needed because a fused Adam step changes the
     weights without bumping their version counters; changes that do bump them (``copy_``, Polyak's lerp,
-    ``load_state_dict``) are caught by the cache itself (:class:`dock.mixed_precision.Bf16Weights`).
+    ``load_state_dict``) are caught by the cache itself (:class:`dock.train.mixed_precision.Bf16Weights`).
     Call it for the optimiser that owns the network's parameters.
     """
     for m in net.modules():

@@ -2,11 +2,11 @@
 
 ``neurehab dock fit-critics RUN_DIR [--steps N] [--seed S]`` writes ``RUN_DIR/critics.safetensors`` for a run
 whose training critics were not kept (the shipped actors of ``dock/artifacts`` predate the critics file). A
-fine-tune continues an actor's critics (:mod:`dock.finetune_train`): from new ones, three thousand steps of
+fine-tune continues an actor's critics (:mod:`dock.finetune.training`): from new ones, three thousand steps of
 one patient are not enough to learn the values first, and the actor, moved by critics that do not know it,
 collapses (benchmarks/RESULTS.md, fine-tuning section).
 
-The fit is SAC with the actor frozen for the whole run (:class:`~dock.sac.Trainer`, the run's own config):
+The fit is SAC with the actor frozen for the whole run (:class:`~dock.train.sac.Trainer`, the run's own config):
 α is held at the value the run ended with, and the critics learn the soft values of the actor's policy by the
 usual TD target::
 
@@ -50,12 +50,12 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
     """Fit critics to the frozen actor of ``run_dir`` (module docstring); write ``critics.safetensors`` there.
 
     Returns the fit's summary: steps, the last critic loss, α, and the mean return of the episodes it ran."""
-    from dock.checkpoint import load_checkpoint, load_module
-    from dock.config import Algo, load_train_config
-    from dock.finetune import _last_alpha
-    from dock.finetune_train import policy_action
-    from dock.runs import ACTOR_FILE, CRITICS_FILE, read_run_config
-    from dock.sac import Trainer
+    from dock.train.checkpoint import load_checkpoint, load_module
+    from dock.train.config import Algo, load_train_config
+    from dock.finetune.device import _last_alpha
+    from dock.finetune.training import policy_action
+    from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE, read_run_config
+    from dock.train.sac import Trainer
 
     run_dir = Path(run_dir)
     meta = read_run_config(run_dir)  # ConfigError naming the file if it is not a run

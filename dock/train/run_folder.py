@@ -1,6 +1,6 @@
 """A training run on disk: where it lives, reading its ``config.yaml``, making and loading its actor.
 
-A run directory (written by :class:`dock.sac.Trainer`) holds::
+A run directory (written by :class:`dock.train.sac.Trainer`) holds::
 
     config.yaml              the resolved run config: env, env_id, algo, seed, device, train (a TrainConfig)
     metrics.csv              one row per finished episode
@@ -8,12 +8,12 @@ A run directory (written by :class:`dock.sac.Trainer`) holds::
     actor.safetensors        the trained actor alone (written at the end of training; ``neurehab select``
                              may replace it with the best of the kept actors)
     critics.safetensors      the final critics, or the chosen actor's (fine-tuning continues them)
-    actors/step-N.safetensors  the actor at each periodic checkpoint and at the end (dock.selection)
+    actors/step-N.safetensors  the actor at each periodic checkpoint and at the end (dock.train.selection)
     critics/step-N.safetensors the critics at the same steps (``neurehab select`` copies the chosen one's)
     selection.json           which kept actor ``neurehab select`` chose, and every candidate's validation
 
 Everything that follows a run after training — ``evaluate``, ``export``, the demo, the reports — enters
-through here, so :mod:`dock.sac` stays the training loop.
+through here, so :mod:`dock.train.sac` stays the training loop.
 """
 
 from __future__ import annotations
@@ -26,10 +26,10 @@ import gymnasium as gym
 from torch import nn
 
 import envs
-from dock.checkpoint import critic_tensors, load_checkpoint, load_module
-from dock.config import Algo, TrainConfig, load_train_config
-from dock.networks import AnnActor, SpikingActor
-from dock.snn import SpikingParams
+from dock.train.checkpoint import critic_tensors, load_checkpoint, load_module
+from dock.train.config import Algo, TrainConfig, load_train_config
+from dock.train.networks import AnnActor, SpikingActor
+from dock.train.snn import SpikingParams
 from envs.config import ConfigError, read_yaml
 
 RUN_CONFIG = "config.yaml"
@@ -128,7 +128,7 @@ def load_actor(run_dir: Path, device: str = "cpu") -> tuple[nn.Module, dict[str,
 
 def load_actor_file(run_dir: Path, path: Path, device: str = "cpu") -> tuple[nn.Module, dict[str, Any], gym.Env]:
     """As :func:`load_actor`, with the weights from ``path`` (an actor file or checkpoint of this run's config:
-    one of the actors it kept while training, :mod:`dock.selection`)."""
+    one of the actors it kept while training, :mod:`dock.train.selection`)."""
     meta = read_run_config(run_dir)
     env = make_run_env(meta)
     return actor_from_file(meta, env, path, device), meta, env
@@ -153,7 +153,7 @@ def critics_bytes(run_dir: Path) -> bytes | None:
 
     from safetensors.torch import save
 
-    from dock.checkpoint import META_KEY
+    from dock.train.checkpoint import META_KEY
 
     run_dir = Path(run_dir)
     if (run_dir / CRITICS_FILE).is_file():

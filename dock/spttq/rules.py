@@ -1,6 +1,6 @@
 """SPTTQ's choice: the figures of one sweep row, and the rules that pick the cut-off τ and the neuron.
 
-A sweep (:mod:`dock.optimize`) evaluates a trained spiking actor at every cut-off k = T..1 with Leaky and with
+A sweep (:mod:`dock.spttq.sweep`) evaluates a trained spiking actor at every cut-off k = T..1 with Leaky and with
 SLeaky neurons over the same episodes; each (neuron, k) is a :class:`SweepRow`. The baseline is the Leaky row
 at k = T: its mean return r_b. The return threshold is
 
@@ -22,10 +22,10 @@ Each rule maps one neuron's curve to a cut-off (or none):
   action dimensions and RL steps, is V(k) (V(T) = 0). Walking down from T, τ is the last k with
   V(k) ≤ the limit, i.e. the earliest time step after which the output has (on average) settled.
 * ``budget`` (``--budget FILE``): among all rows whose return ≥ r_min, the one with the best mean return that
-  meets every limit of the budget (:mod:`dock.budget`); ties go to fewer time steps, then fewer spikes.
+  meets every limit of the budget (:mod:`dock.spttq.budget`); ties go to fewer time steps, then fewer spikes.
 
-Early-exit rows (``exit_eps``/``exit_m`` set; :mod:`dock.optimize_exit`) take no part in these rules or in the
-baseline: their (ε, m) is chosen by :func:`dock.optimize_exit.choose_early_exit` beside the τ choice.
+Early-exit rows (``exit_eps``/``exit_m`` set; :mod:`dock.spttq.early_exit`) take no part in these rules or in the
+baseline: their (ε, m) is chosen by :func:`dock.spttq.early_exit.choose_early_exit` beside the τ choice.
 
 Neuron: a rule gives a k for each neuron; the chosen row is the one with fewer total time steps per episode
 (smaller k), then fewer spikes per RL step, then SLeaky (the deployed neuron of the paper). For the trained
@@ -40,8 +40,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from dock.budget import Budget, Limit, Metric, Statistic
-from dock.snn import NeuronKind
+from dock.spttq.budget import Budget, Limit, Metric, Statistic
+from dock.train.snn import NeuronKind
 
 DEFAULT_DELTA = 0.98
 DEFAULT_PLATEAU_Z = 2.0
@@ -92,7 +92,7 @@ class SweepRow:
     energy_per_episode_uj: float
     output_variance: float = math.nan
     returns: tuple[float, ...] = field(default=(), repr=False)
-    #: an early-exit row (:mod:`dock.optimize_exit`): its ε and m, ``cutoff`` the bound τ; None for a fixed cut-off
+    #: an early-exit row (:mod:`dock.spttq.early_exit`): its ε and m, ``cutoff`` the bound τ; None for a fixed cut-off
     exit_eps: float | None = None
     exit_m: int | None = None
 
@@ -101,7 +101,7 @@ class SweepRow:
         return self.std_return / math.sqrt(self.episodes) if self.episodes > 0 else math.nan
 
     def measured(self) -> dict[Limit, float]:
-        """The figures a budget checks (:data:`dock.budget.OPTIMIZER_METRICS`)."""
+        """The figures a budget checks (:data:`dock.spttq.budget.OPTIMIZER_METRICS`)."""
         return {
             (Metric.SPIKES_PER_RL_STEP, Statistic.MEAN): self.spikes_per_rl_step,
             (Metric.SPIKES_PER_RL_STEP, Statistic.MAX): self.spikes_per_rl_step_max,

@@ -1,6 +1,6 @@
 """The dock's store: devices, images, flash jobs, dockings, sessions, per-step telemetry, actors and fine-tunes.
 
-One interface, two engines (:mod:`dock.store_backends`): an SQLite file (``--db FILE``, the embedded default)
+One interface, two engines (:mod:`dock.station.backends`): an SQLite file (``--db FILE``, the embedded default)
 or a PostgreSQL database (``--db postgresql://USER@HOST:PORT/DB``, psycopg 3) for a clinic that outgrows one
 file. Every statement below is written once; the engines' differences (placeholders, DDL types, locking,
 error classes) live in that module.
@@ -48,8 +48,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dock.store_backends import Backend, BackendError, IntegrityViolation, is_postgres, open_backend
-from dock.store_schema import MIGRATIONS, SCHEMA_VERSION
+from dock.station.backends import Backend, BackendError, IntegrityViolation, is_postgres, open_backend
+from dock.station.schema import MIGRATIONS, SCHEMA_VERSION
 from rehab_link.messages import record_problem
 
 __all__ = ["Store", "StoreError", "StoredBatch", "column_problem", "IntegrityViolation", "JobState", "EventKind", "Device", "FlashJob", "SessionRow",

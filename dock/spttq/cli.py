@@ -3,13 +3,13 @@
 
 Files written (``--out`` moves them)::
 
-    sweep.csv       one row per (neuron, cut-off): the figures of :class:`dock.optimize_rules.SweepRow`
+    sweep.csv       one row per (neuron, cut-off): the figures of :class:`dock.spttq.rules.SweepRow`
     choice.json     tau, neuron, delta, rule, rows (every sweep row), chosen (the chosen row's figures), T,
                     baseline_return, threshold, meets_delta, contiguous, per_neuron, notes, and how it was run
                     (run, backend, episodes, seed, profile, budget); with ``--early-exit``: early_exit_grid and
-                    early_exit (the chosen (ε, m) row of :func:`dock.optimize_exit.choose_early_exit`, or null)
+                    early_exit (the chosen (ε, m) row of :func:`dock.spttq.early_exit.choose_early_exit`, or null)
     behaviour.json  stable points, output variance V(k), spikes per time step, per-episode returns
-    *.png           the figures of :mod:`dock.optimize_plots` (when matplotlib is installed)
+    *.png           the figures of :mod:`dock.spttq.plots` (when matplotlib is installed)
 
 Exit codes: 0 a choice was written; 1 nothing meets the budget (the sweep is written, no choice.json; a stale
 one is removed so that ``export`` cannot pick it up); 2 a usage error (one line naming the bad value).
@@ -27,7 +27,7 @@ from typing import Any
 
 from dock.cli_args import positive_int
 from envs.config import seed_arg
-from dock.optimize_rules import DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_LIMIT, Rule
+from dock.spttq.rules import DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_LIMIT, Rule
 
 SPTTQ_DIR = "spttq"
 CHOICE_FILE = "choice.json"
@@ -46,7 +46,7 @@ def read_choice(run_dir: Path) -> dict[str, Any] | None:
 
     :class:`ChoiceFileError` (one line naming the file) when it is not valid JSON or lacks a valid neuron/tau.
     """
-    from dock.snn import NeuronKind
+    from dock.train.snn import NeuronKind
 
     path = Path(run_dir) / SPTTQ_DIR / CHOICE_FILE
     if not path.is_file():
@@ -141,9 +141,9 @@ def _table(rows, chosen) -> str:
 
 
 def main(argv: list[str]) -> int:
-    from dock.config import EVAL_SEED
-    from dock.optimize import DEFAULT_EPISODES, DEFAULT_STABLE_EPS, Backend
-    from dock.optimize_exit import DEFAULT_EPS_GRID, DEFAULT_M_GRID, exit_grid
+    from dock.train.config import EVAL_SEED
+    from dock.spttq.sweep import DEFAULT_EPISODES, DEFAULT_STABLE_EPS, Backend
+    from dock.spttq.early_exit import DEFAULT_EPS_GRID, DEFAULT_M_GRID, exit_grid
 
     prog = "neurehab optimize"
     ap = argparse.ArgumentParser(
@@ -208,10 +208,10 @@ def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:
     import gymnasium as gym
     import torch
 
-    from dock.budget import BudgetError, load_budget
-    from dock.checkpoint import CheckpointError
-    from dock.optimize import OptimizeError, run_sweep
-    from dock.optimize_rules import ChoiceError, choice_document, choose
+    from dock.spttq.budget import BudgetError, load_budget
+    from dock.train.checkpoint import CheckpointError
+    from dock.spttq.sweep import OptimizeError, run_sweep
+    from dock.spttq.rules import ChoiceError, choice_document, choose
     from envs.config import ConfigError
     from neuromorphic_coproc.errors import CoprocError
     from neuromorphic_coproc.profiles import load_profile
@@ -250,7 +250,7 @@ def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:
              "max_steps": args.max_steps, "variance_limit": args.variance_limit, "plateau_z": args.plateau_z}
     exit_choice = None
     if args.exits:
-        from dock.optimize_exit import choose_early_exit
+        from dock.spttq.early_exit import choose_early_exit
 
         exit_choice = choose_early_exit(sweep.rows, args.delta, choice.row)
         extra["early_exit_grid"] = [e.as_json() for e in args.exits]
@@ -259,7 +259,7 @@ def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:
     (out / CHOICE_FILE).write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     plots: list[Path] = []
     if not args.no_plots:
-        from dock.optimize_plots import PlotsUnavailable, write_plots
+        from dock.spttq.plots import PlotsUnavailable, write_plots
 
         try:
             plots = write_plots(out, sweep.rows, choice, sweep.behaviour, title=str(args.run_dir.name))

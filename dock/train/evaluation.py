@@ -1,7 +1,7 @@
 """Evaluating a trained actor: deterministic-policy episodes through the one runner, :func:`envs.episode.run_episode`.
 
 The policy is the actor's deterministic action a = tanh(μ(s))·scale + bias. A spiking actor runs as the
-device would (:meth:`dock.networks.SpikingActor.act`: all T time steps on an episode's first RL step, τ
+device would (:meth:`dock.train.networks.SpikingActor.act`: all T time steps on an episode's first RL step, τ
 afterwards; SLeaky carries its membrane), and each RL step's spikes (summed over layers and time steps) and
 time steps are recorded.
 """
@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from dock.config import EVAL_SEED
-from dock.snn import NeuronKind
+from dock.train.config import EVAL_SEED
+from dock.train.snn import NeuronKind
 from envs.episode import run_episode
 
 

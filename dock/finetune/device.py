@@ -9,22 +9,22 @@
    ``neurehab dock flash … --actor RUN_DIR`` has its actor recorded; for any other (the wheelchair's factory
    image) pass ``--actor RUN_DIR`` once. KENV and DENV spiking actors (hsac, ssac) are fine-tuned, each with
    its env's own reconstruction (:func:`env_support`).
-2. **The patient.** :mod:`dock.patient_fit` reconstructs τ_p = r·F_net − τ_pg at every uploaded record and fits
+2. **The patient.** :mod:`dock.finetune.patient_fit` reconstructs τ_p = r·F_net − τ_pg at every uploaded record and fits
    a profile of :mod:`envs.patients`; with ``true_patient`` (a simulated patient's profile) the fit error
    against it is reported.
-3. **Training** (:mod:`dock.finetune_train`, :class:`~dock.finetune_train.FinetuneConfig`) continues SAC from
+3. **Training** (:mod:`dock.finetune.training`, :class:`~dock.finetune.training.FinetuneConfig`) continues SAC from
    the actor in its env (KENV or DENV) with the fitted patient, conservatively: the replay buffer seeded with the
    uploaded transitions (s = record k's observation, a = its action, s′ = record k+1's, r = the env's own reward
    for what the telemetry shows: :func:`uploaded_transitions` on KENV, :func:`dynamic_transitions` on DENV), learning from the first step; the actor's own critics
    continued where the store has them (``actors.critics``: the run's ``critics.safetensors``), else new ones
-   learned conservatively (:mod:`dock.finetune_train` says which settings each case trains with and why);
+   learned conservatively (:mod:`dock.finetune.training` says which settings each case trains with and why);
    α fixed at the value the actor's own run ended with. The fine-tuned actor's critics are stored with it, so
    the next fine-tune continues them too.
 4. **The gate.** The candidate and the current actor run the same few episodes with the fitted patient (the
    dock does not know the true one); the candidate goes on only if its mean return is at least the current
    actor's (``force``: regardless). Otherwise the fine-tune is recorded with no job (its telemetry counts as
    used) and the device keeps its actor: "kept the current actor: fine-tuned return X < current Y".
-5. **SPTTQ** (:func:`dock.optimize.run_sweep`, ``optimize_episodes`` episodes per cut-off, the smallest rule)
+5. **SPTTQ** (:func:`dock.spttq.sweep.run_sweep`, ``optimize_episodes`` episodes per cut-off, the smallest rule)
    picks τ and the neuron; the actor is exported int8 and signed with the dock's key, one build above the
    highest version the device has run or been sent (the wheelchair refuses older ones), stored with its actor
    (parent: the image it was tuned from) and queued for the next docking; the ``finetunes`` row records the
@@ -48,10 +48,10 @@ from typing import Any, NamedTuple
 import numpy as np
 import yaml
 
-from dock.finetune_train import FinetuneConfig, GateResult, gate, train_candidate
-from dock.patient_fit import (FitError, PatientFit, Repetition, dynamic_repetitions, fit_patient, predicted_torque,
+from dock.finetune.training import FinetuneConfig, GateResult, gate, train_candidate
+from dock.finetune.patient_fit import (FitError, PatientFit, Repetition, dynamic_repetitions, fit_patient, predicted_torque,
                               profile_error, repetitions)
-from dock.store import Store, StoreError
+from dock.station.store import Store, StoreError
 from envs.config import to_dict, validate
 from envs import DYNAMIC_ID as DENV_ID
 from envs import KINEMATIC_ID as KENV_ID
@@ -207,8 +207,8 @@ class RunActor(NamedTuple):
 
 def actor_from_run(run_dir: Path) -> RunActor:
     """A run directory's ``config.yaml`` text (with the run's last α added as ``final_alpha``), actor bytes, and
-    critics bytes (:func:`dock.runs.critics_bytes`: ``None`` for a run shipped without them)."""
-    from dock.runs import ACTOR_FILE, critics_bytes, read_run_config
+    critics bytes (:func:`dock.train.run_folder.critics_bytes`: ``None`` for a run shipped without them)."""
+    from dock.train.run_folder import ACTOR_FILE, critics_bytes, read_run_config
 
     run_dir = Path(run_dir)
     meta = read_run_config(run_dir)  # ConfigError naming the file if it is not a run
@@ -253,7 +253,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
                     force: bool = False, on_stage: Callable[[str], None] | None = None) -> FinetuneResult:
     """Fine-tune ``device_id``'s actor for its patient and queue the image if it passes the gate (module docstring).
 
-    ``config``: how to train and gate (default :class:`~dock.finetune_train.FinetuneConfig`); ``steps``,
+    ``config``: how to train and gate (default :class:`~dock.finetune.training.FinetuneConfig`); ``steps``,
     ``optimize_episodes`` and ``critic_warmup`` (frozen-actor steps) override its fields; ``seed``: the trainer's
     seed; ``key``: the dock's private key (``neurehab keygen``); ``actor_dir``: the run the device's active image
     was exported from, when the store does not know it yet; ``optimize_cutoffs``/``optimize_max_steps``: the
@@ -261,18 +261,18 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     the gate would keep the current actor; ``on_stage(what)``: told each stage as it starts (the CLI prints one
     line per stage, dock.progress). A refused candidate is recorded (its telemetry counts as used) with
     ``job_id`` None and ``to_sha256`` the current image; nothing is queued. Raises
-    :class:`FinetuneError` (one line naming what is missing), :class:`~dock.store.StoreError`, and the
+    :class:`FinetuneError` (one line naming what is missing), :class:`~dock.station.store.StoreError`, and the
     exporter's errors for a bad key.
     """
     import gymnasium as gym
     import torch
 
-    from dock.config import Algo
-    from dock.export import _calibration_observations, actor_to_spec
-    from dock.image_run import ENV_METADATA_KEY
-    from dock.optimize import run_sweep
-    from dock.optimize_rules import Rule, choice_document, choose
-    from dock.runs import ACTOR_FILE, critics_bytes
+    from dock.train.config import Algo
+    from dock.image.export import _calibration_observations, actor_to_spec
+    from dock.image.closed_loop import ENV_METADATA_KEY
+    from dock.spttq.sweep import run_sweep
+    from dock.spttq.rules import Rule, choice_document, choose
+    from dock.train.run_folder import ACTOR_FILE, critics_bytes
     from neuromorphic_coproc.image import ImageVersion, build_image
     from neuromorphic_coproc.keys import SigningKey, key_id_hex
     from neuromorphic_coproc.network import NeuronKind
@@ -321,7 +321,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     fit_err = profile_error(fit.profile, truth, reps) if truth is not None else None
     transitions = support.transitions(reps, fit)
 
-    # -- training (dock.finetune_train): conservative continuation of the actor with the fitted patient
+    # -- training (dock.finetune.training): conservative continuation of the actor with the fitted patient
     n = len(store.finetunes(device_id)) + 1
     run_dir = Path(out_dir) / f"{device_id}-ft{n}"
     while (run_dir / "checkpoint.safetensors").exists():  # an earlier attempt that was not recorded
@@ -459,7 +459,7 @@ def main(argv: list[str]) -> int:
     import sys
 
     from dock.cli_args import positive_int
-    from dock.link_cli import _db_arg, _device_id
+    from dock.station.cli import _db_arg, _device_id
     from dock.progress import Stages
     from envs.config import ConfigError
 

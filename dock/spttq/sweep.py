@@ -4,23 +4,23 @@ For each neuron and cut-off, ``episodes`` deterministic-policy episodes run from
 (``seed, seed + 1, …`` for every k), exactly as the device runs them: an episode's first RL step runs all T
 time steps, later RL steps k (both neurons; SLeaky carries its membrane between RL steps and resets at episode
 start), so a 750-step KENV episode at k = 6 costs 16 + 749·6 = 4510 time steps. The rules that pick τ and the
-neuron from the rows live in :mod:`dock.optimize_rules`.
+neuron from the rows live in :mod:`dock.spttq.rules`.
 
 Backends (:class:`Backend`):
 
 * ``torch``: the episodes of one cut-off run as a batch in lockstep — one list of environments stepped
-  together, one batched :meth:`~dock.networks.SpikingActor.act` call per RL step; an episode that ends drops out
+  together, one batched :meth:`~dock.train.networks.SpikingActor.act` call per RL step; an episode that ends drops out
   of the batch (its rows of the SLeaky carry go with it). Per-episode spike counts per layer are read with
-  forward hooks on the actor's neuron modules (the actor's :class:`~dock.snn.SpikeRecord` sums over the batch);
+  forward hooks on the actor's neuron modules (the actor's :class:`~dock.train.snn.SpikeRecord` sums over the batch);
   the per-time-step decoded outputs of the k = T rows come from the record's last-layer spikes through the
-  actor's OWS mean decoder. Latency and energy: the chip profile's model (:mod:`dock.optimize_pricing`).
-* ``int8``: the run is exported as a signed int8 image (:func:`dock.export.export_run`, a throw-away key),
+  actor's OWS mean decoder. Latency and energy: the chip profile's model (:mod:`dock.spttq.pricing`).
+* ``int8``: the run is exported as a signed int8 image (:func:`dock.image.export.export_run`, a throw-away key),
   verified and loaded, and each cut-off runs on :class:`neuromorphic_coproc.Emulator` — what the chip executes,
   with its exact counters, latency and energy. The emulator steps one network state at a time (no batched
   emulation), so this backend runs the episodes one after another; it gives no per-time-step outputs, so the
   ``variance`` rule and the stable-point statistics need ``torch``.
 
-Early-exit rows (``exits``, :mod:`dock.optimize_exit`): for each (ε, m) and neuron, RL steps after an
+Early-exit rows (``exits``, :mod:`dock.spttq.early_exit`): for each (ε, m) and neuron, RL steps after an
 episode's first stop by the rule (bounded by T), on either backend; the row's ``cutoff`` is the bound T and its
 ``exit_eps``/``exit_m`` say which rule; its time steps and spikes are what ran, per episode and RL step.
 
@@ -29,7 +29,7 @@ Per row: mean/std of return and episode length; spikes per RL step (mean, max, p
 modelled latency and energy per inference (mean and max over every RL step) and energy per episode.
 Behaviour (k = T rows, torch): each RL step's stable point — the first time step (1..T) after which the decoded
 output stays within ε·(action half-range) of its final value (ε = ``stable_eps``); steps whose output only
-settles at the last time step are "unstable" — and the output variance V(k) of :mod:`dock.optimize_rules`.
+settles at the last time step are "unstable" — and the output variance V(k) of :mod:`dock.spttq.rules`.
 """
 
 from __future__ import annotations
@@ -48,11 +48,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dock.config import EVAL_SEED
-from dock.networks import SpikingActor
-from dock.optimize_pricing import ENERGY_UJ, LATENCY_US, AffinePricing
-from dock.optimize_rules import SweepRow
-from dock.snn import NeuronKind, SLeaky
+from dock.train.config import EVAL_SEED
+from dock.train.networks import SpikingActor
+from dock.spttq.pricing import ENERGY_UJ, LATENCY_US, AffinePricing
+from dock.spttq.rules import SweepRow
+from dock.train.snn import NeuronKind, SLeaky
 from neuromorphic_coproc.image import network_shape
 from neuromorphic_coproc.network import EarlyExit, Readout
 from neuromorphic_coproc.profiles import ChipProfile, NetworkShape
@@ -269,7 +269,7 @@ class _SpikeTap:
         """(n, L) spikes per layer, (K,) spikes per time step (all layers, all rows), (n,) final last-layer spikes."""
         if any(r is None for r in self.rows) or self.last_layer_final is None:
             raise OptimizeError("cannot count spikes per episode: the actor's neuron modules were not called "
-                                "(dock.snn changed how SpikingMLP runs its layers)")
+                                "(dock.train.snn changed how SpikingMLP runs its layers)")
         rows = torch.stack(self.rows, dim=1).numpy().astype(np.float64)  # type: ignore[arg-type]
         per_time = torch.stack(self.per_time).sum(0).numpy().astype(np.float64)  # type: ignore[arg-type]
         out = self.last_layer_final.numpy().astype(np.float64)
@@ -342,7 +342,7 @@ def _step_lockstep(actor: SpikingActor, env_list: list[gym.Env], obs: np.ndarray
 def _torch_exit_row(actor: SpikingActor, env_list: list[gym.Env], seeds: Sequence[int], neuron: NeuronKind,
                     rule: EarlyExit, pricing: AffinePricing, bar, max_steps: int | None = None) -> _RowStats:
     """One (neuron, ε, m) early-exit row, bounded by T: every episode in lockstep, as :func:`_torch_row`."""
-    from dock.optimize_exit import EarlyExitPolicy
+    from dock.spttq.early_exit import EarlyExitPolicy
 
     T = actor.params.time_steps
     actor.set_neuron(neuron, T)
@@ -374,7 +374,7 @@ def _sweep_torch(actor: SpikingActor, meta: dict[str, Any], cutoffs: list[int], 
                  seeds: Sequence[int], pricing: AffinePricing, bar, stable_eps: float,
                  max_steps: int | None, exits: Sequence[EarlyExit] = (),
                  exit_pricing: AffinePricing | None = None) -> tuple[list[SweepRow], dict]:
-    from dock.runs import make_run_env
+    from dock.train.run_folder import make_run_env
 
     T = actor.params.time_steps
     env_list = [make_run_env(meta) for _ in seeds]
@@ -407,7 +407,7 @@ def _sweep_torch(actor: SpikingActor, meta: dict[str, Any], cutoffs: list[int], 
 def exported_int8_network(run_dir: Path):
     """The run exported exactly as ``neurehab export --quant int8`` does, signed with a throw-away key, then
     verified and loaded: the :class:`~neuromorphic_coproc.quant.QuantisedNetwork` the chip would run."""
-    from dock.export import export_run
+    from dock.image.export import export_run
     from neuromorphic_coproc.image import load_image
     from neuromorphic_coproc.keys import generate_keypair, public_key_from_private_pem, save_keypair
 
@@ -427,7 +427,7 @@ def exit_key(rule: EarlyExit) -> str:
 def _sweep_int8(network, meta: dict[str, Any], cutoffs: list[int], neurons: Sequence[NeuronKind],
                 seeds: Sequence[int], profile: ChipProfile, bar, max_steps: int | None,
                 exits: Sequence[EarlyExit] = ()) -> tuple[list[SweepRow], dict]:
-    from dock.runs import make_run_env
+    from dock.train.run_folder import make_run_env
     from neuromorphic_coproc.emulator import Emulator
     from neuromorphic_coproc.network import NeuronKind as ChipNeuron
 
@@ -511,12 +511,12 @@ def run_sweep(
 ) -> Sweep:
     """Sweep a run's actor (module docstring). Episode i of every row resets with ``seed + i``; ``max_steps``
     caps each episode (quick checks; the env's own end otherwise). ``exits``: an early-exit row (bounded by T,
-    :mod:`dock.optimize_exit`) for each (ε, m) and neuron, after that neuron's cut-offs.
+    :mod:`dock.spttq.early_exit`) for each (ε, m) and neuron, after that neuron's cut-offs.
 
     Raises :class:`OptimizeError` for an ANN actor, a cut-off outside [1, T] or a network the profile cannot
-    hold; :class:`~envs.config.ConfigError` / :class:`~dock.checkpoint.CheckpointError` for a bad run dir.
+    hold; :class:`~envs.config.ConfigError` / :class:`~dock.train.checkpoint.CheckpointError` for a bad run dir.
     """
-    from dock.runs import load_actor
+    from dock.train.run_folder import load_actor
     from neuromorphic_coproc.errors import ProfileLimitExceeded
     from neuromorphic_coproc.profiles import load_profile
 

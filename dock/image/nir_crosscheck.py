@@ -170,8 +170,8 @@ def record_observations(run_dir: Path, observations: int, max_steps: int) -> tup
     """A run's spec and at least ``observations`` observations recorded closed-loop with its float32 emulator
     in the run's environment: whole episodes (seeds :data:`RECORD_SEED`, …; at most ``max_steps`` RL steps
     each) until there are enough."""
-    from dock.export import actor_to_spec
-    from dock.runs import load_actor
+    from dock.image.export import actor_to_spec
+    from dock.train.run_folder import load_actor
 
     actor, _meta, env = load_actor(run_dir)
     spec = actor_to_spec(actor)

@@ -5,7 +5,7 @@ steps scored −13.5, −5.5, −3.3 and then −50.8 (two of ten episodes never
 60k steps (benchmarks/RESULTS.md, DENV pace section). The last actor is one draw from that wobble. So a run
 keeps its actor at every periodic checkpoint (``actors/step-NNNNNNNN.safetensors``, the final one included),
 and ``neurehab select RUN`` evaluates the kept actors on **validation** episodes — seeds ``VALIDATION_SEED +
-i``, apart from training's and from the evaluation seeds (:data:`dock.config.EVAL_SEED`) that every table
+i``, apart from training's and from the evaluation seeds (:data:`dock.train.config.EVAL_SEED`) that every table
 reports — and makes the best mean return the run's ``actor.safetensors`` (on DENV, ``--pace`` first prefers
 the actor with the most validation episodes at the prescribed pace, :mod:`envs.pace`: the clinical constraint
 before the reward). ``selection.json`` records every
@@ -31,7 +31,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dock.config import VALIDATION_EPISODES, VALIDATION_SEED
+from dock.train.config import VALIDATION_EPISODES, VALIDATION_SEED
 from envs.episode import run_episode
 from envs.pace import paced_episode
 
@@ -114,8 +114,8 @@ def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISO
                  pace: bool = False) -> dict[str, Any]:
     """Validate the run's kept actors (see :func:`kept_actors`; ``pace``: see :func:`best_of`), copy the best to
     ``actor.safetensors`` and write ``selection.json``; returns that document."""
-    from dock.evaluation import evaluation_policy
-    from dock.runs import ACTOR_FILE, CRITICS_FILE, actor_from_file, make_run_env, read_run_config
+    from dock.train.evaluation import evaluation_policy
+    from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE, actor_from_file, make_run_env, read_run_config
 
     run_dir = Path(run_dir)
     if not (run_dir / "config.yaml").is_file():

@@ -1,13 +1,13 @@
-"""A fine-tune's training and its acceptance gate (steps 3 and 4 of :mod:`dock.finetune`).
+"""A fine-tune's training and its acceptance gate (steps 3 and 4 of :mod:`dock.finetune.device`).
 
-**Training** continues SAC (:class:`dock.sac.Trainer`, the actor's own run config) from a trained actor in its env
+**Training** continues SAC (:class:`dock.train.sac.Trainer`, the actor's own run config) from a trained actor in its env
 (KENV or DENV) with the fitted patient — the run's ``patient.yaml``, named by the run config's ``train.patient`` so
 that the trainer builds its env with it and every later reader of the run (``neurehab optimize``, ``select``,
 ``report``) meets the same patient — (:class:`FinetuneConfig`, one field per choice):
 
 1. the replay buffer is seeded with the uploaded transitions, the actor's own behaviour on this patient;
 2. **the critics.** Where the store keeps the actor's critics (its training run's ``critics.safetensors``, or
-   fitted to a shipped actor by ``neurehab dock fit-critics``, :mod:`dock.critic_fit`), SAC continues them:
+   fitted to a shipped actor by ``neurehab dock fit-critics``, :mod:`dock.finetune.critic_fit`), SAC continues them:
    ``critic_warmup_fraction`` of the steps with the actor frozen (``Trainer.actor_frozen_until``) while they
    meet the patient, then plain SAC at the run's own actor rate (``policy_lr`` 1e-4, ``bc_weight`` 0). This is
    what makes a fine-tune gain anything: with the same settings and new critics the actor collapsed to half
@@ -27,7 +27,7 @@ that the trainer builds its env with it and every later reader of the run (``neu
 **Gate** (:func:`gate`): the dock does not know the true patient, only the fitted one. Both the candidate and
 the current actor run ``gate_episodes`` deterministic episodes (Leaky neurons over all T time steps, as
 ``neurehab evaluate``) with the fitted patient, the same seeds for both (``gate_seed`` + i, apart from
-training's seeds and ``dock.config.EVAL_SEED``'s); the candidate is queued only if its mean return is at
+training's seeds and ``dock.train.config.EVAL_SEED``'s); the candidate is queued only if its mean return is at
 least the current actor's.
 """
 
@@ -117,7 +117,7 @@ def episode_returns(actor: Any, patient: PatientProfile | str, episodes: int, se
     neuron and training mode are restored."""
     import gymnasium as gym
 
-    from dock.evaluation import evaluate
+    from dock.train.evaluation import evaluate
 
     previous = getattr(actor, "neuron", None)
     was_training = actor.training
@@ -196,7 +196,7 @@ def pretrain_critics(trainer: Any, transitions: list, updates: int) -> float:
 
 
 def prepare(trainer: Any, cfg: FinetuneConfig, reference: Any | None, transitions: list) -> None:
-    """Configure a :class:`~dock.sac.Trainer` whose actor (a copy in ``reference``) is loaded and whose buffer is
+    """Configure a :class:`~dock.train.sac.Trainer` whose actor (a copy in ``reference``) is loaded and whose buffer is
     seeded with ``transitions``: the actor's learning rate and trainable part, the frozen steps, the
     behaviour-cloning term, then the critic pretraining (no environment steps)."""
     if cfg.decoder_only and hasattr(trainer.actor, "snn"):
@@ -227,9 +227,9 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     import copy
     from pathlib import Path
 
-    from dock.checkpoint import checkpoint_from_bytes, load_module
-    from dock.config import Algo, load_train_config
-    from dock.sac import Trainer
+    from dock.train.checkpoint import checkpoint_from_bytes, load_module
+    from dock.train.config import Algo, load_train_config
+    from dock.train.sac import Trainer
 
     run_dir = Path(run_dir)
     warm = critics is not None and cfg.reuse_critics

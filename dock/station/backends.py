@@ -1,4 +1,4 @@
-"""The two database engines behind :class:`dock.store.Store`: SQLite (one file, the default) and PostgreSQL.
+"""The two database engines behind :class:`dock.station.store.Store`: SQLite (one file, the default) and PostgreSQL.
 
 The store writes every statement once, in the SQL both engines accept (``?`` placeholders, ``ON CONFLICT``,
 ``RETURNING``, ``CASE`` rather than the engines' differing two-argument ``min``/``LEAST``); the migrations'
@@ -13,7 +13,7 @@ DDL is written in SQLite's words. What differs is handled here, in one spot per 
   PostgreSQL ``BEGIN`` plus, for migrations, a transaction-scoped advisory lock so two docks opening one
   database at once migrate it once;
 * errors: a constraint violation of either engine becomes :class:`IntegrityViolation`, anything else a
-  :class:`~dock.store.StoreError` naming the database, so callers never see a driver's exception class.
+  :class:`~dock.station.store.StoreError` naming the database, so callers never see a driver's exception class.
 
 A database is chosen by its name: ``postgresql://…`` or ``postgres://…`` (a libpq URL; a password in it is
 never printed) is PostgreSQL, anything else an SQLite file path (``:memory:`` for a throw-away one).

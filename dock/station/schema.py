@@ -1,8 +1,8 @@
-"""The dock database's schema: :data:`MIGRATIONS`, applied in order by :class:`dock.store.Store`.
+"""The dock database's schema: :data:`MIGRATIONS`, applied in order by :class:`dock.station.store.Store`.
 
 Each entry is ``(version, SQL)``: statements separated by ``;``, written in SQLite's words (PostgreSQL's types
-come from :func:`dock.store_backends.postgres_ddl`). A migration is never edited once released: a change is
-a new entry. The store reads ``dock.store.MIGRATIONS`` (re-exported from here) when it opens a database.
+come from :func:`dock.station.backends.postgres_ddl`). A migration is never edited once released: a change is
+a new entry. The store reads ``dock.station.store.MIGRATIONS`` (re-exported from here) when it opens a database.
 """
 
 from __future__ import annotations
@@ -146,6 +146,6 @@ ALTER TABLE devices ADD COLUMN trusted_keys TEXT
 """
 
 #: ``(version, SQL)``: applied in order to bring a database up to :data:`SCHEMA_VERSION`. Written in SQLite's
-#: words; :func:`dock.store_backends.postgres_ddl` maps the types for PostgreSQL.
+#: words; :func:`dock.station.backends.postgres_ddl` maps the types for PostgreSQL.
 MIGRATIONS: tuple[tuple[int, str], ...] = ((1, _V1), (2, _V2), (3, _V3), (4, _V4))
 SCHEMA_VERSION = MIGRATIONS[-1][0]

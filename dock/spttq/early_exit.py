@@ -5,13 +5,13 @@ The rule is :class:`neuromorphic_coproc.network.EarlyExit`'s (the contract with 
 not an episode's first stops at the first time step t ≤ τ at which the decoded output u = tanh(mean) has
 changed by less than ε (max over action dimensions, a fraction of the action half-range) for m consecutive
 time steps; an episode's first RL step runs all T (the charge-up, as with a fixed cut-off). SLeaky carries
-each row's membranes at its own exit step (:meth:`dock.snn.SpikingMLP.forward_early_exit` masks the rows
+each row's membranes at its own exit step (:meth:`dock.train.snn.SpikingMLP.forward_early_exit` masks the rows
 that have stopped), and resets at episode start.
 
 :class:`EarlyExitPolicy` runs a batch of episodes in lockstep this way (the optimiser's sweep,
-:mod:`dock.optimize`); :func:`choose_early_exit` picks (ε, m) among a sweep's early-exit rows: the fewest
+:mod:`dock.spttq.sweep`); :func:`choose_early_exit` picks (ε, m) among a sweep's early-exit rows: the fewest
 time steps per episode among those whose mean return ≥ δ·r_b (r_b: the Leaky k = T row, the same threshold as
-the τ rules of :mod:`dock.optimize_rules`), ties to fewer spikes, then SLeaky.
+the τ rules of :mod:`dock.spttq.rules`), ties to fewer spikes, then SLeaky.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from typing import Any
 
 import torch
 
-from dock.networks import SpikingActor
-from dock.optimize_rules import SweepRow, baseline_row, return_threshold
-from dock.snn import ExitRecord, NeuronKind
+from dock.train.networks import SpikingActor
+from dock.spttq.rules import SweepRow, baseline_row, return_threshold
+from dock.train.snn import ExitRecord, NeuronKind
 from neuromorphic_coproc.network import EarlyExit
 
 #: the default (ε, m) grid of ``neurehab optimize --early-exit``: 3 × 3 points per neuron
@@ -40,11 +40,11 @@ def exit_grid(eps: Iterable[float] = DEFAULT_EPS_GRID, m: Iterable[int] = DEFAUL
 
 
 class EarlyExitPolicy:
-    """A :class:`~dock.networks.SpikingActor` run RL step by RL step with an early exit, a batch at a time.
+    """A :class:`~dock.train.networks.SpikingActor` run RL step by RL step with an early exit, a batch at a time.
 
     Uses the actor's neuron and cut-off (:meth:`SpikingActor.set_neuron`; the cut-off τ bounds the exit).
     :meth:`reset` at episode start; :meth:`act` returns the deterministic actions and the
-    :class:`~dock.snn.ExitRecord` (per-row time steps and spikes). With SLeaky the membranes are carried.
+    :class:`~dock.train.snn.ExitRecord` (per-row time steps and spikes). With SLeaky the membranes are carried.
     """
 
     def __init__(self, actor: SpikingActor, rule: EarlyExit) -> None:

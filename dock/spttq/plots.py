@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from dock.optimize_rules import Choice, SweepRow
-from dock.snn import NeuronKind
+from dock.spttq.rules import Choice, SweepRow
+from dock.train.snn import NeuronKind
 
 #: how many stable and unstable sample RL steps ``lines.png`` draws
 SAMPLE_LINES = 5

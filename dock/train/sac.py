@@ -1,8 +1,8 @@
 """Soft Actor-Critic in three modes — ASAC, HSAC, SSAC — with one training loop (after CleanRL's SAC).
 
-Read top to bottom: :func:`make_critic` (and :func:`dock.runs.make_actor`) build the networks for a mode,
-:class:`Trainer` owns the loop; reading a finished run, evaluating and exporting it live in :mod:`dock.runs`,
-:mod:`dock.evaluation` and :mod:`dock.export`.
+Read top to bottom: :func:`make_critic` (and :func:`dock.train.run_folder.make_actor`) build the networks for a mode,
+:class:`Trainer` owns the loop; reading a finished run, evaluating and exporting it live in :mod:`dock.train.run_folder`,
+:mod:`dock.train.evaluation` and :mod:`dock.image.export`.
 Per environment step (CleanRL's ``sac_continuous_action.py``):
 
 1. act: uniform random actions until ``learning_starts``, then a sample of the squashed Gaussian policy;
@@ -38,7 +38,7 @@ import torch
 import yaml
 from torch import nn
 
-from dock.checkpoint import (
+from dock.train.checkpoint import (
     CRITIC_MODULES,
     CRITIC_SCALARS,
     flatten_optimizer,
@@ -48,12 +48,12 @@ from dock.checkpoint import (
     save_checkpoint,
     unflatten_optimizer,
 )
-from dock.config import Algo, TrainConfig, load_train_config
-from dock.mixed_precision import native_bf16_matmul, recast_after_step
-from dock.networks import TwinQ, TwinSpikingQ
-from dock.selection import critics_history_path, history_path
-from dock.runs import ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, make_actor, make_env, read_run_config, spiking_params
-from dock.snn import track_spike_weights
+from dock.train.config import Algo, TrainConfig, load_train_config
+from dock.train.mixed_precision import native_bf16_matmul, recast_after_step
+from dock.train.networks import TwinQ, TwinSpikingQ
+from dock.train.selection import critics_history_path, history_path
+from dock.train.run_folder import ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, make_actor, make_env, read_run_config, spiking_params
+from dock.train.snn import track_spike_weights
 from envs.config import to_dict
 
 METRIC_FIELDS = [
@@ -173,7 +173,7 @@ class Trainer:
             for m in net.modules():
                 if hasattr(m, "low_precision"):
                     m.low_precision = cfg.spike_matmul_bf16
-        # ANN products in bfloat16 only where the CPU multiplies bf16 natively; elsewhere float32 (dock.mixed_precision)
+        # ANN products in bfloat16 only where the CPU multiplies bf16 natively; elsewhere float32 (dock.train.mixed_precision)
         self.ann_bf16 = cfg.ann_matmul_bf16 and native_bf16_matmul(self.device)
         if cfg.ann_matmul_bf16 and not self.ann_bf16:
             print(f"ann_matmul_bf16: this {self.device.type} has no native bfloat16 products (AMX / AVX-512-BF16); "
@@ -207,15 +207,15 @@ class Trainer:
         self.recent_returns: list[float] = []
         self.wall_s = 0.0
         self.obs: np.ndarray | None = None
-        # Fine-tuning hook (dock.finetune): critic-only updates up to this step, so that a fresh critic learns
+        # Fine-tuning hook (dock.finetune.device): critic-only updates up to this step, so that a fresh critic learns
         # a loaded actor's values before its gradients move that actor. 0 (training from scratch): no effect.
         self.actor_frozen_until = 0
-        # Fine-tuning hook: ``actor_penalty(obs, mean_action)`` is added to the actor's loss (dock.finetune_train's
+        # Fine-tuning hook: ``actor_penalty(obs, mean_action)`` is added to the actor's loss (dock.finetune.training's
         # behaviour-cloning term toward the actor it started from). None (training from scratch): no effect.
         self.actor_penalty: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
         # Extension point: the behaviour policy, ``exploration(trainer) -> action`` at every step in place of SAC's
-        # (uniform until learning_starts, then the actor's sample). dock.finetune_train lets the trained actor
-        # explore; dock.critic_fit mixes its samples with uniform ones. None: SAC's own.
+        # (uniform until learning_starts, then the actor's sample). dock.finetune.training lets the trained actor
+        # explore; dock.finetune.critic_fit mixes its samples with uniform ones. None: SAC's own.
         self.exploration: Callable[["Trainer"], np.ndarray] | None = None
 
     # -- construction --------------------------------------------------------------------------
@@ -420,7 +420,7 @@ class Trainer:
 
     # -- persistence ---------------------------------------------------------------------------
     def save_actor(self, path: Path | None = None) -> None:
-        """``actor.safetensors`` (or ``path``: the kept actor of a checkpoint, :mod:`dock.selection`)."""
+        """``actor.safetensors`` (or ``path``: the kept actor of a checkpoint, :mod:`dock.train.selection`)."""
         tensors: dict[str, torch.Tensor] = {}
         module_tensors("actor", self.actor, tensors)
         save_checkpoint(path or self.run_dir / ACTOR_FILE, tensors, {"kind": "actor", "algo": self.algo.value, "global_step": self.global_step})

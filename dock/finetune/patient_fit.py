@@ -89,7 +89,7 @@ class Repetition:
 
 
 def repetitions(rows: Iterable[Mapping[str, Any]], cfg: KinematicConfig | None = None) -> list[Repetition]:
-    """Group telemetry rows (as :meth:`dock.store.Store.telemetry` yields them) into repetitions and reconstruct
+    """Group telemetry rows (as :meth:`dock.station.store.Store.telemetry` yields them) into repetitions and reconstruct
     τ_p at every record (module docstring). A repetition keeps its records up to the first gap in ``step``,
     a record with a non-finite value, or a command that is not one forward step."""
     cfg = cfg or KinematicConfig()

@@ -1,6 +1,6 @@
 """A native CPU kernel for the LIF recurrence over K time steps, compiled at first use, with its BPTT backward.
 
-:mod:`dock.snn` runs a layer's recurrence (its module docstring has the equations) as ~5 torch operations per
+:mod:`dock.train.snn` runs a layer's recurrence (its module docstring has the equations) as ~5 torch operations per
 time step forward and ~13 backward, each a pass over a [B, N] slab, plus dtype conversions around the bfloat16
 spike products. Here each neuron's state stays in registers while the kernel walks its K time steps, so one
 layer costs one pass over the current (read) and the spikes (write), forward, and one pass over the stored
@@ -23,7 +23,7 @@ The kernel is plain C (no torch headers) built with the system's C compiler (``$
 -march=native``) on first use, about 1.5 s of one core, and kept in :func:`cache_dir` under a name hashing
 the source, the flags, the compiler and the CPU's flags, so later processes load it in a millisecond (where
 the cache cannot be written, each process builds its own copy in a temporary directory). Where no compiler
-is found or the build fails, :func:`library` returns None and :mod:`dock.snn` runs its torch implementation
+is found or the build fails, :func:`library` returns None and :mod:`dock.train.snn` runs its torch implementation
 instead, after one line on stderr saying why. :func:`set_enabled` switches the kernel off (the tests run
 both paths against each other).
 
@@ -273,7 +273,7 @@ def library() -> ctypes.CDLL | None:
                 _lib = _open()
             except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
                 why_unavailable = str(exc)
-                print(f"dock.lif_kernel: native LIF kernel unavailable ({why_unavailable}); "
+                print(f"dock.train.lif_kernel: native LIF kernel unavailable ({why_unavailable}); "
                       "using the slower torch implementation", file=sys.stderr)
             finally:
                 _tried = True

@@ -16,7 +16,7 @@ from pathlib import Path
 from envs.config import ConfigError, load_config, param
 from neuromorphic_coproc.network import Readout
 
-CONFIG_DIR = Path(__file__).with_name("configs")
+CONFIG_DIR = Path(__file__).parents[1] / "configs"
 
 
 class Algo(enum.Enum):

@@ -4,7 +4,7 @@
   u ~ N(μ, σ) becomes a = tanh(u)·action_scale + action_bias; log σ is squashed into [−5, 2] by a tanh
   (CleanRL's parametrisation). The spiking actor's μ and log σ are two OWS decoders of the last hidden
   layer's spikes at the final time step (the paper's), or of their mean over the time steps
-  (``readout: rate``, :func:`dock.snn.readout_sequence`).
+  (``readout: rate``, :func:`dock.train.snn.readout_sequence`).
 * :class:`TwinQ` — the two ANN Q-networks evaluated as one batched network (stacked weights, ``baddbmm``):
   the same maths as two separate MLPs, half the kernel launches.
 * :class:`TwinSpikingQ` — two spiking Q-networks for SSAC (direct-encoded (s, a), OWS scalar output).
@@ -22,8 +22,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from dock.mixed_precision import Bf16Weights
-from dock.snn import NeuronKind, SpikingMLP, SpikingParams, ows_fan_in_init, readout_final
+from dock.train.mixed_precision import Bf16Weights
+from dock.train.snn import NeuronKind, SpikingMLP, SpikingParams, ows_fan_in_init, readout_final
 
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
@@ -98,7 +98,7 @@ class AnnActor(_PolicyHead):
         self.bf16: Bf16Weights | None = None  # set by use_bf16_matmul: hidden-layer products in bfloat16
 
     def use_bf16_matmul(self, on: bool) -> None:
-        """Hidden-to-hidden products in bfloat16 (:mod:`dock.mixed_precision`); first layer and heads float32."""
+        """Hidden-to-hidden products in bfloat16 (:mod:`dock.train.mixed_precision`); first layer and heads float32."""
         self.bf16 = Bf16Weights() if on else None
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -198,7 +198,7 @@ class TwinQ(nn.Module):
         self.bf16: Bf16Weights | None = None  # set by use_bf16_matmul
 
     def use_bf16_matmul(self, on: bool) -> None:
-        """Hidden-to-hidden products in bfloat16 (:mod:`dock.mixed_precision`). The first layer (observation
+        """Hidden-to-hidden products in bfloat16 (:mod:`dock.train.mixed_precision`). The first layer (observation
         and action in) and the last (→ Q) stay float32: Q values and TD errors keep float32's resolution (bf16
         would round a Q of 500 to steps of 2)."""
         self.bf16 = Bf16Weights() if on else None

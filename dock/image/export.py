@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dock.image_run import ENV_METADATA_KEY
-from dock.networks import SpikingActor
-from dock.runs import load_actor
-from dock.snn import NeuronKind as TorchNeuronKind
+from dock.image.closed_loop import ENV_METADATA_KEY
+from dock.train.networks import SpikingActor
+from dock.train.run_folder import load_actor
+from dock.train.snn import NeuronKind as TorchNeuronKind
 from envs.episode import run_episode
 from neuromorphic_coproc.image import ImageVersion, build_image, format_for
 from neuromorphic_coproc.keys import SigningKey, key_id_hex

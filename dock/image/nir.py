@@ -2,7 +2,7 @@
 
 The graph's layout, the discretisation (β ↔ τ, R, reset timing) and the metadata keys are written once, with
 their inverse, in :mod:`neuromorphic_coproc.nir_graph`; here the torch actor becomes the chip's
-:class:`~neuromorphic_coproc.network.SpikingActorSpec` through the same :func:`dock.export.actor_to_spec` an
+:class:`~neuromorphic_coproc.network.SpikingActorSpec` through the same :func:`dock.image.export.actor_to_spec` an
 image export uses, so a ``.nir`` file and an image of one run hold the same numbers.
 """
 
@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dock.export import actor_to_spec
-from dock.image_run import ENV_METADATA_KEY
-from dock.runs import load_actor
+from dock.image.export import actor_to_spec
+from dock.image.closed_loop import ENV_METADATA_KEY
+from dock.train.run_folder import load_actor
 from neuromorphic_coproc.network import EarlyExit, NeuronKind
 from neuromorphic_coproc.nir_graph import DEFAULT_DT, LAYOUT_VERSION, spec_to_graph, write_graph
 
@@ -20,7 +20,7 @@ from neuromorphic_coproc.nir_graph import DEFAULT_DT, LAYOUT_VERSION, spec_to_gr
 def export_run_nir(run_dir: Path, out: Path, neuron: str | None = None, tau: int | None = None,
                    early_exit: EarlyExit | None = None, dt: float = DEFAULT_DT) -> dict:
     """Write a run's actor as a NIR graph at ``out`` (``nir.write``); returns a summary. ``neuron``, ``tau`` and
-    ``early_exit`` as for an image (:func:`dock.export.export_run`): they go into the graph's metadata."""
+    ``early_exit`` as for an image (:func:`dock.image.export.export_run`): they go into the graph's metadata."""
     actor, meta, _env = load_actor(run_dir)
     kind = NeuronKind(neuron) if neuron is not None else None
     spec = actor_to_spec(actor, kind, tau, {ENV_METADATA_KEY: str(meta.get("env_id", meta["env"])), "algo": str(meta["algo"]),

@@ -10,7 +10,7 @@ Usage::
     neurehab dock export-telemetry --db FILE [--format csv|parquet] [--device ID] [--out FILE]
     neurehab dock flash FILE --device ID --db FILE [--trusted-key KEY.pub] [--report DIR [--force-report]]
                         [--actor RUN_DIR]
-    neurehab dock finetune (--device ID | --all) --db FILE|URL --key KEY [--steps N] [--seed S]   (dock.finetune)
+    neurehab dock finetune (--device ID | --all) --db FILE|URL --key KEY [--steps N] [--seed S]   (dock.finetune.device)
 
 ``serve`` listens on loopback (``127.0.0.1:7420``) unless ``--listen`` says otherwise; every frame after the
 handshake is authenticated and encrypted (``docs/link-protocol.md``). It stops on SIGINT /
@@ -36,7 +36,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from dock.store import TELEMETRY_FIELDS, JobState, Store, StoreError
+from dock.station.store import TELEMETRY_FIELDS, JobState, Store, StoreError
 from rehab_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
 from rehab_link.provision import TRUSTED_KEYS_BLOB, merge_trusted_keys
 from neuromorphic_coproc.keys import key_id_hex
@@ -96,7 +96,7 @@ def _print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
 
 # ------------------------------------------------------------------------------------------------ serve
 def serve_main(argv: list[str]) -> int:
-    from dock.server import ServerConfig
+    from dock.station.server import ServerConfig
     from rehab_link import Timeouts
 
     prog = "neurehab dock serve"
@@ -135,7 +135,7 @@ def serve_main(argv: list[str]) -> int:
 
 
 async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, db: str) -> int:
-    from dock.server import DockServer
+    from dock.station.server import DockServer
 
     server = DockServer(store, config)
     try:
@@ -347,7 +347,7 @@ def _write_parquet(rows: Any, out: Path) -> int:  # pyarrow: the 'parquet' extra
 def flash_main(argv: list[str]) -> int:
     from envs.config import ConfigError, read_user_file
     from neuromorphic_coproc import CoprocError, ImageError, load_image
-    from dock.image_run import ENV_METADATA_KEY
+    from dock.image.closed_loop import ENV_METADATA_KEY
     from envs import DYNAMIC_ID, KINEMATIC_ID
     from neuromorphic_coproc.keys import parse_public_key
     from rehab_link import MAX_IMAGE
@@ -399,7 +399,7 @@ def flash_main(argv: list[str]) -> int:
     sha = hashlib.sha256(data).hexdigest()
     actor = None
     if ns.actor is not None:
-        from dock.finetune import actor_from_run
+        from dock.finetune.device import actor_from_run
 
         try:
             actor = actor_from_run(ns.actor)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
-from dock.store import EventKind, FlashJob, JobState, MAX_CORRUPT_ATTEMPTS, Store
+from dock.station.store import EventKind, FlashJob, JobState, MAX_CORRUPT_ATTEMPTS, Store
 from rehab_link import (
     AuthError,
     Connection,
