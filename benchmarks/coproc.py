@@ -3,7 +3,7 @@
 1. **Speed.** µs per RL step of :class:`neuromorphic_coproc.Emulator` at the paper's sizes (obs 5 as KENV,
    512-512-384, 1 action) for float32 and int8 images, Leaky at T = 16 and SLeaky at τ = 6 (first RL step
    of an episode T = 16), beside the torch actor's batch-1 inference in the same process: the dock's
-   ``SpikingActor.act`` (``dock/networks.py``) when ``dock`` imports, a hand-written per-time-step torch
+   ``SpikingActor.act`` (``dock/train/networks.py``) when ``dock`` imports, a hand-written per-time-step torch
    LIF loop, and snnTorch's ``Leaky`` when installed. Each figure: the mean over ``--steps`` RL steps of an
    observation sequence recorded from KENV, best of ``--repeats`` runs. Target: int8 at τ = 6 ≤ 500 µs and
    ≥ 3× faster than the torch actor.

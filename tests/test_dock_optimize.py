@@ -417,7 +417,7 @@ def test_cli_refuses_bad_runs_with_one_line(tmp_path, capsys):
 
 def test_the_readme_budget_example_is_a_valid_budget():
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
-    block = readme.split("A budget file (`dock/budget.py`", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
+    block = readme.split("A budget file (`dock/spttq/budget.py`", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
     import yaml
 
     budget = budget_from_dict(yaml.safe_load(block))

@@ -46,7 +46,7 @@ def _imports(path: Path) -> set[str]:
 
 
 def test_the_two_link_ends_import_the_link_and_not_each_other() -> None:
-    """dock/server.py and firmware_sim/link.py (anywhere in them, functions included) share only rehab_link;
+    """dock/station/server.py and firmware_sim/link.py (anywhere in them, functions included) share only rehab_link;
     tests/test_boundaries.py checks the whole packages at run time."""
     server, client = _imports(ROOT / "dock" / "station" / "server.py"), _imports(ROOT / "firmware_sim" / "link.py")
     assert "rehab_link" in server and "rehab_link" in client

@@ -1,4 +1,4 @@
-"""The NIR path cross-checked by implementations we did not write (issue 27; dock/nir_crosscheck.py).
+"""The NIR path cross-checked by implementations we did not write (issue 27; dock/image/nir_crosscheck.py).
 
 1. our exported graph run by snnTorch's ``import_from_nir`` against our float32 emulator, on 1 000 observations
    recorded closed-loop (KENV actor, the paper's readout; DENV actor, the rate readout; SLeaky and the early

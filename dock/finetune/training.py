@@ -51,7 +51,7 @@ PATIENT_FILE = "patient.yaml"
 
 def patient_yaml(profile: PatientProfile) -> str:
     """``patient.yaml``'s text: the fitted profile's fields."""
-    return ("# fitted by neurehab dock finetune from the device's telemetry (dock/patient_fit.py)\n"
+    return ("# fitted by neurehab dock finetune from the device's telemetry (dock/finetune/patient_fit.py)\n"
             + yaml.safe_dump(to_dict(profile), sort_keys=False))
 
 

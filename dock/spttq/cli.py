@@ -150,7 +150,7 @@ def main(argv: list[str]) -> int:
         prog=prog, description="SPTTQ: evaluate a spiking actor at every cut-off k = T..1 with Leaky and SLeaky "
         "neurons, choose τ and the neuron, and write RUN_DIR/spttq/ (sweep.csv, choice.json, behaviour.json, PNGs). "
         "'neurehab export RUN_DIR' then uses the choice.",
-        epilog="Budget file (YAML, version 1; see dock/budget.py): version: 1, optional profile: NAME|PATH, and "
+        epilog="Budget file (YAML, version 1; see dock/spttq/budget.py): version: 1, optional profile: NAME|PATH, and "
         "limits spikes_per_rl_step, latency_us, energy_uj (a number bounds the mean; {mean: X, max: Y} either). "
         "Exit codes: 0 ok, 1 nothing meets the budget, 2 usage error.")
     ap.add_argument("run_dir", type=Path, help="a training run directory (hsac or ssac)")
