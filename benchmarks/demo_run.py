@@ -53,18 +53,19 @@ def run_demo(out: Path) -> dict:
 
 
 def worst_cases(tmp: Path) -> list[dict]:
-    from dock.cli import export_main, keygen_main
+    from dock.image.export import export_run
     from dock.shipped import shipped_run
     from firmware_sim.config import FirmwareConfig
     from neuromorphic_coproc import load_image, load_public_key, worst_case_latency_us
+    from neuromorphic_coproc.keys import generate_keypair, save_keypair
 
     key = tmp / "bench.key"
-    keygen_main(["--out", str(key)])
+    save_keypair(key, generate_keypair()[0])
     fw = FirmwareConfig()
     rows = []
     for name in ACTORS:
         image = tmp / f"{name}.img"
-        export_main([str(shipped_run(name)), "--out", str(image), "--key", str(key), "--neuron", "leaky", "--no-early-exit"])
+        export_run(shipped_run(name), image, key, neuron="leaky")  # Leaky at the trained T, no early exit
         loaded = load_image(image.read_bytes(), [load_public_key(Path(f"{key}.pub"))])
         rows.append({"actor": name, "hidden": list(loaded.shape.hidden),
                      "worst_case_latency_us": worst_case_latency_us(loaded),

@@ -50,7 +50,8 @@ import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from dock.train.config import EVAL_SEED, POPULATION_SEED  # noqa: E402
 from dock.train.evaluation import evaluation_policy  # noqa: E402
-from dock.finetune.device import actor_from_run, finetune_device  # noqa: E402
+from dock.finetune.device import finetune_device  # noqa: E402
+from dock.train.run_folder import actor_from_run  # noqa: E402
 from dock.finetune.training import FinetuneConfig, train_candidate  # noqa: E402
 from dock.train.run_folder import load_actor, read_run_config  # noqa: E402
 from dock.station.store import Store  # noqa: E402

@@ -214,7 +214,7 @@ def resolve_tau(hsac_dir: Path, tau: str | int) -> tuple[int, str]:
     """(τ, where it came from): an integer as given, or ``choice`` = the run's ``spttq/choice.json``."""
     if str(tau) != "choice":
         return int(tau), "given"
-    from dock.spttq.cli import read_choice
+    from dock.train.run_folder import read_choice
 
     choice = read_choice(hsac_dir)
     if choice is None:

@@ -210,7 +210,7 @@ def export_main(argv: list[str]) -> int:
         ap.error("the following arguments are required: --key (or --format nir, which signs nothing)")
     from dock.train.checkpoint import CheckpointError
     from dock.image.export import ExportError, export_run
-    from dock.spttq.cli import ChoiceFileError, read_choice
+    from dock.train.run_folder import ChoiceFileError, read_choice
     from envs.config import ConfigError
     from neuromorphic_coproc.errors import CoprocError, SpecError
     from neuromorphic_coproc.network import EarlyExit

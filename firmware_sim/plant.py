@@ -37,10 +37,12 @@ from typing import Any
 
 import numpy as np
 
+from envs import DYNAMIC_ID, KINEMATIC_ID, resolve_env_id
 from envs.common import PatientState
 from envs.dynamic import DynamicConfig, DynamicEnv
 from envs.kinematic import KinematicConfig, KinematicEnv
 from envs.patients import PatientProfile, load_patient
+from neuromorphic_coproc.image import IMAGE_METADATA_ENV
 from envs.physics import (
     cuff_forces,
     dynamic_gravity_torque,
@@ -52,15 +54,16 @@ from envs.physics import (
 class EnvKind(enum.Enum):
     """Which environment an actor was trained on (and so which observation and command mapping it needs)."""
 
-    KINEMATIC = "NeuRehab/Kinematic-v0"
-    DYNAMIC = "NeuRehab/Dynamic-v0"
+    KINEMATIC = KINEMATIC_ID
+    DYNAMIC = DYNAMIC_ID
 
     @classmethod
     def from_image_metadata(cls, metadata: dict[str, Any]) -> EnvKind:
-        """The kind an image was exported for (its ``metadata.env``); ``ValueError`` names an unknown env."""
-        env = str(metadata.get("env", ""))
+        """The kind an image was exported for (its ``metadata.env``, an id or ``kenv``/``denv`` as
+        :func:`envs.resolve_env_id` reads it); ``ValueError`` names an unknown env."""
+        env = str(metadata.get(IMAGE_METADATA_ENV, ""))
         for kind in cls:
-            if kind.value == env or kind.name.lower()[:1] + "env" == env.lower():
+            if kind.value == resolve_env_id(env):
                 return kind
         raise ValueError(
             f"the actor image was exported for env {env!r}; the wheelchair runs actors for "

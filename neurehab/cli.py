@@ -93,8 +93,8 @@ DOCK_SUBCOMMANDS: dict[str, SubCommand] = {
     "sessions": SubCommand("dock.station.cli", "sessions_main", "list uploaded sessions"),
     "export-telemetry": SubCommand("dock.station.cli", "export_telemetry_main", "export per-step telemetry (csv, parquet)"),
     "flash": SubCommand("dock.station.cli", "flash_main", "queue a signed image for a wheelchair's next docking"),
-    "finetune": SubCommand("dock.finetune.device", "main", "fine-tune a device's actor from its telemetry; sign and queue it"),
-    "fit-critics": SubCommand("dock.finetune.critic_fit", "main", "fit critics to an actor shipped without them (for finetune)"),
+    "finetune": SubCommand("dock.finetune.cli", "main", "fine-tune a device's actor from its telemetry; sign and queue it"),
+    "fit-critics": SubCommand("dock.finetune.cli", "fit_critics_main", "fit critics to an actor shipped without them (for finetune)"),
 }
 
 

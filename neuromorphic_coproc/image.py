@@ -129,6 +129,18 @@ EARLY_EXIT_FORMAT: int = 2
 """The first format whose description holds ``early_exit``."""
 READOUT_FORMAT: int = 3
 """The first format whose description holds ``readout``."""
+#: metadata keys the dock writes into every image it exports and the wheelchair reads back (``metadata`` of the
+#: network description maps strings to strings; these are the agreed keys, any others are notes for people):
+#: the env id the actor was trained on (a Gymnasium id, or ``kenv``/``denv``: ``envs.resolve_env_id``)
+IMAGE_METADATA_ENV = "env"
+#: the training algorithm (``hsac``, ``ssac``)
+IMAGE_METADATA_ALGO = "algo"
+#: the run folder's name the actor came from
+IMAGE_METADATA_RUN = "run"
+#: a fine-tuned image's device and the fitted patient's kind
+IMAGE_METADATA_DEVICE = "device"
+IMAGE_METADATA_PATIENT = "patient"
+
 HEADER_STRUCT = struct.Struct("<IHHIIBBHIII")
 HEADER_SIZE: int = HEADER_STRUCT.size
 FLAG_INT8: int = 1 << 0

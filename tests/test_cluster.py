@@ -125,7 +125,7 @@ def test_finetune_fans_out_one_task_per_device_and_names_a_failing_one(tmp_path,
 
 
 def test_finetune_ray_address_needs_all(tmp_path, capsys):
-    from dock.finetune.device import main as finetune_main
+    from dock.finetune.cli import main as finetune_main
 
     with pytest.raises(SystemExit) as exc:
         finetune_main(["--device", "wc-a", "--db", str(tmp_path / "d"), "--key", "k", "--ray-address", "local"])

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import envs
-from dock.image.closed_loop import ENV_METADATA_KEY, ImageRunError, Inference, check_env, run_image_closed_loop
+from neuromorphic_coproc.image import IMAGE_METADATA_ENV
+from dock.image.closed_loop import ImageRunError, Inference, check_env, run_image_closed_loop
 from neurehab.cli import main as neurehab
 from neuromorphic_coproc import Emulator, NeuronKind, Quantisation, SigningKey, SpikingActorSpec, build_image, load_image
 from neuromorphic_coproc.keys import generate_keypair, save_keypair
@@ -27,7 +28,7 @@ def _kenv_spec(metadata: dict[str, str]) -> SpikingActorSpec:
 
 
 KEY = SigningKey.generate()
-IMAGE = build_image(_kenv_spec({ENV_METADATA_KEY: envs.KINEMATIC_ID}), Quantisation.INT8, KEY,
+IMAGE = build_image(_kenv_spec({IMAGE_METADATA_ENV: envs.KINEMATIC_ID}), Quantisation.INT8, KEY,
                     calibration=np.random.default_rng(0).uniform(0, 1, (64, 5)).astype(np.float32))
 
 
@@ -86,7 +87,7 @@ def image_file(tmp_path: Path) -> tuple[Path, Path]:
     pem, _ = generate_keypair()
     _, pub = save_keypair(tmp_path / "dock", pem)
     img = tmp_path / "kenv.img"
-    img.write_bytes(build_image(_kenv_spec({ENV_METADATA_KEY: envs.KINEMATIC_ID}), Quantisation.FLOAT32, SigningKey.from_file(tmp_path / "dock")))
+    img.write_bytes(build_image(_kenv_spec({IMAGE_METADATA_ENV: envs.KINEMATIC_ID}), Quantisation.FLOAT32, SigningKey.from_file(tmp_path / "dock")))
     return img, pub
 
 

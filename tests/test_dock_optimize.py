@@ -28,7 +28,7 @@ from dock.spttq.sweep import (
     run_sweep,
 )
 from dock.spttq.cli import main as optimize_main
-from dock.spttq.cli import read_choice
+from dock.train.run_folder import read_choice
 from dock.spttq.pricing import AffinePricing
 from dock.spttq.rules import (
     ChoiceError,

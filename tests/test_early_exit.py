@@ -219,7 +219,8 @@ def test_choose_early_exit_takes_the_fewest_time_steps_within_delta():
 
 def test_export_and_optimize_cli_with_an_early_exit(tmp_path, capsys):
     from dock.cli import export_main, keygen_main, train_main
-    from dock.spttq.cli import ChoiceFileError, main as optimize_main, read_choice
+    from dock.spttq.cli import main as optimize_main
+    from dock.train.run_folder import ChoiceFileError, read_choice
 
     run = tmp_path / "hsac"
     assert train_main(["--env", "kenv", "--algo", "hsac", "--config", "smoke", "--steps", "60", "--out", str(run),

@@ -106,7 +106,7 @@ def test_a_finished_run_keeps_its_critics_and_a_fine_tune_continues_them(tmp_pat
 
     from dock.train.checkpoint import load_checkpoint
     from dock.train.config import Algo, load_train_config
-    from dock.finetune.device import actor_from_run
+    from dock.train.run_folder import actor_from_run
     from dock.train.run_folder import CRITICS_FILE, critics_bytes
     from dock.train.sac import Trainer
     from dock.finetune.training import train_candidate
@@ -148,7 +148,7 @@ def test_the_shipped_generic_actor_has_critics_that_fit_its_networks(tmp_path: P
     critics of the artifact's own config, and ``actor_from_run`` hands it to the store."""
     from dock.train.checkpoint import load_checkpoint
     from dock.train.config import Algo, load_train_config
-    from dock.finetune.device import actor_from_run
+    from dock.train.run_folder import actor_from_run
     from dock.train.run_folder import CRITICS_FILE, read_run_config
     from dock.train.sac import Trainer
 

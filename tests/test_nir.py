@@ -224,7 +224,7 @@ def test_shipped_nir_files_load_with_nir_read(run: str) -> None:
 def test_shipped_nir_round_trip_gives_the_images_actions(tmp_path: Path, key: Path, run: str) -> None:
     """export → .nir (shipped) → import-nir → image: the same signed bytes as the run's own export, float32 and
     int8 (given the export's calibration observations), so the emulator gives the same actions."""
-    from dock.image.export import _calibration_observations, export_run
+    from dock.image.export import calibration_observations, export_run
     from dock.image.nir_crosscheck import record_observations
     from dock.train.run_folder import load_actor
 
@@ -235,7 +235,7 @@ def test_shipped_nir_round_trip_gives_the_images_actions(tmp_path: Path, key: Pa
         calibration = None
         if quant is Quantisation.INT8:
             actor, _meta, env = load_actor(run_dir)
-            calibration = _calibration_observations(actor, env, 2)
+            calibration = calibration_observations(actor, env, 2)
         imported = tmp_path / f"imported-{quant.value}.img"
         import_nir(run_dir / "actor.nir", imported, key, quant, calibration=calibration)
         assert imported.read_bytes() == original.read_bytes(), quant

@@ -13,13 +13,11 @@ from safetensors.torch import load_file
 import envs
 from dock.cli import select_main, train_main
 from dock.train.config import EVAL_SEED
+from dock.train.run_folder import SELECTION_FILE, critics_history_path, history_path
 from dock.train.selection import (
-    SELECTION_FILE,
     VALIDATION_SEED,
     SelectionError,
     best_of,
-    critics_history_path,
-    history_path,
     kept_actors,
     select_actor,
     validate,

@@ -2,7 +2,7 @@
 
 :func:`run_train_job` is what a worker runs. It makes exactly the files ``neurehab train``, ``neurehab
 evaluate`` and ``neurehab optimize`` make by hand, with the same code (:class:`dock.train.sac.Trainer`,
-:func:`dock.train.evaluation.evaluate`, :func:`dock.spttq.cli.main`), so a run made through a sweep is
+:func:`dock.train.evaluation.evaluate`, :func:`dock.spttq.optimise.optimise`), so a run made through a sweep is
 bit-identical to ``neurehab train --env E --algo A --config C --seed S [--steps N] --out RUN`` on CPU when both
 train with the same torch threads (the shipped ``cpu`` and ``smoke`` configs pin one).
 
@@ -30,10 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from dock.cluster.spec import TrainJob
+from dock.train.run_folder import EVAL_FILE, JOB_FILE, LOG_FILE
 
-JOB_FILE = "sweep-job.json"
-LOG_FILE = "job.log"
-EVAL_FILE = "eval.json"
 
 
 class JobStatus(enum.Enum):
@@ -159,25 +157,19 @@ def evaluate_step(job: TrainJob) -> dict[str, Any]:
 
 
 def optimize_step(job: TrainJob) -> dict[str, Any] | None:
-    """``neurehab optimize RUN --no-plots`` with the spec's episodes (spiking actors); its choice, or None when
-    nothing met the threshold (exit 1: the sweep is written, no choice)."""
-    from dock.spttq.cli import CHOICE_FILE, SPTTQ_DIR
-    from dock.spttq.cli import main as optimize_main
+    """``neurehab optimize RUN --no-plots`` with the spec's episodes, cut-offs and episode cap (spiking actors),
+    through the optimiser's library entry :func:`dock.spttq.optimise.optimise`; its choice. A sweep that
+    nothing meets is a :class:`JobError` (the sweep is written, no choice)."""
+    from dock.spttq.optimise import OptimiseOptions, optimise
 
     opt = job.optimize
     if opt is None:
         return None
-    argv = [str(job.run_dir), "--episodes", str(opt.episodes), "--no-plots", "--no-progress"]
-    if opt.max_steps:
-        argv += ["--max-steps", str(opt.max_steps)]
-    if opt.cutoffs:
-        argv += ["--cutoffs", ",".join(map(str, opt.cutoffs))]
-    rc = optimize_main(argv)
-    if rc == 2:
-        raise JobError(Stage.OPTIMIZE, f"neurehab optimize {' '.join(argv)} refused the run (exit 2; see the log)")
-    if rc != 0:
-        return None
-    doc = json.loads((job.run_dir / SPTTQ_DIR / CHOICE_FILE).read_text(encoding="utf-8"))
+    result = optimise(job.run_dir, OptimiseOptions(episodes=opt.episodes, cutoffs=opt.cutoffs or None,
+                                                   max_steps=opt.max_steps or None, plots=False, progress=False))
+    if result.choice is None:
+        raise JobError(Stage.OPTIMIZE, f"the optimiser chose nothing for {str(job.run_dir)!r}: {result.refusal}")
+    doc = result.doc
     return {"neuron": doc["neuron"], "tau": doc["tau"], "rule": doc["rule"], "T": doc["T"]}
 
 

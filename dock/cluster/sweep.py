@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from dock.cluster.executor import Executor, Need, Outcome, Task, run_jobs
-from dock.cluster.jobs import LOG_FILE, JobStatus, run_train_job
+from dock.cluster.jobs import JobStatus, run_train_job
+from dock.train.run_folder import LOG_FILE
 from dock.cluster.spec import SweepSpec
 
 RESULTS_FILE = "sweep.json"

@@ -1,6 +1,6 @@
 """Critics for an actor shipped without them: soft policy evaluation of the frozen actor.
 
-``neurehab dock fit-critics RUN_DIR [--steps N] [--seed S]`` writes ``RUN_DIR/critics.safetensors`` for a run
+``neurehab dock fit-critics RUN_DIR [--steps N] [--seed S]`` (:mod:`dock.finetune.cli`) writes ``RUN_DIR/critics.safetensors`` for a run
 whose training critics were not kept (the shipped actors of ``dock/artifacts`` predate the critics file). A
 fine-tune continues an actor's critics (:mod:`dock.finetune.training`): from new ones, three thousand steps of
 one patient are not enough to learn the values first, and the actor, moved by critics that do not know it,
@@ -25,15 +25,11 @@ touched; the fit's own metrics go to a scratch directory that is removed afterwa
 
 from __future__ import annotations
 
-import argparse
-import json
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
-from envs.config import seed_arg
 
 #: environment steps of policy evaluation by default: 40 KENV episodes of 750 steps, the run's own length
 DEFAULT_STEPS = 30_000
@@ -52,9 +48,8 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
     Returns the fit's summary: steps, the last critic loss, α, and the mean return of the episodes it ran."""
     from dock.train.checkpoint import load_checkpoint, load_module
     from dock.train.config import Algo, load_train_config
-    from dock.finetune.device import _last_alpha
     from dock.finetune.training import policy_action
-    from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE, read_run_config
+    from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE, last_alpha, read_run_config
     from dock.train.sac import Trainer
 
     run_dir = Path(run_dir)
@@ -62,7 +57,7 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
     if not (run_dir / ACTOR_FILE).is_file():
         raise CriticFitError(f"{str(run_dir)!r} has no {ACTOR_FILE}: finish its training first")
     train = dict(meta["train"])
-    alpha = _last_alpha(run_dir / "metrics.csv")
+    alpha = last_alpha(run_dir)
     # updates start once a batch is there; the buffer holds the whole fit
     train.update(total_steps=steps, buffer_size=max(steps, int(train["batch_size"])), learning_starts=int(train["batch_size"]),
                  checkpoint_every=steps, autotune=False, **({"alpha": alpha} if alpha is not None else {}))
@@ -89,30 +84,3 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
                 "recent_return": summary["recent_return"]}
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-
-
-def main(argv: list[str]) -> int:
-    """``neurehab dock fit-critics RUN_DIR [--steps N] [--seed S]``: one JSON line, exit 0; 2 on bad input."""
-    from dock.cli_args import positive_int
-    from envs.config import ConfigError
-
-    prog = "neurehab dock fit-critics"
-    ap = argparse.ArgumentParser(prog=prog, description="Fit critics to a trained actor that was shipped without "
-                                 "them (soft policy evaluation, the actor frozen), so that 'neurehab dock finetune' "
-                                 "can continue them.")
-    ap.add_argument("run", type=Path, metavar="RUN_DIR", help="a finished training run (e.g. dock/artifacts/kenv-hsac-s1)")
-    ap.add_argument("--steps", type=positive_int, default=DEFAULT_STEPS, help=f"environment steps (default {DEFAULT_STEPS})")
-    ap.add_argument("--seed", type=seed_arg, default=1, help="seed of the evaluation episodes (default 1)")
-    ap.add_argument("--explore", type=float, default=DEFAULT_EXPLORE,
-                    help=f"fraction of steps with a uniform random action (default {DEFAULT_EXPLORE:g})")
-    ap.add_argument("--progress", action="store_true", help="a progress bar on stderr")
-    ns = ap.parse_args(argv)
-    if not 0.0 <= ns.explore <= 1.0:
-        ap.error(f"--explore {ns.explore}: give a fraction in [0, 1]")
-    try:
-        doc = fit_critics(ns.run, ns.steps, ns.seed, ns.explore, ns.progress)
-    except (ConfigError, CriticFitError) as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(doc))
-    return 0

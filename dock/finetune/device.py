@@ -37,29 +37,41 @@ image ``DEVICE-ftN.img``.
 
 from __future__ import annotations
 
-import hashlib
 import json
-import math
+import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import gymnasium as gym
 import numpy as np
+import torch
 import yaml
 
-from dock.finetune.training import FinetuneConfig, GateResult, gate, train_candidate
 from dock.finetune.patient_fit import (FitError, PatientFit, Repetition, dynamic_repetitions, fit_patient, predicted_torque,
-                              profile_error, repetitions)
-from dock.station.store import Store, StoreError
-from envs.config import to_dict, validate
+                                       profile_error, repetitions)
+from dock.finetune.training import FinetuneConfig, GateResult, gate, train_candidate
+from dock.image.export import actor_to_spec, calibration_observations
+from dock.spttq.optimise import OptimiseOptions, optimise
+from dock.station.flash import queue_image
+from dock.station.store import Store
+from dock.train.config import Algo
+from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, FINETUNE_FILE, RUN_CONFIG, RunActor, actor_from_run,
+                                   critics_bytes, json_safe)
 from envs import DYNAMIC_ID as DENV_ID
 from envs import KINEMATIC_ID as KENV_ID
 from envs import resolve_env_id
+from envs.config import to_dict, validate
 from envs.dynamic import DynamicConfig
 from envs.kinematic import KinematicConfig, KinematicEnv
 from envs.replay import DynamicPricer
-from envs.patients import PatientKind, PatientProfile, load_patient
+from neuromorphic_coproc.image import (IMAGE_METADATA_ALGO, IMAGE_METADATA_DEVICE, IMAGE_METADATA_ENV, IMAGE_METADATA_PATIENT,
+                                        IMAGE_METADATA_RUN, ImageVersion, build_image)
+from neuromorphic_coproc.keys import SigningKey, key_id_hex
+from neuromorphic_coproc.network import NeuronKind
+from neuromorphic_coproc.quant import Quantisation
+from envs.patients import PatientProfile, load_patient, shipped_profiles
 
 #: Uploaded records read for one fine-tune (the newest; the replay buffer holds the transitions made of them).
 MAX_ROWS = 30_000
@@ -197,47 +209,8 @@ def env_support(env_id: str) -> EnvSupport | None:
 
 
 # ------------------------------------------------------------------------------------------------ the actor
-class RunActor(NamedTuple):
-    """What the store keeps of a training run for fine-tuning: its config text, actor and (if kept) critics bytes."""
-
-    run_config: str
-    weights: bytes
-    critics: bytes | None
-
-
-def actor_from_run(run_dir: Path) -> RunActor:
-    """A run directory's ``config.yaml`` text (with the run's last α added as ``final_alpha``), actor bytes, and
-    critics bytes (:func:`dock.train.run_folder.critics_bytes`: ``None`` for a run shipped without them)."""
-    from dock.train.run_folder import ACTOR_FILE, critics_bytes, read_run_config
-
-    run_dir = Path(run_dir)
-    meta = read_run_config(run_dir)  # ConfigError naming the file if it is not a run
-    weights_path = run_dir / ACTOR_FILE
-    if not weights_path.is_file():
-        raise FinetuneError(f"{str(run_dir)!r} has no {ACTOR_FILE}: finish its training first ('neurehab train --resume {run_dir}')")
-    alpha = _last_alpha(run_dir / "metrics.csv")
-    if alpha is not None:
-        meta["final_alpha"] = alpha
-    return RunActor(yaml.safe_dump(meta, sort_keys=False), weights_path.read_bytes(), critics_bytes(run_dir))
-
-
-def _last_alpha(path: Path) -> float | None:
-    import csv
-
-    if not path.is_file():
-        return None
-    rows = list(csv.DictReader(path.open()))
-    try:
-        a = float(rows[-1]["alpha"]) if rows else math.nan
-    except (KeyError, ValueError):
-        return None
-    return a if math.isfinite(a) and a > 0 else None
-
-
 def next_version(store: Store, device_id: str, active_version: str | None) -> str:
     """One build above the highest version the device runs or was sent."""
-    from neuromorphic_coproc.image import ImageVersion
-
     versions = [ImageVersion.parse(active_version)] if active_version else [ImageVersion()]
     versions += [ImageVersion.parse(j.version) for j in store.jobs(device_id)]
     v = max(versions)
@@ -264,20 +237,6 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     :class:`FinetuneError` (one line naming what is missing), :class:`~dock.station.store.StoreError`, and the
     exporter's errors for a bad key.
     """
-    import gymnasium as gym
-    import torch
-
-    from dock.train.config import Algo
-    from dock.image.export import _calibration_observations, actor_to_spec
-    from dock.image.closed_loop import ENV_METADATA_KEY
-    from dock.spttq.sweep import run_sweep
-    from dock.spttq.rules import Rule, choice_document, choose
-    from dock.train.run_folder import ACTOR_FILE, critics_bytes
-    from neuromorphic_coproc.image import ImageVersion, build_image
-    from neuromorphic_coproc.keys import SigningKey, key_id_hex
-    from neuromorphic_coproc.network import NeuronKind
-    from neuromorphic_coproc.quant import Quantisation
-
     if steps < 1:
         raise FinetuneError(f"--steps {steps} must be at least 1")
     key = Path(key)
@@ -294,7 +253,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
         if actor_dir is None:
             raise FinetuneError(f"the dock has no actor for device {device_id!r}'s active image {device.active_sha256[:12]}; "
                                 "pass --actor RUN_DIR (the run it was exported from, e.g. dock/artifacts/kenv-hsac-s1)")
-        run = actor_from_run(actor_dir)
+        run = actor_from_run(actor_dir)  # ConfigError naming the folder if it is not a finished run
         store.add_actor(device.active_sha256, run.run_config, run.weights, critics=run.critics, source=str(actor_dir))
         record = store.actor(device.active_sha256)
         assert record is not None
@@ -324,7 +283,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     # -- training (dock.finetune.training): conservative continuation of the actor with the fitted patient
     n = len(store.finetunes(device_id)) + 1
     run_dir = Path(out_dir) / f"{device_id}-ft{n}"
-    while (run_dir / "checkpoint.safetensors").exists():  # an earlier attempt that was not recorded
+    while (run_dir / CHECKPOINT_FILE).exists():  # an earlier attempt that was not recorded
         n += 1
         run_dir = Path(out_dir) / f"{device_id}-ft{n}"
     cfg = replace(config or FinetuneConfig(), steps=steps,
@@ -339,93 +298,61 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
                                                  critics=record.critics)
     stage(f"{device_id}: gating the candidate against the current actor on the fitted patient")
     verdict = gate(trainer.actor, current, fit.profile, cfg, force=force, env_id=env_id)
-    doc = {"fit": fit.as_dict(), "fit_error": fit_err, "train": _json_safe(summary), "config": to_dict(cfg),
+    doc = {"fit": fit.as_dict(), "fit_error": fit_err, "train": json_safe(summary), "config": to_dict(cfg),
            "gate": asdict(verdict), "transitions_seeded": len(transitions), "critic_warmup": trainer.actor_frozen_until,
            "run_dir": str(run_dir)}
     if not verdict.accepted:  # recorded (its telemetry is used), nothing queued: the device keeps its actor
         fid = store.record_finetune(device_id, device.active_sha256, device.active_sha256, None, upto, len(rows), steps,
-                                    seed, _json_safe(doc))
-        (run_dir / "finetune.json").write_text(json.dumps(_json_safe({"device_id": device_id, "finetune_id": fid, **doc}), indent=2))
+                                    seed, json_safe(doc))
+        (run_dir / FINETUNE_FILE).write_text(json.dumps(json_safe({"device_id": device_id, "finetune_id": fid, **doc}), indent=2))
         return FinetuneResult(device_id, fid, device.active_sha256, device.active_sha256, device.active_version or "", None,
                               str(run_dir), "", len(rows), len(transitions), upto, steps, seed, fit.as_dict(), fit_err,
-                              "", 0, _json_safe(summary), asdict(verdict))
-    train = {**meta["train"], **yaml.safe_load((run_dir / "config.yaml").read_text())["train"]}
+                              "", 0, json_safe(summary), asdict(verdict))
+    train = {**meta["train"], **yaml.safe_load((run_dir / RUN_CONFIG).read_text())["train"]}
 
     # -- SPTTQ on the trained actor, then the image
     torch.set_num_threads(1)
     stage(f"{device_id}: SPTTQ sweep of the trained actor ({cfg.optimize_episodes} episode(s) per cut-off)")
-    sweep = run_sweep(run_dir, episodes=cfg.optimize_episodes, seed=10_000 + seed, cutoffs=optimize_cutoffs,
-                      max_steps=optimize_max_steps, progress=progress)
-    choice = choose(sweep.rows, Rule.SMALLEST)
-    (run_dir / "spttq").mkdir(exist_ok=True)
-    (run_dir / "spttq" / "choice.json").write_text(json.dumps(_json_safe(choice_document(
-        choice, sweep.rows, {"run": str(run_dir), "episodes": cfg.optimize_episodes, "source": "neurehab dock finetune"})), indent=2))
+    optimised = optimise(run_dir, OptimiseOptions(episodes=cfg.optimize_episodes, seed=10_000 + seed, cutoffs=optimize_cutoffs,
+                                                  max_steps=optimize_max_steps, plots=False, progress=progress,
+                                                  extra={"source": "neurehab dock finetune"}))
+    if optimised.choice is None:
+        raise FinetuneError(f"device {device_id!r}: the SPTTQ sweep chose nothing ({optimised.refusal})")
+    choice = optimised.choice
     actor = trainer.actor.eval()
     neuron, tau = NeuronKind(choice.neuron.value), int(choice.tau)
     version = next_version(store, device_id, device.active_version)
-    spec = actor_to_spec(actor, neuron, tau, {ENV_METADATA_KEY: env_id, "algo": algo.value, "run": run_dir.name,
-                                              "device": device_id, "patient": fit.profile.kind.value})
+    spec = actor_to_spec(actor, neuron, tau, {IMAGE_METADATA_ENV: env_id, IMAGE_METADATA_ALGO: algo.value,
+                                              IMAGE_METADATA_RUN: run_dir.name, IMAGE_METADATA_DEVICE: device_id,
+                                              IMAGE_METADATA_PATIENT: fit.profile.kind.value})
     stage(f"{device_id}: calibrating, building and signing the int8 image ({neuron.value} τ = {tau}, version {version})")
     calib_env = gym.make(env_id, patient=fit.profile)
-    calibration = _calibration_observations(actor, calib_env, 2)
-    calib_env.close()
+    try:
+        calibration = calibration_observations(actor, calib_env, 2)
+    finally:
+        calib_env.close()
     data = build_image(spec, Quantisation.INT8, signing_key, version=ImageVersion.parse(version), calibration=calibration)
     image = run_dir / f"{run_dir.name}.img"
     image.write_bytes(data)
-    sha = hashlib.sha256(data).hexdigest()
 
-    # -- the store: image, its actor, the flash job, the fine-tune's record
+    # -- the store: image, its actor, the flash job (the station's one queueing), the fine-tune's record
     meta_out = dict(meta)
     meta_out.update(train=yaml.safe_load(yaml.safe_dump(dict(train))), final_alpha=trainer.alpha,
                     patient=json.loads(json.dumps(fit.as_dict()["profile"])))
-    store.add_image(sha, data, version, key_id_hex(signing_key.public_key), str(image))
-    store.add_actor(sha, yaml.safe_dump(meta_out, sort_keys=False), (run_dir / ACTOR_FILE).read_bytes(),
-                    parent_sha256=device.active_sha256, source=str(run_dir), critics=critics_bytes(run_dir))
-    job = store.queue_flash(device_id, sha)
+    tuned = RunActor(yaml.safe_dump(meta_out, sort_keys=False), (run_dir / ACTOR_FILE).read_bytes(), critics_bytes(run_dir))
+    sha, job = queue_image(store, device_id, data, version=version, key_id=key_id_hex(signing_key.public_key),
+                           source=str(image), actor=tuned, actor_source=str(run_dir), parent_sha256=device.active_sha256)
     doc.update(neuron=neuron.value, tau=tau, version=version, image=str(image))
-    fid = store.record_finetune(device_id, device.active_sha256, sha, job, upto, len(rows), steps, seed, _json_safe(doc))
-    (run_dir / "finetune.json").write_text(json.dumps(_json_safe({"device_id": device_id, "finetune_id": fid, **doc}), indent=2))
+    fid = store.record_finetune(device_id, device.active_sha256, sha, job, upto, len(rows), steps, seed, json_safe(doc))
+    (run_dir / "finetune.json").write_text(json.dumps(json_safe({"device_id": device_id, "finetune_id": fid, **doc}), indent=2))
     return FinetuneResult(device_id, fid, device.active_sha256, sha, version, job, str(run_dir), str(image), len(rows),
-                          len(transitions), upto, steps, seed, fit.as_dict(), fit_err, neuron.value, tau, _json_safe(summary),
+                          len(transitions), upto, steps, seed, fit.as_dict(), fit_err, neuron.value, tau, json_safe(summary),
                           asdict(verdict))
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (np.floating, np.integer)):
-        return _json_safe(value.item())
-    return value
-
-
-def finetune_all(store: Store, *, steps: int, seed: int, out_dir: Path, key: Path, **kw: Any
-                 ) -> list[FinetuneResult | FinetuneError]:
-    """:func:`finetune_device` for every device with telemetry stored since its last fine-tune, one after
-    another (a failing device is reported, the others still run). A cluster executor can fan the same
-    per-device calls out instead."""
-    results: list[FinetuneResult | FinetuneError] = []
-    for device_id in store.devices_with_new_telemetry():
-        try:
-            args = dict(kw)
-            if args.get("true_patient") is None:
-                args["true_patient"] = label_patient(store, device_id)
-            results.append(finetune_device(store, device_id, steps=steps, seed=seed, out_dir=out_dir, key=key, **args))
-        except (ValueError, StoreError) as exc:  # FinetuneError, a bad run config, an export refusal
-            results.append(FinetuneError(f"{device_id}: {exc}"))
-    return results
 
 
 def label_patient(store: Store, device_id: str) -> str | None:
     """A shipped patient profile named in the device's label as ``patient NAME`` (a simulated wheelchair's
     patient, recorded at ``add-device --label``), else None."""
-    import re
-
-    from envs.patients import shipped_profiles
-
     device = store.device(device_id)
     m = re.search(r"\bpatient[ :=]+([A-Za-z0-9_-]+)", device.label if device else "")
     return m.group(1) if m and m.group(1) in shipped_profiles() else None
@@ -446,94 +373,3 @@ def summary_line(r: FinetuneResult) -> str:
     if not r.accepted:
         return head + verdict
     return head + f"{verdict}; {r.neuron} τ = {r.tau} image {r.version} queued (job {r.job_id})"
-
-
-# ------------------------------------------------------------------------------------------------ the command
-def main(argv: list[str]) -> int:
-    """``neurehab dock finetune (--device ID | --all) --db FILE|URL --key KEY [--steps N] [--seed S] …``.
-
-    Prints one JSON line per fine-tuned device (:meth:`FinetuneResult.as_dict`). Exit codes: 0 done (``--all``
-    with nothing new: 0, saying so), 1 a device of ``--all`` failed (the others still ran), 2 usage error.
-    """
-    import argparse
-    import sys
-
-    from dock.cli_args import positive_int
-    from dock.station.cli import _db_arg, _device_id
-    from dock.progress import Stages
-    from envs.config import ConfigError
-
-    prog = "neurehab dock finetune"
-    defaults = FinetuneConfig()
-    ap = argparse.ArgumentParser(prog=prog, description="Fine-tune a wheelchair's actor for its patient from the "
-                                 "uploaded telemetry, optimise (SPTTQ), sign and queue the image for its next docking.")
-    which = ap.add_mutually_exclusive_group(required=True)
-    which.add_argument("--device", type=_device_id, help="the wheelchair's device id")
-    which.add_argument("--all", action="store_true", help="every device with telemetry stored since its last fine-tune")
-    _db_arg(ap)
-    ap.add_argument("--key", type=Path, required=True, help="the dock's private key (from 'neurehab keygen'); "
-                    "the wheelchair must trust KEY.pub (--trusted-key)")
-    ap.add_argument("--steps", type=positive_int, default=defaults.steps, help=f"environment steps of training (default {defaults.steps})")
-    ap.add_argument("--seed", type=int, default=1, help="training seed (default 1)")
-    ap.add_argument("--out", type=Path, default=Path("runs") / "finetune", help="where runs and images go (default runs/finetune)")
-    ap.add_argument("--actor", type=Path, default=None, metavar="RUN_DIR",
-                    help="the run the device's active image came from, if the dock does not know it yet")
-    ap.add_argument("--true-patient", default=None, metavar="PROFILE",
-                    help="simulated patients: the true profile (shipped name or YAML) to report the fit error "
-                    "against (default: a shipped name in the device's label as 'patient NAME', if any)")
-    ap.add_argument("--critic-warmup", type=int, default=None, metavar="N",
-                    help=f"steps with the actor frozen first (default {defaults.critic_warmup_fraction:g} of --steps with the "
-                    f"actor's critics, {defaults.new_critics_warmup_fraction:g} with new ones)")
-    ap.add_argument("--optimize-episodes", "--episodes", dest="optimize_episodes", type=positive_int,
-                    default=defaults.optimize_episodes,
-                    help=f"SPTTQ episodes per cut-off (default {defaults.optimize_episodes})")
-    ap.add_argument("--gate-episodes", type=positive_int, default=defaults.gate_episodes, metavar="N",
-                    help=f"episodes per actor on the fitted patient for the acceptance gate (default {defaults.gate_episodes})")
-    ap.add_argument("--force", action="store_true", help="queue the fine-tuned image even if the gate would keep the current actor")
-    ap.add_argument("--optimize-max-steps", type=positive_int, default=None, metavar="N",
-                    help="cap SPTTQ episodes at N RL steps (quick checks)")
-    ap.add_argument("--progress", action="store_true", help="progress bars on stderr")
-    ap.add_argument("--ray-address", default=None, metavar="ADDR", help="--all: one task per device on this Ray "
-                    "cluster ('local': a Ray on this machine; pip install 'neurehab[cluster]'); see dock/cluster/fanout.py")
-    ns = ap.parse_args(argv)
-    if ns.ray_address is not None and not ns.all:
-        ap.error("--ray-address fans out --all; one --device runs here")
-    if ns.critic_warmup is not None and ns.critic_warmup < 0:
-        ap.error(f"--critic-warmup {ns.critic_warmup} must be 0 or more")
-    kw = dict(steps=ns.steps, seed=ns.seed, out_dir=ns.out, key=ns.key, actor_dir=ns.actor, true_patient=ns.true_patient,
-              critic_warmup=ns.critic_warmup, optimize_episodes=ns.optimize_episodes,
-              optimize_max_steps=ns.optimize_max_steps, progress=ns.progress, force=ns.force,
-              config=replace(defaults, gate_episodes=ns.gate_episodes))
-    try:
-        if ns.true_patient is not None:
-            load_patient(ns.true_patient)  # a bad name is a usage error before any work
-        with Store(ns.db, create=False) as store:
-            if ns.all:
-                if ns.ray_address is None:
-                    results = finetune_all(store, **kw, on_stage=Stages(prog))
-                else:
-                    from dock.cluster.fanout import finetune_fanout
-
-                    results = finetune_fanout(ns.db, store.devices_with_new_telemetry(), ns.ray_address, **kw)
-                if not results:
-                    print(f"{prog}: no device has telemetry stored since its last fine-tune", file=sys.stderr)
-                failed = 0
-                for r in results:
-                    if isinstance(r, FinetuneError):
-                        print(f"{prog}: error: {r}", file=sys.stderr)
-                        failed += 1
-                    else:
-                        print(json.dumps(r.as_dict()))
-                return 1 if failed else 0
-            if ns.true_patient is None:
-                kw["true_patient"] = label_patient(store, ns.device)
-            result = finetune_device(store, ns.device, **kw, on_stage=Stages(prog))
-            doc = {**result.as_dict(), "summary": summary_line(result)}
-            if not result.accepted:
-                print(f"{prog}: {GateResult(**result.gate).line()}", file=sys.stderr)
-            (Path(ns.out) / "finetune.json").write_text(json.dumps(doc, indent=2) + "\n")  # the latest, beside the runs
-            print(json.dumps(doc))
-    except (FinetuneError, StoreError, ConfigError, ValueError, OSError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
-    return 0

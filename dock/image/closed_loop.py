@@ -32,12 +32,9 @@ import numpy.typing as npt
 import envs
 from envs.episode import run_episode
 from neuromorphic_coproc.emulator import Accumulation, InferenceResult
+from neuromorphic_coproc.image import IMAGE_METADATA_ENV
 from neuromorphic_coproc.interface import Coprocessor, ImageSummary
 from neuromorphic_coproc.profiles import ChipProfile
-
-#: the image metadata key under which ``neurehab export`` records the Gymnasium id the actor was trained on
-ENV_METADATA_KEY = "env"
-
 
 class ImageRunError(ValueError):
     """The image cannot run as asked: an unknown environment, mismatched shapes, an image exported for
@@ -199,7 +196,7 @@ def run_image_closed_loop(
     try:
         assert device.image is not None
         # the recorded env first: "exported for kenv, not denv" says more than the shapes that follow from it
-        check_env(device.image.description.get("metadata", {}).get(ENV_METADATA_KEY), env_id, force_env)
+        check_env(device.image.description.get("metadata", {}).get(IMAGE_METADATA_ENV), env_id, force_env)
         obs_shape, act_shape = env.observation_space.shape, env.action_space.shape
         if obs_shape != (summary.obs_dim,) or act_shape != (summary.act_dim,):
             raise ImageRunError(f"the image expects observations ({summary.obs_dim},) and actions ({summary.act_dim},); "

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dock.image.closed_loop import ENV_METADATA_KEY
 from dock.train.networks import SpikingActor
 from dock.train.run_folder import load_actor
 from dock.train.snn import NeuronKind as TorchNeuronKind
 from envs.episode import run_episode
-from neuromorphic_coproc.image import ImageVersion, build_image, format_for
+from neuromorphic_coproc.image import (IMAGE_METADATA_ALGO, IMAGE_METADATA_ENV, IMAGE_METADATA_RUN, ImageVersion, build_image,
+                                        format_for)
 from neuromorphic_coproc.keys import SigningKey, key_id_hex
 from neuromorphic_coproc.network import EarlyExit, HiddenLayer, NeuronKind, Readout, SpikingActorSpec
 from neuromorphic_coproc.quant import Quantisation
@@ -80,12 +80,12 @@ def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quanti
     stage(f"loading the actor of {Path(run_dir).name}")
     actor, meta, env = load_actor(run_dir)
     kind = NeuronKind(neuron) if neuron is not None else None
-    spec = actor_to_spec(actor, kind, tau, {ENV_METADATA_KEY: str(meta.get("env_id", meta["env"])), "algo": str(meta["algo"]),
-                                            "run": Path(run_dir).name}, early_exit)
+    spec = actor_to_spec(actor, kind, tau, {IMAGE_METADATA_ENV: str(meta.get("env_id", meta["env"])), IMAGE_METADATA_ALGO: str(meta["algo"]),
+                                            IMAGE_METADATA_RUN: Path(run_dir).name}, early_exit)
     calibration = None
     if quant is Quantisation.INT8:
         stage(f"calibrating int8 on {calibration_episodes} episode(s) of {meta.get('env_id', meta['env'])}")
-        calibration = _calibration_observations(actor, env, calibration_episodes)
+        calibration = calibration_observations(actor, env, calibration_episodes)
     stage(f"building and signing the {quant.value} image")
     data = build_image(spec, quant, signing_key, calibration=calibration, version=version)
     stage(f"writing {out}")
@@ -98,7 +98,7 @@ def export_run(run_dir: Path, out: Path, key: Path, quant: Quantisation = Quanti
             "version": str(version), "sha256": hashlib.sha256(data).hexdigest()}
 
 
-def _calibration_observations(actor: SpikingActor, env, episodes: int, max_steps: int = 2000) -> np.ndarray:
+def calibration_observations(actor: SpikingActor, env, episodes: int, max_steps: int = 2000) -> np.ndarray:
     """On-policy observations from a few deterministic Leaky episodes (seeds 50 000, 50 001, …; at most
     ``max_steps`` each): the input range int8 quantisation covers."""
     actor.set_neuron(TorchNeuronKind.LEAKY)

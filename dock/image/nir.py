@@ -11,8 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from dock.image.export import actor_to_spec
-from dock.image.closed_loop import ENV_METADATA_KEY
 from dock.train.run_folder import load_actor
+from neuromorphic_coproc.image import IMAGE_METADATA_ALGO, IMAGE_METADATA_ENV, IMAGE_METADATA_RUN
 from neuromorphic_coproc.network import EarlyExit, NeuronKind
 from neuromorphic_coproc.nir_graph import DEFAULT_DT, LAYOUT_VERSION, spec_to_graph, write_graph
 
@@ -23,8 +23,8 @@ def export_run_nir(run_dir: Path, out: Path, neuron: str | None = None, tau: int
     ``early_exit`` as for an image (:func:`dock.image.export.export_run`): they go into the graph's metadata."""
     actor, meta, _env = load_actor(run_dir)
     kind = NeuronKind(neuron) if neuron is not None else None
-    spec = actor_to_spec(actor, kind, tau, {ENV_METADATA_KEY: str(meta.get("env_id", meta["env"])), "algo": str(meta["algo"]),
-                                            "run": Path(run_dir).name}, early_exit)
+    spec = actor_to_spec(actor, kind, tau, {IMAGE_METADATA_ENV: str(meta.get("env_id", meta["env"])), IMAGE_METADATA_ALGO: str(meta["algo"]),
+                                            IMAGE_METADATA_RUN: Path(run_dir).name}, early_exit)
     path = write_graph(spec_to_graph(spec, dt), out)
     return {"nir": str(path), "bytes": path.stat().st_size, "layout": LAYOUT_VERSION, "dt": dt,
             "neuron": spec.neuron.value, "T": spec.T, "tau": spec.tau, "readout": spec.readout.value,

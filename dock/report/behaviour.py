@@ -190,8 +190,9 @@ def _simulation(sources: list[Source], telemetry: list[Telemetry]) -> tuple[list
             continue
         try:
             from neuromorphic_coproc import load_image
+            from neuromorphic_coproc.image import IMAGE_METADATA_ENV
 
-            env = load_image(tel.image, None).description.get("metadata", {}).get("env")
+            env = load_image(tel.image, None).description.get("metadata", {}).get(IMAGE_METADATA_ENV)
             if env is None or env in done:
                 continue
             traces.append(simulate_image(tel.image, env))

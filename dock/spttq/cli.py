@@ -1,15 +1,6 @@
 """``neurehab optimize RUN_DIR``: sweep a trained spiking actor over cut-offs, choose τ and the neuron, write
-``RUN_DIR/spttq/``; and :func:`read_choice`, how ``neurehab export`` picks that choice up.
-
-Files written (``--out`` moves them)::
-
-    sweep.csv       one row per (neuron, cut-off): the figures of :class:`dock.spttq.rules.SweepRow`
-    choice.json     tau, neuron, delta, rule, rows (every sweep row), chosen (the chosen row's figures), T,
-                    baseline_return, threshold, meets_delta, contiguous, per_neuron, notes, and how it was run
-                    (run, backend, episodes, seed, profile, budget); with ``--early-exit``: early_exit_grid and
-                    early_exit (the chosen (ε, m) row of :func:`dock.spttq.early_exit.choose_early_exit`, or null)
-    behaviour.json  stable points, output variance V(k), spikes per time step, per-episode returns
-    *.png           the figures of :mod:`dock.spttq.plots` (when matplotlib is installed)
+``RUN_DIR/spttq/`` (:func:`dock.spttq.optimise.optimise` says which files; ``neurehab export`` reads the choice
+with :func:`dock.train.run_folder.read_choice`). ``--out`` moves the folder.
 
 Exit codes: 0 a choice was written; 1 nothing meets the budget (the sweep is written, no choice.json; a stale
 one is removed so that ``export`` cannot pick it up); 2 a usage error (one line naming the bad value).
@@ -18,65 +9,23 @@ one is removed so that ``export`` cannot pick it up); 2 a usage error (one line 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import math
 import sys
 from pathlib import Path
-from typing import Any
+
+import gymnasium as gym
 
 from dock.cli_args import positive_int
-from envs.config import seed_arg
+from dock.spttq.budget import BudgetError, load_budget
+from dock.spttq.early_exit import DEFAULT_EPS_GRID, DEFAULT_M_GRID, exit_grid
+from dock.spttq.optimise import OptimiseOptions, optimise
 from dock.spttq.rules import DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_LIMIT, Rule
-
-SPTTQ_DIR = "spttq"
-CHOICE_FILE = "choice.json"
-SWEEP_FILE = "sweep.csv"
-BEHAVIOUR_FILE = "behaviour.json"
-
-
-class ChoiceFileError(ValueError):
-    """A ``choice.json`` that cannot be used (malformed, or for another T)."""
-
-
-def read_choice(run_dir: Path) -> dict[str, Any] | None:
-    """``RUN_DIR/spttq/choice.json`` as ``{"neuron", "tau", "rule", "delta", "path", "early_exit"}``, or None when
-    there is none. ``early_exit`` is ``{"eps", "m", "neuron", "tau"}`` when the sweep chose an early exit that
-    takes fewer time steps per episode than the τ choice (``fewer_time_steps_than_tau``), else None.
-
-    :class:`ChoiceFileError` (one line naming the file) when it is not valid JSON or lacks a valid neuron/tau.
-    """
-    from dock.train.snn import NeuronKind
-
-    path = Path(run_dir) / SPTTQ_DIR / CHOICE_FILE
-    if not path.is_file():
-        return None
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise ChoiceFileError(f"{str(path)!r} is not valid JSON ({exc}); rerun 'neurehab optimize' or delete it") from None
-    neurons = [n.value for n in NeuronKind]
-    if not isinstance(doc, dict) or doc.get("neuron") not in neurons or not isinstance(doc.get("tau"), int) \
-            or isinstance(doc.get("tau"), bool) or doc["tau"] < 1:
-        raise ChoiceFileError(f"{str(path)!r} lacks a valid neuron ({'/'.join(neurons)}) and tau (≥ 1); "
-                              "rerun 'neurehab optimize' or delete it")
-    exit_doc = doc.get("early_exit")
-    early_exit = None
-    if isinstance(exit_doc, dict) and exit_doc.get("fewer_time_steps_than_tau") is True:
-        from neuromorphic_coproc.errors import SpecError
-        from neuromorphic_coproc.network import EarlyExit
-
-        try:
-            EarlyExit(eps=exit_doc.get("eps"), m=exit_doc.get("m"))
-        except SpecError as exc:
-            raise ChoiceFileError(f"{str(path)!r}: early_exit: {exc}; rerun 'neurehab optimize' or delete it") from None
-        if exit_doc.get("neuron") not in neurons or not isinstance(exit_doc.get("tau"), int) or exit_doc["tau"] < 1:
-            raise ChoiceFileError(f"{str(path)!r}: early_exit lacks a valid neuron and tau; rerun 'neurehab optimize' "
-                                  "or delete it")
-        early_exit = {k: exit_doc[k] for k in ("eps", "m", "neuron", "tau")}
-    return {"neuron": doc["neuron"], "tau": doc["tau"], "rule": doc.get("rule"), "delta": doc.get("delta"), "path": str(path),
-            "early_exit": early_exit}
-
+from dock.spttq.sweep import DEFAULT_EPISODES, DEFAULT_STABLE_EPS, Backend, OptimizeError
+from dock.train.checkpoint import CheckpointError
+from dock.train.config import EVAL_SEED
+from dock.train.run_folder import BEHAVIOUR_FILE, CHOICE_FILE, SWEEP_FILE
+from envs.config import ConfigError, seed_arg
+from neuromorphic_coproc.errors import CoprocError
 
 def _unit_interval(text: str) -> float:
     try:
@@ -118,14 +67,6 @@ def _cutoffs(text: str) -> list[int]:
     return values
 
 
-def _write_csv(path: Path, rows) -> None:
-    dicts = [r.as_dict() for r in rows]
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(dicts[0]))
-        writer.writeheader()
-        writer.writerows(dicts)
-
-
 def _table(rows, chosen) -> str:
     head = (f"{'neuron':<7} {'k':>2} {'return':>16} {'length':>7} {'spikes/step':>11} {'ts/episode':>10} "
             f"{'latency µs':>10} {'energy µJ':>9}")
@@ -141,10 +82,6 @@ def _table(rows, chosen) -> str:
 
 
 def main(argv: list[str]) -> int:
-    from dock.train.config import EVAL_SEED
-    from dock.spttq.sweep import DEFAULT_EPISODES, DEFAULT_STABLE_EPS, Backend
-    from dock.spttq.early_exit import DEFAULT_EPS_GRID, DEFAULT_M_GRID, exit_grid
-
     prog = "neurehab optimize"
     ap = argparse.ArgumentParser(
         prog=prog, description="SPTTQ: evaluate a spiking actor at every cut-off k = T..1 with Leaky and SLeaky "
@@ -202,73 +139,32 @@ def main(argv: list[str]) -> int:
     return _run(prog, args, backend, rule)
 
 
-
-
-def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:
-    import gymnasium as gym
-    import torch
-
-    from dock.spttq.budget import BudgetError, load_budget
-    from dock.train.checkpoint import CheckpointError
-    from dock.spttq.sweep import OptimizeError, run_sweep
-    from dock.spttq.rules import ChoiceError, choice_document, choose
-    from envs.config import ConfigError
-    from neuromorphic_coproc.errors import CoprocError
-    from neuromorphic_coproc.profiles import load_profile
-
+def _run(prog: str, args: argparse.Namespace, backend: Backend, rule: Rule) -> int:
     def fail(msg: object, code: int = 2) -> int:
         print(f"{prog}: error: {msg}", file=sys.stderr)
         return code
 
-    # the sweep's products are small: one thread is fastest and leaves the other core to training runs
-    torch.set_num_threads(1)
     try:
         budget = load_budget(args.budget) if args.budget is not None else None
-        profile_name = args.profile or (budget.profile if budget is not None else None) or "loihi"
-        profile = load_profile(profile_name)
-        sweep = run_sweep(args.run_dir, backend=backend, episodes=args.episodes, seed=args.seed, cutoffs=args.cutoffs,
-                          profile=profile, stable_eps=args.stable_eps, max_steps=args.max_steps,
-                          progress=not args.no_progress, exits=args.exits)
+        options = OptimiseOptions(backend=backend, episodes=args.episodes, seed=args.seed, cutoffs=args.cutoffs,
+                                  max_steps=args.max_steps, profile=args.profile, budget=budget, rule=rule, delta=args.delta,
+                                  plateau_z=args.plateau_z, variance_limit=args.variance_limit,
+                                  stable_eps=args.stable_eps, exits=args.exits, plots=not args.no_plots,
+                                  progress=not args.no_progress)
+        result = optimise(args.run_dir, options, args.out)
     except (BudgetError, ConfigError, CheckpointError, OptimizeError, CoprocError, gym.error.Error, OSError) as exc:
         return fail(exc)
-    out = args.out or args.run_dir / SPTTQ_DIR
-    out.mkdir(parents=True, exist_ok=True)
-    _write_csv(out / SWEEP_FILE, sweep.rows)
-    (out / BEHAVIOUR_FILE).write_text(json.dumps(_json_safe(sweep.behaviour), allow_nan=False) + "\n", encoding="utf-8")
-    try:
-        choice = choose(sweep.rows, rule, args.delta, plateau_z=args.plateau_z, variance_limit=args.variance_limit,
-                        budget=budget)
-    except ChoiceError as exc:
-        stale = out / CHOICE_FILE
-        if stale.exists():
-            stale.unlink()
+    out, sweep, choice, exit_choice = result.out, result.sweep, result.choice, result.exit_choice
+    if choice is None:
         print(f"{prog}: sweep written to {out / SWEEP_FILE}; no choice.json (a stale one was removed if present)",
               file=sys.stderr)
-        return fail(exc, 1 if rule is Rule.BUDGET else 2)
-    extra = {"run": str(args.run_dir), "backend": backend.value, "episodes": sweep.episodes, "seed": sweep.seed,
-             "profile": sweep.profile, "budget": budget.as_dict() if budget is not None else None,
-             "max_steps": args.max_steps, "variance_limit": args.variance_limit, "plateau_z": args.plateau_z}
-    exit_choice = None
-    if args.exits:
-        from dock.spttq.early_exit import choose_early_exit
-
-        exit_choice = choose_early_exit(sweep.rows, args.delta, choice.row)
-        extra["early_exit_grid"] = [e.as_json() for e in args.exits]
-        extra["early_exit"] = exit_choice.as_dict() if exit_choice is not None else None
-    doc = choice_document(choice, sweep.rows, extra)
-    (out / CHOICE_FILE).write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    plots: list[Path] = []
-    if not args.no_plots:
-        from dock.spttq.plots import PlotsUnavailable, write_plots
-
-        try:
-            plots = write_plots(out, sweep.rows, choice, sweep.behaviour, title=str(args.run_dir.name))
-        except PlotsUnavailable as exc:
-            print(f"{prog}: note: {exc}", file=sys.stderr)
+        return fail(result.refusal, 1 if rule is Rule.BUDGET else 2)
+    for note in result.notes:
+        print(f"{prog}: note: {note}", file=sys.stderr)
     for note in choice.notes:
         print(f"{prog}: note: {note}", file=sys.stderr)
     if args.json:
-        print(json.dumps(_json_safe(doc), indent=2, allow_nan=False))
+        print(json.dumps(result.doc, indent=2, allow_nan=False))
         return 0
     print(_table(sweep.rows, choice.row))
     r = choice.row
@@ -286,16 +182,6 @@ def _run(prog: str, args: argparse.Namespace, backend, rule: Rule) -> int:
                   f"{x.spikes_per_rl_step:.0f} spikes per RL step, {x.time_steps_per_episode:.0f} time steps per episode "
                   f"({verdict} than τ = {choice.tau}: 'neurehab export' " + ("uses it)" if exit_choice.fewer_time_steps_than_tau
                                                                              else "keeps τ)"))
+    plots = result.plots
     print(f"wrote {out / SWEEP_FILE}, {out / CHOICE_FILE}, {out / BEHAVIOUR_FILE}" + (f" and {len(plots)} PNGs" if plots else ""))
     return 0
-
-
-def _json_safe(value: Any) -> Any:
-    """NaN and infinities become null (strict JSON has no NaN); containers are walked."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value

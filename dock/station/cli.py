@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import csv
-import hashlib
 import json
 import logging
 import os
@@ -36,11 +35,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from dock.station.flash import queue_image
 from dock.station.store import TELEMETRY_FIELDS, JobState, Store, StoreError
 from rehab_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
 from rehab_link.provision import TRUSTED_KEYS_BLOB, merge_trusted_keys
+from neuromorphic_coproc.image import IMAGE_METADATA_ENV
 from neuromorphic_coproc.keys import key_id_hex
-from rehab_link.messages import DEVICE_ID, session_ordinal
+from rehab_link.messages import session_ordinal
+from dock.cli_args import db_arg as _db_arg, device_id as _device_id, positive_int as _positive, seconds as _seconds
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
 CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
@@ -53,38 +55,6 @@ class UsageError(Exception):
 def _fail(prog: str, exc: object, code: int = 2) -> int:
     print(f"{prog}: error: {exc}", file=sys.stderr)
     return code
-
-
-def _db_arg(ap: argparse.ArgumentParser) -> None:
-    # str, not Path: a PostgreSQL URL's "//" must survive
-    ap.add_argument("--db", required=True, metavar="FILE|URL",
-                    help="the dock's database: an SQLite file, or postgresql://USER@HOST:PORT/DB (needs psycopg)")
-
-
-def _positive(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{n} must be at least 1")
-    return n
-
-
-def _seconds(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not 0 < x < 86400:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number of seconds in (0, 86400)")
-    return x
-
-
-def _device_id(text: str) -> str:
-    if not DEVICE_ID.match(text):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a device id (1-64 of A-Z a-z 0-9 _ . -)")
-    return text
 
 
 def _print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
@@ -347,7 +317,6 @@ def _write_parquet(rows: Any, out: Path) -> int:  # pyarrow: the 'parquet' extra
 def flash_main(argv: list[str]) -> int:
     from envs.config import ConfigError, read_user_file
     from neuromorphic_coproc import CoprocError, ImageError, load_image
-    from dock.image.closed_loop import ENV_METADATA_KEY
     from envs import DYNAMIC_ID, KINEMATIC_ID
     from neuromorphic_coproc.keys import parse_public_key
     from rehab_link import MAX_IMAGE
@@ -384,7 +353,7 @@ def flash_main(argv: list[str]) -> int:
         image = load_image(data, keys)
     except ImageError as exc:
         return _fail(prog, f"image {str(ns.image)!r} refused: {exc}", 1)
-    env = (image.description.get("metadata") or {}).get(ENV_METADATA_KEY)
+    env = (image.description.get("metadata") or {}).get(IMAGE_METADATA_ENV)
     if env not in WHEELCHAIR_ENVS:  # a wheelchair runs KENV or DENV actors only: anything else could never pass its test
         return _fail(prog, f"image {str(ns.image)!r} refused: it was exported for env {env!r}; a wheelchair runs "
                            f"{' or '.join(WHEELCHAIR_ENVS)} actors", 1)
@@ -396,21 +365,20 @@ def flash_main(argv: list[str]) -> int:
             return _fail(prog, exc)
         if why and not ns.force_report:
             return _fail(prog, f"image {str(ns.image)!r} refused: {why} (--force-report queues it anyway)", 1)
-    sha = hashlib.sha256(data).hexdigest()
     actor = None
     if ns.actor is not None:
-        from dock.finetune.device import actor_from_run
+        # lazy: the training stack (torch) only when --actor names a run; the station is torch-free otherwise
+        from dock.train.run_folder import actor_from_run
 
         try:
             actor = actor_from_run(ns.actor)
-        except ValueError as exc:  # not a finished training run (ConfigError, FinetuneError)
+        except ValueError as exc:  # not a finished training run (ConfigError)
             return _fail(prog, exc)
     try:
         with Store(ns.db, create=False) as store:
-            store.add_image(sha, data, str(image.header.version), key_id_hex(image.public_key), str(ns.image))
-            if actor is not None:
-                store.add_actor(sha, actor.run_config, actor.weights, critics=actor.critics, source=str(ns.actor))
-            job = store.queue_flash(ns.device, sha)
+            sha, job = queue_image(store, ns.device, data, version=str(image.header.version),
+                                   key_id=key_id_hex(image.public_key), source=str(ns.image), actor=actor,
+                                   actor_source=str(ns.actor))
     except StoreError as exc:
         return _fail(prog, exc)
     print(json.dumps({"job_id": job, "device_id": ns.device, "sha256": sha, "version": str(image.header.version),

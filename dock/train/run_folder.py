@@ -11,6 +11,12 @@ A run directory (written by :class:`dock.train.sac.Trainer`) holds::
     actors/step-N.safetensors  the actor at each periodic checkpoint and at the end (dock.train.selection)
     critics/step-N.safetensors the critics at the same steps (``neurehab select`` copies the chosen one's)
     selection.json           which kept actor ``neurehab select`` chose, and every candidate's validation
+    spttq/                   the optimiser's folder (``neurehab optimize``, :func:`dock.spttq.optimise.optimise`):
+        sweep.csv, behaviour.json, choice.json (:func:`read_choice`, :func:`write_choice`), *.png
+    eval.json, job.log, sweep-job.json   a sweep's job (dock.cluster.jobs)
+    patient.yaml, finetune.json          a fine-tune's fitted patient and record (dock.finetune)
+
+Every name above is declared here, once; the modules that write or read a run folder import them.
 
 Everything that follows a run after training — ``evaluate``, ``export``, the demo, the reports — enters
 through here, so :mod:`dock.train.sac` stays the training loop.
@@ -18,27 +24,128 @@ through here, so :mod:`dock.train.sac` stays the training loop.
 
 from __future__ import annotations
 
+import csv
+import json
+import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
+import numpy as np
+import yaml
+from safetensors.torch import save
 from torch import nn
 
 import envs
-from dock.train.checkpoint import critic_tensors, load_checkpoint, load_module
+from dock.train.checkpoint import META_KEY, critic_tensors, load_checkpoint, load_module
 from dock.train.config import Algo, TrainConfig, load_train_config
 from dock.train.networks import AnnActor, SpikingActor
-from dock.train.snn import SpikingParams
+from dock.train.snn import NeuronKind, SpikingParams
 from envs.config import ConfigError, read_yaml
+from neuromorphic_coproc.errors import SpecError
+from neuromorphic_coproc.network import EarlyExit
 
 RUN_CONFIG = "config.yaml"
 ACTOR_FILE = "actor.safetensors"
 CHECKPOINT_FILE = "checkpoint.safetensors"
 #: the critics (both Q networks, their targets and log α) a finished run ends with; fine-tuning continues from them
 CRITICS_FILE = "critics.safetensors"
+METRICS_FILE = "metrics.csv"
+#: a run's kept actors, one per periodic checkpoint and the final one (dock.train.selection)
+HISTORY_DIR = "actors"
+#: the critics at the same steps, so a chosen actor keeps its own critics
+CRITICS_HISTORY_DIR = "critics"
+SELECTION_FILE = "selection.json"
+#: the optimiser's folder inside a run and its files
+SPTTQ_DIR = "spttq"
+CHOICE_FILE = "choice.json"
+SWEEP_FILE = "sweep.csv"
+BEHAVIOUR_FILE = "behaviour.json"
+#: a sweep job's files (dock.cluster.jobs)
+EVAL_FILE = "eval.json"
+LOG_FILE = "job.log"
+JOB_FILE = "sweep-job.json"
+#: a fine-tune's files (dock.finetune)
+PATIENT_FILE = "patient.yaml"
+FINETUNE_FILE = "finetune.json"
 #: keys every run config has (written by ``Trainer.write_run_config``)
 REQUIRED_KEYS = ("env", "algo", "seed", "train")
+
+
+class ChoiceFileError(ValueError):
+    """A ``choice.json`` that cannot be used (malformed, or for another T)."""
+
+
+def history_path(run_dir: Path, step: int) -> Path:
+    """Where a run keeps its actor of ``step``: ``RUN/actors/step-NNNNNNNN.safetensors``."""
+    return Path(run_dir) / HISTORY_DIR / f"step-{step:08d}.safetensors"
+
+
+def critics_history_path(run_dir: Path, step: int) -> Path:
+    """Where a run keeps its critics of ``step``: ``RUN/critics/step-NNNNNNNN.safetensors``."""
+    return Path(run_dir) / CRITICS_HISTORY_DIR / f"step-{step:08d}.safetensors"
+
+
+def spttq_dir(run_dir: Path) -> Path:
+    """``RUN/spttq``: where the optimiser writes by default."""
+    return Path(run_dir) / SPTTQ_DIR
+
+
+def write_choice(out: Path, doc: Mapping[str, Any]) -> Path:
+    """Write the optimiser's ``choice.json`` document (:func:`dock.spttq.rules.choice_document`) into the folder
+    ``out`` (NaN and infinities as null, :func:`json_safe`); its path."""
+    path = Path(out) / CHOICE_FILE
+    path.write_text(json.dumps(json_safe(doc), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    return path
+
+
+def read_choice(run_dir: Path) -> dict[str, Any] | None:
+    """``RUN_DIR/spttq/choice.json`` as ``{"neuron", "tau", "rule", "delta", "path", "early_exit"}``, or None when
+    there is none. ``early_exit`` is ``{"eps", "m", "neuron", "tau"}`` when the sweep chose an early exit that
+    takes fewer time steps per episode than the τ choice (``fewer_time_steps_than_tau``), else None.
+
+    :class:`ChoiceFileError` (one line naming the file) when it is not valid JSON or lacks a valid neuron/tau.
+    """
+    path = spttq_dir(run_dir) / CHOICE_FILE
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ChoiceFileError(f"{str(path)!r} is not valid JSON ({exc}); rerun 'neurehab optimize' or delete it") from None
+    neurons = [n.value for n in NeuronKind]
+    if not isinstance(doc, dict) or doc.get("neuron") not in neurons or not isinstance(doc.get("tau"), int) \
+            or isinstance(doc.get("tau"), bool) or doc["tau"] < 1:
+        raise ChoiceFileError(f"{str(path)!r} lacks a valid neuron ({'/'.join(neurons)}) and tau (≥ 1); "
+                              "rerun 'neurehab optimize' or delete it")
+    exit_doc = doc.get("early_exit")
+    early_exit = None
+    if isinstance(exit_doc, dict) and exit_doc.get("fewer_time_steps_than_tau") is True:
+        try:
+            EarlyExit(eps=exit_doc.get("eps"), m=exit_doc.get("m"))
+        except SpecError as exc:
+            raise ChoiceFileError(f"{str(path)!r}: early_exit: {exc}; rerun 'neurehab optimize' or delete it") from None
+        if exit_doc.get("neuron") not in neurons or not isinstance(exit_doc.get("tau"), int) or exit_doc["tau"] < 1:
+            raise ChoiceFileError(f"{str(path)!r}: early_exit lacks a valid neuron and tau; rerun 'neurehab optimize' "
+                                  "or delete it")
+        early_exit = {k: exit_doc[k] for k in ("eps", "m", "neuron", "tau")}
+    return {"neuron": doc["neuron"], "tau": doc["tau"], "rule": doc.get("rule"), "delta": doc.get("delta"), "path": str(path),
+            "early_exit": early_exit}
+
+
+def json_safe(value: Any) -> Any:
+    """A value for strict JSON: NaN and infinities become null, numpy scalars Python numbers, mapping keys
+    strings; containers are walked. The one rule for every JSON file the dock writes into a run folder."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return json_safe(value.item())
+    return value
 
 
 def default_run_dir(env_name: str, algo: Algo, seed: int) -> Path:
@@ -149,11 +256,6 @@ def critics_bytes(run_dir: Path) -> bytes | None:
     From ``critics.safetensors`` where the run wrote one, else cut out of ``checkpoint.safetensors`` (runs trained
     before the critics file existed; the replay buffer is left behind), else ``None`` (a shipped actor without
     its critics)."""
-    import json
-
-    from safetensors.torch import save
-
-    from dock.train.checkpoint import META_KEY
 
     run_dir = Path(run_dir)
     if (run_dir / CRITICS_FILE).is_file():
@@ -162,3 +264,42 @@ def critics_bytes(run_dir: Path) -> bytes | None:
         return None
     tensors, meta = load_checkpoint(run_dir / CHECKPOINT_FILE)
     return save(critic_tensors(tensors), metadata={META_KEY: json.dumps({"kind": "critics", "global_step": meta.get("global_step")})})
+
+
+class RunActor(NamedTuple):
+    """What the dock's store keeps of a training run: its config text, actor bytes and (if kept) critics bytes."""
+
+    run_config: str
+    weights: bytes
+    critics: bytes | None
+
+
+def actor_from_run(run_dir: Path) -> RunActor:
+    """A finished run's ``config.yaml`` text (with the run's last α added as ``final_alpha``), actor bytes, and
+    critics bytes (:func:`critics_bytes`: ``None`` for a run shipped without them). :class:`ConfigError` (one
+    line naming the folder) when it is not a run or has no actor yet."""
+    run_dir = Path(run_dir)
+    meta = read_run_config(run_dir)  # ConfigError naming the file if it is not a run
+    weights_path = run_dir / ACTOR_FILE
+    if not weights_path.is_file():
+        raise ConfigError(f"{str(run_dir)!r} has no {ACTOR_FILE}: finish its training first "
+                          f"('neurehab train --resume {run_dir}')")
+    alpha = last_alpha(run_dir)
+    if alpha is not None:
+        meta["final_alpha"] = alpha
+    return RunActor(yaml.safe_dump(meta, sort_keys=False), weights_path.read_bytes(), critics_bytes(run_dir))
+
+
+def last_alpha(run_dir: Path) -> float | None:
+    """The entropy weight α of the run's last ``metrics.csv`` row, or None (no metrics, no row, not a positive
+    finite number)."""
+    path = Path(run_dir) / METRICS_FILE
+    if not path.is_file():
+        return None
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    try:
+        a = float(rows[-1]["alpha"]) if rows else math.nan
+    except (KeyError, ValueError):
+        return None
+    return a if math.isfinite(a) and a > 0 else None

@@ -51,8 +51,8 @@ from dock.train.checkpoint import (
 from dock.train.config import Algo, TrainConfig, load_train_config
 from dock.train.mixed_precision import native_bf16_matmul, recast_after_step
 from dock.train.networks import TwinQ, TwinSpikingQ
-from dock.train.selection import critics_history_path, history_path
-from dock.train.run_folder import ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, make_actor, make_env, read_run_config, spiking_params
+from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, METRICS_FILE, RUN_CONFIG, critics_history_path,
+                                  history_path, make_actor, make_env, read_run_config, spiking_params)
 from dock.train.snn import track_spike_weights
 from envs.config import to_dict
 
@@ -227,7 +227,7 @@ class Trainer:
         trainer = cls(run_dir, env_name, algo, cfg, seed, device)  # builds the env first: a bad id leaves no directory
         run_dir.mkdir(parents=True, exist_ok=True)
         trainer.write_run_config()
-        with (run_dir / "metrics.csv").open("w", newline="") as fh:
+        with (run_dir / METRICS_FILE).open("w", newline="") as fh:
             csv.writer(fh).writerow(METRIC_FIELDS)
         trainer._reset_env(seed=seed)
         return trainer
@@ -248,7 +248,7 @@ class Trainer:
         doc = {"env": self.env_name, "env_id": self.env.spec.id if self.env.spec else self.env_name, "algo": self.algo.value,
                "seed": self.seed, "device": str(self.device.type),
                "ann_matmul": "bfloat16" if self.ann_bf16 else "float32", "train": to_dict(self.cfg)}
-        (self.run_dir / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+        (self.run_dir / RUN_CONFIG).write_text(yaml.safe_dump(doc, sort_keys=False))
 
     # -- env handling (every reset and step goes through here so an episode can be replayed) ---------
     def _reset_env(self, seed: int | None = None) -> None:
@@ -358,7 +358,7 @@ class Trainer:
         t_start = time.perf_counter()
         wall0 = self.wall_s
         steps0 = self.global_step
-        metrics = (self.run_dir / "metrics.csv").open("a", newline="")
+        metrics = (self.run_dir / METRICS_FILE).open("a", newline="")
         log = csv.writer(metrics)
         try:
             while self.global_step < end:
@@ -481,7 +481,7 @@ class Trainer:
         self._replay_episode(meta["ep_reset"], tensors["episode_actions"].numpy())
         set_rng_state(self.rng, meta["rng"])
         torch.set_rng_state(tensors["torch_rng"])
-        _truncate_metrics(self.run_dir / "metrics.csv", self.metric_rows)
+        _truncate_metrics(self.run_dir / METRICS_FILE, self.metric_rows)
 
 
 def _keep_beta_in_range(net: nn.Module) -> None:

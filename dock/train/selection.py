@@ -32,27 +32,17 @@ import gymnasium as gym
 import numpy as np
 
 from dock.train.config import VALIDATION_EPISODES, VALIDATION_SEED
+from dock.train.evaluation import evaluation_policy
+from dock.train.run_folder import (ACTOR_FILE, CRITICS_FILE, HISTORY_DIR, RUN_CONFIG, SELECTION_FILE,
+                                  actor_from_file, critics_history_path, make_run_env, read_run_config)
 from envs.episode import run_episode
 from envs.pace import paced_episode
 
-HISTORY_DIR = "actors"  #: a run's kept actors, one per periodic checkpoint and the final one
-CRITICS_HISTORY_DIR = "critics"  #: the critics at the same steps, so a chosen actor keeps its own critics
-SELECTION_FILE = "selection.json"
 _NAME = re.compile(r"^step-(\d{8})\.safetensors$")
 
 
 class SelectionError(ValueError):
     """A run that cannot be selected from: no kept actors, or none at the asked interval."""
-
-
-def history_path(run_dir: Path, step: int) -> Path:
-    """Where a run keeps its actor of ``step``: ``RUN/actors/step-NNNNNNNN.safetensors``."""
-    return Path(run_dir) / HISTORY_DIR / f"step-{step:08d}.safetensors"
-
-
-def critics_history_path(run_dir: Path, step: int) -> Path:
-    """Where a run keeps its critics of ``step``: ``RUN/critics/step-NNNNNNNN.safetensors``."""
-    return Path(run_dir) / CRITICS_HISTORY_DIR / f"step-{step:08d}.safetensors"
 
 
 def kept_actors(run_dir: Path, every: int = 0) -> list[tuple[int, Path]]:
@@ -114,11 +104,9 @@ def select_actor(run_dir: Path, every: int = 0, episodes: int = VALIDATION_EPISO
                  pace: bool = False) -> dict[str, Any]:
     """Validate the run's kept actors (see :func:`kept_actors`; ``pace``: see :func:`best_of`), copy the best to
     ``actor.safetensors`` and write ``selection.json``; returns that document."""
-    from dock.train.evaluation import evaluation_policy
-    from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE, actor_from_file, make_run_env, read_run_config
 
     run_dir = Path(run_dir)
-    if not (run_dir / "config.yaml").is_file():
+    if not (run_dir / RUN_CONFIG).is_file():
         raise SelectionError(f"{run_dir} is not a run directory (no config.yaml); train one with `neurehab train`")
     kept = kept_actors(run_dir, every)
     if not kept:
