@@ -30,6 +30,12 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from dock.finetune.training import policy_action
+from dock.train.checkpoint import load_checkpoint
+from dock.train.config import Algo, load_train_config
+from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE, last_alpha, read_run_config
+from dock.train.sac import Trainer
+
 
 #: environment steps of policy evaluation by default: 40 KENV episodes of 750 steps, the run's own length
 DEFAULT_STEPS = 30_000
@@ -46,12 +52,6 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
     """Fit critics to the frozen actor of ``run_dir`` (module docstring); write ``critics.safetensors`` there.
 
     Returns the fit's summary: steps, the last critic loss, α, and the mean return of the episodes it ran."""
-    from dock.train.checkpoint import load_checkpoint, load_module
-    from dock.train.config import Algo, load_train_config
-    from dock.finetune.training import policy_action
-    from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE, last_alpha, read_run_config
-    from dock.train.sac import Trainer
-
     run_dir = Path(run_dir)
     meta = read_run_config(run_dir)  # ConfigError naming the file if it is not a run
     if not (run_dir / ACTOR_FILE).is_file():
@@ -66,7 +66,7 @@ def fit_critics(run_dir: Path, steps: int = DEFAULT_STEPS, seed: int = 1, explor
     try:
         trainer = Trainer.create(scratch / "run", str(meta["env"]), Algo(meta["algo"]), cfg, seed, "cpu")
         tensors, _ = load_checkpoint(run_dir / ACTOR_FILE)
-        load_module("actor", trainer.actor, tensors)
+        trainer.load_actor(tensors)
         trainer.actor_frozen_until = steps  # policy evaluation only: the actor never moves
         for p in trainer.actor.parameters():
             p.requires_grad_(False)

@@ -33,13 +33,19 @@ least the current actor's.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 import yaml
 
+from dock.train.checkpoint import checkpoint_from_bytes
+from dock.train.config import Algo, load_train_config
+from dock.train.sac import Trainer
 from envs import KINEMATIC_ID
 from envs.config import param, to_dict
 from envs.patients import PatientProfile
@@ -175,45 +181,29 @@ def discounted_returns(transitions: list, gamma: float) -> np.ndarray:
 def pretrain_critics(trainer: Any, transitions: list, updates: int) -> float:
     """``updates`` Adam steps of both critics toward the discounted returns of ``transitions`` (the current
     actor's own behaviour: Monte Carlo policy evaluation, no bootstrapping), then the targets copied; the
-    last loss."""
-    import torch
-
+    last loss (:meth:`~dock.train.sac.Trainer.regress_critics`)."""
     if not transitions or updates < 1:
         return float("nan")
     obs = torch.as_tensor(np.stack([t[0] for t in transitions]), dtype=torch.float32, device=trainer.device)
     act = torch.as_tensor(np.stack([t[2] for t in transitions]), dtype=torch.float32, device=trainer.device)
     ret = torch.as_tensor(discounted_returns(transitions, trainer.cfg.gamma), device=trainer.device).unsqueeze(1)
-    loss = torch.tensor(float("nan"))
-    for _ in range(updates):
-        idx = torch.as_tensor(trainer.rng.integers(0, len(transitions), size=trainer.cfg.batch_size), device=trainer.device)
-        q = trainer.qf(*trainer._critic_inputs(obs[idx], act[idx]))
-        loss = ((q - ret[idx].unsqueeze(0)) ** 2).mean(dim=(1, 2)).sum()
-        trainer.q_opt.zero_grad(set_to_none=True)
-        loss.backward()
-        trainer.q_opt.step()
-    trainer.qf_target.load_state_dict(trainer.qf.state_dict())
-    return float(loss.detach())
+    return trainer.regress_critics(obs, act, ret, updates)
 
 
-def prepare(trainer: Any, cfg: FinetuneConfig, reference: Any | None, transitions: list) -> None:
+def prepare(trainer: Trainer, cfg: FinetuneConfig, reference: Any | None, transitions: list) -> None:
     """Configure a :class:`~dock.train.sac.Trainer` whose actor (a copy in ``reference``) is loaded and whose buffer is
-    seeded with ``transitions``: the actor's learning rate and trainable part, the frozen steps, the
+    seeded with ``transitions``, through its extension points: the actor's trainable part, the frozen steps, the
     behaviour-cloning term, then the critic pretraining (no environment steps)."""
     if cfg.decoder_only and hasattr(trainer.actor, "snn"):
         for p in trainer.actor.snn.parameters():
             p.requires_grad_(False)
-    for group in trainer.actor_opt.param_groups:
-        group["lr"] = cfg.policy_lr
     trainer.actor_frozen_until = cfg.critic_warmup()
     if reference is not None and cfg.bc_weight > 0:
         trainer.actor_penalty = behaviour_cloning(reference, cfg.bc_weight)
     if cfg.mc_pretrain:
         trainer.losses["qf_loss"] = pretrain_critics(trainer, transitions, cfg.critic_pretrain_updates)
     elif len(trainer.rb) >= trainer.cfg.batch_size:
-        step = trainer.global_step
-        for _ in range(cfg.critic_pretrain_updates):
-            trainer.update()  # global_step 0: critic updates and Polyak only (0 is not past actor_frozen_until)
-        trainer.global_step = step
+        trainer.critic_updates(cfg.critic_pretrain_updates)
 
 
 def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfile | str, transitions: list,
@@ -224,13 +214,6 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     (the control arm that continues the generic actor on its population). ``(trainer, starting actor, training
     summary)``. ``run_dir`` becomes a training run directory (``config.yaml`` with the fine-tune's settings and
     its patient, ``metrics.csv``, ``actor.safetensors``)."""
-    import copy
-    from pathlib import Path
-
-    from dock.train.checkpoint import checkpoint_from_bytes, load_module
-    from dock.train.config import Algo, load_train_config
-    from dock.train.sac import Trainer
-
     run_dir = Path(run_dir)
     warm = critics is not None and cfg.reuse_critics
     # continued critics already know this actor's values (on the generic patients): no pretraining
@@ -245,29 +228,29 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
     if meta.get("final_alpha"):
         train["alpha"] = float(meta["final_alpha"])
         train["autotune"] = bool(train.get("autotune", True)) and not cfg.fixed_alpha
+    few = len(transitions) < int(train["batch_size"])
+    if few:  # too few uploaded steps to sample a batch: gather some first (recorded in config.yaml as trained)
+        train["learning_starts"] = int(train["batch_size"])
     tcfg = load_train_config(train)
+    # the env and its patient are set at creation and recorded in the run's config.yaml
     trainer = Trainer.create(run_dir, str(meta["env"]), Algo(meta["algo"]), tcfg, seed, "cpu")
-    load_module("actor", trainer.actor, checkpoint_from_bytes(weights, "of the stored actor")[0])
+    trainer.load_actor(checkpoint_from_bytes(weights, "of the stored actor")[0])
     if warm:
         trainer.load_critics(checkpoint_from_bytes(critics, "of the stored critics")[0])
     start = copy.deepcopy(trainer.actor).eval()
-    for s, s2, a, r, done in transitions:
-        trainer.rb.add(s, s2, a, r, done)
-    if len(trainer.rb) < tcfg.batch_size:  # too few uploaded steps to sample a batch: gather some first
-        trainer.cfg = replace(tcfg, learning_starts=tcfg.batch_size)
+    trainer.seed_buffer(transitions)
+    if few:
         trainer.exploration = policy_action  # the trained actor explores, not uniform noise
     prepare(trainer, cfg, start, transitions)
-    trainer._reset_env(seed=seed)
+    trainer.restart_episode(seed)
     summary = trainer.train(progress=progress)
     summary["final_alpha"] = trainer.alpha
     summary["critics"] = "continued" if warm else "new"
     return trainer, start, summary
 
 
-def policy_action(trainer: Any) -> np.ndarray:
+def policy_action(trainer: Trainer) -> np.ndarray:
     """A sample of the trainer's actor at its current observation (the trained actor explores, not uniform noise)."""
-    import torch
-
     with torch.no_grad():
         obs_t = torch.as_tensor(trainer.obs, dtype=torch.float32, device=trainer.device).unsqueeze(0)
         action, _, _ = trainer.actor.get_action(obs_t)

@@ -27,7 +27,7 @@ import csv
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -207,15 +207,19 @@ class Trainer:
         self.recent_returns: list[float] = []
         self.wall_s = 0.0
         self.obs: np.ndarray | None = None
-        # Fine-tuning hook (dock.finetune.device): critic-only updates up to this step, so that a fresh critic learns
-        # a loaded actor's values before its gradients move that actor. 0 (training from scratch): no effect.
+        # Extension points (set after construction, before train(); none changes a run trained from scratch).
+        # They, the methods under "extension points" below and train()'s on_checkpoint are the whole surface the
+        # fine-tune, the critic fit, Ray Tune and the benchmarks use: none of them patches the trainer.
+        #
+        # The actor frozen until a step: critic-only updates up to ``actor_frozen_until``, so that a fresh critic
+        # learns a loaded actor's values before its gradients move that actor (dock.finetune, dock.finetune.critic_fit).
         self.actor_frozen_until = 0
-        # Fine-tuning hook: ``actor_penalty(obs, mean_action)`` is added to the actor's loss (dock.finetune.training's
-        # behaviour-cloning term toward the actor it started from). None (training from scratch): no effect.
+        # ``actor_penalty(obs, mean_action)`` is added to the actor's loss (dock.finetune.training's
+        # behaviour-cloning term toward the actor it started from). None: no penalty.
         self.actor_penalty: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
-        # Extension point: the behaviour policy, ``exploration(trainer) -> action`` at every step in place of SAC's
-        # (uniform until learning_starts, then the actor's sample). dock.finetune.training lets the trained actor
-        # explore; dock.finetune.critic_fit mixes its samples with uniform ones. None: SAC's own.
+        # The behaviour policy, ``exploration(trainer) -> action`` at every step in place of SAC's (uniform until
+        # learning_starts, then the actor's sample). dock.finetune.training lets the trained actor explore;
+        # dock.finetune.critic_fit mixes its samples with uniform ones. None: SAC's own.
         self.exploration: Callable[["Trainer"], np.ndarray] | None = None
 
     # -- construction --------------------------------------------------------------------------
@@ -249,6 +253,50 @@ class Trainer:
                "seed": self.seed, "device": str(self.device.type),
                "ann_matmul": "bfloat16" if self.ann_bf16 else "float32", "train": to_dict(self.cfg)}
         (self.run_dir / RUN_CONFIG).write_text(yaml.safe_dump(doc, sort_keys=False))
+
+    # -- extension points ------------------------------------------------------------------------
+    def load_actor(self, tensors: dict[str, torch.Tensor]) -> None:
+        """The actor's weights from an ``actor.safetensors``'s (or a checkpoint's) tensors: continue a trained actor."""
+        load_module("actor", self.actor, tensors)
+
+    def seed_buffer(self, transitions: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]]) -> int:
+        """Add recorded transitions ``(s, s′, a, r, terminated)`` to the replay buffer before training (the
+        uploaded telemetry of a fine-tune); how many the buffer holds now."""
+        for s, s2, a, r, done in transitions:
+            self.rb.add(s, s2, a, r, done)
+        return len(self.rb)
+
+    def restart_episode(self, seed: int | None = None) -> None:
+        """Start the current episode afresh from ``reset(seed)``, as :meth:`create` does (after the extension
+        points that precede training have used the trainer's RNGs)."""
+        self._reset_env(seed=seed)
+
+    def critic_inputs(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the critics see of an observation and an action: both normalised as the actor normalises them."""
+        return self.actor.normalise(obs), (act - self.actor.action_bias) / self.actor.action_scale
+
+    def critic_updates(self, updates: int) -> None:
+        """``updates`` SAC updates of the critics alone (TD targets, then Polyak averaging every update), the actor
+        and α untouched, from the replay buffer; no environment step, no step counted."""
+        for _ in range(updates):
+            obs, act, rew, next_obs, done = self.rb.sample(self.rng, self.cfg.batch_size, self.device)
+            self._critic_step(obs, act, rew, next_obs, done)
+            self._polyak()
+
+    def regress_critics(self, obs: torch.Tensor, act: torch.Tensor, targets: torch.Tensor, updates: int) -> float:
+        """``updates`` Adam steps of both critics toward fixed ``targets`` (one value per (obs, act) row, batches
+        of ``batch_size`` drawn with the trainer's RNG), then the targets copied; the last loss. Monte Carlo policy
+        evaluation of a loaded actor (dock.finetune.training) goes through here."""
+        loss = torch.tensor(float("nan"))
+        for _ in range(updates):
+            idx = torch.as_tensor(self.rng.integers(0, len(obs), size=self.cfg.batch_size), device=self.device)
+            q = self.qf(*self.critic_inputs(obs[idx], act[idx]))
+            loss = ((q - targets[idx].unsqueeze(0)) ** 2).mean(dim=(1, 2)).sum()
+            self.q_opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.q_opt.step()
+        self.qf_target.load_state_dict(self.qf.state_dict())
+        return float(loss.detach())
 
     # -- env handling (every reset and step goes through here so an episode can be replayed) ---------
     def _reset_env(self, seed: int | None = None) -> None:
@@ -289,17 +337,24 @@ class Trainer:
             action, _, _ = self.actor.get_action(obs_t)
         return action[0].cpu().numpy()
 
-    def _critic_inputs(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.actor.normalise(obs), (act - self.actor.action_bias) / self.actor.action_scale
-
     def update(self) -> None:
+        """One SAC update at the current step: critics, then (every ``policy_frequency`` steps once the actor is
+        no longer frozen) the actor and α, then the targets every ``target_network_frequency`` steps."""
         cfg = self.cfg
         obs, act, rew, next_obs, done = self.rb.sample(self.rng, cfg.batch_size, self.device)
+        self._critic_step(obs, act, rew, next_obs, done)
+        if self.global_step % cfg.policy_frequency == 0 and self.global_step > self.actor_frozen_until:
+            self._actor_step(obs)
+        if self.global_step % cfg.target_network_frequency == 0:
+            self._polyak()
+
+    def _critic_step(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, next_obs: torch.Tensor,
+                     done: torch.Tensor) -> None:
         with torch.no_grad():
             next_a, next_logp, _ = self.actor.get_action(next_obs)
-            q_next = self.qf_target(*self._critic_inputs(next_obs, next_a)).min(0).values - self.alpha * next_logp
-            target = rew + (1.0 - done) * cfg.gamma * q_next
-        q = self.qf(*self._critic_inputs(obs, act))
+            q_next = self.qf_target(*self.critic_inputs(next_obs, next_a)).min(0).values - self.alpha * next_logp
+            target = rew + (1.0 - done) * self.cfg.gamma * q_next
+        q = self.qf(*self.critic_inputs(obs, act))
         qf_loss = ((q - target.unsqueeze(0)) ** 2).mean(dim=(1, 2)).sum()
         self.q_opt.zero_grad(set_to_none=True)
         qf_loss.backward()
@@ -307,36 +362,34 @@ class Trainer:
         _keep_beta_in_range(self.qf)
         self.losses["qf_loss"] = qf_loss.detach().item()
 
-        if self.global_step % cfg.policy_frequency == 0 and self.global_step > self.actor_frozen_until:
-            # The critic only passes gradients through to the action here; skip its weight gradients.
-            for p in self.qf.parameters():
-                p.requires_grad_(False)
-            for _ in range(cfg.policy_frequency):
-                pi, logp, mean_pi = self.actor.get_action(obs)
-                q_pi = self.qf(*self._critic_inputs(obs, pi)).min(0).values
-                actor_loss = (self.alpha * logp - q_pi).mean()
-                if self.actor_penalty is not None:
-                    actor_loss = actor_loss + self.actor_penalty(obs, mean_pi)
-                self.actor_opt.zero_grad(set_to_none=True)
-                actor_loss.backward()
-                self.actor_opt.step()
-                _keep_beta_in_range(self.actor)
-                self.losses["actor_loss"] = actor_loss.detach().item()
-                if self.alpha_opt is not None:
-                    alpha_loss = (-self.log_alpha.exp() * (logp.detach() + self.target_entropy)).mean()
-                    self.alpha_opt.zero_grad(set_to_none=True)
-                    alpha_loss.backward()
-                    self.alpha_opt.step()
-                    self.alpha = float(self.log_alpha.detach().exp())
-                    self.losses["alpha_loss"] = alpha_loss.detach().item()
-            for p in self.qf.parameters():
-                p.requires_grad_(True)
+    def _actor_step(self, obs: torch.Tensor) -> None:
+        # The critic only passes gradients through to the action here; skip its weight gradients.
+        for p in self.qf.parameters():
+            p.requires_grad_(False)
+        for _ in range(self.cfg.policy_frequency):
+            pi, logp, mean_pi = self.actor.get_action(obs)
+            q_pi = self.qf(*self.critic_inputs(obs, pi)).min(0).values
+            actor_loss = (self.alpha * logp - q_pi).mean()
+            if self.actor_penalty is not None:
+                actor_loss = actor_loss + self.actor_penalty(obs, mean_pi)
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_opt.step()
+            _keep_beta_in_range(self.actor)
+            self.losses["actor_loss"] = actor_loss.detach().item()
+            if self.alpha_opt is not None:
+                alpha_loss = (-self.log_alpha.exp() * (logp.detach() + self.target_entropy)).mean()
+                self.alpha_opt.zero_grad(set_to_none=True)
+                alpha_loss.backward()
+                self.alpha_opt.step()
+                self.alpha = float(self.log_alpha.detach().exp())
+                self.losses["alpha_loss"] = alpha_loss.detach().item()
+        for p in self.qf.parameters():
+            p.requires_grad_(True)
 
-        if self.global_step % cfg.target_network_frequency == 0:
-            with torch.no_grad():
-                src = list(self.qf.parameters())
-                dst = list(self.qf_target.parameters())
-                torch._foreach_lerp_(dst, src, cfg.tau)
+    def _polyak(self) -> None:
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.qf_target.parameters()), list(self.qf.parameters()), self.cfg.tau)
 
     def train(self, progress: bool = True, stop_at: int | None = None,
               on_checkpoint: Callable[["Trainer"], None] | None = None, save: bool = True) -> dict[str, Any]:
