@@ -48,13 +48,14 @@ from typing import Any
 from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import Flash
 from neuromorphic_coproc import ChipProfile, ImageError, ImageVersion, LoadedImage, load_image
+from rehab_link.flash_layout import BOOT_RECORD, BOOT_RECORD_B, BOOT_RECORDS, SLOT_ACTIVE, SLOT_CANDIDATE
 
-ACTIVE = "slot-active.img"
-CANDIDATE = "slot-candidate.img"
-STATE = "boot.json"
+ACTIVE = SLOT_ACTIVE
+CANDIDATE = SLOT_CANDIDATE
+STATE = BOOT_RECORD
 #: The boot record's second copy.
-STATE_B = "boot-b.json"
-STATE_FILES = (STATE, STATE_B)
+STATE_B = BOOT_RECORD_B
+STATE_FILES = BOOT_RECORDS
 STATE_FORMAT = 2
 
 

@@ -32,6 +32,8 @@ RULES = [
          "the coprocessor is the chip the firmware links against: no training stack, no task"),
     Rule("firmware_sim", ("dock",), "firmware and dock meet only over the link and the image format"),
     Rule("dock", ("firmware_sim",), "firmware and dock meet only over the link and the image format"),
+    Rule("dock.station", ("torch", "gymnasium"),
+         "the docking station's link side (server, store, its commands) runs without the training stack"),
 ]
 
 # Imports the package and every submodule, then prints which top-level modules were loaded (as JSON).

@@ -33,9 +33,9 @@ from pathlib import Path
 from typing import Any
 
 from envs.config import ConfigError, read_yaml
+from rehab_link.flash_layout import SLOT_GLOB, TELEMETRY_LOG
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
-TELEMETRY_LOG = "telemetry.jsonl"
 SUMMARY_KEYS = ("image", "session", "tasks", "bus", "coprocessor")
 RUN_KEYS = ("env", "algo", "seed", "train")
 
@@ -138,7 +138,7 @@ def read_telemetry_log(path: Path) -> list[dict[str, Any]]:
 def _slot_images(state_dir: Path, label: str) -> dict[str, ImageFile]:
     """The intact slot images, by their SHA-256 (a torn slot is no usable image, so it is left out)."""
     out = {}
-    for p in sorted(state_dir.glob("slot-*.img")):
+    for p in sorted(state_dir.glob(SLOT_GLOB)):
         data = p.read_bytes()
         digest = image_digest(data)
         if digest is not None:
@@ -272,7 +272,7 @@ def _detect(path: Path) -> list[Source]:
         found.append(_load_sweep(path))
     elif (path / "spttq" / "sweep.csv").is_file():
         found.append(_load_sweep(path / "spttq"))
-    if (path / TELEMETRY_LOG).is_file() or any(path.glob("slot-*.img")):
+    if (path / TELEMETRY_LOG).is_file() or any(path.glob(SLOT_GLOB)):
         found.append(_load_state(path))
     return found
 

@@ -58,12 +58,13 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from firmware_sim.flash import Flash
+from rehab_link.flash_layout import TELEMETRY_ACK, TELEMETRY_LOG
 from rehab_link.messages import new_session_id, session_ordinal  # noqa: F401 - session_ordinal: re-exported
 from rtos import YIELD, Charge
 
-LOG = "telemetry.jsonl"
+LOG = TELEMETRY_LOG
 #: The acknowledgement state (module docstring).
-ACK = "telemetry.ack"
+ACK = TELEMETRY_ACK
 #: Acknowledged bytes at the head of the log before a partly acknowledged log is rewritten without them.
 COMPACT_BYTES = 1 << 20
 #: Bytes read from the end of the log per step when the boot looks for its last complete line.
