@@ -12,27 +12,29 @@ import json
 import sys
 from pathlib import Path
 
-from envs.config import seed_arg
-from dock.train.config import (
-    DEFAULT_ALGO,
-    DEFAULT_CONFIG,
-    DEFAULT_ENV,
-    DEFAULT_SEED,
-    DEVICES,
-    EVAL_EPISODES,
-    VALIDATION_EPISODES,
-    VALIDATION_SEED,
-    EVAL_SEED,
-    Algo,
-    shipped_configs,
-)
+import gymnasium as gym
+
 from dock.cli_args import positive_int
+from dock.image.closed_loop import ImageRunError, run_image_closed_loop
+from dock.progress import Stages
+from dock.train.config import (DEFAULT_ALGO, DEFAULT_CONFIG, DEFAULT_ENV, DEFAULT_SEED, DEVICES, EVAL_EPISODES,
+                               EVAL_SEED, VALIDATION_EPISODES, VALIDATION_SEED, Algo, load_train_config,
+                               shipped_configs)
+from envs.config import ConfigError, seed_arg
+from neuromorphic_coproc import ImageVersion
+from neuromorphic_coproc.emulator import Accumulation
+from neuromorphic_coproc.errors import CoprocError, ImageError, SpecError
+from neuromorphic_coproc.files import read_regular_file
+from neuromorphic_coproc.image import verify_image
+from neuromorphic_coproc.keys import (TRUSTED_KEYS_ENV, generate_keypair, key_id_hex, public_key_from_private_pem,
+                                      save_keypair, trusted_keys)
+from neuromorphic_coproc.network import EarlyExit, NeuronKind
+from neuromorphic_coproc.profiles import load_profile
+from neuromorphic_coproc.quant import Quantisation
 
 
 def _image_version(text: str):
     """``--version M.m.r[+b]`` (each part within the image header's limits)."""
-    from neuromorphic_coproc import ImageVersion
-
     try:
         return ImageVersion.parse(text)
     except ValueError as exc:
@@ -62,13 +64,10 @@ def train_main(argv: list[str]) -> int:
             ap.error(f"{', '.join(fixed)} cannot change a run being resumed (it keeps its config.yaml); "
                      "only --steps and --device apply with --resume")
 
-    import gymnasium as gym
-
+    # lazy: torch (the training stack) for this command only; keygen and coproc run stay torch-free
     from dock.train.checkpoint import CheckpointError
-    from dock.train.config import load_train_config
     from dock.train.run_folder import default_run_dir
     from dock.train.sac import EnvSpaceError, Trainer
-    from envs.config import ConfigError
 
     try:
         if args.resume is not None:
@@ -92,6 +91,7 @@ def train_main(argv: list[str]) -> int:
 
 
 def evaluate_main(argv: list[str]) -> int:
+    # lazy: torch (the training stack) for this command only; keygen and coproc run stay torch-free
     from dock.train.snn import NeuronKind
 
     ap = argparse.ArgumentParser(prog="neurehab evaluate", description="Evaluate a run's deterministic policy.")
@@ -104,12 +104,10 @@ def evaluate_main(argv: list[str]) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
-    import gymnasium as gym
-
+    # lazy: torch (the training stack) for this command only; keygen and coproc run stay torch-free
     from dock.train.checkpoint import CheckpointError
     from dock.train.evaluation import evaluate
     from dock.train.run_folder import load_actor
-    from envs.config import ConfigError
 
     try:
         actor, meta, env = load_actor(args.run_dir)
@@ -141,11 +139,9 @@ def select_main(argv: list[str]) -> int:
                     help="DENV: prefer the actor with the most validation episodes at the prescribed pace, then the return")
     args = ap.parse_args(argv)
 
-    import gymnasium as gym
-
+    # lazy: torch (the training stack) for this command only; keygen and coproc run stay torch-free
     from dock.train.checkpoint import CheckpointError
     from dock.train.selection import SelectionError, select_actor
-    from envs.config import ConfigError
 
     try:
         doc = select_actor(args.run_dir, args.every or 0, args.episodes, args.seed, args.pace)
@@ -165,8 +161,6 @@ def keygen_main(argv: list[str]) -> int:
     ap.add_argument("--out", type=Path, required=True, help="KEY: the private key file; the public key goes to KEY.pub")
     ap.add_argument("--force", action="store_true", help="overwrite an existing key pair")
     args = ap.parse_args(argv)
-    from neuromorphic_coproc.keys import generate_keypair, key_id_hex, public_key_from_private_pem, save_keypair
-
     pem, _ = generate_keypair()
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -180,9 +174,6 @@ def keygen_main(argv: list[str]) -> int:
 
 
 def export_main(argv: list[str]) -> int:
-    from neuromorphic_coproc.network import NeuronKind
-    from neuromorphic_coproc.quant import Quantisation
-
     ap = argparse.ArgumentParser(prog="neurehab export", description="Export a run's spiking actor as a signed coprocessor image.")
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--out", type=Path, required=True, help="image file to write (a .nir file with --format nir)")
@@ -208,12 +199,10 @@ def export_main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     if args.format == "image" and args.key is None:
         ap.error("the following arguments are required: --key (or --format nir, which signs nothing)")
-    from dock.train.checkpoint import CheckpointError
+    # lazy: torch (the training stack) for this command only; keygen and coproc run stay torch-free
     from dock.image.export import ExportError, export_run
+    from dock.train.checkpoint import CheckpointError
     from dock.train.run_folder import ChoiceFileError, read_choice
-    from envs.config import ConfigError
-    from neuromorphic_coproc.errors import CoprocError, SpecError
-    from neuromorphic_coproc.network import EarlyExit
 
     neuron, tau, early_exit = args.neuron, args.tau, None
     if args.early_exit is not None:
@@ -246,11 +235,10 @@ def export_main(argv: list[str]) -> int:
             print("neurehab export: no RUN_DIR/spttq/choice.json: Leaky at the trained T "
                   "('neurehab optimize RUN_DIR' chooses τ and the neuron)", file=sys.stderr)
         if args.format == "nir":
+            # lazy: torch (the training stack) for this command only; keygen and coproc run stay torch-free
             from dock.image.nir import export_run_nir
             summary = export_run_nir(args.run_dir, args.out, neuron, tau, early_exit)
         else:
-            from dock.progress import Stages
-
             stages = Stages("neurehab export", 4 if Quantisation(args.quant) is Quantisation.INT8 else 3)
             summary = export_run(args.run_dir, args.out, args.key, Quantisation(args.quant), neuron, tau,
                                  early_exit=early_exit, **({"version": args.version} if args.version else {}),
@@ -268,9 +256,6 @@ def coproc_run_main(argv: list[str]) -> int:
     refused unless ``--insecure-trust-embedded-key`` (development only). An image exported for another
     environment is refused unless ``--force``. Exit codes: 0 ok, 1 image refused, 2 usage error.
     """
-    from neuromorphic_coproc.emulator import Accumulation
-    from neuromorphic_coproc.keys import TRUSTED_KEYS_ENV
-
     prog = "neurehab coproc run"
     ap = argparse.ArgumentParser(prog=prog, description="Run an actor image closed-loop in an environment on the coprocessor emulator.")
     ap.add_argument("file", type=Path, help="actor image (from neurehab export)")
@@ -286,13 +271,6 @@ def coproc_run_main(argv: list[str]) -> int:
     ap.add_argument("--json", action="store_true", help="print JSON")
     ns = ap.parse_args(argv)
 
-    from dock.image.closed_loop import ImageRunError, run_image_closed_loop
-    from neuromorphic_coproc.errors import CoprocError, ImageError
-    from neuromorphic_coproc.image import verify_image
-    from neuromorphic_coproc.keys import key_id_hex, trusted_keys
-    from neuromorphic_coproc.profiles import load_profile
-
-    from neuromorphic_coproc.files import read_regular_file
 
     try:
         keys = trusted_keys(ns.trusted_key)

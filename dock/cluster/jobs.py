@@ -29,9 +29,18 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from dock.cluster.spec import TrainJob
-from dock.train.run_folder import EVAL_FILE, JOB_FILE, LOG_FILE
+import torch
 
+from dock.cluster.spec import TrainJob
+from dock.spttq.optimise import OptimiseOptions, optimise
+from dock.train.checkpoint import CheckpointError
+from dock.train.config import EVAL_SEED, Algo, load_train_config
+from dock.train.evaluation import evaluate
+from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, EVAL_FILE, JOB_FILE, LOG_FILE, RUN_CONFIG, load_actor,
+                                   read_run_config)
+from dock.train.sac import Trainer
+from dock.train.selection import select_actor
+from envs.config import ConfigError, to_dict
 
 
 class JobStatus(enum.Enum):
@@ -61,17 +70,11 @@ class JobError(RuntimeError):
 
 def identity(job: TrainJob) -> dict[str, Any]:
     """What makes a run this run: env, algo, seed and the resolved training config (as its config.yaml has them)."""
-    from envs.config import to_dict
-
     return {"env": job.env, "algo": job.algo, "seed": job.seed, "train": to_dict(job.train_config())}
 
 
 def _check_same_run(job: TrainJob) -> None:
     """Refuse a folder whose config.yaml describes another run than ``job``."""
-    from dock.train.config import load_train_config
-    from dock.train.run_folder import RUN_CONFIG, read_run_config
-    from envs.config import ConfigError, to_dict
-
     if not (job.run_dir / RUN_CONFIG).is_file():
         return
     have, want = read_run_config(job.run_dir), identity(job)
@@ -100,13 +103,6 @@ def _threads(job: TrainJob, cfg) -> int:
 
 def train_step(job: TrainJob) -> dict[str, Any]:
     """Train (or resume, or find trained) the run; the trainer's result plus ``resumed_from`` (a step, or None)."""
-    import torch
-
-    from dock.train.checkpoint import CheckpointError
-    from dock.train.config import Algo
-    from dock.train.run_folder import ACTOR_FILE, CHECKPOINT_FILE
-    from dock.train.sac import Trainer
-    from envs.config import ConfigError
 
     cfg = job.train_config()
     _check_same_run(job)
@@ -130,8 +126,6 @@ def train_step(job: TrainJob) -> dict[str, Any]:
 
 def select_step(job: TrainJob) -> dict[str, Any] | None:
     """``neurehab select RUN --every N --episodes K`` when the spec asks for it: the chosen step and the final's."""
-    from dock.train.selection import select_actor
-
     if job.select is None:
         return None
     try:
@@ -143,10 +137,6 @@ def select_step(job: TrainJob) -> dict[str, Any] | None:
 
 def evaluate_step(job: TrainJob) -> dict[str, Any]:
     """``neurehab evaluate RUN --episodes N`` (deterministic policy, seeds 10000…); written to ``eval.json``."""
-    from dock.train.config import EVAL_SEED
-    from dock.train.evaluation import evaluate
-    from dock.train.run_folder import load_actor
-
     actor, _, env = load_actor(job.run_dir)
     try:
         result = evaluate(actor, env, job.eval_episodes, EVAL_SEED)
@@ -160,8 +150,6 @@ def optimize_step(job: TrainJob) -> dict[str, Any] | None:
     """``neurehab optimize RUN --no-plots`` with the spec's episodes, cut-offs and episode cap (spiking actors),
     through the optimiser's library entry :func:`dock.spttq.optimise.optimise`; its choice. A sweep that
     nothing meets is a :class:`JobError` (the sweep is written, no choice)."""
-    from dock.spttq.optimise import OptimiseOptions, optimise
-
     opt = job.optimize
     if opt is None:
         return None

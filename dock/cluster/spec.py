@@ -55,15 +55,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dock.train.config import (
-    DEFAULT_CONFIG,
-    EVAL_EPISODES,
-    VALIDATION_EPISODES,
-    VALIDATION_SEED,
-    Algo,
-    TrainConfig,
-    load_train_config,
-)
+import gymnasium as gym
+
+import envs
+from dock.train.config import (DEFAULT_CONFIG, EVAL_EPISODES, VALIDATION_EPISODES, VALIDATION_SEED, Algo, TrainConfig,
+                               load_train_config)
 from envs.config import ConfigError, from_mapping, param, read_yaml
 
 SPEC_VERSION = 1
@@ -260,9 +256,6 @@ def _config_source(path: Path, value: Any) -> str:
 
 
 def _env_name(path: Path, value: Any) -> str:
-    import gymnasium as gym
-
-    import envs
 
     if not isinstance(value, str) or not value:
         raise _fail(path, f"env {value!r} must be kenv, denv or a Gymnasium id")
@@ -369,9 +362,6 @@ def _grid_points(path: Path, grid: Any, base: Mapping[str, Any]):
 
 
 def _env_config_class(env: str):
-    import gymnasium as gym
-
-    import envs
 
     entry = gym.spec(envs.resolve_env_id(env)).entry_point
     if entry == "envs.kinematic:KinematicEnv":

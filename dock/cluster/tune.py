@@ -25,7 +25,16 @@ import json
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import torch
+
+import envs
+from dock.cluster.ray_backend import connect
 from dock.cluster.spec import Distribution, SearchField, TuneSpec
+from dock.train.config import Algo, load_train_config
+from dock.train.evaluation import evaluate
+from dock.train.run_folder import make_actor
+from dock.train.sac import Trainer
 
 METRIC = "eval_return"
 RESULTS_FILE = "tune.json"
@@ -64,9 +73,6 @@ def split_config(config: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]
 
 def register_env_variant(base: str, env_config: dict[str, Any], tag: str) -> str:
     """Register ``NeuRehabTune/TAG-v0``: ``base``'s env built with ``env_config``; returns the id."""
-    import gymnasium as gym
-
-    import envs
 
     spec = gym.spec(envs.resolve_env_id(base))
     env_id = f"NeuRehabTune/{tag}-v0"
@@ -82,10 +88,6 @@ def evaluate_snapshot(trainer, env, episodes: int) -> dict[str, Any]:
     The copy is built inside :func:`torch.random.fork_rng` (a new module's initialisation draws from torch's
     RNG), and the trainer's own actor, env and RNGs are not touched: training goes on as without it.
     """
-    import torch
-
-    from dock.train.evaluation import evaluate
-    from dock.train.run_folder import make_actor
 
     with torch.random.fork_rng(devices=[]):
         actor = make_actor(trainer.algo, trainer.cfg, env.observation_space, env.action_space)
@@ -96,13 +98,8 @@ def evaluate_snapshot(trainer, env, episodes: int) -> dict[str, Any]:
 
 def _trial(config: dict[str, Any], spec: TuneSpec) -> None:
     """One Tune trial (module docstring)."""
-    import gymnasium as gym
-    import torch
     from ray import tune
 
-    import envs
-    from dock.train.config import Algo, load_train_config
-    from dock.train.sac import Trainer
 
     trial_id = tune.get_context().get_trial_id()
     run_dir = spec.out / "trials" / trial_id
@@ -131,7 +128,6 @@ def run_tune(spec: TuneSpec, *, address: str | None = None, num_cpus: int | None
     from ray.tune.schedulers import ASHAScheduler
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
-    from dock.cluster.ray_backend import connect
 
     ray, owned = connect(address, num_cpus, "neurehab tune")
     try:

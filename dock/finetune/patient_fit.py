@@ -41,12 +41,13 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from envs.dynamic import DynamicConfig
 from envs.kinematic import KinematicConfig
 from envs.observation import MINIMUM_JERK_PEAK
-from envs.replay import OBS_SPEED, OBS_TAU_P, OBS_THETA
 from envs.patients import PatientKind, PatientProfile
+from envs.replay import OBS_SPEED, OBS_TAU_P, OBS_THETA
 
 #: Fewest reconstructed points a fit needs (a repetition is 750).
 MIN_POINTS = 20
@@ -262,8 +263,6 @@ _MAGNITUDES = ("effort_nm", "amplitude_nm", "resistance_nm", "sin_nm", "cos_nm")
 def _fit_kind(kind: PatientKind, pts: Points, n_reps: int) -> tuple[float, np.ndarray]:
     """(RSS over all points, parameters) of the best of the shape's starts; the search runs on at most
     :data:`FIT_POINTS` evenly strided points (a repetition's 750 records are far more than 4-8 parameters need)."""
-    from scipy.optimize import least_squares
-
     stride = max(1, len(pts.t) // FIT_POINTS)
     sub = Points(*(getattr(pts, f)[::stride] for f in ("rep", "t", "session", "theta", "omega", "tau_p")))
 

@@ -38,13 +38,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
-
 import yaml
 
 from dock.train.checkpoint import checkpoint_from_bytes
 from dock.train.config import Algo, load_train_config
+from dock.train.evaluation import evaluate
 from dock.train.sac import Trainer
 from envs import KINEMATIC_ID
 from envs.config import param, to_dict
@@ -121,9 +122,6 @@ def episode_returns(actor: Any, patient: PatientProfile | str, episodes: int, se
     """Returns of ``episodes`` deterministic episodes of ``env_id`` (seeds ``seed`` + i) with ``patient``; Leaky
     neurons over all T time steps for a spiking actor, as ``neurehab evaluate`` (the same evaluation); the actor's
     neuron and training mode are restored."""
-    import gymnasium as gym
-
-    from dock.train.evaluation import evaluate
 
     previous = getattr(actor, "neuron", None)
     was_training = actor.training
@@ -149,8 +147,6 @@ def gate(candidate: Any, current: Any, patient: PatientProfile, cfg: FinetuneCon
 
 def behaviour_cloning(reference: Any, weight: float):
     """``Trainer.actor_penalty`` for λ·E[((μ − μ₀)/s_a)²] (module docstring), μ₀ from a frozen copy of the actor."""
-    import torch
-
     for p in reference.parameters():
         p.requires_grad_(False)
 

@@ -22,6 +22,8 @@ any :class:`StackNet`.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import warnings
 from collections.abc import Sequence
@@ -32,6 +34,8 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from dock.image.export import actor_to_spec
+from dock.train.run_folder import load_actor
 from envs.episode import run_episode
 from neuromorphic_coproc.emulator import Emulator
 from neuromorphic_coproc.network import NeuronKind, Readout, SpikingActorSpec
@@ -170,9 +174,6 @@ def record_observations(run_dir: Path, observations: int, max_steps: int) -> tup
     """A run's spec and at least ``observations`` observations recorded closed-loop with its float32 emulator
     in the run's environment: whole episodes (seeds :data:`RECORD_SEED`, …; at most ``max_steps`` RL steps
     each) until there are enough."""
-    from dock.image.export import actor_to_spec
-    from dock.train.run_folder import load_actor
-
     actor, _meta, env = load_actor(run_dir)
     spec = actor_to_spec(actor)
     emu = Emulator(spec)
@@ -243,9 +244,6 @@ def snntorch_from_nir(graph: Any) -> SnnTorchNet:
 
 def _quiet(fn: Any, *args: Any, **kwargs: Any) -> Any:
     """snnTorch's reader prints progress lines; keep them out of the benchmark's and the tests' output."""
-    import contextlib
-    import io
-
     with contextlib.redirect_stdout(io.StringIO()):
         return fn(*args, **kwargs)
 

@@ -48,14 +48,21 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from dock.train.config import EVAL_SEED
-from dock.train.networks import SpikingActor
+from dock.image.export import export_run
+from dock.progress import progress_bar
+from dock.spttq.early_exit import EarlyExitPolicy
 from dock.spttq.pricing import ENERGY_UJ, LATENCY_US, AffinePricing
 from dock.spttq.rules import SweepRow
+from dock.train.config import EVAL_SEED
+from dock.train.networks import SpikingActor
+from dock.train.run_folder import load_actor, make_run_env
 from dock.train.snn import NeuronKind, SLeaky
-from neuromorphic_coproc.image import network_shape
-from neuromorphic_coproc.network import EarlyExit, Readout
-from neuromorphic_coproc.profiles import ChipProfile, NetworkShape
+from neuromorphic_coproc.emulator import Emulator
+from neuromorphic_coproc.errors import ProfileLimitExceeded
+from neuromorphic_coproc.image import load_image, network_shape
+from neuromorphic_coproc.keys import generate_keypair, public_key_from_private_pem, save_keypair
+from neuromorphic_coproc.network import EarlyExit, NeuronKind as ChipNeuron, Readout
+from neuromorphic_coproc.profiles import ChipProfile, NetworkShape, load_profile
 from neuromorphic_coproc.quant import Quantisation
 
 DEFAULT_EPISODES = 50
@@ -342,8 +349,6 @@ def _step_lockstep(actor: SpikingActor, env_list: list[gym.Env], obs: np.ndarray
 def _torch_exit_row(actor: SpikingActor, env_list: list[gym.Env], seeds: Sequence[int], neuron: NeuronKind,
                     rule: EarlyExit, pricing: AffinePricing, bar, max_steps: int | None = None) -> _RowStats:
     """One (neuron, ε, m) early-exit row, bounded by T: every episode in lockstep, as :func:`_torch_row`."""
-    from dock.spttq.early_exit import EarlyExitPolicy
-
     T = actor.params.time_steps
     actor.set_neuron(neuron, T)
     policy = EarlyExitPolicy(actor, rule)
@@ -374,8 +379,6 @@ def _sweep_torch(actor: SpikingActor, meta: dict[str, Any], cutoffs: list[int], 
                  seeds: Sequence[int], pricing: AffinePricing, bar, stable_eps: float,
                  max_steps: int | None, exits: Sequence[EarlyExit] = (),
                  exit_pricing: AffinePricing | None = None) -> tuple[list[SweepRow], dict]:
-    from dock.train.run_folder import make_run_env
-
     T = actor.params.time_steps
     env_list = [make_run_env(meta) for _ in seeds]
     rows, behaviour = [], {"stable_points": {}, "spikes_per_time_step": {}, "returns": {}}
@@ -407,10 +410,6 @@ def _sweep_torch(actor: SpikingActor, meta: dict[str, Any], cutoffs: list[int], 
 def exported_int8_network(run_dir: Path):
     """The run exported exactly as ``neurehab export --quant int8`` does, signed with a throw-away key, then
     verified and loaded: the :class:`~neuromorphic_coproc.quant.QuantisedNetwork` the chip would run."""
-    from dock.image.export import export_run
-    from neuromorphic_coproc.image import load_image
-    from neuromorphic_coproc.keys import generate_keypair, public_key_from_private_pem, save_keypair
-
     with tempfile.TemporaryDirectory(prefix="neurehab-optimize-") as tmp:
         pem, _ = generate_keypair()
         key, _pub = save_keypair(Path(tmp) / "sweep.key", pem)
@@ -427,10 +426,6 @@ def exit_key(rule: EarlyExit) -> str:
 def _sweep_int8(network, meta: dict[str, Any], cutoffs: list[int], neurons: Sequence[NeuronKind],
                 seeds: Sequence[int], profile: ChipProfile, bar, max_steps: int | None,
                 exits: Sequence[EarlyExit] = ()) -> tuple[list[SweepRow], dict]:
-    from dock.train.run_folder import make_run_env
-    from neuromorphic_coproc.emulator import Emulator
-    from neuromorphic_coproc.network import NeuronKind as ChipNeuron
-
     T = network.T
     env = make_run_env(meta)
     rows, behaviour = [], {"stable_points": {}, "spikes_per_time_step": {}, "returns": {}}
@@ -516,10 +511,6 @@ def run_sweep(
     Raises :class:`OptimizeError` for an ANN actor, a cut-off outside [1, T] or a network the profile cannot
     hold; :class:`~envs.config.ConfigError` / :class:`~dock.train.checkpoint.CheckpointError` for a bad run dir.
     """
-    from dock.train.run_folder import load_actor
-    from neuromorphic_coproc.errors import ProfileLimitExceeded
-    from neuromorphic_coproc.profiles import load_profile
-
     if episodes < 1:
         raise OptimizeError(f"episodes must be at least 1, got {episodes}")
     if max_steps is not None and max_steps < 1:
@@ -546,8 +537,6 @@ def run_sweep(
         raise OptimizeError(f"the actor does not fit chip profile {profile.name!r}: {exc}") from None
     seeds = [seed + i for i in range(episodes)]
     if progress:  # a tqdm bar on a terminal, one line per row and per 10 % in a log or pipe (dock.progress)
-        from dock.progress import progress_bar
-
         bar = progress_bar(None, unit="step", stream=sys.stderr)
     else:
         bar = _NoBar()

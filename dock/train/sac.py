@@ -38,21 +38,15 @@ import torch
 import yaml
 from torch import nn
 
-from dock.train.checkpoint import (
-    CRITIC_MODULES,
-    CRITIC_SCALARS,
-    flatten_optimizer,
-    load_checkpoint,
-    load_module,
-    module_tensors,
-    save_checkpoint,
-    unflatten_optimizer,
-)
+from dock.progress import progress_bar
+from dock.train.checkpoint import (CRITIC_MODULES, CRITIC_SCALARS, flatten_optimizer, load_checkpoint, load_module,
+                                   module_tensors, save_checkpoint, unflatten_optimizer)
 from dock.train.config import Algo, TrainConfig, load_train_config
 from dock.train.mixed_precision import native_bf16_matmul, recast_after_step
 from dock.train.networks import TwinQ, TwinSpikingQ
-from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, METRICS_FILE, RUN_CONFIG, critics_history_path,
-                                  history_path, make_actor, make_env, read_run_config, spiking_params)
+from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, METRICS_FILE, RUN_CONFIG,
+                                   critics_history_path, history_path, make_actor, make_env, read_run_config,
+                                   spiking_params)
 from dock.train.snn import track_spike_weights
 from envs.config import to_dict
 
@@ -404,8 +398,6 @@ class Trainer:
         end = min(cfg.total_steps, stop_at) if stop_at is not None else cfg.total_steps
         bar = None
         if progress:  # a tqdm bar on a terminal, whole lines in a log or pipe (dock.progress)
-            from dock.progress import progress_bar
-
             bar = progress_bar(cfg.total_steps, initial=self.global_step, unit="step", mininterval=1.0)
         writer = _tensorboard(self.run_dir, self.global_step)
         t_start = time.perf_counter()
