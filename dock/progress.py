@@ -21,6 +21,8 @@ import time
 from collections.abc import Callable
 from typing import Any, TextIO
 
+from tqdm import tqdm
+
 #: a :class:`LineBar` with a known total writes a line each time another this many percent is done
 LINE_EVERY_PCT = 10
 
@@ -102,8 +104,6 @@ def progress_bar(total: int | None = None, *, desc: str = "", unit: str = "step"
     """A tqdm bar on a terminal, else a :class:`LineBar` (module docstring)."""
     out = stream if stream is not None else sys.stderr
     if interactive(out):
-        from tqdm import tqdm
-
         return tqdm(total=total, desc=desc or None, initial=initial, unit=unit, file=out, dynamic_ncols=True,
                     mininterval=mininterval)
     return LineBar(total=total, initial=initial, desc=desc, unit=unit, stream=out)

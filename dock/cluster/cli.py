@@ -13,6 +13,12 @@ import sys
 from pathlib import Path
 
 from dock.cli_args import positive_int
+from dock.cluster.executor import LocalExecutor
+from dock.cluster.ray_backend import RayExecutor, RayMissing, require_ray
+from dock.cluster.spec import load_sweep_spec, load_tune_spec
+from dock.cluster.sweep import RESULTS_FILE as SWEEP_RESULTS_FILE, run_report, run_sweep, summary_table
+from dock.cluster.tune import RESULTS_FILE as TUNE_RESULTS_FILE, run_tune, trials_table
+from envs.config import ConfigError
 
 ADDRESS_HELP = "a Ray cluster to run on (default: $RAY_ADDRESS, else a local Ray on this machine's cores)"
 
@@ -20,9 +26,6 @@ ADDRESS_HELP = "a Ray cluster to run on (default: $RAY_ADDRESS, else a local Ray
 def make_executor(prog: str, local: bool, address: str | None, num_cpus: int | None = None):
     """:class:`~dock.cluster.executor.LocalExecutor` for ``--local``, else a
     :class:`~dock.cluster.ray_backend.RayExecutor` (raises :class:`~dock.cluster.ray_backend.RayMissing`)."""
-    from dock.cluster.executor import LocalExecutor
-    from dock.cluster.ray_backend import RayExecutor, require_ray
-
     if local:
         return LocalExecutor()
     require_ray(prog, local_hint="--local runs the same jobs here, one after another, without Ray")
@@ -35,11 +38,6 @@ def _error(prog: str, msg: object, code: int = 2) -> int:
 
 
 def sweep_main(argv: list[str]) -> int:
-    from dock.cluster.ray_backend import RayMissing
-    from dock.cluster.spec import load_sweep_spec
-    from dock.cluster.sweep import RESULTS_FILE, run_report, run_sweep, summary_table
-    from envs.config import ConfigError
-
     prog = "neurehab sweep"
     ap = argparse.ArgumentParser(prog=prog, description="Train, evaluate and optimise a grid of runs (env × algo × "
                                  "seed × config), each in its own run folder; on Ray, or here with --local.",
@@ -76,7 +74,7 @@ def sweep_main(argv: list[str]) -> int:
     print(summary_table(doc["runs"]))
     c = doc["counts"]
     print(f"{c['done']} done, {c['skipped']} skipped (finished before), {c['failed']} failed in {doc['wall_s']:.1f} s "
-          f"on {doc['executor']}; results: {spec.out / RESULTS_FILE}")
+          f"on {doc['executor']}; results: {spec.out / SWEEP_RESULTS_FILE}")
     rc = run_report(spec, doc["runs"])
     if rc:
         return _error(prog, f"the report (benchmarks/seeds.py or benchmarks/denv_pace.py) exited {rc}", 1)
@@ -84,11 +82,6 @@ def sweep_main(argv: list[str]) -> int:
 
 
 def tune_main(argv: list[str]) -> int:
-    from dock.cluster.ray_backend import RayMissing, require_ray
-    from dock.cluster.spec import load_tune_spec
-    from dock.cluster.tune import RESULTS_FILE, run_tune, trials_table
-    from envs.config import ConfigError
-
     prog = "neurehab tune"
     ap = argparse.ArgumentParser(prog=prog, description="Search training-config fields or the env's reward weights "
                                  "with Ray Tune and ASHA; report the best trial and its config.",
@@ -121,5 +114,5 @@ def tune_main(argv: list[str]) -> int:
         if best is not None:
             print(f"best: trial {best['trial_id']}, eval return {best['eval_return']:.1f} after {best['global_step']} steps, "
                   f"config {json.dumps(best['config'])}; run folder {best['run_dir']}")
-        print(f"results: {spec.out / RESULTS_FILE}")
+        print(f"results: {spec.out / TUNE_RESULTS_FILE}")
     return 0 if doc["best"] is not None else 1

@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 from typing import TextIO
 
+from tqdm import tqdm
+
 from dock.progress import interactive
 
 
@@ -24,8 +26,6 @@ class Progress:
         self.stream = stream or sys.stderr
         self.bar = None
         if enabled and total and interactive(self.stream):  # a log or pipe gets the per-job lines alone
-            from tqdm import tqdm
-
             self.bar = tqdm(total=total, desc=title, unit="run", file=self.stream, dynamic_ncols=True, mininterval=0.5)
             self._postfix()
 

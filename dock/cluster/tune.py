@@ -43,7 +43,7 @@ ENV_CONFIG_FILE = "env-config.json"
 
 def sampler(field: SearchField):
     """Ray Tune's sampling function for a searched field."""
-    from ray import tune
+    from ray import tune  # lazy: Ray is an optional extra (pip install 'neurehab[cluster]')
 
     v = field.values
     return {
@@ -98,7 +98,7 @@ def evaluate_snapshot(trainer, env, episodes: int) -> dict[str, Any]:
 
 def _trial(config: dict[str, Any], spec: TuneSpec) -> None:
     """One Tune trial (module docstring)."""
-    from ray import tune
+    from ray import tune  # lazy: Ray is an optional extra (pip install 'neurehab[cluster]')
 
 
     trial_id = tune.get_context().get_trial_id()
@@ -124,7 +124,7 @@ def _trial(config: dict[str, Any], spec: TuneSpec) -> None:
 def run_tune(spec: TuneSpec, *, address: str | None = None, num_cpus: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Run the search on Ray (joined or started as :func:`dock.cluster.ray_backend.connect` does); write and
     return the results document (module docstring)."""
-    from ray import tune
+    from ray import tune  # lazy: Ray is an optional extra (pip install 'neurehab[cluster]')
     from ray.tune.schedulers import ASHAScheduler
     from ray.tune.search.basic_variant import BasicVariantGenerator
 

@@ -228,7 +228,7 @@ class SnnTorchNet:
 
 def snntorch_from_nir(graph: Any) -> SnnTorchNet:
     """snnTorch's own reader (``import_from_nir``) on ``graph``; neurons in the graph's chain order."""
-    from snntorch import Leaky
+    from snntorch import Leaky  # lazy: an optional extra (nir-check)
     from snntorch.import_nir import import_from_nir
 
     order = neuron_nodes(graph)
@@ -255,7 +255,7 @@ def train_snntorch_actor(obs_dim: int, hidden: Sequence[int], act_dim: int, T: i
     with snnTorch's default surrogate for ``steps`` Adam steps to map x to tanh(A·x) for a fixed random A.
     β and V_th are per-neuron tensors: with scalars ``export_to_nir`` writes 0-d LIF parameters that its own
     ``infer_types`` rejects (docs/nir.md). Returns the network and its Leaky modules."""
-    import snntorch as snn
+    import snntorch as snn  # lazy: an optional extra (nir-check)
 
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
@@ -294,7 +294,7 @@ def train_snntorch_actor(obs_dim: int, hidden: Sequence[int], act_dim: int, T: i
 def snntorch_export(net: torch.nn.Module, obs_dim: int) -> Any:
     """snnTorch's own writer: ``export_to_nir`` with an unbatched sample (a batched one gives the input node
     shape [1, obs_dim], which ``infer_types`` rejects; docs/nir.md)."""
-    from snntorch.export_nir import export_to_nir
+    from snntorch.export_nir import export_to_nir  # lazy: an optional extra (nir-check)
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -307,7 +307,7 @@ class NorseNet:
     the state passed in and out of each call."""
 
     def __init__(self, graph: Any, dt: float) -> None:
-        import norse.torch as norse
+        import norse.torch as norse  # lazy: an optional extra (nir-check)
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -344,7 +344,7 @@ def norse_graph(obs_dim: int, hidden: Sequence[int], act_dim: int, *, seed: int,
                 threshold: float = 0.2, dt: float = 1e-3) -> Any:
     """A hand-built Affine → LIF → … → Affine graph in Norse's convention (R = 1, v_leak = 0: its ``from_nir``
     warns on any other R), weights drawn so that every layer fires at ``tau``/``dt``."""
-    import nir
+    import nir  # lazy: an optional extra (nir-check)
 
     rng = np.random.default_rng(seed)
     nodes: dict[str, Any] = {"input": nir.Input(input_type={"input": np.array([obs_dim])})}
