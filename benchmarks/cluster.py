@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -60,8 +61,10 @@ def one_sweep(spec_text: str, extra: list[str], work: Path) -> dict:
     spec = work / "spec.yaml"
     spec.write_text(spec_text.replace("__OUT__", str(out)))
     t0 = time.perf_counter()
+    # the command runs in the work folder (its relative paths land there); this checkout's packages stay importable
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     proc = subprocess.run([sys.executable, "-m", "neurehab.cli", "sweep", str(spec), "--no-progress", *extra],
-                          capture_output=True, text=True, cwd=work)
+                          capture_output=True, text=True, cwd=work, env=env)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"cluster.py: the sweep failed (exit {proc.returncode}): {proc.stderr.strip().splitlines()[-1:]}")

@@ -1,6 +1,8 @@
 """The main job as a user runs it, and the timing bound of the images it can flash.
 
-    python benchmarks/demo_run.py [--out DIR] [--results benchmarks/results/demo_run.json]
+    python benchmarks/demo_run.py [--out DIR] [--episodes N] [--finetune-steps N] [--results benchmarks/results/demo_run.json]
+
+(``--episodes``/``--finetune-steps`` go to ``neurehab demo``: the test suite's smoke run uses tiny ones.)
 
 1. ``neurehab demo --out DIR`` in a child process, timed end to end (the install before it is not: it
    depends on pip's cache); the time each numbered stage began, from the demo's own ``== N. title [T s]``
@@ -32,9 +34,11 @@ STAGE = re.compile(r"^== (\d+)\. (.*?)\s+\[(\d+) s\]$")
 ACTORS = ("kenv-hsac-s1", "kenv-hsac-paper-s1")
 
 
-def run_demo(out: Path) -> dict:
+def run_demo(out: Path, demo_args: list[str] = ()) -> dict:
+    """``neurehab demo --out OUT [DEMO_ARGS]`` in a fresh process: its wall time, stages and what it measured."""
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "neurehab", "demo", "--out", str(out)], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "neurehab", "demo", "--out", str(out), *demo_args],
+                          capture_output=True, text=True)
     wall = time.perf_counter() - t0
     stages = [{"n": int(m[1]), "title": m[2], "start_s": int(m[3])}
               for m in (STAGE.match(line) for line in proc.stdout.splitlines()) if m]
@@ -76,10 +80,14 @@ def worst_cases(tmp: Path) -> list[dict]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="the demo's folder (default: a temporary one)")
+    ap.add_argument("--episodes", type=int, default=None, help="the demo's --episodes (default: the demo's own)")
+    ap.add_argument("--finetune-steps", type=int, default=None, help="the demo's --finetune-steps (default: the demo's own)")
     add_results_argument(ap, "demo_run.json")
     args = ap.parse_args()
+    demo_args = [*(["--episodes", str(args.episodes)] if args.episodes is not None else []),
+                 *(["--finetune-steps", str(args.finetune_steps)] if args.finetune_steps is not None else [])]
     with tempfile.TemporaryDirectory() as tmp:
-        demo = run_demo(args.out or Path(tmp) / "demo-out")
+        demo = run_demo(args.out or Path(tmp) / "demo-out", demo_args)
         bounds = worst_cases(Path(tmp))
     write_result(args.results, "benchmarks/demo_run.py", {"demo": demo, "worst_case": bounds})
     print(json.dumps({"demo_wall_s": round(demo["wall_s"], 1), "rc": demo["rc"], "analysis": demo.get("analysis"),

@@ -114,6 +114,23 @@ def test_command_modules_are_leaves() -> None:
     assert not wrong, f"command modules imported by something other than a dispatcher: {wrong}"
 
 
+def test_the_wings_library_modules_form_layers() -> None:
+    """Between wings (``dock/train``, ``dock/spttq``, …) no circle either, command modules aside (a command may
+    reach any wing); the station's library imports no other wing (it is torch-free), train none but progress."""
+    commands = _command_modules()
+    wings: dict[str, set[str]] = {}
+    for module, targets in _graph("dock").items():
+        if module in commands:
+            continue
+        for target in targets:
+            a, b = module.split(".")[1], target.split(".")[1]
+            if a != b:
+                wings.setdefault(a, set()).add(b)
+    assert not _cycles(wings), f"circles between the wings of dock/: {_cycles(wings)}"
+    assert not wings.get("station"), f"dock.station's library imports {sorted(wings['station'])}"
+    assert wings.get("train", set()) <= {"progress"}, f"dock.train imports {sorted(wings['train'])}"
+
+
 def test_the_graph_is_not_vacuous() -> None:
     """The reader sees imports inside functions and relative imports: a hand-made circle is found."""
     graph = _graph("dock")

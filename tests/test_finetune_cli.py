@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from envs.patients import load_patient
+from dock.train.run_folder import read_choice
 from neurehab.cli import main
 from neuromorphic_coproc import ImageVersion, Quantisation, SigningKey, build_image, load_image
 
@@ -65,6 +66,14 @@ def test_serve_session_upload_finetune_and_flash_from_the_command_line(tmp_path:
     assert result["version"] == "0.1.0+1" and result["train"]["global_step"] == 40
     assert result["gate"]["accepted"] and result["gate"]["forced"] and result["gate"]["episodes"] == 1
     assert (Path(result["run_dir"]) / "patient.yaml").is_file() and Path(result["image"]).is_file()
+    # the fine-tune's optimiser folder is a run folder's like any other: neurehab report reads it
+    spttq = Path(result["run_dir"]) / "spttq"
+    assert {p.name for p in spttq.iterdir()} >= {"sweep.csv", "behaviour.json", "choice.json"}
+    choice = read_choice(Path(result["run_dir"]))
+    assert (choice["neuron"], choice["tau"]) == (result["neuron"], result["tau"])
+    capsys.readouterr()
+    assert main(["report", "--from", result["run_dir"], "--out", str(tmp_path / "report"), "--quiet"]) == 0
+    assert "sweep" in (tmp_path / "report" / "report.md").read_text()
     assert json.loads((tmp_path / "ft" / "finetune.json").read_text())["to_sha256"] == result["to_sha256"]
     assert "fitted a" in result["summary"] and load_patient(Path(result["run_dir"]) / "patient.yaml").kind.value == result["fit"]["profile"]["kind"]
     report = json.loads(docked.stdout)
