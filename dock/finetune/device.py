@@ -55,7 +55,7 @@ from dock.finetune.training import FinetuneConfig, GateResult, gate, train_candi
 from dock.image.export import actor_to_spec, calibration_observations
 from dock.spttq.optimise import OptimiseOptions, optimise
 from dock.station.flash import queue_image
-from dock.station.store import Store
+from dock.station.store import ActorRecord, Device, Store
 from dock.train.config import Algo
 from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, FINETUNE_FILE, RUN_CONFIG, RunActor, actor_from_run,
                                    critics_bytes, json_safe)
@@ -69,7 +69,7 @@ from envs.replay import DynamicPricer
 from neuromorphic_coproc.image import (IMAGE_METADATA_ALGO, IMAGE_METADATA_DEVICE, IMAGE_METADATA_ENV, IMAGE_METADATA_PATIENT,
                                         IMAGE_METADATA_RUN, ImageVersion, build_image)
 from neuromorphic_coproc.keys import SigningKey, key_id_hex
-from neuromorphic_coproc.network import NeuronKind
+from neuromorphic_coproc.network import NeuronKind, SpikingActorSpec
 from neuromorphic_coproc.quant import Quantisation
 from envs.patients import PatientProfile, load_patient, shipped_profiles
 
@@ -217,6 +217,46 @@ def next_version(store: Store, device_id: str, active_version: str | None) -> st
     return str(ImageVersion(v.major, v.minor, v.revision, v.build + 1))
 
 
+def device_actor(store: Store, device_id: str, actor_dir: Path | None = None) -> tuple[Device, ActorRecord]:
+    """The device and the torch actor its active image was exported from: the store's record, else the run
+    ``actor_dir`` (recorded for the image on the way). :class:`FinetuneError` naming what is missing."""
+    device = store.device(device_id)
+    if device is None:
+        raise FinetuneError(f"unknown device {device_id!r}; 'neurehab dock devices' lists them")
+    if not device.active_sha256:
+        raise FinetuneError(f"device {device_id!r} has not docked yet: the dock does not know which actor it runs")
+    record = store.actor(device.active_sha256)
+    if record is None:
+        if actor_dir is None:
+            raise FinetuneError(f"the dock has no actor for device {device_id!r}'s active image {device.active_sha256[:12]}; "
+                                "pass --actor RUN_DIR (the run it was exported from, e.g. dock/artifacts/kenv-hsac-s1)")
+        run = actor_from_run(actor_dir)  # ConfigError naming the folder if it is not a finished run
+        store.add_actor(device.active_sha256, run.run_config, run.weights, critics=run.critics, source=str(actor_dir))
+        record = store.actor(device.active_sha256)
+        assert record is not None
+    return device, record
+
+
+def next_run_dir(store: Store, out_dir: Path, device_id: str) -> Path:
+    """``OUT/DEVICE-ftN``: N one above the device's recorded fine-tunes, past any folder an unrecorded attempt left."""
+    n = len(store.finetunes(device_id)) + 1
+    while (out_dir / f"{device_id}-ft{n}" / CHECKPOINT_FILE).exists():  # an earlier attempt that was not recorded
+        n += 1
+    return out_dir / f"{device_id}-ft{n}"
+
+
+def signed_image(actor: Any, spec: SpikingActorSpec, env_id: str, patient: PatientProfile, signing_key: SigningKey,
+                 version: str) -> bytes:
+    """The int8 image of ``spec``, calibrated on the actor's own episodes of ``env_id`` with ``patient`` (as
+    ``neurehab export`` calibrates, :func:`dock.image.export.calibration_observations`), signed, at ``version``."""
+    calib_env = gym.make(env_id, patient=patient)
+    try:
+        calibration = calibration_observations(actor, calib_env, 2)
+    finally:
+        calib_env.close()
+    return build_image(spec, Quantisation.INT8, signing_key, version=ImageVersion.parse(version), calibration=calibration)
+
+
 # ------------------------------------------------------------------------------------------------ the fine-tune
 def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_dir: Path, key: Path,
                     actor_dir: Path | None = None, true_patient: str | Path | PatientProfile | None = None,
@@ -243,20 +283,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     if not key.is_file():
         raise FinetuneError(f"dock key {str(key)!r} does not exist; make one with 'neurehab keygen --out {key}'")
     signing_key = SigningKey.from_file(key)
-    device = store.device(device_id)
-    if device is None:
-        raise FinetuneError(f"unknown device {device_id!r}; 'neurehab dock devices' lists them")
-    if not device.active_sha256:
-        raise FinetuneError(f"device {device_id!r} has not docked yet: the dock does not know which actor it runs")
-    record = store.actor(device.active_sha256)
-    if record is None:
-        if actor_dir is None:
-            raise FinetuneError(f"the dock has no actor for device {device_id!r}'s active image {device.active_sha256[:12]}; "
-                                "pass --actor RUN_DIR (the run it was exported from, e.g. dock/artifacts/kenv-hsac-s1)")
-        run = actor_from_run(actor_dir)  # ConfigError naming the folder if it is not a finished run
-        store.add_actor(device.active_sha256, run.run_config, run.weights, critics=run.critics, source=str(actor_dir))
-        record = store.actor(device.active_sha256)
-        assert record is not None
+    device, record = device_actor(store, device_id, actor_dir)
     meta = yaml.safe_load(record.run_config)
     algo = Algo(meta["algo"])
     env_id = resolve_env_id(str(meta.get("env_id", meta["env"])))
@@ -281,11 +308,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     transitions = support.transitions(reps, fit)
 
     # -- training (dock.finetune.training): conservative continuation of the actor with the fitted patient
-    n = len(store.finetunes(device_id)) + 1
-    run_dir = Path(out_dir) / f"{device_id}-ft{n}"
-    while (run_dir / CHECKPOINT_FILE).exists():  # an earlier attempt that was not recorded
-        n += 1
-        run_dir = Path(out_dir) / f"{device_id}-ft{n}"
+    run_dir = next_run_dir(store, Path(out_dir), device_id)
     cfg = replace(config or FinetuneConfig(), steps=steps,
                   **({} if optimize_episodes is None else {"optimize_episodes": optimize_episodes}))
     if critic_warmup is not None:
@@ -326,12 +349,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
                                               IMAGE_METADATA_RUN: run_dir.name, IMAGE_METADATA_DEVICE: device_id,
                                               IMAGE_METADATA_PATIENT: fit.profile.kind.value})
     stage(f"{device_id}: calibrating, building and signing the int8 image ({neuron.value} τ = {tau}, version {version})")
-    calib_env = gym.make(env_id, patient=fit.profile)
-    try:
-        calibration = calibration_observations(actor, calib_env, 2)
-    finally:
-        calib_env.close()
-    data = build_image(spec, Quantisation.INT8, signing_key, version=ImageVersion.parse(version), calibration=calibration)
+    data = signed_image(actor, spec, env_id, fit.profile, signing_key, version)
     image = run_dir / f"{run_dir.name}.img"
     image.write_bytes(data)
 
@@ -344,7 +362,7 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
                            source=str(image), actor=tuned, actor_source=str(run_dir), parent_sha256=device.active_sha256)
     doc.update(neuron=neuron.value, tau=tau, version=version, image=str(image))
     fid = store.record_finetune(device_id, device.active_sha256, sha, job, upto, len(rows), steps, seed, json_safe(doc))
-    (run_dir / "finetune.json").write_text(json.dumps(json_safe({"device_id": device_id, "finetune_id": fid, **doc}), indent=2))
+    (run_dir / FINETUNE_FILE).write_text(json.dumps(json_safe({"device_id": device_id, "finetune_id": fid, **doc}), indent=2))
     return FinetuneResult(device_id, fid, device.active_sha256, sha, version, job, str(run_dir), str(image), len(rows),
                           len(transitions), upto, steps, seed, fit.as_dict(), fit_err, neuron.value, tau, json_safe(summary),
                           asdict(verdict))

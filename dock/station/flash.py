@@ -10,7 +10,7 @@ from typing import NamedTuple, Protocol
 from dock.station.store import Store
 
 
-class ActorRecord(Protocol):
+class ActorBytes(Protocol):
     """The torch actor an image was exported from, as the store keeps it (:class:`dock.train.run_folder.RunActor`
     is one): the run's config text, the actor's bytes, its critics' bytes if kept."""
 
@@ -27,7 +27,7 @@ class Queued(NamedTuple):
 
 
 def queue_image(store: Store, device_id: str, data: bytes, *, version: str, key_id: str, source: str = "",
-                actor: ActorRecord | None = None, actor_source: str = "", parent_sha256: str | None = None) -> Queued:
+                actor: ActorBytes | None = None, actor_source: str = "", parent_sha256: str | None = None) -> Queued:
     """Store the image ``data`` (already verified or built by the caller) with its ``version`` and signer's
     ``key_id``, its ``actor`` when given (``parent_sha256``: the image that actor was tuned from), and queue
     it for ``device_id``'s next docking (superseding any job still queued for it).
