@@ -66,7 +66,8 @@ BEHAVIOUR_FILE = "behaviour.json"
 EVAL_FILE = "eval.json"
 LOG_FILE = "job.log"
 JOB_FILE = "sweep-job.json"
-#: a fine-tune's files (dock.finetune)
+#: a fine-tune's files (dock.finetune): the fitted patient (loadable by ``envs.patients.load_patient``; the run
+#: config's ``train.patient`` names it) and the fine-tune's record
 PATIENT_FILE = "patient.yaml"
 FINETUNE_FILE = "finetune.json"
 #: keys every run config has (written by ``Trainer.write_run_config``)
