@@ -130,3 +130,34 @@ def test_finetune_ray_address_needs_all(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         finetune_main(["--device", "wc-a", "--db", str(tmp_path / "d"), "--key", "k", "--ray-address", "local"])
     assert exc.value.code == 2 and "--ray-address fans out --all" in capsys.readouterr().err
+
+
+def test_the_fleet_fanout_runs_locally_fills_the_labelled_patient_and_names_a_failing_device(tmp_path, monkeypatch):
+    """``--all`` without Ray is the same fan-out (``run_jobs`` on a LocalExecutor): each task fills the device's
+    simulated patient from its label (the one place that does) and a failing device does not stop the others."""
+    from dock.cluster import fanout
+    from dock.cluster.executor import LocalExecutor
+    from dock.finetune.device import FinetuneError
+    from dock.station.store import Store
+
+    db = tmp_path / "dock.sqlite"
+    with Store(db) as store:
+        store.add_device("wc-a", b"s" * 32, "ward 3, patient resistance", [])
+        store.add_device("wc-b", b"t" * 32, "no label", [])
+    seen = {}
+
+    def fake_finetune(store, device_id, **kw):
+        seen[device_id] = kw["true_patient"]
+        if device_id == "wc-b":
+            raise FinetuneError(f"device {device_id!r} has not docked yet")
+        return device_id.upper()
+
+    monkeypatch.setattr(fanout, "finetune_device", fake_finetune)
+    results = fanout.finetune_devices(db, ["wc-a", "wc-b"], LocalExecutor(), steps=1, seed=1, out_dir=tmp_path / "ft",
+                                      key=tmp_path / "k", true_patient=None)
+    assert results[0] == "WC-A" and isinstance(results[1], FinetuneError) and str(results[1]).startswith("wc-b: ")
+    assert seen == {"wc-a": "resistance", "wc-b": None}
+    assert (tmp_path / "ft" / "finetune-wc-b.log").is_file()  # the failing task's traceback
+    fanout.finetune_devices(db, ["wc-a"], LocalExecutor(), steps=1, seed=1, out_dir=tmp_path / "ft", key=tmp_path / "k",
+                            true_patient="fatigue")
+    assert seen["wc-a"] == "fatigue"  # given explicitly: not replaced by the label's

@@ -446,3 +446,36 @@ def test_the_decoder_is_charged_for_the_spikes_its_readout_reads(readout):
     last_layer = actor.snn(actor.normalise(obs)).detach()  # [K, B, N]: the same pass again (Leaky: no carry)
     want = last_layer.sum(dim=(0, 2)) if readout == "rate" else last_layer[-1].sum(dim=1)
     assert np.array_equal(out, want.numpy()) and np.array_equal(rows[:, -1], last_layer.sum(dim=(0, 2)).numpy())
+
+
+def test_the_library_entry_writes_what_the_command_writes(smoke_run, tmp_path, capsys):
+    """``optimise`` (what a sweep's job and the fine-tune call) and ``neurehab optimize`` make the same folder."""
+    from dock.spttq.optimise import OptimiseOptions, optimise
+
+    by_hand = _copy_run(tmp_path / "by-hand", "smoke", smoke_run.parent)
+    assert optimize_main([str(by_hand), "--episodes", "1", "--max-steps", "30", "--no-progress", "--no-plots"]) == 0
+    library = _copy_run(tmp_path / "library", "smoke", smoke_run.parent)
+    result = optimise(library, OptimiseOptions(episodes=1, max_steps=30, plots=False, progress=False))
+    assert result.out == library / "spttq" and result.choice is not None and result.refusal is None
+    for name in ("sweep.csv", "behaviour.json"):
+        assert (library / "spttq" / name).read_bytes() == (by_hand / "spttq" / name).read_bytes(), name
+    mine, theirs = (json.loads((r / "spttq" / "choice.json").read_text()) for r in (library, by_hand))
+    assert mine.pop("run") == str(library) and theirs.pop("run") == str(by_hand) and mine == theirs
+    assert read_choice(library)["tau"] == result.choice.tau
+
+
+def test_the_library_entry_reports_a_refusal_and_removes_a_stale_choice(smoke_run, tmp_path):
+    from dock.spttq.budget import budget_from_dict
+    from dock.spttq.optimise import OptimiseOptions, optimise
+    from dock.spttq.rules import Rule
+
+    run = _copy_run(tmp_path / "refused", "smoke", smoke_run.parent)
+    (run / "spttq").mkdir()
+    (run / "spttq" / "choice.json").write_text('{"neuron": "leaky", "tau": 1}')
+    nobody = budget_from_dict({"version": 1, "spikes_per_rl_step": 1e-9})
+    result = optimise(run, OptimiseOptions(episodes=1, max_steps=20, rule=Rule.BUDGET, budget=nobody, plots=False,
+                                           progress=False))
+    assert result.choice is None and "budget" in str(result.refusal)
+    assert (run / "spttq" / "sweep.csv").is_file() and not (run / "spttq" / "choice.json").exists()
+    with pytest.raises(ValueError, match="a budget chooses by rule budget"):
+        optimise(run, OptimiseOptions(budget=nobody, plots=False, progress=False))
