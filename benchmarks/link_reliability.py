@@ -52,7 +52,8 @@ from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from dock.station.server import DockServer, ServerConfig  # noqa: E402
 from dock.station.store import JobState, Store  # noqa: E402
 from rehab_link import IDENTITY_BLOB, Identity, LinkError, Timeouts, new_secret  # noqa: E402
-from firmware_sim.bootloader import ACTIVE, CANDIDATE, STATE_FILES, Bootloader, Pending, Slot  # noqa: E402
+from firmware_sim.bootloader import Bootloader, Pending, Slot  # noqa: E402
+from rehab_link.flash_layout import BOOT_RECORDS, SLOT_ACTIVE, SLOT_CANDIDATE  # noqa: E402
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash  # noqa: E402
 from firmware_sim.link import DockClient, DockReport  # noqa: E402
 from firmware_sim.tasks.telemetry import RLStepRecord, Telemetry  # noqa: E402
@@ -188,7 +189,7 @@ class Counts:
 
 def _snapshot(flash: Flash) -> RamFlash:
     copy = RamFlash()
-    for name in (ACTIVE, CANDIDATE, *STATE_FILES):
+    for name in (SLOT_ACTIVE, SLOT_CANDIDATE, *BOOT_RECORDS):
         data = flash.read(name)
         if data is not None:
             copy.write(name, data)

@@ -48,14 +48,8 @@ from typing import Any
 from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import Flash
 from neuromorphic_coproc import ChipProfile, ImageError, ImageVersion, LoadedImage, load_image
-from rehab_link.flash_layout import BOOT_RECORD, BOOT_RECORD_B, BOOT_RECORDS, SLOT_ACTIVE, SLOT_CANDIDATE
+from rehab_link.flash_layout import BOOT_RECORDS, SLOT_ACTIVE, SLOT_CANDIDATE
 
-ACTIVE = SLOT_ACTIVE
-CANDIDATE = SLOT_CANDIDATE
-STATE = BOOT_RECORD
-#: The boot record's second copy.
-STATE_B = BOOT_RECORD_B
-STATE_FILES = BOOT_RECORDS
 STATE_FORMAT = 2
 
 
@@ -115,7 +109,7 @@ class Bootloader:
         """The newest valid copy of the boot record; sets :attr:`damaged` when none can be trusted."""
         self.damaged = ""
         state: dict[str, Any] = {"gen": 0, "pending": Pending.NONE.value, "version_counter": str(ImageVersion())}
-        copies = [(name, self.flash.read(name)) for name in STATE_FILES]
+        copies = [(name, self.flash.read(name)) for name in BOOT_RECORDS]
         valid = [rec for rec in (_decode_record(raw) for _, raw in copies if raw is not None) if rec is not None]
         if valid:
             state.update(max(valid, key=lambda r: r["gen"]))
@@ -127,7 +121,7 @@ class Bootloader:
         present = [name for name, raw in copies if raw is not None]
         if present:
             self.damaged = (f"the boot record ({', '.join(present)}) is damaged: no copy passes its checksum")
-        elif self.flash.read(ACTIVE) is not None:
+        elif self.flash.read(SLOT_ACTIVE) is not None:
             self.damaged = "the boot record (boot.json, boot-b.json) is missing although the active slot holds an image"
         return state
 
@@ -135,7 +129,7 @@ class Bootloader:
         if self.damaged:
             raise BootStateDamaged(self._damaged_message())
         self._state["gen"] = int(self._state.get("gen") or 0) + 1
-        for name in STATE_FILES:  # one after the other: a cut during either leaves the other whole
+        for name in BOOT_RECORDS:  # one after the other: a cut during either leaves the other whole
             body = {"format": STATE_FORMAT, "gen": self._state["gen"], "pending": self._state["pending"],
                     "version_counter": str(self._state["version_counter"])}
             self.flash.write(name, _encode_record(body))
@@ -164,7 +158,7 @@ class Bootloader:
     def floor(self) -> ImageVersion:
         """The lowest version an update may have: max(stored counter, the active image's version)."""
         floor = self.version_counter
-        active = self.flash.read(ACTIVE)
+        active = self.flash.read(SLOT_ACTIVE)
         if active is not None:
             try:
                 floor = max(floor, self.verify(active).header.version)
@@ -177,18 +171,18 @@ class Bootloader:
         return load_image(data, self.trusted_keys, self.profile)
 
     def slot_image(self, slot: Slot) -> bytes | None:
-        return self.flash.read(ACTIVE if slot is Slot.ACTIVE else CANDIDATE)
+        return self.flash.read(SLOT_ACTIVE if slot is Slot.ACTIVE else SLOT_CANDIDATE)
 
     # ------------------------------------------------------------------ commands
     def provision(self, data: bytes) -> LoadedImage:
         """Factory programming: verify ``data`` and write it to the active slot, which must be empty."""
-        if self.flash.read(ACTIVE) is not None:
+        if self.flash.read(SLOT_ACTIVE) is not None:
             raise BootError("the active slot already holds an image; update through write_candidate")
         image = self.verify(data)
         # The record first: a cut before the slot is written leaves an empty slot, provisioned again next boot.
         self._state["version_counter"] = str(max(self.version_counter, image.header.version))
         self._save()
-        self.flash.write(ACTIVE, bytes(data))
+        self.flash.write(SLOT_ACTIVE, bytes(data))
         return image
 
     def write_candidate(self, data: bytes, *, force: bool = False) -> LoadedImage:
@@ -209,7 +203,7 @@ class Bootloader:
             )
         if self.pending is Pending.TESTING:
             raise BootError("a test boot is in progress: confirm or revert it before writing another candidate")
-        self.flash.write(CANDIDATE, bytes(data))
+        self.flash.write(SLOT_CANDIDATE, bytes(data))
         self._state["pending"] = Pending.NONE.value
         self._save()
         return image
@@ -218,7 +212,7 @@ class Bootloader:
         """Run the candidate at the next boot, in test mode."""
         if self.damaged:
             raise BootStateDamaged(self._damaged_message())
-        data = self.flash.read(CANDIDATE)
+        data = self.flash.read(SLOT_CANDIDATE)
         if data is None:
             raise BootError("no candidate image to test; write one first")
         self._state["pending"] = Pending.TEST.value
@@ -228,18 +222,18 @@ class Bootloader:
         """Make the test-booted candidate the active image (the old active one becomes the candidate)."""
         if self.pending is not Pending.TESTING:
             raise BootError("confirm is only allowed during a test boot")
-        new = self.flash.read(CANDIDATE)
-        old = self.flash.read(ACTIVE)
+        new = self.flash.read(SLOT_CANDIDATE)
+        old = self.flash.read(SLOT_ACTIVE)
         assert new is not None
         image = self.verify(new)
         if image.header.version < self.floor:  # written before a higher image became active: never a rollback
             raise RollbackRefused(f"image version {image.header.version} is older than the anti-rollback floor "
                                   f"{self.floor}: not confirmed")
-        self.flash.write(ACTIVE, new)
+        self.flash.write(SLOT_ACTIVE, new)
         if old is not None:
-            self.flash.write(CANDIDATE, old)
+            self.flash.write(SLOT_CANDIDATE, old)
         else:
-            self.flash.delete(CANDIDATE)
+            self.flash.delete(SLOT_CANDIDATE)
         self._state["pending"] = Pending.NONE.value
         self._state["version_counter"] = str(max(self.version_counter, image.header.version))
         self._save()
@@ -265,7 +259,7 @@ class Bootloader:
             reverted = True
             pending = Pending.NONE
         if pending is Pending.TEST:
-            data = self.flash.read(CANDIDATE)
+            data = self.flash.read(SLOT_CANDIDATE)
             if data is not None:
                 try:
                     image = self.verify(data)
@@ -280,7 +274,7 @@ class Bootloader:
         return self._boot_active(reverted=reverted, why="previous test boot was not confirmed" if reverted else "")
 
     def _boot_active(self, *, reverted: bool, why: str) -> BootResult:
-        data = self.flash.read(ACTIVE)
+        data = self.flash.read(SLOT_ACTIVE)
         if data is None:
             return BootResult(Slot.NONE, None, None, False, reverted, "no actor image in the active slot")
         try:
