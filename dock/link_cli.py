@@ -5,8 +5,9 @@ Usage::
     neurehab dock serve --db FILE|postgresql://… [--listen HOST:PORT] [--chunk-size N] [--exit-after N]
                         [--max-connections N] [--max-preauth N] [--max-preauth-per-peer N] [--preauth-timeout S]
     neurehab dock add-device --db FILE --id ID (--state-dir DIR | --identity-out FILE) [--label TEXT] [--force]
+                             [--patient-id ID]
     neurehab dock devices --db FILE [--json]
-    neurehab dock sessions --db FILE [--device ID] [--json]
+    neurehab dock sessions --db FILE [--device ID] [--patient ID] [--json]
     neurehab dock export-telemetry --db FILE [--format csv|parquet] [--device ID] [--out FILE]
     neurehab dock flash FILE --device ID --db FILE [--trusted-key KEY.pub] [--report DIR [--force-report]]
                         [--actor RUN_DIR]
@@ -41,6 +42,7 @@ from rehab_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse
 from rehab_link.provision import TRUSTED_KEYS_BLOB, merge_trusted_keys
 from neuromorphic_coproc.keys import key_id_hex
 from rehab_link.messages import DEVICE_ID, session_ordinal
+from rehab_link.records import RecordError, check_patient_id
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
 CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
@@ -85,6 +87,13 @@ def _device_id(text: str) -> str:
     if not DEVICE_ID.match(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not a device id (1-64 of A-Z a-z 0-9 _ . -)")
     return text
+
+
+def _patient_id(text: str) -> str:
+    try:
+        return check_patient_id(text, "patient id")
+    except RecordError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
@@ -172,6 +181,9 @@ def add_device_main(argv: list[str]) -> int:
     where.add_argument("--state-dir", type=Path, help=f"the wheelchair's emulated flash: writes {IDENTITY_BLOB} there")
     where.add_argument("--identity-out", type=Path, help="write the identity file here instead")
     ap.add_argument("--force", action="store_true", help="replace an identity file already there")
+    ap.add_argument("--patient-id", type=_patient_id, default=None, metavar="ID",
+                    help="the device's default patient: a pseudonymous id (1-64 of A-Z a-z 0-9 _ . -; never a name) "
+                         "its sessions are filed under unless the chair names one ('neurehab wheelchair --patient-id')")
     ap.add_argument("--trusted-key", type=Path, action="append", default=[], metavar="KEY.pub",
                     help="the public key of the dock that signs this wheelchair's images (repeatable): provisioned into "
                          f"its --state-dir ({TRUSTED_KEYS_BLOB}, added to any there) and what 'dock flash' checks by")
@@ -195,7 +207,7 @@ def add_device_main(argv: list[str]) -> int:
             old = read_user_file(keys_blob, "trusted keys", 1 << 20) if keys_blob.exists() else None
             keys_text = merge_trusted_keys(old, keys, str(keys_blob))
         with Store(ns.db) as store:
-            store.add_device(ns.id, identity.secret, ns.label, keys)
+            store.add_device(ns.id, identity.secret, ns.label, keys, patient=ns.patient_id)
             try:
                 _write_private(target, identity.to_json())
                 if keys_text is not None:
@@ -208,7 +220,7 @@ def add_device_main(argv: list[str]) -> int:
     except OSError as exc:
         return _fail(prog, f"cannot write {str(target)!r}: {exc.strerror or exc}")
     print(json.dumps({"device_id": ns.id, "identity": str(target), "db": str(ns.db),
-                      "trusted_keys": [key_id_hex(k) for k in keys]}))
+                      "trusted_keys": [key_id_hex(k) for k in keys], "patient": ns.patient_id}))
     return 0
 
 
@@ -238,7 +250,7 @@ def devices_main(argv: list[str]) -> int:
         last = jobs[d.device_id][-1] if jobs[d.device_id] else None
         out.append({"device_id": d.device_id, "label": d.label, "added_at": d.added_at, "last_seen_at": d.last_seen_at,
                     "active_version": d.active_version, "active_sha256": d.active_sha256,
-                    "candidate_sha256": d.candidate_sha256, "pending": d.pending,
+                    "candidate_sha256": d.candidate_sha256, "pending": d.pending, "patient": d.patient,
                     "last_job": None if last is None else {"job_id": last.job_id, "sha256": last.sha256,
                                                            "version": last.version, "state": last.state.value,
                                                            "acked_offset": last.acked_offset, "size": last.size,
@@ -264,13 +276,17 @@ def sessions_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog=prog, description="List the uploaded sessions (one per wheelchair boot that recorded telemetry).")
     _db_arg(ap)
     ap.add_argument("--device", type=_device_id, default=None, help="only this device")
+    ap.add_argument("--patient", type=_patient_id, default=None, metavar="ID", help="only this patient's sessions")
     ap.add_argument("--json", action="store_true", help="print JSON")
     ns = ap.parse_args(argv)
     try:
         with Store(ns.db, create=False) as store:
             if ns.device is not None and not store.has_device(ns.device):
                 raise StoreError(f"unknown device {ns.device!r}; 'neurehab dock devices --db {ns.db}' lists them")
-            rows = store.sessions(ns.device)
+            if ns.patient is not None and ns.patient not in store.patients():
+                known = ", ".join(store.patients()) or "none yet"
+                raise StoreError(f"unknown patient {ns.patient!r}; known: {known}")
+            rows = store.sessions(ns.device, patient=ns.patient)
     except StoreError as exc:
         return _fail(prog, exc)
     if ns.json:  # "boot": the wheelchair's boot number inside the session id (rehab_link.messages)
@@ -279,10 +295,13 @@ def sessions_main(argv: list[str]) -> int:
     if not rows:
         print("no sessions uploaded yet")
         return 0
-    _print_table(["device", "boot", "session", "rows", "seq", "kernel time (s)", "last upload"],
+    _print_table(["device", "boot", "session", "rows", "seq", "kernel time (s)", "last upload", "patient", "started",
+                  "exercise", "actor", "reps", "stops"],
                  [[r.device_id, session_ordinal(r.session), r.session, r.rows, f"{r.first_seq}-{r.last_seq}",
                    None if r.first_t_us is None else f"{r.first_t_us / 1e6:.2f}-{(r.last_t_us or 0) / 1e6:.2f}",
-                   r.last_uploaded_at] for r in rows])
+                   r.last_uploaded_at, r.patient, r.started, r.exercise, r.actor,
+                   None if r.repetitions is None else f"{r.repetitions}/{r.repetitions_asked}", r.stop_count]
+                  for r in rows])
     return 0
 
 

@@ -15,7 +15,9 @@ Schema versions: table ``schema_version`` holds one row; :data:`MIGRATIONS` list
 applied in order, each in its own transaction with the version bump, so a crash mid-migration leaves the
 previous version whole (PostgreSQL's DDL is transactional too; an advisory lock makes two docks opening one
 database at once migrate it once). A database written by a newer neurehab (a version this code does not know)
-is refused. Version 4 adds ``telemetry_refused``. Version 2 adds ``actors`` (the torch actor behind an image: fine-tuning continues it) and
+is refused. Version 5 adds what each session was (:mod:`dock.station.sessions`: the wheelchair's session record —
+patient, exercise, image, actor, start, outcome — on the session's row) and the device's default patient.
+Version 4 adds ``telemetry_refused``. Version 2 adds ``actors`` (the torch actor behind an image: fine-tuning continues it) and
 ``finetunes`` (what each ``neurehab dock finetune`` used and produced); version 3 keeps an actor's critics
 beside it (``actors.critics``), so that a fine-tune continues them.
 
@@ -49,8 +51,10 @@ from pathlib import Path
 from typing import Any
 
 from dock.store_backends import Backend, BackendError, IntegrityViolation, is_postgres, open_backend
+from dock.station.sessions import IDENTITY_SCHEMA, SessionRow, SessionStore
 from dock.store_schema import MIGRATIONS, SCHEMA_VERSION
 from rehab_link.messages import record_problem
+from rehab_link.records import INT_FIELDS, LIST_FIELDS, STEP_FIELDS, check_patient_id, is_session_record, session_problem
 
 __all__ = ["Store", "StoreError", "StoredBatch", "column_problem", "IntegrityViolation", "JobState", "EventKind", "Device", "FlashJob", "SessionRow",
            "ActorRecord", "FinetuneRecord", "MIGRATIONS", "SCHEMA_VERSION", "TELEMETRY_FIELDS", "iso"]
@@ -86,12 +90,12 @@ class EventKind(enum.Enum):
 MAX_EVENTS = 10_000
 #: Transfers that ended with a hash mismatch before a job is given up (``failed``).
 MAX_CORRUPT_ATTEMPTS = 5
-#: Telemetry fields with their own column (the wheelchair's RL-step record); any other field goes to ``extra``.
-TELEMETRY_FIELDS = ("t_us", "repetition", "step", "obs", "action", "command", "force_top_n", "force_bottom_n",
-                    "angle_deg", "latency_us", "spikes", "time_steps", "energy_uj", "response_us")
-_LIST_FIELDS = {"obs", "action", "command"}
+#: Telemetry fields with their own column (the wheelchair's RL-step record, declared in rehab_link.records); any
+#: other field of a step record goes to ``extra``.
+TELEMETRY_FIELDS = STEP_FIELDS
+_LIST_FIELDS = LIST_FIELDS
 #: Columns of kind INTEGER (the others of TELEMETRY_FIELDS outside _LIST_FIELDS are REAL).
-_INT_FIELDS = {"t_us", "repetition", "step", "spikes", "time_steps", "response_us"}
+_INT_FIELDS = INT_FIELDS
 
 
 class StoredBatch(tuple):
@@ -139,6 +143,7 @@ class Device:
     active_version: str | None
     candidate_sha256: str | None
     pending: str | None
+    patient: str | None = None  # the default patient of its sessions (schema 5; None: none set)
 
 
 @dataclass(frozen=True)
@@ -153,19 +158,6 @@ class FlashJob:
     acked_offset: int
     attempts: int
     reason: str
-
-
-@dataclass(frozen=True)
-class SessionRow:
-    device_id: str
-    session: int
-    rows: int
-    first_seq: int
-    last_seq: int
-    first_t_us: int | None
-    last_t_us: int | None
-    first_uploaded_at: str
-    last_uploaded_at: str
 
 
 @dataclass(frozen=True)
@@ -224,7 +216,7 @@ def _list(v: Any) -> Any:
     return json.dumps(v, separators=(",", ":"))
 
 
-class Store:
+class Store(SessionStore):
     """The dock database ``db``: an SQLite path (``":memory:"`` for a throw-away one) or a ``postgresql://`` URL;
     created and migrated on open. ``create=False``: refuse a database that does not exist (or is empty)."""
 
@@ -251,6 +243,8 @@ class Store:
                 raise StoreError(f"no dock database at {self.path}; create it with "
                                  f"'neurehab dock add-device --db {self.path} --id ID'")
             self._migrate()
+            # what each session was (schema 5): a store held at an older version (tests of migrations) goes without
+            self.identity = self.schema_version >= IDENTITY_SCHEMA
         except (BackendError, IntegrityViolation) as exc:
             self.backend.close()
             raise StoreError(f"{self.path!r} is not a usable dock database: {exc}") from None
@@ -329,8 +323,12 @@ class Store:
                 self._x("UPDATE schema_version SET version = ?", (version,))
 
     # ------------------------------------------------------------------ devices and authentication
-    def add_device(self, device_id: str, secret: bytes, label: str = "", trusted_keys: Sequence[bytes] = ()) -> None:
-        """Register a device with the public keys provisioned into it (what 'dock flash' checks images by)."""
+    def add_device(self, device_id: str, secret: bytes, label: str = "", trusted_keys: Sequence[bytes] = (),
+                   patient: str | None = None) -> None:
+        """Register a device with the public keys provisioned into it (what 'dock flash' checks images by) and
+        its default patient (checked by :func:`rehab_link.records.check_patient_id`)."""
+        if patient is not None:
+            check_patient_id(patient, "patient")
         with self._tx():
             if self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
                 raise StoreError(f"device {device_id!r} already exists; choose another --id")
@@ -339,6 +337,8 @@ class Store:
             if trusted_keys:  # schema 4's column (left NULL without keys, as rows older than it have)
                 self._x("UPDATE devices SET trusted_keys = ? WHERE device_id = ?",
                         (",".join(k.hex() for k in trusted_keys), device_id))
+            if patient is not None and self.identity:
+                self._x("UPDATE devices SET patient = ? WHERE device_id = ?", (patient, device_id))
 
     def device_keys(self, device_id: str) -> list[bytes]:
         """The public keys provisioned into the device at add-device ([] if none, or an unknown device)."""
@@ -359,7 +359,7 @@ class Store:
 
     def devices(self) -> list[Device]:
         rows = self._all("SELECT device_id, label, added_at, last_seen_at, active_sha256, active_version, "
-                         "candidate_sha256, pending FROM devices ORDER BY device_id")
+                         f"candidate_sha256, pending{', patient' if self.identity else ''} FROM devices ORDER BY device_id")
         return [Device(*r) for r in rows]
 
     def device(self, device_id: str) -> Device | None:
@@ -444,7 +444,15 @@ class Store:
             stamp = self._stamp()
             for rec in records:
                 session, seq = int(rec["session"]), int(rec["seq"])
-                why = record_problem(rec) or column_problem(rec)
+                if self.identity and is_session_record(rec):  # what the session was: onto its row (dock.station.sessions)
+                    why = record_problem(rec) or session_problem(rec)
+                    if why is None:
+                        why = self._store_session_record(device_id, session, seq, rec, stamp)
+                        if why in ("stored", "duplicate"):
+                            stored, duplicates = stored + (why == "stored"), duplicates + (why == "duplicate")
+                            continue
+                else:
+                    why = record_problem(rec) or column_problem(rec)
                 if why is None:
                     values = [_list(rec.get(f)) if f in _LIST_FIELDS else _scalar(rec.get(f)) for f in TELEMETRY_FIELDS]
                     extra = {k: v for k, v in rec.items() if k not in TELEMETRY_FIELDS and k not in ("seq", "session")}
@@ -478,7 +486,9 @@ class Store:
                 # CASE, not min()/LEAST(): the engines disagree on two-argument min and on NULLs in LEAST
                 self._x(
                     "INSERT INTO sessions (device_id, session, rows, first_seq, last_seq, first_t_us, last_t_us, "
-                    "first_uploaded_at, last_uploaded_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) "
+                    "first_uploaded_at, last_uploaded_at" + (", patient" if self.identity else "") + ") "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?" + (", (SELECT d.patient FROM devices d WHERE d.device_id = ?)"
+                                                           if self.identity else "") + ") "
                     "ON CONFLICT (device_id, session) DO UPDATE SET rows = sessions.rows + excluded.rows, "
                     "first_seq = CASE WHEN excluded.first_seq < sessions.first_seq THEN excluded.first_seq "
                     "ELSE sessions.first_seq END, "
@@ -490,7 +500,7 @@ class Store:
                     "THEN excluded.last_t_us ELSE sessions.last_t_us END, "
                     "last_uploaded_at = excluded.last_uploaded_at",
                     (device_id, session, len(items), min(seqs), max(seqs), min(times) if times else None,
-                     max(times) if times else None, stamp, stamp))
+                     max(times) if times else None, stamp, stamp, *((device_id,) if self.identity else ())))
             self._x("UPDATE dockings SET rows_stored = rows_stored + ?, rows_duplicate = rows_duplicate + ? "
                     "WHERE docking_id = ?", (stored, duplicates, docking_id))
         return StoredBatch(stored, duplicates, tuple(reasons))
@@ -500,11 +510,6 @@ class Store:
         sql = ("SELECT device_id, docking_id, session, seq, reason, record, received_at FROM telemetry_refused"
                + (" WHERE device_id = ?" if device_id else "") + " ORDER BY refused_id")
         return list(self._dicts(sql, (device_id,) if device_id else ()))
-
-    def sessions(self, device_id: str | None = None) -> list[SessionRow]:
-        sql = ("SELECT device_id, session, rows, first_seq, last_seq, first_t_us, last_t_us, first_uploaded_at, "
-               "last_uploaded_at FROM sessions" + (" WHERE device_id = ?" if device_id else "") + " ORDER BY device_id, session")
-        return [SessionRow(*r) for r in self._all(sql, (device_id,) if device_id else ())]
 
     def telemetry(self, device_id: str | None = None) -> Iterator[dict[str, Any]]:
         """Stored rows (columns as in the table), ordered by device, session, seq."""

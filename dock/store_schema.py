@@ -145,7 +145,32 @@ CREATE INDEX telemetry_refused_device ON telemetry_refused (device_id, session, 
 ALTER TABLE devices ADD COLUMN trusted_keys TEXT
 """
 
+# What each session was (issue 26): the wheelchair's session record (rehab_link.records) — patient, exercise,
+# image, actor, start, outcome — kept on the session's row; ``info_seq`` is the record's seq (a re-sent copy is a
+# duplicate, a different record under it is kept aside). ``stop_causes``: JSON {cause: count}. Rows older than
+# this (and sessions whose chair sent no record) read None. ``devices.patient``: the device's default patient
+# (add-device --patient-id), filed on each new session of the device that names none.
+_V5 = """
+ALTER TABLE sessions ADD COLUMN patient TEXT;
+ALTER TABLE sessions ADD COLUMN exercise TEXT;
+ALTER TABLE sessions ADD COLUMN image_sha256 TEXT;
+ALTER TABLE sessions ADD COLUMN image_version TEXT;
+ALTER TABLE sessions ADD COLUMN actor TEXT;
+ALTER TABLE sessions ADD COLUMN started TEXT;
+ALTER TABLE sessions ADD COLUMN pace_s REAL;
+ALTER TABLE sessions ADD COLUMN repetitions_asked INTEGER;
+ALTER TABLE sessions ADD COLUMN repetitions INTEGER;
+ALTER TABLE sessions ADD COLUMN timed_out INTEGER;
+ALTER TABLE sessions ADD COLUMN stops INTEGER;
+ALTER TABLE sessions ADD COLUMN stop_causes TEXT;
+ALTER TABLE sessions ADD COLUMN faults INTEGER;
+ALTER TABLE sessions ADD COLUMN outcome TEXT;
+ALTER TABLE sessions ADD COLUMN info_seq INTEGER;
+CREATE INDEX sessions_patient ON sessions (patient);
+ALTER TABLE devices ADD COLUMN patient TEXT
+"""
+
 #: ``(version, SQL)``: applied in order to bring a database up to :data:`SCHEMA_VERSION`. Written in SQLite's
 #: words; :func:`dock.store_backends.postgres_ddl` maps the types for PostgreSQL.
-MIGRATIONS: tuple[tuple[int, str], ...] = ((1, _V1), (2, _V2), (3, _V3), (4, _V4))
+MIGRATIONS: tuple[tuple[int, str], ...] = ((1, _V1), (2, _V2), (3, _V3), (4, _V4), (5, _V5))
 SCHEMA_VERSION = MIGRATIONS[-1][0]

@@ -6,12 +6,18 @@ Usage::
                         [--repetitions N] [--clock virtual|wall] [--seconds S] [--can-interface NAME]
                         [--can-channel NAME] [--can-log FILE] [--state-dir DIR] [--summary FILE.json]
                         [--seed N] [--sensor-noise N] [--quiet] [--dock HOST:PORT] [--on-stop wait|exit]
+                        [--patient-id ID] [--started ISO-8601]
 
 Without ``--image`` the wheelchair boots its active slot, provisioned on first start with the shipped KENV
 actor (``firmware_sim/images``). ``--image`` writes an image to the candidate slot and test-boots it; it
 must be signed by a ``--trusted-key`` (repeatable; default: the shipped key). A refused image leaves the
 wheelchair idle: the reason is printed and the exit code is 1. ``--state-dir`` is the emulated flash (slots,
 version counter, unsent telemetry survive a restart); without it everything lives in RAM.
+
+When the session ends the wheelchair writes its session record into the telemetry (uploaded at the next
+docking, :mod:`rehab_link.records`): ``--patient-id`` (a pseudonym; without it the dock files the session under
+the device's default patient from ``neurehab dock add-device --patient-id``), the exercise, the image and its
+actor, ``--started`` (the chair's clock at start; default now) and the outcome.
 
 While running it prints a status line per second of kernel time (phase, repetition, angle, forces, inference
 latency, spikes per RL step), then the session summary; ``--summary`` writes the same as JSON.
@@ -34,6 +40,7 @@ import json
 import math
 import select
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -45,10 +52,12 @@ from firmware_sim.errors import FirmwareError
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.frames import Phase
 from firmware_sim.outcome import ExitCode
+from firmware_sim.session_record import close_session
 from firmware_sim.summary import summarise, text
 from firmware_sim.wheelchair import DEFAULT_PROFILE, OnStop, Wheelchair
 from neuromorphic_coproc import CoprocError
 from neuromorphic_coproc.keys import parse_public_key
+from rehab_link.records import RecordError, check_patient_id, check_started, format_started
 from rtos import VirtualClock, WallClock
 
 
@@ -82,6 +91,20 @@ def _noise(value: str) -> float:
     return x
 
 
+def _patient_id(value: str) -> str:
+    try:
+        return check_patient_id(value, "--patient-id")
+    except RecordError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _started(value: str) -> str:
+    try:
+        return check_started(value, "--started")
+    except RecordError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="neurehab wheelchair", description="Run a shoulder exercise on the emulated wheelchair.")
     p.add_argument("--image", type=Path, default=None, help="actor image to test-boot (default: the active slot, "
@@ -111,6 +134,11 @@ def _parser() -> argparse.ArgumentParser:
                    "start again, or exit (default: wait on a wall clock, exit on a virtual one)")
     p.add_argument("--dock", default=None, metavar="HOST:PORT", help="dock before and after the session (needs "
                    "--state-dir with an identity from 'neurehab dock add-device'): receive a queued image, upload telemetry")
+    p.add_argument("--patient-id", type=_patient_id, default=None, metavar="ID",
+                   help="the patient's pseudonymous id (1-64 of A-Z a-z 0-9 _ . -; never a name), stored with the session "
+                   "at the dock (default: the device's patient from 'neurehab dock add-device --patient-id')")
+    p.add_argument("--started", type=_started, default=None, metavar="ISO-8601",
+                   help="the session's start time as the chair's clock reads it, e.g. 2026-12-24T09:30:00Z (default: now)")
     return p
 
 
@@ -158,6 +186,7 @@ def main(argv: list[str]) -> int:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return int(ExitCode.USAGE)
     on_stop = OnStop(ns.on_stop) if ns.on_stop is not None else OnStop.WAIT if ns.clock == "wall" else OnStop.EXIT
+    started = ns.started or format_started(time.time())
     with wheelchair as w:
         if w.refused:
             print(f"{prog}: {w.refused}; the wheelchair stays idle and safe (phase {Phase.IDLE.name.lower()})", file=sys.stderr)
@@ -189,6 +218,7 @@ def main(argv: list[str]) -> int:
         if tty and not ns.quiet:
             print()
         summary = summarise(w)
+        close_session(w, summary, patient=ns.patient_id, started=started)  # uploaded with the session's steps
     print(text(summary))
     if ns.dock is not None:
         dock_between_sessions(prog, ns.dock, flash, keys, DEFAULT_PROFILE, w.firmware.telemetry)

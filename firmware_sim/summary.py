@@ -68,6 +68,11 @@ def _hist(h: Histogram) -> dict[str, Any] | None:
     return {"count": s.count, "min_us": s.min_us, "mean_us": s.mean_us, "p99_us": s.p99_us, "max_us": s.max_us}
 
 
+def _last_step_seq(t: Any) -> int:
+    """The seq of this boot's last step record (the session record, once written, comes after it)."""
+    return t.seq - (1 if t.closed_seq is not None else 0)
+
+
 def summarise(w: Wheelchair) -> dict[str, Any]:
     """The session summary of ``w`` (call after :meth:`Wheelchair.run_session`)."""
     fw = w.firmware
@@ -174,8 +179,8 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
                       "skipped_lines": fw.telemetry.skipped, "persistent": w.flash.persistent,
                       # which records are this session's: the report pairs a summary with them by these
                       "session": fw.telemetry.session or None,
-                      "first_seq": fw.telemetry.seq - fw.telemetry.recorded + 1 if fw.telemetry.recorded else None,
-                      "last_seq": fw.telemetry.seq if fw.telemetry.recorded else None},
+                      "first_seq": _last_step_seq(fw.telemetry) - fw.telemetry.recorded + 1 if fw.telemetry.recorded else None,
+                      "last_seq": _last_step_seq(fw.telemetry) if fw.telemetry.recorded else None},
         "time": {"clock": kstats.clock.value, "deadline_allowance_us": w.allowance_us, "kernel_s": w.kernel.now / 1e6, "wall_s": kstats.wall_s,
                  "real_time_factor": kstats.real_time_factor, "stop_reason": None if rep is None else rep.reason.value,
                  "lateness": None if lat is None else {"count": lat.count, "mean_us": lat.mean_us, "p99_us": lat.p99_us,

@@ -170,8 +170,11 @@ def test_serve_flash_session_upload_from_the_command_line(tmp_path: Path, capsys
     assert devices[0]["last_job"]["state"] == "confirmed" and devices[0]["active_version"] == "0.1.0+0"
     assert main(["dock", "sessions", "--db", db, "--device", "chair-01", "--json"]) == 0
     sessions = json.loads(capsys.readouterr().out)
-    assert [(s["boot"], s["rows"]) for s in sessions] == [(1, n)]
+    # the records sent are the session's RL steps and, last, its session record (what the session was)
+    assert [(s["boot"], s["rows"]) for s in sessions] == [(1, n - 1)]
+    assert sessions[0]["exercise"] == "shoulder-flexion-quick" and sessions[0]["outcome"] == "completed"
+    assert sessions[0]["image_version"] == "0.1.0+0" and sessions[0]["repetitions"] == sessions[0]["repetitions_asked"]
     assert main(["dock", "export-telemetry", "--db", db, "--format", "csv"]) == 0
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
-    assert len(rows) == n and [int(r["seq"]) for r in rows] == list(range(1, n + 1))
+    assert len(rows) == n - 1 and [int(r["seq"]) for r in rows] == list(range(1, n))
     assert len(json.loads(rows[0]["obs"])) == 5 and float(rows[0]["latency_us"]) > 0

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from envs.config import ConfigError, read_yaml
+from rehab_link.records import is_session_record
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
 TELEMETRY_LOG = "telemetry.jsonl"
@@ -123,14 +124,15 @@ def summary_label(doc: dict[str, Any], path: Path) -> str:
 
 
 def read_telemetry_log(path: Path) -> list[dict[str, Any]]:
-    """The complete lines of a ``telemetry.jsonl`` (a torn or unreadable line is skipped, as the firmware does)."""
+    """The step records of a ``telemetry.jsonl``: its complete lines (a torn or unreadable line is skipped, as the
+    firmware does) but the session records (:mod:`rehab_link.records`: what a session was, not an RL step)."""
     out = []
     for line in path.read_bytes().splitlines():
         try:
             rec = json.loads(line)
         except ValueError:
             continue
-        if isinstance(rec, dict) and "seq" in rec:
+        if isinstance(rec, dict) and "seq" in rec and not is_session_record(rec):
             out.append(rec)
     return out
 

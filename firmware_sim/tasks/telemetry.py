@@ -33,11 +33,12 @@ is at least :data:`COMPACT_BYTES` and at least as long as the rest (the rest is 
 record). Either rewrite first sets ``offset`` to 0 (always safe, as ``seq`` still filters) and only then
 replaces the log.
 
-Record fields: ``seq``, ``session`` (the boot's session id, see below), ``t_us`` (kernel time of the observation), ``repetition``, ``step`` (RL step within
-the repetition, from 0), ``obs`` (the actor's observation), ``action`` (the actor's output, env units),
-``command`` (``[steps, interval_us]`` sent), ``force_top_n``, ``force_bottom_n``, ``angle_deg``,
-``latency_us`` (modelled inference latency), ``spikes``, ``time_steps``, ``energy_uj``, ``response_us``
-(release or step → command sent).
+Record fields: ``seq``, ``session`` (the boot's session id, see below) and the step record's fields, declared
+once in :mod:`rehab_link.records` (``STEP_FIELDS``: the dock stores them by the same list). When the session
+ends, :meth:`Telemetry.close_session` appends the session record (what the session was: patient, exercise,
+image, actor, start time, outcome; :mod:`rehab_link.records`) with the next ``seq``: it travels, is
+acknowledged and is erased like the step records, and the step records before it are byte for byte what they
+were without it.
 
 The session id (:func:`rehab_link.messages.new_session_id`): ``ordinal << 32 | r`` with ``r`` 32 random bits
 drawn at the boot's first record and ``ordinal`` the boot's number, from 1 over the wheelchair's life
@@ -59,6 +60,7 @@ from typing import Any
 
 from firmware_sim.flash import Flash
 from rehab_link.messages import new_session_id, session_ordinal  # noqa: F401 - session_ordinal: re-exported
+from rehab_link.records import KIND_FIELD, SESSION_KIND, STEP_FIELDS
 from rtos import YIELD, Charge
 
 LOG = "telemetry.jsonl"
@@ -98,6 +100,8 @@ class RLStepRecord:
 
 
 _FIELDS = tuple(f.name for f in fields(RLStepRecord))
+if _FIELDS != STEP_FIELDS:  # the one declaration is rehab_link.records; this dataclass must say the same
+    raise ImportError(f"RLStepRecord's fields {_FIELDS} differ from rehab_link.records.STEP_FIELDS {STEP_FIELDS}")
 
 
 @dataclass(frozen=True)
@@ -174,6 +178,7 @@ class Telemetry:
         self.seq = max(_counter(flash.read(SEQ)), last, AckState.decode(flash.read(ACK)).seq)
         self.steps: list[RLStepRecord] = []  # this boot's records (for the session summary)
         self.session = 0  # opened by the first record of this boot (see record)
+        self.closed_seq: int | None = None  # the session record's seq, once close_session wrote it
 
     def _repair_tail(self) -> int:
         """Cut a torn last line off the log; returns the highest ``seq`` in it (0 if none). Reads only the end
@@ -202,10 +207,7 @@ class Telemetry:
 
     def record(self, rec: RLStepRecord) -> None:
         """Append a record to the RAM buffer (from the control loop)."""
-        if not self.session:  # the first record of a boot opens the next session, its ordinal kept in flash
-            ordinal = min(_counter(self.flash.read(SESSION)) + 1, MAX_ORDINAL)  # ids stay within signed 64 bits
-            self.flash.write(SESSION, str(ordinal).encode())
-            self.session = new_session_id(ordinal)
+        self._open_session()
         self.seq += 1
         self.recorded += 1
         self.steps.append(rec)
@@ -213,6 +215,24 @@ class Telemetry:
             self.ram.popleft()
             self.dropped += 1
         self.ram.append({"seq": self.seq, "session": self.session, **{name: getattr(rec, name) for name in _FIELDS}})
+
+    def _open_session(self) -> None:
+        if not self.session:  # the first record of a boot opens the next session, its ordinal kept in flash
+            ordinal = min(_counter(self.flash.read(SESSION)) + 1, MAX_ORDINAL)  # ids stay within signed 64 bits
+            self.flash.write(SESSION, str(ordinal).encode())
+            self.session = new_session_id(ordinal)
+
+    def close_session(self, info: dict[str, Any]) -> int:
+        """Append the session record (``info``: the fields of :mod:`rehab_link.records`' session record, None
+        values left out) after this boot's step records and flush; returns its ``seq``. A boot without any step
+        record opens its session here. Call once, when the session is over."""
+        self._open_session()
+        self.seq += 1
+        self.ram.append({"seq": self.seq, "session": self.session, KIND_FIELD: SESSION_KIND,
+                         **{k: v for k, v in info.items() if v is not None and k not in ("seq", "session", KIND_FIELD)}})
+        self.flush()
+        self.closed_seq = self.seq
+        return self.seq
 
     def flush(self) -> int:
         """Write the RAM buffer to flash (counter first, then one append); returns the records written."""
