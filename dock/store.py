@@ -430,7 +430,8 @@ class Store(SessionStore):
     # ------------------------------------------------------------------ telemetry
     def store_telemetry(self, device_id: str, docking_id: int, records: Sequence[dict[str, Any]]) -> StoredBatch:
         """Store a batch in one transaction (module docstring): new rows, identical ones counted as duplicates and
-        left alone, the others kept aside in ``telemetry_refused`` with their reason."""
+        left alone, the others kept aside in ``telemetry_refused`` with their reason (``reasons``: the step
+        records' in batch order, then the session records')."""
         cols = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
         sql = (f"INSERT INTO telemetry ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))}) "
                "ON CONFLICT DO NOTHING")
@@ -438,19 +439,26 @@ class Store(SessionStore):
         stored = duplicates = 0
         reasons: list[str] = []
         per_session: dict[int, list[tuple[int, Any]]] = {}
+        infos: list[tuple[int, int, dict[str, Any]]] = []  # session records, stored once the steps' rows are
+
+        def refuse(session: int, seq: int, rec: dict[str, Any], why: str) -> None:
+            reasons.append(f"session {session} seq {seq}: {why}")
+            self._x("INSERT INTO telemetry_refused (device_id, docking_id, session, seq, reason, record, received_at) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    (device_id, docking_id, session, seq, why,
+                     json.dumps(rec, separators=(",", ":"), sort_keys=True, default=str), stamp))
+
         with self._tx():
             if not self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
                 raise IntegrityViolation(f"telemetry for unknown device {device_id!r}")
             stamp = self._stamp()
             for rec in records:
                 session, seq = int(rec["session"]), int(rec["seq"])
-                if self.identity and is_session_record(rec):  # what the session was: onto its row (dock.station.sessions)
+                if self.identity and is_session_record(rec):  # what the session was: onto its row, after the steps
                     why = record_problem(rec) or session_problem(rec)
                     if why is None:
-                        why = self._store_session_record(device_id, session, seq, rec, stamp)
-                        if why in ("stored", "duplicate"):
-                            stored, duplicates = stored + (why == "stored"), duplicates + (why == "duplicate")
-                            continue
+                        infos.append((session, seq, rec))
+                        continue
                 else:
                     why = record_problem(rec) or column_problem(rec)
                 if why is None:
@@ -475,11 +483,7 @@ class Store(SessionStore):
                             continue
                         why = (f"(session {session}, seq {seq}) is already stored with different content: a key "
                                "reused by the wheelchair (lost counters?), kept aside, not counted as a duplicate")
-                reasons.append(f"session {session} seq {seq}: {why}")
-                self._x("INSERT INTO telemetry_refused (device_id, docking_id, session, seq, reason, record, received_at) "
-                        "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                        (device_id, docking_id, session, seq, why,
-                         json.dumps(rec, separators=(",", ":"), sort_keys=True, default=str), stamp))
+                refuse(session, seq, rec, why)
             for session, items in per_session.items():
                 seqs = [s for s, _ in items]
                 times = [t for _, t in items if isinstance(t, int)]
@@ -501,6 +505,12 @@ class Store(SessionStore):
                     "last_uploaded_at = excluded.last_uploaded_at",
                     (device_id, session, len(items), min(seqs), max(seqs), min(times) if times else None,
                      max(times) if times else None, stamp, stamp, *((device_id,) if self.identity else ())))
+            for session, seq, rec in infos:  # dock.station.sessions
+                done = self._store_session_record(device_id, session, seq, rec, stamp)
+                if done in ("stored", "duplicate"):
+                    stored, duplicates = stored + (done == "stored"), duplicates + (done == "duplicate")
+                else:
+                    refuse(session, seq, rec, done)
             self._x("UPDATE dockings SET rows_stored = rows_stored + ?, rows_duplicate = rows_duplicate + ? "
                     "WHERE docking_id = ?", (stored, duplicates, docking_id))
         return StoredBatch(stored, duplicates, tuple(reasons))

@@ -14,6 +14,7 @@ import pytest
 from envs.controllers import reference_returns
 from envs.dynamic import DynamicConfig
 from envs.replay import DynamicPricer
+from rehab_link.records import is_session_record
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,6 +36,7 @@ def denv_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, list[d
     assert session.returncode == 0, session.stderr
     assert "score" in session.stdout and "return" in session.stdout
     rows = [json.loads(line) for line in (work / "chair" / "telemetry.jsonl").read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if not is_session_record(r)]  # the RL steps (the last line is the session record)
     return json.loads((work / "s.json").read_text()), rows
 
 

@@ -316,8 +316,15 @@ def test_an_older_summary_pairs_only_with_records_that_are_exactly_its_steps(two
         del old["telemetry"][k]
     older = tmp_path / "older.json"
     older.write_text(json.dumps(old))
-    # the session ended with records still in RAM: the flash holds fewer than its steps, so nothing pairs
-    (ses,) = pair(load_sources([older, two_sessions["state"]])).sessions
+    # a flash that holds fewer records than its steps (a session cut before its last flush): nothing pairs
+    import shutil
+
+    cut = tmp_path / "cut-state"
+    shutil.copytree(two_sessions["state"], cut)
+    lines = (cut / "telemetry.jsonl").read_bytes().splitlines(keepends=True)
+    last_step = max(i for i, ln in enumerate(lines) if b'"kind"' not in ln)
+    (cut / "telemetry.jsonl").write_bytes(b"".join(lines[:last_step] + lines[last_step + 1:]))
+    (ses,) = pair(load_sources([older, cut])).sessions
     assert ses.telemetry is None and "does not name its records" in ses.note
     # a summary whose steps are exactly the session's flashed records pairs with them
     recs = [r for r in log if session_ordinal(r["session"]) == 2]

@@ -1,5 +1,7 @@
 """``neurehab report --from PATH... --out DIR [--budget FILE.yaml]``: the timing, spike-budget and behaviour
-report of what the other commands wrote (see :mod:`dock.report`).
+report of what the other commands wrote (see :mod:`dock.report`); ``neurehab report --db DB (--patient ID |
+--device ID) --out DIR``: a patient's (or a device's) progress across their sessions
+(:mod:`dock.report.patients`: ``progress.md``, ``progress.html``, ``progress.json``).
 
 Exit codes: 0 written (and, with ``--budget``, every measured figure within it); 1 written, but a figure is
 over the budget (the over-budget table is printed and is the report's first section); 2 a usage error (a PATH
@@ -15,11 +17,33 @@ from pathlib import Path
 from dock.report.sources import ACCEPTED
 
 
+def _patient(text: str) -> str:
+    from rehab_link.records import RecordError, check_patient_id
+
+    try:
+        return check_patient_id(text, "--patient")
+    except RecordError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _device(text: str) -> str:
+    from rehab_link.messages import DEVICE_ID
+
+    if not DEVICE_ID.match(text):
+        raise argparse.ArgumentTypeError(f"--device {text!r} is not a device id (1-64 of A-Z a-z 0-9 _ . -)")
+    return text
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="neurehab report", description="Write the timing, spike-budget and behaviour report "
                                 "(report.md, a self-contained report.html, report.json and the PNGs) of the given inputs.")
-    p.add_argument("--from", dest="sources", type=Path, nargs="+", required=True, metavar="PATH",
+    p.add_argument("--from", dest="sources", type=Path, nargs="+", default=None, metavar="PATH",
                    help=f"inputs, each detected by its contents: {ACCEPTED}")
+    p.add_argument("--db", default=None, metavar="FILE|URL",
+                   help="the dock's store (SQLite file or postgresql:// URL): report a patient's or a device's progress "
+                        "across sessions instead (with --patient and / or --device)")
+    p.add_argument("--patient", type=_patient, default=None, metavar="ID", help="with --db: this patient's progress")
+    p.add_argument("--device", type=_device, default=None, metavar="ID", help="with --db: this device's sessions")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write the report into (created)")
     p.add_argument("--budget", type=Path, default=None, metavar="FILE.yaml",
                    help="budget file (dock.budget's format, as for 'neurehab optimize --budget'): exit 1 if over it")
@@ -37,7 +61,19 @@ def main(argv: list[str]) -> int:
     from dock.report.sources import SourceError
 
     prog = "neurehab report"
-    ns = _parser().parse_args(argv)
+    parser = _parser()
+    ns = parser.parse_args(argv)
+    if (ns.sources is None) == (ns.db is None):
+        parser.error("give either --from PATH... (a report of those inputs) or --db DB with --patient / --device "
+                     "(a progress report)")
+    if ns.db is not None:
+        if ns.budget is not None:
+            parser.error("--budget checks a report of --from inputs, not a progress report")
+        if ns.patient is None and ns.device is None:
+            parser.error("--db needs --patient ID or --device ID (whose progress to report)")
+        return _progress(prog, ns)
+    if ns.patient is not None or ns.device is not None:
+        parser.error("--patient and --device go with --db (the dock's store)")
     try:
         result = write_report(ns.sources, ns.out, ns.budget, on_stage=Stages(prog, STAGES, enabled=not ns.quiet))
     except (SourceError, BudgetError, FiguresUnavailable) as exc:
@@ -63,6 +99,27 @@ def main(argv: list[str]) -> int:
         for m, s in result.unchecked:
             print(f"  not checked (no input measures it): {m.value} ({s.value})")
     return result.exit_code
+
+
+def _progress(prog: str, ns: argparse.Namespace) -> int:
+    from dock.progress import Stages
+    from dock.report.figures import FiguresUnavailable
+    from dock.report.patients import STAGES, NoSessions, write_progress
+    from dock.store import Store, StoreError
+
+    try:
+        with Store(ns.db, create=False) as store:
+            result = write_progress(store, ns.out, patient=ns.patient, device=ns.device,
+                                    on_stage=Stages(prog, STAGES, enabled=not ns.quiet))
+    except (NoSessions, StoreError, FiguresUnavailable) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"{prog}: error: cannot write --out {str(ns.out)!r}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    print(result.verdict)
+    print(f"wrote {result.markdown}, {result.html} ({len(result.figures)} figures) and {result.json}")
+    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover
