@@ -17,9 +17,12 @@ fails ends the demo with its exit code. Every file stays in ``--out`` (default `
    the result, and queues it only if it does at least as well as the current actor on the fitted patient
    (the dock's acceptance gate; ``benchmarks/RESULTS.md`` says how often it does);
 8. the wheelchair docks — flashed with the fine-tuned image if the dock queued one — and runs a second session;
-9. the report (Markdown, one self-contained HTML file, PNGs) of everything above.
+9. the report (Markdown, one self-contained HTML file, PNGs) of everything above;
+10. the patient's progress over the two sessions (``neurehab report --db --patient``): the trends and the verdict
+    (both sessions are filed under the pseudonymous patient id given at ``add-device --patient-id``).
 
-At the end the demo prints where everything went and a short summary against the 16-step Leaky baseline.
+At the end the demo prints where everything went, a short summary against the 16-step Leaky baseline, the
+progress report's verdict, and the command that serves the dock's view in a browser with its URL.
 """
 
 from __future__ import annotations
@@ -36,6 +39,10 @@ from pathlib import Path
 DEMO_DEVICE = "chair-1"
 DEMO_PATIENT = "fatigue"  # not the training patient: what fine-tuning is for
 DEMO_EXERCISE = "shoulder-flexion-quick"
+#: the demo patient's pseudonymous id (what the clinic files the sessions under; never a name)
+DEMO_PATIENT_ID = "demo-patient-01"
+#: where the demo tells the user to serve the dock's view (``neurehab dock serve --http``)
+DOCK_VIEW = "127.0.0.1:8420"
 #: the shipped HSAC actor the demo starts from, per env (``--env``): the generic actors trained on the population
 SHIPPED_RUNS = {"kenv": "kenv-hsac-clinic-s1", "denv": "denv-hsac-clinic-s1"}
 
@@ -137,6 +144,8 @@ class Outcome:
     finetune: dict | None = None
     report: Path | None = None
     rows_stored: int = 0
+    progress: Path | None = None
+    progress_verdict: str = ""
 
 
 def main(argv: list[str]) -> int:
@@ -205,7 +214,8 @@ def _stages(args: argparse.Namespace, out: Path, stage: Stages, server: DockServ
     stage(f"register wheelchair {DEMO_DEVICE} at the dock and queue the optimised image for its next docking")
     flash_dir = out / "wheelchair-flash"
     db = str(server.db)
-    run(["dock", "add-device", "--db", db, "--id", DEMO_DEVICE, "--state-dir", str(flash_dir), "--label", f"demo, patient {patient}"])
+    run(["dock", "add-device", "--db", db, "--id", DEMO_DEVICE, "--state-dir", str(flash_dir), "--label", f"demo, patient {patient}",
+         "--patient-id", DEMO_PATIENT_ID])
     run(["dock", "flash", str(images["optimised"]), "--device", DEMO_DEVICE, "--db", db, "--trusted-key", f"{key}.pub",
          "--actor", str(run_dir)])
 
@@ -236,6 +246,12 @@ def _stages(args: argparse.Namespace, out: Path, stage: Stages, server: DockServ
          str(server.db), "--out", str(report_dir)])
     result.report = report_dir / "report.html"
     result.rows_stored = _rows_stored(server.db)
+
+    stage(f"the patient's progress over the two sessions ({DEMO_PATIENT_ID}): trends and the verdict")
+    progress_dir = out / "progress"
+    run(["report", "--db", db, "--patient", DEMO_PATIENT_ID, "--out", str(progress_dir)])
+    result.progress = progress_dir / "progress.html"
+    result.progress_verdict = (_read_json(progress_dir / "progress.json") or {}).get("verdict", "")
 
 
 def _coproc_run(image: Path, key: Path, episodes: str, report: Path, env: str = "kenv") -> dict:
@@ -305,3 +321,9 @@ def _final(out: Path, r: Outcome, elapsed_s: float) -> None:
                   f"{gate['candidate_return']:.1f} against the current actor's {gate['current_return']:.1f} on the fitted "
                   f"patient ({gate['episodes']} episodes)")
     print(f"  telemetry rows stored at the dock: {r.rows_stored}")
+    if r.progress is not None:
+        print(f"  patient progress: {r.progress} (and progress.md, progress.json beside it)")
+        print(f"  {r.progress_verdict}")
+    print("  to browse the dock (fleet, sessions, patients, reports) in a browser:")
+    print(f"    neurehab dock serve --db {out / 'dock.db'} --http {DOCK_VIEW}")
+    print(f"  dock view: http://{DOCK_VIEW}/")
