@@ -475,6 +475,33 @@ def _link_fleet(fig: dict) -> Table:
                    f"{d['p99']:.2f}", f"{fig['server_peak_rss_mib']:.1f}" if fig.get("server_peak_rss_mib") else "—"]])
 
 
+@table("clinic_week", "clinic_week.json")
+def _clinic_week(fig: dict) -> list[str]:
+    """A clinic's week: per patient the first and the last session from their progress report, then the checks and
+    what each step cost."""
+    def span(p: dict, key: str, digits: int) -> str:
+        return f"{f(p[key + '_first'], digits)} → {f(p[key + '_last'], digits)}"
+
+    rows = [[f"`{pid}`", p["profile"], p["chair"], str(p["sessions"]), span(p, "rom_deg", 1),
+             f"{p['repetitions_first']} → {p['repetitions_last']} of {p['repetitions_asked']}",
+             span(p, "rep_time_s", 2) + f" ({f(p['pace_s'], 1)})", span(p, "effort_nm", 2), span(p, "strain_peak_n", 1),
+             str(p["stops"]), ", ".join(f"`{a}`" for a in p["actors"])]
+            for pid, p in fig["per_patient"].items()]
+    queued = sum(c["queued"] for c in fig["per_chair"].values())
+    t = {k: fig[k] for k in ("session_s", "finetune_s", "report_s")}
+    return Table(["patient", "profile", "chair", "sessions", "ROM (°) first → last", "reps done",
+                  "s / rep (pace D)", "effort (N·m)", "peak strain (N)", "stops", "actors"], rows,
+                 "llllrrrrrrl").lines() + [
+        "", f"{fig['chairs']} chairs, {fig['patients']} patients, {fig['sessions_each']} sessions each of "
+        f"{fig['repetitions_each']} repetition(s), a fine-tune of every chair between days ({fig['finetune_steps']} HSAC "
+        f"steps, {fig['episodes']} episode(s) per SPTTQ cut-off and gate): {fig['sessions_with_identity']}/"
+        f"{fig['sessions_expected']} sessions at the dock with their identity, {fig['rows_stored']}/{fig['rl_steps_run']} "
+        f"RL-step records stored once, {fig['rows_left_unsent']} left unsent; {fig['finetunes']} fine-tunes, {queued} "
+        f"queued by the gate. Wall time {f(fig['wall_s'], 0)} s: a session with its two dockings "
+        f"{f(t['session_s']['mean'], 1)} s, a fine-tune {f(t['finetune_s']['mean'], 1)} s, a progress report "
+        f"{f(t['report_s']['mean'], 1)} s (means)."]
+
+
 @table("power_cut", "power_cut.json")
 def _power_cut(fig: dict) -> list[str]:
     rows = [[k, str(fig[key])] for k, key in (
