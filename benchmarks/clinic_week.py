@@ -18,7 +18,7 @@ chair the fine-tunes and how many the dock's gate queued. Checked: every session
 identity (patient, exercise, actor, start), every RL-step record stored exactly once, nothing left unsent.
 
 Usage: ``python benchmarks/clinic_week.py [--chairs 3] [--patients 3] [--sessions 5] [--repetitions 2]
-[--finetune-steps 300] [--episodes 1] [--out DIR] [--results benchmarks/results/clinic_week.json]``.
+[--finetune-steps 1500] [--episodes 1] [--out DIR] [--results benchmarks/results/clinic_week.json]``.
 """
 
 from __future__ import annotations
@@ -210,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--patients", type=int, default=3, help="patients, each at chair j mod chairs (default 3)")
     ap.add_argument("--sessions", type=int, default=5, help="sessions per patient, one a day (default 5)")
     ap.add_argument("--repetitions", type=int, default=2, help="repetitions per session (default 2)")
-    ap.add_argument("--finetune-steps", type=int, default=300, help="HSAC steps of each fine-tune (default 300)")
+    ap.add_argument("--finetune-steps", type=int, default=1500,
+                    help="HSAC steps of each fine-tune (default 1500, the demo's)")
     ap.add_argument("--episodes", type=int, default=1, help="episodes per SPTTQ cut-off and per gate (default 1)")
     ap.add_argument("--out", type=Path, default=None, help="keep every file here (default: a temporary folder)")
     add_results_argument(ap, "clinic_week.json")
