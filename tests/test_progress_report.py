@@ -168,3 +168,28 @@ def test_a_missing_store_is_one_line(tmp_path: Path, capsys) -> None:
     assert main(["report", "--db", str(tmp_path / "none.db"), "--patient", "P-1", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "none.db" in err and "Traceback" not in err
+
+
+def test_stops_by_cause_and_fine_tunes_on_the_sessions_time_line(tmp_path) -> None:
+    from tests.test_session_identity import info
+
+    with Store(tmp_path / "d.db", durable=False) as store:
+        store.add_device("c", b"k" * 32)
+        steps = [{"seq": i, "session": 1, "t_us": 1000 * i, "repetition": 1, "step": i - 1, "angle_deg": float(i),
+                  "force_top_n": 1.0, "force_bottom_n": 3.0 + i} for i in range(1, 4)]
+        d1 = store.begin_docking("c", "p")
+        store.store_telemetry("c", d1, [*steps, info(4, session=1, started="2026-12-21T09:00:00Z")])
+        d2 = store.begin_docking("c", "p")
+        store.store_telemetry("c", d2, [info(5, session=2, started="2026-12-22T09:00:00Z", stops=3, stops_operator=2)])
+        store.record_finetune("c", "a" * 64, "b" * 64, None, d1, 3, 10, 0,
+                              {"fit": {"profile": {"kind": "resistance", "effort_nm": 1.0, "resistance_nm": 2.5}}})
+        result = write_progress(store, tmp_path / "o", patient="P-007")
+    data = json.loads(result.json.read_text())
+    s1, s2 = data["sessions"]
+    assert s1["stops"] == {"force_limit": 1, "operator": 1} and s1["rom_deg"] == 3.0 and s1["strain_peak_n"] == 5.0
+    assert s2["stops"] == {"force_limit": 1, "operator": 2} and s2["records"] == 0 and s2["rom_deg"] is None
+    # the fine-tune used docking d1's telemetry: it sits at that session's date (the chair's clock), not its own
+    assert data["finetunes"][0]["after_session_of"] == "2026-12-21T09:00:00Z"
+    md = result.markdown.read_text()
+    assert "force_limit 1, operator 2" in md and "no RL-step records at the dock" in md
+    assert "protective stops 3 (+1)" in result.verdict

@@ -75,6 +75,7 @@ class SessionProgress:
     image_version: str | None
     image_sha256: str | None
     records: int
+    docking_id: int | None = None  # the newest docking that uploaded its records (which fine-tunes saw it)
     rom_deg: float | None = None
     repetitions: int | None = None
     repetitions_asked: int | None = None
@@ -168,6 +169,7 @@ def session_progress(store: Store, rows: Iterable[SessionRow]) -> list[SessionPr
         p = SessionProgress(r.device_id, r.session, date, dated_by, r.patient, r.exercise, r.actor, r.image_version,
                             r.image_sha256, len(recs), repetitions=r.repetitions, repetitions_asked=r.repetitions_asked,
                             timed_out=r.timed_out, pace_s=r.pace_s, stops=r.stops, faults=r.faults, outcome=r.outcome)
+        p.docking_id = max((int(x["docking_id"]) for x in recs if x.get("docking_id") is not None), default=None)
         _measure(p, recs)
         out.append(p)
     return sorted(out, key=lambda p: (p.date, p.device_id, p.session))
@@ -239,6 +241,11 @@ def _dated(ax: Any, title: str, ylabel: str) -> None:
     ax.grid(alpha=0.3)
 
 
+def _legend(ax: Any, **kw: Any) -> None:
+    if ax.get_legend_handles_labels()[1]:  # an axis with nothing drawn gets no empty legend
+        ax.legend(fontsize=kw.pop("fontsize", 7), **kw)
+
+
 def _series(ax: Any, sessions: list[SessionProgress], attr: str, label: str, **kw: Any) -> bool:
     pts = [(s.date, getattr(s, attr)) for s in sessions if getattr(s, attr) is not None]
     if pts:
@@ -255,15 +262,15 @@ def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], o
     if done:
         b.plot([x[0] for x in done], [x[1] for x in done], marker="o", label="completed")
         b.plot([x[0] for x in done], [x[2] for x in done], marker="x", color="tab:red", label="timed out")
-        b.legend(fontsize=7)
+    _legend(b)
     _dated(b, "Repetitions per session", "repetitions")
     _series(c, sessions, "rep_time_s", "time per repetition (mean)")
     _series(c, sessions, "pace_s", "prescribed pace D", color="tab:red", ls="--")
-    c.legend(fontsize=7)
+    _legend(c)
     _dated(c, "Time per repetition against the prescribed pace", "s")
     _series(d, sessions, "strain_mean_n", "mean")
     _series(d, sessions, "strain_peak_n", "peak", color="tab:red")
-    d.legend(fontsize=7)
+    _legend(d)
     _dated(d, "Strain: cuff interaction force |F_top − F_bottom|", "N")
     figs.append(save(fig, out_dir, f"{stem}-trends", "Trends per session",
                      "Each point is one session at its start date; the red dashed line is the prescribed movement "
@@ -271,7 +278,7 @@ def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], o
     fig, (a, b) = new_figure(1, 2, 5.6, 3.4)
     _series(a, sessions, "effort_nm", "effort (mean τ_p > 0)", color="tab:green")
     _series(a, sessions, "resistance_nm", "resistance (mean −τ_p where τ_p < 0)", color="tab:purple")
-    a.legend(fontsize=7)
+    _legend(a)
     _dated(a, "The patient's own torque, reconstructed", "N·m")
     with_arc = [s for s in sessions if s.arc]
     cmap = _colours(len(with_arc))
@@ -281,8 +288,7 @@ def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], o
     b.set_title(f"τ_p over the arc ({ARC_BIN_DEG:.0f}° bins), per session", fontsize=10)
     b.set_xlabel("arm angle (°)")
     b.set_ylabel("mean τ_p (N·m): > 0 effort, < 0 resistance")
-    if with_arc:
-        b.legend(fontsize=6, ncols=2)
+    _legend(b, fontsize=6, ncols=2)
     figs.append(save(fig, out_dir, f"{stem}-torque", "The patient's torque",
                      "τ_p = r·F_net − τ_pg as the dock reconstructs it for fine-tuning (dock.patient_fit); the right "
                      "panel's colours go from the oldest session (dark) to the newest (light)."))
@@ -295,20 +301,24 @@ def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], o
         v = np.array([(s.stops or {}).get(cause, 0) for s in sessions], float)
         a.bar(x, v, width=width, bottom=bottom, label=cause.replace("_", " "))
         bottom += v
-    if causes:
-        a.legend(fontsize=7)
+    known = [(s.date, sum(s.stops.values())) for s in sessions if s.stops is not None]
+    if known:  # the total as points too, so sessions without a stop show as 0, not as nothing
+        a.plot([d for d, _ in known], [n for _, n in known], "ko", ms=4, label="total")
+        a.set_ylim(bottom=0, top=max(1.0, max(n for _, n in known) * 1.15))
+        _legend(a)
     _dated(a, "Protective stops by cause", "stops")
-    pts = [(parse_started(f.finished_at), *_magnitude(f)) for f in finetunes]
+    pts = [(d, *_magnitude(f)) for d, f in zip(finetune_dates(finetunes, sessions), finetunes)]
     pts = [p for p in pts if p[1] is not None]
     for label in sorted({p[2] for p in pts}):
         sel = [p for p in pts if p[2] == label]
         b.plot([p[0] for p in sel], [p[1] for p in sel], marker="s", label=label)
-    if pts:
-        b.legend(fontsize=7)
+    _legend(b)
     _dated(b, "Fitted profile per fine-tune: its magnitude", "N·m")
+    b.set_xlabel("date of the newest session it used (UTC)")
     figs.append(save(fig, out_dir, f"{stem}-stops-fits", "Stops and fitted profiles",
-                     "Left: protective stops per session, stacked by cause. Right: per fine-tune of these devices, the "
-                     "fitted patient profile's main magnitude (shape: effort, resistance, ...), at the fine-tune's date."))
+                     "Left: protective stops per session, stacked by cause (black: the total). Right: per fine-tune of "
+                     "these devices, the fitted patient profile's main magnitude (shape: effort, resistance, ...), at "
+                     "the date of the newest session it was fitted from."))
     return figs
 
 
@@ -326,10 +336,23 @@ def _bar_width(dates: list[datetime]) -> float:
     return 0.6 * min(gaps) if gaps else 0.5
 
 
+def finetune_dates(finetunes: list[FinetuneRecord], sessions: list[SessionProgress]) -> list[datetime]:
+    """Each fine-tune's place on the sessions' time line: the date of the newest of these sessions it used (its
+    device's, uploaded by a docking up to its ``upto_docking_id``); its own finishing time where it used none of
+    them. The chair's clock dates the sessions and the dock's the fine-tunes; this keeps one clock per plot."""
+    out = []
+    for f in finetunes:
+        used = [s.date for s in sessions if s.device_id == f.device_id and s.docking_id is not None
+                and s.docking_id <= f.upto_docking_id]
+        out.append(max(used) if used else parse_started(f.finished_at))
+    return out
+
+
 def _magnitude(f: FinetuneRecord) -> tuple[float | None, str]:
     prof = ((f.summary.get("fit") or {}).get("profile")) or {}
     kind = str(prof.get("kind", "?"))
-    for key in ("effort_nm", "resistance_nm", "amplitude_nm"):
+    first = {"resistance": "resistance_nm", "sinusoidal": "amplitude_nm"}.get(kind, "effort_nm")  # the shape's own
+    for key in (first, "effort_nm", "resistance_nm", "amplitude_nm"):
         v = prof.get(key)
         if isinstance(v, (int, float)) and math.isfinite(v):
             return float(v), f"{kind}: {key}"
@@ -350,17 +373,18 @@ def _tables(sessions: list[SessionProgress]) -> list[Table]:
                    "records"), rows, "Every session, oldest first: what it was and what it measured.")]
 
 
-def _finetune_table(finetunes: list[FinetuneRecord]) -> Table:
+def _finetune_table(finetunes: list[FinetuneRecord], sessions: list[SessionProgress]) -> Table:
     rows = []
-    for f in finetunes:
+    for f, after in zip(finetunes, finetune_dates(finetunes, sessions)):
         fit = f.summary.get("fit") or {}
         prof = fit.get("profile") or {}
         params = ", ".join(f"{k} {v:.3g}" for k, v in prof.items() if k != "kind" and isinstance(v, (int, float)))
         gate = f.summary.get("gate") or {}
-        rows.append((f.finished_at[:16].replace("T", " "), f.device_id, str(prof.get("kind", "-")), params or "-",
+        rows.append((f.finished_at[:16].replace("T", " "), f"{after:%Y-%m-%d %H:%M}", f.device_id,
+                     str(prof.get("kind", "-")), params or "-",
                      fmt(fit.get("rmse_nm"), ".3f"), str(f.rows_used),
                      "queued" if gate.get("accepted") else "not queued", f"{f.to_sha256[:12]}…"))
-    return Table(("finished", "device", "fitted shape", "parameters", "fit RMSE (N·m)", "records used", "image",
+    return Table(("finished", "after the session of", "device", "fitted shape", "parameters", "fit RMSE (N·m)", "records used", "image",
                   "image SHA-256"), tuple(rows), "Per fine-tune of these devices: the patient profile fitted from "
                  "the uploaded telemetry (dock.patient_fit) and whether the tuned image was queued.")
 
@@ -415,14 +439,16 @@ def _build(store: Store, patient: str | None, device: str | None, out_dir: Path 
         plots.add(f)
     doc.sections.append(plots)
     fits = Section("Fitted profile per fine-tune")
-    fits.add(_finetune_table(finetunes) if finetunes else
+    fits.add(_finetune_table(finetunes, sessions) if finetunes else
              Absent("no fine-tune of these devices yet ('neurehab dock finetune')."))
     doc.sections.append(fits)
     data = {"patient": patient, "device": device, "verdict": line, "sessions": [s.as_dict() for s in sessions],
             "finetunes": [_finite({"finetune_id": f.finetune_id, "device_id": f.device_id, "finished_at": f.finished_at,
+                                   "after_session_of": after.strftime("%Y-%m-%dT%H:%M:%SZ"),
                                    "fit": f.summary.get("fit") or {},
                                    "accepted": bool((f.summary.get("gate") or {}).get("accepted")),
-                                   "to_sha256": f.to_sha256}) for f in finetunes]}
+                                   "to_sha256": f.to_sha256})
+                          for f, after in zip(finetunes, finetune_dates(finetunes, sessions))]}
     return doc, data
 
 
