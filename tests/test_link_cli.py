@@ -151,6 +151,7 @@ def test_serve_flash_session_upload_from_the_command_line(tmp_path: Path, capsys
         assert "listening on 127.0.0.1:" in line, serve.stderr.read() if serve.poll() is not None else line
         port = line.split("listening on 127.0.0.1:")[1].split()[0]
         wheel = neurehab("wheelchair", "--exercise", "shoulder-flexion-quick", "--quiet", "--state-dir", str(chair),
+                         "--patient-id", "P-42", "--started", "2026-12-24T08:15:00Z",
                          "--dock", f"127.0.0.1:{port}", timeout=300)  # no --trusted-key: the provisioned key
         out, err = serve.communicate(timeout=60)
     finally:
@@ -173,6 +174,7 @@ def test_serve_flash_session_upload_from_the_command_line(tmp_path: Path, capsys
     # the records sent are the session's RL steps and, last, its session record (what the session was)
     assert [(s["boot"], s["rows"]) for s in sessions] == [(1, n - 1)]
     assert sessions[0]["exercise"] == "shoulder-flexion-quick" and sessions[0]["outcome"] == "completed"
+    assert sessions[0]["patient"] == "P-42" and sessions[0]["started"] == "2026-12-24T08:15:00Z"
     assert sessions[0]["image_version"] == "0.1.0+0" and sessions[0]["repetitions"] == sessions[0]["repetitions_asked"]
     assert main(["dock", "export-telemetry", "--db", db, "--format", "csv"]) == 0
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))

@@ -208,3 +208,27 @@ def test_the_chair_appends_its_session_record_after_unchanged_step_records() -> 
     last = json.loads(after.splitlines()[-1])
     assert last == {"seq": 2, "session": t.session, "kind": "session", "exercise": "shoulder-flexion", "patient": "P-1"}
     assert [r["seq"] for r in t.unsent()] == [1, 2]
+
+
+def test_the_commands_take_patient_ids_and_refuse_bad_ones_in_one_line(tmp_path: Path, capsys) -> None:
+    from neurehab.cli import main
+
+    db = str(tmp_path / "dock.db")
+    assert main(["dock", "add-device", "--db", db, "--id", "c1", "--identity-out", str(tmp_path / "c1.json"),
+                 "--patient-id", "P-5"]) == 0
+    assert json.loads(capsys.readouterr().out)["patient"] == "P-5"
+    assert main(["dock", "devices", "--db", db, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["patient"] == "P-5"
+    assert main(["dock", "sessions", "--db", db, "--patient", "P-6"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown patient 'P-6'; known: P-5" in err
+    for command in (["dock", "add-device", "--db", db, "--id", "c2", "--identity-out", str(tmp_path / "c2.json")],
+                    ["wheelchair"], ["dock", "sessions", "--db", db]):
+        for bad in ("Jane Doe", "x" * 65, "ü", "a\x1b[31m"):
+            with pytest.raises(SystemExit) as e:
+                main([*command, "--patient-id" if command[0] != "dock" or command[1] == "add-device" else "--patient", bad])
+            err = capsys.readouterr().err
+            assert e.value.code == 2 and "pseudonym" in err and "Traceback" not in err
+    with pytest.raises(SystemExit):
+        main(["wheelchair", "--started", "2026-12-24 09:00"])
+    assert "not an ISO-8601 UTC time" in capsys.readouterr().err
