@@ -18,7 +18,7 @@ chair the fine-tunes and how many the dock's gate queued. Checked: every session
 identity (patient, exercise, actor, start), every RL-step record stored exactly once, nothing left unsent.
 
 Usage: ``python benchmarks/clinic_week.py [--chairs 3] [--patients 3] [--sessions 5] [--repetitions 2]
-[--finetune-steps 1500] [--episodes 1] [--out DIR] [--results benchmarks/results/clinic_week.json]``.
+[--finetune-steps 1500] [--episodes 3] [--out DIR] [--results benchmarks/results/clinic_week.json]``.
 """
 
 from __future__ import annotations
@@ -212,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repetitions", type=int, default=2, help="repetitions per session (default 2)")
     ap.add_argument("--finetune-steps", type=int, default=1500,
                     help="HSAC steps of each fine-tune (default 1500, the demo's)")
-    ap.add_argument("--episodes", type=int, default=1, help="episodes per SPTTQ cut-off and per gate (default 1)")
+    ap.add_argument("--episodes", type=int, default=3,
+                    help="episodes per SPTTQ cut-off and per gate (default 3, the demo's)")
     ap.add_argument("--out", type=Path, default=None, help="keep every file here (default: a temporary folder)")
     add_results_argument(ap, "clinic_week.json")
     args = ap.parse_args(argv)
