@@ -521,10 +521,15 @@ class Store(SessionStore):
                + (" WHERE device_id = ?" if device_id else "") + " ORDER BY refused_id")
         return list(self._dicts(sql, (device_id,) if device_id else ()))
 
-    def telemetry(self, device_id: str | None = None) -> Iterator[dict[str, Any]]:
-        """Stored rows (columns as in the table), ordered by device, session, seq."""
-        sql = "SELECT * FROM telemetry" + (" WHERE device_id = ?" if device_id else "") + " ORDER BY device_id, session, seq"
-        yield from self._dicts(sql, (device_id,) if device_id else ())
+    def telemetry(self, device_id: str | None = None, session: int | None = None) -> Iterator[dict[str, Any]]:
+        """Stored rows (columns as in the table), ordered by device, session, seq; only one session's with
+        ``session`` (and ``device_id``: the primary key's prefix)."""
+        if session is not None and device_id is None:
+            raise ValueError("a session is one device's: give device_id with session")
+        where = (" WHERE device_id = ?" if device_id else "") + (" AND session = ?" if session is not None else "")
+        args = (device_id,) if device_id else ()
+        yield from self._dicts("SELECT * FROM telemetry" + where + " ORDER BY device_id, session, seq",
+                               args + ((session,) if session is not None else ()))
 
     def telemetry_keys(self, device_id: str) -> list[tuple[int, int]]:
         return [(int(a), int(b)) for a, b in self._all(

@@ -147,25 +147,12 @@ def _measure(p: SessionProgress, records: list[dict[str, Any]]) -> None:
     p.arc = [((b + 0.5) * ARC_BIN_DEG, float(tau[bins == b].mean())) for b in sorted(set(bins.tolist()))]
 
 
-def _records_by_session(store: Store, device_id: str, wanted: set[int]) -> dict[int, list[dict[str, Any]]]:
-    out: dict[int, list[dict[str, Any]]] = {s: [] for s in wanted}
-    for r in store.telemetry(device_id):
-        if int(r["session"]) in out:
-            out[int(r["session"])].append(r)
-    return out
-
-
 def session_progress(store: Store, rows: Iterable[SessionRow]) -> list[SessionProgress]:
     """The figures of each stored session in ``rows``, oldest first."""
-    rows = list(rows)
-    by_device: dict[str, set[int]] = {}
-    for r in rows:
-        by_device.setdefault(r.device_id, set()).add(r.session)
-    records = {d: _records_by_session(store, d, s) for d, s in by_device.items()}
     out = []
     for r in rows:
         date, dated_by = _date(r)
-        recs = records[r.device_id][r.session]
+        recs = list(store.telemetry(r.device_id, r.session))  # one session at a time: a year of them is not held
         p = SessionProgress(r.device_id, r.session, date, dated_by, r.patient, r.exercise, r.actor, r.image_version,
                             r.image_sha256, len(recs), repetitions=r.repetitions, repetitions_asked=r.repetitions_asked,
                             timed_out=r.timed_out, pace_s=r.pace_s, stops=r.stops, faults=r.faults, outcome=r.outcome)
@@ -195,8 +182,12 @@ def _select(store: Store, patient: str | None, device: str | None) -> list[Sessi
 def _change(name: str, unit: str, now: float | None, then: float | None, digits: int = 1) -> str | None:
     if now is None or then is None:
         return None
-    d = now - then
-    return f"{name} {now:.{digits}f}{unit} ({'+' if d >= 0 else '−'}{abs(d):.{digits}f}{unit})"
+    return f"{name} {now:.{digits}f}{unit} ({_signed(now - then, digits)}{unit})"
+
+
+def _signed(x: float, digits: int) -> str:
+    """``+1.5`` or ``−1.5`` (a minus sign, not a hyphen)."""
+    return f"{'+' if x >= 0 else '−'}{abs(x):.{digits}f}"
 
 
 def _describe(p: SessionProgress, ref: SessionProgress) -> str:
@@ -223,13 +214,16 @@ def verdict(who: str, sessions: list[SessionProgress]) -> str:
     pace = ""
     if last.rep_time_s is not None and last.pace_s:
         pace = (f" The last session's flexions took {last.rep_time_s:.2f} s against the prescribed {last.pace_s:.2f} s "
-                f"({100 * (last.rep_time_s / last.pace_s - 1):+.0f} %).")
+                f"({_signed(100 * (last.rep_time_s / last.pace_s - 1), 0)} %).")
     actors = [s.actor for s in sessions if s.actor]
     ran = f" Actors: {' → '.join(dict.fromkeys(actors))}." if actors else ""
     prev = sessions[-2]
-    return (head + f"Since the first session ({first.date:%Y-%m-%d}), the newest ({last.date:%Y-%m-%d}): "
-            f"{_describe(last, first)}. Since the previous one ({prev.date:%Y-%m-%d}): {_describe(last, prev)}."
-            + pace + ran)
+    since = f"Since the first session ({first.date:%Y-%m-%d}), the newest ({last.date:%Y-%m-%d}): {_describe(last, first)}."
+    if prev is not first:
+        since += f" Since the previous one ({prev.date:%Y-%m-%d}): {_describe(last, prev)}."
+    else:
+        since = since.replace("Since the first session", "Since the first (and previous) session")
+    return head + since + pace + ran
 
 
 # ------------------------------------------------------------------------------------------------ figures
