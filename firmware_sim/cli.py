@@ -218,7 +218,10 @@ def main(argv: list[str]) -> int:
         if tty and not ns.quiet:
             print()
         summary = summarise(w)
-        close_session(w, summary, patient=ns.patient_id, started=started)  # uploaded with the session's steps
+        try:
+            close_session(w, summary, patient=ns.patient_id, started=started)  # uploaded with the session's steps
+        except FirmwareError as exc:  # a flash that cannot be written (the summary says what else it broke)
+            print(f"{prog}: the session record was not written: {exc}", file=sys.stderr)
     print(text(summary))
     if ns.dock is not None:
         dock_between_sessions(prog, ns.dock, flash, keys, DEFAULT_PROFILE, w.firmware.telemetry)

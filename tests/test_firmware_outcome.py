@@ -59,7 +59,10 @@ def test_a_firmware_task_fault_exits_5_and_the_summary_names_it(tmp_path: Path, 
     (state / "telemetry.session").mkdir(parents=True)  # the control task's first record cannot be written
     out_json = tmp_path / "s.json"
     assert main([*QUICK, "--state-dir", str(state), "--summary", str(out_json)]) == ExitCode.FAULT
-    out = capsys.readouterr().out
+    cap = capsys.readouterr()
+    out = cap.out
+    # nor can the session record be: one line says so, the summary is still written
+    assert "the session record was not written: flash blob 'telemetry.session'" in cap.err and "Traceback" not in cap.err
     s = json.loads(out_json.read_text())
     (fault,) = s["faults"]
     assert fault["source"] == "control" and fault["exception"] == "FlashError"

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from dock.store import MIGRATIONS, SCHEMA_VERSION, TELEMETRY_FIELDS, Store, StoreError
+from dock.store import MIGRATIONS, SCHEMA_VERSION, TELEMETRY_FIELDS, Store
 from firmware_sim.flash import RamFlash
 from firmware_sim.tasks.telemetry import LOG, RLStepRecord, Telemetry
 from rehab_link.records import (
@@ -134,12 +134,10 @@ def test_patient_ids_are_checked_in_one_line() -> None:
             check_patient_id(bad)
         assert "\n" not in str(e.value) and "pseudonym" in str(e.value)
     assert check_started("2026-12-24T09:30:00Z") and check_started("2026-12-24T09:30:00.125Z")
-    with pytest.raises(StoreError):
-        with Store(":memory:") as s:
-            try:
-                s.add_device("c", b"k" * 32, patient="Mr Smith")
-            except RecordError as exc:
-                raise StoreError(str(exc)) from None
+    with Store(":memory:") as s:
+        with pytest.raises(RecordError, match="'Mr Smith' holds characters other than"):
+            s.add_device("c", b"k" * 32, patient="Mr Smith")
+        assert not s.has_device("c")
 
 
 # The dock's schema before issue 26 (version 4), as an older neurehab left it: written out here, not taken from

@@ -138,8 +138,11 @@ def _store_table(src: Source) -> Table:
         dev = d["device"].device_id
         for ses in src.data["sessions"]:
             if ses.device_id == dev:
+                what = "".join(f", {label} {v}" for label, v in (("patient", ses.patient), ("started", ses.started),
+                                                                     ("exercise", ses.exercise), ("actor", ses.actor))
+                               if v is not None)
                 rows.append((dev, "session", str(ses.session), (f"{ses.rows} RL-step records, seq {ses.first_seq} … "
-                             f"{ses.last_seq}, uploaded {ses.last_uploaded_at}")))
+                             f"{ses.last_seq}, uploaded {ses.last_uploaded_at}{what}")))
         for j in src.data["jobs"]:
             if j.device_id == dev:
                 rows.append((dev, "flash job", str(j.job_id), f"image {j.sha256[:12]}… (file SHA-256), version "
