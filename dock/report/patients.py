@@ -279,9 +279,9 @@ def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], o
     for s, colour in zip(with_arc, cmap):
         b.plot([x for x, _ in s.arc], [y for _, y in s.arc], marker=".", color=colour, label=f"{s.date:%Y-%m-%d %H:%M}")
     b.axhline(0.0, color="k", lw=0.8)
-    b.set_title(f"τ_p over the arc ({ARC_BIN_DEG:.0f}° bins), per session", fontsize=10)
+    b.set_title(f"τ_p over the arc ({ARC_BIN_DEG:.0f}° bins): > 0 effort, < 0 resistance", fontsize=10)
     b.set_xlabel("arm angle (°)")
-    b.set_ylabel("mean τ_p (N·m): > 0 effort, < 0 resistance")
+    b.set_ylabel("mean τ_p (N·m)")
     _legend(b, fontsize=6, ncols=2)
     figs.append(save(fig, out_dir, f"{stem}-torque", "The patient's torque",
                      "τ_p = r·F_net − τ_pg as the dock reconstructs it for fine-tuning (dock.patient_fit); the right "
