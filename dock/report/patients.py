@@ -206,9 +206,10 @@ def _describe(p: SessionProgress, ref: SessionProgress) -> str:
 def verdict(who: str, sessions: list[SessionProgress]) -> str:
     """The one-paragraph verdict: the newest session against the first and the previous (module docstring)."""
     first, last = sessions[0], sessions[-1]
+    same_day = len({s.date.date() for s in sessions}) < len(sessions)  # then the time tells them apart
+    when = (lambda d: f"{d:%Y-%m-%d %H:%M} UTC") if same_day else (lambda d: f"{d:%Y-%m-%d}")
     devices = sorted({s.device_id for s in sessions})
-    head = (f"{who}: {len(sessions)} session(s) from {first.date:%Y-%m-%d} to {last.date:%Y-%m-%d} on "
-            f"{', '.join(devices)}. ")
+    head = f"{who}: {len(sessions)} session(s) from {when(first.date)} to {when(last.date)} on {', '.join(devices)}. "
     if len(sessions) == 1:
         return head + "One session so far, so nothing to compare yet: its figures are below."
     pace = ""
@@ -218,11 +219,12 @@ def verdict(who: str, sessions: list[SessionProgress]) -> str:
     actors = [s.actor for s in sessions if s.actor]
     ran = f" Actors: {' → '.join(dict.fromkeys(actors))}." if actors else ""
     prev = sessions[-2]
-    since = f"Since the first session ({first.date:%Y-%m-%d}), the newest ({last.date:%Y-%m-%d}): {_describe(last, first)}."
-    if prev is not first:
-        since += f" Since the previous one ({prev.date:%Y-%m-%d}): {_describe(last, prev)}."
+    if prev is first:
+        since = f"Since the first (and previous) session ({when(first.date)}), the newest ({when(last.date)}): "
+        since += f"{_describe(last, first)}."
     else:
-        since = since.replace("Since the first session", "Since the first (and previous) session")
+        since = (f"Since the first session ({when(first.date)}), the newest ({when(last.date)}): {_describe(last, first)}. "
+                 f"Since the previous one ({when(prev.date)}): {_describe(last, prev)}.")
     return head + since + pace + ran
 
 
