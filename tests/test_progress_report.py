@@ -116,7 +116,7 @@ def test_the_verdict_compares_with_the_first_and_the_previous_session(clinic) ->
     assert "One session so far" in verdict("Patient P-1", progress[:1])
     same_day = [replace(p, date=p.date.replace(day=21)) for p in progress]  # then the times tell them apart
     assert "3 session(s) from 2026-12-21 09:00 UTC to 2026-12-21 10:00 UTC" in verdict("Patient P-1", same_day)
-    assert "Since the first (and previous) session (2026-12-21)" in verdict("Patient P-1", progress[1:])
+    assert "Since the first (and previous) session (2026-12-22)" in verdict("Patient P-1", progress[1:])
 
 
 def test_a_device_and_the_document_interface(clinic) -> None:
