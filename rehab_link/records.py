@@ -36,14 +36,31 @@ from collections.abc import Mapping
 from datetime import datetime, timezone
 from typing import Any
 
+#: The step record: ``(field, Python type on the wheelchair, what it is)`` in the order the wheelchair writes them.
+#: The firmware's ``RLStepRecord`` is made from it and the dock's columns follow it; a ``tuple`` travels as a
+#: JSON list of numbers, an ``int`` is an INTEGER column, a ``float`` a REAL one.
+STEP_RECORD: tuple[tuple[str, Any, str], ...] = (
+    ("t_us", int, "kernel time of the observation, µs"),
+    ("repetition", int, "the repetition, from 1"),
+    ("step", int, "RL step within the repetition, from 0"),
+    ("obs", tuple[float, ...], "the actor's observation"),
+    ("action", tuple[float, ...], "the actor's output, env units"),
+    ("command", tuple[int, int], "[steps, interval_us] sent to the stepper"),
+    ("force_top_n", float, "top cuff force, N"),
+    ("force_bottom_n", float, "bottom cuff force, N"),
+    ("angle_deg", float, "arm angle, degrees"),
+    ("latency_us", float, "modelled inference latency, µs"),
+    ("spikes", int, "spikes of the inference"),
+    ("time_steps", int, "time steps the inference ran"),
+    ("energy_uj", float, "modelled energy of the inference, µJ"),
+    ("response_us", int, "release or step → command sent, µs"),
+)
 #: Per-RL-step fields, in the order the wheelchair writes them (each has its own column at the dock).
-STEP_FIELDS: tuple[str, ...] = ("t_us", "repetition", "step", "obs", "action", "command", "force_top_n",
-                                "force_bottom_n", "angle_deg", "latency_us", "spikes", "time_steps", "energy_uj",
-                                "response_us")
+STEP_FIELDS: tuple[str, ...] = tuple(name for name, _, _ in STEP_RECORD)
 #: Step fields that hold a list of numbers.
-LIST_FIELDS: frozenset[str] = frozenset({"obs", "action", "command"})
+LIST_FIELDS: frozenset[str] = frozenset(name for name, kind, _ in STEP_RECORD if getattr(kind, "__origin__", None) is tuple)
 #: Step fields that hold an integer (the others outside :data:`LIST_FIELDS` hold a number).
-INT_FIELDS: frozenset[str] = frozenset({"t_us", "repetition", "step", "spikes", "time_steps", "response_us"})
+INT_FIELDS: frozenset[str] = frozenset(name for name, kind, _ in STEP_RECORD if kind is int)
 #: The link's key of every record (rehab_link.messages.record checks it).
 KEY_FIELDS: tuple[str, ...] = ("seq", "session")
 

@@ -55,12 +55,12 @@ import bisect
 import json
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, make_dataclass
 from typing import Any
 
 from firmware_sim.flash import Flash
 from rehab_link.messages import new_session_id, session_ordinal  # noqa: F401 - session_ordinal: re-exported
-from rehab_link.records import KIND_FIELD, SESSION_KIND, STEP_FIELDS
+from rehab_link.records import KIND_FIELD, SESSION_KIND, STEP_FIELDS, STEP_RECORD
 from rtos import YIELD, Charge
 
 LOG = "telemetry.jsonl"
@@ -79,29 +79,13 @@ SESSION = "telemetry.session"
 MAX_ORDINAL = 2**31 - 1
 
 
-@dataclass(frozen=True)
-class RLStepRecord:
-    """What the wheelchair did in one RL step (see the module docstring for the units)."""
-
-    t_us: int
-    repetition: int
-    step: int
-    obs: tuple[float, ...]
-    action: tuple[float, ...]
-    command: tuple[int, int]
-    force_top_n: float
-    force_bottom_n: float
-    angle_deg: float
-    latency_us: float
-    spikes: int
-    time_steps: int
-    energy_uj: float
-    response_us: int
-
-
-_FIELDS = tuple(f.name for f in fields(RLStepRecord))
-if _FIELDS != STEP_FIELDS:  # the one declaration is rehab_link.records; this dataclass must say the same
-    raise ImportError(f"RLStepRecord's fields {_FIELDS} differ from rehab_link.records.STEP_FIELDS {STEP_FIELDS}")
+#: What the wheelchair did in one RL step: a frozen dataclass of :data:`rehab_link.records.STEP_RECORD`'s fields
+#: (declared there once, with their units; the dock stores them by the same table).
+RLStepRecord = make_dataclass("RLStepRecord", [(name, kind) for name, kind, _ in STEP_RECORD], frozen=True)
+RLStepRecord.__module__ = __name__  # (make_dataclass's own ``module=`` is Python 3.12's)
+RLStepRecord.__doc__ = "What the wheelchair did in one RL step: " + "; ".join(
+    f"``{name}`` {what}" for name, _, what in STEP_RECORD) + " (rehab_link.records.STEP_RECORD)."
+_FIELDS = STEP_FIELDS
 
 
 @dataclass(frozen=True)
