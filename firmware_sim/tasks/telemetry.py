@@ -34,11 +34,11 @@ record). Either rewrite first sets ``offset`` to 0 (always safe, as ``seq`` stil
 replaces the log.
 
 Record fields: ``seq``, ``session`` (the boot's session id, see below) and the step record's fields, declared
-once in :mod:`rehab_link.records` (``STEP_FIELDS``: the dock stores them by the same list). When the session
-ends, :meth:`Telemetry.close_session` appends the session record (what the session was: patient, exercise,
-image, actor, start time, outcome; :mod:`rehab_link.records`) with the next ``seq``: it travels, is
-acknowledged and is erased like the step records, and the step records before it are byte for byte what they
-were without it.
+once in :mod:`rehab_link.records` (``STEP_RECORD``: names, types, units; the dock stores them by the same
+table). When the session ends, :meth:`Telemetry.close_session` appends the session record (what the session
+was: patient, exercise, image, actor, start time, outcome; :mod:`rehab_link.records`) with the next ``seq``:
+it travels, is acknowledged and is erased like the step records, and the step records before it are byte for
+byte what they were without it.
 
 The session id (:func:`rehab_link.messages.new_session_id`): ``ordinal << 32 | r`` with ``r`` 32 random bits
 drawn at the boot's first record and ``ordinal`` the boot's number, from 1 over the wheelchair's life
