@@ -97,7 +97,7 @@ def test_the_progress_report_in_three_formats(clinic, tmp_path) -> None:
     html = result.html.read_text()
     assert html.count("data:image/png;base64,") == 3 and "http://" not in html and "https://" not in html
     md = result.markdown.read_text()
-    assert result.verdict in md and "| date | device |" in md and "fatigue" in md
+    assert result.verdict in md and "| date | device | patient |" in md and "fatigue" in md
     assert "without a session record" in md  # the old session says what it lacks
 
 

@@ -358,13 +358,13 @@ def _magnitude(f: FinetuneRecord) -> tuple[float | None, str]:
 # ------------------------------------------------------------------------------------------------ document
 def _tables(sessions: list[SessionProgress]) -> list[Table]:
     rows = tuple((f"{s.date:%Y-%m-%d %H:%M}" + ("" if s.dated_by == "started" else " (uploaded)"), s.device_id,
-                  s.exercise or "-", s.actor or "-", s.image_version or "-", fmt(s.rom_deg, ".1f"),
+                  s.patient or "-", s.exercise or "-", s.actor or "-", s.image_version or "-", fmt(s.rom_deg, ".1f"),
                   "-" if s.repetitions is None else f"{s.repetitions}/{s.repetitions_asked}", fmt(s.timed_out),
                   fmt(s.rep_time_s, ".2f"), fmt(s.pace_s, ".2f"), fmt(s.effort_nm, ".2f"), fmt(s.resistance_nm, ".2f"),
                   fmt(s.strain_peak_n, ".1f"),
                   "-" if s.stops is None else (", ".join(f"{k} {v}" for k, v in s.stops.items()) or "none"),
                   fmt(s.faults), str(s.records)) for s in sessions)
-    return [Table(("date", "device", "exercise", "actor", "version", "ROM (°)", "reps done", "timed out",
+    return [Table(("date", "device", "patient", "exercise", "actor", "version", "ROM (°)", "reps done", "timed out",
                    "s / rep", "pace D (s)", "effort (N·m)", "resistance (N·m)", "peak strain (N)", "stops", "faults",
                    "records"), rows, "Every session, oldest first: what it was and what it measured.")]
 
