@@ -505,8 +505,15 @@ class Store(SessionStore):
                     "last_uploaded_at = excluded.last_uploaded_at",
                     (device_id, session, len(items), min(seqs), max(seqs), min(times) if times else None,
                      max(times) if times else None, stamp, stamp, *((device_id,) if self.identity else ())))
-            for session, seq, rec in infos:  # dock.station.sessions
-                done = self._store_session_record(device_id, session, seq, rec, stamp)
+            for session, seq, rec in infos:  # dock.station.sessions; under its own savepoint, as a step record is
+                self._x("SAVEPOINT rec")
+                try:
+                    done = self._store_session_record(device_id, session, seq, rec, stamp)
+                    self._x("RELEASE SAVEPOINT rec")
+                except (BackendError, IntegrityViolation, OverflowError) as exc:
+                    self._x("ROLLBACK TO SAVEPOINT rec")
+                    self._x("RELEASE SAVEPOINT rec")
+                    done = f"the store refused it: {str(exc)[:200]}"
                 if done in ("stored", "duplicate"):
                     stored, duplicates = stored + (done == "stored"), duplicates + (done == "duplicate")
                 else:

@@ -230,3 +230,15 @@ def test_the_commands_take_patient_ids_and_refuse_bad_ones_in_one_line(tmp_path:
     with pytest.raises(SystemExit):
         main(["wheelchair", "--started", "2026-12-24 09:00"])
     assert "not an ISO-8601 UTC time" in capsys.readouterr().err
+
+
+def test_a_session_record_the_engine_refuses_costs_that_record_not_the_batch(store: Store, monkeypatch) -> None:
+    from dock.store_backends import BackendError
+
+    def broken(*_a, **_k):
+        raise BackendError("disk says no")
+
+    monkeypatch.setattr(Store, "_store_session_record", broken)
+    got = store.store_telemetry("chair-01", store.begin_docking("chair-01", "p"), [rec(1), info(2)])
+    assert (got.stored, got.refused) == (1, 1) and "the store refused it: disk says no" in got.reasons[0]
+    assert [r["seq"] for r in store.telemetry("chair-01")] == [1] and store.refused_telemetry()[0]["seq"] == 2
