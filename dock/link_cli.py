@@ -4,6 +4,7 @@ Usage::
 
     neurehab dock serve --db FILE|postgresql://… [--listen HOST:PORT] [--chunk-size N] [--exit-after N]
                         [--max-connections N] [--max-preauth N] [--max-preauth-per-peer N] [--preauth-timeout S]
+                        [--http HOST:PORT [--http-token TOKEN]]
     neurehab dock add-device --db FILE --id ID (--state-dir DIR | --identity-out FILE) [--label TEXT] [--force]
     neurehab dock devices --db FILE [--json]
     neurehab dock sessions --db FILE [--device ID] [--json]
@@ -14,7 +15,10 @@ Usage::
 
 ``serve`` listens on loopback (``127.0.0.1:7420``) unless ``--listen`` says otherwise; every frame after the
 handshake is authenticated and encrypted (``docs/link-protocol.md``). It stops on SIGINT /
-SIGTERM, or after ``--exit-after`` completed dockings. ``add-device`` makes the device's secret and writes
+SIGTERM, or after ``--exit-after`` completed dockings. ``--http HOST:PORT`` also serves the dock's read-only
+web view (:mod:`dock.station.web`) in the same event loop, printing ``dock view: http://HOST:PORT/``; with
+``--http`` and no ``--listen`` it serves the view alone. The view refuses a non-loopback address unless
+``--http-token`` is given (then every request must carry the token). ``add-device`` makes the device's secret and writes
 the wheelchair's identity file into its ``--state-dir`` (the emulated flash) or to ``--identity-out``.
 ``flash`` verifies the image (hash and Ed25519 signature; with ``--trusted-key``, the signer too) and queues
 it for the device's next docking; the wheelchair verifies it again against its own keys and chip profile.
@@ -102,7 +106,12 @@ def serve_main(argv: list[str]) -> int:
     prog = "neurehab dock serve"
     ap = argparse.ArgumentParser(prog=prog, description="Serve wheelchair dockings: authenticate, store telemetry, flash queued images.")
     _db_arg(ap)
-    ap.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT", help=f"address to listen on (default {DEFAULT_LISTEN}; port 0 picks a free one)")
+    ap.add_argument("--listen", default=None, metavar="HOST:PORT", help=f"the link's address (default {DEFAULT_LISTEN}, "
+                    "unless --http alone is given; port 0 picks a free one)")
+    ap.add_argument("--http", default=None, metavar="HOST:PORT", help="also serve the read-only web view here (e.g. "
+                    "127.0.0.1:7421; port 0 picks a free one); loopback only unless --http-token is given")
+    ap.add_argument("--http-token", default=None, metavar="TOKEN", help="required of every web-view request "
+                    "(Authorization: Bearer TOKEN, or ?token=TOKEN); needed to serve the view on a non-loopback address")
     ap.add_argument("--chunk-size", type=_positive, default=16 * 1024, help="image bytes per chunk (default 16384)")
     ap.add_argument("--idle-timeout", type=_seconds, default=30.0, help="seconds a docked wheelchair may stay silent (default 30)")
     ap.add_argument("--max-connections", type=_positive, default=512, help="concurrent dockings (default 512)")
@@ -115,9 +124,17 @@ def serve_main(argv: list[str]) -> int:
     ap.add_argument("--exit-after", type=_positive, default=None, metavar="N", help="stop after N completed dockings")
     ap.add_argument("--quiet", action="store_true", help="log warnings only")
     ns = ap.parse_args(argv)
+    view = None
     try:
-        host, port = parse_hostport(ns.listen)
-        config = ServerConfig(host=host, port=port, chunk_size=ns.chunk_size, max_connections=ns.max_connections,
+        if ns.http_token is not None and ns.http is None:
+            raise ValueError("--http-token protects the web view: give --http HOST:PORT too")
+        if ns.http is not None:
+            view = _http_address(ns.http, ns.http_token)
+        link = ns.listen is not None or ns.http is None
+        if not link and ns.exit_after is not None:
+            raise ValueError("--exit-after counts dockings: give --listen HOST:PORT too (the view alone has none)")
+        host, port = parse_hostport(ns.listen or DEFAULT_LISTEN)
+        config = None if not link else ServerConfig(host=host, port=port, chunk_size=ns.chunk_size, max_connections=ns.max_connections,
                               max_preauth=ns.max_preauth, max_preauth_per_peer=ns.max_preauth_per_peer,
                               preauth_s=ns.preauth_timeout,
                               timeouts=Timeouts(handshake_s=max(Timeouts().handshake_s, ns.preauth_timeout),
@@ -129,31 +146,71 @@ def serve_main(argv: list[str]) -> int:
     logging.basicConfig(level=logging.WARNING if ns.quiet else logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(message)s")
     try:
-        return asyncio.run(_serve(prog, store, config, ns.exit_after, store.path))  # a URL's password is not shown
+        return asyncio.run(_serve(prog, store, config, ns.exit_after, store.path, view, ns.http_token,
+                                  ns.db))  # store.path: a URL's password is not shown
     finally:
         store.close()
 
 
-async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, db: str) -> int:
+def _http_address(text: str, token: str | None) -> tuple[str, int]:
+    """``--http HOST:PORT``, checked against the view's exposure rules (ValueError: one line)."""
+    from dock.station.web.exposure import check_exposure
+
+    host, port = parse_hostport(text)
+    check_exposure(host, token)
+    return host, port
+
+
+async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, db: str,
+                 view: tuple[str, int] | None = None, token: str | None = None, db_arg: str = "") -> int:
+    """Run the link server (``config``; None: not) and the web view (``view``; None: not) in this event loop."""
     from dock.server import DockServer
 
-    server = DockServer(store, config)
+    server = DockServer(store, config) if config is not None else None
+    web = None
     try:
-        host, port = await server.start()
-    except OSError as exc:
-        return _fail(prog, f"cannot listen on {config.host}:{config.port}: {exc.strerror or exc}; choose another --listen")
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):  # before the line below: whoever reads it may stop us at once
-        loop.add_signal_handler(sig, stop.set)
-    print(f"{prog}: listening on {host}:{port} (database {db})", flush=True)
-    waiters = [asyncio.create_task(stop.wait())]
-    if exit_after is not None:
-        waiters.append(asyncio.create_task(server.wait_completed(exit_after)))
-    await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
-    for w in waiters:
-        w.cancel()
-    await server.close()
+        if server is not None:
+            try:
+                host, port = await server.start()
+            except OSError as exc:
+                return _fail(prog, f"cannot listen on {config.host}:{config.port}: {exc.strerror or exc}; choose another --listen")
+        if view is not None:
+            try:
+                from dock.station.web.app import WebView, make_app
+            except ImportError as exc:  # aiohttp: the 'web' extra
+                return _fail(prog, f"--http needs aiohttp, which is not installed ({exc}): pip install 'neurehab[web]'")
+            web = WebView(make_app(db_arg or db, token=token))
+            try:
+                vhost, vport = await web.start(*view)
+            except OSError as exc:
+                web = None
+                return _fail(prog, f"cannot serve the dock view on {view[0]}:{view[1]}: {exc.strerror or exc}; "
+                                   "choose another --http")
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):  # before the lines below: whoever reads them may stop us at once
+            loop.add_signal_handler(sig, stop.set)
+        if server is not None:
+            print(f"{prog}: listening on {host}:{port} (database {db})", flush=True)
+        if web is not None:
+            from dock.station.web.exposure import view_url
+
+            print(f"dock view: {view_url(vhost, vport)}" + (" (every request needs the --http-token)" if token else ""),
+                  flush=True)
+        waiters = [asyncio.create_task(stop.wait())]
+        if exit_after is not None and server is not None:
+            waiters.append(asyncio.create_task(server.wait_completed(exit_after)))
+        await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+        for w in waiters:
+            w.cancel()
+    finally:
+        if web is not None:
+            await web.close()
+        if server is not None:
+            await server.close()
+    if server is None:
+        print(f"{prog}: stopped (database {db})", flush=True)
+        return 0
     s = server.stats
     print(f"{prog}: stopped after {s.completed} completed dockings of {s.connections} connections "
           f"({s.auth_refused} refused, {s.link_errors} link errors); {s.rows_stored} telemetry rows stored, "

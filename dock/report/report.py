@@ -156,9 +156,11 @@ def _store_table(src: Source) -> Table:
 STAGES = 5
 
 
-def write_report(sources: list[Path], out_dir: Path, budget: Path | None = None,
+def write_report(sources: list[Path | Source], out_dir: Path, budget: Path | None = None,
                  on_stage: Callable[[str], None] | None = None) -> ReportResult:
-    """Read ``sources`` (paths; see :mod:`dock.report.sources`), write the report into ``out_dir`` (created).
+    """Read ``sources`` (paths; see :mod:`dock.report.sources`; an already loaded :class:`Source`, such as
+    :func:`~dock.report.sources.store_source`'s one session, is taken as it is), write the report into
+    ``out_dir`` (created).
     ``on_stage(what)`` is told each of the :data:`STAGES` stages as it starts, once the inputs are read and
     ``out_dir`` is made (so a bad input is still one line alone); the replay and the simulation take seconds.
 
@@ -166,7 +168,8 @@ def write_report(sources: list[Path], out_dir: Path, budget: Path | None = None,
     for a malformed budget file, :class:`dock.report.figures.FiguresUnavailable` without matplotlib, and
     ``OSError`` when ``out_dir`` cannot be written."""
     bud = load_budget(budget) if budget is not None else None
-    loaded = load_sources([Path(p) for p in sources])
+    paths = [Path(p) for p in sources if not isinstance(p, Source)]
+    loaded = (load_sources(paths) if paths else []) + [s for s in sources if isinstance(s, Source)]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stage = on_stage or (lambda _what: None)

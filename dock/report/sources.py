@@ -198,30 +198,38 @@ def _load_store(path: Path) -> Source:
         raise SourceError(f"{str(path)!r} is an SQLite file but not a dock store (no devices/telemetry tables)")
     from dock.store import Store, StoreError
 
-    label = f"store {path.name}"
     try:
         with Store(path, create=False) as store:
-            devices = store.devices()
-            per_device = [{"device": d, "records": [_decode_row(r) for r in store.telemetry(d.device_id)]}
-                          for d in devices]
-            sessions = store.sessions()
-            images = _store_images(store, devices, label)
-            jobs, finetunes = store.jobs(), store.finetunes()
+            return store_source(store, path, f"store {path.name}")
     except StoreError as exc:
         raise SourceError(str(exc)) from None
+
+
+def store_source(store: Any, path: Path, label: str, *, device_id: str | None = None,
+                 session: int | None = None) -> Source:
+    """A :class:`Source` of kind ``store`` read from an open :class:`dock.store.Store`: every device, or only
+    ``device_id`` and, with ``session``, only that session's records (the dock's web view reports one session
+    this way). Its images are those the store holds for the devices read."""
+    devices = store.devices() if device_id is None else [d for d in [store.device(device_id)] if d is not None]
+    per_device = [{"device": d, "records": [_decode_row(r) for r in store.telemetry(d.device_id)
+                                            if session is None or r.get("session") == session]}
+                  for d in devices]
+    sessions = [s for s in store.sessions(device_id) if session is None or s.session == session]
+    images = _store_images(store, devices, label, device_id)
+    jobs, finetunes = store.jobs(device_id), store.finetunes(device_id)
     return Source(SourceKind.STORE, path, label, {"devices": per_device, "sessions": sessions, "images": images,
                                                   "jobs": jobs, "finetunes": finetunes})
 
 
-def _store_images(store: Any, devices: list[Any], label: str) -> dict[str, ImageFile]:
-    """Every intact image the store flashed, fine-tuned or holds as a device's slot, by its SHA-256 (the store's
-    own key; each is re-read to leave out one that no longer verifies)."""
-    shas = {j.sha256: j.version for j in store.jobs()}
+def _store_images(store: Any, devices: list[Any], label: str, device_id: str | None = None) -> dict[str, ImageFile]:
+    """Every intact image the store flashed, fine-tuned or holds as a device's slot (of ``device_id`` only, when
+    given), by its SHA-256 (the store's own key; each is re-read to leave out one that no longer verifies)."""
+    shas = {j.sha256: j.version for j in store.jobs(device_id)}
     for d in devices:
         for sha, version in ((d.active_sha256, d.active_version), (d.candidate_sha256, "")):
             if sha:
                 shas.setdefault(sha, version or "")
-    for f in store.finetunes():
+    for f in store.finetunes(device_id):
         shas.setdefault(f.from_sha256, "")
         shas.setdefault(f.to_sha256, "")
     out = {}

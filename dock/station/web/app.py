@@ -1,0 +1,231 @@
+"""The dock's web view: a read-only aiohttp application over the dock's store, and the rules for exposing it.
+
+Routes (GET and HEAD only; anything else is 405)::
+
+    /                          the fleet: devices, active and pending images, last docking, flash jobs
+    /devices/<id>              one device: images, keys, dockings, jobs, sessions, fine-tunes
+    /devices/<id>/progress     the progress report across the device's sessions
+    /sessions                  every uploaded session
+    /sessions/<DEVICE:SESSION> that session's report (the same code as ``neurehab report``)
+    /patients                  every pseudonymous patient id the sessions carry
+    /patients/<id>             that patient's progress report
+
+Every page is built in a worker thread on its own :class:`dock.store.Store` connection (opened with
+``create=False``; only read methods are called), so a page never blocks the event loop it shares with the
+link server (``neurehab dock serve --listen … --http …``), and a report that takes seconds holds one thread:
+reports and progress pages are built one at a time (:data:`HEAVY_AT_ONCE`). An unknown id is a 404 page, a
+database that cannot be read a 503, anything unexpected a 500 page with one line — never a traceback; the
+log has the rest.
+
+Exposure (:func:`check_exposure`): the view holds patients' sessions, so it listens on loopback unless given
+a token (:data:`MIN_TOKEN` characters at least). With a token every request must carry it, as
+``Authorization: Bearer TOKEN`` or ``?token=TOKEN`` (compared with :func:`hmac.compare_digest`; a query token
+is carried on the page's links, a header token never written into a page). Without one, requests must name a
+loopback host (``Host: 127.0.0.1``, ``localhost``, ``[::1]``), so that a web page elsewhere cannot reach the
+view through a DNS name rebound to 127.0.0.1. Responses say ``Cache-Control: no-store``, forbid framing,
+sniffing and referrers, and carry :data:`dock.station.web.html.CSP`. The access log names method, path and
+status, never the query (where a token may be).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import logging
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from aiohttp import web
+from aiohttp.abc import AbstractAccessLogger
+
+from dock.station.web.exposure import MIN_TOKEN, WebError, check_exposure, is_loopback, view_url  # noqa: F401
+from dock.station.web.html import CSP, Links, page, para
+from dock.station.web.pages import (
+    NotFound,
+    device_page,
+    fleet_page,
+    patients_page,
+    progress_page,
+    session_report_page,
+    sessions_page,
+)
+from dock.station.web.session_report import ReportCache
+from dock.store import Store, StoreError
+
+LOG = logging.getLogger("neurehab.dock.web")
+#: reports and progress pages built at once (each replays records / draws figures for seconds)
+HEAVY_AT_ONCE = 1
+HEADERS = {"Content-Security-Policy": CSP, "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
+           "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer"}
+_TOKEN_KEY = web.AppKey("token", object)
+_STATE_KEY = web.AppKey("state", object)
+
+
+class _State:
+    def __init__(self, db: str, token: str | None, now: Callable[[], float]) -> None:
+        self.db, self.token, self.now = db, token, now
+        self.heavy = asyncio.Semaphore(HEAVY_AT_ONCE)
+        self.reports = ReportCache()
+
+
+def _html(status: int, body: str) -> web.Response:
+    return web.Response(status=status, text=body, content_type="text/html", charset="utf-8")
+
+
+def _message(status: int, title: str, text: str, links: Links) -> web.Response:
+    return _html(status, page(title, [para(text)], links))
+
+
+def _authorised(request: web.Request, token: str) -> tuple[bool, str | None]:
+    """(allowed, the query token to carry on links)."""
+    want = token.encode("utf-8")
+    auth = request.headers.get("Authorization", "")
+    if auth[:7].lower() == "bearer " and hmac.compare_digest(auth[7:].strip().encode("utf-8"), want):
+        return True, None
+    given = request.query.get("token")
+    if given is not None and hmac.compare_digest(given.encode("utf-8"), want):
+        return True, given
+    return False, None
+
+
+@web.middleware
+async def _guard(request: web.Request, handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
+                 ) -> web.StreamResponse:
+    state: _State = request.app[_STATE_KEY]
+    links = Links()
+    if state.token is not None:
+        ok, carried = _authorised(request, state.token)
+        if not ok:
+            resp = _message(401, "Not authorised", "This dock view needs its token: send 'Authorization: Bearer "
+                            "TOKEN' or add ?token=TOKEN to the address.", links)
+            resp.headers["WWW-Authenticate"] = 'Bearer realm="neurehab dock"'
+            return _headers(resp)
+        links = Links(carried)
+    elif not is_loopback(request.url.host or ""):
+        return _headers(_message(403, "Wrong host", f"This dock view answers only to a loopback name (127.0.0.1, "
+                                 f"localhost), not Host {request.host!r}.", links))
+    request["links"] = links
+    try:
+        resp = await handler(request)
+    except web.HTTPException as exc:
+        if exc.status < 400:
+            raise
+        resp = _message(exc.status, exc.reason, f"{request.method} {request.path}: {exc.reason}. The view is "
+                        "read-only: GET / (the fleet), /sessions, /patients, and the pages they link.", links)
+    return _headers(resp)
+
+
+def _headers(resp: web.StreamResponse) -> web.StreamResponse:
+    resp.headers.update(HEADERS)
+    return resp
+
+
+async def _page(request: web.Request, build: Callable[..., str], *args: Any, heavy: bool = False,
+                **kwargs: Any) -> web.Response:
+    """Build a page in a worker thread on its own store connection; map what it raises to an error page."""
+    state: _State = request.app[_STATE_KEY]
+    links: Links = request["links"]
+
+    def run() -> str:
+        with Store(state.db, create=False) as store:
+            return build(store, links, *args, **kwargs)
+
+    try:
+        if heavy:
+            async with state.heavy:
+                text = await asyncio.to_thread(run)
+        else:
+            text = await asyncio.to_thread(run)
+    except NotFound as exc:
+        return _message(404, "Not found", f"{exc}. The fleet page lists what this dock holds.", links)
+    except StoreError as exc:
+        return _message(503, "Database unavailable", f"The dock's database cannot be read: {exc}", links)
+    except ImportError as exc:  # a part of the dock this build lacks (e.g. the progress report's module)
+        LOG.warning("dock view: %s %s needs %s", request.method, request.path, exc)
+        return _message(501, "Not available", f"This page needs a part of the dock that is not installed: {exc}",
+                        links)
+    except Exception as exc:  # noqa: BLE001 - the browser gets one line, the log the traceback
+        LOG.exception("dock view: %s %s failed", request.method, request.path)
+        return _message(500, "Internal error", f"This page could not be built ({type(exc).__name__}: "
+                        f"{str(exc)[:300]}); the dock's log has the details.", links)
+    return _html(200, text)
+
+
+async def _fleet(request: web.Request) -> web.Response:
+    return await _page(request, fleet_page, now=request.app[_STATE_KEY].now)
+
+
+async def _device(request: web.Request) -> web.Response:
+    return await _page(request, device_page, request.match_info["device"])
+
+
+async def _device_progress(request: web.Request) -> web.Response:
+    return await _page(request, progress_page, device=request.match_info["device"], heavy=True)
+
+
+async def _sessions(request: web.Request) -> web.Response:
+    return await _page(request, sessions_page)
+
+
+async def _session(request: web.Request) -> web.Response:
+    return await _page(request, session_report_page, request.match_info["key"],
+                       request.app[_STATE_KEY].reports.render, heavy=True)
+
+
+async def _patients(request: web.Request) -> web.Response:
+    return await _page(request, patients_page)
+
+
+async def _patient(request: web.Request) -> web.Response:
+    return await _page(request, progress_page, patient=request.match_info["patient"], heavy=True)
+
+
+def make_app(db: str, *, token: str | None = None, now: Callable[[], float] = time.time) -> web.Application:
+    """The view of the dock database ``db`` (a path or a ``postgresql://`` URL). ``token``: required of every
+    request when given (module docstring); the caller checks the address with :func:`check_exposure`."""
+    app = web.Application(middlewares=[_guard])
+    app[_STATE_KEY] = _State(db, token, now)
+    app.router.add_get("/", _fleet)
+    app.router.add_get("/devices/{device}", _device)
+    app.router.add_get("/devices/{device}/progress", _device_progress)
+    app.router.add_get("/sessions", _sessions)
+    app.router.add_get("/sessions/{key}", _session)
+    app.router.add_get("/patients", _patients)
+    app.router.add_get("/patients/{patient}", _patient)
+    return app
+
+
+class _AccessLog(AbstractAccessLogger):
+    """Method, path (no query: a token may be there) and status, at INFO."""
+
+    def log(self, request: web.BaseRequest, response: web.StreamResponse, time: float) -> None:
+        self.logger.info("dock view: %s %s %s %d (%.0f ms)", request.remote, request.method, request.path,
+                         response.status, time * 1000)
+
+
+class WebView:
+    """The view listening on ``host:port`` in the running event loop (beside the link server, or alone)."""
+
+    def __init__(self, app: web.Application) -> None:
+        self.app = app
+        self._runner: web.AppRunner | None = None
+
+    async def start(self, host: str, port: int) -> tuple[str, int]:
+        """Listen; returns the bound (host, port) (port 0 picks a free one). ``OSError`` if it cannot."""
+        runner = web.AppRunner(self.app, handle_signals=False, access_log_class=_AccessLog, access_log=LOG,
+                               shutdown_timeout=2.0)
+        await runner.setup()
+        try:
+            await web.TCPSite(runner, host, port).start()
+        except BaseException:
+            await runner.cleanup()
+            raise
+        self._runner = runner
+        bound = runner.addresses[0]
+        return str(bound[0]), int(bound[1])
+
+    async def close(self) -> None:
+        if self._runner is not None:
+            await self._runner.cleanup()
+            self._runner = None

@@ -1,0 +1,42 @@
+"""Where the dock's web view may listen, and the URL it prints (no aiohttp here: the command line checks an
+address before it imports the server).
+
+The view shows patients' sessions, so it listens on loopback unless given a token of at least
+:data:`MIN_TOKEN` characters, which every request must then carry (:mod:`dock.station.web.app`).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+
+#: the shortest token accepted
+MIN_TOKEN = 16
+
+
+class WebError(ValueError):
+    """A view that must not be served as asked (an exposed address without a token, a weak token): one line."""
+
+
+def is_loopback(host: str) -> bool:
+    """``localhost`` or a loopback IP literal (127.0.0.0/8, ::1)."""
+    if host.lower().rstrip(".") == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_exposure(host: str, token: str | None) -> None:
+    """Refuse (:class:`WebError`) a non-loopback ``host`` without a token, and a token that is too short."""
+    if token is not None and len(token) < MIN_TOKEN:
+        raise WebError(f"--http-token is {len(token)} characters; give at least {MIN_TOKEN} (e.g. python -c "
+                       "'import secrets; print(secrets.token_urlsafe(24))')")
+    if token is None and not is_loopback(host):
+        raise WebError(f"refusing to serve the dock view on {host!r}, which is not a loopback address: it shows "
+                       "patients' sessions; use 127.0.0.1, or give --http-token TOKEN so that every request "
+                       "must carry it")
+
+
+def view_url(host: str, port: int) -> str:
+    return f"http://{f'[{host}]' if ':' in host else host}:{port}/"
