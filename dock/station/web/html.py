@@ -58,7 +58,8 @@ class Links:
     token: str | None = None
 
     def href(self, *segments: object) -> str:
-        path = "/" + "/".join(quote(str(s), safe="") for s in segments)  # href("") is the fleet page, "/"
+        # each segment percent-encoded ("/" too); ":" kept, as in session ids (absolute paths: never a scheme)
+        path = "/" + "/".join(quote(str(s), safe=":") for s in segments)  # href("") is the fleet page, "/"
         return path + (("?" + urlencode({"token": self.token})) if self.token else "")
 
     def a(self, text: object, *segments: object) -> Markup:

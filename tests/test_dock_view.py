@@ -1,0 +1,271 @@
+"""The dock's web view over HTTP (``dock.station.web``; the browser tests are in test_dock_view_browser.py):
+every page, hostile ids shown as text, unknown ids as 404 pages, the token and host rules, nothing written
+to the store, and ``neurehab dock serve --http`` from the command line — alone, and beside the link server in
+one event loop while a wheelchair docks. Servers listen on 127.0.0.1 only; every request has a timeout."""
+
+from __future__ import annotations
+
+import re
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+from urllib.parse import quote
+
+import pytest
+
+pytest.importorskip("aiohttp", reason="the dock view needs aiohttp (pip install -e '.[test]')")
+
+from dock.station.web.html import CSP  # noqa: E402
+from dock.station.web.session_report import session_report_html  # noqa: E402
+from dock.store import Store  # noqa: E402
+from neurehab.cli import main  # noqa: E402
+from tests.dock_view_data import CHAIR, HOSTILE_ID, HOSTILE_LABEL, PATIENTS, ServedView, build, install_fake_progress  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TOKEN = "t0ken-for-the-tests-0123456789"
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    return build(tmp_path_factory.mktemp("view"))
+
+
+@pytest.fixture(scope="module")
+def served(data):
+    with ServedView(data.db) as view:
+        yield view
+
+
+@pytest.fixture
+def fake_progress(monkeypatch, tmp_path):
+    install_fake_progress(monkeypatch, tmp_path)
+
+
+def q(text: str) -> str:
+    return quote(text, safe="")
+
+
+def pages(data) -> list[str]:
+    """Every route with an id the store holds."""
+    hostile_patient = next(p for p in PATIENTS if p.startswith("<"))
+    return ["/", "/sessions", "/patients", f"/devices/{CHAIR}", f"/devices/{q(HOSTILE_ID)}",
+            f"/devices/{CHAIR}/progress", f"/devices/{q(HOSTILE_ID)}/progress", f"/sessions/{CHAIR}:{data.chair_session}",
+            f"/sessions/{q(HOSTILE_ID)}:{data.hostile_session}", "/patients/P-001", f"/patients/{q(hostile_patient)}"]
+
+
+def test_every_page_is_served_with_the_security_headers(served, data, fake_progress) -> None:
+    for path in pages(data):
+        status, headers, body = served.get(path)
+        assert status == 200, (path, body[:300])
+        assert headers["Content-Type"].startswith("text/html") and body.startswith("<!DOCTYPE html>"), path
+        assert headers["Content-Security-Policy"] == CSP and headers["Cache-Control"] == "no-store", path
+        assert headers["X-Frame-Options"] == "DENY" and headers["X-Content-Type-Options"] == "nosniff", path
+        assert '<nav><a href="/">Fleet</a>' in body, path
+        # nothing outside the page: no script, no external reference of any kind
+        assert "<script" not in body.lower() and not re.search(r'(src|href)="(https?:)?//', body), path
+        assert "Traceback" not in body, path
+
+
+def test_the_fleet_page_shows_devices_images_dockings_and_jobs(served, data) -> None:
+    status, _, body = served.get("/")
+    assert status == 200
+    assert f'<a href="/devices/{CHAIR}">{CHAIR}</a>' in body and "ward 3" in body
+    assert f"({data.image_sha256[:12]}…)" in body  # the active image the chair reported
+    assert "completed" in body and "queued" in body  # its last docking and its flash job
+    assert '<meta http-equiv="refresh" content="10">' in body  # live without JavaScript
+    assert "2 device(s), 2 session(s) uploaded, 1 flash job(s) waiting" in body
+
+
+def test_a_session_page_is_the_report_of_that_session(served, data) -> None:
+    status, _, body = served.get(f"/sessions/{CHAIR}:{data.chair_session}")
+    assert status == 200
+    with Store(data.db, create=False) as store:
+        report = session_report_html(store, CHAIR, data.chair_session)
+    assert body.replace('<nav><a href="/">Fleet</a><a href="/sessions">Sessions</a><a href="/patients">Patients</a>'
+                        "</nav>", "", 1) == report  # the report's own HTML, with the bar on top
+    assert "<title>NeuRehab report</title>" in body and "Verdict:" in body
+    assert body.count('src="data:image/') >= 1  # figures embedded
+    assert served.get(f"/sessions/{CHAIR}:{data.chair_session}")[2] == body  # cached, the same
+
+
+def test_hostile_ids_and_labels_are_text(served, data, fake_progress) -> None:
+    bodies = [served.get(p)[2] for p in pages(data)]
+    everything = "\n".join(bodies)
+    for raw in (HOSTILE_ID, HOSTILE_LABEL, '<script>alert("patient")</script>', "<b>peer</b>", "<i>outcome</i>"):
+        assert raw not in everything
+    assert "&lt;script&gt;alert(&quot;id&quot;)&lt;/script&gt;" in served.get(f"/devices/{q(HOSTILE_ID)}")[2]
+    assert "&lt;img src=x onerror=alert(1)&gt;&amp;amp;" in served.get("/")[2]
+    assert "&lt;b&gt;peer&lt;/b&gt;" in served.get(f"/devices/{q(HOSTILE_ID)}")[2]
+    assert "&lt;script&gt;alert(&quot;patient&quot;)&lt;/script&gt;" in served.get("/patients")[2]
+    # links carry ids percent-encoded, never raw
+    assert f'href="/devices/{q(HOSTILE_ID)}"' in served.get("/")[2]
+
+
+@pytest.mark.parametrize("path, words", [
+    ("/devices/nope", "no device &#x27;nope&#x27;"),
+    ("/devices/nope/progress", "no device &#x27;nope&#x27;"),
+    (f"/sessions/{CHAIR}:999", "no session"),
+    ("/sessions/nope", "is not a session id"),
+    ("/sessions/:5", "is not a session id"),
+    (f"/sessions/{CHAIR}:-1", "is not a session id"),
+    (f"/sessions/{CHAIR}:{'9' * 400}", "is not a session id"),
+    ("/patients/nobody", "no patient &#x27;nobody&#x27;"),
+    (f"/devices/{q('<script>x</script>')}", "&lt;script&gt;x&lt;/script&gt;"),
+    ("/nothing/here", "Not Found"),
+    ("/devices/a%2Fb", "no device &#x27;a/b&#x27;"),
+])
+def test_unknown_ids_are_404_pages(served, fake_progress, path: str, words: str) -> None:
+    status, headers, body = served.get(path)
+    assert status == 404 and headers["Content-Type"].startswith("text/html")
+    assert words in body and "Traceback" not in body and "<script>" not in body
+
+
+def test_only_reads_are_allowed(served) -> None:
+    for method in ("POST", "PUT", "DELETE"):
+        status, _, body = served.get("/", method=method)
+        assert status == 405 and "read-only" in body
+    assert served.get("/", method="HEAD")[0] == 200
+
+
+def test_a_page_needing_a_missing_part_says_so(served) -> None:
+    # without dock.report.patients importable (this test installs no stand-in), the progress pages are a 501
+    # page naming the missing module, never a traceback; the other pages are unaffected
+    if "dock.report.patients" in sys.modules or (ROOT / "dock" / "report" / "patients.py").exists():
+        pytest.skip("the progress report is installed")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Store, "patients", lambda self: ["P-001"], raising=False)
+        status, _, body = served.get("/patients/P-001")
+    assert status == 501 and "dock.report.patients" in body
+    assert served.get("/")[0] == 200
+
+
+def test_nothing_is_written_to_the_store(data, fake_progress) -> None:
+    def dump() -> list[str]:
+        con = sqlite3.connect(f"file:{data.db}?mode=ro", uri=True)
+        try:
+            return list(con.iterdump())
+        finally:
+            con.close()
+
+    before = dump()
+    with ServedView(data.db) as view:
+        for path in pages(data):
+            assert view.get(path)[0] == 200, path
+    assert dump() == before
+
+
+def test_a_token_is_required_of_every_request(data) -> None:
+    with ServedView(data.db, token=TOKEN) as view:
+        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"}):
+            status, h, body = view.get("/", headers=headers)
+            assert status == 401 and h["WWW-Authenticate"].startswith("Bearer") and TOKEN not in body
+        assert view.get("/sessions?token=wrong")[0] == 401
+        assert view.get("/nothing")[0] == 401  # unauthorised first: no probing which paths exist
+        status, _, body = view.get("/", headers={"Authorization": f"Bearer {TOKEN}"})
+        assert status == 200 and TOKEN not in body  # a header token never goes into a page
+        status, _, body = view.get(f"/?token={TOKEN}")
+        assert status == 200 and f'href="/devices/{CHAIR}?token={TOKEN}"' in body  # carried on links
+        # with a token the view may be reached under any host name (it may listen beyond loopback)
+        assert view.get("/", headers={"Authorization": f"Bearer {TOKEN}", "Host": "dock.clinic.example"})[0] == 200
+
+
+def test_without_a_token_only_loopback_host_names_are_answered(served) -> None:
+    assert served.get("/", headers={"Host": "evil.example"})[0] == 403  # a DNS name rebound to 127.0.0.1
+    for host in ("localhost", "127.0.0.1", "127.0.0.2:80", "[::1]:80"):
+        assert served.get("/", headers={"Host": host})[0] == 200, host
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--http", "0.0.0.0:0"], "not a loopback address"),
+    (["--http", "192.0.2.7:8080"], "not a loopback address"),
+    (["--http", "dock.example:8080"], "not a loopback address"),
+    (["--http", "127.0.0.1:0", "--http-token", "short"], "at least 16"),
+    (["--http", "127.0.0.1:99999"], "outside 0-65535"),
+    (["--http", "127.0.0.1:http"], "not an integer"),
+    (["--http", "nowhere"], "HOST:PORT"),
+    (["--http-token", TOKEN], "give --http"),
+    (["--http", "127.0.0.1:0", "--exit-after", "1"], "--exit-after counts dockings"),
+])
+def test_serve_refuses_a_bad_view_address_in_one_line(tmp_path: Path, capsys, args, words) -> None:
+    code = main(["dock", "serve", "--db", str(tmp_path / "dock.db"), *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and words in err[0], err
+
+
+def _serve(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "neurehab", "dock", "serve", *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _line(proc: subprocess.Popen[str], prefix: str) -> str:
+    for _ in range(10):  # bounded: the lines come first
+        line = proc.stdout.readline()
+        if line.startswith(prefix) or not line:
+            return line
+    return ""
+
+
+def _stop(proc: subprocess.Popen[str]) -> tuple[str, str]:
+    proc.terminate()
+    try:
+        return proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate(timeout=30)
+
+
+def test_a_taken_port_is_one_line(tmp_path: Path, capsys) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        code = main(["dock", "serve", "--db", str(tmp_path / "dock.db"), "--http", f"127.0.0.1:{port}"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and f"cannot serve the dock view on 127.0.0.1:{port}" in err[0], err
+    assert "choose another --http" in err[0]
+
+
+def test_the_view_alone_from_the_command_line(data) -> None:
+    proc = _serve("--db", data.db, "--http", "127.0.0.1:0", "--quiet")
+    try:
+        line = _line(proc, "dock view: ")
+        m = re.fullmatch(r"dock view: (http://127\.0\.0\.1:(\d+)/)\n", line)
+        assert m, line
+        import urllib.request
+
+        with urllib.request.urlopen(m.group(1) + "sessions", timeout=60) as resp:
+            assert resp.status == 200 and f"/sessions/{CHAIR}:{data.chair_session}" in resp.read().decode()
+    finally:
+        out, err = _stop(proc)
+    assert proc.returncode == 0, err
+    assert "listening on" not in out  # no link server was asked for
+
+
+def test_the_view_beside_the_link_server_while_a_wheelchair_docks(tmp_path: Path) -> None:
+    """One process, one event loop: the link server stores a wheelchair's session while the view serves, and
+    the view then shows the docking and the session."""
+    import urllib.request
+
+    db, chair = str(tmp_path / "dock.db"), tmp_path / "chair"
+    assert main(["dock", "add-device", "--db", db, "--id", CHAIR, "--state-dir", str(chair)]) == 0
+    proc = _serve("--db", db, "--listen", "127.0.0.1:0", "--http", "127.0.0.1:0")
+    try:
+        link = re.search(r"listening on 127\.0\.0\.1:(\d+)", _line(proc, "neurehab dock serve: listening"))
+        view = re.search(r"dock view: (http://\S+)", _line(proc, "dock view: "))
+        assert link and view
+        with urllib.request.urlopen(view.group(1), timeout=60) as resp:
+            assert resp.status == 200 and "0 session(s) uploaded" in resp.read().decode()
+        done = subprocess.run([sys.executable, "-m", "neurehab", "wheelchair", "--state-dir", str(chair), "--seconds", "1",
+                               "--quiet", "--dock", f"127.0.0.1:{link.group(1)}"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        with urllib.request.urlopen(view.group(1), timeout=60) as resp:
+            page = resp.read().decode()
+        assert "1 session(s) uploaded" in page and ": complete" in page  # its last docking
+    finally:
+        out, err = _stop(proc)
+    assert proc.returncode == 0, err
+    assert "completed dockings" in out
