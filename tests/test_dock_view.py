@@ -16,7 +16,7 @@ import pytest
 
 pytest.importorskip("aiohttp", reason="the dock view needs aiohttp (pip install -e '.[test]')")
 
-from dock.station.web.html import CSP  # noqa: E402
+from dock.station.web.html import CSP, Links, with_nav  # noqa: E402
 from dock.station.web.session_report import session_report_html  # noqa: E402
 from dock.store import Store  # noqa: E402
 from neurehab.cli import main  # noqa: E402
@@ -82,8 +82,7 @@ def test_a_session_page_is_the_report_of_that_session(served, data) -> None:
     assert status == 200
     with Store(data.db, create=False) as store:
         report = session_report_html(store, CHAIR, data.chair_session)
-    assert body.replace('<nav><a href="/">Fleet</a><a href="/sessions">Sessions</a><a href="/patients">Patients</a>'
-                        "</nav>", "", 1) == report  # the report's own HTML, with the bar on top
+    assert with_nav(report, Links()) == body  # the report's own HTML, with the bar on top
     assert "<title>NeuRehab report</title>" in body and "Verdict:" in body
     assert body.count('src="data:image/') >= 1  # figures embedded
     assert served.get(f"/sessions/{CHAIR}:{data.chair_session}")[2] == body  # cached, the same

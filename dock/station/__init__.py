@@ -1,1 +1,1 @@
-"""The docking station's services: the link server, its store and the dock's web view (``web/``)."""
+"""The dock station: the link server, its store and the store's engines, and the link commands."""

@@ -24,8 +24,6 @@ CSP = ("default-src 'none'; style-src 'unsafe-inline'; img-src data:; base-uri '
 
 STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 1200px; margin: 1.5em auto; padding: 0 1em; color: #222; }
-nav { border-bottom: 1px solid #ccc; padding-bottom: 0.5em; margin-bottom: 1em; }
-nav a { margin-right: 1.2em; font-weight: bold; }
 table { border-collapse: collapse; margin: 0.5em 0 1.2em; font-size: 0.85em; }
 th, td { border: 1px solid #bbb; padding: 0.2em 0.5em; text-align: left; vertical-align: top; }
 th { background: #eee; }
@@ -33,6 +31,10 @@ th { background: #eee; }
 .ok { color: #070; } .bad { color: #b00; font-weight: bold; } .wait { color: #a60; }
 code { font-size: 0.95em; }
 """
+
+
+NAV_STYLE = "nav { border-bottom: 1px solid #ccc; padding-bottom: 0.5em; margin-bottom: 1em; }\n" \
+            "nav a { margin-right: 1.2em; font-weight: bold; }"
 
 
 class Markup(str):
@@ -107,11 +109,12 @@ def page(title: str, body: Iterable[object], links: Links, *, refresh_s: int | N
             '<meta name="referrer" content="no-referrer">', '<link rel="icon" href="data:,">']
     if refresh_s is not None:
         head.append(f'<meta http-equiv="refresh" content="{int(refresh_s)}">')
-    head.append(f"<title>{esc(title)} — NeuRehab dock</title><style>{STYLE}</style></head><body>")
+    head.append(f"<title>{esc(title)} — NeuRehab dock</title><style>{STYLE}{NAV_STYLE}</style></head><body>")
     return "\n".join([*head, nav(links), heading(1, title), *(esc(b) for b in body), "</body></html>"]) + "\n"
 
 
 def with_nav(document_html: str, links: Links) -> str:
-    """A page written by the report's :func:`dock.report.html.to_html` with the view's bar on top (its first
-    ``<body>`` is the tag: the report escapes every text it writes)."""
-    return document_html.replace("<body>", "<body>" + nav(links), 1)
+    """A page written by the report's :func:`dock.report.html.to_html` with the view's bar on top and its style
+    (the first ``<body>`` and ``</head>`` are the tags: the report escapes every text it writes)."""
+    out = document_html.replace("</head>", f"<style>{NAV_STYLE}</style></head>", 1)
+    return out.replace("<body>", "<body>" + nav(links), 1)

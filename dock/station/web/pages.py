@@ -29,7 +29,7 @@ FLEET_REFRESH_S = 10
 #: what a session row says about itself, where the store has it: (attribute, column header)
 IDENTITY = (("patient", "patient"), ("exercise", "exercise"), ("image_version", "image"), ("actor", "actor"),
             ("started", "started"), ("repetitions", "repetitions"), ("timed_out", "timed out"), ("stops", "stops"),
-            ("faults", "faults"))
+            ("faults", "faults"), ("outcome", "outcome"))
 _JOB_CLASS = {JobState.CONFIRMED: "ok", JobState.QUEUED: "wait", JobState.INSTALLED: "wait",
               JobState.REVERTED: "bad", JobState.REFUSED: "bad", JobState.FAILED: "bad"}
 
@@ -52,7 +52,10 @@ def parse_session_key(key: str) -> tuple[str, int]:
 
 def _identity(row: SessionRow, name: str) -> Any:
     # None where a row predates the fields (the schema migration that records a session's identity)
-    return getattr(row, name, None)
+    value = getattr(row, name, None)
+    if isinstance(value, dict):  # counts by cause (protective stops): "force_limit 1, stall 2"; {} is none
+        return ", ".join(f"{k} {v}" for k, v in sorted(value.items())) or "none"
+    return value
 
 
 def _short(sha: str | None) -> str | None:

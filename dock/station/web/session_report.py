@@ -22,8 +22,8 @@ from dock.store import Store
 
 def session_report_html(store: Store, device_id: str, session: int) -> str:
     """The report of ``device_id``'s session ``session`` (HTML text); ``OSError`` if the temporary folder fails."""
-    src = store_source(store, Path(str(store.path)), f"dock store, device {device_id}, session {session}",
-                       device_id=device_id, session=session)
+    path = Path(str(store.path))  # labelled as `neurehab report --from DB` labels a store; the sets add device, session
+    src = store_source(store, path, f"store {path.name}", device_id=device_id, session=session)
     with tempfile.TemporaryDirectory(prefix="neurehab-view-") as tmp:
         result = write_report([src], Path(tmp))
         return result.html.read_text(encoding="utf-8")
