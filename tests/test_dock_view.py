@@ -268,3 +268,46 @@ def test_the_view_beside_the_link_server_while_a_wheelchair_docks(tmp_path: Path
         out, err = _stop(proc)
     assert proc.returncode == 0, err
     assert "completed dockings" in out
+
+
+def test_a_page_that_fails_is_a_500_page_and_the_log_has_the_rest(served, data, monkeypatch, caplog) -> None:
+    from dock.station.web.session_report import ReportCache
+
+    def broken(self, store, device_id, session):
+        raise RuntimeError("records <b>unreadable</b>")
+
+    monkeypatch.setattr(ReportCache, "render", broken)  # past the cache, which may hold this session's report
+    with caplog.at_level("ERROR", logger="neurehab.dock.web"):
+        status, _, body = served.get(f"/sessions/{q(HOSTILE_ID)}:{data.hostile_session}")
+    assert status == 500 and "RuntimeError: records &lt;b&gt;unreadable&lt;/b&gt;" in body and "Traceback" not in body
+    assert "Traceback" in caplog.text  # the dock's log keeps the details
+    assert served.get("/")[0] == 200  # the view goes on
+
+
+def test_a_database_that_cannot_be_read_is_a_503_page(tmp_path: Path) -> None:
+    with ServedView(str(tmp_path / "gone.db")) as view:
+        status, _, body = view.get("/")
+    assert status == 503 and "no dock database" in body and "Traceback" not in body
+
+
+def test_the_access_log_never_holds_the_token(data, caplog) -> None:
+    with caplog.at_level("INFO", logger="neurehab.dock.web"), ServedView(data.db, token=TOKEN) as view:
+        assert view.get(f"/sessions?token={TOKEN}")[0] == 200
+        assert view.get("/?token=nope")[0] == 401
+    assert "GET /sessions 200" in caplog.text and "GET / 401" in caplog.text
+    assert TOKEN not in caplog.text and "nope" not in caplog.text
+
+
+def test_the_view_of_a_postgresql_store(pg_url: str) -> None:
+    from rehab_link import new_secret
+
+    with Store(pg_url) as store:
+        store.add_device(HOSTILE_ID, new_secret(), HOSTILE_LABEL)
+        docking = store.begin_docking(HOSTILE_ID, "127.0.0.1:1")
+        store.store_telemetry(HOSTILE_ID, docking, [{"seq": 1, "session": 3, "t_us": 10, "spikes": 1}])
+        store.end_docking(docking, "complete")
+    with ServedView(pg_url) as view:
+        status, _, body = view.get("/")
+        assert status == 200 and "1 device(s), 1 session(s) uploaded" in body and HOSTILE_LABEL not in body
+        assert view.get(f"/devices/{q(HOSTILE_ID)}")[0] == 200
+        assert view.get("/devices/nope")[0] == 404

@@ -146,6 +146,9 @@ RANGE_CASES = [
     *(["dock", "serve", "--db", "x.db", opt, v] for opt in ("--max-preauth", "--max-preauth-per-peer", "--max-connections")
       for v in ("0", "-1", "x")),
     *(["dock", "serve", "--db", "x.db", "--preauth-timeout", v] for v in ("0", "nan", "1e9")),
+    *(["dock", "serve", "--db", "x.db", "--http", v] for v in ("nope", "0.0.0.0:0", "[::]:0", "1.2.3.4:99999", ":-1",
+                                                             "10.0.0.1:8080", "127.0.0.1:" + "9" * 5000)),
+    ["dock", "serve", "--db", "x.db", "--http", "127.0.0.1:0", "--http-token", "x" * 15],
     ["keygen", "--out", "/proc/neurehab-key"],
 ]
 
