@@ -43,7 +43,8 @@ def _records(state: Path) -> list[dict]:
     return [json.loads(line) for line in (state / "telemetry.jsonl").read_text().splitlines() if line.strip()]
 
 
-def build(tmp: Path) -> ViewData:
+def build(tmp: Path, *, hostile: bool = True) -> ViewData:
+    """The store (module docstring); ``hostile=False`` leaves the hostile device out (the docs' screenshots)."""
     state = tmp / "chair"
     assert main(["wheelchair", "--seconds", "2", "--quiet", "--state-dir", str(state)]) == 0
     records = _records(state)
@@ -53,16 +54,18 @@ def build(tmp: Path) -> ViewData:
     db = str(tmp / "dock.db")
     with Store(db) as store:
         store.add_device(CHAIR, new_secret(), "ward 3")
-        store.add_device(HOSTILE_ID, new_secret(), HOSTILE_LABEL)
+        if hostile:
+            store.add_device(HOSTILE_ID, new_secret(), HOSTILE_LABEL)
         docking = store.begin_docking(CHAIR, "127.0.0.1:50000")
         store.update_status(CHAIR, sha, str(header.version), None, "none")
         assert store.store_telemetry(CHAIR, docking, records)[0] == len(records)
         store.add_image(sha, data, str(header.version), key_id_hex(public_key), str(state / "slot-active.img"))
         store.queue_flash(CHAIR, sha)
         store.end_docking(docking, "completed")
-        hostile = store.begin_docking(HOSTILE_ID, '<b>peer</b>')
-        store.store_telemetry(HOSTILE_ID, hostile, [{**r, "session": 5} for r in records[:2]])
-        store.end_docking(hostile, '<i>outcome</i>')
+        if hostile:
+            other = store.begin_docking(HOSTILE_ID, '<b>peer</b>')
+            store.store_telemetry(HOSTILE_ID, other, [{**r, "session": 5} for r in records[:2]])
+            store.end_docking(other, '<i>outcome</i>')
     return ViewData(db, int(records[0]["session"]), 5, sha)
 
 

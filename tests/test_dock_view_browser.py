@@ -9,7 +9,6 @@ installed (``.ci/run`` installs chromium with apt-get; Playwright and aiohttp ar
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import pytest
@@ -18,7 +17,7 @@ from tests.dock_view_data import ServedView, build, install_fake_progress
 from tests.test_report_browser import CHROMIUM_FLAGS, _chromium
 
 ROOT = Path(__file__).resolve().parents[1]
-#: the pages whose screenshots the docs keep: (name, path builder)
+#: the pages whose screenshots the docs keep (taken of a store without the hostile device)
 DOCS_SHOTS = ("fleet", "sessions", "session-report", "device", "patient")
 
 
@@ -65,10 +64,27 @@ def test_every_page_of_the_dock_view_in_headless_chromium(tmp_path, monkeypatch)
                     shot = tmp_path / f"dock-view-{name}{'' if js else '-nojs'}.png"
                     page.screenshot(path=str(shot), full_page=False)
                     assert shot.is_file() and shot.stat().st_size > 0
-                    if docs and js and name in DOCS_SHOTS:
-                        shutil.copyfile(shot, ROOT / "docs" / "images" / f"dock-view-{name}.png")
             finally:
                 ctx.close()
+        if docs:
+            _docs_screenshots(pw, exe, tmp_path)
     assert problems == []
     assert seen[("session-report", True)] >= 1 and seen[("patient", True)] >= 1  # pages with figures were checked
     assert all(seen[(n, True)] == seen[(n, False)] for n, _ in _pages(data))  # the same without JavaScript
+
+
+def _docs_screenshots(pw, exe: str, tmp: Path) -> None:
+    """docs/images/dock-view-NAME.png of :data:`DOCS_SHOTS`, from a store without the hostile device."""
+    clean = build(tmp / "docs", hostile=False)
+    paths = {"fleet": "/", "sessions": "/sessions", "session-report": f"/sessions/chair-01:{clean.chair_session}",
+             "device": "/devices/chair-01", "patient": "/patients/P-001"}
+    with ServedView(clean.db) as view:
+        ctx = pw.chromium.launch_persistent_context(str(tmp / "user-data-docs"), executable_path=exe, headless=True,
+                                                    args=CHROMIUM_FLAGS, viewport={"width": 1200, "height": 800})
+        try:
+            page = ctx.new_page()
+            for name in DOCS_SHOTS:
+                assert page.goto(view.url.rstrip("/") + paths[name], wait_until="load", timeout=120_000).status == 200
+                page.screenshot(path=str(ROOT / "docs" / "images" / f"dock-view-{name}.png"), full_page=False)
+        finally:
+            ctx.close()
