@@ -43,10 +43,12 @@ def _records(state: Path) -> list[dict]:
     return [json.loads(line) for line in (state / "telemetry.jsonl").read_text().splitlines() if line.strip()]
 
 
-def build(tmp: Path, *, hostile: bool = True) -> ViewData:
-    """The store (module docstring); ``hostile=False`` leaves the hostile device out (the docs' screenshots)."""
+def build(tmp: Path, *, hostile: bool = True, patient: str | None = None) -> ViewData:
+    """The store (module docstring); ``hostile=False`` leaves the hostile device out (the docs' screenshots);
+    ``patient``: the chair's session is that patient's (``neurehab wheelchair --patient-id``)."""
     state = tmp / "chair"
-    assert main(["wheelchair", "--seconds", "2", "--quiet", "--state-dir", str(state)]) == 0
+    who = ["--patient-id", patient] if patient is not None else []
+    assert main(["wheelchair", "--seconds", "2", "--quiet", "--state-dir", str(state), *who]) == 0
     records = _records(state)
     data = (state / "slot-active.img").read_bytes()
     header, _digest, public_key = verify_image(data, None)  # inspection only: its own key

@@ -5,6 +5,7 @@ one event loop while a wheelchair docks. Servers listen on 127.0.0.1 only; every
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import sqlite3
 import subprocess
@@ -311,3 +312,22 @@ def test_the_view_of_a_postgresql_store(pg_url: str) -> None:
         assert status == 200 and "1 device(s), 1 session(s) uploaded" in body and HOSTILE_LABEL not in body
         assert view.get(f"/devices/{q(HOSTILE_ID)}")[0] == 200
         assert view.get("/devices/nope")[0] == 404
+
+
+def test_the_progress_pages_with_the_real_progress_report(tmp_path: Path) -> None:
+    """The patient pages against the real ``dock.report.patients`` and the store's patient ids, once they are
+    merged (the other tests here use the stand-in of tests/dock_view_data.py); skipped until then."""
+    if importlib.util.find_spec("dock.report.patients") is None:
+        pytest.skip("dock.report.patients (the progress report, issue 26's other half) is not on this branch yet")
+    data = build(tmp_path, patient="P-001")
+    with ServedView(data.db) as view:
+        status, _, body = view.get("/patients")
+        assert status == 200 and '<a href="/patients/P-001">P-001</a>' in body
+        for path, who in (("/patients/P-001", "P-001"), (f"/devices/{CHAIR}/progress", CHAIR)):
+            status, _, body = view.get(path)
+            assert status == 200 and who in body and 'src="data:image/png;base64,' in body, path
+            assert "<script" not in body.lower(), path
+        assert view.get("/patients/P-404")[0] == 404
+        assert view.get(f"/devices/{q(HOSTILE_ID)}/progress")[0] == 200  # no patient's sessions: a page saying so
+        status, _, body = view.get("/sessions")
+        assert status == 200 and ">P-001<" in body  # the session row's identity

@@ -53,9 +53,20 @@ def parse_session_key(key: str) -> tuple[str, int]:
 def _identity(row: SessionRow, name: str) -> Any:
     # None where a row predates the fields (the schema migration that records a session's identity)
     value = getattr(row, name, None)
+    if name == "started":
+        return when(value)
+    if name == "outcome" and isinstance(value, str):
+        return value.replace("_", " ")
     if isinstance(value, dict):  # counts by cause (protective stops): "force_limit 1, stall 2"; {} is none
         return ", ".join(f"{k} {v}" for k, v in sorted(value.items())) or "none"
     return value
+
+
+def when(stamp: str | None) -> str | None:
+    """A store time (ISO-8601 UTC, ``2026-12-24T02:48:00.254Z``) as ``2026-12-24 02:48:00`` (UTC, as the header says)."""
+    if not stamp or len(stamp) < 19 or stamp[10] != "T":
+        return stamp
+    return f"{stamp[:10]} {stamp[11:19]}"
 
 
 def _short(sha: str | None) -> str | None:
@@ -87,19 +98,13 @@ def _job_header(with_device: bool) -> list[str]:
 
 
 def _session_rows(rows: Sequence[SessionRow], links: Links, with_device: bool) -> list[list[object]]:
-    out = []
-    for r in rows:
-        times = None if r.first_t_us is None else f"{r.first_t_us / 1e6:.2f}–{(r.last_t_us or 0) / 1e6:.2f}"
-        out.append([links.a(f"boot {session_ordinal(r.session)}", "sessions", session_key(r)),
-                    *([links.a(r.device_id, "devices", r.device_id)] if with_device else []),
-                    *[_identity(r, name) for name, _ in IDENTITY], r.rows, f"{r.first_seq}–{r.last_seq}", times,
-                    r.last_uploaded_at])
-    return out
+    return [[links.a(f"boot {session_ordinal(r.session)}", "sessions", session_key(r)),
+             *([links.a(r.device_id, "devices", r.device_id)] if with_device else []),
+             *[_identity(r, name) for name, _ in IDENTITY], r.rows, when(r.last_uploaded_at)] for r in rows]
 
 
 def _session_header(with_device: bool) -> list[str]:
-    return ["session", *(["device"] if with_device else []), *[h for _, h in IDENTITY], "records", "seq",
-            "kernel time (s)", "uploaded"]
+    return ["session", *(["device"] if with_device else []), *[h for _, h in IDENTITY], "records", "uploaded"]
 
 
 def _active(d: Device) -> str | None:
@@ -122,16 +127,17 @@ def fleet_page(store: Store, links: Links, now: Callable[[], float] = time.time)
         last = dockings[-1] if dockings else None
         own = [j for j in jobs if j.device_id == d.device_id]
         lj = own[-1] if own else None
-        rows.append([links.a(d.device_id, "devices", d.device_id), d.label or None, d.last_seen_at, _active(d),
+        rows.append([links.a(d.device_id, "devices", d.device_id), d.label or None, when(d.last_seen_at), _active(d),
                      _short(d.candidate_sha256), d.pending,
-                     None if last is None else f"{last['started_at']}: {last['outcome'] or 'in progress'}"
+                     None if last is None else f"{when(last['started_at'])}: {last['outcome'] or 'in progress'}"
                      + (f", image {last['image_outcome']}" if last.get("image_outcome") else ""),
                      per_device[d.device_id],
                      None if lj is None else Markup(f"{esc(lj.version)} {_job_state(lj)}")])
     queued = sum(1 for j in jobs if j.state is JobState.QUEUED)
     shown, note = _newest(jobs, "flash jobs", "neurehab dock devices --json")
     body = [para(f"{len(devices)} device(s), {len(sessions)} session(s) uploaded, {queued} flash job(s) waiting for "
-                 f"a docking. This page reloads every {FLEET_REFRESH_S} s; read at {iso(now())}.", cls="note"),
+                 f"a docking. Times are UTC. This page reloads every {FLEET_REFRESH_S} s; read at {when(iso(now()))}.",
+                 cls="note"),
             heading(2, "Devices"),
             table(["device", "label", "last seen", "active image", "candidate", "pending", "last docking",
                    "sessions", "last flash job"], rows,
@@ -153,7 +159,8 @@ def device_page(store: Store, links: Links, device_id: str) -> str:
     sessions = store.sessions(device_id)
     shown, snote = _newest(sessions, "sessions", f"neurehab dock sessions --db DB --device {device_id}")
     finetunes = store.finetunes(device_id)
-    body = [table(["", "this device"], [["label", d.label or None], ["added", d.added_at], ["last seen", d.last_seen_at],
+    body = [table(["", "this device"], [["label", d.label or None], ["added", when(d.added_at)],
+                                         ["last seen", when(d.last_seen_at)],
                              ["active image", _active(d)], ["candidate", _short(d.candidate_sha256)],
                              ["pending", d.pending], ["trusted keys", ", ".join(keys) or None]]),
             para(links.a("Progress across this device's sessions", "devices", device_id, "progress")),
@@ -162,14 +169,14 @@ def device_page(store: Store, links: Links, device_id: str) -> str:
             heading(2, "Dockings"), *dnote,
             table(["docking", "peer", "started", "ended", "outcome", "records stored", "duplicates", "image",
                    "image outcome"],
-                  [[k["docking_id"], k["peer"], k["started_at"], k["ended_at"], k["outcome"], k["rows_stored"],
+                  [[k["docking_id"], k["peer"], when(k["started_at"]), when(k["ended_at"]), k["outcome"], k["rows_stored"],
                     k["rows_duplicate"], _short(k["image_sha256"]), k["image_outcome"]] for k in dockings]),
             heading(2, "Flash jobs"),
             table(_job_header(False), _job_rows(list(reversed(store.jobs(device_id))), links, False)),
             heading(2, "Fine-tunes"),
             table(["fine-tune", "from", "to", "job", "records used", "steps", "seed", "finished"],
                   [[f.finetune_id, _short(f.from_sha256), _short(f.to_sha256), f.job_id, f.rows_used, f.steps, f.seed,
-                    f.finished_at] for f in reversed(finetunes)])]
+                    when(f.finished_at)] for f in reversed(finetunes)])]
     return page(f"Device {device_id}", body, links)
 
 
@@ -188,9 +195,9 @@ def patients_page(store: Store, links: Links) -> str:
     rows = []
     for p in store.patients():
         own = store.sessions(patient=p)
-        started = [s for s in (_identity(r, "started") for r in own) if s]
+        started = [s for s in (getattr(r, "started", None) for r in own) if s]
         rows.append([links.a(p, "patients", p), len(own), ", ".join(sorted({r.device_id for r in own})) or None,
-                     max(started) if started else None])
+                     when(max(started)) if started else None])
     body = [para("Patients are pseudonymous ids set at the chair or at add-device; the dock holds no names.",
                  cls="note"), table(["patient", "sessions", "devices", "last session"], rows)]
     return page("Patients", body, links)
