@@ -330,4 +330,4 @@ def test_the_progress_pages_with_the_real_progress_report(tmp_path: Path) -> Non
         assert view.get("/patients/P-404")[0] == 404
         assert view.get(f"/devices/{q(HOSTILE_ID)}/progress")[0] == 200  # no patient's sessions: a page saying so
         status, _, body = view.get("/sessions")
-        assert status == 200 and ">P-001<" in body  # the session row's identity
+        assert status == 200 and '<a href="/patients/P-001">P-001</a>' in body  # the session row's identity

@@ -100,7 +100,13 @@ def _job_header(with_device: bool) -> list[str]:
 def _session_rows(rows: Sequence[SessionRow], links: Links, with_device: bool) -> list[list[object]]:
     return [[links.a(f"boot {session_ordinal(r.session)}", "sessions", session_key(r)),
              *([links.a(r.device_id, "devices", r.device_id)] if with_device else []),
-             *[_identity(r, name) for name, _ in IDENTITY], r.rows, when(r.last_uploaded_at)] for r in rows]
+             *[_patient_link(r, links) if name == "patient" else _identity(r, name) for name, _ in IDENTITY],
+             r.rows, when(r.last_uploaded_at)] for r in rows]
+
+
+def _patient_link(row: SessionRow, links: Links) -> object:
+    patient = _identity(row, "patient")
+    return None if patient is None else links.a(patient, "patients", patient)
 
 
 def _session_header(with_device: bool) -> list[str]:
