@@ -331,3 +331,40 @@ def test_the_progress_pages_with_the_real_progress_report(tmp_path: Path) -> Non
         assert view.get(f"/devices/{q(HOSTILE_ID)}/progress")[0] == 200  # no patient's sessions: a page saying so
         status, _, body = view.get("/sessions")
         assert status == 200 and '<a href="/patients/P-001">P-001</a>' in body  # the session row's identity
+
+
+def test_too_many_reports_at_once_is_a_busy_page(data, monkeypatch) -> None:
+    import threading
+    import time
+
+    from dock.station.web.app import _STATE_KEY, HEAVY_AT_ONCE, HEAVY_WAITING
+    from dock.station.web.session_report import ReportCache
+
+    release = threading.Event()
+
+    def slow(self, store, device_id, session):
+        release.wait(60)
+        return "<html><head></head><body>a report</body></html>"
+
+    monkeypatch.setattr(ReportCache, "render", slow)
+    path = f"/sessions/{CHAIR}:{data.chair_session}"
+    with ServedView(data.db) as view:
+        state = view._view.app[_STATE_KEY]
+        results: list[int] = []
+        threads = [threading.Thread(target=lambda: results.append(view.get(path)[0]))
+                   for _ in range(HEAVY_AT_ONCE + HEAVY_WAITING)]
+        for t in threads:
+            t.start()
+        deadline = time.monotonic() + 30
+        while state.waiting < len(threads) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        try:
+            assert state.waiting == len(threads)
+            status, headers, body = view.get(path)
+            assert status == 503 and headers["Retry-After"] == "30" and "try again" in body
+            assert view.get("/")[0] == 200  # the light pages are not held up
+        finally:
+            release.set()
+            for t in threads:
+                t.join(60)
+    assert results == [200] * len(threads)

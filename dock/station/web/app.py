@@ -13,7 +13,8 @@ Routes (GET and HEAD only; anything else is 405)::
 Every page is built in a worker thread on its own :class:`dock.store.Store` connection (opened with
 ``create=False``; only read methods are called), so a page never blocks the event loop it shares with the
 link server (``neurehab dock serve --listen … --http …``), and a report that takes seconds holds one thread:
-reports and progress pages are built one at a time (:data:`HEAVY_AT_ONCE`). An unknown id is a 404 page, a
+reports and progress pages are built one at a time (:data:`HEAVY_AT_ONCE`), at most :data:`HEAVY_WAITING`
+more wait for their turn, and the next is a 503 "busy" page. An unknown id is a 404 page, a
 database that cannot be read a 503, anything unexpected a 500 page with one line — never a traceback; the
 log has the rest.
 
@@ -56,6 +57,8 @@ from dock.store import Store, StoreError
 LOG = logging.getLogger("neurehab.dock.web")
 #: reports and progress pages built at once (each replays records / draws figures for seconds)
 HEAVY_AT_ONCE = 1
+#: requests for such pages that may wait for their turn; one more is a 503 "busy" page
+HEAVY_WAITING = 8
 HEADERS = {"Content-Security-Policy": CSP, "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
            "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer"}
 _TOKEN_KEY = web.AppKey("token", object)
@@ -66,6 +69,7 @@ class _State:
     def __init__(self, db: str, token: str | None, now: Callable[[], float]) -> None:
         self.db, self.token, self.now = db, token, now
         self.heavy = asyncio.Semaphore(HEAVY_AT_ONCE)
+        self.waiting = 0  # requests for heavy pages queued or being built
         self.reports = ReportCache()
 
 
@@ -131,10 +135,19 @@ async def _page(request: web.Request, build: Callable[..., str], *args: Any, hea
         with Store(state.db, create=False) as store:
             return build(store, links, *args, **kwargs)
 
+    if heavy and state.waiting >= HEAVY_AT_ONCE + HEAVY_WAITING:
+        resp = _message(503, "Busy", f"{state.waiting} reports are being built or waiting; try again in a "
+                        "minute.", links)
+        resp.headers["Retry-After"] = "30"
+        return resp
     try:
         if heavy:
-            async with state.heavy:
-                text = await asyncio.to_thread(run)
+            state.waiting += 1
+            try:
+                async with state.heavy:
+                    text = await asyncio.to_thread(run)
+            finally:
+                state.waiting -= 1
         else:
             text = await asyncio.to_thread(run)
     except NotFound as exc:

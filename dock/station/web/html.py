@@ -13,6 +13,7 @@ empty ``data:`` favicon) and render the same with JavaScript off; the server's C
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from html import escape
@@ -41,11 +42,21 @@ class Markup(str):
     """Text that is already HTML (built by this module from escaped parts): never escaped again."""
 
 
+#: C0 controls and DEL (but tab, newline, carriage return): an HTML parse error each, shown as U+FFFD
+_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
+
+
+def shown(text: str) -> str:
+    """``text`` as a page shows it: control characters replaced by U+FFFD (the replacement character)."""
+    return _CONTROL.sub("\ufffd", text)
+
+
 def esc(value: object) -> Markup:
-    """``value`` as HTML text: :class:`Markup` as it is, ``None`` as ``-``, anything else escaped."""
+    """``value`` as HTML text: :class:`Markup` as it is, ``None`` as ``-``, anything else escaped (and
+    :func:`shown`)."""
     if isinstance(value, Markup):
         return value
-    return Markup(escape("-" if value is None else str(value), quote=True))
+    return Markup(escape(shown("-" if value is None else str(value)), quote=True))
 
 
 def join(parts: Iterable[object], sep: str = "") -> Markup:
