@@ -110,6 +110,8 @@ def test_hostile_ids_and_labels_are_text(served, data, fake_progress) -> None:
     ("/sessions/:5", "is not a session id"),
     (f"/sessions/{CHAIR}:-1", "is not a session id"),
     (f"/sessions/{CHAIR}:{'9' * 400}", "is not a session id"),
+    (f"/sessions/{CHAIR}:{q('²')}", "is not a session id"),
+    (f"/sessions/{CHAIR}:{q('٣')}", "is not a session id"),
     ("/patients/nobody", "no patient &#x27;nobody&#x27;"),
     (f"/devices/{q('<script>x</script>')}", "&lt;script&gt;x&lt;/script&gt;"),
     ("/nothing/here", "Not Found"),
@@ -368,3 +370,39 @@ def test_too_many_reports_at_once_is_a_busy_page(data, monkeypatch) -> None:
             for t in threads:
                 t.join(60)
     assert results == [200] * len(threads)
+
+
+def _raw(view: ServedView, request: bytes) -> bytes:
+    """One request as raw bytes (what urllib would refuse to send), the whole answer back (bounded)."""
+    import socket
+
+    host, port = view.url.split("//")[1].rstrip("/").split(":")
+    with socket.create_connection((host, int(port)), timeout=30) as s:
+        s.sendall(request)
+        data = b""
+        while len(data) < 1 << 20:
+            chunk = s.recv(65536)
+            if not chunk:
+                break
+            data += chunk
+    return data
+
+
+@pytest.mark.parametrize("token", [None, TOKEN])
+def test_malformed_requests_are_refused_without_a_traceback(data, caplog, token) -> None:
+    close = b"Connection: close\r\n\r\n"
+    with caplog.at_level("INFO"), ServedView(data.db, token=token) as view:
+        answers = {name: _raw(view, req).split(b"\r\n", 1)[0] for name, req in {
+            "no host": b"GET / HTTP/1.1\r\n" + close,
+            "bad bearer": b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer \xff\xfe\r\n" + close,
+            "bad query": b"GET /?token=%ff%ed%b3%bf HTTP/1.1\r\nHost: 127.0.0.1\r\n" + close,
+            "bad path": b"GET /devices/%ff HTTP/1.1\r\nHost: 127.0.0.1\r\n" + close,
+            "nul": b"GET /sessions/%00:1 HTTP/1.1\r\nHost: 127.0.0.1\r\n" + close,
+            "garbage": b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03" + b"\x00" * 40,  # a TLS hello
+        }.items()}
+    assert answers["no host"].endswith(b"400 Bad Request")
+    authorised = b"404 Not Found" if token is None else b"401 Unauthorized"
+    assert answers["bad path"].endswith(authorised) and answers["nul"].endswith(authorised)
+    if token is not None:
+        assert answers["bad bearer"].endswith(b"401 Unauthorized") and answers["bad query"].endswith(b"401 Unauthorized")
+    assert "Traceback" not in caplog.text and "refused a malformed HTTP request" in caplog.text

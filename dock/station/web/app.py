@@ -39,6 +39,7 @@ from typing import Any
 
 from aiohttp import web
 from aiohttp.abc import AbstractAccessLogger
+from aiohttp.http_exceptions import HttpProcessingError
 
 from dock.station.web.exposure import MIN_TOKEN, WebError, check_exposure, is_loopback, view_url  # noqa: F401
 from dock.station.web.html import CSP, Links, page, para
@@ -61,7 +62,6 @@ HEAVY_AT_ONCE = 1
 HEAVY_WAITING = 8
 HEADERS = {"Content-Security-Policy": CSP, "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
            "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer"}
-_TOKEN_KEY = web.AppKey("token", object)
 _STATE_KEY = web.AppKey("state", object)
 
 
@@ -83,14 +83,19 @@ def _message(status: int, title: str, text: str, links: Links) -> web.Response:
 
 def _authorised(request: web.Request, token: str) -> tuple[bool, str | None]:
     """(allowed, the query token to carry on links)."""
-    want = token.encode("utf-8")
+    want = _bytes(token)
     auth = request.headers.get("Authorization", "")
-    if auth[:7].lower() == "bearer " and hmac.compare_digest(auth[7:].strip().encode("utf-8"), want):
+    if auth[:7].lower() == "bearer " and hmac.compare_digest(_bytes(auth[7:].strip()), want):
         return True, None
     given = request.query.get("token")
-    if given is not None and hmac.compare_digest(given.encode("utf-8"), want):
+    if given is not None and hmac.compare_digest(_bytes(given), want):
         return True, given
     return False, None
+
+
+def _bytes(text: str) -> bytes:
+    # a header's or query's undecodable bytes arrive as surrogates: compared as the bytes they were
+    return text.encode("utf-8", "surrogateescape")
 
 
 @web.middleware
@@ -117,6 +122,8 @@ async def _guard(request: web.Request, handler: Callable[[web.Request], Awaitabl
             raise
         resp = _message(exc.status, exc.reason, f"{request.method} {request.path}: {exc.reason}. The view is "
                         "read-only: GET / (the fleet), /sessions, /patients, and the pages they link.", links)
+        if "Allow" in exc.headers:
+            resp.headers["Allow"] = exc.headers["Allow"]
     return _headers(resp)
 
 
@@ -207,6 +214,23 @@ def make_app(db: str, *, token: str | None = None, now: Callable[[], float] = ti
     app.router.add_get("/patients", _patients)
     app.router.add_get("/patients/{patient}", _patient)
     return app
+
+
+class _OneLine(logging.Filter):
+    """aiohttp's own log of a request it could not parse (a bad request line, no Host, …: answered 400 before
+    the view sees it) as one line naming the problem, not a traceback of aiohttp's parser."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, HttpProcessingError):
+            record.msg, record.args = "dock view: refused a malformed HTTP request (%s %s)", (exc.code, exc.message)
+            record.exc_info, record.exc_text, record.levelno, record.levelname = None, None, logging.WARNING, "WARNING"
+        return True
+
+
+_SERVER_LOG = logging.getLogger("aiohttp.server")
+if not any(isinstance(f, _OneLine) for f in _SERVER_LOG.filters):
+    _SERVER_LOG.addFilter(_OneLine())
 
 
 class _AccessLog(AbstractAccessLogger):

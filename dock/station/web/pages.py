@@ -4,14 +4,15 @@ One function per route (``dock.station.web.app`` maps them); each returns the wh
 :class:`NotFound` for an id the store does not hold. Long lists are cut to their newest :data:`MAX_ROWS` with a
 note naming the command that lists them all, so a page stays small however long the dock has run.
 
-A session's id in a URL is ``DEVICE:SESSION`` (:func:`session_key`): the session number is unique per device
-only, and a device id cannot end in ``:<digits>`` ambiguously because the number is split off the right.
+A session's id in a URL is ``DEVICE:SESSION`` (:func:`session_key`), since a session number is unique per
+device only; the number is split off at the last ``:``, so a device id may hold ``:`` itself.
 The identity a session carries (patient, exercise, image, actor, start, outcome) is shown where the store's
 rows have it; rows from before the schema recorded it show ``-``.
 """
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -34,6 +35,9 @@ _JOB_CLASS = {JobState.CONFIRMED: "ok", JobState.QUEUED: "wait", JobState.INSTAL
               JobState.REVERTED: "bad", JobState.REFUSED: "bad", JobState.FAILED: "bad"}
 
 
+_NUMBER = re.compile(r"[0-9]{1,20}")
+
+
 class NotFound(LookupError):
     """An id the store does not hold (a 404 page naming it)."""
 
@@ -45,7 +49,7 @@ def session_key(row: SessionRow) -> str:
 def parse_session_key(key: str) -> tuple[str, int]:
     """``DEVICE:SESSION`` → (device id, session number); :class:`NotFound` for anything else."""
     device, sep, number = key.rpartition(":")
-    if not sep or not device or not number.isdigit() or len(number) > 20:
+    if not sep or not device or not _NUMBER.fullmatch(number):  # ASCII digits only: "²".isdigit() is True
         raise NotFound(f"{key!r} is not a session id (DEVICE:SESSION, as the sessions page links them)")
     return device, int(number)
 
@@ -127,10 +131,12 @@ def fleet_page(store: Store, links: Links, now: Callable[[], float] = time.time)
     per_device = {d.device_id: 0 for d in devices}
     for s in sessions:
         per_device[s.device_id] = per_device.get(s.device_id, 0) + 1
+    last_docking: dict[str, dict[str, Any]] = {}
+    for k in store.dockings():  # oldest first: the last one per device stays
+        last_docking[k["device_id"]] = k
     rows = []
     for d in devices:
-        dockings = store.dockings(d.device_id)
-        last = dockings[-1] if dockings else None
+        last = last_docking.get(d.device_id)
         own = [j for j in jobs if j.device_id == d.device_id]
         lj = own[-1] if own else None
         rows.append([links.a(d.device_id, "devices", d.device_id), d.label or None, when(d.last_seen_at), _active(d),
