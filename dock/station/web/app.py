@@ -11,7 +11,8 @@ Routes (GET and HEAD only; anything else is 405)::
     /patients/<id>             that patient's progress report
 
 Every page is built in a worker thread on its own :class:`dock.store.Store` connection (opened with
-``create=False``; only read methods are called), so a page never blocks the event loop it shares with the
+``create=False``; only read methods are called — a database of an older schema is migrated on opening, as
+by every dock command), so a page never blocks the event loop it shares with the
 link server (``neurehab dock serve --listen … --http …``), and a report that takes seconds holds one thread:
 reports and progress pages are built one at a time (:data:`HEAVY_AT_ONCE`), at most :data:`HEAVY_WAITING`
 more wait for their turn, and the next is a 503 "busy" page. An unknown id is a 404 page, a
