@@ -406,3 +406,24 @@ def test_malformed_requests_are_refused_without_a_traceback(data, caplog, token)
     if token is not None:
         assert answers["bad bearer"].endswith(b"401 Unauthorized") and answers["bad query"].endswith(b"401 Unauthorized")
     assert "Traceback" not in caplog.text and "refused a malformed HTTP request" in caplog.text
+
+
+def test_the_view_runs_without_the_training_stack_until_a_report_is_asked_for(data) -> None:
+    """The station is torch-free (the dock's wings): importing every module of dock.station and building the
+    fleet, device and sessions pages loads neither torch nor gymnasium nor the reports."""
+    probe = f"""
+import importlib, json, pkgutil, sys
+import dock.station
+for mod in pkgutil.walk_packages(dock.station.__path__, prefix="dock.station."):
+    if not mod.name.endswith("__main__"):
+        importlib.import_module(mod.name)
+from dock.station.web.html import Links
+from dock.station.web.pages import device_page, fleet_page, sessions_page
+from dock.store import Store
+with Store({data.db!r}, create=False) as store:
+    assert "chair-01" in fleet_page(store, Links()) + device_page(store, Links(), "chair-01") + sessions_page(store, Links())
+print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("torch", "gymnasium") or m.startswith("dock.report"))))
+"""
+    done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]"

@@ -17,7 +17,6 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from dock.report.html import to_html
 from dock.store import Device, FlashJob, JobState, SessionRow, Store, iso
 from dock.station.web.html import Links, Markup, esc, heading, page, para, span, table, with_nav
 from neuromorphic_coproc.keys import key_id_hex
@@ -231,8 +230,10 @@ def progress_page(store: Store, links: Links, *, patient: str | None = None, dev
         raise NotFound(f"no patient {patient!r} in this dock's sessions")
     if device is not None and not store.has_device(device):
         raise NotFound(f"no device {device!r} at this dock")
-    # Imported here, not at the top: dock.report.patients (the progress report) is its own module, and the
-    # view's other pages must not depend on it being importable.
+    # Imported here, not at the top: the reports bring the training stack (torch, gymnasium), which the station
+    # runs without (tests/test_dock_view.py checks it) — they load when a report page is first asked for; and
+    # dock.report.patients (the progress report) is its own module, which the view's other pages must not need.
+    from dock.report.html import to_html
     from dock.report.patients import NoSessions, progress_document
 
     try:

@@ -15,13 +15,16 @@ import threading
 from collections import OrderedDict
 from pathlib import Path
 
-from dock.report import write_report
-from dock.report.sources import store_source
 from dock.store import Store
 
 
 def session_report_html(store: Store, device_id: str, session: int) -> str:
     """The report of ``device_id``'s session ``session`` (HTML text); ``OSError`` if the temporary folder fails."""
+    # the report is imported here, at the first report page, not with the view: it brings the training stack
+    # (torch, gymnasium), which the station runs without (tests/test_dock_view.py checks it)
+    from dock.report import write_report
+    from dock.report.sources import store_source
+
     path = Path(str(store.path))  # labelled as `neurehab report --from DB` labels a store; the sets add device, session
     src = store_source(store, path, f"store {path.name}", device_id=device_id, session=session)
     with tempfile.TemporaryDirectory(prefix="neurehab-view-") as tmp:
