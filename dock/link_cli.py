@@ -179,7 +179,11 @@ async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, d
                 from dock.station.web.app import WebView, make_app
             except ImportError as exc:  # aiohttp: the 'web' extra
                 return _fail(prog, f"--http needs aiohttp, which is not installed ({exc}): pip install 'neurehab[web]'")
-            web = WebView(make_app(db_arg or db, token=token))
+            # the command wires the view to the report code (the station's library imports no report)
+            from dock.report.web_pages import progress_html, session_report_html
+            from dock.station.web.reports import Reports
+
+            web = WebView(make_app(db_arg or db, reports=Reports(session_report_html, progress_html), token=token))
             try:
                 vhost, vport = await web.start(*view)
             except OSError as exc:

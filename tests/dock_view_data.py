@@ -73,7 +73,7 @@ def build(tmp: Path, *, hostile: bool = True, patient: str | None = None) -> Vie
 
 class ServedView:
     """The view of ``db`` served on 127.0.0.1 (a free port) by a :class:`dock.station.web.app.WebView` in an event
-    loop of its own thread, as ``neurehab dock serve --http`` runs it; ``url`` is its root. A context manager:
+    loop of its own thread, wired to the reports as ``neurehab dock serve --http`` runs it; ``url`` is its root. A context manager:
     leaving it stops the server and joins the thread (bounded waits)."""
 
     def __init__(self, db: str, token: str | None = None) -> None:
@@ -83,11 +83,13 @@ class ServedView:
         self._thread: threading.Thread | None = None
 
     def __enter__(self) -> ServedView:
+        from dock.report.web_pages import progress_html, session_report_html
         from dock.station.web.app import WebView, make_app
+        from dock.station.web.reports import Reports
 
         ready = threading.Event()
         self._loop = asyncio.new_event_loop()
-        view = WebView(make_app(self.db, token=self.token))
+        view = WebView(make_app(self.db, reports=Reports(session_report_html, progress_html), token=self.token))
 
         def run() -> None:
             asyncio.set_event_loop(self._loop)

@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("aiohttp", reason="the dock view needs aiohttp (pip install -e '.[test]')")
 
 from dock.station.web.html import CSP, Links, with_nav  # noqa: E402
-from dock.station.web.session_report import session_report_html  # noqa: E402
+from dock.report.web_pages import session_report_html  # noqa: E402
 from dock.store import Store  # noqa: E402
 from neurehab.cli import main  # noqa: E402
 from tests.dock_view_data import CHAIR, HOSTILE_ID, HOSTILE_LABEL, PATIENTS, ServedView, build, install_fake_progress  # noqa: E402
@@ -274,7 +274,7 @@ def test_the_view_beside_the_link_server_while_a_wheelchair_docks(tmp_path: Path
 
 
 def test_a_page_that_fails_is_a_500_page_and_the_log_has_the_rest(served, data, monkeypatch, caplog) -> None:
-    from dock.station.web.session_report import ReportCache
+    from dock.station.web.reports import ReportCache
 
     def broken(self, store, device_id, session):
         raise RuntimeError("records <b>unreadable</b>")
@@ -340,7 +340,7 @@ def test_too_many_reports_at_once_is_a_busy_page(data, monkeypatch) -> None:
     import time
 
     from dock.station.web.app import _STATE_KEY, HEAVY_AT_ONCE, HEAVY_WAITING
-    from dock.station.web.session_report import ReportCache
+    from dock.station.web.reports import ReportCache
 
     release = threading.Event()
 
@@ -427,3 +427,30 @@ print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("torch", "
     done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_view_without_the_report_code_says_so_on_its_report_pages(data, tmp_path: Path) -> None:
+    import asyncio
+    import urllib.error
+    import urllib.request
+
+    from dock.station.web.app import WebView, make_app
+
+    async def run() -> dict[str, int]:
+        view = WebView(make_app(data.db))  # no Reports handed over
+        host, port = await view.start("127.0.0.1", 0)
+        try:
+            def get(path: str) -> int:
+                try:
+                    with urllib.request.urlopen(f"http://{host}:{port}{path}", timeout=60) as resp:
+                        return resp.status
+                except urllib.error.HTTPError as err:
+                    return err.code
+
+            return {p: await asyncio.to_thread(get, p) for p in
+                    ("/", f"/sessions/{CHAIR}:{data.chair_session}", "/patients/P-001", f"/devices/{CHAIR}/progress")}
+        finally:
+            await view.close()
+
+    assert asyncio.run(run()) == {"/": 200, f"/sessions/{CHAIR}:{data.chair_session}": 501, "/patients/P-001": 501,
+                                  f"/devices/{CHAIR}/progress": 501}

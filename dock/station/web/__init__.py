@@ -2,4 +2,5 @@
 (fleet, devices, sessions and their reports, patients and their progress) with aiohttp, in the same event
 loop as the link server or alone. :mod:`~dock.station.web.app` (routes, exposure rules, serving),
 :mod:`~dock.station.web.pages` (one function per page), :mod:`~dock.station.web.html` (escaping and the page
-shell), :mod:`~dock.station.web.session_report` (a session's report, by the report's own code)."""
+shell), :mod:`~dock.station.web.reports` (how its report pages are built: the command hands it
+:mod:`dock.report.web_pages`, since the station imports no report)."""

@@ -10,7 +10,8 @@ Routes (GET and HEAD only; anything else is 405)::
     /patients                  every pseudonymous patient id the sessions carry
     /patients/<id>             that patient's progress report
 
-Every page is built in a worker thread on its own :class:`dock.store.Store` connection (opened with
+The report pages are built by the :class:`~dock.station.web.reports.Reports` the caller hands over (the
+station imports no report). Every page is built in a worker thread on its own :class:`dock.store.Store` connection (opened with
 ``create=False``; only read methods are called — a database of an older schema is migrated on opening, as
 by every dock command), so a page never blocks the event loop it shares with the
 link server (``neurehab dock serve --listen … --http …``), and a report that takes seconds holds one thread:
@@ -53,7 +54,7 @@ from dock.station.web.pages import (
     session_report_page,
     sessions_page,
 )
-from dock.station.web.session_report import ReportCache
+from dock.station.web.reports import ReportCache, Reports
 from dock.store import Store, StoreError
 
 LOG = logging.getLogger("neurehab.dock.web")
@@ -67,11 +68,11 @@ _STATE_KEY = web.AppKey("state", object)
 
 
 class _State:
-    def __init__(self, db: str, token: str | None, now: Callable[[], float]) -> None:
-        self.db, self.token, self.now = db, token, now
+    def __init__(self, db: str, token: str | None, now: Callable[[], float], reports: Reports | None) -> None:
+        self.db, self.token, self.now, self.reports = db, token, now, reports
         self.heavy = asyncio.Semaphore(HEAVY_AT_ONCE)
         self.waiting = 0  # requests for heavy pages queued or being built
-        self.reports = ReportCache()
+        self.cache = None if reports is None else ReportCache(reports.session)
 
 
 def _html(status: int, body: str) -> web.Response:
@@ -181,8 +182,17 @@ async def _device(request: web.Request) -> web.Response:
     return await _page(request, device_page, request.match_info["device"])
 
 
+def _no_reports(request: web.Request) -> web.Response:
+    return _message(501, "Not available", "This view was started without the report code (the reports are "
+                    "handed to it by 'neurehab dock serve --http').", request["links"])
+
+
 async def _device_progress(request: web.Request) -> web.Response:
-    return await _page(request, progress_page, device=request.match_info["device"], heavy=True)
+    state: _State = request.app[_STATE_KEY]
+    if state.reports is None:
+        return _no_reports(request)
+    return await _page(request, progress_page, state.reports.progress, device=request.match_info["device"],
+                       heavy=True)
 
 
 async def _sessions(request: web.Request) -> web.Response:
@@ -190,8 +200,10 @@ async def _sessions(request: web.Request) -> web.Response:
 
 
 async def _session(request: web.Request) -> web.Response:
-    return await _page(request, session_report_page, request.match_info["key"],
-                       request.app[_STATE_KEY].reports.render, heavy=True)
+    state: _State = request.app[_STATE_KEY]
+    if state.cache is None:
+        return _no_reports(request)
+    return await _page(request, session_report_page, request.match_info["key"], state.cache.render, heavy=True)
 
 
 async def _patients(request: web.Request) -> web.Response:
@@ -199,14 +211,21 @@ async def _patients(request: web.Request) -> web.Response:
 
 
 async def _patient(request: web.Request) -> web.Response:
-    return await _page(request, progress_page, patient=request.match_info["patient"], heavy=True)
+    state: _State = request.app[_STATE_KEY]
+    if state.reports is None:
+        return _no_reports(request)
+    return await _page(request, progress_page, state.reports.progress, patient=request.match_info["patient"],
+                       heavy=True)
 
 
-def make_app(db: str, *, token: str | None = None, now: Callable[[], float] = time.time) -> web.Application:
-    """The view of the dock database ``db`` (a path or a ``postgresql://`` URL). ``token``: required of every
-    request when given (module docstring); the caller checks the address with :func:`check_exposure`."""
+def make_app(db: str, *, reports: Reports | None = None, token: str | None = None,
+             now: Callable[[], float] = time.time) -> web.Application:
+    """The view of the dock database ``db`` (a path or a ``postgresql://`` URL). ``reports``: how it builds its
+    report pages (:mod:`dock.station.web.reports`; None: those pages say they are not available). ``token``:
+    required of every request when given (module docstring); the caller checks the address with
+    :func:`check_exposure`."""
     app = web.Application(middlewares=[_guard])
-    app[_STATE_KEY] = _State(db, token, now)
+    app[_STATE_KEY] = _State(db, token, now, reports)
     app.router.add_get("/", _fleet)
     app.router.add_get("/devices/{device}", _device)
     app.router.add_get("/devices/{device}/progress", _device_progress)

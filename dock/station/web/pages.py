@@ -216,29 +216,24 @@ def patients_page(store: Store, links: Links) -> str:
 
 def session_report_page(store: Store, links: Links, key: str, render: Callable[[Store, str, int], str]) -> str:
     """``/sessions/<DEVICE:SESSION>``: that session's report, ``render(store, device, session)`` → the report's
-    HTML (:func:`dock.station.web.session_report.session_report_html`), with the view's bar on top."""
+    HTML (:class:`dock.station.web.reports.Reports`), with the view's bar on top."""
     device, number = parse_session_key(key)
     if not any(s.session == number for s in store.sessions(device)):
         raise NotFound(f"no session {key!r} at this dock")
     return with_nav(render(store, device, number), links)
 
 
-def progress_page(store: Store, links: Links, *, patient: str | None = None, device: str | None = None) -> str:
+def progress_page(store: Store, links: Links, render: Callable[..., str | None], *, patient: str | None = None,
+                  device: str | None = None) -> str:
     """``/patients/<id>`` and ``/devices/<id>/progress``: the progress report across that patient's or device's
-    sessions, as ``neurehab report --patient/--device`` writes it, with the view's bar on top."""
+    sessions, ``render(store, patient=…, device=…)`` → its HTML or None for no sessions (as
+    ``neurehab report --patient/--device`` writes it), with the view's bar on top."""
     if patient is not None and patient not in store.patients():
         raise NotFound(f"no patient {patient!r} in this dock's sessions")
     if device is not None and not store.has_device(device):
         raise NotFound(f"no device {device!r} at this dock")
-    # Imported here, not at the top: the reports bring the training stack (torch, gymnasium), which the station
-    # runs without (tests/test_dock_view.py checks it) — they load when a report page is first asked for; and
-    # dock.report.patients (the progress report) is its own module, which the view's other pages must not need.
-    from dock.report.html import to_html
-    from dock.report.patients import NoSessions, progress_document
-
-    try:
-        doc = progress_document(store, patient=patient, device=device)
-    except NoSessions as exc:
+    html = render(store, patient=patient, device=device)
+    if html is None:
         who = f"patient {patient}" if patient is not None else f"device {device}"
-        return page(f"Progress of {who}", [para(f"No sessions to show yet: {exc}")], links)
-    return with_nav(to_html(doc), links)
+        return page(f"Progress of {who}", [para("No sessions to show yet.")], links)
+    return with_nav(html, links)
