@@ -138,8 +138,9 @@ def _workspace(tmp: Path) -> tuple[Path, dict[str, str]]:
     (bin_dir / "neurehab").write_text(f'#!/bin/sh\nexec "{sys.executable}" -m neurehab "$@"\n')
     (bin_dir / "neurehab").chmod(0o755)
     (bin_dir / "python").symlink_to(sys.executable)
+    # unbuffered: a background command's lines reach its log as it prints them, and none is lost when it is stopped
     env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}", "PYTHONPATH": str(ROOT),
-           "COLUMNS": "120"}
+           "COLUMNS": "120", "PYTHONUNBUFFERED": "1"}
     env.pop("NEUREHAB_DOCS_SCREENSHOTS", None)
     return hour, env
 
@@ -210,8 +211,9 @@ def test_the_tutorial_runs_as_written(tmp_path: Path) -> None:
                 done = subprocess.run(["bash", "-o", "pipefail", "-c", text], cwd=cwd, env=env, stdout=subprocess.PIPE,
                                       stderr=subprocess.STDOUT, timeout=COMMAND_TIMEOUT_S)
                 out = done.stdout.decode("utf-8", errors="replace")
-                assert done.returncode == 0, f"{cmd.text!r} exited {done.returncode}:\n{out[-3000:]}"
-                assert missing(excerpt, out) == [], f"{cmd.text!r} printed:\n{out[-3000:]}"
+                context = "".join(f"\n--- background {bg.command.text!r}:\n{bg.output()[-1500:]}" for bg in background)
+                assert done.returncode == 0, f"{cmd.text!r} exited {done.returncode}:\n{out[-3000:]}{context}"
+                assert missing(excerpt, out) == [], f"{cmd.text!r} printed:\n{out[-3000:]}{context}"
         views = [m.group(1) for bg in background for m in [re.search(r"dock view: (http://\S+/)", bg.output())] if m]
         assert views, "no step served the dock's web view"
         for url in views:
