@@ -20,7 +20,7 @@ more wait for their turn, and the next is a 503 "busy" page. An unknown id is a 
 database that cannot be read a 503, anything unexpected a 500 page with one line — never a traceback; the
 log has the rest.
 
-Exposure (:func:`check_exposure`): the view holds patients' sessions, so it listens on loopback unless given
+Exposure (:func:`dock.station.web.exposure.check_exposure`): the view holds patients' sessions, so it listens on loopback unless given
 a token (:data:`MIN_TOKEN` characters at least). With a token every request must carry it, as
 ``Authorization: Bearer TOKEN`` or ``?token=TOKEN`` (compared with :func:`hmac.compare_digest`; a query token
 is carried on the page's links, a header token never written into a page). Without one, requests must name a
@@ -43,7 +43,7 @@ from aiohttp import web
 from aiohttp.abc import AbstractAccessLogger
 from aiohttp.http_exceptions import HttpProcessingError
 
-from dock.station.web.exposure import MIN_TOKEN, WebError, check_exposure, is_loopback, view_url  # noqa: F401
+from dock.station.web.exposure import is_loopback
 from dock.station.web.html import CSP, Links, page, para
 from dock.station.web.pages import (
     NotFound,
@@ -223,7 +223,7 @@ def make_app(db: str, *, reports: Reports | None = None, token: str | None = Non
     """The view of the dock database ``db`` (a path or a ``postgresql://`` URL). ``reports``: how it builds its
     report pages (:mod:`dock.station.web.reports`; None: those pages say they are not available). ``token``:
     required of every request when given (module docstring); the caller checks the address with
-    :func:`check_exposure`."""
+    :func:`dock.station.web.exposure.check_exposure`."""
     app = web.Application(middlewares=[_guard])
     app[_STATE_KEY] = _State(db, token, now, reports)
     app.router.add_get("/", _fleet)
