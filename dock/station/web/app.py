@@ -11,23 +11,23 @@ Routes (GET and HEAD only; anything else is 405)::
     /patients/<id>             that patient's progress report
 
 The report pages are built by the :class:`~dock.station.web.reports.Reports` the caller hands over (the
-station imports no report). Every page is built in a worker thread on its own :class:`dock.store.Store` connection (opened with
-``create=False``; only read methods are called — a database of an older schema is migrated on opening, as
-by every dock command), so a page never blocks the event loop it shares with the
+station imports no report). Every page is built in a worker thread on its own :class:`dock.store.Store`
+connection (opened with ``create=False``; only read methods are called — a database of an older schema is
+migrated on opening, as by every dock command), so a page never blocks the event loop it shares with the
 link server (``neurehab dock serve --listen … --http …``), and a report that takes seconds holds one thread:
 reports and progress pages are built one at a time (:data:`HEAVY_AT_ONCE`), at most :data:`HEAVY_WAITING`
-more wait for their turn, and the next is a 503 "busy" page. An unknown id is a 404 page, a
-database that cannot be read a 503, anything unexpected a 500 page with one line — never a traceback; the
-log has the rest.
+more wait for their turn, and the next is a 503 "busy" page. An unknown id is a 404 page, a database that
+cannot be read a 503, anything unexpected a 500 page with one line — never a traceback; the log has the rest.
 
-Exposure (:func:`dock.station.web.exposure.check_exposure`): the view holds patients' sessions, so it listens on loopback unless given
-a token (:data:`MIN_TOKEN` characters at least). With a token every request must carry it, as
-``Authorization: Bearer TOKEN`` or ``?token=TOKEN`` (compared with :func:`hmac.compare_digest`; a query token
-is carried on the page's links, a header token never written into a page). Without one, requests must name a
-loopback host (``Host: 127.0.0.1``, ``localhost``, ``[::1]``), so that a web page elsewhere cannot reach the
-view through a DNS name rebound to 127.0.0.1. Responses say ``Cache-Control: no-store``, forbid framing,
-sniffing and referrers, and carry :data:`dock.station.web.html.CSP`. The access log names method, path and
-status, never the query (where a token may be).
+Exposure (:func:`dock.station.web.exposure.check_exposure`): the view holds patients' sessions, so it listens
+on loopback unless given a token (:data:`~dock.station.web.exposure.MIN_TOKEN` characters at least). With a
+token every request must carry it, as ``Authorization: Bearer TOKEN`` or ``?token=TOKEN`` (compared as bytes
+with :func:`hmac.compare_digest`; a query token is carried on the page's links, a header token never written
+into a page). Without one, requests must name a loopback host (``Host: 127.0.0.1``, ``localhost``,
+``[::1]``), so that a web page elsewhere cannot reach the view through a DNS name rebound to 127.0.0.1.
+Responses say ``Cache-Control: no-store``, forbid framing, sniffing and referrers, and carry
+:data:`dock.station.web.html.CSP`. The access log names method, path and status, never the query (where a
+token may be); a request aiohttp cannot parse is answered 400 and logged as one line.
 """
 
 from __future__ import annotations
