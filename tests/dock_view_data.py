@@ -3,7 +3,7 @@ device whose id and label are hostile markup, an image queued, a docking, a fine
 
 ``build(tmp)`` runs ``neurehab wheelchair --seconds 2`` (virtual time: about a second), then writes what a
 docking stores — the device's status and active image, the session's telemetry, a queued flash job — through
-:class:`dock.store.Store`'s own methods, so the view reads exactly what a served dock would hold.
+:class:`dock.station.store.Store`'s own methods, so the view reads exactly what a served dock would hold.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-from dock.store import Store
+from dock.station.store import Store
 from neurehab.cli import main
 from neuromorphic_coproc.image import verify_image
 from neuromorphic_coproc.keys import key_id_hex

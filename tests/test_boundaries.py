@@ -32,6 +32,8 @@ RULES = [
          "the coprocessor is the chip the firmware links against: no training stack, no task"),
     Rule("firmware_sim", ("dock",), "firmware and dock meet only over the link and the image format"),
     Rule("dock", ("firmware_sim",), "firmware and dock meet only over the link and the image format"),
+    Rule("dock.station", ("torch", "gymnasium"),
+         "the docking station's link side (server, store, its commands) runs without the training stack"),
 ]
 
 # Imports the package and every submodule, then prints which top-level modules were loaded (as JSON).
@@ -64,5 +66,5 @@ def test_import_rule(rule: Rule) -> None:
 def test_the_probe_sees_what_it_walks() -> None:
     """The probe is not vacuous: walking dock reaches its submodules and sees torch and envs being loaded."""
     result = _import_everything("dock")
-    assert {"dock.sac", "dock.image_run", "dock.runs"} <= set(result["walked"])
+    assert {"dock.train.sac", "dock.image.closed_loop", "dock.train.run_folder"} <= set(result["walked"])
     assert {"torch", "envs", "neuromorphic_coproc"} <= set(result["loaded"])

@@ -19,7 +19,7 @@ pytest.importorskip("aiohttp", reason="the dock view needs aiohttp (pip install 
 
 from dock.station.web.html import CSP, Links, with_nav  # noqa: E402
 from dock.report.web_pages import session_report_html  # noqa: E402
-from dock.store import Store  # noqa: E402
+from dock.station.store import Store  # noqa: E402
 from neurehab.cli import main  # noqa: E402
 from tests.dock_view_data import CHAIR, HOSTILE_ID, HOSTILE_LABEL, PATIENTS, ServedView, build, install_fake_progress  # noqa: E402
 
@@ -419,7 +419,7 @@ for mod in pkgutil.walk_packages(dock.station.__path__, prefix="dock.station."):
         importlib.import_module(mod.name)
 from dock.station.web.html import Links
 from dock.station.web.pages import device_page, fleet_page, sessions_page
-from dock.store import Store
+from dock.station.store import Store
 with Store({data.db!r}, create=False) as store:
     assert "chair-01" in fleet_page(store, Links()) + device_page(store, Links(), "chair-01") + sessions_page(store, Links())
 print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("torch", "gymnasium") or m.startswith("dock.report"))))

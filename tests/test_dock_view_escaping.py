@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from dock.station.web.html import Links, shown
 from dock.station.web.pages import device_page, fleet_page, sessions_page
-from dock.store import Store
+from dock.station.store import Store
 from rehab_link import new_secret
 
 TAGS = {"html", "head", "meta", "link", "title", "style", "body", "nav", "a", "h1", "h2", "p", "table", "thead",

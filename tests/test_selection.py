@@ -1,4 +1,4 @@
-"""Choosing a run's actor on validation episodes (dock.selection, `neurehab select`): the kept actors, the
+"""Choosing a run's actor on validation episodes (dock.train.selection, `neurehab select`): the kept actors, the
 choice, the record, and bad input."""
 
 from __future__ import annotations
@@ -12,14 +12,12 @@ from safetensors.torch import load_file
 
 import envs
 from dock.cli import select_main, train_main
-from dock.config import EVAL_SEED
-from dock.selection import (
-    SELECTION_FILE,
+from dock.train.config import EVAL_SEED
+from dock.train.run_folder import SELECTION_FILE, critics_history_path, history_path
+from dock.train.selection import (
     VALIDATION_SEED,
     SelectionError,
     best_of,
-    critics_history_path,
-    history_path,
     kept_actors,
     select_actor,
     validate,
@@ -119,7 +117,7 @@ def test_with_pace_the_choice_puts_episodes_at_the_pace_before_the_return():
 
 
 def test_the_rank_weighs_the_pace_first_then_the_return_then_the_later_step():
-    from dock.selection import Candidate
+    from dock.train.selection import Candidate
 
     fast_but_good = Candidate(1, -1.0, 0.0, (-1.0,), at_pace=0)
     paced = Candidate(2, -50.0, 0.0, (-50.0,), at_pace=10)

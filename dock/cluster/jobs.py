@@ -1,8 +1,8 @@
 """One grid point of a sweep: train → (select) → evaluate → optimise in its own run folder, skipping what is done.
 
 :func:`run_train_job` is what a worker runs. It makes exactly the files ``neurehab train``, ``neurehab
-evaluate`` and ``neurehab optimize`` make by hand, with the same code (:class:`dock.sac.Trainer`,
-:func:`dock.evaluation.evaluate`, :func:`dock.optimize_cli.main`), so a run made through a sweep is
+evaluate`` and ``neurehab optimize`` make by hand, with the same code (:class:`dock.train.sac.Trainer`,
+:func:`dock.train.evaluation.evaluate`, :func:`dock.spttq.optimise.optimise`), so a run made through a sweep is
 bit-identical to ``neurehab train --env E --algo A --config C --seed S [--steps N] --out RUN`` on CPU when both
 train with the same torch threads (the shipped ``cpu`` and ``smoke`` configs pin one).
 
@@ -14,7 +14,7 @@ The run folder, besides the run's own files::
     sweep-job.json the job's record (:data:`JOB_FILE`); present only when all of its steps finished
 
 Re-running a job: a folder with ``sweep-job.json`` is skipped; one with a checkpoint but no
-``actor.safetensors`` (an interrupted run) resumes from it exactly (:meth:`dock.sac.Trainer.resume`); one with a
+``actor.safetensors`` (an interrupted run) resumes from it exactly (:meth:`dock.train.sac.Trainer.resume`); one with a
 finished actor goes straight to evaluation. A folder that holds a different run (another env, algo, seed or
 training config) is refused, never overwritten.
 """
@@ -29,11 +29,18 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from dock.cluster.spec import TrainJob
+import torch
 
-JOB_FILE = "sweep-job.json"
-LOG_FILE = "job.log"
-EVAL_FILE = "eval.json"
+from dock.cluster.spec import TrainJob
+from dock.spttq.optimise import OptimiseOptions, optimise
+from dock.train.checkpoint import CheckpointError
+from dock.train.config import EVAL_SEED, Algo, load_train_config
+from dock.train.evaluation import evaluate
+from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, EVAL_FILE, JOB_FILE, LOG_FILE, RUN_CONFIG, load_actor,
+                                   read_run_config)
+from dock.train.sac import Trainer
+from dock.train.selection import select_actor
+from envs.config import ConfigError, to_dict
 
 
 class JobStatus(enum.Enum):
@@ -63,17 +70,11 @@ class JobError(RuntimeError):
 
 def identity(job: TrainJob) -> dict[str, Any]:
     """What makes a run this run: env, algo, seed and the resolved training config (as its config.yaml has them)."""
-    from envs.config import to_dict
-
     return {"env": job.env, "algo": job.algo, "seed": job.seed, "train": to_dict(job.train_config())}
 
 
 def _check_same_run(job: TrainJob) -> None:
     """Refuse a folder whose config.yaml describes another run than ``job``."""
-    from dock.config import load_train_config
-    from dock.runs import RUN_CONFIG, read_run_config
-    from envs.config import ConfigError, to_dict
-
     if not (job.run_dir / RUN_CONFIG).is_file():
         return
     have, want = read_run_config(job.run_dir), identity(job)
@@ -102,13 +103,6 @@ def _threads(job: TrainJob, cfg) -> int:
 
 def train_step(job: TrainJob) -> dict[str, Any]:
     """Train (or resume, or find trained) the run; the trainer's result plus ``resumed_from`` (a step, or None)."""
-    import torch
-
-    from dock.checkpoint import CheckpointError
-    from dock.config import Algo
-    from dock.runs import ACTOR_FILE, CHECKPOINT_FILE
-    from dock.sac import Trainer
-    from envs.config import ConfigError
 
     cfg = job.train_config()
     _check_same_run(job)
@@ -132,8 +126,6 @@ def train_step(job: TrainJob) -> dict[str, Any]:
 
 def select_step(job: TrainJob) -> dict[str, Any] | None:
     """``neurehab select RUN --every N --episodes K`` when the spec asks for it: the chosen step and the final's."""
-    from dock.selection import select_actor
-
     if job.select is None:
         return None
     try:
@@ -145,10 +137,6 @@ def select_step(job: TrainJob) -> dict[str, Any] | None:
 
 def evaluate_step(job: TrainJob) -> dict[str, Any]:
     """``neurehab evaluate RUN --episodes N`` (deterministic policy, seeds 10000…); written to ``eval.json``."""
-    from dock.config import EVAL_SEED
-    from dock.evaluation import evaluate
-    from dock.runs import load_actor
-
     actor, _, env = load_actor(job.run_dir)
     try:
         result = evaluate(actor, env, job.eval_episodes, EVAL_SEED)
@@ -159,25 +147,17 @@ def evaluate_step(job: TrainJob) -> dict[str, Any]:
 
 
 def optimize_step(job: TrainJob) -> dict[str, Any] | None:
-    """``neurehab optimize RUN --no-plots`` with the spec's episodes (spiking actors); its choice, or None when
-    nothing met the threshold (exit 1: the sweep is written, no choice)."""
-    from dock.optimize_cli import CHOICE_FILE, SPTTQ_DIR
-    from dock.optimize_cli import main as optimize_main
-
+    """``neurehab optimize RUN --no-plots`` with the spec's episodes, cut-offs and episode cap (spiking actors),
+    through the optimiser's library entry :func:`dock.spttq.optimise.optimise`; its choice. A sweep that
+    nothing meets is a :class:`JobError` (the sweep is written, no choice)."""
     opt = job.optimize
     if opt is None:
         return None
-    argv = [str(job.run_dir), "--episodes", str(opt.episodes), "--no-plots", "--no-progress"]
-    if opt.max_steps:
-        argv += ["--max-steps", str(opt.max_steps)]
-    if opt.cutoffs:
-        argv += ["--cutoffs", ",".join(map(str, opt.cutoffs))]
-    rc = optimize_main(argv)
-    if rc == 2:
-        raise JobError(Stage.OPTIMIZE, f"neurehab optimize {' '.join(argv)} refused the run (exit 2; see the log)")
-    if rc != 0:
-        return None
-    doc = json.loads((job.run_dir / SPTTQ_DIR / CHOICE_FILE).read_text(encoding="utf-8"))
+    result = optimise(job.run_dir, OptimiseOptions(episodes=opt.episodes, cutoffs=opt.cutoffs or None,
+                                                   max_steps=opt.max_steps or None, plots=False, progress=False))
+    if result.choice is None:
+        raise JobError(Stage.OPTIMIZE, f"the optimiser chose nothing for {str(job.run_dir)!r}: {result.refusal}")
+    doc = result.doc
     return {"neuron": doc["neuron"], "tau": doc["tau"], "rule": doc["rule"], "T": doc["T"]}
 
 

@@ -1,7 +1,7 @@
 """``neurehab tune``: a hyperparameter search with Ray Tune and ASHA over training-config fields or the env's
 config (its reward weights), each trial a ``neurehab train`` run in its own folder.
 
-A trial trains with the sampled fields and, after each periodic checkpoint (the :meth:`dock.sac.Trainer.train`
+A trial trains with the sampled fields and, after each periodic checkpoint (the :meth:`dock.train.sac.Trainer.train`
 hook), evaluates the actor so far — deterministic policy, ``evaluate.episodes`` episodes from seed 10000, on
 the env with its *default* config — and reports ``eval_return`` to Tune. Every trial is judged by the same
 reward, so a search over reward weights asks which training reward gives the best policy by the task's
@@ -25,7 +25,16 @@ import json
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import torch
+
+import envs
+from dock.cluster.ray_backend import connect
 from dock.cluster.spec import Distribution, SearchField, TuneSpec
+from dock.train.config import Algo, load_train_config
+from dock.train.evaluation import evaluate
+from dock.train.run_folder import make_actor
+from dock.train.sac import Trainer
 
 METRIC = "eval_return"
 RESULTS_FILE = "tune.json"
@@ -34,7 +43,7 @@ ENV_CONFIG_FILE = "env-config.json"
 
 def sampler(field: SearchField):
     """Ray Tune's sampling function for a searched field."""
-    from ray import tune
+    from ray import tune  # lazy: Ray is an optional extra (pip install 'neurehab[cluster]')
 
     v = field.values
     return {
@@ -64,9 +73,6 @@ def split_config(config: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]
 
 def register_env_variant(base: str, env_config: dict[str, Any], tag: str) -> str:
     """Register ``NeuRehabTune/TAG-v0``: ``base``'s env built with ``env_config``; returns the id."""
-    import gymnasium as gym
-
-    import envs
 
     spec = gym.spec(envs.resolve_env_id(base))
     env_id = f"NeuRehabTune/{tag}-v0"
@@ -77,15 +83,11 @@ def register_env_variant(base: str, env_config: dict[str, Any], tag: str) -> str
 
 
 def evaluate_snapshot(trainer, env, episodes: int) -> dict[str, Any]:
-    """:func:`dock.evaluation.evaluate` of a copy of the trainer's actor as it is now, on ``env``.
+    """:func:`dock.train.evaluation.evaluate` of a copy of the trainer's actor as it is now, on ``env``.
 
     The copy is built inside :func:`torch.random.fork_rng` (a new module's initialisation draws from torch's
     RNG), and the trainer's own actor, env and RNGs are not touched: training goes on as without it.
     """
-    import torch
-
-    from dock.evaluation import evaluate
-    from dock.runs import make_actor
 
     with torch.random.fork_rng(devices=[]):
         actor = make_actor(trainer.algo, trainer.cfg, env.observation_space, env.action_space)
@@ -96,13 +98,8 @@ def evaluate_snapshot(trainer, env, episodes: int) -> dict[str, Any]:
 
 def _trial(config: dict[str, Any], spec: TuneSpec) -> None:
     """One Tune trial (module docstring)."""
-    import gymnasium as gym
-    import torch
-    from ray import tune
+    from ray import tune  # lazy: Ray is an optional extra (pip install 'neurehab[cluster]')
 
-    import envs
-    from dock.config import Algo, load_train_config
-    from dock.sac import Trainer
 
     trial_id = tune.get_context().get_trial_id()
     run_dir = spec.out / "trials" / trial_id
@@ -127,11 +124,10 @@ def _trial(config: dict[str, Any], spec: TuneSpec) -> None:
 def run_tune(spec: TuneSpec, *, address: str | None = None, num_cpus: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Run the search on Ray (joined or started as :func:`dock.cluster.ray_backend.connect` does); write and
     return the results document (module docstring)."""
-    from ray import tune
+    from ray import tune  # lazy: Ray is an optional extra (pip install 'neurehab[cluster]')
     from ray.tune.schedulers import ASHAScheduler
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
-    from dock.cluster.ray_backend import connect
 
     ray, owned = connect(address, num_cpus, "neurehab tune")
     try:

@@ -25,7 +25,7 @@ from dock.report.figures import new_figure, save
 from dock.report.sources import Source, SourceKind, Telemetry, finite
 from dock.report.spikes import sweep_table
 
-#: what each sweep PNG shows (dock.optimize_plots' docstring)
+#: what each sweep PNG shows (dock.spttq.plots' docstring)
 SWEEP_FIGURES = {
     "infRew": "mean episode return ± std against the cut-off k, Leaky and SLeaky, with r_b and δ·r_b",
     "infStep": "mean episode length against k",
@@ -190,8 +190,9 @@ def _simulation(sources: list[Source], telemetry: list[Telemetry]) -> tuple[list
             continue
         try:
             from neuromorphic_coproc import load_image
+            from neuromorphic_coproc.image import IMAGE_METADATA_ENV
 
-            env = load_image(tel.image, None).description.get("metadata", {}).get("env")
+            env = load_image(tel.image, None).description.get("metadata", {}).get(IMAGE_METADATA_ENV)
             if env is None or env in done:
                 continue
             traces.append(simulate_image(tel.image, env))

@@ -7,10 +7,10 @@ Kinds (:class:`SourceKind`), each written by another command:
 * ``wheelchair-state`` — a ``--state-dir`` (the emulated flash): ``telemetry.jsonl`` (one record per RL step)
   and the slot images ``slot-*.img``;
 * ``sweep`` — an optimiser output folder (``RUN_DIR/spttq/``: ``sweep.csv``, ``choice.json``,
-  ``behaviour.json``, the PNGs of :mod:`dock.optimize_plots`);
+  ``behaviour.json``, the PNGs of :mod:`dock.spttq.plots`);
 * ``training-run`` — a run folder of ``neurehab train`` (``config.yaml`` with env, algo, seed, train; and
   ``metrics.csv``);
-* ``store`` — the dock's SQLite database (:class:`dock.store.Store`): devices, images, per-step telemetry.
+* ``store`` — the dock's SQLite database (:class:`dock.station.store.Store`): devices, images, per-step telemetry.
 
 A training-run folder that holds ``spttq/`` is also a sweep. A folder that is none of these but whose direct
 children are (the demo's ``--out``) stands for those children. Anything else is a :class:`SourceError`: one
@@ -33,9 +33,9 @@ from pathlib import Path
 from typing import Any
 
 from envs.config import ConfigError, read_yaml
+from rehab_link.flash_layout import SLOT_GLOB, TELEMETRY_LOG
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
-TELEMETRY_LOG = "telemetry.jsonl"
 SUMMARY_KEYS = ("image", "session", "tasks", "bus", "coprocessor")
 RUN_KEYS = ("env", "algo", "seed", "train")
 
@@ -138,7 +138,7 @@ def read_telemetry_log(path: Path) -> list[dict[str, Any]]:
 def _slot_images(state_dir: Path, label: str) -> dict[str, ImageFile]:
     """The intact slot images, by their SHA-256 (a torn slot is no usable image, so it is left out)."""
     out = {}
-    for p in sorted(state_dir.glob("slot-*.img")):
+    for p in sorted(state_dir.glob(SLOT_GLOB)):
         data = p.read_bytes()
         digest = image_digest(data)
         if digest is not None:
@@ -196,7 +196,7 @@ def _load_store(path: Path) -> Source:
         raise SourceError(f"{str(path)!r} is an SQLite file that cannot be read: {exc}") from None
     if not {"schema_version", "telemetry", "devices"} <= tables:
         raise SourceError(f"{str(path)!r} is an SQLite file but not a dock store (no devices/telemetry tables)")
-    from dock.store import Store, StoreError
+    from dock.station.store import Store, StoreError
 
     try:
         with Store(path, create=False) as store:
@@ -207,7 +207,7 @@ def _load_store(path: Path) -> Source:
 
 def store_source(store: Any, path: Path, label: str, *, device_id: str | None = None,
                  session: int | None = None) -> Source:
-    """A :class:`Source` of kind ``store`` read from an open :class:`dock.store.Store`: every device, or only
+    """A :class:`Source` of kind ``store`` read from an open :class:`dock.station.store.Store`: every device, or only
     ``device_id`` and, with ``session``, only that session's records (the dock's web view reports one session
     this way). Its images are those the store holds for the devices read."""
     devices = store.devices() if device_id is None else [d for d in [store.device(device_id)] if d is not None]
@@ -280,7 +280,7 @@ def _detect(path: Path) -> list[Source]:
         found.append(_load_sweep(path))
     elif (path / "spttq" / "sweep.csv").is_file():
         found.append(_load_sweep(path / "spttq"))
-    if (path / TELEMETRY_LOG).is_file() or any(path.glob("slot-*.img")):
+    if (path / TELEMETRY_LOG).is_file() or any(path.glob(SLOT_GLOB)):
         found.append(_load_state(path))
     return found
 

@@ -25,7 +25,7 @@ from dock.report.sources import store_source
 
 def session_report_html(store: Any, device_id: str, session: int) -> str:
     """The report of ``device_id``'s session ``session`` (HTML text) from the open
-    :class:`dock.store.Store` ``store``; ``OSError`` if the temporary folder fails."""
+    :class:`dock.station.store.Store` ``store``; ``OSError`` if the temporary folder fails."""
     path = Path(str(store.path))  # labelled as `neurehab report --from DB` labels a store; the sets add device, session
     src = store_source(store, path, f"store {path.name}", device_id=device_id, session=session)
     with tempfile.TemporaryDirectory(prefix="neurehab-view-") as tmp:

@@ -11,7 +11,7 @@ Routes (GET and HEAD only; anything else is 405)::
     /patients/<id>             that patient's progress report
 
 The report pages are built by the :class:`~dock.station.web.reports.Reports` the caller hands over (the
-station imports no report). Every page is built in a worker thread on its own :class:`dock.store.Store`
+station imports no report). Every page is built in a worker thread on its own :class:`dock.station.store.Store`
 connection (opened with ``create=False``; only read methods are called — a database of an older schema is
 migrated on opening, as by every dock command), so a page never blocks the event loop it shares with the
 link server (``neurehab dock serve --listen … --http …``), and a report that takes seconds holds one thread:
@@ -55,7 +55,7 @@ from dock.station.web.pages import (
     sessions_page,
 )
 from dock.station.web.reports import ReportCache, Reports
-from dock.store import Store, StoreError
+from dock.station.store import Store, StoreError
 
 LOG = logging.getLogger("neurehab.dock.web")
 #: reports and progress pages built at once (each replays records / draws figures for seconds)

@@ -1,4 +1,4 @@
-"""The dock view's pages, each built from an open :class:`dock.store.Store` with its read methods only.
+"""The dock view's pages, each built from an open :class:`dock.station.store.Store` with its read methods only.
 
 One function per route (``dock.station.web.app`` maps them); each returns the whole page's HTML or raises
 :class:`NotFound` for an id the store does not hold. Long lists are cut to their newest :data:`MAX_ROWS` with a
@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from dock.store import Device, FlashJob, JobState, SessionRow, Store, iso
+from dock.station.store import Device, FlashJob, JobState, SessionRow, Store, iso
 from dock.station.web.html import Links, Markup, esc, heading, page, para, span, table, with_nav
 from neuromorphic_coproc.keys import key_id_hex
 from rehab_link.messages import session_ordinal

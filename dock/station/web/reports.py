@@ -16,7 +16,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from dock.store import Store
+from dock.station.store import Store
 
 
 @dataclass(frozen=True)
