@@ -1,1 +1,1 @@
-"""The docking station's link side: the server, the store (SQLite or PostgreSQL), its schema and the `neurehab dock` commands; torch-free."""
+"""The docking station's link side: the server, the store (SQLite or PostgreSQL), its schema, the `neurehab dock` commands and the read-only web view (`web/`); torch-free."""
