@@ -130,18 +130,6 @@ def test_only_reads_are_allowed(served) -> None:
     assert served.get("/", method="HEAD")[0] == 200
 
 
-def test_a_page_needing_a_missing_part_says_so(served) -> None:
-    # without dock.report.patients importable (this test installs no stand-in), the progress pages are a 501
-    # page naming the missing module, never a traceback; the other pages are unaffected
-    if "dock.report.patients" in sys.modules or (ROOT / "dock" / "report" / "patients.py").exists():
-        pytest.skip("the progress report is installed")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(Store, "patients", lambda self: ["P-001"], raising=False)
-        status, _, body = served.get("/patients/P-001")
-    assert status == 501 and "dock.report.patients" in body
-    assert served.get("/")[0] == 200
-
-
 def test_nothing_is_written_to_the_store(data, fake_progress) -> None:
     def dump() -> list[str]:
         con = sqlite3.connect(f"file:{data.db}?mode=ro", uri=True)

@@ -15,14 +15,10 @@ The scratch folder is ``TMP/hour`` with the checkout's ``dock``, ``firmware_sim`
 (symlinks), as in the tutorial's ``mkdir -p hour && cd hour``; ``neurehab`` and ``python`` on ``PATH`` run this
 checkout with this interpreter. The tutorial's fixed ports are replaced by free ones.
 
-:data:`AFTER_MERGE`: steps (named by a ``<!-- tutorial-step: NAME -->`` comment before the block) that need a
-module this branch does not have yet; they run as soon as it is importable and are skipped, by name, until
-then.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import signal
@@ -41,8 +37,6 @@ COMMAND_TIMEOUT_S = 180
 READY_TIMEOUT_S = 60
 #: the tutorial's ports, each replaced by a free one
 PORTS = ("7420", "7421", "54701")
-#: step name → the module it needs (the patient-progress report: issue 26's other half, merged separately)
-AFTER_MERGE = {"patient-progress": "dock.report.patients"}
 
 _BLOCK = re.compile(r"(?:<!-- tutorial-step: (?P<name>[\w-]+) -->\s*\n)?```console\n(?P<body>.*?)```", re.S)
 
@@ -192,13 +186,8 @@ def test_the_tutorial_runs_as_written(tmp_path: Path) -> None:
     cwd, env = _workspace(tmp_path)
     ports = {p: _free_port() for p in PORTS}
     background: list[_Background] = []
-    skipped: list[str] = []
     try:
         for block in blocks:
-            need = AFTER_MERGE.get(block.name or "")
-            if need is not None and importlib.util.find_spec(need) is None:
-                skipped.append(block.name)
-                continue
             for cmd in block.commands:
                 text, excerpt = cmd.text, list(cmd.excerpt)
                 for old, new in ports.items():
@@ -222,4 +211,3 @@ def test_the_tutorial_runs_as_written(tmp_path: Path) -> None:
             _stop(bg)
     for bg in background:
         assert missing(bg.command.excerpt, bg.output()) == [], f"{bg.command.text!r} printed:\n{bg.output()[-3000:]}"
-    assert set(skipped) <= set(AFTER_MERGE)

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from dock.report.html import to_html
+from dock.report.patients import NoSessions, progress_document
 from dock.report.report import write_report
 from dock.report.sources import store_source
 
@@ -34,10 +35,6 @@ def session_report_html(store: Any, device_id: str, session: int) -> str:
 
 def progress_html(store: Any, *, patient: str | None = None, device: str | None = None) -> str | None:
     """The progress report of ``patient``'s or ``device``'s sessions (HTML text), or None when they have none."""
-    # Imported here: dock.report.patients (the progress report) is its own module, and the session reports
-    # must not need it; where it is missing the view says so on the progress pages alone (ImportError).
-    from dock.report.patients import NoSessions, progress_document
-
     try:
         return to_html(progress_document(store, patient=patient, device=device))
     except NoSessions:
