@@ -63,7 +63,7 @@ def record(session: str, seed: int = 0) -> dict[str, bytes]:
     from firmware_sim.bus_config import BusConfig
     from firmware_sim.config import WheelchairConfig, load_exercise
     from firmware_sim.summary import summarise
-    from firmware_sim.tasks.telemetry import LOG
+    from rehab_link.flash_layout import TELEMETRY_LOG
     from firmware_sim.wheelchair import Wheelchair
     from neuromorphic_coproc import load_public_key
 
@@ -81,7 +81,7 @@ def record(session: str, seed: int = 0) -> dict[str, bytes]:
             w = Wheelchair(cfg, image=image, trusted_keys=keys, seed=seed, bus=bus)
             w.run_session()
             summary = summarise(w)
-            telemetry = w.flash.read(LOG) or b""
+            telemetry = w.flash.read(TELEMETRY_LOG) or b""
             w.close()
             if suffix:
                 raw = log.read_bytes()

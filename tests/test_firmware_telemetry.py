@@ -13,8 +13,9 @@ from firmware_sim.config import WheelchairConfig, load_exercise
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.summary import summarise, text
 from firmware_sim.tasks import telemetry as telemetry_mod
-from firmware_sim.tasks.telemetry import ACK, LOG, SEQ, AckState, RLStepRecord, Telemetry
+from firmware_sim.tasks.telemetry import SEQ, AckState, RLStepRecord, Telemetry
 from firmware_sim.wheelchair import Wheelchair
+from rehab_link.flash_layout import TELEMETRY_ACK, TELEMETRY_LOG
 
 
 class PowerCut(Exception):
@@ -99,7 +100,7 @@ def boot_and_record(flash: Flash, n: int, ram: int = 10_000) -> Telemetry:
 
 def log_seqs(flash: Flash) -> list[int]:
     """Every complete line's seq, in order (a line that does not decode fails the test)."""
-    raw = flash.read(LOG) or b""
+    raw = flash.read(TELEMETRY_LOG) or b""
     assert raw == b"" or raw.endswith(b"\n"), raw[-40:]
     return [json.loads(line)["seq"] for line in raw.split(b"\n")[:-1]]
 
@@ -117,7 +118,7 @@ def test_the_acknowledged_seq_also_bounds_the_count() -> None:
     flash = RamFlash()
     tel = boot_and_record(flash, 6)
     tel.unsent()
-    assert tel.acknowledge(6) == 6 and flash.read(LOG) == b""  # everything acknowledged: the log emptied
+    assert tel.acknowledge(6) == 6 and flash.read(TELEMETRY_LOG) == b""  # everything acknowledged: the log emptied
     flash.delete(SEQ)  # the counter lost as well: the acknowledgement still remembers 6
     assert Telemetry(flash, 16).seq == 6
 
@@ -163,7 +164,7 @@ def test_the_crash_recovery_holds_at_every_change_of_many_boots() -> None:
 def test_a_torn_last_line_is_cut_at_boot_and_the_next_records_are_intact(tmp_path: Path) -> None:
     boot_and_record(DirectoryFlash(tmp_path), 4)
     torn = b'{"seq":5,"session":1,"t_us":50000,"repet'
-    with open(tmp_path / LOG, "ab") as fh:
+    with open(tmp_path / TELEMETRY_LOG, "ab") as fh:
         fh.write(torn)
     tel = boot_and_record(DirectoryFlash(tmp_path), 2)
     assert (tel.torn, tel.torn_bytes) == (1, len(torn))
@@ -175,7 +176,7 @@ def test_a_torn_last_line_is_cut_at_boot_and_the_next_records_are_intact(tmp_pat
 def test_a_tail_of_zeros_after_a_cut_is_cut_as_well() -> None:
     flash = RamFlash()
     boot_and_record(flash, 3)
-    flash.append(LOG, bytes(700))  # space allocated, data never written
+    flash.append(TELEMETRY_LOG, bytes(700))  # space allocated, data never written
     tel = boot_and_record(flash, 1)
     assert (tel.torn, tel.torn_bytes, tel.seq) == (1, 700, 4) and log_seqs(flash) == [1, 2, 3, 4]
 
@@ -183,13 +184,13 @@ def test_a_tail_of_zeros_after_a_cut_is_cut_as_well() -> None:
 def test_the_boot_reads_only_the_end_of_a_long_log(monkeypatch: pytest.MonkeyPatch) -> None:
     base = RamFlash()
     boot_and_record(base, 2000)
-    size = base.size(LOG)
+    size = base.size(TELEMETRY_LOG)
     probe = ProbeFlash(base)
     assert Telemetry(probe, 16).seq == 2000
-    assert probe.read_bytes[LOG] <= telemetry_mod.TAIL_CHUNK < size // 100
+    assert probe.read_bytes[TELEMETRY_LOG] <= telemetry_mod.TAIL_CHUNK < size // 100
     monkeypatch.setattr(telemetry_mod, "TAIL_CHUNK", 16)  # shorter than a line: the chunk doubles until one fits
     base.write(SEQ, b"0")
-    base.append(LOG, b'{"seq":2001,"ses')
+    base.append(TELEMETRY_LOG, b'{"seq":2001,"ses')
     tel = Telemetry(base, 16)
     assert (tel.seq, tel.torn, tel.torn_bytes) == (2000, 1, 16) and log_seqs(base)[-1] == 2000
 
@@ -198,7 +199,7 @@ def test_the_session_summary_reports_a_torn_line(tmp_path: Path) -> None:
     cfg = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
     with Wheelchair(cfg, flash=DirectoryFlash(tmp_path)) as w:
         w.run_session(seconds=0.3)
-    with open(tmp_path / LOG, "ab") as fh:
+    with open(tmp_path / TELEMETRY_LOG, "ab") as fh:
         fh.write(b'{"seq":99999,"sess')
     with Wheelchair(cfg, flash=DirectoryFlash(tmp_path)) as w:
         w.run_session(seconds=0.3)
@@ -228,9 +229,9 @@ def test_an_acknowledgement_reads_no_log_and_rewrites_only_its_small_state() -> 
     for records in (200, 2000):  # ten times the log, the same flash work per acknowledgement
         probe, erased = _ack_in_batches(records, 50)
         assert erased == [50] * (records // 50 - 1)
-        assert probe.reads[LOG] == 0 and probe.writes[LOG] == 0
-        assert probe.writes[ACK] == len(erased) and probe.reads[ACK] == len(erased)
-        assert probe.written_bytes[ACK] <= 60 * len(erased)
+        assert probe.reads[TELEMETRY_LOG] == 0 and probe.writes[TELEMETRY_LOG] == 0
+        assert probe.writes[TELEMETRY_ACK] == len(erased) and probe.reads[TELEMETRY_ACK] == len(erased)
+        assert probe.written_bytes[TELEMETRY_ACK] <= 60 * len(erased)
 
 
 def test_acknowledged_records_are_gone_after_a_restart_and_the_last_ack_empties_the_log() -> None:
@@ -239,14 +240,14 @@ def test_acknowledged_records_are_gone_after_a_restart_and_the_last_ack_empties_
     tel = Telemetry(base, 16)
     tel.unsent()
     assert tel.acknowledge(120) == 120 and tel.acknowledge(120) == 0 and tel.acknowledge(100) == 0
-    state = AckState.decode(base.read(ACK))
-    assert state.seq == 120 and 0 < state.offset < base.size(LOG)
+    state = AckState.decode(base.read(TELEMETRY_ACK))
+    assert state.seq == 120 and 0 < state.offset < base.size(TELEMETRY_LOG)
     probe = ProbeFlash(base)
     again = Telemetry(probe, 16)  # a restart: only the unacknowledged end of the log is read
     probe.reset_counts()
     assert [r["seq"] for r in again.unsent()] == list(range(121, 301))
-    assert probe.read_bytes[LOG] == base.size(LOG) - state.offset + 1
-    assert again.acknowledge(300) == 180 and base.read(LOG) == b"" and AckState.decode(base.read(ACK)).gen == 1
+    assert probe.read_bytes[TELEMETRY_LOG] == base.size(TELEMETRY_LOG) - state.offset + 1
+    assert again.acknowledge(300) == 180 and base.read(TELEMETRY_LOG) == b"" and AckState.decode(base.read(TELEMETRY_ACK)).gen == 1
     later = boot_and_record(base, 2)
     assert [r["seq"] for r in later.unsent()] == [301, 302]
 
@@ -261,7 +262,7 @@ def test_a_long_acknowledged_prefix_is_dropped_by_copying_the_rest(monkeypatch: 
     probe.reset_counts()
     for up_to in range(10, 61, 10):
         tel.acknowledge(up_to)
-    assert probe.writes[LOG] == 1  # once the acknowledged half outweighed the rest
+    assert probe.writes[TELEMETRY_LOG] == 1  # once the acknowledged half outweighed the rest
     first = log_seqs(base)[0]
     assert 10 < first <= 61 and log_seqs(base) == list(range(first, 101))  # the acknowledged head is gone
     assert [r["seq"] for r in Telemetry(base, 16).unsent()] == list(range(61, 101))
@@ -276,7 +277,7 @@ def test_an_index_of_a_changed_log_is_rebuilt() -> None:
     for i in range(5):  # the firmware flushes more after the link indexed the log
         firmware.record(step(i))
     firmware.flush()
-    assert link.acknowledge(25) == 25 and base.read(LOG) == b""
+    assert link.acknowledge(25) == 25 and base.read(TELEMETRY_LOG) == b""
     other = Telemetry(base, 16)
     other.unsent()
     boot_and_record(base, 4)  # seq 26–29
@@ -286,9 +287,9 @@ def test_an_index_of_a_changed_log_is_rebuilt() -> None:
 def test_an_offset_that_is_not_a_line_start_is_not_trusted() -> None:
     base = RamFlash()
     boot_and_record(base, 10)
-    base.write(ACK, AckState(seq=3, offset=5, gen=0).encode())  # inside the first line
+    base.write(TELEMETRY_ACK, AckState(seq=3, offset=5, gen=0).encode())  # inside the first line
     assert [r["seq"] for r in Telemetry(base, 16).unsent()] == list(range(4, 11))
-    base.write(ACK, b"not json")  # unreadable: nothing acknowledged, the dock drops what it has
+    base.write(TELEMETRY_ACK, b"not json")  # unreadable: nothing acknowledged, the dock drops what it has
     assert len(Telemetry(base, 16).unsent()) == 10
 
 
@@ -301,7 +302,7 @@ def test_a_power_cut_during_an_acknowledgement_loses_nothing_and_brings_nothing_
             boot_and_record(base, 60)
             tel = Telemetry(base, 16)
             tel.unsent()
-            assert tel.acknowledge(20) == 20 and AckState.decode(base.read(ACK)).offset > 0  # an offset only
+            assert tel.acknowledge(20) == 20 and AckState.decode(base.read(TELEMETRY_ACK)).offset > 0  # an offset only
             tel.flash = probe = ProbeFlash(base, cut_at=cut_at)
             try:
                 assert tel.acknowledge(last) == last - 20

@@ -39,7 +39,8 @@ from rehab_link import (
 from firmware_sim.bootloader import Bootloader, Pending, Slot
 from firmware_sim.flash import DirectoryFlash, Flash, RamFlash
 from firmware_sim.link import RX_META, DockClient, DockReport
-from firmware_sim.tasks.telemetry import Telemetry, session_ordinal
+from firmware_sim.tasks.telemetry import Telemetry
+from rehab_link.messages import session_ordinal
 from neuromorphic_coproc import ImageVersion, SigningKey, load_profile
 
 KEY, OTHER = SigningKey.generate(), SigningKey.generate()

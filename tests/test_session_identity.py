@@ -11,7 +11,8 @@ import pytest
 
 from dock.station.store import MIGRATIONS, SCHEMA_VERSION, TELEMETRY_FIELDS, Store
 from firmware_sim.flash import RamFlash
-from firmware_sim.tasks.telemetry import LOG, RLStepRecord, Telemetry
+from firmware_sim.tasks.telemetry import RLStepRecord, Telemetry
+from rehab_link.flash_layout import TELEMETRY_LOG
 from rehab_link.records import (
     SESSION_KIND,
     STEP_FIELDS,
@@ -199,9 +200,9 @@ def test_the_chair_appends_its_session_record_after_unchanged_step_records() -> 
     step = RLStepRecord(10, 1, 0, (0.5,), (1.0,), (1, 500), 0.1, 0.2, 3.0, 90.0, 7, 6, 0.5, 150)
     t.record(step)
     t.flush()
-    before = flash.read(LOG)
+    before = flash.read(TELEMETRY_LOG)
     seq = t.close_session({"exercise": "shoulder-flexion", "patient": "P-1", "actor": None})
-    after = flash.read(LOG)
+    after = flash.read(TELEMETRY_LOG)
     assert after.startswith(before) and seq == 2 and t.closed_seq == 2
     last = json.loads(after.splitlines()[-1])
     assert last == {"seq": 2, "session": t.session, "kind": "session", "exercise": "shoulder-flexion", "patient": "P-1"}

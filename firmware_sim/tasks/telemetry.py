@@ -60,13 +60,10 @@ from typing import Any
 
 from firmware_sim.flash import Flash
 from rehab_link.flash_layout import TELEMETRY_ACK, TELEMETRY_LOG
-from rehab_link.messages import new_session_id, session_ordinal  # noqa: F401 - session_ordinal: re-exported
+from rehab_link.messages import new_session_id
 from rehab_link.records import KIND_FIELD, SESSION_KIND, STEP_FIELDS, STEP_RECORD
 from rtos import YIELD, Charge
 
-LOG = TELEMETRY_LOG
-#: The acknowledgement state (module docstring).
-ACK = TELEMETRY_ACK
 #: Acknowledged bytes at the head of the log before a partly acknowledged log is rewritten without them.
 COMPACT_BYTES = 1 << 20
 #: Bytes read from the end of the log per step when the boot looks for its last complete line.
@@ -160,7 +157,7 @@ class Telemetry:
         self.skipped = 0
         self._index: _Index | None = None
         last = self._repair_tail()
-        self.seq = max(_counter(flash.read(SEQ)), last, AckState.decode(flash.read(ACK)).seq)
+        self.seq = max(_counter(flash.read(SEQ)), last, AckState.decode(flash.read(TELEMETRY_ACK)).seq)
         self.steps: list[RLStepRecord] = []  # this boot's records (for the session summary)
         self.session = 0  # opened by the first record of this boot (see record)
         self.closed_seq: int | None = None  # the session record's seq, once close_session wrote it
@@ -168,13 +165,13 @@ class Telemetry:
     def _repair_tail(self) -> int:
         """Cut a torn last line off the log; returns the highest ``seq`` in it (0 if none). Reads only the end
         of the log: :data:`TAIL_CHUNK` bytes, doubled until a complete record is found or the log is read."""
-        total = self.flash.size(LOG) or 0
+        total = self.flash.size(TELEMETRY_LOG) or 0
         want = TAIL_CHUNK
         cut: int | None = None  # where the last complete line ends
         last = 0
         while total:
             start = max(0, total - want)
-            tail = self.flash.read(LOG, start) or b""
+            tail = self.flash.read(TELEMETRY_LOG, start) or b""
             nl = tail.rfind(b"\n")
             if cut is None and (nl >= 0 or start == 0):
                 cut = start + nl + 1
@@ -186,7 +183,7 @@ class Telemetry:
                 break
             want *= 2
         if cut is not None and cut < total:
-            self.flash.truncate(LOG, cut)  # the next append starts on a fresh line
+            self.flash.truncate(TELEMETRY_LOG, cut)  # the next append starts on a fresh line
             self.torn, self.torn_bytes = 1, total - cut
         return last
 
@@ -226,29 +223,29 @@ class Telemetry:
             return 0
         lines = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in self.ram)
         self.flash.write(SEQ, str(self.seq).encode())  # before the records: a cut between skips numbers, never reuses
-        self.flash.append(LOG, lines.encode("utf-8"))
+        self.flash.append(TELEMETRY_LOG, lines.encode("utf-8"))
         self.ram.clear()
         self.flushed += n
         return n
 
     def _ack(self) -> AckState:
-        return AckState.decode(self.flash.read(ACK))
+        return AckState.decode(self.flash.read(TELEMETRY_ACK))
 
     def unsent(self) -> list[dict[str, Any]]:
         """Every record in flash not yet acknowledged, oldest first (reads the log from the acknowledged
         offset on, and indexes the records for :meth:`acknowledge`)."""
         ack = self._ack()
-        size = self.flash.size(LOG) or 0
+        size = self.flash.size(TELEMETRY_LOG) or 0
         offset = ack.offset if 0 < ack.offset <= size else 0
         raw = b""
         if offset:
-            raw = self.flash.read(LOG, offset - 1) or b""
+            raw = self.flash.read(TELEMETRY_LOG, offset - 1) or b""
             if raw[:1] == b"\n":  # the offset is at the start of a line, as written
                 raw = raw[1:]
             else:  # not a line start of this log: read it all (seq still filters)
                 offset = 0
         if not offset:
-            raw = self.flash.read(LOG) or b""
+            raw = self.flash.read(TELEMETRY_LOG) or b""
         out: list[dict[str, Any]] = []
         seqs: list[int] = []
         ends: list[int] = []
@@ -278,7 +275,7 @@ class Telemetry:
         ack = self._ack()
         if up_to_seq <= ack.seq:
             return 0
-        size = self.flash.size(LOG) or 0
+        size = self.flash.size(TELEMETRY_LOG) or 0
         idx = self._index
         if idx is None or (idx.gen, idx.size, idx.ack_seq) != (ack.gen, size, ack.seq):
             self.unsent()
@@ -293,18 +290,18 @@ class Telemetry:
             self._rewrite(AckState(seq, 0, ack.gen + 1), b"")
             self._index = _Index(ack.gen + 1, 0, seq, [], [])
         elif end >= COMPACT_BYTES and end >= size - end:  # a long acknowledged prefix: keep only the rest
-            rest = self.flash.read(LOG, end) or b""
+            rest = self.flash.read(TELEMETRY_LOG, end) or b""
             self._rewrite(AckState(seq, 0, ack.gen + 1), rest)
             self._index = _Index(ack.gen + 1, len(rest), seq, idx.seqs[i:], [e - end for e in idx.ends[i:]])
         else:
-            self.flash.write(ACK, AckState(seq, end, ack.gen).encode())
+            self.flash.write(TELEMETRY_ACK, AckState(seq, end, ack.gen).encode())
             idx.first, idx.ack_seq = i, seq
         return n
 
     def _rewrite(self, ack: AckState, log: bytes) -> None:
         """Replace the log: offset 0 first (safe over the old log too), then the new contents."""
-        self.flash.write(ACK, ack.encode())
-        self.flash.write(LOG, log)
+        self.flash.write(TELEMETRY_ACK, ack.encode())
+        self.flash.write(TELEMETRY_LOG, log)
 
     def task(self, flush_us: int, per_record_us: int) -> Iterator[Any]:
         """The periodic ``telemetry`` task's body: the flush's CPU time in sections of at most
