@@ -42,7 +42,7 @@ from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from envs.pace import PACE_TOLERANCE, PEAK_LIMIT, paced_episode  # noqa: E402
 from dock.train.config import EVAL_SEED  # noqa: E402
 from dock.train.config import VALIDATION_EPISODES  # noqa: E402
-from dock.train.run_folder import SELECTION_FILE  # noqa: E402
+from dock.train.layout import SELECTION_FILE  # noqa: E402
 
 
 def pace_episodes(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int) -> list[dict[str, float | bool]]:
@@ -81,7 +81,7 @@ def summarise(name: str, kind: str, eps: list[dict]) -> dict[str, Any]:
 def ours(run_dir: Path, episodes: int) -> dict[str, Any]:
     from dock.train.evaluation import evaluation_policy
     from dock.train.run_folder import actor_from_file, load_actor
-    from dock.train.run_folder import history_path
+    from dock.train.layout import history_path
 
     actor, meta, env = load_actor(run_dir)
     if envs.resolve_env_id(meta["env"]) != envs.DYNAMIC_ID:

@@ -91,9 +91,6 @@ def train_main(argv: list[str]) -> int:
 
 
 def evaluate_main(argv: list[str]) -> int:
-    # lazy: torch (the training stack) for this command only; keygen and coproc run stay torch-free
-    from dock.train.snn import NeuronKind
-
     ap = argparse.ArgumentParser(prog="neurehab evaluate", description="Evaluate a run's deterministic policy.")
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--episodes", type=positive_int, default=EVAL_EPISODES, help=f"default {EVAL_EPISODES}")

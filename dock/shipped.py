@@ -5,18 +5,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dock.train.layout import ACTOR_FILE
+
 ARTIFACTS = Path(__file__).with_name("artifacts")
 
 
 def shipped_runs() -> list[Path]:
     """Run folders shipped with the package (each has config.yaml and actor.safetensors)."""
-    return sorted(p for p in ARTIFACTS.iterdir() if (p / "actor.safetensors").is_file()) if ARTIFACTS.is_dir() else []
+    return sorted(p for p in ARTIFACTS.iterdir() if (p / ACTOR_FILE).is_file()) if ARTIFACTS.is_dir() else []
 
 
 def shipped_run(name: str) -> Path:
     """The shipped run folder ``name`` (e.g. ``kenv-hsac-s1``); a missing one is a clear error."""
     path = ARTIFACTS / name
-    if not (path / "actor.safetensors").is_file():
+    if not (path / ACTOR_FILE).is_file():
         names = ", ".join(p.name for p in shipped_runs()) or "none"
         raise FileNotFoundError(f"no shipped actor {name!r} in {ARTIFACTS} (shipped: {names})")
     return path

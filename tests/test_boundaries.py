@@ -68,3 +68,16 @@ def test_the_probe_sees_what_it_walks() -> None:
     result = _import_everything("dock")
     assert {"dock.train.sac", "dock.image.closed_loop", "dock.train.run_folder"} <= set(result["walked"])
     assert {"torch", "envs", "neuromorphic_coproc"} <= set(result["loaded"])
+
+
+def test_the_run_folder_layout_is_standard_library_only() -> None:
+    """``dock.train.layout`` names a run folder's files for readers that load no network (the report's source
+    finder, the shipped artefacts, benchmarks' tables): importing it loads nothing outside the standard library
+    and the dock's own packages — no torch."""
+    code = ("import json, sys; before = set(sys.modules); import dock.train.layout; "
+            "print(json.dumps(sorted({m.split('.')[0] for m in set(sys.modules) - before})))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    loaded = set(json.loads(proc.stdout.strip().splitlines()[-1]))
+    assert "dock" in loaded  # the import really happened
+    assert loaded - {"dock"} <= set(sys.stdlib_module_names), sorted(loaded - {"dock"} - set(sys.stdlib_module_names))

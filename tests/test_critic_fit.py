@@ -11,7 +11,7 @@ import torch
 
 from dock.train.checkpoint import load_checkpoint
 from dock.train.config import Algo, load_train_config
-from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE
+from dock.train.layout import ACTOR_FILE, CRITICS_FILE
 from dock.train.sac import Trainer
 from neurehab.cli import main as neurehab
 

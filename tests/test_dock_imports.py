@@ -136,3 +136,58 @@ def test_the_graph_is_not_vacuous() -> None:
     graph = _graph("dock")
     assert "dock.train.sac" in graph and graph["dock.train.sac"], "the reader found no import in dock/train/sac.py"
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+LAZY = "# lazy:"
+
+
+def _uncommented_lazy_imports(path: Path) -> list[str]:
+    """The imports inside functions of ``path`` that say nothing of why they are there: each must carry
+    ``# lazy: <why>`` on one of its lines or on the line just above it, or follow, with no other statement
+    between, an import that does (a block of lazy imports under one comment)."""
+    lines = path.read_text().splitlines()
+    wrong: list[str] = []
+
+    def commented(node: ast.stmt) -> bool:
+        own = lines[node.lineno - 1:node.end_lineno]
+        above = lines[node.lineno - 2] if node.lineno >= 2 else ""
+        return any(LAZY in line for line in own) or LAZY in above
+
+    def visit(body: list[ast.stmt], in_function: bool) -> None:
+        covered = False  # the previous statement was a commented import (or one of its block)
+        for node in body:
+            if isinstance(node, (ast.Import, ast.ImportFrom)) and in_function:
+                covered = covered or commented(node)
+                if not covered:
+                    wrong.append(f"{path.name}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+            else:
+                covered = False
+            inner = in_function or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+            for field in ("body", "orelse", "finalbody"):
+                if isinstance(getattr(node, field, None), list):
+                    visit(getattr(node, field), inner)
+            for handler in getattr(node, "handlers", []):
+                visit(handler.body, inner)
+            for case in getattr(node, "cases", []):
+                visit(case.body, inner)
+
+    visit(ast.parse("\n".join(lines), filename=str(path)).body, False)
+    return wrong
+
+
+def test_every_import_inside_a_function_says_why_it_is_lazy() -> None:
+    """Imports sit at the top of modules; the few left inside functions keep an optional extra (Ray, matplotlib,
+    aiohttp, …) or the training stack out of a command that must run without it, each saying so."""
+    wrong = [f"{f.parent.relative_to(ROOT)}/{w}" for f in sorted((ROOT / "dock").rglob("*.py"))
+             for w in _uncommented_lazy_imports(f)]
+    assert not wrong, "imports inside functions without a '# lazy: <why>' comment (move them to the top):\n" + \
+        "\n".join(wrong)
+
+
+def test_the_lazy_import_check_is_not_vacuous(tmp_path: Path) -> None:
+    sample = tmp_path / "sample.py"
+    sample.write_text("import os\n\n\ndef f():\n    import json\n    # lazy: why\n    import csv\n    import io\n"
+                      "    x = 1\n    import re\n    try:  # lazy: why\n        import sys\n    except ImportError:\n"
+                      "        import ast\n\n\nclass C:\n    def m(self):\n        import abc  # lazy: why\n")
+    found = [w.split(":")[1] for w in _uncommented_lazy_imports(sample)]
+    assert found == ["5", "10", "14"]

@@ -107,7 +107,8 @@ def test_a_finished_run_keeps_its_critics_and_a_fine_tune_continues_them(tmp_pat
     from dock.train.checkpoint import load_checkpoint
     from dock.train.config import Algo, load_train_config
     from dock.train.run_folder import actor_from_run
-    from dock.train.run_folder import CRITICS_FILE, critics_bytes
+    from dock.train.layout import CRITICS_FILE
+    from dock.train.run_folder import critics_bytes
     from dock.train.sac import Trainer
     from dock.finetune.training import train_candidate
 
@@ -149,7 +150,8 @@ def test_the_shipped_generic_actor_has_critics_that_fit_its_networks(tmp_path: P
     from dock.train.checkpoint import load_checkpoint
     from dock.train.config import Algo, load_train_config
     from dock.train.run_folder import actor_from_run
-    from dock.train.run_folder import CRITICS_FILE, read_run_config
+    from dock.train.layout import CRITICS_FILE
+    from dock.train.run_folder import read_run_config
     from dock.train.sac import Trainer
 
     rec = actor_from_run(SHIPPED_ACTOR)

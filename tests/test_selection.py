@@ -13,7 +13,7 @@ from safetensors.torch import load_file
 import envs
 from dock.cli import select_main, train_main
 from dock.train.config import EVAL_SEED
-from dock.train.run_folder import SELECTION_FILE, critics_history_path, history_path
+from dock.train.layout import SELECTION_FILE, critics_history_path, history_path
 from dock.train.selection import (
     VALIDATION_SEED,
     SelectionError,

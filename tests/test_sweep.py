@@ -287,7 +287,7 @@ def test_the_report_runs_the_pace_table_over_the_grids_denv_runs_only(monkeypatc
 
 
 def test_a_sweep_with_select_makes_the_best_kept_actor_the_runs_actor(tmp_path, capsys):
-    from dock.train.run_folder import SELECTION_FILE, history_path
+    from dock.train.layout import SELECTION_FILE, history_path
 
     out = tmp_path / "out"
     path = write_spec(tmp_path, sweep_text(out, extra="select: {enabled: true, every: 200, episodes: 1}\n"))

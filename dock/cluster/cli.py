@@ -96,7 +96,7 @@ def tune_main(argv: list[str]) -> int:
     try:
         spec = load_tune_spec(args.spec)
         require_ray(prog)
-        import ray.tune  # noqa: F401  (the extra brings it; a bare 'ray' install lacks it)
+        import ray.tune  # noqa: F401  # lazy: Ray is an optional extra; the extra brings ray.tune, a bare 'ray' lacks it
     except ConfigError as exc:
         return _error(prog, exc)
     except (RayMissing, ImportError) as exc:

@@ -36,8 +36,8 @@ from dock.spttq.optimise import OptimiseOptions, optimise
 from dock.train.checkpoint import CheckpointError
 from dock.train.config import EVAL_SEED, Algo, load_train_config
 from dock.train.evaluation import evaluate
-from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, EVAL_FILE, JOB_FILE, LOG_FILE, RUN_CONFIG, load_actor,
-                                   read_run_config)
+from dock.train.layout import ACTOR_FILE, CHECKPOINT_FILE, EVAL_FILE, JOB_FILE, LOG_FILE, RUN_CONFIG
+from dock.train.run_folder import load_actor, read_run_config
 from dock.train.sac import Trainer
 from dock.train.selection import select_actor
 from envs.config import ConfigError, to_dict

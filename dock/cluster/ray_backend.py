@@ -39,7 +39,7 @@ class RayMissing(ValueError):
 
 def require_ray(prog: str, local_hint: str | None = None):
     """The ``ray`` module, or :class:`RayMissing` with the one line a command prints (exit 2)."""
-    try:
+    try:  # lazy: Ray is an optional extra (pip install 'neurehab[cluster]'); --local runs without it
         import ray
     except ImportError:
         hint = f" (or {local_hint})" if local_hint else ""

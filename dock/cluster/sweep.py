@@ -25,7 +25,7 @@ from typing import Any
 
 from dock.cluster.executor import Executor, Need, Outcome, Task, run_jobs
 from dock.cluster.jobs import JobStatus, run_train_job
-from dock.train.run_folder import LOG_FILE
+from dock.train.layout import LOG_FILE
 from dock.cluster.spec import SweepSpec
 
 RESULTS_FILE = "sweep.json"

@@ -19,7 +19,7 @@ from dock.finetune.device import FinetuneError, summary_line
 from dock.finetune.training import FinetuneConfig, GateResult
 from dock.progress import Stages
 from dock.station.store import Store, StoreError
-from dock.train.run_folder import FINETUNE_FILE
+from dock.train.layout import FINETUNE_FILE
 from envs.config import ConfigError, seed_arg
 from envs.patients import load_patient
 

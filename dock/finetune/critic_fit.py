@@ -33,7 +33,8 @@ from typing import Any
 from dock.finetune.training import policy_action
 from dock.train.checkpoint import load_checkpoint
 from dock.train.config import Algo, load_train_config
-from dock.train.run_folder import ACTOR_FILE, CRITICS_FILE, last_alpha, read_run_config
+from dock.train.layout import ACTOR_FILE, CRITICS_FILE
+from dock.train.run_folder import last_alpha, read_run_config
 from dock.train.sac import Trainer
 
 

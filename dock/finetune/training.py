@@ -45,7 +45,7 @@ import yaml
 
 from dock.train.checkpoint import checkpoint_from_bytes
 from dock.train.config import Algo, load_train_config
-from dock.train.run_folder import PATIENT_FILE
+from dock.train.layout import PATIENT_FILE
 from dock.train.evaluation import evaluate
 from dock.train.sac import Trainer
 from envs import KINEMATIC_ID
@@ -204,7 +204,7 @@ def train_candidate(meta: dict[str, Any], weights: bytes, patient: PatientProfil
                     cfg: FinetuneConfig, seed: int, run_dir: Any, progress: bool = False, critics: bytes | None = None
                     ) -> tuple[Any, Any, dict[str, Any]]:
     """Train a candidate from the actor ``weights`` of run config ``meta`` in its env with ``patient`` (module
-    docstring): a fitted profile (written to the run's :data:`~dock.train.run_folder.PATIENT_FILE`) or a profile or population name
+    docstring): a fitted profile (written to the run's :data:`~dock.train.layout.PATIENT_FILE`) or a profile or population name
     (the control arm that continues the generic actor on its population). ``(trainer, starting actor, training
     summary)``. ``run_dir`` becomes a training run directory (``config.yaml`` with the fine-tune's settings and
     its patient, ``metrics.csv``, ``actor.safetensors``)."""

@@ -19,7 +19,7 @@ class AnimationUnavailable(RuntimeError):
 
 def write_gif(frames: list[np.ndarray], path: Path, title: str, caption: str) -> Figure:
     """Write ``frames`` (H × W × 3 uint8) as a looping GIF at ``path``."""
-    try:
+    try:  # lazy: Pillow is optional; without it the report says there is no animation
         from PIL import Image
     except ImportError:
         raise AnimationUnavailable("Pillow is not installed (pip install pillow), so no animation was drawn") from None

@@ -18,12 +18,17 @@ from pathlib import Path
 
 import numpy as np
 
+import envs
 from dock.report.animation import AnimationUnavailable, write_gif
-from dock.report.document import Absent, Paragraph, Section
+from dock.report.document import Absent, Figure, Paragraph, Section
 from dock.report.episode import Trace, simulate_image, simulate_run
 from dock.report.figures import new_figure, save
 from dock.report.sources import Source, SourceKind, Telemetry, finite
 from dock.report.spikes import sweep_table
+from dock.train.layout import ACTOR_FILE, METRICS_FILE
+from envs.replay import TERMINAL_TERMS
+from neuromorphic_coproc import CoprocError, load_image
+from neuromorphic_coproc.image import IMAGE_METADATA_ENV
 
 #: what each sweep PNG shows (dock.spttq.plots' docstring)
 SWEEP_FIGURES = {
@@ -105,8 +110,6 @@ def terminal_terms(info: dict[str, np.ndarray]) -> list[str]:
     """The reward terms ``r_*`` that only an episode's end pays: DENV's declared ones
     (:data:`envs.replay.TERMINAL_TERMS`) and any term that is zero on every step but the last (KENV's final
     bonus). Drawn on the per-step axis, one such payment of hundreds flattens every other term to a line."""
-    from envs.replay import TERMINAL_TERMS
-
     out = []
     for k, v in info.items():
         if not k.startswith("r_"):
@@ -155,7 +158,7 @@ def _run_line(r: Source) -> str:
     files = sorted(p.name for p in r.path.iterdir() if p.is_file())
     planned = (meta.get("train") or {}).get("total_steps") if isinstance(meta.get("train"), dict) else None
     return (f"{r.label} ({meta.get('algo')} on {meta.get('env')}, seed {meta.get('seed')}"
-            + (f", {planned} steps planned" if planned is not None else "") + f"): metrics.csv has no finished "
+            + (f", {planned} steps planned" if planned is not None else "") + f"): {METRICS_FILE} has no finished "
             f"episode yet, so there is no training curve to draw; the folder holds {', '.join(files)}")
 
 
@@ -175,13 +178,11 @@ def _training_figure(runs: list[Source], out: Path) -> object:
     axes[1].set_xlabel("environment steps")
     axes[1].set_ylabel("critic loss")
     axes[1].set_yscale("log")
-    return save(fig, out, "training", "Training curves", "Per finished episode, from each run's metrics.csv.")
+    return save(fig, out, "training", "Training curves", f"Per finished episode, from each run's {METRICS_FILE}.")
 
 
 def _simulation(sources: list[Source], telemetry: list[Telemetry]) -> tuple[list[Trace], list[str]]:
     """One simulated exercise per env: from an image the wheelchair ran, else from a training run's actor."""
-    from neuromorphic_coproc import CoprocError
-
     traces: list[Trace] = []
     notes: list[str] = []
     done: set[str] = set()
@@ -189,9 +190,6 @@ def _simulation(sources: list[Source], telemetry: list[Telemetry]) -> tuple[list
         if tel.image is None:
             continue
         try:
-            from neuromorphic_coproc import load_image
-            from neuromorphic_coproc.image import IMAGE_METADATA_ENV
-
             env = load_image(tel.image, None).description.get("metadata", {}).get(IMAGE_METADATA_ENV)
             if env is None or env in done:
                 continue
@@ -200,10 +198,8 @@ def _simulation(sources: list[Source], telemetry: list[Telemetry]) -> tuple[list
         except (CoprocError, ValueError) as exc:
             notes.append(f"the image of {tel.label} cannot run in simulation: {exc}")
     for r in sources:
-        if r.kind is not SourceKind.TRAINING_RUN or not (r.path / "actor.safetensors").is_file():
+        if r.kind is not SourceKind.TRAINING_RUN or not (r.path / ACTOR_FILE).is_file():
             continue
-        import envs
-
         try:
             env_id = envs.resolve_env_id(str(r.data["meta"]["env"]))
         except (KeyError, ValueError) as exc:
@@ -269,7 +265,5 @@ def behaviour_section(sources: list[Source], telemetry: list[Telemetry], out: Pa
         for png in s.data["pngs"]:
             dst = out / f"sweep{k + 1}-{png.name}"
             shutil.copyfile(png, dst)
-            from dock.report.document import Figure
-
             opt.add(Figure(dst, f"{s.label}: {png.stem}", SWEEP_FIGURES.get(png.stem, "")))
     return sec

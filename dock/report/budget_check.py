@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from dock.report.document import fmt
 from dock.spttq.budget import Budget, Limit, Metric, Statistic
 from dock.report.sources import Source, SourceKind, Telemetry, finite
 
@@ -39,8 +40,6 @@ BUS_LOAD_UNIT = "% of the bit rate"
 
 def shown(metric: Metric, value: float) -> str:
     """A measured or budgeted figure as the report prints it, in :func:`shown_unit`."""
-    from dock.report.document import fmt
-
     return f"{100 * value:.2f}" if metric is Metric.BUS_LOAD else fmt(value)
 
 

@@ -14,12 +14,19 @@ import argparse
 import sys
 from pathlib import Path
 
-from dock.report.sources import ACCEPTED
+from dock.progress import Stages
+from dock.report.budget_check import shown, shown_unit
+from dock.report.figures import FiguresUnavailable
+from dock.report.patients import STAGES as PROGRESS_STAGES, NoSessions, write_progress
+from dock.report.report import STAGES as REPORT_STAGES, write_report
+from dock.report.sources import ACCEPTED, SourceError
+from dock.spttq.budget import BudgetError
+from dock.station.store import Store, StoreError
+from rehab_link.messages import DEVICE_ID
+from rehab_link.records import RecordError, check_patient_id
 
 
 def _patient(text: str) -> str:
-    from rehab_link.records import RecordError, check_patient_id
-
     try:
         return check_patient_id(text, "--patient")
     except RecordError as exc:
@@ -27,8 +34,6 @@ def _patient(text: str) -> str:
 
 
 def _device(text: str) -> str:
-    from rehab_link.messages import DEVICE_ID
-
     if not DEVICE_ID.match(text):
         raise argparse.ArgumentTypeError(f"--device {text!r} is not a device id (1-64 of A-Z a-z 0-9 _ . -)")
     return text
@@ -53,13 +58,6 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     """Entry point of ``neurehab report``."""
-    from dock.spttq.budget import BudgetError
-    from dock.report.budget_check import shown, shown_unit
-    from dock.report.figures import FiguresUnavailable
-    from dock.progress import Stages
-    from dock.report.report import STAGES, write_report
-    from dock.report.sources import SourceError
-
     prog = "neurehab report"
     parser = _parser()
     ns = parser.parse_args(argv)
@@ -75,7 +73,7 @@ def main(argv: list[str]) -> int:
     if ns.patient is not None or ns.device is not None:
         parser.error("--patient and --device go with --db (the dock's store)")
     try:
-        result = write_report(ns.sources, ns.out, ns.budget, on_stage=Stages(prog, STAGES, enabled=not ns.quiet))
+        result = write_report(ns.sources, ns.out, ns.budget, on_stage=Stages(prog, REPORT_STAGES, enabled=not ns.quiet))
     except (SourceError, BudgetError, FiguresUnavailable) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -102,15 +100,10 @@ def main(argv: list[str]) -> int:
 
 
 def _progress(prog: str, ns: argparse.Namespace) -> int:
-    from dock.progress import Stages
-    from dock.report.figures import FiguresUnavailable
-    from dock.report.patients import STAGES, NoSessions, write_progress
-    from dock.station.store import Store, StoreError
-
     try:
         with Store(ns.db, create=False) as store:
             result = write_progress(store, ns.out, patient=ns.patient, device=ns.device,
-                                    on_stage=Stages(prog, STAGES, enabled=not ns.quiet))
+                                    on_stage=Stages(prog, PROGRESS_STAGES, enabled=not ns.quiet))
     except (NoSessions, StoreError, FiguresUnavailable) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2

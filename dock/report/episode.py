@@ -23,6 +23,9 @@ import gymnasium as gym
 import numpy as np
 
 import envs
+from dock.image.closed_loop import run_image_closed_loop
+from envs.episode import run_episode
+from neuromorphic_coproc.image import verify_image
 
 #: frames kept for the animation of one repetition
 ANIMATION_FRAMES = 60
@@ -97,9 +100,6 @@ def _env(env_id: str) -> tuple[_Recorder, gym.Env]:
 
 def simulate_image(image: bytes, env: str, seed: int = 0) -> Trace:
     """One episode of the image on the emulated coprocessor in ``env`` (``kenv``, ``denv`` or an id)."""
-    from dock.image.closed_loop import run_image_closed_loop
-    from neuromorphic_coproc.image import verify_image
-
     env_id = envs.resolve_env_id(env)
     _, _, own_key = verify_image(image, None)  # the report inspects; the wheelchair already checked trust
     rec, _ = _env(env_id)
@@ -112,9 +112,9 @@ def simulate_image(image: bytes, env: str, seed: int = 0) -> Trace:
 
 def simulate_run(run_dir: Path, seed: int = 0) -> Trace:
     """One deterministic episode of a training run's actor (Leaky, all T time steps, as evaluated)."""
+    # lazy: torch, only when a training run's actor is simulated; a report of wheelchair files stays torch-free
     from dock.train.evaluation import DeterministicPolicy
     from dock.train.run_folder import load_actor
-    from envs.episode import run_episode
 
     actor, meta, env0 = load_actor(Path(run_dir))
     env0.close()

@@ -10,6 +10,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dock.report.document import Figure
 
 DPI = 100
@@ -23,7 +25,7 @@ class FiguresUnavailable(RuntimeError):
 
 def new_figure(nrows: int = 1, ncols: int = 1, width: float = 6.4, height: float = 3.6) -> tuple[Any, list[Any]]:
     """A figure of ``nrows × ncols`` axes (``width``/``height`` per axes, inches) and its axes, row-major."""
-    try:
+    try:  # lazy: matplotlib is an optional extra ('plots'); without it the report says so
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure as MplFigure
     except ImportError:
@@ -51,8 +53,6 @@ def distribution(ax: Any, values: Sequence[float], label: str, limits: dict[str,
     drawn but named in the legend as off the axis, with its value. A few integer values (time steps) get one
     bar each (within :data:`DISCRETE_SPAN` of each other), 0.8 wide and centred on its value, whatever the gaps
     between the values; integers spread wider (response times in µs) are a histogram like any measurement."""
-    import numpy as np
-
     v = np.asarray(values, float)
     uniq, counts = np.unique(v, return_counts=True)
     integers = (len(uniq) <= 20 and bool(np.all(uniq == np.round(uniq)))

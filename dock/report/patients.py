@@ -28,8 +28,11 @@ where it lacks the figure, and an Absent paragraph says which.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
+import tempfile
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -319,7 +322,7 @@ def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], o
 
 
 def _colours(n: int) -> list[Any]:
-    from matplotlib import colormaps
+    from matplotlib import colormaps  # lazy: matplotlib is an optional extra; new_figure has checked for it
 
     cmap = colormaps["viridis"]
     return [cmap(0.1 + 0.8 * i / max(1, n - 1)) for i in range(n)]
@@ -396,10 +399,6 @@ def progress_document(store: Store, *, patient: str | None = None, device: str |
 
 
 def _scratch(patient: str | None, device: str | None) -> Path:
-    import hashlib
-    import os
-    import tempfile
-
     key = hashlib.sha256(f"{patient}\0{device}".encode()).hexdigest()[:16]  # ids are [A-Za-z0-9_.-]: still no path
     return Path(tempfile.gettempdir()) / f"neurehab-progress-{os.getuid() if hasattr(os, 'getuid') else 0}" / key
 

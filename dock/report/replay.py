@@ -15,6 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from neuromorphic_coproc import CoprocError, load_image, load_profile
+from neuromorphic_coproc.emulator import Emulator
+
 #: the chip profile the wheelchair prices inferences with (``firmware_sim.wheelchair.DEFAULT_PROFILE``)
 WHEELCHAIR_PROFILE = "loihi"
 
@@ -32,9 +35,6 @@ def replay(records: list[dict[str, Any]], image: bytes | None, profile: str = WH
     """Replay ``records`` (telemetry, in order) on ``image``; see the module docstring."""
     if image is None:
         return Replay(None, None, "the input holds no image file for these records, so they cannot be replayed")
-    from neuromorphic_coproc import CoprocError, load_image, load_profile
-    from neuromorphic_coproc.emulator import Emulator
-
     try:
         loaded = load_image(image, None)  # integrity and signature by the image's own key: inspection only
         emu = Emulator(loaded.network, load_profile(profile))

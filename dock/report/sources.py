@@ -21,10 +21,9 @@ The dock never imports the firmware (ARCHITECTURE.md): the wheelchair's files ar
 
 from __future__ import annotations
 
-import hashlib
-
 import csv
 import enum
+import hashlib
 import json
 import math
 import sqlite3
@@ -32,13 +31,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dock.station.store import Store, StoreError
+from dock.train.layout import (BEHAVIOUR_FILE, CHOICE_FILE, METRICS_FILE, REQUIRED_KEYS, RUN_CONFIG, SPTTQ_DIR,
+                               SWEEP_FILE)
 from envs.config import ConfigError, read_yaml
+from neuromorphic_coproc import CoprocError
+from neuromorphic_coproc.image import verify_image
 from rehab_link.flash_layout import SLOT_GLOB, TELEMETRY_LOG
 from rehab_link.records import is_session_record
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
 SUMMARY_KEYS = ("image", "session", "tasks", "bus", "coprocessor")
-RUN_KEYS = ("env", "algo", "seed", "train")
 
 
 class SourceError(ValueError):
@@ -53,8 +56,8 @@ class SourceKind(enum.Enum):
     STORE = "store"
 
 
-ACCEPTED = ("a wheelchair --summary JSON, a wheelchair --state-dir, an optimiser folder (RUN_DIR/spttq), "
-            "a training run folder (config.yaml + metrics.csv), a dock store (SQLite), or a folder of these")
+ACCEPTED = (f"a wheelchair --summary JSON, a wheelchair --state-dir, an optimiser folder (RUN_DIR/{SPTTQ_DIR}), "
+            f"a training run folder ({RUN_CONFIG} + {METRICS_FILE}), a dock store (SQLite), or a folder of these")
 
 
 @dataclass
@@ -85,9 +88,6 @@ def image_digest(data: bytes) -> str | None:
     """The image's identity — the SHA-256 of the whole file (hex), as the wheelchair's summary, the store and
     ``dock flash`` all name it (:attr:`neuromorphic_coproc.LoadedImage.sha256`) — or None when ``data`` is no
     intact image."""
-    from neuromorphic_coproc import CoprocError
-    from neuromorphic_coproc.image import verify_image
-
     try:
         verify_image(data, None)
     except (CoprocError, ValueError):
@@ -156,17 +156,17 @@ def _load_state(path: Path) -> Source:
 
 
 def _load_sweep(path: Path) -> Source:
-    with (path / "sweep.csv").open(newline="", encoding="utf-8") as fh:
+    with (path / SWEEP_FILE).open(newline="", encoding="utf-8") as fh:
         rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(fh)]
     data: dict[str, Any] = {"rows": rows, "pngs": sorted(path.glob("*.png"))}
-    for name in ("choice", "behaviour"):
-        p = path / f"{name}.json"
+    for name, file in (("choice", CHOICE_FILE), ("behaviour", BEHAVIOUR_FILE)):
+        p = path / file
         if p.is_file():
             try:
                 data[name] = json.loads(p.read_text(encoding="utf-8"))
             except ValueError as exc:
                 raise SourceError(f"{str(p)!r} is not valid JSON ({exc}); rerun 'neurehab optimize'") from None
-    label = f"sweep {path.parent.name}/{path.name}" if path.name == "spttq" else f"sweep {path.name}"
+    label = f"sweep {path.parent.name}/{path.name}" if path.name == SPTTQ_DIR else f"sweep {path.name}"
     return Source(SourceKind.SWEEP, path, label, data)
 
 
@@ -181,7 +181,7 @@ def _num(v: str | None) -> Any:
 
 
 def _load_run(path: Path, meta: dict[str, Any]) -> Source:
-    with (path / "metrics.csv").open(newline="", encoding="utf-8") as fh:
+    with (path / METRICS_FILE).open(newline="", encoding="utf-8") as fh:
         rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(fh)]
     return Source(SourceKind.TRAINING_RUN, path, f"run {path.name}", {"meta": meta, "metrics": rows})
 
@@ -198,8 +198,6 @@ def _load_store(path: Path) -> Source:
         raise SourceError(f"{str(path)!r} is an SQLite file that cannot be read: {exc}") from None
     if not {"schema_version", "telemetry", "devices"} <= tables:
         raise SourceError(f"{str(path)!r} is an SQLite file but not a dock store (no devices/telemetry tables)")
-    from dock.station.store import Store, StoreError
-
     try:
         with Store(path, create=False) as store:
             return store_source(store, path, f"store {path.name}")
@@ -271,17 +269,17 @@ def _detect(path: Path) -> list[Source]:
     if not path.is_dir():
         return []
     found: list[Source] = []
-    if (path / "config.yaml").is_file() and (path / "metrics.csv").is_file():
+    if (path / RUN_CONFIG).is_file() and (path / METRICS_FILE).is_file():
         try:
-            meta = read_yaml(path / "config.yaml")
+            meta = read_yaml(path / RUN_CONFIG)
         except ConfigError:
             meta = None
-        if isinstance(meta, dict) and all(k in meta for k in RUN_KEYS):
+        if isinstance(meta, dict) and all(k in meta for k in REQUIRED_KEYS):
             found.append(_load_run(path, meta))
-    if (path / "sweep.csv").is_file():
+    if (path / SWEEP_FILE).is_file():
         found.append(_load_sweep(path))
-    elif (path / "spttq" / "sweep.csv").is_file():
-        found.append(_load_sweep(path / "spttq"))
+    elif (path / SPTTQ_DIR / SWEEP_FILE).is_file():
+        found.append(_load_sweep(path / SPTTQ_DIR))
     if (path / TELEMETRY_LOG).is_file() or any(path.glob(SLOT_GLOB)):
         found.append(_load_state(path))
     return found

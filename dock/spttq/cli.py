@@ -23,7 +23,7 @@ from dock.spttq.rules import DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_
 from dock.spttq.sweep import DEFAULT_EPISODES, DEFAULT_STABLE_EPS, Backend, OptimizeError
 from dock.train.checkpoint import CheckpointError
 from dock.train.config import EVAL_SEED
-from dock.train.run_folder import BEHAVIOUR_FILE, CHOICE_FILE, SWEEP_FILE
+from dock.train.layout import BEHAVIOUR_FILE, CHOICE_FILE, SWEEP_FILE
 from envs.config import ConfigError, seed_arg
 from neuromorphic_coproc.errors import CoprocError
 

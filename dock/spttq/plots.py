@@ -40,7 +40,7 @@ class PlotsUnavailable(RuntimeError):
 
 
 def _figure(ncols: int = 1, width: float = 6.4, height: float = 4.0):
-    try:
+    try:  # lazy: matplotlib is an optional extra ('plots'); without it the sweep writes its CSV and JSON only
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError:

@@ -129,7 +129,7 @@ class PostgresBackend:
 
     def __init__(self, url: str, durable: bool) -> None:
         self.label = redact(url)
-        try:
+        try:  # lazy: psycopg is an optional extra ('postgres'); SQLite needs none
             import psycopg
         except ImportError:
             raise BackendError(f"--db {self.label} needs psycopg 3, which is not installed: "

@@ -41,11 +41,16 @@ from pathlib import Path
 from typing import Any
 
 from dock.station.flash import queue_image
+from dock.station.server import DockServer, ServerConfig
 from dock.station.store import TELEMETRY_FIELDS, JobState, Store, StoreError
-from rehab_link import IDENTITY_BLOB, Identity, IdentityError, new_secret, parse_hostport
+from dock.station.web.exposure import check_exposure, view_url
+from dock.station.web.reports import Reports
+from rehab_link import IDENTITY_BLOB, MAX_IMAGE, Identity, IdentityError, Timeouts, new_secret, parse_hostport
 from rehab_link.provision import TRUSTED_KEYS_BLOB, merge_trusted_keys
+from neuromorphic_coproc import CoprocError, ImageError, load_image
+from neuromorphic_coproc.files import read_regular_file
 from neuromorphic_coproc.image import IMAGE_METADATA_ENV
-from neuromorphic_coproc.keys import key_id_hex
+from neuromorphic_coproc.keys import key_id_hex, parse_public_key
 from rehab_link.messages import session_ordinal
 from rehab_link.records import RecordError, check_patient_id
 from dock.cli_args import db_arg as _db_arg, device_id as _device_id, positive_int as _positive, seconds as _seconds
@@ -79,9 +84,6 @@ def _print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
 
 # ------------------------------------------------------------------------------------------------ serve
 def serve_main(argv: list[str]) -> int:
-    from dock.station.server import ServerConfig
-    from rehab_link import Timeouts
-
     prog = "neurehab dock serve"
     ap = argparse.ArgumentParser(prog=prog, description="Serve wheelchair dockings: authenticate, store telemetry, flash queued images.")
     _db_arg(ap)
@@ -133,8 +135,6 @@ def serve_main(argv: list[str]) -> int:
 
 def _http_address(text: str, token: str | None) -> tuple[str, int]:
     """``--http HOST:PORT``, checked against the view's exposure rules (ValueError: one line)."""
-    from dock.station.web.exposure import check_exposure
-
     host, port = parse_hostport(text)
     check_exposure(host, token)
     return host, port
@@ -143,8 +143,6 @@ def _http_address(text: str, token: str | None) -> tuple[str, int]:
 async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, db: str,
                  view: tuple[str, int] | None = None, token: str | None = None, db_arg: str = "") -> int:
     """Run the link server (``config``; None: not) and the web view (``view``; None: not) in this event loop."""
-    from dock.station.server import DockServer
-
     server = DockServer(store, config) if config is not None else None
     web = None
     try:
@@ -154,13 +152,13 @@ async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, d
             except OSError as exc:
                 return _fail(prog, f"cannot listen on {config.host}:{config.port}: {exc.strerror or exc}; choose another --listen")
         if view is not None:
-            try:
+            try:  # lazy: aiohttp is an optional extra ('web'), needed only with --http
                 from dock.station.web.app import WebView, make_app
             except ImportError as exc:  # aiohttp: the 'web' extra
                 return _fail(prog, f"--http needs aiohttp, which is not installed ({exc}): pip install 'neurehab[web]'")
             # the command wires the view to the report code (the station's library imports no report)
+            # lazy: the report loads gymnasium; the station is gymnasium-free unless it serves report pages
             from dock.report.web_pages import progress_html, session_report_html
-            from dock.station.web.reports import Reports
 
             web = WebView(make_app(db_arg or db, reports=Reports(session_report_html, progress_html), token=token))
             try:
@@ -176,8 +174,6 @@ async def _serve(prog: str, store: Store, config: Any, exit_after: int | None, d
         if server is not None:
             print(f"{prog}: listening on {host}:{port} (database {db})", flush=True)
         if web is not None:
-            from dock.station.web.exposure import view_url
-
             print(f"dock view: {view_url(vhost, vport)}" + (" (every request needs the --http-token)" if token else ""),
                   flush=True)
         waiters = [asyncio.create_task(stop.wait())]
@@ -219,14 +215,10 @@ def add_device_main(argv: list[str]) -> int:
                     help="the public key of the dock that signs this wheelchair's images (repeatable): provisioned into "
                          f"its --state-dir ({TRUSTED_KEYS_BLOB}, added to any there) and what 'dock flash' checks by")
     ns = ap.parse_args(argv)
-    from envs.config import ConfigError, read_user_file
-    from neuromorphic_coproc import CoprocError
-    from neuromorphic_coproc.keys import parse_public_key
-
     target = ns.identity_out if ns.identity_out is not None else ns.state_dir / IDENTITY_BLOB
     keys_blob = ns.state_dir / TRUSTED_KEYS_BLOB if ns.state_dir is not None else None
     try:
-        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        keys = [parse_public_key(read_regular_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
         if keys and keys_blob is None:
             raise UsageError("--trusted-key provisions keys into the wheelchair's --state-dir; give --state-dir")
         if target.exists() and not ns.force:
@@ -235,7 +227,7 @@ def add_device_main(argv: list[str]) -> int:
         identity = Identity(ns.id, new_secret())
         keys_text = None
         if keys_blob is not None and keys:  # added to any keys already provisioned there, never replacing them
-            old = read_user_file(keys_blob, "trusted keys", 1 << 20) if keys_blob.exists() else None
+            old = read_regular_file(keys_blob, "trusted keys", 1 << 20) if keys_blob.exists() else None
             keys_text = merge_trusted_keys(old, keys, str(keys_blob))
         with Store(ns.db) as store:
             store.add_device(ns.id, identity.secret, ns.label, keys, patient=ns.patient_id)
@@ -246,7 +238,7 @@ def add_device_main(argv: list[str]) -> int:
             except OSError:
                 store.remove_device(ns.id)  # no half-provisioned device
                 raise
-    except (UsageError, StoreError, IdentityError, ConfigError, CoprocError) as exc:
+    except (UsageError, StoreError, IdentityError, CoprocError) as exc:
         return _fail(prog, exc)
     except OSError as exc:
         return _fail(prog, f"cannot write {str(target)!r}: {exc.strerror or exc}")
@@ -347,7 +339,7 @@ def export_telemetry_main(argv: list[str]) -> int:
     try:
         if ns.format == "parquet":
             try:
-                import pyarrow  # noqa: F401
+                import pyarrow  # noqa: F401  # lazy: pyarrow is optional (only --format parquet)
             except ImportError:
                 raise UsageError("--format parquet needs pyarrow, which is not installed: pip install pyarrow, or use --format csv") from None
             if ns.out is None:
@@ -383,7 +375,8 @@ def _write_csv(rows: Any, out: Path | None) -> int:
             fh.close()
 
 
-def _write_parquet(rows: Any, out: Path) -> int:  # pyarrow: the 'parquet' extra
+def _write_parquet(rows: Any, out: Path) -> int:
+    # lazy: pyarrow is optional (only --format parquet), checked by the command before this runs
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -395,11 +388,7 @@ def _write_parquet(rows: Any, out: Path) -> int:  # pyarrow: the 'parquet' extra
 
 # ------------------------------------------------------------------------------------------------ flash
 def flash_main(argv: list[str]) -> int:
-    from envs.config import ConfigError, read_user_file
-    from neuromorphic_coproc import CoprocError, ImageError, load_image
-    from envs import DYNAMIC_ID, KINEMATIC_ID
-    from neuromorphic_coproc.keys import parse_public_key
-    from rehab_link import MAX_IMAGE
+    from envs import DYNAMIC_ID, KINEMATIC_ID  # lazy: envs loads gymnasium; the station's other commands stay free of it
 
     WHEELCHAIR_ENVS = (KINEMATIC_ID, DYNAMIC_ID)
 
@@ -418,8 +407,8 @@ def flash_main(argv: list[str]) -> int:
                     "exported from: its actor is stored with the image, so 'neurehab dock finetune' can continue it")
     ns = ap.parse_args(argv)
     try:
-        data = read_user_file(ns.image, "image", MAX_IMAGE)
-        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        data = read_regular_file(ns.image, "image", MAX_IMAGE)
+        keys = [parse_public_key(read_regular_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
         with Store(ns.db, create=False) as store:
             if not store.has_device(ns.device):
                 raise StoreError(f"unknown device {ns.device!r}; add it with 'neurehab dock add-device --id {ns.device}'")
@@ -427,7 +416,7 @@ def flash_main(argv: list[str]) -> int:
         if not keys:  # a trust decision is required: never "any signer"
             raise UsageError(f"no trusted key for {ns.device!r}: pass --trusted-key KEY.pub (the key the wheelchair "
                              "trusts), or provision it with 'neurehab dock add-device --trusted-key'")
-    except (ConfigError, CoprocError, StoreError, UsageError) as exc:
+    except (CoprocError, StoreError, UsageError) as exc:
         return _fail(prog, exc)
     try:
         image = load_image(data, keys)
@@ -438,7 +427,7 @@ def flash_main(argv: list[str]) -> int:
         return _fail(prog, f"image {str(ns.image)!r} refused: it was exported for env {env!r}; a wheelchair runs "
                            f"{' or '.join(WHEELCHAIR_ENVS)} actors", 1)
     if ns.report is not None:
-        from dock.report.gate import GateError, refusal
+        from dock.report.gate import GateError, refusal  # lazy: the report loads gymnasium (only --report)
         try:
             why = refusal(ns.report, image.sha256.hex())
         except GateError as exc:

@@ -44,9 +44,9 @@ from dock.train.checkpoint import (CRITIC_MODULES, CRITIC_SCALARS, flatten_optim
 from dock.train.config import Algo, TrainConfig, load_train_config
 from dock.train.mixed_precision import native_bf16_matmul, recast_after_step
 from dock.train.networks import TwinQ, TwinSpikingQ
-from dock.train.run_folder import (ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, METRICS_FILE, RUN_CONFIG,
-                                   critics_history_path, history_path, make_actor, make_env, read_run_config,
-                                   spiking_params)
+from dock.train.layout import (ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, METRICS_FILE, RUN_CONFIG,
+                               critics_history_path, history_path)
+from dock.train.run_folder import make_actor, make_env, read_run_config, spiking_params
 from dock.train.snn import track_spike_weights
 from envs.config import to_dict
 
@@ -550,7 +550,7 @@ def _truncate_metrics(path: Path, rows: int) -> None:
 
 
 def _tensorboard(run_dir: Path, step: int):
-    try:
+    try:  # lazy: tensorboard is an optional extra ('tensorboard'); training runs without it
         from torch.utils.tensorboard import SummaryWriter
     except Exception:  # tensorboard is optional (the 'tensorboard' extra)
         return None

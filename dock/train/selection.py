@@ -33,8 +33,8 @@ import numpy as np
 
 from dock.train.config import VALIDATION_EPISODES, VALIDATION_SEED
 from dock.train.evaluation import evaluation_policy
-from dock.train.run_folder import (ACTOR_FILE, CRITICS_FILE, HISTORY_DIR, RUN_CONFIG, SELECTION_FILE,
-                                  actor_from_file, critics_history_path, make_run_env, read_run_config)
+from dock.train.layout import ACTOR_FILE, CRITICS_FILE, HISTORY_DIR, RUN_CONFIG, SELECTION_FILE, critics_history_path
+from dock.train.run_folder import actor_from_file, make_run_env, read_run_config
 from envs.episode import run_episode
 from envs.pace import paced_episode
 
