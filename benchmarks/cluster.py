@@ -30,6 +30,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.record import ROOT, add_results_argument, write_result
+from dock.train.layout import ACTOR_FILE
 
 STARTUP_PROBE = """
 import json, time
@@ -69,7 +70,7 @@ def one_sweep(spec_text: str, extra: list[str], work: Path) -> dict:
     if proc.returncode != 0:
         raise SystemExit(f"cluster.py: the sweep failed (exit {proc.returncode}): {proc.stderr.strip().splitlines()[-1:]}")
     doc = json.loads((out / "sweep.json").read_text())
-    actors = {r["key"]: (Path(r["run_dir"]) / "actor.safetensors").read_bytes() for r in doc["runs"]}
+    actors = {r["key"]: (Path(r["run_dir"]) / ACTOR_FILE).read_bytes() for r in doc["runs"]}
     return {"command_s": wall, "sweep_s": doc["wall_s"], "runs": len(doc["runs"]),
             "run_s": [r["wall_s"] for r in doc["runs"]], "actors": actors}
 

@@ -29,6 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
+from dock.train.layout import FINETUNE_FILE  # noqa: E402
 
 STAGE = re.compile(r"^== (\d+)\. (.*?)\s+\[(\d+) s\]$")
 ACTORS = ("kenv-hsac-s1", "kenv-hsac-paper-s1")
@@ -49,7 +50,7 @@ def run_demo(out: Path, demo_args: list[str] = ()) -> dict:
     analysis = json.loads((out / "session-1.json").read_text())["analysis"]
     doc["analysis"] = {k: analysis.get(k) for k in ("schedulable", "cpu_schedulable", "control_bound_us",
                                                     "control_deadline_us", "inference_bound_us")}
-    finetune = json.loads((out / "finetune" / "finetune.json").read_text())
+    finetune = json.loads((out / "finetune" / FINETUNE_FILE).read_text())
     doc["gate"] = {k: finetune["gate"][k] for k in ("accepted", "candidate_return", "current_return", "episodes")}
     rows = re.search(r"telemetry rows stored at the dock: (\d+)", proc.stdout)
     doc["rows_stored"] = int(rows[1]) if rows else None

@@ -42,7 +42,7 @@ from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from envs.pace import PACE_TOLERANCE, PEAK_LIMIT, paced_episode  # noqa: E402
 from dock.train.config import EVAL_SEED  # noqa: E402
 from dock.train.config import VALIDATION_EPISODES  # noqa: E402
-from dock.train.layout import SELECTION_FILE  # noqa: E402
+from dock.train.layout import RUN_CONFIG, SELECTION_FILE  # noqa: E402
 
 
 def pace_episodes(env: gym.Env, act: Callable[[np.ndarray], Any], episodes: int) -> list[dict[str, float | bool]]:
@@ -179,7 +179,7 @@ def main() -> None:
         ap.error(f"--episodes {args.episodes}, --sb3-steps {args.sb3_steps} and --sb3-select-episodes "
                  f"{args.sb3_select_episodes} must be at least 1")
     for run in args.runs:
-        if not (run / "config.yaml").is_file():
+        if not (run / RUN_CONFIG).is_file():
             ap.error(f"{run} is not a run directory (no config.yaml); train one with `neurehab train --env denv`")
     if args.sb3_dir is None:
         args.sb3_dir = Path(f"runs/sb3-denv-{args.sb3_steps}steps")

@@ -63,6 +63,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.record import RESULTS_DIR, ROOT, add_results_argument, write_result  # noqa: E402
+from dock.train.layout import RUN_CONFIG  # noqa: E402
 
 PAPER_TAU = 6
 DEFAULT_EPISODES = 10
@@ -430,8 +431,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             pr = pair(env, name)
             tables.pop(pr.name, None)
             skipped.pop(pr.name, None)
-            missing = [str(_rel(p)) for p in (pr.hsac,) if not (p / "config.yaml").is_file()]
-            asac = pr.asac if (pr.asac / "config.yaml").is_file() else None  # absent: no ANN row, noted
+            missing = [str(_rel(p)) for p in (pr.hsac,) if not (p / RUN_CONFIG).is_file()]
+            asac = pr.asac if (pr.asac / RUN_CONFIG).is_file() else None  # absent: no ANN row, noted
             if missing:
                 skipped[pr.name] = f"run(s) {', '.join(missing)} not found"
                 print(f"table2: table {pr.name!r} left out: {skipped[pr.name]}", file=sys.stderr)

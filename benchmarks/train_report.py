@@ -26,6 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.record import ROOT, add_results_argument, write_result  # noqa: E402
+from dock.train.layout import METRICS_FILE, RUN_CONFIG  # noqa: E402
 
 #: First seed of the evaluation episodes (``neurehab evaluate``'s default).
 EVAL_SEED = 10_000
@@ -33,7 +34,7 @@ EVAL_SEED = 10_000
 
 def read_metrics(run: Path) -> tuple[np.ndarray, np.ndarray, float]:
     """Global steps and returns of the training episodes, and the wall seconds at the last one."""
-    with (run / "metrics.csv").open() as fh:
+    with (run / METRICS_FILE).open() as fh:
         rows = list(csv.DictReader(fh))
     steps = np.array([int(r["global_step"]) for r in rows])
     rets = np.array([float(r["episode_return"]) for r in rows])
@@ -140,7 +141,7 @@ def draw_curves(runs: list[Path], figures: Path, prefix: str = "train") -> list[
 
 def check_runs(parser: argparse.ArgumentParser, runs: list[Path]) -> None:
     for run in runs:
-        if not (run / "config.yaml").is_file() or not (run / "metrics.csv").is_file():
+        if not (run / RUN_CONFIG).is_file() or not (run / METRICS_FILE).is_file():
             parser.error(f"{run} is not a run directory (no config.yaml and metrics.csv): give neurehab train's --out")
 
 

@@ -36,6 +36,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dock.train.layout import CHOICE_FILE, FINETUNE_FILE, spttq_dir
+
 DEMO_DEVICE = "chair-1"
 DEMO_PATIENT = "fatigue"  # not the training patient: what fine-tuning is for
 DEMO_EXERCISE = "shoulder-flexion-quick"
@@ -200,7 +202,7 @@ def _stages(args: argparse.Namespace, out: Path, stage: Stages, server: DockServ
     run_dir = out / "runs" / shipped
     shutil.copytree(shipped_run(shipped), run_dir)
     run(["optimize", str(run_dir), "--episodes", episodes])
-    result.choice = json.loads((run_dir / "spttq" / "choice.json").read_text())
+    result.choice = json.loads((spttq_dir(run_dir) / CHOICE_FILE).read_text())
 
     stage("signed int8 images on the emulated coprocessor: the 16-step Leaky baseline and the optimised actor")
     images = {"baseline": out / f"{env}-leaky-T16.img", "optimised": out / f"{env}-optimised.img"}
@@ -231,7 +233,7 @@ def _stages(args: argparse.Namespace, out: Path, stage: Stages, server: DockServ
     finetune_out = out / "finetune"
     run(["dock", "finetune", "--db", db, "--device", DEMO_DEVICE, "--steps", str(args.finetune_steps), "--key", str(key),
          "--out", str(finetune_out), "--episodes", episodes])
-    result.finetune = _read_json(finetune_out / "finetune.json")
+    result.finetune = _read_json(finetune_out / FINETUNE_FILE)
 
     queued = bool(result.finetune and result.finetune.get("gate", {}).get("accepted"))
     stage("the wheelchair docks, " + ("is flashed with the fine-tuned image" if queued else

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from dock.station.store import MIGRATIONS, SCHEMA_VERSION, TELEMETRY_FIELDS, Store
+from dock.station.store import MIGRATIONS, SCHEMA_VERSION, Store
+from dock.station.telemetry import TELEMETRY_FIELDS
 from firmware_sim.flash import RamFlash
 from firmware_sim.tasks.telemetry import RLStepRecord, Telemetry
 from rehab_link.flash_layout import TELEMETRY_LOG

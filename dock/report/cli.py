@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from dock.progress import Stages
 from dock.report.budget_check import shown, shown_unit
@@ -72,16 +74,10 @@ def main(argv: list[str]) -> int:
         return _progress(prog, ns)
     if ns.patient is not None or ns.device is not None:
         parser.error("--patient and --device go with --db (the dock's store)")
-    try:
-        result = write_report(ns.sources, ns.out, ns.budget, on_stage=Stages(prog, REPORT_STAGES, enabled=not ns.quiet))
-    except (SourceError, BudgetError, FiguresUnavailable) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+    result = _written(prog, ns.out, lambda: write_report(ns.sources, ns.out, ns.budget, on_stage=Stages(
+        prog, REPORT_STAGES, enabled=not ns.quiet)), (SourceError, BudgetError, FiguresUnavailable))
+    if result is None:
         return 2
-    except OSError as exc:
-        print(f"{prog}: error: cannot write --out {str(ns.out)!r}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    print(result.verdict)
-    print(f"wrote {result.markdown}, {result.html} ({len(result.figures)} figures) and {result.json}")
     for a in result.absent:
         print(f"  absent: {a}")
     if result.budget is not None:
@@ -100,19 +96,28 @@ def main(argv: list[str]) -> int:
 
 
 def _progress(prog: str, ns: argparse.Namespace) -> int:
-    try:
+    def write() -> Any:
         with Store(ns.db, create=False) as store:
-            result = write_progress(store, ns.out, patient=ns.patient, device=ns.device,
-                                    on_stage=Stages(prog, PROGRESS_STAGES, enabled=not ns.quiet))
-    except (NoSessions, StoreError, FiguresUnavailable) as exc:
+            return write_progress(store, ns.out, patient=ns.patient, device=ns.device,
+                                  on_stage=Stages(prog, PROGRESS_STAGES, enabled=not ns.quiet))
+
+    return 2 if _written(prog, ns.out, write, (NoSessions, StoreError, FiguresUnavailable)) is None else 0
+
+
+def _written(prog: str, out: Path, write: Callable[[], Any], refusals: tuple[type[Exception], ...]) -> Any | None:
+    """Run ``write`` (a report or a progress report into ``out``) and print its verdict and files; None when it
+    was refused (one line on stderr: one of ``refusals``, or ``out`` not writable)."""
+    try:
+        result = write()
+    except refusals as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
+        return None
     except OSError as exc:
-        print(f"{prog}: error: cannot write --out {str(ns.out)!r}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        print(f"{prog}: error: cannot write --out {str(out)!r}: {exc.strerror or exc}", file=sys.stderr)
+        return None
     print(result.verdict)
     print(f"wrote {result.markdown}, {result.html} ({len(result.figures)} figures) and {result.json}")
-    return 0
+    return result
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -42,7 +42,8 @@ from typing import Any
 
 from dock.station.flash import queue_image
 from dock.station.server import DockServer, ServerConfig
-from dock.station.store import TELEMETRY_FIELDS, JobState, Store, StoreError
+from dock.station.store import JobState, Store, StoreError
+from dock.station.telemetry import TELEMETRY_FIELDS
 from dock.station.web.exposure import check_exposure, view_url
 from dock.station.web.reports import Reports
 from rehab_link import IDENTITY_BLOB, MAX_IMAGE, Identity, IdentityError, Timeouts, new_secret, parse_hostport
