@@ -34,6 +34,9 @@ RULES = [
     Rule("dock", ("firmware_sim",), "firmware and dock meet only over the link and the image format"),
     Rule("dock.station", ("torch", "gymnasium"),
          "the docking station's link side (server, store, its commands) runs without the training stack"),
+    Rule("dock.report", ("torch",),
+         "reports of wheelchair files and stores (and the dock view's report pages) run without torch; only the "
+         "simulation of a training run's actor loads it, lazily"),
 ]
 
 # Imports the package and every submodule, then prints which top-level modules were loaded (as JSON).
