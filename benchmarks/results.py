@@ -301,12 +301,17 @@ def _train_throughput(fig: dict) -> list[str]:
         ["ours `hsac`, T = 16, float32 throughout", f(fig["ours_hsac_fp32"]), ratio("hsac_fp32_over_asac_fp32", "ours float32 `asac`")],
     ], "lrl")
     sizes = "-".join(map(str, fig["hidden"]))
-    return [f"{fig['env']}, {sizes}, {fig['warmup']} warm-up steps, {fig['steps']} timed learning steps "
+    return [*cpu_line(fig), f"{fig['env']}, {sizes}, {fig['warmup']} warm-up steps, {fig['steps']} timed learning steps "
             f"({fig['snn_steps']} for hsac), torch {fig['torch_threads']} thread(s), median of {fig['repeats']} "
             "interleaved runs.", "", *t.lines(), "",
             f"FLOP floor: an HSAC update at T = 16 costs {fig['hsac_macs'] / fig['asac_macs']:.1f}× an ASAC update "
             f"(multiply-accumulates), so HSAC/ASAC ≤ {fig['hsac_over_asac_speed_floor']:.3f}× when both are "
             "compute-bound at the same FLOP/s."]
+
+
+# train_throughput-{kind}.json: one table per CPU kind (train_throughput.json: the run from before the kind was
+# recorded, on the Intel Xeon with AMX-BF16 its "Figures:" line names)
+per_cpu_kind("train_throughput", "train_throughput", _train_throughput)
 
 
 @table("wheelchair", "wheelchair.json")

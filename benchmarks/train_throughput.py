@@ -1,7 +1,7 @@
 """Learning-phase throughput (env-steps/s) of our SAC beside Stable-Baselines3's, in one run.
 
     python benchmarks/train_throughput.py [--env kenv] [--steps 150] [--snn-steps 40] [--repeats 3] [--threads N] [--json]
-        [--results benchmarks/results/train_throughput.json]
+        [--results benchmarks/results/train_throughput-KIND.json]
 
 Three measurements at the paper's sizes (512-512-384, batch 256, buffer 50k, γ 0.99, τ 0.005, target
 update every 3 steps, automatic entropy tuning), each after ``--warmup`` random-action steps so the
@@ -36,7 +36,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import envs  # noqa: E402
-from benchmarks.record import add_results_argument, write_result  # noqa: E402
+from benchmarks.record import add_results_argument, cpu_kind, write_result  # noqa: E402
 
 HIDDEN = (512, 512, 384)
 
@@ -115,7 +115,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="torch threads for every row, SB3's too (0: torch's default)")
     ap.add_argument("--no-bf16", action="store_true", help="float32 rows only (CPUs without AMX / AVX-512-BF16)")
     ap.add_argument("--json", action="store_true")
-    add_results_argument(ap, "train_throughput.json")
+    add_results_argument(ap, f"train_throughput-{cpu_kind()['kind']}.json")  # one file and table per CPU kind
     args = ap.parse_args()
     if min(args.warmup, args.steps, args.snn_steps, args.repeats + 1) < 2:
         ap.error(f"--warmup {args.warmup} --steps {args.steps} --snn-steps {args.snn_steps}: give at least 2 of each")
@@ -143,7 +143,7 @@ def main() -> None:
     res.update(flop_floor(env.observation_space.shape[0], env.action_space.shape[0], 16))
     env.close()
     write_result(args.results, "benchmarks/train_throughput.py", {
-        "env": args.env, "warmup": args.warmup, "steps": args.steps, "snn_steps": args.snn_steps, "hidden": list(HIDDEN), **res,
+        "cpu": cpu_kind(), "env": args.env, "warmup": args.warmup, "steps": args.steps, "snn_steps": args.snn_steps, "hidden": list(HIDDEN), **res,
     })
     if args.json:
         print(json.dumps(res, indent=2))
