@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import statistics
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -477,27 +478,43 @@ def _link_fleet(fig: dict) -> Table:
 
 @table("clinic_week", "clinic_week.json")
 def _clinic_week(fig: dict) -> list[str]:
-    """A clinic's week: per patient the first and the last session from their progress report, then the checks and
-    what each step cost."""
+    """A clinic's week: per patient the first and the last session from their progress report, whether the report
+    follows the patient's declared course, then the checks, the gates and what each step cost."""
     def span(p: dict, key: str, digits: int) -> str:
-        return f"{f(p[key + '_first'], digits)} → {f(p[key + '_last'], digits)}"
+        return f"{f(p.get(key + '_first'), digits)} → {f(p.get(key + '_last'), digits)}"
 
-    rows = [[f"`{pid}`", p["profile"], p["chair"], str(p["sessions"]), span(p, "rom_deg", 1),
+    per = fig["per_patient"]
+    rows = [[f"`{pid}`", p.get("course", p["profile"]), p["chair"], str(p["sessions"]), span(p, "rom_deg", 1),
              f"{p['repetitions_first']} → {p['repetitions_last']} of {p['repetitions_asked']}",
-             span(p, "rep_time_s", 2) + f" ({f(p['pace_s'], 1)})", span(p, "effort_nm", 2), span(p, "strain_peak_n", 1),
-             str(p["stops"]), ", ".join(f"`{a}`" for a in p["actors"])]
-            for pid, p in fig["per_patient"].items()]
+             span(p, "rep_time_s", 2) + f" ({f(p['pace_s'], 1)})", span(p, "effort_nm", 2), span(p, "resistance_nm", 2),
+             span(p, "strain_peak_n", 1), str(p["stops"]), ", ".join(f"`{a}`" for a in p["actors"])]
+            for pid, p in per.items()]
+    lines = Table(["patient", "course", "chair", "sessions", "ROM (°) first → last", "reps done", "s / rep (pace D)",
+                   "effort (N·m)", "resistance (N·m)", "peak strain (N)", "stops", "actors"], rows,
+                  "llllrrrrrrrl").lines()
+    agree = {pid: p["agreement"] for pid, p in per.items() if p.get("agreement")}
+    if agree:
+        def series(v: list) -> str:
+            return ", ".join(f(x, 2) for x in v)
+
+        lines += ["", *Table(["patient", "declared parameter, per session", "report's figure, per session",
+                              "signs of first → last agree", "Spearman ρ over sessions"],
+                             [[f"`{pid}`", f"`{a['parameter']}` {series(a['truth'])}", f"`{a['figure']}` {series(a['reported'])}",
+                               {True: "yes", False: "**no**", None: "—"}[a["sign_agrees"]], f(a["spearman"], 2)]
+                              for pid, a in agree.items()], "lllrr").lines()]
     queued = sum(c["queued"] for c in fig["per_chair"].values())
+    gates = [g["difference_pct"] for c in fig["per_chair"].values() for g in c.get("gates", [])
+             if g.get("difference_pct") is not None]
+    gate_line = (f" The gate's fine-tuned − current mean return on the fitted patient: {f(min(gates), 2)} % to "
+                 f"{f(max(gates), 2)} % of the current (median {f(statistics.median(gates), 2)} %)." if gates else "")
     t = {k: fig[k] for k in ("session_s", "finetune_s", "report_s")}
-    return Table(["patient", "profile", "chair", "sessions", "ROM (°) first → last", "reps done",
-                  "s / rep (pace D)", "effort (N·m)", "peak strain (N)", "stops", "actors"], rows,
-                 "llllrrrrrrl").lines() + [
+    return lines + [
         "", f"{fig['chairs']} chairs, {fig['patients']} patients, {fig['sessions_each']} sessions each of "
         f"{fig['repetitions_each']} repetition(s), a fine-tune of every chair between days ({fig['finetune_steps']} HSAC "
         f"steps, {fig['episodes']} episode(s) per SPTTQ cut-off and gate): {fig['sessions_with_identity']}/"
         f"{fig['sessions_expected']} sessions at the dock with their identity, {fig['rows_stored']}/{fig['rl_steps_run']} "
         f"RL-step records stored once, {fig['rows_left_unsent']} left unsent; {fig['finetunes']} fine-tunes, {queued} "
-        f"queued by the gate. Wall time {f(fig['wall_s'], 0)} s: a session with its two dockings "
+        f"queued by the gate.{gate_line} Wall time {f(fig['wall_s'], 0)} s: a session with its two dockings "
         f"{f(t['session_s']['mean'], 1)} s, a fine-tune {f(t['finetune_s']['mean'], 1)} s, a progress report "
         f"{f(t['report_s']['mean'], 1)} s (means)."]
 

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,13 +123,26 @@ def test_every_benchmark_script_is_run_by_a_test() -> None:
     missing = [s for s in scripts if s not in run and f'"benchmarks/{s}.py"' not in tests
                and f"from benchmarks.{s} import main" not in tests and f"{s}.main(" not in tests]
     assert not missing, f"benchmark scripts no test runs whole: {missing}"
-def test_clinic_week_runs_at_a_tiny_budget(tmp_path: Path) -> None:
-    out = tmp_path / "week"
+@pytest.fixture(scope="module")
+def tiny_week(tmp_path_factory) -> tuple[Path, Path, subprocess.CompletedProcess]:
+    """One tiny clinic week (2 chairs, 2 patients, 2 sessions of 1 repetition, 20-step fine-tunes), with its dock
+    in chromium (``--view``) where chromium and Playwright are installed: (week folder, results JSON, process)."""
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.clinic_week_view import missing
+
+    tmp = tmp_path_factory.mktemp("clinic-week")
+    out, results = tmp / "week", tmp / "week.json"
+    view = [] if missing() else ["--view", str(tmp / "view")]
     proc = subprocess.run([sys.executable, "benchmarks/clinic_week.py", "--chairs", "2", "--patients", "2", "--sessions",
-                           "2", "--repetitions", "1", "--finetune-steps", "20", "--out", str(out),
-                           "--results", str(tmp_path / "week.json")], cwd=ROOT, capture_output=True, text=True, timeout=600)
+                           "2", "--repetitions", "1", "--finetune-steps", "20", "--out", str(out), *view,
+                           "--results", str(results)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    return out, results, proc
+
+
+def test_clinic_week_runs_at_a_tiny_budget(tiny_week) -> None:
+    out, results, proc = tiny_week
     assert proc.returncode == 0, proc.stderr[-2000:]
-    fig = json.loads((tmp_path / "week.json").read_text())["figures"]
+    fig = json.loads(results.read_text())["figures"]
     assert fig["sessions_stored"] == fig["sessions_with_identity"] == fig["sessions_expected"] == 4
     assert fig["rows_stored"] == fig["rl_steps_run"] > 0 and fig["rows_left_unsent"] == 0 and fig["finetunes"] == 2
     assert sorted(fig["per_patient"]) == ["P-01", "P-02"] and fig["per_patient"]["P-02"]["chair"] == "chair-2"
@@ -136,8 +150,44 @@ def test_clinic_week_runs_at_a_tiny_budget(tmp_path: Path) -> None:
         progress = json.loads((out / "progress" / pid / "progress.json").read_text())
         assert [s["date"][:10] for s in progress["sessions"]] == ["2026-12-21", "2026-12-22"]
         assert all(s["patient"] == pid for s in progress["sessions"]) and progress["verdict"].startswith(f"Patient {pid}")
-    sys.path.insert(0, str(ROOT))
+    # each patient followed the declared course: a patient YAML per session, the course's first and last value
+    first, last = (yaml.safe_load((out / "patients" / f"P-02-day{d}.yaml").read_text()) for d in (1, 2))
+    assert (first["kind"], first["resistance_nm"], last["resistance_nm"]) == ("resistance", 8.0, 4.0)
+    agree = {pid: p["agreement"] for pid, p in fig["per_patient"].items()}
+    assert (agree["P-01"]["parameter"], agree["P-01"]["truth"]) == ("effort_nm", [2.0, 6.0])
+    assert (agree["P-02"]["figure"], agree["P-02"]["truth_change"]) == ("resistance_nm", -4.0)
+    for a in agree.values():
+        assert len(a["reported"]) == 2 and all(isinstance(v, float) for v in a["reported"])
+        assert a["reported_change"] == a["reported"][-1] - a["reported"][0] and isinstance(a["sign_agrees"], bool)
+        assert a["spearman"] is None  # two sessions: no rank correlation
+    gates = [g for c in fig["per_chair"].values() for g in c["gates"]]
+    assert len(gates) == 2 and all(isinstance(g["candidate_return"], float) and isinstance(g["difference_pct"], float)
+                                   and g["steps"] == 20 for g in gates)
+    assert sum(c["queued"] for c in fig["per_chair"].values()) == sum(bool(g["accepted"]) for g in gates)
     from benchmarks.results import render_table
 
-    lines = render_table("clinic_week", [json.loads((tmp_path / "week.json").read_text())])
-    assert any("`P-01`" in ln for ln in lines) and "4/4 sessions at the dock with their identity" in "\n".join(lines)
+    text = "\n".join(render_table("clinic_week", [json.loads(results.read_text())]))
+    assert "`P-01`" in text and "4/4 sessions at the dock with their identity" in text
+    assert "| `P-02` | `resistance_nm` 8.00, 4.00 |" in text and "Spearman" in text
+
+
+def test_clinic_week_in_the_dock_view_in_headless_chromium(tiny_week) -> None:
+    """The week's dock through ``neurehab dock serve --http`` in chromium: the fleet page names both chairs, P-01's
+    progress page has a dated row per session and its trend figures load, nothing errors; the view script alone
+    on the same store says the same."""
+    from benchmarks.clinic_week_view import missing
+
+    why = missing()
+    if why is not None:
+        pytest.skip(why)
+    out, results, proc = tiny_week
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    view = json.loads(results.read_text())["figures"]["view"]
+    assert view["ok"] and view["problems"] == [] and view["chairs_named"] == 2
+    assert view["session_rows"] == view["session_rows_dated"] == 2 and view["pages"]["patient"]["images"] >= 1
+    assert view["screenshots"] == ["fleet.png", "patient-trends.png", "patient.png"]
+    again = subprocess.run([sys.executable, "benchmarks/clinic_week_view.py", str(out / "dock.db"), "P-02", "--chairs",
+                            "chair-1", "chair-2", "--dates", "2026-12-21", "2026-12-22", "--out", str(out / "view-p02")],
+                           cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert json.loads(again.stdout)["session_rows_dated"] == 2

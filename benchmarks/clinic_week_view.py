@@ -1,0 +1,157 @@
+"""The clinic week's dock in a browser: ``neurehab dock serve --db DB --http 127.0.0.1:0`` (a child process, its
+printed ``dock view: URL``), then Debian's chromium, headless, driven by Playwright with the system binary (as
+tests/test_dock_view_browser.py does), visits the fleet page and one patient's progress page.
+
+Checked per page: status 200, every image decoded (``naturalWidth`` > 0), no console error, page error or failed
+request; the fleet page names every chair, the patient page names the patient and one table row per session of
+theirs (their dates). Screenshots (``fleet.png``, ``patient.png``: viewport 1200 × 800, the top of the page;
+``patient-trends.png``: the patient page's first trend figure) go to the folder given. :func:`view_checks` returns what it saw; :class:`ViewUnavailable` (one line) where chromium,
+Playwright or aiohttp is missing, :class:`ViewFailed` where the dock's view did not start.
+
+``python benchmarks/clinic_week_view.py DB PATIENT --chairs chair-1 chair-2 --dates 2026-12-21 … --out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Debian's chromium in a container: no sandbox, no GPU, nothing fetched of its own (tests/test_report_browser.py)
+CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                  "--no-first-run"]
+VIEWPORT = {"width": 1200, "height": 800}
+SERVE_START_S = 60.0
+
+
+class ViewUnavailable(Exception):
+    """What the browser check needs is not installed (one line naming it)."""
+
+
+class ViewFailed(Exception):
+    """The dock's view did not start or a page was not right (one line)."""
+
+
+def chromium() -> str | None:
+    """The system chromium, if any."""
+    return next((p for p in (shutil.which(n) for n in ("chromium", "chromium-browser")) if p), None)
+
+
+def missing() -> str | None:
+    """Why the check cannot run here, or None."""
+    if chromium() is None:
+        return "no chromium on PATH (Debian: apt-get install -y --no-install-recommends chromium)"
+    for mod, extra in (("playwright", "test"), ("aiohttp", "web")):
+        if importlib.util.find_spec(mod) is None:
+            return f"{mod} is not installed (pip install -e '.[{extra}]')"
+    return None
+
+
+class ServedDock:
+    """``neurehab dock serve --db DB --http 127.0.0.1:0`` as a child process; ``url`` from its first line."""
+
+    def __init__(self, db: Path, log: Path) -> None:
+        self.db, self.log, self.url = db, log, ""
+        self._proc: subprocess.Popen | None = None
+
+    def __enter__(self) -> ServedDock:
+        self._out = self.log.open("w")
+        self._proc = subprocess.Popen([sys.executable, "-u", "-m", "neurehab.cli", "dock", "serve", "--db", str(self.db),
+                                       "--http", "127.0.0.1:0"], cwd=ROOT, stdout=self._out, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + SERVE_START_S
+        while time.monotonic() < deadline and self._proc.poll() is None:
+            found = re.search(r"dock view: (http://127\.0\.0\.1:\d+/)", self.log.read_text())
+            if found:
+                self.url = found.group(1)
+                return self
+            time.sleep(0.2)
+        self.__exit__()
+        raise ViewFailed(f"'neurehab dock serve --http' did not print its URL within {SERVE_START_S:.0f} s; see {self.log}")
+
+    def __exit__(self, *exc: object) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(30)
+        self._out.close()
+
+
+def _visit(page, url: str, problems: list[str]) -> dict:
+    resp = page.goto(url, wait_until="load", timeout=120_000)
+    images = page.evaluate("Array.from(document.images).map(i => ({complete: i.complete, width: i.naturalWidth}))")
+    return {"status": resp.status if resp is not None else None, "images": len(images),
+            "images_broken": sum(1 for i in images if not i["complete"] or i["width"] <= 0),
+            "text": page.inner_text("body")}
+
+
+def view_checks(db: Path, patient: str, chairs: list[str], dates: list[str], out: Path) -> dict:
+    """Browse the fleet page and ``patient``'s progress page of the dock store ``db`` (module docstring); the
+    screenshots into ``out``. ``dates``: the patient's session dates (YYYY-MM-DD), each should be a row."""
+    why = missing()
+    if why is not None:
+        raise ViewUnavailable(why)
+    from playwright.sync_api import sync_playwright
+
+    out.mkdir(parents=True, exist_ok=True)
+    problems: list[str] = []
+    pages: dict[str, dict] = {}
+    with ServedDock(db, out / "serve.log") as dock, sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(str(out / "chromium-profile"), executable_path=chromium(),
+                                                    headless=True, args=CHROMIUM_FLAGS, viewport=VIEWPORT)
+        try:
+            page = ctx.new_page()
+            page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+            page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+            page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url[:80]}"))
+            for name, path in (("fleet", ""), ("patient", f"patients/{patient}")):
+                pages[name] = _visit(page, dock.url + path, problems)
+                page.screenshot(path=str(out / f"{name}.png"), full_page=False)
+            if pages["patient"]["images"]:  # the first trend figure on its own: below the top of the page
+                page.locator("img").first.screenshot(path=str(out / "patient-trends.png"))
+        finally:
+            ctx.close()
+    shutil.rmtree(out / "chromium-profile", ignore_errors=True)
+    fleet, prog = pages["fleet"].pop("text"), pages["patient"].pop("text")
+    rows = [ln for ln in prog.splitlines() if patient in ln and re.search(r"\d{4}-\d\d-\d\d \d\d:\d\d", ln)]
+    return {"pages": pages, "problems": problems, "chairs_named": sum(1 for c in chairs if c in fleet),
+            "chairs": len(chairs), "patient_named": patient in prog,
+            "session_rows": len(rows), "session_rows_dated": sum(1 for d in dates if any(d in r for r in rows)),
+            "sessions": len(dates), "screenshots": sorted(p.name for p in out.glob("*.png"))}
+
+
+def view_ok(v: dict) -> bool:
+    """Whether every check of :func:`view_checks` passed."""
+    return (not v["problems"] and all(p["status"] == 200 and p["images_broken"] == 0 for p in v["pages"].values())
+            and v["pages"]["patient"]["images"] > 0 and v["chairs_named"] == v["chairs"] and v["patient_named"]
+            and v["session_rows"] == v["sessions"] == v["session_rows_dated"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("db", type=Path)
+    ap.add_argument("patient")
+    ap.add_argument("--chairs", nargs="+", default=[])
+    ap.add_argument("--dates", nargs="+", default=[])
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args(argv)
+    try:
+        v = view_checks(args.db, args.patient, args.chairs, args.dates, args.out)
+    except (ViewUnavailable, ViewFailed) as exc:
+        print(f"clinic_week_view.py: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(v, indent=2))
+    return 0 if view_ok(v) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
