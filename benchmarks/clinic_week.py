@@ -202,7 +202,9 @@ def gate_figures(record: Any) -> dict:
     g = summary.get("gate") or {}
     cand, cur = g.get("candidate_return"), g.get("current_return")
     rel = 100.0 * (cand - cur) / abs(cur) if isinstance(cand, float) and isinstance(cur, float) and cur else None
+    pairs = list(zip(g.get("candidate_returns") or [], g.get("current_returns") or []))  # the same seed each
     return {"candidate_return": cand, "current_return": cur, "difference_pct": rel, "accepted": g.get("accepted"),
+            "episodes": len(pairs), "episodes_candidate_better": sum(1 for c, k in pairs if c > k),
             "fitted": ((summary.get("fit") or {}).get("profile") or {}).get("kind"),
             "rows_used": record.rows_used, "steps": record.steps}
 

@@ -4,8 +4,9 @@ tests/test_dock_view_browser.py does), visits the fleet page and one patient's p
 
 Checked per page: status 200, every image decoded (``naturalWidth`` > 0), no console error, page error or failed
 request; the fleet page names every chair, the patient page names the patient and one table row per session of
-theirs (their dates). Screenshots (``fleet.png``, ``patient.png``: viewport 1200 × 800, the top of the page;
-``patient-trends.png``: the patient page's first trend figure) go to the folder given. :func:`view_checks` returns what it saw; :class:`ViewUnavailable` (one line) where chromium,
+theirs (their dates). Screenshots go to the folder given: ``fleet.png`` and ``patient.png`` (viewport 1200 × 800,
+the top of the page), ``patient-torque.png`` (the patient page's figure of their own torque per session: effort
+and resistance). :func:`view_checks` returns what it saw; :class:`ViewUnavailable` (one line) where chromium,
 Playwright or aiohttp is missing, :class:`ViewFailed` where the dock's view did not start.
 
 ``python benchmarks/clinic_week_view.py DB PATIENT --chairs chair-1 chair-2 --dates 2026-12-21 … --out DIR``.
@@ -72,7 +73,11 @@ class ServedDock:
                 self.url = found.group(1)
                 return self
             time.sleep(0.2)
+        exited = self._proc.poll()
         self.__exit__()
+        said = (self.log.read_text().strip().splitlines() or [""])[-1]
+        if exited is not None:
+            raise ViewFailed(f"'neurehab dock serve --http' exited {exited}: {said}")
         raise ViewFailed(f"'neurehab dock serve --http' did not print its URL within {SERVE_START_S:.0f} s; see {self.log}")
 
     def __exit__(self, *exc: object) -> None:
@@ -100,6 +105,8 @@ def view_checks(db: Path, patient: str, chairs: list[str], dates: list[str], out
     why = missing()
     if why is not None:
         raise ViewUnavailable(why)
+    if not Path(db).is_file():  # 'dock serve' would make a new, empty store there
+        raise ViewFailed(f"no dock store at {db}: give the dock.db of a clinic week (benchmarks/clinic_week.py --out DIR)")
     from playwright.sync_api import sync_playwright
 
     out.mkdir(parents=True, exist_ok=True)
@@ -116,8 +123,9 @@ def view_checks(db: Path, patient: str, chairs: list[str], dates: list[str], out
             for name, path in (("fleet", ""), ("patient", f"patients/{patient}")):
                 pages[name] = _visit(page, dock.url + path, problems)
                 page.screenshot(path=str(out / f"{name}.png"), full_page=False)
-            if pages["patient"]["images"]:  # the first trend figure on its own: below the top of the page
-                page.locator("img").first.screenshot(path=str(out / "patient-trends.png"))
+            torque = page.locator("img[alt*='torque']")  # the patient's own torque over the week: below the fold
+            if torque.count():
+                torque.first.screenshot(path=str(out / "patient-torque.png"))
         finally:
             ctx.close()
     shutil.rmtree(out / "chromium-profile", ignore_errors=True)

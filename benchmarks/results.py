@@ -503,10 +503,15 @@ def _clinic_week(fig: dict) -> list[str]:
                                {True: "yes", False: "**no**", None: "—"}[a["sign_agrees"]], f(a["spearman"], 2)]
                               for pid, a in agree.items()], "lllrr").lines()]
     queued = sum(c["queued"] for c in fig["per_chair"].values())
-    gates = [g["difference_pct"] for c in fig["per_chair"].values() for g in c.get("gates", [])
-             if g.get("difference_pct") is not None]
+    every = [g for c in fig["per_chair"].values() for g in c.get("gates", [])]
+    gates = [g["difference_pct"] for g in every if g.get("difference_pct") is not None]
+    paired = sum(g.get("episodes", 0) for g in every)
     gate_line = (f" The gate's fine-tuned − current mean return on the fitted patient: {f(min(gates), 2)} % to "
-                 f"{f(max(gates), 2)} % of the current (median {f(statistics.median(gates), 2)} %)." if gates else "")
+                 f"{f(max(gates), 2)} % of the current (median {f(statistics.median(gates), 2)} %)" if gates else "")
+    if gate_line and paired:
+        gate_line += (f"; the fine-tuned actor did better in {sum(g.get('episodes_candidate_better', 0) for g in every)} "
+                      f"of {paired} paired gate episodes (the same seed for both)")
+    gate_line += "." if gate_line else ""
     t = {k: fig[k] for k in ("session_s", "finetune_s", "report_s")}
     return lines + [
         "", f"{fig['chairs']} chairs, {fig['patients']} patients, {fig['sessions_each']} sessions each of "

@@ -162,7 +162,8 @@ def test_clinic_week_runs_at_a_tiny_budget(tiny_week) -> None:
         assert a["spearman"] is None  # two sessions: no rank correlation
     gates = [g for c in fig["per_chair"].values() for g in c["gates"]]
     assert len(gates) == 2 and all(isinstance(g["candidate_return"], float) and isinstance(g["difference_pct"], float)
-                                   and g["steps"] == 20 for g in gates)
+                                   and g["steps"] == 20 and g["episodes"] == 3
+                                   and 0 <= g["episodes_candidate_better"] <= 3 for g in gates)
     assert sum(c["queued"] for c in fig["per_chair"].values()) == sum(bool(g["accepted"]) for g in gates)
     from benchmarks.results import render_table
 
@@ -185,7 +186,7 @@ def test_clinic_week_in_the_dock_view_in_headless_chromium(tiny_week) -> None:
     view = json.loads(results.read_text())["figures"]["view"]
     assert view["ok"] and view["problems"] == [] and view["chairs_named"] == 2
     assert view["session_rows"] == view["session_rows_dated"] == 2 and view["pages"]["patient"]["images"] >= 1
-    assert view["screenshots"] == ["fleet.png", "patient-trends.png", "patient.png"]
+    assert view["screenshots"] == ["fleet.png", "patient-torque.png", "patient.png"]
     again = subprocess.run([sys.executable, "benchmarks/clinic_week_view.py", str(out / "dock.db"), "P-02", "--chairs",
                             "chair-1", "chair-2", "--dates", "2026-12-21", "2026-12-22", "--out", str(out / "view-p02")],
                            cwd=ROOT, capture_output=True, text=True, timeout=300)
