@@ -197,7 +197,7 @@ def agreement(course: Course, truth: list[float], figure: list[float | None]) ->
 def gate_figures(record: Any) -> dict:
     """A fine-tune's gate as its record (:class:`dock.station.store.FinetuneRecord`) holds it: the compared mean
     returns (fine-tuned vs current actor on the fitted patient), their difference in per cent of the current one,
-    the verdict, the fitted shape and the telemetry rows used."""
+    the verdict, the fitted shape and profile (what the fine-tune trained and gated on) and the telemetry rows used."""
     summary = record.summary
     g = summary.get("gate") or {}
     cand, cur = g.get("candidate_return"), g.get("current_return")
@@ -206,6 +206,7 @@ def gate_figures(record: Any) -> dict:
     return {"candidate_return": cand, "current_return": cur, "difference_pct": rel, "accepted": g.get("accepted"),
             "episodes": len(pairs), "episodes_candidate_better": sum(1 for c, k in pairs if c > k),
             "fitted": ((summary.get("fit") or {}).get("profile") or {}).get("kind"),
+            "fitted_profile": (summary.get("fit") or {}).get("profile"),
             "rows_used": record.rows_used, "steps": record.steps}
 
 
