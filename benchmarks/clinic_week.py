@@ -302,8 +302,8 @@ def run_week(args: argparse.Namespace, out: Path) -> dict:
         pid = patients[0][0]
         try:
             view = view_checks(db, pid, chairs, [s["date"][:10] for s in progress[pid]["sessions"]], args.view)
-        except (ViewUnavailable, ViewFailed) as exc:
-            raise BenchFailed(f"--view: {exc}") from None
+        except (ViewUnavailable, ViewFailed, OSError) as exc:
+            raise BenchFailed(f"--view {args.view}: {getattr(exc, 'strerror', None) or exc}") from None
         view["patient"], view["ok"] = pid, view_ok(view)
     return {
         "chairs": args.chairs, "patients": args.patients, "sessions_each": args.sessions,

@@ -157,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ViewUnavailable, ViewFailed) as exc:
         print(f"clinic_week_view.py: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"clinic_week_view.py: cannot write into --out {args.out}: {exc.strerror or exc}; give a folder that can "
+              "be made", file=sys.stderr)
+        return 2
     print(json.dumps(v, indent=2))
     return 0 if view_ok(v) else 1
 
