@@ -324,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sessions", type=int, default=5, help="sessions per patient, one a day (default 5)")
     ap.add_argument("--repetitions", type=int, default=2, help="repetitions per session (default 2)")
     ap.add_argument("--finetune-steps", type=int, default=1500,
-                    help="HSAC steps of each fine-tune (default 1500, the demo's)")
+                    help="HSAC steps of each fine-tune (default 1500, the demo's; at 3000 and 6000 the gate "
+                         "queued none either: benchmarks/RESULTS.md, 'A clinic's week')")
     ap.add_argument("--episodes", type=int, default=3,
                     help="episodes per SPTTQ cut-off and per gate (default 3, the demo's)")
     ap.add_argument("--out", type=Path, default=None, help="keep every file here (default: a temporary folder)")
