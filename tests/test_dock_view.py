@@ -289,6 +289,17 @@ def test_the_access_log_never_holds_the_token(data, caplog) -> None:
     assert TOKEN not in caplog.text and "nope" not in caplog.text
 
 
+def test_a_path_cannot_forge_a_line_of_the_access_log(data, caplog) -> None:
+    # a percent-encoded newline (or any control or non-ASCII byte) in the path is logged as sent, on one line
+    with caplog.at_level("INFO", logger="neurehab.dock.web"), ServedView(data.db) as view:
+        assert view.get("/patients/a%0A2026-12-24%20INFO%20FORGED")[0] == 404
+        assert view.get("/patients/%C3%A9%1B[31m")[0] == 404
+    lines = [r.getMessage() for r in caplog.records if "/patients/" in r.getMessage()]
+    assert len(lines) == 2 and all("\n" not in ln and "\x1b" not in ln for ln in lines)
+    assert "GET /patients/a%0A2026-12-24%20INFO%20FORGED 404" in lines[0]
+    assert not any(r.getMessage().startswith("2026-12-24") for r in caplog.records)
+
+
 def test_the_view_of_a_postgresql_store(pg_url: str) -> None:
     from rehab_link import new_secret
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 import asyncio
 import hmac
 import logging
+import re
 import time
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -164,11 +165,11 @@ async def _page(request: web.Request, build: Callable[..., str], *args: Any, hea
     except StoreError as exc:
         return _message(503, "Database unavailable", f"The dock's database cannot be read: {exc}", links)
     except ImportError as exc:  # a part of the dock this build lacks (e.g. the progress report's module)
-        LOG.warning("dock view: %s %s needs %s", request.method, request.path, exc)
+        LOG.warning("dock view: %s %s needs %s", request.method, loggable_path(request), exc)
         return _message(501, "Not available", f"This page needs a part of the dock that is not installed: {exc}",
                         links)
     except Exception as exc:  # noqa: BLE001 - the browser gets one line, the log the traceback
-        LOG.exception("dock view: %s %s failed", request.method, request.path)
+        LOG.exception("dock view: %s %s failed", request.method, loggable_path(request))
         return _message(500, "Internal error", f"This page could not be built ({type(exc).__name__}: "
                         f"{str(exc)[:300]}); the dock's log has the details.", links)
     return _html(200, text)
@@ -236,6 +237,16 @@ def make_app(db: str, *, reports: Reports | None = None, token: str | None = Non
     return app
 
 
+_UNPRINTABLE = re.compile(r"[^\x21-\x7e]")
+
+
+def loggable_path(request: web.BaseRequest) -> str:
+    """The request's path as the log shows it: as sent (percent-encoded, no query: a token may be there), and any
+    byte outside printable ASCII as ``\\xNN``, so a path cannot forge a log line (``/a%0AFAKE`` stays one line)."""
+    return _UNPRINTABLE.sub(lambda m: "".join(f"\\x{b:02x}" for b in m.group().encode("utf-8")),
+                            request.rel_url.raw_path)
+
+
 class _OneLine(logging.Filter):
     """aiohttp's own log of a request it could not parse (a bad request line, no Host, …: answered 400 before
     the view sees it) as one line naming the problem, not a traceback of aiohttp's parser."""
@@ -257,7 +268,7 @@ class _AccessLog(AbstractAccessLogger):
     """Method, path (no query: a token may be there) and status, at INFO."""
 
     def log(self, request: web.BaseRequest, response: web.StreamResponse, time: float) -> None:
-        self.logger.info("dock view: %s %s %s %d (%.0f ms)", request.remote, request.method, request.path,
+        self.logger.info("dock view: %s %s %s %d (%.0f ms)", request.remote, request.method, loggable_path(request),
                          response.status, time * 1000)
 
 
