@@ -1,6 +1,6 @@
 """The clinic week's dock in a browser: ``neurehab dock serve --db DB --http 127.0.0.1:0`` (a child process, its
-printed ``dock view: URL``), then Debian's chromium, headless, driven by Playwright with the system binary (as
-tests/test_dock_view_browser.py does), visits the fleet page and one patient's progress page.
+printed ``dock view: URL``), then Debian's chromium, headless, driven by Playwright with the system binary
+(:mod:`benchmarks.browser`, as tests/test_dock_view_browser.py), visits the fleet page and one patient's progress page.
 
 Checked per page: status 200, every image decoded (``naturalWidth`` > 0), no console error, page error or failed
 request; the fleet page names every chair, the patient page names the patient and one table row per session of
@@ -25,10 +25,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Debian's chromium in a container: no sandbox, no GPU, nothing fetched of its own (tests/test_report_browser.py)
-CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                  "--no-first-run"]
-VIEWPORT = {"width": 1200, "height": 800}
+sys.path.insert(0, str(ROOT))  # run as a script: benchmarks.browser
+
+from benchmarks import browser  # noqa: E402
+
+VIEWPORT = (1200, 800)
 SERVE_START_S = 60.0
 
 
@@ -40,19 +41,12 @@ class ViewFailed(Exception):
     """The dock's view did not start or a page was not right (one line)."""
 
 
-def chromium() -> str | None:
-    """The system chromium, if any."""
-    return next((p for p in (shutil.which(n) for n in ("chromium", "chromium-browser")) if p), None)
-
-
 def missing() -> str | None:
-    """Why the check cannot run here, or None."""
-    if chromium() is None:
-        return "no chromium on PATH (Debian: apt-get install -y --no-install-recommends chromium)"
-    for mod, extra in (("playwright", "test"), ("aiohttp", "web")):
-        if importlib.util.find_spec(mod) is None:
-            return f"{mod} is not installed (pip install -e '.[{extra}]')"
-    return None
+    """Why the check cannot run here (chromium or Playwright: :func:`benchmarks.browser.missing`; aiohttp), or None."""
+    why = browser.missing()
+    if why is None and importlib.util.find_spec("aiohttp") is None:
+        why = "aiohttp is not installed (pip install -e '.[web]')"
+    return why
 
 
 class ServedDock:
@@ -91,12 +85,11 @@ class ServedDock:
         self._out.close()
 
 
-def _visit(page, url: str, problems: list[str]) -> dict:
-    resp = page.goto(url, wait_until="load", timeout=120_000)
-    images = page.evaluate("Array.from(document.images).map(i => ({complete: i.complete, width: i.naturalWidth}))")
-    return {"status": resp.status if resp is not None else None, "images": len(images),
-            "images_broken": sum(1 for i in images if not i["complete"] or i["width"] <= 0),
-            "text": page.inner_text("body")}
+def _visit(b: browser.Browser, url: str) -> dict:
+    resp = b.visit(url)
+    images, broken = browser.images(b.page)
+    return {"status": resp.status if resp is not None else None, "images": len(images), "images_broken": len(broken),
+            "text": b.page.inner_text("body")}
 
 
 def view_checks(db: Path, patient: str, chairs: list[str], dates: list[str], out: Path) -> dict:
@@ -107,27 +100,16 @@ def view_checks(db: Path, patient: str, chairs: list[str], dates: list[str], out
         raise ViewUnavailable(why)
     if not Path(db).is_file():  # 'dock serve' would make a new, empty store there
         raise ViewFailed(f"no dock store at {db}: give the dock.db of a clinic week (benchmarks/clinic_week.py --out DIR)")
-    from playwright.sync_api import sync_playwright
-
     out.mkdir(parents=True, exist_ok=True)
-    problems: list[str] = []
     pages: dict[str, dict] = {}
-    with ServedDock(db, out / "serve.log") as dock, sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(str(out / "chromium-profile"), executable_path=chromium(),
-                                                    headless=True, args=CHROMIUM_FLAGS, viewport=VIEWPORT)
-        try:
-            page = ctx.new_page()
-            page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
-            page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
-            page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url[:80]}"))
-            for name, path in (("fleet", ""), ("patient", f"patients/{patient}")):
-                pages[name] = _visit(page, dock.url + path, problems)
-                page.screenshot(path=str(out / f"{name}.png"), full_page=False)
-            torque = page.locator("img[alt*='torque']")  # the patient's own torque over the week: below the fold
-            if torque.count():
-                torque.first.screenshot(path=str(out / "patient-torque.png"))
-        finally:
-            ctx.close()
+    with ServedDock(db, out / "serve.log") as dock, browser.Browser(out / "chromium-profile", viewport=VIEWPORT) as b:
+        for name, path in (("fleet", ""), ("patient", f"patients/{patient}")):
+            pages[name] = _visit(b, dock.url + path)
+            b.page.screenshot(path=str(out / f"{name}.png"), full_page=False)
+        torque = b.page.locator("img[alt*='torque']")  # the patient's own torque over the week: below the fold
+        if torque.count():
+            torque.first.screenshot(path=str(out / "patient-torque.png"))
+    problems = b.problems
     shutil.rmtree(out / "chromium-profile", ignore_errors=True)
     fleet, prog = pages["fleet"].pop("text"), pages["patient"].pop("text")
     rows = [ln for ln in prog.splitlines() if patient in ln and re.search(r"\d{4}-\d\d-\d\d \d\d:\d\d", ln)]

@@ -5,7 +5,6 @@ one event loop while a wheelchair docks. Servers listen on 127.0.0.1 only; every
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import sqlite3
 import subprocess
@@ -316,10 +315,8 @@ def test_the_view_of_a_postgresql_store(pg_url: str) -> None:
 
 
 def test_the_progress_pages_with_the_real_progress_report(tmp_path: Path) -> None:
-    """The patient pages against the real ``dock.report.patients`` and the store's patient ids, once they are
-    merged (the other tests here use the stand-in of tests/dock_view_data.py); skipped until then."""
-    if importlib.util.find_spec("dock.report.patients") is None:
-        pytest.skip("dock.report.patients (the progress report, issue 26's other half) is not on this branch yet")
+    """The patient pages against the real ``dock.report.patients`` and the store's patient ids (the tests that
+    need a hostile patient id, which a chair cannot send, use the stand-in of tests/dock_view_data.py)."""
     data = build(tmp_path, patient="P-001")
     with ServedView(data.db) as view:
         status, _, body = view.get("/patients")

@@ -200,33 +200,20 @@ def test_stops_by_cause_and_fine_tunes_on_the_sessions_time_line(tmp_path) -> No
 
 def test_progress_html_opens_in_headless_chromium(clinic, tmp_path) -> None:
     """As report.html (tests/test_report_browser.py): every image decodes, nothing errors or asks the network."""
-    from tests.test_report_browser import CHROMIUM_FLAGS, _chromium
+    from benchmarks import browser
 
-    exe = _chromium()
-    if exe is None:
-        pytest.skip("no chromium on PATH (Debian: apt-get install -y --no-install-recommends chromium)")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed "
-                                   "(pip install -e '.[test]')")
+    why = browser.missing()
+    if why is not None:
+        pytest.skip(why)
     with Store(clinic["db"], create=False) as store:
         result = write_progress(store, tmp_path / "out", patient="P-1")
-    problems: list[str] = []
     shot = tmp_path / "progress_screenshot.png"
-    with sync_api.sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(str(tmp_path / "user-data"), executable_path=exe, headless=True,
-                                                    args=CHROMIUM_FLAGS, viewport={"width": 1200, "height": 900})
-        try:
-            page = ctx.new_page()
-            page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
-            page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
-            page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url[:80]}"))
-            page.goto(result.html.resolve().as_uri(), wait_until="load")
-            images = page.evaluate("Array.from(document.images).map(i => ({alt: i.alt, complete: i.complete, "
-                                   "width: i.naturalWidth}))")
-            first = page.evaluate("document.querySelector('body p').textContent")
-            page.screenshot(path=str(shot), full_page=True)
-        finally:
-            ctx.close()
+    with browser.Browser(tmp_path / "user-data", viewport=(1200, 900)) as b:
+        b.visit(result.html.resolve().as_uri())
+        images, broken = browser.images(b.page)
+        first = b.page.evaluate("document.querySelector('body p').textContent")
+        b.page.screenshot(path=str(shot), full_page=True)
     assert len(images) == len(result.figures) == 3
-    assert [i["alt"] for i in images if not i["complete"] or i["width"] <= 0] == []
-    assert problems == [] and first == result.verdict  # the verdict is the page's first paragraph
+    assert [i.alt for i in broken] == []
+    assert b.problems == [] and first == result.verdict  # the verdict is the page's first paragraph
     assert shot.is_file() and shot.stat().st_size > 0
