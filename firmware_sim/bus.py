@@ -158,7 +158,7 @@ def message_bits(msg: can.Message, stuffing: Stuffing = Stuffing.EXACT) -> Frame
     """
     if not msg.is_extended_id and not msg.is_remote_frame and not msg.is_fd and msg.arbitration_id <= 0x7FF \
             and len(msg.data) <= 8:
-        return frame_bits(msg.arbitration_id, bytes(msg.data), stuffing)
+        return frame_bits(msg.arbitration_id, msg.data, stuffing)
     n = 0 if msg.is_remote_frame else min(len(msg.data), 8)
     stuffable = (54 if msg.is_extended_id else 34) + 8 * n
     return FrameBits(stuffable=stuffable, stuff=(stuffable - 1) // 4, tail=UNSTUFFED_TAIL_BITS,
@@ -256,7 +256,7 @@ class CanBus:
         # cantools encode them (frames.encode(local=True)); cantools encodes wherever bytes leave the process.
         self._local = self._writer is None and isinstance(self._wire, VirtualBus)
         # bus time of each (shared) FrameBits at this bit rate: (to EOF, total) in µs
-        self._times: dict[FrameBits, tuple[int, int]] = {}
+        self._times: dict[tuple[int, int], tuple[int, int]] = {}  # (to EOF, total) bits -> µs
         self._poll_timer: Timer | None = None
         poll = self.config.resolved_poll_us
         if poll:
@@ -387,15 +387,15 @@ class CanBus:
                 heapq.heappush(self._pending, (nxt.arbitration_id + (0x2000_0000 if nxt.is_extended_id else 0),
                                                next(self._seq), nxt, None))
         bits = message_bits(msg, self.stuffing)
-        times = self._times.get(bits)
-        if times is None:
-            times = self._bus_times(bits)
+        to_eof, busy = self._bus_times(bits)
         now = self.kernel.now
-        t_free = now + times[1]
+        t_free = now + busy
         self._busy_until = t_free
-        self.kernel.call_at(now + times[0], self._complete, msg, port, bits, t_free, name="can-frame")
+        self.kernel.call_at(now + to_eof, self._complete, msg, port, bits, t_free, busy, name="can-frame")
 
-    def _complete(self, msg: can.Message, port: NodePort | None, bits: FrameBits, t_free: int) -> None:
+    def _complete(self, msg: can.Message, port: NodePort | None, bits: FrameBits, t_free: int, busy: int) -> None:
+        """``msg`` reached its end of EOF: stamp, count, wire, log, observers, receivers; ``busy`` is its bus
+        time (µs, intermission included), ``t_free`` when the next arbitration may start."""
         if self._closed:
             return
         if self._error_frames_pending or (port is not None and port._tx_faults):
@@ -413,7 +413,12 @@ class CanBus:
             e = p.errors
             if e.rec and p is not port and not e.bus_off_state:  # receive_ok() changes only a nonzero REC
                 e.receive_ok()
-        self._account(msg.arbitration_id, bits)
+        entry = self._load.get(msg.arbitration_id)  # _account, inline (the bus time is known here)
+        if entry is None:
+            entry = self._load[msg.arbitration_id] = [0, 0, 0]
+        entry[0] += 1
+        entry[1] += bits.total
+        entry[2] += busy
         try:
             self._wire.send(msg)
         except (can.CanError, OSError) as exc:  # a wire that went away must not stop the firmware
@@ -423,7 +428,6 @@ class CanBus:
             fn(msg)
         if self._observers:
             sender = None if port is None else port.node
-            busy = self._bus_times(bits)[1]
             for ob in self._observers:
                 ob(msg, sender, busy)
         self._deliver(msg, port, now)
@@ -484,9 +488,10 @@ class CanBus:
 
     def _bus_times(self, bits: FrameBits) -> tuple[int, int]:
         """(µs to the end of EOF, µs on the bus with the intermission) of ``bits`` at this bit rate."""
-        times = self._times.get(bits)
+        key = (bits.to_eof, bits.total)  # a tuple of ints hashes in C; a FrameBits would call its dataclass __hash__
+        times = self._times.get(key)
         if times is None:
-            times = self._times[bits] = (bits_to_us(bits.to_eof, self.bitrate), bits_to_us(bits.total, self.bitrate))
+            times = self._times[key] = (bits_to_us(bits.to_eof, self.bitrate), bits_to_us(bits.total, self.bitrate))
         return times
 
     def _account(self, frame_id: int, bits: FrameBits) -> None:

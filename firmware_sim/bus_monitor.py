@@ -86,7 +86,23 @@ class BusMonitor:
         self.error_frames = 0
         self._raised: set[tuple[StopCause, int, int]] = set()
         self._kernel = bus.kernel
+        self._budgets_for: MonitorLimits | None = None  # the limits the cached budgets below were derived from
+        self._budget: dict[int, int] = {}
+        self._budget_default = 0
+        self._load_budget = 0.0
+        self._error_budget = 0.0
+        self._unknown_budget = 0.0
         bus.add_observer(self._on_frame)
+
+    def _derive_budgets(self, lim: MonitorLimits) -> None:
+        """Each window's budgets, scaled by ``lim.scale``: derived once per limits object, not per frame."""
+        scale = lim.scale
+        self._budget = {fid: round(n * scale) for fid, n in lim.per_id.items()}
+        self._budget_default = round(lim.per_id_limit * scale)
+        self._load_budget = lim.load_limit * lim.window_us * scale
+        self._error_budget = lim.error_limit * scale
+        self._unknown_budget = lim.unknown_limit * scale
+        self._budgets_for = lim
 
     def _frame(self, frame_id: int) -> Frame | None:
         if frame_id not in self._known:
@@ -106,6 +122,8 @@ class BusMonitor:
     def _on_frame(self, msg: can.Message, sender: Node | None, busy_us: int) -> None:
         now = self._kernel.now
         lim = self.limits
+        if lim is not self._budgets_for:
+            self._derive_budgets(lim)
         start = now - now % lim.window_us
         if start != self._window_start:
             self._window_start = start
@@ -116,7 +134,7 @@ class BusMonitor:
         if msg.is_error_frame:
             self.error_frames += 1
             self._errors_in_window += 1
-            if self._errors_in_window > lim.error_limit * lim.scale:
+            if self._errors_in_window > self._error_budget:
                 self._alarm((StopCause.BUS_ERROR, -3), StopCause.BUS_ERROR, None,
                             f"{self._errors_in_window} error frames in {lim.window_us / 1000:g} ms (limit "
                             f"{lim.error_limit}): transmissions are being destroyed on the bus")
@@ -139,17 +157,17 @@ class BusMonitor:
         if frame is None:
             self.unknown += 1
             self._unknown_in_window += 1
-            if self._unknown_in_window > lim.unknown_limit * lim.scale:
+            if self._unknown_in_window > self._unknown_budget:
                 self._alarm((StopCause.BUS_FLOOD, -1), StopCause.BUS_FLOOD, None,
                             f"{self._unknown_in_window} frames with identifiers the DBC does not define in "
                             f"{window_ms:g} ms (limit {lim.unknown_limit}; the latest 0x{fid:X}): a babbling node")
         else:
             n = self._counts[fid] = self._counts.get(fid, 0) + 1
-            budget = round(lim.per_id.get(fid, lim.per_id_limit) * lim.scale)
+            budget = self._budget.get(fid, self._budget_default)
             if n > budget:
                 self._alarm((StopCause.BUS_FLOOD, fid), StopCause.BUS_FLOOD, info(frame).sender,
                             f"{frame.value} (0x{fid:03X}) sent {n} times in {window_ms:g} ms (budget {budget}): "
                             "a babbling node")
-        if self._busy_in_window > lim.load_limit * lim.window_us * lim.scale:
+        if self._busy_in_window > self._load_budget:
             self._alarm((StopCause.BUS_FLOOD, -2), StopCause.BUS_FLOOD, None,
                         f"bus load above {100 * lim.load_limit:.0f} % within {window_ms:g} ms: a flood")

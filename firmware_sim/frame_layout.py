@@ -41,7 +41,7 @@ def _base(conversion: Any) -> Any:
 class Layout:
     """One message's signals as (name, shift, mask, sign bit, conversion); see the module docstring."""
 
-    __slots__ = ("name", "length", "fields", "_decoders", "_raw_limits")
+    __slots__ = ("name", "length", "fields", "_decoders", "_raw_limits", "_packers")
 
     def __init__(self, message: DbcMessage) -> None:
         self.name = message.name
@@ -62,6 +62,16 @@ class Layout:
         self.fields = tuple(fields)
         self._decoders = tuple(decoders)
         self._raw_limits = tuple(limits)
+        # What pack runs per signal, in one tuple: (name, shift, mask, to_raw, lo, hi). ``to_raw`` is the
+        # conversion's own bound ``numeric_scaled_to_raw`` (cantools' arithmetic), except an integer identity
+        # conversion, whose method is ``round(value)``: the builtin itself then, one Python call less a signal.
+        packers = []
+        for (name, shift, mask, conv), (lo, hi) in zip(self.fields, self._raw_limits):
+            base = _base(conv)
+            to_raw = (round if conv is base and isinstance(base, IdentityConversion) and not base.is_float
+                      else conv.numeric_scaled_to_raw)
+            packers.append((name, shift, mask, to_raw, lo, hi))
+        self._packers = tuple(packers)
 
     @staticmethod
     def representable(message: DbcMessage) -> bool:
@@ -82,8 +92,8 @@ class Layout:
         """The data bytes of ``signals`` (every signal, range-checked by the caller); ``None`` when a raw
         value does not fit its bits (the caller then lets cantools encode, and raise)."""
         packed = 0
-        for (name, shift, mask, conv), (lo, hi) in zip(self.fields, self._raw_limits):
-            raw = conv.numeric_scaled_to_raw(signals[name])
+        for name, shift, mask, to_raw, lo, hi in self._packers:
+            raw = to_raw(signals[name])
             if raw < lo or raw > hi:
                 return None
             packed |= (raw & mask) << shift

@@ -360,6 +360,10 @@ class _Db:
         layouts = build_layouts(self.db.messages)
         self.layouts: dict[Frame, Layout] = {f: layouts[f.value] for f in Frame if f.value in layouts}
         self.unpackers: dict[int, Layout] = {self.info[f].frame_id: lay for f, lay in self.layouts.items()}
+        # decode's whole table per identifier: (frame, DBC message, length, range limits, layout or None, E2E?)
+        self.receivers: dict[int, tuple[Frame, DbcMessage, int, tuple[tuple[str, float, float], ...], Layout | None,
+                                        bool]] = {
+            fid: (*entry, self.unpackers.get(fid), entry[0] in E2E_FRAMES) for fid, entry in self.decoders.items()}
         self.heartbeats: dict[Node, Frame] = {}
         for frame in Frame:
             if frame.value.startswith("Heartbeat"):
@@ -448,7 +452,7 @@ def with_e2e(frame: Frame, signals: Mapping[str, SignalValue]) -> dict[str, Sign
 
 
 def _check_values(frame: Frame, signals: Mapping[str, Any], ranges: Mapping[str, tuple[float, float]]) -> None:
-    if len(signals) != len(ranges) or any(k not in ranges for k in signals):
+    if signals.keys() != ranges.keys():  # the same set of names (one C-level comparison)
         unknown = [k for k in signals if k not in ranges]
         if unknown:
             raise SignalError(f"{frame.value} has no signal {unknown[0]!r}; its signals are {sorted(ranges)}")
@@ -517,21 +521,19 @@ def decode(msg: can.Message, *, check_range: bool = True) -> tuple[Frame, dict[s
         kind = ("error" if msg.is_error_frame else "remote" if msg.is_remote_frame
                 else "extended-id" if msg.is_extended_id else "CAN FD")
         raise FrameFormatError(f"{kind} frame 0x{msg.arbitration_id:X} is not a frame of {DBC_PATH.name}")
-    db = _load()
-    entry = db.decoders.get(msg.arbitration_id)
+    entry = _load().receivers.get(msg.arbitration_id)
     if entry is None:
         frame_for_id(msg.arbitration_id)  # raises UnknownFrameError
-    frame, message, length, limits = entry  # type: ignore[misc]
+    frame, message, length, limits, layout, e2e = entry  # type: ignore[misc]
     data = bytes(msg.data)
     if len(data) != length:
         raise FrameLengthError(f"{frame.value} (0x{message.frame_id:03X}) has {len(data)} data bytes, "
                                f"the DBC says {message.length}")
     # the layout cantools' decode was checked against at load (frame_layout); cantools for any other frame
-    layout = db.unpackers.get(message.frame_id)
     values = (layout.unpack(data) if layout is not None
               else message.decode_simple(data, decode_choices=False, scaling=True))
     if check_range:
-        if frame in E2E_FRAMES:
+        if e2e:
             want = e2e_crc(message.frame_id, data)
             if data[-1] != want:
                 raise E2EError(f"{frame.value} (0x{message.frame_id:03X}) fails its end-to-end check: E2ECrc "

@@ -43,6 +43,7 @@ Example::
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Callable
 from typing import Any
 
@@ -206,7 +207,7 @@ class Kernel(Scheduler):
         if t < self._now:
             raise ConfigError(f"call_at({t}) is in the past (now {self._now})")
         timer = Timer(self, t, fn, args, name or callable_name(fn), 0)
-        self._push(t, timer, -1)
+        heapq.heappush(self._heap, (t, next(self._seq), timer, -1))  # _push, inline: hardware posts one per event
         return timer
 
     def call_every(

@@ -97,6 +97,7 @@ class Scheduler(KernelPort):
         self._wall_s = 0.0
         self._running = False
         self._immediate_limit = self._config.livelock_limit or sys.maxsize
+        self._until = sys.maxsize  # the end of the run in progress (sys.maxsize: none)
 
     def _start_task(self, task: Task) -> None:
         gen = task._factory(*task._args)
@@ -266,6 +267,7 @@ class Scheduler(KernelPort):
         elif until_us is not None:
             until = check_us("until_us", until_us)
         start = self._now
+        self._until = sys.maxsize if until is None else until
         faults_before = len(self._faults)
         self._stop = None
         self._stop_message = ""
@@ -294,11 +296,14 @@ class Scheduler(KernelPort):
         ready = self._ready
         advance = self._clock.advance_to
         heappop = heapq.heappop
+        heappush = heapq.heappush
+        seq = self._seq
         step = self._step
         fire = self._fire_timer
         trace = self._trace
         limit = self._config.livelock_limit or sys.maxsize
         spin = 0
+        spin_at = self._now  # the instant the dispatches in `spin` were made at (a task's charge moves time too)
         while self._stop is None:
             now = self._now
             if heap and heap[0][0] <= now:
@@ -306,7 +311,23 @@ class Scheduler(KernelPort):
                 while heap and heap[0][0] <= now:
                     _, _, target, token = heappop(heap)
                     if token < 0:
-                        fire(target)
+                        # _fire_timer's common case inline (a live timer, no trace): one call less per event
+                        if target.cancelled:
+                            continue
+                        if trace is not None:
+                            fire(target)
+                        else:
+                            self._timer_events += 1
+                            try:
+                                target.fn(*target.args)
+                            except Exception as exc:  # as _fire_timer: the model's bug stops the run visibly
+                                target.cancelled = True
+                                self._callback_fault(target.name, exc)
+                            else:
+                                period = target.period_us
+                                if period and not target.cancelled:
+                                    t = target.when_us = target.when_us + period
+                                    heappush(heap, (t, next(seq), target, -1))
                         if self._stop is not None:
                             break
                     elif target._token == token:
@@ -324,6 +345,9 @@ class Scheduler(KernelPort):
                 task = dq.popleft()
                 if not dq:
                     self._mask = mask ^ (1 << p)
+                if now != spin_at:
+                    spin_at = now
+                    spin = 0
                 spin += 1
                 if spin > limit:
                     self._make_ready_front(task)
@@ -345,7 +369,6 @@ class Scheduler(KernelPort):
                     self._stop = StopReason.UNTIL
                     break
                 self._now = advance(t)
-                spin = 0
             elif until is None:
                 self._request_stop(StopReason.NO_WORK, self._no_work_message())
                 break
@@ -356,6 +379,7 @@ class Scheduler(KernelPort):
                 break
 
     def _fire_timer(self, timer: Timer) -> None:
+        # The run loop carries the common case of this out inline; keep the two the same.
         if timer.cancelled:
             return
         self._timer_events += 1
@@ -438,6 +462,21 @@ class Scheduler(KernelPort):
                     end = self._now + us
                     task.run_us += us
                     self._busy_us += us
+                    heap = self._heap
+                    if (not heap or heap[0][0] > end) and end <= self._until and self._stop is None:
+                        # The charge fast path: no timer falls due before the charge ends (one due exactly at
+                        # its end must still fire first), so nothing can happen meanwhile and the loop would
+                        # only jump to `end` and hand the CPU straight back to this task. Do that here, without
+                        # a heap entry: same time, same statistics, same order of events.
+                        now = self._now = self._clock.advance_to(end)
+                        if heap and heap[0][0] <= now:
+                            # A wall clock woke late, past a timer: the timers due fire first, as they would.
+                            task.state = TaskState.RUNNING
+                            self._cont = task
+                            break
+                        value = None
+                        immediate = 0
+                        continue
                     self._busy = True
                     self._busy_task = task
                     self._busy_end = end

@@ -69,6 +69,10 @@ from firmware_sim.frames import Frame, Node, NodeNumber, Phase, ResetAction, Ste
 from firmware_sim.tasks.reception import WATCHED_HEARTBEATS, ForceWindow, Readings
 from rtos import Kernel
 
+_TOP, _BOTTOM = Node.FORCE_TOP, Node.FORCE_BOTTOM  # looked up once: an enum member read costs a call
+_CUFF_SENSORS = ((_TOP, "top"), (_BOTTOM, "bottom"))
+_WATCHED_NODES = tuple(WATCHED_HEARTBEATS.values())
+
 _DRIVER_FAULT_CAUSE = {
     StepperFault.STALL: StopCause.STEPPER_STALL,
     StepperFault.MISSED_STEP: StopCause.MISSED_STEP,
@@ -200,7 +204,7 @@ class Supervisor:
             self._watch_while_stopped(r)
             return
         since = self.reset_at
-        for node, name in ((Node.FORCE_TOP, "top"), (Node.FORCE_BOTTOM, "bottom")):
+        for node, name in _CUFF_SENSORS:
             if self._judge_forces(node, name, r.take_window(node), since):
                 return
         if r.stepper_us >= since and r.stepper_fault is not StepperFault.NONE:
@@ -225,14 +229,14 @@ class Supervisor:
             return
         now = self.kernel.now
         deadline = self.fw.sensor_deadline_us
-        for node, last in ((Node.FORCE_TOP, r.force_top_us), (Node.FORCE_BOTTOM, r.force_bottom_us)):
+        for node, last in ((_TOP, r.force_top_us), (_BOTTOM, r.force_bottom_us)):
             last = max(last, self.reset_at)
             if now - last > deadline:  # a hung ADC whose heartbeat goes on, in every phase (not only flexion's)
                 self.trip(StopCause.SENSOR_DEADLINE, node, f"no force sample from {node.value} for "
                           f"{(now - last) / 1000:.1f} ms (deadline {deadline / 1000:g} ms)")
                 return
         timeout = self.fw.heartbeat_timeout_us
-        for node in WATCHED_HEARTBEATS.values():
+        for node in _WATCHED_NODES:
             last = max(r.heartbeat_us.get(node, self.boot_us), self.boot_us)
             if now - last > timeout:
                 self.trip(StopCause.HEARTBEAT_LOST, node,
@@ -244,6 +248,10 @@ class Supervisor:
         if w.count == 0:
             return False
         low, high = self.cfg.force_min_n, self.force_full_scale_n
+        limit = self.cfg.force_limit_n
+        if w.non_finite is None and (w.low_n >= low or w.low_us < since) and (
+                w.peak_us < since or (w.peak_n <= high and w.peak_n <= limit)):
+            return False  # the common pass, decided before any message is formatted (the rules below in one test)
         plausible = f"a cuff force lies in [{low:g}, {high:g}] N"
         if w.non_finite is not None and w.non_finite[0] >= since:
             return self.trip(StopCause.SIGNAL_INVALID, node, f"{name} cuff force {w.non_finite[1]!r} is not a number "
@@ -254,7 +262,6 @@ class Supervisor:
         if w.peak_us >= since and w.peak_n > high:
             return self.trip(StopCause.SIGNAL_INVALID, node, f"{name} cuff force {w.peak_n:.2f} N is above the "
                              f"sensor's full scale ({plausible}): check the {node.value} sensor")
-        limit = self.cfg.force_limit_n
         if w.peak_us >= since and w.peak_n > limit:
             extra = f" (one of {w.count} samples since the last pass)" if w.count > 1 else ""
             return self.trip(StopCause.FORCE_LIMIT, node, f"{name} cuff force {w.peak_n:.2f} N > limit {limit:g} N{extra}")
