@@ -19,8 +19,8 @@ The public API, in the order a firmware engineer needs it:
   :class:`FaultRecord`, :class:`WatchdogReset`, :class:`TraceEvent`
 - analysis: :class:`TaskSpec`, :func:`analyse`, :func:`compare` (module :mod:`rtos.analysis`)
 - errors: :class:`RtosError` and its subclasses
-- writing a synchronisation object of your own: the kernel port :class:`KernelPort` and the
-  :class:`WaitList` a task blocks on (modules :mod:`rtos.port`, :mod:`rtos.waitlist`); :mod:`rtos.sync` is
+- writing a synchronisation object of your own: the wait-queue API :class:`WaitQueueAPI` and the
+  :class:`WaitList` a task blocks on (modules :mod:`rtos.waitapi`, :mod:`rtos.waitlist`); :mod:`rtos.sync` is
   written against nothing else
 
 The package imports only the standard library.
@@ -46,7 +46,7 @@ from rtos.kernel import (
     Watchdog,
     WatchdogReset,
 )
-from rtos.port import KernelPort
+from rtos.waitapi import WaitQueueAPI
 from rtos.stats import ClockKind, KernelStats, LatenessStats, SampleStats, TaskStats
 from rtos.sync import EventFlags, Mutex, Queue, Semaphore, WaitMode
 from rtos.syscalls import YIELD, Charge, Delay, DelayUntil, Syscall, WaitNotify, Yield
@@ -66,7 +66,7 @@ __all__ = [
     "FaultRecord",
     "Kernel",
     "KernelConfig",
-    "KernelPort",
+    "WaitQueueAPI",
     "KernelStats",
     "LatenessStats",
     "Mutex",

@@ -22,8 +22,8 @@ Where the parts live (the public names are re-exported here and from :mod:`rtos`
 API for building a system (:class:`Kernel`); the run loop, blocking and fault handling are its base class in
 :mod:`rtos.scheduler`; enums, configuration and records in :mod:`rtos.records`; the task handle in
 :mod:`rtos.task`; periodic tasks in :mod:`rtos.periodic`; timers in :mod:`rtos.timer`; the watchdog in
-:mod:`rtos.watchdog`; what synchronisation objects may ask of the kernel in :mod:`rtos.port` (the scheduler
-is that port's backend) and :mod:`rtos.waitlist`; the objects themselves in :mod:`rtos.sync`; the system
+:mod:`rtos.watchdog`; what synchronisation objects may ask of the scheduler in :mod:`rtos.waitapi` (the
+scheduler is that API's backend) and :mod:`rtos.waitlist`; the objects themselves in :mod:`rtos.sync`; the system
 calls in :mod:`rtos.syscalls`.
 
 Example::
@@ -49,7 +49,7 @@ from typing import Any
 
 from rtos.analysis import TaskSpec
 from rtos.clock import Clock
-from rtos.errors import ConfigError, Timeout
+from rtos.errors import ConfigError
 from rtos.periodic import Periodic, periodic_main
 from rtos.records import __all__ as _RECORD_NAMES
 from rtos.records import (
@@ -67,7 +67,7 @@ from rtos.records import (
 from rtos.scheduler import _NOTIFY_WAIT, Scheduler
 from rtos.stats import KernelStats
 from rtos.sync import EventFlags, Mutex, Queue, Semaphore
-from rtos.syscalls import BLOCKED, check_us
+from rtos.syscalls import check_us
 from rtos.task import Task, TaskBody, TaskFunction, TaskState
 from rtos.timer import Timer, callable_name
 from rtos.watchdog import Watchdog
@@ -98,8 +98,8 @@ class Kernel(Scheduler):
     :meth:`stats` at any point. ``Kernel(clock=None, config=None)``: the clock, and a :class:`KernelConfig`.
 
     :meth:`run`, :meth:`stop` and :meth:`restart` come from :class:`~rtos.scheduler.Scheduler`; ``now``,
-    ``current`` and the operations synchronisation objects use (``block``, ``wake``...) from the kernel port
-    :class:`~rtos.port.KernelPort`, whose backend the scheduler is.
+    ``current`` and the operations synchronisation objects use (``block``, ``wake``, ``wait_notify``...) from
+    the wait-queue API :class:`~rtos.waitapi.WaitQueueAPI`, whose backend the scheduler is.
     """
 
     # ----------------------------------------------------------------------------------------- properties
@@ -206,7 +206,7 @@ class Kernel(Scheduler):
         t = check_us("t_us", t_us)
         if t < self._now:
             raise ConfigError(f"call_at({t}) is in the past (now {self._now})")
-        timer = Timer(self, t, fn, args, name or callable_name(fn), 0)
+        timer = Timer(t, fn, args, name or callable_name(fn), 0)
         heapq.heappush(self._heap, (t, next(self._seq), timer, -1))  # _push, inline: hardware posts one per event
         return timer
 
@@ -221,7 +221,7 @@ class Kernel(Scheduler):
         start = self._now if start_us is None else check_us("start_us", start_us)
         if start < self._now:
             raise ConfigError(f"start_us {start} is in the past (now {self._now})")
-        timer = Timer(self, start, fn, args, name or callable_name(fn), period)
+        timer = Timer(start, fn, args, name or callable_name(fn), period)
         self._push(start, timer, -1)
         return timer
 
@@ -243,17 +243,6 @@ class Kernel(Scheduler):
             task._notify_value = 0
             task._notify_pending = False
             self._wake(task, value_now)
-
-    def _wait_notify(self, task: Task, timeout_us: int | None) -> Any:
-        if task._notify_pending:
-            value = task._notify_value
-            task._notify_value = 0
-            task._notify_pending = False
-            return value
-        if timeout_us == 0:
-            raise Timeout(f"task {task.name!r}: no notification pending")
-        self._block(task, _NOTIFY_WAIT, timeout_us)
-        return BLOCKED
 
     # ---------------------------------------------------------------------------------------- objects
 

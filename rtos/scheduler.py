@@ -3,7 +3,8 @@
 :class:`Scheduler` is the half of :class:`~rtos.kernel.Kernel` that runs; the kernel adds the API for
 building a system (spawning tasks, timers, notifications, objects, statistics). Everything here is a
 ``Kernel`` method; only :meth:`Scheduler.run`, :meth:`Scheduler.stop` and :meth:`Scheduler.restart` are
-public. The scheduler is also the backend of the kernel port (:mod:`rtos.port`): the ``_port_*`` hooks.
+public. The scheduler is also the backend of the wait-queue API (:mod:`rtos.waitapi`): the ``_hook_*``
+methods.
 
 Rules (FreeRTOS with ``configUSE_PREEMPTION = 0``; priorities ``0..max_priority``, larger is more urgent):
 
@@ -36,11 +37,11 @@ from typing import TYPE_CHECKING, Any
 
 from rtos.clock import Clock, VirtualClock
 from rtos.errors import ConfigError, RtosError, Timeout
-from rtos.port import KernelPort
 from rtos.records import FaultPolicy, FaultRecord, KernelConfig, RunReport, StopReason, TraceEvent, TraceKind
 from rtos.syscalls import BLOCKED, YIELD, Charge, Delay, DelayUntil, Syscall, check_us
 from rtos.task import Task, TaskState
 from rtos.timer import Timer
+from rtos.waitapi import WaitQueueAPI
 from rtos.waitlist import WaitList
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -65,7 +66,7 @@ class _NotifyWait(WaitList):
 _NOTIFY_WAIT = _NotifyWait()
 
 
-class Scheduler(KernelPort):
+class Scheduler(WaitQueueAPI):
     """Ready lists, the timer heap, kernel time, the run loop and fault handling of one emulated core."""
 
     def __init__(self, clock: Clock | None = None, config: KernelConfig | None = None) -> None:
@@ -172,16 +173,28 @@ class Scheduler(KernelPort):
         self._reclaim_held(task)
         self.restore_priority(task)
 
-    # ------------------------------------------------------------------ the port's hooks (rtos.port)
+    # ------------------------------------------------------------- the wait-queue API's hooks (rtos.waitapi)
 
-    # _now and _current (set in __init__ and by the run loop) are the port's attribute hooks.
+    # _now and _current (set in __init__ and by the run loop) are the API's attribute hooks.
 
-    def _port_waiting_on(self, task: Task) -> WaitList | None:
+    def _hook_waiting_on(self, task: Task) -> WaitList | None:
         wait = task._wait
         return None if wait is _NOTIFY_WAIT else wait
 
-    # _port_block, _port_wake and _port_set_priority are the scheduler's own helpers below, bound under the
-    # port's names after them (a wrapper would cost a call on every blocking operation of a sync object).
+    def _hook_wait_notify(self, task: Task, timeout_us: int | None) -> Any:
+        # Notifications live in the task (Kernel.notify sets them); a waiting task blocks on the marker list.
+        if task._notify_pending:
+            value = task._notify_value
+            task._notify_value = 0
+            task._notify_pending = False
+            return value
+        if timeout_us == 0:
+            raise Timeout(f"task {task.name!r}: no notification pending")
+        self._block(task, _NOTIFY_WAIT, timeout_us)
+        return BLOCKED
+
+    # _hook_block, _hook_wake and _hook_set_priority are the scheduler's own helpers below, bound under the
+    # API's names after them (a wrapper would cost a call on every blocking operation of a sync object).
 
     # ------------------------------------------------------------------------------- scheduler internals
 
@@ -194,7 +207,7 @@ class Scheduler(KernelPort):
     def _block(self, task: Task, waitlist: WaitList | None, timeout_us: int | None) -> None:
         """Block the running ``task`` on ``waitlist`` (``None``: a pure delay) for at most ``timeout_us``.
 
-        The caller already put it on the list (``KernelPort.block`` does; the notification marker needs none).
+        The caller already put it on the list (``WaitQueueAPI.block`` does; the notification marker needs none).
         """
         task.state = TaskState.BLOCKED
         task._wait = waitlist
@@ -225,9 +238,9 @@ class Scheduler(KernelPort):
         else:
             task.priority = priority
 
-    _port_block = _block
-    _port_wake = _wake
-    _port_set_priority = _set_priority
+    _hook_block = _block
+    _hook_wake = _wake
+    _hook_set_priority = _set_priority
 
     def _timer_wake(self, task: Task) -> None:
         """A timer entry for ``task`` came due and is still current."""

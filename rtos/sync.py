@@ -18,10 +18,10 @@ event lists). A timeout of ``None`` waits forever, ``0`` only polls (raising ``T
 operation cannot complete), and a positive timeout raises :class:`~rtos.errors.Timeout` in the task if the
 operation has not completed that many microseconds later.
 
-The objects touch the kernel only through its port, :class:`rtos.port.KernelPort` (block the running task
-on a :class:`~rtos.waitlist.WaitList`, wake a waiter with a value, read ``now`` and ``current``, change and
-restore a task's effective priority, record what a task holds), so this module imports nothing of the
-kernel itself; the kernel imports it to offer ``kernel.queue(...)`` and friends.
+The objects touch the kernel only through its wait-queue API, :class:`rtos.waitapi.WaitQueueAPI` (block
+the running task on a :class:`~rtos.waitlist.WaitList`, wake a waiter with a value, read ``now`` and
+``current``, change and restore a task's effective priority, record what a task holds), so this module
+imports nothing of the kernel itself; the kernel imports it to offer ``kernel.queue(...)`` and friends.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from rtos.syscalls import Syscall, check_us
 from rtos.waitlist import WaitList
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rtos.port import KernelPort
+    from rtos.waitapi import WaitQueueAPI
     from rtos.task import Task
 
 __all__ = ["Queue", "Semaphore", "Mutex", "EventFlags", "WaitMode"]
@@ -59,7 +59,7 @@ class Queue(Generic[T]):
     full (an interrupt handler losing data is worth knowing about).
     """
 
-    def __init__(self, kernel: KernelPort, capacity: int, name: str = "queue") -> None:
+    def __init__(self, kernel: WaitQueueAPI, capacity: int, name: str = "queue") -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ConfigError(f"capacity must be an int >= 1, got {capacity!r}")
         self.kernel = kernel
@@ -134,7 +134,7 @@ class _QueueGet(Syscall):
         self.queue = queue
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
         q = self.queue
         ok, item = q._take()
         if ok:
@@ -152,7 +152,7 @@ class _QueuePut(Syscall):
         self.item = item
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
         q = self.queue
         if q._offer(self.item):
             return None
@@ -164,7 +164,7 @@ class _QueuePut(Syscall):
 class Semaphore:
     """A counting semaphore holding ``0..max_count`` tokens; ``max_count=1`` is a binary semaphore."""
 
-    def __init__(self, kernel: KernelPort, initial: int = 0, max_count: int = 1, name: str = "semaphore") -> None:
+    def __init__(self, kernel: WaitQueueAPI, initial: int = 0, max_count: int = 1, name: str = "semaphore") -> None:
         if not (isinstance(max_count, int) and isinstance(initial, int)) or max_count < 1 \
                 or not 0 <= initial <= max_count:
             raise ConfigError("need max_count >= 1 and 0 <= initial <= max_count")
@@ -200,7 +200,7 @@ class _SemTake(Syscall):
         self.sem = sem
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
         s = self.sem
         if s._count > 0:
             s._count -= 1
@@ -223,10 +223,10 @@ class _MutexWaitList(WaitList):
         self.mutex._update_owner_priority()
 
 
-def _effective_priority(port: KernelPort, task: Task) -> int:
+def _effective_priority(sched: WaitQueueAPI, task: Task) -> int:
     """Base priority raised to the highest priority of any task waiting for a mutex ``task`` holds."""
     p = task.base_priority
-    for m in port.held(task):
+    for m in sched.held(task):
         if isinstance(m, Mutex):
             for w in m._waiters:
                 if w.priority > p:
@@ -242,7 +242,7 @@ class Mutex:
     it the waiter, off the CPU. A task that ends or faults while holding a mutex releases it.
     """
 
-    def __init__(self, kernel: KernelPort, name: str = "mutex") -> None:
+    def __init__(self, kernel: WaitQueueAPI, name: str = "mutex") -> None:
         self.kernel = kernel
         self.name = name
         self.owner: Task | None = None
@@ -265,30 +265,30 @@ class Mutex:
         self._release(holder)
 
     def _release(self, owner: Task) -> None:
-        port = self.kernel
-        port.drop(owner, self)
+        sched = self.kernel
+        sched.drop(owner, self)
         self.owner = None
         if self._waiters:
-            nxt, _ = port.wake(self._waiters, None)
+            nxt, _ = sched.wake(self._waiters, None)
             self.owner = nxt
-            port.hold(nxt, self)
-            port.set_effective_priority(nxt, _effective_priority(port, nxt))
-        port.set_effective_priority(owner, _effective_priority(port, owner))
+            sched.hold(nxt, self)
+            sched.set_effective_priority(nxt, _effective_priority(sched, nxt))
+        sched.set_effective_priority(owner, _effective_priority(sched, owner))
 
     def _update_owner_priority(self) -> None:
         # Walk the chain owner -> mutex it waits for -> that mutex's owner ... while priorities change. A
         # task met twice means a cycle, i.e. a deadlock: its tasks cannot run until a timeout or a restart
         # breaks it (which walks the chain again from there), so the walk stops there.
-        port = self.kernel
+        sched = self.kernel
         owner = self.owner
         seen: set[Task] = set()
         while owner is not None and owner not in seen:
             seen.add(owner)
-            p = _effective_priority(port, owner)
+            p = _effective_priority(sched, owner)
             if p == owner.priority:
                 return
-            port.set_effective_priority(owner, p)
-            wait = port.waiting_on(owner)
+            sched.set_effective_priority(owner, p)
+            wait = sched.waiting_on(owner)
             owner = wait.mutex.owner if isinstance(wait, _MutexWaitList) else None
 
 
@@ -299,7 +299,7 @@ class _MutexLock(Syscall):
         self.mutex = mutex
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
         m = self.mutex
         if m.owner is None:
             m.owner = task
@@ -328,7 +328,7 @@ class EventFlags:
     cleared only after all waiters were examined, so one ``set`` can release several tasks.
     """
 
-    def __init__(self, kernel: KernelPort, name: str = "flags") -> None:
+    def __init__(self, kernel: WaitQueueAPI, name: str = "flags") -> None:
         self.kernel = kernel
         self.name = name
         self._bits = 0
@@ -383,7 +383,7 @@ class _FlagsWait(Syscall):
         self.clear = clear
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
         f = self.flags
         value = f._bits
         if _satisfied(value, self.want, self.mode):

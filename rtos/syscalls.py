@@ -18,14 +18,13 @@ convention objects with ``__slots__``; a task may create one once and yield it r
 from __future__ import annotations
 
 import operator
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
 from rtos.errors import ConfigError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rtos.kernel import Kernel
-    from rtos.port import KernelPort
     from rtos.task import Task
+    from rtos.waitapi import WaitQueueAPI
 
 __all__ = ["Syscall", "Yield", "YIELD", "Charge", "Delay", "DelayUntil", "WaitNotify", "BLOCKED", "check_us"]
 
@@ -48,12 +47,12 @@ class Syscall:
 
     __slots__ = ()
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
-        """Carry the request out for ``task`` (the running task) through the kernel's port.
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
+        """Carry the request out for ``task`` (the running task) through the wait-queue API.
 
         Return the value to resume the task with straight away, or what ``kernel.block(...)`` returned
         (``BLOCKED``) after blocking the task. Raising an :class:`~rtos.errors.RtosError` throws it into the
-        task. See :class:`rtos.port.KernelPort` for what a request may ask of the kernel.
+        task. See :class:`rtos.waitapi.WaitQueueAPI` for what a request may ask of the scheduler.
         """
         raise NotImplementedError(f"{type(self).__name__} is not a system call the kernel knows")
 
@@ -161,9 +160,8 @@ class WaitNotify(Syscall):
                 raise ConfigError("timeout_us must be >= 0 or None")
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
-        # Notifications live in the task itself, not behind the port: the kernel carries this out itself.
-        return cast("Kernel", kernel)._wait_notify(task, self.timeout_us)
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
+        return kernel.wait_notify(task, self.timeout_us)
 
     def __repr__(self) -> str:
         return f"WaitNotify({self.timeout_us})"

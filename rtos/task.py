@@ -24,7 +24,7 @@ from rtos.stats import TaskStats
 
 if TYPE_CHECKING:  # pragma: no cover
     from rtos.periodic import Periodic
-    from rtos.port import Holdable
+    from rtos.waitapi import Holdable
     from rtos.records import FaultPolicy
     from rtos.waitlist import WaitList
 
@@ -51,7 +51,7 @@ class Task:
     """A task's handle: read its name, priority and state; pass it to :meth:`~rtos.kernel.Kernel.notify`.
 
     Created by :meth:`~rtos.kernel.Kernel.spawn` / :meth:`~rtos.kernel.Kernel.spawn_periodic`, never
-    directly. The underscored slots belong to the kernel and its port.
+    directly. The underscored slots belong to the kernel and its wait-queue API.
     """
 
     __slots__ = (

@@ -11,10 +11,7 @@ stop the run visibly, never kill it silently.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:  # pragma: no cover
-    from rtos.kernel import Kernel
+from typing import Any
 
 __all__ = ["Timer", "callable_name"]
 
@@ -25,13 +22,9 @@ class Timer:
     ``when_us`` is the instant it is (next) due; ``period_us`` is 0 for a one-shot timer. The kernel fires it.
     """
 
-    __slots__ = ("kernel", "fn", "args", "name", "when_us", "period_us", "cancelled")
+    __slots__ = ("fn", "args", "name", "when_us", "period_us", "cancelled")
 
-    def __init__(
-        self, kernel: Kernel, when_us: int, fn: Callable[..., Any], args: tuple[Any, ...], name: str,
-        period_us: int,
-    ) -> None:
-        self.kernel = kernel
+    def __init__(self, when_us: int, fn: Callable[..., Any], args: tuple[Any, ...], name: str, period_us: int) -> None:
         self.fn = fn
         self.args = args
         self.name = name

@@ -1,10 +1,13 @@
-"""The kernel port: everything a synchronisation object may ask of the kernel, and nothing more.
+"""The wait-queue API: everything a synchronisation object may ask of the scheduler, and nothing more.
 
-Queues, semaphores, mutexes and event flags (:mod:`rtos.sync`), and any object written like them, reach the
-kernel only through this class and the :class:`~rtos.waitlist.WaitList`\\ s they own. The model is
-python-can's ``BusABC``: the base class below owns the public methods and the invariants they keep; a
-*backend* (here the scheduler of :class:`rtos.kernel.Kernel`, the only one) subclasses it and provides the
-named hooks below, which do only the scheduler's part and may assume their arguments were checked.
+Queues, semaphores, mutexes and event flags (:mod:`rtos.sync`), the notification wait
+(:class:`rtos.syscalls.WaitNotify`), and any object written like them, reach the scheduler only through this
+class and the :class:`~rtos.waitlist.WaitList`\\ s they own: block the running task on a wait queue, wake a
+waiter, raise and restore a priority, record a held resource. (In FreeRTOS the *port* is the CPU layer; this
+is the other side, what the kernel's event lists offer the objects built on them.) The model is python-can's
+``BusABC``: the base class below owns the public methods and the invariants they keep; a *backend* (here the
+scheduler of :class:`rtos.kernel.Kernel`, the only one) subclasses it and provides the named hooks below,
+which do only the scheduler's part and may assume their arguments were checked.
 
 Public methods (called by synchronisation objects; times are integer microseconds of kernel time):
 
@@ -18,6 +21,9 @@ Public methods (called by synchronisation objects; times are integer microsecond
 ``wake(waitlist, value, task=None)``             end the wait of ``task`` (default: the waiter served first)
                                                  successfully: it resumes with ``value``; returns the woken
                                                  task and the payload it blocked with
+``wait_notify(task, timeout_us)``                the running ``task``'s pending notification value (cleared),
+                                                 or block it until ``Kernel.notify`` sends one; ``Timeout``
+                                                 at once when ``timeout_us`` is 0 and none is pending
 ``waiting_on(task)``                             the wait list ``task`` is blocked on, or ``None``
 ``set_effective_priority(task, priority)``       run ``task`` at ``priority`` (>= its base priority) while
                                                  it owns a mutex a more urgent task waits for
@@ -28,25 +34,28 @@ Public methods (called by synchronisation objects; times are integer microsecond
 ===============================================  ============================================================
 
 Invariants the base class keeps (violations raise :class:`~rtos.errors.RtosError`, or
-:class:`~rtos.errors.ConfigError` for a bad timeout): only the running task blocks, on a real wait list,
-with a timeout ``None`` or ``>= 0``; only a task that is on the given wait list is woken from it, and it
-leaves the list before it becomes ready; an effective priority is never below the base priority; a resource
-is held at most once and dropped only by its holder. How a wait ends decides what the task sees: a wake
-resumes it with the value, an expired timeout throws :class:`~rtos.errors.Timeout` into it (the backend
-takes it off the list and calls :meth:`WaitList.abandoned`), and a restart abandons the wait the same way.
-All of these are safe from timer callbacks except ``block``, which needs a running task.
+:class:`~rtos.errors.ConfigError` for a bad timeout): only the running task blocks, on a real wait list (or
+for its own notification), with a timeout ``None`` or ``>= 0``; only a task that is on the given wait list is
+woken from it, and it leaves the list before it becomes ready; an effective priority is never below the base
+priority; a resource is held at most once and dropped only by its holder. How a wait ends decides what the
+task sees: a wake resumes it with the value, an expired timeout throws :class:`~rtos.errors.Timeout` into it
+(the backend takes it off the list and calls :meth:`WaitList.abandoned`), and a restart abandons the wait the
+same way. All of these are safe from timer callbacks except ``block`` and ``wait_notify``, which need a
+running task.
 
 Hooks a backend provides (each used only by the public method of the same purpose):
 
 - the attributes ``_now`` (kernel time, an int) and ``_current`` (the running task or ``None``): fields
   rather than methods, because reading the time is the commonest request and should cost no call beyond
   the property's own;
-- ``_port_block(task, waitlist, timeout_us)``: ``task`` (running, already added to ``waitlist``) gives up
+- ``_hook_block(task, waitlist, timeout_us)``: ``task`` (running, already added to ``waitlist``) gives up
   the CPU as blocked; arm its timeout;
-- ``_port_wake(task, value)``: ``task`` (already off its wait list) becomes ready and will resume with
+- ``_hook_wake(task, value)``: ``task`` (already off its wait list) becomes ready and will resume with
   ``value``; cancel its timeout;
-- ``_port_waiting_on(task) -> WaitList | None``;
-- ``_port_set_priority(task, priority)``: move ``task`` to ``priority`` (it differs from the current one).
+- ``_hook_wait_notify(task, timeout_us) -> value or BLOCKED``: the notification wait of the running ``task``
+  (notifications live in the task and are sent by the backend's ``notify``);
+- ``_hook_waiting_on(task) -> WaitList | None``;
+- ``_hook_set_priority(task, priority)``: move ``task`` to ``priority`` (it differs from the current one).
 
 A backend calls :meth:`_reclaim_held` when a task leaves for good or restarts.
 """
@@ -64,7 +73,7 @@ from rtos.waitlist import WaitList
 if TYPE_CHECKING:  # pragma: no cover
     from rtos.task import Task
 
-__all__ = ["KernelPort", "Holdable"]
+__all__ = ["WaitQueueAPI", "Holdable"]
 
 
 class Holdable(Protocol):
@@ -74,8 +83,8 @@ class Holdable(Protocol):
         """Called by the kernel: ``holder`` is gone or restarting; release the resource on its behalf."""
 
 
-class KernelPort(ABC):
-    """What a synchronisation object may do to the kernel: see the module docstring for the contract."""
+class WaitQueueAPI(ABC):
+    """What a synchronisation object may ask of the scheduler: see the module docstring for the contract."""
 
     __slots__ = ()
 
@@ -105,11 +114,9 @@ class KernelPort(ABC):
             raise RtosError(f"task {task.name!r} is not the running task: only the running task can block")
         if not isinstance(waitlist, WaitList):
             raise RtosError(f"a task blocks on a WaitList, not on {waitlist!r}")
-        if timeout_us is not None and (isinstance(timeout_us, bool) or not isinstance(timeout_us, int)
-                                       or timeout_us < 0):
-            raise ConfigError(f"timeout_us must be an int >= 0 or None, got {timeout_us!r}")
+        _check_timeout(timeout_us)
         waitlist._add(task, payload)
-        self._port_block(task, waitlist, timeout_us)
+        self._hook_block(task, waitlist, timeout_us)
         return BLOCKED
 
     def wake(self, waitlist: WaitList, value: Any = None, task: Task | None = None) -> tuple[Task, Any]:
@@ -117,12 +124,22 @@ class KernelPort(ABC):
         ``value``. Returns the woken task and its payload (``RtosError`` if the list is empty or ``task`` does
         not wait on it)."""
         woken, payload = waitlist._take(task)
-        self._port_wake(woken, value)
+        self._hook_wake(woken, value)
         return woken, payload
+
+    def wait_notify(self, task: Task, timeout_us: int | None = None) -> Any:
+        """The running ``task``'s pending notification value (which the wait resets to 0), or BLOCKED after
+        blocking it until a notification comes (it resumes with the value) or ``timeout_us`` runs out
+        (:class:`~rtos.errors.Timeout` is thrown into it). With nothing pending and ``timeout_us`` 0,
+        ``Timeout`` is raised at once (a poll)."""
+        if task is not self._current or task.state is not TaskState.RUNNING:
+            raise RtosError(f"task {task.name!r} is not the running task: only the running task can wait")
+        _check_timeout(timeout_us)
+        return self._hook_wait_notify(task, timeout_us)
 
     def waiting_on(self, task: Task) -> WaitList | None:
         """The wait list ``task`` is blocked on; ``None`` if it is not blocked on one (ready, delayed...)."""
-        return self._port_waiting_on(task)
+        return self._hook_waiting_on(task)
 
     def set_effective_priority(self, task: Task, priority: int) -> None:
         """Run ``task`` at ``priority`` from now on (priority inheritance); never below its base priority."""
@@ -130,12 +147,12 @@ class KernelPort(ABC):
             raise RtosError(f"effective priority {priority!r} of task {task.name!r} is below its base priority "
                             f"{task.base_priority}")
         if priority != task.priority:
-            self._port_set_priority(task, priority)
+            self._hook_set_priority(task, priority)
 
     def restore_priority(self, task: Task) -> None:
         """Run ``task`` at its base priority again."""
         if task.priority != task.base_priority:
-            self._port_set_priority(task, task.base_priority)
+            self._hook_set_priority(task, task.base_priority)
 
     def hold(self, task: Task, resource: Holdable) -> None:
         """``task`` now owns ``resource``; if the task ends, faults or restarts, ``resource.reclaim(task)`` runs."""
@@ -167,13 +184,23 @@ class KernelPort(ABC):
     # ---------------------------------------------------------------------------------------- hooks
 
     @abstractmethod
-    def _port_block(self, task: Task, waitlist: WaitList, timeout_us: int | None) -> None: ...
+    def _hook_block(self, task: Task, waitlist: WaitList, timeout_us: int | None) -> None: ...
 
     @abstractmethod
-    def _port_wake(self, task: Task, value: Any) -> None: ...
+    def _hook_wake(self, task: Task, value: Any) -> None: ...
 
     @abstractmethod
-    def _port_waiting_on(self, task: Task) -> WaitList | None: ...
+    def _hook_wait_notify(self, task: Task, timeout_us: int | None) -> Any: ...
 
     @abstractmethod
-    def _port_set_priority(self, task: Task, priority: int) -> None: ...
+    def _hook_waiting_on(self, task: Task) -> WaitList | None: ...
+
+    @abstractmethod
+    def _hook_set_priority(self, task: Task, priority: int) -> None: ...
+
+
+def _check_timeout(timeout_us: int | None) -> None:
+    """A wait's timeout is ``None`` or an int >= 0 (``ConfigError`` naming the value otherwise)."""
+    if timeout_us is not None and (type(timeout_us) is not int or timeout_us < 0):
+        if isinstance(timeout_us, bool) or not isinstance(timeout_us, int) or timeout_us < 0:
+            raise ConfigError(f"timeout_us must be an int >= 0 or None, got {timeout_us!r}")

@@ -1,6 +1,6 @@
 """Wait lists: the tasks blocked on one object, in the order they will be served.
 
-A :class:`WaitList` is what a task blocks *on* through the kernel port (:class:`rtos.port.KernelPort`): a
+A :class:`WaitList` is what a task blocks *on* through the wait-queue API (:class:`rtos.waitapi.WaitQueueAPI`): a
 queue has one for its getters and one for its putters, a semaphore, a mutex and an event-flag group one
 each. Every waiter carries the *payload* it blocked with (the item a putter wants to append, the bits an
 event-flags waiter wants), handed back when the wait ends.
@@ -12,7 +12,7 @@ its new priority.
 
 Who may change a list:
 
-- the port only: :meth:`KernelPort.block` adds the running task, :meth:`KernelPort.wake` takes a waiter out
+- the API only: :meth:`WaitQueueAPI.block` adds the running task, :meth:`WaitQueueAPI.wake` takes a waiter out
   and makes it ready;
 - the kernel, when a wait ends without a wake (its timeout expired, the task was restarted): it calls
   :meth:`_leave`, which takes the task out and then calls the :meth:`abandoned` hook.
@@ -66,7 +66,7 @@ class WaitList:
     def abandoned(self, task: Task) -> None:
         """Hook: ``task`` left the list without being woken (timeout, restart). The default does nothing."""
 
-    # ------------------------------------------------------------- changed by the port and the kernel only
+    # ------------------------------------------------------------- changed by the wait-queue API and the kernel only
 
     def _add(self, task: Task, payload: Any) -> None:
         self._tasks.append(task)

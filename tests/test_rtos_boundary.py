@@ -124,16 +124,22 @@ def test_no_module_imports_one_that_imports_it_back() -> None:
     assert cycles == []
 
 
-def test_sync_reaches_the_kernel_only_through_the_port() -> None:
-    sync = RTOS / "sync.py"
-    assert _runtime_imports(sync) == {"rtos.errors", "rtos.syscalls", "rtos.waitlist"}
-    # No private name of another rtos module is imported, and no private attribute of the port (the kernel)
-    # or of a task is touched: sync.py uses the port's public methods and the tasks' public fields.
-    tree = ast.parse(sync.read_text(encoding="utf-8"))
+@pytest.mark.parametrize("module", ["sync.py", "syscalls.py"])
+def test_sync_objects_and_requests_reach_the_kernel_only_through_the_wait_queue_api(module: str) -> None:
+    path = RTOS / module
+    allowed = {"sync.py": {"rtos.errors", "rtos.syscalls", "rtos.waitlist"}, "syscalls.py": {"rtos.errors"}}
+    assert _runtime_imports(path) == allowed[module]
+    # No private name of another rtos module is imported, and no private attribute of the wait-queue API (the
+    # kernel) or of a task is touched: the objects and the requests (WaitNotify too) use the API's public
+    # methods and the tasks' public fields. No cast to the kernel class either.
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    casts = [ast.unparse(n.args[0]) for n in ast.walk(tree) if isinstance(n, ast.Call)
+             and isinstance(n.func, ast.Name) and n.func.id == "cast" and n.args]
+    assert not [c for c in casts if "Kernel" in c or "Scheduler" in c], casts
     private_imports = [a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
                        for a in n.names if a.name.startswith("_")]
     assert private_imports == []
-    kernel_or_task = {"kernel", "port", "task", "owner", "nxt", "holder", "w", "putter"}
+    kernel_or_task = {"kernel", "sched", "api", "task", "owner", "nxt", "holder", "w", "putter"}
     touched = sorted({f"{n.value.id}.{n.attr}" for n in ast.walk(tree)
                       if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
                       and n.value.id in kernel_or_task and n.attr.startswith("_")})
@@ -142,3 +148,21 @@ def test_sync_reaches_the_kernel_only_through_the_port() -> None:
                               if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Attribute)
                               and n.value.attr == "kernel" and n.attr.startswith("_")})
     assert via_self_kernel == []
+
+
+def test_the_old_port_names_are_gone() -> None:
+    # the API was renamed for what it is (a port is FreeRTOS's CPU layer); no alias keeps the old names alive
+    import rtos
+
+    assert not (RTOS / "port.py").exists()
+    assert not hasattr(rtos, "KernelPort")
+    for path in RTOS.glob("*.py"):
+        text = path.read_text(encoding="utf-8")
+        assert "KernelPort" not in text and "_port_" not in text and "rtos.port" not in text, path.name
+
+
+def test_a_timer_keeps_no_kernel_reference() -> None:
+    from rtos import Kernel, VirtualClock
+
+    timer = Kernel(VirtualClock()).call_at(10, lambda: None, name="t")
+    assert not hasattr(timer, "kernel")

@@ -1,5 +1,6 @@
-"""The kernel port (rtos.port): its invariants, a synchronisation object written against it alone, the sync
-objects on a backend that is not the kernel, and transitive priority inheritance through it."""
+"""The wait-queue API (rtos.waitapi): its invariants, a synchronisation object written against it alone, the
+sync objects and the notification wait on a backend that is not the kernel, and transitive priority inheritance
+through it."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from rtos import (
     FaultPolicy,
     Kernel,
     KernelConfig,
-    KernelPort,
+    WaitQueueAPI,
     Mutex,
     Queue,
     RtosError,
@@ -24,6 +25,7 @@ from rtos import (
     Timeout,
     VirtualClock,
     WaitList,
+    WaitNotify,
 )
 from rtos.syscalls import BLOCKED
 
@@ -48,7 +50,7 @@ def test_only_the_running_task_can_block() -> None:
 
 
 class _Request(Syscall):
-    """A request that calls the port with whatever arguments a test gives it."""
+    """A request that calls the API with whatever arguments a test gives it."""
 
     __slots__ = ("waitlist", "timeout_us")
 
@@ -56,7 +58,7 @@ class _Request(Syscall):
         self.waitlist = waitlist
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
         return kernel.block(task, self.waitlist, self.timeout_us)
 
 
@@ -110,7 +112,7 @@ def test_priority_and_holding_invariants() -> None:
     assert k.held(t) == ()
 
 
-# ------------------------------------------------------------------- an object written against the port
+# -------------------------------------------------------------------- an object written against the API
 
 
 class _GateList(WaitList):
@@ -127,8 +129,8 @@ class _GateList(WaitList):
 class Gate:
     """Tasks wait until the gate opens; ``open(value)`` releases every waiter, highest priority first."""
 
-    def __init__(self, port: KernelPort) -> None:
-        self.port = port
+    def __init__(self, api: WaitQueueAPI) -> None:
+        self.api = api
         self.waiters = _GateList()
 
     def wait(self, timeout_us: int | None = None) -> Syscall:
@@ -137,12 +139,12 @@ class Gate:
     def open(self, value: int) -> list[str]:
         order = []
         while self.waiters:
-            task, _ = self.port.wake(self.waiters, value)
+            task, _ = self.api.wake(self.waiters, value)
             order.append(task.name)
         return order
 
 
-def test_an_object_built_on_the_port_alone_blocks_wakes_and_times_out() -> None:
+def test_an_object_built_on_the_api_alone_blocks_wakes_and_times_out() -> None:
     k = kernel()
     gate = Gate(k)
     got: list[tuple[str, Any, int]] = []
@@ -166,28 +168,38 @@ def test_an_object_built_on_the_port_alone_blocks_wakes_and_times_out() -> None:
 # ------------------------------------------------------------------ the sync objects on another backend
 
 
-class RecordingPort(KernelPort):
+class RecordingBackend(WaitQueueAPI):
     """A backend that is not the kernel: it keeps a log of the hooks the base class calls."""
 
     def __init__(self) -> None:
         self._now = 0
         self._current: Task | None = None
         self.log: list[tuple[Any, ...]] = []
+        self.pending: list[int] = []  # notification values this backend hands out, oldest first
 
-    def _port_block(self, task: Task, waitlist: WaitList, timeout_us: int | None) -> None:
+    def _hook_block(self, task: Task, waitlist: WaitList, timeout_us: int | None) -> None:
         task.state = TaskState.BLOCKED
-        task._wait = waitlist  # what _port_waiting_on answers
+        task._wait = waitlist  # what _hook_waiting_on answers
         self.log.append(("block", task.name, timeout_us))
 
-    def _port_wake(self, task: Task, value: Any) -> None:
+    def _hook_wake(self, task: Task, value: Any) -> None:
         task.state = TaskState.READY
         task._wait = None
         self.log.append(("wake", task.name, value))
 
-    def _port_waiting_on(self, task: Task) -> WaitList | None:
+    def _hook_wait_notify(self, task: Task, timeout_us: int | None) -> Any:
+        self.log.append(("wait_notify", task.name, timeout_us))
+        if self.pending:
+            return self.pending.pop(0)
+        if timeout_us == 0:
+            raise Timeout("nothing pending")
+        task.state = TaskState.BLOCKED
+        return BLOCKED
+
+    def _hook_waiting_on(self, task: Task) -> WaitList | None:
         return task._wait
 
-    def _port_set_priority(self, task: Task, priority: int) -> None:
+    def _hook_set_priority(self, task: Task, priority: int) -> None:
         task.priority = priority
         self.log.append(("priority", task.name, priority))
 
@@ -205,30 +217,30 @@ def _task(name: str, priority: int) -> Task:
     return Task(name, priority, idle, (), FaultPolicy.STOP_KERNEL, None)
 
 
-def test_queue_runs_on_any_backend_of_the_port() -> None:
-    port = RecordingPort()
-    q: Queue[int] = Queue(port, 1, "q")
+def test_queue_runs_on_any_backend_of_the_api() -> None:
+    api = RecordingBackend()
+    q: Queue[int] = Queue(api, 1, "q")
     getter = _task("getter", 2)
-    assert port.run(getter, q.get(timeout_us=30)) is BLOCKED
+    assert api.run(getter, q.get(timeout_us=30)) is BLOCKED
     q.put_nowait(7)  # handed straight to the waiting getter
     putter = _task("putter", 1)
-    port.run(putter, q.put(8))  # room: completes at once
-    port.run(putter, q.put(9))  # full: blocks with its item
+    api.run(putter, q.put(8))  # room: completes at once
+    api.run(putter, q.put(9))  # full: blocks with its item
     assert q.get_nowait() == 8 and q.get_nowait() == 9  # the blocked putter's item moved in on the first take
-    assert port.log == [("block", "getter", 30), ("wake", "getter", 7), ("block", "putter", None),
+    assert api.log == [("block", "getter", 30), ("wake", "getter", 7), ("block", "putter", None),
                         ("wake", "putter", None)]
 
 
-def test_mutex_inheritance_runs_on_any_backend_of_the_port() -> None:
-    port = RecordingPort()
-    m = Mutex(port, "m")
+def test_mutex_inheritance_runs_on_any_backend_of_the_api() -> None:
+    api = RecordingBackend()
+    m = Mutex(api, "m")
     low, high = _task("low", 1), _task("high", 4)
-    assert port.run(low, m.lock()) is None
-    assert port.run(high, m.lock()) is BLOCKED
-    port._current = low
+    assert api.run(low, m.lock()) is None
+    assert api.run(high, m.lock()) is BLOCKED
+    api._current = low
     m.unlock()
-    assert m.owner is high and port.held(high) == (m,) and port.held(low) == ()
-    assert port.log == [("block", "high", None), ("priority", "low", 4), ("wake", "high", None),
+    assert m.owner is high and api.held(high) == (m,) and api.held(low) == ()
+    assert api.log == [("block", "high", None), ("priority", "low", 4), ("wake", "high", None),
                         ("priority", "low", 1)]
 
 
@@ -301,3 +313,37 @@ def test_a_deadlock_is_broken_by_a_timeout() -> None:
     assert k.run().ok
     assert log == [(30, 2, 2), ("b gave up", 60), ("a has both", 60)]
     assert ta.priority == 1 and tb.priority == 2
+
+
+def test_wait_notify_goes_through_the_api_on_any_backend() -> None:
+    # The request asks the API (no cast to Kernel, no private kernel method): on a backend that is not the
+    # kernel it gets that backend's notifications, and the base class checks the caller and the timeout.
+    api = RecordingBackend()
+    t = _task("t", 1)
+    api.pending.append(5)
+    assert api.run(t, WaitNotify(100)) == 5
+    assert api.run(t, WaitNotify()) is BLOCKED
+    with pytest.raises(Timeout):
+        api.run(t, WaitNotify(0))
+    assert api.log == [("wait_notify", "t", 100), ("wait_notify", "t", None), ("wait_notify", "t", 0)]
+    with pytest.raises(RtosError, match="not the running task"):
+        api.wait_notify(t, 10)  # outside a run nobody is running
+    api._current = t
+    t.state = TaskState.RUNNING
+    with pytest.raises(ConfigError, match="timeout_us"):
+        api.wait_notify(t, -1)
+
+
+def test_wait_notify_on_the_kernel_takes_a_pending_notification_or_blocks() -> None:
+    k = kernel()
+    got: list[tuple[str, int]] = []
+
+    def waiter() -> Iterator[Any]:
+        got.append(("first", (yield WaitNotify())))
+        got.append(("second", (yield WaitNotify())))
+
+    w = k.spawn("w", 1, waiter)
+    k.notify(w, 3)  # pending before the first wait: returned at once
+    k.call_at(50, lambda: k.notify(w, 4))
+    assert k.run().ok
+    assert got == [("first", 3), ("second", 4)] and w.state is TaskState.DONE
