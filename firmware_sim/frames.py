@@ -360,6 +360,11 @@ class _Db:
         layouts = build_layouts(self.db.messages)
         self.layouts: dict[Frame, Layout] = {f: layouts[f.value] for f in Frame if f.value in layouts}
         self.unpackers: dict[int, Layout] = {self.info[f].frame_id: lay for f, lay in self.layouts.items()}
+        # encode's whole table per frame: (DBC message, ranges, layout or None, E2E?, identifier, length)
+        self.senders: dict[Frame, tuple[DbcMessage, Mapping[str, tuple[float, float]], Layout | None, bool, int,
+                                        int]] = {
+            f: (m, ranges, self.layouts.get(f), f in E2E_FRAMES, m.frame_id, m.length)
+            for f, (m, ranges) in self.encoders.items()}
         # decode's whole table per identifier: (frame, DBC message, length, range limits, layout or None, E2E?)
         self.receivers: dict[int, tuple[Frame, DbcMessage, int, tuple[tuple[str, float, float], ...], Layout | None,
                                         bool]] = {
@@ -486,14 +491,12 @@ def encode(frame: Frame, signals: Mapping[str, SignalValue], *, timestamp_s: flo
     """
     if frame.__class__ is not Frame:
         frame = Frame(frame)
-    db = _load()
-    message, ranges = db.encoders[frame]
-    fill_crc = frame in E2E_FRAMES and E2E_SIGNAL not in signals
+    message, ranges, layout, e2e, frame_id, length = _load().senders[frame]
+    fill_crc = e2e and E2E_SIGNAL not in signals
     if fill_crc:
         signals = {**signals, E2E_SIGNAL: 0}
     _check_values(frame, signals, ranges)
-    layout = db.layouts.get(frame) if local else None
-    data = layout.pack(signals) if layout is not None else None
+    data = layout.pack(signals) if local and layout is not None else None
     if data is None:
         try:
             # strict=False: _check_values has done cantools' range check already (and the DBC ranges fit the bits).
@@ -503,9 +506,8 @@ def encode(frame: Frame, signals: Mapping[str, SignalValue], *, timestamp_s: flo
             raise SignalRangeError(f"{frame.value}: {exc}", frame=frame) from None
     if fill_crc:
         data = bytearray(data)
-        data[-1] = e2e_crc(message.frame_id, data)
-    return can.Message(timestamp=timestamp_s, arbitration_id=message.frame_id, is_extended_id=False,
-                       data=data, dlc=message.length)
+        data[-1] = e2e_crc(frame_id, data)
+    return can.Message(timestamp=timestamp_s, arbitration_id=frame_id, is_extended_id=False, data=data, dlc=length)
 
 
 def decode(msg: can.Message, *, check_range: bool = True) -> tuple[Frame, dict[str, SignalValue]]:

@@ -203,7 +203,7 @@ class Kernel(Scheduler):
 
     def call_at(self, t_us: int, fn: Callable[..., Any], *args: Any, name: str | None = None) -> Timer:
         """Run ``fn(*args)`` at kernel time ``t_us`` (not in the past), beside the CPU and consuming none of it."""
-        t = check_us("t_us", t_us)
+        t = t_us if t_us.__class__ is int else check_us("t_us", t_us)  # check_us's own fast case, inline
         if t < self._now:
             raise ConfigError(f"call_at({t}) is in the past (now {self._now})")
         timer = Timer(t, fn, args, name or callable_name(fn), 0)

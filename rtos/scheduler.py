@@ -222,7 +222,10 @@ class Scheduler(WaitQueueAPI):
         task._wait = None
         task._resume = value
         task.wakeups += 1
-        self._make_ready(task)
+        task.state = TaskState.READY  # _make_ready, inline: every wake of a waiting task comes through here
+        p = task.priority
+        self._ready[p].append(task)
+        self._mask |= 1 << p
 
     def _set_priority(self, task: Task, priority: int) -> None:
         old = task.priority

@@ -96,7 +96,7 @@ class Charge(Syscall):
     __slots__ = ("us",)
 
     def __init__(self, us: int) -> None:
-        us = check_us("Charge", us)
+        us = us if us.__class__ is int else check_us("Charge", us)  # check_us's fast case inline
         if us < 0:
             raise ConfigError("Charge needs a non-negative duration")
         self.us = us
@@ -115,7 +115,7 @@ class Delay(Syscall):
     __slots__ = ("us",)
 
     def __init__(self, us: int) -> None:
-        us = check_us("Delay", us)
+        us = us if us.__class__ is int else check_us("Delay", us)
         if us < 0:
             raise ConfigError("Delay needs a non-negative duration")
         self.us = us
@@ -137,7 +137,7 @@ class DelayUntil(Syscall):
     __slots__ = ("t",)
 
     def __init__(self, t_us: int) -> None:
-        self.t = check_us("DelayUntil", t_us)
+        self.t = t_us if t_us.__class__ is int else check_us("DelayUntil", t_us)
 
     def __repr__(self) -> str:
         return f"DelayUntil({self.t})"
@@ -155,7 +155,8 @@ class WaitNotify(Syscall):
 
     def __init__(self, timeout_us: int | None = None) -> None:
         if timeout_us is not None:
-            timeout_us = check_us("timeout_us", timeout_us)
+            if timeout_us.__class__ is not int:
+                timeout_us = check_us("timeout_us", timeout_us)
             if timeout_us < 0:
                 raise ConfigError("timeout_us must be >= 0 or None")
         self.timeout_us = timeout_us

@@ -63,6 +63,7 @@ A backend calls :meth:`_reclaim_held` when a task leaves for good or restarts.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from operator import attrgetter
 from typing import TYPE_CHECKING, Any, Protocol
 
 from rtos.errors import ConfigError, RtosError
@@ -94,15 +95,12 @@ class WaitQueueAPI(ABC):
     _now: int
     _current: Task | None
 
-    @property
-    def now(self) -> int:
-        """Kernel time in microseconds: the instant the current work (task step or callback) takes place."""
-        return self._now
-
-    @property
-    def current(self) -> Task | None:
-        """The task whose code is executing, or ``None`` (in a timer callback or outside ``run``)."""
-        return self._current
+    # Read-only properties whose getter is a C-level attrgetter: the hardware models read the time several
+    # times per event (7 reads a CAN frame in the wheelchair), and this reads it without a Python frame.
+    now = property(attrgetter("_now"), doc="Kernel time in microseconds: the instant the current work (task "
+                   "step or callback) takes place.")
+    current = property(attrgetter("_current"), doc="The task whose code is executing, or ``None`` (in a timer "
+                       "callback or outside ``run``).")
 
     def block(self, task: Task, waitlist: WaitList, timeout_us: int | None = None, payload: Any = None) -> Any:
         """Block the running ``task`` on ``waitlist`` with ``payload`` for at most ``timeout_us``; return BLOCKED.

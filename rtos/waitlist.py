@@ -66,7 +66,7 @@ class WaitList:
     def abandoned(self, task: Task) -> None:
         """Hook: ``task`` left the list without being woken (timeout, restart). The default does nothing."""
 
-    # ------------------------------------------------------------- changed by the wait-queue API and the kernel only
+    # ------------------------------------------------------------ changed by the wait-queue API and the kernel
 
     def _add(self, task: Task, payload: Any) -> None:
         self._tasks.append(task)
@@ -76,6 +76,8 @@ class WaitList:
         """Take out ``task``, or the waiter served first when ``task`` is ``None``; return it and its payload."""
         tasks = self._tasks
         if task is None:
+            if len(tasks) == 1:  # the common case (one RX task on its queue): nothing to choose between
+                return tasks.pop(), self._payloads.pop()
             if not tasks:
                 raise RtosError("no task waits on this list")
             i = 0

@@ -49,6 +49,7 @@ import enum
 import math
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -96,9 +97,13 @@ class Job:
     hold_us: int = 0
 
 
+@lru_cache(maxsize=64)
 def minimum_jerk_offsets(steps: int, duration_us: int) -> tuple[int, ...]:
     """When a minimum-jerk move of ``steps`` over ``duration_us`` passes each step: t_j = D·s_j with
-    x(s_j) = j/steps, x(s) = 10s³ − 15s⁴ + 6s⁵ (``envs.kinematic.minimum_jerk_position``), by bisection."""
+    x(s_j) = j/steps, x(s) = 10s³ − 15s⁴ + 6s⁵ (``envs.kinematic.minimum_jerk_position``), by bisection.
+
+    A pure function of its arguments returning a tuple: cached, since every repetition's extension asks for
+    the same one (50 bisection rounds over every step cost about as much as a second of virtual time)."""
     if steps <= 0:
         return ()
     p = np.arange(1, steps + 1, dtype=np.float64) / steps
