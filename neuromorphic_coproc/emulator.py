@@ -245,6 +245,12 @@ class _Pointers:
         self.wq = native.address(layer.wq_t) if layer.wq_t is not None else None
         self.tmp_array = np.zeros(layer.n, np.int32)  # the int32 sums of one time step
         self.tmp = native.address(self.tmp_array)
+        # the recurrence's counters per time step (spikes, nonzero membranes): _account reads them
+        self.nspk_array = np.zeros(layer.spikes.shape[0], np.int64)
+        self.nact_array = np.zeros(layer.spikes.shape[0], np.int64)
+        self.nspk = native.address(self.nspk_array)
+        self.nact = native.address(self.nact_array)
+        self.counted = False  # the native recurrence filled the counters for the RL step in progress
         self.wq_scale = layer.wq_scale
         self.beta = float(layer.beta)
         self.maxv = float(MEMBRANE_MAX)
@@ -495,9 +501,13 @@ class Emulator:
 
     def _account(self, layer: _Layer, e: int) -> tuple[list[int], int]:
         """A layer's counts over time steps 1..e (spikes per step, active updates) and the SLeaky carry H[e]."""
-        spikes = layer.spikes[:e]
-        counts = (spikes @ layer.ones).astype(np.int64).tolist()  # exact: integers below 2^24
-        n_active = int(np.count_nonzero(layer.h[1 : e + 1]))
+        p = layer.ptr
+        if p is not None and p.counted:  # the native recurrence counted them as it went (the same integers)
+            counts = p.nspk_array[:e].tolist()
+            n_active = int(p.nact_array[:e].sum())
+        else:
+            counts = (layer.spikes[:e] @ layer.ones).astype(np.int64).tolist()  # exact: integers below 2^24
+            n_active = int(np.count_nonzero(layer.h[1 : e + 1]))
         if self._carry:
             np.maximum(layer.h[e], 0, out=layer.h[0])  # SLeaky continue: clear negatives, carry to the next RL step
         return counts, n_active
@@ -519,8 +529,12 @@ class Emulator:
             at = native.address(np.ascontiguousarray(cur)) if const else p.cur
             sat_k = np.zeros(k, np.int64) if layer.clip else None
             native.recur(self._native, p.double, p.h, p.fired, p.spikes, at, not const, p.thr, layer.n, k, p.beta,
-                         layer.decay, self._carry, p.maxv, None if sat_k is None else native.address(sat_k))
+                         layer.decay, self._carry, p.maxv, None if sat_k is None else native.address(sat_k),
+                         p.nspk, p.nact)
+            p.counted = True
             return sat_k
+        if p is not None:
+            p.counted = False
         h, fired, thr, beta = layer.h_rows, layer.fired_rows, layer.thr, layer.beta
         cur_rows = layer.cur_rows  # the rows of cur when it is this layer's (K, n) buffer
         carry = self._carry

@@ -8,7 +8,11 @@ int8 images two kernels replace both:
 * ``spike_accumulate_i8``: ``acc[t] = 2^F · Σ_{i : s[t, i] = 1} Wqᵀ[i]``: exactly the rows that fired, from
   the int8 weights (a quarter of the float32 rows' bytes) in int32 accumulators;
 * ``recur_f32`` / ``recur_f64``: the K time steps of :meth:`Emulator._recur` (decay with rounding, reset,
-  clip with its saturation count, threshold, spikes) in the membrane's own type.
+  clip with its saturation count, threshold, spikes) in the membrane's own type, counting each step's spikes
+  and nonzero membranes as it goes (the counters ``Emulator._account`` would otherwise take in numpy). The
+  neuron loop is written once with decay, reset and clip as compile-time constants and branch-free (the
+  reset flag widened to the membrane's type before the select), so the compiler vectorises it: about 4× the
+  scalar loop's speed at 512 neurons.
 
 Exactness: every value involved is an integer (or an integer times a power of two) that its type holds
 exactly — the emulator's module docstring bounds them (partial sums below 2^24, ``H · βq / 4096`` in 53
@@ -71,11 +75,49 @@ void spike_accumulate_i8(const uint8_t *fired, int k, int m, const int8_t *restr
 /* K time steps of an int8 layer's recurrence (Emulator._recur's operations, in the membrane's type T):
    H[t+1] = floor(H[t]*beta + 1/2) + I[t] (decay) or H[t] + I[t]; reset: H[t+1] = I[t] where fired[t]
    (from t = 0 with the SLeaky carry, else t >= 1); clip to +-maxv counting |H| > maxv (clip); then
-   fired[t+1] = H[t+1] > thr and spikes[t] = fired[t+1]. Every value is an integer or a dyadic exact in T,
-   so each operation is exact and the result is numpy's. */
+   fired[t+1] = H[t+1] > thr and spikes[t] = fired[t+1]; nspk[t] = the spikes of step t and nact[t] = the
+   nonzero membranes H[t+1] (the emulator's counters, which it would otherwise count again in numpy). Every
+   value is an integer or a dyadic exact in T, so each operation is exact and the result is numpy's. */
+/* One time step over the n neurons, with decay, reset and clip as compile-time constants (each call below
+   passes literals, so the compiler makes eight branch-free loops it can vectorise). The operations and their
+   order per neuron are those of Emulator._recur. */
 #define RECUR(NAME, T, FLOOR)                                                                              \
+static inline __attribute__((always_inline)) void NAME##_step(                                              \
+        const T *restrict hp, T *restrict ht, const T *restrict c, const uint8_t *restrict fp,              \
+        uint8_t *restrict fn, float *restrict sp, const T *restrict thr, int n, T beta, T maxv,             \
+        const int decay, const int reset, const int clip, int64_t *out) {                                    \
+    int32_t s = 0, fired_n = 0, active_n = 0;                                                                \
+    for (int j = 0; j < n; ++j) {                                                                            \
+        T v;                                                                                                 \
+        if (decay) {                                                                                         \
+            v = (T)(hp[j] * beta);                                                                           \
+            v = FLOOR((T)(v + (T)0.5));                                                                      \
+            v = (T)(v + c[j]);                                                                               \
+        } else {                                                                                             \
+            v = (T)(hp[j] + c[j]);                                                                           \
+        }                                                                                                    \
+        if (reset) {                                                                                         \
+            T r = (T)fp[j]; /* the flag widened first: a select on a byte load does not vectorise */         \
+            v = r != 0 ? c[j] : v;                                                                           \
+        }                                                                                                    \
+        if (clip) {                                                                                          \
+            T a = v < 0 ? -v : v;                                                                            \
+            s += a > maxv;                                                                                   \
+            v = v < -maxv ? -maxv : (v > maxv ? maxv : v);                                                   \
+        }                                                                                                    \
+        ht[j] = v;                                                                                           \
+        int32_t f = v > thr[j];                                                                              \
+        fn[j] = (uint8_t)f;                                                                                  \
+        sp[j] = (float)f;                                                                                    \
+        fired_n += f;                                                                                        \
+        active_n += v != 0;                                                                                  \
+    }                                                                                                        \
+    out[0] = s; out[1] = fired_n; out[2] = active_n;                                                         \
+}                                                                                                            \
 void NAME(T *h, uint8_t *fired, float *spikes, const T *cur, int cur_rows, const T *thr, int n, int k,       \
-          double beta, int decay, int carry, int clip, double maxv, int64_t *sat) {                          \
+          double beta, int decay, int carry, int clip, double maxv, int64_t *sat, int64_t *nspk,             \
+          int64_t *nact) {                                                                                   \
+    const T b = (T)beta, mx = (T)maxv;                                                                       \
     if (carry)                                                                                               \
         for (int j = 0; j < n; ++j) fired[j] = h[j] > thr[j];                                                \
     for (int t = 0; t < k; ++t) {                                                                            \
@@ -86,27 +128,20 @@ void NAME(T *h, uint8_t *fired, float *spikes, const T *cur, int cur_rows, const
         uint8_t *fn = fired + (size_t)(t + 1) * n;                                                           \
         float *sp = spikes + (size_t)t * n;                                                                  \
         int reset = carry || t;                                                                              \
-        int64_t s = 0;                                                                                       \
-        for (int j = 0; j < n; ++j) {                                                                        \
-            T v;                                                                                             \
-            if (decay) {                                                                                     \
-                v = (T)(hp[j] * (T)beta);                                                                    \
-                v = FLOOR((T)(v + (T)0.5));                                                                  \
-                v = (T)(v + c[j]);                                                                           \
-            } else {                                                                                         \
-                v = (T)(hp[j] + c[j]);                                                                       \
-            }                                                                                                \
-            if (reset && fp[j]) v = c[j];                                                                    \
-            if (clip) {                                                                                      \
-                T a = v < 0 ? -v : v;                                                                        \
-                s += a > (T)maxv;                                                                            \
-                v = v < (T)-maxv ? (T)-maxv : (v > (T)maxv ? (T)maxv : v);                                   \
-            }                                                                                                \
-            ht[j] = v;                                                                                       \
-            fn[j] = v > thr[j];                                                                              \
-            sp[j] = (float)fn[j];                                                                            \
+        int64_t out[3];                                                                                      \
+        switch ((decay ? 4 : 0) | (reset ? 2 : 0) | (clip ? 1 : 0)) {                                        \
+        case 0: NAME##_step(hp, ht, c, fp, fn, sp, thr, n, b, mx, 0, 0, 0, out); break;                      \
+        case 1: NAME##_step(hp, ht, c, fp, fn, sp, thr, n, b, mx, 0, 0, 1, out); break;                      \
+        case 2: NAME##_step(hp, ht, c, fp, fn, sp, thr, n, b, mx, 0, 1, 0, out); break;                      \
+        case 3: NAME##_step(hp, ht, c, fp, fn, sp, thr, n, b, mx, 0, 1, 1, out); break;                      \
+        case 4: NAME##_step(hp, ht, c, fp, fn, sp, thr, n, b, mx, 1, 0, 0, out); break;                      \
+        case 5: NAME##_step(hp, ht, c, fp, fn, sp, thr, n, b, mx, 1, 0, 1, out); break;                      \
+        case 6: NAME##_step(hp, ht, c, fp, fn, sp, thr, n, b, mx, 1, 1, 0, out); break;                      \
+        default: NAME##_step(hp, ht, c, fp, fn, sp, thr, n, b, mx, 1, 1, 1, out); break;                     \
         }                                                                                                    \
-        if (sat) sat[t] = s;                                                                                 \
+        if (sat) sat[t] = out[0];                                                                            \
+        nspk[t] = out[1];                                                                                    \
+        nact[t] = out[2];                                                                                    \
     }                                                                                                        \
 }
 RECUR(recur_f32, float, floorf)
@@ -190,7 +225,8 @@ def library() -> ctypes.CDLL | None:
                         rec.restype = None
                         rec.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
                                         ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_double,
-                                        ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_void_p]
+                                        ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_void_p,
+                                        ctypes.c_void_p, ctypes.c_void_p]
                 _lib = lib
                 _tried = True
     return _lib
@@ -220,10 +256,11 @@ def spike_accumulate_i8(lib: ctypes.CDLL, fired: int, k: int, m: int, wt: int, n
 
 
 def recur(lib: ctypes.CDLL, double: bool, h: int, fired: int, spikes: int, cur: int, cur_rows: bool, thr: int, n: int,
-          k: int, beta: float, decay: bool, carry: bool, maxv: float, sat: int | None) -> None:
+          k: int, beta: float, decay: bool, carry: bool, maxv: float, sat: int | None, nspk: int, nact: int) -> None:
     """An int8 layer's ``k`` time steps in place (``Emulator._recur``'s operations; see the C source), on the
     addresses of C-contiguous arrays: ``h`` (≥ k+1, n) float32 (``double`` False) or float64, ``fired``
     (≥ k+1, n) bool, ``spikes`` (≥ k, n) float32, ``cur`` (n,) held (``cur_rows`` False) or (≥ k, n) per step and
-    ``thr`` (n,) in ``h``'s dtype, ``sat`` a (k,) int64 array's or None (no clipping)."""
+    ``thr`` (n,) in ``h``'s dtype, ``sat`` a (k,) int64 array's or None (no clipping); ``nspk`` and ``nact``
+    (≥ k,) int64 get each step's spikes and nonzero membranes."""
     (lib.recur_f64 if double else lib.recur_f32)(h, fired, spikes, cur, int(cur_rows), thr, n, k, beta, int(decay),
-                                                 int(carry), int(sat is not None), maxv, sat)
+                                                 int(carry), int(sat is not None), maxv, sat, nspk, nact)

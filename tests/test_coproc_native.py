@@ -50,3 +50,21 @@ def test_float32_images_keep_the_blas_product() -> None:
     spec = SpikingActorSpec.random(5, 1, (32, 32), seed=1, neuron=NeuronKind.SLEAKY, tau=6)
     assert Emulator(spec)._native is None
     assert Emulator(quantise(spec, input_range=2.0), accumulation=Accumulation.EVENT)._native is None
+
+
+@needs_native
+@pytest.mark.parametrize("beta, input_range", [(0.9, None), (1.0, 30000.0), (0.83, 30000.0)])
+def test_native_recurrence_variants_count_as_numpy_does(beta: float, input_range: float | None) -> None:
+    # decay (β < 1: the rounding floor) and clipping (a saturating layer) take other branch-free loops of the
+    # kernel: its per-step counters (spikes, nonzero membranes: active updates) must still be numpy's
+    spec = SpikingActorSpec.random(5, 1, (96, 64), seed=4, neuron=NeuronKind.SLEAKY, tau=6, beta=beta)
+    scale = 30000.0 if input_range else 3.0
+    obs = np.random.default_rng(1).uniform(-scale, scale, size=(30, 5)).astype(np.float32)
+    net = quantise(spec, input_range=input_range) if input_range else quantise(spec, calibration=obs)
+    assert bool(input_range) == net.layers[0].may_saturate
+    a, b = _run(net, obs, True), _run(net, obs, False)
+    assert sum(c.membrane_saturations for _, _, c, _ in a) > 0 or not input_range
+    for (act_a, mean_a, c_a, mem_a), (act_b, mean_b, c_b, mem_b) in zip(a, b):
+        assert act_a == act_b and mean_a == mean_b and c_a == c_b
+        for x, y in zip(mem_a, mem_b):
+            np.testing.assert_array_equal(x, y)
