@@ -11,8 +11,8 @@ int8 images two kernels replace both:
   clip with its saturation count, threshold, spikes) in the membrane's own type, counting each step's spikes
   and nonzero membranes as it goes (the counters ``Emulator._account`` would otherwise take in numpy). The
   neuron loop is written once with decay, reset and clip as compile-time constants and branch-free (the
-  reset flag widened to the membrane's type before the select), so the compiler vectorises it: about 4× the
-  scalar loop's speed at 512 neurons.
+  reset flag widened to the membrane's type before the select: a select on a byte load kept gcc 12 from
+  vectorising the loop), so the compiler vectorises it (``-fopt-info-vec`` says so).
 
 Exactness: every value involved is an integer (or an integer times a power of two) that its type holds
 exactly — the emulator's module docstring bounds them (partial sums below 2^24, ``H · βq / 4096`` in 53
