@@ -243,7 +243,7 @@ class _Pointers:
         self.acc = native.address(layer.acc) if layer.acc is not None else 0
         self.wt = native.address(layer.wt) if layer.wt is not None else None
         self.wq = native.address(layer.wq_t) if layer.wq_t is not None else None
-        self.tmp_array = np.zeros(layer.n, np.int32)  # the int32 sums of one time step
+        self.tmp_array = np.zeros(layer.n + (layer.n + 1) // 2, np.int32)  # one step's int32 sums, int16 runs
         self.tmp = native.address(self.tmp_array)
         # the recurrence's counters per time step (spikes, nonzero membranes): _account reads them
         self.nspk_array = np.zeros(layer.spikes.shape[0], np.int64)

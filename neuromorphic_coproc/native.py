@@ -54,21 +54,31 @@ _SOURCE = r"""
 #include <math.h>
 
 /* acc[t, :] = scale * (sum of wt[i, :] over the i with fired[t, i] != 0), t < k (row-major, contiguous), from
-   the int8 weights (a quarter of the float32 rows' bytes) in int32 accumulators; scale is the power of two
-   the emulator's float32 rows carry. Exact: every |sum| * scale < 2^24. */
+   the int8 weights (a quarter of the float32 rows' bytes); scale is the power of two the emulator's float32
+   rows carry. Exact: every |sum| * scale < 2^24. The rows are summed in int16 (twice the lanes of int32 per
+   vector add) in runs of at most ROWS16 rows, |sum| <= 128 * 255 = 32640 < 2^15, and each run is added into
+   the int32 sums: the same integers. tmp holds n int32 and then n int16 (n + (n + 1) / 2 int32). */
+#define ROWS16 255
 void spike_accumulate_i8(const uint8_t *fired, int k, int m, const int8_t *restrict wt, int n, float scale,
                          float *restrict acc, int32_t *restrict tmp) {
+    int16_t *restrict t16 = (int16_t *)(tmp + n);
     for (int t = 0; t < k; ++t) {
         memset(tmp, 0, sizeof(int32_t) * (size_t)n);
+        memset(t16, 0, sizeof(int16_t) * (size_t)n);
+        int run = 0;
         const uint8_t *f = fired + (size_t)t * (size_t)m;
         for (int i = 0; i < m; ++i) {
             if (f[i]) {
                 const int8_t *restrict w = wt + (size_t)i * (size_t)n;
-                for (int j = 0; j < n; ++j) tmp[j] += w[j];
+                for (int j = 0; j < n; ++j) t16[j] = (int16_t)(t16[j] + w[j]);
+                if (++run == ROWS16) {
+                    for (int j = 0; j < n; ++j) { tmp[j] += t16[j]; t16[j] = 0; }
+                    run = 0;
+                }
             }
         }
         float *restrict out = acc + (size_t)t * (size_t)n;
-        for (int j = 0; j < n; ++j) out[j] = (float)tmp[j] * scale;
+        for (int j = 0; j < n; ++j) out[j] = (float)(tmp[j] + t16[j]) * scale;
     }
 }
 
@@ -250,7 +260,8 @@ def address(a: np.ndarray) -> int:
 def spike_accumulate_i8(lib: ctypes.CDLL, fired: int, k: int, m: int, wt: int, n: int, scale: float, acc: int,
                         tmp: int) -> None:
     """``acc[t] = scale · Σ_i fired[t, i] · wt[i]`` for t < k, on addresses (:func:`address`) of C-contiguous
-    arrays: ``fired`` (k, m) bool, ``wt`` (m, n) int8, ``acc`` (≥ k, n) float32, ``tmp`` (n,) int32 scratch;
+    arrays: ``fired`` (k, m) bool, ``wt`` (m, n) int8, ``acc`` (≥ k, n) float32, ``tmp`` (n + (n + 1) // 2,) int32
+    scratch (int32 sums, then int16 partial sums);
     ``scale`` a power of two."""
     lib.spike_accumulate_i8(fired, k, m, wt, n, scale, acc, tmp)
 
