@@ -370,7 +370,7 @@ class CanBus:
             self._scheduled = True
             k = self.kernel
             # Not started at once: every frame queued at this same instant must take part in arbitration.
-            k.call_at(max(k.now, self._busy_until), self._arbitrate, name="can-arbitration")
+            k.post(max(k.now, self._busy_until), self._arbitrate, name="can-arbitration")
         return True
 
     def _arbitrate(self) -> None:
@@ -391,7 +391,7 @@ class CanBus:
         now = self.kernel.now
         t_free = now + busy
         self._busy_until = t_free
-        self.kernel.call_at(now + to_eof, self._complete, msg, port, bits, t_free, busy, name="can-frame")
+        self.kernel.post(now + to_eof, self._complete, msg, port, bits, t_free, busy, name="can-frame")
 
     def _complete(self, msg: can.Message, port: NodePort | None, bits: FrameBits, t_free: int, busy: int) -> None:
         """``msg`` reached its end of EOF: stamp, count, wire, log, observers, receivers; ``busy`` is its bus
@@ -433,7 +433,7 @@ class CanBus:
         self._deliver(msg, port, now)
         if self._pending:
             # max(): on a wall clock this callback may run late, past t_free; the next frame then starts now.
-            self.kernel.call_at(max(t_free, now), self._arbitrate, name="can-arbitration")
+            self.kernel.post(max(t_free, now), self._arbitrate, name="can-arbitration")
         else:
             self._scheduled = False
 
@@ -482,7 +482,7 @@ class CanBus:
         t_next = now + bits_to_us(extra, self.bitrate)
         self._busy_until = t_next
         if self._pending:
-            self.kernel.call_at(t_next, self._arbitrate, name="can-arbitration")
+            self.kernel.post(t_next, self._arbitrate, name="can-arbitration")
         else:
             self._scheduled = False
 

@@ -64,7 +64,7 @@ from rtos.records import (
     TraceKind,
     WatchdogReset,
 )
-from rtos.scheduler import _NOTIFY_WAIT, Scheduler
+from rtos.scheduler import _NOTIFY_WAIT, _POSTED, Scheduler
 from rtos.stats import KernelStats
 from rtos.sync import EventFlags, Mutex, Queue, Semaphore
 from rtos.syscalls import check_us
@@ -209,6 +209,16 @@ class Kernel(Scheduler):
         timer = Timer(t, fn, args, name or callable_name(fn), 0)
         heapq.heappush(self._heap, (t, next(self._seq), timer, -1))  # _push, inline: hardware posts one per event
         return timer
+
+    def post(self, t_us: int, fn: Callable[..., Any], *args: Any, name: str | None = None) -> None:
+        """Run ``fn(*args)`` at kernel time ``t_us`` exactly as :meth:`call_at` would (the same timer heap, the
+        same order among everything due at one instant, the same fault handling and trace), but without a
+        :class:`Timer` handle, so it cannot be cancelled. For hardware models that post an event per frame or
+        sample and never cancel one (the CAN bus's arbitrations and frame ends): no handle to allocate."""
+        t = t_us if t_us.__class__ is int else check_us("t_us", t_us)
+        if t < self._now:
+            raise ConfigError(f"post({t}) is in the past (now {self._now})")
+        heapq.heappush(self._heap, (t, next(self._seq), (fn, args, name), _POSTED))
 
     def call_every(
         self, period_us: int, fn: Callable[..., Any], *args: Any, start_us: int | None = None,

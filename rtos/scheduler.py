@@ -40,7 +40,7 @@ from rtos.errors import ConfigError, RtosError, Timeout
 from rtos.records import FaultPolicy, FaultRecord, KernelConfig, RunReport, StopReason, TraceEvent, TraceKind
 from rtos.syscalls import BLOCKED, YIELD, Charge, Delay, DelayUntil, Syscall, check_us
 from rtos.task import Task, TaskState
-from rtos.timer import Timer
+from rtos.timer import Timer, callable_name
 from rtos.waitapi import WaitQueueAPI
 from rtos.waitlist import WaitList
 
@@ -64,6 +64,10 @@ class _NotifyWait(WaitList):
 
 
 _NOTIFY_WAIT = _NotifyWait()
+
+#: The token of a timer-heap entry made by ``Kernel.post``: its target is ``(fn, args, name)``, not a Timer.
+#: Tasks' entries carry their token (>= 0), call_at/call_every's Timers -1.
+_POSTED = -2
 
 
 class Scheduler(WaitQueueAPI):
@@ -326,7 +330,17 @@ class Scheduler(WaitQueueAPI):
                 # Fire everything due. A callback may stop the kernel; the rest then waits for the next run.
                 while heap and heap[0][0] <= now:
                     _, _, target, token = heappop(heap)
-                    if token < 0:
+                    if token == _POSTED:  # Kernel.post: (fn, args, name), fired as a Timer would be
+                        self._timer_events += 1
+                        if trace is not None:
+                            trace.append(TraceEvent(now, TraceKind.TIMER, target[2] or callable_name(target[0]), 0))
+                        try:
+                            target[0](*target[1])
+                        except Exception as exc:  # as _fire_timer: the model's bug stops the run visibly
+                            self._callback_fault(target[2] or callable_name(target[0]), exc)
+                        if self._stop is not None:
+                            break
+                    elif token < 0:
                         # _fire_timer's common case inline (a live timer, no trace): one call less per event
                         if target.cancelled:
                             continue

@@ -127,3 +127,38 @@ def test_the_livelock_guard_counts_dispatches_per_instant_when_charges_move_time
     k.spawn("b", 1, ping)
     report = k.run(until_us=200)
     assert report.reason is StopReason.UNTIL and k.stats().busy_us == 200
+
+
+def test_post_fires_in_the_same_order_as_call_at() -> None:
+    # posts and timers share one heap: at one instant they fire in the order they were scheduled
+    k = Kernel(VirtualClock(), KernelConfig(trace=True))
+    log: list[str] = []
+    k.call_at(50, log.append, "timer-1")
+    k.post(50, log.append, "post-1", name="p1")
+    k.call_at(50, log.append, "timer-2")
+    k.post(20, log.append, "post-early")
+    k.run(until_us=100)
+    assert log == ["post-early", "timer-1", "post-1", "timer-2"]
+    assert k.stats().timer_events == 4
+    names = [e.name for e in k.trace or () if e.kind.name == "TIMER"]
+    assert names[0] == "list.append" and names[2] == "p1"  # unnamed posts are named after the callable
+
+
+def test_a_raising_post_stops_the_run_like_a_raising_timer() -> None:
+    from rtos import ConfigError
+
+    k = Kernel(VirtualClock())
+
+    def broken() -> None:
+        raise ValueError("model bug")
+
+    k.post(10, broken, name="adc")
+    report = k.run(until_us=100)
+    assert report.reason is StopReason.FAULT and k.now == 10
+    assert report.faults[0].source == "timer:adc" and "model bug" in report.faults[0].message
+    try:
+        k.post(5, broken)
+    except ConfigError as exc:
+        assert "past" in str(exc)
+    else:  # pragma: no cover - the assertion below reports it
+        raise AssertionError("a post in the past was accepted")
