@@ -140,7 +140,7 @@ def test_post_fires_in_the_same_order_as_call_at() -> None:
     k.run(until_us=100)
     assert log == ["post-early", "timer-1", "post-1", "timer-2"]
     assert k.stats().timer_events == 4
-    names = [e.name for e in k.trace or () if e.kind.name == "TIMER"]
+    names = [e.source for e in k.trace or () if e.kind.name == "TIMER"]
     assert names[0] == "list.append" and names[2] == "p1"  # unnamed posts are named after the callable
 
 
