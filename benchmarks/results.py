@@ -323,6 +323,16 @@ def _wheelchair(fig: dict) -> list[str]:
     if prof:
         lines += ["", "Where the time goes (one repetition, cProfile own time): " + ", ".join(
             f"{k} {100 * v:.0f} %" for k, v in prof["share"].items()) + "."]
+    fc = fig.get("frame_costs")
+    if fc:
+        rest = fc["frame_path_us"] - fc["kernel_events_us"] - fc["encode_in_process_us"] - fc["stuff_bits_us"] \
+            - fc["decode_us"] - fc["monitor_us"]
+        lines += ["", f"One force frame, measured alone (CPU µs, best of 3): the whole path {fc['frame_path_us']:.1f} "
+                  f"(ADC timer, arbitration, end of frame, monitor, RX queue, RX task); of it the kernel's events "
+                  f"{fc['kernel_events_us']:.1f}, encoding {fc['encode_in_process_us']:.2f} in process (cantools: "
+                  f"{fc['encode_cantools_us']:.2f}, paid where bytes leave the process), exact stuff bits "
+                  f"{fc['stuff_bits_us']:.2f}, decoding {fc['decode_us']:.2f}, the bus monitor {fc['monitor_us']:.2f}, "
+                  f"the bus's own book-keeping the remaining {rest:.1f}."]
     fid = fig.get("fidelity")
     if fid:
         f = fid["summary"]

@@ -21,12 +21,19 @@
    which must equal the quiet wheelchair exactly.
 5. **Wall-clock mode**: ``--wall-seconds`` of the shipped actor's session paced by ``rtos.WallClock``: the
    clock's lateness (each wait's wake-up minus its due time) and the control loop's response and late releases.
+6. **One force frame's cost** (``--frame-costs N`` frames, 0: skip): the per-event path the session repeats
+   ≈ 1 300 times a virtual second, measured alone in CPU µs per frame (best of 3): the whole path (an ADC timer
+   sends a ``ForceTop``/``ForceBottom`` frame, it arbitrates, completes, is seen by the bus monitor and
+   delivered into the controller's RX queue, whose task charges 12 µs and takes it), the same events through the
+   kernel alone (three timer events and one task wake-up per frame, no bus), and the pieces: encoding in process
+   (the DBC layouts) and by cantools (what a log writer or a ``remote`` / ``socketcan`` wire costs), the exact
+   stuff-bit count, decoding, the bus monitor. What remains after them is the bus's own book-keeping.
 
 CPU time (``time.process_time``) is reported beside wall time: on a shared machine wall time also measures the
 neighbours. Pause background training for the measurement (``pkill -STOP -f 'neurehab.cli train'`` … ``-CONT``).
 
 Usage: ``python benchmarks/wheelchair.py [--repetitions N] [--wall-seconds S] [--skip-paper] [--skip-profile]
-[--results benchmarks/results/wheelchair-KIND.json]``. ``KIND`` is the CPU's kind
+[--frame-costs N] [--results benchmarks/results/wheelchair-KIND.json]``. ``KIND`` is the CPU's kind
 (``benchmarks.record.cpu_kind``: vendor, family and widest vector extension, e.g. ``amd-epyc-avx512bf16``),
 recorded in the figures with the extensions (avx2, avx512f, avx512_bf16, amx); RESULTS.md keeps one table per
 kind.
@@ -249,6 +256,107 @@ def fidelity(seeds: int) -> dict[str, Any]:
             "quiet_exact": all(r["wheelchair_quiet"] == r["env_quiet_quantised"] for r in rows)}
 
 
+def _best_us(fn: Any, n: int) -> float:
+    """CPU µs per call of ``fn`` (called ``n`` times), best of 3."""
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.process_time()
+        for _ in range(n):
+            fn()
+        best = min(best, time.process_time() - t0)
+    return 1e6 * best / n
+
+
+def _frame_path_us(frames: int, with_bus: bool) -> float:
+    """CPU µs per force frame through a bus with the controller's RX task (``with_bus``), or the same kernel
+    events without a bus: an ADC timer, two further timer events (arbitration, end of frame), a queue hand-over."""
+    from firmware_sim.bus import CanBus
+    from firmware_sim.bus_monitor import BusMonitor
+    from firmware_sim.frames import Frame, Node
+    from rtos import Charge, Kernel, VirtualClock
+
+    best = float("inf")
+    for _ in range(3):
+        k = Kernel(VirtualClock())
+        got = [0]
+        if with_bus:
+            bus = CanBus(k)
+            rx = bus.attach(Node.ARM_CTRL).rx
+            BusMonitor(bus, Node.ARM_CTRL)
+            count = [0]
+
+            def sample(port: Any, frame: Frame) -> None:
+                count[0] += 1
+                port.send(frame, {"Force": round(12.34 + (count[0] % 97) * 0.37, 2), "SampleCounter": count[0] & 0xFFFF})
+
+            for node, frame in ((Node.FORCE_TOP, Frame.FORCE_TOP), (Node.FORCE_BOTTOM, Frame.FORCE_BOTTOM)):
+                k.call_every(2000, sample, bus.attach(node, queue=False), frame, name=f"adc-{node.value}")
+        else:
+            bus = None
+            rx = k.queue(16)
+
+            def stage(i: int) -> None:
+                if i:
+                    k.post(k.now + 100, stage, i - 1, name="stage")
+                else:
+                    rx.put_nowait(1)
+
+            k.call_every(1000, stage, 2, name="adc")
+
+        def task() -> Any:
+            get, charge = rx.get(), Charge(12)
+            while True:
+                yield get
+                yield charge
+                got[0] += 1
+
+        k.spawn("can_rx", 5, task)
+        t0 = time.process_time()
+        k.run(until_us=frames * 1000)
+        best = min(best, (time.process_time() - t0) / max(got[0], 1))
+        if bus is not None:
+            bus.shutdown()
+    return 1e6 * best
+
+
+def frame_costs(frames: int) -> dict[str, float]:
+    """One force frame's path and its pieces, CPU µs per frame (module docstring, 6)."""
+    from firmware_sim.bus import CanBus, message_bits
+    from firmware_sim.bus_monitor import BusMonitor
+    from firmware_sim.frames import Frame, Node, decode, encode
+    from rtos import Kernel, VirtualClock
+
+    sig = {"Force": 12.34, "SampleCounter": 0}
+    count = [0]
+
+    def fresh() -> dict[str, Any]:  # a new payload each time, as the sensors' counters give
+        count[0] += 1
+        sig["SampleCounter"] = count[0] & 0xFFFF
+        return sig
+
+    msg = encode(Frame.FORCE_TOP, sig, local=True)
+    k = Kernel(VirtualClock())
+    bus = CanBus(k)
+    monitor = BusMonitor(bus, Node.ARM_CTRL)
+
+    def monitored() -> None:
+        k._now += 500  # the frames of a session are spread over time (each 10 ms window holds ~20)
+        monitor._on_frame(msg, Node.FORCE_TOP, 150)
+
+    out = {
+        "frame_path_us": _frame_path_us(frames, True),
+        "kernel_events_us": _frame_path_us(frames, False),
+        "encode_in_process_us": _best_us(lambda: encode(Frame.FORCE_TOP, fresh(), local=True), frames),
+        "encode_cantools_us": _best_us(lambda: encode(Frame.FORCE_TOP, fresh()), frames),
+        "stuff_bits_us": _best_us(lambda: message_bits(encode(Frame.FORCE_TOP, fresh(), local=True)), frames),
+        "decode_us": _best_us(lambda: decode(msg), frames),
+        "monitor_us": _best_us(monitored, frames),
+    }
+    out["stuff_bits_us"] -= out["encode_in_process_us"]  # measured on fresh payloads, so with their encoding
+    bus.shutdown()
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repetitions", type=int, default=5)
@@ -257,6 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-profile", action="store_true")
     ap.add_argument("--threads", type=int, default=1, help="BLAS / OpenMP threads (read before numpy loads; default 1)")
     ap.add_argument("--fidelity-seeds", type=int, default=5, help="seeds of the env / wheelchair return comparison (0: skip)")
+    ap.add_argument("--frame-costs", type=int, default=20000, help="frames of the per-frame cost measurement (0: skip)")
     cpu = cpu_kind()
     add_results_argument(ap, f"wheelchair-{cpu['kind']}.json")  # one file, and one RESULTS.md table, per CPU kind
     ns = ap.parse_args(argv)
@@ -282,6 +391,10 @@ def main(argv: list[str] | None = None) -> int:
     if not ns.skip_profile:
         figures["profile"] = profile(DEFAULT_IMAGE.read_bytes(), [shipped_key])
         print("profile (share of own time): " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in figures["profile"]["share"].items()))
+    if ns.frame_costs > 0:
+        figures["frame_costs"] = fc = frame_costs(ns.frame_costs)
+        print("one force frame, CPU µs: " + ", ".join(f"{k.removesuffix('_us')} {v:.2f}" for k, v in fc.items()),
+              flush=True)
     if ns.fidelity_seeds > 0:
         figures["fidelity"] = fid = fidelity(ns.fidelity_seeds)
         f = fid["summary"]

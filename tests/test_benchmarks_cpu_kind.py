@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.record import cpu_kind  # noqa: E402
-from benchmarks.results import TABLES, cpu_line  # noqa: E402
+from benchmarks.results import TABLES, cpu_line, render_table  # noqa: E402
 
 AMD = """processor\t: 0
 vendor_id\t: AuthenticAMD
@@ -49,7 +49,8 @@ def test_the_tables_say_which_cpu() -> None:
 def test_wheelchair_benchmark_records_the_cpu_at_a_tiny_budget(tmp_path: Path) -> None:
     out = tmp_path / "w.json"
     proc = subprocess.run([sys.executable, "benchmarks/wheelchair.py", "--skip-paper", "--repetitions", "1",
-                           "--wall-seconds", "0", "--fidelity-seeds", "0", "--skip-profile", "--results", str(out)],
+                           "--wall-seconds", "0", "--fidelity-seeds", "0", "--skip-profile", "--frame-costs", "50",
+                           "--results", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     doc = json.loads(out.read_text())
@@ -58,6 +59,11 @@ def test_wheelchair_benchmark_records_the_cpu_at_a_tiny_budget(tmp_path: Path) -
     assert doc["provenance"]["machine"]["cpu_kind"] == cpu_kind()
     (row,) = fig["actors"]
     assert row["session"]["rl_steps"] > 0 and row["bare"]["rl_steps"] > 0
+    costs = fig["frame_costs"]
+    assert set(costs) == {"frame_path_us", "kernel_events_us", "encode_in_process_us", "encode_cantools_us",
+                          "stuff_bits_us", "decode_us", "monitor_us"}
+    assert all(v == v and v != float("inf") for v in costs.values())  # measured: finite numbers
+    assert any("One force frame" in line for line in render_table("wheelchair", [doc]))
 
 
 def test_coproc_speed_is_written_per_cpu_kind_at_a_tiny_budget(tmp_path: Path) -> None:
