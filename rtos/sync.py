@@ -136,9 +136,8 @@ class _QueueGet(Syscall):
 
     def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
         q = self.queue
-        ok, item = q._take()
-        if ok:
-            return item
+        if q._items:  # _take's case of a non-empty queue, without the (ok, item) pair
+            return q._take()[1]
         if self.timeout_us == 0:
             raise Timeout(f"queue {q.name!r} is empty")
         return kernel.block(task, q._getters, self.timeout_us)

@@ -112,7 +112,8 @@ class WaitQueueAPI(ABC):
             raise RtosError(f"task {task.name!r} is not the running task: only the running task can block")
         if not isinstance(waitlist, WaitList):
             raise RtosError(f"a task blocks on a WaitList, not on {waitlist!r}")
-        _check_timeout(timeout_us)
+        if timeout_us is not None:  # None (wait for ever) is the common case: no call for it
+            _check_timeout(timeout_us)
         waitlist._add(task, payload)
         self._hook_block(task, waitlist, timeout_us)
         return BLOCKED
