@@ -287,7 +287,8 @@ def _frame_path_us(frames: int, with_bus: bool) -> float:
 
             def sample(port: Any, frame: Frame) -> None:
                 count[0] += 1
-                port.send(frame, {"Force": round(12.34 + (count[0] % 97) * 0.37, 2), "SampleCounter": count[0] & 0xFFFF})
+                force = round(12.34 + (count[0] % 97) * 0.37, 2)
+                port.send(frame, {"Force": force, "SampleCounter": count[0] & 0xFFFF})
 
             for node, frame in ((Node.FORCE_TOP, Frame.FORCE_TOP), (Node.FORCE_BOTTOM, Frame.FORCE_BOTTOM)):
                 k.call_every(2000, sample, bus.attach(node, queue=False), frame, name=f"adc-{node.value}")
