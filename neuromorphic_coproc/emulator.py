@@ -308,6 +308,17 @@ class Emulator:
                     layer.ptr = q
             else:
                 self._native = None  # a layout the kernels do not take: numpy throughout
+        # layer 1's held current in C too (native.layer1), into one buffer the recurrence reads by address
+        self._l1: tuple[int, int, int, int, np.ndarray, int] | None = None
+        if self._native is not None:
+            l0 = self._layers[0]
+            w, bias = l0.w, np.asarray(l0.bias)
+            if (w is not None and w.dtype == np.float64 and w.flags.c_contiguous and bias.dtype == l0.h.dtype
+                    and bias.shape == (l0.n,) and bias.flags.c_contiguous):
+                held = np.zeros(l0.n, l0.h.dtype)
+                self._xs = np.zeros(l0.fan_in, np.float32)
+                self._l1 = (native.address(w), native.address(self._xs), native.address(bias),
+                            native.address(held), held, l0.n)
 
     # ------------------------------------------------------------------ preparation
     def _prepare_float(self, spec: SpikingActorSpec) -> None:
@@ -470,8 +481,15 @@ class Emulator:
         if np.abs(xs).max() > INPUT_QMAX:
             sat_in = int(np.count_nonzero(np.abs(xs) > INPUT_QMAX))
             np.clip(xs, -INPUT_QMAX, INPUT_QMAX, out=xs)
-        i1 = l0.w @ xs  # exact integers in float64 (a left shift by F − e already in the weights)
         shift = self._l1_shift
+        l1 = self._l1
+        if l1 is not None and xs.dtype == np.float32:  # the same operations in one C call (native.layer1)
+            w_at, xs_at, bias_at, held_at, held, n = l1
+            self._xs[...] = xs
+            sat = native.layer1(self._native, held.dtype == np.float64, w_at, xs_at, n, l0.fan_in, shift, bias_at,
+                                l0.clip, float(MEMBRANE_MAX), held_at)
+            return held, sat_in, int(sat)
+        i1 = l0.w @ xs  # exact integers in float64 (a left shift by F − e already in the weights)
         if shift < 1.0:
             i1 = np.floor(i1 * shift + 0.5)  # (acc + 2^(k-1)) >> k
         i1 += l0.bias
@@ -526,7 +544,13 @@ class Emulator:
         p = layer.ptr
         if self._native is not None and p is not None and cur.dtype == layer.h.dtype:
             # layer 1's held current is a new (n,) array each RL step; a later layer's is its own cur[:k]
-            at = native.address(np.ascontiguousarray(cur)) if const else p.cur
+            l1 = self._l1
+            if not const:
+                at = p.cur
+            elif l1 is not None and cur is l1[4]:  # native.layer1's buffer: its address is known
+                at = l1[3]
+            else:
+                at = native.address(np.ascontiguousarray(cur))
             sat_k = np.zeros(k, np.int64) if layer.clip else None
             native.recur(self._native, p.double, p.h, p.fired, p.spikes, at, not const, p.thr, layer.n, k, p.beta,
                          layer.decay, self._carry, p.maxv, None if sat_k is None else native.address(sat_k),

@@ -3,10 +3,12 @@
 The numpy emulator (:mod:`neuromorphic_coproc.emulator`) forms a layer's K input currents as a BLAS product of
 the (K, m) 0/1 spike train with ``Wᵀ`` (m, n) over every row active at *some* step (about 5× the additions
 at paper size), after gathering those rows, and runs the recurrence as ~7 numpy calls per time step. For
-int8 images two kernels replace both:
+int8 images the kernels below replace both, and layer 1's product:
 
 * ``spike_accumulate_i8``: ``acc[t] = 2^F · Σ_{i : s[t, i] = 1} Wqᵀ[i]``: exactly the rows that fired, from
-  the int8 weights (a quarter of the float32 rows' bytes) in int32 accumulators;
+  the int8 weights (a quarter of the float32 rows' bytes), summed in int16 runs added into int32 sums;
+* ``layer1_f32`` / ``layer1_f64``: layer 1's held current (:meth:`Emulator._layer1_int`'s product, rounding
+  shift, bias and clip after the input's rounding) in one call instead of five numpy operations;
 * ``recur_f32`` / ``recur_f64``: the K time steps of :meth:`Emulator._recur` (decay with rounding, reset,
   clip with its saturation count, threshold, spikes) in the membrane's own type, counting each step's spikes
   and nonzero membranes as it goes (the counters ``Emulator._account`` would otherwise take in numpy). The
@@ -45,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["library", "address", "spike_accumulate_i8", "recur", "enabled", "set_enabled"]
+__all__ = ["library", "address", "spike_accumulate_i8", "layer1", "recur", "enabled", "set_enabled"]
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -88,6 +90,30 @@ void spike_accumulate_i8(const uint8_t *fired, int k, int m, const int8_t *restr
    fired[t+1] = H[t+1] > thr and spikes[t] = fired[t+1]; nspk[t] = the spikes of step t and nact[t] = the
    nonzero membranes H[t+1] (the emulator's counters, which it would otherwise count again in numpy). Every
    value is an integer or a dyadic exact in T, so each operation is exact and the result is numpy's. */
+/* Layer 1's held current of an int8 image (Emulator._layer1_int after the input's rounding and clip): the
+   exact integer product i = W xs in double (|partial sums| < 2^53, so any order of addition gives numpy's
+   BLAS result, up to the sign of a zero), the rounding shift floor(i * shift + 1/2) when shifted, + bias, the
+   clip to +-maxv counting |i| > maxv (clip), then out = i in the membrane's type T. Returns the count. */
+#define LAYER1(NAME, T)                                                                                    \
+int64_t NAME(const double *restrict w, const float *restrict xs, int n, int m, double shift, int shifted,   \
+             const T *restrict bias, int clip, double maxv, T *restrict out) {                             \
+    int64_t sat = 0;                                                                                         \
+    for (int i = 0; i < n; ++i) {                                                                            \
+        const double *wi = w + (size_t)i * (size_t)m;                                                        \
+        double v = 0.0;                                                                                      \
+        for (int j = 0; j < m; ++j) v += wi[j] * (double)xs[j];                                              \
+        if (shifted) v = floor(v * shift + 0.5);                                                             \
+        v += (double)bias[i];                                                                                \
+        if (clip) {                                                                                          \
+            sat += (v < 0 ? -v : v) > maxv;                                                                  \
+            v = v < -maxv ? -maxv : (v > maxv ? maxv : v);                                                   \
+        }                                                                                                    \
+        out[i] = (T)v;                                                                                       \
+    }                                                                                                        \
+    return sat;                                                                                              \
+}
+LAYER1(layer1_f32, float)
+LAYER1(layer1_f64, double)
 /* One time step over the n neurons, with decay, reset and clip as compile-time constants (each call below
    passes literals, so the compiler makes eight branch-free loops it can vectorise). The operations and their
    order per neuron are those of Emulator._recur. */
@@ -231,6 +257,10 @@ def library() -> ctypes.CDLL | None:
                     f8.restype = None
                     f8.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_int,
                                    ctypes.c_float, ctypes.c_void_p, ctypes.c_void_p]
+                    for l1 in (lib.layer1_f32, lib.layer1_f64):
+                        l1.restype = ctypes.c_int64
+                        l1.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_double,
+                                       ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_void_p]
                     for rec in (lib.recur_f32, lib.recur_f64):
                         rec.restype = None
                         rec.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
@@ -264,6 +294,16 @@ def spike_accumulate_i8(lib: ctypes.CDLL, fired: int, k: int, m: int, wt: int, n
     scratch (int32 sums, then int16 partial sums);
     ``scale`` a power of two."""
     lib.spike_accumulate_i8(fired, k, m, wt, n, scale, acc, tmp)
+
+
+def layer1(lib: ctypes.CDLL, double: bool, w: int, xs: int, n: int, m: int, shift: float, bias: int, clip: bool,
+           maxv: float, out: int) -> int:
+    """Layer 1's held current of an int8 image into ``out`` (the C source's ``layer1``), on the addresses of
+    C-contiguous arrays: ``w`` (n, m) float64, ``xs`` (m,) float32 (the rounded, clipped input), ``bias`` and
+    ``out`` (n,) float32 (``double`` False) or float64; ``shift`` < 1 applies the rounding shift. Returns the
+    clipped count (0 without ``clip``)."""
+    return (lib.layer1_f64 if double else lib.layer1_f32)(w, xs, n, m, shift, int(shift < 1.0), bias, int(clip), maxv,
+                                                          out)
 
 
 def recur(lib: ctypes.CDLL, double: bool, h: int, fired: int, spikes: int, cur: int, cur_rows: bool, thr: int, n: int,
