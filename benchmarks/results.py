@@ -332,7 +332,8 @@ def _wheelchair(fig: dict) -> list[str]:
                   f"{fc['kernel_events_us']:.1f}, encoding {fc['encode_in_process_us']:.2f} in process (cantools: "
                   f"{fc['encode_cantools_us']:.2f}, paid where bytes leave the process), exact stuff bits "
                   f"{fc['stuff_bits_us']:.2f}, decoding {fc['decode_us']:.2f}, the bus monitor {fc['monitor_us']:.2f}, "
-                  f"the bus's own book-keeping the remaining {rest:.1f}."]
+                  f"the rest ({rest:.1f}) the bus's own book-keeping (queueing, arbitration, end of frame, routing, "
+                  "counters) and the ADC callback that builds the signals."]
     fid = fig.get("fidelity")
     if fid:
         f = fid["summary"]

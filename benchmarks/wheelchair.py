@@ -27,7 +27,8 @@
    delivered into the controller's RX queue, whose task charges 12 µs and takes it), the same events through the
    kernel alone (three timer events and one task wake-up per frame, no bus), and the pieces: encoding in process
    (the DBC layouts) and by cantools (what a log writer or a ``remote`` / ``socketcan`` wire costs), the exact
-   stuff-bit count, decoding, the bus monitor. What remains after them is the bus's own book-keeping.
+   stuff-bit count, decoding, the bus monitor. What remains after them is the bus's own book-keeping (queueing,
+   arbitration, end of frame, routing, counters) and the ADC callback building the signals.
 
 CPU time (``time.process_time``) is reported beside wall time: on a shared machine wall time also measures the
 neighbours. Pause background training for the measurement (``pkill -STOP -f 'neurehab.cli train'`` … ``-CONT``).
@@ -335,6 +336,9 @@ def frame_costs(frames: int) -> dict[str, float]:
         sig["SampleCounter"] = count[0] & 0xFFFF
         return sig
 
+    # the paths first, each on its own bus: a second bus open on the virtual channel would receive (deep-copy)
+    # every frame the measured one sends
+    path_us, kernel_us = _frame_path_us(frames, True), _frame_path_us(frames, False)
     msg = encode(Frame.FORCE_TOP, sig, local=True)
     k = Kernel(VirtualClock())
     bus = CanBus(k)
@@ -345,8 +349,8 @@ def frame_costs(frames: int) -> dict[str, float]:
         monitor._on_frame(msg, Node.FORCE_TOP, 150)
 
     out = {
-        "frame_path_us": _frame_path_us(frames, True),
-        "kernel_events_us": _frame_path_us(frames, False),
+        "frame_path_us": path_us,
+        "kernel_events_us": kernel_us,
         "encode_in_process_us": _best_us(lambda: encode(Frame.FORCE_TOP, fresh(), local=True), frames),
         "encode_cantools_us": _best_us(lambda: encode(Frame.FORCE_TOP, fresh()), frames),
         "stuff_bits_us": _best_us(lambda: message_bits(encode(Frame.FORCE_TOP, fresh(), local=True)), frames),
