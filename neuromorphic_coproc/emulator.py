@@ -522,7 +522,7 @@ class Emulator:
         p = layer.ptr
         if p is not None and p.counted:  # the native recurrence counted them as it went (the same integers)
             counts = p.nspk_array[:e].tolist()
-            n_active = int(p.nact_array[:e].sum())
+            n_active = sum(p.nact_array[:e].tolist())  # a few ints: a Python sum, not numpy's reduction machinery
         else:
             counts = (layer.spikes[:e] @ layer.ones).astype(np.int64).tolist()  # exact: integers below 2^24
             n_active = int(np.count_nonzero(layer.h[1 : e + 1]))
