@@ -39,27 +39,30 @@ class Histogram:
     while still giving exact percentiles (a list of every sample would grow without bound).
     """
 
-    __slots__ = ("counts", "n", "total", "lo", "hi")
+    __slots__ = ("counts", "n", "total")
 
     def __init__(self) -> None:
         self.counts: dict[int, int] = {}
         self.n = 0
         self.total = 0
-        self.lo = 0
-        self.hi = 0
 
     def add(self, value: int) -> None:
-        """Record one sample."""
+        """Record one sample (several per CAN frame and per job: the extremes are read from ``counts`` when
+        asked for, not kept up to date here)."""
         counts = self.counts
         counts[value] = counts.get(value, 0) + 1
-        if self.n == 0:
-            self.lo = self.hi = value
-        elif value < self.lo:
-            self.lo = value
-        elif value > self.hi:
-            self.hi = value
         self.n += 1
         self.total += value
+
+    @property
+    def lo(self) -> int:
+        """The smallest sample (0 when there is none)."""
+        return min(self.counts) if self.counts else 0
+
+    @property
+    def hi(self) -> int:
+        """The largest sample (0 when there is none)."""
+        return max(self.counts) if self.counts else 0
 
     def percentile(self, q: float) -> int:
         """Nearest-rank percentile ``q`` in ``(0, 100]`` of the samples; the histogram must not be empty."""
