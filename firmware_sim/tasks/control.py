@@ -209,21 +209,23 @@ class ControlLoop:
 
     def _wait(self, gen: int, cond: Callable[[], bool], timeout_us: int) -> Generator[Any, Any, bool]:
         """Block until ``cond()`` (re-checked at every notification) or ``timeout_us``; False on timeout."""
-        deadline = self.kernel.now + timeout_us
-        while True:
-            self._check(gen)
+        kernel, r, me, sup = self.kernel, self.r, self.task_handle, self.sup
+        deadline = kernel.now + timeout_us
+        while True:  # woken by most frames while waiting: _check inline, the look-ups done once above
+            if gen != self.gen or sup.stopped:
+                raise _Aborted
             if cond():
                 return True
-            left = deadline - self.kernel.now
+            left = deadline - kernel.now
             if left <= 0:
                 return False
-            self.r.waiter = self.task_handle
+            r.waiter = me
             try:
                 yield WaitNotify(left)
             except Timeout:
                 pass
             finally:
-                self.r.waiter = None
+                r.waiter = None
 
     def _send_move(self, gen: int, steps: int, interval_us: int) -> Iterator[Any]:
         """Send a StepperCommand for ``steps`` (signed; 0 = hold for ``interval_us``)."""

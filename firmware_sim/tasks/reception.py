@@ -67,7 +67,7 @@ _COUNTER_SIGNAL = {Frame.FORCE_TOP: ("SampleCounter", 1 << 16), Frame.FORCE_BOTT
                    **{f: ("HeartbeatCounter", 1 << 8) for f in WATCHED_HEARTBEATS}}
 
 
-@dataclass
+@dataclass(slots=True)
 class ForceWindow:
     """Every sample of one cuff sensor received since the supervisor last took the window (:meth:`take`):
     how many, the highest and lowest value with their reception times, and the first non-finite value."""
