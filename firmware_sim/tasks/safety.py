@@ -69,7 +69,7 @@ from firmware_sim.frames import Frame, Node, NodeNumber, Phase, ResetAction, Ste
 from firmware_sim.tasks.reception import WATCHED_HEARTBEATS, ForceWindow, Readings
 from rtos import Kernel
 
-_TOP, _BOTTOM = Node.FORCE_TOP, Node.FORCE_BOTTOM  # looked up once: an enum member read costs a call
+_TOP, _BOTTOM = Node.FORCE_TOP, Node.FORCE_BOTTOM  # an enum member read goes through its metaclass: ~6× a global's
 _CUFF_SENSORS = ((_TOP, "top"), (_BOTTOM, "bottom"))
 _WATCHED_NODES = tuple(WATCHED_HEARTBEATS.values())
 
@@ -223,9 +223,10 @@ class Supervisor:
             if bad.time_us >= since:
                 self.trip(bad.cause, bad.sender, bad.message)
                 return
-        if self._bus_alarms(since):
+        mon = self.monitor  # the two checks below without their calls in the common case (no alarm, error-active)
+        if mon is not None and len(mon.alarms) > self._alarms_seen and self._bus_alarms(since):
             return
-        if self._own_controller():
+        if self.port.errors.state is not ErrorState.ERROR_ACTIVE and self._own_controller():
             return
         now = self.kernel.now
         deadline = self.fw.sensor_deadline_us
