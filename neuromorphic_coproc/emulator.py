@@ -252,9 +252,12 @@ class _Pointers:
         self.nact = native.address(self.nact_array)
         self.counted = False  # the native recurrence filled the counters for the RL step in progress
         self.wq_scale = layer.wq_scale
+        bias = self.bias_array = np.asarray(layer.bias)  # held here: the kernel reads it by address
+        bias_ok = bias.dtype == h.dtype and bias.shape == (layer.n,) and bias.flags.c_contiguous
+        self.bias = native.address(bias) if bias_ok else 0
         self.beta = float(layer.beta)
         self.maxv = float(MEMBRANE_MAX)
-        self.ok = ok
+        self.ok = ok and bias_ok
 
 
 class Emulator:
@@ -597,10 +600,17 @@ class Emulator:
         wt = nxt.wt
         assert wt is not None
         mode = self.accumulation
-        if self._native is not None:  # int8: the rows of the neurons that fired, summed in C (exact integers)
+        if self._native is not None:
+            # int8: the rows of the neurons that fired summed in C (exact integers), post-scale and bias added there
             q = nxt.ptr
-            native.spike_accumulate_i8(self._native, prev.ptr.fired + prev.n, k, prev.n, q.wq, nxt.n, q.wq_scale,
-                                       q.acc, q.tmp)
+            native.spike_currents(self._native, q.double, prev.ptr.fired + prev.n, k, prev.n, q.wq, nxt.n, q.wq_scale,
+                                  nxt.post_scale, q.bias, q.cur, q.tmp)
+            cur = nxt.cur[:k]
+            sat = None
+            if nxt.clip:
+                sat = np.count_nonzero(np.abs(cur) > MEMBRANE_MAX, axis=1)
+                np.clip(cur, -MEMBRANE_MAX, MEMBRANE_MAX, out=cur)
+            return cur, sat
         else:
             idx = None
             if mode is not Accumulation.DENSE:

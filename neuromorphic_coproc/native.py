@@ -5,8 +5,9 @@ the (K, m) 0/1 spike train with ``Wᵀ`` (m, n) over every row active at *some* 
 at paper size), after gathering those rows, and runs the recurrence as ~7 numpy calls per time step. For
 int8 images the kernels below replace both, and layer 1's product:
 
-* ``spike_accumulate_i8``: ``acc[t] = 2^F · Σ_{i : s[t, i] = 1} Wqᵀ[i]``: exactly the rows that fired, from
-  the int8 weights (a quarter of the float32 rows' bytes), summed in int16 runs added into int32 sums;
+* ``spike_currents_f32`` / ``spike_currents_f64``: ``cur[t] = 2^F · Σ_{i : s[t, i] = 1} Wqᵀ[i] + b``:
+  exactly the rows that fired, from the int8 weights (a quarter of the float32 rows' bytes), summed in int16
+  runs added into int32 sums, then the post-scale and the bias add of :meth:`Emulator._currents`;
 * ``layer1_f32`` / ``layer1_f64``: layer 1's held current (:meth:`Emulator._layer1_int`'s product, rounding
   shift, bias and clip after the input's rounding) in one call instead of five numpy operations;
 * ``recur_f32`` / ``recur_f64``: the K time steps of :meth:`Emulator._recur` (decay with rounding, reset,
@@ -47,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["library", "address", "spike_accumulate_i8", "layer1", "recur", "enabled", "set_enabled"]
+__all__ = ["library", "address", "spike_currents", "layer1", "recur", "enabled", "set_enabled"]
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -55,34 +56,42 @@ _SOURCE = r"""
 #include <stddef.h>
 #include <math.h>
 
-/* acc[t, :] = scale * (sum of wt[i, :] over the i with fired[t, i] != 0), t < k (row-major, contiguous), from
-   the int8 weights (a quarter of the float32 rows' bytes); scale is the power of two the emulator's float32
-   rows carry. Exact: every |sum| * scale < 2^24. The rows are summed in int16 (twice the lanes of int32 per
-   vector add) in runs of at most ROWS16 rows, |sum| <= 128 * 255 = 32640 < 2^15, and each run is added into
-   the int32 sums: the same integers. tmp holds n int32 and then n int16 (n + (n + 1) / 2 int32). */
+/* cur[t, :] = (T)(float32(sum) * scale [* post]) + bias, sum = the sum of wt[i, :] over the i with
+   fired[t, i] != 0, t < k (row-major, contiguous), from the int8 weights (a quarter of the float32 rows'
+   bytes): Emulator._currents' float32 product, its power-of-two post-scale and its bias add in the membrane's
+   type T, in that order. scale and post are powers of two (post 1: none). The rows are summed in int16 (twice
+   the lanes of int32 per vector add) in runs of at most ROWS16 rows, |sum| <= 128 * 255 = 32640 < 2^15, and
+   each run is added into the int32 sums: the same integers. tmp holds n int32 and then n int16
+   (n + (n + 1) / 2 int32). */
 #define ROWS16 255
-void spike_accumulate_i8(const uint8_t *fired, int k, int m, const int8_t *restrict wt, int n, float scale,
-                         float *restrict acc, int32_t *restrict tmp) {
-    int16_t *restrict t16 = (int16_t *)(tmp + n);
-    for (int t = 0; t < k; ++t) {
-        memset(tmp, 0, sizeof(int32_t) * (size_t)n);
-        memset(t16, 0, sizeof(int16_t) * (size_t)n);
-        int run = 0;
-        const uint8_t *f = fired + (size_t)t * (size_t)m;
-        for (int i = 0; i < m; ++i) {
-            if (f[i]) {
-                const int8_t *restrict w = wt + (size_t)i * (size_t)n;
-                for (int j = 0; j < n; ++j) t16[j] = (int16_t)(t16[j] + w[j]);
-                if (++run == ROWS16) {
-                    for (int j = 0; j < n; ++j) { tmp[j] += t16[j]; t16[j] = 0; }
-                    run = 0;
-                }
-            }
-        }
-        float *restrict out = acc + (size_t)t * (size_t)n;
-        for (int j = 0; j < n; ++j) out[j] = (float)(tmp[j] + t16[j]) * scale;
-    }
+#define SPIKE_CURRENTS(NAME, T)                                                                            \
+void NAME(const uint8_t *fired, int k, int m, const int8_t *restrict wt, int n, float scale, float post,    \
+          const T *restrict bias, T *restrict cur, int32_t *restrict tmp) {                                 \
+    int16_t *restrict t16 = (int16_t *)(tmp + n);                                                            \
+    for (int t = 0; t < k; ++t) {                                                                            \
+        memset(tmp, 0, sizeof(int32_t) * (size_t)n);                                                         \
+        memset(t16, 0, sizeof(int16_t) * (size_t)n);                                                         \
+        int run = 0;                                                                                         \
+        const uint8_t *f = fired + (size_t)t * (size_t)m;                                                    \
+        for (int i = 0; i < m; ++i) {                                                                        \
+            if (f[i]) {                                                                                      \
+                const int8_t *restrict w = wt + (size_t)i * (size_t)n;                                       \
+                for (int j = 0; j < n; ++j) t16[j] = (int16_t)(t16[j] + w[j]);                               \
+                if (++run == ROWS16) {                                                                       \
+                    for (int j = 0; j < n; ++j) { tmp[j] += t16[j]; t16[j] = 0; }                            \
+                    run = 0;                                                                                 \
+                }                                                                                            \
+            }                                                                                                \
+        }                                                                                                    \
+        T *restrict out = cur + (size_t)t * (size_t)n;                                                       \
+        if (post != 1.0f)                                                                                    \
+            for (int j = 0; j < n; ++j) out[j] = (T)(((float)(tmp[j] + t16[j]) * scale) * post) + bias[j];   \
+        else                                                                                                 \
+            for (int j = 0; j < n; ++j) out[j] = (T)((float)(tmp[j] + t16[j]) * scale) + bias[j];            \
+    }                                                                                                        \
 }
+SPIKE_CURRENTS(spike_currents_f32, float)
+SPIKE_CURRENTS(spike_currents_f64, double)
 
 /* K time steps of an int8 layer's recurrence (Emulator._recur's operations, in the membrane's type T):
    H[t+1] = floor(H[t]*beta + 1/2) + I[t] (decay) or H[t] + I[t]; reset: H[t+1] = I[t] where fired[t]
@@ -253,10 +262,11 @@ def library() -> ctypes.CDLL | None:
             if not _tried:
                 lib = _build()
                 if lib is not None:
-                    f8 = lib.spike_accumulate_i8
-                    f8.restype = None
-                    f8.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_int,
-                                   ctypes.c_float, ctypes.c_void_p, ctypes.c_void_p]
+                    for f8 in (lib.spike_currents_f32, lib.spike_currents_f64):
+                        f8.restype = None
+                        f8.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_int,
+                                       ctypes.c_float, ctypes.c_float, ctypes.c_void_p, ctypes.c_void_p,
+                                       ctypes.c_void_p]
                     for l1 in (lib.layer1_f32, lib.layer1_f64):
                         l1.restype = ctypes.c_int64
                         l1.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_double,
@@ -287,13 +297,14 @@ def address(a: np.ndarray) -> int:
     return int(a.__array_interface__["data"][0])
 
 
-def spike_accumulate_i8(lib: ctypes.CDLL, fired: int, k: int, m: int, wt: int, n: int, scale: float, acc: int,
-                        tmp: int) -> None:
-    """``acc[t] = scale · Σ_i fired[t, i] · wt[i]`` for t < k, on addresses (:func:`address`) of C-contiguous
-    arrays: ``fired`` (k, m) bool, ``wt`` (m, n) int8, ``acc`` (≥ k, n) float32, ``tmp`` (n + (n + 1) // 2,) int32
-    scratch (int32 sums, then int16 partial sums);
-    ``scale`` a power of two."""
-    lib.spike_accumulate_i8(fired, k, m, wt, n, scale, acc, tmp)
+def spike_currents(lib: ctypes.CDLL, double: bool, fired: int, k: int, m: int, wt: int, n: int, scale: float,
+                   post: float, bias: int, cur: int, tmp: int) -> None:
+    """``cur[t] = (scale · Σ_i fired[t, i] · wt[i]) · post + bias`` for t < k (float32 product and post-scale,
+    the bias add in ``cur``'s type), on addresses (:func:`address`) of C-contiguous arrays: ``fired`` (k, m)
+    bool, ``wt`` (m, n) int8, ``bias`` (n,) and ``cur`` (≥ k, n) float32 (``double`` False) or float64,
+    ``tmp`` (n + (n + 1) // 2,) int32 scratch (int32 sums, then int16 partial sums); ``scale`` and ``post``
+    powers of two (``post`` 1.0: none)."""
+    (lib.spike_currents_f64 if double else lib.spike_currents_f32)(fired, k, m, wt, n, scale, post, bias, cur, tmp)
 
 
 def layer1(lib: ctypes.CDLL, double: bool, w: int, xs: int, n: int, m: int, shift: float, bias: int, clip: bool,

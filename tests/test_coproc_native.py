@@ -68,3 +68,34 @@ def test_native_recurrence_variants_count_as_numpy_does(beta: float, input_range
         assert act_a == act_b and mean_a == mean_b and c_a == c_b
         for x, y in zip(mem_a, mem_b):
             np.testing.assert_array_equal(x, y)
+
+
+@needs_native
+def test_native_currents_with_a_post_scale_and_a_saturating_later_layer() -> None:
+    # A network quantise() never makes but an image may carry: layer 2's sums reach 2^24 once shifted by its
+    # 2^8 fraction, so the shift is applied after the float32 product (post_scale 256), and layer 2 saturates.
+    # The kernel's post-scale, bias add and the clip after it must give numpy's results and the reference's.
+    import dataclasses
+
+    from neuromorphic_coproc.quant import IntegerReference
+
+    spec = SpikingActorSpec.random(5, 1, (600, 64), seed=3, neuron=NeuronKind.SLEAKY, tau=6, beta=0.9)
+    obs = np.random.default_rng(0).uniform(-3, 3, size=(30, 5)).astype(np.float32)
+    net = quantise(spec, calibration=obs)
+    l2 = net.layers[1]
+    wq = np.where(np.random.default_rng(1).random(l2.weight_q.shape) < 0.5, 127, -127).astype(np.int8)
+    net = dataclasses.replace(net, layers=(net.layers[0], dataclasses.replace(l2, weight_q=wq, frac_bits=8,
+                                                                               may_saturate=True)))
+    em = Emulator(net)
+    assert em._native is not None and em._layers[1].post_scale == 256.0 and em._layers[1].clip
+    a, b = _run(net, obs, True), _run(net, obs, False)
+    assert sum(c.membrane_saturations for _, _, c, _ in a) > 0
+    for (act_a, mean_a, c_a, mem_a), (act_b, mean_b, c_b, mem_b) in zip(a, b):
+        assert act_a == act_b and mean_a == mean_b and c_a == c_b
+        for x, y in zip(mem_a, mem_b):
+            np.testing.assert_array_equal(x, y)
+    em, ref = Emulator(net), IntegerReference(net)
+    for o in obs[:20]:
+        r, q = em.step(o), ref.step(o)
+        np.testing.assert_array_equal(np.asarray(r.counters.spikes), q.spikes)
+        np.testing.assert_array_equal(r.action, q.action)
