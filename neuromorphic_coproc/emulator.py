@@ -243,12 +243,21 @@ class _Pointers:
         self.acc = native.address(layer.acc) if layer.acc is not None else 0
         self.wt = native.address(layer.wt) if layer.wt is not None else None
         self.wq = native.address(layer.wq_t) if layer.wq_t is not None else None
-        self.tmp_array = np.zeros(layer.n, np.int32)  # the int32 sums of one time step
+        self.tmp_array = np.zeros(layer.n + (layer.n + 1) // 2, np.int32)  # one step's int32 sums, int16 runs
         self.tmp = native.address(self.tmp_array)
+        # the recurrence's counters per time step (spikes, nonzero membranes): _account reads them
+        self.nspk_array = np.zeros(layer.spikes.shape[0], np.int64)
+        self.nact_array = np.zeros(layer.spikes.shape[0], np.int64)
+        self.nspk = native.address(self.nspk_array)
+        self.nact = native.address(self.nact_array)
+        self.counted = False  # the native recurrence filled the counters for the RL step in progress
         self.wq_scale = layer.wq_scale
+        bias = self.bias_array = np.asarray(layer.bias)  # held here: the kernel reads it by address
+        bias_ok = bias.dtype == h.dtype and bias.shape == (layer.n,) and bias.flags.c_contiguous
+        self.bias = native.address(bias) if bias_ok else 0
         self.beta = float(layer.beta)
         self.maxv = float(MEMBRANE_MAX)
-        self.ok = ok
+        self.ok = ok and bias_ok
 
 
 class Emulator:
@@ -302,6 +311,17 @@ class Emulator:
                     layer.ptr = q
             else:
                 self._native = None  # a layout the kernels do not take: numpy throughout
+        # layer 1's held current in C too (native.layer1), into one buffer the recurrence reads by address
+        self._l1: tuple[int, int, int, int, np.ndarray, int] | None = None
+        if self._native is not None:
+            l0 = self._layers[0]
+            w, bias = l0.w, np.asarray(l0.bias)
+            if (w is not None and w.dtype == np.float64 and w.flags.c_contiguous and bias.dtype == l0.h.dtype
+                    and bias.shape == (l0.n,) and bias.flags.c_contiguous):
+                held = np.zeros(l0.n, l0.h.dtype)
+                self._xs = np.zeros(l0.fan_in, np.float32)
+                self._l1 = (native.address(w), native.address(self._xs), native.address(bias),
+                            native.address(held), held, l0.n)
 
     # ------------------------------------------------------------------ preparation
     def _prepare_float(self, spec: SpikingActorSpec) -> None:
@@ -464,8 +484,15 @@ class Emulator:
         if np.abs(xs).max() > INPUT_QMAX:
             sat_in = int(np.count_nonzero(np.abs(xs) > INPUT_QMAX))
             np.clip(xs, -INPUT_QMAX, INPUT_QMAX, out=xs)
-        i1 = l0.w @ xs  # exact integers in float64 (a left shift by F − e already in the weights)
         shift = self._l1_shift
+        l1 = self._l1
+        if l1 is not None and xs.dtype == np.float32:  # the same operations in one C call (native.layer1)
+            w_at, xs_at, bias_at, held_at, held, n = l1
+            self._xs[...] = xs
+            sat = native.layer1(self._native, held.dtype == np.float64, w_at, xs_at, n, l0.fan_in, shift, bias_at,
+                                l0.clip, float(MEMBRANE_MAX), held_at)
+            return held, sat_in, int(sat)
+        i1 = l0.w @ xs  # exact integers in float64 (a left shift by F − e already in the weights)
         if shift < 1.0:
             i1 = np.floor(i1 * shift + 0.5)  # (acc + 2^(k-1)) >> k
         i1 += l0.bias
@@ -495,9 +522,13 @@ class Emulator:
 
     def _account(self, layer: _Layer, e: int) -> tuple[list[int], int]:
         """A layer's counts over time steps 1..e (spikes per step, active updates) and the SLeaky carry H[e]."""
-        spikes = layer.spikes[:e]
-        counts = (spikes @ layer.ones).astype(np.int64).tolist()  # exact: integers below 2^24
-        n_active = int(np.count_nonzero(layer.h[1 : e + 1]))
+        p = layer.ptr
+        if p is not None and p.counted:  # the native recurrence counted them as it went (the same integers)
+            counts = p.nspk_array[:e].tolist()
+            n_active = sum(p.nact_array[:e].tolist())  # a few ints: a Python sum, not numpy's reduction machinery
+        else:
+            counts = (layer.spikes[:e] @ layer.ones).astype(np.int64).tolist()  # exact: integers below 2^24
+            n_active = int(np.count_nonzero(layer.h[1 : e + 1]))
         if self._carry:
             np.maximum(layer.h[e], 0, out=layer.h[0])  # SLeaky continue: clear negatives, carry to the next RL step
         return counts, n_active
@@ -516,11 +547,21 @@ class Emulator:
         p = layer.ptr
         if self._native is not None and p is not None and cur.dtype == layer.h.dtype:
             # layer 1's held current is a new (n,) array each RL step; a later layer's is its own cur[:k]
-            at = native.address(np.ascontiguousarray(cur)) if const else p.cur
+            l1 = self._l1
+            if not const:
+                at = p.cur
+            elif l1 is not None and cur is l1[4]:  # native.layer1's buffer: its address is known
+                at = l1[3]
+            else:
+                at = native.address(np.ascontiguousarray(cur))
             sat_k = np.zeros(k, np.int64) if layer.clip else None
             native.recur(self._native, p.double, p.h, p.fired, p.spikes, at, not const, p.thr, layer.n, k, p.beta,
-                         layer.decay, self._carry, p.maxv, None if sat_k is None else native.address(sat_k))
+                         layer.decay, self._carry, p.maxv, None if sat_k is None else native.address(sat_k),
+                         p.nspk, p.nact)
+            p.counted = True
             return sat_k
+        if p is not None:
+            p.counted = False
         h, fired, thr, beta = layer.h_rows, layer.fired_rows, layer.thr, layer.beta
         cur_rows = layer.cur_rows  # the rows of cur when it is this layer's (K, n) buffer
         carry = self._carry
@@ -559,10 +600,17 @@ class Emulator:
         wt = nxt.wt
         assert wt is not None
         mode = self.accumulation
-        if self._native is not None:  # int8: the rows of the neurons that fired, summed in C (exact integers)
+        if self._native is not None:
+            # int8: the rows of the neurons that fired summed in C (exact integers), post-scale and bias added there
             q = nxt.ptr
-            native.spike_accumulate_i8(self._native, prev.ptr.fired + prev.n, k, prev.n, q.wq, nxt.n, q.wq_scale,
-                                       q.acc, q.tmp)
+            native.spike_currents(self._native, q.double, prev.ptr.fired + prev.n, k, prev.n, q.wq, nxt.n, q.wq_scale,
+                                  nxt.post_scale, q.bias, q.cur, q.tmp)
+            cur = nxt.cur[:k]
+            sat = None
+            if nxt.clip:
+                sat = np.count_nonzero(np.abs(cur) > MEMBRANE_MAX, axis=1)
+                np.clip(cur, -MEMBRANE_MAX, MEMBRANE_MAX, out=cur)
+            return cur, sat
         else:
             idx = None
             if mode is not Accumulation.DENSE:

@@ -3,7 +3,8 @@
 :class:`Scheduler` is the half of :class:`~rtos.kernel.Kernel` that runs; the kernel adds the API for
 building a system (spawning tasks, timers, notifications, objects, statistics). Everything here is a
 ``Kernel`` method; only :meth:`Scheduler.run`, :meth:`Scheduler.stop` and :meth:`Scheduler.restart` are
-public. The scheduler is also the backend of the kernel port (:mod:`rtos.port`): the ``_port_*`` hooks.
+public. The scheduler is also the backend of the wait-queue API (:mod:`rtos.waitapi`): the ``_hook_*``
+methods.
 
 Rules (FreeRTOS with ``configUSE_PREEMPTION = 0``; priorities ``0..max_priority``, larger is more urgent):
 
@@ -36,11 +37,11 @@ from typing import TYPE_CHECKING, Any
 
 from rtos.clock import Clock, VirtualClock
 from rtos.errors import ConfigError, RtosError, Timeout
-from rtos.port import KernelPort
 from rtos.records import FaultPolicy, FaultRecord, KernelConfig, RunReport, StopReason, TraceEvent, TraceKind
 from rtos.syscalls import BLOCKED, YIELD, Charge, Delay, DelayUntil, Syscall, check_us
 from rtos.task import Task, TaskState
-from rtos.timer import Timer
+from rtos.timer import Timer, callable_name
+from rtos.waitapi import WaitQueueAPI
 from rtos.waitlist import WaitList
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -64,8 +65,12 @@ class _NotifyWait(WaitList):
 
 _NOTIFY_WAIT = _NotifyWait()
 
+#: The token of a timer-heap entry made by ``Kernel.post``: its target is ``(fn, args, name)``, not a Timer.
+#: Tasks' entries carry their token (>= 0), call_at/call_every's Timers -1.
+_POSTED = -2
 
-class Scheduler(KernelPort):
+
+class Scheduler(WaitQueueAPI):
     """Ready lists, the timer heap, kernel time, the run loop and fault handling of one emulated core."""
 
     def __init__(self, clock: Clock | None = None, config: KernelConfig | None = None) -> None:
@@ -97,6 +102,7 @@ class Scheduler(KernelPort):
         self._wall_s = 0.0
         self._running = False
         self._immediate_limit = self._config.livelock_limit or sys.maxsize
+        self._until = sys.maxsize  # the end of the run in progress (sys.maxsize: none)
 
     def _start_task(self, task: Task) -> None:
         gen = task._factory(*task._args)
@@ -171,16 +177,28 @@ class Scheduler(KernelPort):
         self._reclaim_held(task)
         self.restore_priority(task)
 
-    # ------------------------------------------------------------------ the port's hooks (rtos.port)
+    # ------------------------------------------------------------- the wait-queue API's hooks (rtos.waitapi)
 
-    # _now and _current (set in __init__ and by the run loop) are the port's attribute hooks.
+    # _now and _current (set in __init__ and by the run loop) are the API's attribute hooks.
 
-    def _port_waiting_on(self, task: Task) -> WaitList | None:
+    def _hook_waiting_on(self, task: Task) -> WaitList | None:
         wait = task._wait
         return None if wait is _NOTIFY_WAIT else wait
 
-    # _port_block, _port_wake and _port_set_priority are the scheduler's own helpers below, bound under the
-    # port's names after them (a wrapper would cost a call on every blocking operation of a sync object).
+    def _hook_wait_notify(self, task: Task, timeout_us: int | None) -> Any:
+        # Notifications live in the task (Kernel.notify sets them); a waiting task blocks on the marker list.
+        if task._notify_pending:
+            value = task._notify_value
+            task._notify_value = 0
+            task._notify_pending = False
+            return value
+        if timeout_us == 0:
+            raise Timeout(f"task {task.name!r}: no notification pending")
+        self._block(task, _NOTIFY_WAIT, timeout_us)
+        return BLOCKED
+
+    # _hook_block, _hook_wake and _hook_set_priority are the scheduler's own helpers below, bound under the
+    # API's names after them (a wrapper would cost a call on every blocking operation of a sync object).
 
     # ------------------------------------------------------------------------------- scheduler internals
 
@@ -193,7 +211,7 @@ class Scheduler(KernelPort):
     def _block(self, task: Task, waitlist: WaitList | None, timeout_us: int | None) -> None:
         """Block the running ``task`` on ``waitlist`` (``None``: a pure delay) for at most ``timeout_us``.
 
-        The caller already put it on the list (``KernelPort.block`` does; the notification marker needs none).
+        The caller already put it on the list (``WaitQueueAPI.block`` does; the notification marker needs none).
         """
         task.state = TaskState.BLOCKED
         task._wait = waitlist
@@ -208,7 +226,10 @@ class Scheduler(KernelPort):
         task._wait = None
         task._resume = value
         task.wakeups += 1
-        self._make_ready(task)
+        task.state = TaskState.READY  # _make_ready, inline: every wake of a waiting task comes through here
+        p = task.priority
+        self._ready[p].append(task)
+        self._mask |= 1 << p
 
     def _set_priority(self, task: Task, priority: int) -> None:
         old = task.priority
@@ -224,9 +245,9 @@ class Scheduler(KernelPort):
         else:
             task.priority = priority
 
-    _port_block = _block
-    _port_wake = _wake
-    _port_set_priority = _set_priority
+    _hook_block = _block
+    _hook_wake = _wake
+    _hook_set_priority = _set_priority
 
     def _timer_wake(self, task: Task) -> None:
         """A timer entry for ``task`` came due and is still current."""
@@ -266,6 +287,7 @@ class Scheduler(KernelPort):
         elif until_us is not None:
             until = check_us("until_us", until_us)
         start = self._now
+        self._until = sys.maxsize if until is None else until
         faults_before = len(self._faults)
         self._stop = None
         self._stop_message = ""
@@ -294,19 +316,48 @@ class Scheduler(KernelPort):
         ready = self._ready
         advance = self._clock.advance_to
         heappop = heapq.heappop
+        heappush = heapq.heappush
+        seq = self._seq
         step = self._step
         fire = self._fire_timer
         trace = self._trace
         limit = self._config.livelock_limit or sys.maxsize
         spin = 0
+        spin_at = self._now  # the instant the dispatches in `spin` were made at (a task's charge moves time too)
         while self._stop is None:
             now = self._now
             if heap and heap[0][0] <= now:
                 # Fire everything due. A callback may stop the kernel; the rest then waits for the next run.
                 while heap and heap[0][0] <= now:
                     _, _, target, token = heappop(heap)
-                    if token < 0:
-                        fire(target)
+                    if token == _POSTED:  # Kernel.post: (fn, args, name), fired as a Timer would be
+                        self._timer_events += 1
+                        if trace is not None:
+                            trace.append(TraceEvent(now, TraceKind.TIMER, target[2] or callable_name(target[0]), 0))
+                        try:
+                            target[0](*target[1])
+                        except Exception as exc:  # as _fire_timer: the model's bug stops the run visibly
+                            self._callback_fault(target[2] or callable_name(target[0]), exc)
+                        if self._stop is not None:
+                            break
+                    elif token < 0:
+                        # _fire_timer's common case inline (a live timer, no trace): one call less per event
+                        if target.cancelled:
+                            continue
+                        if trace is not None:
+                            fire(target)
+                        else:
+                            self._timer_events += 1
+                            try:
+                                target.fn(*target.args)
+                            except Exception as exc:  # as _fire_timer: the model's bug stops the run visibly
+                                target.cancelled = True
+                                self._callback_fault(target.name, exc)
+                            else:
+                                period = target.period_us
+                                if period and not target.cancelled:
+                                    t = target.when_us = target.when_us + period
+                                    heappush(heap, (t, next(seq), target, -1))
                         if self._stop is not None:
                             break
                     elif target._token == token:
@@ -324,6 +375,9 @@ class Scheduler(KernelPort):
                 task = dq.popleft()
                 if not dq:
                     self._mask = mask ^ (1 << p)
+                if now != spin_at:
+                    spin_at = now
+                    spin = 0
                 spin += 1
                 if spin > limit:
                     self._make_ready_front(task)
@@ -345,7 +399,6 @@ class Scheduler(KernelPort):
                     self._stop = StopReason.UNTIL
                     break
                 self._now = advance(t)
-                spin = 0
             elif until is None:
                 self._request_stop(StopReason.NO_WORK, self._no_work_message())
                 break
@@ -356,6 +409,7 @@ class Scheduler(KernelPort):
                 break
 
     def _fire_timer(self, timer: Timer) -> None:
+        # The run loop carries the common case of this out inline; keep the two the same.
         if timer.cancelled:
             return
         self._timer_events += 1
@@ -438,6 +492,21 @@ class Scheduler(KernelPort):
                     end = self._now + us
                     task.run_us += us
                     self._busy_us += us
+                    heap = self._heap
+                    if (not heap or heap[0][0] > end) and end <= self._until and self._stop is None:
+                        # The charge fast path: no timer falls due before the charge ends (one due exactly at
+                        # its end must still fire first), so nothing can happen meanwhile and the loop would
+                        # only jump to `end` and hand the CPU straight back to this task. Do that here, without
+                        # a heap entry: same time, same statistics, same order of events.
+                        now = self._now = self._clock.advance_to(end)
+                        if heap and heap[0][0] <= now:
+                            # A wall clock woke late, past a timer: the timers due fire first, as they would.
+                            task.state = TaskState.RUNNING
+                            self._cont = task
+                            break
+                        value = None
+                        immediate = 0
+                        continue
                     self._busy = True
                     self._busy_task = task
                     self._busy_end = end

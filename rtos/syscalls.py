@@ -18,14 +18,13 @@ convention objects with ``__slots__``; a task may create one once and yield it r
 from __future__ import annotations
 
 import operator
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
 from rtos.errors import ConfigError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rtos.kernel import Kernel
-    from rtos.port import KernelPort
     from rtos.task import Task
+    from rtos.waitapi import WaitQueueAPI
 
 __all__ = ["Syscall", "Yield", "YIELD", "Charge", "Delay", "DelayUntil", "WaitNotify", "BLOCKED", "check_us"]
 
@@ -48,12 +47,12 @@ class Syscall:
 
     __slots__ = ()
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
-        """Carry the request out for ``task`` (the running task) through the kernel's port.
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
+        """Carry the request out for ``task`` (the running task) through the wait-queue API.
 
         Return the value to resume the task with straight away, or what ``kernel.block(...)`` returned
         (``BLOCKED``) after blocking the task. Raising an :class:`~rtos.errors.RtosError` throws it into the
-        task. See :class:`rtos.port.KernelPort` for what a request may ask of the kernel.
+        task. See :class:`rtos.waitapi.WaitQueueAPI` for what a request may ask of the scheduler.
         """
         raise NotImplementedError(f"{type(self).__name__} is not a system call the kernel knows")
 
@@ -97,7 +96,7 @@ class Charge(Syscall):
     __slots__ = ("us",)
 
     def __init__(self, us: int) -> None:
-        us = check_us("Charge", us)
+        us = us if us.__class__ is int else check_us("Charge", us)  # check_us's fast case inline
         if us < 0:
             raise ConfigError("Charge needs a non-negative duration")
         self.us = us
@@ -116,7 +115,7 @@ class Delay(Syscall):
     __slots__ = ("us",)
 
     def __init__(self, us: int) -> None:
-        us = check_us("Delay", us)
+        us = us if us.__class__ is int else check_us("Delay", us)
         if us < 0:
             raise ConfigError("Delay needs a non-negative duration")
         self.us = us
@@ -138,7 +137,7 @@ class DelayUntil(Syscall):
     __slots__ = ("t",)
 
     def __init__(self, t_us: int) -> None:
-        self.t = check_us("DelayUntil", t_us)
+        self.t = t_us if t_us.__class__ is int else check_us("DelayUntil", t_us)
 
     def __repr__(self) -> str:
         return f"DelayUntil({self.t})"
@@ -156,14 +155,14 @@ class WaitNotify(Syscall):
 
     def __init__(self, timeout_us: int | None = None) -> None:
         if timeout_us is not None:
-            timeout_us = check_us("timeout_us", timeout_us)
+            if timeout_us.__class__ is not int:
+                timeout_us = check_us("timeout_us", timeout_us)
             if timeout_us < 0:
                 raise ConfigError("timeout_us must be >= 0 or None")
         self.timeout_us = timeout_us
 
-    def _apply(self, kernel: KernelPort, task: Task) -> Any:
-        # Notifications live in the task itself, not behind the port: the kernel carries this out itself.
-        return cast("Kernel", kernel)._wait_notify(task, self.timeout_us)
+    def _apply(self, kernel: WaitQueueAPI, task: Task) -> Any:
+        return kernel.wait_notify(task, self.timeout_us)
 
     def __repr__(self) -> str:
         return f"WaitNotify({self.timeout_us})"

@@ -49,6 +49,7 @@ import enum
 import math
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -96,9 +97,13 @@ class Job:
     hold_us: int = 0
 
 
+@lru_cache(maxsize=64)
 def minimum_jerk_offsets(steps: int, duration_us: int) -> tuple[int, ...]:
     """When a minimum-jerk move of ``steps`` over ``duration_us`` passes each step: t_j = D·s_j with
-    x(s_j) = j/steps, x(s) = 10s³ − 15s⁴ + 6s⁵ (``envs.kinematic.minimum_jerk_position``), by bisection."""
+    x(s_j) = j/steps, x(s) = 10s³ − 15s⁴ + 6s⁵ (``envs.kinematic.minimum_jerk_position``), by bisection.
+
+    A pure function of its arguments returning a tuple: cached, since every repetition's extension asks for
+    the same one (50 bisection rounds over every step cost about as much as a second of virtual time)."""
     if steps <= 0:
         return ()
     p = np.arange(1, steps + 1, dtype=np.float64) / steps
@@ -204,21 +209,23 @@ class ControlLoop:
 
     def _wait(self, gen: int, cond: Callable[[], bool], timeout_us: int) -> Generator[Any, Any, bool]:
         """Block until ``cond()`` (re-checked at every notification) or ``timeout_us``; False on timeout."""
-        deadline = self.kernel.now + timeout_us
-        while True:
-            self._check(gen)
+        kernel, r, me, sup = self.kernel, self.r, self.task_handle, self.sup
+        deadline = kernel.now + timeout_us
+        while True:  # woken by most frames while waiting: _check inline, the look-ups done once above
+            if gen != self.gen or sup.stopped:
+                raise _Aborted
             if cond():
                 return True
-            left = deadline - self.kernel.now
+            left = deadline - kernel.now
             if left <= 0:
                 return False
-            self.r.waiter = self.task_handle
+            r.waiter = me
             try:
                 yield WaitNotify(left)
             except Timeout:
                 pass
             finally:
-                self.r.waiter = None
+                r.waiter = None
 
     def _send_move(self, gen: int, steps: int, interval_us: int) -> Iterator[Any]:
         """Send a StepperCommand for ``steps`` (signed; 0 = hold for ``interval_us``)."""
