@@ -11,15 +11,9 @@ wheelchair firmware's task set.
    as ``neurehab rtos demo``: default exercise, start pressed), so the wall time includes what the kernel
    drives — coprocessor inferences, CAN encoding and arbitration, the plant. RTF = kernel seconds / wall
    seconds. Target: >= 5x (issue 11's goal for a wheelchair session, so wall-clock mode keeps up with margin).
-3. **Fast path** (``--fast-path``: only this). The scheduler copies ``_make_ready`` inline where a task
-   yields (``Scheduler._step`` in ``rtos/scheduler.py``). This runs the switch-rate set on the kernel as it is
-   and on one whose step calls the helper there instead (built from the live source), interleaved, and
-   prints dispatches per *CPU* second (process time: on a shared machine wall time mostly measures the
-   neighbours), the best of ``--repeats`` runs of each, and their ratio. Nothing is written to ``--results``.
-
 Usage: ``python benchmarks/rtos.py [--seconds S] [--switches N] [--tasks N] [--repeats R] [--json]
-[--results benchmarks/results/rtos.json]``; ``python benchmarks/rtos.py --fast-path [--switches N]
-[--tasks N] [--repeats R]``.
+[--results benchmarks/results/rtos.json]``. It uses the kernel's public API only (``Kernel``, ``spawn``,
+``run``, ``stats``).
 Each figure is the median of ``--repeats`` runs (all runs are printed and written to ``--results`` too).
 """
 
@@ -28,14 +22,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import gc
-import inspect
 import json
 import math
 import platform
-import re
 import statistics
 import sys
-import textwrap
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -68,42 +59,6 @@ def rtos_switch_rate(
     dt = timer() - t0
     switches = kernel.stats().switches
     return switches / dt, switches
-
-
-def kernel_without_inline_yield() -> type[Kernel]:
-    """A ``Kernel`` whose step calls ``_make_ready`` in the YIELD branch, where the real one has it inline.
-
-    Built from the live source of ``Scheduler._step``, so it follows the kernel; raises if that branch no longer
-    looks as expected (then update the pattern, or drop the comparison with the copy).
-    """
-    import rtos.scheduler as scheduler
-
-    src = textwrap.dedent(inspect.getsource(scheduler.Scheduler._step))
-    inline = re.compile(r"(if req is None or req is YIELD:\n)(?:[ \t]*(?:#.*|task\.state = TaskState\.READY|"
-                        r"p = task\.priority|self\._ready\[p\]\.append\(task\)|self\._mask \|= 1 << p)\n)+"
-                        r"([ \t]+)break\n")
-    src, n = inline.subn(r"\1\2self._make_ready(task)\n\2break\n", src)
-    if n != 1:
-        raise RuntimeError("Scheduler._step's YIELD branch changed; update kernel_without_inline_yield")
-    namespace = dict(vars(scheduler))
-    exec(compile(src, "<Scheduler._step calling _make_ready>", "exec"), namespace)
-    return type("KernelWithoutInlineYield", (Kernel,), {"_step": namespace["_step"]})
-
-
-def fast_path(n_tasks: int, per_task: int, repeats: int) -> dict[str, Any]:
-    """Switch rate per CPU second with the inline copy and with the helper call; best of ``repeats`` each."""
-    variants = {"inline": Kernel, "helper": kernel_without_inline_yield()}
-    runs: dict[str, list[float]] = {name: [] for name in variants}
-    for i in range(repeats):
-        order = list(variants.items())
-        if i % 2:
-            order.reverse()  # neither side always runs first
-        for name, cls in order:
-            gc.collect()
-            runs[name].append(rtos_switch_rate(n_tasks, per_task, cls, time.process_time)[0])
-    best = {name: max(r) for name, r in runs.items()}
-    return {"tasks": n_tasks, "switches_per_run": n_tasks * per_task, "repeats": repeats,
-            "best_dispatches_per_cpu_s": best, "helper_over_inline": best["helper"] / best["inline"], "runs": runs}
 
 
 def asyncio_switch_rate(n_tasks: int, per_task: int) -> tuple[float, int]:
@@ -160,24 +115,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is reported (3)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")
     add_results_argument(parser, "rtos.json")
-    parser.add_argument("--fast-path", action="store_true",
-                        help="only compare the scheduler's inline YIELD path with a helper call, in CPU time")
     ns = parser.parse_args(argv)
     if not math.isfinite(ns.seconds) or ns.seconds <= 0 or min(ns.switches, ns.tasks, ns.repeats) < 1:
         parser.error(f"--seconds {ns.seconds} --switches {ns.switches} --tasks {ns.tasks} --repeats {ns.repeats}:"
                      " give a positive number of seconds and at least 1 of the others")
     per_task = max(1, ns.switches // ns.tasks)
-    if ns.fast_path:
-        fp = fast_path(ns.tasks, per_task, ns.repeats)
-        if ns.json:
-            print(json.dumps(fp, indent=2))
-        else:
-            print(f"{ns.tasks} tasks, {fp['switches_per_run']} switches per run; dispatches per CPU second, best "
-                  f"of {ns.repeats}")
-            for name, rate in fp["best_dispatches_per_cpu_s"].items():
-                print(f"  {name:6s} {rate:,.0f}   runs: " + ", ".join(f"{x:,.0f}" for x in fp["runs"][name]))
-            print(f"helper / inline: {fp['helper_over_inline']:.3f}")
-        return 0
 
     ours, ref, rtf_runs = [], [], []
     for _ in range(ns.repeats):
