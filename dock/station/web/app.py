@@ -66,6 +66,8 @@ HEAVY_WAITING = 8
 HEADERS = {"Content-Security-Policy": CSP, "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
            "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer"}
 _STATE_KEY = web.AppKey("state", object)
+#: the request's links (carrying the token where one was given), set by the access check for the handlers
+_LINKS_KEY: web.RequestKey["Links"] = web.RequestKey("links", "Links")
 
 
 class _State:
@@ -117,7 +119,7 @@ async def _guard(request: web.Request, handler: Callable[[web.Request], Awaitabl
     elif not is_loopback(request.url.host or ""):
         return _headers(_message(403, "Wrong host", f"This dock view answers only to a loopback name (127.0.0.1, "
                                  f"localhost), not Host {request.host!r}.", links))
-    request["links"] = links
+    request[_LINKS_KEY] = links
     try:
         resp = await handler(request)
     except web.HTTPException as exc:
@@ -139,7 +141,7 @@ async def _page(request: web.Request, build: Callable[..., str], *args: Any, hea
                 **kwargs: Any) -> web.Response:
     """Build a page in a worker thread on its own store connection; map what it raises to an error page."""
     state: _State = request.app[_STATE_KEY]
-    links: Links = request["links"]
+    links: Links = request[_LINKS_KEY]
 
     def run() -> str:
         with Store(state.db, create=False) as store:
@@ -185,7 +187,7 @@ async def _device(request: web.Request) -> web.Response:
 
 def _no_reports(request: web.Request) -> web.Response:
     return _message(501, "Not available", "This view was started without the report code (the reports are "
-                    "handed to it by 'neurehab dock serve --http').", request["links"])
+                    "handed to it by 'neurehab dock serve --http').", request[_LINKS_KEY])
 
 
 async def _device_progress(request: web.Request) -> web.Response:
