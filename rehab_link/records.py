@@ -86,6 +86,9 @@ _STARTED = re.compile(r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}(\.\d{1,6})?Z$")
 _CAUSE = re.compile(r"^[a-z][a-z0-9_]{0,40}$")
 #: Longest text of a session record's name-like fields (exercise, actor, outcome).
 MAX_NAME = 120
+#: The years a session's ``started`` may name: from the epoch (a chair whose clock was never set reads 1970) to
+#: 2999; a year beyond is a broken clock, and would put the progress report's date axes past what they can draw.
+STARTED_YEARS: tuple[int, int] = (1970, 2999)
 #: Highest count a session record may hold (a session of more repetitions is no session).
 MAX_COUNT = 1_000_000
 
@@ -120,13 +123,17 @@ def check_patient_id(value: Any, where: str = "patient id") -> str:
 
 
 def check_started(value: Any, where: str = "started") -> str:
-    """An ISO-8601 UTC time ``YYYY-MM-DDTHH:MM:SS[.fff]Z`` that is a real date, else :class:`RecordError`."""
+    """An ISO-8601 UTC time ``YYYY-MM-DDTHH:MM:SS[.fff]Z`` that is a real date in :data:`STARTED_YEARS`, else
+    :class:`RecordError`."""
     if not isinstance(value, str) or not _STARTED.match(value):
         raise RecordError(f"{where} {_show(value)} is not an ISO-8601 UTC time like 2026-12-24T09:30:00Z")
     try:
-        parse_started(value)
+        year = parse_started(value).year
     except ValueError:
         raise RecordError(f"{where} {_show(value)} is not a real date and time") from None
+    if not STARTED_YEARS[0] <= year <= STARTED_YEARS[1]:
+        raise RecordError(f"{where} {_show(value)} is outside the years {STARTED_YEARS[0]}-{STARTED_YEARS[1]}: "
+                          "set the chair's clock")
     return value
 
 

@@ -217,3 +217,22 @@ def test_progress_html_opens_in_headless_chromium(clinic, tmp_path) -> None:
     assert [i.alt for i in broken] == []
     assert b.problems == [] and first == result.verdict  # the verdict is the page's first paragraph
     assert shot.is_file() and shot.stat().st_size > 0
+
+
+def test_sessions_at_the_ends_of_the_years_a_record_may_name_render(tmp_path) -> None:
+    # a chair whose clock was never set (1970) beside one far ahead: the date axes still draw (a year 9999 or
+    # 0001 did not: matplotlib's padding went past its calendar, a traceback; such records are now kept aside)
+    from rehab_link.records import STARTED_YEARS
+    from tests.test_session_identity import info
+
+    with Store(tmp_path / "d.db", durable=False) as store:
+        store.add_device("c", b"k" * 32)
+        for n, year in enumerate(STARTED_YEARS, start=1):
+            steps = [{"seq": 10 * n + i, "session": n, "t_us": 1000 * i, "repetition": 1, "step": i,
+                      "angle_deg": float(i), "force_top_n": 1.0, "force_bottom_n": 2.0} for i in range(3)]
+            got = store.store_telemetry("c", store.begin_docking("c", "p"),
+                                        [*steps, info(10 * n + 5, session=n, started=f"{year}-06-01T00:00:00Z")])
+            assert got.refused == 0
+        result = write_progress(store, tmp_path / "o", patient="P-007")
+    assert [s["date"][:4] for s in json.loads(result.json.read_text())["sessions"]] == ["1970", "2999"]
+    assert result.html.stat().st_size > 0

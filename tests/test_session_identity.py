@@ -110,6 +110,8 @@ def test_a_session_record_without_steps_makes_its_row(store: Store) -> None:
     ("image_version", "one", "MAJOR.MINOR.PATCH"),
     ("started", "yesterday", "ISO-8601"),
     ("started", "2026-02-30T00:00:00Z", "not a real date"),
+    ("started", "9999-12-31T23:59:59Z", "outside the years 1970-2999"),
+    ("started", "0001-01-01T00:00:00Z", "outside the years 1970-2999"),
     ("repetitions", -1, "integer in [0"),
     ("repetitions", True, "integer in [0"),
     ("pace_s", float("nan"), "finite number"),
@@ -244,3 +246,20 @@ def test_a_session_record_the_engine_refuses_costs_that_record_not_the_batch(sto
     got = store.store_telemetry("chair-01", store.begin_docking("chair-01", "p"), [rec(1), info(2)])
     assert (got.stored, got.refused) == (1, 1) and "the store refused it: disk says no" in got.reasons[0]
     assert [r["seq"] for r in store.telemetry("chair-01")] == [1] and store.refused_telemetry()[0]["seq"] == 2
+
+
+def test_a_session_record_and_a_step_record_of_one_key_are_a_conflict_kept_aside(store: Store) -> None:
+    # the link's key (session, seq) names one record: a chair that reuses it (lost counters) has its second record
+    # kept aside, whichever kind comes second, in the same batch or a later one; the first stands
+    d = store.begin_docking("chair-01", "p")
+    got = store.store_telemetry("chair-01", d, [rec(1), rec(2), info(2)])
+    assert (got.stored, got.refused) == (2, 1) and "already a step record" in got.reasons[0]
+    assert store.sessions("chair-01")[0].exercise is None
+    got = store.store_telemetry("chair-01", d, [info(5, session=2)])
+    later = store.store_telemetry("chair-01", d, [rec(5, session=2), rec(6, session=2)])
+    assert (later.stored, later.refused) == (1, 1) and "session 2 seq 5" in later.reasons[0]
+    assert "already its session record" in later.reasons[0] and "\n" not in later.reasons[0]
+    assert [r["seq"] for r in store.telemetry("chair-01", 2)] == [6]
+    assert len(store.refused_telemetry("chair-01")) == 2  # nothing lost
+    again = store.store_telemetry("chair-01", d, [rec(1), rec(2), info(5, session=2)])  # a re-sent batch
+    assert (again.duplicates, again.refused) == (3, 0)

@@ -9,6 +9,8 @@ inside :meth:`~dock.station.store.Store.store_telemetry`'s transaction): one con
   a session that already has one is kept aside with the reason, as any conflicting record is.
 * The patient: the record's, or else the device's default (``add-device --patient-id``) as it was when the
   session's first record arrived, so re-assigning a device later does not rewrite history.
+* The link's key names one record: a session record whose ``(session, seq)`` is a stored step record's, or a step
+  record whose key is its session's ``info_seq``, is kept aside (the first stands), as a reused key is.
 * Old rows, and sessions of chairs that send no session record, read None for every identity field.
 """
 
@@ -106,6 +108,9 @@ class SessionStore:
         is kept aside (a line)."""
         values = _values(rec)
         cols = ", ".join(IDENTITY_COLUMNS)
+        if self._one("SELECT 1 FROM telemetry WHERE device_id = ? AND session = ? AND seq = ?", (device_id, session, seq)):
+            return (f"(session {session}, seq {seq}) is already a step record: a key reused by the wheelchair (lost "
+                    "counters?), kept aside, the step record stands")
         row = self._one(f"SELECT info_seq, {cols} FROM sessions WHERE device_id = ? AND session = ?", (device_id, session))
         if row is not None and row[0] is not None:
             stored = dict(zip(IDENTITY_COLUMNS, row[1:]))
@@ -125,6 +130,13 @@ class SessionStore:
             (device_id, session, seq, seq, stamp, stamp, seq, values["patient"], device_id,
              *(values[c] for c in IDENTITY_COLUMNS if c != "patient"), values["patient"]))
         return "stored"
+
+    def _session_record_seq(self, device_id: str, session: int) -> int | None:
+        """The ``seq`` of the session's stored session record (None: none, or no identity columns)."""
+        if not self.identity:
+            return None
+        row = self._one("SELECT info_seq FROM sessions WHERE device_id = ? AND session = ?", (device_id, session))
+        return None if row is None or row[0] is None else int(row[0])
 
     def sessions(self, device_id: str | None = None, patient: str | None = None) -> list[SessionRow]:
         """Stored sessions, by device and session id; only the device's and / or the patient's when given."""

@@ -102,6 +102,7 @@ class TelemetryStore:
         reasons: list[str] = []
         per_session: dict[int, list[tuple[int, Any]]] = {}
         infos: list[tuple[int, int, dict[str, Any]]] = []  # session records, stored once the steps' rows are
+        info_seqs: dict[int, int | None] = {}  # each session's stored session record's seq
 
         def refuse(session: int, seq: int, rec: dict[str, Any], why: str) -> None:
             reasons.append(f"session {session} seq {seq}: {why}")
@@ -123,6 +124,12 @@ class TelemetryStore:
                         continue
                 else:
                     why = record_problem(rec) or column_problem(rec)
+                    if why is None:
+                        if session not in info_seqs:  # once per session of the batch, not per record
+                            info_seqs[session] = self._session_record_seq(device_id, session)
+                        if info_seqs[session] == seq:
+                            why = (f"(session {session}, seq {seq}) is already its session record: a key reused by "
+                                   "the wheelchair (lost counters?), kept aside, the session record stands")
                 if why is None:
                     values = [_list(rec.get(f)) if f in LIST_FIELDS else _scalar(rec.get(f)) for f in TELEMETRY_FIELDS]
                     extra = {k: v for k, v in rec.items() if k not in TELEMETRY_FIELDS and k not in ("seq", "session")}
