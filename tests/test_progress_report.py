@@ -236,3 +236,19 @@ def test_sessions_at_the_ends_of_the_years_a_record_may_name_render(tmp_path) ->
         result = write_progress(store, tmp_path / "o", patient="P-007")
     assert [s["date"][:4] for s in json.loads(result.json.read_text())["sessions"]] == ["1970", "2999"]
     assert result.html.stat().st_size > 0
+
+
+def test_a_hostile_chairs_huge_figures_read_short_in_the_verdict(tmp_path) -> None:
+    # a force of 1e300 N is a finite number the store keeps; the verdict printed it with 300 digits
+    from tests.test_session_identity import info
+
+    with Store(tmp_path / "d.db", durable=False) as store:
+        store.add_device("c", b"k" * 32)
+        for n, force in ((1, 2.0), (2, -1e300)):
+            steps = [{"seq": 10 * n + i, "session": n, "t_us": 1000 * i, "repetition": 1, "step": i,
+                      "angle_deg": 1e300 * n, "force_top_n": force, "force_bottom_n": 1.0} for i in range(3)]
+            store.store_telemetry("c", store.begin_docking("c", "p"),
+                                  [*steps, info(10 * n + 5, session=n, started=f"2026-12-2{n}T09:00:00Z")])
+        result = write_progress(store, tmp_path / "o", patient="P-007")
+    assert "peak strain 1e+300 N (+1e+300 N)" in result.verdict and "range of motion 2e+300°" in result.verdict
+    assert len(result.verdict) < 400 and "000000000000" not in result.markdown.read_text()

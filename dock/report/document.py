@@ -93,10 +93,18 @@ class Document:
         return out
 
 
+#: From this magnitude up a fixed-point ``spec`` (``.1f``) prints as ``.4g``: a double holds ~16 significant digits,
+#: so the fixed form's further digits are noise (a hostile chair's 1e300 N read as 300 digits).
+FIXED_BELOW = 1e15
+
+
 def fmt(x: float | None, spec: str = ".4g") -> str:
-    """A number for a table cell; ``-`` when there is none."""
+    """A number for a table cell; ``-`` when there is none (a fixed-point ``spec`` beyond :data:`FIXED_BELOW`
+    gives ``.4g``)."""
     if x is None:
         return "-"
     if isinstance(x, int) and not isinstance(x, bool):
         return str(x)  # counts and µs stay exact (".4g" would print 10000 as 1e+04)
+    if spec.endswith("f") and abs(x) >= FIXED_BELOW:
+        return format(x, ".4g")
     return format(x, spec)

@@ -185,12 +185,17 @@ def _select(store: Store, patient: str | None, device: str | None) -> list[Sessi
 def _change(name: str, unit: str, now: float | None, then: float | None, digits: int = 1) -> str | None:
     if now is None or then is None:
         return None
-    return f"{name} {now:.{digits}f}{unit} ({_signed(now - then, digits)}{unit})"
+    return f"{name} {_fixed(now, digits)}{unit} ({_signed(now - then, digits)}{unit})"
+
+
+def _fixed(x: float, digits: int) -> str:
+    """``x`` with ``digits`` decimals (as a table cell: :func:`~dock.report.document.fmt`'s limit of them)."""
+    return fmt(float(x), f".{digits}f")
 
 
 def _signed(x: float, digits: int) -> str:
     """``+1.5`` or ``−1.5`` (a minus sign, not a hyphen)."""
-    return f"{'+' if x >= 0 else '−'}{abs(x):.{digits}f}"
+    return f"{'+' if x >= 0 else '−'}{_fixed(abs(x), digits)}"
 
 
 def _describe(p: SessionProgress, ref: SessionProgress) -> str:
@@ -217,7 +222,8 @@ def verdict(who: str, sessions: list[SessionProgress]) -> str:
         return head + "One session so far, so nothing to compare yet: its figures are below."
     pace = ""
     if last.rep_time_s is not None and last.pace_s:
-        pace = (f" The last session's flexions took {last.rep_time_s:.2f} s against the prescribed {last.pace_s:.2f} s "
+        pace = (f" The last session's flexions took {_fixed(last.rep_time_s, 2)} s against the prescribed "
+                f"{_fixed(last.pace_s, 2)} s "
                 f"({_signed(100 * (last.rep_time_s / last.pace_s - 1), 0)} %).")
     actors = [s.actor for s in sessions if s.actor]
     ran = f" Actors: {' → '.join(dict.fromkeys(actors))}." if actors else ""
