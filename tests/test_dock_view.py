@@ -395,8 +395,18 @@ def test_malformed_requests_are_refused_without_a_traceback(data, caplog, token)
             "bad path": b"GET /devices/%ff HTTP/1.1\r\nHost: 127.0.0.1\r\n" + close,
             "nul": b"GET /sessions/%00:1 HTTP/1.1\r\nHost: 127.0.0.1\r\n" + close,
             "garbage": b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03" + b"\x00" * 40,  # a TLS hello
+            # a Host yarl cannot build a URL of: was a 500 with a traceback in the log
+            "host port": b"GET / HTTP/1.1\r\nHost: 127.0.0.1:99999\r\n" + close,
+            "host bracket": b"GET / HTTP/1.1\r\nHost: [::1\r\n" + close,
+            "host user": b"GET / HTTP/1.1\r\nHost: evil.example@127.0.0.1\r\n" + close,
+            # a loopback name in an absolute-form target does not stand for the Host a browser sent
+            "absolute": b"GET http://127.0.0.1/ HTTP/1.1\r\nHost: evil.example\r\n" + close,
         }.items()}
     assert answers["no host"].endswith(b"400 Bad Request")
+    assert not any(a.endswith(b"500 Internal Server Error") for a in answers.values()), answers
+    if token is None:
+        for name in ("host port", "host bracket", "host user", "absolute"):
+            assert answers[name].endswith(b"403 Forbidden"), (name, answers[name])
     authorised = b"404 Not Found" if token is None else b"401 Unauthorized"
     assert answers["bad path"].endswith(authorised) and answers["nul"].endswith(authorised)
     if token is not None:

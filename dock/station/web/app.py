@@ -44,7 +44,7 @@ from aiohttp import web
 from aiohttp.abc import AbstractAccessLogger
 from aiohttp.http_exceptions import HttpProcessingError
 
-from dock.station.web.exposure import is_loopback
+from dock.station.web.exposure import host_name, is_loopback
 from dock.station.web.html import CSP, Links, page, para
 from dock.station.web.pages import (
     NotFound,
@@ -114,7 +114,8 @@ async def _guard(request: web.Request, handler: Callable[[web.Request], Awaitabl
             resp.headers["WWW-Authenticate"] = 'Bearer realm="neurehab dock"'
             return _headers(resp)
         links = Links(carried)
-    elif not is_loopback(request.url.host or ""):
+    elif not is_loopback(host_name(request.headers.get("Host", request.host)) or ""):  # the Host sent, as a browser
+        # names it (not an absolute-form target's); one aiohttp's URL cannot hold is no loopback name either
         return _headers(_message(403, "Wrong host", f"This dock view answers only to a loopback name (127.0.0.1, "
                                  f"localhost), not Host {request.host!r}.", links))
     request["links"] = links

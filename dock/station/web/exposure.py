@@ -27,6 +27,21 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def host_name(header: str) -> str | None:
+    """The name in a ``Host`` header (``name``, ``name:port``, ``[v6]:port``), or None when it is no such thing
+    (a port out of range, an unclosed bracket): read here, not through a URL parser that raises on them."""
+    if header.startswith("["):
+        name, sep, rest = header[1:].partition("]")
+        port = rest[1:] if rest.startswith(":") else None
+        if not sep or (rest and port is None):
+            return None
+    else:
+        name, _, port = header.partition(":") if header.count(":") == 1 else (header, "", None)
+    if port is not None and port != "" and not (port.isdigit() and port.isascii() and int(port) <= 65535):
+        return None
+    return name
+
+
 def check_exposure(host: str, token: str | None) -> None:
     """Refuse (:class:`WebError`) a non-loopback ``host`` without a token, and a token that is too short."""
     if token is not None and len(token) < MIN_TOKEN:
