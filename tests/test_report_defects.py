@@ -193,3 +193,22 @@ def test_a_wall_clock_task_over_its_wcrt_says_why(inputs):
     assert cells == {"NO: host lateness in the max"}
     assert "host's lateness" in table.caption and "host's lateness" not in virtual.caption
     assert {r[col] for r in virtual.rows} <= {"yes", "-"}
+
+
+def test_a_sessions_report_over_step_records_with_null_fields(tmp_path) -> None:
+    # a chair that writes null for a step's repetition, time or angle (the store keeps them as NULL): the session's
+    # report (and its page in the dock's view) was a TypeError in the exercise figure
+    from dock.report.web_pages import session_report_html
+    from dock.station.store import Store
+
+    with Store(tmp_path / "d.db", durable=False) as store:
+        store.add_device("c", b"k" * 32)
+        nulls = [{"seq": 1, "session": 3, "t_us": 1000, "repetition": None, "step": None, "angle_deg": None},
+                 {"seq": 2, "session": 3, "t_us": None, "repetition": 1, "step": 0, "angle_deg": 4.0},
+                 {"seq": 3, "session": 3, "t_us": 3000, "repetition": 1, "step": 1, "angle_deg": None,
+                  "force_top_n": 2.0},
+                 {"seq": 1, "session": 4, "repetition": None}]
+        store.store_telemetry("c", store.begin_docking("c", "p"), nulls)
+        html = session_report_html(store, "c", 3)
+        assert "The exercise on the wheelchair" in html
+        assert "no RL-step record names its repetition and time" in session_report_html(store, "c", 4)

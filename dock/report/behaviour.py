@@ -42,15 +42,24 @@ SWEEP_FIGURES = {
 }
 
 
+def _number(v: object) -> float:
+    """A record's value as a float to plot; NaN (a gap) for null, absent or non-numbers."""
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+
 def _telemetry_figure(tel: Telemetry, out: Path, stem: str) -> object:
+    # only the records a chair wrote a repetition and a time for can be placed (a field may be null)
+    placed = [r for r in tel.records if isinstance(r.get("repetition", 0), int) and math.isfinite(_number(r.get("t_us")))]
+    if not placed:
+        return Absent(f"No exercise figure ({tel.label}): no RL-step record names its repetition and time.")
     fig, axes = new_figure(3, 1, width=7.0, height=2.2)
-    reps = sorted({int(r.get("repetition", 0)) for r in tel.records})
+    reps = sorted({int(r.get("repetition", 0)) for r in placed})
     for rep in reps:
-        rs = [r for r in tel.records if int(r.get("repetition", 0)) == rep]
-        t = np.asarray([r["t_us"] for r in rs], float)
+        rs = [r for r in placed if int(r.get("repetition", 0)) == rep]
+        t = np.asarray([_number(r["t_us"]) for r in rs], float)
         t = (t - t[0]) / 1e6
         for ax, key in zip(axes, ("angle_deg", "force_top_n", "force_bottom_n")):
-            ax.plot(t, [r.get(key, math.nan) for r in rs], lw=1, label=f"repetition {rep}")
+            ax.plot(t, [_number(r.get(key)) for r in rs], lw=1, label=f"repetition {rep}")
     for ax, lab in zip(axes, ("shoulder angle (°)", "top cuff force (N)", "bottom cuff force (N)")):
         ax.set_ylabel(lab)
     axes[-1].set_xlabel("time since the repetition's first RL step (s)")
