@@ -252,3 +252,24 @@ def test_a_hostile_chairs_huge_figures_read_short_in_the_verdict(tmp_path) -> No
         result = write_progress(store, tmp_path / "o", patient="P-007")
     assert "peak strain 1e+300 N (+1e+300 N)" in result.verdict and "range of motion 2e+300°" in result.verdict
     assert len(result.verdict) < 400 and "000000000000" not in result.markdown.read_text()
+
+
+def test_a_stored_start_beyond_the_years_is_dated_by_its_upload(tmp_path) -> None:
+    # a row stored before the years were checked (or written by hand): the report does not draw year 9999
+    import sqlite3
+
+    from dock.report.patients import BAD_START
+    from tests.test_session_identity import info
+
+    db = tmp_path / "d.db"
+    with Store(db, durable=False) as store:
+        store.add_device("c", b"k" * 32)
+        for n in (1, 2):
+            store.store_telemetry("c", store.begin_docking("c", "p"), [info(n, session=n)])
+    with sqlite3.connect(db) as con:
+        con.execute("UPDATE sessions SET started = '9999-12-31T23:59:59Z' WHERE session = 1")
+        con.execute("UPDATE sessions SET started = '0001-01-01T00:00:00Z' WHERE session = 2")
+    with Store(db, durable=False) as store:
+        result = write_progress(store, tmp_path / "o", patient="P-007")
+    assert [s["dated_by"] for s in json.loads(result.json.read_text())["sessions"]] == [BAD_START] * 2
+    assert "2 session(s) hold a start time outside the years" in result.markdown.read_text()

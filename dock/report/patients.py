@@ -47,7 +47,7 @@ from dock.report.figures import new_figure, save
 from dock.report.html import to_html
 from dock.report.markdown import to_markdown
 from dock.station.store import FinetuneRecord, SessionRow, Store
-from rehab_link.records import parse_started
+from rehab_link.records import RecordError, check_started, parse_started
 
 PROGRESS_MD = "progress.md"
 PROGRESS_HTML = "progress.html"
@@ -71,7 +71,7 @@ class SessionProgress:
     device_id: str
     session: int
     date: datetime
-    dated_by: str  # "started" (the chair's record) or "uploaded" (no session record: the first upload)
+    dated_by: str  # "started" (the chair's record), "uploaded" (no session record: the first upload) or BAD_START
     patient: str | None
     exercise: str | None
     actor: str | None
@@ -111,9 +111,16 @@ def _finite(v: Any) -> Any:
     return v
 
 
+#: ``dated_by`` of a session whose stored start is no start a record may name (a row from before the check)
+BAD_START = "uploaded: start out of range"
+
+
 def _date(row: SessionRow) -> tuple[datetime, str]:
     if row.started is not None:
-        return parse_started(row.started), "started"
+        try:  # the record's limits (a year 9999 would put the date axes past matplotlib's calendar)
+            return parse_started(check_started(row.started)), "started"
+        except RecordError:
+            return parse_started(row.first_uploaded_at), BAD_START
     return parse_started(row.first_uploaded_at), "uploaded"
 
 
@@ -425,7 +432,11 @@ def _build(store: Store, patient: str | None, device: str | None, out_dir: Path 
     doc = Document(f"NeuRehab progress: {who}", [Paragraph(line)])
     table = Section("Sessions")
     table.blocks.extend(_tables(sessions))
-    unrecorded = [s for s in sessions if s.dated_by != "started"]
+    unrecorded = [s for s in sessions if s.dated_by == "uploaded"]
+    badly = [s for s in sessions if s.dated_by == BAD_START]
+    if badly:
+        table.add(Absent(f"{len(badly)} session(s) hold a start time outside the years a session record may name "
+                         "(a chair's clock that was not set): dated by their first upload."))
     if unrecorded:
         table.add(Absent(f"{len(unrecorded)} session(s) came without a session record (a chair from before session "
                          "records, or a session cut by a power loss): dated by their first upload; their repetitions, "
