@@ -170,6 +170,10 @@ def test_without_a_token_only_loopback_host_names_are_answered(served) -> None:
     (["--http", "192.0.2.7:8080"], "not a loopback address"),
     (["--http", "dock.example:8080"], "not a loopback address"),
     (["--http", "127.0.0.1:0", "--http-token", "short"], "at least 16"),
+    # a token an 'Authorization: Bearer' header cannot carry (blanks are stripped there, RFC 6750's b64token)
+    (["--http", "127.0.0.1:0", "--http-token", " " * 20], "A-Z a-z 0-9"),
+    (["--http", "127.0.0.1:0", "--http-token", "abcdefgh ijklmnop"], "A-Z a-z 0-9"),
+    (["--http", "127.0.0.1:0", "--http-token", "ééééééééééééééééé"], "A-Z a-z 0-9"),
     (["--http", "127.0.0.1:99999"], "outside 0-65535"),
     (["--http", "127.0.0.1:http"], "not an integer"),
     (["--http", "nowhere"], "HOST:PORT"),

@@ -8,9 +8,13 @@ The view shows patients' sessions, so it listens on loopback unless given a toke
 from __future__ import annotations
 
 import ipaddress
+import re
 
 #: the shortest token accepted
 MIN_TOKEN = 16
+#: a token's characters: RFC 6750's b64token, what ``Authorization: Bearer`` can carry (a header's blanks are
+#: stripped, so a token with them could only be given in the query)
+_B64TOKEN = re.compile(r"^[A-Za-z0-9._~+/=-]+$")
 
 
 class WebError(ValueError):
@@ -47,6 +51,10 @@ def check_exposure(host: str, token: str | None) -> None:
     if token is not None and len(token) < MIN_TOKEN:
         raise WebError(f"--http-token is {len(token)} characters; give at least {MIN_TOKEN} (e.g. python -c "
                        "'import secrets; print(secrets.token_urlsafe(24))')")
+    if token is not None and not _B64TOKEN.match(token):
+        raise WebError("--http-token must be of A-Z a-z 0-9 - . _ ~ + / = only (what an 'Authorization: Bearer' "
+                       "header carries: no blanks, no other characters), e.g. python -c 'import secrets; "
+                       "print(secrets.token_urlsafe(24))'")
     if token is None and not is_loopback(host):
         raise WebError(f"refusing to serve the dock view on {host!r}, which is not a loopback address: it shows "
                        "patients' sessions; use 127.0.0.1, or give --http-token TOKEN so that every request "
