@@ -217,3 +217,59 @@ def test_progress_html_opens_in_headless_chromium(clinic, tmp_path) -> None:
     assert [i.alt for i in broken] == []
     assert b.problems == [] and first == result.verdict  # the verdict is the page's first paragraph
     assert shot.is_file() and shot.stat().st_size > 0
+
+
+def test_sessions_at_the_ends_of_the_years_a_record_may_name_render(tmp_path) -> None:
+    # a chair whose clock was never set (1970) beside one far ahead: the date axes still draw (a year 9999 or
+    # 0001 did not: matplotlib's padding went past its calendar, a traceback; such records are now kept aside)
+    from rehab_link.records import STARTED_YEARS
+    from tests.test_session_identity import info
+
+    with Store(tmp_path / "d.db", durable=False) as store:
+        store.add_device("c", b"k" * 32)
+        for n, year in enumerate(STARTED_YEARS, start=1):
+            steps = [{"seq": 10 * n + i, "session": n, "t_us": 1000 * i, "repetition": 1, "step": i,
+                      "angle_deg": float(i), "force_top_n": 1.0, "force_bottom_n": 2.0} for i in range(3)]
+            got = store.store_telemetry("c", store.begin_docking("c", "p"),
+                                        [*steps, info(10 * n + 5, session=n, started=f"{year}-06-01T00:00:00Z")])
+            assert got.refused == 0
+        result = write_progress(store, tmp_path / "o", patient="P-007")
+    assert [s["date"][:4] for s in json.loads(result.json.read_text())["sessions"]] == ["1970", "2999"]
+    assert result.html.stat().st_size > 0
+
+
+def test_a_hostile_chairs_huge_figures_read_short_in_the_verdict(tmp_path) -> None:
+    # a force of 1e300 N is a finite number the store keeps; the verdict printed it with 300 digits
+    from tests.test_session_identity import info
+
+    with Store(tmp_path / "d.db", durable=False) as store:
+        store.add_device("c", b"k" * 32)
+        for n, force in ((1, 2.0), (2, -1e300)):
+            steps = [{"seq": 10 * n + i, "session": n, "t_us": 1000 * i, "repetition": 1, "step": i,
+                      "angle_deg": 1e300 * n, "force_top_n": force, "force_bottom_n": 1.0} for i in range(3)]
+            store.store_telemetry("c", store.begin_docking("c", "p"),
+                                  [*steps, info(10 * n + 5, session=n, started=f"2026-12-2{n}T09:00:00Z")])
+        result = write_progress(store, tmp_path / "o", patient="P-007")
+    assert "peak strain 1e+300 N (+1e+300 N)" in result.verdict and "range of motion 2e+300°" in result.verdict
+    assert len(result.verdict) < 400 and "000000000000" not in result.markdown.read_text()
+
+
+def test_a_stored_start_beyond_the_years_is_dated_by_its_upload(tmp_path) -> None:
+    # a row stored before the years were checked (or written by hand): the report does not draw year 9999
+    import sqlite3
+
+    from dock.report.patients import BAD_START
+    from tests.test_session_identity import info
+
+    db = tmp_path / "d.db"
+    with Store(db, durable=False) as store:
+        store.add_device("c", b"k" * 32)
+        for n in (1, 2):
+            store.store_telemetry("c", store.begin_docking("c", "p"), [info(n, session=n)])
+    with sqlite3.connect(db) as con:
+        con.execute("UPDATE sessions SET started = '9999-12-31T23:59:59Z' WHERE session = 1")
+        con.execute("UPDATE sessions SET started = '0001-01-01T00:00:00Z' WHERE session = 2")
+    with Store(db, durable=False) as store:
+        result = write_progress(store, tmp_path / "o", patient="P-007")
+    assert [s["dated_by"] for s in json.loads(result.json.read_text())["sessions"]] == [BAD_START] * 2
+    assert "2 session(s) hold a start time outside the years" in result.markdown.read_text()
