@@ -89,6 +89,7 @@ def _dispatch(prog: str, description: str, table: dict[str, SubCommand], argv: l
 DOCK_SUBCOMMANDS: dict[str, SubCommand] = {
     "serve": SubCommand("dock.station.cli", "serve_main", "serve wheelchair dockings (TCP, loopback by default)"),
     "add-device": SubCommand("dock.station.cli", "add_device_main", "register a wheelchair and provision its identity"),
+    "set-patient": SubCommand("dock.station.cli", "set_patient_main", "set or clear a wheelchair's default patient"),
     "devices": SubCommand("dock.station.cli", "devices_main", "list wheelchairs, their images and flash jobs"),
     "sessions": SubCommand("dock.station.cli", "sessions_main", "list uploaded sessions"),
     "export-telemetry": SubCommand("dock.station.cli", "export_telemetry_main", "export per-step telemetry (csv, parquet)"),

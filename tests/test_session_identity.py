@@ -236,6 +236,34 @@ def test_the_commands_take_patient_ids_and_refuse_bad_ones_in_one_line(tmp_path:
     assert "not an ISO-8601 UTC time" in capsys.readouterr().err
 
 
+def test_set_patient_moves_a_chair_to_another_patient_and_old_sessions_keep_theirs(tmp_path: Path, capsys) -> None:
+    from neurehab.cli import main
+
+    db = str(tmp_path / "dock.db")
+    assert main(["dock", "add-device", "--db", db, "--id", "c1", "--identity-out", str(tmp_path / "c1.json"),
+                 "--patient-id", "P-5"]) == 0
+    with Store(db, create=False) as s:
+        s.store_telemetry("c1", s.begin_docking("c1", "p"), [rec(1, session=1), info(2, session=1, patient=None)])
+    capsys.readouterr()
+    assert main(["dock", "set-patient", "--db", db, "--id", "c1", "--patient-id", "P-9"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"device_id": "c1", "patient": "P-9", "was": "P-5"}
+    with Store(db, create=False) as s:
+        s.store_telemetry("c1", s.begin_docking("c1", "p"), [rec(1, session=2), info(2, session=2, patient=None)])
+        filed = {row.session: row.patient for row in s.sessions(device_id="c1")}
+        assert s.device("c1").patient == "P-9"
+    assert filed == {1: "P-5", 2: "P-9"}  # the stored session keeps the patient it was filed under
+    assert main(["dock", "set-patient", "--db", db, "--id", "c1", "--none"]) == 0
+    assert json.loads(capsys.readouterr().out)["patient"] is None
+    assert main(["dock", "set-patient", "--db", db, "--id", "nope", "--patient-id", "P-1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown device 'nope'" in err
+    with pytest.raises(SystemExit) as e:
+        main(["dock", "set-patient", "--db", db, "--id", "c1", "--patient-id", "Jane Doe"])
+    assert e.value.code == 2 and "pseudonym" in capsys.readouterr().err
+    assert main(["dock", "set-patient", "--db", str(tmp_path / "none.db"), "--id", "c1", "--none"]) == 2
+    assert "no dock database" in capsys.readouterr().err
+
+
 def test_a_session_record_the_engine_refuses_costs_that_record_not_the_batch(store: Store, monkeypatch) -> None:
     from dock.station.backends import BackendError
 

@@ -7,6 +7,7 @@ Usage::
                         [--http HOST:PORT [--http-token TOKEN]]
     neurehab dock add-device --db FILE --id ID (--state-dir DIR | --identity-out FILE) [--label TEXT] [--force]
                              [--patient-id ID]
+    neurehab dock set-patient --db FILE --id ID (--patient-id ID | --none)
     neurehab dock devices --db FILE [--json]
     neurehab dock sessions --db FILE [--device ID] [--patient ID] [--json]
     neurehab dock export-telemetry --db FILE [--format csv|parquet] [--device ID] [--out FILE]
@@ -245,6 +246,32 @@ def add_device_main(argv: list[str]) -> int:
         return _fail(prog, f"cannot write {str(target)!r}: {exc.strerror or exc}")
     print(json.dumps({"device_id": ns.id, "identity": str(target), "db": str(ns.db),
                       "trusted_keys": [key_id_hex(k) for k in keys], "patient": ns.patient_id}))
+    return 0
+
+
+def set_patient_main(argv: list[str]) -> int:
+    """``neurehab dock set-patient``: the device's default patient, changed (a chair moves to another patient).
+
+    Sessions already stored keep the patient they were filed under; later sessions whose chair names none are
+    filed under the new one. ``--none`` clears it (later sessions without a patient id stay unassigned)."""
+    prog = "neurehab dock set-patient"
+    ap = argparse.ArgumentParser(prog=prog, description="Set or clear a registered wheelchair's default patient.")
+    _db_arg(ap)
+    ap.add_argument("--id", type=_device_id, required=True, help="device id (1-64 of A-Z a-z 0-9 _ . -)")
+    who = ap.add_mutually_exclusive_group(required=True)
+    who.add_argument("--patient-id", type=_patient_id, metavar="ID",
+                     help="the new default patient: a pseudonymous id (1-64 of A-Z a-z 0-9 _ . -; never a name)")
+    who.add_argument("--none", action="store_true", help="clear the device's default patient")
+    ns = ap.parse_args(argv)
+    try:
+        with Store(ns.db, create=False) as store:
+            device = store.device(ns.id)
+            if device is None:
+                raise StoreError(f"unknown device {ns.id!r}; add it with 'neurehab dock add-device --id {ns.id}'")
+            store.set_device_patient(ns.id, ns.patient_id)
+    except StoreError as exc:
+        return _fail(prog, exc)
+    print(json.dumps({"device_id": ns.id, "patient": ns.patient_id, "was": device.patient}))
     return 0
 
 
