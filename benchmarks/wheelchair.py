@@ -277,6 +277,7 @@ def _frame_path_us(frames: int, with_bus: bool) -> float:
     from rtos import Charge, Kernel, VirtualClock
 
     best = float("inf")
+    count = [0]  # continued across the repeats: their payloads are new too, as a session's are
     for _ in range(3):
         k = Kernel(VirtualClock())
         got = [0]
@@ -284,7 +285,6 @@ def _frame_path_us(frames: int, with_bus: bool) -> float:
             bus = CanBus(k)
             rx = bus.attach(Node.ARM_CTRL).rx
             BusMonitor(bus, Node.ARM_CTRL)
-            count = [0]
 
             def sample(port: Any, frame: Frame) -> None:
                 count[0] += 1

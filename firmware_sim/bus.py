@@ -244,6 +244,9 @@ class CanBus:
         self._load: dict[int, list[int]] = {}  # id -> [frames, bits, busy_us]
         self._load_start = kernel.now
         self._closed = False
+        # False only while every port's REC is 0: REC rises only in _destroyed (receive_error), so a frame's
+        # end skips the per-port receive_ok() pass while no receive error is outstanding.
+        self._rec_nonzero = False
         self._writer: can.io.generic.MessageWriter | None = None
         if self.config.log_file is not None:
             try:
@@ -386,7 +389,10 @@ class CanBus:
                 nxt = self._injected[0]
                 heapq.heappush(self._pending, (nxt.arbitration_id + (0x2000_0000 if nxt.is_extended_id else 0),
                                                next(self._seq), nxt, None))
-        bits = message_bits(msg, self.stuffing)
+        # A port's frames come from frames.encode: standard-id data frames of at most 8 bytes, which is all
+        # message_bits would check before calling frame_bits.
+        bits = message_bits(msg, self.stuffing) if port is None else frame_bits(msg.arbitration_id, msg.data,
+                                                                               self.stuffing)
         to_eof, busy = self._bus_times(bits)
         now = self.kernel.now
         t_free = now + busy
@@ -409,10 +415,15 @@ class CanBus:
             e = port.errors
             if e.tec:
                 e.transmit_ok()
-        for p in self._ports.values():
-            e = p.errors
-            if e.rec and p is not port and not e.bus_off_state:  # receive_ok() changes only a nonzero REC
-                e.receive_ok()
+        if self._rec_nonzero:  # some REC may be nonzero: receive_ok() changes only a nonzero REC
+            nonzero = False
+            for p in self._ports.values():
+                e = p.errors
+                if e.rec:
+                    if p is not port and not e.bus_off_state:
+                        e.receive_ok()
+                    nonzero = nonzero or e.rec > 0
+            self._rec_nonzero = nonzero
         entry = self._load.get(msg.arbitration_id)  # _account, inline (the bus time is known here)
         if entry is None:
             entry = self._load[msg.arbitration_id] = [0, 0, 0]
@@ -458,6 +469,7 @@ class CanBus:
         for p in self._ports.values():
             if p is not port and not p.errors.bus_off_state:
                 p.errors.receive_error()
+                self._rec_nonzero = True
         extra = ERROR_FRAME_BITS
         if port is None:
             self._injected.appendleft(msg)  # the injector sends it again, before its next frame

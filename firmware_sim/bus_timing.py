@@ -40,7 +40,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from enum import Enum
-from functools import cached_property, lru_cache
+from functools import cached_property
 
 __all__ = [
     "Stuffing",
@@ -243,6 +243,9 @@ def worst_case_stuff_bits(n_bytes: int) -> int:
 
 # FrameBits are immutable and take few distinct values: one object per (stuffable, stuff) is shared.
 _FRAME_BITS: dict[tuple[int, int], FrameBits] = {}
+# The same objects for standard data frames, keyed by one int ``n_bytes << 5 | stuff`` (stuff ≤ 24 < 32):
+# an int key costs no tuple per frame.
+_DATA_BITS: dict[int, FrameBits] = {}
 
 
 def _bits(stuffable: int, stuff: int) -> FrameBits:
@@ -253,9 +256,6 @@ def _bits(stuffable: int, stuff: int) -> FrameBits:
     return hit
 
 
-# The same (id, data) always has the same stuff bits: periodic frames repeat their payloads (heartbeats, idle
-# status frames), so the exact count is kept for the most recent payloads. Bounded, so a long run cannot grow it;
-# typed, so an id of the wrong type is still refused by _header rather than hitting an int's entry.
 # The stuffing state machine and the CRC register after the 19 header bits, per (id, DLC): the header is the
 # same for every frame of an identifier, so only the data bytes and the CRC are run through per frame.
 _HEADER_STUFF: dict[tuple[int, int], tuple[int, int, int]] = {}
@@ -288,15 +288,24 @@ def _count_exact(frame_id: int, data: bytes) -> int:
     return total + (e >> 4) + (_CHUNKS[7][e & 15][crc & 0x7F] >> 4)
 
 
-@lru_cache(maxsize=4096, typed=True)
 def _exact_bits(frame_id: int, data: bytes) -> FrameBits:
-    return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), _count_exact(frame_id, data))
+    """The shared FrameBits of a standard data frame, its stuff bits counted exactly (no cache of payloads: the
+    sensors' sample counters make nearly every payload new — 181 repeats in a 15 879-frame session — so a
+    cache keyed by the bytes cost its hashing and eviction on every frame and saved almost none)."""
+    n = len(data)
+    stuff = _count_exact(frame_id, data)
+    hit = _DATA_BITS.get(n << 5 | stuff)
+    if hit is None:
+        hit = _DATA_BITS[n << 5 | stuff] = _bits(STUFFED_OVERHEAD_BITS + 8 * n, stuff)
+    return hit
 
 
 def frame_bits(frame_id: int, data: bytes, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:
     """Length on the wire of the standard data frame ``frame_id`` carrying ``data`` (0..8 bytes)."""
     if stuffing is Stuffing.EXACT:
-        return _exact_bits(frame_id, bytes(data))
+        if data.__class__ is not bytearray and data.__class__ is not bytes:  # python-can's data is a bytearray
+            data = bytes(data)  # refuses values outside 0..255, as before
+        return _exact_bits(frame_id, data)
     _header(frame_id, len(data))  # validates id and length
     return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), worst_case_stuff_bits(len(data)))
 
