@@ -277,7 +277,7 @@ def _header_stuff(frame_id: int, dlc: int) -> tuple[int, int, int]:
 def _count_exact(frame_id: int, data: bytes) -> int:
     """Stuff bits of the frame: the same count as ``_count_stuff_stream(*_stream(frame_id, data))``, byte by
     byte from the header's cached state (tested equal)."""
-    state, total, crc = _header_stuff(frame_id, len(data))
+    state, total, crc = _HEADER_STUFF.get((frame_id, len(data))) or _header_stuff(frame_id, len(data))
     t8, table = _CHUNKS[8], _TABLE
     for byte in data:
         crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
@@ -288,24 +288,22 @@ def _count_exact(frame_id: int, data: bytes) -> int:
     return total + (e >> 4) + (_CHUNKS[7][e & 15][crc & 0x7F] >> 4)
 
 
-def _exact_bits(frame_id: int, data: bytes) -> FrameBits:
-    """The shared FrameBits of a standard data frame, its stuff bits counted exactly (no cache of payloads: the
-    sensors' sample counters make nearly every payload new — 181 repeats in a 15 879-frame session — so a
-    cache keyed by the bytes cost its hashing and eviction on every frame and saved almost none)."""
-    n = len(data)
-    stuff = _count_exact(frame_id, data)
-    hit = _DATA_BITS.get(n << 5 | stuff)
-    if hit is None:
-        hit = _DATA_BITS[n << 5 | stuff] = _bits(STUFFED_OVERHEAD_BITS + 8 * n, stuff)
-    return hit
-
-
 def frame_bits(frame_id: int, data: bytes, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:
-    """Length on the wire of the standard data frame ``frame_id`` carrying ``data`` (0..8 bytes)."""
+    """Length on the wire of the standard data frame ``frame_id`` carrying ``data`` (0..8 bytes).
+
+    The exact count is not cached by payload: the sensors' sample counters make nearly every payload new (181
+    repeats in a 15 879-frame session), so such a cache cost its hashing and eviction on every frame and saved
+    almost none. The FrameBits objects themselves are shared, one per (length, stuff bits).
+    """
     if stuffing is Stuffing.EXACT:
         if data.__class__ is not bytearray and data.__class__ is not bytes:  # python-can's data is a bytearray
             data = bytes(data)  # refuses values outside 0..255, as before
-        return _exact_bits(frame_id, data)
+        stuff = _count_exact(frame_id, data)  # validates id and length
+        key = len(data) << 5 | stuff
+        hit = _DATA_BITS.get(key)
+        if hit is None:
+            hit = _DATA_BITS[key] = _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), stuff)
+        return hit
     _header(frame_id, len(data))  # validates id and length
     return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), worst_case_stuff_bits(len(data)))
 
