@@ -24,7 +24,8 @@
 6. **One force frame's cost** (``--frame-costs N`` frames, 0: skip): the per-event path the session repeats
    ≈ 1 300 times a virtual second, measured alone in CPU µs per frame (best of 3): the whole path (an ADC timer
    sends a ``ForceTop``/``ForceBottom`` frame, it arbitrates, completes, is seen by the bus monitor and
-   delivered into the controller's RX queue, whose task charges 12 µs and takes it), the same events through the
+   delivered into the controller's RX queue, whose task charges 12 µs and takes it; every frame a new payload, in
+   the repeats too, as the sensors' sample counters give), the same events through the
    kernel alone (three timer events and one task wake-up per frame, no bus), and the pieces: encoding in process
    (the DBC layouts) and by cantools (what a log writer or a ``remote`` / ``socketcan`` wire costs), the exact
    stuff-bit count, decoding, the bus monitor. What remains after them is the bus's own book-keeping (queueing,

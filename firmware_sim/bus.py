@@ -149,6 +149,10 @@ class RxFrame(NamedTuple):
         return self.error is None
 
 
+#: The tuple constructor RxFrame's generated ``__new__`` calls: the same object, one Python call less per frame.
+_new_rx = tuple.__new__
+
+
 def message_bits(msg: can.Message, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:
     """Length on the wire of any classic frame.
 
@@ -536,7 +540,7 @@ class CanBus:
         routes = self._routes[frame]
         if not routes:
             return
-        rx = RxFrame(frame, signals, now, msg, error)
+        rx = _new_rx(RxFrame, (frame, signals, now, msg, error))  # RxFrame(...) without its Python __new__
         for p in routes:
             if p is sender or p.errors.bus_off_state:
                 continue
