@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import gc
 import json
 import pstats
 import sys
@@ -194,6 +195,10 @@ def profile(image: bytes, keys: list[bytes]) -> dict[str, Any]:
 
 
 def wall_session(seconds: float) -> dict[str, Any]:
+    # The earlier sections leave a heap whose next full collection took 25-38 ms on this machine: falling inside
+    # the paced session it was 25-38 ms of lateness and a sensor_deadline stop. The session starts collected, so
+    # it measures its own pauses, not the earlier sections' garbage.
+    gc.collect()
     w = Wheelchair(session_config(1), clock=WallClock(), seed=0)
     w.run_session(seconds)
     s = summarise(w)
