@@ -24,7 +24,8 @@
 6. **One force frame's cost** (``--frame-costs N`` frames, 0: skip): the per-event path the session repeats
    ≈ 1 300 times a virtual second, measured alone in CPU µs per frame (best of 3): the whole path (an ADC timer
    sends a ``ForceTop``/``ForceBottom`` frame, it arbitrates, completes, is seen by the bus monitor and
-   delivered into the controller's RX queue, whose task charges 12 µs and takes it), the same events through the
+   delivered into the controller's RX queue, whose task charges 12 µs and takes it; every frame a new payload, in
+   the repeats too, as the sensors' sample counters give), the same events through the
    kernel alone (three timer events and one task wake-up per frame, no bus), and the pieces: encoding in process
    (the DBC layouts) and by cantools (what a log writer or a ``remote`` / ``socketcan`` wire costs), the exact
    stuff-bit count, decoding, the bus monitor. What remains after them is the bus's own book-keeping (queueing,
@@ -44,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import gc
 import json
 import pstats
 import sys
@@ -193,6 +195,10 @@ def profile(image: bytes, keys: list[bytes]) -> dict[str, Any]:
 
 
 def wall_session(seconds: float) -> dict[str, Any]:
+    # The earlier sections leave a heap whose next full collection took 25-38 ms on this machine: falling inside
+    # the paced session it was 25-38 ms of lateness and a sensor_deadline stop. The session starts collected, so
+    # it measures its own pauses, not the earlier sections' garbage.
+    gc.collect()
     w = Wheelchair(session_config(1), clock=WallClock(), seed=0)
     w.run_session(seconds)
     s = summarise(w)
@@ -277,6 +283,7 @@ def _frame_path_us(frames: int, with_bus: bool) -> float:
     from rtos import Charge, Kernel, VirtualClock
 
     best = float("inf")
+    count = [0]  # continued across the repeats: their payloads are new too, as a session's are
     for _ in range(3):
         k = Kernel(VirtualClock())
         got = [0]
@@ -284,7 +291,6 @@ def _frame_path_us(frames: int, with_bus: bool) -> float:
             bus = CanBus(k)
             rx = bus.attach(Node.ARM_CTRL).rx
             BusMonitor(bus, Node.ARM_CTRL)
-            count = [0]
 
             def sample(port: Any, frame: Frame) -> None:
                 count[0] += 1

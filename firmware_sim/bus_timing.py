@@ -40,7 +40,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from enum import Enum
-from functools import cached_property, lru_cache
+from functools import cached_property
 
 __all__ = [
     "Stuffing",
@@ -243,6 +243,9 @@ def worst_case_stuff_bits(n_bytes: int) -> int:
 
 # FrameBits are immutable and take few distinct values: one object per (stuffable, stuff) is shared.
 _FRAME_BITS: dict[tuple[int, int], FrameBits] = {}
+# The same objects for standard data frames, keyed by one int ``n_bytes << 5 | stuff`` (stuff ≤ 24 < 32):
+# an int key costs no tuple per frame.
+_DATA_BITS: dict[int, FrameBits] = {}
 
 
 def _bits(stuffable: int, stuff: int) -> FrameBits:
@@ -253,9 +256,6 @@ def _bits(stuffable: int, stuff: int) -> FrameBits:
     return hit
 
 
-# The same (id, data) always has the same stuff bits: periodic frames repeat their payloads (heartbeats, idle
-# status frames), so the exact count is kept for the most recent payloads. Bounded, so a long run cannot grow it;
-# typed, so an id of the wrong type is still refused by _header rather than hitting an int's entry.
 # The stuffing state machine and the CRC register after the 19 header bits, per (id, DLC): the header is the
 # same for every frame of an identifier, so only the data bytes and the CRC are run through per frame.
 _HEADER_STUFF: dict[tuple[int, int], tuple[int, int, int]] = {}
@@ -277,7 +277,7 @@ def _header_stuff(frame_id: int, dlc: int) -> tuple[int, int, int]:
 def _count_exact(frame_id: int, data: bytes) -> int:
     """Stuff bits of the frame: the same count as ``_count_stuff_stream(*_stream(frame_id, data))``, byte by
     byte from the header's cached state (tested equal)."""
-    state, total, crc = _header_stuff(frame_id, len(data))
+    state, total, crc = _HEADER_STUFF.get((frame_id, len(data))) or _header_stuff(frame_id, len(data))
     t8, table = _CHUNKS[8], _TABLE
     for byte in data:
         crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
@@ -288,15 +288,22 @@ def _count_exact(frame_id: int, data: bytes) -> int:
     return total + (e >> 4) + (_CHUNKS[7][e & 15][crc & 0x7F] >> 4)
 
 
-@lru_cache(maxsize=4096, typed=True)
-def _exact_bits(frame_id: int, data: bytes) -> FrameBits:
-    return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), _count_exact(frame_id, data))
-
-
 def frame_bits(frame_id: int, data: bytes, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:
-    """Length on the wire of the standard data frame ``frame_id`` carrying ``data`` (0..8 bytes)."""
+    """Length on the wire of the standard data frame ``frame_id`` carrying ``data`` (0..8 bytes).
+
+    The exact count is not cached by payload: the sensors' sample counters make nearly every payload new (181
+    repeats in a 15 879-frame session), so such a cache cost its hashing and eviction on every frame and saved
+    almost none. The FrameBits objects themselves are shared, one per (length, stuff bits).
+    """
     if stuffing is Stuffing.EXACT:
-        return _exact_bits(frame_id, bytes(data))
+        if data.__class__ is not bytearray and data.__class__ is not bytes:  # python-can's data is a bytearray
+            data = bytes(data)  # refuses values outside 0..255, as before
+        stuff = _count_exact(frame_id, data)  # validates id and length
+        key = len(data) << 5 | stuff
+        hit = _DATA_BITS.get(key)
+        if hit is None:
+            hit = _DATA_BITS[key] = _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), stuff)
+        return hit
     _header(frame_id, len(data))  # validates id and length
     return _bits(STUFFED_OVERHEAD_BITS + 8 * len(data), worst_case_stuff_bits(len(data)))
 
