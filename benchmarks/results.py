@@ -537,7 +537,18 @@ def _clinic_week(fig: dict) -> list[str]:
         f"RL-step records stored once, {fig['rows_left_unsent']} left unsent; {fig['finetunes']} fine-tunes, {queued} "
         f"queued by the gate.{gate_line} Wall time {f(fig['wall_s'], 0)} s: a session with its two dockings "
         f"{f(t['session_s']['mean'], 1)} s, a fine-tune {f(t['finetune_s']['mean'], 1)} s, a progress report "
-        f"{f(t['report_s']['mean'], 1)} s (means)."]
+        f"{f(t['report_s']['mean'], 1)} s (means).", *_clinic_view_line(fig.get("view"))]
+
+
+def _clinic_view_line(view: dict | None) -> list[str]:
+    """The week's dock in headless chromium (``--view``), where the run had one."""
+    if not view:
+        return []
+    pages = ", ".join(f"{name} {p['status']} ({p['images'] - p['images_broken']}/{p['images']} images)"
+                      for name, p in view["pages"].items())
+    return ["", f"In the dock's web view (chromium): {pages}; {view['chairs_named']}/{view['chairs']} chairs named on "
+            f"the fleet page, {view['session_rows_dated']}/{view['sessions']} dated session rows on `{view['patient']}`'s "
+            f"page, {len(view['problems'])} console errors or failed requests."]
 
 
 @table("power_cut", "power_cut.json")
