@@ -43,18 +43,6 @@ def add_results_argument(parser: Any, default: str) -> None:
     )
 
 
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo (Linux), else what ``platform`` knows."""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def pin_blas_threads(argv: list[str] | None = None) -> int:
     """Read ``--threads N`` (default 1) from ``argv`` (default ``sys.argv``) by hand and fix the BLAS / OpenMP
     thread count to it through the environment. Call before numpy (or torch) is imported: OpenBLAS reads the
@@ -164,13 +152,14 @@ def _git() -> dict[str, Any]:
 def provenance(script: str, argv: list[str] | None = None) -> dict[str, Any]:
     """How this run was made; ``script`` is the path from the repository root (``benchmarks/x.py``)."""
     args = sys.argv[1:] if argv is None else argv
+    cpu = cpu_kind()
     return {
         "command": " ".join(["python", script, *map(shlex.quote, args)]),
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "git": _git(),
         "machine": {
-            "cpu": cpu_model(),
-            "cpu_kind": cpu_kind(),
+            "cpu": cpu["model"],
+            "cpu_kind": cpu,
             "cores": os.cpu_count(),
             "os": f"{platform.system()} {platform.release()}",
             **versions(),

@@ -115,7 +115,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="torch threads for every row, SB3's too (0: torch's default)")
     ap.add_argument("--no-bf16", action="store_true", help="float32 rows only (CPUs without AMX / AVX-512-BF16)")
     ap.add_argument("--json", action="store_true")
-    add_results_argument(ap, f"train_throughput-{cpu_kind()['kind']}.json")  # one file and table per CPU kind
+    cpu = cpu_kind()
+    add_results_argument(ap, f"train_throughput-{cpu['kind']}.json")  # one file and table per CPU kind
     args = ap.parse_args()
     if min(args.warmup, args.steps, args.snn_steps, args.repeats + 1) < 2:
         ap.error(f"--warmup {args.warmup} --steps {args.steps} --snn-steps {args.snn_steps}: give at least 2 of each")
@@ -143,7 +144,7 @@ def main() -> None:
     res.update(flop_floor(env.observation_space.shape[0], env.action_space.shape[0], 16))
     env.close()
     write_result(args.results, "benchmarks/train_throughput.py", {
-        "cpu": cpu_kind(), "env": args.env, "warmup": args.warmup, "steps": args.steps, "snn_steps": args.snn_steps, "hidden": list(HIDDEN), **res,
+        "cpu": cpu, "env": args.env, "warmup": args.warmup, "steps": args.steps, "snn_steps": args.snn_steps, "hidden": list(HIDDEN), **res,
     })
     if args.json:
         print(json.dumps(res, indent=2))
