@@ -41,6 +41,7 @@ import gymnasium as gym  # noqa: E402
 import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from dock.train.config import EVAL_SEED, POPULATION_SEED  # noqa: E402
+from envs.controllers import ReferenceReturns  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
 from envs.pace import paced_episode  # noqa: E402
 from envs.patients import shipped_profiles  # noqa: E402
@@ -94,8 +95,8 @@ def summary(env_id: str, groups: dict[str, list], tracking: dict[str, list], con
                        tracking_at_pace=len(held), held_where_tracking_holds=sum(held),
                        held_fraction=(sum(held) / len(held)) if held else None)
         else:
-            r_track, r_const = mean_return(ref), mean_return(constant[name])
-            row.update(score=(row["mean_return"] - r_const) / (r_track - r_const),
+            refs = ReferenceReturns(mean_return(constant[name]), mean_return(ref), len(eps))
+            row.update(score=refs.score(row["mean_return"]),
                        beats_tracking=sum(e["return"] > t["return"] for e, t in zip(eps, ref)))
         if name == "population":  # where the misses are: by the drawn patient's kind
             kinds = sorted({e["kind"] for e in eps})
@@ -108,9 +109,8 @@ def summary(env_id: str, groups: dict[str, list], tracking: dict[str, list], con
                     cell.update(tracking_at_pace=len(hk), held=sum(hk))
                 else:
                     cs = [c for c, e in zip(constant[name], eps) if e["kind"] == k]
-                    rt = statistics.fmean(t["return"] for _, t in sub)
-                    rc = statistics.fmean(c["return"] for c in cs)
-                    cell["score"] = (cell["mean_return"] - rc) / (rt - rc)
+                    refs = ReferenceReturns(mean_return(cs), mean_return([t for _, t in sub]), len(sub))
+                    cell["score"] = refs.score(cell["mean_return"])
                 row["by_kind"][k] = cell
         out[name] = row
     return out

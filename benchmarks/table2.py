@@ -131,9 +131,9 @@ def reference_means(env: str, path: Path = REFERENCE_FILE) -> tuple[float, float
 
 def normalised(ret: float, ref: tuple[float, float] | None) -> float | None:
     """(R − R_const) / (R_track − R_const): 0 is the constant-action controller, 1 the tracking controller."""
-    if ref is None or ref[1] == ref[0]:
-        return None
-    return (ret - ref[0]) / (ref[1] - ref[0])
+    from envs.controllers import ReferenceReturns  # the one normalised score (envs loads only when scoring)
+
+    return None if ref is None else ReferenceReturns(ref[0], ref[1], 0).score(ret)
 
 
 def _run_references(meta: dict[str, Any], episodes: int, seed: int) -> tuple[float, float]:
