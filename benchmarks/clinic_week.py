@@ -67,6 +67,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from benchmarks.clinic_week_view import ViewFailed, ViewUnavailable, view_checks, view_ok  # noqa: E402
 from envs.patients import PATIENT_DIR  # noqa: E402
+from firmware_sim.outcome import ExitCode  # noqa: E402
 
 
 
@@ -106,8 +107,8 @@ COURSES = (
 SHIPPED_RUN = "kenv-hsac-clinic-s1"
 EXERCISE = "shoulder-flexion-quick"
 FIRST_DAY = datetime(2026, 12, 21, 9, 0, tzinfo=timezone.utc)
-#: wheelchair exit codes that are outcomes of a session, not failures of the benchmark (completed, stop, incomplete)
-SESSION_OUTCOMES = (0, 3, 6)
+#: wheelchair exit codes that are outcomes of a session, not failures of the benchmark (as ``neurehab demo``'s)
+SESSION_OUTCOMES = (ExitCode.COMPLETED, ExitCode.PROTECTIVE_STOP, ExitCode.INCOMPLETE)
 
 
 #: the progress report's session figures kept for the first and the last session
