@@ -42,41 +42,30 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import gymnasium as gym  # noqa: E402
 import torch  # noqa: E402
 import yaml  # noqa: E402
 
 import envs  # noqa: E402
+from benchmarks.population import episodes_of  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from dock.train.config import EVAL_SEED, POPULATION_SEED  # noqa: E402
 from dock.train.evaluation import evaluation_policy  # noqa: E402
 from dock.finetune.device import finetune_device  # noqa: E402
-from dock.train.run_folder import actor_from_run  # noqa: E402
 from dock.finetune.training import FinetuneConfig, train_candidate  # noqa: E402
-from dock.train.run_folder import load_actor, read_run_config  # noqa: E402
+from dock.train.run_folder import actor_from_run, load_actor, read_run_config  # noqa: E402
 from dock.station.store import Store  # noqa: E402
 from envs.config import to_dict  # noqa: E402
-from envs.episode import run_episode  # noqa: E402
-from envs.pace import paced_episode  # noqa: E402
 from envs.population import load_patients  # noqa: E402
 
 
 def evaluate_arm(actor: Any, env_id: str, patient: str, episodes: int) -> dict[str, Any]:
-    """Mean return (and on DENV episodes at the pace) of ``actor`` on ``patient``, seeds EVAL_SEED + i."""
-    env = gym.make(env_id, patient=patient)
-    act = evaluation_policy(actor)
-    returns, paced = [], 0
-    for ep in range(episodes):
-        if env_id == envs.DYNAMIC_ID:
-            e = paced_episode(env, act, EVAL_SEED + ep)
-            returns.append(e.episode_return)
-            paced += e.at_pace
-        else:
-            returns.append(run_episode(env, act, EVAL_SEED + ep).episode_return)
-    env.close()
+    """Mean return (and on DENV episodes at the pace) of ``actor`` on ``patient``, seeds EVAL_SEED + i
+    (:func:`benchmarks.population.episodes_of`: the one episode loop of the patient benchmarks)."""
+    eps = episodes_of(env_id, patient, evaluation_policy(actor), [EVAL_SEED + ep for ep in range(episodes)])
+    returns = [e["return"] for e in eps]
     out: dict[str, Any] = {"return": statistics.fmean(returns), "returns": returns}
     if env_id == envs.DYNAMIC_ID:
-        out["at_pace"] = paced
+        out["at_pace"] = sum(e["at_pace"] for e in eps)
     return out
 
 
