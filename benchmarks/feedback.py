@@ -41,7 +41,7 @@ from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from dock.train.config import EVAL_SEED  # noqa: E402
 from envs.controllers import DynamicTrackingController  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
-from envs.observation import MINIMUM_JERK_PEAK  # noqa: E402
+from envs.observation import MINIMUM_JERK_PEAK, reference_torque  # noqa: E402
 from envs.patients import shipped_profiles  # noqa: E402
 
 D_TAU = 0.05  #: step of observation entry 3 (τ_p / τ_ref)
@@ -69,7 +69,7 @@ def _theta_shift(obs: np.ndarray, d: float, target: float) -> np.ndarray:
 
 def gains(act: Any, states: list[np.ndarray], cfg: Any) -> dict[str, float]:
     """Median patient gain and lag gain of ``act`` (obs → torque) over ``states`` (module docstring)."""
-    tau_ref = cfg.arm.mass_kg * cfg.arm.gravity * cfg.arm.length_m
+    tau_ref = reference_torque(cfg.arm)
     patient, lag = [], []
     for obs in states:
         base = float(act(obs))
@@ -111,15 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     cfg = envs.DynamicConfig()
     states = visited_states(ns.episodes)
     ctl = DynamicTrackingController(gym.make(envs.DYNAMIC_ID))
-    tau_ref = cfg.arm.mass_kg * cfg.arm.gravity * cfg.arm.length_m
     speed_unit = MINIMUM_JERK_PEAK * cfg.target_angle_rad / cfg.exercise_duration_s
 
     def tracking(obs: np.ndarray) -> float:
         # the tracking controller's law on the observation itself: its reference and speed are the observed ones
-        theta, ref = float(obs[2]) * cfg.target_angle_rad, float(obs[5]) * cfg.target_angle_rad
-        tau = (tau_ref * math.sin(theta) - float(obs[3]) * tau_ref + ctl.kp * (ref - theta)
-               - ctl.kd * float(obs[6]) * speed_unit)
-        return min(max(tau, 0.0), cfg.torque_max_nm)
+        return ctl.law(float(obs[2]) * cfg.target_angle_rad, float(obs[3]) * ctl.tau_ref,
+                       float(obs[5]) * cfg.target_angle_rad, float(obs[6]) * speed_unit)
 
     rows = [{"name": "tracking controller", "algo": "tracking", "patient": "—", **gains(tracking, states, cfg)}]
     for run in ns.runs:

@@ -14,6 +14,7 @@ import numpy as np
 from envs.dynamic import DynamicConfig, DynamicEnv
 from envs.episode import run_episode
 from envs.kinematic import KinematicConfig, KinematicEnv, minimum_jerk_position
+from envs.observation import reference_torque
 from envs.patients import PatientProfile
 
 
@@ -71,7 +72,7 @@ class DynamicTrackingController:
         base = env.unwrapped
         cfg = base.cfg
         self.cfg = cfg
-        self.tau_ref = cfg.arm.mass_kg * cfg.arm.gravity * cfg.arm.length_m
+        self.tau_ref = reference_torque(cfg.arm)
         # the env's prescribed duration by default: the controller moves at the pace DENV rewards
         self.duration_s = cfg.exercise_duration_s if duration_s is None else duration_s
         self.kp, self.kd = kp, kd
@@ -91,9 +92,13 @@ class DynamicTrackingController:
         self.theta_prev = theta
         self.t += cfg.dt_s
         ref = self.theta0 + (cfg.target_angle_rad - self.theta0) * minimum_jerk_position(self.t / self.duration_s)
-        tau_p = float(obs[3]) * self.tau_ref
+        return np.array([self.law(theta, float(obs[3]) * self.tau_ref, ref, omega)], dtype=np.float32)
+
+    def law(self, theta: float, tau_p: float, ref: float, omega: float) -> float:
+        """The control law (class docstring) at angle θ (rad), patient-torque estimate τ̂_p (N·m), reference
+        θ_ref (rad) and speed estimate θ̇̂ (rad/s): τ_s in N·m, clipped to [0, τ_max]."""
         tau = self.tau_ref * math.sin(theta) - tau_p + self.kp * (ref - theta) - self.kd * omega
-        return np.array([min(max(tau, 0.0), cfg.torque_max_nm)], dtype=np.float32)
+        return min(max(tau, 0.0), self.cfg.torque_max_nm)
 
 
 def make_controller(name: str, env, seed: int = 0):

@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from envs.dynamic import DynamicConfig, DynamicEnv
-from envs.observation import MINIMUM_JERK_PEAK
+from envs.observation import MINIMUM_JERK_PEAK, reference_torque
 
 #: DENV's reward terms that only an episode's end pays (envs.dynamic: termination cost, fall, arrival, early arrival)
 TERMINAL_TERMS = ("r_term", "r_fall", "r_arrival", "r_early")
@@ -65,7 +65,7 @@ class DynamicPricer:
         self._patient = _HeldTorque()
         self.env.patient = self._patient
         cfg = self.cfg
-        self.tau_ref = cfg.arm.mass_kg * cfg.arm.gravity * cfg.arm.length_m
+        self.tau_ref = reference_torque(cfg.arm)
         self.speed_unit = MINIMUM_JERK_PEAK * cfg.target_angle_rad / cfg.exercise_duration_s
         self.low, self.high = float(self.env.action_space.low[0]), float(self.env.action_space.high[0])
 
