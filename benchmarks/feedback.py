@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import gymnasium as gym  # noqa: E402
 
 import envs  # noqa: E402
+from benchmarks.population import run_identity  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from dock.train.config import EVAL_SEED  # noqa: E402
 from envs.controllers import DynamicTrackingController  # noqa: E402
@@ -123,9 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         act, meta = actor_torque(run)
         if envs.resolve_env_id(meta["env"]) != envs.DYNAMIC_ID:
             ap.error(f"{run} was trained on {meta['env']!r}, not denv")
-        train = meta.get("train") or {}
-        rows.append({"name": str(run), "algo": meta["algo"], "patient": train.get("patient") or "constant",
-                     "readout": train.get("readout", "last"), **gains(act, states, cfg)})
+        rows.append({**run_identity(run, meta), **gains(act, states, cfg)})
         print(rows[-1], flush=True)
     write_result(ns.results, "benchmarks/feedback.py", {"episodes": ns.episodes, "d_tau": D_TAU, "d_theta": D_THETA,
                                                          "runs": rows}, argv)

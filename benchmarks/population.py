@@ -116,6 +116,13 @@ def summary(env_id: str, groups: dict[str, list], tracking: dict[str, list], con
     return out
 
 
+def run_identity(run_dir: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """A result row's first columns for a trained run: its folder, algorithm, training patient and readout."""
+    train = meta.get("train") or {}
+    return {"name": str(run_dir), "algo": meta["algo"], "patient": train.get("patient") or "constant",
+            "readout": train.get("readout", "last")}
+
+
 def run_actor_factory(run_dir: Path) -> tuple[str, dict[str, Any], Callable[[gym.Env], Any]]:
     from dock.train.evaluation import evaluation_policy
     from dock.train.run_folder import load_actor
@@ -149,9 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             if eid != env_id:
                 continue
             groups = evaluate_all(env_id, factory, args.population, args.draws, args.episodes)
-            train = meta.get("train") or {}
-            rows.append({"name": str(run), "algo": meta["algo"], "patient": train.get("patient") or "constant",
-                         "readout": train.get("readout", "last"), "groups": summary(env_id, groups, tracking, constant)})
+            rows.append({**run_identity(run, meta), "groups": summary(env_id, groups, tracking, constant)})
             print(f"{run}: " + ", ".join(f"{k} {v.get('held_fraction', v.get('score'))}" for k, v in rows[-1]["groups"].items()),
                   flush=True)
         figures["envs"][env_id] = rows
