@@ -294,10 +294,11 @@ def run_week(args: argparse.Namespace, out: Path) -> dict:
             "actors": sorted({s["actor"] for s in ses if s.get("actor")}), "verdict": progress[pid]["verdict"],
             "agreement": agreement(course, [course.value(d, args.sessions) for d in range(args.sessions)],
                                    [s.get(course.figure) for s in ses])}
-    per_chair = {c: {"finetunes": sum(1 for f in finetunes if f.device_id == c),
-                     "queued": sum(1 for f in finetunes if f.device_id == c and (f.summary.get("gate") or {}).get("accepted")),
-                     "gates": [gate_figures(f) for f in finetunes if f.device_id == c]}
-                 for c in chairs}
+    per_chair = {}
+    for c in chairs:
+        mine = [f for f in finetunes if f.device_id == c]
+        per_chair[c] = {"finetunes": len(mine), "queued": sum(1 for f in mine if (f.summary.get("gate") or {}).get("accepted")),
+                        "gates": [gate_figures(f) for f in mine]}
     view = None
     if args.view is not None:  # the dock's web view of the week, in chromium (benchmarks/clinic_week_view.py)
         pid = patients[0][0]
