@@ -32,20 +32,10 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.record import add_results_argument, write_result  # noqa: E402
+from benchmarks.record import add_results_argument, dist_versions, write_result  # noqa: E402
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "dock" / "artifacts"
 STACKS = ("nir", "nirtorch", "snntorch", "norse", "rockpool", "torch")
-
-
-def _versions() -> dict[str, str | None]:
-    out: dict[str, str | None] = {}
-    for dist in STACKS:
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = None
-    return out
 
 
 def _missing(*dists: str) -> str | None:
@@ -202,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             r, s = fn(args)
             rows += r
             skipped += s
-    figures = {"versions": _versions(), "rows": rows, "skipped": skipped}
+    figures = {"versions": dist_versions(STACKS), "rows": rows, "skipped": skipped}
     write_result(args.results, "benchmarks/nir_crosscheck.py", figures, argv)
     return 0
 

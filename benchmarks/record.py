@@ -99,14 +99,20 @@ def cpu_kind(cpuinfo: str | None = None) -> dict[str, Any]:
             "kind": "-".join(x for x in (maker, family, widest) if x)}
 
 
-def versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for dist in VERSIONED:
+def dist_versions(dists: tuple[str, ...]) -> dict[str, str | None]:
+    """The installed version of each distribution in ``dists`` (None: not installed)."""
+    out: dict[str, str | None] = {}
+    for dist in dists:
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
-            continue
+            out[dist] = None
     return out
+
+
+def versions() -> dict[str, str]:
+    """Python's and the installed :data:`VERSIONED` distributions' versions (for the provenance)."""
+    return {"python": platform.python_version(), **{k: v for k, v in dist_versions(VERSIONED).items() if v is not None}}
 
 
 def background_training() -> dict[str, int] | None:
