@@ -139,13 +139,12 @@ def normalised(ret: float, ref: tuple[float, float] | None) -> float | None:
 def _run_references(meta: dict[str, Any], episodes: int, seed: int) -> tuple[float, float]:
     """(constant, tracking) mean returns on the run's own env and patients, seeds ``seed …``."""
     from dock.train.run_folder import make_run_env
-    from envs.controllers import make_controller, rollout
+    from envs.controllers import controller_means
 
     env = make_run_env(meta)
-    means = [sum(rollout(env, make_controller(name, env), seed + i)[0] for i in range(episodes)) / episodes
-             for name in ("constant", "tracking")]
+    means = controller_means(env, episodes, seed)
     env.close()
-    return means[0], means[1]
+    return means
 
 
 def decrement(value: float | None, base: float | None) -> float | None:

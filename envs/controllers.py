@@ -144,9 +144,16 @@ def reference_returns(patient: PatientProfile | str, config: DynamicConfig | Kin
     """Both reference controllers' mean returns over ``episodes`` deterministic episodes (seeds 0, 1, …) of the env
     of ``config`` with ``patient``."""
     env = (DynamicEnv if isinstance(config, DynamicConfig) else KinematicEnv)(config, patient=patient)
+    constant, tracking = controller_means(env, episodes)
+    env.close()
+    return ReferenceReturns(constant, tracking, episodes)
+
+
+def controller_means(env, episodes: int, seed: int = 0) -> tuple[float, float]:
+    """The constant and the tracking controller's mean returns over ``episodes`` episodes of ``env`` (seeds
+    ``seed``, ``seed + 1``, …): the two references of a normalised score."""
     means = []
     for name in ("constant", "tracking"):
         ctl = make_controller(name, env)
-        means.append(sum(rollout(env, ctl, seed)[0] for seed in range(episodes)) / episodes)
-    env.close()
-    return ReferenceReturns(means[0], means[1], episodes)
+        means.append(sum(rollout(env, ctl, seed + i)[0] for i in range(episodes)) / episodes)
+    return means[0], means[1]
