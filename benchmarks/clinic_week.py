@@ -67,6 +67,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from benchmarks.clinic_week_view import ViewFailed, ViewUnavailable, view_checks, view_ok  # noqa: E402
 from envs.patients import PATIENT_DIR  # noqa: E402
+from firmware_sim.outcome import ExitCode  # noqa: E402
 
 
 
@@ -106,8 +107,8 @@ COURSES = (
 SHIPPED_RUN = "kenv-hsac-clinic-s1"
 EXERCISE = "shoulder-flexion-quick"
 FIRST_DAY = datetime(2026, 12, 21, 9, 0, tzinfo=timezone.utc)
-#: wheelchair exit codes that are outcomes of a session, not failures of the benchmark (completed, stop, incomplete)
-SESSION_OUTCOMES = (0, 3, 6)
+#: wheelchair exit codes that are outcomes of a session, not failures of the benchmark (as ``neurehab demo``'s)
+SESSION_OUTCOMES = (ExitCode.COMPLETED, ExitCode.PROTECTIVE_STOP, ExitCode.INCOMPLETE)
 
 
 #: the progress report's session figures kept for the first and the last session
@@ -293,10 +294,11 @@ def run_week(args: argparse.Namespace, out: Path) -> dict:
             "actors": sorted({s["actor"] for s in ses if s.get("actor")}), "verdict": progress[pid]["verdict"],
             "agreement": agreement(course, [course.value(d, args.sessions) for d in range(args.sessions)],
                                    [s.get(course.figure) for s in ses])}
-    per_chair = {c: {"finetunes": sum(1 for f in finetunes if f.device_id == c),
-                     "queued": sum(1 for f in finetunes if f.device_id == c and (f.summary.get("gate") or {}).get("accepted")),
-                     "gates": [gate_figures(f) for f in finetunes if f.device_id == c]}
-                 for c in chairs}
+    per_chair = {}
+    for c in chairs:
+        mine = [f for f in finetunes if f.device_id == c]
+        per_chair[c] = {"finetunes": len(mine), "queued": sum(1 for f in mine if (f.summary.get("gate") or {}).get("accepted")),
+                        "gates": [gate_figures(f) for f in mine]}
     view = None
     if args.view is not None:  # the dock's web view of the week, in chromium (benchmarks/clinic_week_view.py)
         pid = patients[0][0]

@@ -41,6 +41,7 @@ import gymnasium as gym  # noqa: E402
 import envs  # noqa: E402
 from benchmarks.record import add_results_argument, write_result  # noqa: E402
 from dock.train.config import EVAL_SEED, POPULATION_SEED  # noqa: E402
+from envs.controllers import ReferenceReturns  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
 from envs.pace import paced_episode  # noqa: E402
 from envs.patients import shipped_profiles  # noqa: E402
@@ -94,8 +95,8 @@ def summary(env_id: str, groups: dict[str, list], tracking: dict[str, list], con
                        tracking_at_pace=len(held), held_where_tracking_holds=sum(held),
                        held_fraction=(sum(held) / len(held)) if held else None)
         else:
-            r_track, r_const = mean_return(ref), mean_return(constant[name])
-            row.update(score=(row["mean_return"] - r_const) / (r_track - r_const),
+            refs = ReferenceReturns(mean_return(constant[name]), mean_return(ref), len(eps))
+            row.update(score=refs.score(row["mean_return"]),
                        beats_tracking=sum(e["return"] > t["return"] for e, t in zip(eps, ref)))
         if name == "population":  # where the misses are: by the drawn patient's kind
             kinds = sorted({e["kind"] for e in eps})
@@ -108,12 +109,18 @@ def summary(env_id: str, groups: dict[str, list], tracking: dict[str, list], con
                     cell.update(tracking_at_pace=len(hk), held=sum(hk))
                 else:
                     cs = [c for c, e in zip(constant[name], eps) if e["kind"] == k]
-                    rt = statistics.fmean(t["return"] for _, t in sub)
-                    rc = statistics.fmean(c["return"] for c in cs)
-                    cell["score"] = (cell["mean_return"] - rc) / (rt - rc)
+                    refs = ReferenceReturns(mean_return(cs), mean_return([t for _, t in sub]), len(sub))
+                    cell["score"] = refs.score(cell["mean_return"])
                 row["by_kind"][k] = cell
         out[name] = row
     return out
+
+
+def run_identity(run_dir: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """A result row's first columns for a trained run: its folder, algorithm, training patient and readout."""
+    train = meta.get("train") or {}
+    return {"name": str(run_dir), "algo": meta["algo"], "patient": train.get("patient") or "constant",
+            "readout": train.get("readout", "last")}
 
 
 def run_actor_factory(run_dir: Path) -> tuple[str, dict[str, Any], Callable[[gym.Env], Any]]:
@@ -149,9 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             if eid != env_id:
                 continue
             groups = evaluate_all(env_id, factory, args.population, args.draws, args.episodes)
-            train = meta.get("train") or {}
-            rows.append({"name": str(run), "algo": meta["algo"], "patient": train.get("patient") or "constant",
-                         "readout": train.get("readout", "last"), "groups": summary(env_id, groups, tracking, constant)})
+            rows.append({**run_identity(run, meta), "groups": summary(env_id, groups, tracking, constant)})
             print(f"{run}: " + ", ".join(f"{k} {v.get('held_fraction', v.get('score'))}" for k, v in rows[-1]["groups"].items()),
                   flush=True)
         figures["envs"][env_id] = rows

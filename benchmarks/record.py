@@ -43,18 +43,6 @@ def add_results_argument(parser: Any, default: str) -> None:
     )
 
 
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo (Linux), else what ``platform`` knows."""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def pin_blas_threads(argv: list[str] | None = None) -> int:
     """Read ``--threads N`` (default 1) from ``argv`` (default ``sys.argv``) by hand and fix the BLAS / OpenMP
     thread count to it through the environment. Call before numpy (or torch) is imported: OpenBLAS reads the
@@ -111,14 +99,20 @@ def cpu_kind(cpuinfo: str | None = None) -> dict[str, Any]:
             "kind": "-".join(x for x in (maker, family, widest) if x)}
 
 
-def versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for dist in VERSIONED:
+def dist_versions(dists: tuple[str, ...]) -> dict[str, str | None]:
+    """The installed version of each distribution in ``dists`` (None: not installed)."""
+    out: dict[str, str | None] = {}
+    for dist in dists:
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
-            continue
+            out[dist] = None
     return out
+
+
+def versions() -> dict[str, str]:
+    """Python's and the installed :data:`VERSIONED` distributions' versions (for the provenance)."""
+    return {"python": platform.python_version(), **{k: v for k, v in dist_versions(VERSIONED).items() if v is not None}}
 
 
 def background_training() -> dict[str, int] | None:
@@ -164,13 +158,14 @@ def _git() -> dict[str, Any]:
 def provenance(script: str, argv: list[str] | None = None) -> dict[str, Any]:
     """How this run was made; ``script`` is the path from the repository root (``benchmarks/x.py``)."""
     args = sys.argv[1:] if argv is None else argv
+    cpu = cpu_kind()
     return {
         "command": " ".join(["python", script, *map(shlex.quote, args)]),
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "git": _git(),
         "machine": {
-            "cpu": cpu_model(),
-            "cpu_kind": cpu_kind(),
+            "cpu": cpu["model"],
+            "cpu_kind": cpu,
             "cores": os.cpu_count(),
             "os": f"{platform.system()} {platform.release()}",
             **versions(),

@@ -14,6 +14,7 @@ import numpy as np
 from envs.dynamic import DynamicConfig, DynamicEnv
 from envs.episode import run_episode
 from envs.kinematic import KinematicConfig, KinematicEnv, minimum_jerk_position
+from envs.observation import reference_torque
 from envs.patients import PatientProfile
 
 
@@ -71,7 +72,7 @@ class DynamicTrackingController:
         base = env.unwrapped
         cfg = base.cfg
         self.cfg = cfg
-        self.tau_ref = cfg.arm.mass_kg * cfg.arm.gravity * cfg.arm.length_m
+        self.tau_ref = reference_torque(cfg.arm)
         # the env's prescribed duration by default: the controller moves at the pace DENV rewards
         self.duration_s = cfg.exercise_duration_s if duration_s is None else duration_s
         self.kp, self.kd = kp, kd
@@ -91,9 +92,13 @@ class DynamicTrackingController:
         self.theta_prev = theta
         self.t += cfg.dt_s
         ref = self.theta0 + (cfg.target_angle_rad - self.theta0) * minimum_jerk_position(self.t / self.duration_s)
-        tau_p = float(obs[3]) * self.tau_ref
+        return np.array([self.law(theta, float(obs[3]) * self.tau_ref, ref, omega)], dtype=np.float32)
+
+    def law(self, theta: float, tau_p: float, ref: float, omega: float) -> float:
+        """The control law (class docstring) at angle θ (rad), patient-torque estimate τ̂_p (N·m), reference
+        θ_ref (rad) and speed estimate θ̇̂ (rad/s): τ_s in N·m, clipped to [0, τ_max]."""
         tau = self.tau_ref * math.sin(theta) - tau_p + self.kp * (ref - theta) - self.kd * omega
-        return np.array([min(max(tau, 0.0), cfg.torque_max_nm)], dtype=np.float32)
+        return min(max(tau, 0.0), self.cfg.torque_max_nm)
 
 
 def make_controller(name: str, env, seed: int = 0):
@@ -139,9 +144,16 @@ def reference_returns(patient: PatientProfile | str, config: DynamicConfig | Kin
     """Both reference controllers' mean returns over ``episodes`` deterministic episodes (seeds 0, 1, …) of the env
     of ``config`` with ``patient``."""
     env = (DynamicEnv if isinstance(config, DynamicConfig) else KinematicEnv)(config, patient=patient)
+    constant, tracking = controller_means(env, episodes)
+    env.close()
+    return ReferenceReturns(constant, tracking, episodes)
+
+
+def controller_means(env, episodes: int, seed: int = 0) -> tuple[float, float]:
+    """The constant and the tracking controller's mean returns over ``episodes`` episodes of ``env`` (seeds
+    ``seed``, ``seed + 1``, …): the two references of a normalised score."""
     means = []
     for name in ("constant", "tracking"):
         ctl = make_controller(name, env)
-        means.append(sum(rollout(env, ctl, seed)[0] for seed in range(episodes)) / episodes)
-    env.close()
-    return ReferenceReturns(means[0], means[1], episodes)
+        means.append(sum(rollout(env, ctl, seed + i)[0] for i in range(episodes)) / episodes)
+    return means[0], means[1]
