@@ -226,9 +226,10 @@ class Bootloader:
         old = self.flash.read(SLOT_ACTIVE)
         assert new is not None
         image = self.verify(new)
-        if image.header.version < self.floor:  # written before a higher image became active: never a rollback
+        floor = self.floor  # once: it verifies the active image
+        if image.header.version < floor:  # written before a higher image became active: never a rollback
             raise RollbackRefused(f"image version {image.header.version} is older than the anti-rollback floor "
-                                  f"{self.floor}: not confirmed")
+                                  f"{floor}: not confirmed")
         self.flash.write(SLOT_ACTIVE, new)
         if old is not None:
             self.flash.write(SLOT_CANDIDATE, old)
