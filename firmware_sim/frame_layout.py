@@ -41,36 +41,30 @@ def _base(conversion: Any) -> Any:
 class Layout:
     """One message's signals as (name, shift, mask, sign bit, conversion); see the module docstring."""
 
-    __slots__ = ("name", "length", "fields", "_decoders", "_raw_limits", "_packers")
+    __slots__ = ("name", "length", "_decoders", "_packers")
 
     def __init__(self, message: DbcMessage) -> None:
         self.name = message.name
         self.length = message.length
-        fields = []
         decoders = []
-        limits = []
-        for s in message.signals:
-            base = _base(s.conversion)
-            mask = (1 << s.length) - 1
-            sign = 1 << (s.length - 1) if s.is_signed else 0
-            fields.append((s.name, s.start, mask, s.conversion))
-            if isinstance(base, IdentityConversion):
-                decoders.append((s.name, s.start, mask, sign, None, None))
-            else:
-                decoders.append((s.name, s.start, mask, sign, base.scale, base.offset))
-            limits.append((-sign, mask - sign) if sign else (0, mask))
-        self.fields = tuple(fields)
-        self._decoders = tuple(decoders)
-        self._raw_limits = tuple(limits)
         # What pack runs per signal, in one tuple: (name, shift, mask, to_raw, lo, hi). ``to_raw`` is the
         # conversion's own bound ``numeric_scaled_to_raw`` (cantools' arithmetic), except an integer identity
         # conversion, whose method is ``round(value)``: the builtin itself then, one Python call less a signal.
         packers = []
-        for (name, shift, mask, conv), (lo, hi) in zip(self.fields, self._raw_limits):
+        for s in message.signals:
+            conv = s.conversion
             base = _base(conv)
+            mask = (1 << s.length) - 1
+            sign = 1 << (s.length - 1) if s.is_signed else 0
+            if isinstance(base, IdentityConversion):
+                decoders.append((s.name, s.start, mask, sign, None, None))
+            else:
+                decoders.append((s.name, s.start, mask, sign, base.scale, base.offset))
+            lo, hi = (-sign, mask - sign) if sign else (0, mask)
             to_raw = (round if conv is base and isinstance(base, IdentityConversion) and not base.is_float
                       else conv.numeric_scaled_to_raw)
-            packers.append((name, shift, mask, to_raw, lo, hi))
+            packers.append((s.name, s.start, mask, to_raw, lo, hi))
+        self._decoders = tuple(decoders)
         self._packers = tuple(packers)
 
     @staticmethod
