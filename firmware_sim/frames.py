@@ -349,26 +349,22 @@ class _Db:
                 ours[0] = "none"
             if dbc != ours:
                 raise RuntimeError(f"{path}: {frame.value}.{signal} value table {dbc} != {enum.__name__} {ours}")
-        # Per-frame codec tables for encode/decode (one dict look-up a frame instead of several).
-        self.encoders: dict[Frame, tuple[DbcMessage, Mapping[str, tuple[float, float]]]] = {
-            f: (self.by_frame[f], self.info[f].ranges) for f in Frame}
-        self.decoders: dict[int, tuple[Frame, DbcMessage, int, tuple[tuple[str, float, float], ...]]] = {
-            fid: (f, self.by_frame[f], self.by_frame[f].length,
-                  tuple((k, lo, hi) for k, (lo, hi) in self.info[f].ranges.items()))
-            for fid, f in self.by_id.items()}
         # Bit layouts validated against cantools now, for the frames that stay in this process (frame_layout).
         layouts = build_layouts(self.db.messages)
         self.layouts: dict[Frame, Layout] = {f: layouts[f.value] for f in Frame if f.value in layouts}
-        self.unpackers: dict[int, Layout] = {self.info[f].frame_id: lay for f, lay in self.layouts.items()}
+        # Per-frame codec tables for encode/decode (one dict look-up a frame instead of several).
         # encode's whole table per frame: (DBC message, ranges, layout or None, E2E?, identifier, length)
         self.senders: dict[Frame, tuple[DbcMessage, Mapping[str, tuple[float, float]], Layout | None, bool, int,
                                         int]] = {
-            f: (m, ranges, self.layouts.get(f), f in E2E_FRAMES, m.frame_id, m.length)
-            for f, (m, ranges) in self.encoders.items()}
+            f: (m, self.info[f].ranges, self.layouts.get(f), f in E2E_FRAMES, m.frame_id, m.length)
+            for f, m in ((f, self.by_frame[f]) for f in Frame)}
         # decode's whole table per identifier: (frame, DBC message, length, range limits, layout or None, E2E?)
         self.receivers: dict[int, tuple[Frame, DbcMessage, int, tuple[tuple[str, float, float], ...], Layout | None,
                                         bool]] = {
-            fid: (*entry, self.unpackers.get(fid), entry[0] in E2E_FRAMES) for fid, entry in self.decoders.items()}
+            fid: (f, self.by_frame[f], self.by_frame[f].length,
+                  tuple((k, lo, hi) for k, (lo, hi) in self.info[f].ranges.items()), self.layouts.get(f),
+                  f in E2E_FRAMES)
+            for fid, f in self.by_id.items()}
         self.heartbeats: dict[Node, Frame] = {}
         for frame in Frame:
             if frame.value.startswith("Heartbeat"):
