@@ -36,6 +36,8 @@ from collections.abc import Mapping
 from datetime import datetime, timezone
 from typing import Any
 
+from rehab_link.messages import _HEX64, _show
+
 #: The step record: ``(field, Python type on the wheelchair, what it is)`` in the order the wheelchair writes them.
 #: The firmware's ``RLStepRecord`` is made from it and the dock's columns follow it; a ``tuple`` travels as a
 #: JSON list of numbers, an ``int`` is an INTEGER column, a ``float`` a REAL one.
@@ -80,7 +82,6 @@ SESSION_FIELDS: tuple[str, ...] = (*SESSION_TEXT_FIELDS, *SESSION_COUNT_FIELDS, 
 
 #: A patient id: what a pseudonym needs, nothing that could carry a name's accents, a path or markup.
 PATIENT_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-_HEX64 = re.compile(r"^[0-9a-f]{64}$")
 _VERSION = re.compile(r"^\d{1,5}\.\d{1,5}\.\d{1,5}(\+\d{1,10})?$")
 _STARTED = re.compile(r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}(\.\d{1,6})?Z$")
 _CAUSE = re.compile(r"^[a-z][a-z0-9_]{0,40}$")
@@ -95,11 +96,6 @@ MAX_COUNT = 1_000_000
 
 class RecordError(ValueError):
     """A session identity value is unusable (one line naming it and what would do)."""
-
-
-def _show(v: Any) -> str:
-    s = repr(v)
-    return s if len(s) <= 60 else s[:57] + "..."
 
 
 def check_patient_id(value: Any, where: str = "patient id") -> str:
