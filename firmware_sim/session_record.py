@@ -14,7 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 from firmware_sim.wheelchair import Wheelchair
-from rehab_link.records import STOP_CAUSE_PREFIX, format_started, session_problem
+from rehab_link.records import MAX_NAME, STOP_CAUSE_PREFIX, format_started, session_problem
 
 
 def session_info(w: Wheelchair, summary: dict[str, Any], *, patient: str | None, started: str) -> dict[str, Any]:
@@ -41,7 +41,7 @@ def session_info(w: Wheelchair, summary: dict[str, Any], *, patient: str | None,
     for cause, n in sorted((summary.get("stop_causes") or {}).items()):
         info[STOP_CAUSE_PREFIX + str(cause)] = int(n)
     if isinstance(info["actor"], str):
-        info["actor"] = info["actor"][:120]
+        info["actor"] = info["actor"][:MAX_NAME]
     return info
 
 
