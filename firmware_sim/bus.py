@@ -428,12 +428,7 @@ class CanBus:
                         e.receive_ok()
                     nonzero = nonzero or e.rec > 0
             self._rec_nonzero = nonzero
-        entry = self._load.get(msg.arbitration_id)  # _account, inline (the bus time is known here)
-        if entry is None:
-            entry = self._load[msg.arbitration_id] = [0, 0, 0]
-        entry[0] += 1
-        entry[1] += bits.total
-        entry[2] += busy
+        self._account(msg.arbitration_id, 1, bits.total, busy)
         try:
             self._wire.send(msg)
         except (can.CanError, OSError) as exc:  # a wire that went away must not stop the firmware
@@ -461,15 +456,14 @@ class CanBus:
             assert port is not None
             port._tx_faults -= 1
         self.counters.error_frames += 1
-        entry = self._load.setdefault(msg.arbitration_id, [0, 0, 0])
-        entry[1] += bits.total + ERROR_FRAME_BITS
-        entry[2] += bits_to_us(bits.total + ERROR_FRAME_BITS, self.bitrate)
+        lost_us = bits_to_us(bits.total + ERROR_FRAME_BITS, self.bitrate)  # the frame and the error frame
+        self._account(msg.arbitration_id, 0, bits.total + ERROR_FRAME_BITS, lost_us)
         error = can.Message(timestamp=now / 1e6, arbitration_id=msg.arbitration_id, is_error_frame=True,
                             is_extended_id=msg.is_extended_id)
         for fn in self._listeners:
             fn(error)
         for ob in self._observers:
-            ob(error, None if port is None else port.node, bits_to_us(bits.total + ERROR_FRAME_BITS, self.bitrate))
+            ob(error, None if port is None else port.node, lost_us)
         for p in self._ports.values():
             if p is not port and not p.errors.bus_off_state:
                 p.errors.receive_error()
@@ -510,13 +504,14 @@ class CanBus:
             times = self._times[key] = (bits_to_us(bits.to_eof, self.bitrate), bits_to_us(bits.total, self.bitrate))
         return times
 
-    def _account(self, frame_id: int, bits: FrameBits) -> None:
+    def _account(self, frame_id: int, frames: int, bits: int, busy_us: int) -> None:
+        """Add ``frames`` completed frames, ``bits`` and ``busy_us`` of bus time to ``frame_id``'s load."""
         entry = self._load.get(frame_id)
         if entry is None:
             entry = self._load[frame_id] = [0, 0, 0]
-        entry[0] += 1
-        entry[1] += bits.total
-        entry[2] += self._bus_times(bits)[1]
+        entry[0] += frames
+        entry[1] += bits
+        entry[2] += busy_us
 
     def _deliver(self, msg: can.Message, sender: NodePort | None, now: int) -> None:
         error = None
@@ -578,11 +573,11 @@ class CanBus:
         msg.timestamp = now / 1e6
         self.counters.external += 1
         bits = message_bits(msg, self.stuffing)
-        self._account(msg.arbitration_id, bits)
+        busy = self._bus_times(bits)[1]
+        self._account(msg.arbitration_id, 1, bits.total, busy)
         for fn in self._listeners:
             fn(msg)
         if self._observers:
-            busy = bits_to_us(bits.total, self.bitrate)
             for ob in self._observers:
                 ob(msg, None, busy)
         self._deliver(msg, None, now)
