@@ -153,6 +153,11 @@ class RxFrame(NamedTuple):
 _new_rx = tuple.__new__
 
 
+def _arbitration_key(msg: can.Message) -> int:
+    """Where ``msg`` ranks in arbitration (lowest wins): its identifier, an extended one after every standard one."""
+    return msg.arbitration_id + (0x2000_0000 if msg.is_extended_id else 0)
+
+
 def message_bits(msg: can.Message, stuffing: Stuffing = Stuffing.EXACT) -> FrameBits:
     """Length on the wire of any classic frame.
 
@@ -371,8 +376,7 @@ class CanBus:
                 return False
             port.pending += 1
             port.counters.tx_queued += 1
-        heapq.heappush(self._pending, (msg.arbitration_id + (0x2000_0000 if msg.is_extended_id else 0),
-                                       next(self._seq), msg, port))
+        heapq.heappush(self._pending, (_arbitration_key(msg), next(self._seq), msg, port))
         if not self._scheduled:
             self._scheduled = True
             k = self.kernel
@@ -391,8 +395,7 @@ class CanBus:
             self._injected.popleft()
             if self._injected:  # the injector's next frame takes part from the next arbitration on
                 nxt = self._injected[0]
-                heapq.heappush(self._pending, (nxt.arbitration_id + (0x2000_0000 if nxt.is_extended_id else 0),
-                                               next(self._seq), nxt, None))
+                heapq.heappush(self._pending, (_arbitration_key(nxt), next(self._seq), nxt, None))
         # A port's frames come from frames.encode: standard-id data frames of at most 8 bytes, which is all
         # message_bits would check before calling frame_bits.
         bits = message_bits(msg, self.stuffing) if port is None else frame_bits(msg.arbitration_id, msg.data,
@@ -474,8 +477,7 @@ class CanBus:
             if len(self._injected) > 1:  # its next frame was already on offer: take that back
                 self._pending = [e for e in self._pending if e[3] is not None]
                 heapq.heapify(self._pending)
-            heapq.heappush(self._pending, (msg.arbitration_id + (0x2000_0000 if msg.is_extended_id else 0),
-                                           next(self._seq), msg, None))
+            heapq.heappush(self._pending, (_arbitration_key(msg), next(self._seq), msg, None))
         elif port.errors.transmit_error():  # bus-off: it drops what it had queued and leaves the bus
             self._pending = [e for e in self._pending if e[3] is not port]
             heapq.heapify(self._pending)
@@ -487,8 +489,7 @@ class CanBus:
             if port.errors.state is ErrorState.ERROR_PASSIVE:
                 extra += SUSPEND_TRANSMISSION_BITS
             port.pending += 1
-            heapq.heappush(self._pending, (msg.arbitration_id + (0x2000_0000 if msg.is_extended_id else 0),
-                                           next(self._seq), msg, port))
+            heapq.heappush(self._pending, (_arbitration_key(msg), next(self._seq), msg, port))
         t_next = now + bits_to_us(extra, self.bitrate)
         self._busy_until = t_next
         if self._pending:
