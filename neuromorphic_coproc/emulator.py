@@ -315,12 +315,12 @@ class Emulator:
         self._l1: tuple[int, int, int, int, np.ndarray, int] | None = None
         if self._native is not None:
             l0 = self._layers[0]
-            w, bias = l0.w, np.asarray(l0.bias)
-            if (w is not None and w.dtype == np.float64 and w.flags.c_contiguous and bias.dtype == l0.h.dtype
-                    and bias.shape == (l0.n,) and bias.flags.c_contiguous):
+            w = l0.w
+            assert l0.ptr is not None  # set above (native kept: every layer's bias already checked and addressed)
+            if w is not None and w.dtype == np.float64 and w.flags.c_contiguous:
                 held = np.zeros(l0.n, l0.h.dtype)
                 self._xs = np.zeros(l0.fan_in, np.float32)
-                self._l1 = (native.address(w), native.address(self._xs), native.address(bias),
+                self._l1 = (native.address(w), native.address(self._xs), l0.ptr.bias,
                             native.address(held), held, l0.n)
 
     # ------------------------------------------------------------------ preparation
