@@ -127,6 +127,10 @@ class DirectoryFlash(Flash):
             why = f"cannot be used: {exc.strerror or exc}"
         return FlashError(f"flash blob {name!r} in --state-dir {str(self.root)!r} {why}")
 
+    def _not_regular(self, name: str) -> FlashError:
+        return FlashError(f"flash blob {name!r} in --state-dir {str(self.root)!r} is not a regular file "
+                          "(a directory, FIFO or device): remove it")
+
     def read(self, name: str, offset: int = 0) -> bytes | None:
         path = self._path(name)
         try:  # non-blocking: a FIFO planted in the state directory must not hang the wheelchair
@@ -137,8 +141,7 @@ class DirectoryFlash(Flash):
             raise self._fail(name, exc) from None
         try:
             if not stat.S_ISREG(os.fstat(fd).st_mode):
-                raise FlashError(f"flash blob {name!r} in --state-dir {str(self.root)!r} is not a regular file "
-                                 "(a directory, FIFO or device): remove it")
+                raise self._not_regular(name)
             with os.fdopen(fd, "rb", closefd=False) as fh:
                 if offset > 0:
                     fh.seek(offset)
@@ -156,8 +159,7 @@ class DirectoryFlash(Flash):
         except OSError as exc:
             raise self._fail(name, exc) from None
         if not stat.S_ISREG(st.st_mode):
-            raise FlashError(f"flash blob {name!r} in --state-dir {str(self.root)!r} is not a regular file "
-                             "(a directory, FIFO or device): remove it")
+            raise self._not_regular(name)
         return st.st_size
 
     def write(self, name: str, data: bytes) -> None:
