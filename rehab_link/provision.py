@@ -12,15 +12,14 @@ Keys are only ever added (:func:`merge_trusted_keys`): a later provisioning neve
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Iterable
 
 from rehab_link.errors import IdentityError
+from rehab_link.messages import _HEX64
 
 TRUSTED_KEYS_BLOB = "trusted-keys.json"
 TRUSTED_KEYS_FORMAT = 1
 PUBLIC_KEY_BYTES = 32
-_HEX64 = re.compile(r"^[0-9a-f]{64}$")
 
 
 def encode_trusted_keys(keys: Iterable[bytes]) -> bytes:
