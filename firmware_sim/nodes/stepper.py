@@ -153,21 +153,15 @@ class StepperNode:
             # A frame with an out-of-range signal or a failed end-to-end check is not acted on (the controller's
             # supervisor sees it) — except a stop request, which fails safe: it stops the motion whatever its CRC.
             self.counters.invalid += 1
-            if rx.frame is Frame.PROTECTIVE_STOP and s.get("StopActive") == 1 and not self._runaway:
-                self._cancel()
-                if self.state is not StepperState.FAULT:
-                    self.state = StepperState.STOPPED
-                self._status()
+            if rx.frame is Frame.PROTECTIVE_STOP and s.get("StopActive") == 1:
+                self._stop_requested()
             return
         if rx.frame is Frame.STEPPER_COMMAND:
             self._command(int(s["StepDelay"]), int(s["StepCount"]), int(s["StepDirection"]), int(s["CommandCounter"]))
         elif rx.frame is Frame.PROTECTIVE_STOP:
             # StopActive 0 releases nothing: only a ResetCommand does (a spoofed "clear" must not move the arm).
-            if int(s["StopActive"]) and not self._runaway:
-                self._cancel()
-                if self.state is not StepperState.FAULT:
-                    self.state = StepperState.STOPPED
-                self._status()
+            if int(s["StopActive"]):
+                self._stop_requested()
         elif rx.frame is Frame.RESET_COMMAND:
             action = int(s["ResetAction"])
             if action in (ResetAction.CLEAR_FAULT, ResetAction.REBOOT) or (
@@ -179,6 +173,15 @@ class StepperNode:
                     self.fault = StepperFault.NONE
                     self._stalled = False
                 self._status()
+
+    def _stop_requested(self) -> None:
+        """A ProtectiveStop with StopActive 1: cancel the pulse train and hold (a runaway driver ignores it)."""
+        if self._runaway:
+            return
+        self._cancel()
+        if self.state is not StepperState.FAULT:
+            self.state = StepperState.STOPPED
+        self._status()
 
     def _command(self, delay: int, count: int, direction: int, counter: int) -> None:
         now = self.kernel.now
