@@ -287,9 +287,24 @@ class Bootloader:
 
 
 
+def _record_check(body: dict[str, Any]) -> str:
+    """The checksum a boot record copy carries: SHA-256 of its other fields as canonical JSON."""
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _fields_hold(obj: dict[str, Any]) -> bool:
+    """Whether a record's ``pending`` is a :class:`Pending` value and its ``version_counter`` a version."""
+    if obj["pending"] not in [p.value for p in Pending]:
+        return False
+    try:
+        ImageVersion.parse(str(obj["version_counter"]))
+    except ValueError:
+        return False
+    return True
+
+
 def _encode_record(body: dict[str, Any]) -> bytes:
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
-    return json.dumps({**body, "check": hashlib.sha256(text.encode()).hexdigest()}, sort_keys=True).encode()
+    return json.dumps({**body, "check": _record_check(body)}, sort_keys=True).encode()
 
 
 def _decode_record(raw: bytes) -> dict[str, Any] | None:
@@ -301,14 +316,9 @@ def _decode_record(raw: bytes) -> dict[str, Any] | None:
     if not isinstance(obj, dict) or set(obj) != {"format", "gen", "pending", "version_counter", "check"}:
         return None
     body = {k: v for k, v in obj.items() if k != "check"}
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
-    if obj["check"] != hashlib.sha256(text.encode()).hexdigest() or obj["format"] != STATE_FORMAT:
+    if obj["check"] != _record_check(body) or obj["format"] != STATE_FORMAT:
         return None
-    if type(obj["gen"]) is not int or obj["pending"] not in [p.value for p in Pending]:
-        return None
-    try:
-        ImageVersion.parse(str(obj["version_counter"]))
-    except ValueError:
+    if type(obj["gen"]) is not int or not _fields_hold(obj):
         return None
     return body
 
@@ -319,10 +329,6 @@ def _decode_legacy(raw: bytes | None) -> dict[str, Any] | None:
         obj = json.loads(raw.decode("utf-8")) if raw else None
     except (UnicodeDecodeError, ValueError, RecursionError):
         return None
-    if not isinstance(obj, dict) or set(obj) != {"pending", "version_counter"} or obj["pending"] not in [p.value for p in Pending]:
-        return None
-    try:
-        ImageVersion.parse(str(obj["version_counter"]))
-    except ValueError:
+    if not isinstance(obj, dict) or set(obj) != {"pending", "version_counter"} or not _fields_hold(obj):
         return None
     return {"gen": 0, "pending": obj["pending"], "version_counter": str(obj["version_counter"])}
