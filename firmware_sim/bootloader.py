@@ -129,10 +129,10 @@ class Bootloader:
         if self.damaged:
             raise BootStateDamaged(self._damaged_message())
         self._state["gen"] = int(self._state.get("gen") or 0) + 1
+        data = _encode_record({"format": STATE_FORMAT, "gen": self._state["gen"], "pending": self._state["pending"],
+                               "version_counter": str(self._state["version_counter"])})
         for name in BOOT_RECORDS:  # one after the other: a cut during either leaves the other whole
-            body = {"format": STATE_FORMAT, "gen": self._state["gen"], "pending": self._state["pending"],
-                    "version_counter": str(self._state["version_counter"])}
-            self.flash.write(name, _encode_record(body))
+            self.flash.write(name, data)
 
     def _damaged_message(self) -> str:
         return (f"anti-rollback cannot be checked: {self.damaged}; the wheelchair refuses every update and keeps "
