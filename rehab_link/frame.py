@@ -102,7 +102,12 @@ def frame_head(type_: MessageType, seq: int, length: int, flags: int = 0) -> byt
 
 def encode_frame(type_: MessageType, seq: int, payload: bytes, flags: int = 0) -> bytes:
     """The bytes of one frame (raises :class:`FrameTooLarge` / :class:`FrameError` for a bad argument)."""
-    head = frame_head(type_, seq, len(payload), flags)
+    return frame_bytes(frame_head(type_, seq, len(payload), flags), payload)
+
+
+def frame_bytes(head: bytes, payload: bytes) -> bytes:
+    """The bytes of one frame from its first 16 header bytes (:func:`frame_head`, for ``len(payload)``) and its
+    payload: for a sender that needed the head already (a seal authenticates it)."""
     return head + struct.pack(">I", _crc(head, payload)) + payload
 
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from rehab_link.errors import (IntegrityError, LinkClosed, LinkError, LinkTimeout, RemoteError, SequenceError,
                                UnexpectedMessage)
 from rehab_link.frame import (FLAG_SEALED, HEADER_SIZE, MAX_SEQ, SEAL_OVERHEAD, Frame, MessageType, check_payload,
-                              decode_header, encode_frame, frame_head)
+                              decode_header, encode_frame, frame_bytes, frame_head)
 from rehab_link.messages import ErrorCode, Message, decode_payload, encode_payload, make
 from rehab_link.secure import Sealer
 
@@ -112,7 +112,7 @@ class Connection:
         payload = encode_payload(msg)
         if self._seal is not None:
             head = frame_head(msg.type, self._tx_seq, len(payload) + SEAL_OVERHEAD, FLAG_SEALED)
-            data = encode_frame(msg.type, self._tx_seq, self._seal.seal(self._tx_seq, head, payload), FLAG_SEALED)
+            data = frame_bytes(head, self._seal.seal(self._tx_seq, head, payload))
         else:
             data = encode_frame(msg.type, self._tx_seq, payload)
         self._tx_seq += 1
