@@ -155,6 +155,11 @@ def stop_causes(rec: Mapping[str, Any]) -> dict[str, int]:
             if k.startswith(STOP_CAUSE_PREFIX) and isinstance(v, int) and not isinstance(v, bool)}
 
 
+def _is_count(v: Any) -> bool:
+    """Whether ``v`` is a session record's count: an integer (not a bool) in [0, MAX_COUNT]."""
+    return isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= MAX_COUNT
+
+
 def session_problem(rec: Mapping[str, Any]) -> str | None:
     """Why a session record breaks its limits (module docstring), or None: one line naming the field and value."""
     known = {*KEY_FIELDS, KIND_FIELD, *SESSION_FIELDS}
@@ -165,7 +170,7 @@ def session_problem(rec: Mapping[str, Any]) -> str | None:
             cause = key[len(STOP_CAUSE_PREFIX):]
             if not _CAUSE.match(cause):
                 return f"field {key}: {_show(cause)} is not a stop cause name ([a-z][a-z0-9_]*)"
-            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_COUNT:
+            if not _is_count(value):
                 return f"field {key}: a stop count must be an integer in [0, {MAX_COUNT}], got {_show(value)}"
             continue
         return f"field {key} is not a session record field ({', '.join(SESSION_FIELDS)}, {STOP_CAUSE_PREFIX}<cause>)"
@@ -190,7 +195,7 @@ def session_problem(rec: Mapping[str, Any]) -> str | None:
         return str(exc)
     for key in SESSION_COUNT_FIELDS:
         v = rec.get(key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_COUNT):
+        if v is not None and not _is_count(v):
             return f"field {key} must be an integer in [0, {MAX_COUNT}], got {_show(v)}"
     for key in SESSION_NUMBER_FIELDS:
         v = rec.get(key)
