@@ -36,6 +36,8 @@ from collections.abc import Mapping
 from datetime import datetime, timezone
 from typing import Any
 
+from rehab_link.messages import _HEX64, _show
+
 #: The step record: ``(field, Python type on the wheelchair, what it is)`` in the order the wheelchair writes them.
 #: The firmware's ``RLStepRecord`` is made from it and the dock's columns follow it; a ``tuple`` travels as a
 #: JSON list of numbers, an ``int`` is an INTEGER column, a ``float`` a REAL one.
@@ -80,7 +82,6 @@ SESSION_FIELDS: tuple[str, ...] = (*SESSION_TEXT_FIELDS, *SESSION_COUNT_FIELDS, 
 
 #: A patient id: what a pseudonym needs, nothing that could carry a name's accents, a path or markup.
 PATIENT_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-_HEX64 = re.compile(r"^[0-9a-f]{64}$")
 _VERSION = re.compile(r"^\d{1,5}\.\d{1,5}\.\d{1,5}(\+\d{1,10})?$")
 _STARTED = re.compile(r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}(\.\d{1,6})?Z$")
 _CAUSE = re.compile(r"^[a-z][a-z0-9_]{0,40}$")
@@ -95,11 +96,6 @@ MAX_COUNT = 1_000_000
 
 class RecordError(ValueError):
     """A session identity value is unusable (one line naming it and what would do)."""
-
-
-def _show(v: Any) -> str:
-    s = repr(v)
-    return s if len(s) <= 60 else s[:57] + "..."
 
 
 def check_patient_id(value: Any, where: str = "patient id") -> str:
@@ -159,6 +155,11 @@ def stop_causes(rec: Mapping[str, Any]) -> dict[str, int]:
             if k.startswith(STOP_CAUSE_PREFIX) and isinstance(v, int) and not isinstance(v, bool)}
 
 
+def _is_count(v: Any) -> bool:
+    """Whether ``v`` is a session record's count: an integer (not a bool) in [0, MAX_COUNT]."""
+    return isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= MAX_COUNT
+
+
 def session_problem(rec: Mapping[str, Any]) -> str | None:
     """Why a session record breaks its limits (module docstring), or None: one line naming the field and value."""
     known = {*KEY_FIELDS, KIND_FIELD, *SESSION_FIELDS}
@@ -169,7 +170,7 @@ def session_problem(rec: Mapping[str, Any]) -> str | None:
             cause = key[len(STOP_CAUSE_PREFIX):]
             if not _CAUSE.match(cause):
                 return f"field {key}: {_show(cause)} is not a stop cause name ([a-z][a-z0-9_]*)"
-            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_COUNT:
+            if not _is_count(value):
                 return f"field {key}: a stop count must be an integer in [0, {MAX_COUNT}], got {_show(value)}"
             continue
         return f"field {key} is not a session record field ({', '.join(SESSION_FIELDS)}, {STOP_CAUSE_PREFIX}<cause>)"
@@ -194,7 +195,7 @@ def session_problem(rec: Mapping[str, Any]) -> str | None:
         return str(exc)
     for key in SESSION_COUNT_FIELDS:
         v = rec.get(key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_COUNT):
+        if v is not None and not _is_count(v):
             return f"field {key} must be an integer in [0, {MAX_COUNT}], got {_show(v)}"
     for key in SESSION_NUMBER_FIELDS:
         v = rec.get(key)
