@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from rehab_link.messages import DEVICE_ID
+from rehab_link.records import RecordError, check_patient_id
 
 #: the longest time argument a dock command takes (a day): beyond it a timeout is a typo, not a choice
 MAX_SECONDS = 86400.0
@@ -38,6 +39,15 @@ def device_id(text: str) -> str:
     if not DEVICE_ID.match(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not a device id (1-64 of A-Z a-z 0-9 _ . -)")
     return text
+
+
+def patient_id(text: str, where: str = "patient id") -> str:
+    """argparse type: a pseudonymous patient id (:func:`rehab_link.records.check_patient_id`; ``where`` names it
+    in the error, e.g. ``"--patient"``)."""
+    try:
+        return check_patient_id(text, where)
+    except RecordError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def db_arg(ap: argparse.ArgumentParser) -> None:

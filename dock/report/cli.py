@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from dock.cli_args import device_id, patient_id
 from dock.progress import Stages
 from dock.report.budget_check import shown, shown_unit
 from dock.report.figures import FiguresUnavailable
@@ -24,21 +25,10 @@ from dock.report.report import STAGES as REPORT_STAGES, write_report
 from dock.report.sources import ACCEPTED, SourceError
 from dock.spttq.budget import BudgetError
 from dock.station.store import Store, StoreError
-from rehab_link.messages import DEVICE_ID
-from rehab_link.records import RecordError, check_patient_id
 
 
 def _patient(text: str) -> str:
-    try:
-        return check_patient_id(text, "--patient")
-    except RecordError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _device(text: str) -> str:
-    if not DEVICE_ID.match(text):
-        raise argparse.ArgumentTypeError(f"--device {text!r} is not a device id (1-64 of A-Z a-z 0-9 _ . -)")
-    return text
+    return patient_id(text, "--patient")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the dock's store (SQLite file or postgresql:// URL): report a patient's or a device's progress "
                         "across sessions instead (with --patient and / or --device)")
     p.add_argument("--patient", type=_patient, default=None, metavar="ID", help="with --db: this patient's progress")
-    p.add_argument("--device", type=_device, default=None, metavar="ID", help="with --db: this device's sessions")
+    p.add_argument("--device", type=device_id, default=None, metavar="ID", help="with --db: this device's sessions")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write the report into (created)")
     p.add_argument("--budget", type=Path, default=None, metavar="FILE.yaml",
                    help="budget file (dock.spttq.budget's format, as for 'neurehab optimize --budget'): exit 1 if over it")

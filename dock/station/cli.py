@@ -54,8 +54,8 @@ from neuromorphic_coproc.files import read_regular_file
 from neuromorphic_coproc.image import IMAGE_METADATA_ENV
 from neuromorphic_coproc.keys import key_id_hex, parse_public_key
 from rehab_link.messages import session_ordinal
-from rehab_link.records import RecordError, check_patient_id
-from dock.cli_args import db_arg as _db_arg, device_id as _device_id, positive_int as _positive, seconds as _seconds
+from dock.cli_args import (db_arg as _db_arg, device_id as _device_id, patient_id as _patient_id, positive_int as _positive,
+                           seconds as _seconds)
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
 CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
@@ -68,13 +68,6 @@ class UsageError(Exception):
 def _fail(prog: str, exc: object, code: int = 2) -> int:
     print(f"{prog}: error: {exc}", file=sys.stderr)
     return code
-
-
-def _patient_id(text: str) -> str:
-    try:
-        return check_patient_id(text, "patient id")
-    except RecordError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
