@@ -133,11 +133,11 @@ def fleet_page(store: Store, links: Links, now: Callable[[], float] = time.time)
     last_docking: dict[str, dict[str, Any]] = {}
     for k in store.dockings():  # oldest first: the last one per device stays
         last_docking[k["device_id"]] = k
+    last_job = {j.device_id: j for j in jobs}  # oldest first too: one pass, not one scan of the jobs per device
     rows = []
     for d in devices:
         last = last_docking.get(d.device_id)
-        own = [j for j in jobs if j.device_id == d.device_id]
-        lj = own[-1] if own else None
+        lj = last_job.get(d.device_id)
         rows.append([links.a(d.device_id, "devices", d.device_id), d.label or None, when(d.last_seen_at), _active(d),
                      _short(d.candidate_sha256), d.pending,
                      None if last is None else f"{when(last['started_at'])}: {last['outcome'] or 'in progress'}"
@@ -203,10 +203,14 @@ def sessions_page(store: Store, links: Links) -> str:
 
 def patients_page(store: Store, links: Links) -> str:
     """``/patients``: every pseudonymous patient id the sessions carry, with their sessions and devices."""
+    by_patient: dict[str, list[SessionRow]] = {}
+    for r in store.sessions():  # one query, grouped here, not one per patient
+        if r.patient is not None:
+            by_patient.setdefault(r.patient, []).append(r)
     rows = []
     for p in store.patients():
-        own = store.sessions(patient=p)
-        started = [s for s in (getattr(r, "started", None) for r in own) if s]
+        own = by_patient.get(p, [])
+        started = [r.started for r in own if r.started]
         rows.append([links.a(p, "patients", p), len(own), ", ".join(sorted({r.device_id for r in own})) or None,
                      when(max(started)) if started else None])
     body = [para("Patients are pseudonymous ids set at the chair or at add-device; the dock holds no names.",
