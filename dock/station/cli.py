@@ -44,7 +44,7 @@ from typing import Any
 from dock.station.flash import queue_image
 from dock.station.server import DockServer, ServerConfig
 from dock.station.store import JobState, Store, StoreError
-from dock.station.telemetry import TELEMETRY_FIELDS
+from dock.station.telemetry import TELEMETRY_COLUMNS
 from dock.station.web.exposure import check_exposure, view_url
 from dock.station.web.reports import Reports
 from rehab_link import IDENTITY_BLOB, MAX_IMAGE, Identity, IdentityError, Timeouts, new_secret, parse_hostport
@@ -58,7 +58,7 @@ from dock.cli_args import (db_arg as _db_arg, device_id as _device_id, patient_i
                            seconds as _seconds)
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
-CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
+CSV_COLUMNS = TELEMETRY_COLUMNS
 
 
 class UsageError(Exception):

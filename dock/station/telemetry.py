@@ -29,6 +29,8 @@ from rehab_link.records import INT_FIELDS, LIST_FIELDS, STEP_FIELDS, is_session_
 #: other field of a step record goes to ``extra``.
 TELEMETRY_FIELDS = STEP_FIELDS
 #: Of these, rehab_link.records.LIST_FIELDS are JSON lists, INT_FIELDS INTEGER columns, the others REAL.
+#: The ``telemetry`` table's columns, in order (what ``neurehab dock export-telemetry`` writes too).
+TELEMETRY_COLUMNS: tuple[str, ...] = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
 
 
 class StoredBatch(tuple):
@@ -94,7 +96,7 @@ class TelemetryStore:
         """Store a batch in one transaction (module docstring): new rows, identical ones counted as duplicates and
         left alone, the others kept aside in ``telemetry_refused`` with their reason (``reasons``: the step
         records' in batch order, then the session records')."""
-        cols = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
+        cols = TELEMETRY_COLUMNS
         sql = (f"INSERT INTO telemetry ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))}) "
                "ON CONFLICT DO NOTHING")
         same = f"SELECT {', '.join(cols[4:])} FROM telemetry WHERE device_id = ? AND session = ? AND seq = ?"
