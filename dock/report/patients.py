@@ -178,8 +178,9 @@ def _select(store: Store, patient: str | None, device: str | None) -> list[Sessi
     if device is not None and not store.has_device(device):
         known = ", ".join(d.device_id for d in store.devices()) or "none yet"
         raise NoSessions(f"unknown device {device!r} in the dock's store; known devices: {known}")
-    if patient is not None and patient not in store.patients():
-        known = ", ".join(store.patients()) or ("none yet (give 'neurehab wheelchair --patient-id' or "
+    patients = store.patients() if patient is not None else []
+    if patient is not None and patient not in patients:
+        known = ", ".join(patients) or ("none yet (give 'neurehab wheelchair --patient-id' or "
                                                 "'neurehab dock add-device --patient-id')")
         raise NoSessions(f"unknown patient {patient!r} in the dock's store; known patients: {known}")
     rows = store.sessions(device, patient=patient)

@@ -286,12 +286,12 @@ def devices_main(argv: list[str]) -> int:
     try:
         with Store(ns.db, create=False) as store:
             devices = store.devices()
-            jobs = {d.device_id: store.jobs(d.device_id) for d in devices}
+            last_job = {j.device_id: j for j in store.jobs()}  # by job id: each device's last stays (one query)
     except StoreError as exc:
         return _fail(prog, exc)
     out = []
     for d in devices:
-        last = jobs[d.device_id][-1] if jobs[d.device_id] else None
+        last = last_job.get(d.device_id)
         out.append({"device_id": d.device_id, "label": d.label, "added_at": d.added_at, "last_seen_at": d.last_seen_at,
                     "active_version": d.active_version, "active_sha256": d.active_sha256,
                     "candidate_sha256": d.candidate_sha256, "pending": d.pending, "patient": d.patient,
@@ -327,8 +327,9 @@ def sessions_main(argv: list[str]) -> int:
         with Store(ns.db, create=False) as store:
             if ns.device is not None and not store.has_device(ns.device):
                 raise StoreError(f"unknown device {ns.device!r}; 'neurehab dock devices --db {ns.db}' lists them")
-            if ns.patient is not None and ns.patient not in store.patients():
-                known = ", ".join(store.patients()) or "none yet"
+            patients = store.patients() if ns.patient is not None else []
+            if ns.patient is not None and ns.patient not in patients:
+                known = ", ".join(patients) or "none yet"
                 raise StoreError(f"unknown patient {ns.patient!r}; known: {known}")
             rows = store.sessions(ns.device, patient=ns.patient)
     except StoreError as exc:
