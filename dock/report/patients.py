@@ -46,6 +46,7 @@ from dock.report.document import Absent, Document, Figure, Paragraph, Section, T
 from dock.report.figures import new_figure, save
 from dock.report.html import to_html
 from dock.report.markdown import to_markdown
+from dock.strict_json import json_safe
 from dock.station.store import FinetuneRecord, SessionRow, Store
 from rehab_link.records import RecordError, check_started, parse_started
 
@@ -98,17 +99,7 @@ class SessionProgress:
         d = {k: v for k, v in vars(self).items() if k != "date"}
         d["date"] = self.date.strftime("%Y-%m-%dT%H:%M:%SZ")
         d["arc"] = [list(p) for p in self.arc]
-        return _finite(d)
-
-
-def _finite(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite(x) for x in v]
-    return v
+        return json_safe(d)
 
 
 #: ``dated_by`` of a session whose stored start is no start a record may name (a row from before the check)
@@ -456,7 +447,7 @@ def _build(store: Store, patient: str | None, device: str | None, out_dir: Path 
              Absent("no fine-tune of these devices yet ('neurehab dock finetune')."))
     doc.sections.append(fits)
     data = {"patient": patient, "device": device, "verdict": line, "sessions": [s.as_dict() for s in sessions],
-            "finetunes": [_finite({"finetune_id": f.finetune_id, "device_id": f.device_id, "finished_at": f.finished_at,
+            "finetunes": [json_safe({"finetune_id": f.finetune_id, "device_id": f.device_id, "finished_at": f.finished_at,
                                    "after_session_of": after.strftime("%Y-%m-%dT%H:%M:%SZ"),
                                    "fit": f.summary.get("fit") or {},
                                    "accepted": bool((f.summary.get("gate") or {}).get("accepted")),

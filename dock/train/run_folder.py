@@ -16,12 +16,12 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import gymnasium as gym
-import numpy as np
 import yaml
 from safetensors.torch import save
 from torch import nn
 
 import envs
+from dock.strict_json import json_safe
 from dock.train.checkpoint import META_KEY, critic_tensors, load_checkpoint, load_module
 from dock.train.config import Algo, TrainConfig, load_train_config
 from dock.train.layout import (ACTOR_FILE, CHECKPOINT_FILE, CHOICE_FILE, CRITICS_FILE, METRICS_FILE, REQUIRED_KEYS,
@@ -77,20 +77,6 @@ def read_choice(run_dir: Path) -> dict[str, Any] | None:
         early_exit = {k: exit_doc[k] for k in ("eps", "m", "neuron", "tau")}
     return {"neuron": doc["neuron"], "tau": doc["tau"], "rule": doc.get("rule"), "delta": doc.get("delta"), "path": str(path),
             "early_exit": early_exit}
-
-
-def json_safe(value: Any) -> Any:
-    """A value for strict JSON: NaN and infinities become null, numpy scalars Python numbers, mapping keys
-    strings; containers are walked. The one rule for every JSON file the dock writes into a run folder."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return json_safe(value.item())
-    return value
 
 
 def default_run_dir(env_name: str, algo: Algo, seed: int) -> Path:
