@@ -211,25 +211,26 @@ def store_source(store: Any, path: Path, label: str, *, device_id: str | None = 
     ``device_id`` and, with ``session``, only that session's records (the dock's web view reports one session
     this way). Its images are those the store holds for the devices read."""
     devices = store.devices() if device_id is None else [d for d in [store.device(device_id)] if d is not None]
-    per_device = [{"device": d, "records": [_decode_row(r) for r in store.telemetry(d.device_id)
-                                            if session is None or r.get("session") == session]}
+    # one session's records read by the store's key (device, session), not every record of the device filtered here
+    per_device = [{"device": d, "records": [_decode_row(r) for r in store.telemetry(d.device_id, session)]}
                   for d in devices]
     sessions = [s for s in store.sessions(device_id) if session is None or s.session == session]
-    images = _store_images(store, devices, label, device_id)
     jobs, finetunes = store.jobs(device_id), store.finetunes(device_id)
+    images = _store_images(store, devices, label, jobs, finetunes)
     return Source(SourceKind.STORE, path, label, {"devices": per_device, "sessions": sessions, "images": images,
                                                   "jobs": jobs, "finetunes": finetunes})
 
 
-def _store_images(store: Any, devices: list[Any], label: str, device_id: str | None = None) -> dict[str, ImageFile]:
-    """Every intact image the store flashed, fine-tuned or holds as a device's slot (of ``device_id`` only, when
-    given), by its SHA-256 (the store's own key; each is re-read to leave out one that no longer verifies)."""
-    shas = {j.sha256: j.version for j in store.jobs(device_id)}
+def _store_images(store: Any, devices: list[Any], label: str, jobs: list[Any], finetunes: list[Any]
+                  ) -> dict[str, ImageFile]:
+    """Every intact image the store flashed (``jobs``), fine-tuned (``finetunes``) or holds as a slot of one of
+    ``devices``, by its SHA-256 (the store's own key; each is re-read to leave out one that no longer verifies)."""
+    shas = {j.sha256: j.version for j in jobs}
     for d in devices:
         for sha, version in ((d.active_sha256, d.active_version), (d.candidate_sha256, "")):
             if sha:
                 shas.setdefault(sha, version or "")
-    for f in store.finetunes(device_id):
+    for f in finetunes:
         shas.setdefault(f.from_sha256, "")
         shas.setdefault(f.to_sha256, "")
     out = {}

@@ -9,7 +9,7 @@ files and every reader (``neurehab export``, ``neurehab report``) finds them:
                     met the threshold or budget (a stale one is removed, so that ``export`` cannot pick it up)
     *.png           the figures of :mod:`dock.spttq.plots` (``plots=True`` and matplotlib installed)
 
-The file names are :mod:`dock.train.run_folder`'s.
+The file names are :mod:`dock.train.layout`'s.
 """
 
 from __future__ import annotations
