@@ -191,12 +191,16 @@ def _no_reports(request: web.Request) -> web.Response:
                     "handed to it by 'neurehab dock serve --http').", request[_LINKS_KEY])
 
 
-async def _device_progress(request: web.Request) -> web.Response:
+async def _progress(request: web.Request, **who: str) -> web.Response:
+    """A progress page (``patient=`` or ``device=``), built by the report code handed over."""
     state: _State = request.app[_STATE_KEY]
     if state.reports is None:
         return _no_reports(request)
-    return await _page(request, progress_page, state.reports.progress, device=request.match_info["device"],
-                       heavy=True)
+    return await _page(request, progress_page, state.reports.progress, **who, heavy=True)
+
+
+async def _device_progress(request: web.Request) -> web.Response:
+    return await _progress(request, device=request.match_info["device"])
 
 
 async def _sessions(request: web.Request) -> web.Response:
@@ -215,11 +219,7 @@ async def _patients(request: web.Request) -> web.Response:
 
 
 async def _patient(request: web.Request) -> web.Response:
-    state: _State = request.app[_STATE_KEY]
-    if state.reports is None:
-        return _no_reports(request)
-    return await _page(request, progress_page, state.reports.progress, patient=request.match_info["patient"],
-                       heavy=True)
+    return await _progress(request, patient=request.match_info["patient"])
 
 
 def make_app(db: str, *, reports: Reports | None = None, token: str | None = None,
