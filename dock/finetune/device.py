@@ -58,8 +58,8 @@ from dock.station.flash import queue_image
 from dock.station.store import ActorRecord, Device, Store
 from dock.strict_json import json_safe
 from dock.train.config import Algo
-from dock.train.layout import ACTOR_FILE, CHECKPOINT_FILE, FINETUNE_FILE, RUN_CONFIG
-from dock.train.run_folder import RunActor, actor_from_run, critics_bytes
+from dock.train.layout import ACTOR_FILE, CHECKPOINT_FILE, FINETUNE_FILE
+from dock.train.run_folder import RunActor, actor_from_run, critics_bytes, read_run_config
 from envs import DYNAMIC_ID as DENV_ID
 from envs import KINEMATIC_ID as KENV_ID
 from envs import resolve_env_id
@@ -328,11 +328,11 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
     if not verdict.accepted:  # recorded (its telemetry is used), nothing queued: the device keeps its actor
         fid = store.record_finetune(device_id, device.active_sha256, device.active_sha256, None, upto, len(rows), steps,
                                     seed, json_safe(doc))
-        (run_dir / FINETUNE_FILE).write_text(json.dumps(json_safe({"device_id": device_id, "finetune_id": fid, **doc}), indent=2))
+        _write_record(run_dir, device_id, fid, doc)
         return FinetuneResult(device_id, fid, device.active_sha256, device.active_sha256, device.active_version or "", None,
                               str(run_dir), "", len(rows), len(transitions), upto, steps, seed, fit.as_dict(), fit_err,
                               "", 0, json_safe(summary), asdict(verdict))
-    train = {**meta["train"], **yaml.safe_load((run_dir / RUN_CONFIG).read_text())["train"]}
+    train = {**meta["train"], **read_run_config(run_dir)["train"]}
 
     # -- SPTTQ on the trained actor, then the image
     torch.set_num_threads(1)
@@ -363,10 +363,16 @@ def finetune_device(store: Store, device_id: str, *, steps: int, seed: int, out_
                            source=str(image), actor=tuned, actor_source=str(run_dir), parent_sha256=device.active_sha256)
     doc.update(neuron=neuron.value, tau=tau, version=version, image=str(image))
     fid = store.record_finetune(device_id, device.active_sha256, sha, job, upto, len(rows), steps, seed, json_safe(doc))
-    (run_dir / FINETUNE_FILE).write_text(json.dumps(json_safe({"device_id": device_id, "finetune_id": fid, **doc}), indent=2))
+    _write_record(run_dir, device_id, fid, doc)
     return FinetuneResult(device_id, fid, device.active_sha256, sha, version, job, str(run_dir), str(image), len(rows),
                           len(transitions), upto, steps, seed, fit.as_dict(), fit_err, neuron.value, tau, json_safe(summary),
                           asdict(verdict))
+
+
+def _write_record(run_dir: Path, device_id: str, finetune_id: int, doc: dict[str, Any]) -> None:
+    """The fine-tune's ``finetune.json`` in its run folder (the store's record, with the device and its id)."""
+    (run_dir / FINETUNE_FILE).write_text(json.dumps(json_safe({"device_id": device_id, "finetune_id": finetune_id, **doc}),
+                                                    indent=2))
 
 
 def label_patient(store: Store, device_id: str) -> str | None:
