@@ -258,7 +258,7 @@ class Store(SessionStore, TelemetryStore):
         if patient is not None:
             check_patient_id(patient, "patient")
         with self._tx():
-            if self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
+            if self.has_device(device_id):
                 raise StoreError(f"device {device_id!r} already exists; choose another --id")
             self._x("INSERT INTO devices (device_id, secret, label, added_at) VALUES (?, ?, ?, ?)",
                     (device_id, bytes(secret), label, self._stamp()))
@@ -285,13 +285,17 @@ class Store(SessionStore, TelemetryStore):
     def has_device(self, device_id: str) -> bool:
         return self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)) is not None
 
-    def devices(self) -> list[Device]:
+    def devices(self, device_id: str | None = None) -> list[Device]:
+        """Every registered device, by id; only ``device_id``'s (one or none) when given."""
         rows = self._all("SELECT device_id, label, added_at, last_seen_at, active_sha256, active_version, "
-                         f"candidate_sha256, pending{', patient' if self.identity else ''} FROM devices ORDER BY device_id")
+                         f"candidate_sha256, pending{', patient' if self.identity else ''} FROM devices"
+                         + (" WHERE device_id = ?" if device_id is not None else "") + " ORDER BY device_id",
+                         (device_id,) if device_id is not None else ())
         return [Device(*r) for r in rows]
 
     def device(self, device_id: str) -> Device | None:
-        return next((d for d in self.devices() if d.device_id == device_id), None)
+        found = self.devices(device_id)  # its row by the key, not every device's read and searched
+        return found[0] if found else None
 
     def nonce_seen(self, device_id: str, nonce: str) -> bool:
         return self._one("SELECT 1 FROM auth_nonces WHERE device_id = ? AND nonce = ?", (device_id, nonce)) is not None

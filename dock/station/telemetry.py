@@ -114,7 +114,7 @@ class TelemetryStore:
                      json.dumps(rec, separators=(",", ":"), sort_keys=True, default=str), stamp))
 
         with self._tx():
-            if not self._one("SELECT 1 FROM devices WHERE device_id = ?", (device_id,)):
+            if not self.has_device(device_id):
                 raise IntegrityViolation(f"telemetry for unknown device {device_id!r}")
             stamp = self._stamp()
             for rec in records:
