@@ -257,7 +257,9 @@ def _series(ax: Any, sessions: list[SessionProgress], attr: str, label: str, **k
     return bool(pts)
 
 
-def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], out_dir: Path, stem: str) -> list[Figure]:
+def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], after: list[datetime], out_dir: Path,
+             stem: str) -> list[Figure]:
+    """The progress figures; ``after``: each fine-tune's :func:`finetune_dates` place on the time line."""
     figs = []
     fig, (a, b, c, d) = new_figure(2, 2, 5.6, 3.2)
     _series(a, sessions, "rom_deg", "range of motion")
@@ -311,7 +313,7 @@ def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], o
         a.set_ylim(bottom=0, top=max(1.0, max(n for _, n in known) * 1.15))
         _legend(a)
     _dated(a, "Protective stops by cause", "stops")
-    pts = [(d, *_magnitude(f)) for d, f in zip(finetune_dates(finetunes, sessions), finetunes)]
+    pts = [(d, *_magnitude(f)) for d, f in zip(after, finetunes)]
     pts = [p for p in pts if p[1] is not None]
     for label in sorted({p[2] for p in pts}):
         sel = [p for p in pts if p[2] == label]
@@ -377,9 +379,9 @@ def _tables(sessions: list[SessionProgress]) -> list[Table]:
                    "records"), rows, "Every session, oldest first: what it was and what it measured.")]
 
 
-def _finetune_table(finetunes: list[FinetuneRecord], sessions: list[SessionProgress]) -> Table:
+def _finetune_table(finetunes: list[FinetuneRecord], dates: list[datetime]) -> Table:
     rows = []
-    for f, after in zip(finetunes, finetune_dates(finetunes, sessions)):
+    for f, after in zip(finetunes, dates):
         fit = f.summary.get("fit") or {}
         prof = fit.get("profile") or {}
         params = ", ".join(f"{k} {v:.3g}" for k, v in prof.items() if k != "kind" and isinstance(v, (int, float)))
@@ -417,6 +419,7 @@ def _build(store: Store, patient: str | None, device: str | None, out_dir: Path 
     sessions = session_progress(store, rows)
     devices = sorted({s.device_id for s in sessions})
     finetunes = sorted((f for d in devices for f in store.finetunes(d)), key=lambda f: f.finished_at)
+    after_dates = finetune_dates(finetunes, sessions)  # once: the figures, the table and the JSON place them alike
     say(f"drawing the trends of {len(sessions)} session(s) and {len(finetunes)} fine-tune(s)")
     folder = Path(out_dir) if out_dir is not None else _scratch(patient, device)
     folder.mkdir(parents=True, exist_ok=True)
@@ -439,11 +442,11 @@ def _build(store: Store, patient: str | None, device: str | None, out_dir: Path 
                          "start, or whose records were refused): no range of motion, torque or strain."))
     doc.sections.append(table)
     plots = Section("Trends")
-    for f in _figures(sessions, finetunes, folder, "progress"):
+    for f in _figures(sessions, finetunes, after_dates, folder, "progress"):
         plots.add(f)
     doc.sections.append(plots)
     fits = Section("Fitted profile per fine-tune")
-    fits.add(_finetune_table(finetunes, sessions) if finetunes else
+    fits.add(_finetune_table(finetunes, after_dates) if finetunes else
              Absent("no fine-tune of these devices yet ('neurehab dock finetune')."))
     doc.sections.append(fits)
     data = {"patient": patient, "device": device, "verdict": line, "sessions": [s.as_dict() for s in sessions],
@@ -452,7 +455,7 @@ def _build(store: Store, patient: str | None, device: str | None, out_dir: Path 
                                    "fit": f.summary.get("fit") or {},
                                    "accepted": bool((f.summary.get("gate") or {}).get("accepted")),
                                    "to_sha256": f.to_sha256})
-                          for f, after in zip(finetunes, finetune_dates(finetunes, sessions))]}
+                          for f, after in zip(finetunes, after_dates)]}
     return doc, data
 
 
