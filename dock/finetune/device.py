@@ -56,10 +56,10 @@ from dock.image.export import actor_to_spec, calibration_observations
 from dock.spttq.optimise import OptimiseOptions, optimise
 from dock.station.flash import queue_image
 from dock.station.store import ActorRecord, Device, Store
-from dock.strict_json import json_safe
 from dock.train.config import Algo
 from dock.train.layout import ACTOR_FILE, CHECKPOINT_FILE, FINETUNE_FILE
 from dock.train.run_folder import RunActor, actor_from_run, critics_bytes, read_run_config
+from dock.train.strict_json import json_safe
 from envs import DYNAMIC_ID as DENV_ID
 from envs import KINEMATIC_ID as KENV_ID
 from envs import resolve_env_id

@@ -46,8 +46,8 @@ from dock.report.document import Absent, Document, Figure, Paragraph, Section, T
 from dock.report.figures import new_figure, save
 from dock.report.html import to_html
 from dock.report.markdown import to_markdown
-from dock.strict_json import json_safe
 from dock.station.store import FinetuneRecord, SessionRow, Store
+from dock.train.strict_json import json_safe
 from rehab_link.records import RecordError, check_started, parse_started
 
 PROGRESS_MD = "progress.md"

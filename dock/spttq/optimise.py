@@ -29,10 +29,10 @@ from dock.spttq.plots import PlotsUnavailable, write_plots
 from dock.spttq.rules import (DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE_LIMIT, Choice, ChoiceError, Rule, SweepRow,
                               choice_document, choose)
 from dock.spttq.sweep import DEFAULT_EPISODES, DEFAULT_STABLE_EPS, Backend, Sweep, run_sweep
-from dock.strict_json import json_safe
 from dock.train.config import EVAL_SEED
 from dock.train.layout import BEHAVIOUR_FILE, CHOICE_FILE, SWEEP_FILE, spttq_dir
 from dock.train.run_folder import write_choice
+from dock.train.strict_json import json_safe
 from neuromorphic_coproc.network import EarlyExit
 from neuromorphic_coproc.profiles import load_profile
 

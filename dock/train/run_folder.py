@@ -21,13 +21,13 @@ from safetensors.torch import save
 from torch import nn
 
 import envs
-from dock.strict_json import json_safe
 from dock.train.checkpoint import META_KEY, critic_tensors, load_checkpoint, load_module
 from dock.train.config import Algo, TrainConfig, load_train_config
 from dock.train.layout import (ACTOR_FILE, CHECKPOINT_FILE, CHOICE_FILE, CRITICS_FILE, METRICS_FILE, REQUIRED_KEYS,
                                RUN_CONFIG, spttq_dir)
 from dock.train.networks import AnnActor, SpikingActor
 from dock.train.snn import NeuronKind, SpikingParams
+from dock.train.strict_json import json_safe
 from envs.config import ConfigError, read_yaml
 from neuromorphic_coproc.errors import SpecError
 from neuromorphic_coproc.network import EarlyExit
