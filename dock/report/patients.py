@@ -47,6 +47,7 @@ from dock.report.figures import new_figure, save
 from dock.report.html import to_html
 from dock.report.markdown import to_markdown
 from dock.station.store import FinetuneRecord, SessionRow, Store
+from dock.train.strict_json import json_safe
 from rehab_link.records import RecordError, check_started, parse_started
 
 PROGRESS_MD = "progress.md"
@@ -98,17 +99,7 @@ class SessionProgress:
         d = {k: v for k, v in vars(self).items() if k != "date"}
         d["date"] = self.date.strftime("%Y-%m-%dT%H:%M:%SZ")
         d["arc"] = [list(p) for p in self.arc]
-        return _finite(d)
-
-
-def _finite(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite(x) for x in v]
-    return v
+        return json_safe(d)
 
 
 #: ``dated_by`` of a session whose stored start is no start a record may name (a row from before the check)
@@ -178,8 +169,9 @@ def _select(store: Store, patient: str | None, device: str | None) -> list[Sessi
     if device is not None and not store.has_device(device):
         known = ", ".join(d.device_id for d in store.devices()) or "none yet"
         raise NoSessions(f"unknown device {device!r} in the dock's store; known devices: {known}")
-    if patient is not None and patient not in store.patients():
-        known = ", ".join(store.patients()) or ("none yet (give 'neurehab wheelchair --patient-id' or "
+    patients = store.patients() if patient is not None else []
+    if patient is not None and patient not in patients:
+        known = ", ".join(patients) or ("none yet (give 'neurehab wheelchair --patient-id' or "
                                                 "'neurehab dock add-device --patient-id')")
         raise NoSessions(f"unknown patient {patient!r} in the dock's store; known patients: {known}")
     rows = store.sessions(device, patient=patient)
@@ -265,7 +257,9 @@ def _series(ax: Any, sessions: list[SessionProgress], attr: str, label: str, **k
     return bool(pts)
 
 
-def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], out_dir: Path, stem: str) -> list[Figure]:
+def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], after: list[datetime], out_dir: Path,
+             stem: str) -> list[Figure]:
+    """The progress figures; ``after``: each fine-tune's :func:`finetune_dates` place on the time line."""
     figs = []
     fig, (a, b, c, d) = new_figure(2, 2, 5.6, 3.2)
     _series(a, sessions, "rom_deg", "range of motion")
@@ -319,7 +313,7 @@ def _figures(sessions: list[SessionProgress], finetunes: list[FinetuneRecord], o
         a.set_ylim(bottom=0, top=max(1.0, max(n for _, n in known) * 1.15))
         _legend(a)
     _dated(a, "Protective stops by cause", "stops")
-    pts = [(d, *_magnitude(f)) for d, f in zip(finetune_dates(finetunes, sessions), finetunes)]
+    pts = [(d, *_magnitude(f)) for d, f in zip(after, finetunes)]
     pts = [p for p in pts if p[1] is not None]
     for label in sorted({p[2] for p in pts}):
         sel = [p for p in pts if p[2] == label]
@@ -385,9 +379,9 @@ def _tables(sessions: list[SessionProgress]) -> list[Table]:
                    "records"), rows, "Every session, oldest first: what it was and what it measured.")]
 
 
-def _finetune_table(finetunes: list[FinetuneRecord], sessions: list[SessionProgress]) -> Table:
+def _finetune_table(finetunes: list[FinetuneRecord], dates: list[datetime]) -> Table:
     rows = []
-    for f, after in zip(finetunes, finetune_dates(finetunes, sessions)):
+    for f, after in zip(finetunes, dates):
         fit = f.summary.get("fit") or {}
         prof = fit.get("profile") or {}
         params = ", ".join(f"{k} {v:.3g}" for k, v in prof.items() if k != "kind" and isinstance(v, (int, float)))
@@ -425,6 +419,7 @@ def _build(store: Store, patient: str | None, device: str | None, out_dir: Path 
     sessions = session_progress(store, rows)
     devices = sorted({s.device_id for s in sessions})
     finetunes = sorted((f for d in devices for f in store.finetunes(d)), key=lambda f: f.finished_at)
+    after_dates = finetune_dates(finetunes, sessions)  # once: the figures, the table and the JSON place them alike
     say(f"drawing the trends of {len(sessions)} session(s) and {len(finetunes)} fine-tune(s)")
     folder = Path(out_dir) if out_dir is not None else _scratch(patient, device)
     folder.mkdir(parents=True, exist_ok=True)
@@ -447,20 +442,20 @@ def _build(store: Store, patient: str | None, device: str | None, out_dir: Path 
                          "start, or whose records were refused): no range of motion, torque or strain."))
     doc.sections.append(table)
     plots = Section("Trends")
-    for f in _figures(sessions, finetunes, folder, "progress"):
+    for f in _figures(sessions, finetunes, after_dates, folder, "progress"):
         plots.add(f)
     doc.sections.append(plots)
     fits = Section("Fitted profile per fine-tune")
-    fits.add(_finetune_table(finetunes, sessions) if finetunes else
+    fits.add(_finetune_table(finetunes, after_dates) if finetunes else
              Absent("no fine-tune of these devices yet ('neurehab dock finetune')."))
     doc.sections.append(fits)
     data = {"patient": patient, "device": device, "verdict": line, "sessions": [s.as_dict() for s in sessions],
-            "finetunes": [_finite({"finetune_id": f.finetune_id, "device_id": f.device_id, "finished_at": f.finished_at,
+            "finetunes": [json_safe({"finetune_id": f.finetune_id, "device_id": f.device_id, "finished_at": f.finished_at,
                                    "after_session_of": after.strftime("%Y-%m-%dT%H:%M:%SZ"),
                                    "fit": f.summary.get("fit") or {},
                                    "accepted": bool((f.summary.get("gate") or {}).get("accepted")),
                                    "to_sha256": f.to_sha256})
-                          for f, after in zip(finetunes, finetune_dates(finetunes, sessions))]}
+                          for f, after in zip(finetunes, after_dates)]}
     return doc, data
 
 

@@ -9,7 +9,7 @@ files and every reader (``neurehab export``, ``neurehab report``) finds them:
                     met the threshold or budget (a stale one is removed, so that ``export`` cannot pick it up)
     *.png           the figures of :mod:`dock.spttq.plots` (``plots=True`` and matplotlib installed)
 
-The file names are :mod:`dock.train.run_folder`'s.
+The file names are :mod:`dock.train.layout`'s.
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ from dock.spttq.rules import (DEFAULT_DELTA, DEFAULT_PLATEAU_Z, DEFAULT_VARIANCE
 from dock.spttq.sweep import DEFAULT_EPISODES, DEFAULT_STABLE_EPS, Backend, Sweep, run_sweep
 from dock.train.config import EVAL_SEED
 from dock.train.layout import BEHAVIOUR_FILE, CHOICE_FILE, SWEEP_FILE, spttq_dir
-from dock.train.run_folder import json_safe, write_choice
+from dock.train.run_folder import write_choice
+from dock.train.strict_json import json_safe
 from neuromorphic_coproc.network import EarlyExit
 from neuromorphic_coproc.profiles import load_profile
 

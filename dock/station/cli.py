@@ -44,7 +44,7 @@ from typing import Any
 from dock.station.flash import queue_image
 from dock.station.server import DockServer, ServerConfig
 from dock.station.store import JobState, Store, StoreError
-from dock.station.telemetry import TELEMETRY_FIELDS
+from dock.station.telemetry import TELEMETRY_COLUMNS
 from dock.station.web.exposure import check_exposure, view_url
 from dock.station.web.reports import Reports
 from rehab_link import IDENTITY_BLOB, MAX_IMAGE, Identity, IdentityError, Timeouts, new_secret, parse_hostport
@@ -54,11 +54,11 @@ from neuromorphic_coproc.files import read_regular_file
 from neuromorphic_coproc.image import IMAGE_METADATA_ENV
 from neuromorphic_coproc.keys import key_id_hex, parse_public_key
 from rehab_link.messages import session_ordinal
-from rehab_link.records import RecordError, check_patient_id
-from dock.cli_args import db_arg as _db_arg, device_id as _device_id, positive_int as _positive, seconds as _seconds
+from dock.cli_args import (db_arg as _db_arg, device_id as _device_id, patient_id as _patient_id, positive_int as _positive,
+                           seconds as _seconds)
 
 DEFAULT_LISTEN = "127.0.0.1:7420"
-CSV_COLUMNS = ("device_id", "session", "seq", "docking_id", *TELEMETRY_FIELDS, "extra")
+CSV_COLUMNS = TELEMETRY_COLUMNS
 
 
 class UsageError(Exception):
@@ -68,13 +68,6 @@ class UsageError(Exception):
 def _fail(prog: str, exc: object, code: int = 2) -> int:
     print(f"{prog}: error: {exc}", file=sys.stderr)
     return code
-
-
-def _patient_id(text: str) -> str:
-    try:
-        return check_patient_id(text, "patient id")
-    except RecordError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
@@ -293,12 +286,12 @@ def devices_main(argv: list[str]) -> int:
     try:
         with Store(ns.db, create=False) as store:
             devices = store.devices()
-            jobs = {d.device_id: store.jobs(d.device_id) for d in devices}
+            last_job = {j.device_id: j for j in store.jobs()}  # by job id: each device's last stays (one query)
     except StoreError as exc:
         return _fail(prog, exc)
     out = []
     for d in devices:
-        last = jobs[d.device_id][-1] if jobs[d.device_id] else None
+        last = last_job.get(d.device_id)
         out.append({"device_id": d.device_id, "label": d.label, "added_at": d.added_at, "last_seen_at": d.last_seen_at,
                     "active_version": d.active_version, "active_sha256": d.active_sha256,
                     "candidate_sha256": d.candidate_sha256, "pending": d.pending, "patient": d.patient,
@@ -334,8 +327,9 @@ def sessions_main(argv: list[str]) -> int:
         with Store(ns.db, create=False) as store:
             if ns.device is not None and not store.has_device(ns.device):
                 raise StoreError(f"unknown device {ns.device!r}; 'neurehab dock devices --db {ns.db}' lists them")
-            if ns.patient is not None and ns.patient not in store.patients():
-                known = ", ".join(store.patients()) or "none yet"
+            patients = store.patients() if ns.patient is not None else []
+            if ns.patient is not None and ns.patient not in patients:
+                known = ", ".join(patients) or "none yet"
                 raise StoreError(f"unknown patient {ns.patient!r}; known: {known}")
             rows = store.sessions(ns.device, patient=ns.patient)
     except StoreError as exc:
