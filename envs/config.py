@@ -42,6 +42,18 @@ MAX_BLOB_BYTES = 64 << 20
 MAX_SEED = 2**32 - 1
 
 
+#: Longest value an error line shows (a hostile file's value can be megabytes: the line stays readable).
+MAX_SHOWN_CHARS = 80
+#: Largest float taken as an integer field's value (a float beyond it has lost its units digit).
+MAX_EXACT_FLOAT_INT = 2**53
+
+
+def shown(value: Any, limit: int = MAX_SHOWN_CHARS) -> str:
+    """``repr(value)`` cut to ``limit`` characters (``…`` marks the cut), for one readable error line."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
 class ConfigError(ValueError):
     """A configuration value or key is invalid; the message names the key, the value and the fix."""
 
@@ -168,11 +180,11 @@ def _check_range(key: str, value: Any, f: dataclasses.Field) -> None:
     meta = f.metadata
     choices = meta.get("choices")
     if choices is not None and value not in choices:
-        raise ConfigError(f"config key {key!r} = {value!r} is not one of {list(choices)}")
+        raise ConfigError(f"config key {key!r} = {shown(value)} is not one of {list(choices)}")
     low, high = meta.get("low"), meta.get("high")
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"config key {key!r} = {value!r} must be a finite number")
+            raise ConfigError(f"config key {key!r} = {shown(value)} must be a finite number")
         lo_ok = True if low is None else (value > low if meta.get("low_open") else value >= low)
         hi_ok = True if high is None else value <= high
         if not (lo_ok and hi_ok):
@@ -180,7 +192,7 @@ def _check_range(key: str, value: Any, f: dataclasses.Field) -> None:
             hi = "inf" if high is None else repr(high)
             bracket = "(" if meta.get("low_open") else "["
             unit = f" {meta['unit']}" if meta.get("unit") else ""
-            raise ConfigError(f"config key {key!r} = {value!r}{unit} is out of range {bracket}{lo}, {hi}]")
+            raise ConfigError(f"config key {key!r} = {shown(value)}{unit} is out of range {bracket}{lo}, {hi}]")
 
 
 def _coerce(key: str, value: Any, tp: Any) -> Any:
@@ -198,21 +210,21 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
                 return _coerce(key, value, arg)
             except ConfigError as exc:
                 errors.append(str(exc))
-        raise ConfigError(f"config key {key!r} = {value!r} matches none of the allowed types: " + "; ".join(errors))
+        raise ConfigError(f"config key {key!r} = {shown(value)} matches none of the allowed types: " + "; ".join(errors))
     if _is_config_class(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, Mapping):
-            raise ConfigError(f"config key {key!r} must be a mapping of {tp.__name__} fields, got {value!r}")
+            raise ConfigError(f"config key {key!r} must be a mapping of {tp.__name__} fields, got {shown(value)}")
         return from_mapping(tp, value, prefix=key + ".")
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"config key {key!r} must be a list, got {value!r}")
+            raise ConfigError(f"config key {key!r} must be a list, got {shown(value)}")
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(f"{key}[{i}]", v, args[0]) for i, v in enumerate(value))
         if len(args) != len(value):
-            raise ConfigError(f"config key {key!r} must have {len(args)} items, got {len(value)}: {value!r}")
+            raise ConfigError(f"config key {key!r} must have {len(args)} items, got {len(value)}: {shown(value)}")
         return tuple(_coerce(f"{key}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args)))
     if isinstance(tp, type) and issubclass(tp, __import__("enum").Enum):
         if isinstance(value, tp):
@@ -221,24 +233,24 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
             return tp(value)
         except ValueError:
             allowed = [m.value for m in tp]
-            raise ConfigError(f"config key {key!r} = {value!r} is not one of {allowed}") from None
+            raise ConfigError(f"config key {key!r} = {shown(value)} is not one of {allowed}") from None
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"config key {key!r} must be true or false, got {value!r}")
+            raise ConfigError(f"config key {key!r} must be true or false, got {shown(value)}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
+            if isinstance(value, float) and value.is_integer() and abs(value) <= MAX_EXACT_FLOAT_INT:
                 return int(value)
-            raise ConfigError(f"config key {key!r} must be an integer, got {value!r}")
+            raise ConfigError(f"config key {key!r} must be an integer, got {shown(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"config key {key!r} must be a number, got {value!r}")
+            raise ConfigError(f"config key {key!r} must be a number, got {shown(value)}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"config key {key!r} must be a string, got {value!r}")
+            raise ConfigError(f"config key {key!r} must be a string, got {shown(value)}")
         return value
     return value
 
@@ -252,7 +264,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], *, prefix: str = "") -> 
     unknown = [k for k in data if k not in fields]
     if unknown:
         raise ConfigError(
-            f"unknown config key {prefix + str(unknown[0])!r} for {cls.__name__}; "
+            f"unknown config key {shown(prefix + str(unknown[0]))} for {cls.__name__}; "
             f"allowed keys: {', '.join(sorted(fields))}"
         )
     kwargs = {}
@@ -303,6 +315,13 @@ def load_config(cls: type[T], source: T | Mapping[str, Any] | str | Path | None 
         if not isinstance(loaded, Mapping):
             raise ConfigError(f"config file {str(path)!r} must hold a mapping at the top level")
         data = dict(loaded)
+        try:  # the file's own values first: an override must not hide a bad value in it (a NaN it replaces)
+            from_mapping(cls, data)
+            cfg = from_mapping(cls, {**data, **overrides})
+            validate(cfg)
+        except ConfigError as exc:
+            raise type(exc)(f"config file {str(path)!r}: {exc}") from None
+        return cfg
     data.update(overrides)
     cfg = from_mapping(cls, data)
     validate(cfg)

@@ -163,6 +163,8 @@ ALIGN: int = 16
 MAX_IMAGE_SIZE: int = 64 * 1024 * 1024
 MAX_DESCRIPTION_SIZE: int = 1 * 1024 * 1024
 MAX_DIM: int = 1 << 20
+#: Most hidden layers an image's description may hold.
+MAX_HIDDEN_LAYERS: int = 64
 ALLOWED_DTYPES: dict[str, np.dtype[Any]] = {"<f4": np.dtype("<f4"), "<i1": np.dtype("<i1"), "<i4": np.dtype("<i4")}
 
 
@@ -585,8 +587,8 @@ def parse_payload(payload: bytes, header: ImageHeader) -> tuple[dict[str, Any], 
     T = _req_int(desc, "T", 1, 1 << 16)
     _req_int(desc, "tau", 1, T)
     hidden = desc["hidden"]
-    if not isinstance(hidden, list) or not 1 <= len(hidden) <= 64:
-        raise MalformedPayload(f"hidden must be a list of 1..64 sizes, got {hidden!r}")
+    if not isinstance(hidden, list) or not 1 <= len(hidden) <= MAX_HIDDEN_LAYERS:
+        raise MalformedPayload(f"hidden must be a list of 1..{MAX_HIDDEN_LAYERS} sizes, got {hidden!r}")
     for i in range(len(hidden)):
         _req_int({"h": hidden[i]}, "h", 1, MAX_DIM, where=f"hidden[{i}] ")
     if quant is Quantisation.INT8:

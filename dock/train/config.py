@@ -10,13 +10,21 @@ out-of-range values are errors that name the key (:mod:`envs.config`).
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from envs.config import ConfigError, load_config, param
+from envs.config import ConfigError, load_config, param, shown
+from neuromorphic_coproc.image import MAX_HIDDEN_LAYERS as MAX_HIDDEN_LAYERS_IMAGE
+from neuromorphic_coproc.image import MAX_IMAGE_SIZE
 from neuromorphic_coproc.network import Readout
 
 CONFIG_DIR = Path(__file__).parents[1] / "configs"
+#: Widest hidden layer a config may ask for: a wider square layer's int8 weights alone pass the image's size
+#: limit, so it could never be exported (and its float32 training copies would take gigabytes).
+MAX_HIDDEN_WIDTH = math.isqrt(MAX_IMAGE_SIZE)
+#: Most hidden layers a config may ask for: what an actor image's description holds.
+MAX_HIDDEN_LAYERS = MAX_HIDDEN_LAYERS_IMAGE
 
 
 class Algo(enum.Enum):
@@ -81,6 +89,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ConfigError(f"config key 'hidden' = {list(self.hidden)!r} must be a non-empty list of positive widths")
+        if len(self.hidden) > MAX_HIDDEN_LAYERS or max(self.hidden) > MAX_HIDDEN_WIDTH:
+            raise ConfigError(f"config key 'hidden' = {shown(list(self.hidden))} must have at most {MAX_HIDDEN_LAYERS} "
+                              f"layers of at most {MAX_HIDDEN_WIDTH} neurons (what an actor image holds)")
 
 
 def shipped_configs() -> list[str]:

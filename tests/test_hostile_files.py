@@ -1,0 +1,197 @@
+"""Hostile *contents* of the files NeuRehab reads: valid files with one value, key or byte changed.
+
+``tests/test_hostile_inputs.py`` hands every command-line file argument hostile *shapes* of file (empty, a FIFO,
+a directory, non-UTF-8, YAML bombs); this file takes the shipped, valid files — training configs, run folders
+(``config.yaml``, ``actor.safetensors``, ``spttq/choice.json``), chip profiles, sweep and search specs, patient,
+population and exercise YAMLs, budgets, calibration arrays, key pairs — and mutates them the way Hypothesis
+draws: a leaf replaced by NaN, an infinity, a huge or negative number, a wrong type, a key deleted or an
+unknown one added, bytes flipped. Each loader's public entry point must then either load a value every later
+reader can use, or refuse with its own error in one line; never another exception, and never a NaN, an
+impossible size or a silently substituted default. A few real ``python -m neurehab.cli`` runs check the whole
+path: exit 1 or 2, no traceback, one error line naming the bad value.
+
+Example counts are small (``max_examples`` 25-40) so the file runs in well under a minute on a busy core.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = ROOT / "dock" / "artifacts" / "kenv-hsac-s1"
+IMG = ROOT / "firmware_sim" / "images" / "kenv-hsac-s1-sleaky-tau6.img"
+PUB = ROOT / "firmware_sim" / "images" / "shipped.pub"
+FAST = settings(max_examples=30, deadline=None, derandomize=True,
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+#: Values a hostile file puts where a valid one had something else.
+HOSTILE = st.one_of(
+    st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, 10**30, -(10**30), 2.0**60, -1, 0, 1, 0.5, "",
+                     "x", "nan", [], {}, None, True, False, [1, 2], [[1]], {"z": 1}, "1e3", [1e308], [math.nan]]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(2**70), max_value=2**70),
+    st.text(max_size=6),
+)
+
+
+def _paths(doc: Any, path: tuple = ()) -> list[tuple]:
+    """Every key / index path in a parsed document (mappings and lists), the document's own path first."""
+    out = [path]
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            out += _paths(v, path + (k,))
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            out += _paths(v, path + (i,))
+    return out
+
+
+@st.composite
+def mutated(draw, doc: Any) -> tuple[str, Any]:
+    """``doc`` with one change: a value replaced by a hostile one, a key deleted, or an unknown key added."""
+    doc = copy.deepcopy(doc)
+    path = draw(st.sampled_from([p for p in _paths(doc) if p]))
+    parent = doc
+    for p in path[:-1]:
+        parent = parent[p]
+    op = draw(st.sampled_from(["replace", "replace", "replace", "delete", "unknown"]))
+    if op == "delete":
+        del parent[path[-1]]
+    elif op == "unknown" and isinstance(parent, dict):
+        parent["zz_" + draw(st.text("abc", min_size=1, max_size=3))] = draw(HOSTILE)
+    else:
+        op = "replace"
+        parent[path[-1]] = draw(HOSTILE)
+    return f"{op} {'.'.join(map(str, path))}", doc
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc)
+    assert text and "\n" not in text and "Traceback" not in text, repr(text)
+    return text
+
+
+def _write(path: Path, doc: Any) -> Path:
+    path.write_text(yaml.safe_dump(doc, allow_unicode=True))
+    return path
+
+
+def _yaml(path: Path) -> Any:
+    return yaml.safe_load(path.read_text())
+
+
+def _finite_fields(cfg: Any) -> None:
+    """Every number of a loaded (nested) config is finite: no NaN or infinity got past its loader."""
+    import dataclasses
+
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            _finite_fields(v)
+        for x in (v if isinstance(v, tuple) else (v,)):
+            if isinstance(x, float):
+                assert math.isfinite(x), (f.name, v)
+
+
+# ------------------------------------------------------------------------------------- training configs
+@FAST
+@given(data=st.data(), name=st.sampled_from(["smoke", "cpu", "denv-rate-clinic"]))
+def test_a_mutated_training_config_loads_within_its_ranges_or_is_refused_in_one_line(tmp_path, data, name) -> None:
+    from dock.train.config import CONFIG_DIR, MAX_HIDDEN_LAYERS, MAX_HIDDEN_WIDTH, load_train_config
+    from envs.config import ConfigError
+
+    label, doc = data.draw(mutated(_yaml(CONFIG_DIR / f"{name}.yaml")), label="mutation")
+    path = _write(tmp_path / "train.yaml", doc)
+    try:
+        cfg = load_train_config(path, total_steps=5)  # an override must not hide a bad value in the file
+    except ConfigError as exc:
+        assert str(path) in _one_line(exc), label
+        return
+    _finite_fields(cfg)
+    assert len(cfg.hidden) <= MAX_HIDDEN_LAYERS and max(cfg.hidden) <= MAX_HIDDEN_WIDTH, label
+    assert isinstance(doc, dict) and all(isinstance(v, bool) or not isinstance(v, float) or math.isfinite(v)
+                                         for v in doc.values()), label
+
+
+def test_a_hidden_width_no_image_can_hold_is_refused_before_torch_allocates_it(tmp_path) -> None:
+    # was: TypeError from torch.empty ("Overflow when unpacking long long") for 1e30, and an attempt to allocate
+    # gigabytes for a width of 10**6
+    from dock.train.config import load_train_config
+    from envs.config import ConfigError
+
+    for hidden in ([10**30], [10**6, 32], [32] * 65, [1e20]):
+        with pytest.raises(ConfigError, match="hidden") as info:
+            load_train_config(_write(tmp_path / "h.yaml", {"hidden": hidden, "total_steps": 10}))
+        assert len(_one_line(info.value)) < 300
+
+
+def test_a_float_beyond_exact_integers_is_not_taken_as_an_integer_key(tmp_path) -> None:
+    # was: "config key 'total_steps' = 1000000000000000010979063629440455…" (309 digits) out of range
+    from dock.train.config import load_train_config
+    from envs.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"'total_steps' must be an integer, got 1e\+308"):
+        load_train_config({"total_steps": 1e308})
+    assert load_train_config({"total_steps": 4000.0}).total_steps == 4000
+
+
+def test_an_override_does_not_hide_a_nan_in_the_config_file(tmp_path) -> None:
+    # was: 'neurehab train --config f.yaml --steps 10' ran with 'total_steps: .nan' in f.yaml unremarked
+    from dock.train.config import load_train_config
+    from envs.config import ConfigError
+
+    path = tmp_path / "f.yaml"
+    path.write_text("total_steps: .nan\nhidden: [8]\n")
+    with pytest.raises(ConfigError, match=r"f\.yaml.*'total_steps'.*nan"):
+        load_train_config(path, total_steps=10)
+
+
+# --------------------------------------------------------------------- patients, populations, exercises, budgets
+def _loader(kind: str):
+    from dock.spttq.budget import BudgetError, load_budget
+    from envs.config import ConfigError
+    from envs.population import load_patients
+    from firmware_sim.config import load_exercise
+
+    return {"patient": (load_patients, ConfigError), "exercise": (load_exercise, ConfigError),
+            "budget": (load_budget, BudgetError)}[kind]
+
+
+BUDGET = {"version": 1, "profile": "loihi", "spikes_per_rl_step": 3000, "latency_us": {"mean": 60, "max": 120},
+          "energy_uj": 2.5, "deadline_misses": 0, "bus_load": {"max": 0.6}}
+
+
+@FAST
+@given(data=st.data(), source=st.sampled_from([
+    ("patient", "envs/patients/sinusoidal.yaml"), ("patient", "envs/patients/fatigue.yaml"),
+    ("patient", "envs/patients/resistance.yaml"), ("patient", "envs/populations/clinic.yaml"),
+    ("exercise", "firmware_sim/configs/shoulder-flexion.yaml"), ("budget", None)]))
+def test_mutated_patient_exercise_and_budget_files_load_finite_or_are_refused_in_one_line(tmp_path, data, source) -> None:
+    kind, rel = source
+    load, error = _loader(kind)
+    label, doc = data.draw(mutated(BUDGET if rel is None else _yaml(ROOT / rel)), label="mutation")
+    path = _write(tmp_path / f"{kind}.yaml", doc)
+    try:
+        value = load(path)
+    except error as exc:
+        _one_line(exc)
+        return
+    if kind == "budget":
+        assert all(math.isfinite(v) and v >= 0 for v in value.limits.values()), label
+    else:
+        _finite_fields(value)
