@@ -161,6 +161,117 @@ def test_an_override_does_not_hide_a_nan_in_the_config_file(tmp_path) -> None:
         load_train_config(path, total_steps=10)
 
 
+# ------------------------------------------------------------------------------------------ run folders
+def _run_copy(tmp_path: Path, files: tuple[str, ...] = ("config.yaml", "actor.safetensors")) -> Path:
+    run = tmp_path / "run"
+    if run.exists():
+        shutil.rmtree(run)
+    run.mkdir()
+    for name in files:
+        shutil.copy(RUN / name, run / name)
+    return run
+
+
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data())
+def test_a_mutated_run_config_is_refused_before_any_reader_meets_it(tmp_path, data) -> None:
+    # was: env: 'x' → gymnasium's NameNotFound traceback from 'neurehab export'; train: 0 → TypeError;
+    # train: 'x' → AttributeError; seed: 'x' → ValueError from 'train --resume'
+    from dock.train.checkpoint import CheckpointError
+    from dock.train.run_folder import load_actor, read_run_config
+    from envs.config import ConfigError
+
+    run = _run_copy(tmp_path)
+    label, doc = data.draw(mutated(_yaml(RUN / "config.yaml")), label="mutation")
+    _write(run / "config.yaml", doc)
+    try:
+        meta = read_run_config(run)
+    except ConfigError as exc:
+        assert "config.yaml" in _one_line(exc), label
+        return
+    assert isinstance(meta["train"], dict) and isinstance(meta["seed"], int), label
+    try:  # whatever read_run_config let through, every reader after it copes with
+        load_actor(run)
+    except (ConfigError, CheckpointError) as exc:
+        _one_line(exc)
+
+
+def _tensors() -> tuple[dict, dict]:
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    with safe_open(str(RUN / "actor.safetensors"), "pt") as fh:
+        meta = fh.metadata()
+    return load_file(str(RUN / "actor.safetensors")), meta
+
+
+@FAST
+@given(data=st.data())
+def test_a_damaged_actor_file_is_refused_or_loads_only_finite_weights(tmp_path, data) -> None:
+    # was: a NaN or an infinity in actor.safetensors (safetensors has no checksum) was evaluated as if nothing
+    # were wrong ('neurehab evaluate' printed a return) and refused by export only as "log_std_weight has NaN"
+    import torch
+    from safetensors.torch import save_file
+
+    from dock.train.checkpoint import CheckpointError, load_checkpoint
+
+    tensors, meta = _tensors()
+    path = tmp_path / "actor.safetensors"
+    if data.draw(st.booleans(), label="flip bytes"):
+        raw = bytearray((RUN / "actor.safetensors").read_bytes())
+        for pos in data.draw(st.lists(st.integers(0, len(raw) - 1), min_size=1, max_size=4), label="positions"):
+            raw[pos] ^= 1 << data.draw(st.integers(0, 7))
+        cut = data.draw(st.one_of(st.none(), st.integers(0, len(raw))), label="truncate at")
+        path.write_bytes(bytes(raw[:cut]))
+    else:
+        name = data.draw(st.sampled_from(sorted(tensors)), label="tensor")
+        t = tensors[name].clone()
+        t.view(-1)[data.draw(st.integers(0, t.numel() - 1))] = data.draw(st.sampled_from([math.nan, math.inf, -math.inf]))
+        save_file({**tensors, name: t}, str(path), metadata=meta)
+    try:
+        loaded, _ = load_checkpoint(path)
+    except CheckpointError as exc:
+        assert str(path) in _one_line(exc)
+        return
+    assert all(bool(torch.isfinite(v).all()) for v in loaded.values() if v.is_floating_point())
+
+
+def test_a_checkpoint_whose_metadata_is_not_json_is_refused_in_one_line(tmp_path) -> None:
+    from safetensors.torch import save_file
+
+    from dock.train.checkpoint import META_KEY, CheckpointError, load_checkpoint
+
+    tensors, _ = _tensors()
+    for meta in ("{not json", "[1, 2]", "NaN"):
+        save_file(tensors, str(tmp_path / "a.safetensors"), metadata={META_KEY: meta})
+        with pytest.raises(CheckpointError, match="metadata is not a JSON object"):
+            load_checkpoint(tmp_path / "a.safetensors")
+
+
+CHOICE = {"neuron": "sleaky", "tau": 6, "rule": "smallest", "delta": 0.98,
+          "early_exit": {"eps": 0.05, "m": 2, "neuron": "sleaky", "tau": 16, "fewer_time_steps_than_tau": True}}
+
+
+@FAST
+@given(data=st.data())
+def test_a_mutated_choice_file_is_refused_or_names_a_cut_off_the_run_has(tmp_path, data) -> None:
+    # was: tau 10**30 in early_exit → "--tau 10000…0 is outside [1, T = 16]", blaming an option nobody gave
+    from dock.train.run_folder import ChoiceFileError, read_choice
+
+    run = _run_copy(tmp_path, ("config.yaml",))
+    (run / "spttq").mkdir()
+    label, doc = data.draw(mutated(CHOICE), label="mutation")
+    (run / "spttq" / "choice.json").write_text(json.dumps(doc))
+    try:
+        choice = read_choice(run)
+    except ChoiceFileError as exc:
+        assert "choice.json" in _one_line(exc), label
+        return
+    for c in (choice, choice["early_exit"] or {"tau": 1, "neuron": "leaky"}):
+        assert type(c["tau"]) is int and 1 <= c["tau"] <= 16 and c["neuron"] in ("leaky", "sleaky"), label
+
+
 # --------------------------------------------------------------------- patients, populations, exercises, budgets
 def _loader(kind: str):
     from dock.spttq.budget import BudgetError, load_budget

@@ -70,7 +70,18 @@ def checkpoint_from_bytes(data: bytes, name: str = "checkpoint bytes") -> tuple[
         raise CheckpointError(f"checkpoint {name} cannot be read ({exc}); it is corrupt or not a safetensors file") from exc
     if raw is None:
         raise CheckpointError(f"checkpoint {name} has no NeuRehab metadata; it was not written by 'neurehab train'")
-    return tensors, json.loads(raw)
+    try:
+        meta = json.loads(raw)
+    except ValueError:
+        meta = None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"checkpoint {name}: its NeuRehab metadata is not a JSON object; it is corrupt "
+                              "(restore the file or train again)")
+    for key, tensor in tensors.items():  # safetensors has no checksum: a damaged value must not reach an actor
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise CheckpointError(f"checkpoint {name}: tensor {key!r} holds NaN or infinite values; the file is "
+                                  "corrupt or its training diverged (restore the file or train again)")
+    return tensors, meta
 
 
 CRITIC_MODULES = ("qf", "qf_target")  # the tensors of ``critics.safetensors``: these modules' and log α

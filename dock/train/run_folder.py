@@ -22,13 +22,13 @@ from torch import nn
 
 import envs
 from dock.train.checkpoint import META_KEY, critic_tensors, load_checkpoint, load_module
-from dock.train.config import Algo, TrainConfig, load_train_config
+from dock.train.config import DEVICES, Algo, TrainConfig, load_train_config
 from dock.train.layout import (ACTOR_FILE, CHECKPOINT_FILE, CHOICE_FILE, CRITICS_FILE, METRICS_FILE, REQUIRED_KEYS,
                                RUN_CONFIG, spttq_dir)
 from dock.train.networks import AnnActor, SpikingActor
 from dock.train.snn import NeuronKind, SpikingParams
 from dock.train.strict_json import json_safe
-from envs.config import ConfigError, read_yaml
+from envs.config import MAX_SEED, ConfigError, read_yaml, shown
 from neuromorphic_coproc.errors import SpecError
 from neuromorphic_coproc.network import EarlyExit
 
@@ -50,7 +50,8 @@ def read_choice(run_dir: Path) -> dict[str, Any] | None:
     there is none. ``early_exit`` is ``{"eps", "m", "neuron", "tau"}`` when the sweep chose an early exit that
     takes fewer time steps per episode than the τ choice (``fewer_time_steps_than_tau``), else None.
 
-    :class:`ChoiceFileError` (one line naming the file) when it is not valid JSON or lacks a valid neuron/tau.
+    :class:`ChoiceFileError` (one line naming the file) when it is not valid JSON or lacks a valid neuron/tau, or
+    when a τ is more than the run's T (its ``config.yaml``, where the folder has one).
     """
     path = spttq_dir(run_dir) / CHOICE_FILE
     if not path.is_file():
@@ -71,10 +72,17 @@ def read_choice(run_dir: Path) -> dict[str, Any] | None:
             EarlyExit(eps=exit_doc.get("eps"), m=exit_doc.get("m"))
         except SpecError as exc:
             raise ChoiceFileError(f"{str(path)!r}: early_exit: {exc}; rerun 'neurehab optimize' or delete it") from None
-        if exit_doc.get("neuron") not in neurons or not isinstance(exit_doc.get("tau"), int) or exit_doc["tau"] < 1:
+        if exit_doc.get("neuron") not in neurons or not isinstance(exit_doc.get("tau"), int) \
+                or isinstance(exit_doc["tau"], bool) or exit_doc["tau"] < 1:
             raise ChoiceFileError(f"{str(path)!r}: early_exit lacks a valid neuron and tau; rerun 'neurehab optimize' "
                                   "or delete it")
         early_exit = {k: exit_doc[k] for k in ("eps", "m", "neuron", "tau")}
+    if (Path(run_dir) / RUN_CONFIG).is_file():  # a τ beyond the run's T is a choice made for another run
+        T = run_train_config(read_run_config(run_dir)).time_steps
+        for where, tau in (("tau", doc["tau"]), ("early_exit.tau", (early_exit or {}).get("tau", 1))):
+            if tau > T:
+                raise ChoiceFileError(f"{str(path)!r}: {where} = {shown(tau)} is more than this run's T = {T} (a choice "
+                                      "made for another run?); rerun 'neurehab optimize' or delete it")
     return {"neuron": doc["neuron"], "tau": doc["tau"], "rule": doc.get("rule"), "delta": doc.get("delta"), "path": str(path),
             "early_exit": early_exit}
 
@@ -101,7 +109,9 @@ def make_actor(algo: Algo, cfg: TrainConfig, obs_space: gym.spaces.Box, act_spac
 
 def read_run_config(run_dir: Path) -> dict[str, Any]:
     """The parsed ``RUN_DIR/config.yaml``; :class:`ConfigError` (one line naming the file) when it is missing,
-    not valid YAML, empty, or lacks a key of :data:`REQUIRED_KEYS`, or names an unknown algorithm."""
+    not valid YAML, empty, or lacks a key of :data:`REQUIRED_KEYS`; or when a field a reader takes is bad: an
+    unknown algorithm, an env that is not kenv, denv or a registered Gymnasium id, a seed outside
+    [0, :data:`~envs.config.MAX_SEED`], an unknown device, or a ``train`` section :class:`TrainConfig` refuses."""
     path = Path(run_dir) / RUN_CONFIG
     if not path.is_file():
         raise ConfigError(f"{str(run_dir)!r} is not a training run: it has no {RUN_CONFIG} (train one with 'neurehab train')")
@@ -113,11 +123,29 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
     if missing:
         raise ConfigError(f"run config {str(path)!r} lacks the key(s) {', '.join(missing)}; "
                           f"a run's {RUN_CONFIG} is written by 'neurehab train'")
+    # every field a reader takes is checked here, in this order, so no reader meets a bad one later
+    where = f"run config {str(path)!r}"
     try:
         Algo(doc["algo"])
-    except ValueError:
-        raise ConfigError(f"run config {str(path)!r}: algo {doc['algo']!r} is not one of "
-                          f"{', '.join(a.value for a in Algo)}") from None
+    except (ValueError, TypeError):
+        raise ConfigError(f"{where}: algo {shown(doc['algo'])} is not one of {', '.join(a.value for a in Algo)}") from None
+    env = doc["env"]
+    try:
+        gym.spec(envs.resolve_env_id(env))
+    except (gym.error.Error, AttributeError, TypeError, ValueError, ModuleNotFoundError):
+        raise ConfigError(f"{where}: env {shown(env)} is not kenv, denv or a registered Gymnasium id; "
+                          f"a run's {RUN_CONFIG} is written by 'neurehab train'") from None
+    seed = doc["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"{where}: seed {shown(seed)} is not an integer in [0, {MAX_SEED}]")
+    if "device" in doc and doc["device"] not in DEVICES:
+        raise ConfigError(f"{where}: device {doc['device']!r} is not one of {', '.join(DEVICES)}")
+    if not isinstance(doc["train"], Mapping):
+        raise ConfigError(f"{where}: train must be a mapping of training config keys, got {shown(doc['train'])}")
+    try:
+        load_train_config(dict(doc["train"]))
+    except ConfigError as exc:
+        raise ConfigError(f"{where}, section train: {exc}") from None
     return dict(doc)
 
 

@@ -41,7 +41,7 @@ from torch import nn
 from dock.progress import progress_bar
 from dock.train.checkpoint import (CRITIC_MODULES, CRITIC_SCALARS, flatten_optimizer, load_checkpoint, load_module,
                                    module_tensors, save_checkpoint, unflatten_optimizer)
-from dock.train.config import Algo, TrainConfig, load_train_config
+from dock.train.config import DEVICES, Algo, TrainConfig, load_train_config
 from dock.train.mixed_precision import native_bf16_matmul, recast_after_step
 from dock.train.networks import TwinQ, TwinSpikingQ
 from dock.train.layout import (ACTOR_FILE, CHECKPOINT_FILE, CRITICS_FILE, METRICS_FILE, RUN_CONFIG,
@@ -237,7 +237,7 @@ class Trainer:
         cfg = load_train_config(meta_cfg["train"])
         if total_steps is not None:
             cfg = load_train_config(to_dict(cfg), total_steps=total_steps)
-        trainer = cls(run_dir, meta_cfg["env"], Algo(meta_cfg["algo"]), cfg, int(meta_cfg["seed"]), device or meta_cfg["device"])
+        trainer = cls(run_dir, meta_cfg["env"], Algo(meta_cfg["algo"]), cfg, int(meta_cfg["seed"]), device or meta_cfg.get("device", DEVICES[0]))
         trainer.load_state(run_dir / CHECKPOINT_FILE)
         trainer.write_run_config()
         return trainer
