@@ -280,17 +280,30 @@ class CostModel:
 
 
 # ---------------------------------------------------------------------------------------------- loading
+#: Largest cost a profile may give one operation (pJ or ns) and largest static power (mW): a million times any
+#: published chip's, and small enough that the cost of the largest image stays a finite float.
+MAX_COST = 1e9
+
+
 def _number(section: str, key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-        raise ProfileError(f"profile key {section}.{key} must be a non-negative number, got {value!r}")
+    where = f"{section}.{key}" if section else key
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or not 0 <= value <= MAX_COST:
+        raise ProfileError(f"profile key {where} must be a number in [0, {MAX_COST:g}], got {_shown(value)}")
     return float(value)
+
+
+def _shown(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters, so a hostile value keeps its error on one readable line."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 2] + "…" + text[-1]
 
 
 def _integer(section: str, key: str, value: Any, allow_none: bool = False) -> int | None:
     if value is None and allow_none:
         return None
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ProfileError(f"profile key {section}.{key} must be a positive integer, got {value!r}")
+        raise ProfileError(f"profile key {section}.{key} must be a positive integer, got {_shown(value)}")
     return int(value)
 
 
@@ -300,7 +313,7 @@ def _exact_keys(section: str, data: Any, keys: Sequence[str]) -> Mapping[str, An
     where = f"{section}." if section else ""
     for key in data:
         if key not in keys:
-            raise ProfileError(f"unknown profile key {where}{key!s}; allowed keys: {', '.join(keys)}")
+            raise ProfileError(f"unknown profile key {_shown(where + str(key))[1:-1]}; allowed keys: {', '.join(keys)}")
     for key in keys:
         if key not in data:
             raise ProfileError(f"missing profile key {where}{key}")
@@ -312,7 +325,7 @@ def profile_from_dict(data: Any) -> ChipProfile:
     top = _exact_keys("", data, _TOP_KEYS)
     for key in ("name", "description", "source"):
         if not isinstance(top[key], str):
-            raise ProfileError(f"profile key {key} must be a string")
+            raise ProfileError(f"profile key {key} must be a string, got {_shown(top[key])}")
     costs = {}
     for section in ("energy_pj", "time_ns"):
         sec = _exact_keys(section, top[section], _COST_KEYS)
@@ -381,7 +394,10 @@ def load_profile(name_or_path: str | Path) -> ChipProfile:
         raise ProfileError(f"profile {name_or_path} nests too deeply to be a chip profile") from None
     except ValueError as exc:  # an integer of more than 4300 digits
         raise ProfileError(f"profile {name_or_path} holds a value YAML cannot load: {str(exc)[:100]}") from None
-    return profile_from_dict(data)
+    try:
+        return profile_from_dict(data)
+    except ProfileError as exc:  # name the file: a command may read two profiles (--profile, a budget's)
+        raise ProfileError(f"profile {str(name_or_path)!r}: {exc}") from None
 
 
 def default_profile(quant: Quantisation) -> ChipProfile:

@@ -272,6 +272,29 @@ def test_a_mutated_choice_file_is_refused_or_names_a_cut_off_the_run_has(tmp_pat
         assert type(c["tau"]) is int and 1 <= c["tau"] <= 16 and c["neuron"] in ("leaky", "sleaky"), label
 
 
+# ------------------------------------------------------------------------------------------ chip profiles
+@FAST
+@given(data=st.data(), name=st.sampled_from(["loihi", "reference-fp32"]))
+def test_a_mutated_chip_profile_is_refused_naming_the_file_or_prices_the_largest_network_finitely(tmp_path, data, name) -> None:
+    # was: a cost of 1e308 pJ loaded, and 'neurehab coproc run' died in OverflowError (inf latency to an int)
+    from neuromorphic_coproc.errors import ProfileError
+    from neuromorphic_coproc.profiles import NetworkShape, load_profile
+    from neuromorphic_coproc.quant import Quantisation
+
+    src = ROOT / "neuromorphic_coproc" / "profiles" / f"{name}.yaml"
+    label, doc = data.draw(mutated(_yaml(src)), label="mutation")
+    path = _write(tmp_path / "p.yaml", doc)
+    try:
+        profile = load_profile(path)
+    except ProfileError as exc:
+        assert str(path) in _one_line(exc), label
+        return
+    shape = NetworkShape(obs_dim=1 << 20, act_dim=1 << 20, hidden=(1 << 20,) * 64, T=1 << 16, quant=Quantisation.INT8)
+    model = profile.cost_model(shape)
+    est = model.estimate([(1 << 20) * (1 << 16)] * 64, [(1 << 20) * (1 << 16)] * 64, 1 << 16, 1 << 20)
+    assert math.isfinite(est.latency_us) and math.isfinite(est.energy_uj), label
+
+
 # --------------------------------------------------------------------- patients, populations, exercises, budgets
 def _loader(kind: str):
     from dock.spttq.budget import BudgetError, load_budget
