@@ -295,6 +295,52 @@ def test_a_mutated_chip_profile_is_refused_naming_the_file_or_prices_the_largest
     assert math.isfinite(est.latency_us) and math.isfinite(est.energy_uj), label
 
 
+# ------------------------------------------------------------------------------------ sweep / search specs
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data(), name=st.sampled_from(["smoke", "denv-pace", "tune-smoke"]))
+def test_a_mutated_spec_is_refused_or_every_run_it_names_can_start(tmp_path, data, name, monkeypatch) -> None:
+    # was: 'optimize: false' (and 0, [], '') read as the defaults (optimiser enabled), 'version: true' as 1, seeds
+    # -1 and 10**30 accepted, and a search's 'choice: [.nan]' reached Ray's trials
+    from dock.cluster.spec import SpecError, load_sweep_spec, load_tune_spec
+    from dock.train.config import load_train_config
+    from envs.config import MAX_SEED
+
+    monkeypatch.chdir(tmp_path)
+    src = ROOT / "dock" / "configs" / "sweeps" / f"{name}.yaml"
+    original = _yaml(src)
+    label, doc = data.draw(mutated(original), label="mutation")
+    path = _write(tmp_path / "spec.yaml", doc)
+    tune = name.startswith("tune")
+    try:
+        spec = (load_tune_spec if tune else load_sweep_spec)(path)
+    except SpecError as exc:
+        assert str(path) in _one_line(exc), label
+        return
+    if tune:
+        assert 0 <= spec.seed <= MAX_SEED, label
+        load_train_config(spec.config, **spec.train)
+        for f in spec.search:
+            assert all(not isinstance(v, float) or math.isfinite(v) for v in f.values), label
+        return
+    for job in spec.jobs:
+        assert 0 <= job.seed <= MAX_SEED, label
+        job.train_config()
+    for section in ("optimize", "select", "evaluate", "resources", "report"):
+        if section in doc and doc[section] is not None:
+            assert isinstance(doc[section], dict), f"{label}: {section} = {doc[section]!r} was taken as its defaults"
+
+
+@pytest.mark.parametrize("value", [False, 0, [], "off"])
+def test_a_sweep_step_that_is_not_a_mapping_is_refused_not_read_as_its_defaults(tmp_path, value) -> None:
+    from dock.cluster.spec import SpecError, load_sweep_spec
+
+    doc = _yaml(ROOT / "dock" / "configs" / "sweeps" / "smoke.yaml")
+    doc["optimize"] = value  # 'optimize: false' meant "enabled" (the default)
+    with pytest.raises(SpecError, match="'optimize' must be a mapping"):
+        load_sweep_spec(_write(tmp_path / "s.yaml", doc))
+
+
 # --------------------------------------------------------------------- patients, populations, exercises, budgets
 def _loader(kind: str):
     from dock.spttq.budget import BudgetError, load_budget

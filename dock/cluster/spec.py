@@ -60,7 +60,7 @@ import gymnasium as gym
 import envs
 from dock.train.config import (DEFAULT_CONFIG, EVAL_EPISODES, VALIDATION_EPISODES, VALIDATION_SEED, Algo, TrainConfig,
                                load_train_config)
-from envs.config import ConfigError, from_mapping, param, read_yaml
+from envs.config import MAX_SEED, ConfigError, from_mapping, param, read_yaml, shown, validate
 
 SPEC_VERSION = 1
 
@@ -232,8 +232,8 @@ def _read(path: Path, allowed: Sequence[str], what: str) -> dict[str, Any]:
     unknown = [k for k in doc if k not in allowed]
     if unknown:
         raise _fail(path, f"unknown key {unknown[0]!r}; allowed: {', '.join(allowed)}")
-    if doc.get("version") != SPEC_VERSION:
-        raise _fail(path, f"version must be {SPEC_VERSION}, got {doc.get('version')!r}")
+    if doc.get("version") != SPEC_VERSION or isinstance(doc.get("version"), bool):  # true == 1 in Python
+        raise _fail(path, f"version must be {SPEC_VERSION}, got {shown(doc.get('version'))}")
     for key in ("name", "out"):
         if not isinstance(doc.get(key), str) or not doc[key].strip():
             raise _fail(path, f"{key!r} must be a non-empty string, got {doc.get(key)!r}")
@@ -241,7 +241,12 @@ def _read(path: Path, allowed: Sequence[str], what: str) -> dict[str, Any]:
 
 
 def _section(path: Path, cls: type, doc: Mapping[str, Any], key: str):
-    value = doc.get(key) or {}
+    value = doc.get(key)
+    if value is None:  # absent or empty: the defaults
+        value = {}
+    if not isinstance(value, Mapping):  # e.g. ``optimize: false``, which must not mean the defaults (enabled)
+        fields = ", ".join(f.name for f in dataclasses.fields(cls))
+        raise _fail(path, f"{key!r} must be a mapping of {fields}, got {shown(value)}")
     try:
         return from_mapping(cls, value, prefix=f"{key}.")
     except ConfigError as exc:
@@ -274,8 +279,8 @@ def _algo(path: Path, value: Any) -> str:
 
 
 def _seed(path: Path, value: Any) -> int:
-    if not isinstance(value, int) or isinstance(value, bool):
-        raise _fail(path, f"seed {value!r} must be an integer")
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= MAX_SEED:
+        raise _fail(path, f"seed {shown(value)} must be an integer in [0, {MAX_SEED}]")
     return value
 
 
@@ -389,15 +394,19 @@ def _check_env_path(path: Path, env: str, key: str, dotted: tuple[str, ...]) -> 
     return f
 
 
-def _check_bounds(path: Path, key: str, f: dataclasses.Field, values: Sequence[Any]) -> None:
-    lo, hi = f.metadata.get("low"), f.metadata.get("high")
-    for v in values:
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            if (lo is not None and v < lo) or (hi is not None and v > hi):
-                raise _fail(path, f"search key {key!r}: {v!r} is outside the field's range [{lo}, {hi}]")
+def _check_values(path: Path, key: str, dist: Distribution, values: Sequence[Any], check) -> None:
+    """Each value a search can draw, through the field's own loader (``check``: raises :class:`ConfigError`), so
+    a NaN, a wrong type or an out-of-range value is refused here and not in a trial; ``randint``'s high is
+    exclusive."""
+    drawn = [values[0], values[1] - 1] if dist is Distribution.RANDINT else list(values)
+    for v in drawn:
+        try:
+            check(v)
+        except ConfigError as exc:
+            raise _fail(path, f"search key {key!r}: {shown(v)} is outside the field's range or not of its type ({exc})") from None
 
 
-def _search_field(path: Path, env: str, key: Any, value: Any) -> SearchField:
+def _search_field(path: Path, env: str, key: Any, value: Any, config: str, train: Mapping[str, Any]) -> SearchField:
     key = str(key)
     target, _, rest = key.partition(".")
     if target not in ("train", "env") or not rest:
@@ -422,11 +431,22 @@ def _search_field(path: Path, env: str, key: Any, value: Any) -> SearchField:
         if rest not in fields:
             raise _fail(path, f"unknown search key {key!r}; training config fields: {', '.join(sorted(fields))}")
         f = fields[rest]
+
+        def check(v: Any) -> None:
+            load_train_config(config, **{**train, rest: v})
     else:
-        f = _check_env_path(path, env, key, tuple(rest.split(".")))
+        dotted = tuple(rest.split("."))
+        f = _check_env_path(path, env, key, dotted)
+        root = _env_config_class(env)
+
+        def check(v: Any) -> None:
+            nested: Any = v
+            for name in reversed(dotted):
+                nested = {name: nested}
+            validate(from_mapping(root, nested))
     if dist in (Distribution.UNIFORM, Distribution.LOGUNIFORM) and f.type in ("int", int):
         raise _fail(path, f"search key {key!r} is an integer field; sample it with randint [low, high) or choice")
-    _check_bounds(path, key, f, values)
+    _check_values(path, key, dist, values, check)
     return SearchField(key=key, distribution=dist, values=tuple(values))
 
 
@@ -446,7 +466,7 @@ def load_tune_spec(path: str | Path) -> TuneSpec:
     search = doc.get("search")
     if not isinstance(search, Mapping) or not search:
         raise _fail(path, "'search' must map at least one train.FIELD or env.FIELD to a distribution")
-    fields = [_search_field(path, env, k, v) for k, v in search.items()]
+    fields = [_search_field(path, env, k, v, config, train) for k, v in search.items()]
     samples = doc.get("samples", 4)
     if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
         raise _fail(path, f"samples must be an integer ≥ 1, got {samples!r}")
