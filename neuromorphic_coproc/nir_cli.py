@@ -15,6 +15,7 @@ input scale from ``--calibration`` (observations, an ``.npy`` array of shape (N,
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 from pathlib import Path
@@ -23,10 +24,11 @@ from typing import Any
 import numpy as np
 
 from neuromorphic_coproc.errors import CoprocError, KeyFormatError, NirError
+from neuromorphic_coproc.files import MAX_FILE_BYTES, UserFileError, read_regular_file
 from neuromorphic_coproc.image import ImageVersion, build_image, format_for
 from neuromorphic_coproc.keys import SigningKey, key_id_hex
 from neuromorphic_coproc.nir_graph import graph_to_spec, read_graph
-from neuromorphic_coproc.quant import Quantisation
+from neuromorphic_coproc.quant import Quantisation, calibration_array
 
 PROG = "neurehab coproc import-nir"
 
@@ -43,10 +45,7 @@ def import_nir(graph_path: str | Path, out: str | Path, key: str | Path, quant: 
     signing_key = SigningKey.from_file(key)  # before any work: a bad key fails at once
     spec = graph_to_spec(read_graph(graph_path), dt=dt, time_steps=time_steps)
     if calibration is not None:
-        calibration = np.asarray(calibration)
-        if calibration.ndim != 2 or calibration.shape[1] != spec.obs_dim or not np.all(np.isfinite(calibration)):
-            raise NirError(f"calibration observations have shape {calibration.shape}; expected (N, {spec.obs_dim}), "
-                           "all finite")
+        calibration = calibration_array(calibration, spec.obs_dim)  # QuantisationError naming what is wrong
     data = build_image(spec, quant, signing_key, version=version, calibration=calibration, input_range=input_range)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -103,9 +102,13 @@ def import_nir_main(argv: list[str]) -> int:
     try:
         calibration = None
         if ns.calibration is not None:
-            try:
-                calibration = np.load(ns.calibration, allow_pickle=False)
-            except (OSError, ValueError) as exc:
+            try:  # read as a user file first: a FIFO or device must not block np.load
+                raw = read_regular_file(ns.calibration, "--calibration", MAX_FILE_BYTES)
+                calibration = np.load(io.BytesIO(raw), allow_pickle=False)
+            except UserFileError as exc:
+                print(f"{PROG}: error: {exc}", file=sys.stderr)
+                return 2
+            except (OSError, ValueError, EOFError) as exc:
                 print(f"{PROG}: error: --calibration {str(ns.calibration)!r} is not a readable .npy array ({exc})", file=sys.stderr)
                 return 2
         summary = import_nir(ns.file, ns.out, ns.key, Quantisation(ns.quant), calibration=calibration,

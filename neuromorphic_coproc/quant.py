@@ -223,8 +223,8 @@ class QuantisedNetwork(ActorHeader):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not -32 <= self.input_exp <= 32:
-            raise SpecError(f"input_exp {self.input_exp} outside [-32, 32]")
+        if not INPUT_EXP_RANGE[0] <= self.input_exp <= INPUT_EXP_RANGE[1]:
+            raise SpecError(f"input_exp {self.input_exp} outside [{INPUT_EXP_RANGE[0]}, {INPUT_EXP_RANGE[1]}]")
         if len(self.layers) != len(self.hidden) or len(self.betas) != len(self.hidden):
             raise SpecError("one quantised layer, beta and threshold per hidden size")
         fan_in = self.obs_dim
@@ -295,11 +295,40 @@ def _quantise_weights(w: np.ndarray, scale: np.ndarray) -> npt.NDArray[np.int8]:
     return np.clip(q, -WEIGHT_QMAX, WEIGHT_QMAX).astype(np.int8)
 
 
+#: The input scale's exponents an image holds: 2^−e for e in this range (``QuantisedNetwork.input_exp``).
+INPUT_EXP_RANGE = (-32, 32)
+
+
 def input_exponent(input_range: float) -> int:
-    """Largest e with ``32767 · 2^−e ≥ input_range`` (so the range is covered without saturation)."""
+    """Largest e with ``32767 · 2^−e ≥ input_range`` (so the range is covered without saturation), kept within
+    :data:`INPUT_EXP_RANGE`: a range beyond ``32767 · 2^32`` cannot be covered and is refused."""
     if not (math.isfinite(input_range) and input_range > 0):
         raise QuantisationError(f"input range must be positive and finite, got {input_range}")
-    return int(math.floor(math.log2(INPUT_QMAX / input_range)))
+    lo, hi = INPUT_EXP_RANGE
+    e = int(math.floor(math.log2(INPUT_QMAX / input_range)))
+    if e < lo:
+        raise QuantisationError(f"input range {input_range:g} is beyond the {INPUT_QMAX * 2.0**-lo:g} an int8 image's "
+                                "input scale covers; check the calibration observations or --input-range")
+    return min(e, hi)
+
+
+def calibration_array(calibration: npt.ArrayLike, obs_dim: int) -> npt.NDArray[np.float32]:
+    """``calibration`` as float32 observations of shape (N ≥ 1, ``obs_dim``), every entry a finite real number;
+    else :class:`QuantisationError` naming what is wrong (the shape is not reshaped: rows of another width would
+    be read as the wrong observations)."""
+    arr = np.asarray(calibration)
+    if arr.dtype.kind not in "iuf":
+        raise QuantisationError(f"calibration observations are {arr.dtype} values; give real numbers (float32)")
+    if arr.ndim != 2 or arr.shape[1] != obs_dim or arr.shape[0] < 1:
+        raise QuantisationError(f"calibration observations have shape {arr.shape}; expected (N, {obs_dim}) with N ≥ 1")
+    with np.errstate(over="ignore"):  # beyond float32 becomes inf, refused below
+        obs = arr.astype(np.float32)
+    bad = ~np.isfinite(obs)
+    if bad.any():
+        row = int(np.flatnonzero(bad.any(axis=1))[0])
+        raise QuantisationError(f"calibration observations hold {int(bad.sum())} NaN or infinite entries (or values "
+                                f"beyond float32), the first in row {row}; give finite observations")
+    return obs
 
 
 def quantise(
@@ -317,9 +346,9 @@ def quantise(
     the 24-bit membrane even with F = 0, or when a fan-in is too large for exact float32 spike sums.
     """
     if input_range is None and calibration is not None:
-        obs = np.asarray(calibration, np.float32).reshape(-1, spec.obs_dim)
+        obs = calibration_array(calibration, spec.obs_dim)
         x = (obs - spec.obs_offset) * spec.obs_scale
-        input_range = float(np.abs(x).max()) if x.size else DEFAULT_INPUT_RANGE
+        input_range = float(np.abs(x).max())
         if not input_range > 0:
             input_range = DEFAULT_INPUT_RANGE
     e = input_exponent(DEFAULT_INPUT_RANGE if input_range is None else float(input_range))

@@ -375,3 +375,25 @@ def test_mutated_patient_exercise_and_budget_files_load_finite_or_are_refused_in
         assert all(math.isfinite(v) and v >= 0 for v in value.limits.values()), label
     else:
         _finite_fields(value)
+
+
+# ------------------------------------------------------------------------------------ calibration arrays
+@FAST
+@given(arr=st.one_of(
+    hnp.arrays(st.sampled_from([np.float32, np.float64, np.int16, np.bool_, np.complex64, np.uint8]),
+               hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=6)),
+    hnp.arrays(np.float64, st.tuples(st.integers(0, 4), st.just(5)),
+               elements=st.floats(allow_nan=True, allow_infinity=True))))
+def test_calibration_observations_are_refused_unless_finite_real_rows_of_the_observation_width(arr) -> None:
+    # was: (0, 5) fell back to the default input range, complex values lost their imaginary part with only a
+    # numpy warning, and (10, 3) was reshaped into 6 rows of the wrong observations
+    from neuromorphic_coproc.errors import QuantisationError
+    from neuromorphic_coproc.quant import calibration_array
+
+    try:
+        obs = calibration_array(arr, 5)
+    except QuantisationError as exc:
+        _one_line(exc)
+        return
+    assert obs.dtype == np.float32 and obs.ndim == 2 and obs.shape[0] >= 1 and obs.shape[1] == 5
+    assert arr.dtype.kind in "iuf" and np.all(np.isfinite(obs))
