@@ -23,7 +23,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from neuromorphic_coproc.errors import KeyFormatError
-from neuromorphic_coproc.files import MAX_SMALL_BYTES, read_regular_file
+from neuromorphic_coproc.files import MAX_SMALL_BYTES, UserFileError, read_regular_file
 
 PUBLIC_KEY_SIZE: int = 32
 #: environment variable listing trusted public-key files when no ``--trusted-key`` is given
@@ -153,8 +153,25 @@ class SigningKey:
 
     @classmethod
     def from_file(cls, path: str | Path) -> SigningKey:
-        """Load ``KEY`` (the private PEM written by :func:`save_keypair`)."""
-        return cls.from_pem(read_regular_file(path, "private key", MAX_SMALL_BYTES))
+        """Load ``KEY`` (the private PEM written by :func:`save_keypair`). Where ``KEY.pub`` lies beside it, the
+        two must be one pair: any 32 bytes are an Ed25519 key, so a damaged private key would otherwise sign,
+        silently, with a key no wheelchair trusts. :class:`KeyFormatError` (one line) when they differ."""
+        try:
+            key = cls.from_pem(read_regular_file(path, "private key", MAX_SMALL_BYTES))
+        except KeyFormatError as exc:
+            raise KeyFormatError(f"private key {str(path)!r}: {exc}; make one with 'neurehab keygen'") from None
+        pub = Path(path).with_name(Path(path).name + ".pub")
+        if pub.is_file():
+            try:
+                public = load_public_key(pub)
+            except (KeyFormatError, UserFileError) as exc:
+                raise KeyFormatError(f"public key {str(pub)!r} beside the private key cannot be read ({exc}); restore "
+                                     "the pair or make a new one with 'neurehab keygen'") from None
+            if public != key.public_key:
+                raise KeyFormatError(f"private key {str(path)!r} (key id {key_id_hex(key.public_key)}) does not match "
+                                     f"{str(pub)!r} (key id {key_id_hex(public)}): one of them is damaged or replaced; "
+                                     "restore the pair or make a new one with 'neurehab keygen'")
+        return key
 
     @classmethod
     def generate(cls) -> SigningKey:

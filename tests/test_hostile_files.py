@@ -397,3 +397,21 @@ def test_calibration_observations_are_refused_unless_finite_real_rows_of_the_obs
         return
     assert obs.dtype == np.float32 and obs.ndim == 2 and obs.shape[0] >= 1 and obs.shape[1] == 5
     assert arr.dtype.kind in "iuf" and np.all(np.isfinite(obs))
+
+
+# ------------------------------------------------------------------------------------------------ keys
+def test_a_damaged_private_key_is_refused_not_used_to_sign_with_a_key_nobody_trusts(tmp_path) -> None:
+    # was: a flipped base64 character in KEY gave another valid Ed25519 key (any 32 bytes are one), and export
+    # signed with it; the wheelchair then refused the image as untrusted
+    from neuromorphic_coproc.errors import KeyFormatError
+    from neuromorphic_coproc.keys import SigningKey, generate_keypair, save_keypair
+
+    key, pub = save_keypair(tmp_path / "dock.key", generate_keypair()[0])
+    assert SigningKey.from_file(key)  # the pair itself loads
+    pem = bytearray(key.read_bytes())
+    body = pem.index(b"\n") + 40  # a character of the base64 seed (after the 16-byte DER prefix)
+    pem[body] = ord("A") if pem[body] != ord("A") else ord("B")
+    key.write_bytes(bytes(pem))
+    with pytest.raises(KeyFormatError, match="does not match") as info:
+        SigningKey.from_file(key)
+    assert str(key) in _one_line(info.value) and str(pub) in str(info.value)
