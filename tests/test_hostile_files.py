@@ -415,3 +415,74 @@ def test_a_damaged_private_key_is_refused_not_used_to_sign_with_a_key_nobody_tru
     with pytest.raises(KeyFormatError, match="does not match") as info:
         SigningKey.from_file(key)
     assert str(key) in _one_line(info.value) and str(pub) in str(info.value)
+
+
+# ------------------------------------------------------------------------------------------ the commands
+def _cli(args: list[str], cwd: Path, timeout: float = 120) -> tuple[int, str]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-m", "neurehab.cli", *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+    return proc.returncode, proc.stderr
+
+
+def _refusal(rc: int, err: str, *words: str) -> str:
+    assert rc in (1, 2) and "Traceback" not in err, err
+    errors = [line for line in err.splitlines() if "error" in line.lower()]
+    assert len(errors) == 1, err
+    assert all(w in errors[0] for w in words), (words, errors[0])
+    return errors[0]
+
+
+@pytest.fixture(scope="module")
+def cli_files(tmp_path_factory) -> dict[str, Path]:
+    """The hostile files the command runs below take (each was a traceback, a hang or a silent wrong result)."""
+    tmp = tmp_path_factory.mktemp("hostile-cli")
+    out: dict[str, Path] = {"tmp": tmp}
+    run = tmp / "bad-env-run"
+    shutil.copytree(RUN, run)
+    meta = _yaml(RUN / "config.yaml")
+    _write(run / "config.yaml", {**meta, "env": "NoSuchEnv-v0"})
+    out["bad_env_run"] = run
+    nan_run = tmp / "nan-run"
+    shutil.copytree(RUN, nan_run)
+    from safetensors.torch import save_file
+
+    tensors, tmeta = _tensors()
+    w = tensors["actor.snn.fcs.0.weight"].clone()
+    w.view(-1)[0] = math.nan
+    save_file({**tensors, "actor.snn.fcs.0.weight": w}, str(nan_run / "actor.safetensors"), metadata=tmeta)
+    out["nan_run"] = nan_run
+    prof = _yaml(ROOT / "neuromorphic_coproc" / "profiles" / "loihi.yaml")
+    prof["time_ns"]["time_step_sync"] = 1e308
+    out["profile"] = _write(tmp / "huge.yaml", prof)
+    out["wide"] = _write(tmp / "wide.yaml", {"hidden": [10**30], "total_steps": 10})
+    os.mkfifo(tmp / "obs.npy")
+    out["fifo"] = tmp / "obs.npy"
+    from neuromorphic_coproc.keys import generate_keypair, save_keypair
+
+    out["key"], _ = save_keypair(tmp / "dock.key", generate_keypair()[0])
+    return out
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="FIFOs")
+@pytest.mark.parametrize("case", ["bad_env_run", "nan_run", "profile", "wide", "fifo"])
+def test_the_commands_refuse_each_hostile_file_in_one_line(cli_files, case) -> None:
+    tmp = cli_files["tmp"]
+    if case == "bad_env_run":  # was: gymnasium.error.NameNotFound traceback
+        rc, err = _cli(["export", str(cli_files[case]), "--out", str(tmp / "x.img"), "--key", str(cli_files["key"])], tmp)
+        _refusal(rc, err, "config.yaml", "NoSuchEnv-v0")
+    elif case == "nan_run":  # was: exit 0 and a return printed for an actor with a NaN weight
+        rc, err = _cli(["evaluate", str(cli_files[case]), "--episodes", "1"], tmp)
+        _refusal(rc, err, "actor.safetensors", "NaN")
+    elif case == "profile":  # was: OverflowError traceback (cannot convert float infinity to integer)
+        rc, err = _cli(["coproc", "run", str(IMG), "--env", "kenv", "--max-steps", "2", "--trusted-key", str(PUB),
+                        "--profile", str(cli_files[case])], tmp)
+        _refusal(rc, err, str(cli_files[case]), "time_ns.time_step_sync")
+    elif case == "wide":  # was: TypeError traceback from torch.empty
+        rc, err = _cli(["train", "--config", str(cli_files[case]), "--out", str(tmp / "r"), "--no-progress"], tmp)
+        _refusal(rc, err, "hidden")
+        assert not (tmp / "r").exists()
+    else:  # was: np.load blocked on the FIFO for ever
+        rc, err = _cli(["coproc", "import-nir", str(RUN / "actor.nir"), "--out", str(tmp / "n.img"), "--key",
+                        str(cli_files["key"]), "--calibration", str(cli_files[case])], tmp, timeout=60)
+        _refusal(rc, err, "--calibration", "not a regular file")
