@@ -417,6 +417,153 @@ def test_a_damaged_private_key_is_refused_not_used_to_sign_with_a_key_nobody_tru
     assert str(key) in _one_line(info.value) and str(pub) in str(info.value)
 
 
+# ------------------------------------------------------------------------------------ the report's inputs
+@pytest.fixture(scope="module")
+def summary_doc(tmp_path_factory) -> dict:
+    """A real session summary: half a second of the emulated wheelchair (virtual clock)."""
+    import contextlib
+    import io
+
+    from neurehab.cli import main
+
+    path = tmp_path_factory.mktemp("summary") / "summary.json"
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["wheelchair", "--seconds", "0.5", "--quiet", "--summary", str(path)]) == 0
+    return json.loads(path.read_text())
+
+
+def test_the_summary_schema_takes_what_the_wheelchair_writes(summary_doc) -> None:
+    from dock.report.schemas import schema_fault
+
+    assert schema_fault(summary_doc) is None
+
+
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data())
+def test_a_mutated_session_summary_is_refused_naming_the_field_or_reported(tmp_path, data, summary_doc) -> None:
+    # was: 'neurehab report --from summary.json' with one field damaged died in KeyError ('p99_us', 'load',
+    # 'priority'), TypeError ('float' object is not subscriptable, '<=' between int and list) or AttributeError
+    pytest.importorskip("matplotlib")
+    from dock.report.report import write_report
+    from dock.report.sources import SourceError
+
+    label, doc = data.draw(mutated(summary_doc), label="mutation")
+    path = tmp_path / "summary.json"
+    path.write_text(json.dumps(doc))
+    try:
+        write_report([path], tmp_path / "report")
+    except SourceError as exc:
+        assert str(path) in _one_line(exc), label
+
+
+SWEEP_CSV = """neuron,cutoff,T,source,episodes,mean_return,std_return,mean_length,std_length,spikes_per_rl_step,spikes_per_rl_step_max,time_steps_per_episode,synops_per_rl_step,latency_us,latency_max_us,energy_uj,energy_max_uj,exit_eps,exit_m,spikes_layer_0,spikes_layer_1
+leaky,16,16,torch,1,43.96,0.0,10.0,0.0,778.4,894.0,160.0,53652.7,231.87,251.19,1.613,1.743,,,418.9,359.5
+leaky,2,16,torch,1,34.42,0.0,10.0,0.0,154.6,894.0,34.0,10738.7,48.71,251.19,0.339,1.743,,,83.7,70.9
+sleaky,2,16,torch,1,30.1,0.0,10.0,0.0,150.2,890.0,34.0,10500.1,47.9,250.0,0.331,1.74,,,80.1,70.1
+"""
+CHOICE_DOC = {"tau": 16, "neuron": "leaky", "delta": 0.98, "rule": "smallest", "T": 16, "baseline_return": 43.96,
+              "threshold": 43.08, "chosen": {"neuron": "leaky", "cutoff": 16, "mean_return": 43.96,
+                                             "spikes_per_rl_step": 778.4, "spikes_per_rl_step_max": 894.0,
+                                             "latency_us": 231.87, "latency_max_us": 251.19, "energy_uj": 1.613,
+                                             "energy_max_uj": 1.743}}
+
+
+@settings(max_examples=30, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data(), target=st.sampled_from(["choice", "csv"]))
+def test_a_mutated_optimiser_folder_is_refused_naming_the_file_or_reported(tmp_path, data, target) -> None:
+    # was: choice.json's chosen = 'x' → AttributeError, threshold = {} → TypeError (format), a text cell in a number
+    # column of sweep.csv → TypeError (abs() of a str) from 'neurehab report --from RUN/spttq'
+    import csv
+    import io
+
+    pytest.importorskip("matplotlib")
+    from dock.report.report import write_report
+    from dock.report.sources import SourceError
+
+    folder = tmp_path / "spttq"
+    folder.mkdir(exist_ok=True)
+    rows = list(csv.reader(io.StringIO(SWEEP_CSV)))
+    choice = CHOICE_DOC
+    if target == "choice":
+        label, choice = data.draw(mutated(CHOICE_DOC), label="mutation")
+    else:
+        r = data.draw(st.integers(1, len(rows) - 1), label="row")
+        c = data.draw(st.integers(0, len(rows[0]) - 1), label="column")
+        rows[r][c] = data.draw(st.sampled_from(["x", "nan", "inf", "", "1e400", "9" * 30, "[1]", "True"]), label="cell")
+        if data.draw(st.booleans(), label="extra cell"):
+            rows[r].append("1")
+        label = f"row {r} column {rows[0][c]}"
+    buf = io.StringIO()
+    csv.writer(buf).writerows(rows)
+    (folder / "sweep.csv").write_text(buf.getvalue())
+    (folder / "choice.json").write_text(json.dumps(choice))
+    try:
+        write_report([folder], tmp_path / "report")
+    except SourceError as exc:
+        text = _one_line(exc)
+        assert "sweep.csv" in text or "choice.json" in text, label
+
+
+def test_a_metrics_row_with_text_or_extra_cells_is_refused_naming_row_and_column(tmp_path) -> None:
+    from dock.report.sources import SourceError, load_sources
+
+    run = _run_copy(tmp_path, ("config.yaml", "metrics.csv"))
+    lines = (RUN / "metrics.csv").read_text().splitlines()
+    for bad, says in ((lines[2].replace(lines[2].split(",")[2], "x", 1), "row 2, column episode_return"),
+                      (lines[2] + ",9", "row 2 has more cells than the header"),
+                      ("," + lines[2].split(",", 1)[1], "row 2 has no global_step")):
+        (run / "metrics.csv").write_text("\n".join([lines[0], lines[1], bad, *lines[3:]]) + "\n")
+        with pytest.raises(SourceError, match=says) as info:
+            load_sources([run])
+        assert "metrics.csv" in _one_line(info.value)
+
+
+@FAST
+@given(rec=st.dictionaries(st.sampled_from(["seq", "session", "t_us", "repetition", "step", "obs", "action", "command",
+                                            "angle_deg", "spikes", "time_steps", "latency_us", "response_us", "extra"]),
+                           st.one_of(HOSTILE, st.lists(HOSTILE, max_size=3))))
+def test_a_telemetry_record_is_cleaned_to_what_each_field_holds(rec) -> None:
+    # was: one record with obs [1, {}, 3] or step null in a state dir's telemetry.jsonl → ValueError / TypeError
+    # from the report's replay and figures (matplotlib: "Axis limits cannot be NaN or Inf")
+    from dock.report.sources import clean_record
+    from rehab_link.records import INT_FIELDS, LIST_FIELDS
+
+    out = clean_record(rec)
+    assert set(out) == set(rec) and out.get("extra", None) == rec.get("extra", None)
+    for key, v in out.items():
+        if v is None or key in ("session", "extra"):
+            continue
+        if key in LIST_FIELDS:
+            assert isinstance(v, list) and all(type(x) in (int, float) and math.isfinite(x) for x in v), (key, v)
+        elif key in INT_FIELDS or key == "seq":
+            assert type(v) is int, (key, v)
+        else:
+            assert type(v) in (int, float) and math.isfinite(v), (key, v)
+
+
+def test_a_state_dir_with_hostile_records_is_reported(tmp_path) -> None:
+    pytest.importorskip("matplotlib")
+    import contextlib
+    import io
+
+    from dock.report.report import write_report
+    from neurehab.cli import main
+
+    state = tmp_path / "state"
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["wheelchair", "--seconds", "0.5", "--quiet", "--state-dir", str(state)]) == 0
+    lines = (state / "telemetry.jsonl").read_text().splitlines()
+    recs = [json.loads(x) for x in lines]
+    for rec, (key, value) in zip(recs[1:], [("obs", [1.0, {"z": 1}, 3.0]), ("step", None), ("command", [1, math.nan]),
+                                            ("response_us", math.inf), ("step", "x"), ("obs", [])]):
+        rec[key] = value
+    (state / "telemetry.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    result = write_report([state], tmp_path / "report")
+    assert result.html.is_file()
+
+
 # ------------------------------------------------------------------------------------------ the commands
 def _cli(args: list[str], cwd: Path, timeout: float = 120) -> tuple[int, str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

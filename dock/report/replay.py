@@ -45,7 +45,7 @@ def replay(records: list[dict[str, Any]], image: bytes | None, profile: str = WH
         obs = rec.get("obs")
         if not isinstance(obs, list):
             return Replay(None, None, f"record {rec.get('seq', i)} has no observation")
-        if int(rec.get("step", 0)) == 0:
+        if not rec.get("step"):  # step 0 (or none recorded) starts an episode
             emu.reset()
         try:
             c = emu.step(np.asarray(obs, np.float32)).counters

@@ -31,14 +31,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dock.report.schemas import CHOICE_SCHEMA, METRICS_COLUMNS, SWEEP_TEXT_COLUMNS, csv_row_fault, schema_fault
 from dock.station.store import Store, StoreError
 from dock.train.layout import (BEHAVIOUR_FILE, CHOICE_FILE, METRICS_FILE, REQUIRED_KEYS, RUN_CONFIG, SPTTQ_DIR,
                                SWEEP_FILE)
-from envs.config import ConfigError, read_yaml
+from envs.config import MAX_BLOB_BYTES, ConfigError, UserFileError, read_user_file, read_yaml
 from neuromorphic_coproc import CoprocError
 from neuromorphic_coproc.image import verify_image
 from rehab_link.flash_layout import SLOT_GLOB, TELEMETRY_LOG
-from rehab_link.records import is_session_record
+from rehab_link.records import INT_FIELDS, LIST_FIELDS, STEP_FIELDS, is_session_record
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
 SUMMARY_KEYS = ("image", "session", "tasks", "bus", "coprocessor")
@@ -123,17 +124,42 @@ def summary_label(doc: dict[str, Any], path: Path) -> str:
     return path.stem if "session" in path.stem.lower() else f"session {path.stem}"
 
 
+def clean_record(rec: dict[str, Any]) -> dict[str, Any]:
+    """A step record as the report's sections may read it: each field of :data:`rehab_link.records.STEP_FIELDS`
+    holds what its kind allows — an integer, a finite number, a list of finite numbers — or None (a hostile or
+    damaged value becomes None, as the store keeps a NaN; the record itself is kept); ``seq`` an integer or None."""
+    out = dict(rec)
+    for key in (*STEP_FIELDS, "seq"):
+        v = out.get(key)
+        if v is None:
+            continue
+        if key in LIST_FIELDS:
+            ok = isinstance(v, list) and all(_finite_number(x) for x in v)
+        elif key in INT_FIELDS or key == "seq":
+            ok = isinstance(v, int) and not isinstance(v, bool)
+        else:
+            ok = _finite_number(v)
+        if not ok:
+            out[key] = None
+    return out
+
+
+def _finite_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def read_telemetry_log(path: Path) -> list[dict[str, Any]]:
-    """The step records of a ``telemetry.jsonl``: its complete lines (a torn or unreadable line is skipped, as the
-    firmware does) but the session records (:mod:`rehab_link.records`: what a session was, not an RL step)."""
+    """The step records of a ``telemetry.jsonl`` (:func:`clean_record`): its complete lines (a torn or unreadable
+    line is skipped, as the firmware does) but the session records (:mod:`rehab_link.records`: what a session
+    was, not an RL step)."""
     out = []
     for line in path.read_bytes().splitlines():
         try:
             rec = json.loads(line)
-        except ValueError:
+        except (ValueError, RecursionError):
             continue
         if isinstance(rec, dict) and "seq" in rec and not is_session_record(rec):
-            out.append(rec)
+            out.append(clean_record(rec))
     return out
 
 
@@ -156,23 +182,43 @@ def _load_state(path: Path) -> Source:
 
 
 def _load_sweep(path: Path) -> Source:
-    with (path / SWEEP_FILE).open(newline="", encoding="utf-8") as fh:
-        rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    rerun = "the file is damaged; rerun 'neurehab optimize'"
+    rows = _read_table(path / SWEEP_FILE, rerun, text=SWEEP_TEXT_COLUMNS)
     data: dict[str, Any] = {"rows": rows, "pngs": sorted(path.glob("*.png"))}
     for name, file in (("choice", CHOICE_FILE), ("behaviour", BEHAVIOUR_FILE)):
         p = path / file
         if p.is_file():
             try:
                 data[name] = json.loads(p.read_text(encoding="utf-8"))
-            except ValueError as exc:
+            except (ValueError, RecursionError) as exc:
                 raise SourceError(f"{str(p)!r} is not valid JSON ({exc}); rerun 'neurehab optimize'") from None
+    fault = schema_fault(data["choice"], CHOICE_SCHEMA) if "choice" in data else None
+    if fault is not None:
+        raise SourceError(f"{str(path / CHOICE_FILE)!r}: {fault.replace('the summary', 'the document')}; {rerun}")
     label = f"sweep {path.parent.name}/{path.name}" if path.name == SPTTQ_DIR else f"sweep {path.name}"
     return Source(SourceKind.SWEEP, path, label, data)
+
+
+def _read_table(path: Path, fix: str, text: tuple[str, ...] = (), required: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """A CSV table's rows, numbers parsed (:func:`_num`), every cell checked here once (:func:`csv_row_fault`):
+    :class:`SourceError` naming the file, the row and the column otherwise (``fix``: what to do)."""
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise SourceError(f"{str(path)!r} is not a CSV table ({exc}); {fix}") from None
+    for i, row in enumerate(rows):
+        fault = csv_row_fault(row, f"row {i + 1}", text, required)
+        if fault is not None:
+            raise SourceError(f"{str(path)!r}: {fault}; {fix}")
+    return rows
 
 
 def _num(v: str | None) -> Any:
     if v is None or v == "":
         return None
+    if not isinstance(v, str):  # the list of cells beyond the header (csv.DictReader's restkey)
+        return v
     try:
         x = float(v)
     except ValueError:
@@ -181,8 +227,7 @@ def _num(v: str | None) -> Any:
 
 
 def _load_run(path: Path, meta: dict[str, Any]) -> Source:
-    with (path / METRICS_FILE).open(newline="", encoding="utf-8") as fh:
-        rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    rows = _read_table(path / METRICS_FILE, "the file is damaged; restore it or train again", required=METRICS_COLUMNS)
     return Source(SourceKind.TRAINING_RUN, path, f"run {path.name}", {"meta": meta, "metrics": rows})
 
 
@@ -244,13 +289,13 @@ def _store_images(store: Any, devices: list[Any], label: str, jobs: list[Any], f
 
 def _decode_row(row: dict[str, Any]) -> dict[str, Any]:
     out = dict(row)
-    for k in ("obs", "action", "command"):
+    for k in LIST_FIELDS:
         if isinstance(out.get(k), str):
             try:
                 out[k] = json.loads(out[k])
-            except ValueError:
+            except (ValueError, RecursionError):
                 out[k] = None
-    return out
+    return clean_record(out)
 
 
 def _detect(path: Path) -> list[Source]:
@@ -260,11 +305,17 @@ def _detect(path: Path) -> list[Source]:
         if head == SQLITE_MAGIC:
             return [_load_store(path)]
         if path.suffix == ".json":
-            try:
-                doc = json.loads(path.read_text(encoding="utf-8"))
-            except (ValueError, UnicodeDecodeError):
+            try:  # bounded, as every file a user names: a summary is kilobytes
+                doc = json.loads(read_user_file(path, "--from", MAX_BLOB_BYTES).decode("utf-8"))
+            except UserFileError as exc:
+                raise SourceError(str(exc)) from None
+            except (ValueError, UnicodeDecodeError, RecursionError):
                 return []
             if _is_summary(doc):
+                fault = schema_fault(doc)  # every field the sections read, checked here once
+                if fault is not None:
+                    raise SourceError(f"summary {str(path)!r}: {fault}; the file is damaged or not from "
+                                      "'neurehab wheelchair --summary' (write it again)")
                 return [Source(SourceKind.WHEELCHAIR_SUMMARY, path, summary_label(doc, path), {"summary": doc})]
         return []
     if not path.is_dir():
