@@ -564,6 +564,40 @@ def test_a_state_dir_with_hostile_records_is_reported(tmp_path) -> None:
     assert result.html.is_file()
 
 
+SHA = "ab" * 32
+VERDICT = {"images": [SHA], "budget": {"file": "budget.yaml", "passed": False, "over": [
+    {"source": "session x", "metric": "latency_us", "statistic": "mean", "measured": 61.0, "budget": 60.0, "unit": "µs"}]}}
+
+
+@FAST
+@given(data=st.data(), passed=st.booleans())
+def test_a_mutated_report_verdict_lets_an_image_through_only_when_it_says_passed_for_that_image(tmp_path, data, passed) -> None:
+    # was: budget.passed "false" (a string, truthy) let the image through 'dock flash --report', and images given
+    # as one string matched any image whose SHA-256 is a substring of it; a malformed budget.over was a KeyError
+    from dock.report.gate import GateError, refusal
+
+    label, doc = data.draw(mutated({**VERDICT, "budget": {**VERDICT["budget"], "passed": passed}}), label="mutation")
+    (tmp_path / "report.json").write_text(json.dumps(doc))
+    try:
+        why = refusal(tmp_path, SHA)
+    except GateError as exc:
+        _one_line(exc)
+        return
+    if why is None:  # queued: the verdict said passed, for this very image (or for no image in particular)
+        assert doc["budget"]["passed"] is True, label
+        assert not doc.get("images") or SHA in doc["images"], label
+    else:
+        assert "\n" not in why
+
+
+def test_a_report_verdict_that_is_a_fifo_does_not_block_the_flash(tmp_path) -> None:
+    from dock.report.gate import GateError, refusal
+
+    os.mkfifo(tmp_path / "report.json")
+    with pytest.raises(GateError, match="not a regular file"):
+        refusal(tmp_path, SHA)
+
+
 # ------------------------------------------------------------------------------------------ the commands
 def _cli(args: list[str], cwd: Path, timeout: float = 120) -> tuple[int, str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
