@@ -389,8 +389,13 @@ def build_image(
     flags = 0
     if isinstance(net, QuantisedNetwork):
         flags |= FLAG_INT8 | (FLAG_PER_CHANNEL if net.per_channel else 0)
-    return pack_image(describe(net), _arrays_of(net), signing_key, flags=flags, version=version,
+    data = pack_image(describe(net), _arrays_of(net), signing_key, flags=flags, version=version,
                       format_version=format_for(net))
+    try:  # what the builder signs, a device loads: read it back with the device's own checks (one set of limits)
+        load_image(data, [signing_key.public_key])
+    except ImageError as exc:
+        raise SpecError(f"the network does not fit the image format, so no device would load it: {exc}") from None
+    return data
 
 
 def format_for(net: SpikingActorSpec | QuantisedNetwork) -> int:
@@ -479,7 +484,8 @@ def _json_constant(name: str) -> Any:
 def _req_int(d: dict[str, Any], key: str, lo: int, hi: int, where: str = "") -> int:
     v = d.get(key)
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        raise MalformedPayload(f"{where}{key} must be an integer in [{lo}, {hi}], got {v!r}")
+        shown = repr(v) if len(repr(v)) <= 60 else repr(v)[:59] + "…"  # a hostile value stays one readable line
+        raise MalformedPayload(f"{where}{key} must be an integer in [{lo}, {hi}], got {shown}")
     return v
 
 

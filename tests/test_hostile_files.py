@@ -399,6 +399,71 @@ def test_calibration_observations_are_refused_unless_finite_real_rows_of_the_obs
     assert arr.dtype.kind in "iuf" and np.all(np.isfinite(obs))
 
 
+# ------------------------------------------------------------------------------------------------ NIR graphs
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data())
+def test_a_graph_with_hostile_values_is_refused_or_becomes_an_image_a_device_loads(tmp_path, data) -> None:
+    # was: neurehab.T = 1e308 built and signed an image every device refuses ("T must be an integer in
+    # [1, 65536]"), and action_scale 0 (a constant actor) or -24 (assistance turned into resistance) was accepted
+    nir = pytest.importorskip("nir")
+    from neuromorphic_coproc.errors import CoprocError
+    from neuromorphic_coproc.image import load_image
+    from neuromorphic_coproc.keys import SigningKey
+    from neuromorphic_coproc.nir_cli import import_nir
+    from neuromorphic_coproc.quant import Quantisation
+
+    graph = nir.read(str(RUN / "actor.nir"))
+    if data.draw(st.booleans(), label="metadata"):
+        key = data.draw(st.sampled_from([k for k in sorted(graph.metadata) if not k.startswith("neurehab.meta.")]),
+                        label="key")
+        graph.metadata[key] = data.draw(st.sampled_from([math.nan, -1, 0, 1e308, 10**12, "x", "", -24.0,
+                                                         np.array([0.0], np.float32), np.array([-24.0], np.float32)]))
+        label = f"{key} = {graph.metadata[key]!r}"
+    else:
+        name = data.draw(st.sampled_from([n for n, v in graph.nodes.items() if hasattr(v, "weight") or hasattr(v, "tau")]))
+        node = graph.nodes[name]
+        field = data.draw(st.sampled_from([f for f in ("weight", "bias", "tau", "r", "v_threshold") if hasattr(node, f)]))
+        arr = np.array(getattr(node, field), np.float32)
+        arr.reshape(-1)[data.draw(st.integers(0, arr.size - 1))] = data.draw(st.sampled_from([math.nan, -1.0, 0.0, 1e30]))
+        setattr(node, field, arr)
+        label = f"{name}.{field}"
+    path = tmp_path / "g.nir"
+    nir.write(str(path), graph)
+    key_path = tmp_path / "dock.key"
+    if not key_path.exists():
+        from neuromorphic_coproc.keys import generate_keypair, save_keypair
+
+        save_keypair(key_path, generate_keypair()[0])
+    try:
+        summary = import_nir(path, tmp_path / "g.img", key_path, Quantisation.INT8, input_range=3.0)
+    except CoprocError as exc:
+        _one_line(exc)
+        return
+    image = load_image((tmp_path / "g.img").read_bytes(), [SigningKey.from_file(key_path).public_key])
+    assert np.all(image.network.action_scale > 0), label
+    assert summary["T"] == image.network.T
+
+
+@pytest.mark.parametrize("key, value, says", [("neurehab.T", 1e308, "no device would load it"),
+                                               ("neurehab.action_scale", np.array([0.0], np.float32), "action_scale must be positive"),
+                                               ("neurehab.action_scale", np.array([-24.0], np.float32), "action_scale must be positive")])
+def test_import_nir_refuses_a_graph_whose_image_no_device_would_run(tmp_path, key, value, says) -> None:
+    nir = pytest.importorskip("nir")
+    from neuromorphic_coproc.errors import CoprocError
+    from neuromorphic_coproc.keys import generate_keypair, save_keypair
+    from neuromorphic_coproc.nir_cli import import_nir
+    from neuromorphic_coproc.quant import Quantisation
+
+    graph = nir.read(str(RUN / "actor.nir"))
+    graph.metadata[key] = value
+    nir.write(str(tmp_path / "g.nir"), graph)
+    key_path, _ = save_keypair(tmp_path / "dock.key", generate_keypair()[0])
+    with pytest.raises(CoprocError, match=says) as info:
+        import_nir(tmp_path / "g.nir", tmp_path / "g.img", key_path, Quantisation.INT8, input_range=3.0)
+    assert len(_one_line(info.value)) < 400 and not (tmp_path / "g.img").exists()
+
+
 # ------------------------------------------------------------------------------------------------ keys
 def test_a_damaged_private_key_is_refused_not_used_to_sign_with_a_key_nobody_trusts(tmp_path) -> None:
     # was: a flipped base64 character in KEY gave another valid Ed25519 key (any 32 bytes are one), and export
