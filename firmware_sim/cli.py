@@ -172,7 +172,7 @@ def main(argv: list[str]) -> int:
         if ns.wall_allowance is not None:
             cfg = replace(cfg, firmware=replace(cfg.firmware, wall_clock_allowance_us=round(ns.wall_allowance * 1e6)))
         # added to the factory key and the keys provisioned into the state directory (firmware_sim.trust)
-        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        keys = [parse_public_key(read_user_file(k, "--trusted-key", 1 << 16), f"--trusted-key {str(k)!r}") for k in ns.trusted_key]
         image = read_user_file(ns.image, "--image", MAX_BLOB_BYTES) if ns.image is not None else None
         flash: Flash = DirectoryFlash(ns.state_dir) if ns.state_dir is not None else RamFlash()
         bus = BusConfig(interface=ns.can_interface, channel=ns.can_channel,

@@ -82,8 +82,9 @@ def key_id_hex(public_key: bytes) -> str:
     return key_id(public_key)[:8].hex()
 
 
-def parse_public_key(data: bytes) -> bytes:
-    """Raw public key from PEM, 32 raw bytes, or 64 hex digits (with optional whitespace)."""
+def parse_public_key(data: bytes, what: str = "public key file") -> bytes:
+    """Raw public key from PEM, 32 raw bytes, or 64 hex digits (with optional whitespace); ``what`` names the
+    source in the :class:`KeyFormatError` (e.g. ``--trusted-key 'k.pub'``)."""
     if len(data) == PUBLIC_KEY_SIZE and not data.strip().startswith(b"-----"):
         return bytes(data)
     text = data.strip()
@@ -91,20 +92,21 @@ def parse_public_key(data: bytes) -> bytes:
         try:
             key = serialization.load_pem_public_key(text)
         except (ValueError, UnsupportedAlgorithm) as exc:
-            raise KeyFormatError(f"not a PEM public key: {exc}") from None
+            raise KeyFormatError(f"{what} is not a PEM public key: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
         if not isinstance(key, Ed25519PublicKey):
-            raise KeyFormatError(f"public key is {type(key).__name__}, not Ed25519")
+            raise KeyFormatError(f"{what} holds a {type(key).__name__}, not an Ed25519 public key")
         return raw_public_key(key)
     try:
         raw = bytes.fromhex(text.decode("ascii"))
-    except (UnicodeDecodeError, ValueError):
-        raise KeyFormatError("public key file is neither PEM, 32 raw bytes, nor 64 hex digits") from None
-    return _check_raw(raw)
+        return _check_raw(raw)
+    except (UnicodeDecodeError, ValueError, KeyFormatError):
+        raise KeyFormatError(f"{what} is neither PEM, 32 raw bytes, nor 64 hex digits (the KEY.pub of "
+                             "'neurehab keygen')") from None
 
 
 def load_public_key(path: str | Path) -> bytes:
     """Read a public-key file (``KEY.pub``) into its 32 raw bytes."""
-    return parse_public_key(read_regular_file(path, "public key", MAX_SMALL_BYTES))
+    return parse_public_key(read_regular_file(path, "public key", MAX_SMALL_BYTES), f"public key {str(path)!r}")
 
 
 def trusted_keys(paths: Sequence[str | Path], environ: Mapping[str, str] = os.environ) -> list[bytes]:

@@ -663,6 +663,26 @@ def test_a_report_verdict_that_is_a_fifo_does_not_block_the_flash(tmp_path) -> N
         refusal(tmp_path, SHA)
 
 
+@FAST
+@given(data=st.data())
+def test_a_damaged_public_key_file_is_refused_naming_it(data) -> None:
+    # was: "public key file is neither PEM, 32 raw bytes, nor 64 hex digits" with no file named, from every
+    # command that takes --trusted-key (coproc info/run, wheelchair, dock flash, dock add-device)
+    from neuromorphic_coproc.errors import KeyFormatError
+    from neuromorphic_coproc.keys import parse_public_key
+
+    raw = bytearray(PUB.read_bytes())
+    for pos in data.draw(st.lists(st.integers(0, len(raw) - 1), min_size=1, max_size=3), label="positions"):
+        raw[pos] = data.draw(st.integers(0, 255))
+    raw = raw[:data.draw(st.integers(0, len(raw)), label="cut")]
+    try:
+        key = parse_public_key(bytes(raw), "--trusted-key 'k.pub'")
+    except KeyFormatError as exc:
+        assert "--trusted-key 'k.pub'" in _one_line(exc)
+        return
+    assert isinstance(key, bytes) and len(key) == 32
+
+
 # ------------------------------------------------------------------------------------------ the commands
 def _cli(args: list[str], cwd: Path, timeout: float = 120) -> tuple[int, str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

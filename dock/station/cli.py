@@ -213,7 +213,7 @@ def add_device_main(argv: list[str]) -> int:
     target = ns.identity_out if ns.identity_out is not None else ns.state_dir / IDENTITY_BLOB
     keys_blob = ns.state_dir / TRUSTED_KEYS_BLOB if ns.state_dir is not None else None
     try:
-        keys = [parse_public_key(read_regular_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        keys = [parse_public_key(read_regular_file(k, "--trusted-key", 1 << 16), f"--trusted-key {str(k)!r}") for k in ns.trusted_key]
         if keys and keys_blob is None:
             raise UsageError("--trusted-key provisions keys into the wheelchair's --state-dir; give --state-dir")
         if target.exists() and not ns.force:
@@ -430,7 +430,7 @@ def flash_main(argv: list[str]) -> int:
     ns = ap.parse_args(argv)
     try:
         data = read_regular_file(ns.image, "image", MAX_IMAGE)
-        keys = [parse_public_key(read_regular_file(k, "--trusted-key", 1 << 16)) for k in ns.trusted_key]
+        keys = [parse_public_key(read_regular_file(k, "--trusted-key", 1 << 16), f"--trusted-key {str(k)!r}") for k in ns.trusted_key]
         with Store(ns.db, create=False) as store:
             if not store.has_device(ns.device):
                 raise StoreError(f"unknown device {ns.device!r}; add it with 'neurehab dock add-device --id {ns.device}'")
