@@ -249,6 +249,45 @@ def test_a_checkpoint_whose_metadata_is_not_json_is_refused_in_one_line(tmp_path
             load_checkpoint(tmp_path / "a.safetensors")
 
 
+@pytest.fixture(scope="module")
+def stopped_run(tmp_path_factory) -> Path:
+    """A smoke run stopped after its first checkpoint (so 'neurehab train --resume' has one to continue)."""
+    from dock.train.config import load_train_config
+    from dock.train.sac import Trainer
+
+    run = tmp_path_factory.mktemp("stopped") / "run"
+    cfg = load_train_config("smoke", total_steps=60, checkpoint_every=30, learning_starts=20, batch_size=8)
+    Trainer.create(run, "kenv", __import__("dock.train.config", fromlist=["Algo"]).Algo.HSAC, cfg, 1, "cpu").train(progress=False)
+    return run
+
+
+@settings(max_examples=20, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data())
+def test_a_checkpoint_with_damaged_state_is_refused_by_resume_in_one_line(tmp_path, data, stopped_run) -> None:
+    # was: a checkpoint whose metadata lacks 'rb_pos' (or holds a string for 'global_step', a list for 'rng')
+    # was a KeyError / TypeError traceback from 'neurehab train --resume'
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    from dock.train.checkpoint import META_KEY, CheckpointError
+    from dock.train.sac import Trainer
+
+    run = tmp_path / "run"
+    if run.exists():
+        shutil.rmtree(run)
+    shutil.copytree(stopped_run, run)
+    ckpt = run / "checkpoint.safetensors"
+    with safe_open(str(ckpt), "pt") as fh:
+        meta = json.loads(fh.metadata()[META_KEY])
+    label, meta = data.draw(mutated(meta), label="mutation")
+    save_file(load_file(str(ckpt)), str(ckpt), metadata={META_KEY: json.dumps(meta)})
+    try:
+        Trainer.resume(run, total_steps=90)
+    except CheckpointError as exc:
+        assert str(ckpt) in _one_line(exc), label
+
+
 CHOICE = {"neuron": "sleaky", "tau": 6, "rule": "smallest", "delta": 0.98,
           "early_exit": {"eps": 0.05, "m": 2, "neuron": "sleaky", "tau": 16, "fewer_time_steps_than_tau": True}}
 

@@ -39,8 +39,8 @@ import yaml
 from torch import nn
 
 from dock.progress import progress_bar
-from dock.train.checkpoint import (CRITIC_MODULES, CRITIC_SCALARS, flatten_optimizer, load_checkpoint, load_module,
-                                   module_tensors, save_checkpoint, unflatten_optimizer)
+from dock.train.checkpoint import (CRITIC_MODULES, CRITIC_SCALARS, CheckpointError, flatten_optimizer, load_checkpoint,
+                                   load_module, module_tensors, save_checkpoint, unflatten_optimizer)
 from dock.train.config import DEVICES, Algo, TrainConfig, load_train_config
 from dock.train.mixed_precision import native_bf16_matmul, recast_after_step
 from dock.train.networks import TwinQ, TwinSpikingQ
@@ -508,7 +508,20 @@ class Trainer:
         save_checkpoint(self.run_dir / CHECKPOINT_FILE, tensors, meta)
 
     def load_state(self, path: Path) -> None:
+        """The trainer as the checkpoint at ``path`` left it; :class:`CheckpointError` (one line) for a checkpoint
+        whose state does not fit this run (a damaged or hand-edited file: its metadata is a deep structure of
+        optimiser, buffer and RNG states, so a missing or mistyped entry surfaces here, not in a traceback)."""
         tensors, meta = load_checkpoint(path)
+        try:
+            self._load_state(tensors, meta)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as exc:
+            if isinstance(exc, CheckpointError):
+                raise
+            what = str(exc).splitlines()[0][:120] if str(exc) else ""
+            raise CheckpointError(f"checkpoint {str(path)!r} cannot be resumed ({type(exc).__name__}: {what}); it is "
+                                  "damaged: restore it, or train again") from None
+
+    def _load_state(self, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
         load_module("actor", self.actor, tensors)
         load_module("qf", self.qf, tensors)
         load_module("qf_target", self.qf_target, tensors)
