@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from envs.config import ConfigError, load_config, param
+from envs.config import ConfigError, load_config, param, read_yaml
 from envs.physics import hill_factor
 
 PATIENT_DIR = Path(__file__).with_name("patients")
@@ -90,9 +90,31 @@ def shipped_profiles() -> list[str]:
     return sorted(p.stem for p in PATIENT_DIR.glob("*.yaml"))
 
 
+#: The fields only one kind's torque reads (the module docstring's formulas).
+KIND_FIELDS: dict[PatientKind, tuple[str, ...]] = {
+    PatientKind.SINUSOIDAL: ("amplitude_nm", "frequency_hz", "phase_rad"),
+    PatientKind.FATIGUE: ("fatigue_time_s", "fatigue_floor"),
+    PatientKind.RESISTANCE: ("resistance_nm", "resistance_start_rad", "resistance_end_rad"),
+}
+
+
+def _check_kind_given(doc: object, where: str) -> None:
+    """A profile that sets a field only one kind reads must say ``kind``: without it the profile is the default
+    ``constant`` one and the field would be ignored, silently (a "sinusoidal" patient that never oscillates)."""
+    if not isinstance(doc, dict) or "kind" in doc:
+        return
+    for kind, names in KIND_FIELDS.items():
+        used = [n for n in names if n in doc]
+        if used:
+            raise ConfigError(f"{where} sets {', '.join(used)} but no 'kind'; without one the profile is "
+                              f"{PatientKind.CONSTANT.value!r}, which ignores them: add 'kind: {kind.value}'")
+
+
 def load_patient(source: PatientProfile | str | Path | dict | None = None) -> PatientProfile:
-    """A patient profile from an instance, a mapping, a shipped name, a YAML path, or ``None`` (constant)."""
+    """A patient profile from an instance, a mapping, a shipped name, a YAML path, or ``None`` (constant). A
+    mapping or file that sets a field only one kind reads must name its ``kind`` (:func:`_check_kind_given`)."""
     if source is None or isinstance(source, (PatientProfile, dict)):
+        _check_kind_given(source, "patient profile")
         return load_config(PatientProfile, source)
     path = Path(source)
     if not path.suffix:
@@ -102,4 +124,6 @@ def load_patient(source: PatientProfile | str | Path | dict | None = None) -> Pa
                 f"unknown patient profile {str(source)!r}; shipped profiles: {', '.join(shipped_profiles())} "
                 "(or give the path of a YAML file)"
             )
-    return load_config(PatientProfile, path)
+    cfg = load_config(PatientProfile, path)  # first: a file that is no YAML mapping is refused as such
+    _check_kind_given(read_yaml(path), f"patient file {str(path)!r}")
+    return cfg

@@ -391,6 +391,19 @@ def _loader(kind: str):
             "budget": (load_budget, BudgetError)}[kind]
 
 
+@pytest.mark.parametrize("doc, kind", [({"effort_nm": 3, "amplitude_nm": 3, "frequency_hz": 0.25}, "sinusoidal"),
+                                       ({"fatigue_time_s": 20}, "fatigue"), ({"resistance_nm": 5}, "resistance")])
+def test_a_patient_file_that_sets_another_kinds_fields_without_a_kind_is_refused(tmp_path, doc, kind) -> None:
+    # was: loaded as the default 'constant' profile, the sinusoid (fatigue, resisted arc) silently ignored
+    from envs.config import ConfigError
+    from envs.population import load_patients
+
+    with pytest.raises(ConfigError, match=f"add 'kind: {kind}'") as info:
+        load_patients(_write(tmp_path / "p.yaml", doc))
+    assert "p.yaml" in _one_line(info.value)
+    assert load_patients(_write(tmp_path / "q.yaml", {**doc, "kind": kind})).kind.value == kind
+
+
 BUDGET = {"version": 1, "profile": "loihi", "spikes_per_rl_step": 3000, "latency_us": {"mean": 60, "max": 120},
           "energy_uj": 2.5, "deadline_misses": 0, "bus_load": {"max": 0.6}}
 
