@@ -370,6 +370,28 @@ def test_a_mutated_spec_is_refused_or_every_run_it_names_can_start(tmp_path, dat
             assert isinstance(doc[section], dict), f"{label}: {section} = {doc[section]!r} was taken as its defaults"
 
 
+@pytest.mark.parametrize("content", ["{cut", "[1, 2]", "null", "\"done\""])
+def test_a_damaged_job_record_runs_the_job_again_instead_of_failing_the_sweep(tmp_path, monkeypatch, content) -> None:
+    # was: json.loads of a cut sweep-job.json raised out of run_train_job (the one function that must not raise)
+    import dock.cluster.jobs as jobs
+    from dock.cluster.spec import load_sweep_spec
+    from dock.train.layout import JOB_FILE
+
+    monkeypatch.chdir(tmp_path)
+    job = load_sweep_spec(ROOT / "dock" / "configs" / "sweeps" / "smoke.yaml").jobs[0]
+    job.run_dir.mkdir(parents=True)
+    (job.run_dir / JOB_FILE).write_text(content)
+    ran = []
+
+    def train_step(j) -> None:  # the job runs again (no training here: the first step stops it)
+        ran.append(j)
+        raise jobs.JobError(jobs.Stage.TRAIN, "stop here")
+
+    monkeypatch.setattr(jobs, "train_step", train_step)
+    record = jobs.run_train_job(job)
+    assert ran and record["status"] == "failed" and record["error"] == "stop here"
+
+
 @pytest.mark.parametrize("value", [False, 0, [], "off"])
 def test_a_sweep_step_that_is_not_a_mapping_is_refused_not_read_as_its_defaults(tmp_path, value) -> None:
     from dock.cluster.spec import SpecError, load_sweep_spec

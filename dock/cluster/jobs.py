@@ -173,8 +173,11 @@ def run_train_job(job: TrainJob) -> dict[str, Any]:
                               "overrides": job.overrides, "run_dir": str(run_dir), "log": str(log)}
     done_file = run_dir / JOB_FILE
     if done_file.is_file():
-        previous = json.loads(done_file.read_text(encoding="utf-8"))
-        if previous.get("identity") == identity(job):
+        try:
+            previous = json.loads(done_file.read_text(encoding="utf-8"))
+        except (ValueError, RecursionError):  # damaged (a cut write): the job is not known done, so it runs again
+            previous = None
+        if isinstance(previous, dict) and previous.get("identity") == identity(job):
             return {**previous, "status": JobStatus.SKIPPED.value}
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
