@@ -409,8 +409,19 @@ def _loader(kind: str):
     from envs.population import load_patients
     from firmware_sim.config import load_exercise
 
+    import envs
+    from envs.config import load_config
+
     return {"patient": (load_patients, ConfigError), "exercise": (load_exercise, ConfigError),
-            "budget": (load_budget, BudgetError)}[kind]
+            "budget": (load_budget, BudgetError), "kenv": (lambda p: load_config(envs.KinematicConfig, p), ConfigError),
+            "denv": (lambda p: load_config(envs.DynamicConfig, p), ConfigError)}[kind]
+
+
+def _env_config(kind: str) -> dict:
+    import envs
+    from envs.config import to_dict
+
+    return to_dict(envs.KinematicConfig() if kind == "kenv" else envs.DynamicConfig())
 
 
 @pytest.mark.parametrize("doc, kind", [({"effort_nm": 3, "amplitude_nm": 3, "frequency_hz": 0.25}, "sinusoidal"),
@@ -434,11 +445,12 @@ BUDGET = {"version": 1, "profile": "loihi", "spikes_per_rl_step": 3000, "latency
 @given(data=st.data(), source=st.sampled_from([
     ("patient", "envs/patients/sinusoidal.yaml"), ("patient", "envs/patients/fatigue.yaml"),
     ("patient", "envs/patients/resistance.yaml"), ("patient", "envs/populations/clinic.yaml"),
-    ("exercise", "firmware_sim/configs/shoulder-flexion.yaml"), ("budget", None)]))
-def test_mutated_patient_exercise_and_budget_files_load_finite_or_are_refused_in_one_line(tmp_path, data, source) -> None:
+    ("exercise", "firmware_sim/configs/shoulder-flexion.yaml"), ("budget", None), ("kenv", None), ("denv", None)]))
+def test_mutated_patient_exercise_env_and_budget_files_load_finite_or_are_refused_in_one_line(tmp_path, data, source) -> None:
     kind, rel = source
     load, error = _loader(kind)
-    label, doc = data.draw(mutated(BUDGET if rel is None else _yaml(ROOT / rel)), label="mutation")
+    base = BUDGET if kind == "budget" else _env_config(kind) if rel is None else _yaml(ROOT / rel)
+    label, doc = data.draw(mutated(base), label="mutation")
     path = _write(tmp_path / f"{kind}.yaml", doc)
     try:
         value = load(path)
