@@ -7,7 +7,8 @@ Payload layout::
 The JSON object has exactly the keys the type's schema declares (:data:`SCHEMAS`), each of the declared
 kind; unknown or missing keys are refused. Only IMAGE_CHUNK carries a body (the image bytes, raw); every
 other type's body must be empty. Sizes: hex digests are 64 lowercase hex digits (32 bytes), nonces too;
-device ids are 1–64 characters of ``[A-Za-z0-9_.-]``; texts at most :data:`MAX_TEXT` characters.
+device ids are 1–64 characters of ``[A-Za-z0-9_.-]``; texts at most :data:`MAX_TEXT` characters, with neither
+NUL nor an unpaired surrogate (:func:`is_text`: JSON can escape both, no store or log can hold them).
 
 A telemetry record is a JSON object with ``seq`` (int in [1, INT_MAX], the wheelchair's lifetime counter)
 and ``session`` (int in [0, INT_MAX], the random id of the boot that recorded it): the dock keys records by
@@ -93,10 +94,24 @@ def _where(t: MessageType, key: str) -> str:
     return f"{t.name}.{key}"
 
 
+def is_text(v: str) -> bool:
+    """Whether ``v`` is text every store and log can hold: Unicode without unpaired surrogates (which a JSON
+    ``\\ud800`` escape can name) and without NUL (which PostgreSQL's text refuses)."""
+    if "\x00" in v:
+        return False
+    try:
+        v.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
 def text(max_len: int = MAX_TEXT) -> Check:
     def check(where: str, v: Any) -> Any:
         if not isinstance(v, str) or len(v) > max_len:
             raise MessageError(f"{where} must be a string of at most {max_len} characters, got {_show(v)}")
+        if not is_text(v):
+            raise MessageError(f"{where} {_show(v)} holds a NUL or an unpaired surrogate: send UTF-8 text")
         return v
     return check
 
