@@ -18,7 +18,8 @@ Flash layout and the order of writes (a power cut between any two leaves a state
   an append can leave a torn last line (a prefix of the batch); the boot (:class:`Telemetry`'s constructor)
   cuts the log back to its last complete line, so the next flush starts on a fresh line, and counts what it
   cut (:attr:`Telemetry.torn`, :attr:`Telemetry.torn_bytes`; the session summary reports it). A complete line
-  that does not decode is skipped when reading (:attr:`Telemetry.skipped`).
+  that does not decode (garbled, not UTF-8, nested deeper than the parser's stack) is skipped when reading
+  (:attr:`Telemetry.skipped`): it never stops the boot or an upload.
 * ``telemetry.ack`` — ``{"seq": S, "offset": B, "gen": G}``, written atomically: every record with
   ``seq ≤ S`` is acknowledged, and none of the log's first ``B`` bytes is unacknowledged. ``seq`` is the
   guarantee (readers drop records ``≤ S``), ``offset`` only saves reading the acknowledged prefix, and ``gen``
@@ -131,7 +132,7 @@ def _seq_of(line: bytes) -> int | None:
     """The ``seq`` of one log line, or None if it is not a record."""
     try:
         rec = json.loads(line)
-    except ValueError:  # torn, garbled, or not UTF-8
+    except (ValueError, RecursionError):  # torn, garbled, not UTF-8, or nested past the parser's stack
         return None
     seq = rec.get("seq") if isinstance(rec, dict) else None
     return seq if type(seq) is int else None
@@ -255,7 +256,7 @@ class Telemetry:
             pos += len(line) + 1
             try:
                 rec = json.loads(line)
-            except ValueError:
+            except (ValueError, RecursionError):  # as _seq_of: a line no record can be read from
                 self.skipped += 1
                 continue
             if not (isinstance(rec, dict) and type(rec.get("seq")) is int):
