@@ -5,10 +5,14 @@ its identity (``link-identity.json`` in its flash, provisioned by ``neurehab doc
 and checks the dock's proof in turn (:mod:`rehab_link.auth`), then
 
 1. reports its slots (STATUS: SHA-256 of the active and candidate images, pending test, partial upload);
-2. uploads the records :meth:`~firmware_sim.tasks.telemetry.Telemetry.unsent` returns, in batches of at most
+2. uploads the records :meth:`~firmware_sim.tasks.telemetry.Telemetry.unsent` returns, in seq order
+   (:func:`upload_order`: a damaged log's repeated lines once, its reordered ones sorted), in batches of at most
    ``batch_records`` (and one frame); after each TELEMETRY_ACK it calls
-   :meth:`~firmware_sim.tasks.telemetry.Telemetry.acknowledge`, so a record is erased from flash only after
-   the dock stored it, and a batch whose acknowledgement was lost is sent again (the dock keeps one copy);
+   :meth:`~firmware_sim.tasks.telemetry.Telemetry.acknowledge` up to the seq below the first record still
+   unsent, so a record is erased from flash only after the dock stored it, and a batch whose acknowledgement
+   was lost is sent again (the dock keeps one copy). A record too large for any frame is set aside in the
+   flash (:meth:`~firmware_sim.tasks.telemetry.Telemetry.set_aside`, with its reason) and counted
+   ``telemetry_unsendable``: it never blocks the records after it;
 3. receives an offered image in chunks into the flash (``link-rx.part``, progress in ``link-rx.json``),
    resuming from the offset it has after an interruption or a restart. Once whole, the bytes must hash to
    the offered SHA-256; then :meth:`~firmware_sim.bootloader.Bootloader.write_candidate` verifies hash,
@@ -232,20 +236,40 @@ class ImageReceiver:
 
 
 # ---------------------------------------------------------------------------------------------- client
+def _json_size(rec: dict[str, Any]) -> int:
+    return len(json.dumps(rec, separators=(",", ":"))) + 1
+
+
 def batches(records: Sequence[dict[str, Any]], max_records: int) -> list[list[dict[str, Any]]]:
-    """Split records (oldest first) into batches of at most ``max_records`` and :data:`BATCH_BYTES` of JSON."""
+    """Split records (in seq order) into batches of at most ``max_records`` and :data:`BATCH_BYTES` of JSON, each
+    with strictly increasing seqs (a second record with a seq already in the batch starts the next one)."""
     out: list[list[dict[str, Any]]] = []
     current: list[dict[str, Any]] = []
     size = 0
     for rec in records:
-        n = len(json.dumps(rec, separators=(",", ":"))) + 1
-        if current and (len(current) >= max_records or size + n > BATCH_BYTES):
+        n = _json_size(rec)
+        if current and (len(current) >= max_records or size + n > BATCH_BYTES or rec["seq"] <= current[-1]["seq"]):
             out.append(current)
             current, size = [], 0
         current.append(rec)
         size += n
     if current:
         out.append(current)
+    return out
+
+
+def upload_order(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The records to upload in seq order, each exact copy once. The log holds them in seq order as the firmware
+    writes it; a damaged one (an append retried, lines out of order, a key reused with other content) may not, and
+    the dock takes a batch only with strictly increasing seqs. Records with the same seq and other content all
+    travel (:func:`batches` puts them in successive batches): the dock keeps the later ones aside with a reason."""
+    seen: set[tuple[int, str]] = set()
+    out = []
+    for rec in sorted(records, key=lambda r: r["seq"]):  # stable: copies of one seq keep the log's order
+        key = (rec["seq"], json.dumps(rec, sort_keys=True, separators=(",", ":")))
+        if key not in seen:
+            seen.add(key)
+            out.append(rec)
     return out
 
 
@@ -324,7 +348,21 @@ class DockClient:
                 records.append(record_key("record", r))
             except MessageError:  # no usable (session, seq) key (a damaged log): kept in flash, never blocks the rest
                 report.telemetry_unsendable += 1
-        for i, batch in enumerate(batches(records, self.batch_records)):
+        records = upload_order(records)
+        sendable = []
+        for r in records:
+            n = _json_size(r)
+            if n > BATCH_BYTES:  # no frame carries it: kept in flash beside the log, the docking goes on
+                self.telemetry.set_aside(r, f"record seq {r['seq']} (session {r['session']}) is {n} bytes of JSON, "
+                                            f"which exceeds the {BATCH_BYTES} bytes a telemetry batch may carry: "
+                                            "kept on the wheelchair, not sent")
+                report.telemetry_unsendable += 1
+            else:
+                sendable.append(r)
+        todo = batches(sendable, self.batch_records)
+        if not todo and len(sendable) < len(records):  # only set-aside records: the log no longer needs them
+            self.telemetry.acknowledge(records[-1]["seq"])
+        for i, batch in enumerate(todo):
             await conn.send(make(MessageType.TELEMETRY_BATCH, batch=i, records=batch))
             ack = await conn.recv(MessageType.TELEMETRY_ACK)
             last = batch[-1]["seq"]
@@ -333,7 +371,9 @@ class DockClient:
                 raise UnexpectedMessage(f"TELEMETRY_ACK for batch {ack['batch']} up to {ack['up_to_seq']} "
                                         f"({ack['stored']} stored + {ack['duplicates']} duplicates + {ack['refused']} "
                                         f"refused), expected batch {i} up to {last} ({len(batch)} records): nothing erased")
-            self.telemetry.acknowledge(last)  # only now: the dock committed these rows
+            # Only now (the dock committed these rows), and only as far as every record of a lower seq is done: a
+            # record with this seq and other content may still be waiting in the next batch; set-aside ones are.
+            self.telemetry.acknowledge(todo[i + 1][0]["seq"] - 1 if i + 1 < len(todo) else records[-1]["seq"])
             report.batches += 1
             report.telemetry_sent += len(batch)
             report.telemetry_stored += int(ack["stored"])

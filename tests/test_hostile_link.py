@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import json
 import random
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -85,9 +86,10 @@ def test_a_log_with_repeated_reordered_or_conflicting_seqs_uploads_every_record_
             keys, aside = _accounted(d)
             stored = {(r["session"], r["seq"]) for r in records}
             assert sorted(keys) == sorted(stored)  # every key once, none twice
-            conflicts = {_content(r) for r in aside}
-            originals = {_content(r) for r in records}
-            assert distinct <= originals | conflicts  # every distinct line is at the dock, stored or kept aside
+            # every distinct line is at the dock: one content per key stored, each other one kept aside
+            lines_per_key = Counter((r["session"], r["seq"]) for r in map(json.loads, distinct))
+            assert Counter((r["session"], r["seq"]) for r in aside) == lines_per_key - Counter(set(lines_per_key))
+            assert {_content(r) for r in aside} <= distinct
             assert report.telemetry_stored + report.telemetry_refused + report.telemetry_duplicates \
                 == report.telemetry_sent
             assert d.server.stats.internal_errors == 0
@@ -262,8 +264,9 @@ def test_an_authenticated_chair_sending_any_field_of_the_wrong_kind_is_refused_c
             except LinkError:
                 pass
             await conn.close()
-            if refused:  # one line naming the message and the field
-                assert any(f"{kind.name}.{name}" in e["detail"] for e in d.store.events()), d.store.events()
+            if refused:  # one line naming the message and the field (or the JSON constant no field may hold)
+                assert any(f"{kind.name}.{name}" in e["detail"] or f"{kind.name}: JSON constant" in e["detail"]
+                           for e in d.store.events()), d.store.events()
             write_sessions(flash, random.Random(8), 1, (3, 3))
             assert (await d.dock(flash)).telemetry_stored == 3
             assert d.server.stats.internal_errors == 0

@@ -60,7 +60,7 @@ from dataclasses import dataclass, make_dataclass
 from typing import Any
 
 from firmware_sim.flash import Flash
-from rehab_link.flash_layout import TELEMETRY_ACK, TELEMETRY_LOG
+from rehab_link.flash_layout import TELEMETRY_ACK, TELEMETRY_ASIDE, TELEMETRY_LOG
 from rehab_link.messages import new_session_id
 from rehab_link.records import KIND_FIELD, SESSION_KIND, STEP_FIELDS, STEP_RECORD
 from rtos import YIELD, Charge
@@ -114,7 +114,8 @@ class AckState:
 @dataclass
 class _Index:
     """Where the unacknowledged records of one version of the log end: ``seqs[i]`` ends at byte ``ends[i]``;
-    ``first``: the first not yet acknowledged; valid while the log has ``gen``, ``size`` and ``ack_seq``."""
+    ``first``: the first not yet acknowledged; valid while the log has ``gen``, ``size`` and ``ack_seq``;
+    ``ordered``: the seqs never go down (as the firmware writes them; a damaged log may hold them in any order)."""
 
     gen: int
     size: int
@@ -122,6 +123,7 @@ class _Index:
     seqs: list[int]
     ends: list[int]
     first: int = 0
+    ordered: bool = True
 
 
 def _counter(raw: bytes | None) -> int:
@@ -265,8 +267,15 @@ class Telemetry:
                 out.append(rec)
                 seqs.append(rec["seq"])
                 ends.append(pos)
-        self._index = _Index(ack.gen, size, ack.seq, seqs, ends)
+        self._index = _Index(ack.gen, size, ack.seq, seqs, ends,
+                             ordered=all(a <= b for a, b in zip(seqs, seqs[1:])))
         return out
+
+    def set_aside(self, rec: dict[str, Any], reason: str) -> None:
+        """Keep a record the link cannot send as it is (:data:`~rehab_link.flash_layout.TELEMETRY_ASIDE`, one JSON
+        line with ``reason``), before an acknowledgement past its ``seq`` erases it from the log."""
+        line = json.dumps({"reason": reason, "record": rec}, separators=(",", ":"), sort_keys=True)
+        self.flash.append(TELEMETRY_ASIDE, (line + "\n").encode("utf-8"))
 
     def acknowledge(self, up_to_seq: int) -> int:
         """The dock stored every record with ``seq ≤ up_to_seq``: erase them from flash; returns how many.
@@ -282,6 +291,8 @@ class Telemetry:
             self.unsent()
             idx = self._index
             assert idx is not None
+        if not idx.ordered:
+            return self._acknowledge_unordered(idx, ack, up_to_seq, size)
         i = bisect.bisect_right(idx.seqs, up_to_seq, lo=idx.first)
         n = i - idx.first
         if n == 0:
@@ -297,6 +308,26 @@ class Telemetry:
         else:
             self.flash.write(TELEMETRY_ACK, AckState(seq, end, ack.gen).encode())
             idx.first, idx.ack_seq = i, seq
+        return n
+
+    def _acknowledge_unordered(self, idx: _Index, ack: AckState, up_to_seq: int, size: int) -> int:
+        """:meth:`acknowledge` on a log whose seqs are out of order: ``seq`` still says what is acknowledged, and
+        ``offset`` moves only past the prefix of records that all are (the uploader sends in seq order, so
+        every record up to ``up_to_seq`` reached the dock; later lines keep the rest)."""
+        seqs, ends = idx.seqs, idx.ends
+        n = sum(1 for q in seqs[idx.first:] if idx.ack_seq < q <= up_to_seq)
+        if n == 0:
+            return 0
+        i = idx.first
+        while i < len(seqs) and seqs[i] <= up_to_seq:
+            i += 1
+        if all(q <= up_to_seq for q in seqs[i:]) and (not ends or ends[-1] == size):  # all of it: empty the log
+            self._rewrite(AckState(up_to_seq, 0, ack.gen + 1), b"")
+            self._index = _Index(ack.gen + 1, 0, up_to_seq, [], [])
+            return n
+        offset = ends[i - 1] if i > idx.first else ack.offset
+        self.flash.write(TELEMETRY_ACK, AckState(up_to_seq, offset, ack.gen).encode())
+        idx.first, idx.ack_seq = i, up_to_seq
         return n
 
     def _rewrite(self, ack: AckState, log: bytes) -> None:
