@@ -76,7 +76,9 @@ class RemoteError(LinkError):
     """The peer sent an ERROR message: ``remote_code`` is its code, the message its text."""
 
     def __init__(self, remote_code: str, message: str) -> None:
-        super().__init__(f"peer refused: {message} ({remote_code})")
+        # The peer's text is shown on one line: its control characters escaped, so it cannot forge log lines.
+        shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+        super().__init__(f"peer refused: {shown} ({remote_code})")
         self.remote_code = remote_code
         self.remote_message = message
 

@@ -298,8 +298,11 @@ def validate(type_: MessageType, fields: Mapping[str, Any], body: bytes) -> None
         raise MessageError(f"IMAGE_CHUNK body must be 1 to {MAX_CHUNK} bytes, got {len(body)}")
 
 
-def _reject_constant(name: str) -> Any:
-    raise MessageError(f"JSON constant {name} is not allowed outside telemetry values")
+def _constant_refuser(t: MessageType) -> Callable[[str], Any]:
+    def refuse(name: str) -> Any:
+        raise MessageError(f"{t.name}: JSON constant {name} is not allowed outside telemetry values; send a finite "
+                           "number")
+    return refuse
 
 
 def encode_payload(msg: Message) -> bytes:
@@ -322,7 +325,7 @@ def decode_payload(frame: Frame) -> Message:
     try:
         text_ = data[_LEN.size:_LEN.size + n].decode("utf-8")
         telemetry = frame.type is MessageType.TELEMETRY_BATCH
-        obj = json.loads(text_, parse_constant=None if telemetry else _reject_constant)
+        obj = json.loads(text_, parse_constant=None if telemetry else _constant_refuser(frame.type))
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # ValueError: bad JSON, ints over 4300 digits
         raise MessageError(f"{frame.type.name}: payload is not UTF-8 JSON ({type(exc).__name__})") from None
     if not isinstance(obj, dict):
