@@ -69,6 +69,7 @@ from rehab_link import (
 )
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 from rehab_link import session_sealers
+from rehab_link.flash_layout import TELEMETRY_ASIDE
 from rehab_link.errors import LinkClosed, LinkTimeout, MessageError, UnexpectedMessage
 from rehab_link.messages import MAX_BATCH_RECORDS
 from rehab_link.messages import record as record_key
@@ -449,7 +450,9 @@ def summary_line(report: DockReport) -> str:
     parts = [f"docked (docking {report.docking_id}, {report.attempts} connection{'s' * (report.attempts != 1)})",
              f"telemetry: {report.telemetry_sent} records sent in {report.batches} batches, "
              f"{report.telemetry_stored} new at the dock, {report.telemetry_duplicates} already there"
-             + (f", {report.telemetry_refused} kept aside by the dock with a reason" if report.telemetry_refused else "")]
+             + (f", {report.telemetry_refused} kept aside by the dock with a reason" if report.telemetry_refused else "")
+             + (f", {report.telemetry_unsendable} not sendable kept on the wheelchair (no usable key, or too large: "
+                f"{TELEMETRY_ASIDE} says why)" if report.telemetry_unsendable else "")]
     if report.image_outcome is not None:
         sha = (report.image_sha256 or "")[:12]
         parts.append(f"image {sha}… {report.image_outcome}" + (f" (version {report.image_version})" if report.image_version else "")

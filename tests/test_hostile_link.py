@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 from benchmarks.link_reliability import write_sessions
 from firmware_sim.flash import Flash, RamFlash
+from firmware_sim.link import summary_line
 from firmware_sim.tasks.telemetry import Telemetry
 from rehab_link import (
     IDENTITY_BLOB,
@@ -129,6 +130,7 @@ def test_a_record_too_large_for_any_frame_is_set_aside_and_the_rest_is_uploaded(
             (kept,) = [json.loads(x) for x in (flash.read(TELEMETRY_ASIDE) or b"").splitlines()]
             assert kept["record"] == huge and "exceeds" in kept["reason"] and str(huge["seq"]) in kept["reason"]
             assert len(d.store.telemetry_keys("chair-01")) == 11
+            assert "1 not sendable kept on the wheelchair" in summary_line(report)
 
     run(scenario())
 
