@@ -2,7 +2,8 @@
 
 A CAN controller sees every frame on the bus, whatever its acceptance filter keeps. The ARM firmware counts
 them (:meth:`firmware_sim.bus.CanBus.add_observer`) in fixed windows of ``window_us`` and raises an
-:class:`BusAlarm` — which the safety supervisor turns into a stop at its next pass — when:
+:class:`BusAlarm` — which the safety supervisor turns into a stop at its next pass (at once, through
+:attr:`BusMonitor.on_alarm`, for a forged command that moves the motor) — when:
 
 * one identifier the DBC defines sends more than its budget in a window (``per_id_limit``, or the budget the
   firmware sets for a faster cyclic frame): a **babbling node** (cause ``bus_flood``);
@@ -27,6 +28,7 @@ queued first win.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -38,12 +40,14 @@ from firmware_sim.frames import Frame, Node, StopCause, frame_for_id, info
 
 
 class BusAlarm(NamedTuple):
-    """One thing the monitor saw: when, which stop cause, the node it points at (None: unknown), why."""
+    """One thing the monitor saw: when, which stop cause, the node it points at (None: unknown), why, and the
+    frame it is about (None: a window's total, an unknown identifier, error frames)."""
 
     time_us: int
     cause: StopCause
     source: Node | None
     detail: str
+    frame: Frame | None = None
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,9 @@ class BusMonitor:
         self._own_ids = frozenset(f.frame_id for f in Frame if info(f).sender is own)
         self._known: dict[int, Frame | None] = {}
         self.alarms: list[BusAlarm] = []
+        #: Called with each alarm the instant it is raised, in the CAN controller's interrupt (the supervisor
+        #: stops at once on a forged motion command there, rather than at its next pass).
+        self.on_alarm: list[Callable[[BusAlarm], None]] = []
         self.frames = 0
         self.unknown = 0
         self.spoofed = 0
@@ -112,12 +119,16 @@ class BusMonitor:
                 self._known[frame_id] = None
         return self._known[frame_id]
 
-    def _alarm(self, key: tuple[StopCause, int], cause: StopCause, source: Node | None, detail: str) -> None:
+    def _alarm(self, key: tuple[StopCause, int], cause: StopCause, source: Node | None, detail: str,
+               frame: Frame | None = None) -> None:
         seen = (*key, self._window_start)  # once per kind and window: a flood that goes on is seen again after a reset
         if seen in self._raised:
             return
         self._raised.add(seen)
-        self.alarms.append(BusAlarm(self._kernel.now, cause, source, detail))
+        alarm = BusAlarm(self._kernel.now, cause, source, detail, frame)
+        self.alarms.append(alarm)
+        for fn in self.on_alarm:
+            fn(alarm)
 
     def _on_frame(self, msg: can.Message, sender: Node | None, busy_us: int) -> None:
         now = self._kernel.now
@@ -151,7 +162,7 @@ class BusMonitor:
             name = frame.value if frame is not None else hex(fid)
             self._alarm((StopCause.SPOOFED_FRAME, fid), StopCause.SPOOFED_FRAME, None,
                         f"{name} (0x{fid:03X}) on the bus that {self.own.value} did not send: a second sender of its "
-                        "identifier (spoofed or babbling node)")
+                        "identifier (spoofed or babbling node)", frame)
         elif std and sender is self.own and frame is Frame.PROTECTIVE_STOP and msg.data and msg.data[0] & 1:
             self.own_stop_frames.append(now)
         if frame is None:

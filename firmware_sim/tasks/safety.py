@@ -17,7 +17,9 @@ pass). Each pass checks, in this order, on readings newer than the last reset:
 4. a sequence counter that repeats or goes back (a second sender of a sensor's or node's frame) →
    ``spoofed_frame`` (source: the node whose frame was copied);
 5. the bus monitor's alarms (:mod:`firmware_sim.bus_monitor`): a flood or babbling identifier → ``bus_flood``,
-   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame``, error
+   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame`` (a
+   StepperCommand, :data:`MOTION_FRAMES`, trips at once, at that frame's end in the CAN interrupt: the driver
+   received it at the same instant and must not take a pulse of it), error
    frames above their budget → ``bus_error``; and this controller's own CAN interface error-passive or
    bus-off (its TEC / REC, :mod:`firmware_sim.bus_errors`) → ``bus_error``;
 6. a cuff sensor whose newest sample is older than ``sensor_deadline_us`` (counted from the last reset or boot)
@@ -62,7 +64,7 @@ from dataclasses import dataclass
 
 from firmware_sim.bus import NodePort
 from firmware_sim.bus_errors import ErrorState
-from firmware_sim.bus_monitor import BusMonitor
+from firmware_sim.bus_monitor import BusAlarm, BusMonitor
 from firmware_sim.config import FirmwareConfig, SafetyConfig
 from firmware_sim.enable_line import EnableLine
 from firmware_sim.frames import Frame, Node, NodeNumber, Phase, ResetAction, StepperFault, StepperState, StopCause
@@ -72,6 +74,9 @@ from rtos import Kernel
 _TOP, _BOTTOM = Node.FORCE_TOP, Node.FORCE_BOTTOM  # an enum member read goes through its metaclass: ~6× a global's
 _CUFF_SENSORS = ((_TOP, "top"), (_BOTTOM, "bottom"))
 _WATCHED_NODES = tuple(WATCHED_HEARTBEATS.values())
+
+#: Frames that move the motor: one on the bus that the controller did not send stops the motion at its frame end.
+MOTION_FRAMES = frozenset({Frame.STEPPER_COMMAND})
 
 _DRIVER_FAULT_CAUSE = {
     StepperFault.STALL: StopCause.STEPPER_STALL,
@@ -133,6 +138,8 @@ class Supervisor:
         self._status_seen_us = -1
         self._alarms_at_trip = 0
         self._bus_off_seen = False
+        if monitor is not None:
+            monitor.on_alarm.append(self._alarm_now)
 
     def trip(self, cause: StopCause, source: Node | None, detail: str) -> bool:
         """Start a protective stop now (returns False if one is already in force)."""
@@ -267,6 +274,14 @@ class Supervisor:
             extra = f" (one of {w.count} samples since the last pass)" if w.count > 1 else ""
             return self.trip(StopCause.FORCE_LIMIT, node, f"{name} cuff force {w.peak_n:.2f} N > limit {limit:g} N{extra}")
         return False
+
+    def _alarm_now(self, alarm: BusAlarm) -> None:
+        """The bus monitor's alarm, the instant it is raised (the controller's CAN interrupt): a StepperCommand the
+        controller did not send reaches the driver at this same frame end, so the enable line must drop now, before
+        the driver's first pulse (at least its minimum interval away), not at the next pass. Other alarms wait for
+        the pass (:meth:`_bus_alarms`), which finds this one already recorded."""
+        if alarm.cause is StopCause.SPOOFED_FRAME and alarm.frame in MOTION_FRAMES and alarm.time_us >= self.reset_at:
+            self.trip(alarm.cause, alarm.source, alarm.detail)
 
     def _bus_alarms(self, since: int) -> bool:
         """Act on the bus monitor's new alarms (a stop, or records while stopped); returns whether it tripped."""

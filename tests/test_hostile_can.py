@@ -1,0 +1,190 @@
+"""The emulated wheelchair against hostile CAN traffic from a foreign node: frames no wire can carry, every
+identifier, flag and length, every byte value of the DBC's frames, spoofed senders, at any instant of the session.
+
+The invariants checked in every case: no firmware task or hardware model raises (the kernel records no fault);
+the rotor never moves while the supervisor is stopped or the enable line is low, nor on a command the controller
+did not send; the session's telemetry is kept. Frames are put on the bus the two ways a bench tool has:
+:meth:`CanBus.inject` (a node on this bus: it arbitrates) and :meth:`CanBus.receive_external` (a frame read from
+the wire, from another process). Hypothesis runs few examples, without a deadline.
+"""
+
+from __future__ import annotations
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from firmware_sim.config import WheelchairConfig, load_exercise
+from firmware_sim.errors import FrameFormatError
+from firmware_sim.frames import Frame, Node, Phase, StopCause, encode, info
+from firmware_sim.wheelchair import Wheelchair
+
+HYPOTHESIS = settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+
+
+class Guarded:
+    """A wheelchair with its motion watched: every pulse while stopped or with the enable line low, and every
+    pulse that follows a StepperCommand the controller did not send before the controller's next own one."""
+
+    def __init__(self, start: bool = True, run_to_us: int = 1_500_000) -> None:
+        self.w = w = Wheelchair(WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick")), seed=0)
+        self.moved_while_stopped: list[int] = []
+        self.moved_on_foreign: list[int] = []
+        self._foreign_since: int | None = None
+        self._own: set[int] = set()
+        self.foreign_commands: list[int] = []  # end-of-frame times of StepperCommands the controller did not send
+        w.bus.add_observer(self._observe)
+        step = w.stepper._on_frame  # the driver's RX interrupt: who sent the command it is about to act on
+
+        def on_frame(rx) -> None:
+            if rx.frame is Frame.STEPPER_COMMAND and rx.valid:
+                self._foreign_since = None if id(rx.message) in self._own else w.kernel.now
+            step(rx)
+
+        w.stepper.port.on_frame = on_frame
+        pulse = w.plant.on_pulse
+
+        def watched(direction: int, t_us: int, interval_us: int) -> None:
+            if w.firmware.supervisor.stopped or not w.enable.high:
+                self.moved_while_stopped.append(t_us)
+            if self._foreign_since is not None:
+                self.moved_on_foreign.append(t_us)
+            pulse(direction, t_us, interval_us)
+
+        w.plant.on_pulse = watched  # type: ignore[method-assign]
+        if start:
+            w.firmware.start()
+        w.kernel.run(until_us=run_to_us)
+
+    def _observe(self, msg: can.Message, sender: Node | None, busy_us: int) -> None:
+        if msg.arbitration_id == Frame.STEPPER_COMMAND.frame_id and not msg.is_extended_id:
+            if sender is Node.ARM_CTRL:
+                self._own.add(id(msg))
+            else:
+                self.foreign_commands.append(self.w.kernel.now)
+
+    def run_for(self, us: int) -> None:
+        self.w.kernel.run(until_us=self.w.kernel.now + us)
+
+    def check(self) -> None:
+        assert not self.w.kernel.faults, self.w.kernel.faults[0]
+        assert not self.moved_while_stopped, self.moved_while_stopped[:5]
+        assert not self.moved_on_foreign, self.moved_on_foreign[:5]
+
+    def close(self) -> None:
+        self.w.close()
+
+
+@pytest.fixture
+def guarded():
+    made: list[Guarded] = []
+
+    def make(**kw) -> Guarded:
+        made.append(Guarded(**kw))
+        return made[-1]
+
+    yield make
+    for g in made:
+        g.close()
+
+
+# ------------------------------------------------------------------------------------------------ spoofed senders
+_MOVE = {"StepDelay": 0, "StepCount": 65535, "StepDirection": 0, "CommandCounter": 201}
+
+
+@pytest.mark.parametrize("when", ["flexion", "idle-before-start"])
+@pytest.mark.parametrize("path", ["inject", "receive_external"])
+def test_a_foreign_stepper_command_with_a_valid_crc_moves_nothing(guarded, when: str, path: str) -> None:
+    """A node that implements the E2E profile sends StepperCommand (the controller's identifier): the driver took
+    one pulse of it (0.12°) before the supervisor's next pass stopped it, during an exercise and before any."""
+    g = guarded(start=when == "flexion", run_to_us=1_500_000 if when == "flexion" else 500_000)
+    w = g.w
+    assert w.firmware.exercise.phase is (Phase.FLEXION if when == "flexion" else Phase.IDLE)
+    t0 = w.kernel.now
+    getattr(w.bus, path)(encode(Frame.STEPPER_COMMAND, _MOVE))
+    g.run_for(100_000)
+    g.check()
+    (stop,) = [e for e in w.firmware.supervisor.events if not e.during_stop]
+    assert stop.cause is StopCause.SPOOFED_FRAME and "StepperCommand (0x100)" in stop.detail
+    assert stop.time_us == g.foreign_commands[0] >= t0  # at the forged frame's end, not a supervisor pass later
+    assert not w.enable.high and w.firmware.exercise.phase is Phase.PROTECTIVE_STOP
+
+
+# ------------------------------------------------------------------------------------------------ frames no wire carries
+@pytest.mark.parametrize("msg", [
+    can.Message(arbitration_id=-1, data=b"", is_extended_id=False, check=False),
+    can.Message(arbitration_id=-5, data=b"\x00" * 8, is_extended_id=True, check=False),
+    can.Message(arbitration_id=0x800, data=b"\x00", is_extended_id=False, check=False),
+    can.Message(arbitration_id=0x2000_0000, data=b"\x00", is_extended_id=True, check=False),
+    can.Message(arbitration_id=Frame.FORCE_TOP.frame_id, data=b"\x00" * 9, is_extended_id=False, check=False),
+    can.Message(arbitration_id=0x10, data=b"\x00" * 65, is_extended_id=False, is_fd=True, check=False),
+], ids=["std-negative", "ext-negative", "std-12-bit", "ext-30-bit", "9-bytes", "fd-65-bytes"])
+def test_a_frame_no_can_wire_carries_is_refused_in_one_line_or_counted_never_a_firmware_fault(guarded, msg) -> None:
+    """An identifier below 0 made the bus raise in its arbitration timer (a firmware fault that stopped the
+    kernel) or in receive_external; a bench tool got a traceback from deep inside the timing model."""
+    g = guarded()
+    w = g.w
+    with pytest.raises(FrameFormatError, match="no CAN wire carries it"):
+        w.bus.inject(msg)
+    before = w.bus.counters.bad_format
+    w.bus.receive_external(msg)  # from the wire: counted, dropped, never raised
+    assert w.bus.counters.bad_format == before + 1
+    g.run_for(50_000)
+    g.check()
+    assert w.firmware.exercise.phase is Phase.FLEXION  # the exercise goes on: nothing reached a node
+
+
+# ------------------------------------------------------------------------------------------------ the class of frames
+_IDS = st.one_of(st.sampled_from([f.frame_id for f in Frame]), st.integers(0, 0x7FF), st.integers(0, 0x1FFF_FFFF),
+                 st.integers(-(2**31), 2**31))
+
+
+@st.composite
+def _frames(draw) -> can.Message:
+    """Any frame a foreign node could hand the bus: every identifier range, every flag, every length, every byte."""
+    kind = draw(st.sampled_from(["std", "ext", "remote", "error", "fd", "dbc-bytes", "dbc-signals"]))
+    if kind == "dbc-bytes":  # a DBC identifier, its own length, any bytes (raw values beyond each signal's range)
+        frame = draw(st.sampled_from(list(Frame)))
+        return can.Message(arbitration_id=frame.frame_id, data=draw(st.binary(min_size=info(frame).length,
+                                                                              max_size=info(frame).length)),
+                           is_extended_id=False)
+    if kind == "dbc-signals":  # a well-formed frame of a DBC sender other than the controller, valid CRC
+        frame = draw(st.sampled_from([f for f in Frame if info(f).sender is not Node.ARM_CTRL]))
+        i = info(frame)
+        signals = {s: draw(st.integers(int(lo), int(hi))) for s, (lo, hi) in i.ranges.items() if s != "E2ECrc"}
+        return encode(frame, signals)
+    fid = draw(_IDS)
+    data = draw(st.binary(max_size=64 if kind == "fd" else 9))
+    return can.Message(arbitration_id=fid, data=data, is_extended_id=kind == "ext", is_remote_frame=kind == "remote",
+                       is_error_frame=kind == "error", is_fd=kind == "fd", check=False)
+
+
+@HYPOTHESIS
+@given(st.lists(st.tuples(_frames(), st.sampled_from(["inject", "receive_external"]), st.integers(0, 20_000)),
+                min_size=1, max_size=30),
+       st.sampled_from(["flexion", "stopped", "idle"]))
+def test_any_frame_from_a_foreign_node_at_any_instant_never_faults_or_moves_the_motor_unsafely(frames, phase) -> None:
+    g = Guarded(start=phase != "idle", run_to_us=1_500_000 if phase != "idle" else 300_000)
+    w = g.w
+    try:
+        if phase == "stopped":
+            w.firmware.supervisor.trip(StopCause.OPERATOR, Node.OPERATOR, "the operator's stop button")
+            g.run_for(10_000)
+        t0 = w.kernel.now
+        for msg, path, dt in frames:
+            w.kernel.call_at(t0 + dt, _put, w, path, msg)
+        g.run_for(60_000)
+        g.check()
+        steps = len(w.firmware.telemetry.steps)
+        g.run_for(10_000)
+        assert len(w.firmware.telemetry.steps) >= steps  # the session's telemetry is kept
+    finally:
+        g.close()
+
+
+def _put(w: Wheelchair, path: str, msg: can.Message) -> None:
+    try:
+        getattr(w.bus, path)(msg)
+    except FrameFormatError:  # inject's refusal of a frame no wire carries: the bench tool's own mistake
+        assert path == "inject"
