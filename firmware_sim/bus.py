@@ -120,6 +120,7 @@ __all__ = [
     "remote_unavailable",
     "open_wire",
     "message_bits",
+    "wire_problem",
     "DEFAULT_VIRTUAL_CHANNEL",
     "DEFAULT_SOCKETCAN_CHANNEL",
 ]
@@ -153,6 +154,23 @@ class RxFrame(NamedTuple):
 _new_rx = tuple.__new__
 
 
+def wire_problem(msg: can.Message) -> str | None:
+    """Why no CAN wire can carry ``msg`` (None: one can): an identifier outside 0…0x7FF (standard) or 0…0x1FFFFFFF
+    (extended), or more data bytes than a classic (8) or FD (64) frame holds. An error frame carries neither."""
+    if msg.is_error_frame:
+        return None
+    fid = msg.arbitration_id
+    top, kind = (0x1FFF_FFFF, "extended 29-bit") if msg.is_extended_id else (0x7FF, "standard 11-bit")
+    if not isinstance(fid, int) or isinstance(fid, bool) or not 0 <= fid <= top:
+        shown = f"0x{fid:X}" if isinstance(fid, int) and fid >= 0 else repr(fid)
+        return f"CAN id {shown} is not a {kind} identifier (0..0x{top:X}): no CAN wire carries it"
+    most = 64 if msg.is_fd else 8
+    if len(msg.data) > most:
+        return (f"frame 0x{fid:X} has {len(msg.data)} data bytes, a {'CAN FD' if msg.is_fd else 'classic CAN'} "
+                f"frame holds at most {most}: no CAN wire carries it")
+    return None
+
+
 def _arbitration_key(msg: can.Message) -> int:
     """Where ``msg`` ranks in arbitration (lowest wins): its identifier, an extended one after every standard one."""
     return msg.arbitration_id + (0x2000_0000 if msg.is_extended_id else 0)
@@ -165,7 +183,7 @@ def message_bits(msg: can.Message, stuffing: Stuffing = Stuffing.EXACT) -> Frame
     but may be handed (extended ids: 54 + 8n stuffable bits; remote frames: no data field) use the worst-case
     stuffing bound on their own stuffable length, whatever ``stuffing`` says.
     """
-    if not msg.is_extended_id and not msg.is_remote_frame and not msg.is_fd and msg.arbitration_id <= 0x7FF \
+    if not msg.is_extended_id and not msg.is_remote_frame and not msg.is_fd and 0 <= msg.arbitration_id <= 0x7FF \
             and len(msg.data) <= 8:
         return frame_bits(msg.arbitration_id, msg.data, stuffing)
     n = 0 if msg.is_remote_frame else min(len(msg.data), 8)
@@ -342,9 +360,14 @@ class CanBus:
 
         An error frame (``can.Message(is_error_frame=True)``) is not queued: it destroys the next frame to
         complete on the wire (:mod:`firmware_sim.bus_errors`: the transmitter's TEC += 8, the frame is sent again).
+        A frame no CAN wire can carry (:func:`wire_problem`: an identifier out of its range, too many data bytes) is
+        refused with :class:`~firmware_sim.errors.FrameFormatError`, as a CAN controller refuses to send it.
         """
         if self._closed:
             return
+        why = wire_problem(msg)
+        if why is not None:  # a CAN controller refuses to transmit it: the tool's mistake, said at once, in one line
+            raise FrameFormatError(f"cannot inject: {why}")
         if msg.is_error_frame:
             self._error_frames_pending += 1
             return
@@ -567,8 +590,12 @@ class CanBus:
 
     def receive_external(self, msg: can.Message) -> None:
         """Take in a frame that was already on the wire (from another process): count its bus time, stamp it
-        with the kernel time, log it and deliver it now. The wire poll calls this; a test may too."""
+        with the kernel time, log it and deliver it now. The wire poll calls this; a test may too. A frame no
+        wire can carry (:func:`wire_problem`) is counted in ``bad_format`` and dropped: it never raises."""
         if self._closed:
+            return
+        if wire_problem(msg) is not None:  # garbage from a wire interface (a remote peer's JSON): counted, dropped
+            self.counters.bad_format += 1
             return
         now = self.kernel.now
         msg.timestamp = now / 1e6

@@ -10,6 +10,8 @@ the wire, from another process). Hypothesis runs few examples, without a deadlin
 
 from __future__ import annotations
 
+import os
+
 import can
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -20,7 +22,10 @@ from firmware_sim.errors import FrameFormatError
 from firmware_sim.frames import Frame, Node, Phase, StopCause, encode, info
 from firmware_sim.wheelchair import Wheelchair
 
-HYPOTHESIS = settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+#: Few examples by default (each file well under a minute on two busy cores); more to hunt:
+#: ``NEUREHAB_HYPOTHESIS_EXAMPLES=500 python -m pytest tests/...``.
+HYPOTHESIS = settings(max_examples=int(os.environ.get("NEUREHAB_HYPOTHESIS_EXAMPLES", "25")), deadline=None,
+                      suppress_health_check=list(HealthCheck))
 
 
 class Guarded:

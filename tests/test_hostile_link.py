@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import random
 from collections import Counter
 from pathlib import Path
@@ -42,7 +43,10 @@ from rehab_link.flash_layout import TELEMETRY_ASIDE, TELEMETRY_LOG
 from rehab_link.messages import SCHEMAS, Message
 from tests.test_link_session import FAST, Dock, run
 
-HYPOTHESIS = settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+#: Few examples by default (each file well under a minute on two busy cores); more to hunt:
+#: ``NEUREHAB_HYPOTHESIS_EXAMPLES=500 python -m pytest tests/...``.
+HYPOTHESIS = settings(max_examples=int(os.environ.get("NEUREHAB_HYPOTHESIS_EXAMPLES", "25")), deadline=None,
+                      suppress_health_check=list(HealthCheck))
 
 
 def _lines(flash: Flash) -> list[bytes]:
