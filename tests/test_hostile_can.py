@@ -18,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from firmware_sim.config import WheelchairConfig, load_exercise
-from firmware_sim.errors import FrameFormatError
-from firmware_sim.frames import Frame, Node, Phase, StopCause, encode, info
+from firmware_sim.errors import E2EError, FrameFormatError, SignalRangeError
+from firmware_sim.frames import Frame, Node, Phase, StopCause, decode, encode, info
 from firmware_sim.wheelchair import Wheelchair
 
 #: Few examples by default (each file well under a minute on two busy cores); more to hunt:
@@ -193,3 +193,35 @@ def _put(w: Wheelchair, path: str, msg: can.Message) -> None:
         getattr(w.bus, path)(msg)
     except FrameFormatError:  # inject's refusal of a frame no wire carries: the bench tool's own mistake
         assert path == "inject"
+
+
+_TO_CONTROLLER = [f for f in Frame if Node.ARM_CTRL in info(f).receivers]
+
+
+@HYPOTHESIS
+@given(st.sampled_from(_TO_CONTROLLER), st.data())
+def test_every_undecodable_byte_pattern_of_a_controller_frame_stops_within_a_pass_naming_the_frame(frame, data) -> None:
+    """Any payload of the frame's own length whose raw values fall outside a signal's DBC range, or whose E2E CRC
+    fails: the controller stops within one supervisor pass, with one line naming the frame; the rotor stands."""
+    payload = data.draw(st.binary(min_size=info(frame).length, max_size=info(frame).length))
+    msg = can.Message(arbitration_id=frame.frame_id, data=payload, is_extended_id=False)
+    try:
+        decode(msg)
+    except (SignalRangeError, E2EError) as exc:
+        why = exc
+    else:
+        return  # a decodable payload: judged by its values (the other tests), not here
+    g = Guarded()
+    w = g.w
+    try:
+        onset = w.kernel.now
+        w.bus.receive_external(msg)
+        g.run_for(20_000)
+        g.check()
+        first = next(e for e in w.firmware.supervisor.events if e.time_us >= onset and not e.during_stop)
+        assert first.cause is (StopCause.E2E_ERROR if isinstance(why, E2EError) else StopCause.SIGNAL_INVALID)
+        assert frame.value in first.detail and "\n" not in first.detail
+        assert first.time_us - onset <= w.cfg.firmware.safety_period_us + 100
+        assert not w.enable.high and all(t <= first.time_us for t in w.stepper.pulse_times)
+    finally:
+        g.close()
