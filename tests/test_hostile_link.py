@@ -291,3 +291,95 @@ def _refused(kind: MessageType, fields: dict[str, Any]) -> bool:
         return True
     return False
 
+
+
+# ------------------------------------------------------------------------------------------------ the chair's side
+class _FakeDock:
+    """A dock that holds the chair's secret (so it passes the handshake) and answers the first telemetry batches
+    with the acknowledgements ``answer`` makes of each batch: out of order, for other records, miscounted."""
+
+    def __init__(self, identity: Identity, answer) -> None:
+        self.identity, self.answer = identity, answer
+        self.batches: list[list[dict[str, Any]]] = []
+        self._server: asyncio.base_events.Server | None = None
+
+    async def start(self) -> int:
+        self._server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
+        return int(self._server.sockets[0].getsockname()[1])
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        conn, ident = Connection(reader, writer, FAST), self.identity
+        try:
+            hello = await conn.recv(MessageType.HELLO)
+            client_nonce, server_nonce = bytes.fromhex(hello["client_nonce"]), new_nonce()
+            await conn.send(make(MessageType.CHALLENGE, server_nonce=server_nonce.hex()))
+            await conn.recv(MessageType.RESPONSE)
+            await conn.send(make(MessageType.WELCOME, mac=mac(ident.secret, Role.DOCK, ident.device_id, client_nonce,
+                                                              server_nonce), docking_id=1))
+            conn.secure(*session_sealers(ident.secret, ident.device_id, client_nonce, server_nonce, Role.DOCK,
+                                         ChaCha20Poly1305))
+            await conn.recv(MessageType.STATUS)
+            while True:
+                msg = await conn.recv(MessageType.TELEMETRY_BATCH, MessageType.TELEMETRY_DONE)
+                if msg.type is MessageType.TELEMETRY_DONE:
+                    await conn.send(make(MessageType.BYE, reason="done"))
+                    break
+                self.batches.append(list(msg["records"]))
+                await conn.send(_unchecked(MessageType.TELEMETRY_ACK, **self.answer(len(self.batches) - 1, msg)))
+            await conn.recv(MessageType.BYE, idle_s=1.0)
+        except LinkError:
+            pass
+        finally:
+            await conn.close()
+
+
+def _honest(i: int, msg: Message) -> dict[str, Any]:
+    recs = msg["records"]
+    return {"batch": msg["batch"], "up_to_seq": recs[-1]["seq"], "stored": len(recs), "duplicates": 0, "refused": 0}
+
+
+@HYPOTHESIS
+@given(st.integers(0, 3), st.sampled_from(["batch", "up_to_seq", "stored", "duplicates", "refused"]), HOSTILE)
+def test_a_wrong_acknowledgement_erases_nothing_it_does_not_cover(bad_batch: int, field: str, value: Any) -> None:
+    """An acknowledgement for another batch, beyond the records sent, miscounted, of the wrong type, replayed or
+    out of order: the chair ends the docking with one line, erases only what earlier honest acks covered, and its
+    actor (the slots) is untouched."""
+    flash = RamFlash()
+    ident = Identity("chair-01", b"s" * 32)
+    flash.write(IDENTITY_BLOB, ident.to_json())
+    records = write_sessions(flash, random.Random(9), 1, (20, 20))
+
+    def answer(i: int, msg: Message) -> dict[str, Any]:
+        honest = _honest(i, msg)
+        return honest if i != bad_batch else {**honest, field: value}
+
+    async def scenario() -> None:
+        from tests.test_link_session import KEY, PROFILE
+        from firmware_sim.bootloader import Bootloader
+        from firmware_sim.link import DockClient
+
+        bl = Bootloader(flash, [KEY.public_key], PROFILE)
+        fake = _FakeDock(ident, answer)
+        port = await fake.start()
+        try:
+            client = DockClient(flash, bl, timeouts=FAST, batch_records=5)
+            sent = records[5 * bad_batch:5 * bad_batch + 5]
+            expected = {"batch": bad_batch, "up_to_seq": sent[-1]["seq"], "stored": 5, "duplicates": 0, "refused": 0}
+            honest = type(value) is int and value == expected[field]  # the hostile value happens to be the true one
+            try:
+                await client.dock("127.0.0.1", port)
+            except LinkError as exc:
+                assert not honest and "\n" not in str(exc)
+                left = Telemetry(flash, 16).unsent()
+                assert left == records[5 * bad_batch:]  # the batches acknowledged honestly, and nothing else
+            else:
+                assert honest and Telemetry(flash, 16).unsent() == []
+        finally:
+            await fake.close()
+
+    run(scenario())
