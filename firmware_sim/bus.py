@@ -580,7 +580,10 @@ class CanBus:
         for _ in range(_POLL_BATCH):
             try:
                 msg = wire.recv(0)
-            except (can.CanError, OSError) as exc:
+            # A peer's garbage makes a python-can interface raise whatever its decoder raises (python-can-remote:
+            # struct.error for a short binary message, ValueError for bad JSON or a data byte of 300): counted as a
+            # wire error like a lost connection, never a firmware fault; the next poll reads on.
+            except Exception as exc:  # noqa: BLE001
                 self.counters.wire_errors += 1
                 self.counters.last_wire_error = f"{type(exc).__name__}: {exc}"
                 return

@@ -225,3 +225,43 @@ def test_every_undecodable_byte_pattern_of_a_controller_frame_stops_within_a_pas
         assert not w.enable.high and all(t <= first.time_us for t in w.stepper.pulse_times)
     finally:
         g.close()
+
+
+class _BrokenWire(can.BusABC):
+    """A python-can interface whose peer sends bytes its own decoder chokes on (python-can-remote's ``recv`` lets
+    ``struct.error`` out of a short binary message and ``ValueError`` out of bad JSON or a data byte of 300)."""
+
+    def __init__(self, errors: list[BaseException], then: list[can.Message]) -> None:
+        self.errors, self.then = list(errors), list(then)
+        self.sent: list[can.Message] = []
+        super().__init__(channel="broken")
+
+    def _recv_internal(self, timeout):
+        if self.errors:
+            raise self.errors.pop(0)
+        return (self.then.pop(0) if self.then else None), False
+
+    def send(self, msg, timeout=None) -> None:
+        self.sent.append(msg)
+
+
+def test_a_wire_whose_interface_raises_anything_on_a_peers_garbage_never_stops_the_firmware() -> None:
+    """The poll caught only CanError/OSError: any other exception of a third-party interface's recv (a peer's
+    garbage) escaped into the kernel's timer, a firmware fault that stopped the controller."""
+    import struct
+
+    from firmware_sim.bus import BusConfig, CanBus
+    from rtos import Kernel, VirtualClock
+
+    hostile = [struct.error("unpack_from requires a buffer of at least 15 bytes"),
+               ValueError("Expecting value: line 1 column 1 (char 0)"), TypeError("bad payload"), KeyError("type")]
+    good = encode(Frame.HEARTBEAT_STEPPER, {"HeartbeatCounter": 1, "NodeState": 1})
+    wire = _BrokenWire(hostile, [good])
+    kernel = Kernel(VirtualClock())
+    with CanBus(kernel, BusConfig(poll_us=1000), wire=wire) as bus:
+        arm = bus.attach(Node.ARM_CTRL)
+        kernel.run(until_us=20_000)
+        assert not kernel.faults, kernel.faults[0]
+        assert bus.counters.wire_errors == len(hostile) and "KeyError" in bus.counters.last_wire_error
+        assert arm.rx.get_nowait().frame is Frame.HEARTBEAT_STEPPER  # the wire is read on after the garbage
+    wire.shutdown()
