@@ -156,10 +156,12 @@ _new_rx = tuple.__new__
 
 def wire_problem(msg: can.Message) -> str | None:
     """Why no CAN wire can carry ``msg`` (None: one can): an identifier outside 0…0x7FF (standard) or 0…0x1FFFFFFF
-    (extended), or more data bytes than a classic (8) or FD (64) frame holds. An error frame carries neither."""
-    if msg.is_error_frame:
-        return None
+    (extended), or more data bytes than a classic (8) or FD (64) frame holds. An error frame has no identifier on
+    the wire (python-can puts its error class there, 0…0x1FFFFFFF) and no data."""
     fid = msg.arbitration_id
+    if msg.is_error_frame:
+        ok = isinstance(fid, int) and not isinstance(fid, bool) and 0 <= fid <= 0x1FFF_FFFF
+        return None if ok else f"error frame with error class {fid!r} (0..0x1FFFFFFF): no CAN wire carries it"
     top, kind = (0x1FFF_FFFF, "extended 29-bit") if msg.is_extended_id else (0x7FF, "standard 11-bit")
     if not isinstance(fid, int) or isinstance(fid, bool) or not 0 <= fid <= top:
         shown = f"0x{fid:X}" if isinstance(fid, int) and fid >= 0 else repr(fid)

@@ -11,12 +11,14 @@ the wire, from another process). Hypothesis runs few examples, without a deadlin
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import can
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from firmware_sim.bus import BusConfig
 from firmware_sim.config import WheelchairConfig, load_exercise
 from firmware_sim.errors import E2EError, FrameFormatError, SignalRangeError
 from firmware_sim.frames import Frame, Node, Phase, StopCause, decode, encode, info
@@ -32,8 +34,9 @@ class Guarded:
     """A wheelchair with its motion watched: every pulse while stopped or with the enable line low, and every
     pulse that follows a StepperCommand the controller did not send before the controller's next own one."""
 
-    def __init__(self, start: bool = True, run_to_us: int = 1_500_000) -> None:
-        self.w = w = Wheelchair(WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick")), seed=0)
+    def __init__(self, start: bool = True, run_to_us: int = 1_500_000, log: Path | None = None) -> None:
+        self.w = w = Wheelchair(WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick")), seed=0,
+                                bus=BusConfig(log_file=log) if log is not None else None)
         self.moved_while_stopped: list[int] = []
         self.moved_on_foreign: list[int] = []
         self._foreign_since: int | None = None
@@ -124,11 +127,14 @@ def test_a_foreign_stepper_command_with_a_valid_crc_moves_nothing(guarded, when:
     can.Message(arbitration_id=0x2000_0000, data=b"\x00", is_extended_id=True, check=False),
     can.Message(arbitration_id=Frame.FORCE_TOP.frame_id, data=b"\x00" * 9, is_extended_id=False, check=False),
     can.Message(arbitration_id=0x10, data=b"\x00" * 65, is_extended_id=False, is_fd=True, check=False),
-], ids=["std-negative", "ext-negative", "std-12-bit", "ext-30-bit", "9-bytes", "fd-65-bytes"])
-def test_a_frame_no_can_wire_carries_is_refused_in_one_line_or_counted_never_a_firmware_fault(guarded, msg) -> None:
+    can.Message(arbitration_id=-1, is_error_frame=True, check=False),
+], ids=["std-negative", "ext-negative", "std-12-bit", "ext-30-bit", "9-bytes", "fd-65-bytes", "error-negative"])
+def test_a_frame_no_can_wire_carries_is_refused_in_one_line_or_counted_never_a_firmware_fault(guarded, msg,
+                                                                                              tmp_path) -> None:
     """An identifier below 0 made the bus raise in its arbitration timer (a firmware fault that stopped the
-    kernel) or in receive_external; a bench tool got a traceback from deep inside the timing model."""
-    g = guarded()
+    kernel) or in receive_external (there also from the .blf log writer: 'argument out of range'); a bench tool
+    got a traceback from deep inside the timing model."""
+    g = guarded(log=tmp_path / "bus.blf")
     w = g.w
     with pytest.raises(FrameFormatError, match="no CAN wire carries it"):
         w.bus.inject(msg)
@@ -250,7 +256,7 @@ def test_a_wire_whose_interface_raises_anything_on_a_peers_garbage_never_stops_t
     garbage) escaped into the kernel's timer, a firmware fault that stopped the controller."""
     import struct
 
-    from firmware_sim.bus import BusConfig, CanBus
+    from firmware_sim.bus import CanBus
     from rtos import Kernel, VirtualClock
 
     hostile = [struct.error("unpack_from requires a buffer of at least 15 bytes"),
