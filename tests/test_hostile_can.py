@@ -174,9 +174,11 @@ def _frames(draw) -> can.Message:
 @HYPOTHESIS
 @given(st.lists(st.tuples(_frames(), st.sampled_from(["inject", "receive_external"]), st.integers(0, 20_000)),
                 min_size=1, max_size=30),
-       st.sampled_from(["flexion", "stopped", "idle"]))
+       st.sampled_from(["boot", "idle", "flexion", "stopped"]))
 def test_any_frame_from_a_foreign_node_at_any_instant_never_faults_or_moves_the_motor_unsafely(frames, phase) -> None:
-    g = Guarded(start=phase != "idle", run_to_us=1_500_000 if phase != "idle" else 300_000)
+    """From the first instant (before any task ran), before a start, in an exercise and during a stop."""
+    g = Guarded(start=phase in ("flexion", "stopped"),
+                run_to_us={"boot": 0, "idle": 300_000, "flexion": 1_500_000, "stopped": 1_500_000}[phase])
     w = g.w
     try:
         if phase == "stopped":
