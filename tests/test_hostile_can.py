@@ -273,3 +273,34 @@ def test_a_wire_whose_interface_raises_anything_on_a_peers_garbage_never_stops_t
         assert bus.counters.wire_errors == len(hostile) and "KeyError" in bus.counters.last_wire_error
         assert arm.rx.get_nowait().frame is Frame.HEARTBEAT_STEPPER  # the wire is read on after the garbage
     wire.shutdown()
+
+
+def test_a_replayed_reset_releases_neither_the_supervisor_nor_the_drivers_latch(guarded) -> None:
+    """The supervisor refused a replayed ResetCommand (its counter repeats the last accepted one), but the driver
+    applied it: its latch went back to idle under a stop in force. A driver without the enable line (one in
+    another process) would then have moved on the next command from anywhere."""
+    from firmware_sim.frames import StepperState
+    from firmware_sim.nodes import SensorFault
+
+    g = guarded()
+    w = g.w
+    w.sensors[0].inject(SensorFault.BIAS, bias_n=250.0)
+    g.run_for(20_000)
+    assert w.firmware.supervisor.stopped and w.stepper.state is StepperState.STOPPED
+    w.sensors[0].bias_n = 0.0
+    reset = encode(Frame.RESET_COMMAND, {"ResetAction": 1, "ResetCounter": 40})
+    w.bus.receive_external(reset)  # the genuine operator's
+    g.run_for(20_000)
+    assert not w.firmware.supervisor.stopped and w.stepper.state is StepperState.IDLE
+    w.sensors[0].bias_n = 250.0
+    g.run_for(20_000)
+    assert w.firmware.supervisor.stopped and w.stepper.state is StepperState.STOPPED
+    w.sensors[0].bias_n = 0.0
+    w.bus.receive_external(encode(Frame.RESET_COMMAND, {"ResetAction": 1, "ResetCounter": 40}))  # recorded, replayed
+    g.run_for(50_000)
+    assert w.firmware.supervisor.stopped and not w.enable.high
+    assert w.stepper.state is StepperState.STOPPED and w.stepper.counters.replayed == 1
+    g.check()
+    w.send_reset()  # the operator's next reset (a fresh counter) releases both
+    g.run_for(50_000)
+    assert not w.firmware.supervisor.stopped and w.stepper.state is StepperState.IDLE

@@ -25,7 +25,8 @@ state, and every ``status_period_us``. **HeartbeatStepper** every ``heartbeat_pe
 Frames that fail their end-to-end check (:data:`firmware_sim.frames.E2E_FRAMES`) or carry an out-of-range
 signal are not acted on (counted in ``invalid``), except a stop request (``StopActive`` 1), which fails safe.
 A command whose ``CommandCounter`` (its E2E alive counter) repeats the last accepted one is a replay: not
-executed (counted in ``replayed``).
+executed (counted in ``replayed``); so is a ResetCommand whose ``ResetCounter`` repeats the last one taken (the
+supervisor refuses the same replay: the latch and the stop are released together or not at all).
 
 **ProtectiveStop** with ``StopActive`` 1: the pulse train is cancelled at once (at the end of the stop frame),
 the rotor holds, state ``STOPPED``; commands are refused (counted) until a ``ResetCommand`` — the one
@@ -75,7 +76,7 @@ class DriverFault(enum.Enum):
 class StepperCounters:
     """What the driver did: commands accepted / refused (stopped or faulted) / delays raised, pulses issued,
     pulses that moved the rotor, pulses lost to faults, pulses the enable line withheld, frames not acted on
-    (out of range or failing their end-to-end check), and commands repeating the last accepted counter."""
+    (out of range or failing their end-to-end check), and commands or resets repeating the last accepted counter."""
 
     commands: int = 0
     refused: int = 0
@@ -117,6 +118,7 @@ class StepperNode:
         if enable is not None:
             enable.on_drop.append(self._enable_dropped)
         self._hb = 0
+        self._last_reset: int | None = None  # the ResetCounter of the last reset taken (a repeat is a replay)
         self._expected = plant.position
         kernel.call_every(cfg.heartbeat_period_us, self._heartbeat, start_us=kernel.now + cfg.heartbeat_period_us // 2,
                           name="stepper-heartbeat")
@@ -163,6 +165,11 @@ class StepperNode:
             if int(s["StopActive"]):
                 self._stop_requested()
         elif rx.frame is Frame.RESET_COMMAND:
+            counter = int(s["ResetCounter"])
+            if counter == self._last_reset:  # its E2E alive counter repeats: a recorded and replayed reset
+                self.counters.replayed += 1
+                return
+            self._last_reset = counter
             action = int(s["ResetAction"])
             if action in (ResetAction.CLEAR_FAULT, ResetAction.REBOOT) or (
                 action == ResetAction.CLEAR_STOP and self.state is StepperState.STOPPED
