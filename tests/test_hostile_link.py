@@ -383,3 +383,36 @@ def test_a_wrong_acknowledgement_erases_nothing_it_does_not_cover(bad_batch: int
             await fake.close()
 
     run(scenario())
+
+
+def test_a_chair_that_stops_in_the_middle_of_a_sealed_batch_is_dropped_at_the_frame_timeout(tmp_path: Path) -> None:
+    """Slow loris after the handshake: half of a TELEMETRY_BATCH frame, then silence. The dock ends that docking
+    within its frame timeout, stores nothing of the half batch, and serves the chair's next docking in full."""
+    from rehab_link import FLAG_SEALED, encode_payload
+    from rehab_link.frame import frame_bytes, frame_head
+
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            flash = d.device()
+            records = write_sessions(flash, random.Random(10), 1, (6, 6))
+            conn = await _authenticated(d, flash)
+            await conn.send(make(MessageType.STATUS, **STATUS))
+            payload = encode_payload(make(MessageType.TELEMETRY_BATCH, batch=0, records=records))
+            head = frame_head(MessageType.TELEMETRY_BATCH, conn._tx_seq, len(payload) + 16, FLAG_SEALED)
+            data = frame_bytes(head, conn._seal.seal(conn._tx_seq, head, payload))
+            conn.writer.write(data[:len(data) // 2])
+            await conn.writer.drain()
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            assert await asyncio.wait_for(conn.reader.read(1 << 16), 10) is not None  # the dock's ERROR, then EOF
+            while await asyncio.wait_for(conn.reader.read(1 << 16), 10):
+                pass
+            assert loop.time() - t0 < FAST.frame_s + FAST.idle_s + 2  # bounded by the frame timeout, not the session
+            await conn.close()
+            assert d.store.telemetry_keys("chair-01") == []
+            assert any("finish a frame" in e["detail"] for e in d.store.events())
+            report = await d.dock(flash)
+            assert report.telemetry_stored == 6 and Telemetry(flash, 16).unsent() == []
+            assert d.server.stats.internal_errors == 0
+
+    run(scenario())
