@@ -189,9 +189,9 @@ def test_any_frame_from_a_foreign_node_at_any_instant_never_faults_or_moves_the_
             w.kernel.call_at(t0 + dt, _put, w, path, msg)
         g.run_for(60_000)
         g.check()
-        steps = len(w.firmware.telemetry.steps)
-        g.run_for(10_000)
-        assert len(w.firmware.telemetry.steps) >= steps  # the session's telemetry is kept
+        tel = w.firmware.telemetry
+        tel.flush()  # the session's telemetry is kept: every record made is in flash, none dropped
+        assert len(tel.unsent()) == tel.recorded and tel.dropped == 0
     finally:
         g.close()
 
