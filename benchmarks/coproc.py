@@ -21,7 +21,7 @@
    (Untrained actors' DENV returns are bimodal per episode, so their float32/int8 difference says little
    about the 2 % criterion: pass ``--run-denv`` with a trained spiking run.)
 
-Usage: ``python benchmarks/coproc.py [--steps N] [--repeats R] [--episodes E] [--threads 1] [--accumulation]
+Usage: ``python benchmarks/coproc.py [--steps N] [--repeats R] [--episodes E] [--threads 1] [--isa avx2] [--accumulation]
 [--skip-speed] [--skip-parity] [--skip-returns] [--envs kenv,denv] [--run-kenv DIR --run-denv DIR | --image-kenv F --image-denv F
 --trusted-key K.pub] [--results benchmarks/results] [--out REPORT.md] [--json]``.
 Each section that runs is written to ``--results`` as its own JSON file (``coproc_speed-KIND.json``, KIND the
@@ -30,6 +30,11 @@ CPU's kind from ``benchmarks.record.cpu_kind``, recorded in the figures with its
 others' files alone; ``benchmarks/results.py`` renders RESULTS.md's tables from them, and ``--out`` writes the
 same tables as a markdown report. Episodes run through :func:`envs.episode.run_episode`.
 The torch import lives only here, never in ``neuromorphic_coproc``.
+
+``--isa avx2`` (:mod:`benchmarks.isa`) re-executes the script with numpy, OpenBLAS, torch and the C kernels
+capped at AVX2: an AVX2-only CPU emulated on this one, recorded as the kind ``…-avx2-emulated`` (every section's
+file then carries the kind, ``coproc_parity-KIND.json`` too, so no native file is overwritten). The figures
+record what the process ran with (``isa_check``); where the cap did not take effect nothing is written.
 """
 
 from __future__ import annotations
@@ -40,9 +45,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.record import pin_blas_threads  # noqa: E402  (standard library only: numpy is not loaded yet)
+from benchmarks import isa  # noqa: E402  (standard library only: numpy is not loaded yet)
+from benchmarks.record import pin_blas_threads  # noqa: E402
 
 THREADS = pin_blas_threads()  # BLAS threads must be fixed before numpy loads
+ISA = isa.apply()  # --isa avx2: re-executes with the caps set, before numpy and torch load
 
 import json  # noqa: E402
 import time  # noqa: E402
@@ -51,7 +58,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from benchmarks.record import RESULTS_DIR, ROOT, cpu_kind, provenance, write_result  # noqa: E402
+from benchmarks.record import RESULTS_DIR, ROOT, provenance, write_result  # noqa: E402
 from neuromorphic_coproc import (  # noqa: E402
     Accumulation,
     Emulator,
@@ -548,6 +555,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
+    isa.add_argument(ap)
     ap.add_argument("--accumulation", action="store_true", help="also time EVENT and DENSE accumulation")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-parity", action="store_true")
@@ -576,7 +584,7 @@ def main() -> int:
         print("speed:", flush=True)
         notes: dict[str, Any] = {}
         rows = speed(args, obs, notes)
-        figures["speed"] = {"steps": args.steps, "repeats": args.repeats, "threads": THREADS, "cpu": cpu_kind(),
+        figures["speed"] = {"steps": args.steps, "repeats": args.repeats, "threads": THREADS, "cpu": isa.recorded_cpu(),
                             "accumulation_modes": args.accumulation, "rows": [r.__dict__ for r in rows], **notes}
     if not args.skip_parity:
         print("parity:", flush=True)
@@ -588,12 +596,18 @@ def main() -> int:
         print("returns:", flush=True)
         timing: dict[str, Any] = {}
         figures["returns"] = {"episodes": args.episodes, "rows": returns(args, timing), **timing}
+    check = isa.verify(ISA)  # what numpy, OpenBLAS, torch and the C kernels ran with
+    isa.refuse(check, "benchmarks/coproc.py")
     docs = {}
     for section, fig in figures.items():
+        fig["isa_check"] = check
         docs[section] = {"provenance": provenance("benchmarks/coproc.py"), "figures": fig}
         if args.results.lower() != "none":
-            # speed depends on the CPU: one file (and one RESULTS.md table) per CPU kind
-            name = f"{SECTIONS[section]}-{fig['cpu']['kind']}" if section == "speed" else SECTIONS[section]
+            # speed depends on the CPU: one file (and one RESULTS.md table) per CPU kind; under a cap every
+            # section's file names the emulated kind, so none overwrites the native kind's
+            kind = isa.recorded_cpu()["kind"]
+            name = (f"{SECTIONS[section]}-{kind}" if section == "speed" or ISA is not isa.Isa.NATIVE
+                    else SECTIONS[section])
             write_result(Path(args.results) / f"{name}.json", "benchmarks/coproc.py", fig)
     text = markdown(docs, args.results)
     if args.out is not None:

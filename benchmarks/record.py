@@ -157,8 +157,10 @@ def _git() -> dict[str, Any]:
 
 def provenance(script: str, argv: list[str] | None = None) -> dict[str, Any]:
     """How this run was made; ``script`` is the path from the repository root (``benchmarks/x.py``)."""
+    from benchmarks.isa import recorded_cpu  # stdlib only; imported here: it imports this module
+
     args = sys.argv[1:] if argv is None else argv
-    cpu = cpu_kind()
+    cpu = recorded_cpu()  # cpu_kind(), or its "-avx2-emulated" kind in a run under --isa avx2 (benchmarks/isa.py)
     return {
         "command": " ".join(["python", script, *map(shlex.quote, args)]),
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -161,7 +161,16 @@ def cpu_line(fig: dict) -> list[str]:
     if not cpu:
         return []
     ext = ", ".join(cpu.get("vector_extensions") or []) or "none of avx2 / avx512f / avx512_bf16 / amx"
-    return [f"CPU: {cpu.get('model', '?')} (`{cpu.get('kind', '?')}`; vector extensions: {ext}).", ""]
+    line = f"CPU: {cpu.get('model', '?')} (`{cpu.get('kind', '?')}`; vector extensions: {ext})."
+    emu = cpu.get("emulated")  # a run under --isa (benchmarks/isa.py): this chip with its vector ISA capped
+    if emu:
+        own = ", ".join(emu.get("native_vector_extensions") or []) or "none"
+        line += (f" **Emulated**: an {emu['isa'].upper()}-only CPU emulated on the `{emu['native_kind']}` chip ({own}), "
+                 f"numpy, OpenBLAS, torch and the C kernels capped at {emu['isa']} "
+                 f"({', '.join(f'{k}={v}' for k, v in emu['capped'].items() if k != 'NPY_DISABLE_CPU_FEATURES')}, "
+                 "numpy's AVX-512 groups disabled); the microarchitecture (caches, memory, clock, scalar core) is "
+                 "still this chip's, so these are not the AVX2-only machine's figures.")
+    return [line, ""]
 
 
 def per_cpu_kind(name: str, prefix: str, renderer: Callable[..., Any]) -> None:

@@ -38,7 +38,9 @@ Usage: ``python benchmarks/wheelchair.py [--repetitions N] [--wall-seconds S] [-
 [--frame-costs N] [--results benchmarks/results/wheelchair-KIND.json]``. ``KIND`` is the CPU's kind
 (``benchmarks.record.cpu_kind``: vendor, family and widest vector extension, e.g. ``amd-epyc-avx512bf16``),
 recorded in the figures with the extensions (avx2, avx512f, avx512_bf16, amx); RESULTS.md keeps one table per
-kind.
+kind. ``--isa avx2`` (:mod:`benchmarks.isa`) re-executes the script with numpy, OpenBLAS, torch and the C kernels
+capped at AVX2 — an AVX2-only CPU emulated on this one, recorded as the kind ``…-avx2-emulated`` (its own file
+and table; the microarchitecture is still this chip's) — and writes nothing where the cap did not take effect.
 """
 
 from __future__ import annotations
@@ -56,9 +58,11 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.record import add_results_argument, cpu_kind, pin_blas_threads, write_result  # noqa: E402
+from benchmarks import isa  # noqa: E402
+from benchmarks.record import add_results_argument, pin_blas_threads, write_result  # noqa: E402
 
 THREADS = pin_blas_threads()  # before numpy loads: the wheelchair and the bare run with the same BLAS threads
+ISA = isa.apply()  # --isa avx2: re-executes with the caps set, before numpy and torch load
 
 import numpy as np  # noqa: E402
 from envs.episode import run_episode  # noqa: E402
@@ -377,7 +381,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="BLAS / OpenMP threads (read before numpy loads; default 1)")
     ap.add_argument("--fidelity-seeds", type=int, default=5, help="seeds of the env / wheelchair return comparison (0: skip)")
     ap.add_argument("--frame-costs", type=int, default=20000, help="frames of the per-frame cost measurement (0: skip)")
-    cpu = cpu_kind()
+    isa.add_argument(ap)
+    cpu = isa.recorded_cpu()  # the emulated kind under --isa avx2
     add_results_argument(ap, f"wheelchair-{cpu['kind']}.json")  # one file, and one RESULTS.md table, per CPU kind
     ns = ap.parse_args(argv)
     shipped_key = load_public_key(SHIPPED_KEY)
@@ -423,6 +428,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wall clock, {wall['kernel_s']:.2f} s: lateness mean {lat['mean_us']:.0f} µs, p99 {lat['p99_us']} µs, "
               f"max {lat['max_us']} µs over {lat['count']} waits; {wall['rl_steps']} RL steps, control response max "
               f"{resp.get('max_us', '-')} µs, {wall['late_steps']} late steps; protective stops: {stops}")
+    figures["isa_check"] = check = isa.verify(ISA)  # what numpy, OpenBLAS, torch and the C kernels ran with
+    isa.refuse(check, "benchmarks/wheelchair.py")
     write_result(ns.results, "benchmarks/wheelchair.py", figures, argv)
     if str(ns.results).lower() == "none":
         print(json.dumps(figures, indent=2))

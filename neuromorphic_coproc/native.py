@@ -32,6 +32,15 @@ into a cache directory named by a hash of the source, flags, compiler and CPU fl
 ``~/.cache/neurehab``; a temporary directory where that cannot be written). Where there is no compiler or
 the build fails, :func:`library` returns None and the emulator keeps numpy; ``NEUREHAB_NATIVE=0`` switches it
 off. Standard library (ctypes) plus numpy only, as the rest of this package.
+
+``NEUREHAB_NATIVE_MARCH`` (default ``native``) is the ``-march`` value of the build: ``x86-64-v3`` builds the
+kernels for AVX2 without AVX-512 (``benchmarks/coproc.py --isa avx2`` emulates an AVX2-only CPU with it), any
+other value gcc knows (``x86-64-v4``, ``znver3``, ``haswell``) likewise. It is part of the cache key, so each
+value gets its own build. :func:`march` validates it: a compiler's CPU name (letters, digits, ``.``, ``_``,
+``-``; starting with a letter or digit; at most 64 characters); anything else — a space, a quote, a ``;`` —
+is refused with one line naming the value, and the emulator keeps numpy, as for a failed build (the value
+is one argv element of the compiler's command in any case: no shell ever sees it). :func:`build_flags` is the
+command's flags, :func:`build_info` the loaded build's.
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -48,7 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["library", "address", "spike_currents", "layer1", "recur", "enabled", "set_enabled"]
+__all__ = ["library", "address", "spike_currents", "layer1", "recur", "enabled", "set_enabled", "march", "build_flags",
+           "build_info", "MARCH_ENV", "BadMarch"]
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -192,10 +203,36 @@ void NAME(T *h, uint8_t *fired, float *spikes, const T *cur, int cur_rows, const
 RECUR(recur_f32, float, floorf)
 RECUR(recur_f64, double, floor)
 """
-_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fPIC", "-lm")
+_FLAGS = ("-O3", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fPIC", "-lm")  # and -march (build_flags)
+#: The environment variable naming the build's ``-march`` value (default ``native``).
+MARCH_ENV = "NEUREHAB_NATIVE_MARCH"
+_MARCH = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+
+
+class BadMarch(ValueError):
+    """``NEUREHAB_NATIVE_MARCH`` is not a compiler CPU name; the message is one line naming the value."""
+
+
+def march(environ: dict[str, str] | None = None) -> str:
+    """The ``-march`` value of the build: ``$NEUREHAB_NATIVE_MARCH`` (``environ``, default ``os.environ``), else
+    ``native``. Raises :class:`BadMarch` on a value that is not a compiler CPU name (see the module docstring)."""
+    value = (os.environ if environ is None else environ).get(MARCH_ENV)
+    if value is None or value == "":
+        return "native"
+    if not _MARCH.fullmatch(value):
+        raise BadMarch(f"{MARCH_ENV}={value!r} is not a -march value (letters, digits, '.', '_', '-', starting with "
+                       "a letter or digit, at most 64 characters): set it to e.g. native or x86-64-v3, or unset it")
+    return value
+
+
+def build_flags(environ: dict[str, str] | None = None) -> tuple[str, ...]:
+    """The compiler flags of the build (``-march`` from :func:`march`); raises :class:`BadMarch` as it does."""
+    return (_FLAGS[0], f"-march={march(environ)}", *_FLAGS[1:])
+
 
 _lock = threading.Lock()
 _lib: ctypes.CDLL | None = None
+_built: dict[str, object] | None = None
 _tried = False
 _enabled = os.environ.get("NEUREHAB_NATIVE", "1") != "0"
 
@@ -223,22 +260,30 @@ def _build() -> ctypes.CDLL | None:
     if not cc:
         print("neuromorphic_coproc: no C compiler found ($CC, cc): int8 currents use numpy", file=sys.stderr)
         return None
-    key = hashlib.sha256("\0".join([_SOURCE, *_FLAGS, cc, _cpu_flags()]).encode()).hexdigest()[:16]
+    global _built
+    try:
+        flags = build_flags()
+    except BadMarch as exc:
+        print(f"neuromorphic_coproc: {exc}; int8 currents use numpy", file=sys.stderr)
+        return None
+    key = hashlib.sha256("\0".join([_SOURCE, *flags, cc, _cpu_flags()]).encode()).hexdigest()[:16]
     name = f"spike_accumulate-{key}.so"
     for d in _cache_dirs():
         path = d / name
         if path.exists():
             try:
-                return ctypes.CDLL(str(path))
+                lib = ctypes.CDLL(str(path))
             except OSError:
-                pass
+                continue
+            _built = {"flags": list(flags), "path": str(path)}
+            return lib
     for d in [*_cache_dirs(), Path(tempfile.mkdtemp(prefix="neurehab-native-"))]:
         try:
             d.mkdir(parents=True, exist_ok=True)
             src = d / f"spike_accumulate-{key}.{os.getpid()}.c"
             tmp = d / f"{name}.{os.getpid()}.tmp"
             src.write_text(_SOURCE)
-            done = subprocess.run([cc, *_FLAGS, "-o", str(tmp), str(src)], capture_output=True, text=True, timeout=120)
+            done = subprocess.run([cc, *flags, "-o", str(tmp), str(src)], capture_output=True, text=True, timeout=120)
             src.unlink(missing_ok=True)
             if done.returncode != 0:
                 print(f"neuromorphic_coproc: building the native spike accumulation failed ({cc}: "
@@ -246,7 +291,9 @@ def _build() -> ctypes.CDLL | None:
                       "int8 currents use numpy", file=sys.stderr)
                 return None
             os.replace(tmp, d / name)  # atomic: a process beside this one loads a whole file or none
-            return ctypes.CDLL(str(d / name))
+            lib = ctypes.CDLL(str(d / name))
+            _built = {"flags": list(flags), "path": str(d / name)}
+            return lib
         except (OSError, subprocess.SubprocessError):
             continue
     return None
@@ -280,6 +327,12 @@ def library() -> ctypes.CDLL | None:
                 _lib = lib
                 _tried = True
     return _lib
+
+
+def build_info() -> dict[str, object] | None:
+    """The loaded build's compiler flags and file (``{"flags": [...], "path": ...}``), None before
+    :func:`library` has loaded one (or where none builds)."""
+    return None if _built is None else dict(_built)
 
 
 def enabled() -> bool:

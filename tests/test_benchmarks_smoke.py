@@ -117,7 +117,7 @@ def test_every_benchmark_script_is_run_by_a_test() -> None:
     """A benchmark script that no test runs rots: each one is run whole by some test (``benchmarks/NAME.py`` in a
     command line, or its ``main`` called), besides any test of its functions."""
     tests = "\n".join(p.read_text(encoding="utf-8") for p in (ROOT / "tests").glob("*.py"))
-    scripts = [p.stem for p in sorted((ROOT / "benchmarks").glob("*.py")) if p.stem not in ("__init__", "record", "browser")]
+    scripts = [p.stem for p in sorted((ROOT / "benchmarks").glob("*.py")) if p.stem not in ("__init__", "record", "browser", "isa")]
     assert len(scripts) > 20
     run = set(SCRIPT_RUNS)
     missing = [s for s in scripts if s not in run and f'"benchmarks/{s}.py"' not in tests

@@ -2,10 +2,17 @@
 
 The int8 emulator in AUTO mode sums the weight rows of the neurons that fired in C; the integer-reference
 tests (test_coproc_quant.py) run on it. Here: it is used where it builds, the two paths agree on every counter,
-action and membrane at the paper's size over an episode with resets, and float32 images never use it.
+action and membrane at the paper's size over an episode with resets, and float32 images never use it; the build's
+``-march`` (``NEUREHAB_NATIVE_MARCH``) is validated, and these tests and the integer-reference ones pass again
+with the AVX2 build (``x86-64-v3``, what ``benchmarks/... --isa avx2`` uses).
 """
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,3 +106,46 @@ def test_native_currents_with_a_post_scale_and_a_saturating_later_layer() -> Non
         r, q = em.step(o), ref.step(o)
         np.testing.assert_array_equal(np.asarray(r.counters.spikes), q.spikes)
         np.testing.assert_array_equal(r.action, q.action)
+
+
+# ------------------------------------------------------------------------------------------ -march
+ROOT = Path(__file__).resolve().parents[1]
+AVX2 = "x86-64-v3"
+
+
+def test_the_march_value_is_validated() -> None:
+    assert native.march({}) == "native" and native.march({native.MARCH_ENV: ""}) == "native"
+    for good in (AVX2, "znver3", "haswell", "x86-64-v4", "armv8.2-a", "sapphirerapids"):
+        assert native.march({native.MARCH_ENV: good}) == good
+        assert f"-march={good}" in native.build_flags({native.MARCH_ENV: good})
+    for bad in ("x86-64-v3 -o /tmp/evil", "$(touch /tmp/evil)", "native;ls", "`id`", "-fplugin=x.so", "a'b",
+                "v3\n", "x" * 65, "ünï"):
+        with pytest.raises(native.BadMarch) as err:
+            native.march({native.MARCH_ENV: bad})
+        assert repr(bad) in str(err.value) and "\n" not in str(err.value) and native.MARCH_ENV in str(err.value)
+
+
+def test_a_bad_march_keeps_numpy_with_one_line(tmp_path: Path) -> None:
+    probe = "from neuromorphic_coproc import native; print(native.library() is None, native.build_info())"
+    env = {**os.environ, native.MARCH_ENV: f"{AVX2} -o {tmp_path}/evil.so", "NEUREHAB_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.split() == ["True", "None"], proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and native.MARCH_ENV in proc.stderr and "numpy" in proc.stderr
+    assert not (tmp_path / "evil.so").exists() and not list(tmp_path.rglob("*.so"))
+
+
+@needs_native
+def test_the_build_uses_the_march_it_is_given() -> None:
+    info = native.build_info()
+    assert info is not None and f"-march={native.march()}" in info["flags"] and Path(str(info["path"])).is_file()
+
+
+@needs_native
+@pytest.mark.skipif(native.march() == AVX2, reason="this is the AVX2 build's run")
+def test_the_avx2_build_is_bit_exact_too() -> None:
+    """This file and the integer-reference tests once more, with the kernels built for AVX2 without AVX-512."""
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_coproc_native.py",
+                           "tests/test_coproc_quant.py", "-k", "native or bit_exact"], cwd=ROOT,
+                          env={**os.environ, native.MARCH_ENV: AVX2}, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    assert " passed" in proc.stdout and " failed" not in proc.stdout

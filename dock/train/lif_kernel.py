@@ -20,7 +20,8 @@ changes them by float rounding only. bfloat16 outputs (spikes, exact 0/1; curren
 nearest even, as ``Tensor.to(torch.bfloat16)`` does.
 
 The kernel is plain C (no torch headers) built with the system's C compiler (``$CC`` or ``cc``, ``-O3
--march=native``) on first use, about 1.5 s of one core, and kept in :func:`cache_dir` under a name hashing
+-march=native``, or the ``-march`` value ``$NEUREHAB_NATIVE_MARCH`` names, validated by
+:func:`neuromorphic_coproc.native.march`: ``x86-64-v3`` is AVX2 without AVX-512) on first use, about 1.5 s of one core, and kept in :func:`cache_dir` under a name hashing
 the source, the flags, the compiler and the CPU's flags, so later processes load it in a millisecond (where
 the cache cannot be written, each process builds its own copy in a temporary directory). Where no compiler
 is found or the build fails, :func:`library` returns None and :mod:`dock.train.snn` runs its torch implementation
@@ -47,6 +48,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
+
+from neuromorphic_coproc import native as native_build
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -186,6 +189,8 @@ _lib: ctypes.CDLL | None = None
 _tried = False
 _enabled = True
 why_unavailable: str | None = None  # set when the build failed: the reason, for reports and tests
+#: the flags of the loaded build (set by the build, or from the cache key's flags when loaded from the cache)
+build_flags: tuple[str, ...] | None = None
 
 
 def _compiler() -> str:
@@ -202,8 +207,17 @@ def _cache_key(cc: str) -> str:
         cpu = next((line for line in lines if line.startswith("flags")), "")
     except OSError:
         cpu = ""
-    text = "\0".join((_SOURCE, " ".join(CFLAGS), os.path.realpath(cc), str(os.stat(cc).st_mtime_ns), cpu, sys.platform))
+    text = "\0".join((_SOURCE, " ".join(CFLAGS), _march_flag(), os.path.realpath(cc), str(os.stat(cc).st_mtime_ns),
+                      cpu, sys.platform))
     return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _march_flag() -> str:
+    """``-march=…`` from ``$NEUREHAB_NATIVE_MARCH`` (default native); a malformed value: RuntimeError, one line."""
+    try:
+        return f"-march={native_build.march()}"
+    except native_build.BadMarch as exc:
+        raise RuntimeError(str(exc)) from None
 
 
 def _build(cc: str, out: Path) -> None:
@@ -213,10 +227,12 @@ def _build(cc: str, out: Path) -> None:
         src.write_text(_SOURCE)
         lib = Path(tmp) / "liblif.so"
         error = ""
-        for arch in (("-march=native",), ()):  # -march=native is unknown to some compilers and targets
+        for arch in ((_march_flag(),), ()):  # -march=native is unknown to some compilers and targets
             proc = subprocess.run([cc, *CFLAGS, *arch, "-o", str(lib), str(src), "-lm"], capture_output=True, text=True,
                                   timeout=300)
             if proc.returncode == 0:
+                global build_flags
+                build_flags = (*CFLAGS, *arch)
                 break
             error = (proc.stderr.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
         else:
@@ -246,17 +262,24 @@ def cache_dir() -> Path:
 
 def _open() -> ctypes.CDLL:
     cc = _compiler()
-    cached = cache_dir() / f"liblif-{_cache_key(cc)}.so"
+    # a -march other than native in the name, so that its builds and the native one do not remove each other
+    arch = _march_flag().removeprefix("-march=")
+    prefix = "liblif-" if arch == "native" else f"liblif-{arch}-"
+    cached = cache_dir() / f"{prefix}{_cache_key(cc)}.so"
     if not cached.exists():
         try:
             _build(cc, cached)
-            for stale in cached.parent.glob("liblif-*.so"):  # builds of older sources (best effort)
-                if stale != cached:
+            for stale in cached.parent.glob(f"{prefix}*.so"):  # builds of older sources (best effort)
+                if stale != cached and (arch != "native" or len(stale.name) == len(cached.name)):
                     stale.unlink(missing_ok=True)
         except OSError:  # cache not writable: build into a temporary directory for this process only
             with tempfile.TemporaryDirectory(prefix="neurehab-lif-") as tmp:
                 _build(cc, Path(tmp) / "liblif.so")
                 return _load(Path(tmp) / "liblif.so")  # stays mapped once its file is gone
+    global build_flags
+    if build_flags is None:  # loaded from the cache: its name hashes these flags (a build that fell back to no
+        # -march, for a compiler that lacks the value, is not told apart: it is the baseline ISA, lower still)
+        build_flags = (*CFLAGS, _march_flag())
     return _load(cached)
 
 
