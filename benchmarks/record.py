@@ -4,7 +4,8 @@ Every benchmark and report script ends with :func:`write_result`. The file it wr
 
 * ``"provenance"``: :func:`provenance` — the exact command line (``python benchmarks/x.py ARGS``), the UTC date
   and time, the git commit (and whether the working tree had uncommitted changes), the machine (CPU model,
-  cores, OS, Python, numpy / torch / gymnasium / ... versions as installed), the 1-minute load average at the
+  cores, OS, Python, numpy / torch / gymnasium / ... versions as installed; the CPU kind is
+  :func:`benchmarks.isa.recorded_cpu`'s: ``…-avx2-emulated`` in a run under ``--isa avx2``), the 1-minute load average at the
   start and at the end, and the background training runs (``neurehab train`` processes) seen at the end:
   how many were running and how many were paused (stopped with SIGSTOP) — timings are comparable only when
   none was running;

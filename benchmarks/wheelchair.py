@@ -385,6 +385,9 @@ def main(argv: list[str] | None = None) -> int:
     cpu = isa.recorded_cpu()  # the emulated kind under --isa avx2
     add_results_argument(ap, f"wheelchair-{cpu['kind']}.json")  # one file, and one RESULTS.md table, per CPU kind
     ns = ap.parse_args(argv)
+    if ns.isa != ISA.value:  # main(argv) called with an --isa the process did not start with: not applied
+        ap.error(f"--isa {ns.isa}: give it on the command line (it is applied before numpy loads); this process runs "
+                 f"{ISA.value}")
     shipped_key = load_public_key(SHIPPED_KEY)
     actors: list[tuple[str, bytes, list[bytes]]] = []
     if not ns.skip_paper:
