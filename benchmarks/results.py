@@ -325,6 +325,15 @@ def _wheelchair(fig: dict) -> list[str]:
                      f"{a['flexion_over_bare']:.1f}×", f"{a['session_over_bare']:.1f}×", f"{100 * s['bus_load']:.1f} %"])
     lines = [*cpu_line(fig), *Table(["actor", "session s (virtual)", "RTF wall", "RTF CPU", "flexion µs CPU / RL step",
                    "bare run µs / RL step", "flexion / bare", "session / bare", "bus load"], rows, "lrrrrrrrr").lines()]
+    floor = fig.get("event_floor")
+    if floor:  # figures from before the events were counted have no floor
+        lines += [""] + [
+            f"Per RL step of flexion, {a['actor']}: {a['session']['timer_events_per_rl_step']:.1f} timer events, "
+            f"{a['session']['dispatches_per_rl_step']:.1f} task dispatches, {a['session']['frames_per_rl_step']:.1f} "
+            f"frames; at the least CPython pays for each ({floor['timer_event_us']:.3f} µs a timer event: a heap "
+            f"entry and an empty call; {floor['dispatch_us']:.3f} µs a dispatch: a deque and one generator send) the "
+            f"kernel's floor is {a['floor_us_per_rl_step']:.1f} µs of the {a['session']['flexion_cpu_us_per_rl_step']:.0f}."
+            for a in fig["actors"]]
     prof = fig.get("profile")
     if prof:
         lines += ["", "Where the time goes (one repetition, cProfile own time): " + ", ".join(
@@ -361,6 +370,24 @@ def _wheelchair(fig: dict) -> list[str]:
 # wheelchair-{kind}.json and coproc_speed-{kind}.json (wheelchair.json, coproc_speed.json: the runs from before
 # the kind was recorded, on the machine their "Figures:" line names).
 per_cpu_kind("wheelchair", "wheelchair", _wheelchair)
+
+
+def _wheelchair_compiled(fig: dict) -> list[str]:
+    p, c = fig["pure"], fig["compiled"]
+    same = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in fig["reference_equal"].items())
+    t = Table(["tree", "flexion µs CPU / RL step", "bare run µs / RL step", "flexion / bare", "RTF CPU"],
+              [["this checkout (CPython)", f"{p['flexion_us']:.0f}", f"{p['bare_us']:.0f}", f"{fig['pure_over_bare']:.1f}×",
+                f"{p['rtf_cpu']:.1f}×"],
+               [f"{len(fig['modules'])} modules compiled by Cython", f"{c['flexion_us']:.0f}", f"{c['bare_us']:.0f}",
+                f"{fig['compiled_over_bare']:.1f}×", f"{c['rtf_cpu']:.1f}×"]], "lrrrr")
+    return [*cpu_line(fig), *t.lines(), "",
+            f"Compiled / pure: {fig['speedup']:.2f}× faster per RL step of flexion (best of {fig['repeats']} alternating "
+            f"runs of {fig['repetitions']} repetitions each). The compiled copy's fixed-seed reference sessions "
+            f"byte-identical: {same}; same returns in the timed sessions: {'yes' if fig['same_returns'] else 'NO'}. "
+            f"Modules: {', '.join(fig['modules'])}."]
+
+
+per_cpu_kind("wheelchair_compiled", "wheelchair_compiled", _wheelchair_compiled)
 per_cpu_kind("coproc_speed", "coproc_speed", _coproc_speed)
 
 

@@ -108,13 +108,23 @@ def virtual_session(image: bytes, keys: list[bytes], repetitions: int) -> dict[s
     w = Wheelchair(session_config(repetitions), image=image, trusted_keys=keys, seed=0)
     flexion_cpu = [0.0]
     mark = [0.0]
+    # the kernel's events during flexion (timer callbacks, task dispatches) and the bus's frames, for the floor
+    events = {"timer_events": 0, "dispatches": 0, "frames": 0}
+    at_start = dict(events)
+
+    def counts() -> dict[str, int]:
+        k = w.kernel.stats()
+        return {"timer_events": k.timer_events, "dispatches": k.switches, "frames": w.bus.counters.frames}
 
     def on_transition(tr: Transition) -> None:
         now = time.process_time()
         if tr.new is Phase.FLEXION:
-            mark[0] = now
+            at_start.update(counts())
+            mark[0] = time.process_time()  # the counting itself is not flexion's
         elif tr.old is Phase.FLEXION:
             flexion_cpu[0] += now - mark[0]
+            for key, value in counts().items():
+                events[key] += value - at_start[key]
 
     w.firmware.exercise.listeners.append(on_transition)
     cpu0, wall0 = time.process_time(), time.perf_counter()
@@ -124,7 +134,8 @@ def virtual_session(image: bytes, keys: list[bytes], repetitions: int) -> dict[s
     w.close()
     steps = s["control"]["rl_steps"]
     kernel_s = s["time"]["kernel_s"]
-    return {
+    per_step = {f"{key}_per_rl_step": value / steps if steps else None for key, value in events.items()}
+    return {**per_step,
         "kernel_s": kernel_s, "wall_s": wall, "cpu_s": cpu, "rtf_wall": kernel_s / wall, "rtf_cpu": kernel_s / cpu,
         "rl_steps": steps, "flexion_cpu_s": flexion_cpu[0],
         "flexion_cpu_us_per_rl_step": 1e6 * flexion_cpu[0] / steps if steps else None,
@@ -159,6 +170,43 @@ def bare_run(image: bytes, keys: list[bytes], episodes: int) -> dict[str, Any]:
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     return {"episodes": episodes, "rl_steps": steps, "wall_s": wall, "cpu_s": cpu, "cpu_us_per_rl_step": 1e6 * cpu / steps,
             "returns": returns}
+
+
+def event_floor(n: int) -> dict[str, float]:
+    """The least a discrete-event kernel in CPython can pay per event, CPU µs (best of 3 runs of ``n``).
+
+    ``timer_event_us``: a heap entry pushed and popped and an empty callback called, what every timer callback,
+    arbitration and end of frame needs at least; ``dispatch_us``: a ready task taken off a deque and one
+    ``send`` into a generator that does nothing but yield, what every task dispatch needs at least. Neither does
+    any of the firmware's work (no state, no statistics, no checks), so the session's event counts times these
+    are a lower bound on its kernel's cost whatever the kernel's code.
+    """
+    import heapq
+    from collections import deque
+
+    def nothing() -> None:
+        return None
+
+    def timer_events() -> None:
+        heap: list[tuple[int, int, Any]] = []
+        push, pop = heapq.heappush, heapq.heappop
+        for i in range(n):
+            push(heap, (i, i, nothing))
+            pop(heap)[2]()
+
+    def idle() -> Any:
+        while True:
+            yield None
+
+    def dispatches() -> None:
+        gen = idle()
+        next(gen)
+        ready: deque[Any] = deque()
+        for _ in range(n):
+            ready.append(gen)
+            ready.popleft().send(None)
+
+    return {"timer_event_us": _best_us(timer_events, 1) / n, "dispatch_us": _best_us(dispatches, 1) / n}
 
 
 CATEGORIES = (
@@ -376,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-profile", action="store_true")
     ap.add_argument("--threads", type=int, default=1, help="BLAS / OpenMP threads (read before numpy loads; default 1)")
     ap.add_argument("--fidelity-seeds", type=int, default=5, help="seeds of the env / wheelchair return comparison (0: skip)")
+    ap.add_argument("--floor-events", type=int, default=200000, help="events of the kernel floor measurement")
     ap.add_argument("--frame-costs", type=int, default=20000, help="frames of the per-frame cost measurement (0: skip)")
     cpu = cpu_kind()
     add_results_argument(ap, f"wheelchair-{cpu['kind']}.json")  # one file, and one RESULTS.md table, per CPU kind
@@ -387,18 +436,27 @@ def main(argv: list[str] | None = None) -> int:
         actors.append(("untrained 512-512-384 sleaky τ=6", paper_image(key), [key.public_key]))
     actors.append(("shipped kenv-hsac-s1 128-128 sleaky τ=6", DEFAULT_IMAGE.read_bytes(), [shipped_key]))
     figures: dict[str, Any] = {"repetitions": ns.repetitions, "cpu": cpu, "blas_threads": THREADS, "actors": []}
+    figures["event_floor"] = floor = event_floor(ns.floor_events)
     for name, image, keys in actors:
         session = virtual_session(image, keys, ns.repetitions)
         bare = bare_run(image, keys, ns.repetitions)
         row = {"actor": name, "session": session, "bare": bare,
                "flexion_over_bare": session["flexion_cpu_s"] / bare["cpu_s"],
                "session_over_bare": session["cpu_s"] / bare["cpu_s"]}
+        # the kernel's floor: flexion's events per RL step at the least CPython can pay for each (event_floor)
+        row["floor_us_per_rl_step"] = (session["timer_events_per_rl_step"] * floor["timer_event_us"]
+                                       + session["dispatches_per_rl_step"] * floor["dispatch_us"])
         figures["actors"].append(row)
         print(f"{name}: {session['kernel_s']:.1f} s kernel time in {session['wall_s']:.1f} s wall / {session['cpu_s']:.1f} s "
               f"CPU (RTF {session['rtf_wall']:.1f}x wall, {session['rtf_cpu']:.1f}x CPU); {session['rl_steps']} RL steps, "
               f"flexion {session['flexion_cpu_us_per_rl_step']:.0f} µs CPU per RL step; bare run "
               f"{bare['cpu_us_per_rl_step']:.0f} µs per RL step; flexion / bare {row['flexion_over_bare']:.1f}x, "
               f"session / bare {row['session_over_bare']:.1f}x", flush=True)
+        print(f"  per RL step of flexion: {session['timer_events_per_rl_step']:.1f} timer events, "
+              f"{session['dispatches_per_rl_step']:.1f} dispatches, {session['frames_per_rl_step']:.1f} frames; their "
+              f"floor {row['floor_us_per_rl_step']:.0f} µs (bare + floor = "
+              f"{(bare['cpu_us_per_rl_step'] + row['floor_us_per_rl_step']) / bare['cpu_us_per_rl_step']:.2f}x bare)",
+              flush=True)
     if not ns.skip_profile:
         figures["profile"] = profile(DEFAULT_IMAGE.read_bytes(), [shipped_key])
         print("profile (share of own time): " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in figures["profile"]["share"].items()))

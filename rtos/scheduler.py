@@ -27,11 +27,11 @@ Rules (FreeRTOS with ``configUSE_PREEMPTION = 0``; priorities ``0..max_priority`
 from __future__ import annotations
 
 import heapq
+import collections.abc
 import itertools
 import sys
 import time
 import traceback
-import types
 from collections import deque
 from typing import TYPE_CHECKING, Any
 
@@ -106,7 +106,8 @@ class Scheduler(WaitQueueAPI):
 
     def _start_task(self, task: Task) -> None:
         gen = task._factory(*task._args)
-        if not isinstance(gen, types.GeneratorType):
+        # The ABC, not types.GeneratorType: a generator compiled by Cython (benchmarks/wheelchair_compiled.py) is one
+        if not isinstance(gen, collections.abc.Generator):
             raise ConfigError(f"task {task.name!r}: {task._factory!r} did not return a generator "
                               "(a task function must contain 'yield')")
         task._gen = gen

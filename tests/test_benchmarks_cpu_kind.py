@@ -50,7 +50,7 @@ def test_wheelchair_benchmark_records_the_cpu_at_a_tiny_budget(tmp_path: Path) -
     out = tmp_path / "w.json"
     proc = subprocess.run([sys.executable, "benchmarks/wheelchair.py", "--skip-paper", "--repetitions", "1",
                            "--wall-seconds", "0", "--fidelity-seeds", "0", "--skip-profile", "--frame-costs", "50",
-                           "--results", str(out)],
+                           "--floor-events", "1000", "--results", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     doc = json.loads(out.read_text())
@@ -59,6 +59,12 @@ def test_wheelchair_benchmark_records_the_cpu_at_a_tiny_budget(tmp_path: Path) -
     assert doc["provenance"]["machine"]["cpu_kind"] == cpu_kind()
     (row,) = fig["actors"]
     assert row["session"]["rl_steps"] > 0 and row["bare"]["rl_steps"] > 0
+    # flexion's events were counted: every RL step has its sensor frames, their timer events and dispatches
+    s = row["session"]
+    assert s["frames_per_rl_step"] > 1 and s["timer_events_per_rl_step"] > s["frames_per_rl_step"]
+    assert s["dispatches_per_rl_step"] > 1
+    assert set(fig["event_floor"]) == {"timer_event_us", "dispatch_us"} and all(v > 0 for v in fig["event_floor"].values())
+    assert 0 < row["floor_us_per_rl_step"] < s["flexion_cpu_us_per_rl_step"]  # a floor lies below what is paid
     costs = fig["frame_costs"]
     assert set(costs) == {"frame_path_us", "kernel_events_us", "encode_in_process_us", "encode_cantools_us",
                           "stuff_bits_us", "decode_us", "monitor_us"}

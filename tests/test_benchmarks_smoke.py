@@ -192,3 +192,32 @@ def test_clinic_week_in_the_dock_view_in_headless_chromium(tiny_week) -> None:
                            cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     assert json.loads(again.stdout)["session_rows_dated"] == 2
+
+
+def test_the_compiled_wheelchair_benchmark_checks_its_copy_against_the_reference(tmp_path: Path) -> None:
+    """benchmarks/wheelchair_compiled.py at a tiny size: two small modules compiled, the copy's fixed-seed sessions
+    byte-identical to the committed reference, the compiled modules really loaded from their extensions."""
+    pytest.importorskip("Cython", reason="Cython (the test extra) compiles the copy")
+    out = tmp_path / "compiled.json"
+    proc = subprocess.run([sys.executable, "benchmarks/wheelchair_compiled.py", "--modules",
+                           "rtos.stats,firmware_sim.frame_layout", "--repetitions", "1", "--repeats", "1",
+                           "--jobs", "1", "--results", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    fig = json.loads(out.read_text())["figures"]
+    assert fig["reference_equal"] == {"denv": True, "kenv": True} and fig["same_returns"] is True
+    assert fig["compiled"]["compiled_modules"] == ["rtos.stats", "firmware_sim.frame_layout"]
+    assert fig["pure"]["compiled_modules"] == []  # the checkout itself runs its sources
+    assert fig["pure"]["flexion_us"] > 0 and fig["compiled"]["flexion_us"] > 0
+    from benchmarks.results import _wheelchair_compiled
+
+    assert any("byte-identical: denv yes, kenv yes" in line for line in _wheelchair_compiled(fig))
+
+
+def test_the_compiled_wheelchair_benchmark_names_a_bad_module(tmp_path: Path) -> None:
+    pytest.importorskip("Cython", reason="Cython (the test extra) compiles the copy")
+    proc = subprocess.run([sys.executable, "benchmarks/wheelchair_compiled.py", "--modules", "rtos.no_such_module",
+                           "--results", str(tmp_path / "x.json")], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: --modules: 'rtos.no_such_module' is not a module of this checkout (no rtos/no_such_module.py)"]
