@@ -338,6 +338,14 @@ def _wheelchair(fig: dict) -> list[str]:
     if prof:
         lines += ["", "Where the time goes (one repetition, cProfile own time): " + ", ".join(
             f"{k} {100 * v:.0f} %" for k, v in prof["share"].items()) + "."]
+        share = prof["share"]
+        free = share.get("kernel", 0.0) + share.get("CAN (encode/decode, timing, bus, log)", 0.0)
+        shipped = fig["actors"][-1]  # the shipped actor's row, the one the profile ran
+        rest = shipped["session"]["flexion_cpu_us_per_rl_step"] * (1 - free)
+        lines[-1] += (f" Were the kernel and the CAN path free ({100 * free:.0f} %), the rest would still be ≈ {rest:.0f} µs "
+                      f"per RL step, {rest / shipped['bare']['cpu_us_per_rl_step']:.1f}× the bare run (shipped actor; "
+                      "the shares are indicative: profiling inflates small calls most, and the built-ins every part calls count as "
+                      "\"other\").")
     fc = fig.get("frame_costs")
     if fc:
         rest = fc["frame_path_us"] - fc["kernel_events_us"] - fc["encode_in_process_us"] - fc["stuff_bits_us"] \
