@@ -347,6 +347,7 @@ def _wheelchair(fig: dict) -> list[str]:
     if prof:
         lines += ["", "Where the time goes (one repetition, cProfile own time): " + ", ".join(
             f"{k} {100 * v:.0f} %" for k, v in prof["share"].items()) + "."]
+    if prof and floor:  # only runs that counted their events: older ones profiled other code
         share = prof["share"]
         free = share.get("kernel", 0.0) + share.get("CAN (encode/decode, timing, bus, log)", 0.0)
         shipped = fig["actors"][-1]  # the shipped actor's row, the one the profile ran
