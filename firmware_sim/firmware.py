@@ -16,7 +16,8 @@ telemetry      2      every 100 ms        :mod:`firmware_sim.tasks.telemetry` â€
 
 An independent watchdog (window: ``watchdog_periods`` exercise periods, ten by default) is kicked by the
 exercise task; if the core is hogged so long that it expires, the supervisor trips ``watchdog`` and the
-exercise enters ``fault``.
+exercise enters ``fault``. A task or hardware model that raises is the kernel's fault (:meth:`rtos.Kernel.on_fault`):
+the firmware's fault handler trips ``internal_fault`` at that instant (the enable line drops), naming what raised.
 
 The task set is declared for :func:`rtos.analysis.analyse` (:meth:`Firmware.task_specs`): the periodic
 tasks as spawned; ``can_rx`` as a sporadic task whose minimum inter-arrival is the shortest frame on the bus
@@ -51,7 +52,7 @@ from firmware_sim.tasks.reception import Readings, reception_task
 from firmware_sim.tasks.safety import StopEvent, Supervisor
 from firmware_sim.tasks.telemetry import SECTION_RECORDS, Telemetry
 from neuromorphic_coproc import worst_case_latency_us
-from rtos import Kernel, TaskSpec, Watchdog, analyse
+from rtos import FaultRecord, Kernel, TaskSpec, Watchdog, analyse
 from rtos.analysis import Analysis, TaskAnalysis
 from rtos.stats import Histogram
 
@@ -106,6 +107,9 @@ class Firmware:
         self._hb = 0
         self._rep_steps_at_start = 0
         c = fw.costs
+        # The controller's fault handler: a task or hardware model that raises drops the drive's enable at that
+        # instant, whoever runs the kernel (and if it is run on, the stop stays in force).
+        kernel.on_fault(self._kernel_fault)
         self.watchdog: Watchdog = kernel.watchdog(fw.watchdog_periods * fw.exercise_period_us, self._watchdog_expired, name="iwdg")
         kernel.spawn_periodic("safety", fw.safety_period_us, PRIO_SAFETY, self.supervisor.check,
                               cost_us=c.safety_check_us)
@@ -150,6 +154,9 @@ class Firmware:
             "RepetitionsTarget": min(255, self.cfg.exercise.repetitions),
             "Angle": round(max(-180.0, min(180.0, math.degrees(angle))), 2), "StopCause": int(self.supervisor.cause),
         })
+
+    def _kernel_fault(self, record: FaultRecord) -> None:
+        self.supervisor.trip(StopCause.INTERNAL_FAULT, Node.ARM_CTRL, f"firmware fault: {record.what}")
 
     def _watchdog_expired(self, kernel: Kernel, wd: Watchdog) -> None:
         self.supervisor.trip(StopCause.WATCHDOG, Node.ARM_CTRL, f"watchdog {wd.name} not kicked for {wd.window_us} Âµs")

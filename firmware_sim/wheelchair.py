@@ -260,7 +260,9 @@ class Wheelchair:
         return report
 
     def fault_stop(self, why: str) -> None:
-        """The kernel stopped on a fault: drop the drive's enable as a controller's fault handler would."""
+        """The kernel stopped on a fault: make sure the drive's enable is off. The firmware's fault handler has
+        already tripped at the fault's instant (:meth:`rtos.Kernel.on_fault`); this catches a stop with no
+        fault record behind it (the first stop wins, so the handler's reason is the one kept)."""
         self.firmware.supervisor.trip(StopCause.INTERNAL_FAULT, Node.ARM_CTRL, f"firmware fault: {why}")
 
     def interrupt(self) -> None:

@@ -283,6 +283,13 @@ class Kernel(Scheduler):
         self._watchdogs.append(wd)
         return wd
 
+    def on_fault(self, handler: Callable[[FaultRecord], None]) -> None:
+        """Call ``handler(record)`` whenever a task or a timer callback raises, at that instant, after the fault
+        is recorded and whatever its policy (a HardFault handler's place: put the outputs in their safe state
+        here, so that they are safe whoever runs the kernel and whether or not it is run on). Handlers run in
+        the order added; one that raises is recorded as a fault of its own and stops the run."""
+        self._fault_handlers.append(handler)
+
     def _watchdog_expired(self, wd: Watchdog, record: WatchdogReset) -> None:
         """Record ``wd``'s expiry; without a reset handler the run stops (the watchdog re-arms itself)."""
         self._resets.append(record)

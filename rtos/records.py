@@ -137,6 +137,13 @@ class FaultRecord:
     traceback: str
     action: FaultPolicy
 
+    @property
+    def what(self) -> str:
+        """One line: what raised what (the run's stop message when the kernel stops on it)."""
+        kind, _, name = self.source.partition(":") if self.source.startswith("timer:") else ("task", "", self.source)
+        who = f"timer callback {name!r}" if kind == "timer" else f"task {name!r}"
+        return f"{who} raised {self.exception}: {self.message}"
+
 
 @dataclass(frozen=True)
 class WatchdogReset:

@@ -18,7 +18,9 @@ Rules (FreeRTOS with ``configUSE_PREEMPTION = 0``; priorities ``0..max_priority`
 - A wait ends by a wake (the task resumes with the value) or by its timeout (``Timeout`` is thrown into the
   task). Every block and wake bumps the task's token, so a timer-heap entry of an older wait is ignored.
 - A raising task is handled as its :class:`~rtos.records.FaultPolicy` says; a raising timer callback stops
-  the run. Leaving a task (end, fault, restart) takes it out of every structure, gives back its CPU time in
+  the run. Either way the fault handlers (``Kernel.on_fault``) run at once, at the fault's instant, as a
+  HardFault handler does before anything else: a system puts its outputs in their safe state there, whoever
+  runs the kernel and whether or not it is run on. Leaving a task (end, fault, restart) takes it out of every structure, gives back its CPU time in
   progress and what it holds (mutexes), and restores its base priority.
 - The livelock guard (``KernelConfig.livelock_limit``) stops a run in which tasks keep the core at one instant
   without time ever advancing, either by dispatches or by requests that complete at once.
@@ -33,6 +35,7 @@ import sys
 import time
 import traceback
 from collections import deque
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from rtos.clock import Clock, VirtualClock
@@ -94,6 +97,7 @@ class Scheduler(WaitQueueAPI):
         self._stop: StopReason | None = None
         self._stop_message = ""
         self._faults: list[FaultRecord] = []
+        self._fault_handlers: list[Callable[[FaultRecord], None]] = []
         self._resets: list[WatchdogReset] = []
         self._watchdogs: list[Watchdog] = []
         self._switches = 0
@@ -561,28 +565,48 @@ class Scheduler(WaitQueueAPI):
         policy = task.fault_policy
         if policy is FaultPolicy.RESTART and task.restarts >= self._config.max_restarts:
             policy = FaultPolicy.STOP_KERNEL
-        self._faults.append(FaultRecord(
+        record = FaultRecord(
             time_us=self._now, source=task.name, exception=type(exc).__name__, message=str(exc),
             traceback="".join(traceback.format_exception(exc)), action=policy,
-        ))
+        )
+        self._faults.append(record)
         task.faults += 1
         if self._trace is not None:
             self._trace.append(TraceEvent(self._now, TraceKind.FAULT, task.name, task.faults))
         if policy is FaultPolicy.RESTART:
             task._gen = None  # the generator finished by raising; there is nothing to close
             self.restart(task)
+            self._handle_fault(record)
             return
         self._detach(task)
         task.state = TaskState.FAULTED
         task._gen = None
         if policy is FaultPolicy.STOP_KERNEL:
-            self._request_stop(StopReason.FAULT, f"task {task.name!r} raised {type(exc).__name__}: {exc}")
+            self._request_stop(StopReason.FAULT, record.what)
+        self._handle_fault(record)
 
     def _callback_fault(self, name: str, exc: Exception) -> None:
-        self._faults.append(FaultRecord(
+        record = FaultRecord(
             time_us=self._now, source=f"timer:{name}", exception=type(exc).__name__, message=str(exc),
             traceback="".join(traceback.format_exception(exc)), action=FaultPolicy.STOP_KERNEL,
-        ))
+        )
+        self._faults.append(record)
         if self._trace is not None:
             self._trace.append(TraceEvent(self._now, TraceKind.FAULT, f"timer:{name}", 0))
-        self._request_stop(StopReason.FAULT, f"timer callback {name!r} raised {type(exc).__name__}: {exc}")
+        self._request_stop(StopReason.FAULT, record.what)
+        self._handle_fault(record)
+
+    def _handle_fault(self, record: FaultRecord) -> None:
+        """Run the fault handlers on ``record`` (at the fault's instant). A handler that raises is itself
+        recorded (source ``fault-handler:<name>``) and stops the run; it is not handed to the handlers again."""
+        for handler in tuple(self._fault_handlers):
+            try:
+                handler(record)
+            except Exception as exc:  # noqa: BLE001 - a broken handler must not hide the fault it handles
+                name = callable_name(handler)
+                self._faults.append(FaultRecord(
+                    time_us=self._now, source=f"fault-handler:{name}", exception=type(exc).__name__,
+                    message=str(exc), traceback="".join(traceback.format_exception(exc)),
+                    action=FaultPolicy.STOP_KERNEL,
+                ))
+                self._request_stop(StopReason.FAULT, f"fault handler {name!r} raised {type(exc).__name__}: {exc}")

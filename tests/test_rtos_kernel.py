@@ -406,6 +406,40 @@ def test_raising_task_restarts_until_limit_then_stops() -> None:
     assert k.task("bad").restarts == 2
 
 
+def test_fault_handlers_run_at_the_faults_instant_for_tasks_timers_and_restarts() -> None:
+    k = make_kernel(max_restarts=1)
+    seen: list[tuple[int, str, str, bool]] = []
+    k.on_fault(lambda rec: seen.append((k.now, rec.source, rec.what, k.task("bad").state is TaskState.FAULTED)))
+    k.spawn("bad", 2, _raiser, fault_policy=FaultPolicy.RESTART)
+    report = k.run(until_us=10_000)
+    assert report.reason is StopReason.FAULT and report.message == seen[-1][2]
+    assert [(t, src, faulted) for t, src, _, faulted in seen] == [(10, "bad", False), (20, "bad", True)]
+    assert seen[0][2] == "task 'bad' raised ValueError: sensor out of range"
+
+    k2 = make_kernel()
+    seen.clear()
+    k2.on_fault(lambda rec: seen.append((k2.now, rec.source, rec.what, False)))
+    k2.call_at(50, lambda: 1 / 0, name="adc")
+    assert k2.run(until_us=1_000).reason is StopReason.FAULT
+    assert seen == [(50, "timer:adc", "timer callback 'adc' raised ZeroDivisionError: division by zero", False)]
+
+
+def test_a_fault_handler_that_raises_is_recorded_and_not_handed_the_fault_again() -> None:
+    k = make_kernel()
+    calls: list[str] = []
+
+    def broken(rec: Any) -> None:
+        calls.append(rec.source)
+        raise RuntimeError("handler bug")
+
+    k.on_fault(broken)
+    k.spawn("bad", 2, _raiser)
+    report = k.run(until_us=1_000)
+    assert report.reason is StopReason.FAULT and calls == ["bad"]
+    assert [f.source for f in k.faults][0] == "bad" and k.faults[1].source.startswith("fault-handler:") and k.faults[1].source.endswith("broken")
+    assert report.message == "task 'bad' raised ValueError: sensor out of range"  # the first reason is the cause
+
+
 def test_restarted_periodic_task_keeps_its_phase() -> None:
     k = make_kernel()
     jobs = {"n": 0}

@@ -1,0 +1,87 @@
+"""Faults from inside the chair: a firmware task or a hardware model that raises, a broken load cell, Ctrl-C.
+
+Whatever raises — the supervisor's own pass, the control task's inference, the telemetry task, the exercise
+task, an ADC, the stepper's pulse generator — the contract is the one a controller's fault handler keeps: the
+drive's enable line drops at the instant of the fault (not when some harness notices the kernel stopped), one
+``internal_fault`` stop names what raised, the rotor makes no step after it even if the kernel is run on, the
+summary names the fault in one line, and the session's telemetry is still written to flash.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from firmware_sim.config import WheelchairConfig, load_exercise
+from firmware_sim.frames import Phase, StopCause
+from firmware_sim.nodes import SensorFault
+from firmware_sim.session_record import close_session
+from firmware_sim.summary import summarise
+from firmware_sim.wheelchair import Wheelchair
+from rtos import StopReason
+
+QUICK = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
+IN_FLEXION_US = 1_500_000  # the quick exercise is in its first flexion by then
+STARTED = "2026-12-24T09:30:00Z"
+
+
+class Boom(RuntimeError):
+    """The injected bug."""
+
+
+def _raise_once(obj: Any, attr: str) -> Callable[[], None]:
+    """Make ``obj.attr`` raise :class:`Boom` on its next call (then behave again); returns the arming call."""
+    orig = getattr(obj, attr)
+    armed = [False]
+
+    def wrapper(*a: Any, **k: Any) -> Any:
+        if armed[0]:
+            armed[0] = False
+            raise Boom(f"{attr} broke")
+        return orig(*a, **k)
+
+    setattr(obj, attr, wrapper)
+    return lambda: armed.__setitem__(0, True)
+
+
+# what raises → (object holding the call, attribute, the source the kernel names)
+FAULTS: dict[str, tuple[Callable[[Wheelchair], Any], str, str]] = {
+    "supervisor pass": (lambda w: w.firmware.readings, "take_window", "safety"),
+    "inference": (lambda w: w.coproc.device, "start", "control"),
+    "telemetry task": (lambda w: w.firmware.telemetry, "task", "telemetry"),
+    "exercise task": (lambda w: w.firmware.exercise, "tick", "exercise"),
+    "adc": (lambda w: w.plant, "forces", "timer:adc-FORCE_TOP"),
+    "pulse generator": (lambda w: w.plant, "on_pulse", "timer:stepper-pulse"),
+}
+
+
+@pytest.mark.parametrize("what", list(FAULTS))
+def test_a_fault_anywhere_drops_the_enable_at_its_instant_and_nothing_moves_after_it(what: str) -> None:
+    holder, attr, source = FAULTS[what]
+    with Wheelchair(QUICK) as w:
+        arm = _raise_once(holder(w), attr)
+        w.firmware.start()
+        w.kernel.run(until_us=IN_FLEXION_US)
+        assert w.firmware.exercise.phase is Phase.FLEXION
+        arm()
+        report = w.kernel.run(until_us=IN_FLEXION_US + 200_000)  # the kernel itself, no session harness
+        assert report.reason is StopReason.FAULT
+        (fault,) = w.kernel.faults
+        assert fault.source == source and fault.exception == "Boom"
+        t_fault = fault.time_us
+        sup = w.firmware.supervisor
+        assert not w.enable.high and w.enable.dropped_at_us == t_fault
+        (stop,) = [e for e in sup.events if e.cause is not StopCause.NONE]
+        assert stop.cause is StopCause.INTERNAL_FAULT and stop.time_us == t_fault
+        assert source.removeprefix("timer:") in stop.detail and "Boom" in stop.detail and "broke" in stop.detail
+        w.kernel.run(until_us=t_fault + 500_000)  # a harness that runs the kernel on after the fault
+        assert all(t <= t_fault for t in w.stepper.pulse_times), "the rotor moved after the fault"
+        assert [e.cause for e in sup.events if e.cause is not StopCause.NONE] == [StopCause.INTERNAL_FAULT]
+        summary = summarise(w)
+        close_session(w, summary, started=STARTED)
+        unsent = w.firmware.telemetry.unsent()
+    assert summary["outcome"]["name"] == "fault" and summary["outcome"]["exit_code"] == 5
+    assert not summary["safety"]["enable_line_high"]
+    assert unsent[-1]["kind"] == "session" and len(unsent) == w.firmware.telemetry.recorded + 1
