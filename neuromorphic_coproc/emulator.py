@@ -412,7 +412,16 @@ class Emulator:
 
     # ------------------------------------------------------------------ one RL step
     def step(self, obs: Any) -> InferenceResult:
-        """Run one RL step on ``obs``. A bad observation raises ObservationError and changes nothing."""
+        """Run one RL step on ``obs``. A bad observation raises ObservationError and changes nothing.
+
+        Arithmetic is IEEE's, as the chip's: a float32 image whose products overflow gets ±inf and NaN in its
+        currents, membranes or action, silently (no numpy warning, which ``-W error`` would turn into an
+        exception out of the inference); judging such an action is the caller's (the firmware stops on it).
+        """
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._step(obs)
+
+    def _step(self, obs: Any) -> InferenceResult:
         net = self.network
         x = check_observation(obs, net.obs_dim)  # before any state is touched
         x = (x - net.obs_offset) * net.obs_scale
