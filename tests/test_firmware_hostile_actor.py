@@ -16,19 +16,21 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import replace
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from envs.observation import MINIMUM_JERK_PEAK
 from firmware_sim.config import WheelchairConfig, load_exercise
-from firmware_sim.frames import Frame, Phase, StopCause, decode
+from firmware_sim.frames import Frame, Node, Phase, StopCause, decode
 from firmware_sim.plant import EnvKind
 from firmware_sim.session_record import close_session
 from firmware_sim.summary import summarise
-from firmware_sim.wheelchair import Wheelchair
+from firmware_sim.wheelchair import OnStop, Wheelchair
 from neuromorphic_coproc import NeuronKind, Quantisation, SigningKey, SpikingActorSpec, build_image
 from neuromorphic_coproc.network import HiddenLayer
 from rtos import StopReason
@@ -114,3 +116,106 @@ def test_a_hostile_actor_never_commands_outside_the_mappings_bounds(case: tuple[
     for r in tel.steps:
         assert all(math.isfinite(x) for x in (*r.obs, *r.action, r.latency_us, r.energy_uj)), r
     assert unsent[-1]["kind"] == "session" and len(unsent) == tel.recorded + 1
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# a coprocessor slower than its budget, and a reset while its inference still runs
+
+def _slow_chip(tmp_path: Path, sync_ns: float) -> str:
+    """Loihi with a barrier synchronisation of ``sync_ns`` per time step: an inference of T steps takes T·sync."""
+    text = (resources.files("neuromorphic_coproc") / "profiles" / "loihi.yaml").read_text(encoding="utf-8")
+    assert "time_step_sync: 465.0" in text
+    path = tmp_path / "slow.yaml"
+    path.write_text(text.replace("name: loihi", "name: slow").replace("time_step_sync: 465.0", f"time_step_sync: {sync_ns}"))
+    return str(path)
+
+
+def _kenv_int8() -> bytes:
+    spec = SpikingActorSpec.random(5, 1, (16,), seed=0, neuron=NeuronKind.SLEAKY, T=8, tau=3, action_scale=24.0,
+                                   action_bias=26.0).replace(metadata={"env": "NeuRehab/Kinematic-v0", "run": "slow"})
+    return build_image(spec, Quantisation.INT8, KEY, calibration=np.zeros((4, 5), np.float32))
+
+
+def test_a_coprocessor_slower_than_its_deadline_stops_at_the_deadline_and_a_reset_mid_inference_is_no_fault(
+        tmp_path: Path) -> None:
+    profile = _slow_chip(tmp_path, 5e6)  # 5 ms a time step: 40 ms for T = 8, 15 ms for τ = 3, deadline 5 ms
+    with Wheelchair(QUICK, image=_kenv_int8(), trusted_keys=[KEY.public_key], profile=profile) as w:
+        commands = _commands(w)
+        starts: list[int] = []
+        device = w.coproc.device
+        orig_start = device.start
+
+        def start(now_us: int) -> int:
+            starts.append(now_us)
+            return orig_start(now_us)
+
+        device.start = start  # type: ignore[method-assign]
+        resets: list[int] = []
+
+        def tick(wc: Wheelchair) -> None:  # the operator resets at once, while the abandoned inference still runs
+            if wc.firmware.supervisor.stopped and len(resets) < 3 and (not resets or wc.kernel.now > resets[-1] + 2_000):
+                assert device.state(wc.kernel.now).value == "busy" or resets, "the reset is meant to come mid-inference"
+                resets.append(wc.kernel.now)
+                wc.send_reset()
+
+        w.run_session(seconds=1.0, on_stop=OnStop.WAIT, on_tick=tick, tick_us=1_000)
+        summary = summarise(w)
+        close_session(w, summary, started=STARTED)
+        stops = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+    assert not w.kernel.faults and len(resets) == 3 and len(stops) >= 3
+    deadline = w.cfg.firmware.coproc_deadline_us
+    first = stops[0]
+    assert first.cause is StopCause.COPROC_DEADLINE and first.time_us == starts[0] + deadline
+    for e in stops:  # each attempt: the same clear cause, never a refused reset or a fault
+        assert e.cause is StopCause.COPROC_DEADLINE, e
+    assert not commands and w.stepper.counters.pulses == 0
+    assert summary["outcome"]["exit_code"] == 3
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_an_observation_that_slipped_through_non_finite_is_a_signal_invalid_stop_before_any_command(
+        monkeypatch: pytest.MonkeyPatch, bad: float) -> None:
+    import firmware_sim.tasks.control as control
+
+    build = control.kinematic_observation
+    armed = [False]
+
+    def slipped(*a: object, **k: object) -> np.ndarray:
+        obs = build(*a, **k)
+        if armed[0]:
+            obs = obs.copy()
+            obs[0] = bad
+        return obs
+
+    monkeypatch.setattr(control, "kinematic_observation", slipped)
+    with Wheelchair(QUICK) as w:
+        commands = _commands(w)
+        w.firmware.start()
+        w.kernel.run(until_us=1_500_000)
+        before = len(commands)
+        armed[0] = True
+        w.kernel.run(until_us=1_700_000)
+        (stop,) = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+    assert stop.cause is StopCause.SIGNAL_INVALID and stop.source is Node.COPROC
+    assert "observation refused" in stop.detail and "NaN or infinite entries at indices [0]" in stop.detail
+    assert len(commands) == before or all(t <= stop.time_us for t, _, _ in commands)
+    assert not w.kernel.faults and all(t <= stop.time_us for t in w.stepper.pulse_times)
+
+
+def test_an_inference_the_device_refuses_is_one_internal_fault_stop_naming_the_refusal() -> None:
+    from neuromorphic_coproc import CommandError
+
+    with Wheelchair(QUICK) as w:
+        w.firmware.start()
+        w.kernel.run(until_us=1_500_000)
+        device = w.coproc.device
+
+        def refuse(now_us: int) -> int:
+            raise CommandError("start is not allowed in state busy (allowed: ready)")
+
+        device.start = refuse  # type: ignore[method-assign]
+        w.kernel.run(until_us=1_600_000)
+        (stop,) = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+    assert stop.cause is StopCause.INTERNAL_FAULT and stop.source is Node.COPROC
+    assert stop.detail == "coprocessor refused the inference: start is not allowed in state busy (allowed: ready)"
+    assert not w.kernel.faults and all(t <= stop.time_us for t in w.stepper.pulse_times)

@@ -4,7 +4,9 @@
 given by the exercise state machine (:meth:`ControlLoop.start`); a new job or a protective stop abandons the
 current one at its next wait (it never sends a command once the supervisor has stopped).
 
-**Actor job, KENV-trained actor** — one RL step per motor step, as KENV's steps are:
+**Actor job, KENV-trained actor** — first the coprocessor's episode reset (an abandoned job's inference still
+running is awaited, at most ``coproc_deadline_us`` → else ``coproc_deadline``: the device takes no reset while it
+infers), then one RL step per motor step, as KENV's steps are:
 
 1. wait for both cuff forces received at least ``sample_settle_us`` after the stepper reported the last
    step done (so the samples were taken after the step: a force frame reaches the controller within that
@@ -67,13 +69,13 @@ from envs.observation import (
 )
 from firmware_sim.bus import NodePort
 from firmware_sim.config import FirmwareConfig
-from firmware_sim.frames import Frame, Node, StepDirection, StepperState, StopCause
+from firmware_sim.frames import CoprocState, Frame, Node, StepDirection, StepperState, StopCause
 from firmware_sim.nodes.coproc import CoprocessorNode
 from firmware_sim.plant import EnvKind
 from firmware_sim.tasks.reception import Readings
 from firmware_sim.tasks.safety import Supervisor
 from firmware_sim.tasks.telemetry import RLStepRecord, Telemetry
-from neuromorphic_coproc import CoprocError
+from neuromorphic_coproc import CoprocError, ObservationError
 from rtos import Charge, DelayUntil, Kernel, Task, Timeout, WaitNotify
 from rtos.stats import Histogram
 
@@ -252,12 +254,15 @@ class ControlLoop:
         def done() -> None:
             if gen == self.gen:  # an inference of an abandoned job must not satisfy the next job's wait
                 self._coproc_done = True
-                self._wake()
+            self._wake()  # but it ends an episode reset's wait for the device (_reset_coproc)
 
         try:
             self.coproc.start(obs, done)
-        except CoprocError as exc:
+        except ObservationError as exc:
             self.sup.trip(StopCause.SIGNAL_INVALID, Node.COPROC, f"observation refused by the coprocessor: {exc}")
+            raise _Aborted from None
+        except CoprocError as exc:  # the device refused the command itself (its state), not the observation
+            self.sup.trip(StopCause.INTERNAL_FAULT, Node.COPROC, f"coprocessor refused the inference: {exc}")
             raise _Aborted from None
         ok = yield from self._wait(gen, lambda: self._coproc_done, self.fw.coproc_deadline_us)
         if not ok:
@@ -268,10 +273,22 @@ class ControlLoop:
         result = self.coproc.read()
         return result
 
-    def _reset_coproc(self) -> None:
-        """Episode reset of the coprocessor (SLeaky membranes to 0) at the start of an actor job."""
+    def _reset_coproc(self, gen: int) -> Iterator[Any]:
+        """Episode reset of the coprocessor (SLeaky membranes to 0) at the start of an actor job.
+
+        The device takes no reset while it infers: an inference of an abandoned job (a stop came during it, then
+        the operator's reset and a new flexion) may still run. Its done interrupt is awaited, at most
+        ``coproc_deadline_us`` → else ``coproc_deadline``, as for an inference of this job."""
+        coproc = self.coproc
+        if coproc.state() is CoprocState.BUSY:
+            idle = yield from self._wait(gen, lambda: coproc.state() is not CoprocState.BUSY, self.fw.coproc_deadline_us)
+            if not idle:
+                self.sup.trip(StopCause.COPROC_DEADLINE, Node.COPROC,
+                              f"the coprocessor is still running an abandoned inference {self.fw.coproc_deadline_us} µs "
+                              "after the episode reset was due (it takes no reset while it infers)")
+                raise _Aborted
         try:
-            self.coproc.reset_state()
+            coproc.reset_state()
         except CoprocError as exc:
             self.sup.trip(StopCause.INTERNAL_FAULT, Node.COPROC, f"coprocessor refused its reset: {exc}")
             raise _Aborted from None
@@ -303,7 +320,7 @@ class ControlLoop:
         cfg: KinematicConfig = self.env_cfg  # type: ignore[assignment]
         kw = dict(arm=cfg.arm, stepper=cfg.stepper, delay_min_ms=cfg.delay_min_ms, delay_max_ms=cfg.delay_max_ms)
         r, fw = self.r, self.fw
-        self._reset_coproc()
+        yield from self._reset_coproc(gen)
         last_delay_ms = cfg.delay_max_ms  # KENV's reset: the stepper idles slowly
         t_step = self.kernel.now
         step = 0
@@ -341,7 +358,7 @@ class ControlLoop:
     def _actor_denv(self, gen: int) -> Iterator[Any]:
         cfg: DynamicConfig = self.env_cfg  # type: ignore[assignment]
         r, fw = self.r, self.fw
-        self._reset_coproc()
+        yield from self._reset_coproc(gen)
         dt_us = round(cfg.dt_s * 1e6)
         peak = MINIMUM_JERK_PEAK * cfg.target_angle_rad / cfg.exercise_duration_s  # the env's speed unit
         t0 = self.kernel.now
