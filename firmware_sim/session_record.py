@@ -41,8 +41,16 @@ def session_info(w: Wheelchair, summary: dict[str, Any], *, patient: str | None,
     for cause, n in sorted((summary.get("stop_causes") or {}).items()):
         info[STOP_CAUSE_PREFIX + str(cause)] = int(n)
     if isinstance(info["actor"], str):
-        info["actor"] = info["actor"][:MAX_NAME]
+        info["actor"] = printable_name(info["actor"])
     return info
+
+
+def printable_name(name: str) -> str | None:
+    """A name an image carries (its ``metadata.run``: any text a signer wrote), as a session record's text field:
+    each character that is not printable as its escape (a newline as ``\\n``), cut to ``MAX_NAME``; None if
+    empty. The image is signed, so the name is the dock's word, but a record the dock refuses is a session lost."""
+    shown = "".join(c if c.isprintable() else ascii(c)[1:-1] for c in name)[:MAX_NAME]
+    return shown or None
 
 
 def close_session(w: Wheelchair, summary: dict[str, Any], *, patient: str | None = None,
@@ -52,6 +60,7 @@ def close_session(w: Wheelchair, summary: dict[str, Any], *, patient: str | None
     info = session_info(w, summary, patient=patient, started=started or format_started(now()))
     why = session_problem(info)
     if why is not None:  # the chair's own values: a bug, never something to send
+        w.firmware.telemetry.flush()  # but the session's step records are not lost with it
         raise ValueError(f"session record: {why}")
     w.firmware.telemetry.close_session(info)
     return info

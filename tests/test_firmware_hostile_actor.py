@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 
@@ -33,6 +34,7 @@ from firmware_sim.summary import summarise
 from firmware_sim.wheelchair import OnStop, Wheelchair
 from neuromorphic_coproc import NeuronKind, Quantisation, SigningKey, SpikingActorSpec, build_image
 from neuromorphic_coproc.network import HiddenLayer
+from rehab_link.records import MAX_NAME
 from rtos import StopReason
 
 QUICK = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
@@ -219,3 +221,42 @@ def test_an_inference_the_device_refuses_is_one_internal_fault_stop_naming_the_r
     assert stop.cause is StopCause.INTERNAL_FAULT and stop.source is Node.COPROC
     assert stop.detail == "coprocessor refused the inference: start is not allowed in state busy (allowed: ready)"
     assert not w.kernel.faults and all(t <= stop.time_us for t in w.stepper.pulse_times)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# what a validly signed image says about itself reaches the session record
+
+_SHORT = replace(QUICK, exercise=replace(QUICK.exercise, repetitions=1))
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.text(max_size=300))
+def test_any_actor_name_in_a_signed_image_leaves_a_valid_session_record_after_the_steps(run: str) -> None:
+    spec = SpikingActorSpec.random(5, 1, (16,), seed=0, neuron=NeuronKind.SLEAKY, T=8, tau=3, action_scale=24.0,
+                                   action_bias=26.0).replace(metadata={"env": "NeuRehab/Kinematic-v0", "run": run})
+    image = build_image(spec, Quantisation.INT8, KEY, calibration=np.zeros((4, 5), np.float32))
+    with Wheelchair(_SHORT, image=image, trusted_keys=[KEY.public_key]) as w:
+        w.run_session(seconds=0.3)
+        info = close_session(w, summarise(w), started=STARTED)  # raised ValueError for a name with a newline
+        tel = w.firmware.telemetry
+        unsent = tel.unsent()
+    assert unsent[-1]["kind"] == "session" and len(unsent) == tel.recorded + 1 and not tel.ram
+    actor = info.get("actor")
+    assert actor is None or (0 < len(actor) <= MAX_NAME and actor.isprintable())
+    if run and run.isprintable() and len(run) <= MAX_NAME:
+        assert actor == run  # a name that fits is kept as it is
+
+
+def test_a_session_record_the_chair_cannot_send_still_leaves_the_steps_in_flash(monkeypatch: pytest.MonkeyPatch) -> None:
+    import firmware_sim.session_record as session_record
+
+    real = session_record.session_info
+    monkeypatch.setattr(session_record, "session_info", lambda *a, **k: {**real(*a, **k), "repetitions": -1})
+    with Wheelchair(QUICK) as w:
+        w.run_session(seconds=1.55)  # the last 50 ms of steps are still in RAM when the session ends
+        tel = w.firmware.telemetry
+        assert tel.ram
+        with pytest.raises(ValueError, match="field repetitions must be an integer"):
+            session_record.close_session(w, summarise(w), started=STARTED)
+        unsent = tel.unsent()
+    assert not tel.ram and len(unsent) == tel.recorded and unsent[-1]["seq"] == tel.seq
