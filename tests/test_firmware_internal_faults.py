@@ -85,3 +85,30 @@ def test_a_fault_anywhere_drops_the_enable_at_its_instant_and_nothing_moves_afte
     assert summary["outcome"]["name"] == "fault" and summary["outcome"]["exit_code"] == 5
     assert not summary["safety"]["enable_line_high"]
     assert unsent[-1]["kind"] == "session" and len(unsent) == w.firmware.telemetry.recorded + 1
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+def test_a_load_cell_model_giving_a_non_number_is_a_fault_naming_it_not_an_adc_crash(value: float) -> None:
+    with Wheelchair(QUICK) as w:
+        forces = w.plant.forces
+        armed = [False]
+        w.plant.forces = lambda t: (value, forces(t)[1]) if armed[0] else forces(t)  # type: ignore[method-assign]
+        w.firmware.start()
+        w.kernel.run(until_us=IN_FLEXION_US)
+        armed[0] = True
+        w.kernel.run(until_us=IN_FLEXION_US + 100_000)
+        (fault,) = w.kernel.faults
+        (stop,) = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+        summary = summarise(w)
+    assert fault.source == "timer:adc-FORCE_TOP" and repr(value) in fault.message and "FORCE_TOP" in fault.message
+    assert "cannot convert" not in fault.message  # was: "cannot convert float NaN to integer"
+    assert stop.cause is StopCause.INTERNAL_FAULT and stop.time_us == fault.time_us and not w.enable.high
+    assert summary["outcome"]["exit_code"] == 5 and repr(value) in summary["outcome"]["reason"]
+
+
+@pytest.mark.parametrize("bias", [float("nan"), float("inf")])
+def test_a_non_finite_injected_bias_is_refused_naming_it(bias: float) -> None:
+    with Wheelchair(QUICK) as w:
+        with pytest.raises(ValueError, match=f"bias_n = {bias!r} N is not a finite force"):
+            w.sensors[0].inject(SensorFault.BIAS, bias)
+        assert w.sensors[0].bias_n == 0.0

@@ -12,7 +12,7 @@ Hardware beside the CPU (kernel timers). Node ``FORCE_TOP`` sends **ForceTop** a
 Each node has its own noise generator, seeded from the wheelchair seed and the node number, so runs are
 reproducible and the two sensors' noise is independent. **Heartbeat** frames every ``heartbeat_period_us``.
 
-Faults (:meth:`ForceSensorNode.inject`): ``BIAS`` adds a constant offset in N before the ADC (a drifting
+Faults (:meth:`ForceSensorNode.inject`): ``BIAS`` adds a constant (finite) offset in N before the ADC (a drifting
 or knocked load cell), ``STUCK`` stops the samples while the heartbeats go on (a hung ADC), ``SILENT`` stops
 both (a dead node).
 """
@@ -20,6 +20,7 @@ both (a dead node).
 from __future__ import annotations
 
 import enum
+import math
 
 import numpy as np
 
@@ -67,8 +68,10 @@ class ForceSensorNode:
                           name=f"hb-{node.value}")
 
     def inject(self, fault: SensorFault, bias_n: float = 0.0) -> None:
-        """Inject ``fault`` from now on (``bias_n`` for ``BIAS``)."""
+        """Inject ``fault`` from now on (``bias_n`` for ``BIAS``: a finite force, ValueError otherwise)."""
         if fault is SensorFault.BIAS:
+            if not math.isfinite(bias_n):
+                raise ValueError(f"bias_n = {bias_n!r} N is not a finite force: a load cell's offset is a number of newtons")
             self.bias_n = float(bias_n)
         elif fault is SensorFault.STUCK:
             self.stuck = True
@@ -76,8 +79,14 @@ class ForceSensorNode:
             self.silent = True
 
     def convert(self, force_n: float) -> float:
-        """The ADC: noise, clip to [0, full scale], quantise; returns the reading in N."""
+        """The ADC: noise, clip to [0, full scale], quantise; returns the reading in N.
+
+        A load cell feels a finite force: a non-finite ``force_n`` is the plant model's bug, a ValueError naming
+        it (the kernel's fault: the firmware's fault handler stops the chair), not a reading."""
         cfg = self.cfg
+        if not math.isfinite(force_n):
+            raise ValueError(f"the {self.node.value} load cell model gave {force_n!r} N at {self.kernel.now} µs: the "
+                             "plant's force is not a number (check the patient profile and the plant model)")
         f = force_n + self.bias_n
         if cfg.noise_std_n > 0.0:
             if self._noise_i >= len(self._noise):  # drawn in blocks: one generator call per 1024 samples
