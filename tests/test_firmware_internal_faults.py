@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from firmware_sim.config import WheelchairConfig, load_exercise
-from firmware_sim.frames import Phase, StopCause
+from firmware_sim.frames import Node, Phase, StopCause
 from firmware_sim.nodes import SensorFault
 from firmware_sim.session_record import close_session
 from firmware_sim.summary import summarise
@@ -112,3 +112,58 @@ def test_a_non_finite_injected_bias_is_refused_naming_it(bias: float) -> None:
         with pytest.raises(ValueError, match=f"bias_n = {bias!r} N is not a finite force"):
             w.sensors[0].inject(SensorFault.BIAS, bias)
         assert w.sensors[0].bias_n == 0.0
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# a sensor that fails at the worst instant: during the extension (the firmware's own move), and during a stop
+
+IN_EXTENSION_US = 7_500_000  # the quick exercise lowers the arm from 6.86 s to 8.86 s (seed 0)
+
+
+@pytest.mark.parametrize("fault", [SensorFault.STUCK, SensorFault.SILENT])
+@pytest.mark.parametrize("sensor", [0, 1])
+def test_a_sensor_lost_during_the_extension_stops_the_move_within_the_sensor_deadline(fault: SensorFault,
+                                                                                    sensor: int) -> None:
+    with Wheelchair(QUICK) as w:
+        w.firmware.start()
+        w.kernel.run(until_us=IN_EXTENSION_US)
+        assert w.firmware.exercise.phase is Phase.EXTENSION
+        node = w.sensors[sensor]
+        w.kernel.run(until_us=w.kernel.now + 1)
+        node.inject(fault)
+        w.kernel.run(until_us=IN_EXTENSION_US + 100_000)
+        r = w.firmware.readings
+        last_rx = r.force_top_us if node.node is Node.FORCE_TOP else r.force_bottom_us  # its last sample's arrival
+        (stop,) = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+        fw = w.cfg.firmware
+    assert stop.cause is StopCause.SENSOR_DEADLINE and stop.source is node.node
+    # the first supervisor pass after the deadline ran out, plus the pass's own CPU time
+    assert stop.time_us <= last_rx + fw.sensor_deadline_us + fw.safety_period_us + fw.costs.safety_check_us
+    assert all(t <= stop.time_us for t in w.stepper.pulse_times) and not w.enable.high
+    assert not w.kernel.faults and w.firmware.exercise.phase is Phase.PROTECTIVE_STOP
+
+
+@pytest.mark.parametrize("fault", [SensorFault.STUCK, SensorFault.SILENT, SensorFault.BIAS])
+def test_a_sensor_that_fails_during_a_stop_trips_again_right_after_the_reset(fault: SensorFault) -> None:
+    with Wheelchair(QUICK) as w:
+        w.firmware.start()
+        w.kernel.run(until_us=IN_FLEXION_US)
+        w.sensors[1].inject(SensorFault.BIAS, 250.0)  # the first stop: over-force on the bottom cuff
+        w.kernel.run(until_us=IN_FLEXION_US + 20_000)
+        sup = w.firmware.supervisor
+        assert sup.stopped and sup.cause is StopCause.FORCE_LIMIT
+        w.sensors[1].bias_n = 0.0
+        w.sensors[0].inject(fault, 250.0)  # the top sensor fails while the chair is stopped
+        w.kernel.run(until_us=IN_FLEXION_US + 60_000)
+        w.send_reset()
+        reset_sent = w.kernel.now
+        w.kernel.run(until_us=reset_sent + 100_000)
+        stops = [e for e in sup.events if e.cause is not StopCause.NONE and not e.during_stop]
+        fw = w.cfg.firmware
+        cleared = next(e.time_us for e in sup.events if e.cause is StopCause.NONE)
+    assert [e.cause for e in stops][0] is StopCause.FORCE_LIMIT and len(stops) == 2, stops
+    again = stops[1]
+    want = StopCause.FORCE_LIMIT if fault is SensorFault.BIAS else StopCause.SENSOR_DEADLINE
+    assert again.cause is want and again.source is Node.FORCE_TOP
+    assert again.time_us <= cleared + fw.sensor_deadline_us + fw.safety_period_us + fw.costs.safety_check_us
+    assert all(t <= stops[0].time_us for t in w.stepper.pulse_times)  # no step between the reset and the new stop
