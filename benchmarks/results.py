@@ -161,7 +161,16 @@ def cpu_line(fig: dict) -> list[str]:
     if not cpu:
         return []
     ext = ", ".join(cpu.get("vector_extensions") or []) or "none of avx2 / avx512f / avx512_bf16 / amx"
-    return [f"CPU: {cpu.get('model', '?')} (`{cpu.get('kind', '?')}`; vector extensions: {ext}).", ""]
+    line = f"CPU: {cpu.get('model', '?')} (`{cpu.get('kind', '?')}`; vector extensions: {ext})."
+    emu = cpu.get("emulated")  # a run under --isa (benchmarks/isa.py): this chip with its vector ISA capped
+    if emu:
+        own = ", ".join(emu.get("native_vector_extensions") or []) or "none"
+        line += (f" **Emulated**: an {emu['isa'].upper()}-only CPU emulated on the `{emu['native_kind']}` chip ({own}), "
+                 f"numpy, OpenBLAS, torch and the C kernels capped at {emu['isa']} "
+                 f"({', '.join(f'{k}={v}' for k, v in emu['capped'].items() if k != 'NPY_DISABLE_CPU_FEATURES')}, "
+                 "numpy's AVX-512 groups disabled); the microarchitecture (caches, memory, clock, scalar core) is "
+                 "still this chip's, so these are not the AVX2-only machine's figures.")
+    return [line, ""]
 
 
 def per_cpu_kind(name: str, prefix: str, renderer: Callable[..., Any]) -> None:
@@ -325,10 +334,28 @@ def _wheelchair(fig: dict) -> list[str]:
                      f"{a['flexion_over_bare']:.1f}×", f"{a['session_over_bare']:.1f}×", f"{100 * s['bus_load']:.1f} %"])
     lines = [*cpu_line(fig), *Table(["actor", "session s (virtual)", "RTF wall", "RTF CPU", "flexion µs CPU / RL step",
                    "bare run µs / RL step", "flexion / bare", "session / bare", "bus load"], rows, "lrrrrrrrr").lines()]
+    floor = fig.get("event_floor")
+    if floor:  # figures from before the events were counted have no floor
+        lines += [""] + [
+            f"Per RL step of flexion, {a['actor']}: {a['session']['timer_events_per_rl_step']:.1f} timer events, "
+            f"{a['session']['dispatches_per_rl_step']:.1f} task dispatches, {a['session']['frames_per_rl_step']:.1f} "
+            f"frames; at the least CPython pays for each ({floor['timer_event_us']:.3f} µs a timer event: a heap "
+            f"entry and an empty call; {floor['dispatch_us']:.3f} µs a dispatch: a deque and one generator send) the "
+            f"kernel's floor is {a['floor_us_per_rl_step']:.1f} µs of the {a['session']['flexion_cpu_us_per_rl_step']:.0f}."
+            for a in fig["actors"]]
     prof = fig.get("profile")
     if prof:
         lines += ["", "Where the time goes (one repetition, cProfile own time): " + ", ".join(
             f"{k} {100 * v:.0f} %" for k, v in prof["share"].items()) + "."]
+    if prof and floor:  # only runs that counted their events: older ones profiled other code
+        share = prof["share"]
+        free = share.get("kernel", 0.0) + share.get("CAN (encode/decode, timing, bus, log)", 0.0)
+        shipped = fig["actors"][-1]  # the shipped actor's row, the one the profile ran
+        rest = shipped["session"]["flexion_cpu_us_per_rl_step"] * (1 - free)
+        lines[-1] += (f" Were the kernel and the CAN path free ({100 * free:.0f} %), the rest would still be ≈ {rest:.0f} µs "
+                      f"per RL step, {rest / shipped['bare']['cpu_us_per_rl_step']:.1f}× the bare run (shipped actor; "
+                      "the shares are indicative: profiling inflates small calls most, and the built-ins every part calls count as "
+                      "\"other\").")
     fc = fig.get("frame_costs")
     if fc:
         rest = fc["frame_path_us"] - fc["kernel_events_us"] - fc["encode_in_process_us"] - fc["stuff_bits_us"] \
@@ -361,6 +388,24 @@ def _wheelchair(fig: dict) -> list[str]:
 # wheelchair-{kind}.json and coproc_speed-{kind}.json (wheelchair.json, coproc_speed.json: the runs from before
 # the kind was recorded, on the machine their "Figures:" line names).
 per_cpu_kind("wheelchair", "wheelchair", _wheelchair)
+
+
+def _wheelchair_compiled(fig: dict) -> list[str]:
+    p, c = fig["pure"], fig["compiled"]
+    same = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in fig["reference_equal"].items())
+    t = Table(["tree", "flexion µs CPU / RL step", "bare run µs / RL step", "flexion / bare", "RTF CPU"],
+              [["this checkout (CPython)", f"{p['flexion_us']:.0f}", f"{p['bare_us']:.0f}", f"{fig['pure_over_bare']:.1f}×",
+                f"{p['rtf_cpu']:.1f}×"],
+               [f"{len(fig['modules'])} modules compiled by Cython", f"{c['flexion_us']:.0f}", f"{c['bare_us']:.0f}",
+                f"{fig['compiled_over_bare']:.1f}×", f"{c['rtf_cpu']:.1f}×"]], "lrrrr")
+    return [*cpu_line(fig), *t.lines(), "",
+            f"Compiled / pure: {fig['speedup']:.2f}× faster per RL step of flexion (best of {fig['repeats']} alternating "
+            f"runs of {fig['repetitions']} repetitions each). The compiled copy's fixed-seed reference sessions "
+            f"byte-identical: {same}; same returns in the timed sessions: {'yes' if fig['same_returns'] else 'NO'}. "
+            f"Modules: {', '.join(fig['modules'])}."]
+
+
+per_cpu_kind("wheelchair_compiled", "wheelchair_compiled", _wheelchair_compiled)
 per_cpu_kind("coproc_speed", "coproc_speed", _coproc_speed)
 
 

@@ -1,0 +1,169 @@
+"""Faults from inside the chair: a firmware task or a hardware model that raises, a broken load cell, Ctrl-C.
+
+Whatever raises — the supervisor's own pass, the control task's inference, the telemetry task, the exercise
+task, an ADC, the stepper's pulse generator — the contract is the one a controller's fault handler keeps: the
+drive's enable line drops at the instant of the fault (not when some harness notices the kernel stopped), one
+``internal_fault`` stop names what raised, the rotor makes no step after it even if the kernel is run on, the
+summary names the fault in one line, and the session's telemetry is still written to flash.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from firmware_sim.config import WheelchairConfig, load_exercise
+from firmware_sim.frames import Node, Phase, StopCause
+from firmware_sim.nodes import SensorFault
+from firmware_sim.session_record import close_session
+from firmware_sim.summary import summarise
+from firmware_sim.wheelchair import Wheelchair
+from rtos import StopReason
+
+QUICK = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
+IN_FLEXION_US = 1_500_000  # the quick exercise is in its first flexion by then
+STARTED = "2026-12-24T09:30:00Z"
+
+
+class Boom(RuntimeError):
+    """The injected bug."""
+
+
+def _raise_once(obj: Any, attr: str) -> Callable[[], None]:
+    """Make ``obj.attr`` raise :class:`Boom` on its next call (then behave again); returns the arming call."""
+    orig = getattr(obj, attr)
+    armed = [False]
+
+    def wrapper(*a: Any, **k: Any) -> Any:
+        if armed[0]:
+            armed[0] = False
+            raise Boom(f"{attr} broke")
+        return orig(*a, **k)
+
+    setattr(obj, attr, wrapper)
+    return lambda: armed.__setitem__(0, True)
+
+
+# what raises → (object holding the call, attribute, the source the kernel names)
+FAULTS: dict[str, tuple[Callable[[Wheelchair], Any], str, str]] = {
+    "supervisor pass": (lambda w: w.firmware.readings, "take_window", "safety"),
+    "inference": (lambda w: w.coproc.device, "start", "control"),
+    "telemetry task": (lambda w: w.firmware.telemetry, "task", "telemetry"),
+    "exercise task": (lambda w: w.firmware.exercise, "tick", "exercise"),
+    "adc": (lambda w: w.plant, "forces", "timer:adc-FORCE_TOP"),
+    "pulse generator": (lambda w: w.plant, "on_pulse", "timer:stepper-pulse"),
+}
+
+
+@pytest.mark.parametrize("what", list(FAULTS))
+def test_a_fault_anywhere_drops_the_enable_at_its_instant_and_nothing_moves_after_it(what: str) -> None:
+    holder, attr, source = FAULTS[what]
+    with Wheelchair(QUICK) as w:
+        arm = _raise_once(holder(w), attr)
+        w.firmware.start()
+        w.kernel.run(until_us=IN_FLEXION_US)
+        assert w.firmware.exercise.phase is Phase.FLEXION
+        arm()
+        report = w.kernel.run(until_us=IN_FLEXION_US + 200_000)  # the kernel itself, no session harness
+        assert report.reason is StopReason.FAULT
+        (fault,) = w.kernel.faults
+        assert fault.source == source and fault.exception == "Boom"
+        t_fault = fault.time_us
+        sup = w.firmware.supervisor
+        assert not w.enable.high and w.enable.dropped_at_us == t_fault
+        (stop,) = [e for e in sup.events if e.cause is not StopCause.NONE]
+        assert stop.cause is StopCause.INTERNAL_FAULT and stop.time_us == t_fault
+        assert source.removeprefix("timer:") in stop.detail and "Boom" in stop.detail and "broke" in stop.detail
+        w.kernel.run(until_us=t_fault + 500_000)  # a harness that runs the kernel on after the fault
+        assert all(t <= t_fault for t in w.stepper.pulse_times), "the rotor moved after the fault"
+        assert [e.cause for e in sup.events if e.cause is not StopCause.NONE] == [StopCause.INTERNAL_FAULT]
+        summary = summarise(w)
+        close_session(w, summary, started=STARTED)
+        unsent = w.firmware.telemetry.unsent()
+    assert summary["outcome"]["name"] == "fault" and summary["outcome"]["exit_code"] == 5
+    assert not summary["safety"]["enable_line_high"]
+    assert unsent[-1]["kind"] == "session" and len(unsent) == w.firmware.telemetry.recorded + 1
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+def test_a_load_cell_model_giving_a_non_number_is_a_fault_naming_it_not_an_adc_crash(value: float) -> None:
+    with Wheelchair(QUICK) as w:
+        forces = w.plant.forces
+        armed = [False]
+        w.plant.forces = lambda t: (value, forces(t)[1]) if armed[0] else forces(t)  # type: ignore[method-assign]
+        w.firmware.start()
+        w.kernel.run(until_us=IN_FLEXION_US)
+        armed[0] = True
+        w.kernel.run(until_us=IN_FLEXION_US + 100_000)
+        (fault,) = w.kernel.faults
+        (stop,) = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+        summary = summarise(w)
+    assert fault.source == "timer:adc-FORCE_TOP" and repr(value) in fault.message and "FORCE_TOP" in fault.message
+    assert "cannot convert" not in fault.message  # was: "cannot convert float NaN to integer"
+    assert stop.cause is StopCause.INTERNAL_FAULT and stop.time_us == fault.time_us and not w.enable.high
+    assert summary["outcome"]["exit_code"] == 5 and repr(value) in summary["outcome"]["reason"]
+
+
+@pytest.mark.parametrize("bias", [float("nan"), float("inf")])
+def test_a_non_finite_injected_bias_is_refused_naming_it(bias: float) -> None:
+    with Wheelchair(QUICK) as w:
+        with pytest.raises(ValueError, match=f"bias_n = {bias!r} N is not a finite force"):
+            w.sensors[0].inject(SensorFault.BIAS, bias)
+        assert w.sensors[0].bias_n == 0.0
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# a sensor that fails at the worst instant: during the extension (the firmware's own move), and during a stop
+
+IN_EXTENSION_US = 7_500_000  # the quick exercise lowers the arm from 6.86 s to 8.86 s (seed 0)
+
+
+@pytest.mark.parametrize("fault", [SensorFault.STUCK, SensorFault.SILENT])
+@pytest.mark.parametrize("sensor", [0, 1])
+def test_a_sensor_lost_during_the_extension_stops_the_move_within_the_sensor_deadline(fault: SensorFault,
+                                                                                    sensor: int) -> None:
+    with Wheelchair(QUICK) as w:
+        w.firmware.start()
+        w.kernel.run(until_us=IN_EXTENSION_US)
+        assert w.firmware.exercise.phase is Phase.EXTENSION
+        node = w.sensors[sensor]
+        w.kernel.run(until_us=w.kernel.now + 1)
+        node.inject(fault)
+        w.kernel.run(until_us=IN_EXTENSION_US + 100_000)
+        r = w.firmware.readings
+        last_rx = r.force_top_us if node.node is Node.FORCE_TOP else r.force_bottom_us  # its last sample's arrival
+        (stop,) = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+        fw = w.cfg.firmware
+    assert stop.cause is StopCause.SENSOR_DEADLINE and stop.source is node.node
+    # the first supervisor pass after the deadline ran out, plus the pass's own CPU time
+    assert stop.time_us <= last_rx + fw.sensor_deadline_us + fw.safety_period_us + fw.costs.safety_check_us
+    assert all(t <= stop.time_us for t in w.stepper.pulse_times) and not w.enable.high
+    assert not w.kernel.faults and w.firmware.exercise.phase is Phase.PROTECTIVE_STOP
+
+
+@pytest.mark.parametrize("fault", [SensorFault.STUCK, SensorFault.SILENT, SensorFault.BIAS])
+def test_a_sensor_that_fails_during_a_stop_trips_again_right_after_the_reset(fault: SensorFault) -> None:
+    with Wheelchair(QUICK) as w:
+        w.firmware.start()
+        w.kernel.run(until_us=IN_FLEXION_US)
+        w.sensors[1].inject(SensorFault.BIAS, 250.0)  # the first stop: over-force on the bottom cuff
+        w.kernel.run(until_us=IN_FLEXION_US + 20_000)
+        sup = w.firmware.supervisor
+        assert sup.stopped and sup.cause is StopCause.FORCE_LIMIT
+        w.sensors[1].bias_n = 0.0
+        w.sensors[0].inject(fault, 250.0)  # the top sensor fails while the chair is stopped
+        w.kernel.run(until_us=IN_FLEXION_US + 60_000)
+        w.send_reset()
+        reset_sent = w.kernel.now
+        w.kernel.run(until_us=reset_sent + 100_000)
+        stops = [e for e in sup.events if e.cause is not StopCause.NONE and not e.during_stop]
+        fw = w.cfg.firmware
+        cleared = next(e.time_us for e in sup.events if e.cause is StopCause.NONE)
+    assert [e.cause for e in stops][0] is StopCause.FORCE_LIMIT and len(stops) == 2, stops
+    again = stops[1]
+    want = StopCause.FORCE_LIMIT if fault is SensorFault.BIAS else StopCause.SENSOR_DEADLINE
+    assert again.cause is want and again.source is Node.FORCE_TOP
+    assert again.time_us <= cleared + fw.sensor_deadline_us + fw.safety_period_us + fw.costs.safety_check_us
+    assert all(t <= stops[0].time_us for t in w.stepper.pulse_times)  # no step between the reset and the new stop
