@@ -10,9 +10,10 @@ and checks the dock's proof in turn (:mod:`rehab_link.auth`), then
    ``batch_records`` (and one frame); after each TELEMETRY_ACK it calls
    :meth:`~firmware_sim.tasks.telemetry.Telemetry.acknowledge` up to the seq below the first record still
    unsent, so a record is erased from flash only after the dock stored it, and a batch whose acknowledgement
-   was lost is sent again (the dock keeps one copy). A record too large for any frame is set aside in the
-   flash (:meth:`~firmware_sim.tasks.telemetry.Telemetry.set_aside`, with its reason) and counted
-   ``telemetry_unsendable``: it never blocks the records after it;
+   was lost is sent again (the dock keeps one copy). A record too large for any frame, or without a usable
+   (session, seq) key, is set aside in the flash (:meth:`~firmware_sim.tasks.telemetry.Telemetry.set_aside`,
+   with its reason) and counted ``telemetry_unsendable``: it never blocks the records after it, and the
+   acknowledgement of those never erases it unsent;
 3. receives an offered image in chunks into the flash (``link-rx.part``, progress in ``link-rx.json``),
    resuming from the offset it has after an interruption or a restart. Once whole, the bytes must hash to
    the offered SHA-256; then :meth:`~firmware_sim.bootloader.Bootloader.write_candidate` verifies hash,
@@ -112,7 +113,8 @@ class DockReport:
     #: Records the dock kept aside with a reason (a value outside the protocol's limits, a key reused with other
     #: content): stored there, not in its telemetry table; erased here like the others.
     telemetry_refused: int = 0
-    #: Records in flash without a usable (session, seq) key: not sent (they would fail the whole batch).
+    #: Records in flash the link cannot send: without a usable (session, seq) key (they would fail the whole
+    #: batch) or too large for any frame; kept in flash beside the log (TELEMETRY_ASIDE) with their reason.
     telemetry_unsendable: int = 0
     batches: int = 0
     acked_up_to: int = 0
@@ -347,7 +349,9 @@ class DockClient:
             r = r if "session" in r else {**r, "session": 0}
             try:
                 records.append(record_key("record", r))
-            except MessageError:  # no usable (session, seq) key (a damaged log): kept in flash, never blocks the rest
+            except MessageError as exc:  # no usable (session, seq) key (a damaged log): never blocks the rest, and
+                # kept beside the log, since an acknowledgement of the records around it would erase it unsent
+                self.telemetry.set_aside(r, f"no usable (session, seq) key, not sent: {exc}")
                 report.telemetry_unsendable += 1
         records = upload_order(records)
         sendable = []

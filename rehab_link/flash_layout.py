@@ -20,6 +20,6 @@ BOOT_RECORDS = (BOOT_RECORD, BOOT_RECORD_B)
 #: the telemetry log (one JSON record per line, appended in ``seq`` order) and its acknowledgement state
 TELEMETRY_LOG = "telemetry.jsonl"
 TELEMETRY_ACK = "telemetry.ack"
-#: records the link could not send as they are (one too large for any frame), each kept as a JSON line
+#: records the link could not send as they are (too large for any frame, no usable key), each kept as a JSON line
 #: ``{"reason": ..., "record": ...}`` before the log that held it is acknowledged: set aside, never erased
 TELEMETRY_ASIDE = "telemetry.aside.jsonl"

@@ -416,3 +416,25 @@ def test_a_chair_that_stops_in_the_middle_of_a_sealed_batch_is_dropped_at_the_fr
             assert d.server.stats.internal_errors == 0
 
     run(scenario())
+
+
+@pytest.mark.parametrize("key", [{"session": "x"}, {"session": -1}, {"session": 2**64}, {"seq": 2**64}],
+                         ids=["session-text", "session-negative", "session-huge", "seq-huge"])
+def test_a_record_without_a_usable_key_is_set_aside_once_not_erased_unsent(tmp_path: Path, key: dict) -> None:
+    """A record whose (session, seq) the protocol cannot carry was counted 'unsendable' and then erased with the
+    acknowledgement of the records around it (its seq was below theirs): lost without a trace."""
+    async def scenario() -> None:
+        async with Dock(tmp_path) as d:
+            flash = d.device()
+            records = write_sessions(flash, random.Random(11), 1, (6, 6))
+            lines = _lines(flash)
+            bad = {**records[2], **key}
+            lines.insert(3, json.dumps(bad).encode())
+            flash.write(TELEMETRY_LOG, b"".join(x + b"\n" for x in lines))
+            for _ in range(2):  # a second docking sets nothing aside twice
+                report = await d.dock(flash)
+            assert len(d.store.telemetry_keys("chair-01")) == 6 and report.telemetry_unsendable <= 1
+            (kept,) = [json.loads(x) for x in (flash.read(TELEMETRY_ASIDE) or b"").splitlines()]
+            assert kept["record"] == bad and "key" in kept["reason"]
+
+    run(scenario())

@@ -271,11 +271,17 @@ class Telemetry:
                              ordered=all(a <= b for a, b in zip(seqs, seqs[1:])))
         return out
 
-    def set_aside(self, rec: dict[str, Any], reason: str) -> None:
+    def set_aside(self, rec: dict[str, Any], reason: str) -> bool:
         """Keep a record the link cannot send as it is (:data:`~rehab_link.flash_layout.TELEMETRY_ASIDE`, one JSON
-        line with ``reason``), before an acknowledgement past its ``seq`` erases it from the log."""
-        line = json.dumps({"reason": reason, "record": rec}, separators=(",", ":"), sort_keys=True)
-        self.flash.append(TELEMETRY_ASIDE, (line + "\n").encode("utf-8"))
+        line with ``reason``), before an acknowledgement past its ``seq`` erases it from the log; returns False
+        when that line is there already (a record no acknowledgement erases, e.g. a seq beyond 64 bits, is seen
+        again at every docking)."""
+        line = (json.dumps({"reason": reason, "record": rec}, separators=(",", ":"), sort_keys=True) + "\n").encode()
+        held = self.flash.read(TELEMETRY_ASIDE) or b""
+        if line in held.splitlines(keepends=True):
+            return False
+        self.flash.append(TELEMETRY_ASIDE, line)
+        return True
 
     def acknowledge(self, up_to_seq: int) -> int:
         """The dock stored every record with ``seq ≤ up_to_seq``: erase them from flash; returns how many.
