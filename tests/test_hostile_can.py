@@ -11,6 +11,7 @@ the wire, from another process). Hypothesis runs few examples, without a deadlin
 from __future__ import annotations
 
 import os
+import struct
 from pathlib import Path
 
 import can
@@ -18,11 +19,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from firmware_sim.bus import BusConfig
+from firmware_sim.bus import BusConfig, CanBus
 from firmware_sim.config import WheelchairConfig, load_exercise
 from firmware_sim.errors import E2EError, FrameFormatError, SignalRangeError
-from firmware_sim.frames import Frame, Node, Phase, StopCause, decode, encode, info
+from firmware_sim.frames import Frame, Node, Phase, StepperState, StopCause, decode, encode, info
+from firmware_sim.nodes import SensorFault
 from firmware_sim.wheelchair import Wheelchair
+from rtos import Kernel, VirtualClock
 
 #: Few examples by default (each file well under a minute on two busy cores); more to hunt:
 #: ``NEUREHAB_HYPOTHESIS_EXAMPLES=500 python -m pytest tests/...``.
@@ -256,11 +259,6 @@ class _BrokenWire(can.BusABC):
 def test_a_wire_whose_interface_raises_anything_on_a_peers_garbage_never_stops_the_firmware() -> None:
     """The poll caught only CanError/OSError: any other exception of a third-party interface's recv (a peer's
     garbage) escaped into the kernel's timer, a firmware fault that stopped the controller."""
-    import struct
-
-    from firmware_sim.bus import CanBus
-    from rtos import Kernel, VirtualClock
-
     hostile = [struct.error("unpack_from requires a buffer of at least 15 bytes"),
                ValueError("Expecting value: line 1 column 1 (char 0)"), TypeError("bad payload"), KeyError("type")]
     good = encode(Frame.HEARTBEAT_STEPPER, {"HeartbeatCounter": 1, "NodeState": 1})
@@ -279,9 +277,6 @@ def test_a_replayed_reset_releases_neither_the_supervisor_nor_the_drivers_latch(
     """The supervisor refused a replayed ResetCommand (its counter repeats the last accepted one), but the driver
     applied it: its latch went back to idle under a stop in force. A driver without the enable line (one in
     another process) would then have moved on the next command from anywhere."""
-    from firmware_sim.frames import StepperState
-    from firmware_sim.nodes import SensorFault
-
     g = guarded()
     w = g.w
     w.sensors[0].inject(SensorFault.BIAS, bias_n=250.0)

@@ -13,6 +13,7 @@ import asyncio
 import json
 import os
 import random
+import tempfile
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -23,10 +24,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from benchmarks.link_reliability import write_sessions
+from firmware_sim.bootloader import Bootloader
 from firmware_sim.flash import Flash, RamFlash
-from firmware_sim.link import summary_line
+from firmware_sim.link import DockClient, summary_line
 from firmware_sim.tasks.telemetry import Telemetry
 from rehab_link import (
+    FLAG_SEALED,
     IDENTITY_BLOB,
     Connection,
     Identity,
@@ -34,14 +37,16 @@ from rehab_link import (
     MessageError,
     MessageType,
     Role,
+    encode_payload,
     mac,
     make,
     new_nonce,
     session_sealers,
 )
 from rehab_link.flash_layout import TELEMETRY_ASIDE, TELEMETRY_LOG
+from rehab_link.frame import frame_bytes, frame_head
 from rehab_link.messages import SCHEMAS, Message
-from tests.test_link_session import FAST, Dock, run
+from tests.test_link_session import FAST, KEY, PROFILE, Dock, run
 
 #: Few examples by default (each file well under a minute on two busy cores); more to hunt:
 #: ``NEUREHAB_HYPOTHESIS_EXAMPLES=500 python -m pytest tests/...``.
@@ -98,8 +103,6 @@ def test_a_log_with_repeated_reordered_or_conflicting_seqs_uploads_every_record_
             assert report.telemetry_stored + report.telemetry_refused + report.telemetry_duplicates \
                 == report.telemetry_sent
             assert d.server.stats.internal_errors == 0
-
-    import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
         run(scenario(Path(tmp)))
@@ -278,8 +281,6 @@ def test_an_authenticated_chair_sending_any_field_of_the_wrong_kind_is_refused_c
             assert d.server.stats.internal_errors == 0
             assert all("\n" not in e["detail"] for e in d.store.events())
 
-    import tempfile
-
     with tempfile.TemporaryDirectory() as tmp:
         run(scenario(Path(tmp)))
 
@@ -359,10 +360,6 @@ def test_a_wrong_acknowledgement_erases_nothing_it_does_not_cover(bad_batch: int
         return honest if i != bad_batch else {**honest, field: value}
 
     async def scenario() -> None:
-        from tests.test_link_session import KEY, PROFILE
-        from firmware_sim.bootloader import Bootloader
-        from firmware_sim.link import DockClient
-
         bl = Bootloader(flash, [KEY.public_key], PROFILE)
         fake = _FakeDock(ident, answer)
         port = await fake.start()
@@ -388,9 +385,6 @@ def test_a_wrong_acknowledgement_erases_nothing_it_does_not_cover(bad_batch: int
 def test_a_chair_that_stops_in_the_middle_of_a_sealed_batch_is_dropped_at_the_frame_timeout(tmp_path: Path) -> None:
     """Slow loris after the handshake: half of a TELEMETRY_BATCH frame, then silence. The dock ends that docking
     within its frame timeout, stores nothing of the half batch, and serves the chair's next docking in full."""
-    from rehab_link import FLAG_SEALED, encode_payload
-    from rehab_link.frame import frame_bytes, frame_head
-
     async def scenario() -> None:
         async with Dock(tmp_path) as d:
             flash = d.device()
