@@ -359,9 +359,12 @@ class Scheduler(WaitQueueAPI):
                                 target.cancelled = True
                                 self._callback_fault(target.name, exc)
                             else:
-                                period = target.period_us
-                                if period and not target.cancelled:
-                                    t = target.when_us = target.when_us + period
+                                if target.period_us and not target.cancelled:
+                                    t = target.when_us + target.period_us
+                                    if t > now:  # the common case of Timer.next_due, inline
+                                        target.when_us = t
+                                    else:
+                                        t = target.next_due(now)
                                     heappush(heap, (t, next(seq), target, -1))
                         if self._stop is not None:
                             break
@@ -427,9 +430,9 @@ class Scheduler(WaitQueueAPI):
             self._callback_fault(timer.name, exc)
             return
         if timer.period_us and not timer.cancelled:
-            # Drift-free: the n-th firing is due at start + n * period whatever the lateness of earlier ones.
-            timer.when_us += timer.period_us
-            self._push(timer.when_us, timer, -1)
+            # Drift-free: the n-th firing is due at start + n * period whatever the lateness of earlier ones;
+            # firings a late clock already passed are skipped (Timer.next_due), not replayed at one instant.
+            self._push(timer.next_due(self._now), timer, -1)
 
     def _make_ready_front(self, task: Task) -> None:
         task.state = TaskState.READY

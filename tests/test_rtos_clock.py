@@ -94,3 +94,44 @@ def test_wall_clock_paces_a_1ms_task_with_bounded_lateness(capsys: Any) -> None:
     # The only timing assertion in the rtos tests, and a generous one: a shared 2-core machine under load
     # may wake late, but the mean lateness of a sleeping (non-spinning) clock stays well below a period x5.
     assert s.lateness.mean_us < 5_000
+
+
+class StallingTime(FakeTime):
+    """A fake clock that jumps by ``jump_ns`` (a stalled host: laptop sleep, a debugger, a swap storm; negative: the
+    clock stepped back) once it has passed ``at_ns`` after its start."""
+
+    def __init__(self, at_ns: int, jump_ns: int) -> None:
+        super().__init__()
+        self.start, self.at, self.jump, self.jumped = self.t, at_ns, jump_ns, False
+
+    def time_ns(self) -> int:
+        if not self.jumped and self.t - self.start >= self.at:
+            self.jumped = True
+            self.t += self.jump
+        return self.t
+
+
+def test_a_stalled_host_skips_a_periodic_timers_missed_firings_instead_of_replaying_them_at_once() -> None:
+    fake = StallingTime(at_ns=10_000_000, jump_ns=3600 * 10**9)  # an hour's stall 10 ms into the run
+    k = Kernel(WallClock(time_ns=fake.time_ns, sleep=fake.sleep))
+    fired: list[int] = []
+    adc = k.call_every(500, lambda: fired.append(k.now), start_us=0, name="adc")
+    report = k.run(until_us=3_600_020_000)
+    assert report.reason is StopReason.UNTIL and fake.jumped
+    late = [t for t in fired if t > 10_000_000]
+    # was: 7.2 million firings replayed at the instant the host came back
+    assert len(late) < 100 and len(fired) < 200
+    assert adc.skipped >= 7_199_900 and len(fired) + adc.skipped == 3_600_020_000 // 500 + 1
+    assert len(set(late)) == len(late)  # at most one firing per instant
+    assert all((t - fired[0]) % 500 == 0 for t in fired if t <= 10_000_000)  # the grid before the stall
+
+
+def test_a_clock_stepping_back_or_jumping_a_little_loses_nothing() -> None:
+    for jump_ns in (-50_000_000, 200_000):  # back 50 ms; 200 µs (less than a period): nothing skipped
+        fake = StallingTime(at_ns=5_000_000, jump_ns=jump_ns)
+        k = Kernel(WallClock(time_ns=fake.time_ns, sleep=fake.sleep))
+        fired: list[int] = []
+        adc = k.call_every(500, lambda: fired.append(k.now), start_us=0, name="adc")
+        assert k.run(until_us=20_000).reason is StopReason.UNTIL
+        assert adc.skipped == 0 and len(fired) == 20_000 // 500 + 1
+        assert fired == sorted(fired)
