@@ -52,7 +52,7 @@ from firmware_sim.tasks.reception import Readings, reception_task
 from firmware_sim.tasks.safety import StopEvent, Supervisor
 from firmware_sim.tasks.telemetry import SECTION_RECORDS, Telemetry
 from neuromorphic_coproc import worst_case_latency_us
-from rtos import FaultRecord, Kernel, TaskSpec, Watchdog, analyse
+from rtos import ClockKind, FaultRecord, Kernel, TaskSpec, Watchdog, analyse
 from rtos.analysis import Analysis, TaskAnalysis
 from rtos.stats import Histogram
 
@@ -159,7 +159,11 @@ class Firmware:
         self.supervisor.trip(StopCause.INTERNAL_FAULT, Node.ARM_CTRL, f"firmware fault: {record.what}")
 
     def _watchdog_expired(self, kernel: Kernel, wd: Watchdog) -> None:
-        self.supervisor.trip(StopCause.WATCHDOG, Node.ARM_CTRL, f"watchdog {wd.name} not kicked for {wd.window_us} µs")
+        unkicked = kernel.now - wd.last_kick_us
+        why = (f"watchdog {wd.name} not kicked for {unkicked / 1000:.1f} ms (window {wd.window_us / 1000:g} ms)"
+               + ("; on a wall clock: the host did not run the emulation meanwhile (its lateness is in the summary)"
+                  if kernel.clock.kind is ClockKind.WALL else ""))
+        self.supervisor.trip(StopCause.WATCHDOG, Node.ARM_CTRL, why)
         self.exercise.fire(Event.FAULT)  # the reset handler runs in interrupt context, as a watchdog's would
 
     # ------------------------------------------------------------------ on entering a phase

@@ -109,8 +109,9 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
          "what": f"{f.source} raised {f.exception}: {f.message}"} for f in w.kernel.faults]
     faults += [{**e.as_dict(), "what": f"{e.cause.name.lower()} during the stop: {e.detail}"}
                for e in fw.supervisor.events if e.during_stop]
-    if fw.exercise.phase.name == "FAULT" and not faults:
-        faults.append({"time_us": fw.exercise.s.phase_since_us, "what": "the exercise is in its fault phase"})
+    if fw.exercise.phase.name == "FAULT" and not faults:  # put there by a stop (the watchdog's): name it
+        why = "".join(f": {s['cause']} from {s['source']}: {s['detail']}" for s in stops[-1:])
+        faults.append({"time_us": fw.exercise.s.phase_since_us, "what": f"the exercise is in its fault phase{why}"})
     img = w.boot.image
     image: dict[str, Any] = {"slot": w.boot.slot.value, "boot": w.boot.reason, "test_boot": w.boot.testing,
                              "confirmed": w.confirmed, "revert_at_next_boot": w.boot.testing and not w.confirmed,

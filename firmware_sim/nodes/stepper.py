@@ -227,8 +227,11 @@ class StepperNode:
 
     # ------------------------------------------------------------------ the pulse generator
     def _pulse(self) -> None:
-        self._pulse_timer = None
-        now = self.kernel.now
+        timer, self._pulse_timer = self._pulse_timer, None
+        # The pulse generator is hardware with its own timer: the rotor steps when the pulse is due. On a wall
+        # clock the kernel may fire it late (the host's lateness, reported); the step's time stays the due one,
+        # so the host's stall is not felt by the arm as a jerk (a 1 ms stall gave a 221 N inertia spike).
+        now = timer.when_us if timer is not None else self.kernel.now
         if not self._enabled():  # the gate: the power stage cannot energise the motor
             self.counters.inhibited += 1
             self.remaining = 0
@@ -257,7 +260,8 @@ class StepperNode:
         self._last_pulse_us = now
         self._ref_us = now
         if self.remaining > 0:
-            self._pulse_timer = self.kernel.call_at(now + self.delay_us, self._pulse, name="stepper-pulse")
+            self._pulse_timer = self.kernel.call_at(max(self.kernel.now, now + self.delay_us), self._pulse,
+                                                    name="stepper-pulse")
         else:
             self.state = StepperState.IDLE
             self._status()

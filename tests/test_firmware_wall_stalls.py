@@ -1,0 +1,106 @@
+"""The wheelchair on a wall clock whose host stalls: a jump of 50 ms, of seconds, of an hour, or time going back.
+
+The wall clock is handed a fake time source (``WallClock(time_ns=..., sleep=...)``: its sleeps advance the fake
+time, so nothing waits for real) that jumps once, mid-flexion or mid-extension. The contract:
+
+* the stepper gets no command outside the KENV mapping's bounds (one step, d_min ≤ StepDelay ≤ d_max);
+* a stall longer than a deadline is one protective stop, recorded in one line, made at the first supervisor pass
+  (or watchdog check) after the host came back — never a kernel fault; no step after it;
+* the hardware models do not replay the stalled time at once (an hour's stall was 3.6 million samples per
+  cuff sensor and 15 s of host CPU at the instant the host came back);
+* time going back, or a jump shorter than every deadline, changes nothing: no stop;
+* the session's telemetry and its session record are written.
+"""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from firmware_sim.config import WheelchairConfig, load_exercise
+from firmware_sim.frames import Frame, Phase, StopCause, decode
+from firmware_sim.session_record import close_session
+from firmware_sim.summary import summarise
+from firmware_sim.wheelchair import OnStop, Wheelchair
+from rtos import StopReason, WallClock
+
+QUICK = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
+STARTED = "2026-12-24T09:30:00Z"
+TIMING_CAUSES = {StopCause.SENSOR_DEADLINE, StopCause.WATCHDOG, StopCause.HEARTBEAT_LOST, StopCause.COPROC_DEADLINE,
+                 StopCause.STEPPER_STALL}
+
+
+class StallingHost:
+    """Fake monotonic nanoseconds: ``sleep`` advances them; once ``at_s`` into the session they jump ``jump_s``."""
+
+    def __init__(self, at_s: float, jump_s: float) -> None:
+        self.t = 10**12
+        self.start = self.t
+        self.at = round(at_s * 1e9)
+        self.jump = round(jump_s * 1e9)
+        self.jumped_at_ns: int | None = None
+
+    def time_ns(self) -> int:
+        if self.jumped_at_ns is None and self.t - self.start >= self.at:
+            self.jumped_at_ns = self.t - self.start
+            self.t += self.jump
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(0, round(seconds * 1e9))
+
+
+@pytest.mark.parametrize("at_s", [1.5, 7.5], ids=["flexion", "extension"])
+@pytest.mark.parametrize("jump_s", [0.05, 2.0, 3600.0, -0.05, -1.0, 0.001],
+                         ids=["50ms", "2s", "1h", "back50ms", "back1s", "1ms"])
+def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: float, jump_s: float) -> None:
+    host = StallingHost(at_s, jump_s)
+    cfg = QUICK.firmware
+    with Wheelchair(QUICK, clock=WallClock(time_ns=host.time_ns, sleep=host.sleep)) as w:
+        commands: list[tuple[int, dict, Phase]] = []
+
+        def log(msg) -> None:
+            try:
+                frame, signals = decode(msg, check_range=False)
+            except ValueError:
+                return
+            if frame is Frame.STEPPER_COMMAND:
+                commands.append((round(msg.timestamp * 1e6), signals, w.firmware.exercise.phase))
+
+        w.bus.add_listener(log)
+        phase_at: list[Phase] = []
+        w.kernel.call_at(round(at_s * 1e6) - 1_000, lambda: phase_at.append(w.firmware.exercise.phase))
+        report = w.run_session(seconds=at_s + 0.5, on_stop=OnStop.EXIT)
+        summary = summarise(w)
+        close_session(w, summary, started=STARTED)
+        tel = w.firmware.telemetry
+        unsent = tel.unsent()
+        samples = [s.samples for s in w.sensors]
+        stops = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE and not e.during_stop]
+        back_us = round(at_s * 1e6) + max(0, round(jump_s * 1e6))  # kernel time when the host came back
+    assert host.jumped_at_ns is not None and phase_at == [Phase.FLEXION if at_s < 5 else Phase.EXTENSION]
+    assert report.reason is StopReason.UNTIL and not w.kernel.faults, report.message
+    env = w.plant.cfg
+    for _, s, phase in commands:
+        if phase is Phase.FLEXION and s["StepCount"]:
+            assert s["StepCount"] == 1 and env.delay_min_ms * 1000 <= s["StepDelay"] <= env.delay_max_ms * 1000, s
+    # every cuff sample is one the sensor took in time that ran: no replay of the stall
+    assert max(samples) <= (at_s + 0.5) * 1e6 / w.cfg.sensors.period_us + 10, samples
+    if jump_s * 1e6 < cfg.sensor_deadline_us:  # back in time, or shorter than every deadline: nothing happens
+        assert not stops, stops
+    else:
+        (stop,) = stops
+        assert stop.cause in TIMING_CAUSES and "\n" not in stop.detail, stop
+        # the first pass after the host came back (its lateness is at most one period of the 1 ms supervisor)
+        assert back_us <= stop.time_us <= back_us + 2 * cfg.safety_period_us + cfg.costs.safety_check_us, stop
+        assert all(t <= stop.time_us for t in w.stepper.pulse_times) and not w.enable.high
+        assert not [t for t, _, _ in commands if t > stop.time_us]
+        # the outcome's one line names the stop and how long the chair went unwatched (not the window's length)
+        reason = summary["outcome"]["reason"]
+        assert stop.cause.name.lower() in reason and stop.detail in reason, reason
+        if stop.cause is StopCause.WATCHDOG:
+            unkicked = re.search(r"not kicked for ([0-9.]+) ms", stop.detail)
+            assert unkicked is not None and float(unkicked.group(1)) >= jump_s * 1000, stop.detail
+            assert "host" in stop.detail  # on a wall clock: said to be the host's stall
+    assert unsent[-1]["kind"] == "session" and len(unsent) == tel.recorded + 1
