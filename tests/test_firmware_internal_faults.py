@@ -15,6 +15,7 @@ from typing import Any
 import pytest
 
 from firmware_sim.config import WheelchairConfig, load_exercise
+from firmware_sim.flash import RamFlash
 from firmware_sim.frames import Node, Phase, StopCause
 from firmware_sim.nodes import SensorFault
 from firmware_sim.session_record import close_session
@@ -167,3 +168,68 @@ def test_a_sensor_that_fails_during_a_stop_trips_again_right_after_the_reset(fau
     assert again.cause is want and again.source is Node.FORCE_TOP
     assert again.time_us <= cleared + fw.sensor_deadline_us + fw.safety_period_us + fw.costs.safety_check_us
     assert all(t <= stops[0].time_us for t in w.stepper.pulse_times)  # no step between the reset and the new stop
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Ctrl-C: at each phase, and in the middle of a telemetry write
+
+def _ctrl_c() -> None:
+    raise KeyboardInterrupt
+
+
+def _interrupted_session(w: Wheelchair, seconds: float) -> None:
+    """What ``neurehab wheelchair`` does: run the session; on Ctrl-C stop the motion (then summary, session record)."""
+    try:
+        w.run_session(seconds=seconds)
+    except KeyboardInterrupt:
+        w.interrupt()
+
+
+@pytest.mark.parametrize("at_us,phase", [(5_000, Phase.HOMING), (IN_FLEXION_US, Phase.FLEXION),
+                                         (IN_EXTENSION_US, Phase.EXTENSION), (9_000_000, Phase.IDLE)])
+def test_ctrl_c_in_any_phase_stops_the_motion_and_keeps_the_sessions_telemetry(at_us: int, phase: Phase) -> None:
+    with Wheelchair(QUICK) as w:
+        seen: list[Phase] = []
+        w.kernel.call_at(at_us, lambda: (seen.append(w.firmware.exercise.phase), _ctrl_c()))
+        _interrupted_session(w, seconds=12.0)
+        t_int = w.kernel.now
+        summary = summarise(w)
+        close_session(w, summary, started=STARTED)
+        tel = w.firmware.telemetry
+        unsent = tel.unsent()
+    assert seen == [phase] and t_int == at_us
+    assert summary["outcome"]["exit_code"] == 130 and not summary["safety"]["enable_line_high"]
+    assert all(t <= t_int for t in w.stepper.pulse_times)
+    assert [r["seq"] for r in unsent] == list(range(1, tel.recorded + 2)) and unsent[-1]["kind"] == "session"
+
+
+class _InterruptedFlash(RamFlash):
+    """A flash whose next append of the log is cut by Ctrl-C: before it writes, half-way, or once it has written."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.cut: str | None = None
+
+    def append(self, name: str, data: bytes) -> None:
+        cut, self.cut = self.cut, None
+        if cut is None or name != "telemetry.jsonl":
+            return super().append(name, data)
+        if cut == "half":
+            super().append(name, data[: len(data) // 2])
+        elif cut == "after":
+            super().append(name, data)
+        raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("cut", ["before", "half", "after"])
+def test_ctrl_c_in_the_middle_of_a_telemetry_write_loses_and_repeats_no_record(cut: str) -> None:
+    flash = _InterruptedFlash()
+    with Wheelchair(QUICK, flash=flash) as w:
+        w.kernel.call_at(IN_FLEXION_US - 1, lambda: setattr(flash, "cut", cut))  # the next flush is interrupted
+        _interrupted_session(w, seconds=3.0)
+        assert w.interrupted and w.firmware.supervisor.stopped
+        close_session(w, summarise(w), started=STARTED)
+        tel = w.firmware.telemetry
+        unsent = tel.unsent()
+    assert [r["seq"] for r in unsent] == list(range(1, tel.recorded + 2)), cut  # each record once, none garbled
+    assert tel.skipped == 0 and unsent[-1]["kind"] == "session"

@@ -217,16 +217,32 @@ class Telemetry:
         return self.seq
 
     def flush(self) -> int:
-        """Write the RAM buffer to flash (counter first, then one append); returns the records written."""
+        """Write the RAM buffer to flash (counter first, then one append); returns the records written. An append
+        cut short by Ctrl-C leaves the log as it was and the records in RAM, or, if it was whole, the records
+        written and RAM empty: the next flush loses no record and writes none twice."""
         n = len(self.ram)
         if not n:
             return 0
-        lines = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in self.ram)
+        data = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in self.ram).encode("utf-8")
         self.flash.write(SEQ, str(self.seq).encode())  # before the records: a cut between skips numbers, never reuses
-        self.flash.append(TELEMETRY_LOG, lines.encode("utf-8"))
+        size = self.flash.size(TELEMETRY_LOG) or 0
+        try:
+            self.flash.append(TELEMETRY_LOG, data)
+        except KeyboardInterrupt:
+            # Ctrl-C (the process goes on: the session's last flush follows): the batch is in the log whole, or
+            # it is taken back whole. A part would garble the next flush's first line; a whole batch left in RAM
+            # would be written twice. (A power cut runs no handler: the boot repairs its torn line.)
+            if (self.flash.size(TELEMETRY_LOG) or 0) == size + len(data):
+                self._written(n)
+            else:
+                self.flash.truncate(TELEMETRY_LOG, size)
+            raise
+        self._written(n)
+        return n
+
+    def _written(self, n: int) -> None:
         self.ram.clear()
         self.flushed += n
-        return n
 
     def _ack(self) -> AckState:
         return AckState.decode(self.flash.read(TELEMETRY_ACK))
