@@ -113,53 +113,57 @@ class Wheelchair:
         self.flash = flash if flash is not None else RamFlash()
         self.kernel = Kernel(clock, kernel_config)
         self.bus = CanBus(self.kernel, bus)
-        keys = chair_keys(self.flash, trusted_keys or ())  # factory + provisioned + given: each adds (firmware_sim.trust)
-        chip = load_profile(profile)
-        self.bootloader = Bootloader(self.flash, keys, chip)
-        self.refused = ""
-        self.boot: BootResult = self._boot(image)
-        self.coproc = CoprocessorNode(self.kernel, self.bus, Coprocessor(keys, chip))
-        kind = EnvKind.KINEMATIC
-        reason = self.refused or ("" if self.boot.data is not None else self.boot.reason)
-        if self.boot.data is not None and not self.refused:
-            try:
-                self.coproc.load(self.boot.data)
-                assert self.boot.image is not None
-                kind = EnvKind.from_image_metadata(self.boot.image.description.get("metadata", {}))
-            except (ImageError, ValueError) as exc:
-                reason = f"actor image cannot run: {exc}"
-        self.kind = kind
-        self.plant = Plant(kind, self.cfg.patient, seed)
-        summary = self.coproc.summary
-        if not reason and summary is not None:
-            obs = self.plant.env.observation_space.shape
-            act = self.plant.env.action_space.shape
-            if (summary.obs_dim,) != obs or (summary.act_dim,) != act:
-                reason = (f"actor image expects observation ({summary.obs_dim},) and action ({summary.act_dim},), the "
-                          f"firmware's {kind.short.upper()} mapping gives {obs} and {act}: export an actor trained on "
-                          f"the current {kind.short.upper()}")
-        self.actor_reason = reason
-        # A driver in another process (on a remote bus) moves its own rotor; the plant here follows its reports.
-        # The drive's hard-wired enable (safe torque off) from the supervisor; a driver in another process has none.
-        self.enable = EnableLine()
-        self.stepper: StepperNode | RemoteStepper = (
-            RemoteStepper(self.bus, self.plant, self.cfg.stepper) if remote_stepper
-            else StepperNode(self.kernel, self.bus, self.plant, self.cfg.stepper, enable=self.enable))
-        self.sensors = [ForceSensorNode(self.kernel, self.bus, self.plant, node, self.cfg.sensors, seed)
-                        for node in (Node.FORCE_TOP, Node.FORCE_BOTTOM)]
-        self.firmware = Firmware(self.kernel, self.bus, self.cfg, self.coproc, self.flash, kind, self.plant.cfg,
-                                 self.plant.target_steps(), reason, enable=self.enable,
-                                 wall_allowance_us=self.allowance_us)
-        self.operator = self.bus.attach(Node.OPERATOR, queue=False)
-        self.confirmed = False
-        self.report: RunReport | None = None
-        self.firmware.exercise.listeners.append(self._on_transition)
-        self._reset_counter = 0
-        self.interrupted = False
-        self.time_limited = False  # run_session's time limit came before the end of the session
-        self.restarts = 0  # starts pressed again after a reset (OnStop.WAIT)
-        self._pricer: DynamicPricer | None = None  # DENV repetitions' return (made at the first)
-        self._reference: ReferenceReturns | None = None  # and the patient's reference returns for their score
+        try:  # a part that cannot be built (a bad patient profile, a flash) must not leave the bus open
+            keys = chair_keys(self.flash, trusted_keys or ())  # factory + provisioned + given: each adds (firmware_sim.trust)
+            chip = load_profile(profile)
+            self.bootloader = Bootloader(self.flash, keys, chip)
+            self.refused = ""
+            self.boot: BootResult = self._boot(image)
+            self.coproc = CoprocessorNode(self.kernel, self.bus, Coprocessor(keys, chip))
+            kind = EnvKind.KINEMATIC
+            reason = self.refused or ("" if self.boot.data is not None else self.boot.reason)
+            if self.boot.data is not None and not self.refused:
+                try:
+                    self.coproc.load(self.boot.data)
+                    assert self.boot.image is not None
+                    kind = EnvKind.from_image_metadata(self.boot.image.description.get("metadata", {}))
+                except (ImageError, ValueError) as exc:
+                    reason = f"actor image cannot run: {exc}"
+            self.kind = kind
+            self.plant = Plant(kind, self.cfg.patient, seed)
+            summary = self.coproc.summary
+            if not reason and summary is not None:
+                obs = self.plant.env.observation_space.shape
+                act = self.plant.env.action_space.shape
+                if (summary.obs_dim,) != obs or (summary.act_dim,) != act:
+                    reason = (f"actor image expects observation ({summary.obs_dim},) and action ({summary.act_dim},), the "
+                              f"firmware's {kind.short.upper()} mapping gives {obs} and {act}: export an actor trained on "
+                              f"the current {kind.short.upper()}")
+            self.actor_reason = reason
+            # A driver in another process (on a remote bus) moves its own rotor; the plant here follows its reports.
+            # The drive's hard-wired enable (safe torque off) from the supervisor; a driver in another process has none.
+            self.enable = EnableLine()
+            self.stepper: StepperNode | RemoteStepper = (
+                RemoteStepper(self.bus, self.plant, self.cfg.stepper) if remote_stepper
+                else StepperNode(self.kernel, self.bus, self.plant, self.cfg.stepper, enable=self.enable))
+            self.sensors = [ForceSensorNode(self.kernel, self.bus, self.plant, node, self.cfg.sensors, seed)
+                            for node in (Node.FORCE_TOP, Node.FORCE_BOTTOM)]
+            self.firmware = Firmware(self.kernel, self.bus, self.cfg, self.coproc, self.flash, kind, self.plant.cfg,
+                                     self.plant.target_steps(), reason, enable=self.enable,
+                                     wall_allowance_us=self.allowance_us)
+            self.operator = self.bus.attach(Node.OPERATOR, queue=False)
+            self.confirmed = False
+            self.report: RunReport | None = None
+            self.firmware.exercise.listeners.append(self._on_transition)
+            self._reset_counter = 0
+            self.interrupted = False
+            self.time_limited = False  # run_session's time limit came before the end of the session
+            self.restarts = 0  # starts pressed again after a reset (OnStop.WAIT)
+            self._pricer: DynamicPricer | None = None  # DENV repetitions' return (made at the first)
+            self._reference: ReferenceReturns | None = None  # and the patient's reference returns for their score
+        except BaseException:
+            self.bus.shutdown()
+            raise
 
     # ------------------------------------------------------------------ boot
     def _boot(self, image: bytes | None) -> BootResult:
