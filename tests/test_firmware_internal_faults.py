@@ -17,11 +17,11 @@ import pytest
 from firmware_sim.config import WheelchairConfig, load_exercise
 from firmware_sim.flash import RamFlash
 from firmware_sim.frames import Node, Phase, StopCause
-from firmware_sim.nodes import SensorFault
+from firmware_sim.nodes import DriverFault, SensorFault
 from firmware_sim.session_record import close_session
 from firmware_sim.summary import summarise
 from firmware_sim.wheelchair import Wheelchair
-from rtos import StopReason
+from rtos import Charge, StopReason
 
 QUICK = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
 IN_FLEXION_US = 1_500_000  # the quick exercise is in its first flexion by then
@@ -233,3 +233,48 @@ def test_ctrl_c_in_the_middle_of_a_telemetry_write_loses_and_repeats_no_record(c
         unsent = tel.unsent()
     assert [r["seq"] for r in unsent] == list(range(1, tel.recorded + 2)), cut  # each record once, none garbled
     assert tel.skipped == 0 and unsent[-1]["kind"] == "session"
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# a driver that ignores the enable line, at the worst instant; a core hogged until the watchdog fires
+
+def test_a_driver_that_ignores_the_enable_line_during_the_extension_is_caught_moving_and_faulted() -> None:
+    with Wheelchair(QUICK) as w:
+        commands = []
+        w.firmware.start()
+        w.kernel.run(until_us=IN_EXTENSION_US)
+        assert w.firmware.exercise.phase is Phase.EXTENSION
+        w.stepper.inject(DriverFault.RUNAWAY)  # a welded power stage: the line and the stop frame change nothing
+        w.sensors[1].inject(SensorFault.BIAS, 250.0)
+        w.bus.add_listener(lambda msg: commands.append(w.kernel.now) if msg.arbitration_id == 0x100 else None)
+        w.kernel.run(until_us=IN_EXTENSION_US + 500_000)
+        sup = w.firmware.supervisor
+        (stop,) = [e for e in sup.events if e.cause is not StopCause.NONE and not e.during_stop]
+        motion = [e for e in sup.events if e.cause is StopCause.MOTION_WHILE_STOPPED]
+        summary = summarise(w)
+    assert stop.cause is StopCause.FORCE_LIMIT and len(motion) == 1 and motion[0].during_stop
+    moved_after = [t for t in w.stepper.pulse_times if t > stop.time_us]
+    assert moved_after and motion[0].time_us <= moved_after[-1] + w.cfg.safety.motion_settle_us + 200_000
+    assert not [t for t in commands if t > stop.time_us]  # the firmware sent nothing: the driver moved on its own
+    assert w.firmware.exercise.phase is Phase.FAULT and summary["outcome"]["exit_code"] == 5
+    assert "motion_while_stopped" in summary["outcome"]["reason"]
+
+
+def test_a_core_hogged_past_the_watchdogs_window_drops_the_enable_when_it_expires() -> None:
+    with Wheelchair(QUICK) as w:
+        w.firmware.start()
+        w.kernel.run(until_us=IN_FLEXION_US)
+
+        def hog():  # a runaway computation at the highest priority: nothing else runs on the core
+            yield Charge(500_000)
+
+        w.kernel.spawn("hog", w.kernel.config.max_priority, hog)
+        kick = w.firmware.watchdog.last_kick_us
+        w.kernel.run(until_us=IN_FLEXION_US + 700_000)
+        (stop,) = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+        summary = summarise(w)
+    window = w.firmware.watchdog.window_us
+    assert stop.cause is StopCause.WATCHDOG and stop.time_us == kick + window and not w.enable.high
+    assert "not kicked for 100.0 ms (window 100 ms)" in stop.detail and "host" not in stop.detail  # virtual clock
+    assert all(t <= stop.time_us for t in w.stepper.pulse_times)
+    assert summary["outcome"]["exit_code"] == 5 and "watchdog from ARM_CTRL" in summary["outcome"]["reason"]

@@ -171,12 +171,17 @@ def test_hazard_runaway_motion_a_driver_that_moves_during_a_stop_is_a_recorded_f
     m.run(w.kernel.now + 20_000)
     (stop,) = _stops(m)
     m.run(stop.time_us + 100_000)
-    assert StopCause.MOTION_WHILE_STOPPED not in _recorded(m)  # standing still: nothing to report
+    # The KENV step in flight at the trip is made 16 ms after it, the enable line low: motion while stopped,
+    # recorded as soon as the driver reports the new position (this test once called it "standing still").
+    (late,) = [t for t in w.stepper.pulse_times if t > stop.time_us]
+    motion = _recorded(m)[StopCause.MOTION_WHILE_STOPPED]
+    assert motion.source is Node.STEPPER and "without ever reporting a standstill" in motion.detail
+    assert late < motion.time_us <= late + 2 * w.cfg.firmware.safety_period_us
+    assert w.firmware.exercise.phase is Phase.FAULT
     w.bus.inject(encode(Frame.STEPPER_COMMAND, {"StepDelay": 2000, "StepCount": 50, "StepDirection": 0,
                                                 "CommandCounter": 78}))
     m.run(w.kernel.now + 300_000)
-    motion = _recorded(m)[StopCause.MOTION_WHILE_STOPPED]
-    assert motion.source is Node.STEPPER and "without ever reporting a standstill" in motion.detail
+    assert len(w.stepper.pulse_times) > 60 and _recorded(m)[StopCause.MOTION_WHILE_STOPPED] is motion  # once
     assert w.firmware.exercise.phase is Phase.FAULT
 
 

@@ -44,9 +44,12 @@ counter faults; the ProtectiveStop frame not on the bus
 ``stop_frame_deadline_us`` after the trip (a blocked bus: ``stop_not_sent`` — the line has stopped the motor
 anyway); and **motion while stopped** (``motion_while_stopped``, which also puts the exercise in ``fault``):
 once the driver has reported a standstill (a StepperStatus in state ``stopped`` / ``fault``), any later status
-with another position or the state ``moving``; and, if it never reports one, a position that changes between
-two statuses received more than ``motion_settle_us`` after the trip (unless a bus flood has been seen since
-the trip: a flooded bus delivers old statuses late).
+with another position or the state ``moving``; if it never reports one — a driver that obeys the line or the
+frame reports ``stopped`` at once —, a status received more than ``stop_frame_deadline_us`` after the trip in
+the state ``moving`` or at another position than the one known at the trip (a welded power stage finishing
+the move in progress: 17 steps of the extension, or the KENV step in flight, went unrecorded before), and a
+position that changes between two statuses received more than ``motion_settle_us`` after the trip (unless a bus
+flood has been seen since the trip: a flooded bus delivers old statuses late).
 
 **Recovery only by an explicit reset**: a ResetCommand (``clear_stop``, ``clear_fault`` or ``reboot``) from
 the operator clears the stop: the enable line is raised again and ProtectiveStop with ``StopActive`` 0 is sent
@@ -131,6 +134,7 @@ class Supervisor:
         self._standstill: int | None = None  # the position the driver reported standing still at
         self._settled_status: tuple[int, int] | None = None  # (time, position) of the last late status
         self._status_seen_us = -1
+        self._trip_position = 0
         self._alarms_at_trip = 0
         self._bus_off_seen = False
 
@@ -147,6 +151,7 @@ class Supervisor:
         self._standstill = None
         self._settled_status = None
         self._status_seen_us = self.readings.stepper_us
+        self._trip_position = self.readings.position  # the last position the driver reported before the stop
         self._alarms_at_trip = len(self.monitor.alarms) if self.monitor is not None else 0
         self.counter = (self.counter + 1) & 0xFF
         self._stop_frame_ok = self.port.send(Frame.PROTECTIVE_STOP, {
@@ -329,9 +334,16 @@ class Supervisor:
         self._status_seen_us = r.stepper_us
         moved = ""
         if self._standstill is None:
+            since_trip = r.stepper_us - self._trip_us
             if r.stepper_state in (StepperState.STOPPED, StepperState.FAULT):
                 self._standstill = r.position
-            elif r.stepper_us - self._trip_us > self.cfg.motion_settle_us and not self._flooded_since_trip():
+            elif (since_trip > self.cfg.stop_frame_deadline_us and (r.stepper_state is StepperState.MOVING
+                                                                    or r.position != self._trip_position)
+                  and not self._flooded_since_trip()):
+                moved = (f"the stepper reports position {r.position} ({r.stepper_state.name.lower()}) {since_trip / 1000:.1f} "
+                         f"ms after the stop, {r.position - self._trip_position:+d} steps from the {self._trip_position} "
+                         "it reported before it, without ever reporting a standstill: it ignores the stop")
+            elif since_trip > self.cfg.motion_settle_us and not self._flooded_since_trip():
                 last = self._settled_status
                 if last is not None and last[1] != r.position:
                     moved = (f"the stepper went from {last[1]} to {r.position} steps {(r.stepper_us - self._trip_us) / 1000:.1f} "
