@@ -104,3 +104,30 @@ def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: flo
             assert unkicked is not None and float(unkicked.group(1)) >= jump_s * 1000, stop.detail
             assert "host" in stop.detail  # on a wall clock: said to be the host's stall
     assert unsent[-1]["kind"] == "session" and len(unsent) == tel.recorded + 1
+
+
+class InterruptedHost(StallingHost):
+    """Ctrl-C arrives while the wall clock sleeps, ``at_s`` into the session."""
+
+    def sleep(self, seconds: float) -> None:
+        if self.t - self.start >= self.at:
+            raise KeyboardInterrupt
+        super().sleep(seconds)
+
+
+@pytest.mark.parametrize("at_s", [0.005, 1.5, 7.5, 8.95], ids=["homing", "flexion", "extension", "idle"])
+def test_ctrl_c_while_the_wall_clock_sleeps_stops_the_motion_and_keeps_the_telemetry(at_s: float) -> None:
+    host = InterruptedHost(at_s, 0.0)
+    with Wheelchair(QUICK, clock=WallClock(time_ns=host.time_ns, sleep=host.sleep)) as w:
+        try:
+            w.run_session(seconds=12.0, on_stop=OnStop.WAIT)  # the CLI's default on a wall clock
+        except KeyboardInterrupt:
+            w.interrupt()
+        t_int = w.kernel.now
+        summary = summarise(w)
+        close_session(w, summary, started=STARTED)
+        tel = w.firmware.telemetry
+        unsent = tel.unsent()
+    assert abs(t_int - at_s * 1e6) <= 1_000 and summary["outcome"]["exit_code"] == 130
+    assert not summary["safety"]["enable_line_high"] and all(t <= t_int for t in w.stepper.pulse_times)
+    assert [r["seq"] for r in unsent] == list(range(1, tel.recorded + 2)) and unsent[-1]["kind"] == "session"
