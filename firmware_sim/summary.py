@@ -106,7 +106,8 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
     stops = [e.as_dict() for e in fw.supervisor.events if e.cause.value != 0 and not e.during_stop]
     faults: list[dict[str, Any]] = [
         {"time_us": f.time_us, "source": f.source, "exception": f.exception, "message": f.message,
-         "what": f"{f.source} raised {f.exception}: {f.message}"} for f in w.kernel.faults]
+         "what": f"{f.source} raised {f.exception}" + (f": {f.message_line}" if f.message_line else "")}
+        for f in w.kernel.faults]
     faults += [{**e.as_dict(), "what": f"{e.cause.name.lower()} during the stop: {e.detail}"}
                for e in fw.supervisor.events if e.during_stop]
     if fw.exercise.phase.name == "FAULT" and not faults:  # put there by a stop (the watchdog's): name it

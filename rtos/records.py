@@ -138,11 +138,17 @@ class FaultRecord:
     action: FaultPolicy
 
     @property
+    def message_line(self) -> str:
+        """The exception's message on one line (its lines joined by " / "; a report line must stay one line)."""
+        return " / ".join(part.strip() for part in self.message.splitlines() if part.strip())
+
+    @property
     def what(self) -> str:
         """One line: what raised what (the run's stop message when the kernel stops on it)."""
         kind, _, name = self.source.partition(":") if self.source.startswith("timer:") else ("task", "", self.source)
         who = f"timer callback {name!r}" if kind == "timer" else f"task {name!r}"
-        return f"{who} raised {self.exception}: {self.message}"
+        message = self.message_line
+        return f"{who} raised {self.exception}" + (f": {message}" if message else "")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from firmware_sim.flash import RamFlash
 from firmware_sim.frames import Node, Phase, StopCause
 from firmware_sim.nodes import DriverFault, SensorFault
 from firmware_sim.session_record import close_session
-from firmware_sim.summary import summarise
+from firmware_sim.summary import summarise, text
 from firmware_sim.wheelchair import Wheelchair
 from rtos import Charge, StopReason
 
@@ -278,3 +278,23 @@ def test_a_core_hogged_past_the_watchdogs_window_drops_the_enable_when_it_expire
     assert "not kicked for 100.0 ms (window 100 ms)" in stop.detail and "host" not in stop.detail  # virtual clock
     assert all(t <= stop.time_us for t in w.stepper.pulse_times)
     assert summary["outcome"]["exit_code"] == 5 and "watchdog from ARM_CTRL" in summary["outcome"]["reason"]
+
+
+@pytest.mark.parametrize("message,shown", [("first line\n  second line\n", "raised Boom: first line / second line"),
+                                           ("", "raised Boom")])
+def test_a_faults_reason_is_one_line_whatever_the_exceptions_message(message: str, shown: str) -> None:
+    with Wheelchair(QUICK) as w:
+        w.firmware.start()
+        w.kernel.run(until_us=IN_FLEXION_US)
+
+        def broken(*a: Any) -> Any:
+            raise Boom(message)
+
+        w.plant.on_pulse = broken  # type: ignore[method-assign]
+        w.kernel.run(until_us=IN_FLEXION_US + 100_000)
+        (stop,) = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE]
+        summary = summarise(w)
+    reason = summary["outcome"]["reason"]
+    assert stop.detail.endswith(shown) and "\n" not in stop.detail
+    assert reason.endswith(shown) and "\n" not in reason
+    assert [line for line in text(summary).splitlines() if "outcome:" in line][0].endswith(shown)
