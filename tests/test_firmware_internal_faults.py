@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from firmware_sim.config import WheelchairConfig, load_exercise
-from firmware_sim.flash import RamFlash
+from firmware_sim.flash import FlashError, RamFlash
 from firmware_sim.frames import Node, Phase, StopCause
 from firmware_sim.nodes import DriverFault, SensorFault
 from firmware_sim.session_record import close_session
@@ -214,20 +214,22 @@ class _InterruptedFlash(RamFlash):
         cut, self.cut = self.cut, None
         if cut is None or name != "telemetry.jsonl":
             return super().append(name, data)
-        if cut == "half":
+        if cut in ("half", "disk full"):
             super().append(name, data[: len(data) // 2])
         elif cut == "after":
             super().append(name, data)
+        if cut == "disk full":
+            raise FlashError("flash blob 'telemetry.jsonl' cannot be written: No space left on device")
         raise KeyboardInterrupt
 
 
-@pytest.mark.parametrize("cut", ["before", "half", "after"])
+@pytest.mark.parametrize("cut", ["before", "half", "after", "disk full"])
 def test_ctrl_c_in_the_middle_of_a_telemetry_write_loses_and_repeats_no_record(cut: str) -> None:
     flash = _InterruptedFlash()
     with Wheelchair(QUICK, flash=flash) as w:
         w.kernel.call_at(IN_FLEXION_US - 1, lambda: setattr(flash, "cut", cut))  # the next flush is interrupted
         _interrupted_session(w, seconds=3.0)
-        assert w.interrupted and w.firmware.supervisor.stopped
+        assert w.firmware.supervisor.stopped and (w.interrupted or [f.exception for f in w.kernel.faults] == ["FlashError"])
         close_session(w, summarise(w), started=STARTED)
         tel = w.firmware.telemetry
         unsent = tel.unsent()

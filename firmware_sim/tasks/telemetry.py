@@ -58,7 +58,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, make_dataclass
 from typing import Any
 
-from firmware_sim.flash import Flash
+from firmware_sim.flash import Flash, FlashError
 from rehab_link.flash_layout import TELEMETRY_ACK, TELEMETRY_LOG
 from rehab_link.messages import new_session_id
 from rehab_link.records import KIND_FIELD, SESSION_KIND, STEP_FIELDS, STEP_RECORD
@@ -218,8 +218,8 @@ class Telemetry:
 
     def flush(self) -> int:
         """Write the RAM buffer to flash (counter first, then one append); returns the records written. An append
-        cut short by Ctrl-C leaves the log as it was and the records in RAM, or, if it was whole, the records
-        written and RAM empty: the next flush loses no record and writes none twice."""
+        cut short by Ctrl-C or a flash error leaves the log as it was and the records in RAM, or, if it was whole,
+        the records written and RAM empty: the next flush loses no record and writes none twice."""
         n = len(self.ram)
         if not n:
             return 0
@@ -228,14 +228,18 @@ class Telemetry:
         size = self.flash.size(TELEMETRY_LOG) or 0
         try:
             self.flash.append(TELEMETRY_LOG, data)
-        except KeyboardInterrupt:
-            # Ctrl-C (the process goes on: the session's last flush follows): the batch is in the log whole, or
-            # it is taken back whole. A part would garble the next flush's first line; a whole batch left in RAM
-            # would be written twice. (A power cut runs no handler: the boot repairs its torn line.)
+        except (KeyboardInterrupt, FlashError):
+            # Ctrl-C, or a write that failed half-way (a full disk): the process goes on, and the session's last
+            # flush follows. The batch is in the log whole, or it is taken back whole: a part would garble the next
+            # flush's first line, a whole batch left in RAM would be written twice. (A power cut runs no handler:
+            # the boot repairs its torn line.)
             if (self.flash.size(TELEMETRY_LOG) or 0) == size + len(data):
                 self._written(n)
             else:
-                self.flash.truncate(TELEMETRY_LOG, size)
+                try:
+                    self.flash.truncate(TELEMETRY_LOG, size)
+                except FlashError:
+                    pass  # a flash that cannot even be cut back: the next boot repairs the torn line
             raise
         self._written(n)
         return n
