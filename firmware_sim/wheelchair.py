@@ -29,9 +29,9 @@ refused) or ``seconds`` of kernel time; :mod:`firmware_sim.summary` turns the re
 With ``on_stop=OnStop.WAIT`` a protective stop does not end the session: the wheelchair waits (motor off,
 enable line low) for the documented reset — a ResetCommand on the bus, from :meth:`send_reset` (the
 operator's key) or a bench tool — and then presses start again, so the session restarts from homing. When a
-firmware task or a hardware model raises and the kernel stops on the fault, the supervisor trips
-``internal_fault`` (the enable line drops) so the emulation ends as safely as a real controller's fault
-handler would leave the drive; :meth:`interrupt` does the same for Ctrl-C.
+firmware task or a hardware model raises, the firmware's fault handler (:meth:`rtos.Kernel.on_fault`) trips
+``internal_fault`` at that instant (the enable line drops), as a real controller's fault handler would leave the
+drive, and the kernel stops on the fault; :meth:`interrupt` does the same for Ctrl-C.
 """
 
 from __future__ import annotations
