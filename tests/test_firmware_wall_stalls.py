@@ -52,12 +52,12 @@ class StallingHost:
 
 
 @pytest.mark.parametrize("at_s", [1.5, 7.5], ids=["flexion", "extension"])
-@pytest.mark.parametrize("jump_s", [0.05, 2.0, 3600.0, -0.05, -1.0, 0.001],
-                         ids=["50ms", "2s", "1h", "back50ms", "back1s", "1ms"])
+@pytest.mark.parametrize("jump_s", [0.05, 2.0, 3600.0, -0.05, -1.0, 0.001, 0.015],
+                         ids=["50ms", "2s", "1h", "back50ms", "back1s", "1ms", "15ms"])
 def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: float, jump_s: float) -> None:
     host = StallingHost(at_s, jump_s)
-    cfg = QUICK.firmware
     with Wheelchair(QUICK, clock=WallClock(time_ns=host.time_ns, sleep=host.sleep)) as w:
+        cfg = w.cfg.firmware  # with the wall clock's allowance on every deadline
         commands: list[tuple[int, dict, Phase]] = []
 
         def log(msg) -> None:
@@ -87,9 +87,10 @@ def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: flo
             assert s["StepCount"] == 1 and env.delay_min_ms * 1000 <= s["StepDelay"] <= env.delay_max_ms * 1000, s
     # every cuff sample is one the sensor took in time that ran: no replay of the stall
     assert max(samples) <= (at_s + 0.5) * 1e6 / w.cfg.sensors.period_us + 10, samples
-    if jump_s * 1e6 < cfg.sensor_deadline_us:  # back in time, or shorter than every deadline: nothing happens
+    margin = cfg.safety_period_us + w.cfg.sensors.period_us  # the last sample and pass before the stall
+    if jump_s * 1e6 < cfg.sensor_deadline_us - margin:  # back in time, or shorter than every deadline: nothing
         assert not stops, stops
-    else:
+    elif jump_s * 1e6 > cfg.sensor_deadline_us + margin:
         (stop,) = stops
         assert stop.cause in TIMING_CAUSES and "\n" not in stop.detail, stop
         # the first pass after the host came back (its lateness is at most one period of the 1 ms supervisor)
