@@ -5,10 +5,15 @@ its identity (``link-identity.json`` in its flash, provisioned by ``neurehab doc
 and checks the dock's proof in turn (:mod:`rehab_link.auth`), then
 
 1. reports its slots (STATUS: SHA-256 of the active and candidate images, pending test, partial upload);
-2. uploads the records :meth:`~firmware_sim.tasks.telemetry.Telemetry.unsent` returns, in batches of at most
+2. uploads the records :meth:`~firmware_sim.tasks.telemetry.Telemetry.unsent` returns, in seq order
+   (:func:`upload_order`: a damaged log's repeated lines once, its reordered ones sorted), in batches of at most
    ``batch_records`` (and one frame); after each TELEMETRY_ACK it calls
-   :meth:`~firmware_sim.tasks.telemetry.Telemetry.acknowledge`, so a record is erased from flash only after
-   the dock stored it, and a batch whose acknowledgement was lost is sent again (the dock keeps one copy);
+   :meth:`~firmware_sim.tasks.telemetry.Telemetry.acknowledge` up to the seq below the first record still
+   unsent, so a record is erased from flash only after the dock stored it, and a batch whose acknowledgement
+   was lost is sent again (the dock keeps one copy). A record too large for any frame, or without a usable
+   (session, seq) key, is set aside in the flash (:meth:`~firmware_sim.tasks.telemetry.Telemetry.set_aside`,
+   with its reason) and counted ``telemetry_unsendable``: it never blocks the records after it, and the
+   acknowledgement of those never erases it unsent;
 3. receives an offered image in chunks into the flash (``link-rx.part``, progress in ``link-rx.json``),
    resuming from the offset it has after an interruption or a restart. Once whole, the bytes must hash to
    the offered SHA-256; then :meth:`~firmware_sim.bootloader.Bootloader.write_candidate` verifies hash,
@@ -65,6 +70,7 @@ from rehab_link import (
 )
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 from rehab_link import session_sealers
+from rehab_link.flash_layout import TELEMETRY_ASIDE
 from rehab_link.errors import LinkClosed, LinkTimeout, MessageError, UnexpectedMessage
 from rehab_link.messages import MAX_BATCH_RECORDS
 from rehab_link.messages import record as record_key
@@ -107,7 +113,8 @@ class DockReport:
     #: Records the dock kept aside with a reason (a value outside the protocol's limits, a key reused with other
     #: content): stored there, not in its telemetry table; erased here like the others.
     telemetry_refused: int = 0
-    #: Records in flash without a usable (session, seq) key: not sent (they would fail the whole batch).
+    #: Records in flash the link cannot send: without a usable (session, seq) key (they would fail the whole
+    #: batch) or too large for any frame; kept in flash beside the log (TELEMETRY_ASIDE) with their reason.
     telemetry_unsendable: int = 0
     batches: int = 0
     acked_up_to: int = 0
@@ -232,20 +239,40 @@ class ImageReceiver:
 
 
 # ---------------------------------------------------------------------------------------------- client
+def _json_size(rec: dict[str, Any]) -> int:
+    return len(json.dumps(rec, separators=(",", ":"))) + 1
+
+
 def batches(records: Sequence[dict[str, Any]], max_records: int) -> list[list[dict[str, Any]]]:
-    """Split records (oldest first) into batches of at most ``max_records`` and :data:`BATCH_BYTES` of JSON."""
+    """Split records (in seq order) into batches of at most ``max_records`` and :data:`BATCH_BYTES` of JSON, each
+    with strictly increasing seqs (a second record with a seq already in the batch starts the next one)."""
     out: list[list[dict[str, Any]]] = []
     current: list[dict[str, Any]] = []
     size = 0
     for rec in records:
-        n = len(json.dumps(rec, separators=(",", ":"))) + 1
-        if current and (len(current) >= max_records or size + n > BATCH_BYTES):
+        n = _json_size(rec)
+        if current and (len(current) >= max_records or size + n > BATCH_BYTES or rec["seq"] <= current[-1]["seq"]):
             out.append(current)
             current, size = [], 0
         current.append(rec)
         size += n
     if current:
         out.append(current)
+    return out
+
+
+def upload_order(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The records to upload in seq order, each exact copy once. The log holds them in seq order as the firmware
+    writes it; a damaged one (an append retried, lines out of order, a key reused with other content) may not, and
+    the dock takes a batch only with strictly increasing seqs. Records with the same seq and other content all
+    travel (:func:`batches` puts them in successive batches): the dock keeps the later ones aside with a reason."""
+    seen: set[tuple[int, str]] = set()
+    out = []
+    for rec in sorted(records, key=lambda r: r["seq"]):  # stable: copies of one seq keep the log's order
+        key = (rec["seq"], json.dumps(rec, sort_keys=True, separators=(",", ":")))
+        if key not in seen:
+            seen.add(key)
+            out.append(rec)
     return out
 
 
@@ -322,9 +349,25 @@ class DockClient:
             r = r if "session" in r else {**r, "session": 0}
             try:
                 records.append(record_key("record", r))
-            except MessageError:  # no usable (session, seq) key (a damaged log): kept in flash, never blocks the rest
+            except MessageError as exc:  # no usable (session, seq) key (a damaged log): never blocks the rest, and
+                # kept beside the log, since an acknowledgement of the records around it would erase it unsent
+                self.telemetry.set_aside(r, f"no usable (session, seq) key, not sent: {exc}")
                 report.telemetry_unsendable += 1
-        for i, batch in enumerate(batches(records, self.batch_records)):
+        records = upload_order(records)
+        sendable = []
+        for r in records:
+            n = _json_size(r)
+            if n > BATCH_BYTES:  # no frame carries it: kept in flash beside the log, the docking goes on
+                self.telemetry.set_aside(r, f"record seq {r['seq']} (session {r['session']}) is {n} bytes of JSON, "
+                                            f"which exceeds the {BATCH_BYTES} bytes a telemetry batch may carry: "
+                                            "kept on the wheelchair, not sent")
+                report.telemetry_unsendable += 1
+            else:
+                sendable.append(r)
+        todo = batches(sendable, self.batch_records)
+        if not todo and len(sendable) < len(records):  # only set-aside records: the log no longer needs them
+            self.telemetry.acknowledge(records[-1]["seq"])
+        for i, batch in enumerate(todo):
             await conn.send(make(MessageType.TELEMETRY_BATCH, batch=i, records=batch))
             ack = await conn.recv(MessageType.TELEMETRY_ACK)
             last = batch[-1]["seq"]
@@ -333,7 +376,9 @@ class DockClient:
                 raise UnexpectedMessage(f"TELEMETRY_ACK for batch {ack['batch']} up to {ack['up_to_seq']} "
                                         f"({ack['stored']} stored + {ack['duplicates']} duplicates + {ack['refused']} "
                                         f"refused), expected batch {i} up to {last} ({len(batch)} records): nothing erased")
-            self.telemetry.acknowledge(last)  # only now: the dock committed these rows
+            # Only now (the dock committed these rows), and only as far as every record of a lower seq is done: a
+            # record with this seq and other content may still be waiting in the next batch; set-aside ones are.
+            self.telemetry.acknowledge(todo[i + 1][0]["seq"] - 1 if i + 1 < len(todo) else records[-1]["seq"])
             report.batches += 1
             report.telemetry_sent += len(batch)
             report.telemetry_stored += int(ack["stored"])
@@ -409,7 +454,9 @@ def summary_line(report: DockReport) -> str:
     parts = [f"docked (docking {report.docking_id}, {report.attempts} connection{'s' * (report.attempts != 1)})",
              f"telemetry: {report.telemetry_sent} records sent in {report.batches} batches, "
              f"{report.telemetry_stored} new at the dock, {report.telemetry_duplicates} already there"
-             + (f", {report.telemetry_refused} kept aside by the dock with a reason" if report.telemetry_refused else "")]
+             + (f", {report.telemetry_refused} kept aside by the dock with a reason" if report.telemetry_refused else "")
+             + (f", {report.telemetry_unsendable} not sendable kept on the wheelchair (no usable key, or too large: "
+                f"{TELEMETRY_ASIDE} says why)" if report.telemetry_unsendable else "")]
     if report.image_outcome is not None:
         sha = (report.image_sha256 or "")[:12]
         parts.append(f"image {sha}… {report.image_outcome}" + (f" (version {report.image_version})" if report.image_version else "")

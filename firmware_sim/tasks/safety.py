@@ -17,7 +17,9 @@ pass). Each pass checks, in this order, on readings newer than the last reset:
 4. a sequence counter that repeats or goes back (a second sender of a sensor's or node's frame) →
    ``spoofed_frame`` (source: the node whose frame was copied);
 5. the bus monitor's alarms (:mod:`firmware_sim.bus_monitor`): a flood or babbling identifier → ``bus_flood``,
-   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame``, error
+   a frame with one of this controller's own identifiers that it did not send → ``spoofed_frame`` (a
+   StepperCommand, :data:`MOTION_FRAMES`, trips at once, at that frame's end in the CAN interrupt: the driver
+   received it at the same instant and must not take a pulse of it), error
    frames above their budget → ``bus_error``; and this controller's own CAN interface error-passive or
    bus-off (its TEC / REC, :mod:`firmware_sim.bus_errors`) → ``bus_error``;
 6. a cuff sensor whose newest sample is older than ``sensor_deadline_us`` (counted from the last reset or boot)
@@ -44,9 +46,12 @@ counter faults; the ProtectiveStop frame not on the bus
 ``stop_frame_deadline_us`` after the trip (a blocked bus: ``stop_not_sent`` — the line has stopped the motor
 anyway); and **motion while stopped** (``motion_while_stopped``, which also puts the exercise in ``fault``):
 once the driver has reported a standstill (a StepperStatus in state ``stopped`` / ``fault``), any later status
-with another position or the state ``moving``; and, if it never reports one, a position that changes between
-two statuses received more than ``motion_settle_us`` after the trip (unless a bus flood has been seen since
-the trip: a flooded bus delivers old statuses late).
+with another position or the state ``moving``; if it never reports one — a driver that obeys the line or the
+frame reports ``stopped`` at once —, a status received more than ``stop_frame_deadline_us`` after the trip in
+the state ``moving`` or at another position than the one known at the trip (a welded power stage finishing
+the move in progress: 17 steps of the extension, or the KENV step in flight, went unrecorded before), and a
+position that changes between two statuses received more than ``motion_settle_us`` after the trip (unless a bus
+flood has been seen since the trip: a flooded bus delivers old statuses late).
 
 **Recovery only by an explicit reset**: a ResetCommand (``clear_stop``, ``clear_fault`` or ``reboot``) from
 the operator clears the stop: the enable line is raised again and ProtectiveStop with ``StopActive`` 0 is sent
@@ -62,7 +67,7 @@ from dataclasses import dataclass
 
 from firmware_sim.bus import NodePort
 from firmware_sim.bus_errors import ErrorState
-from firmware_sim.bus_monitor import BusMonitor
+from firmware_sim.bus_monitor import BusAlarm, BusMonitor
 from firmware_sim.config import FirmwareConfig, SafetyConfig
 from firmware_sim.enable_line import EnableLine
 from firmware_sim.frames import Frame, Node, NodeNumber, Phase, ResetAction, StepperFault, StepperState, StopCause
@@ -72,6 +77,9 @@ from rtos import Kernel
 _TOP, _BOTTOM = Node.FORCE_TOP, Node.FORCE_BOTTOM  # an enum member read goes through its metaclass: ~6× a global's
 _CUFF_SENSORS = ((_TOP, "top"), (_BOTTOM, "bottom"))
 _WATCHED_NODES = tuple(WATCHED_HEARTBEATS.values())
+
+#: Frames that move the motor: one on the bus that the controller did not send stops the motion at its frame end.
+MOTION_FRAMES = frozenset({Frame.STEPPER_COMMAND})
 
 _DRIVER_FAULT_CAUSE = {
     StepperFault.STALL: StopCause.STEPPER_STALL,
@@ -131,8 +139,11 @@ class Supervisor:
         self._standstill: int | None = None  # the position the driver reported standing still at
         self._settled_status: tuple[int, int] | None = None  # (time, position) of the last late status
         self._status_seen_us = -1
+        self._trip_position = 0
         self._alarms_at_trip = 0
         self._bus_off_seen = False
+        if monitor is not None:
+            monitor.on_alarm.append(self._alarm_now)
 
     def trip(self, cause: StopCause, source: Node | None, detail: str) -> bool:
         """Start a protective stop now (returns False if one is already in force)."""
@@ -147,6 +158,7 @@ class Supervisor:
         self._standstill = None
         self._settled_status = None
         self._status_seen_us = self.readings.stepper_us
+        self._trip_position = self.readings.position  # the last position the driver reported before the stop
         self._alarms_at_trip = len(self.monitor.alarms) if self.monitor is not None else 0
         self.counter = (self.counter + 1) & 0xFF
         self._stop_frame_ok = self.port.send(Frame.PROTECTIVE_STOP, {
@@ -268,6 +280,14 @@ class Supervisor:
             return self.trip(StopCause.FORCE_LIMIT, node, f"{name} cuff force {w.peak_n:.2f} N > limit {limit:g} N{extra}")
         return False
 
+    def _alarm_now(self, alarm: BusAlarm) -> None:
+        """The bus monitor's alarm, the instant it is raised (the controller's CAN interrupt): a StepperCommand the
+        controller did not send reaches the driver at this same frame end, so the enable line must drop now, before
+        the driver's first pulse (at least its minimum interval away), not at the next pass. Other alarms wait for
+        the pass (:meth:`_bus_alarms`), which finds this one already recorded."""
+        if alarm.cause is StopCause.SPOOFED_FRAME and alarm.frame in MOTION_FRAMES and alarm.time_us >= self.reset_at:
+            self.trip(alarm.cause, alarm.source, alarm.detail)
+
     def _bus_alarms(self, since: int) -> bool:
         """Act on the bus monitor's new alarms (a stop, or records while stopped); returns whether it tripped."""
         mon = self.monitor
@@ -329,9 +349,16 @@ class Supervisor:
         self._status_seen_us = r.stepper_us
         moved = ""
         if self._standstill is None:
+            since_trip = r.stepper_us - self._trip_us
             if r.stepper_state in (StepperState.STOPPED, StepperState.FAULT):
                 self._standstill = r.position
-            elif r.stepper_us - self._trip_us > self.cfg.motion_settle_us and not self._flooded_since_trip():
+            elif (since_trip > self.cfg.stop_frame_deadline_us and (r.stepper_state is StepperState.MOVING
+                                                                    or r.position != self._trip_position)
+                  and not self._flooded_since_trip()):
+                moved = (f"the stepper reports position {r.position} ({r.stepper_state.name.lower()}) {since_trip / 1000:.1f} "
+                         f"ms after the stop, {r.position - self._trip_position:+d} steps from the {self._trip_position} "
+                         "it reported before it, without ever reporting a standstill: it ignores the stop")
+            elif since_trip > self.cfg.motion_settle_us and not self._flooded_since_trip():
                 last = self._settled_status
                 if last is not None and last[1] != r.position:
                     moved = (f"the stepper went from {last[1]} to {r.position} steps {(r.stepper_us - self._trip_us) / 1000:.1f} "

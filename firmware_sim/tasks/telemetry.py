@@ -18,7 +18,8 @@ Flash layout and the order of writes (a power cut between any two leaves a state
   an append can leave a torn last line (a prefix of the batch); the boot (:class:`Telemetry`'s constructor)
   cuts the log back to its last complete line, so the next flush starts on a fresh line, and counts what it
   cut (:attr:`Telemetry.torn`, :attr:`Telemetry.torn_bytes`; the session summary reports it). A complete line
-  that does not decode is skipped when reading (:attr:`Telemetry.skipped`).
+  that does not decode (garbled, not UTF-8, nested deeper than the parser's stack) is skipped when reading
+  (:attr:`Telemetry.skipped`): it never stops the boot or an upload.
 * ``telemetry.ack`` — ``{"seq": S, "offset": B, "gen": G}``, written atomically: every record with
   ``seq ≤ S`` is acknowledged, and none of the log's first ``B`` bytes is unacknowledged. ``seq`` is the
   guarantee (readers drop records ``≤ S``), ``offset`` only saves reading the acknowledged prefix, and ``gen``
@@ -58,8 +59,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, make_dataclass
 from typing import Any
 
-from firmware_sim.flash import Flash
-from rehab_link.flash_layout import TELEMETRY_ACK, TELEMETRY_LOG
+from firmware_sim.flash import Flash, FlashError
+from rehab_link.flash_layout import TELEMETRY_ACK, TELEMETRY_ASIDE, TELEMETRY_LOG
 from rehab_link.messages import new_session_id
 from rehab_link.records import KIND_FIELD, SESSION_KIND, STEP_FIELDS, STEP_RECORD
 from rtos import YIELD, Charge
@@ -113,7 +114,8 @@ class AckState:
 @dataclass
 class _Index:
     """Where the unacknowledged records of one version of the log end: ``seqs[i]`` ends at byte ``ends[i]``;
-    ``first``: the first not yet acknowledged; valid while the log has ``gen``, ``size`` and ``ack_seq``."""
+    ``first``: the first not yet acknowledged; valid while the log has ``gen``, ``size`` and ``ack_seq``;
+    ``ordered``: the seqs never go down (as the firmware writes them; a damaged log may hold them in any order)."""
 
     gen: int
     size: int
@@ -121,6 +123,7 @@ class _Index:
     seqs: list[int]
     ends: list[int]
     first: int = 0
+    ordered: bool = True
 
 
 def _counter(raw: bytes | None) -> int:
@@ -131,7 +134,7 @@ def _seq_of(line: bytes) -> int | None:
     """The ``seq`` of one log line, or None if it is not a record."""
     try:
         rec = json.loads(line)
-    except ValueError:  # torn, garbled, or not UTF-8
+    except (ValueError, RecursionError):  # torn, garbled, not UTF-8, or nested past the parser's stack
         return None
     seq = rec.get("seq") if isinstance(rec, dict) else None
     return seq if type(seq) is int else None
@@ -217,16 +220,36 @@ class Telemetry:
         return self.seq
 
     def flush(self) -> int:
-        """Write the RAM buffer to flash (counter first, then one append); returns the records written."""
+        """Write the RAM buffer to flash (counter first, then one append); returns the records written. An append
+        cut short by Ctrl-C or a flash error leaves the log as it was and the records in RAM, or, if it was whole,
+        the records written and RAM empty: the next flush loses no record and writes none twice."""
         n = len(self.ram)
         if not n:
             return 0
-        lines = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in self.ram)
+        data = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in self.ram).encode("utf-8")
         self.flash.write(SEQ, str(self.seq).encode())  # before the records: a cut between skips numbers, never reuses
-        self.flash.append(TELEMETRY_LOG, lines.encode("utf-8"))
+        size = self.flash.size(TELEMETRY_LOG) or 0
+        try:
+            self.flash.append(TELEMETRY_LOG, data)
+        except (KeyboardInterrupt, FlashError):
+            # Ctrl-C, or a write that failed half-way (a full disk): the process goes on, and the session's last
+            # flush follows. The batch is in the log whole, or it is taken back whole: a part would garble the next
+            # flush's first line, a whole batch left in RAM would be written twice. (A power cut runs no handler:
+            # the boot repairs its torn line.)
+            if (self.flash.size(TELEMETRY_LOG) or 0) == size + len(data):
+                self._written(n)
+            else:
+                try:
+                    self.flash.truncate(TELEMETRY_LOG, size)
+                except FlashError:
+                    pass  # a flash that cannot even be cut back: the next boot repairs the torn line
+            raise
+        self._written(n)
+        return n
+
+    def _written(self, n: int) -> None:
         self.ram.clear()
         self.flushed += n
-        return n
 
     def _ack(self) -> AckState:
         return AckState.decode(self.flash.read(TELEMETRY_ACK))
@@ -255,7 +278,7 @@ class Telemetry:
             pos += len(line) + 1
             try:
                 rec = json.loads(line)
-            except ValueError:
+            except (ValueError, RecursionError):  # as _seq_of: a line no record can be read from
                 self.skipped += 1
                 continue
             if not (isinstance(rec, dict) and type(rec.get("seq")) is int):
@@ -264,8 +287,21 @@ class Telemetry:
                 out.append(rec)
                 seqs.append(rec["seq"])
                 ends.append(pos)
-        self._index = _Index(ack.gen, size, ack.seq, seqs, ends)
+        self._index = _Index(ack.gen, size, ack.seq, seqs, ends,
+                             ordered=all(a <= b for a, b in zip(seqs, seqs[1:])))
         return out
+
+    def set_aside(self, rec: dict[str, Any], reason: str) -> bool:
+        """Keep a record the link cannot send as it is (:data:`~rehab_link.flash_layout.TELEMETRY_ASIDE`, one JSON
+        line with ``reason``), before an acknowledgement past its ``seq`` erases it from the log; returns False
+        when that line is there already (a record no acknowledgement erases, e.g. a seq beyond 64 bits, is seen
+        again at every docking)."""
+        line = (json.dumps({"reason": reason, "record": rec}, separators=(",", ":"), sort_keys=True) + "\n").encode()
+        held = self.flash.read(TELEMETRY_ASIDE) or b""
+        if line in held.splitlines(keepends=True):
+            return False
+        self.flash.append(TELEMETRY_ASIDE, line)
+        return True
 
     def acknowledge(self, up_to_seq: int) -> int:
         """The dock stored every record with ``seq ≤ up_to_seq``: erase them from flash; returns how many.
@@ -281,6 +317,8 @@ class Telemetry:
             self.unsent()
             idx = self._index
             assert idx is not None
+        if not idx.ordered:
+            return self._acknowledge_unordered(idx, ack, up_to_seq, size)
         i = bisect.bisect_right(idx.seqs, up_to_seq, lo=idx.first)
         n = i - idx.first
         if n == 0:
@@ -296,6 +334,26 @@ class Telemetry:
         else:
             self.flash.write(TELEMETRY_ACK, AckState(seq, end, ack.gen).encode())
             idx.first, idx.ack_seq = i, seq
+        return n
+
+    def _acknowledge_unordered(self, idx: _Index, ack: AckState, up_to_seq: int, size: int) -> int:
+        """:meth:`acknowledge` on a log whose seqs are out of order: ``seq`` still says what is acknowledged, and
+        ``offset`` moves only past the prefix of records that all are (the uploader sends in seq order, so
+        every record up to ``up_to_seq`` reached the dock; later lines keep the rest)."""
+        seqs, ends = idx.seqs, idx.ends
+        n = sum(1 for q in seqs[idx.first:] if idx.ack_seq < q <= up_to_seq)
+        if n == 0:
+            return 0
+        i = idx.first
+        while i < len(seqs) and seqs[i] <= up_to_seq:
+            i += 1
+        if all(q <= up_to_seq for q in seqs[i:]) and (not ends or ends[-1] == size):  # all of it: empty the log
+            self._rewrite(AckState(up_to_seq, 0, ack.gen + 1), b"")
+            self._index = _Index(ack.gen + 1, 0, up_to_seq, [], [])
+            return n
+        offset = ends[i - 1] if i > idx.first else ack.offset
+        self.flash.write(TELEMETRY_ACK, AckState(up_to_seq, offset, ack.gen).encode())
+        idx.first, idx.ack_seq = i, up_to_seq
         return n
 
     def _rewrite(self, ack: AckState, log: bytes) -> None:
