@@ -36,8 +36,17 @@ ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / "dock" / "artifacts" / "kenv-hsac-s1"
 IMG = ROOT / "firmware_sim" / "images" / "kenv-hsac-s1-sleaky-tau6.img"
 PUB = ROOT / "firmware_sim" / "images" / "shipped.pub"
-FAST = settings(max_examples=30, deadline=None, derandomize=True,
-                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+#: ``NEUREHAB_HYPOTHESIS_EXAMPLES=500 python -m pytest tests/test_hostile_files.py`` runs more examples, drawn afresh
+#: (as the other hostile sweeps); by default each test runs its few examples, the same ones every run.
+MORE = os.environ.get("NEUREHAB_HYPOTHESIS_EXAMPLES")
+
+
+def _examples(n: int) -> settings:
+    return settings(max_examples=int(MORE) if MORE else n, deadline=None, derandomize=not MORE,
+                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+
+FAST = _examples(30)
 
 #: Values a hostile file puts where a valid one had something else.
 HOSTILE = st.one_of(
@@ -172,8 +181,7 @@ def _run_copy(tmp_path: Path, files: tuple[str, ...] = ("config.yaml", "actor.sa
     return run
 
 
-@settings(max_examples=40, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@_examples(40)
 @given(data=st.data())
 def test_a_mutated_run_config_is_refused_before_any_reader_meets_it(tmp_path, data) -> None:
     # was: env: 'x' → gymnasium's NameNotFound traceback from 'neurehab export'; train: 0 → TypeError;
@@ -261,8 +269,7 @@ def stopped_run(tmp_path_factory) -> Path:
     return run
 
 
-@settings(max_examples=20, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@_examples(20)
 @given(data=st.data())
 def test_a_checkpoint_with_damaged_state_is_refused_by_resume_in_one_line(tmp_path, data, stopped_run) -> None:
     # was: a checkpoint whose metadata lacks 'rb_pos' (or holds a string for 'global_step', a list for 'rng')
@@ -335,8 +342,7 @@ def test_a_mutated_chip_profile_is_refused_naming_the_file_or_prices_the_largest
 
 
 # ------------------------------------------------------------------------------------ sweep / search specs
-@settings(max_examples=40, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@_examples(40)
 @given(data=st.data(), name=st.sampled_from(["smoke", "denv-pace", "tune-smoke"]))
 def test_a_mutated_spec_is_refused_or_every_run_it_names_can_start(tmp_path, data, name, monkeypatch) -> None:
     # was: 'optimize: false' (and 0, [], '') read as the defaults (optimiser enabled), 'version: true' as 1, seeds
@@ -486,8 +492,7 @@ def test_calibration_observations_are_refused_unless_finite_real_rows_of_the_obs
 
 
 # ------------------------------------------------------------------------------------------------ NIR graphs
-@settings(max_examples=25, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@_examples(25)
 @given(data=st.data())
 def test_a_graph_with_hostile_values_is_refused_or_becomes_an_image_a_device_loads(tmp_path, data) -> None:
     # was: neurehab.T = 1e308 built and signed an image every device refuses ("T must be an integer in
@@ -589,8 +594,7 @@ def test_the_summary_schema_takes_what_the_wheelchair_writes(summary_doc) -> Non
     assert schema_fault(summary_doc) is None
 
 
-@settings(max_examples=25, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@_examples(25)
 @given(data=st.data())
 def test_a_mutated_session_summary_is_refused_naming_the_field_or_reported(tmp_path, data, summary_doc) -> None:
     # was: 'neurehab report --from summary.json' with one field damaged died in KeyError ('p99_us', 'load',
@@ -620,8 +624,7 @@ CHOICE_DOC = {"tau": 16, "neuron": "leaky", "delta": 0.98, "rule": "smallest", "
                                              "energy_max_uj": 1.743}}
 
 
-@settings(max_examples=30, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@_examples(30)
 @given(data=st.data(), target=st.sampled_from(["choice", "csv"]))
 def test_a_mutated_optimiser_folder_is_refused_naming_the_file_or_reported(tmp_path, data, target) -> None:
     # was: choice.json's chosen = 'x' → AttributeError, threshold = {} → TypeError (format), a text cell in a number
