@@ -685,7 +685,7 @@ def test_a_telemetry_record_is_cleaned_to_what_each_field_holds(rec) -> None:
     from rehab_link.records import INT_FIELDS, LIST_FIELDS
 
     out = clean_record(rec)
-    assert set(out) == set(rec) and out.get("extra", None) == rec.get("extra", None)
+    assert set(out) == set(rec) and out.get("extra") is rec.get("extra")  # a field of no step record is kept as it is
     for key, v in out.items():
         if v is None or key in ("session", "extra"):
             continue

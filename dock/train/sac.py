@@ -514,7 +514,8 @@ class Trainer:
         tensors, meta = load_checkpoint(path)
         try:
             self._load_state(tensors, meta)
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as exc:
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError, ArithmeticError,
+                gym.error.Error) as exc:
             if isinstance(exc, CheckpointError):
                 raise
             what = str(exc).splitlines()[0][:120] if str(exc) else ""
