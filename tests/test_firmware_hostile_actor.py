@@ -44,6 +44,9 @@ STARTED = "2026-12-24T09:30:00Z"
 HUGE = float(np.finfo(np.float32).max) / 4
 
 extreme = st.sampled_from([0.0, 1e-30, 1.0, -1.0, 30.0, -30.0, 1e5, -1e5, 1e38, -1e38, HUGE, -HUGE])
+# the builder and the chip refuse a non-positive action_scale (a constant actor, or assistance turned into
+# resistance: neuromorphic_coproc.network), so a signed image only carries positive ones, however extreme
+positive_extreme = st.sampled_from([1e-30, 1.0, 30.0, 1e5, 1e38, HUGE])
 
 
 @st.composite
@@ -53,7 +56,7 @@ def hostile_images(draw: st.DrawFn) -> tuple[EnvKind, bytes, dict[str, float]]:
     quant = draw(st.sampled_from([Quantisation.FLOAT32, Quantisation.INT8]))
     spec = SpikingActorSpec.random(obs_dim, 1, (16,), seed=draw(st.integers(0, 3)), neuron=NeuronKind.SLEAKY, T=8,
                                    tau=3).replace(metadata={"env": env_id, "run": "hostile"})
-    knobs = {"action_scale": draw(extreme), "action_bias": draw(extreme)}
+    knobs = {"action_scale": draw(positive_extreme), "action_bias": draw(extreme)}
     changes: dict[str, object] = {name: np.full(1, v, np.float32) for name, v in knobs.items()}
     if quant is Quantisation.FLOAT32:  # int8 quantisation refuses weights it cannot represent: float32 carries them
         knobs.update(mean=draw(extreme), weight=draw(extreme), obs_scale=draw(extreme))
