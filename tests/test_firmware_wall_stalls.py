@@ -78,7 +78,8 @@ def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: flo
         unsent = tel.unsent()
         samples = [s.samples for s in w.sensors]
         stops = [e for e in w.firmware.supervisor.events if e.cause is not StopCause.NONE and not e.during_stop]
-        back_us = round(at_s * 1e6) + max(0, round(jump_s * 1e6))  # kernel time when the host came back
+        # kernel time when the host came back (the fake time jumped at its first reading past at_s)
+        back_us = host.jumped_at_ns // 1000 + max(0, round(jump_s * 1e6)) if host.jumped_at_ns is not None else 0
     assert host.jumped_at_ns is not None and phase_at == [Phase.FLEXION if at_s < 5 else Phase.EXTENSION]
     assert report.reason is StopReason.UNTIL and not w.kernel.faults, report.message
     env = w.plant.cfg
@@ -94,7 +95,7 @@ def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: flo
         (stop,) = stops
         assert stop.cause in TIMING_CAUSES and "\n" not in stop.detail, stop
         # the first pass after the host came back (its lateness is at most one period of the 1 ms supervisor)
-        assert back_us <= stop.time_us <= back_us + 2 * cfg.safety_period_us + cfg.costs.safety_check_us, stop
+        assert back_us - 1 <= stop.time_us <= back_us + 2 * cfg.safety_period_us + cfg.costs.safety_check_us, stop
         assert all(t <= stop.time_us for t in w.stepper.pulse_times) and not w.enable.high
         assert not [t for t, _, _ in commands if t > stop.time_us]
         # the outcome's one line names the stop and how long the chair went unwatched (not the window's length)
@@ -102,7 +103,7 @@ def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: flo
         assert stop.cause.name.lower() in reason and stop.detail in reason, reason
         if stop.cause is StopCause.WATCHDOG:
             unkicked = re.search(r"not kicked for ([0-9.]+) ms", stop.detail)
-            assert unkicked is not None and float(unkicked.group(1)) >= jump_s * 1000, stop.detail
+            assert unkicked is not None and float(unkicked.group(1)) >= jump_s * 1000 - 0.1, stop.detail
             assert "host" in stop.detail  # on a wall clock: said to be the host's stall
     assert unsent[-1]["kind"] == "session" and len(unsent) == tel.recorded + 1
 

@@ -235,15 +235,25 @@ class StepperNode:
     # ------------------------------------------------------------------ the pulse generator
     def _pulse(self) -> None:
         timer, self._pulse_timer = self._pulse_timer, None
-        # The pulse generator is hardware with its own timer: the rotor steps when the pulse is due. On a wall
-        # clock the kernel may fire it late (the host's lateness, reported); the step's time stays the due one,
-        # so the host's stall is not felt by the arm as a jerk (a 1 ms stall gave a 221 N inertia spike).
-        now = timer.when_us if timer is not None else self.kernel.now
+        # The pulse generator is hardware with its own timer: the rotor steps when each pulse is due. On a wall
+        # clock the kernel may fire it late (the host's lateness, reported): the pulses due meanwhile are made now,
+        # each at its due time, so the host's stall is not felt by the arm as a jerk (a 1 ms stall gave a 221 N
+        # inertia spike, a 15 ms one the full scale, both false force_limit stops). A virtual clock is never late.
+        t = timer.when_us if timer is not None else self.kernel.now
+        now = self.kernel.now
+        while self._step_at(t):
+            t += self.delay_us
+            if t > now:
+                self._pulse_timer = self.kernel.call_at(t, self._pulse, name="stepper-pulse")
+                return
+
+    def _step_at(self, t: int) -> bool:
+        """One pulse due at ``t``; returns whether more pulses of the move follow."""
         if not self._enabled():  # the gate: the power stage cannot energise the motor
             self.counters.inhibited += 1
             self.remaining = 0
-            return
-        interval = now - self._ref_us
+            return False
+        interval = t - self._ref_us
         self.counters.pulses += 1
         self.remaining -= 1
         if self._stalled:
@@ -252,26 +262,25 @@ class StepperNode:
             self.state = StepperState.FAULT
             self.remaining = 0
             self._status()
-            return
+            return False
         self._expected += self.direction
         if self._missed_pending > 0:
             self._missed_pending -= 1
             self.counters.lost += 1
         else:
-            self.plant.on_pulse(self.direction, now, interval)
+            self.plant.on_pulse(self.direction, t, interval)
             self.counters.moved += 1
-            self.pulse_times.append(now)
+            self.pulse_times.append(t)
         if self.plant.position != self._expected and self.fault is StepperFault.NONE:
             self.fault = StepperFault.MISSED_STEP  # the encoder check after the pulse
             self._status()
-        self._last_pulse_us = now
-        self._ref_us = now
+        self._last_pulse_us = t
+        self._ref_us = t
         if self.remaining > 0:
-            self._pulse_timer = self.kernel.call_at(max(self.kernel.now, now + self.delay_us), self._pulse,
-                                                    name="stepper-pulse")
-        else:
-            self.state = StepperState.IDLE
-            self._status()
+            return True
+        self.state = StepperState.IDLE
+        self._status()
+        return False
 
     # ------------------------------------------------------------------ frames out
     def _status(self) -> None:
