@@ -38,6 +38,11 @@ class EnableLine:
     dropped_at_us: int | None = None
     on_drop: list[Callable[[], None]] = field(default_factory=list)
 
+    @property
+    def wired(self) -> bool:
+        """Whether a driver is wired to the line (listens to its drop): such a driver cannot move once it is low."""
+        return bool(self.on_drop)
+
     def drop(self, now_us: int) -> None:
         """Remove the drive's enable (idempotent: a line already low stays low)."""
         if not self.high:

@@ -47,9 +47,10 @@ counter faults; the ProtectiveStop frame not on the bus
 anyway); and **motion while stopped** (``motion_while_stopped``, which also puts the exercise in ``fault``):
 once the driver has reported a standstill (a StepperStatus in state ``stopped`` / ``fault``), any later status
 with another position or the state ``moving``; if it never reports one — a driver that obeys the line or the
-frame reports ``stopped`` at once —, a status received more than ``stop_frame_deadline_us`` after the trip in
-the state ``moving`` or at another position than the one known at the trip (a welded power stage finishing
-the move in progress: 17 steps of the extension, or the KENV step in flight, went unrecorded before), and a
+frame reports ``stopped`` at once —, for a driver wired to the enable line (:attr:`EnableLine.wired`: it cannot
+move at all once the line is low) a status received more than ``stop_frame_deadline_us`` after the trip in the
+state ``moving`` or at another position than the one known at the trip (a welded power stage finishing the move
+in progress: 17 steps of the extension, or the KENV step in flight, went unrecorded before), and for any driver a
 position that changes between two statuses received more than ``motion_settle_us`` after the trip (unless a bus
 flood has been seen since the trip: a flooded bus delivers old statuses late).
 
@@ -352,8 +353,8 @@ class Supervisor:
             since_trip = r.stepper_us - self._trip_us
             if r.stepper_state in (StepperState.STOPPED, StepperState.FAULT):
                 self._standstill = r.position
-            elif (since_trip > self.cfg.stop_frame_deadline_us and (r.stepper_state is StepperState.MOVING
-                                                                    or r.position != self._trip_position)
+            elif (self.enable.wired and since_trip > self.cfg.stop_frame_deadline_us
+                  and (r.stepper_state is StepperState.MOVING or r.position != self._trip_position)
                   and not self._flooded_since_trip()):
                 moved = (f"the stepper reports position {r.position} ({r.stepper_state.name.lower()}) {since_trip / 1000:.1f} "
                          f"ms after the stop, {r.position - self._trip_position:+d} steps from the {self._trip_position} "
