@@ -2,7 +2,7 @@
 
 The images are built with the project's own builder and a throwaway key, with the extremes a broken export or a
 diverged training run can produce: weights near float32's largest value (products overflow to ±inf, inf − inf is
-NaN), action scale and bias at ±1e38 or 0, observation scale 0 or 1e38 — on KENV and DENV actors, float32 and
+NaN), action scale up to 1e38 (a spec refuses one ≤ 0) and bias at ±1e38 or 0, observation scale 0 or 1e38 — on KENV and DENV actors, float32 and
 int8. Whatever the network yields, the contract is:
 
 * the stepper never gets a command outside the mapping's bounds (KENV: one step, d_min ≤ StepDelay ≤ d_max;
@@ -44,6 +44,7 @@ STARTED = "2026-12-24T09:30:00Z"
 HUGE = float(np.finfo(np.float32).max) / 4
 
 extreme = st.sampled_from([0.0, 1e-30, 1.0, -1.0, 30.0, -30.0, 1e5, -1e5, 1e38, -1e38, HUGE, -HUGE])
+positive = st.sampled_from([1e-30, 1.0, 30.0, 1e5, 1e38, HUGE])  # a spec refuses an action scale ≤ 0
 
 
 @st.composite
@@ -53,7 +54,7 @@ def hostile_images(draw: st.DrawFn) -> tuple[EnvKind, bytes, dict[str, float]]:
     quant = draw(st.sampled_from([Quantisation.FLOAT32, Quantisation.INT8]))
     spec = SpikingActorSpec.random(obs_dim, 1, (16,), seed=draw(st.integers(0, 3)), neuron=NeuronKind.SLEAKY, T=8,
                                    tau=3).replace(metadata={"env": env_id, "run": "hostile"})
-    knobs = {"action_scale": draw(extreme), "action_bias": draw(extreme)}
+    knobs = {"action_scale": draw(positive), "action_bias": draw(extreme)}
     changes: dict[str, object] = {name: np.full(1, v, np.float32) for name, v in knobs.items()}
     if quant is Quantisation.FLOAT32:  # int8 quantisation refuses weights it cannot represent: float32 carries them
         knobs.update(mean=draw(extreme), weight=draw(extreme), obs_scale=draw(extreme))
