@@ -109,6 +109,14 @@ def _frozen_array(value: Any, name: str, ndim: int) -> npt.NDArray[np.float32]:
     return arr
 
 
+def check_action_scale(scale: npt.NDArray[np.float32]) -> None:
+    """The action scale is the half-range of the env's action box, so every entry is positive: zero would make
+    the actor a constant and a negative one turn assistance into resistance. :class:`SpecError` otherwise (both
+    network kinds check it, so no image holds such a scale)."""
+    if not np.all(scale > 0):
+        raise SpecError(f"action_scale must be positive (the half-range of the action box), got {scale.tolist()[:4]}")
+
+
 @dataclass(frozen=True, eq=False)
 class HiddenLayer:
     """One spiking hidden layer: ``weight`` float32 (out, in), ``bias`` float32 (out,), scalar β and V_th.
@@ -332,6 +340,7 @@ class SpikingActorSpec(ActorHeader):
             if arr.shape != shape:
                 raise SpecError(f"{name} has shape {arr.shape}, expected {shape}")
             object.__setattr__(self, name, arr)
+        check_action_scale(self.action_scale)
         meta = dict(self.metadata)
         for k, v in meta.items():
             if not isinstance(k, str) or not isinstance(v, str):

@@ -85,6 +85,7 @@ from neuromorphic_coproc.network import (
     NeuronKind,
     Readout,
     SpikingActorSpec,
+    check_action_scale,
     check_observation,
     squash_log_std,
 )
@@ -242,6 +243,7 @@ class QuantisedNetwork(ActorHeader):
             if arr.shape != (n,) or arr.dtype != np.float32 or not np.all(np.isfinite(arr)):
                 raise SpecError(f"{name} must be finite float32 of shape ({n},)")
             object.__setattr__(self, name, _ro(arr))
+        check_action_scale(self.action_scale)
 
     @property
     def input_range(self) -> float:

@@ -495,7 +495,8 @@ def test_calibration_observations_are_refused_unless_finite_real_rows_of_the_obs
 @_examples(25)
 @given(data=st.data())
 def test_a_graph_with_hostile_values_is_refused_or_becomes_an_image_a_device_loads(tmp_path, data) -> None:
-    # was: neurehab.T = 1e308 built and signed an image every device refuses ("T must be an integer in [1, 65536]")
+    # was: neurehab.T = 1e308 built and signed an image every device refuses ("T must be an integer in
+    # [1, 65536]"), and action_scale 0 (a constant actor) or -24 (assistance turned into resistance) was accepted
     nir = pytest.importorskip("nir")
     from neuromorphic_coproc.errors import CoprocError
     from neuromorphic_coproc.image import load_image
@@ -531,10 +532,13 @@ def test_a_graph_with_hostile_values_is_refused_or_becomes_an_image_a_device_loa
         _one_line(exc)
         return
     image = load_image((tmp_path / "g.img").read_bytes(), [SigningKey.from_file(key_path).public_key])
-    assert summary["T"] == image.network.T, label
+    assert np.all(image.network.action_scale > 0), label
+    assert summary["T"] == image.network.T
 
 
-@pytest.mark.parametrize("key, value, says", [("neurehab.T", 1e308, "no device would load it")])
+@pytest.mark.parametrize("key, value, says", [("neurehab.T", 1e308, "no device would load it"),
+                                               ("neurehab.action_scale", np.array([0.0], np.float32), "action_scale must be positive"),
+                                               ("neurehab.action_scale", np.array([-24.0], np.float32), "action_scale must be positive")])
 def test_import_nir_refuses_a_graph_whose_image_no_device_would_run(tmp_path, key, value, says) -> None:
     nir = pytest.importorskip("nir")
     from neuromorphic_coproc.errors import CoprocError
