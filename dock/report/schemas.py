@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Union
 
-from envs.config import MAX_EXACT_FLOAT_INT
+from envs.config import MAX_EXACT_FLOAT_INT, shown
 
 
 class Kind(enum.Enum):
@@ -129,13 +129,8 @@ def csv_row_fault(row: dict[Any, Any], where: str, text: tuple[str, ...] = (), r
             return f"{where} has no {key}"
     for key, value in row.items():
         if value is not None and key not in text and not Kind.REAL.accepts(value):
-            return f"{where}, column {key}, is {_shown(value)}, not {Kind.REAL.value}"
+            return f"{where}, column {key}, is {shown(value)}, not {Kind.REAL.value}"
     return None
-
-
-def _shown(value: Any, limit: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 def schema_fault(doc: Any, spec: Spec = None, where: str = "") -> str | None:  # type: ignore[assignment]
@@ -147,18 +142,18 @@ def schema_fault(doc: Any, spec: Spec = None, where: str = "") -> str | None:  #
         name = path or "the summary"
         if isinstance(sp, Kind):
             if not sp.accepts(value):
-                return f"{name} is {_shown(value)}, not {sp.value}"
+                return f"{name} is {shown(value)}, not {sp.value}"
         elif isinstance(sp, list):
             if not isinstance(value, list):
-                return f"{name} is {_shown(value)}, not a list"
+                return f"{name} is {shown(value)}, not a list"
             stack.extend((item, sp[0], f"{path}[{i}]") for i, item in reversed(list(enumerate(value))))
         else:
             if not isinstance(value, dict):
-                return f"{name} is {_shown(value)}, not a mapping"
+                return f"{name} is {shown(value)}, not a mapping"
             if not sp:  # a mapping of anything to numbers (the stop causes' counts)
                 bad = next((k for k, v in value.items() if not Kind.NUM.accepts(v)), None)
                 if bad is not None:
-                    return f"{path}.{bad} is {_shown(value[bad])}, not a finite number"
+                    return f"{path}.{bad} is {shown(value[bad])}, not a finite number"
                 continue
             children = []
             for key, f in sp.items():
