@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 
 from envs.observation import MINIMUM_JERK_PEAK
 from firmware_sim.config import WheelchairConfig, load_exercise
-from firmware_sim.frames import Frame, Node, Phase, StopCause, decode
+from firmware_sim.frames import Node, Phase, StopCause
 from firmware_sim.plant import EnvKind
 from firmware_sim.session_record import close_session
 from firmware_sim.summary import summarise
@@ -36,6 +36,7 @@ from neuromorphic_coproc import NeuronKind, Quantisation, SigningKey, SpikingAct
 from neuromorphic_coproc.network import HiddenLayer
 from rehab_link.records import MAX_NAME
 from rtos import StopReason
+from tests.firmware_probes import stepper_commands
 
 QUICK = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
 KEY = SigningKey.generate()
@@ -69,22 +70,6 @@ def hostile_images(draw: st.DrawFn) -> tuple[EnvKind, bytes, dict[str, float]]:
     return kind, build_image(spec, quant, KEY, calibration=calibration), knobs
 
 
-def _commands(w: Wheelchair) -> list[tuple[int, dict, Phase]]:
-    """Every StepperCommand on the bus: (µs, signals, the exercise's phase when it ended)."""
-    seen: list[tuple[int, dict, Phase]] = []
-
-    def log(msg) -> None:
-        try:
-            frame, signals = decode(msg, check_range=False)
-        except ValueError:
-            return
-        if frame is Frame.STEPPER_COMMAND:
-            seen.append((round(msg.timestamp * 1e6), signals, w.firmware.exercise.phase))
-
-    w.bus.add_listener(log)
-    return seen
-
-
 @settings(max_examples=24, deadline=None)
 @given(hostile_images())
 def test_a_hostile_actor_never_commands_outside_the_mappings_bounds(case: tuple[EnvKind, bytes, dict]) -> None:
@@ -93,7 +78,7 @@ def test_a_hostile_actor_never_commands_outside_the_mappings_bounds(case: tuple[
         warnings.simplefilter("error", RuntimeWarning)  # a numpy overflow warning would be a traceback under -W error
         with Wheelchair(QUICK, image=image, trusted_keys=[KEY.public_key], profile="reference-fp32") as w:
             assert w.kind is kind and not w.actor_reason, w.actor_reason
-            commands = _commands(w)
+            commands = stepper_commands(w)
             report = w.run_session(seconds=1.5)
             summary = summarise(w)
             close_session(w, summary, started=STARTED)
@@ -143,7 +128,7 @@ def test_a_coprocessor_slower_than_its_deadline_stops_at_the_deadline_and_a_rese
         tmp_path: Path) -> None:
     profile = _slow_chip(tmp_path, 5e6)  # 5 ms a time step: 40 ms for T = 8, 15 ms for τ = 3, deadline 5 ms
     with Wheelchair(QUICK, image=_kenv_int8(), trusted_keys=[KEY.public_key], profile=profile) as w:
-        commands = _commands(w)
+        commands = stepper_commands(w)
         starts: list[int] = []
         device = w.coproc.device
         orig_start = device.start
@@ -192,7 +177,7 @@ def test_an_observation_that_slipped_through_non_finite_is_a_signal_invalid_stop
 
     monkeypatch.setattr(control, "kinematic_observation", slipped)
     with Wheelchair(QUICK) as w:
-        commands = _commands(w)
+        commands = stepper_commands(w)
         w.firmware.start()
         w.kernel.run(until_us=1_500_000)
         before = len(commands)

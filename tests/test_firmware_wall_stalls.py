@@ -19,11 +19,12 @@ import re
 import pytest
 
 from firmware_sim.config import WheelchairConfig, load_exercise
-from firmware_sim.frames import Frame, Phase, StopCause, decode
+from firmware_sim.frames import Phase, StopCause
 from firmware_sim.session_record import close_session
 from firmware_sim.summary import summarise
 from firmware_sim.wheelchair import OnStop, Wheelchair
 from rtos import StopReason, WallClock
+from tests.firmware_probes import stepper_commands
 
 QUICK = WheelchairConfig(exercise=load_exercise("shoulder-flexion-quick"))
 STARTED = "2026-12-24T09:30:00Z"
@@ -58,17 +59,7 @@ def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: flo
     host = StallingHost(at_s, jump_s)
     with Wheelchair(QUICK, clock=WallClock(time_ns=host.time_ns, sleep=host.sleep)) as w:
         cfg = w.cfg.firmware  # with the wall clock's allowance on every deadline
-        commands: list[tuple[int, dict, Phase]] = []
-
-        def log(msg) -> None:
-            try:
-                frame, signals = decode(msg, check_range=False)
-            except ValueError:
-                return
-            if frame is Frame.STEPPER_COMMAND:
-                commands.append((round(msg.timestamp * 1e6), signals, w.firmware.exercise.phase))
-
-        w.bus.add_listener(log)
+        commands = stepper_commands(w)
         phase_at: list[Phase] = []
         w.kernel.call_at(round(at_s * 1e6) - 1_000, lambda: phase_at.append(w.firmware.exercise.phase))
         report = w.run_session(seconds=at_s + 0.5, on_stop=OnStop.EXIT)

@@ -47,6 +47,7 @@ from rehab_link.flash_layout import TELEMETRY_ASIDE, TELEMETRY_LOG
 from rehab_link.frame import frame_bytes, frame_head
 from rehab_link.messages import SCHEMAS, Message
 from tests.test_link_session import FAST, KEY, PROFILE, Dock, run
+from tests.loopback import LoopbackServer
 
 #: Few examples by default (each file well under a minute on two busy cores); more to hunt:
 #: ``NEUREHAB_HYPOTHESIS_EXAMPLES=500 python -m pytest tests/...``.
@@ -295,23 +296,13 @@ def _refused(kind: MessageType, fields: dict[str, Any]) -> bool:
 
 
 # ------------------------------------------------------------------------------------------------ the chair's side
-class _FakeDock:
+class _FakeDock(LoopbackServer):
     """A dock that holds the chair's secret (so it passes the handshake) and answers the first telemetry batches
     with the acknowledgements ``answer`` makes of each batch: out of order, for other records, miscounted."""
 
     def __init__(self, identity: Identity, answer) -> None:
         self.identity, self.answer = identity, answer
         self.batches: list[list[dict[str, Any]]] = []
-        self._server: asyncio.base_events.Server | None = None
-
-    async def start(self) -> int:
-        self._server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
-        return int(self._server.sockets[0].getsockname()[1])
-
-    async def close(self) -> None:
-        if self._server is not None:
-            self._server.close()
-            await self._server.wait_closed()
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         conn, ident = Connection(reader, writer, FAST), self.identity

@@ -35,13 +35,14 @@ from rehab_link import (
 from rehab_link.frame import Frame
 from rehab_link.secure import hkdf_expand, hkdf_extract, session_key
 from tests.test_link_session import IMG_A, IMG_B, KEY, OLD, Dock, run, sha, slots
+from tests.loopback import LoopbackServer
 
 #: What a relay's hook returns for one frame: None forwards it unchanged, else the bytes to send instead
 #: (``b""`` drops it) and optionally bytes to send back the other way.
 Hook = Callable[[str, Frame, bytes], "tuple[bytes, bytes] | None"]
 
 
-class Relay:
+class Relay(LoopbackServer):
     """An on-path attacker between the chair and the dock: forwards whole frames, lets ``hook`` rewrite them, and
     records every byte it sees (``seen``)."""
 
@@ -50,16 +51,6 @@ class Relay:
         self.hook = hook
         self.seen = bytearray()
         self.frames: list[tuple[str, Frame, bytes]] = []
-        self._server: asyncio.base_events.Server | None = None
-
-    async def start(self) -> int:
-        self._server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
-        return int(self._server.sockets[0].getsockname()[1])
-
-    async def close(self) -> None:
-        if self._server is not None:
-            self._server.close()
-            await self._server.wait_closed()
 
     async def _serve(self, c_reader: asyncio.StreamReader, c_writer: asyncio.StreamWriter) -> None:
         d_reader, d_writer = await asyncio.open_connection("127.0.0.1", self.target)
