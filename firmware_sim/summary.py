@@ -36,7 +36,8 @@
   (``torn_lines_cut`` 0 or 1, ``torn_bytes_cut``) and unreadable lines skipped; this session's number
   ``session`` and the sequence numbers ``first_seq`` … ``last_seq`` its records were given (None without a
   record; the records' own ``session`` / ``seq`` fields, :mod:`firmware_sim.tasks.telemetry`);
-* ``time``: kernel time, wall time, real-time factor, clock and (wall clock) lateness; ``host_late``: a wall
+* ``time``: kernel time, wall time, real-time factor, clock and (wall clock) lateness, with the periodic timer
+  firings a host stall passed (``timer_firings_skipped``: skipped, not replayed); ``host_late``: a wall
   clock ran late while deadlines were missed (``deadline_misses``) though the analysis says schedulable — the
   misses are then the host's lateness, not the modelled schedule's.
 """
@@ -186,7 +187,8 @@ def summarise(w: Wheelchair) -> dict[str, Any]:
         "time": {"clock": kstats.clock.value, "deadline_allowance_us": w.allowance_us, "kernel_s": w.kernel.now / 1e6, "wall_s": kstats.wall_s,
                  "real_time_factor": kstats.real_time_factor, "stop_reason": None if rep is None else rep.reason.value,
                  "lateness": None if lat is None else {"count": lat.count, "mean_us": lat.mean_us, "p99_us": lat.p99_us,
-                                                        "max_us": lat.max_us},
+                                                        "max_us": lat.max_us,
+                                                        "timer_firings_skipped": kstats.timer_firings_skipped},
                  "deadline_misses": misses,
                  "host_late": bool(misses and lat is not None and lat.max_us > 0 and bound.schedulable)},
     }
@@ -279,6 +281,9 @@ def text(summary: dict[str, Any]) -> str:
         lat = t["lateness"]
         lines.append(f"wall-clock lateness over {lat['count']} waits: mean {lat['mean_us']:.1f} µs, p99 {lat['p99_us']} µs, "
                      f"max {lat['max_us']} µs")
+        if lat.get("timer_firings_skipped"):  # summaries from before the count have none
+            lines.append(f"  {lat['timer_firings_skipped']} periodic timer firings skipped: the host stalled past them "
+                         "(a sensor sample, heartbeat or tick is not replayed late)")
     if t.get("host_late"):
         lines.append(f"  the {t['deadline_misses']} deadline misses above come from the host running late (the analysis "
                      "says schedulable): they are the emulation's lateness on this machine, not the modelled firmware's; "

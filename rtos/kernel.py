@@ -315,7 +315,7 @@ class Kernel(Scheduler):
             utilisation=busy / elapsed if elapsed else 0.0, switches=self._switches,
             timer_events=self._timer_events, watchdog_resets=len(self._resets), faults=len(self._faults),
             wall_s=wall, real_time_factor=(elapsed / 1e6 / wall) if wall > 0 else None,
-            lateness=self._clock.lateness(), tasks=tuple(tasks),
+            lateness=self._clock.lateness(), tasks=tuple(tasks), timer_firings_skipped=self._skipped_firings,
         )
 
     def task_set(self) -> tuple[TaskSpec, ...]:

@@ -102,6 +102,7 @@ class Scheduler(WaitQueueAPI):
         self._watchdogs: list[Watchdog] = []
         self._switches = 0
         self._timer_events = 0
+        self._skipped_firings = 0  # periodic firings a late clock passed (Timer.next_due), summed over timers
         self._trace: list[TraceEvent] | None = [] if self._config.trace else None
         self._wall_s = 0.0
         self._running = False
@@ -364,7 +365,9 @@ class Scheduler(WaitQueueAPI):
                                     if t > now:  # the common case of Timer.next_due, inline
                                         target.when_us = t
                                     else:
+                                        skipped = target.skipped
                                         t = target.next_due(now)
+                                        self._skipped_firings += target.skipped - skipped
                                     heappush(heap, (t, next(seq), target, -1))
                         if self._stop is not None:
                             break
@@ -432,7 +435,9 @@ class Scheduler(WaitQueueAPI):
         if timer.period_us and not timer.cancelled:
             # Drift-free: the n-th firing is due at start + n * period whatever the lateness of earlier ones;
             # firings a late clock already passed are skipped (Timer.next_due), not replayed at one instant.
+            skipped = timer.skipped
             self._push(timer.next_due(self._now), timer, -1)
+            self._skipped_firings += timer.skipped - skipped
 
     def _make_ready_front(self, task: Task) -> None:
         task.state = TaskState.READY

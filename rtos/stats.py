@@ -154,7 +154,9 @@ class KernelStats:
     ``elapsed_us`` is kernel time since the kernel was created; ``busy_us`` the modelled CPU time charged by
     all tasks within it and ``idle_us`` the rest, so ``utilisation = busy_us / elapsed_us``. ``switches``
     counts the scheduler's dispatches of tasks, ``timer_events`` the timer callbacks (hardware-model events)
-    that ran, ``watchdog_resets`` and ``faults`` the records of those kinds. ``wall_s`` is
+    that ran, ``watchdog_resets`` and ``faults`` the records of those kinds, ``timer_firings_skipped`` the
+    periodic firings a late (wall) clock had already passed when their timer re-armed: skipped, not replayed
+    (always 0 on a virtual clock). ``wall_s`` is
     real time spent inside ``Kernel.run`` and ``real_time_factor`` kernel time run per real second (how much
     faster than real time a virtual clock went; about 1 for a wall clock).
     """
@@ -172,6 +174,7 @@ class KernelStats:
     real_time_factor: float | None
     lateness: LatenessStats | None
     tasks: tuple[TaskStats, ...]
+    timer_firings_skipped: int = 0
 
     def task(self, name: str) -> TaskStats:
         """The statistics of the task called ``name`` (``KeyError`` if there is none)."""

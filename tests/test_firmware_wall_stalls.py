@@ -21,7 +21,7 @@ import pytest
 from firmware_sim.config import WheelchairConfig, load_exercise
 from firmware_sim.frames import Phase, StopCause
 from firmware_sim.session_record import close_session
-from firmware_sim.summary import summarise
+from firmware_sim.summary import summarise, text
 from firmware_sim.wheelchair import OnStop, Wheelchair
 from rtos import StopReason, WallClock
 from tests.firmware_probes import stepper_commands
@@ -97,6 +97,13 @@ def test_a_host_stall_is_one_clean_stop_at_the_hosts_return_or_nothing(at_s: flo
             assert unkicked is not None and float(unkicked.group(1)) >= jump_s * 1000 - 0.1, stop.detail
             assert "host" in stop.detail  # on a wall clock: said to be the host's stall
     assert unsent[-1]["kind"] == "session" and len(unsent) == tel.recorded + 1
+    # the firings the stall passed are counted, and said: an hour's stall passes millions of sensor samples
+    skipped = summary["time"]["lateness"]["timer_firings_skipped"]
+    if jump_s >= 1.0:
+        assert skipped >= 2 * jump_s * 1e6 / w.cfg.sensors.period_us - 10, skipped  # two cuff sensors at least
+        assert f"{skipped} periodic timer firings skipped" in text(summary)
+    elif jump_s <= 0:
+        assert skipped == 0
 
 
 class InterruptedHost(StallingHost):

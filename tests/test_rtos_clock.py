@@ -122,6 +122,7 @@ def test_a_stalled_host_skips_a_periodic_timers_missed_firings_instead_of_replay
     # was: 7.2 million firings replayed at the instant the host came back
     assert len(late) < 100 and len(fired) < 200
     assert adc.skipped >= 7_199_900 and len(fired) + adc.skipped == 3_600_020_000 // 500 + 1
+    assert k.stats().timer_firings_skipped == adc.skipped  # the kernel's sum over its timers (the summary shows it)
     assert len(set(late)) == len(late)  # at most one firing per instant
     assert all((t - fired[0]) % 500 == 0 for t in fired if t <= 10_000_000)  # the grid before the stall
 
@@ -134,4 +135,5 @@ def test_a_clock_stepping_back_or_jumping_a_little_loses_nothing() -> None:
         adc = k.call_every(500, lambda: fired.append(k.now), start_us=0, name="adc")
         assert k.run(until_us=20_000).reason is StopReason.UNTIL
         assert adc.skipped == 0 and len(fired) == 20_000 // 500 + 1
+        assert k.stats().timer_firings_skipped == 0
         assert fired == sorted(fired)
