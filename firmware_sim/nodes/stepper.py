@@ -116,7 +116,7 @@ class StepperNode:
         self._runaway = False
         self.enable = enable
         if enable is not None:
-            enable.on_drop.append(self._enable_dropped)
+            enable.on_drop.append(self._hold)
         self._hb = 0
         self._last_reset: int | None = None  # the ResetCounter of the last reset taken (a repeat is a replay)
         self._expected = plant.position
@@ -140,14 +140,6 @@ class StepperNode:
     def _enabled(self) -> bool:
         return self.enable is None or self.enable.high or self._runaway
 
-    def _enable_dropped(self) -> None:
-        if self._runaway:
-            return
-        self._cancel()
-        if self.state is not StepperState.FAULT:
-            self.state = StepperState.STOPPED
-        self._status()
-
     # ------------------------------------------------------------------ frames in
     def _on_frame(self, rx: RxFrame) -> None:
         s = rx.signals
@@ -156,14 +148,14 @@ class StepperNode:
             # supervisor sees it) — except a stop request, which fails safe: it stops the motion whatever its CRC.
             self.counters.invalid += 1
             if rx.frame is Frame.PROTECTIVE_STOP and s.get("StopActive") == 1:
-                self._stop_requested()
+                self._hold()
             return
         if rx.frame is Frame.STEPPER_COMMAND:
             self._command(int(s["StepDelay"]), int(s["StepCount"]), int(s["StepDirection"]), int(s["CommandCounter"]))
         elif rx.frame is Frame.PROTECTIVE_STOP:
             # StopActive 0 releases nothing: only a ResetCommand does (a spoofed "clear" must not move the arm).
             if int(s["StopActive"]):
-                self._stop_requested()
+                self._hold()
         elif rx.frame is Frame.RESET_COMMAND:
             counter = int(s["ResetCounter"])
             if counter == self._last_reset:  # its E2E alive counter repeats: a recorded and replayed reset
@@ -181,8 +173,9 @@ class StepperNode:
                     self._stalled = False
                 self._status()
 
-    def _stop_requested(self) -> None:
-        """A ProtectiveStop with StopActive 1: cancel the pulse train and hold (a runaway driver ignores it)."""
+    def _hold(self) -> None:
+        """A ProtectiveStop with StopActive 1, or the enable line dropped: cancel the pulse train and hold (a
+        runaway driver ignores both)."""
         if self._runaway:
             return
         self._cancel()
