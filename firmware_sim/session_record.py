@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 from firmware_sim.wheelchair import Wheelchair
+from rehab_link.errors import escape_controls
 from rehab_link.records import MAX_NAME, STOP_CAUSE_PREFIX, format_started, session_problem
 
 
@@ -49,7 +50,7 @@ def printable_name(name: str) -> str | None:
     """A name an image carries (its ``metadata.run``: any text a signer wrote), as a session record's text field:
     each character that is not printable as its escape (a newline as ``\\n``), cut to ``MAX_NAME``; None if
     empty. The image is signed, so the name is the dock's word, but a record the dock refuses is a session lost."""
-    shown = "".join(c if c.isprintable() else ascii(c)[1:-1] for c in name)[:MAX_NAME]
+    shown = escape_controls(name)[:MAX_NAME]
     return shown or None
 
 

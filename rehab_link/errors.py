@@ -1,10 +1,16 @@
 """The exceptions of the dock link. Everything the package raises on purpose derives from :class:`LinkError`.
 
-Each message is one line naming the bad value. Both peers map an error to an :class:`~rehab_link.messages.ErrorCode`
+Each message is one line naming the bad value (a peer's or signer's text in it through :func:`escape_controls`). Both peers map an error to an :class:`~rehab_link.messages.ErrorCode`
 when they tell the other side why they are closing (:attr:`LinkError.code`).
 """
 
 from __future__ import annotations
+
+
+def escape_controls(text: str) -> str:
+    """``text`` with each character that is not printable as its escape (a newline as ``\\n``): one line that
+    cannot forge a line of a log or a record, whatever a peer or a signer wrote."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class LinkError(Exception):
@@ -77,8 +83,7 @@ class RemoteError(LinkError):
 
     def __init__(self, remote_code: str, message: str) -> None:
         # The peer's text is shown on one line: its control characters escaped, so it cannot forge log lines.
-        shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
-        super().__init__(f"peer refused: {shown} ({remote_code})")
+        super().__init__(f"peer refused: {escape_controls(message)} ({remote_code})")
         self.remote_code = remote_code
         self.remote_message = message
 

@@ -11,7 +11,6 @@ are kept (``CATCH_UP``) or dropped (``SKIP``, counted as ``skipped``).
 
 from __future__ import annotations
 
-import types
 from collections.abc import Callable, Generator
 from typing import TYPE_CHECKING, Any
 
@@ -118,7 +117,7 @@ def periodic_main(kernel: Scheduler, task: Task, trace: list[TraceEvent] | None)
         if body is not None:
             result = body()
             if result is not None:
-                if not isinstance(result, types.GeneratorType):
+                if not isinstance(result, Generator):  # the ABC, as Scheduler._start_task: a compiled one too
                     raise TypeError(f"periodic body of {name!r} returned {result!r}; return None or a generator")
                 yield from result
         finish = kernel._now

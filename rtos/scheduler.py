@@ -102,7 +102,7 @@ class Scheduler(WaitQueueAPI):
         self._watchdogs: list[Watchdog] = []
         self._switches = 0
         self._timer_events = 0
-        self._skipped_firings = 0  # periodic firings a late clock passed (Timer.next_due), summed over timers
+        self._skipped_firings = 0  # periodic firings a late clock passed (Timer.rearm), summed over timers
         self._trace: list[TraceEvent] | None = [] if self._config.trace else None
         self._wall_s = 0.0
         self._running = False
@@ -362,12 +362,11 @@ class Scheduler(WaitQueueAPI):
                             else:
                                 if target.period_us and not target.cancelled:
                                     t = target.when_us + target.period_us
-                                    if t > now:  # the common case of Timer.next_due, inline
+                                    if t > now:  # the common case of Timer.rearm, inline
                                         target.when_us = t
                                     else:
-                                        skipped = target.skipped
-                                        t = target.next_due(now)
-                                        self._skipped_firings += target.skipped - skipped
+                                        self._skipped_firings += target.rearm(now)
+                                        t = target.when_us
                                     heappush(heap, (t, next(seq), target, -1))
                         if self._stop is not None:
                             break
@@ -434,10 +433,9 @@ class Scheduler(WaitQueueAPI):
             return
         if timer.period_us and not timer.cancelled:
             # Drift-free: the n-th firing is due at start + n * period whatever the lateness of earlier ones;
-            # firings a late clock already passed are skipped (Timer.next_due), not replayed at one instant.
-            skipped = timer.skipped
-            self._push(timer.next_due(self._now), timer, -1)
-            self._skipped_firings += timer.skipped - skipped
+            # firings a late clock already passed are skipped (Timer.rearm), not replayed at one instant.
+            self._skipped_firings += timer.rearm(self._now)
+            self._push(timer.when_us, timer, -1)
 
     def _make_ready_front(self, task: Task) -> None:
         task.state = TaskState.READY

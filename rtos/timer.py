@@ -38,16 +38,17 @@ class Timer:
         self.cancelled = False
         self.skipped = 0
 
-    def next_due(self, now_us: int) -> int:
-        """Re-arm a periodic timer that fired at ``now_us``: the next instant of its grid, skipping (and counting)
-        those already past (a late clock); returns it."""
+    def rearm(self, now_us: int) -> int:
+        """Re-arm a periodic timer that fired at ``now_us`` to the next instant of its grid (``when_us``), skipping
+        (and counting) those already past (a late clock); returns how many it skipped."""
         t = self.when_us + self.period_us
+        missed = 0
         if t <= now_us:  # the clock came back more than a period late: the missed firings are not replayed
             missed = (now_us - t) // self.period_us + 1
             self.skipped += missed
             t += missed * self.period_us
         self.when_us = t
-        return t
+        return missed
 
     def cancel(self) -> None:
         """Do not run again (an entry already in the timer heap is skipped when it comes due)."""
