@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator, Sequence
-from typing import Any
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, TypeVar
 
 from dock.station.backends import BackendError, IntegrityViolation
 from rehab_link.messages import record_problem
 from rehab_link.records import INT_FIELDS, LIST_FIELDS, STEP_FIELDS, is_session_record, session_problem
+
+T = TypeVar("T")
 
 #: Telemetry fields with their own column (the wheelchair's RL-step record, declared in rehab_link.records); any
 #: other field of a step record goes to ``extra``.
@@ -136,15 +138,9 @@ class TelemetryStore:
                     values = [_list(rec.get(f)) if f in LIST_FIELDS else _scalar(rec.get(f)) for f in TELEMETRY_FIELDS]
                     extra = {k: v for k, v in rec.items() if k not in TELEMETRY_FIELDS and k not in ("seq", "session")}
                     row = (*values, json.dumps(extra, separators=(",", ":"), sort_keys=True) if extra else None)
-                    self._x("SAVEPOINT rec")
-                    try:
-                        inserted = self._x(sql, (device_id, session, seq, docking_id, *row)).rowcount == 1
-                        self._x("RELEASE SAVEPOINT rec")
-                    except (BackendError, IntegrityViolation, OverflowError) as exc:  # this record's, not the batch's
-                        self._x("ROLLBACK TO SAVEPOINT rec")
-                        self._x("RELEASE SAVEPOINT rec")
-                        why = f"the store refused it: {str(exc)[:200]}"
-                    else:
+                    inserted, why = self._in_savepoint(
+                        lambda: self._x(sql, (device_id, session, seq, docking_id, *row)).rowcount == 1)
+                    if why is None:
                         if inserted:
                             stored += 1
                             per_session.setdefault(session, []).append((seq, _scalar(rec.get("t_us"))))
@@ -177,14 +173,9 @@ class TelemetryStore:
                     (device_id, session, len(items), min(seqs), max(seqs), min(times) if times else None,
                      max(times) if times else None, stamp, stamp, *((device_id,) if self.identity else ())))
             for session, seq, rec in infos:  # dock.station.sessions; under its own savepoint, as a step record is
-                self._x("SAVEPOINT rec")
-                try:
-                    done = self._store_session_record(device_id, session, seq, rec, stamp)
-                    self._x("RELEASE SAVEPOINT rec")
-                except (BackendError, IntegrityViolation, OverflowError) as exc:
-                    self._x("ROLLBACK TO SAVEPOINT rec")
-                    self._x("RELEASE SAVEPOINT rec")
-                    done = f"the store refused it: {str(exc)[:200]}"
+                done, refused = self._in_savepoint(
+                    lambda: self._store_session_record(device_id, session, seq, rec, stamp))
+                done = refused or done
                 if done in ("stored", "duplicate"):
                     stored, duplicates = stored + (done == "stored"), duplicates + (done == "duplicate")
                 else:
@@ -192,6 +183,19 @@ class TelemetryStore:
             self._x("UPDATE dockings SET rows_stored = rows_stored + ?, rows_duplicate = rows_duplicate + ? "
                     "WHERE docking_id = ?", (stored, duplicates, docking_id))
         return StoredBatch(stored, duplicates, tuple(reasons))
+
+    def _in_savepoint(self, write: Callable[[], T]) -> tuple[T | None, str | None]:
+        """``write()`` under a savepoint: (its result, None), or (None, why the store refused it) with only this
+        record's write rolled back, not the batch's."""
+        self._x("SAVEPOINT rec")
+        try:
+            result = write()
+            self._x("RELEASE SAVEPOINT rec")
+        except (BackendError, IntegrityViolation, OverflowError) as exc:
+            self._x("ROLLBACK TO SAVEPOINT rec")
+            self._x("RELEASE SAVEPOINT rec")
+            return None, f"the store refused it: {str(exc)[:200]}"
+        return result, None
 
     def refused_telemetry(self, device_id: str | None = None) -> list[dict[str, Any]]:
         """Records kept aside (``telemetry_refused``), oldest first, each with ``reason`` and the ``record`` JSON."""
