@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
+from typing import Any
 
 from neuromorphic_coproc.errors import CoprocError
 
@@ -18,6 +19,14 @@ from neuromorphic_coproc.errors import CoprocError
 MAX_FILE_BYTES = 64 << 20
 #: Largest profile YAML or key file.
 MAX_SMALL_BYTES = 1 << 20
+
+
+def shown(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters (``…`` marks the cut, the closing quote or bracket kept), so a
+    hostile value keeps its error on one readable line (the chip side's twin of ``envs.config.shown``: this
+    package may not import envs)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 2] + "…" + text[-1]
 
 
 class UserFileError(CoprocError, ValueError):

@@ -98,6 +98,7 @@ from neuromorphic_coproc.errors import (
     UnsupportedVersion,
     UntrustedKey,
 )
+from neuromorphic_coproc.files import shown
 from neuromorphic_coproc.keys import PUBLIC_KEY_SIZE, SIGNATURE_SIZE, SigningKey, key_id_hex
 from neuromorphic_coproc.network import (
     EXIT_EPS_MAX,
@@ -484,8 +485,7 @@ def _json_constant(name: str) -> Any:
 def _req_int(d: dict[str, Any], key: str, lo: int, hi: int, where: str = "") -> int:
     v = d.get(key)
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        shown = repr(v) if len(repr(v)) <= 60 else repr(v)[:59] + "…"  # a hostile value stays one readable line
-        raise MalformedPayload(f"{where}{key} must be an integer in [{lo}, {hi}], got {shown}")
+        raise MalformedPayload(f"{where}{key} must be an integer in [{lo}, {hi}], got {shown(v, 60)}")
     return v
 
 

@@ -60,7 +60,7 @@ from typing import Any
 import yaml
 
 from neuromorphic_coproc.errors import ProfileError, ProfileLimitExceeded
-from neuromorphic_coproc.files import MAX_SMALL_BYTES, UserFileError, read_regular_file
+from neuromorphic_coproc.files import MAX_SMALL_BYTES, UserFileError, read_regular_file, shown
 from neuromorphic_coproc.network import Readout
 from neuromorphic_coproc.quant import Quantisation
 
@@ -289,21 +289,15 @@ def _number(section: str, key: str, value: Any) -> float:
     where = f"{section}.{key}" if section else key
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
             or not 0 <= value <= MAX_COST:
-        raise ProfileError(f"profile key {where} must be a number in [0, {MAX_COST:g}], got {_shown(value)}")
+        raise ProfileError(f"profile key {where} must be a number in [0, {MAX_COST:g}], got {shown(value)}")
     return float(value)
-
-
-def _shown(value: Any, limit: int = 80) -> str:
-    """``repr(value)`` cut to ``limit`` characters, so a hostile value keeps its error on one readable line."""
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 2] + "…" + text[-1]
 
 
 def _integer(section: str, key: str, value: Any, allow_none: bool = False) -> int | None:
     if value is None and allow_none:
         return None
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ProfileError(f"profile key {section}.{key} must be a positive integer, got {_shown(value)}")
+        raise ProfileError(f"profile key {section}.{key} must be a positive integer, got {shown(value)}")
     return int(value)
 
 
@@ -313,7 +307,7 @@ def _exact_keys(section: str, data: Any, keys: Sequence[str]) -> Mapping[str, An
     where = f"{section}." if section else ""
     for key in data:
         if key not in keys:
-            raise ProfileError(f"unknown profile key {_shown(where + str(key))[1:-1]}; allowed keys: {', '.join(keys)}")
+            raise ProfileError(f"unknown profile key {shown(where + str(key))[1:-1]}; allowed keys: {', '.join(keys)}")
     for key in keys:
         if key not in data:
             raise ProfileError(f"missing profile key {where}{key}")
@@ -325,7 +319,7 @@ def profile_from_dict(data: Any) -> ChipProfile:
     top = _exact_keys("", data, _TOP_KEYS)
     for key in ("name", "description", "source"):
         if not isinstance(top[key], str):
-            raise ProfileError(f"profile key {key} must be a string, got {_shown(top[key])}")
+            raise ProfileError(f"profile key {key} must be a string, got {shown(top[key])}")
     costs = {}
     for section in ("energy_pj", "time_ns"):
         sec = _exact_keys(section, top[section], _COST_KEYS)
