@@ -29,7 +29,6 @@ sys.path.insert(0, str(ROOT))  # run as a script: benchmarks.browser
 
 from benchmarks import browser  # noqa: E402
 
-VIEWPORT = (1200, 800)
 SERVE_START_S = 60.0
 
 
@@ -102,7 +101,7 @@ def view_checks(db: Path, patient: str, chairs: list[str], dates: list[str], out
         raise ViewFailed(f"no dock store at {db}: give the dock.db of a clinic week (benchmarks/clinic_week.py --out DIR)")
     out.mkdir(parents=True, exist_ok=True)
     pages: dict[str, dict] = {}
-    with ServedDock(db, out / "serve.log") as dock, browser.Browser(out / "chromium-profile", viewport=VIEWPORT) as b:
+    with ServedDock(db, out / "serve.log") as dock, browser.Browser(out / "chromium-profile") as b:
         for name, path in (("fleet", ""), ("patient", f"patients/{patient}")):
             pages[name] = _visit(b, dock.url + path)
             b.page.screenshot(path=str(out / f"{name}.png"), full_page=False)
